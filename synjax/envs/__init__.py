@@ -1,0 +1,6 @@
+"""synjax environments (gymnax 1.0 API). Importing this module registers them."""
+
+from synjax.envs import cliff_circular as cliff_circular
+from synjax.envs.spaces import MultiDiscrete
+
+__all__ = ["MultiDiscrete", "cliff_circular"]
