@@ -1,7 +1,18 @@
-"""synjax: pure-JAX synergistic reinforcement and imitation learning (PPO + DynamicBC)."""
+"""synjax: pure-JAX synergistic reinforcement and imitation learning (PPO + DynamicBC).
 
-from synjax import envs as envs  # registers the synjax environments
-from synjax.registry import make, register, registered_ids
+Importing `synjax` is light: the environments (and gymnax, which initialises the JAX backend)
+load on first use of `synjax.make` or `synjax.envs`, so the CLI can pick the CPU device count.
+"""
 
-__all__ = ["make", "register", "registered_ids", "envs"]
+import importlib
+
+from synjax.registry import known_ids, make, register, registered_ids
+
+__all__ = ["make", "register", "registered_ids", "known_ids"]
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    if name in ("envs", "agents", "data", "vision"):
+        return importlib.import_module(f"synjax.{name}")
+    raise AttributeError(f"module 'synjax' has no attribute {name!r}")

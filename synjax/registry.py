@@ -5,7 +5,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-import gymnax
+# gymnax is imported inside the functions below: importing it initialises the JAX backend, and
+# the CLI must be able to choose the number of CPU devices first (see synjax.train).
 
 EnvFactory = Callable[..., tuple[Any, Any]]
 _REGISTRY: dict[str, EnvFactory] = {}
@@ -18,13 +19,25 @@ def register(env_id: str, factory: EnvFactory) -> None:
     _REGISTRY[env_id] = factory
 
 
+def _load_envs() -> None:
+    import synjax.envs  # noqa: F401  (registers the synjax environments)
+
+
 def registered_ids() -> list[str]:
     """The synjax environment ids (gymnax's own ids are accepted by `make` too)."""
+    _load_envs()
     return sorted(_REGISTRY)
 
 
+def known_ids() -> list[str]:
+    """Every id `make` accepts: synjax's and gymnax's."""
+    import gymnax
+
+    return registered_ids() + list(gymnax.registered_envs)
+
+
 def is_known(env_id: str) -> bool:
-    return env_id in _REGISTRY or env_id in gymnax.registered_envs
+    return env_id in known_ids()
 
 
 def make(env_id: str, **kwargs: Any) -> tuple[Any, Any]:
@@ -36,6 +49,9 @@ def make(env_id: str, **kwargs: Any) -> tuple[Any, Any]:
     Raises:
         ValueError: for an unknown id, listing the known ones.
     """
+    import gymnax
+
+    _load_envs()
     if env_id in _REGISTRY:
         return _REGISTRY[env_id](**kwargs)
     if env_id in gymnax.registered_envs:
