@@ -1,0 +1,304 @@
+"""Demonstration files: the `.npz` format, a validating loader and the `Demonstrations` container.
+
+Format
+------
+A demonstration file is a NumPy `.npz` archive (`np.savez` / `np.savez_compressed`, no
+pickled objects) holding one row per environment step, episodes stored one after another:
+
+=========  ======================  ==========================================================
+key        shape                   meaning
+=========  ======================  ==========================================================
+`obs`      (T, obs_dim)            the observation *before* the action; any integer, bool or
+                                   float dtype (e.g. int8 cliff windows or float32); finite
+`act`      (T,) or (T, k)          the action taken, integer; (T, k) for a k-branch
+                                   multi-discrete action space, branch i in 0 .. n_i - 1
+`rew`      (T,)                    the reward received for that step, numeric, finite
+`done`     (T,)                    0/1 (or bool): 1 on the last step of an episode (termination
+                                   or time limit), 0 elsewhere
+`episode`  (T,)                    integer episode index, non-decreasing; each episode's rows
+                                   are contiguous and its last row has `done == 1`
+=========  ======================  ==========================================================
+
+Other keys are ignored. The last row of the file must end an episode (`done == 1`): files
+never hold a partial episode. `/work/shared/data/cliff_human_demos.npz` (the paper's human
+CliffCircular demonstrations: obs int8 (3017, 25), act int64, rew float32, done int8,
+episode int32) is such a file.
+
+Loading
+-------
+`load_demonstrations(path, obs_dim=None, action_dims=None)` checks all of the above (plus
+`obs_dim` and, given `action_dims` such as `(5,)` for CliffCircular, the action ranges) and
+raises `DemoFormatError` (a `ValueError`) whose message starts with the file name and says
+what is wrong, e.g. ``"demos.npz: 'act' has value 7 at row 12, expected 0..4"``.
+
+In memory a `Demonstrations` holds obs as float32, act as int32, rew as float32, done as bool
+and episode as int32 (NumPy arrays; `jnp.asarray` them for training).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import zipfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+REQUIRED_KEYS = ("obs", "act", "rew", "done", "episode")
+
+__all__ = [
+    "REQUIRED_KEYS",
+    "DemoFormatError",
+    "Demonstrations",
+    "load_demonstrations",
+    "validate_arrays",
+]
+
+
+class DemoFormatError(ValueError):
+    """A demonstration file (or set of arrays) does not follow the format."""
+
+
+def _first_bad_row(mask: np.ndarray) -> int:
+    """Index of the first row where `mask` (shape (T,) or (T, ...)) is True."""
+    rows = mask.reshape(len(mask), -1).any(axis=1)
+    return int(np.flatnonzero(rows)[0])
+
+
+def validate_arrays(
+    arrays: dict[str, np.ndarray],
+    source: str = "<arrays>",
+    obs_dim: int | None = None,
+    action_dims: Sequence[int] | None = None,
+) -> dict[str, np.ndarray]:
+    """Check arrays against the format and return them converted to the in-memory dtypes.
+
+    Raises:
+        DemoFormatError: naming `source` and the first problem found.
+    """
+
+    def fail(msg: str) -> DemoFormatError:
+        return DemoFormatError(f"{source}: {msg}")
+
+    missing = [k for k in REQUIRED_KEYS if k not in arrays]
+    if missing:
+        raise fail(
+            f"missing key {missing[0]!r}"
+            + (f" (also {missing[1:]})" if len(missing) > 1 else "")
+            + f"; required keys are {list(REQUIRED_KEYS)}"
+        )
+    a = {k: np.asarray(arrays[k]) for k in REQUIRED_KEYS}
+
+    # dtypes
+    def numeric(x: np.ndarray) -> bool:
+        return x.dtype.kind in "biuf"
+
+    if not numeric(a["obs"]):
+        raise fail(f"'obs' must be numeric (int, bool or float), got dtype {a['obs'].dtype}")
+    if a["act"].dtype.kind not in "iu":
+        raise fail(f"'act' must be an integer array, got dtype {a['act'].dtype}")
+    if not numeric(a["rew"]):
+        raise fail(f"'rew' must be numeric, got dtype {a['rew'].dtype}")
+    if a["done"].dtype.kind not in "biu":
+        raise fail(f"'done' must be 0/1 integers or bool, got dtype {a['done'].dtype}")
+    if a["episode"].dtype.kind not in "iu":
+        raise fail(f"'episode' must be an integer array, got dtype {a['episode'].dtype}")
+
+    # shapes
+    obs = a["obs"]
+    if obs.ndim != 2:
+        raise fail(f"'obs' must be 2-D (T, obs_dim), got shape {obs.shape}")
+    n = obs.shape[0]
+    if n == 0:
+        raise fail("no rows (T = 0)")
+    if obs_dim is not None and obs.shape[1] != obs_dim:
+        raise fail(f"'obs' has shape {obs.shape}, expected obs_dim {obs_dim} (T, {obs_dim})")
+    for k in ("rew", "done", "episode"):
+        if a[k].shape != (n,):
+            raise fail(f"{k!r} has shape {a[k].shape}, expected ({n},) to match 'obs' rows")
+    act = a["act"]
+    if act.ndim not in (1, 2) or act.shape[0] != n:
+        raise fail(f"'act' has shape {act.shape}, expected ({n},) or ({n}, k) to match 'obs'")
+
+    # values
+    if obs.dtype.kind == "f" and not np.isfinite(obs).all():
+        raise fail(f"'obs' has a non-finite value at row {_first_bad_row(~np.isfinite(obs))}")
+    if a["rew"].dtype.kind == "f" and not np.isfinite(a["rew"]).all():
+        raise fail(f"'rew' has a non-finite value at row {_first_bad_row(~np.isfinite(a['rew']))}")
+    if act.min() < 0:
+        row = _first_bad_row(act < 0)
+        raise fail(f"'act' has negative value {act[row].tolist()} at row {row}")
+    if action_dims is not None:
+        dims = np.asarray(tuple(int(d) for d in action_dims), dtype=np.int64)
+        k = 1 if act.ndim == 1 else act.shape[1]
+        if len(dims) != k:
+            raise fail(
+                f"'act' has {k} branch(es) (shape {act.shape}) but action_dims "
+                f"{tuple(dims.tolist())} has {len(dims)}"
+            )
+        act2 = act.reshape(n, k)
+        bad = act2 >= dims[None, :]
+        if bad.any():
+            row, branch = (int(v) for v in np.argwhere(bad)[0])
+            where = f"at row {row}" + (f", branch {branch}" if act.ndim == 2 else "")
+            raise fail(
+                f"'act' has value {int(act2[row, branch])} {where}, "
+                f"expected 0..{int(dims[branch]) - 1}"
+            )
+    done = a["done"].astype(np.int64)
+    if not np.isin(done, (0, 1)).all():
+        row = _first_bad_row(~np.isin(done, (0, 1)))
+        raise fail(f"'done' has value {int(done[row])} at row {row}, expected 0 or 1")
+    ep = a["episode"].astype(np.int64)
+    dec = np.flatnonzero(np.diff(ep) < 0)
+    if dec.size:
+        row = int(dec[0]) + 1
+        raise fail(
+            f"'episode' decreases at row {row} ({int(ep[row - 1])} -> {int(ep[row])}): "
+            "episode indices must be non-decreasing, each episode's rows contiguous"
+        )
+    last_of_episode = np.append(ep[1:] != ep[:-1], True)  # the last row of each episode
+    ended_early = np.flatnonzero((done == 1) & ~last_of_episode)
+    if ended_early.size:
+        row = int(ended_early[0])
+        raise fail(
+            f"'done' is 1 at row {row} but episode {int(ep[row])} continues at row {row + 1}: "
+            "done must be 1 only on an episode's last row"
+        )
+    not_ended = np.flatnonzero(last_of_episode & (done == 0))
+    if not_ended.size:
+        row = int(not_ended[0])
+        what = "the file's final row" if row == n - 1 else f"row {row}"
+        raise fail(
+            f"episode {int(ep[row])} ends at {what} without done=1 "
+            "(every episode's last row, including the file's last, must have done=1)"
+        )
+
+    return {
+        "obs": obs.astype(np.float32),
+        "act": act.astype(np.int32),
+        "rew": a["rew"].astype(np.float32),
+        "done": done.astype(bool),
+        "episode": ep.astype(np.int32),
+    }
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Demonstrations:
+    """Validated demonstration steps (see the module docstring for the format).
+
+    Attributes:
+        obs: float32 (T, obs_dim), the observation before each action.
+        act: int32 (T,) or (T, k), the action taken.
+        rew: float32 (T,), the reward received.
+        done: bool (T,), True on the last step of each episode.
+        episode: int32 (T,), episode index, non-decreasing, episodes contiguous.
+
+    Construction validates and converts the arrays (raising `DemoFormatError`).
+    """
+
+    obs: np.ndarray
+    act: np.ndarray
+    rew: np.ndarray
+    done: np.ndarray
+    episode: np.ndarray
+
+    def __post_init__(self) -> None:
+        checked = validate_arrays(
+            {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}, "<Demonstrations>"
+        )
+        for k, v in checked.items():
+            v.setflags(write=False)
+            object.__setattr__(self, k, v)
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.obs.shape[0])
+
+    @property
+    def n_episodes(self) -> int:
+        return int(self.done.sum())
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.obs.shape[1])
+
+    def episode_ids(self) -> np.ndarray:
+        """int64 (T,): 0-based position of each row's episode in the file (0 .. n_episodes-1)."""
+        starts = np.concatenate([[0], self.done[:-1].astype(np.int64)])
+        return np.cumsum(starts)
+
+    def episode_returns(self) -> np.ndarray:
+        """float64 (n_episodes,): the undiscounted return of each episode, in file order."""
+        return np.bincount(self.episode_ids(), weights=self.rew.astype(np.float64))
+
+    def episode_lengths(self) -> np.ndarray:
+        """int64 (n_episodes,): the number of steps of each episode, in file order."""
+        return np.bincount(self.episode_ids())
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the file format (compressed `.npz`) to exactly `path` and return it.
+
+        obs is stored as int8 when all its values are small integers (as in the human file),
+        float32 otherwise; act as int64, rew float32, done int8, episode int32.
+        """
+        path = Path(path)
+        obs = self.obs
+        if np.array_equal(obs, np.round(obs)) and obs.min() >= -128 and obs.max() <= 127:
+            obs = obs.astype(np.int8)
+        with open(path, "wb") as f:  # a file object: np.savez would append ".npz" to a name
+            np.savez_compressed(
+                f,
+                obs=obs,
+                act=self.act.astype(np.int64),
+                rew=self.rew.astype(np.float32),
+                done=self.done.astype(np.int8),
+                episode=self.episode.astype(np.int32),
+            )
+        return path
+
+
+def load_demonstrations(
+    path: str | os.PathLike,
+    obs_dim: int | None = None,
+    action_dims: Sequence[int] | None = None,
+) -> Demonstrations:
+    """Read and validate a demonstration `.npz` file.
+
+    Args:
+        path: the file.
+        obs_dim: if given, the required observation width (25 for CliffCircular).
+        action_dims: if given, the number of choices per action branch, e.g. `(5,)` for
+            CliffCircular's Discrete(5) (act (T,)) or `(3, 3)` for a 2-branch multi-discrete
+            space (act (T, 2)); actions must lie in `0 .. n - 1`.
+
+    Raises:
+        DemoFormatError (a ValueError): the file is missing, unreadable, not an npz, or does
+        not follow the format; the message names the file and the problem.
+    """
+    source = str(path)
+    p = Path(path)
+    if not p.is_file():
+        raise DemoFormatError(f"{source}: no such file")
+    try:
+        z = np.load(p, allow_pickle=False)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        raise DemoFormatError(f"{source}: cannot read as an .npz archive ({e})") from e
+    if not isinstance(z, np.lib.npyio.NpzFile):
+        raise DemoFormatError(f"{source}: not an .npz archive (a single .npy array)")
+    try:
+        with z:
+            missing = [k for k in REQUIRED_KEYS if k not in z.files]
+            if missing:
+                raise DemoFormatError(
+                    f"{source}: missing key {missing[0]!r}; found keys {sorted(z.files)}, "
+                    f"required {list(REQUIRED_KEYS)}"
+                )
+            arrays = {k: z[k] for k in REQUIRED_KEYS}
+    except DemoFormatError:
+        raise
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+        raise DemoFormatError(f"{source}: cannot read the arrays ({e})") from e
+    checked = validate_arrays(arrays, source, obs_dim=obs_dim, action_dims=action_dims)
+    return Demonstrations(**checked)

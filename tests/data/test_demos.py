@@ -1,0 +1,179 @@
+"""The demonstration format and loader (synjax.data.demos)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from synjax.data import DemoFormatError, Demonstrations, load_demonstrations
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+HUMAN_DEMOS = REPO_ROOT.parent / "shared/data/cliff_human_demos.npz"
+
+
+def _valid_arrays(n_episodes: int = 3, length: int = 4, obs_dim: int = 25) -> dict:
+    t = n_episodes * length
+    rng = np.random.default_rng(0)
+    done = np.zeros(t, np.int8)
+    done[length - 1 :: length] = 1
+    return {
+        "obs": rng.integers(0, 2, (t, obs_dim)).astype(np.int8),
+        "act": rng.integers(0, 5, t).astype(np.int64),
+        "rew": rng.integers(0, 3, t).astype(np.float32),
+        "done": done,
+        "episode": np.repeat(np.arange(n_episodes, dtype=np.int32), length),
+    }
+
+
+def _write(tmp_path: Path, name: str, arrays: dict) -> Path:
+    path = tmp_path / name
+    with open(path, "wb") as f:
+        np.savez(f, **arrays)
+    return path
+
+
+@pytest.mark.skipif(not HUMAN_DEMOS.exists(), reason="shared human demonstrations absent")
+def test_human_file_loads():
+    demos = load_demonstrations(HUMAN_DEMOS, obs_dim=25, action_dims=(5,))
+    assert demos.n_steps == 3017
+    assert demos.n_episodes == 100
+    returns = demos.episode_returns()
+    assert returns.shape == (100,)
+    assert abs(returns.mean() - 19.54) < 0.01
+    assert int((returns == 20).sum()) == 92
+    assert demos.obs.dtype == np.float32 and demos.obs.shape == (3017, 25)
+    assert demos.act.dtype == np.int32 and demos.act.shape == (3017,)
+    assert demos.done.dtype == bool and demos.done[-1]
+    assert demos.episode_lengths().sum() == 3017
+    assert demos.episode_lengths().max() <= 128
+
+
+def test_valid_file_and_round_trip(tmp_path):
+    arrays = _valid_arrays()
+    path = _write(tmp_path, "ok.npz", arrays)
+    demos = load_demonstrations(path, obs_dim=25, action_dims=(5,))
+    assert demos.n_steps == 12 and demos.n_episodes == 3 and demos.obs_dim == 25
+    np.testing.assert_array_equal(demos.obs, arrays["obs"].astype(np.float32))
+    np.testing.assert_array_equal(demos.act, arrays["act"])
+    np.testing.assert_allclose(
+        demos.episode_returns(), arrays["rew"].reshape(3, 4).sum(1).astype(np.float64)
+    )
+    out = demos.save(tmp_path / "copy.npz")
+    assert out == tmp_path / "copy.npz" and out.exists()
+    again = load_demonstrations(out, obs_dim=25, action_dims=(5,))
+    for k in ("obs", "act", "rew", "done", "episode"):
+        np.testing.assert_array_equal(getattr(again, k), getattr(demos, k))
+    # float observations survive too, and the save path is used exactly (no ".npz" added)
+    float_demos = Demonstrations(
+        obs=demos.obs + 0.5, act=demos.act, rew=demos.rew, done=demos.done, episode=demos.episode
+    )
+    out = float_demos.save(tmp_path / "floats.data")
+    assert out.name == "floats.data"
+    np.testing.assert_array_equal(load_demonstrations(out).obs, float_demos.obs)
+
+
+def test_demonstrations_are_frozen_and_read_only():
+    demos = Demonstrations(**_valid_arrays())
+    with pytest.raises(AttributeError):
+        demos.obs = np.zeros((12, 25))  # type: ignore[misc]
+    with pytest.raises(ValueError):
+        demos.obs[0, 0] = 3.0
+
+
+def test_multi_discrete_actions(tmp_path):
+    arrays = _valid_arrays()
+    arrays["act"] = np.stack([arrays["act"] % 3, arrays["act"] % 2], axis=1)
+    demos = load_demonstrations(_write(tmp_path, "md.npz", arrays), action_dims=(3, 2))
+    assert demos.act.shape == (12, 2)
+    arrays["act"][5, 1] = 2
+    with pytest.raises(DemoFormatError, match=r"md2\.npz: 'act' has value 2 at row 5, branch 1"):
+        load_demonstrations(_write(tmp_path, "md2.npz", arrays), action_dims=(3, 2))
+    with pytest.raises(DemoFormatError, match=r"2 branch"):
+        load_demonstrations(_write(tmp_path, "md3.npz", arrays), action_dims=(5,))
+
+
+def _corrupt(name: str) -> dict:
+    a = _valid_arrays()
+    if name == "obs_1d":
+        a["obs"] = a["obs"][:, 0]
+    elif name == "rew_short":
+        a["rew"] = a["rew"][:-1]
+    elif name == "act_range":
+        a["act"][7] = 7
+    elif name == "act_float":
+        a["act"] = a["act"].astype(np.float32)
+    elif name == "obs_text":
+        a["obs"] = np.array([["x"] * 25] * 12)
+    elif name == "missing_key":
+        del a["rew"]
+    elif name == "episode_decreasing":
+        a["episode"][5] = 0
+    elif name == "done_mid_episode":
+        a["done"][1] = 1
+    elif name == "boundary_without_done":
+        a["done"][3] = 0
+    elif name == "missing_final_done":
+        a["done"][-1] = 0
+    elif name == "done_value":
+        a["done"][2] = 2
+    elif name == "rew_nan":
+        a["rew"] = a["rew"].copy()
+        a["rew"][4] = np.nan
+    elif name == "empty":
+        a = {k: v[:0] for k, v in a.items()}
+    return a
+
+
+@pytest.mark.parametrize(
+    ("case", "pattern"),
+    [
+        ("obs_1d", r"'obs' must be 2-D"),
+        ("rew_short", r"'rew' has shape \(11,\), expected \(12,\)"),
+        ("act_range", r"'act' has value 7 at row 7, expected 0\.\.4"),
+        ("act_float", r"'act' must be an integer array"),
+        ("obs_text", r"'obs' must be numeric"),
+        ("missing_key", r"missing key 'rew'"),
+        ("episode_decreasing", r"'episode' decreases at row 5"),
+        ("done_mid_episode", r"'done' is 1 at row 1 but episode 0 continues"),
+        ("boundary_without_done", r"episode 0 ends at row 3 without done=1"),
+        ("missing_final_done", r"episode 2 ends at the file's final row without done=1"),
+        ("done_value", r"'done' has value 2 at row 2"),
+        ("rew_nan", r"'rew' has a non-finite value at row 4"),
+        ("empty", r"no rows"),
+    ],
+)
+def test_corrupted_files_raise_naming_file_and_problem(tmp_path, case, pattern):
+    path = _write(tmp_path, f"bad_{case}.npz", _corrupt(case))
+    with pytest.raises(DemoFormatError, match=pattern) as info:
+        load_demonstrations(path, obs_dim=25, action_dims=(5,))
+    assert isinstance(info.value, ValueError)
+    assert str(info.value).startswith(str(path) + ": ")
+
+
+def test_obs_dim_mismatch(tmp_path):
+    path = _write(tmp_path, "dim.npz", _valid_arrays(obs_dim=9))
+    with pytest.raises(ValueError, match=r"dim\.npz: 'obs' has shape \(12, 9\), expected obs_dim"):
+        load_demonstrations(path, obs_dim=25)
+    assert load_demonstrations(path).obs_dim == 9  # fine without the check
+
+
+def test_unreadable_files(tmp_path):
+    with pytest.raises(ValueError, match=r"nope\.npz: no such file"):
+        load_demonstrations(tmp_path / "nope.npz")
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"this is not a zip archive")
+    with pytest.raises(ValueError, match=r"junk\.npz: cannot read"):
+        load_demonstrations(junk)
+    single = tmp_path / "single.npy"
+    np.save(single, np.zeros(3))
+    with pytest.raises(ValueError, match=r"single\.npy: not an \.npz archive"):
+        load_demonstrations(single)
+
+
+def test_constructor_validates():
+    a = _valid_arrays()
+    a["done"][-1] = 0
+    with pytest.raises(DemoFormatError, match=r"<Demonstrations>: episode 2 ends"):
+        Demonstrations(**a)
