@@ -1,8 +1,11 @@
 """Demonstration data: the `.npz` format and loader, and the scripted CliffCircular demonstrator.
 
 See `synjax.data.demos` for the file format and `synjax.data.cliff_demonstrator` for the
-scripted expert.
+scripted expert. The demonstrator's names load lazily (they import JAX and gymnax), so that
+`from synjax.data import load_demonstrations` stays light.
 """
+
+import importlib
 
 from synjax.data.demos import (
     REQUIRED_KEYS,
@@ -12,10 +15,24 @@ from synjax.data.demos import (
     validate_arrays,
 )
 
+_DEMONSTRATOR_NAMES = (
+    "DemonstratorConfig",
+    "demonstrator_action",
+    "generate_demonstrations",
+    "cliff_episode_stats",
+)
+
 __all__ = [
     "REQUIRED_KEYS",
     "DemoFormatError",
     "Demonstrations",
     "load_demonstrations",
     "validate_arrays",
+    *_DEMONSTRATOR_NAMES,
 ]
+
+
+def __getattr__(name: str):
+    if name in _DEMONSTRATOR_NAMES:
+        return getattr(importlib.import_module("synjax.data.cliff_demonstrator"), name)
+    raise AttributeError(f"module 'synjax.data' has no attribute {name!r}")
