@@ -1,0 +1,196 @@
+"""Networks and action distributions.
+
+* `action_dims`: the one description of an action space used everywhere: `(n,)` for
+  `Discrete(n)` (actions are scalars), `(n1, ..., nk)` for `MultiDiscrete` (actions `(k,)`).
+  A policy emits `sum(action_dims)` logits; `action_distribution` turns them into a distrax
+  distribution (a `Categorical`, or `MultiCategorical`: independent branches whose log-prob and
+  entropy sum over branches).
+* `ActorCritic`: separate policy and value networks (MLP, or a small CNN torso for images),
+  orthogonal initialisation as in SB3 / purejaxrl.
+* `PolicyNet`: a policy alone (the BC expert).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import distrax
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+ActionDims = tuple[int, ...]
+
+
+def action_dims_of(space) -> tuple[ActionDims, bool]:
+    """`(action_dims, is_multi)` for a gymnax `Discrete` or synjax `MultiDiscrete` space."""
+    if hasattr(space, "nvec"):
+        return tuple(int(n) for n in space.nvec), True
+    if hasattr(space, "n"):
+        return (int(space.n),), False
+    raise ValueError(
+        f"unsupported action space {space!r}: expected Discrete(n) or MultiDiscrete(nvec)"
+    )
+
+
+def _split(x: jax.Array, action_dims: ActionDims) -> list[jax.Array]:
+    return jnp.split(x, np.cumsum(action_dims)[:-1], axis=-1)
+
+
+class MultiCategorical(distrax.Distribution):
+    """Independent categoricals over branches; events are int32 `(..., k)`.
+
+    Args:
+        logits: `(..., sum(action_dims))`, the branches' logits concatenated.
+        action_dims: branch sizes.
+    """
+
+    def __init__(self, logits: jax.Array, action_dims: ActionDims):
+        self._logits = logits
+        self._dims = tuple(action_dims)
+        self._branches = [distrax.Categorical(logits=lg) for lg in _split(logits, self._dims)]
+
+    @property
+    def logits(self) -> jax.Array:
+        return self._logits
+
+    @property
+    def event_shape(self) -> tuple[int, ...]:
+        return (len(self._dims),)
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return self._logits.shape[:-1]
+
+    def _sample_n(self, key: jax.Array, n: int) -> jax.Array:
+        keys = jax.random.split(key, len(self._dims))
+        samples = [b._sample_n(k, n) for b, k in zip(self._branches, keys, strict=True)]
+        return jnp.stack(samples, axis=-1).astype(jnp.int32)
+
+    def log_prob(self, value: jax.Array) -> jax.Array:
+        return sum(b.log_prob(value[..., i]) for i, b in enumerate(self._branches))
+
+    def entropy(self) -> jax.Array:
+        return sum(b.entropy() for b in self._branches)
+
+    def mode(self) -> jax.Array:
+        return jnp.stack([b.mode() for b in self._branches], axis=-1).astype(jnp.int32)
+
+
+def action_distribution(logits: jax.Array, action_dims: ActionDims, multi: bool):
+    """The distrax distribution over actions for `logits (..., sum(action_dims))`."""
+    if multi:
+        return MultiCategorical(logits, action_dims)
+    return distrax.Categorical(logits=logits)
+
+
+def cross_entropy(target_logits: jax.Array, logits: jax.Array, action_dims: ActionDims):
+    """`H(p_target, p) = -sum_a p_target(a) log p(a)`, summed over branches: shape `(...)`."""
+    total = 0.0
+    for t, lg in zip(_split(target_logits, action_dims), _split(logits, action_dims), strict=True):
+        total = total - jnp.sum(jax.nn.softmax(t) * jax.nn.log_softmax(lg), axis=-1)
+    return total
+
+
+def one_hot_logits(actions: jax.Array, action_dims: ActionDims, multi: bool) -> jax.Array:
+    """Logits whose softmax is (numerically) one-hot on `actions`: hard targets for the BC loss.
+
+    Returns `(..., sum(action_dims))` with 0 at the chosen action and -1e9 elsewhere.
+    """
+    acts = actions[..., None] if not multi else actions
+    parts = [
+        jnp.where(jax.nn.one_hot(acts[..., i], n) > 0, 0.0, -1e9)
+        for i, n in enumerate(action_dims)
+    ]
+    return jnp.concatenate(parts, axis=-1)
+
+
+def _dense(features: int, scale: float) -> nn.Dense:
+    return nn.Dense(
+        features, kernel_init=nn.initializers.orthogonal(scale), bias_init=nn.initializers.zeros
+    )
+
+
+class MLP(nn.Module):
+    """tanh MLP with orthogonal init (hidden layers gain sqrt 2); output `(..., out)`."""
+
+    hidden: Sequence[int]
+    out: int
+    out_scale: float
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for h in self.hidden:
+            x = nn.tanh(_dense(h, np.sqrt(2.0))(x))
+        return _dense(self.out, self.out_scale)(x)
+
+
+class CNNTorso(nn.Module):
+    """A small conv torso for images `(..., H, W, C)` (uint8 or float in [0, 1]) -> features.
+
+    Nature-DQN-like but smaller (3 stride-2 convs), ReLU, then a 256-unit dense layer.
+    """
+
+    channels: Sequence[int] = (16, 32, 32)
+    features: int = 256
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        if x.dtype == jnp.uint8:
+            x = x.astype(jnp.float32) / 255.0
+        batch = x.shape[:-3]
+        x = x.reshape((-1,) + x.shape[-3:])
+        for c in self.channels:
+            x = nn.relu(
+                nn.Conv(c, (3, 3), strides=(2, 2), kernel_init=nn.initializers.orthogonal(np.sqrt(2)))(x)
+            )
+        x = x.reshape(x.shape[0], -1)
+        x = nn.relu(_dense(self.features, np.sqrt(2.0))(x))
+        return x.reshape(batch + (self.features,))
+
+
+class _Head(nn.Module):
+    """One network (torso + MLP) producing `out` values."""
+
+    hidden: Sequence[int]
+    out: int
+    out_scale: float
+    torso: str
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        x = CNNTorso()(obs) if self.torso == "cnn" else obs.astype(jnp.float32)
+        return MLP(self.hidden, self.out, self.out_scale)(x)
+
+
+class ActorCritic(nn.Module):
+    """Separate policy and value networks. Returns `(logits (..., sum(dims)), value (...))`.
+
+    Attributes:
+        action_dims: branch sizes (see module docstring).
+        hidden: hidden sizes of both MLPs (64-64 tanh, the paper's PPO).
+        torso: "mlp" (vector observations) or "cnn" (images `(H, W, C)`).
+    """
+
+    action_dims: ActionDims
+    hidden: Sequence[int] = (64, 64)
+    torso: str = "mlp"
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        logits = _Head(self.hidden, sum(self.action_dims), 0.01, self.torso, name="policy")(obs)
+        value = _Head(self.hidden, 1, 1.0, self.torso, name="value")(obs)
+        return logits, value[..., 0]
+
+
+class PolicyNet(nn.Module):
+    """A policy network alone (the BC expert): `logits (..., sum(action_dims))`."""
+
+    action_dims: ActionDims
+    hidden: Sequence[int] = (32, 32)
+    torso: str = "mlp"
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        return _Head(self.hidden, sum(self.action_dims), 0.01, self.torso, name="policy")(obs)

@@ -1,0 +1,355 @@
+"""PPO (and PPO + BC action loss) as one pure, jittable, vmappable program.
+
+`make_train(config, env, env_params)` returns a `Trainer`; `trainer(key, hparams)` runs the
+whole training as one `lax.scan` over updates and returns `(carry, metrics)`, with `metrics`
+a dict of per-update arrays. The same update body also runs in chunks
+(`trainer.init` then `trainer.run(carry, hparams, n)` repeatedly), which gives identical results;
+that is how the CLI shows progress and checkpoints between chunks.
+
+One update: `n_envs` vmapped envs for `n_steps` steps (gymnax auto-reset), GAE (only
+termination zeroes the bootstrap; a truncated episode bootstraps from the value of its
+`final_observation`), `update_epochs` epochs over shuffled minibatches of the clipped PPO loss
+(SB3's form: policy loss + vf_coef * MSE - ent_coef * entropy, plus w3 * the BC action loss
+when an expert guides the agent), gradient-norm clip, Adam. Every `eval_interval` env steps the
+agent (and expert) are evaluated and, for ppo_dynamic_bc, the expert dataset grows and the
+expert is retrained (`synjax.agents.synergy`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from synjax.agents import synergy
+from synjax.agents.config import Hyperparams, TrainConfig
+from synjax.agents.networks import (
+    ActorCritic,
+    action_dims_of,
+    action_distribution,
+    cross_entropy,
+)
+
+RECENT_EPISODES = 100  # the paper's curve: mean over the last 100 finished episodes
+Metrics = dict[str, jax.Array]
+
+
+@struct.dataclass
+class EpisodeStats:
+    """Running episode bookkeeping of the training envs (one seed)."""
+
+    ret: jax.Array  # (n_envs,) return of the running episode
+    length: jax.Array  # (n_envs,) int32
+    recent_ret: jax.Array  # (RECENT_EPISODES,) ring of finished-episode returns
+    recent_len: jax.Array  # (RECENT_EPISODES,)
+    count: jax.Array  # int32, finished episodes so far
+
+    @classmethod
+    def zeros(cls, n_envs: int) -> EpisodeStats:
+        return cls(
+            ret=jnp.zeros(n_envs),
+            length=jnp.zeros(n_envs, jnp.int32),
+            recent_ret=jnp.zeros(RECENT_EPISODES),
+            recent_len=jnp.zeros(RECENT_EPISODES),
+            count=jnp.int32(0),
+        )
+
+    def step(self, reward: jax.Array, done: jax.Array) -> EpisodeStats:
+        """Account one vectorised step; finished episodes enter the ring (oldest first out)."""
+        ret, length = self.ret + reward, self.length + 1
+        n_done = done.sum()
+        rank = jnp.cumsum(done) - 1  # 0.. among this step's finished episodes
+        keep = done & (rank >= n_done - RECENT_EPISODES)  # only the last 100 can fit
+        slot = jnp.where(keep, (self.count + rank) % RECENT_EPISODES, RECENT_EPISODES)
+        return EpisodeStats(
+            ret=jnp.where(done, 0.0, ret),
+            length=jnp.where(done, 0, length),
+            recent_ret=self.recent_ret.at[slot].set(ret, mode="drop"),
+            recent_len=self.recent_len.at[slot].set(length.astype(jnp.float32), mode="drop"),
+            count=self.count + n_done.astype(jnp.int32),
+        )
+
+    def means(self) -> tuple[jax.Array, jax.Array]:
+        """Mean return and length over the last (up to) 100 finished episodes; NaN if none."""
+        n = jnp.minimum(self.count, RECENT_EPISODES)
+        valid = jnp.arange(RECENT_EPISODES) < n
+        denom = jnp.where(n > 0, n, 1)
+        nan = jnp.float32(jnp.nan)
+        mean_ret = jnp.where(n > 0, jnp.sum(self.recent_ret * valid) / denom, nan)
+        mean_len = jnp.where(n > 0, jnp.sum(self.recent_len * valid) / denom, nan)
+        return mean_ret, mean_len
+
+
+@struct.dataclass
+class Transition:
+    obs: jax.Array
+    action: jax.Array
+    log_prob: jax.Array
+    value: jax.Array
+    reward: jax.Array
+    terminated: jax.Array
+    truncated: jax.Array
+    final_value: jax.Array  # value of the final observation (used on truncation)
+
+
+@struct.dataclass
+class TrainCarry:
+    """Everything training needs to continue: checkpoint this and resume exactly."""
+
+    params: Any
+    opt_state: Any
+    env_state: Any
+    obs: jax.Array
+    key: jax.Array
+    update: jax.Array  # int32, updates done
+    stats: EpisodeStats
+    synergy: synergy.SynergyState
+
+
+def compute_gae(
+    traj: Transition, last_value: jax.Array, gamma: jax.Array, lam: jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """GAE over a rollout `(T, n_envs)`; returns `(advantages, returns)`, both `(T, n_envs)`.
+
+    Termination zeroes the bootstrap. Truncation ends the episode too, but its reward gains
+    `gamma * V(final_observation)` (SB3's treatment), so the time limit is not seen as death.
+    """
+    cut = jnp.logical_or(traj.terminated, traj.truncated)
+    bootstrap = jnp.logical_and(traj.truncated, ~traj.terminated)
+    reward = traj.reward + gamma * traj.final_value * bootstrap
+
+    def backward(carry, x):
+        adv_next, value_next = carry
+        r, v, c = x
+        not_cut = 1.0 - c.astype(jnp.float32)
+        delta = r + gamma * value_next * not_cut - v
+        adv = delta + gamma * lam * not_cut * adv_next
+        return (adv, v), adv
+
+    init = (jnp.zeros_like(last_value), last_value)
+    _, adv = jax.lax.scan(backward, init, (reward, traj.value, cut), reverse=True)
+    return adv, adv + traj.value
+
+
+def ppo_loss(
+    params: Any,
+    network: ActorCritic,
+    batch: dict[str, jax.Array],
+    hp: Hyperparams,
+    w3: jax.Array,
+    config: TrainConfig,
+    multi: bool,
+) -> tuple[jax.Array, Metrics]:
+    """SB3's PPO loss on a minibatch, plus `w3 * H(pi_E, pi)` when `batch` has expert logits."""
+    logits, value = network.apply(params, batch["obs"])
+    dist = action_distribution(logits, network.action_dims, multi)
+    log_prob = dist.log_prob(batch["action"])
+    adv = batch["advantage"]
+    if config.normalize_advantage:
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    log_ratio = log_prob - batch["log_prob"]
+    ratio = jnp.exp(log_ratio)
+    clipped = jnp.clip(ratio, 1.0 - hp.clip_eps, 1.0 + hp.clip_eps)
+    policy_loss = -jnp.minimum(ratio * adv, clipped * adv).mean()
+    if config.clip_value:
+        v_clipped = batch["value"] + jnp.clip(value - batch["value"], -hp.clip_eps, hp.clip_eps)
+        value_loss = jnp.maximum(
+            (batch["return"] - value) ** 2, (batch["return"] - v_clipped) ** 2
+        ).mean()
+    else:
+        value_loss = ((batch["return"] - value) ** 2).mean()
+    entropy = dist.entropy().mean()
+    loss = policy_loss + hp.vf_coef * value_loss - hp.ent_coef * entropy
+    if "expert_logits" in batch:
+        action_loss = cross_entropy(batch["expert_logits"], logits, network.action_dims).mean()
+        loss = loss + w3 * action_loss
+    else:
+        action_loss = jnp.float32(0.0)
+    metrics = {
+        "policy_loss": policy_loss,
+        "value_loss": value_loss,
+        "entropy": entropy,
+        "action_loss": action_loss,
+        "approx_kl": ((ratio - 1.0) - log_ratio).mean(),
+        "clip_frac": (jnp.abs(ratio - 1.0) > hp.clip_eps).mean(),
+    }
+    return loss, metrics
+
+
+def make_optimizer(config: TrainConfig, hp: Hyperparams) -> optax.GradientTransformation:
+    """Gradient clip + Adam (eps 1e-5, as SB3), with optional linear LR annealing."""
+    total = max(config.n_updates * config.update_epochs * config.n_minibatches, 1)
+    if config.anneal_lr:
+        lr = lambda count: hp.lr * (1.0 - count / total)
+    else:
+        lr = lambda count: hp.lr
+    return optax.chain(
+        optax.clip_by_global_norm(hp.max_grad_norm),
+        optax.scale_by_adam(eps=1e-5),
+        optax.scale_by_learning_rate(lr),
+    )
+
+
+class Trainer:
+    """The compiled-program builder returned by `make_train` (pure functions only).
+
+    Attributes:
+        config, env, env_params: as given.
+        network: the `ActorCritic`.
+        action_dims, multi: the action description (see `synjax.agents.networks`).
+    """
+
+    def __init__(self, config: TrainConfig, env: Any, env_params: Any):
+        self.config, self.env, self.env_params = config, env, env_params
+        self.action_dims, self.multi = action_dims_of(env.action_space(env_params))
+        self.network = ActorCritic(self.action_dims, tuple(config.hidden), config.torso)
+        obs_space = env.observation_space(env_params)
+        self.obs_shape = tuple(obs_space.shape)
+        self.expert = synergy.ExpertSetup.build(config, env, env_params, self.action_dims, self.multi)
+
+    # -- pure pieces ---------------------------------------------------------------------
+    def default_hyperparams(self) -> Hyperparams:
+        return self.config.hyperparams()
+
+    def init(self, key: jax.Array, hp: Hyperparams | None = None) -> TrainCarry:
+        """The training carry at update 0 (includes the expert's initial BC training)."""
+        hp = self.default_hyperparams() if hp is None else hp
+        c = self.config
+        key, k_net, k_env, k_syn = jax.random.split(key, 4)
+        params = self.network.init(k_net, jnp.zeros((1, *self.obs_shape), jnp.float32))
+        opt_state = make_optimizer(c, hp).init(params)
+        obs, env_state = jax.vmap(self.env.reset, in_axes=(0, None))(
+            jax.random.split(k_env, c.n_envs), self.env_params
+        )
+        syn = self.expert.init(k_syn, hp, params)
+        return TrainCarry(
+            params=params,
+            opt_state=opt_state,
+            env_state=env_state,
+            obs=obs,
+            key=key,
+            update=jnp.int32(0),
+            stats=EpisodeStats.zeros(c.n_envs),
+            synergy=syn,
+        )
+
+    def _rollout(self, carry: TrainCarry, key: jax.Array) -> tuple[TrainCarry, Transition]:
+        c, env, env_params = self.config, self.env, self.env_params
+        step_envs = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+
+        def one_step(state, k):
+            env_state, obs, stats = state
+            k_act, k_env = jax.random.split(k)
+            logits, value = self.network.apply(carry.params, obs)
+            dist = action_distribution(logits, self.action_dims, self.multi)
+            action = dist.sample(seed=k_act)
+            log_prob = dist.log_prob(action)
+            obs2, env_state2, reward, terminated, truncated, info = step_envs(
+                jax.random.split(k_env, c.n_envs), env_state, action, env_params
+            )
+            _, final_value = self.network.apply(carry.params, info["final_observation"])
+            reward = reward.astype(jnp.float32)
+            done = jnp.logical_or(terminated, truncated)
+            tr = Transition(obs, action, log_prob, value, reward, terminated, truncated, final_value)
+            return (env_state2, obs2, stats.step(reward, done)), tr
+
+        (env_state, obs, stats), traj = jax.lax.scan(
+            one_step, (carry.env_state, carry.obs, carry.stats), jax.random.split(key, c.n_steps)
+        )
+        return carry.replace(env_state=env_state, obs=obs, stats=stats), traj
+
+    def _ppo_update(
+        self, carry: TrainCarry, hp: Hyperparams, key: jax.Array
+    ) -> tuple[TrainCarry, Metrics]:
+        c = self.config
+        k_roll, k_target, k_epochs = jax.random.split(key, 3)
+        carry, traj = self._rollout(carry, k_roll)
+        _, last_value = self.network.apply(carry.params, carry.obs)
+        adv, ret = compute_gae(traj, last_value, hp.gamma, hp.gae_lambda)
+        batch = {
+            "obs": traj.obs,
+            "action": traj.action,
+            "log_prob": traj.log_prob,
+            "value": traj.value,
+            "advantage": adv,
+            "return": ret,
+        }
+        batch = jax.tree.map(lambda x: x.reshape((c.rollout_steps,) + x.shape[2:]), batch)
+        if c.uses_expert:
+            batch["expert_logits"] = self.expert.targets(carry.synergy, batch["obs"], k_target)
+        tx = make_optimizer(c, hp)
+        w3 = carry.synergy.w3
+
+        def minibatch_step(state, mb):
+            params, opt_state = state
+            grads, m = jax.grad(ppo_loss, has_aux=True)(
+                params, self.network, mb, hp, w3, c, self.multi
+            )
+            updates, opt_state = tx.update(grads, opt_state, params)
+            return (optax.apply_updates(params, updates), opt_state), m
+
+        def epoch(state, k):
+            perm = jax.random.permutation(k, c.rollout_steps)
+            mbs = jax.tree.map(
+                lambda x: x[perm].reshape((c.n_minibatches, c.minibatch_size) + x.shape[1:]), batch
+            )
+            return jax.lax.scan(minibatch_step, state, mbs)
+
+        (params, opt_state), m = jax.lax.scan(
+            epoch, (carry.params, carry.opt_state), jax.random.split(k_epochs, c.update_epochs)
+        )
+        metrics = jax.tree.map(jnp.mean, m)
+        return carry.replace(params=params, opt_state=opt_state), metrics
+
+    def update(self, carry: TrainCarry, hp: Hyperparams) -> tuple[TrainCarry, Metrics]:
+        """One PPO update (rollout + epochs), then an evaluation when its step comes due."""
+        c = self.config
+        key, k_update, k_eval = jax.random.split(carry.key, 3)
+        carry = carry.replace(key=key)
+        if c.uses_ppo:
+            carry, metrics = self._ppo_update(carry, hp, k_update)
+        else:  # static_bc: no RL; the update only advances the step counter
+            nan = jnp.float32(jnp.nan)
+            metrics = {k: nan for k in PPO_METRICS}
+        steps_before = carry.update * c.rollout_steps
+        steps_after = steps_before + c.rollout_steps
+        carry = carry.replace(update=carry.update + 1)
+        syn, eval_metrics = self.expert.maybe_evaluate(
+            carry.synergy, carry.params, hp, k_eval, steps_before, steps_after, self.network
+        )
+        carry = carry.replace(synergy=syn)
+        mean_ret, mean_len = carry.stats.means()
+        metrics.update(eval_metrics)
+        metrics.update(
+            env_steps=steps_after,
+            mean_return=mean_ret,
+            mean_length=mean_len,
+            episodes=carry.stats.count,
+            w3=carry.synergy.w3,
+        )
+        return carry, metrics
+
+    def run(
+        self, carry: TrainCarry, hp: Hyperparams | None, n_updates: int
+    ) -> tuple[TrainCarry, Metrics]:
+        """`n_updates` updates as one `lax.scan`: metrics are arrays with leading `(n_updates,)`."""
+        hp = self.default_hyperparams() if hp is None else hp
+        return jax.lax.scan(lambda cr, _: self.update(cr, hp), carry, None, length=n_updates)
+
+    def __call__(
+        self, key: jax.Array, hp: Hyperparams | None = None
+    ) -> tuple[TrainCarry, Metrics]:
+        """The whole training: init and every update, one program. Jit and vmap it freely."""
+        hp = self.default_hyperparams() if hp is None else hp
+        return self.run(self.init(key, hp), hp, self.config.n_updates)
+
+
+PPO_METRICS = ("policy_loss", "value_loss", "entropy", "action_loss", "approx_kl", "clip_frac")
+
+
+def make_train(config: TrainConfig, env: Any, env_params: Any) -> Trainer:
+    """Build the trainer for `config` on `env`. `make_train(...)(key)` trains one seed."""
+    return Trainer(config, env, env_params)

@@ -1,0 +1,272 @@
+"""PPO + BC synergy: the expert, its dataset and the evaluation step, inside the training scan.
+
+`ExpertSetup` holds the static parts (the expert network, the demonstrations, the config) and
+provides the pure pieces the trainer calls:
+
+* `init(key, hp, agent_params) -> SynergyState`: the initial BC training of the expert on the
+  demonstrations (`bc_init_epochs`), the dataset D_E, w3 = w3_init (0 for `ppo`).
+* `targets(state, obs, key)`: the expert's action-loss targets on a batch: its logits
+  ("soft", the paper's H(pi_E, pi)) or one-hot logits of its argmax / a sample (reference code).
+* `maybe_evaluate(state, agent_params, hp, key, steps_before, steps_after)`: when an
+  `eval_interval` boundary falls inside this update: evaluate the agent and the expert on their
+  own env states; keep each one's best weights; switch w3 to w3_final for good once the agent's
+  mean evaluation return beats the expert's (`w3_switch`); for ppo_dynamic_bc append the
+  agent's evaluation trajectories whose return exceeds T_reward to D_E (dedup optional) and,
+  only if rows were added, retrain the expert for `bc_retrain_epochs` on the latest
+  `bc_retrain_latest` rows. All inside `lax.cond`, so the whole loop stays one program.
+
+The expert is evaluated before it is retrained at the same evaluation: the w3 switch compares
+the agent with the expert that guided it during the interval that just ended.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from synjax.agents import bc
+from synjax.agents.config import Hyperparams, TrainConfig
+from synjax.agents.evaluation import evaluate
+from synjax.agents.networks import ActionDims, PolicyNet, action_distribution, one_hot_logits
+from synjax.data import buffer
+
+EVAL_METRICS = (
+    "eval_return", "eval_length", "expert_eval_return", "expert_eval_length",
+    "dataset_size", "rows_added", "expert_retrained", "expert_accuracy",
+)  # fmt: skip
+
+
+@struct.dataclass
+class SynergyState:
+    """The evolving synergy state of one seed (fields are None where a method has no expert)."""
+
+    w3: jax.Array
+    switched: jax.Array  # bool, w3 has dropped to w3_final
+    expert_params: Any
+    expert_opt_state: Any
+    dataset: buffer.ExpertDataset | None
+    expert_accuracy: jax.Array  # on its latest training rows
+    best_agent_params: Any
+    best_agent_return: jax.Array
+    best_expert_params: Any
+    best_expert_return: jax.Array
+    n_evals: jax.Array
+
+
+def default_demonstrations(env_id: str, env_params: Any, key: jax.Array, n_episodes: int):
+    """The scripted demonstrator's episodes for `env_id`; ValueError when there is none."""
+    if env_id.startswith("CliffCircular"):
+        from synjax.data.cliff_demonstrator import generate_demonstrations
+
+        return generate_demonstrations(key, n_episodes, env_params=env_params)
+    raise ValueError(
+        f"no scripted demonstrator for env {env_id!r}: pass demonstrations with --demos PATH "
+        "(see synjax.data.demos for the .npz format)"
+    )
+
+
+def load_demos_for(config: TrainConfig, env: Any, env_params: Any):
+    """Demonstrations for a run: `config.demos` (validated against the env) or the scripted ones."""
+    from synjax.agents.networks import action_dims_of
+    from synjax.data.demos import load_demonstrations
+
+    dims, _ = action_dims_of(env.action_space(env_params))
+    obs_shape = tuple(env.observation_space(env_params).shape)
+    if config.demos is not None:
+        obs_dim = int(np.prod(obs_shape)) if len(obs_shape) == 1 else None
+        demos = load_demonstrations(config.demos, obs_dim=obs_dim, action_dims=dims)
+    else:
+        key = jax.random.fold_in(jax.random.PRNGKey(config.seed), 0xDE05)
+        demos = default_demonstrations(config.env_id, env_params, key, config.n_demo_episodes)
+    obs = np.asarray(demos.obs, np.float32)
+    if obs.shape[1:] != obs_shape:
+        try:
+            obs = obs.reshape((len(obs),) + obs_shape)
+        except ValueError as e:
+            raise ValueError(
+                f"demonstration observations have shape {obs.shape[1:]}, env {config.env_id} "
+                f"observes {obs_shape}"
+            ) from e
+    return demos, obs, np.asarray(demos.act, np.int32)
+
+
+@dataclass(frozen=True)
+class ExpertSetup:
+    """Static parts of the synergy (network, demonstrations); methods are pure."""
+
+    config: TrainConfig
+    env: Any
+    env_params: Any
+    action_dims: ActionDims
+    multi: bool
+    network: PolicyNet | None
+    demo_obs: np.ndarray | None
+    demo_act: np.ndarray | None
+    eval_steps: int
+
+    @classmethod
+    def build(
+        cls, config: TrainConfig, env: Any, env_params: Any, action_dims: ActionDims, multi: bool
+    ) -> ExpertSetup:
+        eval_steps = config.eval_max_steps or int(env_params.max_steps_in_episode)
+        if not config.uses_expert:
+            return cls(config, env, env_params, action_dims, multi, None, None, None, eval_steps)
+        _, obs, act = load_demos_for(config, env, env_params)
+        if len(obs) >= config.dataset_capacity:
+            raise ValueError(
+                f"config.dataset_capacity = {config.dataset_capacity}: expected more than the "
+                f"{len(obs)} demonstration rows"
+            )
+        net = PolicyNet(action_dims, tuple(config.bc_hidden), config.torso)
+        return cls(config, env, env_params, action_dims, multi, net, obs, act, eval_steps)
+
+    # ------------------------------------------------------------------------------------
+    def init(self, key: jax.Array, hp: Hyperparams, agent_params: Any) -> SynergyState:
+        c = self.config
+        nan = jnp.float32(jnp.nan)
+        common = dict(
+            switched=jnp.bool_(False),
+            best_agent_params=agent_params,
+            best_agent_return=jnp.float32(-jnp.inf),
+            n_evals=jnp.int32(0),
+        )
+        if not c.uses_expert:
+            return SynergyState(
+                w3=jnp.float32(0.0), expert_params=None, expert_opt_state=None, dataset=None,
+                expert_accuracy=nan, best_expert_params=None, best_expert_return=nan, **common,
+            )  # fmt: skip
+        k_init, k_train = jax.random.split(key)
+        params = self.network.init(k_init, jnp.asarray(self.demo_obs[:1]))
+        opt_state = bc.bc_optimizer(hp.bc_lr).init(params)
+        dataset = buffer.from_demonstrations(self.demo_obs, self.demo_act, c.dataset_capacity)
+        n = len(self.demo_obs)
+        params, opt_state, m = bc.bc_train(
+            self.network, params, opt_state, dataset, jnp.arange(n), jnp.ones(n, bool), k_train,
+            c.bc_init_epochs, c.bc_minibatch_size, hp.bc_lr, hp.bc_ent_coef, self.multi,
+        )  # fmt: skip
+        return SynergyState(
+            w3=hp.w3_init, expert_params=params, expert_opt_state=opt_state, dataset=dataset,
+            expert_accuracy=m["bc_accuracy"], best_expert_params=params,
+            best_expert_return=jnp.float32(-jnp.inf), **common,
+        )  # fmt: skip
+
+    def targets(self, state: SynergyState, obs: jax.Array, key: jax.Array) -> jax.Array:
+        """Action-loss target logits `(B, sum(action_dims))` for the batch `obs`."""
+        logits = self.network.apply(state.expert_params, obs)
+        mode = self.config.action_target
+        if mode == "soft":
+            return jax.lax.stop_gradient(logits)
+        dist = action_distribution(logits, self.action_dims, self.multi)
+        acts = dist.mode() if mode == "argmax" else dist.sample(seed=key)
+        return one_hot_logits(acts, self.action_dims, self.multi)
+
+    def _eval(self, key: jax.Array, net: Any, params: Any, record: bool):
+        c = self.config
+        return evaluate(
+            key, lambda o: net.apply(params, o), self.env, self.env_params, c.n_eval_episodes,
+            self.eval_steps, self.action_dims, self.multi, c.eval_greedy, record,
+        )  # fmt: skip
+
+    def evaluate_now(
+        self, state: SynergyState, agent_params: Any, hp: Hyperparams, key: jax.Array,
+        agent_network: Any,
+    ) -> tuple[SynergyState, dict[str, jax.Array]]:  # fmt: skip
+        """The evaluation step (module docstring). Always runs; see `maybe_evaluate`."""
+        c = self.config
+        nan = jnp.float32(jnp.nan)
+        k_agent, k_expert, k_train = jax.random.split(key, 3)
+        dynamic = c.method == "ppo_dynamic_bc"
+        m = {k: nan for k in EVAL_METRICS}
+        m.update(rows_added=jnp.float32(0), expert_retrained=jnp.float32(0))
+        if c.uses_ppo:
+            policy = _PolicyOf(agent_network)
+            res = self._eval(k_agent, policy, agent_params, record=dynamic)
+            agent_mean = res.returns.mean()
+            m.update(eval_return=agent_mean, eval_length=res.lengths.mean())
+            better = agent_mean > state.best_agent_return
+            state = state.replace(
+                best_agent_return=jnp.where(better, agent_mean, state.best_agent_return),
+                best_agent_params=_select(better, agent_params, state.best_agent_params),
+            )
+        if c.uses_expert:
+            eres = self._eval(k_expert, self.network, state.expert_params, record=False)
+            expert_mean = eres.returns.mean()
+            m.update(expert_eval_return=expert_mean, expert_eval_length=eres.lengths.mean())
+            better = expert_mean > state.best_expert_return
+            state = state.replace(
+                best_expert_return=jnp.where(better, expert_mean, state.best_expert_return),
+                best_expert_params=_select(better, state.expert_params, state.best_expert_params),
+            )
+            if c.uses_ppo and c.w3_switch != "never":
+                bar = expert_mean if c.w3_switch == "beat_expert" else hp.w3_switch_return
+                switched = state.switched | (agent_mean > bar)
+                state = state.replace(
+                    switched=switched, w3=jnp.where(switched, hp.w3_final, hp.w3_init)
+                )
+        if dynamic:
+            state, dm = self._grow_and_retrain(state, res, hp, k_train)
+            m.update(dm)
+        if c.uses_expert:
+            m.update(dataset_size=state.dataset.size().astype(jnp.float32),
+                     expert_accuracy=state.expert_accuracy)  # fmt: skip
+        return state.replace(n_evals=state.n_evals + 1), m
+
+    def _grow_and_retrain(self, state: SynergyState, res, hp: Hyperparams, key: jax.Array):
+        c = self.config
+        good = res.returns > hp.t_reward  # whole trajectories above T_reward
+        keep = (res.valid & good[:, None]).reshape(-1)
+        flat = lambda x: x.reshape((-1,) + x.shape[2:])
+        dataset, added = buffer.append(
+            state.dataset, flat(res.obs), flat(res.actions), keep, c.dedup
+        )
+        rows, row_valid = buffer.latest_rows(dataset, c.bc_retrain_latest)
+
+        def retrain(s):
+            p, o, bm = bc.bc_train(
+                self.network, s.expert_params, s.expert_opt_state, dataset, rows, row_valid, key,
+                c.bc_retrain_epochs, c.bc_minibatch_size, hp.bc_lr, hp.bc_ent_coef, self.multi,
+            )  # fmt: skip
+            return s.replace(expert_params=p, expert_opt_state=o, expert_accuracy=bm["bc_accuracy"])
+
+        state = state.replace(dataset=dataset)
+        state = jax.lax.cond(added > 0, retrain, lambda s: s, state)
+        return state, {
+            "rows_added": added.astype(jnp.float32),
+            "expert_retrained": (added > 0).astype(jnp.float32),
+        }
+
+    def maybe_evaluate(
+        self, state: SynergyState, agent_params: Any, hp: Hyperparams, key: jax.Array,
+        steps_before: jax.Array, steps_after: jax.Array, agent_network: Any,
+    ) -> tuple[SynergyState, dict[str, jax.Array]]:  # fmt: skip
+        """`evaluate_now` when an eval_interval boundary lies in (steps_before, steps_after]."""
+        c = self.config
+        if c.eval_interval == 0:
+            return state, {k: jnp.float32(jnp.nan) for k in EVAL_METRICS}
+        due = steps_after // c.eval_interval > steps_before // c.eval_interval
+        now = lambda s: self.evaluate_now(s, agent_params, hp, key, agent_network)
+
+        def skip(s):
+            _, shapes = jax.eval_shape(now, s)
+            return s, {k: jnp.full(v.shape, jnp.nan, v.dtype) for k, v in shapes.items()}
+
+        return jax.lax.cond(due, now, skip, state)
+
+
+class _PolicyOf:
+    """Adapts an ActorCritic (returns logits, value) to the `net.apply -> logits` interface."""
+
+    def __init__(self, network: Any):
+        self.network = network
+
+    def apply(self, params: Any, obs: jax.Array) -> jax.Array:
+        return self.network.apply(params, obs)[0]
+
+
+def _select(pred: jax.Array, a: Any, b: Any) -> Any:
+    return jax.tree.map(lambda x, y: jnp.where(pred, x, y), a, b)

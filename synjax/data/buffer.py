@@ -1,0 +1,151 @@
+"""The expert dataset D_E: fixed-capacity arrays that grow inside the jitted training scan.
+
+Rows hold one transition (observation, action). Each row has a validity flag, an insertion
+order (a global counter: larger is newer) and a demonstration flag.
+
+* `from_demonstrations` fills the first rows with the demonstrations (orders 0 .. n-1).
+* `append` adds the rows of the given trajectories that are marked `keep` (whole trajectories
+  whose return beat `T_reward`, chosen by the caller). With `dedup`, duplicate transitions
+  (identical observation and action) are removed from the whole dataset first: of each group of
+  identical rows only the earliest inserted stays.
+* Capacity overflow: new rows go into free rows first, then replace the oldest appended
+  (non-demonstration) rows; demonstration rows are never evicted. If one append brings more
+  rows than that leaves room for, only its latest rows are kept. Nothing is ever corrupted:
+  every valid row is a whole transition that was inserted.
+* `latest_rows(k)`: the indices of the `k` newest valid rows (with a validity mask when fewer
+  exist), for retraining the expert on "the latest 2000 transitions".
+
+Everything is pure jnp with static shapes.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+# Odd multipliers for the two 32-bit row hashes (duplicates are then confirmed exactly).
+_HASH_SEEDS = (0x9E3779B1, 0x85EBCA77)
+
+
+@struct.dataclass
+class ExpertDataset:
+    obs: jax.Array  # (C, *obs_shape) float32
+    act: jax.Array  # (C,) or (C, k) int32
+    valid: jax.Array  # (C,) bool
+    order: jax.Array  # (C,) int32 insertion order, -1 for never-filled rows
+    is_demo: jax.Array  # (C,) bool
+    next_order: jax.Array  # int32
+
+    @property
+    def capacity(self) -> int:
+        return self.valid.shape[0]
+
+    def size(self) -> jax.Array:
+        return self.valid.sum()
+
+
+def from_demonstrations(obs: np.ndarray, act: np.ndarray, capacity: int) -> ExpertDataset:
+    """A dataset of `capacity` rows whose first rows are the demonstrations (in file order)."""
+    n = len(obs)
+    if n >= capacity:
+        raise ValueError(
+            f"dataset_capacity={capacity} must exceed the number of demonstration rows ({n})"
+        )
+    pad = capacity - n
+    obs = np.asarray(obs, np.float32)
+    act = np.asarray(act, np.int32)
+    return ExpertDataset(
+        obs=jnp.asarray(np.concatenate([obs, np.zeros((pad,) + obs.shape[1:], np.float32)])),
+        act=jnp.asarray(np.concatenate([act, np.zeros((pad,) + act.shape[1:], np.int32)])),
+        valid=jnp.asarray(np.arange(capacity) < n),
+        order=jnp.asarray(np.where(np.arange(capacity) < n, np.arange(capacity), -1), jnp.int32),
+        is_demo=jnp.asarray(np.arange(capacity) < n),
+        next_order=jnp.int32(n),
+    )
+
+
+def _flat_rows(obs: jax.Array, act: jax.Array) -> jax.Array:
+    """(R, D) uint32 view of each row's observation bits and action."""
+    r = obs.shape[0]
+    o = jax.lax.bitcast_convert_type(obs.reshape(r, -1).astype(jnp.float32), jnp.uint32)
+    a = act.reshape(r, -1).astype(jnp.uint32)
+    return jnp.concatenate([o, a], axis=1)
+
+
+def duplicate_mask(rows: jax.Array, valid: jax.Array, order: jax.Array) -> jax.Array:
+    """True for valid rows equal to an earlier-ordered valid row. `rows` (R, D) uint32."""
+    d = rows.shape[1]
+    w = [
+        jnp.asarray(
+            (np.random.default_rng(s).integers(0, 2**31, d, dtype=np.uint64) * 2 + 1)
+            .astype(np.uint32)
+        )
+        for s in _HASH_SEEDS
+    ]
+    h1 = jnp.sum(rows * w[0], axis=1, dtype=jnp.uint32)
+    h2 = jnp.sum((rows ^ jnp.uint32(0x5BD1E995)) * w[1], axis=1, dtype=jnp.uint32)
+    perm = jnp.lexsort((order, h2, h1, ~valid))  # last key is primary: valid rows first
+    rs, vs, h1s, h2s = rows[perm], valid[perm], h1[perm], h2[perm]
+    same_prev = (
+        vs[1:] & vs[:-1] & (h1s[1:] == h1s[:-1]) & (h2s[1:] == h2s[:-1])
+        & jnp.all(rs[1:] == rs[:-1], axis=1)
+    )  # fmt: skip
+    dup_sorted = jnp.concatenate([jnp.zeros((1,), bool), same_prev])
+    return jnp.zeros_like(valid).at[perm].set(dup_sorted)
+
+
+def append(
+    ds: ExpertDataset, obs: jax.Array, act: jax.Array, keep: jax.Array, dedup: bool
+) -> tuple[ExpertDataset, jax.Array]:
+    """Insert the rows `obs[i], act[i]` with `keep[i]`; returns `(dataset, rows_added)`.
+
+    Args:
+        obs: (M, *obs_shape) candidate observations (e.g. flattened evaluation trajectories).
+        act: (M,) or (M, k) actions.
+        keep: (M,) bool, the candidate rows to insert (in order; later = newer).
+        dedup: remove duplicate transitions over the whole dataset (module docstring).
+    """
+    c = ds.capacity
+    obs = obs.astype(jnp.float32)
+    act = act.astype(jnp.int32)
+    new_order = ds.next_order + jnp.cumsum(keep) - 1
+    valid, is_demo = ds.valid, ds.is_demo
+    if dedup:
+        rows = _flat_rows(jnp.concatenate([ds.obs, obs]), jnp.concatenate([ds.act, act]))
+        all_valid = jnp.concatenate([ds.valid, keep])
+        all_order = jnp.concatenate([ds.order, new_order])
+        dup = duplicate_mask(rows, all_valid, all_order)
+        valid = ds.valid & ~dup[:c]
+        keep = keep & ~dup[c:]
+    n_new = keep.sum()
+    # Slots by eviction priority: free rows, then appended rows oldest first; demos never.
+    priority = jnp.where(~valid, -1, jnp.where(is_demo, jnp.iinfo(jnp.int32).max, ds.order))
+    slots = jnp.argsort(priority)
+    room = jnp.sum(~is_demo | ~valid)
+    # Newest rows get rank 0: if they don't all fit, the oldest new ones are dropped.
+    rank_from_newest = n_new - jnp.cumsum(keep)
+    fits = keep & (rank_from_newest < room)
+    # Oldest kept new row takes the first (most evictable) slot.
+    slot_rank = jnp.cumsum(fits) - 1
+    target = jnp.where(fits, slots[jnp.clip(slot_rank, 0, c - 1)], c)
+    added = fits.sum()
+    order_new = ds.next_order + jnp.cumsum(fits) - 1
+    out = ExpertDataset(
+        obs=ds.obs.at[target].set(obs, mode="drop"),
+        act=ds.act.at[target].set(act, mode="drop"),
+        valid=valid.at[target].set(True, mode="drop"),
+        order=ds.order.at[target].set(order_new.astype(jnp.int32), mode="drop"),
+        is_demo=is_demo.at[target].set(False, mode="drop"),
+        next_order=ds.next_order + added.astype(jnp.int32),
+    )
+    return out, added
+
+
+def latest_rows(ds: ExpertDataset, k: int) -> tuple[jax.Array, jax.Array]:
+    """`(indices (k,), valid (k,))`: the k newest valid rows (fewer valid when the set is small)."""
+    k = min(k, ds.capacity)
+    score = jnp.where(ds.valid, ds.order, -1)
+    top, idx = jax.lax.top_k(score, k)
+    return idx, top >= 0
