@@ -1,0 +1,211 @@
+"""Environment throughput: JAX (jit + vmap + lax.scan, gymnax auto-reset) vs a NumPy reference.
+
+For each environment case and batch size it measures
+
+* JAX: `n_envs` environments under `vmap`, `--steps` steps inside one jitted `lax.scan`, with
+  random actions drawn inside the scan and gymnax's auto-reset; the compile time is reported
+  apart; the run time is the best of `--repeats` (3) runs, each ended by `block_until_ready`.
+* NumPy: the same work done the way a reference gym env runs: a Python loop over steps and
+  environments, one `step(action)` at a time, random actions, `reset` on done. Its rate does
+  not depend on the batch size, so it runs at most `--numpy-budget` env steps per measurement.
+
+and prints env steps per second side by side with the ratio (JAX / NumPy).
+
+    python benchmarks/env_throughput.py                    # batch 1 .. 4096, 1000 steps
+    python benchmarks/env_throughput.py --quick            # a smoke run
+    python benchmarks/env_throughput.py --steps 500 --batch-sizes 1,64,4096
+
+Adding an environment: write a `Case` (a name plus a function returning the JAX step rate and
+compile time for a batch size, and optionally a NumPy-reference rate function) and append it
+to `CASES`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import platform
+import time
+from collections.abc import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import synjax
+from synjax.envs.reference import CliffCircularNP
+
+
+@dataclasses.dataclass
+class Result:
+    case: str
+    batch: int
+    jax_rate: float  # env steps / s
+    compile_s: float
+    numpy_rate: float | None  # env steps / s, None if the case has no reference
+
+    @property
+    def ratio(self) -> float | None:
+        return None if self.numpy_rate is None else self.jax_rate / self.numpy_rate
+
+
+def gymnax_rate(
+    env_id: str, batch: int, steps: int, repeats: int = 3, auto_reset: bool = True
+) -> tuple[float, float]:
+    """Env steps/s of `synjax.make(env_id)` under jit + vmap + scan, and the compile seconds.
+
+    `auto_reset=False` times `step_env` alone (no reset computed or selected each step;
+    finished episodes just keep stepping): the cost of the dynamics without gymnax's reset.
+    """
+    env, params = synjax.make(env_id)
+    space = env.action_space(params)
+    step = env.step if auto_reset else env.step_env
+
+    def run(key):
+        k_reset, k_run = jax.random.split(key)
+        obs, states = jax.vmap(env.reset, in_axes=(0, None))(
+            jax.random.split(k_reset, batch), params
+        )
+
+        def body(carry, k):
+            states, total = carry
+            k_act, k_step = jax.random.split(k)
+            actions = jax.vmap(space.sample)(jax.random.split(k_act, batch))
+            out = jax.vmap(step, in_axes=(0, 0, 0, None))(
+                jax.random.split(k_step, batch), states, actions, params
+            )
+            states, reward = out[1], out[2]
+            return (states, total + reward.sum()), None
+
+        (states, total), _ = jax.lax.scan(
+            body, (states, jnp.float32(0)), jax.random.split(k_run, steps)
+        )
+        return total
+
+    key = jax.random.key(0)
+    t0 = time.perf_counter()
+    compiled = jax.jit(run).lower(key).compile()
+    compile_s = time.perf_counter() - t0
+    compiled(key).block_until_ready()  # warm-up
+    best = float("inf")
+    for i in range(repeats):
+        k = jax.random.key(i + 1)
+        t0 = time.perf_counter()
+        compiled(k).block_until_ready()
+        best = min(best, time.perf_counter() - t0)
+    return batch * steps / best, compile_s
+
+
+def cliff_numpy_rate(batch: int, steps: int, repeats: int = 3, budget: int = 50_000) -> float:
+    """Env steps/s of the NumPy CliffCircular stepped one env at a time (Python loops)."""
+    steps = max(1, min(steps, budget // batch))
+    rng = np.random.default_rng(0)
+    envs = [CliffCircularNP() for _ in range(batch)]
+    for e in envs:
+        e.reset(rng)
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            for e in envs:
+                _, _, terminated, truncated, _ = e.step(int(rng.integers(5)))
+                if terminated or truncated:
+                    e.reset(rng)
+        best = min(best, time.perf_counter() - t0)
+    return batch * steps / best
+
+
+@dataclasses.dataclass
+class Case:
+    """One environment to benchmark."""
+
+    name: str
+    jax_rate: Callable[[int, int, int], tuple[float, float]]  # (batch, steps, repeats)
+    numpy_rate: Callable[[int, int, int, int], float] | None = None  # (+ budget)
+
+
+CASES: list[Case] = [
+    Case(
+        "CliffCircular-v0",
+        lambda b, s, r: gymnax_rate("CliffCircular-v0", b, s, r),
+        cliff_numpy_rate,
+    ),
+    # Diagnostic: the dynamics alone, without the reset gymnax computes at every step.
+    Case(
+        "CliffCircular-v0 step_env only",
+        lambda b, s, r: gymnax_rate("CliffCircular-v0", b, s, r, auto_reset=False),
+    ),
+]
+
+
+def run_benchmarks(
+    cases: Sequence[Case],
+    batch_sizes: Sequence[int],
+    steps: int,
+    repeats: int,
+    numpy_budget: int,
+    verbose: bool = True,
+) -> list[Result]:
+    results = []
+    for case in cases:
+        for b in batch_sizes:
+            rate, compile_s = case.jax_rate(b, steps, repeats)
+            np_rate = None
+            if case.numpy_rate is not None:
+                np_rate = case.numpy_rate(b, steps, repeats, numpy_budget)
+            results.append(Result(case.name, b, rate, compile_s, np_rate))
+            if verbose:
+                print(f"  {case.name} batch {b}: done", flush=True)
+    return results
+
+
+def format_table(results: Sequence[Result], steps: int) -> str:
+    """A Markdown table of the results."""
+    lines = [
+        f"| env | batch | JAX steps/s (scan of {steps}) | compile (s) | NumPy steps/s | JAX / NumPy |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in results:
+        np_rate = "-" if r.numpy_rate is None else f"{r.numpy_rate:,.0f}"
+        ratio = "-" if r.ratio is None else f"{r.ratio:,.1f}x"
+        lines.append(
+            f"| {r.case} | {r.batch} | {r.jax_rate:,.0f} | {r.compile_s:.2f} | {np_rate} | {ratio} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> list[Result]:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--steps", type=int, default=1000, help="scan length per run (JAX)")
+    p.add_argument(
+        "--batch-sizes",
+        type=lambda s: [int(x) for x in s.split(",")],
+        default=[1, 4, 16, 64, 256, 1024, 4096],
+        help="comma-separated numbers of parallel envs",
+    )
+    p.add_argument("--repeats", type=int, default=3, help="timed runs; the best is reported")
+    p.add_argument(
+        "--numpy-budget", type=int, default=50_000, help="max env steps per NumPy timing"
+    )
+    p.add_argument("--quick", action="store_true", help="100 steps, batch 1,64,1024, 1 repeat")
+    p.add_argument("--envs", default=None, help="comma-separated case names (default: all)")
+    args = p.parse_args(argv)
+    if args.quick:
+        args.steps, args.batch_sizes, args.repeats, args.numpy_budget = 100, [1, 64, 1024], 1, 5000
+    cases = CASES
+    if args.envs:
+        wanted = set(args.envs.split(","))
+        cases = [c for c in CASES if c.name in wanted]
+    print(
+        f"jax {jax.__version__}, backend {jax.default_backend()} "
+        f"({len(jax.devices())} device(s)), {platform.processor() or platform.machine()}, "
+        f"steps {args.steps}, best of {args.repeats}",
+        flush=True,
+    )
+    results = run_benchmarks(cases, args.batch_sizes, args.steps, args.repeats, args.numpy_budget)
+    print(format_table(results, args.steps))
+    return results
+
+
+if __name__ == "__main__":
+    main()
