@@ -1,0 +1,180 @@
+"""Action distributions, cross-entropy and the networks against plain NumPy computations."""
+
+from __future__ import annotations
+
+import distrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import synjax
+from synjax.agents.networks import (
+    ActorCritic,
+    MultiCategorical,
+    PolicyNet,
+    action_dims_of,
+    action_distribution,
+    cross_entropy,
+    one_hot_logits,
+)
+
+
+def np_log_softmax(x: np.ndarray) -> np.ndarray:
+    x = np.asarray(x, np.float64)
+    m = x.max(axis=-1, keepdims=True)
+    return x - m - np.log(np.exp(x - m).sum(axis=-1, keepdims=True))
+
+
+def np_branches(x: np.ndarray, dims) -> list[np.ndarray]:
+    return np.split(np.asarray(x), np.cumsum(dims)[:-1], axis=-1)
+
+
+def random_logits(seed: int, batch: tuple[int, ...], dims) -> np.ndarray:
+    return np.random.default_rng(seed).normal(0.0, 2.0, batch + (sum(dims),)).astype(np.float32)
+
+
+MULTI_DIMS = [(3, 3, 3, 3), (2, 5), (4,), (1, 3)]
+
+
+@pytest.mark.parametrize("dims", MULTI_DIMS)
+def test_multicategorical_log_prob_entropy_mode(dims):
+    batch = (7, 3)
+    logits = random_logits(1, batch, dims)
+    rng = np.random.default_rng(2)
+    actions = np.stack([rng.integers(0, n, batch) for n in dims], axis=-1).astype(np.int32)
+    dist = action_distribution(jnp.asarray(logits), dims, multi=True)
+    assert isinstance(dist, MultiCategorical)
+    assert dist.event_shape == (len(dims),)
+    assert dist.batch_shape == batch
+
+    lp = np.zeros(batch)
+    ent = np.zeros(batch)
+    mode = []
+    for i, part in enumerate(np_branches(logits, dims)):
+        ls = np_log_softmax(part)
+        lp += np.take_along_axis(ls, actions[..., i : i + 1], axis=-1)[..., 0]
+        ent += -(np.exp(ls) * ls).sum(-1)
+        mode.append(part.argmax(-1))
+    np.testing.assert_allclose(np.asarray(dist.log_prob(jnp.asarray(actions))), lp, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(dist.entropy()), ent, rtol=1e-5, atol=1e-5)
+    got_mode = np.asarray(dist.mode())
+    assert got_mode.dtype == np.int32 and got_mode.shape == batch + (len(dims),)
+    np.testing.assert_array_equal(got_mode, np.stack(mode, axis=-1))
+
+
+@pytest.mark.parametrize("dims", [(3, 3, 3, 3), (2, 5)])
+def test_multicategorical_sample_shapes_and_frequencies(dims):
+    batch = (5,)
+    logits = random_logits(3, batch, dims)
+    dist = action_distribution(jnp.asarray(logits), dims, multi=True)
+    a = np.asarray(dist.sample(seed=jax.random.PRNGKey(0)))
+    assert a.shape == batch + (len(dims),) and a.dtype == np.int32
+    many = np.asarray(dist.sample(seed=jax.random.PRNGKey(1), sample_shape=(4000,)))
+    assert many.shape == (4000,) + batch + (len(dims),)
+    for i, (n, part) in enumerate(zip(dims, np_branches(logits, dims), strict=True)):
+        assert many[..., i].min() >= 0 and many[..., i].max() < n
+        freq = np.stack([(many[..., i] == j).mean(0) for j in range(n)], axis=-1)
+        np.testing.assert_allclose(freq, np.exp(np_log_softmax(part)), atol=0.05)
+    # Log-probs of samples have the batch shape (summed over branches).
+    assert np.asarray(dist.log_prob(jnp.asarray(many))).shape == (4000,) + batch
+
+
+def test_branches_sample_independently():
+    # Identical branches must not be given the same key (otherwise samples would coincide).
+    dims = (6, 6)
+    dist = action_distribution(jnp.zeros((2000, 12)), dims, multi=True)
+    a = np.asarray(dist.sample(seed=jax.random.PRNGKey(4)))
+    assert (a[:, 0] != a[:, 1]).mean() > 0.7
+
+
+def test_discrete_distribution_matches_numpy():
+    dims = (5,)
+    logits = random_logits(5, (11,), dims)
+    acts = np.random.default_rng(6).integers(0, 5, 11).astype(np.int32)
+    dist = action_distribution(jnp.asarray(logits), dims, multi=False)
+    assert isinstance(dist, distrax.Categorical)
+    ls = np_log_softmax(logits)
+    np.testing.assert_allclose(np.asarray(dist.log_prob(jnp.asarray(acts))), ls[np.arange(11), acts], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(dist.entropy()), -(np.exp(ls) * ls).sum(-1), rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(dist.mode()), logits.argmax(-1))
+    assert np.asarray(dist.sample(seed=jax.random.PRNGKey(0))).shape == (11,)
+
+
+def np_cross_entropy(target, logits, dims):
+    total = 0.0
+    for t, lg in zip(np_branches(target, dims), np_branches(logits, dims), strict=True):
+        total = total - (np.exp(np_log_softmax(t)) * np_log_softmax(lg)).sum(-1)
+    return total
+
+
+@pytest.mark.parametrize("dims", [(5,), (2,), (3, 3, 3, 3), (2, 5)])
+def test_cross_entropy_matches_numpy(dims):
+    target = random_logits(7, (9,), dims)
+    logits = random_logits(8, (9,), dims)
+    got = np.asarray(cross_entropy(jnp.asarray(target), jnp.asarray(logits), dims))
+    assert got.shape == (9,)
+    np.testing.assert_allclose(got, np_cross_entropy(target, logits, dims), rtol=1e-5, atol=1e-5)
+    # H(p, p) is the entropy of p.
+    multi = len(dims) > 1
+    ent = action_distribution(jnp.asarray(logits), dims, multi).entropy()
+    np.testing.assert_allclose(
+        np.asarray(cross_entropy(jnp.asarray(logits), jnp.asarray(logits), dims)), np.asarray(ent), rtol=1e-5, atol=1e-5
+    )
+
+
+@pytest.mark.parametrize("dims,multi", [((5,), False), ((3, 3, 3, 3), True), ((2, 5), True)])
+def test_one_hot_logits_give_negative_log_prob(dims, multi):
+    batch = (6,)
+    rng = np.random.default_rng(9)
+    if multi:
+        acts = np.stack([rng.integers(0, n, batch) for n in dims], axis=-1).astype(np.int32)
+    else:
+        acts = rng.integers(0, dims[0], batch).astype(np.int32)
+    oh = one_hot_logits(jnp.asarray(acts), dims, multi)
+    assert oh.shape == batch + (sum(dims),)
+    # Its softmax is one-hot on the action.
+    for i, part in enumerate(np_branches(np.asarray(oh), dims)):
+        a = acts[..., i] if multi else acts
+        np.testing.assert_array_equal(np.exp(np_log_softmax(part)), np.eye(part.shape[-1])[a])
+    logits = random_logits(10, batch, dims)
+    ce = np.asarray(cross_entropy(oh, jnp.asarray(logits), dims))
+    lp = np.asarray(action_distribution(jnp.asarray(logits), dims, multi).log_prob(jnp.asarray(acts)))
+    np.testing.assert_allclose(ce, -lp, rtol=1e-5, atol=1e-5)
+
+
+def test_action_dims_of_spaces():
+    env, params = synjax.make("CliffCircular-v0")
+    assert action_dims_of(env.action_space(params)) == ((5,), False)
+    env, params = synjax.make("CartPole-v1")
+    assert action_dims_of(env.action_space(params)) == ((2,), False)
+    from synjax.envs.spaces import MultiDiscrete
+
+    assert action_dims_of(MultiDiscrete([3, 3, 3, 3])) == ((3, 3, 3, 3), True)
+    with pytest.raises(ValueError, match="unsupported action space"):
+        action_dims_of(object())
+
+
+def test_network_output_shapes_and_init():
+    dims = (2, 5)
+    obs = jnp.zeros((4, 3, 25))
+    ac = ActorCritic(dims, (16, 16))
+    params = ac.init(jax.random.PRNGKey(0), obs)
+    logits, value = ac.apply(params, obs)
+    assert logits.shape == (4, 3, sum(dims)) and value.shape == (4, 3)
+    assert set(params["params"]) == {"policy", "value"}  # separate networks
+    pn = PolicyNet(dims, (8,))
+    pp = pn.init(jax.random.PRNGKey(1), obs)
+    assert pn.apply(pp, obs).shape == (4, 3, sum(dims))
+    # Small policy-head init (gain 0.01): near-uniform initial policy.
+    x = jax.random.normal(jax.random.PRNGKey(2), (64, 25))
+    lg, _ = ac.apply(params, x)
+    assert float(jnp.abs(lg).max()) < 0.2
+
+
+def test_cnn_torso_shapes():
+    obs = jnp.zeros((2, 8, 8, 3), jnp.uint8)
+    ac = ActorCritic((3, 3), (4,), torso="cnn")
+    params = ac.init(jax.random.PRNGKey(0), obs)
+    logits, value = ac.apply(params, obs)
+    assert logits.shape == (2, 6) and value.shape == (2,)
