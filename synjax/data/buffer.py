@@ -74,6 +74,15 @@ def _flat_rows(obs: jax.Array, act: jax.Array) -> jax.Array:
     return jnp.concatenate([o, a], axis=1)
 
 
+def _mix32(x: jax.Array) -> jax.Array:
+    """MurmurHash3's 32-bit finaliser (a bijection in which every input bit moves every output bit)."""
+    x = x ^ (x >> 16)
+    x = x * jnp.uint32(0x85EBCA6B)
+    x = x ^ (x >> 13)
+    x = x * jnp.uint32(0xC2B2AE35)
+    return x ^ (x >> 16)
+
+
 def duplicate_mask(rows: jax.Array, valid: jax.Array, order: jax.Array) -> jax.Array:
     """True for valid rows equal to an earlier-ordered valid row. `rows` (R, D) uint32."""
     d = rows.shape[1]
@@ -84,8 +93,11 @@ def duplicate_mask(rows: jax.Array, valid: jax.Array, order: jax.Array) -> jax.A
         )
         for s in _HASH_SEEDS
     ]
-    h1 = jnp.sum(rows * w[0], axis=1, dtype=jnp.uint32)
-    h2 = jnp.sum((rows ^ jnp.uint32(0x5BD1E995)) * w[1], axis=1, dtype=jnp.uint32)
+    # Mix each word first: a plain weighted sum of raw float bits keeps only ~9 bits of a {0, 1}
+    # observation (1.0f = 127 * 2^23), so distinct rows collided and, interleaved in the sort,
+    # let true duplicates through.
+    h1 = jnp.sum(_mix32(rows) * w[0], axis=1, dtype=jnp.uint32)
+    h2 = jnp.sum(_mix32(rows ^ jnp.uint32(0x5BD1E995)) * w[1], axis=1, dtype=jnp.uint32)
     perm = jnp.lexsort((order, h2, h1, ~valid))  # last key is primary: valid rows first
     rs, vs, h1s, h2s = rows[perm], valid[perm], h1[perm], h2[perm]
     same_prev = (

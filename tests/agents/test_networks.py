@@ -56,7 +56,9 @@ def test_multicategorical_log_prob_entropy_mode(dims):
         lp += np.take_along_axis(ls, actions[..., i : i + 1], axis=-1)[..., 0]
         ent += -(np.exp(ls) * ls).sum(-1)
         mode.append(part.argmax(-1))
-    np.testing.assert_allclose(np.asarray(dist.log_prob(jnp.asarray(actions))), lp, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(dist.log_prob(jnp.asarray(actions))), lp, rtol=1e-5, atol=1e-5
+    )
     np.testing.assert_allclose(np.asarray(dist.entropy()), ent, rtol=1e-5, atol=1e-5)
     got_mode = np.asarray(dist.mode())
     assert got_mode.dtype == np.int32 and got_mode.shape == batch + (len(dims),)
@@ -95,8 +97,12 @@ def test_discrete_distribution_matches_numpy():
     dist = action_distribution(jnp.asarray(logits), dims, multi=False)
     assert isinstance(dist, distrax.Categorical)
     ls = np_log_softmax(logits)
-    np.testing.assert_allclose(np.asarray(dist.log_prob(jnp.asarray(acts))), ls[np.arange(11), acts], rtol=1e-5, atol=1e-5)
-    np.testing.assert_allclose(np.asarray(dist.entropy()), -(np.exp(ls) * ls).sum(-1), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(
+        np.asarray(dist.log_prob(jnp.asarray(acts))), ls[np.arange(11), acts], rtol=1e-5, atol=1e-5
+    )
+    np.testing.assert_allclose(
+        np.asarray(dist.entropy()), -(np.exp(ls) * ls).sum(-1), rtol=1e-5, atol=1e-5
+    )
     np.testing.assert_array_equal(np.asarray(dist.mode()), logits.argmax(-1))
     assert np.asarray(dist.sample(seed=jax.random.PRNGKey(0))).shape == (11,)
 
@@ -119,7 +125,10 @@ def test_cross_entropy_matches_numpy(dims):
     multi = len(dims) > 1
     ent = action_distribution(jnp.asarray(logits), dims, multi).entropy()
     np.testing.assert_allclose(
-        np.asarray(cross_entropy(jnp.asarray(logits), jnp.asarray(logits), dims)), np.asarray(ent), rtol=1e-5, atol=1e-5
+        np.asarray(cross_entropy(jnp.asarray(logits), jnp.asarray(logits), dims)),
+        np.asarray(ent),
+        rtol=1e-5,
+        atol=1e-5,
     )
 
 
@@ -139,7 +148,9 @@ def test_one_hot_logits_give_negative_log_prob(dims, multi):
         np.testing.assert_array_equal(np.exp(np_log_softmax(part)), np.eye(part.shape[-1])[a])
     logits = random_logits(10, batch, dims)
     ce = np.asarray(cross_entropy(oh, jnp.asarray(logits), dims))
-    lp = np.asarray(action_distribution(jnp.asarray(logits), dims, multi).log_prob(jnp.asarray(acts)))
+    lp = np.asarray(
+        action_distribution(jnp.asarray(logits), dims, multi).log_prob(jnp.asarray(acts))
+    )
     np.testing.assert_allclose(ce, -lp, rtol=1e-5, atol=1e-5)
 
 

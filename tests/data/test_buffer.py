@@ -1,0 +1,247 @@
+"""The expert dataset against a plain-Python reference of its documented semantics.
+
+Reference semantics (`synjax.data.buffer` docstring): dedup over the whole dataset keeps the
+earliest inserted row of each (observation, action) group; new rows fill free rows first, then
+replace the oldest appended rows; demonstrations are never evicted; when one append brings more
+rows than that leaves room for, only its latest rows are kept; insertion orders are a global
+counter. Rows are compared as multisets of (obs, act, order, is_demo): which physical slot a
+row lands in is not part of the contract.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from synjax.data import buffer
+
+append_jit = jax.jit(buffer.append, static_argnames="dedup")
+
+
+class RefDataset:
+    """Plain-Python model of `ExpertDataset` (a list of rows; no slots)."""
+
+    def __init__(self, obs, act, capacity):
+        self.capacity = capacity
+        self.rows = [
+            (_key(o), _akey(a), i, True) for i, (o, a) in enumerate(zip(obs, act, strict=True))
+        ]
+        self.next_order = len(self.rows)
+
+    def append(self, obs, act, keep, dedup):
+        cands = [(_key(o), _akey(a)) for o, a, k in zip(obs, act, keep, strict=True) if k]
+        if dedup:
+            seen, rows = set(), []
+            for r in sorted(self.rows, key=lambda r: r[2]):  # earliest first
+                if (r[0], r[1]) not in seen:
+                    seen.add((r[0], r[1]))
+                    rows.append(r)
+            self.rows = rows
+            fresh = []
+            for c in cands:
+                if c not in seen:
+                    seen.add(c)
+                    fresh.append(c)
+            cands = fresh
+        n_demo = sum(r[3] for r in self.rows)
+        room = self.capacity - n_demo
+        cands = cands[len(cands) - room :] if len(cands) > room else cands  # keep the latest
+        free = self.capacity - len(self.rows)
+        evict = max(0, len(cands) - free)
+        appended = sorted((r for r in self.rows if not r[3]), key=lambda r: r[2])
+        gone = {r[2] for r in appended[:evict]}
+        assert len(gone) == evict
+        self.rows = [r for r in self.rows if r[2] not in gone]
+        for c in cands:
+            self.rows.append((c[0], c[1], self.next_order, False))
+            self.next_order += 1
+        return len(cands)
+
+    def latest_orders(self, k):
+        return sorted(r[2] for r in self.rows)[::-1][:k]
+
+
+def _key(o):
+    return tuple(np.asarray(o, np.float32).ravel().tolist())
+
+
+def _akey(a):
+    return tuple(np.atleast_1d(np.asarray(a)).tolist())
+
+
+def rows_of(ds: buffer.ExpertDataset):
+    valid = np.asarray(ds.valid)
+    obs, act = np.asarray(ds.obs), np.asarray(ds.act)
+    order, demo = np.asarray(ds.order), np.asarray(ds.is_demo)
+    return sorted(
+        (_key(obs[i]), _akey(act[i]), int(order[i]), bool(demo[i])) for i in np.flatnonzero(valid)
+    )
+
+
+def assert_same(ds: buffer.ExpertDataset, ref: RefDataset):
+    assert rows_of(ds) == sorted(ref.rows)
+    assert int(ds.next_order) == ref.next_order
+    assert int(ds.size()) == len(ref.rows)
+    for k in (1, 3, ds.capacity):
+        idx, ok = buffer.latest_rows(ds, k)
+        idx, ok = np.asarray(idx), np.asarray(ok)
+        assert idx.shape == (min(k, ds.capacity),)
+        got = sorted(int(np.asarray(ds.order)[i]) for i in idx[ok])[::-1]
+        assert got == ref.latest_orders(k)
+        assert np.asarray(ds.valid)[idx[ok]].all()
+
+
+def demo_dataset(obs, act, capacity):
+    return buffer.from_demonstrations(np.asarray(obs), np.asarray(act), capacity), RefDataset(
+        obs, act, capacity
+    )
+
+
+def do_append(ds, ref, obs, act, keep, dedup):
+    obs, act, keep = np.asarray(obs, np.float32), np.asarray(act, np.int32), np.asarray(keep)
+    ds, added = append_jit(ds, jnp.asarray(obs), jnp.asarray(act), jnp.asarray(keep), dedup=dedup)
+    assert int(added) == ref.append(obs, act, keep, dedup)
+    assert_same(ds, ref)
+    return ds
+
+
+# --------------------------------------------------------------------------------------- units
+def test_from_demonstrations_layout():
+    obs = np.arange(6, dtype=np.float32).reshape(3, 2)
+    ds = buffer.from_demonstrations(obs, np.array([0, 1, 2]), 5)
+    np.testing.assert_array_equal(np.asarray(ds.valid), [1, 1, 1, 0, 0])
+    np.testing.assert_array_equal(np.asarray(ds.order), [0, 1, 2, -1, -1])
+    np.testing.assert_array_equal(np.asarray(ds.is_demo), [1, 1, 1, 0, 0])
+    assert ds.capacity == 5 and int(ds.next_order) == 3 and ds.obs.dtype == jnp.float32
+    with pytest.raises(ValueError, match="dataset_capacity"):
+        buffer.from_demonstrations(obs, np.array([0, 1, 2]), 3)
+
+
+def test_append_respects_keep_mask_and_orders():
+    ds, ref = demo_dataset([[0.0, 0.0]], [0], 6)
+    obs = [[1.0, 0.0], [2.0, 0.0], [3.0, 0.0], [4.0, 0.0]]
+    ds = do_append(ds, ref, obs, [1, 2, 3, 4], [True, False, True, False], dedup=False)
+    assert rows_of(ds) == [
+        ((0.0, 0.0), (0,), 0, True),
+        ((1.0, 0.0), (1,), 1, False),
+        ((3.0, 0.0), (3,), 2, False),
+    ]
+
+
+def test_dedup_keeps_earliest_over_whole_dataset():
+    # Demos contain a duplicate (rows 0 and 2): the later one goes.
+    ds, ref = demo_dataset([[1.0, 0.0], [0.0, 1.0], [1.0, 0.0]], [1, 1, 1], 8)
+    # New: a duplicate of a demo, a fresh row twice, and a row equal in obs but not in action.
+    obs = [[0.0, 1.0], [1.0, 1.0], [1.0, 1.0], [1.0, 0.0]]
+    ds = do_append(ds, ref, obs, [1, 0, 0, 2], [True] * 4, dedup=True)
+    got = rows_of(ds)
+    assert ((1.0, 0.0), (1,), 0, True) in got and ((1.0, 0.0), (1,), 2, True) not in got
+    assert [r for r in got if not r[3]] == sorted(
+        [((1.0, 1.0), (0,), 3, False), ((1.0, 0.0), (2,), 4, False)]
+    )
+    # Without dedup, identical rows are all kept.
+    ds2, ref2 = demo_dataset([[1.0, 0.0]], [1], 8)
+    ds2 = do_append(ds2, ref2, [[1.0, 0.0]] * 3, [1, 1, 1], [True] * 3, dedup=False)
+    assert int(ds2.size()) == 4
+
+
+def test_overflow_evicts_free_then_oldest_appended_never_demos():
+    ds, ref = demo_dataset([[9.0], [8.0]], [0, 0], 6)
+    ds = do_append(
+        ds, ref, [[1.0], [2.0], [3.0]], [0, 0, 0], [True] * 3, dedup=False
+    )  # orders 2..4
+    ds = do_append(
+        ds, ref, [[4.0], [5.0]], [0, 0], [True] * 2, dedup=False
+    )  # free row, then evict 2
+    assert sorted(r[2] for r in rows_of(ds)) == [0, 1, 3, 4, 5, 6]
+    ds = do_append(ds, ref, [[6.0], [7.0], [7.5]], [0, 0, 0], [True] * 3, dedup=False)
+    got = rows_of(ds)
+    assert sorted(r[2] for r in got) == [0, 1, 6, 7, 8, 9]  # 3, 4, 5 evicted, oldest first
+    assert sorted(r[0] for r in got if r[3]) == [(8.0,), (9.0,)]
+
+
+def test_more_new_rows_than_room_keeps_the_latest():
+    ds, ref = demo_dataset([[100.0], [101.0]], [0, 0], 6)  # room for 4
+    obs = [[float(i)] for i in range(7)]
+    keep = [True, True, False, True, True, True, True]
+    ds = do_append(ds, ref, obs, [0] * 7, keep, dedup=False)
+    got = rows_of(ds)
+    assert sorted(r[0][0] for r in got if not r[3]) == [3.0, 4.0, 5.0, 6.0]
+    assert sum(r[3] for r in got) == 2
+    idx, ok = buffer.latest_rows(ds, 2)
+    assert sorted(np.asarray(ds.obs)[np.asarray(idx)[np.asarray(ok)], 0].tolist()) == [5.0, 6.0]
+
+
+def test_latest_rows_masks_when_few():
+    ds = buffer.from_demonstrations(np.zeros((2, 1)), np.zeros(2), 10)
+    idx, ok = buffer.latest_rows(ds, 5)
+    assert idx.shape == (5,) and np.asarray(ok).sum() == 2
+    assert sorted(np.asarray(idx)[np.asarray(ok)].tolist()) == [0, 1]
+    idx, ok = buffer.latest_rows(ds, 50)  # clipped to the capacity
+    assert idx.shape == (10,)
+
+
+def test_multi_discrete_actions():
+    ds, ref = demo_dataset([[0.0], [1.0]], [[0, 1], [1, 0]], 5)
+    obs = [[0.0], [0.0], [1.0]]
+    act = [[0, 1], [1, 1], [1, 1]]
+    ds = do_append(ds, ref, obs, act, [True] * 3, dedup=True)
+    assert int(ds.size()) == 4 and ds.act.shape == (5, 2)
+
+
+def test_dedup_is_exact_on_many_binary_rows():
+    # Many distinct {0,1}-valued rows (the CliffCircular case): re-appending all of them must add
+    # nothing. A plain weighted sum of float bits keeps ~9 bits of such rows, so hash collisions
+    # between distinct rows interleaved in the sort let duplicates through (fixed: words mixed).
+    rng = np.random.default_rng(0)
+    obs = np.unique(rng.integers(0, 2, (3000, 25)).astype(np.float32), axis=0)
+    act = np.zeros(len(obs), np.int32)
+    ds = buffer.from_demonstrations(obs, act, 2 * len(obs) + 1)
+    shuffled = rng.permutation(len(obs))
+    ds, added = append_jit(
+        ds, jnp.asarray(obs[shuffled]), jnp.asarray(act), jnp.ones(len(obs), bool), dedup=True
+    )
+    assert int(added) == 0
+    assert int(ds.size()) == len(obs)
+    dup = buffer.duplicate_mask(
+        buffer._flat_rows(
+            jnp.asarray(np.concatenate([obs, obs])), jnp.zeros(2 * len(obs), jnp.int32)
+        ),
+        jnp.ones(2 * len(obs), bool),
+        jnp.arange(2 * len(obs)),
+    )
+    np.testing.assert_array_equal(np.asarray(dup), np.arange(2 * len(obs)) >= len(obs))
+
+
+# ------------------------------------------------------------------------------------ property
+CAP, M, OBS_DIM = 8, 5, 2
+row = st.tuples(
+    st.lists(st.sampled_from([0.0, 1.0]), min_size=OBS_DIM, max_size=OBS_DIM), st.integers(0, 1)
+)
+batch = st.lists(st.tuples(row, st.booleans()), min_size=M, max_size=M)
+
+
+@settings(max_examples=80, deadline=None, database=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])  # fmt: skip
+@given(
+    demos=st.lists(row, min_size=0, max_size=CAP - 1),
+    appends=st.lists(batch, min_size=1, max_size=4),
+    dedup=st.booleans(),
+)
+def test_append_matches_reference(demos, appends, dedup):
+    d_obs = np.array([r[0] for r in demos], np.float32).reshape(len(demos), OBS_DIM)
+    d_act = np.array([r[1] for r in demos], np.int32)
+    ds, ref = demo_dataset(d_obs, d_act, CAP)
+    assert_same(ds, ref)
+    for b in appends:
+        obs = [r[0][0] for r in b]
+        act = [r[0][1] for r in b]
+        keep = [r[1] for r in b]
+        ds = do_append(ds, ref, obs, act, keep, dedup)
+        # Demonstrations that survive dedup are never evicted.
+        demo_rows = {(r[0], r[1]) for r in ref.rows if r[3]}
+        assert demo_rows == {(r[0], r[1]) for r in rows_of(ds) if r[3]}
