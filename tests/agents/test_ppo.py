@@ -1,0 +1,284 @@
+"""PPO pieces against NumPy (GAE, the loss, episode bookkeeping), chunking, and short learning."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import synjax
+from synjax.agents.config import TrainConfig
+from synjax.agents.networks import ActorCritic
+from synjax.agents.ppo import (
+    RECENT_EPISODES,
+    EpisodeStats,
+    Transition,
+    compute_gae,
+    make_train,
+    ppo_loss,
+)
+
+
+# ------------------------------------------------------------------------------------ GAE
+def np_gae(reward, value, term, trunc, final_value, last_value, gamma, lam):
+    T = reward.shape[0]
+    adv = np.zeros_like(reward, dtype=np.float64)
+    next_adv = np.zeros(reward.shape[1:])
+    next_v = np.asarray(last_value, np.float64)
+    for t in reversed(range(T)):
+        cut = term[t] | trunc[t]
+        r = reward[t] + gamma * final_value[t] * (trunc[t] & ~term[t])
+        delta = r + gamma * next_v * (1 - cut) - value[t]
+        adv[t] = delta + gamma * lam * (1 - cut) * next_adv
+        next_adv, next_v = adv[t], value[t]
+    return adv, adv + value
+
+
+def make_traj(rng, T, n, p_term=0.1, p_trunc=0.1):
+    f = lambda *s: rng.normal(size=s).astype(np.float32)
+    term = rng.random((T, n)) < p_term
+    trunc = rng.random((T, n)) < p_trunc  # some steps both terminated and truncated
+    return dict(
+        reward=f(T, n), value=f(T, n), terminated=term, truncated=trunc, final_value=f(T, n)
+    )
+
+
+def to_transition(d):
+    T, n = d["reward"].shape
+    z = jnp.zeros((T, n))
+    return Transition(
+        obs=z, action=z, log_prob=z, value=jnp.asarray(d["value"]),
+        reward=jnp.asarray(d["reward"]), terminated=jnp.asarray(d["terminated"]),
+        truncated=jnp.asarray(d["truncated"]), final_value=jnp.asarray(d["final_value"]),
+    )  # fmt: skip
+
+
+gae_jit = jax.jit(compute_gae)
+
+
+@pytest.mark.parametrize("seed,gamma,lam", [(0, 0.99, 0.95), (1, 0.9, 1.0), (2, 0.5, 0.0)])
+def test_gae_matches_numpy_loop(seed, gamma, lam):
+    rng = np.random.default_rng(seed)
+    d = make_traj(rng, 37, 6)
+    last = rng.normal(size=6).astype(np.float32)
+    adv, ret = gae_jit(to_transition(d), jnp.asarray(last), jnp.float32(gamma), jnp.float32(lam))
+    e_adv, e_ret = np_gae(
+        d["reward"], d["value"], d["terminated"], d["truncated"], d["final_value"], last, gamma, lam
+    )
+    assert adv.shape == ret.shape == (37, 6)
+    np.testing.assert_allclose(np.asarray(adv), e_adv, rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(np.asarray(ret), e_ret, rtol=1e-4, atol=1e-4)
+
+
+def test_gae_by_hand():
+    # One env, 3 steps, truncated at step 1 (not terminated), terminated at step 2.
+    g = 0.9
+    d = dict(
+        reward=np.array([[1.0], [2.0], [3.0]], np.float32),
+        value=np.array([[0.5], [0.25], [0.125]], np.float32),
+        terminated=np.array([[False], [False], [True]]),
+        truncated=np.array([[False], [True], [False]]),
+        final_value=np.array([[7.0], [10.0], [99.0]], np.float32),
+    )
+    adv, ret = gae_jit(to_transition(d), jnp.array([42.0]), jnp.float32(g), jnp.float32(1.0))
+    # Step 2: terminated -> return 3 (no bootstrap from final_value or last_value).
+    # Step 1: truncated -> 2 + 0.9 * V(final obs) = 11 (not the next step's value).
+    # Step 0: 1 + 0.9 * 11 = 10.9 (lambda 1: the discounted return up to the cut).
+    np.testing.assert_allclose(np.asarray(ret)[:, 0], [10.9, 11.0, 3.0], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(adv)[:, 0], [10.4, 10.75, 2.875], rtol=1e-6)
+
+
+# ------------------------------------------------------------------------------ PPO loss
+def np_log_softmax(x):
+    x = np.asarray(x, np.float64)
+    m = x.max(-1, keepdims=True)
+    return x - m - np.log(np.exp(x - m).sum(-1, keepdims=True))
+
+
+def np_branches(x, dims):
+    return np.split(x, np.cumsum(dims)[:-1], axis=-1)
+
+
+def np_ppo_loss(logits, value, batch, dims, multi, c: TrainConfig):
+    lp, ent = 0.0, 0.0
+    acts = batch["action"] if multi else batch["action"][:, None]
+    for i, part in enumerate(np_branches(logits, dims)):
+        ls = np_log_softmax(part)
+        lp = lp + ls[np.arange(len(ls)), acts[:, i]]
+        ent = ent - (np.exp(ls) * ls).sum(-1)
+    adv = batch["advantage"].astype(np.float64)
+    if c.normalize_advantage:
+        adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+    ratio = np.exp(lp - batch["log_prob"])
+    clipped = np.clip(ratio, 1 - c.clip_eps, 1 + c.clip_eps)
+    pl = -np.minimum(ratio * adv, clipped * adv).mean()
+    if c.clip_value:
+        vc = batch["value"] + np.clip(value - batch["value"], -c.clip_eps, c.clip_eps)
+        vl = np.maximum((batch["return"] - value) ** 2, (batch["return"] - vc) ** 2).mean()
+    else:
+        vl = ((batch["return"] - value) ** 2).mean()
+    H = ent.mean()
+    return pl + c.vf_coef * vl - c.ent_coef * H, pl, vl, H, ratio
+
+
+def np_ce(target, logits, dims):
+    total = 0.0
+    for t, lg in zip(np_branches(target, dims), np_branches(logits, dims), strict=True):
+        total = total - (np.exp(np_log_softmax(t)) * np_log_softmax(lg)).sum(-1)
+    return total
+
+
+@pytest.mark.parametrize(
+    "dims,multi,normalize,clip_value",
+    [((5,), False, True, False), ((5,), False, False, True), ((2, 5), True, True, True)],
+)
+def test_ppo_loss_matches_numpy(dims, multi, normalize, clip_value):
+    B, D = 32, 7
+    rng = np.random.default_rng(0)
+    c = TrainConfig(
+        normalize_advantage=normalize, clip_value=clip_value, clip_eps=0.1, ent_coef=0.03,
+        vf_coef=0.7,
+    )  # fmt: skip
+    hp = c.hyperparams()
+    net = ActorCritic(dims, (16,))
+    params = net.init(jax.random.PRNGKey(0), jnp.zeros((1, D)))
+    # Larger policy weights so ratios leave the clip range.
+    params = jax.tree.map(lambda x: x * 30.0, params)
+    obs = rng.normal(size=(B, D)).astype(np.float32)
+    if multi:
+        action = np.stack([rng.integers(0, n, B) for n in dims], -1).astype(np.int32)
+    else:
+        action = rng.integers(0, dims[0], B).astype(np.int32)
+    logits, value = (np.asarray(x, np.float64) for x in net.apply(params, jnp.asarray(obs)))
+    batch = dict(
+        obs=obs, action=action,
+        log_prob=rng.normal(-1.7, 0.5, B).astype(np.float32),
+        value=(value + rng.normal(0, 0.3, B)).astype(np.float32),
+        advantage=rng.normal(0.5, 2.0, B).astype(np.float32),
+        **{"return": (value + rng.normal(0, 1.0, B)).astype(np.float32)},
+    )  # fmt: skip
+    loss_fn = jax.jit(ppo_loss, static_argnums=(1, 5, 6))
+    jb = {k: jnp.asarray(v) for k, v in batch.items()}
+    loss, m = loss_fn(params, net, jb, hp, jnp.float32(0.37), c, multi)
+    e_loss, pl, vl, H, ratio = np_ppo_loss(logits, value, batch, dims, multi, c)
+    assert np.mean(np.abs(ratio - 1) > 0.1) > 0.2  # the clip is exercised
+    tol = dict(rtol=2e-4, atol=2e-4)
+    np.testing.assert_allclose(float(m["policy_loss"]), pl, **tol)
+    np.testing.assert_allclose(float(m["value_loss"]), vl, **tol)
+    np.testing.assert_allclose(float(m["entropy"]), H, **tol)
+    np.testing.assert_allclose(float(loss), e_loss, **tol)
+    np.testing.assert_allclose(float(m["clip_frac"]), np.mean(np.abs(ratio - 1) > 0.1), atol=1e-6)
+    assert float(m["action_loss"]) == 0.0
+
+    # With expert logits, the loss grows by exactly w3 * H(pi_E, pi).
+    expert = rng.normal(0, 2, (B, sum(dims))).astype(np.float32)
+    jb["expert_logits"] = jnp.asarray(expert)
+    for w3 in (0.0, 0.37, 1.0):
+        loss2, m2 = loss_fn(params, net, jb, hp, jnp.float32(w3), c, multi)
+        ce = np_ce(expert, logits, dims).mean()
+        np.testing.assert_allclose(float(m2["action_loss"]), ce, rtol=1e-4)
+        np.testing.assert_allclose(float(loss2) - float(loss), w3 * ce, rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(float(m2["policy_loss"]), float(m["policy_loss"]), rtol=1e-6)
+
+
+# --------------------------------------------------------------------------- EpisodeStats
+@pytest.mark.parametrize("n_envs", [7, 150])
+def test_episode_stats_ring_matches_numpy(n_envs):
+    rng = np.random.default_rng(n_envs)
+    step = jax.jit(EpisodeStats.step)
+    means = jax.jit(EpisodeStats.means)
+    s = EpisodeStats.zeros(n_envs)
+    assert np.isnan(np.asarray(means(s))).all()  # NaN before any episode ends
+    ret, length, finished, finished_len = np.zeros(n_envs), np.zeros(n_envs), [], []
+    for t in range(60):
+        p = [0.0, 0.05, 0.5, 1.0][t % 4]
+        done = rng.random(n_envs) < p
+        reward = rng.normal(size=n_envs).astype(np.float32)
+        s = step(s, jnp.asarray(reward), jnp.asarray(done))
+        ret += reward
+        length += 1
+        finished += list(ret[done])
+        finished_len += list(length[done])
+        ret[done], length[done] = 0.0, 0
+        assert int(s.count) == len(finished)
+        np.testing.assert_allclose(np.asarray(s.ret), ret, rtol=1e-4, atol=1e-4)
+        np.testing.assert_array_equal(np.asarray(s.length), length)
+        # The ring: the i-th finished episode sits in slot i % 100 (last writer wins).
+        ring = np.zeros(RECENT_EPISODES)
+        ring_len = np.zeros(RECENT_EPISODES)
+        for i, (r, n) in enumerate(zip(finished, finished_len, strict=True)):
+            ring[i % RECENT_EPISODES], ring_len[i % RECENT_EPISODES] = r, n
+        np.testing.assert_allclose(np.asarray(s.recent_ret), ring, rtol=1e-4, atol=1e-4)
+        np.testing.assert_array_equal(np.asarray(s.recent_len), ring_len)
+        mr, ml = (float(x) for x in means(s))
+        if finished:
+            np.testing.assert_allclose(
+                mr, np.mean(finished[-RECENT_EPISODES:]), rtol=1e-4, atol=1e-4
+            )
+            np.testing.assert_allclose(ml, np.mean(finished_len[-RECENT_EPISODES:]), rtol=1e-5)
+        else:
+            assert np.isnan(mr) and np.isnan(ml)
+    assert len(finished) > RECENT_EPISODES
+
+
+# ---------------------------------------------------------------- trainer: chunks, learning
+def small_ppo_config(**kw) -> TrainConfig:
+    base = dict(
+        env_id="CliffCircular-v0", method="ppo", total_steps=2048, n_envs=8, rollout_steps=256,
+        minibatch_size=64, update_epochs=2, n_eval_episodes=4, eval_interval=512,
+    )  # fmt: skip
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_chunked_run_equals_whole_program():
+    c = small_ppo_config()
+    env, env_params = synjax.make(c.env_id)
+    trainer = make_train(c, env, env_params)
+    key = jax.random.PRNGKey(3)
+    carry_full, m_full = jax.jit(trainer)(key)
+    carry = jax.jit(trainer.init)(key)
+    run4 = jax.jit(lambda cr: trainer.run(cr, None, 4))
+    carry, m1 = run4(carry)
+    carry, m2 = run4(carry)
+    m_chunks = jax.tree.map(lambda a, b: np.concatenate([a, b]), m1, m2)
+    assert set(m_full) == set(m_chunks)
+    for k in m_full:
+        np.testing.assert_array_equal(np.asarray(m_full[k]), m_chunks[k], err_msg=k)
+    for a, b in zip(jax.tree.leaves(carry_full), jax.tree.leaves(carry), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert int(carry.update) == c.n_updates == 8
+    np.testing.assert_array_equal(np.asarray(m_full["env_steps"]), 256 * np.arange(1, 9))
+    # eval_interval=512: evaluations at every second update only.
+    ev = np.asarray(m_full["eval_return"])
+    assert np.isfinite(ev[1::2]).all() and np.isnan(ev[0::2]).all()
+
+
+def _learning_run(env_id, total_steps, seed=0):
+    c = TrainConfig(
+        env_id=env_id, method="ppo", total_steps=total_steps, n_envs=8, rollout_steps=1024,
+        minibatch_size=64, update_epochs=10, eval_interval=0,
+    )  # fmt: skip
+    env, env_params = synjax.make(env_id)
+    _, m = jax.jit(make_train(c, env, env_params))(jax.random.PRNGKey(seed))
+    return np.asarray(m["mean_return"])
+
+
+def test_ppo_learns_cartpole():
+    r = _learning_run("CartPole-v1", 30 * 1024)
+    assert np.isfinite(r).all()
+    assert r[-1] > 2 * r[0], r
+
+
+def test_ppo_learns_cliff_circular():
+    r = _learning_run("CliffCircular-v0", 60 * 1024)
+    assert np.isfinite(r).all()
+    assert r[-1] > r[0] + 30, r
+
+
+@pytest.mark.slow
+def test_ppo_cliff_circular_longer():
+    # The paper's PPO length (100k steps): well past a random policy (about -97).
+    r = _learning_run("CliffCircular-v0", 100 * 1024, seed=1)
+    assert r[-1] > -20, r
