@@ -304,47 +304,111 @@ class Trainer:
         metrics = jax.tree.map(jnp.mean, m)
         return carry.replace(params=params, opt_state=opt_state), metrics
 
-    def update(self, carry: TrainCarry, hp: Hyperparams) -> tuple[TrainCarry, Metrics]:
-        """One PPO update (rollout + epochs), then an evaluation when its step comes due."""
-        c = self.config
+    def _train_part(
+        self, carry: TrainCarry, hp: Hyperparams
+    ) -> tuple[TrainCarry, Metrics, jax.Array]:
+        """One PPO update of one seed (rollout + epochs); returns the key for its evaluation."""
         key, k_update, k_eval = jax.random.split(carry.key, 3)
         carry = carry.replace(key=key)
-        if c.uses_ppo:
+        if self.config.uses_ppo:
             carry, metrics = self._ppo_update(carry, hp, k_update)
         else:  # static_bc: no RL; the update only advances the step counter
-            nan = jnp.float32(jnp.nan)
-            metrics = {k: nan for k in PPO_METRICS}
-        steps_before = carry.update * c.rollout_steps
-        steps_after = steps_before + c.rollout_steps
-        carry = carry.replace(update=carry.update + 1)
-        syn, eval_metrics = self.expert.maybe_evaluate(
-            carry.synergy, carry.params, hp, k_eval, steps_before, steps_after, self.network
-        )
-        carry = carry.replace(synergy=syn)
+            metrics = {k: jnp.float32(jnp.nan) for k in PPO_METRICS}
+        return carry.replace(update=carry.update + 1), metrics, k_eval
+
+    def _eval_part(
+        self, carry: TrainCarry, hp: Hyperparams, key: jax.Array
+    ) -> tuple[TrainCarry, Metrics]:
+        """The evaluation step of one seed (see `synjax.agents.synergy`)."""
+        syn, m = self.expert.evaluate_now(carry.synergy, carry.params, hp, key, self.network)
+        return carry.replace(synergy=syn), m
+
+    def _record(self, carry: TrainCarry, metrics: Metrics) -> Metrics:
         mean_ret, mean_len = carry.stats.means()
-        metrics.update(eval_metrics)
-        metrics.update(
-            env_steps=steps_after,
+        return dict(
+            metrics,
+            env_steps=(carry.update * self.config.rollout_steps).astype(jnp.float32),
             mean_return=mean_ret,
             mean_length=mean_len,
-            episodes=carry.stats.count,
+            episodes=carry.stats.count.astype(jnp.float32),
             w3=carry.synergy.w3,
         )
-        return carry, metrics
+
+    def eval_due(self, update: jax.Array) -> jax.Array:
+        """Whether an eval_interval boundary falls inside update `update` (0-based)."""
+        c = self.config
+        if c.eval_interval == 0:
+            return jnp.bool_(False)
+        before, after = update * c.rollout_steps, (update + 1) * c.rollout_steps
+        return after // c.eval_interval > before // c.eval_interval
 
     def run(
-        self, carry: TrainCarry, hp: Hyperparams | None, n_updates: int
+        self,
+        carry: TrainCarry,
+        hp: Hyperparams | None,
+        n_updates: int,
+        start: jax.Array | int = 0,
+        seeds: bool = False,
     ) -> tuple[TrainCarry, Metrics]:
-        """`n_updates` updates as one `lax.scan`: metrics are arrays with leading `(n_updates,)`."""
+        """Updates `start .. start + n_updates - 1` as one `lax.scan`.
+
+        Updates at or past `config.n_updates` leave the carry unchanged and report NaN metrics
+        (so every chunk can be the same program). With `seeds=True`, `carry` and `hp` carry a
+        leading seed axis: the per-seed pieces are vmapped, and the evaluation `cond` is taken
+        once for all seeds, since it depends only on the update index (a `cond` inside `vmap`
+        would run the evaluation at every update). Metrics: `(n_updates,)` arrays, or
+        `(n_updates, n_seeds)` with `seeds=True`.
+        """
         hp = self.default_hyperparams() if hp is None else hp
-        return jax.lax.scan(lambda cr, _: self.update(cr, hp), carry, None, length=n_updates)
+        vm = jax.vmap if seeds else (lambda f: f)
+        total = self.config.n_updates
+
+        def one_update(carry, u):
+            carry, metrics, k_eval = vm(self._train_part)(carry, hp)
+            evaluate = lambda c: vm(self._eval_part)(c, hp, k_eval)
+            carry, eval_metrics = jax.lax.cond(
+                self.eval_due(u), evaluate, _nan_like(evaluate), carry
+            )
+            return carry, vm(self._record)(carry, {**metrics, **eval_metrics})
+
+        def body(carry, u):
+            return jax.lax.cond(u < total, one_update, _nan_like(one_update), carry, u)
+
+        updates = jnp.asarray(start, jnp.int32) + jnp.arange(n_updates, dtype=jnp.int32)
+        return jax.lax.scan(body, carry, updates)
+
+    def train_seeds(
+        self, keys: jax.Array, hp: Hyperparams | None = None
+    ) -> tuple[TrainCarry, Metrics]:
+        """Whole training of several seeds (`keys (n, 2)`; `hp` with a leading axis or scalars).
+
+        Faster than `jax.vmap(trainer)`: evaluations run only when due (see `run`).
+        """
+        n = keys.shape[0]
+        hp = self.default_hyperparams() if hp is None else hp
+        hp = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,)) if jnp.ndim(x) == 0 else x, hp)
+        carry = jax.vmap(self.init)(keys, hp)
+        return self.run(carry, hp, self.config.n_updates, seeds=True)
 
     def __call__(
         self, key: jax.Array, hp: Hyperparams | None = None
     ) -> tuple[TrainCarry, Metrics]:
-        """The whole training: init and every update, one program. Jit and vmap it freely."""
+        """The whole training of one seed: init and every update, one program.
+
+        Jit it and vmap it freely; for many seeds `train_seeds` is faster.
+        """
         hp = self.default_hyperparams() if hp is None else hp
         return self.run(self.init(key, hp), hp, self.config.n_updates)
+
+
+def _nan_like(fn):
+    """A `cond` branch returning the carry unchanged and NaN metrics shaped like `fn`'s."""
+
+    def skip(carry, *rest):
+        _, shapes = jax.eval_shape(fn, carry, *rest)
+        return carry, jax.tree.map(lambda s: jnp.full(s.shape, jnp.nan, s.dtype), shapes)
+
+    return skip
 
 
 PPO_METRICS = ("policy_loss", "value_loss", "entropy", "action_loss", "approx_kl", "clip_frac")

@@ -7,8 +7,8 @@ provides the pure pieces the trainer calls:
   demonstrations (`bc_init_epochs`), the dataset D_E, w3 = w3_init (0 for `ppo`).
 * `targets(state, obs, key)`: the expert's action-loss targets on a batch: its logits
   ("soft", the paper's H(pi_E, pi)) or one-hot logits of its argmax / a sample (reference code).
-* `maybe_evaluate(state, agent_params, hp, key, steps_before, steps_after)`: when an
-  `eval_interval` boundary falls inside this update: evaluate the agent and the expert on their
+* `evaluate_now(state, agent_params, hp, key, agent_network)`, called by the trainer when an
+  `eval_interval` boundary falls inside an update: evaluate the agent and the expert on their
   own env states; keep each one's best weights; switch w3 to w3_final for good once the agent's
   mean evaluation return beats the expert's (`w3_switch`); for ppo_dynamic_bc append the
   agent's evaluation trajectories whose return exceeds T_reward to D_E (dedup optional) and,
@@ -176,7 +176,7 @@ class ExpertSetup:
         self, state: SynergyState, agent_params: Any, hp: Hyperparams, key: jax.Array,
         agent_network: Any,
     ) -> tuple[SynergyState, dict[str, jax.Array]]:  # fmt: skip
-        """The evaluation step (module docstring). Always runs; see `maybe_evaluate`."""
+        """The evaluation step (module docstring); the trainer decides when it is due."""
         c = self.config
         nan = jnp.float32(jnp.nan)
         k_agent, k_expert, k_train = jax.random.split(key, 3)
@@ -239,23 +239,6 @@ class ExpertSetup:
             "rows_added": added.astype(jnp.float32),
             "expert_retrained": (added > 0).astype(jnp.float32),
         }
-
-    def maybe_evaluate(
-        self, state: SynergyState, agent_params: Any, hp: Hyperparams, key: jax.Array,
-        steps_before: jax.Array, steps_after: jax.Array, agent_network: Any,
-    ) -> tuple[SynergyState, dict[str, jax.Array]]:  # fmt: skip
-        """`evaluate_now` when an eval_interval boundary lies in (steps_before, steps_after]."""
-        c = self.config
-        if c.eval_interval == 0:
-            return state, {k: jnp.float32(jnp.nan) for k in EVAL_METRICS}
-        due = steps_after // c.eval_interval > steps_before // c.eval_interval
-        now = lambda s: self.evaluate_now(s, agent_params, hp, key, agent_network)
-
-        def skip(s):
-            _, shapes = jax.eval_shape(now, s)
-            return s, {k: jnp.full(v.shape, jnp.nan, v.dtype) for k, v in shapes.items()}
-
-        return jax.lax.cond(due, now, skip, state)
 
 
 class _PolicyOf:

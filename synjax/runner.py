@@ -1,0 +1,378 @@
+"""Running a training job: seeds vmapped and sharded, chunks, progress, metrics, checkpoints.
+
+`run(config)` trains `config.n_seeds` seeds as one program (`jit(vmap(trainer.run))`), the seed
+axis sharded over the visible devices. The scan runs in chunks of `chunk_updates` updates (the
+same compiled program each chunk; a shorter final chunk compiles once more); between chunks:
+
+* a progress bar (env steps per seed, steps/s over all seeds, latest mean return),
+* `metrics.csv` gets one row per update per seed,
+* the full training carry is checkpointed with orbax (written to a temporary directory and
+  renamed into place, so a kill mid-write leaves the previous checkpoint intact).
+
+`run(config, resume=RUN_DIR)` continues a stopped run from its latest checkpoint; rows of
+`metrics.csv` beyond that checkpoint are dropped first, so the files and the final carry equal
+those of an uninterrupted run bit for bit.
+
+A run directory holds `config.json`, `metrics.csv`, `summary.json`, `checkpoints/`, `curves.png`.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+import synjax
+from synjax.agents.config import Hyperparams, TrainConfig, validate
+from synjax.agents.ppo import TrainCarry, make_train
+
+CSV_NAME, CONFIG_NAME, SUMMARY_NAME = "metrics.csv", "config.json", "summary.json"
+
+
+@dataclass
+class RunResult:
+    """What a finished run returns (host numpy arrays)."""
+
+    run_dir: Path | None
+    config: TrainConfig
+    metrics: dict[str, np.ndarray]  # (n_seeds, n_updates) per metric
+    carry: TrainCarry
+    summary: dict[str, Any]
+
+
+def seed_keys(config: TrainConfig) -> jax.Array:
+    """(n_seeds, 2) uint32 keys: seed i is fold_in(PRNGKey(config.seed), i)."""
+    base = jax.random.PRNGKey(config.seed)
+    return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(config.n_seeds))
+
+
+def seed_sharding(n_seeds: int) -> NamedSharding | None:
+    """Shard the leading (seed) axis over all devices; None on a single device."""
+    devices = jax.devices()
+    if len(devices) == 1:
+        return None
+    if n_seeds % len(devices):
+        raise ValueError(
+            f"config.n_seeds = {n_seeds}: expected a multiple of the {len(devices)} visible "
+            f"devices (the seed axis is split evenly over them); change n_seeds or the device count"
+        )
+    return NamedSharding(Mesh(np.array(devices), ("seeds",)), P("seeds"))
+
+
+def _put(tree: Any, sharding: NamedSharding | None) -> Any:
+    return tree if sharding is None else jax.device_put(tree, sharding)
+
+
+def broadcast_hyperparams(hp: Hyperparams, n: int) -> Hyperparams:
+    """Give every traced hyperparameter a leading seed axis of length n (if it has none)."""
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,)) if jnp.ndim(x) == 0 else x, hp)
+
+
+class _Checkpointer:
+    """Orbax CheckpointManager of the training carry, keyed by updates done."""
+
+    def __init__(self, directory: Path):
+        import orbax.checkpoint as ocp
+
+        self._ocp = ocp
+        self.manager = ocp.CheckpointManager(
+            directory.resolve(),
+            options=ocp.CheckpointManagerOptions(max_to_keep=2, create=True),
+        )
+
+    def latest(self) -> int | None:
+        return self.manager.latest_step()
+
+    def save(self, step: int, carry: Any) -> None:
+        self.manager.save(step, args=self._ocp.args.StandardSave(carry))
+        self.manager.wait_until_finished()
+
+    def restore(self, step: int, abstract: Any) -> Any:
+        return self.manager.restore(step, args=self._ocp.args.StandardRestore(abstract))
+
+    def close(self) -> None:
+        self.manager.close()
+
+
+def _metric_rows(metrics: dict[str, np.ndarray], first_update: int) -> list[list[Any]]:
+    names = sorted(metrics)
+    n_seeds, n = metrics[names[0]].shape
+    rows = []
+    for u in range(n):
+        for s in range(n_seeds):
+            rows.append([s, first_update + u + 1] + [float(metrics[k][s, u]) for k in names])
+    return rows
+
+
+def _truncate_csv(path: Path, updates_done: int) -> None:
+    """Keep the header and the rows of updates <= updates_done (those the checkpoint covers)."""
+    if not path.exists():
+        return
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return
+    kept = [rows[0]] + [r for r in rows[1:] if r and int(r[1]) <= updates_done]
+    tmp = path.with_suffix(".tmp")
+    with open(tmp, "w", newline="") as f:
+        csv.writer(f).writerows(kept)
+    os.replace(tmp, path)
+
+
+def read_metrics_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """metrics.csv back as `{name: (n_seeds, n_updates)}` arrays."""
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    header, data = rows[0], np.array(rows[1:], dtype=np.float64)
+    seeds, updates = data[:, 0].astype(int), data[:, 1].astype(int)
+    n_seeds, n_updates = seeds.max() + 1, updates.max()
+    out = {}
+    for j, name in enumerate(header[2:], start=2):
+        a = np.full((n_seeds, n_updates), np.nan)
+        a[seeds, updates - 1] = data[:, j]
+        out[name] = a
+    return out
+
+
+def default_run_dir(config: TrainConfig) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{config.env_id}-{config.method}-{stamp}"
+
+
+def _summary(
+    config: TrainConfig, metrics: dict[str, np.ndarray], wall: float, train_s: float, timed: int
+):
+    per_seed = []
+    steps = config.n_updates * config.rollout_steps
+    for s in range(config.n_seeds):
+        def last(name, s=s):
+            v = metrics.get(name)
+            if v is None:
+                return None
+            v = v[s][~np.isnan(v[s])]
+            return float(v[-1]) if len(v) else None
+
+        def best(name, s=s):
+            v = metrics.get(name)
+            if v is None or np.all(np.isnan(v[s])):
+                return None
+            return float(np.nanmax(v[s]))
+
+        per_seed.append({
+            "seed": s,
+            "mean_return_last100": last("mean_return"),
+            "mean_length_last100": last("mean_length"),
+            "final_eval_return": last("eval_return"),
+            "best_eval_return": best("eval_return"),
+            "final_expert_eval_return": last("expert_eval_return"),
+            "best_expert_eval_return": best("expert_eval_return"),
+        })  # fmt: skip
+    return {
+        "env_id": config.env_id,
+        "method": config.method,
+        "n_seeds": config.n_seeds,
+        "env_steps_per_seed": steps,
+        "wall_time_s": wall,
+        # Throughput over the chunks that ran without compiling (None if every chunk compiled).
+        "steps_per_s": timed * config.rollout_steps * config.n_seeds / train_s if timed else None,
+        "devices": [str(d) for d in jax.devices()],
+        "seeds": per_seed,
+    }
+
+
+def run(
+    config: TrainConfig | None = None,
+    resume: str | os.PathLike | None = None,
+    write: bool = True,
+    hparams: Hyperparams | None = None,
+) -> RunResult:
+    """Train `config` (or resume the run in `resume`); see the module docstring.
+
+    Args:
+        config: the configuration (ignored when resuming: the run's config.json is used).
+        resume: a run directory to continue.
+        write: write the run directory (False: keep everything in memory, no checkpoints).
+        hparams: traced hyperparameters with a leading seed axis (a sweep); default: the
+            config's, broadcast over seeds.
+    """
+    t_start = time.time()
+    if resume is not None:
+        run_dir = Path(resume)
+        config = TrainConfig.from_json((run_dir / CONFIG_NAME).read_text())
+    else:
+        if config is None:
+            raise ValueError("run() needs a config or a run directory to resume")
+        validate(config)
+        run_dir = Path(config.run_dir) if config.run_dir else default_run_dir(config)
+    is_main = jax.process_index() == 0
+    write = write and is_main
+    env, env_params = synjax.make(config.env_id)
+    trainer = make_train(config, env, env_params)
+    sharding = seed_sharding(config.n_seeds)
+    keys = _put(seed_keys(config), sharding)
+    hp = broadcast_hyperparams(config.hyperparams() if hparams is None else hparams, config.n_seeds)
+    hp = _put(hp, sharding)
+
+    # Pin every carry leaf (leading seed axis) and metric (n, seeds) to the seed sharding, so
+    # each chunk's output feeds the next call of the same compiled program.
+    out_carry = sharding
+    out_metrics = None if sharding is None else NamedSharding(sharding.mesh, P(None, "seeds"))
+    init_fn = jax.jit(jax.vmap(trainer.init), out_shardings=out_carry)
+    chunk_fns: dict[int, Any] = {}
+
+    def chunk_fn(n: int):
+        if n not in chunk_fns:
+            chunk_fns[n] = jax.jit(
+                lambda c, h, start: trainer.run(c, h, n, start, seeds=True),
+                donate_argnums=0,
+                out_shardings=(out_carry, out_metrics),
+            )
+        return chunk_fns[n]
+
+    ckpt = None
+    done_updates = 0
+    if write:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        if resume is None:
+            if (run_dir / CSV_NAME).exists():
+                raise ValueError(f"run directory {run_dir} already holds a run; use --resume")
+            (run_dir / CONFIG_NAME).write_text(config.to_json())
+        if config.checkpoint:
+            ckpt = _Checkpointer(run_dir / "checkpoints")
+    if resume is not None:
+        if ckpt is None or ckpt.latest() is None:
+            raise ValueError(f"{run_dir}: no checkpoint to resume from")
+        done_updates = int(ckpt.latest())
+        abstract = jax.eval_shape(init_fn, keys, hp)
+        if sharding is not None:
+            abstract = jax.tree.map(
+                lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding), abstract
+            )
+        carry = ckpt.restore(done_updates, abstract)
+        _truncate_csv(run_dir / CSV_NAME, done_updates)
+    else:
+        carry = init_fn(keys, hp)
+
+    total = config.n_updates
+    all_metrics: list[dict[str, np.ndarray]] = []
+    if resume is not None and (run_dir / CSV_NAME).exists() and done_updates:
+        all_metrics.append(
+            {k: v[:, :done_updates] for k, v in read_metrics_csv(run_dir / CSV_NAME).items()}
+        )
+    bar = _progress(config, total, done_updates) if (config.progress and is_main) else None
+    train_s, timed_updates, compiled = 0.0, 0, False
+    try:
+        while done_updates < total:
+            # Every chunk is the same program; updates past the end are no-ops, dropped here.
+            n = min(config.chunk_updates, total - done_updates)
+            fn = chunk_fn(min(config.chunk_updates, total))
+            t0 = time.time()
+            carry, m = fn(carry, hp, jnp.int32(done_updates))
+            m = {k: np.asarray(v).T[:, :n] for k, v in _gather(m).items()}  # (seeds, n)
+            if compiled:  # the first call includes compilation
+                train_s += time.time() - t0
+                timed_updates += n
+            compiled = True
+            all_metrics.append(m)
+            if write:
+                _append_csv(run_dir / CSV_NAME, m, done_updates)
+            done_updates += n
+            if ckpt is not None:
+                ckpt.save(done_updates, carry)
+            if bar is not None:
+                _advance(bar, config, n, m, train_s, timed_updates)
+    finally:
+        if bar is not None:
+            bar.close()
+        if ckpt is not None:
+            ckpt.close()
+    metrics = {k: np.concatenate([m[k] for m in all_metrics], axis=1) for k in all_metrics[0]}
+    summary = _summary(config, metrics, time.time() - t_start, train_s, timed_updates)
+    if write:
+        (run_dir / SUMMARY_NAME).write_text(json.dumps(summary, indent=2))
+        from synjax.plotting import plot_training_curves
+
+        plot_training_curves(metrics, run_dir / "curves.png", title=f"{config.env_id}: {config.method}")
+    return RunResult(run_dir if write else None, config, metrics, carry, summary)
+
+
+def _gather(tree: Any) -> Any:
+    if jax.process_count() == 1:
+        return tree
+    from jax.experimental import multihost_utils
+
+    return multihost_utils.process_allgather(tree, tiled=True)
+
+
+def _append_csv(path: Path, m: dict[str, np.ndarray], first_update: int) -> None:
+    new = not path.exists()
+    with open(path, "a", newline="") as f:
+        w = csv.writer(f)
+        if new:
+            w.writerow(["seed", "update"] + sorted(m))
+        w.writerows(_metric_rows(m, first_update))
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _progress(config: TrainConfig, total: int, done: int):
+    from tqdm.auto import tqdm
+
+    return tqdm(
+        total=total * config.rollout_steps,
+        initial=done * config.rollout_steps,
+        unit="step",
+        unit_scale=True,
+        desc=f"{config.env_id} {config.method} x{config.n_seeds}",
+        dynamic_ncols=True,
+    )
+
+
+def _advance(bar, config: TrainConfig, n: int, m: dict[str, np.ndarray], train_s: float, timed: int):
+    ret = m["mean_return"][:, -1]
+    post = {"return": f"{np.nanmean(ret):.2f}" if not np.all(np.isnan(ret)) else "-"}
+    ev = m.get("eval_return")
+    if ev is not None and not np.all(np.isnan(ev)):
+        post["eval"] = f"{np.nanmean(ev[:, ~np.all(np.isnan(ev), axis=0)][:, -1]):.2f}"
+    if timed:
+        post["steps/s"] = f"{timed * config.rollout_steps * config.n_seeds / train_s:,.0f}"
+    bar.set_postfix(post)
+    bar.update(n * config.rollout_steps)
+
+
+def configure_cpu_devices(n_seeds: int, requested: int = 0) -> int:
+    """Split the CPU into several XLA devices (one per core) before JAX starts its backend.
+
+    Measured on 2 cores: seeds sharded over one device per core run about 2.3x faster than on
+    one device. Does nothing when XLA_FLAGS already sets a device count or the backend has
+    started. Returns the device count chosen (1 when nothing was done).
+    """
+    from jax._src import xla_bridge
+
+    if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
+        return 1
+    if xla_bridge.backends_are_initialized():
+        return 1
+    if requested:
+        n = requested
+    else:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        n = max(d for d in range(1, max(cores or 1, 1) + 1) if n_seeds % d == 0)
+    if n > 1:
+        jax.config.update("jax_num_cpu_devices", n)
+    return n
+
+
+def n_chunks(config: TrainConfig) -> int:
+    return math.ceil(config.n_updates / config.chunk_updates)
