@@ -1,0 +1,148 @@
+"""The BC expert: its loss and accuracy vs NumPy, learning, and the validity mask of bc_train."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from synjax.agents import bc
+from synjax.agents.networks import PolicyNet
+from synjax.data import buffer
+
+D, N, CAP = 6, 100, 160
+
+
+def np_log_softmax(x):
+    x = np.asarray(x, np.float64)
+    m = x.max(-1, keepdims=True)
+    return x - m - np.log(np.exp(x - m).sum(-1, keepdims=True))
+
+
+def synthetic(dims, multi, seed=0):
+    """A learnable dataset: each branch's action is the argmax of a fixed linear map of obs."""
+    rng = np.random.default_rng(seed)
+    obs = rng.normal(size=(N, D)).astype(np.float32)
+    acts = [np.argmax(obs @ rng.normal(size=(D, n)), -1) for n in dims]
+    act = np.stack(acts, -1) if multi else acts[0]
+    return obs, act.astype(np.int32)
+
+
+train = jax.jit(bc.bc_train, static_argnames=("network", "epochs", "minibatch_size", "multi"))
+
+
+def run(net, params, ds, rows, valid, epochs, multi, seed=0):
+    opt = bc.bc_optimizer(jnp.float32(3e-3)).init(params)
+    return train(
+        net, params, opt, ds, rows, valid, jax.random.PRNGKey(seed), epochs=epochs,
+        minibatch_size=16, lr=jnp.float32(3e-3), ent_coef=jnp.float32(1e-3), multi=multi,
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("dims,multi", [((5,), False), ((2, 3), True)])
+def test_bc_loss_and_accuracy_match_numpy(dims, multi):
+    obs, act = synthetic(dims, multi)
+    net = PolicyNet(dims, (8,))
+    params = jax.tree.map(lambda x: 5 * x, net.init(jax.random.PRNGKey(0), obs[:1]))
+    w = (np.arange(N) % 3 != 0).astype(np.float32)
+    loss, m = bc.bc_loss(params, net, obs, act, jnp.asarray(w), jnp.float32(0.1), multi)
+    logits = np.asarray(net.apply(params, obs), np.float64)
+    a2 = act if multi else act[:, None]
+    lp, ent, hit = 0.0, 0.0, np.ones(N, bool)
+    for i, part in enumerate(np.split(logits, np.cumsum(dims)[:-1], -1)):
+        ls = np_log_softmax(part)
+        lp = lp + ls[np.arange(N), a2[:, i]]
+        ent = ent - (np.exp(ls) * ls).sum(-1)
+        hit &= part.argmax(-1) == a2[:, i]
+    nll = -(lp * w).sum() / w.sum()
+    H = (ent * w).sum() / w.sum()
+    np.testing.assert_allclose(float(m["bc_nll"]), nll, rtol=1e-5)
+    np.testing.assert_allclose(float(m["bc_entropy"]), H, rtol=1e-5)
+    np.testing.assert_allclose(float(loss), nll - 0.1 * H, rtol=1e-5)
+    acc = bc.accuracy(params, net, obs, act, jnp.asarray(w), multi)
+    np.testing.assert_allclose(float(acc), (hit * w).sum() / w.sum(), rtol=1e-6)
+    # No valid rows: zero loss, zero accuracy (no NaN from 0 / 0).
+    z = jnp.zeros(N)
+    assert float(bc.bc_loss(params, net, obs, act, z, jnp.float32(0.1), multi)[0]) == 0.0
+    assert float(bc.accuracy(params, net, obs, act, z, multi)) == 0.0
+
+
+@pytest.fixture(scope="module")
+def discrete_setup():
+    dims = (5,)
+    obs, act = synthetic(dims, False)
+    ds = buffer.from_demonstrations(obs, act, CAP)
+    net = PolicyNet(dims, (32, 32))
+    params = net.init(jax.random.PRNGKey(1), obs[:1])
+    return net, params, ds
+
+
+def test_bc_train_learns(discrete_setup):
+    net, params, ds = discrete_setup
+    rows, valid = jnp.arange(N), jnp.ones(N, bool)
+    _, _, m0 = run(net, params, ds, rows, valid, 0, False)
+    p1, _, m1 = run(net, params, ds, rows, valid, 40, False)
+    w = jnp.ones(N)
+    l0 = float(bc.bc_loss(params, net, ds.obs[:N], ds.act[:N], w, jnp.float32(0.0), False)[0])
+    l1 = float(bc.bc_loss(p1, net, ds.obs[:N], ds.act[:N], w, jnp.float32(0.0), False)[0])
+    assert l1 < 0.5 * l0, (l0, l1)
+    assert float(m1["bc_accuracy"]) > float(m0["bc_accuracy"]) + 0.3
+    assert float(m1["bc_accuracy"]) > 0.85
+    assert np.isnan(float(m0["bc_nll"]))  # no epochs: no loss terms
+    assert np.isfinite(float(m1["bc_nll"])) and np.isfinite(float(m1["bc_entropy"]))
+
+
+def test_bc_train_multi_discrete_learns():
+    dims = (2, 3)
+    obs, act = synthetic(dims, True, seed=3)
+    ds = buffer.from_demonstrations(obs, act, CAP)
+    net = PolicyNet(dims, (32, 32))
+    params = net.init(jax.random.PRNGKey(2), obs[:1])
+    rows, valid = jnp.arange(N), jnp.ones(N, bool)
+    _, _, m = run(net, params, ds, rows, valid, 40, True)
+    assert float(m["bc_accuracy"]) > 0.7
+
+
+def test_no_valid_rows_leaves_params_untouched(discrete_setup):
+    net, params, ds = discrete_setup
+    opt = bc.bc_optimizer(jnp.float32(3e-3)).init(params)
+    p, o, m = run(net, params, ds, jnp.arange(N), jnp.zeros(N, bool), 3, False)
+    for a, b in zip(jax.tree.leaves((params, opt)), jax.tree.leaves((p, o)), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert float(m["bc_accuracy"]) == 0.0
+
+
+def test_invalid_rows_do_not_influence_training(discrete_setup):
+    net, params, ds = discrete_setup
+    rng = np.random.default_rng(5)
+    valid = np.asarray(rng.random(N) < 0.6)
+    rows = jnp.arange(N)
+    p1, o1, m1 = run(net, params, ds, rows, jnp.asarray(valid), 3, False)
+    # Scramble the observations and actions of the invalid rows (and of the unused rows).
+    obs = np.asarray(ds.obs).copy()
+    act = np.asarray(ds.act).copy()
+    bad = np.concatenate([~valid, np.ones(CAP - N, bool)])
+    obs[bad] = rng.normal(0, 100, size=(bad.sum(), D))
+    act[bad] = rng.integers(0, 5, bad.sum())
+    ds2 = ds.replace(obs=jnp.asarray(obs), act=jnp.asarray(act))
+    p2, o2, m2 = run(net, params, ds2, rows, jnp.asarray(valid), 3, False)
+    for a, b in zip(jax.tree.leaves((p1, o1, m1)), jax.tree.leaves((p2, o2, m2)), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # ...whereas changing a valid row does.
+    obs[np.flatnonzero(valid)[0]] += 1.0
+    p3, _, _ = run(
+        net, params, ds.replace(obs=jnp.asarray(obs)), rows, jnp.asarray(valid), 3, False
+    )
+    assert any(
+        not np.array_equal(np.asarray(a), np.asarray(b))
+        for a, b in zip(jax.tree.leaves(p1), jax.tree.leaves(p3), strict=True)
+    )
+
+
+def test_reported_accuracy_counts_valid_rows_only(discrete_setup):
+    net, params, ds = discrete_setup
+    valid = jnp.arange(N) < 64
+    p1, _, m1 = run(net, params, ds, jnp.arange(N), valid, 2, False)
+    acc = bc.accuracy(p1, net, ds.obs[:64], ds.act[:64], jnp.ones(64), False)
+    np.testing.assert_allclose(float(m1["bc_accuracy"]), float(acc), rtol=1e-6)
