@@ -1,6 +1,7 @@
 """synjax environments (gymnax 1.0 API). Importing this module registers them."""
 
 from synjax.envs import cliff_circular as cliff_circular
+from synjax.envs import river as river
 from synjax.envs.spaces import MultiDiscrete
 
-__all__ = ["MultiDiscrete", "cliff_circular"]
+__all__ = ["MultiDiscrete", "cliff_circular", "river"]

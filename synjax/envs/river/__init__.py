@@ -1,1 +1,104 @@
-"""The River environment (spline geometry, world raster, pure-JAX camera). Work in progress."""
+"""The River environment: spline geometry, exact rules, a rasterized world and a pure-JAX camera.
+
+`synjax.make("River-v0")` (the default river), `synjax.make("River-heldout-v0")` (the held-out
+river), and `synjax.make("River-v0", river_path="file.json")` or
+`synjax.make("River-file-v0", river_path=...)` for a river file in our JSON format or the
+Unity export format. Keyword overrides: any `EnvParams` field (`obs_mode`, `img_height`,
+`img_width`, `max_steps_in_episode`), plus `img_size` (sets both image sides),
+`segment_length` (our format only), `world_res`, `world_seed`, `bridges` (a list of dicts).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from pathlib import Path
+from typing import Any
+
+from synjax.envs.river import geometry
+from synjax.envs.river.env import OBS_MODES, EnvParams, EnvState, RiverEnv
+from synjax.envs.river.follower import follower_action
+from synjax.registry import register
+
+__all__ = [
+    "EnvParams",
+    "EnvState",
+    "RiverEnv",
+    "follower_action",
+    "geometry",
+    "make_river",
+    "render_topdown",
+    "write_episode_media",
+]
+
+
+def render_topdown(*args, **kwargs):
+    """See `synjax.envs.river.render.render_topdown`."""
+    from synjax.envs.river.render import render_topdown as impl
+
+    return impl(*args, **kwargs)
+
+
+def write_episode_media(*args, **kwargs):
+    """See `synjax.envs.river.render.write_episode_media`."""
+    from synjax.envs.river.render import write_episode_media as impl
+
+    return impl(*args, **kwargs)
+
+
+@functools.lru_cache(maxsize=16)
+def _cached_env(river: str, segment_length, bridges_json, world_res, world_seed) -> RiverEnv:
+    bridges = None if bridges_json is None else json.loads(bridges_json)
+    r = geometry.load_river(river, segment_length=segment_length, bridges=bridges)
+    return RiverEnv(r, world_res=world_res, world_seed=world_seed)
+
+
+def make_river(
+    river: str = "default",
+    river_path: str | Path | None = None,
+    segment_length: float | None = None,
+    bridges: list[dict] | None = None,
+    world_res: float = 0.5,
+    world_seed: int = 0,
+    img_size: int | None = None,
+    **overrides: Any,
+) -> tuple[RiverEnv, EnvParams]:
+    """Build a River env (cached per river and world settings) and its params."""
+    known = set(EnvParams.__dataclass_fields__)
+    unknown = set(overrides) - known
+    if unknown:
+        raise ValueError(
+            f"unknown River parameter(s) {sorted(unknown)}; expected some of {sorted(known)} "
+            "or river, river_path, segment_length, bridges, world_res, world_seed, img_size"
+        )
+    if img_size is not None:
+        overrides.setdefault("img_height", img_size)
+        overrides.setdefault("img_width", img_size)
+    params = EnvParams(**overrides)
+    if params.obs_mode not in OBS_MODES:
+        raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {params.obs_mode!r}")
+    if params.obs_mode == "latent":
+        raise NotImplementedError("obs_mode='latent' (the VAE encoder) is not implemented yet")
+    if params.img_height < 8 or params.img_width < 8:
+        raise ValueError(f"image sides must be >= 8, got {params.img_height}x{params.img_width}")
+    if int(params.max_steps_in_episode) < 1:
+        raise ValueError("max_steps_in_episode must be >= 1")
+    if world_res <= 0:
+        raise ValueError(f"world_res must be positive, got {world_res}")
+    source = str(Path(river_path).resolve()) if river_path is not None else river
+    if river_path is None and river not in geometry.BUILTIN_RIVERS:
+        source = str(Path(river).resolve())
+    bridges_json = None if bridges is None else json.dumps(bridges, sort_keys=True)
+    env = _cached_env(source, segment_length, bridges_json, float(world_res), int(world_seed))
+    return env, params
+
+
+def _make_file(river_path: str | Path | None = None, **kwargs: Any):
+    if river_path is None:
+        raise ValueError("River-file-v0 needs river_path='...json' (our format or a Unity export)")
+    return make_river(river_path=river_path, **kwargs)
+
+
+register("River-v0", make_river)
+register("River-heldout-v0", functools.partial(make_river, "heldout"))
+register("River-file-v0", _make_file)

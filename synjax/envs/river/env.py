@@ -1,0 +1,487 @@
+"""River following as a gymnax 1.0 environment: the reference rules exactly, rendered in JAX.
+
+A drone camera flies along a closed river (see `geometry`) and sees only its camera image.
+
+Rules (those of the reference Unity build; numbers are its defaults):
+
+* Actions `MultiDiscrete([3, 3, 3, 3])`, 1 = "nothing" in every branch, applied in this order:
+  altitude (0 up 1 m, 2 down 1 m), yaw (0 left: yaw - 10 deg, 2 right: yaw + 10 deg), forward
+  (0 forward 1 m, 2 back 1 m, horizontally along the new heading), sideways (0 left 0.5 m,
+  2 right 0.5 m, right = (cos yaw, 0, -sin yaw)).
+* Reset: (x, z) uniform over the polygon's bounding box, rejected until inside the polygon;
+  altitude `y_water + U(1, 15)`; yaw uniform in [0, 360), rejected until it passes the heading
+  test with 45 degrees of extra slack (within +-30 degrees of the river line, either way; a
+  non-adjacent nearest pair passes, as in the heading test). Visits cleared, idle counter 0.
+* Step, in order: (1) bridge hit: -1, end. (2) All four branches "nothing": idle counter + 1;
+  past 50: -1, end; otherwise 0 and no movement. (3) Move. (4) Out of volume
+  (`1 < y - y_water < 15` strictly, and (x, z) inside the polygon by the even-odd rule): -1, end.
+  (5) Heading test on the two centreline points nearest in (x, z) (among all N + 1): not
+  adjacent (indices more than 1 apart around the loop, taken mod N since p_N is p_0, so the
+  pairs (0, N), (N - 1, 0) and (1, N) are adjacent) -> passes, no progress;
+  adjacent -> progress is recorded, then the test fails (-1, end) when the heading is within
+  15 degrees of either side of the river normal (the mean of the two tangents turned 90 deg),
+  i.e. more than 75 degrees off the river line. (6) Reward `10 * new / N` for newly visited
+  segments and idle counter 0; no new segment: idle counter + 1, past 50: -1, end.
+  (7) All segments visited: the episode ends (a lap sums to exactly 10).
+* Progress bookkeeping: the first recorded progress marks segment `min(i1, i2)`; later ones mark
+  segments `lo .. hi - 1` with lo, hi the lowest and highest index among the previous recorded
+  pair and the current one; when `hi - lo > N / 2` (the seam where the loop closes was
+  crossed) they mark `0 .. lo` and `hi - 1 .. N - 1` instead (both inclusive).
+
+Where this JAX version differs from the reference:
+
+* The bridge is tested right after the move, so a hit ends the episode on the step of the hit
+  (the reference reports it one step late, at the start of the next step); the collision body is
+  the drone's 0.5 m box (turned with its yaw) against each bridge box (separating axes), at the
+  pose after the move (no sweep: decks are 1.5 m thick and 3 m wide, more than a step).
+* The rejection loops of the reset are fixed candidate counts with the first accepted one taken:
+  `RESET_POS_CANDIDATES = 256` positions (about 20% of the bounding box is river on the shipped
+  rivers, so all fail with probability below 1e-24) and `RESET_YAW_CANDIDATES = 128` yaws (at
+  least a third pass: below 1e-22). Position candidates that touch a bridge box are also rejected
+  (the reference would end such an episode on its first step). If every position candidate
+  fails, the start is a uniformly drawn centreline point at 2 m; if every yaw fails, the yaw is
+  the river direction there.
+* Altitude is stored as the height above `y_water`, so the integer moves keep the band test
+  exact (a start altitude that would land exactly on 1 m is nudged inside).
+* A time limit: `max_steps_in_episode` (default 1000; the reference has none) truncates through
+  gymnax's auto-reset.
+* Bridges are our design (the reference mesh is unknown): by default the deck's bottom is 6.5 m
+  and its top 8.0 m above `y_water`, 3 m along the river, reaching 4 m past each bank, on two
+  piers beyond the banks; so the drone passes under it at heights below 6.25 m and over it above
+  8.25 m (its box is 0.5 m). Per-bridge heights can be set in the river file.
+
+Observations (`EnvParams.obs_mode`):
+
+* `"rgb"`: the camera image, uint8 (H, W, 3) (default 64 x 64; 128 x 128 is the paper's preset).
+* `"state"`: a privileged float32 vector of `STATE_DIM` = 12: height above water / 15; signed
+  lateral offset from the nearest centreline point along its normal / width (+ = right bank
+  looking downstream); sin, cos of the heading error to the downstream tangent; sin, cos of the
+  downstream tangent 5, 10 and 20 m ahead relative to the heading; the downstream distance to the
+  next bridge / 100 (clipped to 1; 1 without bridges); the local width / 20.
+* `"latent"`: reserved for the VAE encoder (not implemented yet).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+from gymnax.environments import environment, spaces
+
+from synjax.envs.river import geometry
+from synjax.envs.river.geometry import River
+from synjax.envs.spaces import MultiDiscrete
+
+NVEC = (3, 3, 3, 3)
+NOTHING = 1
+ALT_MIN, ALT_MAX = 1.0, 15.0
+IDLE_LIMIT = 50
+HEADING_LIMIT_DEG = 75.0  # fails when more than 75 deg off the river line (15 of the normal)
+RESET_SLACK_DEG = 45.0  # reset yaw: within 75 - 45 = 30 deg of the river line
+YAW_STEP_DEG = 10.0
+FORWARD_STEP = 1.0
+SIDE_STEP = 0.5
+ALT_STEP = 1.0
+AGENT_HALF = 0.25  # the drone's 0.5 m box
+LAP_REWARD = 10.0
+FAIL_REWARD = -1.0
+RESET_POS_CANDIDATES = 256
+RESET_YAW_CANDIDATES = 128
+FALLBACK_ALT = 2.0
+STATE_DIM = 12
+LOOKAHEAD_M = (5.0, 10.0, 20.0)
+OBS_MODES = ("rgb", "state", "latent")
+
+# info["event"] codes: why the step ended (0 = it did not).
+EVENT_NONE, EVENT_BRIDGE, EVENT_IDLE, EVENT_OUT, EVENT_HEADING, EVENT_NO_PROGRESS, EVENT_LAP = (
+    range(7)
+)
+EVENT_NAMES = ("none", "bridge", "idle", "out_of_volume", "heading", "no_progress", "lap")
+
+
+@struct.dataclass
+class EnvState(environment.EnvState):
+    """State of one episode.
+
+    Attributes:
+        pos: float32 (2,), the drone's (x, z).
+        alt: float32, its height above `y_water` (world y = y_water + alt).
+        yaw: float32, degrees in [0, 360).
+        visited: bool (N,), segments credited so far.
+        progressed: bool, whether progress has been recorded in this episode.
+        last_pair: int32 (2,), the nearest pair at the last recorded progress.
+        idle: int32, the idle / no-progress counter.
+        time: int32, steps taken in this episode.
+    """
+
+    pos: jax.Array
+    alt: jax.Array
+    yaw: jax.Array
+    visited: jax.Array
+    progressed: jax.Array
+    last_pair: jax.Array
+    idle: jax.Array
+    time: int
+
+
+@struct.dataclass
+class EnvParams(environment.EnvParams):
+    """Parameters. The observation mode and image size fix shapes, so they are static."""
+
+    max_steps_in_episode: int = 1000
+    obs_mode: str = struct.field(pytree_node=False, default="rgb")
+    img_height: int = struct.field(pytree_node=False, default=64)
+    img_width: int = struct.field(pytree_node=False, default=64)
+
+
+def wrap_deg(a):
+    """Degrees into [-180, 180)."""
+    return jnp.mod(a + 180.0, 360.0) - 180.0
+
+
+class RiverEnv(environment.Environment[EnvState, EnvParams]):
+    """The River environment for one river (see the module docstring for the rules).
+
+    Args:
+        river: the segment table (`geometry.load_river(...)`).
+        world_res: raster resolution (m) of the rendered world.
+        world_seed: seed of the procedural scenery (trees, rocks).
+    """
+
+    def __init__(self, river: River, world_res: float = 0.5, world_seed: int = 0):
+        super().__init__()
+        self.river = river
+        self.world_res = float(world_res)
+        self.world_seed = int(world_seed)
+        n = river.n_segments
+        self.n_segments = n
+        f32 = np.float32
+        self._p_xz = river.points[:, [0, 2]].astype(f32)  # (N+1, 2)
+        t = river.tangents[:, [0, 2]]
+        self._t_xz = (t / np.linalg.norm(t, axis=1, keepdims=True)).astype(f32)
+        self._t_yaw = np.degrees(np.arctan2(t[:, 0], t[:, 1])).astype(f32)  # tangent heading
+        self._n_xz = river.normals[:, [0, 2]].astype(f32)
+        self._widths = river.widths.astype(f32)
+        self._poly = river.polygon.astype(f32)
+        self._bbox = np.array(
+            [river.polygon[:, 0].min(), river.polygon[:, 0].max(),
+             river.polygon[:, 1].min(), river.polygon[:, 1].max()], dtype=f32,
+        )
+        self.y_water = float(river.y_water)
+        boxes = geometry.bridge_boxes(river)
+        self._boxes = boxes.astype(f32)
+        self._box_rel_y = (boxes[:, 1] - river.y_water).astype(f32)  # centre y above water
+        seg_mean = river.length / n
+        self._lookahead = np.array([max(1, round(d / seg_mean)) for d in LOOKAHEAD_M], np.int32)
+        # Downstream arc-length distance from each point to the next bridge.
+        s = river.arclength[:n]
+        if river.bridges:
+            sb = river.arclength[[b.index for b in river.bridges]]
+            gap = np.mod(sb[None, :] - s[:, None], river.length).min(axis=1)
+        else:
+            gap = np.full(n, np.inf)
+        gap = np.concatenate([gap, gap[:1]])
+        self._bridge_gap = np.minimum(gap / 100.0, 1.0).astype(f32)
+
+    # -- gymnax interface ---------------------------------------------------------------------
+
+    @property
+    def default_params(self) -> EnvParams:
+        return EnvParams()
+
+    @property
+    def name(self) -> str:
+        return f"River[{self.river.name}]"
+
+    @property
+    def num_actions(self) -> int:
+        return int(np.prod(NVEC))
+
+    def action_space(self, params: EnvParams | None = None) -> MultiDiscrete:
+        return MultiDiscrete(NVEC)
+
+    def observation_space(self, params: EnvParams) -> spaces.Box:
+        if params.obs_mode == "rgb":
+            return spaces.Box(0, 255, (params.img_height, params.img_width, 3), jnp.uint8)
+        if params.obs_mode == "state":
+            return spaces.Box(-jnp.inf, jnp.inf, (STATE_DIM,), jnp.float32)
+        raise NotImplementedError(f"obs_mode {params.obs_mode!r} is not implemented yet")
+
+    def state_space(self, params: EnvParams) -> spaces.Dict:
+        n = self.n_segments
+        return spaces.Dict(
+            {
+                "pos": spaces.Box(-jnp.inf, jnp.inf, (2,), jnp.float32),
+                "alt": spaces.Box(ALT_MIN, ALT_MAX, (), jnp.float32),
+                "yaw": spaces.Box(0.0, 360.0, (), jnp.float32),
+                "visited": spaces.Box(0, 1, (n,), jnp.bool_),
+                "progressed": spaces.Discrete(2),
+                "last_pair": spaces.Box(0, n, (2,), jnp.int32),
+                "idle": spaces.Discrete(IDLE_LIMIT + 2),
+                "time": spaces.Discrete(params.max_steps_in_episode + 1),
+            }
+        )
+
+    # -- geometry in JAX ----------------------------------------------------------------------
+
+    def inside_polygon(self, xz: jax.Array) -> jax.Array:
+        """Even-odd test of (..., 2) points against the river polygon (same rule as NumPy's)."""
+        a = jnp.asarray(self._poly)
+        b = jnp.roll(a, -1, axis=0)
+        px, pz = xz[..., 0:1], xz[..., 1:2]
+        straddle = (a[:, 1] > pz) != (b[:, 1] > pz)
+        dz = jnp.where(b[:, 1] == a[:, 1], 1.0, b[:, 1] - a[:, 1])
+        x_cross = a[:, 0] + (pz - a[:, 1]) * (b[:, 0] - a[:, 0]) / dz
+        return jnp.sum(straddle & (px < x_cross), axis=-1) % 2 == 1
+
+    def nearest_pair(self, xz: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Indices (i1, i2) of the nearest and second-nearest of the N + 1 centreline points."""
+        d2 = jnp.sum((jnp.asarray(self._p_xz) - xz) ** 2, axis=-1)
+        i1 = jnp.argmin(d2)
+        i2 = jnp.argmin(d2.at[i1].set(jnp.inf))
+        return i1.astype(jnp.int32), i2.astype(jnp.int32)
+
+    def adjacent(self, i1: jax.Array, i2: jax.Array) -> jax.Array:
+        """Whether i1, i2 differ by at most 1 around the loop (indices mod N: p_N is p_0)."""
+        d = jnp.mod(jnp.abs(i1 - i2), self.n_segments)
+        return jnp.minimum(d, self.n_segments - d) <= 1
+
+    def angle_to_line(self, yaw: jax.Array, i1: jax.Array, i2: jax.Array) -> jax.Array:
+        """Degrees in [0, 90] between the heading and the river line (the two tangents' mean)."""
+        t = jnp.asarray(self._t_xz)
+        m = t[i1] + t[i2]
+        m = m / jnp.maximum(jnp.linalg.norm(m), 1e-9)
+        rad = jnp.radians(yaw)
+        c = jnp.abs(jnp.sin(rad) * m[0] + jnp.cos(rad) * m[1])
+        return jnp.degrees(jnp.arccos(jnp.clip(c, 0.0, 1.0)))
+
+    def bridge_hit(
+        self, xz: jax.Array, alt: jax.Array, yaw: jax.Array, half: float = AGENT_HALF
+    ) -> jax.Array:
+        """Whether the drone's box (half-size `half`, turned by yaw) overlaps any bridge box.
+
+        Separating axes: the vertical, the drone's two horizontal axes and each box's two.
+        """
+        if len(self._boxes) == 0:
+            return jnp.asarray(False)
+        bx = jnp.asarray(self._boxes)
+        rad = jnp.radians(yaw)
+        f = jnp.broadcast_to(jnp.stack([jnp.sin(rad), jnp.cos(rad)]), (len(self._boxes), 2))
+        r = jnp.broadcast_to(jnp.stack([jnp.cos(rad), -jnp.sin(rad)]), (len(self._boxes), 2))
+        u = bx[:, 6:8]
+        v = jnp.stack([bx[:, 7], -bx[:, 6]], axis=1)
+        d = xz - bx[:, [0, 2]]  # (B, 2)
+
+        def dot(p, q):
+            return jnp.sum(p * q, axis=-1)
+
+        sep = jnp.abs(alt - jnp.asarray(self._box_rel_y)) > half + bx[:, 4]
+        for axis in (f, r, u, v):
+            ra = half * (jnp.abs(dot(axis, f)) + jnp.abs(dot(axis, r)))
+            rb = bx[:, 3] * jnp.abs(dot(axis, u)) + bx[:, 5] * jnp.abs(dot(axis, v))
+            sep = sep | (jnp.abs(dot(d, axis)) > ra + rb)
+        return jnp.any(~sep)
+
+    def progress_mask(
+        self, progressed: jax.Array, last_pair: jax.Array, i1: jax.Array, i2: jax.Array
+    ) -> jax.Array:
+        """(N,) bool: the segments this recorded progress marks (the bookkeeping rule)."""
+        n = self.n_segments
+        k = jnp.arange(n)
+        first = k == jnp.minimum(i1, i2)
+        lo = jnp.minimum(jnp.minimum(last_pair[0], last_pair[1]), jnp.minimum(i1, i2))
+        hi = jnp.maximum(jnp.maximum(last_pair[0], last_pair[1]), jnp.maximum(i1, i2))
+        seam = 2 * (hi - lo) > n
+        later = jnp.where(seam, (k <= lo) | (k >= hi - 1), (k >= lo) & (k < hi))
+        return jnp.where(progressed, later, first)
+
+    # -- dynamics -----------------------------------------------------------------------------
+
+    def make_state(self, x, z, alt, yaw, visited=None, progressed=False, last_pair=(0, 0), idle=0,
+                   time=0) -> EnvState:
+        """A hand-made state (alt is the height above water, yaw in degrees)."""
+        n = self.n_segments
+        visited = jnp.zeros((n,), bool) if visited is None else jnp.asarray(visited, bool)
+        return EnvState(
+            pos=jnp.asarray([x, z], jnp.float32),
+            alt=jnp.asarray(alt, jnp.float32),
+            yaw=jnp.mod(jnp.asarray(yaw, jnp.float32), 360.0),
+            visited=visited,
+            progressed=jnp.asarray(progressed, bool),
+            last_pair=jnp.asarray(last_pair, jnp.int32),
+            idle=jnp.asarray(idle, jnp.int32),
+            time=jnp.asarray(time, jnp.int32),
+        )
+
+    def move(self, state: EnvState, action: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """The pose after applying the four branches in order: (xz, alt, yaw)."""
+        a = jnp.asarray(action, jnp.int32)
+        sign = 1.0 - a.astype(jnp.float32)  # 0 -> +1, 1 -> 0, 2 -> -1
+        alt = state.alt + ALT_STEP * sign[0]
+        yaw = jnp.mod(state.yaw - YAW_STEP_DEG * sign[1], 360.0)
+        rad = jnp.radians(yaw)
+        fwd = jnp.stack([jnp.sin(rad), jnp.cos(rad)])
+        right = jnp.stack([jnp.cos(rad), -jnp.sin(rad)])
+        xz = state.pos + FORWARD_STEP * sign[2] * fwd
+        xz = xz - SIDE_STEP * sign[3] * right
+        return xz, alt, yaw
+
+    def step_env(
+        self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams
+    ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, dict[str, Any]]:
+        n = self.n_segments
+        action = jnp.asarray(action, jnp.int32)
+        is_idle = jnp.all(action == NOTHING)
+        counted = state.idle + 1
+        over = counted > IDLE_LIMIT
+
+        xz, alt, yaw = self.move(state, action)
+        hit = self.bridge_hit(xz, alt, yaw)
+        in_band = (alt > ALT_MIN) & (alt < ALT_MAX)
+        out = ~(in_band & self.inside_polygon(xz))
+        i1, i2 = self.nearest_pair(xz)
+        adj = self.adjacent(i1, i2)
+        record = adj & ~hit & ~out
+        mask = self.progress_mask(state.progressed, state.last_pair, i1, i2)
+        new = mask & ~state.visited & record
+        n_new = jnp.sum(new)
+        heading_fail = record & (self.angle_to_line(yaw, i1, i2) > HEADING_LIMIT_DEG)
+        no_progress = (n_new == 0) & over
+        visited = state.visited | new
+        lap = jnp.all(visited)
+
+        moved_event = jnp.select(
+            [hit, out, heading_fail, no_progress, lap],
+            [EVENT_BRIDGE, EVENT_OUT, EVENT_HEADING, EVENT_NO_PROGRESS, EVENT_LAP],
+            EVENT_NONE,
+        )
+        event = jnp.where(is_idle, jnp.where(over, EVENT_IDLE, EVENT_NONE), moved_event)
+        failed = (event != EVENT_NONE) & (event != EVENT_LAP)
+        progress_reward = LAP_REWARD * n_new.astype(jnp.float32) / n
+        reward = jnp.where(failed, FAIL_REWARD, jnp.where(is_idle, 0.0, progress_reward))
+        terminated = event != EVENT_NONE
+
+        moved = EnvState(
+            pos=xz,
+            alt=alt,
+            yaw=yaw,
+            visited=visited,
+            progressed=state.progressed | record,
+            last_pair=jnp.where(record, jnp.stack([i1, i2]), state.last_pair),
+            idle=jnp.where(n_new > 0, 0, counted).astype(jnp.int32),
+            time=state.time + 1,
+        )
+        stayed = state.replace(idle=counted.astype(jnp.int32), time=state.time + 1)
+        new_state = jax.tree.map(lambda s, m: jnp.where(is_idle, s, m), stayed, moved)
+        obs = self.get_obs(new_state, params)
+        info = {
+            "discount": 1.0 - terminated.astype(jnp.float32),
+            "event": event.astype(jnp.int32),
+            "new_segments": jnp.where(is_idle, 0, n_new).astype(jnp.int32),
+            "visited": jnp.sum(new_state.visited).astype(jnp.int32),
+        }
+        return (
+            jax.lax.stop_gradient(obs),
+            jax.lax.stop_gradient(new_state),
+            reward.astype(jnp.float32),
+            terminated,
+            info,
+        )
+
+    def reset_env(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
+        state = self.reset_state(key)
+        return self.get_obs(state, params), state
+
+    def reset_state(self, key: jax.Array) -> EnvState:
+        """A start state by the reset rule (fixed candidate counts, first accepted taken)."""
+        k_pos, k_alt, k_yaw, k_fb = jax.random.split(key, 4)
+        lo = jnp.asarray(self._bbox[[0, 2]])
+        hi = jnp.asarray(self._bbox[[1, 3]])
+        cand = jax.random.uniform(k_pos, (RESET_POS_CANDIDATES, 2), minval=lo, maxval=hi)
+        alts = jax.random.uniform(k_alt, (RESET_POS_CANDIDATES,), minval=ALT_MIN, maxval=ALT_MAX)
+        alts = jnp.clip(alts, jnp.nextafter(jnp.float32(ALT_MIN), jnp.float32(ALT_MAX)),
+                        jnp.nextafter(jnp.float32(ALT_MAX), jnp.float32(ALT_MIN)))
+        yaws = jax.random.uniform(k_yaw, (RESET_YAW_CANDIDATES,), minval=0.0, maxval=360.0)
+        inside = self.inside_polygon(cand)
+        # Clear of the bridges whatever the yaw: a square of half-size 0.25 * sqrt(2) holds
+        # the drone's box turned any way.
+        hit_any_yaw = jax.vmap(lambda p, h: self.bridge_hit(p, h, 0.0, AGENT_HALF * 2**0.5))
+        clear = ~hit_any_yaw(cand, alts)
+        ok = inside & clear
+        j = jnp.argmax(ok)
+        fb = jax.random.randint(k_fb, (), 0, self.n_segments)
+        xz = jnp.where(ok[j], cand[j], jnp.asarray(self._p_xz)[fb])
+        alt = jnp.where(ok[j], alts[j], FALLBACK_ALT)
+        i1, i2 = self.nearest_pair(xz)
+        adj = self.adjacent(i1, i2)
+        ang = jax.vmap(lambda y: self.angle_to_line(y, i1, i2))(yaws)
+        yaw_ok = ~adj | (ang <= HEADING_LIMIT_DEG - RESET_SLACK_DEG)
+        m = jnp.asarray(self._t_xz)[i1] + jnp.asarray(self._t_xz)[i2]
+        yaw_fb = jnp.mod(jnp.degrees(jnp.arctan2(m[0], m[1])), 360.0)
+        jy = jnp.argmax(yaw_ok)
+        yaw = jnp.where(yaw_ok[jy], yaws[jy], yaw_fb)
+        return self.make_state(0.0, 0.0, 0.0, 0.0).replace(
+            pos=xz.astype(jnp.float32), alt=alt.astype(jnp.float32), yaw=yaw.astype(jnp.float32)
+        )
+
+    # -- observations -------------------------------------------------------------------------
+
+    def state_vector(self, state: EnvState) -> jax.Array:
+        """The privileged `state` observation (see the module docstring)."""
+        d2 = jnp.sum((jnp.asarray(self._p_xz) - state.pos) ** 2, axis=-1)
+        i = jnp.argmin(d2[:-1])  # nearest of the N distinct points
+        n = self.n_segments
+        rel = state.pos - jnp.asarray(self._p_xz)[i]
+        width = jnp.asarray(self._widths)[i]
+        lateral = jnp.dot(rel, jnp.asarray(self._n_xz)[i]) / width
+        t_yaw = jnp.asarray(self._t_yaw)
+        err = jnp.radians(wrap_deg(state.yaw - t_yaw[i]))
+        ahead = jnp.radians(wrap_deg(t_yaw[(i + jnp.asarray(self._lookahead)) % n] - state.yaw))
+        look = jnp.stack([jnp.sin(ahead), jnp.cos(ahead)], axis=1).reshape(-1)
+        return jnp.concatenate(
+            [
+                jnp.stack([state.alt / ALT_MAX, lateral, jnp.sin(err), jnp.cos(err)]),
+                look,
+                jnp.stack([jnp.asarray(self._bridge_gap)[i], width / 20.0]),
+            ]
+        ).astype(jnp.float32)
+
+    @functools.cached_property
+    def world(self):
+        """The rasterised world (built on first use: only `rgb` observations need it)."""
+        from synjax.envs.river.world import build_world
+
+        return build_world(self.river, res=self.world_res, seed=self.world_seed)
+
+    @functools.cached_property
+    def renderer(self):
+        from synjax.envs.river.render import Renderer
+
+        return Renderer(self.world)
+
+    def camera_pose(self, state: EnvState) -> tuple[jax.Array, jax.Array]:
+        """World camera position (3,) and yaw (degrees) of a state."""
+        pos = jnp.stack([state.pos[0], self.y_water + state.alt, state.pos[1]])
+        return pos, state.yaw
+
+    def render(self, state: EnvState, params: EnvParams) -> jax.Array:
+        """The camera image of one state, uint8 (H, W, 3)."""
+        pos, yaw = self.camera_pose(state)
+        return self.renderer.render(pos, yaw, params.img_height, params.img_width)
+
+    def get_obs(self, state: EnvState, params: EnvParams | None = None, key=None) -> jax.Array:
+        params = params or self.default_params
+        if params.obs_mode == "rgb":
+            return self.render(state, params)
+        if params.obs_mode == "state":
+            return self.state_vector(state)
+        raise NotImplementedError(f"obs_mode {params.obs_mode!r} is not implemented yet")
+
+    def is_terminated(self, state: EnvState, params: EnvParams) -> jax.Array:
+        in_band = (state.alt > ALT_MIN) & (state.alt < ALT_MAX)
+        out = ~(in_band & self.inside_polygon(state.pos))
+        return out | jnp.all(state.visited) | self.bridge_hit(state.pos, state.alt, state.yaw)

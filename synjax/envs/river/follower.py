@@ -1,0 +1,136 @@
+"""A scripted centreline follower: a pure-JAX policy from the true state (jit- and vmap-able).
+
+It flies along the river in the direction it already faces (downstream or upstream, whichever is
+within 90 degrees of its heading, so it never has to turn across the river normal), steering at a
+centreline point a few metres ahead, turning on the spot when that point is far off its heading,
+side-stepping back toward the centreline, and holding a target height (4 m by default, under
+the shipped bridges' 6.5 m deck bottoms); within 6 m of a bridge it climbs over the deck when it
+is already above the deck's bottom - 1 m, and stays under it otherwise. The next issue makes an imperfect "river pilot" of it.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from synjax.envs.river.env import EnvState, RiverEnv, wrap_deg
+
+LOOKAHEAD_M = 5.0
+TURN_DEADBAND_DEG = 5.0
+TURN_IN_PLACE_DEG = 40.0
+LATERAL_DEADBAND = 0.15  # of the width
+ALT_DEADBAND = 0.5
+BRIDGE_CLEARANCE_M = 6.0
+SEAM_WINDOW = 4  # centreline points either side of the seam
+SHORT_SEGMENT_M = 1.5
+CAREFUL_OFFSET_DEG = 30.0
+CAREFUL_LATERAL_M = 0.25
+
+
+def needs_care(env: RiverEnv) -> bool:
+    """Whether the river has segments shorter than 1.5 m next to its seam (a static fact)."""
+    seg = np.diff(env.river.arclength)
+    near = np.concatenate([seg[:SEAM_WINDOW + 1], seg[-SEAM_WINDOW - 1:]])
+    return bool(near.min() < SHORT_SEGMENT_M)
+
+
+def follower_action(
+    env: RiverEnv, state: EnvState, target_alt: float | jax.Array = 4.0
+) -> jax.Array:
+    """The follower's MultiDiscrete action (int32 (4,)) for one (unbatched) state of `env`."""
+    p = jnp.asarray(env._p_xz[:-1])
+    n_pts = p.shape[0]
+    d2 = jnp.sum((p - state.pos) ** 2, axis=-1)
+    i = jnp.argmin(d2)
+    t_yaw = jnp.asarray(env._t_yaw[:-1])
+    downstream = jnp.cos(jnp.radians(state.yaw - t_yaw[i])) >= 0.0
+    step = max(1, round(LOOKAHEAD_M / (env.river.length / env.n_segments)))
+    j = jnp.where(downstream, i + step, i - step) % n_pts
+    to = p[j] - state.pos
+    desired = jnp.degrees(jnp.arctan2(to[0], to[1]))
+    err = wrap_deg(desired - state.yaw)
+    yaw_a = jnp.where(err > TURN_DEADBAND_DEG, 2, jnp.where(err < -TURN_DEADBAND_DEG, 0, 1))
+    # The yaw branch is applied before the forward one: judge the forward move on the new yaw.
+    err_after = err - 10.0 * (yaw_a - 1)
+    fwd_a = jnp.where(jnp.abs(err_after) < TURN_IN_PLACE_DEG, 0, 1)
+    # Side-step toward the centreline when far off it.
+    n = jnp.asarray(env._n_xz[:-1])[i]
+    off = jnp.dot(state.pos - p[i], n)
+    width = jnp.asarray(env._widths[:-1])[i]
+    yaw_new = jnp.radians(state.yaw + 10.0 * (yaw_a - 1))
+    right = jnp.stack([jnp.cos(yaw_new), -jnp.sin(yaw_new)])
+    push = -off * jnp.dot(n, right)  # > 0: move right to get back
+    far = jnp.abs(off) > LATERAL_DEADBAND * width
+    side_a = jnp.where(far & (push > 0.25), 2, jnp.where(far & (push < -0.25), 0, 1))
+    target = jnp.asarray(target_alt, jnp.float32)
+    # Near a bridge deck: above its bottom, climb over it rather than descend into it.
+    for box in env._boxes[env._boxes[:, 9] == 0]:
+        d = state.pos - box[[0, 2]]
+        across = jnp.abs(jnp.dot(d, box[6:8]))
+        along = jnp.abs(jnp.dot(d, jnp.asarray([box[7], -box[6]])))
+        near = (along < box[5] + BRIDGE_CLEARANCE_M) & (across < box[3] + 1.0)
+        bottom = box[1] - box[4] - env.y_water
+        top = box[1] + box[4] - env.y_water
+        target = jnp.where(
+            near,
+            jnp.where(state.alt > bottom - 1.0, jnp.maximum(target, top + 1.5),
+                      jnp.minimum(target, bottom - 1.5)),
+            target,
+        )
+    alt_a = jnp.where(
+        state.alt < target - ALT_DEADBAND, 0, jnp.where(state.alt > target + ALT_DEADBAND, 2, 1)
+    )
+    action = jnp.stack([alt_a, yaw_a, fwd_a, side_a]).astype(jnp.int32)
+    if needs_care(env):
+        action = _careful(env, state, action, i, n_pts, downstream, t_yaw, off, n)
+    return _safe(env, state, action)
+
+
+def _safe(env: RiverEnv, state: EnvState, action: jax.Array) -> jax.Array:
+    """The first of a few variants of `action` whose next pose is in the volume and clear.
+
+    Variants: as is, without the side-step, with a turn either way, a side-step either way
+    instead of the forward move, and a turn on the spot (never the idle action).
+    (The polygon of a Unity export has a few-cm sliver at its seam, where `p_N` misses `p_0`.)
+    """
+    cands = jnp.stack(
+        [
+            action,
+            action.at[3].set(1),
+            action.at[1].set(2),
+            action.at[1].set(0),
+            action.at[2].set(1).at[3].set(0),
+            action.at[2].set(1).at[3].set(2),
+            jnp.stack([action[0], jnp.where(action[1] == 1, 2, action[1]), 1, 1]),
+        ]
+    )
+
+    def ok(a):
+        xz, alt, yaw = env.move(state, a)
+        band = (alt > 1.0) & (alt < 15.0)
+        idle = jnp.all(a == 1)
+        return band & env.inside_polygon(xz) & ~env.bridge_hit(xz, alt, yaw) & ~idle
+
+    good = jax.vmap(ok)(cands)
+    k = jnp.where(jnp.any(good), jnp.argmax(good), 0)
+    return cands[k]
+
+
+def _careful(env, state, action, i, n_pts, downstream, t_yaw, off, n):
+    """Near the seam: heading 30 degrees clockwise of the direction of travel; forward alone
+    when near the centreline, else a side-step alone back toward it."""
+    line = jnp.where(downstream, t_yaw[i], t_yaw[i] + 180.0)
+    err_c = wrap_deg(line + CAREFUL_OFFSET_DEG - state.yaw)
+    yaw_c = jnp.where(err_c > TURN_DEADBAND_DEG, 2, jnp.where(err_c < -TURN_DEADBAND_DEG, 0, 1))
+    yaw_new_c = jnp.radians(state.yaw + 10.0 * (yaw_c - 1))
+    right_c = jnp.stack([jnp.cos(yaw_new_c), -jnp.sin(yaw_new_c)])
+    heading_c = jnp.stack([jnp.sin(yaw_new_c), jnp.cos(yaw_new_c)])
+    # Side-step only when off-centre on the side the forward move drifts to (no limit cycle).
+    drift = jnp.sign(jnp.dot(heading_c, n))
+    correct = off * drift > CAREFUL_LATERAL_M
+    side_c = jnp.where(correct, jnp.where(-off * jnp.dot(n, right_c) > 0, 2, 0), 1)
+    fwd_c = jnp.where(correct, 1, 0)
+    careful = (i <= SEAM_WINDOW) | (i >= n_pts - SEAM_WINDOW)
+    careful_action = jnp.stack([action[0], yaw_c, fwd_c, side_c]).astype(jnp.int32)
+    return jnp.where(careful, careful_action, action)
