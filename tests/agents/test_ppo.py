@@ -239,9 +239,9 @@ def test_chunked_run_equals_whole_program():
     key = jax.random.PRNGKey(3)
     carry_full, m_full = jax.jit(trainer)(key)
     carry = jax.jit(trainer.init)(key)
-    run4 = jax.jit(lambda cr: trainer.run(cr, None, 4))
-    carry, m1 = run4(carry)
-    carry, m2 = run4(carry)
+    run4 = jax.jit(lambda cr, start: trainer.run(cr, None, 4, start=start))
+    carry, m1 = run4(carry, 0)
+    carry, m2 = run4(carry, 4)
     m_chunks = jax.tree.map(lambda a, b: np.concatenate([a, b]), m1, m2)
     assert set(m_full) == set(m_chunks)
     for k in m_full:
@@ -249,6 +249,11 @@ def test_chunked_run_equals_whole_program():
     for a, b in zip(jax.tree.leaves(carry_full), jax.tree.leaves(carry), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert int(carry.update) == c.n_updates == 8
+    # Updates past config.n_updates leave the carry unchanged and report NaN metrics.
+    carry_past, m_past = run4(carry, 8)
+    assert all(np.isnan(np.asarray(v)).all() for v in m_past.values())
+    for a, b in zip(jax.tree.leaves(carry_past), jax.tree.leaves(carry), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     np.testing.assert_array_equal(np.asarray(m_full["env_steps"]), 256 * np.arange(1, 9))
     # eval_interval=512: evaluations at every second update only.
     ev = np.asarray(m_full["eval_return"])

@@ -1,0 +1,327 @@
+"""The PPO + BC synergy: the w3 switch, dataset growth and retraining, the four methods end to end.
+
+Each method is compiled once (init + one update, jitted) and stepped update by update from
+module-scope fixtures, so the tests can look at every intermediate carry.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import synjax
+from synjax.agents import synergy
+from synjax.agents.config import METHODS, TrainConfig
+from synjax.agents.evaluation import EvalResult
+from synjax.agents.networks import ActorCritic
+from synjax.agents.ppo import PPO_METRICS, make_train
+from synjax.agents.synergy import EVAL_METRICS, ExpertSetup
+
+N_UPDATES = 16
+
+
+def small_config(method: str, **kw) -> TrainConfig:
+    base = dict(
+        env_id="CliffCircular-v0", method=method, total_steps=N_UPDATES * 256, n_envs=8,
+        rollout_steps=256, minibatch_size=64, update_epochs=2, bc_init_epochs=3,
+        bc_retrain_epochs=2, bc_retrain_latest=500, n_demo_episodes=10, n_eval_episodes=4,
+        eval_interval=512, dataset_capacity=4000, t_reward=-99.0,
+    )  # fmt: skip
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+class Stepper:
+    """A trainer with jitted init and update, stepped in Python (one compile each)."""
+
+    def __init__(self, config: TrainConfig):
+        env, env_params = synjax.make(config.env_id)
+        self.trainer = make_train(config, env, env_params)
+        self.init = jax.jit(self.trainer.init)
+        self.update = jax.jit(lambda c, hp, u: self.trainer.run(c, hp, 1, start=u))
+
+    def roll(self, key, hp=None, n=N_UPDATES):
+        hp = self.trainer.default_hyperparams() if hp is None else hp
+        carry = self.init(key, hp)
+        carries, ms = [carry], []
+        for u in range(n):
+            carry, m = self.update(carry, hp, u)
+            carries.append(carry)
+            ms.append(m)
+        metrics = {k: np.concatenate([np.asarray(m[k]) for m in ms]) for k in ms[0]}
+        return carries, metrics
+
+
+@pytest.fixture(scope="module")
+def steppers():
+    return {m: Stepper(small_config(m)) for m in METHODS}
+
+
+@pytest.fixture(scope="module")
+def runs(steppers):
+    key = jax.random.PRNGKey(0)
+    return {m: s.roll(key) for m, s in steppers.items()}
+
+
+def leaves_equal(a, b) -> bool:
+    la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+    return len(la) == len(lb) and all(
+        np.array_equal(
+            np.asarray(x), np.asarray(y), equal_nan=np.issubdtype(np.asarray(x).dtype, np.floating)
+        )
+        for x, y in zip(la, lb, strict=True)
+    )
+
+
+EVAL_UPDATES = np.arange(N_UPDATES) % 2 == 1  # eval_interval = 2 updates
+
+
+# ------------------------------------------------------------------------ end to end
+@pytest.mark.parametrize("method", METHODS)
+def test_end_to_end_metrics_finite_where_defined(runs, method):
+    carries, m = runs[method]
+    assert set(m) == set(PPO_METRICS) | set(EVAL_METRICS) | {
+        "env_steps", "mean_return", "mean_length", "episodes", "w3",
+    }  # fmt: skip
+    for k, v in m.items():
+        assert v.shape == (N_UPDATES,), k
+    np.testing.assert_array_equal(m["env_steps"], 256 * np.arange(1, N_UPDATES + 1))
+    ppo_ok = method != "static_bc"
+    for k in PPO_METRICS:
+        assert (np.isfinite(m[k]) if ppo_ok else np.isnan(m[k])).all(), k
+    defined = {
+        "eval_return": ppo_ok, "eval_length": ppo_ok,
+        "expert_eval_return": method != "ppo", "expert_eval_length": method != "ppo",
+        "dataset_size": method != "ppo", "expert_accuracy": method != "ppo",
+        "rows_added": True, "expert_retrained": True,
+    }  # fmt: skip
+    for k in EVAL_METRICS:
+        assert np.isnan(m[k][~EVAL_UPDATES]).all(), k  # no evaluation, no value
+        at_eval = m[k][EVAL_UPDATES]
+        assert (np.isfinite(at_eval) if defined[k] else np.isnan(at_eval)).all(), k
+    if ppo_ok:
+        assert np.isfinite(m["mean_return"]).all() and (np.diff(m["episodes"]) >= 0).all()
+        assert np.isfinite(m["mean_length"]).all()
+    else:  # static_bc never steps the training envs
+        assert np.isnan(m["mean_return"]).all() and (m["episodes"] == 0).all()
+        assert leaves_equal(carries[0].params, carries[-1].params)
+    assert np.isfinite(m["w3"]).all()
+    assert all(leaves_equal(c.synergy.n_evals, i // 2) for i, c in enumerate(carries))
+    for c in carries[1:]:
+        for x in jax.tree.leaves((c.params, c.synergy.expert_params)):
+            assert np.isfinite(np.asarray(x)).all()
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_deterministic_same_key(steppers, runs, method):
+    carries, m = steppers[method].roll(jax.random.PRNGKey(0))
+    carries0, m0 = runs[method]
+    for k in m0:
+        np.testing.assert_array_equal(m[k], m0[k], err_msg=k)
+    assert leaves_equal(carries[-1], carries0[-1])
+
+
+@pytest.mark.parametrize("method", ["ppo", "ppo_dynamic_bc"])
+def test_different_key_differs(steppers, runs, method):
+    carries, m = steppers[method].roll(jax.random.PRNGKey(1))
+    carries0, m0 = runs[method]
+    assert not np.array_equal(m["mean_return"], m0["mean_return"])
+    assert not leaves_equal(carries[-1].params, carries0[-1].params)
+
+
+# ------------------------------------------------------------------ method invariants
+def test_ppo_has_no_expert(runs):
+    carries, m = runs["ppo"]
+    assert (m["w3"] == 0).all() and (m["action_loss"] == 0).all()
+    assert carries[-1].synergy.expert_params is None and carries[-1].synergy.dataset is None
+    assert (m["rows_added"][EVAL_UPDATES] == 0).all()
+
+
+@pytest.mark.parametrize("method", ["static_bc", "ppo_static_bc"])
+def test_static_methods_never_change_the_expert(runs, method):
+    carries, m = runs[method]
+    first = carries[0].synergy
+    for c in carries[1:]:
+        assert leaves_equal(c.synergy.expert_params, first.expert_params)
+        assert leaves_equal(c.synergy.expert_opt_state, first.expert_opt_state)
+        assert leaves_equal(c.synergy.dataset, first.dataset)
+    assert (m["rows_added"][EVAL_UPDATES] == 0).all()
+    assert (m["expert_retrained"][EVAL_UPDATES] == 0).all()
+    assert len(set(m["dataset_size"][EVAL_UPDATES].tolist())) == 1
+
+
+def test_action_loss_only_with_expert(runs):
+    for method in ("ppo_static_bc", "ppo_dynamic_bc"):
+        assert (runs[method][1]["action_loss"] > 0).all()
+
+
+def expected_w3(m, hp_init, hp_final):
+    beat = np.where(EVAL_UPDATES, m["eval_return"] > m["expert_eval_return"], False)
+    return np.where(np.maximum.accumulate(beat), hp_final, hp_init)
+
+
+@pytest.mark.parametrize("method", ["ppo_static_bc", "ppo_dynamic_bc"])
+def test_w3_switch_sequence_in_training(runs, method):
+    _, m = runs[method]
+    c = small_config(method)
+    np.testing.assert_allclose(m["w3"], expected_w3(m, c.w3_init, c.w3_final))
+
+
+def test_static_bc_w3_never_switches(runs):
+    _, m = runs["static_bc"]
+    assert (m["w3"] == small_config("static_bc").w3_init).all()
+
+
+def test_dynamic_retrains_exactly_when_rows_added(runs):
+    carries, m = runs["ppo_dynamic_bc"]
+    ra, rt = m["rows_added"][EVAL_UPDATES], m["expert_retrained"][EVAL_UPDATES]
+    np.testing.assert_array_equal(rt, (ra > 0).astype(np.float32))
+    assert (ra > 0).any(), "t_reward=-99 should let some trajectories in"
+    for i in range(N_UPDATES):
+        before, after = carries[i].synergy, carries[i + 1].synergy
+        same = leaves_equal(before.expert_params, after.expert_params)
+        if EVAL_UPDATES[i] and m["rows_added"][i] > 0:
+            assert not same, i
+            assert (
+                int(after.dataset.next_order) == int(before.dataset.next_order) + m["rows_added"][i]
+            )
+        else:
+            assert same, i
+            assert leaves_equal(before.expert_opt_state, after.expert_opt_state)
+
+
+def test_dynamic_high_t_reward_adds_nothing(steppers, runs):
+    st = steppers["ppo_dynamic_bc"]
+    hp = st.trainer.default_hyperparams().replace(t_reward=jnp.float32(1e9))
+    carries, m = st.roll(jax.random.PRNGKey(0), hp)
+    assert (m["rows_added"][EVAL_UPDATES] == 0).all()
+    assert (m["expert_retrained"][EVAL_UPDATES] == 0).all()
+    for c in carries[1:]:
+        assert leaves_equal(c.synergy.expert_params, carries[0].synergy.expert_params)
+    assert int(carries[-1].synergy.dataset.next_order) == int(carries[0].synergy.dataset.next_order)
+    # The same program with the low threshold did add rows (t_reward is a traced input).
+    assert (runs["ppo_dynamic_bc"][1]["rows_added"] > 0).any()
+
+
+# ------------------------------------------------------------ evaluate_now, scripted
+class ScriptedEval:
+    """Replaces `ExpertSetup._eval`: returns scripted mean returns for the agent and expert."""
+
+    def __init__(self, agent, expert, T=3, obs_shape=(25,), seed=0):
+        self.agent, self.expert = list(agent), list(expert)
+        self.T, self.obs_shape = T, obs_shape
+        self.rng = np.random.default_rng(seed)
+
+    def __call__(self, setup, key, net, params, record):
+        n = setup.config.n_eval_episodes
+        is_agent = isinstance(net, synergy._PolicyOf)
+        r = (self.agent if is_agent else self.expert).pop(0)
+        rets = np.full(n, r, np.float32) if np.isscalar(r) else np.asarray(r, np.float32)
+        obs = act = None
+        if record:  # distinct real-valued observations: never duplicates
+            obs = jnp.asarray(self.rng.normal(size=(n, self.T) + self.obs_shape), jnp.float32)
+            act = jnp.asarray(self.rng.integers(0, 5, (n, self.T)), jnp.int32)
+        valid = jnp.asarray(
+            np.arange(self.T)[None, :] < np.arange(1, n + 1)[:, None] % (self.T + 1)
+        )
+        return EvalResult(
+            returns=jnp.asarray(rets), lengths=jnp.sum(valid, 1), obs=obs, actions=act, valid=valid
+        )
+
+
+def scripted_evals(monkeypatch, setup, carry, agent, expert, hp=None):
+    """`evaluate_now` (eagerly) once per scripted pair of mean returns, from `carry`'s state."""
+    script = ScriptedEval(agent, expert)
+    state, params = carry.synergy, carry.params
+    net = ActorCritic(setup.action_dims, (64, 64))
+    monkeypatch.setattr(ExpertSetup, "_eval", lambda self, *a, **kw: script(self, *a, **kw))
+    hp = setup.config.hyperparams() if hp is None else hp
+    states, ms = [], []
+    for i in range(len(agent)):
+        state, m = setup.evaluate_now(state, params, hp, jax.random.PRNGKey(i), net)
+        states.append(state)
+        ms.append(m)
+    return states, ms
+
+
+@pytest.mark.parametrize(
+    "agent,expert,switch_at",
+    [
+        ([-50, -40, -10, -60, -70], [-30, -30, -30, -5, 0], 2),  # fires at the 3rd eval, stays
+        ([-30, -29, -90], [-30, -30, -30], 1),  # a tie does not switch; strictly better does
+        ([-50, -40], [-30, -30], None),
+        ([5, -90], [0, 0], 0),
+    ],
+)
+def test_w3_switch_fires_once_at_first_win(monkeypatch, steppers, runs, agent, expert, switch_at):
+    setup = steppers["ppo_static_bc"].trainer.expert
+    carry = runs["ppo_static_bc"][0][0]
+    state = carry.synergy
+    c = setup.config
+    states, ms = scripted_evals(monkeypatch, setup, carry, agent, expert)
+    for i, (s, m) in enumerate(zip(states, ms, strict=True)):
+        on = switch_at is not None and i >= switch_at
+        assert bool(s.switched) == on, i
+        np.testing.assert_allclose(float(s.w3), c.w3_final if on else c.w3_init)
+        assert float(m["eval_return"]) == agent[i] and float(m["expert_eval_return"]) == expert[i]
+        assert float(s.best_agent_return) == max(agent[: i + 1])
+        assert float(s.best_expert_return) == max(expert[: i + 1])
+        assert int(s.n_evals) == int(state.n_evals) + i + 1
+        assert leaves_equal(s.expert_params, state.expert_params)
+
+
+def test_w3_switch_modes(monkeypatch, steppers, runs):
+    base = steppers["ppo_static_bc"].trainer.expert
+    carry = runs["ppo_static_bc"][0][0]
+    hp = base.config.hyperparams().replace(w3_switch_return=jnp.float32(-20.0))
+    thr = dataclasses.replace(base, config=base.config.replace(w3_switch="threshold"))
+    states, _ = scripted_evals(monkeypatch, thr, carry, [-50, -10, -90], [0, 0, 0], hp)
+    assert [bool(s.switched) for s in states] == [False, True, True]
+    never = dataclasses.replace(base, config=base.config.replace(w3_switch="never"))
+    states, _ = scripted_evals(monkeypatch, never, carry, [50, 60], [0, 0])
+    assert all(float(s.w3) == base.config.w3_init for s in states)
+
+
+def test_evaluate_now_grows_and_retrains_only_above_t_reward(monkeypatch, steppers, runs):
+    setup = steppers["ppo_dynamic_bc"].trainer.expert
+    carry = runs["ppo_dynamic_bc"][0][0]
+    state = carry.synergy
+    n = setup.config.n_eval_episodes  # 4 episodes of lengths 1, 2, 3, 0 (T = 3)
+    # Returns: only episodes 1 and 2 (lengths 2 and 3) beat t_reward = -99.
+    states, ms = scripted_evals(
+        monkeypatch, setup, carry, [[-100, -50, 0, -99], [-100] * n], [-100, -100]
+    )
+    s1, s2 = states
+    assert float(ms[0]["rows_added"]) == 5 and float(ms[0]["expert_retrained"]) == 1
+    # With dedup, the first append also drops the demonstrations' own duplicate transitions.
+    d = state.dataset
+    n = int(d.size())
+    demo_rows = np.concatenate(
+        [np.asarray(d.obs[:n]).reshape(n, -1), np.asarray(d.act[:n]).reshape(n, -1)], axis=1
+    )
+    n_unique = len(np.unique(demo_rows, axis=0))
+    assert int(s1.dataset.size()) == n_unique + 5
+    assert int(s1.dataset.next_order) == int(d.next_order) + 5
+    assert not leaves_equal(s1.expert_params, state.expert_params)
+    assert float(ms[1]["rows_added"]) == 0 and float(ms[1]["expert_retrained"]) == 0
+    assert leaves_equal(s2.expert_params, s1.expert_params)
+    assert leaves_equal(s2.expert_opt_state, s1.expert_opt_state)
+    # The expert evaluated at an evaluation is the one before that evaluation's retraining.
+    assert float(ms[0]["dataset_size"]) == int(s1.dataset.size())
+
+
+def test_eval_due_boundaries():
+    # eval_interval not a multiple of rollout_steps: an update evaluates when a boundary
+    # (300, 600, ...) falls in (steps before, steps after]. Building a ppo trainer is cheap.
+    c = small_config("ppo", eval_interval=300)
+    env, env_params = synjax.make(c.env_id)
+    trainer = make_train(c, env, env_params)
+    due = [bool(trainer.eval_due(jnp.int32(u))) for u in range(8)]
+    # Updates end at 256, 512, ..., 2048: boundaries 300, 600, 900, 1200, 1500, 1800, 2100.
+    assert due == [False, True, True, True, True, True, False, True]
+    never = make_train(c.replace(eval_interval=0), env, env_params)
+    assert not any(bool(never.eval_due(jnp.int32(u))) for u in range(8))
