@@ -391,14 +391,18 @@ def points_in_polygon(xz: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     lie on either side of the point's z (one strictly above, the other at or below).
     """
     xz = np.asarray(xz, dtype=np.float64)
+    shape = xz.shape[:-1]
+    xz = xz.reshape(-1, 2)
     a = np.asarray(polygon, dtype=np.float64)
     b = np.roll(a, -1, axis=0)
-    px, pz = xz[..., 0:1], xz[..., 1:2]
-    straddle = (a[:, 1] > pz) != (b[:, 1] > pz)
     dz = np.where(b[:, 1] == a[:, 1], 1.0, b[:, 1] - a[:, 1])
-    x_cross = a[:, 0] + (pz - a[:, 1]) * (b[:, 0] - a[:, 0]) / dz
-    crossings = (straddle & (px < x_cross)).sum(-1)
-    return crossings % 2 == 1
+    out = np.empty(len(xz), dtype=bool)
+    for start in range(0, len(xz), 4096):
+        px, pz = xz[start : start + 4096, 0:1], xz[start : start + 4096, 1:2]
+        straddle = (a[:, 1] > pz) != (b[:, 1] > pz)
+        x_cross = a[:, 0] + (pz - a[:, 1]) * (b[:, 0] - a[:, 0]) / dz
+        out[start : start + 4096] = (straddle & (px < x_cross)).sum(-1) % 2 == 1
+    return out.reshape(shape)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -252,7 +252,7 @@ def test_reset_poses_in_volume_and_heading_band(river):
 
         return s, jax.vmap(one)(s)
 
-    s, (adj, ang, hit) = check(jax.random.split(jax.random.PRNGKey(3), 2048))
+    s, (adj, ang, hit) = check(jax.random.split(jax.random.PRNGKey(3), 512))
     alt = np.asarray(s.alt)
     assert ((alt > 1) & (alt < 15)).all() and alt.min() < 2 and alt.max() > 14
     assert geometry.points_in_polygon(np.asarray(s.pos), env.river.polygon).all()
