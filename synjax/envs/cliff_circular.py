@@ -150,7 +150,11 @@ class CliffCircular(environment.Environment[EnvState, EnvParams]):
         # Extra cliffs: the n walkable cells with the smallest uniform keys (uniform sampling
         # without replacement that also works when n is traced).
         u = jax.random.uniform(key_cliff, (N_WALKABLE,))
-        rank = jnp.argsort(jnp.argsort(u))
+        # rank[i] = #{j : u[j] < u[i]} (ties broken by index), as argsort(argsort(u)) but
+        # without two sorts: the reset runs at every step under gymnax's auto-reset.
+        idx = jnp.arange(N_WALKABLE)
+        before = (u[None, :] < u[:, None]) | ((u[None, :] == u[:, None]) & (idx[None] < idx[:, None]))
+        rank = before.sum(axis=1)
         extra = rank < params.n_extra_cliffs
         cliffs = jnp.asarray(BASE_CLIFFS.reshape(-1)).at[WALKABLE_FLAT].set(extra)
         # Start: uniform over the remaining walkable cells.

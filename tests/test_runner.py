@@ -1,0 +1,192 @@
+"""The runner and CLI: chunking, resume (also after a kill), sharding, run directory, errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from synjax.agents.config import TrainConfig
+from synjax.runner import read_metrics_csv, run
+
+REPO = Path(__file__).resolve().parents[1]
+
+SMALL = dict(
+    env_id="CliffCircular-v0",
+    total_steps=6 * 512,
+    n_envs=8,
+    rollout_steps=512,
+    minibatch_size=128,
+    update_epochs=2,
+    n_seeds=2,
+    eval_interval=1024,
+    n_eval_episodes=4,
+    n_demo_episodes=10,
+    bc_init_epochs=2,
+    bc_retrain_epochs=2,
+    bc_retrain_latest=500,
+    dataset_capacity=4000,
+    t_reward=-200.0,  # every evaluation trajectory joins the dataset: exercises growth + retrain
+    progress=False,
+)
+
+
+def small(**kw) -> TrainConfig:
+    return TrainConfig(**{**SMALL, **kw})
+
+
+def _cli(args: list[str], env: dict | None = None, **kw) -> subprocess.Popen:
+    e = dict(os.environ)
+    e.pop("XLA_FLAGS", None)
+    e.update(env or {})
+    return subprocess.Popen(
+        [sys.executable, "-m", "synjax.train", *args],
+        cwd=REPO, env=e, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw,
+    )  # fmt: skip
+
+
+def _cli_args(cfg: TrainConfig) -> list[str]:
+    args = []
+    for k, v in json.loads(cfg.to_json()).items():
+        if v is None:
+            continue
+        flag = "--" + k.replace("_", "-")
+        if isinstance(v, bool):
+            args.append(flag if v else "--no-" + k.replace("_", "-"))
+        elif isinstance(v, list):
+            args += [flag, *map(str, v)]
+        else:
+            args += [flag, str(v)]
+    return args
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    """An uninterrupted dynamic-BC run in 1 chunk per 2 updates (written to disk)."""
+    d = tmp_path_factory.mktemp("ref") / "run"
+    return run(small(method="ppo_dynamic_bc", chunk_updates=2, run_dir=str(d)))
+
+
+def test_run_directory(reference):
+    d = reference.run_dir
+    for name in ("config.json", "metrics.csv", "summary.json", "curves.png", "checkpoints"):
+        assert (d / name).exists(), name
+    cfg = TrainConfig.from_json((d / "config.json").read_text())
+    assert cfg == reference.config
+    m = read_metrics_csv(d / "metrics.csv")
+    assert m["mean_return"].shape == (2, 6)
+    np.testing.assert_array_equal(m["env_steps"][0], 512 * np.arange(1, 7))
+    s = json.loads((d / "summary.json").read_text())
+    assert len(s["seeds"]) == 2 and s["env_steps_per_seed"] == 6 * 512
+    assert s["seeds"][0]["mean_return_last100"] == pytest.approx(m["mean_return"][0, -1])
+    # Evaluations at every 1024 steps: updates 2, 4, 6.
+    ev = ~np.isnan(m["eval_return"][0])
+    np.testing.assert_array_equal(np.flatnonzero(ev), [1, 3, 5])
+    assert np.all(m["rows_added"][:, ev] > 0) and np.all(m["expert_retrained"][:, ev] == 1)
+
+
+def test_chunked_equals_unchunked(reference):
+    one = run(small(method="ppo_dynamic_bc", chunk_updates=6), write=False)
+    many = run(small(method="ppo_dynamic_bc", chunk_updates=4), write=False)  # 4 + 2 (padded)
+    for k, v in reference.metrics.items():
+        np.testing.assert_array_equal(one.metrics[k], v, err_msg=k)
+        np.testing.assert_array_equal(many.metrics[k], v, err_msg=k)
+    import jax
+
+    for a, b in zip(jax.tree.leaves(one.carry), jax.tree.leaves(reference.carry), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_resume_after_kill_equals_uninterrupted(tmp_path, reference):
+    """Kill the CLI after its first checkpoints, resume, and compare with the reference run."""
+    d = tmp_path / "killed"
+    cfg = reference.config.replace(run_dir=str(d), devices=1)
+    proc = _cli(_cli_args(cfg))
+    ckpts = d / "checkpoints"
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        steps = [p for p in ckpts.iterdir() if p.name.isdigit()] if ckpts.exists() else []
+        if any(int(p.name) >= 2 for p in steps) or proc.poll() is not None:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run finished before it could be killed: " + proc.stderr.read()
+    proc.send_signal(signal.SIGKILL)
+    proc.communicate()
+    res = _cli(["--resume", str(d)])
+    out, err = res.communicate(timeout=300)
+    assert res.returncode == 0, err
+    a = (d / "metrics.csv").read_text()
+    b = (reference.run_dir / "metrics.csv").read_text()
+    assert a == b
+    import orbax.checkpoint as ocp
+
+    with ocp.CheckpointManager(ckpts.resolve()) as m1, ocp.CheckpointManager(
+        (reference.run_dir / "checkpoints").resolve()
+    ) as m2:
+        assert m1.latest_step() == m2.latest_step() == 6
+        p1 = m1.restore(6, args=ocp.args.StandardRestore())["params"]
+        p2 = m2.restore(6, args=ocp.args.StandardRestore())["params"]
+    import jax
+
+    for x, y in zip(jax.tree.leaves(p1), jax.tree.leaves(p2), strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_sharded_equals_unsharded(tmp_path):
+    """4 forced CPU devices (subprocess) against this process's single device."""
+    cfg = small(method="ppo_static_bc", n_seeds=4, chunk_updates=3)
+    here = run(cfg, write=False)
+    d = tmp_path / "sharded"
+    proc = _cli(
+        _cli_args(cfg.replace(run_dir=str(d), checkpoint=False)),
+        env={"XLA_FLAGS": "--xla_force_host_platform_device_count=4"},
+    )
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    s = json.loads((d / "summary.json").read_text())
+    assert len(s["devices"]) == 4
+    there = read_metrics_csv(d / "metrics.csv")
+    for k, v in here.metrics.items():
+        np.testing.assert_allclose(there[k], v, rtol=1e-5, atol=1e-6, err_msg=k)
+
+
+def test_seed_count_must_divide_devices():
+    code = (
+        "import jax; jax.config.update('jax_num_cpu_devices', 4)\n"
+        "from synjax.runner import seed_sharding\n"
+        "try:\n    seed_sharding(6)\nexcept ValueError as e:\n    print('ERR', e)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
+    assert "ERR config.n_seeds = 6" in out.stdout and "4 visible devices" in out.stdout
+
+
+@pytest.mark.parametrize(
+    "args, field",
+    [
+        (["--minibatch-size", "100"], "minibatch_size"),
+        (["--total-steps", "-5"], "total_steps"),
+        (["--env-id", "NoSuchEnv-v0"], "env_id"),
+        (["--n-envs", "3"], "rollout_steps"),
+    ],
+)
+def test_cli_rejects_bad_values_before_compiling(args, field, tmp_path):
+    p = _cli(args + ["--run-dir", str(tmp_path / "r")])
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 2
+    assert f"config.{field}" in err
+    assert not (tmp_path / "r").exists()
+
+
+def test_cli_help_lists_fields():
+    p = _cli(["--help"])
+    out, _ = p.communicate(timeout=60)
+    assert p.returncode == 0
+    for flag in ("--env-id", "--method", "--n-seeds", "--minibatch-size", "--w3-final", "--preset"):
+        assert flag in out
