@@ -1,0 +1,128 @@
+"""TrainConfig: validation, traced hyperparameters, sweeps (one compile for a grid)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import synjax
+from synjax.agents.config import (
+    PRESETS,
+    TRACED_FIELDS,
+    Hyperparams,
+    TrainConfig,
+    stack_hyperparams,
+    validate,
+)
+from synjax.agents.ppo import make_train
+
+
+def test_defaults_and_presets_validate():
+    validate(TrainConfig())
+    for name, c in PRESETS.items():
+        validate(c)
+        assert c.rollout_steps % c.n_envs == 0 and c.rollout_steps % c.minibatch_size == 0, name
+    validate(TrainConfig(env_id="CartPole-v1"))  # a gymnax id
+
+
+@pytest.mark.parametrize(
+    "changes,field",
+    [
+        (dict(minibatch_size=100), "minibatch_size"),  # does not divide 1024
+        (dict(rollout_steps=1000, minibatch_size=8), "rollout_steps"),  # not a multiple of 16
+        (dict(env_id="NoSuchEnv-v0"), "env_id"),
+        (dict(total_steps=-5), "total_steps"),
+        (dict(total_steps=0), "total_steps"),
+        (dict(total_steps=512), "total_steps"),  # fewer than one update
+        (dict(method="dagger"), "method"),
+        (dict(n_envs=0), "n_envs"),
+        (dict(update_epochs=1.5), "update_epochs"),
+        (dict(gamma=1.5), "gamma"),
+        (dict(lr=0.0), "lr"),
+        (dict(hidden=()), "hidden"),
+        (dict(method="ppo_dynamic_bc", eval_interval=0), "eval_interval"),
+        (dict(method="static_bc", eval_interval=0), "eval_interval"),
+        (dict(eval_interval=-1), "eval_interval"),
+        (dict(n_seeds=3, devices=2), "devices"),
+    ],
+)
+def test_validate_names_the_field(changes, field):
+    with pytest.raises(ValueError, match=rf"config\.{field}\b"):
+        validate(TrainConfig().replace(**changes))
+
+
+def test_static_bc_needs_no_full_update():
+    # static_bc runs no PPO updates, so total_steps below one rollout is fine there.
+    validate(TrainConfig(method="static_bc", total_steps=512))
+
+
+def test_hyperparams_are_the_traced_fields():
+    c = TrainConfig(lr=1e-3, t_reward=4.0)
+    hp = c.hyperparams()
+    assert isinstance(hp, Hyperparams)
+    for k in TRACED_FIELDS:
+        v = getattr(hp, k)
+        assert v.dtype == jnp.float32 and v.shape == ()
+        np.testing.assert_allclose(float(v), getattr(c, k), rtol=1e-6)
+    assert set(TRACED_FIELDS) == set(Hyperparams.__dataclass_fields__)
+    # Hyperparams is a pytree (enters jit as arrays).
+    assert len(jax.tree.leaves(hp)) == len(TRACED_FIELDS)
+
+
+def test_stack_hyperparams():
+    cs = [TrainConfig(lr=1e-4), TrainConfig(lr=3e-4, gamma=0.9), TrainConfig(lr=1e-3)]
+    hp = stack_hyperparams(cs)
+    assert hp.lr.shape == (3,) and hp.t_reward.shape == (3,)
+    np.testing.assert_allclose(np.asarray(hp.lr), [1e-4, 3e-4, 1e-3], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(hp.gamma), [0.99, 0.9, 0.99], rtol=1e-6)
+    with pytest.raises(ValueError, match="n_envs"):
+        stack_hyperparams([TrainConfig(), TrainConfig(n_envs=8)])
+    with pytest.raises(ValueError, match="method"):
+        stack_hyperparams(
+            [TrainConfig(), TrainConfig(lr=1e-3), TrainConfig(method="ppo_static_bc")]
+        )
+
+
+def test_json_round_trip():
+    c = TrainConfig(hidden=(32, 16), bc_hidden=(8,), method="ppo_dynamic_bc", demos="x.npz")
+    assert TrainConfig.from_json(c.to_json()) == c
+
+
+def test_derived_sizes():
+    c = TrainConfig(total_steps=10_000, n_envs=16, rollout_steps=1024, minibatch_size=64)
+    assert (c.n_steps, c.n_minibatches, c.n_updates) == (64, 16, 9)
+    assert not TrainConfig(method="ppo").uses_expert and TrainConfig(method="ppo").uses_ppo
+    assert (
+        TrainConfig(method="static_bc").uses_expert and not TrainConfig(method="static_bc").uses_ppo
+    )
+
+
+# --------------------------------------------------------------------------------- sweep
+def test_vmapped_lr_sweep_matches_separate_runs():
+    base = TrainConfig(
+        env_id="CliffCircular-v0", method="ppo_dynamic_bc", total_steps=1024, n_envs=8,
+        rollout_steps=256, minibatch_size=64, update_epochs=2, bc_init_epochs=2,
+        bc_retrain_epochs=2, bc_retrain_latest=300, n_demo_episodes=10, n_eval_episodes=4,
+        eval_interval=512, dataset_capacity=4000, t_reward=-99.0,
+    )  # fmt: skip
+    configs = [base.replace(lr=3e-4), base.replace(lr=3e-3)]
+    hps = stack_hyperparams(configs)
+    env, env_params = synjax.make(base.env_id)
+    trainer = make_train(base, env, env_params)
+    keys = jax.random.split(jax.random.PRNGKey(7), 2)
+    carry_v, m_v = jax.jit(jax.vmap(trainer))(keys, hps)  # one program for the sweep
+    single = jax.jit(trainer)
+    results = [single(keys[i], c.hyperparams()) for i, c in enumerate(configs)]
+    for i, (carry, m) in enumerate(results):
+        for k in m:
+            a, b = np.asarray(m_v[k])[i], np.asarray(m[k])
+            np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-3, err_msg=k)
+        pv = jax.tree.map(lambda x: x[i], carry_v.params)  # noqa: B023
+        for a, b in zip(jax.tree.leaves(pv), jax.tree.leaves(carry.params), strict=True):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-3, atol=1e-4)
+    # The two learning rates really train differently.
+    p0, p1 = (jax.tree.leaves(r[0].params)[0] for r in results)
+    assert not np.allclose(np.asarray(p0), np.asarray(p1))
+    assert (np.asarray(m_v["rows_added"])[:, 1::2] > 0).any()  # the dataset grew in the sweep
