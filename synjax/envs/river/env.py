@@ -34,10 +34,13 @@ Where this JAX version differs from the reference:
   (the reference reports it one step late, at the start of the next step); the collision body is
   the drone's 0.5 m box (turned with its yaw) against each bridge box (separating axes), at the
   pose after the move (no sweep: decks are 1.5 m thick and 3 m wide, more than a step).
-* The rejection loops of the reset are fixed candidate counts with the first accepted one taken:
-  `RESET_POS_CANDIDATES = 256` positions (about 20% of the bounding box is river on the shipped
-  rivers, so all fail with probability below 1e-24) and `RESET_YAW_CANDIDATES = 128` yaws (at
-  least a third pass: below 1e-22). Position candidates that touch a bridge box are also rejected
+* The rejection loops of the reset are fixed candidate counts with the first accepted one taken.
+  Positions: `RESET_POS_CANDIDATES = 64`, drawn uniformly over the 1 m cells that cover the
+  polygon (a superset of it, precomputed) rather than over the whole bounding box, then rejected
+  by the polygon test; the accepted position is uniform over the polygon either way (the same
+  distribution as the reference's), but about half the candidates pass instead of a fifth, so
+  all 64 fail with probability below 1e-18 on the shipped rivers and the reference file. Yaws:
+  `RESET_YAW_CANDIDATES = 128` (at least a third pass: all fail below 1e-22). Position candidates that touch a bridge box are also rejected
   (the reference would end such an episode on its first step). If every position candidate
   fails, the start is a uniformly drawn centreline point at 2 m; if every yaw fails, the yaw is
   the river direction there.
@@ -89,8 +92,10 @@ ALT_STEP = 1.0
 AGENT_HALF = 0.25  # the drone's 0.5 m box
 LAP_REWARD = 10.0
 FAIL_REWARD = -1.0
-RESET_POS_CANDIDATES = 256
+RESET_POS_CANDIDATES = 64
 RESET_YAW_CANDIDATES = 128
+BAND_M = 2.0  # horizontal bands of the polygon test's edge table
+CELL_M = 1.0  # cells of the reset's proposal
 FALLBACK_ALT = 2.0
 STATE_DIM = 12
 LOOKAHEAD_M = (5.0, 10.0, 20.0)
@@ -172,6 +177,8 @@ class RiverEnv(environment.Environment[EnvState, EnvParams]):
              river.polygon[:, 1].min(), river.polygon[:, 1].max()], dtype=f32,
         )
         self.y_water = float(river.y_water)
+        self._band_z0, self._bands = _edge_bands(river.polygon)
+        self._cells = _cover_cells(river)
         boxes = geometry.bridge_boxes(river)
         self._boxes = boxes.astype(f32)
         self._box_rel_y = (boxes[:, 1] - river.y_water).astype(f32)  # centre y above water
@@ -229,13 +236,20 @@ class RiverEnv(environment.Environment[EnvState, EnvParams]):
     # -- geometry in JAX ----------------------------------------------------------------------
 
     def inside_polygon(self, xz: jax.Array) -> jax.Array:
-        """Even-odd test of (..., 2) points against the river polygon (same rule as NumPy's)."""
-        a = jnp.asarray(self._poly)
-        b = jnp.roll(a, -1, axis=0)
+        """Even-odd test of (..., 2) points against the river polygon (same rule as NumPy's).
+
+        Only the edges whose z-range meets the point's horizontal band of `BAND_M` metres are
+        looked at (a precomputed, padded table): the others cannot straddle the point's z, so
+        the count, and the answer, are those of the test over all edges.
+        """
         px, pz = xz[..., 0:1], xz[..., 1:2]
-        straddle = (a[:, 1] > pz) != (b[:, 1] > pz)
-        dz = jnp.where(b[:, 1] == a[:, 1], 1.0, b[:, 1] - a[:, 1])
-        x_cross = a[:, 0] + (pz - a[:, 1]) * (b[:, 0] - a[:, 0]) / dz
+        k = jnp.floor((xz[..., 1] - self._band_z0) / BAND_M).astype(jnp.int32)
+        k = jnp.clip(k, 0, self._bands.shape[0] - 1)
+        e = jnp.asarray(self._bands)[k]  # (..., M, 4): ax, az, bx, bz
+        ax, az, bx, bz = e[..., 0], e[..., 1], e[..., 2], e[..., 3]
+        straddle = (az > pz) != (bz > pz)
+        dz = jnp.where(bz == az, 1.0, bz - az)
+        x_cross = ax + (pz - az) * (bx - ax) / dz
         return jnp.sum(straddle & (px < x_cross), axis=-1) % 2 == 1
 
     def nearest_pair(self, xz: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -399,9 +413,13 @@ class RiverEnv(environment.Environment[EnvState, EnvParams]):
     def reset_state(self, key: jax.Array) -> EnvState:
         """A start state by the reset rule (fixed candidate counts, first accepted taken)."""
         k_pos, k_alt, k_yaw, k_fb = jax.random.split(key, 4)
-        lo = jnp.asarray(self._bbox[[0, 2]])
-        hi = jnp.asarray(self._bbox[[1, 3]])
-        cand = jax.random.uniform(k_pos, (RESET_POS_CANDIDATES, 2), minval=lo, maxval=hi)
+        # Uniform over the cells that cover the polygon (a uniform proposal over a superset of
+        # it), rejected by the polygon test: uniform over the polygon, as the reference's
+        # uniform-over-the-bounding-box rejection, with a higher acceptance rate.
+        k_cell, k_in = jax.random.split(k_pos)
+        cell = jax.random.randint(k_cell, (RESET_POS_CANDIDATES,), 0, len(self._cells))
+        u = jax.random.uniform(k_in, (RESET_POS_CANDIDATES, 2))
+        cand = jnp.asarray(self._cells)[cell] + CELL_M * u
         alts = jax.random.uniform(k_alt, (RESET_POS_CANDIDATES,), minval=ALT_MIN, maxval=ALT_MAX)
         alts = jnp.clip(alts, jnp.nextafter(jnp.float32(ALT_MIN), jnp.float32(ALT_MAX)),
                         jnp.nextafter(jnp.float32(ALT_MAX), jnp.float32(ALT_MIN)))
@@ -485,3 +503,57 @@ class RiverEnv(environment.Environment[EnvState, EnvParams]):
         in_band = (state.alt > ALT_MIN) & (state.alt < ALT_MAX)
         out = ~(in_band & self.inside_polygon(state.pos))
         return out | jnp.all(state.visited) | self.bridge_hit(state.pos, state.alt, state.yaw)
+
+
+def _edge_bands(polygon: np.ndarray) -> tuple[float, np.ndarray]:
+    """The polygon's edges bucketed by horizontal bands of BAND_M m: (z0, (n_bands, M, 4)).
+
+    Band k (z in [z0 + k BAND_M, z0 + (k + 1) BAND_M)) holds every edge with
+    `min(az, bz) < band top` and `max(az, bz) > band bottom` (all that can straddle a z in it),
+    padded with edges that straddle nothing.
+    """
+    a = polygon.astype(np.float32)
+    b = np.roll(a, -1, axis=0)
+    zlo, zhi = np.minimum(a[:, 1], b[:, 1]), np.maximum(a[:, 1], b[:, 1])
+    z0 = float(zlo.min())
+    n_bands = int(np.ceil((float(zhi.max()) - z0) / BAND_M)) + 1
+    members = []
+    for k in range(n_bands):
+        lo, hi = z0 + k * BAND_M, z0 + (k + 1) * BAND_M
+        members.append(np.flatnonzero((zlo < hi) & (zhi > lo)))
+    m = max(1, max(len(e) for e in members))
+    table = np.zeros((n_bands, m, 4), np.float32)
+    table[:, :, 1] = table[:, :, 3] = 1e30  # padding: never straddles
+    for k, idx in enumerate(members):
+        table[k, : len(idx)] = np.concatenate([a[idx], b[idx]], axis=1)
+    return z0, table
+
+
+def _cover_cells(river: River) -> np.ndarray:
+    """(C, 2) lower corners of the CELL_M cells that cover the river polygon (a superset).
+
+    A cell is kept when its centre is within `1.2 * half width + segment length / 2 + 0.5 m +
+    the cell's half diagonal` of a centreline segment (the polygon's points are within about the
+    half width of the centreline; the Unity export's banks are up to 8% off width / 2). The
+    tests check the cover on many random points of each shipped river and the reference.
+    """
+    x0, x1, z0, z1 = river.bounds(0.0)
+    xs = np.arange(np.floor(x0 / CELL_M) * CELL_M, x1 + CELL_M, CELL_M)
+    zs = np.arange(np.floor(z0 / CELL_M) * CELL_M, z1 + CELL_M, CELL_M)
+    gx, gz = np.meshgrid(xs, zs)
+    corners = np.stack([gx.ravel(), gz.ravel()], axis=1)
+    centres = corners + CELL_M / 2
+    p = river.points[:, [0, 2]]
+    a, b = p[:-1], p[1:]
+    ab = b - a
+    ll = np.maximum((ab**2).sum(1), 1e-12)
+    seg_len = np.sqrt(ll)
+    half = np.maximum(river.widths[:-1], river.widths[1:]) / 2
+    reach = 1.2 * half + 0.5 * seg_len + 0.5 + CELL_M * 0.75
+    keep = np.zeros(len(centres), bool)
+    for start in range(0, len(centres), 4096):
+        c = centres[start : start + 4096, None, :]
+        t = np.clip(((c - a) * ab).sum(-1) / ll, 0.0, 1.0)
+        d = np.linalg.norm(c - (a + t[..., None] * ab), axis=-1)
+        keep[start : start + 4096] = (d < reach).any(1)
+    return corners[keep].astype(np.float32)

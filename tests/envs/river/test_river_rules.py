@@ -275,3 +275,23 @@ def test_gymnax_step_autoresets():
     s = pose(30, time=PARAMS.max_steps_in_episode - 1)
     _, s2, r, term, trunc, _ = ENV.step(KEY, s, jnp.array(FORWARD), PARAMS)
     assert bool(trunc) and not bool(term) and int(s2.time) == 0
+
+
+@pytest.mark.parametrize("which", ["default", "heldout", "reference"])
+def test_reset_proposal_covers_the_polygon(which, request):
+    if which == "reference":
+        path = request.getfixturevalue("reference_path")
+        env, _ = synjax.make("River-file-v0", river_path=str(path), obs_mode="state")
+    else:
+        env, _ = synjax.make("River-v0", river=which, obs_mode="state")
+    r = env.river
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(r.polygon.min(0), r.polygon.max(0), (100_000, 2))
+    pts = pts[geometry.points_in_polygon(pts, r.polygon)]
+    cells = {tuple(c) for c in np.round(env._cells / river_env.CELL_M).astype(int)}
+    keys = np.floor(pts / river_env.CELL_M).astype(int)
+    assert all(tuple(k) in cells for k in keys)
+    x, z = r.polygon.T
+    area = 0.5 * abs(np.dot(x, np.roll(z, 1)) - np.dot(z, np.roll(x, 1)))
+    accept = area / (len(env._cells) * river_env.CELL_M**2)
+    assert (1 - accept) ** river_env.RESET_POS_CANDIDATES < 1e-15
