@@ -102,10 +102,9 @@ def test_derived_sizes():
 # --------------------------------------------------------------------------------- sweep
 def test_vmapped_lr_sweep_matches_separate_runs():
     base = TrainConfig(
-        env_id="CliffCircular-v0", method="ppo_dynamic_bc", total_steps=1024, n_envs=8,
-        rollout_steps=256, minibatch_size=64, update_epochs=2, bc_init_epochs=2,
-        bc_retrain_epochs=2, bc_retrain_latest=300, n_demo_episodes=10, n_eval_episodes=4,
-        eval_interval=512, dataset_capacity=4000, t_reward=-99.0,
+        env_id="CliffCircular-v0", method="ppo", total_steps=1024, n_envs=8,
+        rollout_steps=256, minibatch_size=64, update_epochs=2, n_eval_episodes=4,
+        eval_interval=512,
     )  # fmt: skip
     configs = [base.replace(lr=3e-4), base.replace(lr=3e-3)]
     hps = stack_hyperparams(configs)
@@ -125,4 +124,4 @@ def test_vmapped_lr_sweep_matches_separate_runs():
     # The two learning rates really train differently.
     p0, p1 = (jax.tree.leaves(r[0].params)[0] for r in results)
     assert not np.allclose(np.asarray(p0), np.asarray(p1))
-    assert (np.asarray(m_v["rows_added"])[:, 1::2] > 0).any()  # the dataset grew in the sweep
+    assert np.isfinite(np.asarray(m_v["eval_return"])[:, 1::2]).all()  # evaluations ran

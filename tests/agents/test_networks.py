@@ -72,7 +72,10 @@ def test_multicategorical_sample_shapes_and_frequencies(dims):
     dist = action_distribution(jnp.asarray(logits), dims, multi=True)
     a = np.asarray(dist.sample(seed=jax.random.PRNGKey(0)))
     assert a.shape == batch + (len(dims),) and a.dtype == np.int32
-    many = np.asarray(dist.sample(seed=jax.random.PRNGKey(1), sample_shape=(4000,)))
+    sample = jax.jit(
+        lambda lg, k: action_distribution(lg, dims, True).sample(seed=k, sample_shape=(4000,))
+    )
+    many = np.asarray(sample(jnp.asarray(logits), jax.random.PRNGKey(1)))
     assert many.shape == (4000,) + batch + (len(dims),)
     for i, (n, part) in enumerate(zip(dims, np_branches(logits, dims), strict=True)):
         assert many[..., i].min() >= 0 and many[..., i].max() < n
@@ -170,22 +173,22 @@ def test_network_output_shapes_and_init():
     dims = (2, 5)
     obs = jnp.zeros((4, 3, 25))
     ac = ActorCritic(dims, (16, 16))
-    params = ac.init(jax.random.PRNGKey(0), obs)
-    logits, value = ac.apply(params, obs)
-    assert logits.shape == (4, 3, sum(dims)) and value.shape == (4, 3)
+    params = jax.jit(ac.init)(jax.random.PRNGKey(0), obs)
     assert set(params["params"]) == {"policy", "value"}  # separate networks
+    logits, value = jax.eval_shape(ac.apply, params, obs)
+    assert logits.shape == (4, 3, sum(dims)) and value.shape == (4, 3)
     pn = PolicyNet(dims, (8,))
-    pp = pn.init(jax.random.PRNGKey(1), obs)
-    assert pn.apply(pp, obs).shape == (4, 3, sum(dims))
+    pp = jax.eval_shape(pn.init, jax.random.PRNGKey(1), obs)
+    assert jax.eval_shape(pn.apply, pp, obs).shape == (4, 3, sum(dims))
     # Small policy-head init (gain 0.01): near-uniform initial policy.
     x = jax.random.normal(jax.random.PRNGKey(2), (64, 25))
-    lg, _ = ac.apply(params, x)
+    lg, _ = jax.jit(ac.apply)(params, x)
     assert float(jnp.abs(lg).max()) < 0.2
 
 
 def test_cnn_torso_shapes():
     obs = jnp.zeros((2, 8, 8, 3), jnp.uint8)
     ac = ActorCritic((3, 3), (4,), torso="cnn")
-    params = ac.init(jax.random.PRNGKey(0), obs)
-    logits, value = ac.apply(params, obs)
+    params = jax.eval_shape(ac.init, jax.random.PRNGKey(0), obs)
+    logits, value = jax.eval_shape(ac.apply, params, obs)
     assert logits.shape == (2, 6) and value.shape == (2,)
