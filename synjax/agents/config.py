@@ -83,8 +83,8 @@ class TrainConfig:
     """Evaluate agent (and expert) every this many env steps (0: never)."""
     n_eval_episodes: int = 20
     """Evaluation episodes, run in parallel on their own env states."""
-    eval_greedy: bool = False
-    """Evaluate with the argmax action instead of sampling."""
+    eval_greedy: bool = True
+    """Evaluate with the argmax action (SB3 evaluate_policy's default, as the reference code did); --no-eval-greedy samples."""
     eval_max_steps: int = 0
     """Step limit of an evaluation episode (0: the env's max_steps_in_episode)."""
 
