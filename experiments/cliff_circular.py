@@ -128,15 +128,13 @@ def main(argv=None) -> int:
             else:
                 net = PolicyNet((5,), cfg.bc_hidden)
                 fn = lambda o, p=params, n=net: n.apply(p, o)
-            r = evaluate(
-                jax.random.fold_in(key, len(final)), fn, env, env_params, N_FINAL_EVAL, 128,
-                (5,), False, cfg.eval_greedy, False,
-            )  # fmt: skip
-            final[label] = {
-                "returns": np.asarray(r.returns).tolist(),
-                "seed": s,
-                "best_eval_during_training": best_eval,
-            }
+            final[label] = {"seed": s, "best_eval_during_training": best_eval}
+            for mode, greedy in (("sampled", False), ("greedy", True)):
+                r = evaluate(
+                    jax.random.fold_in(key, len(final)), fn, env, env_params, N_FINAL_EVAL, 128,
+                    (5,), False, greedy, False,
+                )  # fmt: skip
+                final[label][mode] = np.asarray(r.returns).tolist()
 
     summary = summarise(results, final, base)
     summary["train_time_s"] = train_time
@@ -189,8 +187,9 @@ def summarise(results, final, base):
                 row["w3_switched_seeds"] = int(sw.sum())
         rows[name] = row
     for label, f in final.items():
-        rows.setdefault(label, {})["best_weights_eval"] = _mean_se(f["returns"])
-        rows[label]["best_weights_full"] = int(np.sum(np.asarray(f["returns"]) >= 20))
+        for mode in ("sampled", "greedy"):
+            rows.setdefault(label, {})[f"best_weights_{mode}"] = _mean_se(f[mode])
+            rows[label][f"best_weights_{mode}_full"] = int(np.sum(np.asarray(f[mode]) >= 20))
     return {"rows": rows, "final_eval": final}
 
 
@@ -208,12 +207,14 @@ def markdown(summary, base, args):
         f"# CliffCircular: {args.seeds} seeds x {args.steps:,} steps{' (QUICK)' if args.quick else ''}",
         "",
         f"Demonstrations: {demos}. Training time (all methods, one process): "
-        f"{summary['train_time_s']:.0f} s. Mean ± standard error over seeds; evaluation of best "
-        f"weights: {N_FINAL_EVAL} episodes of the single best (seed, evaluation) weights, "
-        f"{'greedy' if base.eval_greedy else 'sampled'} actions.",
+        f"{summary['train_time_s']:.0f} s. Returns: mean ± standard error over seeds of the "
+        f"last-100-episode training return. Best weights: the single best (seed, evaluation) "
+        f"weights by their evaluation during training ({'greedy' if base.eval_greedy else 'sampled'}"
+        f" actions, {base.n_eval_episodes} episodes), then {N_FINAL_EVAL} fresh episodes with "
+        f"sampled and with greedy actions (mean ± standard error over episodes; full = return 20).",
         "",
-        "| method | return at 85k | final return | eval, best weights (full /50) | mean length after 10k | paper |",
-        "|---|---|---|---|---|---|",
+        "| method | return at 85k | final return | best weights, sampled (full /50) | best weights, greedy (full /50) | mean length after 10k | paper |",
+        "|---|---|---|---|---|---|---|",
     ]
     for name in LABELS:
         if name not in rows:
@@ -221,10 +222,14 @@ def markdown(summary, base, args):
         r = rows[name]
         paper = PAPER.get(name.replace("_argmax", ""), {}) if not name.endswith("_argmax") else {}
         ptxt = ", ".join(f"{k}: {v}" for k, v in paper.items()) or "-"
-        full = f" ({r['best_weights_full']})" if "best_weights_full" in r else ""
+        ev = [
+            f"{_fmt(r.get(f'best_weights_{m}'))}"
+            + (f" ({r[f'best_weights_{m}_full']})" if f"best_weights_{m}_full" in r else "")
+            for m in ("sampled", "greedy")
+        ]
         lines.append(
             f"| {LABELS[name]} | {_fmt(r.get('return_85k'))} | {_fmt(r.get('return_final'))} | "
-            f"{_fmt(r.get('best_weights_eval'))}{full} | {_fmt(r.get('length_after_10k'))} | {ptxt} |"
+            f"{ev[0]} | {ev[1]} | {_fmt(r.get('length_after_10k'))} | {ptxt} |"
         )
     lines += ["", "Expert (BC) figures:", "",
               "| run | expert eval, first | expert eval, final | accuracy first -> final | dataset rows (final) | seeds where w3 switched |",
@@ -276,13 +281,13 @@ def figures(results, final, out, base):
     plt.close(fig)
 
     labels = [n for n in LABELS if n in final]
-    fig, ax = plt.subplots(figsize=(max(6, 1.5 * len(labels)), 4.5))
-    data = [final[n]["returns"] for n in labels]
-    ax.violinplot(data, showmeans=True, showextrema=True)
-    ax.set_xticks(range(1, len(labels) + 1), [LABELS[n].replace(", ", ",\n") for n in labels], fontsize=7)
-    ax.set_ylabel("episodic return")
-    ax.set_title(f"CliffCircular: {N_FINAL_EVAL} evaluation episodes with the best weights")
-    ax.grid(alpha=0.3)
+    fig, axes = plt.subplots(2, 1, figsize=(max(6, 1.5 * len(labels)), 7.5), sharex=True)
+    for ax, mode in zip(axes, ("sampled", "greedy"), strict=True):
+        ax.violinplot([final[n][mode] for n in labels], showmeans=True, showextrema=True)
+        ax.set_ylabel("episodic return")
+        ax.set_title(f"CliffCircular: {N_FINAL_EVAL} evaluation episodes with the best weights, {mode} actions")
+        ax.grid(alpha=0.3)
+    axes[1].set_xticks(range(1, len(labels) + 1), [LABELS[n].replace(", ", ",\n") for n in labels], fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "violins.png", dpi=120)
     plt.close(fig)

@@ -30,7 +30,7 @@ def plot_curves(ax, curves: dict[str, tuple[np.ndarray, np.ndarray]], hlines: di
     """Draw `{label: (x (n,), y (seeds, n))}` as mean lines with standard-error bands."""
     for label, (x, y) in curves.items():
         mean, se = mean_and_stderr(y)
-        (line,) = ax.plot(x, mean, label=label)
+        (line,) = ax.plot(x, mean, label=label, marker="o" if len(x) <= 30 else None, ms=3)
         ax.fill_between(x, mean - se, mean + se, color=line.get_color(), alpha=0.25)
     for label, yv in (hlines or {}).items():
         ax.axhline(yv, ls="--", color="k", lw=1, label=label)

@@ -28,16 +28,16 @@ METHODS: tuple[str, ...] = ("ppo", "static_bc", "ppo_static_bc", "ppo_dynamic_bc
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """PPO / PPO+BC training (defaults: the paper's PPO on CliffCircular, 16 envs)."""
+    """PPO / PPO+BC training (defaults: the paper's PPO+DynamicBC on CliffCircular, 4 seeds, 16 envs)."""
 
     # --- what to train -------------------------------------------------------------------
     env_id: str = "CliffCircular-v0"
     """Environment id: a synjax id (CliffCircular-v0, River-v0, ...) or any gymnax id."""
-    method: Method = "ppo"
+    method: Method = "ppo_dynamic_bc"
     """ppo | static_bc (BC expert only, no RL) | ppo_static_bc | ppo_dynamic_bc (the paper's)."""
     total_steps: int = 100_000
     """Environment steps per seed (rounded down to whole updates)."""
-    n_seeds: int = 1
+    n_seeds: int = 4
     """Seeds trained at once (vmapped; sharded over devices when several are visible)."""
     seed: int = 0
     """Base random seed; seed i of the sweep uses fold_in(PRNGKey(seed), i)."""
@@ -58,7 +58,7 @@ class TrainConfig:
     anneal_lr: bool = False
     """Anneal the learning rate linearly to 0 over training."""
     clip_value: bool = False
-    """Clip the value loss as PPO's policy loss is (SB3's clip_range_vf = clip_eps)."""
+    """Clip the value loss with clip_eps: max of the clipped and unclipped squared errors (OpenAI baselines / cleanrl form)."""
     normalize_advantage: bool = True
     """Normalise advantages per minibatch (SB3 default)."""
 

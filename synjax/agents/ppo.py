@@ -347,10 +347,13 @@ class Trainer:
         carry: TrainCarry,
         hp: Hyperparams | None,
         n_updates: int,
-        start: jax.Array | int = 0,
+        start: jax.Array | int | None = None,
         seeds: bool = False,
     ) -> tuple[TrainCarry, Metrics]:
         """Updates `start .. start + n_updates - 1` as one `lax.scan`.
+
+        `start` defaults to the carry's own update count (the first seed's, with `seeds=True`:
+        all seeds advance together); the runner passes it from the host to save that lookup.
 
         Updates at or past `config.n_updates` leave the carry unchanged and report NaN metrics
         (so every chunk can be the same program). With `seeds=True`, `carry` and `hp` carry a
@@ -374,6 +377,8 @@ class Trainer:
         def body(carry, u):
             return jax.lax.cond(u < total, one_update, _nan_like(one_update), carry, u)
 
+        if start is None:
+            start = carry.update[0] if seeds else carry.update
         updates = jnp.asarray(start, jnp.int32) + jnp.arange(n_updates, dtype=jnp.int32)
         return jax.lax.scan(body, carry, updates)
 

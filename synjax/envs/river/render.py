@@ -270,7 +270,7 @@ def render_topdown(
         env: a `RiverEnv` (its world is built on first use).
         trajectories: a sequence of (T, 2) arrays of (x, z) positions (e.g. `state.pos` over an
             episode), each drawn as a line from a circle (start) to a cross (end).
-        path: if given, the figure is saved there (and closed).
+        path: if given, the figure is saved there.
         ax: draw into this matplotlib axes instead of a new figure.
         labels: a legend label per trajectory.
         show_polygon: draw the valid polygon's outline too.
@@ -279,16 +279,14 @@ def render_topdown(
         The matplotlib figure.
     """
     import matplotlib
-
-    if ax is None:
-        matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: no global state, any backend
 
     world = env.world
     x0, x1, z0, z1 = world.extent
     if ax is None:
         aspect = (z1 - z0) / (x1 - x0)
-        fig, ax = plt.subplots(figsize=(7, 7 * aspect + 0.4))
+        fig = Figure(figsize=(7, 7 * aspect + 0.4))
+        ax = fig.subplots()
     else:
         fig = ax.figure
     ax.imshow(world.colour, origin="lower", extent=(x0, x1, z0, z1), interpolation="bilinear")
@@ -305,7 +303,7 @@ def render_topdown(
                                                                     (-1, 1), (1, 1))]
             )
             ax.fill(corners[:, 0], corners[:, 1], color=world.box_rgb[0] / 255 * 0.9, zorder=3)
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colours = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
     for k, traj in enumerate(trajectories):
         traj = np.asarray(traj)
         c = ["#ffd21f", "#ff5a36", "#ffffff", "#d040ff"][k % 4] if k < 4 else colours[k % 10]
@@ -324,7 +322,6 @@ def render_topdown(
         ax.legend(loc="upper right", fontsize=8)
     if path is not None:
         fig.savefig(path, dpi=dpi, bbox_inches="tight")
-        plt.close(fig)
     return fig
 
 
