@@ -58,12 +58,22 @@ class SynergyState:
     n_evals: jax.Array
 
 
-def default_demonstrations(env_id: str, env_params: Any, key: jax.Array, n_episodes: int):
-    """The scripted demonstrator's episodes for `env_id`; ValueError when there is none."""
+def default_demonstrations(
+    env_id: str, env: Any, env_params: Any, key: jax.Array, n_episodes: int
+):
+    """The scripted demonstrator's episodes for `env_id`; ValueError when there is none.
+
+    River ids: the scripted pilot's trajectories of 50 steps in `env`'s own observation mode
+    (`synjax.data.river_demonstrator`); the paper uses 50 of them (`--n-demo-episodes 50`).
+    """
     if env_id.startswith("CliffCircular"):
         from synjax.data.cliff_demonstrator import generate_demonstrations
 
         return generate_demonstrations(key, n_episodes, env_params=env_params)
+    if env_id.startswith("River"):
+        from synjax.data.river_demonstrator import generate_river_demonstrations
+
+        return generate_river_demonstrations(key, env, env_params, n_traj=n_episodes, traj_len=50)
     raise ValueError(
         f"no scripted demonstrator for env {env_id!r}: pass demonstrations with --demos PATH "
         "(see synjax.data.demos for the .npz format)"
@@ -82,7 +92,9 @@ def load_demos_for(config: TrainConfig, env: Any, env_params: Any):
         demos = load_demonstrations(config.demos, obs_dim=obs_dim, action_dims=dims)
     else:
         key = jax.random.fold_in(jax.random.PRNGKey(config.seed), 0xDE05)
-        demos = default_demonstrations(config.env_id, env_params, key, config.n_demo_episodes)
+        demos = default_demonstrations(
+            config.env_id, env, env_params, key, config.n_demo_episodes
+        )
     obs = np.asarray(demos.obs, np.float32)
     if obs.shape[1:] != obs_shape:
         try:
