@@ -43,6 +43,7 @@ class Result:
     jax_rate: float  # env steps / s
     compile_s: float
     numpy_rate: float | None  # env steps / s, None if the case has no reference
+    steps: int = 0  # scan length of the JAX run
 
     @property
     def ratio(self) -> float | None:
@@ -50,14 +51,14 @@ class Result:
 
 
 def gymnax_rate(
-    env_id: str, batch: int, steps: int, repeats: int = 3, auto_reset: bool = True
+    env_id: str, batch: int, steps: int, repeats: int = 3, auto_reset: bool = True, **make_kwargs
 ) -> tuple[float, float]:
-    """Env steps/s of `synjax.make(env_id)` under jit + vmap + scan, and the compile seconds.
+    """Env steps/s of `synjax.make(env_id, **make_kwargs)` under jit + vmap + scan, and compile s.
 
     `auto_reset=False` times `step_env` alone (no reset computed or selected each step;
     finished episodes just keep stepping): the cost of the dynamics without gymnax's reset.
     """
-    env, params = synjax.make(env_id)
+    env, params = synjax.make(env_id, **make_kwargs)
     space = env.action_space(params)
     step = env.step if auto_reset else env.step_env
 
@@ -74,8 +75,10 @@ def gymnax_rate(
             out = jax.vmap(step, in_axes=(0, 0, 0, None))(
                 jax.random.split(k_step, batch), states, actions, params
             )
-            states, reward = out[1], out[2]
-            return (states, total + reward.sum()), None
+            obs, states, reward = out[0], out[1], out[2]
+            # Consume every observation value, so that XLA cannot drop the rendering as dead code.
+            checksum = jnp.mean(obs.astype(jnp.float32)) * 1e-9
+            return (states, total + reward.sum() + checksum), None
 
         (states, total), _ = jax.lax.scan(
             body, (states, jnp.float32(0)), jax.random.split(k_run, steps)
@@ -122,6 +125,12 @@ class Case:
     name: str
     jax_rate: Callable[[int, int, int], tuple[float, float]]  # (batch, steps, repeats)
     numpy_rate: Callable[[int, int, int, int], float] | None = None  # (+ budget)
+    max_work: int | None = None  # cap on batch * steps per timed run (slow envs: fewer steps)
+
+    def steps_for(self, batch: int, steps: int) -> int:
+        if self.max_work is None:
+            return steps
+        return max(2, min(steps, self.max_work // batch))
 
 
 CASES: list[Case] = [
@@ -134,6 +143,19 @@ CASES: list[Case] = [
     Case(
         "CliffCircular-v0 step_env only",
         lambda b, s, r: gymnax_rate("CliffCircular-v0", b, s, r, auto_reset=False),
+    ),
+    # River: the privileged state vector, and the camera at the CPU default and the paper's size
+    # (under auto-reset every rgb step renders twice: the step's and the reset's observation).
+    Case(
+        "River-v0 state",
+        lambda b, s, r: gymnax_rate("River-v0", b, s, r, obs_mode="state"),
+        max_work=400_000,
+    ),
+    Case("River-v0 rgb 64x64", lambda b, s, r: gymnax_rate("River-v0", b, s, r), max_work=1_500),
+    Case(
+        "River-v0 rgb 128x128",
+        lambda b, s, r: gymnax_rate("River-v0", b, s, r, img_size=128),
+        max_work=500,
     ),
 ]
 
@@ -149,11 +171,12 @@ def run_benchmarks(
     results = []
     for case in cases:
         for b in batch_sizes:
-            rate, compile_s = case.jax_rate(b, steps, repeats)
+            n = case.steps_for(b, steps)
+            rate, compile_s = case.jax_rate(b, n, repeats)
             np_rate = None
             if case.numpy_rate is not None:
-                np_rate = case.numpy_rate(b, steps, repeats, numpy_budget)
-            results.append(Result(case.name, b, rate, compile_s, np_rate))
+                np_rate = case.numpy_rate(b, n, repeats, numpy_budget)
+            results.append(Result(case.name, b, rate, compile_s, np_rate, n))
             if verbose:
                 print(f"  {case.name} batch {b}: done", flush=True)
     return results
@@ -162,14 +185,15 @@ def run_benchmarks(
 def format_table(results: Sequence[Result], steps: int) -> str:
     """A Markdown table of the results."""
     lines = [
-        f"| env | batch | JAX steps/s (scan of {steps}) | compile (s) | NumPy steps/s | JAX / NumPy |",
-        "|---|---:|---:|---:|---:|---:|",
+        "| env | batch | scan steps | JAX steps/s | compile (s) | NumPy steps/s | JAX / NumPy |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for r in results:
         np_rate = "-" if r.numpy_rate is None else f"{r.numpy_rate:,.0f}"
         ratio = "-" if r.ratio is None else f"{r.ratio:,.1f}x"
         lines.append(
-            f"| {r.case} | {r.batch} | {r.jax_rate:,.0f} | {r.compile_s:.2f} | {np_rate} | {ratio} |"
+            f"| {r.case} | {r.batch} | {r.steps} | {r.jax_rate:,.0f} | {r.compile_s:.2f} | {np_rate} "
+            f"| {ratio} |"
         )
     return "\n".join(lines)
 
@@ -188,7 +212,9 @@ def main(argv: Sequence[str] | None = None) -> list[Result]:
         "--numpy-budget", type=int, default=50_000, help="max env steps per NumPy timing"
     )
     p.add_argument("--quick", action="store_true", help="100 steps, batch 1,64,1024, 1 repeat")
-    p.add_argument("--envs", default=None, help="comma-separated case names (default: all)")
+    p.add_argument(
+        "--envs", default=None, help=f"comma-separated case names (default: all): {[c.name for c in CASES]}"
+    )
     args = p.parse_args(argv)
     if args.quick:
         args.steps, args.batch_sizes, args.repeats, args.numpy_budget = 100, [1, 64, 1024], 1, 5000
