@@ -1,0 +1,351 @@
+"""A convolutional VAE over camera frames, whose frozen encoder gives the `latent` observations.
+
+* `Encoder`: stride-2 3x3 convolutions (ReLU, `SAME` padding) over `config.channels`, flatten,
+  then two dense heads: the Gaussian latent's mean and log-variance, each `(..., latent_dim)`.
+* `Decoder`: the mirror: a dense layer to the encoder's last feature map, then per encoder conv
+  a 2x nearest upsampling and a 3x3 convolution, back through the channels in reverse, the last
+  to 3 channels with a sigmoid, so images are float in [0, 1]. (Upsample + conv rather than
+  stride-2 transposed convs: on XLA's CPU backend the transposed convs' gradients were about 2x
+  slower for the same shapes.)
+* Loss (`vae_loss`): reconstruction MSE (the mean over pixels and channels) + beta * KL (the
+  KL divergence to N(0, I), summed over latent dims), both averaged over the batch.
+
+Presets (`PRESETS`): `paper` is the reference's (128 x 128 input, six convs from 32 to 1024
+channels, a 1024-d latent, beta 0.00025, Adam 1e-3, minibatch 128, 100 epochs); `default` is a
+CPU-sized one (64 x 64 input, four convs 16 .. 128, a 128-d latent) that trains in minutes on
+2 cores. Frames enter as uint8 (H, W, 3) or float in [0, 1]; `to_float` maps uint8 to [0, 1].
+
+Checkpoints: `save_encoder(path, params, config)` writes the encoder's parameters with orbax to
+`path/encoder` and the config to `path/vae_config.json`; `load_encoder(path)` restores them
+(with an abstract target built from the config, so the pytree types are the same, bit-exact).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+CONFIG_FILE = "vae_config.json"
+ENCODER_DIR = "encoder"
+
+
+@dataclasses.dataclass(frozen=True)
+class VAEConfig:
+    """Sizes and training settings of a VAE.
+
+    Attributes:
+        image_size: side of the square input (a multiple of 2 ** len(channels)).
+        channels: output channels of the encoder's stride-2 convolutions, in order.
+        latent_dim: size of the Gaussian latent.
+        beta: weight of the KL term.
+        lr: Adam learning rate.
+        batch_size: minibatch size.
+        epochs: passes over the frames.
+    """
+
+    image_size: int = 64
+    channels: tuple[int, ...] = (16, 32, 64, 128)
+    latent_dim: int = 128
+    beta: float = 0.00025
+    lr: float = 1e-3
+    batch_size: int = 128
+    epochs: int = 30
+
+    def __post_init__(self):
+        object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
+        if not self.channels:
+            raise ValueError("channels must not be empty")
+        if self.image_size % (2 ** len(self.channels)):
+            raise ValueError(
+                f"image_size {self.image_size} is not a multiple of 2 ** {len(self.channels)} "
+                f"(one halving per conv of channels={self.channels})"
+            )
+        if self.latent_dim < 1 or self.batch_size < 1 or self.epochs < 0:
+            raise ValueError("latent_dim and batch_size must be >= 1 and epochs >= 0")
+
+    @property
+    def feature_size(self) -> int:
+        """Side of the encoder's last feature map."""
+        return self.image_size // 2 ** len(self.channels)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["channels"] = list(self.channels)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> VAEConfig:
+        d = dict(d)
+        d["channels"] = tuple(d["channels"])
+        return cls(**d)
+
+
+PRESETS: dict[str, VAEConfig] = {
+    "paper": VAEConfig(
+        image_size=128, channels=(32, 64, 128, 256, 512, 1024), latent_dim=1024, epochs=100
+    ),
+    "default": VAEConfig(image_size=64, channels=(16, 32, 64, 128), latent_dim=128, epochs=30),
+}
+
+
+def to_float(frames: jax.Array) -> jax.Array:
+    """uint8 frames -> float32 in [0, 1]; float frames are cast to float32 unchanged."""
+    if frames.dtype == jnp.uint8:
+        return frames.astype(jnp.float32) / 255.0
+    return frames.astype(jnp.float32)
+
+
+class Encoder(nn.Module):
+    """Images `(..., S, S, 3)` -> `(mean, logvar)`, each `(..., latent_dim)`."""
+
+    channels: tuple[int, ...]
+    latent_dim: int
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+        x = to_float(x)
+        batch = x.shape[:-3]
+        x = x.reshape((-1,) + x.shape[-3:])
+        for c in self.channels:
+            x = nn.relu(nn.Conv(c, (3, 3), strides=(2, 2), padding="SAME")(x))
+        x = x.reshape((x.shape[0], -1))
+        mean = nn.Dense(self.latent_dim, name="mean")(x)
+        logvar = nn.Dense(self.latent_dim, name="logvar")(x)
+        return mean.reshape(batch + (-1,)), logvar.reshape(batch + (-1,))
+
+
+class Decoder(nn.Module):
+    """Latents `(..., latent_dim)` -> images `(..., S, S, 3)` in [0, 1]."""
+
+    channels: tuple[int, ...]
+    image_size: int
+
+    @nn.compact
+    def __call__(self, z: jax.Array) -> jax.Array:
+        batch = z.shape[:-1]
+        z = z.reshape((-1, z.shape[-1]))
+        s = self.image_size // 2 ** len(self.channels)
+        x = nn.relu(nn.Dense(s * s * self.channels[-1])(z))
+        x = x.reshape((-1, s, s, self.channels[-1]))
+        for c in reversed(self.channels[:-1]):
+            x = nn.relu(nn.Conv(c, (3, 3), padding="SAME")(upsample2(x)))
+        x = nn.sigmoid(nn.Conv(3, (3, 3), padding="SAME")(upsample2(x)))
+        return x.reshape(batch + x.shape[1:])
+
+
+def upsample2(x: jax.Array) -> jax.Array:
+    """2x nearest-neighbour upsampling of `(n, h, w, c)`."""
+    return jnp.repeat(jnp.repeat(x, 2, axis=1), 2, axis=2)
+
+
+class VAE(nn.Module):
+    """Encoder + reparameterised sample + decoder: `(x, key) -> (recon, mean, logvar)`."""
+
+    config: VAEConfig
+
+    def setup(self):
+        self.encoder = make_encoder(self.config)
+        self.decoder = Decoder(self.config.channels, self.config.image_size)
+
+    def __call__(self, x: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        mean, logvar = self.encoder(x)
+        z = mean + jnp.exp(0.5 * logvar) * jax.random.normal(key, mean.shape, mean.dtype)
+        return self.decoder(z), mean, logvar
+
+    def encode(self, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+        return self.encoder(x)
+
+    def decode(self, z: jax.Array) -> jax.Array:
+        return self.decoder(z)
+
+
+def make_encoder(config: VAEConfig) -> Encoder:
+    return Encoder(config.channels, config.latent_dim)
+
+
+def init_vae(key: jax.Array, config: VAEConfig) -> dict:
+    """Fresh VAE variables `{"params": {"encoder": ..., "decoder": ...}}`."""
+    x = jnp.zeros((1, config.image_size, config.image_size, 3), jnp.float32)
+    k_init, k_noise = jax.random.split(key)
+    return VAE(config).init(k_init, x, k_noise)
+
+
+def encoder_params(vae_params: dict) -> dict:
+    """The encoder's own variables `{"params": ...}` out of the VAE's (or unchanged if given)."""
+    p = vae_params["params"]
+    return {"params": p["encoder"]} if "encoder" in p else vae_params
+
+
+def encode_mean(params: dict, frames: jax.Array, config: VAEConfig | None = None) -> jax.Array:
+    """Latent means `(..., latent_dim)` of frames (uint8 or float in [0, 1]); no sampling.
+
+    `params`: the VAE's variables or the encoder's own (`encoder_params`). The encoder's sizes
+    are read off the parameters when `config` is None."""
+    enc = encoder_params(params)
+    module = make_encoder(config) if config is not None else _encoder_from_params(enc)
+    mean, _ = module.apply(enc, frames)
+    return mean
+
+
+def _encoder_from_params(enc: dict) -> Encoder:
+    p = enc["params"]
+    n = sum(1 for name in p if name.startswith("Conv_"))
+    channels = tuple(int(p[f"Conv_{i}"]["kernel"].shape[-1]) for i in range(n))
+    return Encoder(channels, int(p["mean"]["kernel"].shape[-1]))
+
+
+def reconstruct(vae_params: dict, frames: jax.Array, config: VAEConfig) -> jax.Array:
+    """Decoded latent means: float images in [0, 1] (no sampling)."""
+    model = VAE(config)
+    mean, _ = model.apply(vae_params, frames, method=VAE.encode)
+    return model.apply(vae_params, mean, method=VAE.decode)
+
+
+def vae_loss(
+    vae_params: dict, frames: jax.Array, key: jax.Array, config: VAEConfig
+) -> tuple[jax.Array, dict[str, jax.Array]]:
+    """`(loss, {"loss", "mse", "kl"})`: MSE (mean over pixels) + beta * KL (sum over dims)."""
+    x = to_float(frames)
+    recon, mean, logvar = VAE(config).apply(vae_params, x, key)
+    mse = jnp.mean((recon - x) ** 2)
+    kl = jnp.mean(-0.5 * jnp.sum(1.0 + logvar - mean**2 - jnp.exp(logvar), axis=-1))
+    loss = mse + config.beta * kl
+    return loss, {"loss": loss, "mse": mse, "kl": kl}
+
+
+def make_optimizer(config: VAEConfig) -> optax.GradientTransformation:
+    return optax.adam(config.lr)
+
+
+def make_train_step(config: VAEConfig) -> Callable:
+    """`(params, opt_state, batch, key) -> (params, opt_state, metrics)`, one Adam step."""
+    opt = make_optimizer(config)
+
+    def step(params, opt_state, batch, key):
+        grads, metrics = jax.grad(vae_loss, has_aux=True)(params, batch, key, config)
+        updates, opt_state = opt.update(grads, opt_state, params)
+        return optax.apply_updates(params, updates), opt_state, metrics
+
+    return step
+
+
+def make_epoch(config: VAEConfig, n_frames: int) -> Callable:
+    """An epoch: `(params, opt_state, frames, key) -> (params, opt_state, mean metrics)`.
+
+    Shuffles the frames and runs `n_frames // batch_size` minibatches, each one jitted Adam step
+    (the remainder of the permutation is dropped; a different remainder each epoch; with fewer
+    frames than a minibatch, one minibatch of all frames). The minibatches are a Python loop of
+    jitted steps, not a `lax.scan`: on XLA's CPU backend the convolutions inside a scan body ran
+    about 9x slower than the same step jitted alone."""
+    bs = min(config.batch_size, n_frames)
+    n_batches = n_frames // bs
+    step = jax.jit(make_train_step(config))
+
+    @jax.jit
+    def shuffle(key):
+        k_perm, k_steps = jax.random.split(key)
+        idx = jax.random.permutation(k_perm, n_frames)[: n_batches * bs].reshape(n_batches, bs)
+        return idx, jax.random.split(k_steps, n_batches)
+
+    take = jax.jit(lambda frames, i: frames[i])
+
+    def epoch(params, opt_state, frames, key):
+        idx, keys = shuffle(key)
+        ms = []
+        for b in range(n_batches):
+            params, opt_state, m = step(params, opt_state, take(frames, idx[b]), keys[b])
+            ms.append(m)
+        return params, opt_state, jax.tree.map(lambda *v: jnp.mean(jnp.stack(v)), *ms)
+
+    return epoch
+
+
+def train_vae(
+    key: jax.Array,
+    frames: jax.Array,
+    config: VAEConfig,
+    on_epoch: Callable[[int, dict[str, float]], None] | None = None,
+) -> tuple[dict, dict[str, np.ndarray]]:
+    """Train a VAE on frames `(n, S, S, 3)` (uint8 or float in [0, 1]).
+
+    Returns `(vae_params, metrics)`: metrics maps "loss", "mse", "kl" (epoch means of the
+    minibatch values) and "seconds" (wall time of each epoch, the first includes compiling) to
+    arrays of length `config.epochs`. `on_epoch(epoch, metrics)` is called after each epoch.
+    """
+    frames = jnp.asarray(frames)
+    if frames.shape[1:] != (config.image_size, config.image_size, 3):
+        raise ValueError(
+            f"frames of shape {frames.shape}; expected (n, {config.image_size}, "
+            f"{config.image_size}, 3) for this config"
+        )
+    k_init, k_train = jax.random.split(key)
+    params = init_vae(k_init, config)
+    opt_state = make_optimizer(config).init(params)
+    epoch = make_epoch(config, int(frames.shape[0]))
+    history: dict[str, list[float]] = {"loss": [], "mse": [], "kl": [], "seconds": []}
+    for e, k in enumerate(jax.random.split(k_train, config.epochs)):
+        t0 = time.perf_counter()
+        params, opt_state, m = epoch(params, opt_state, frames, k)
+        m = {name: float(v) for name, v in m.items()}
+        m["seconds"] = time.perf_counter() - t0
+        for name in history:
+            history[name].append(m[name])
+        if on_epoch is not None:
+            on_epoch(e, m)
+    return params, {name: np.asarray(v) for name, v in history.items()}
+
+
+# -- checkpoints ------------------------------------------------------------------------------
+
+
+def abstract_encoder_params(config: VAEConfig) -> Any:
+    """ShapeDtypeStructs of the encoder's variables (no compile, no allocation)."""
+    x = jax.ShapeDtypeStruct((1, config.image_size, config.image_size, 3), jnp.float32)
+    return jax.eval_shape(make_encoder(config).init, jax.random.key(0), x)
+
+
+def save_encoder(path: str | Path, params: dict, config: VAEConfig) -> Path:
+    """Write the encoder's variables (orbax, `path/encoder`) and `path/vae_config.json`.
+
+    `params`: the VAE's variables (the encoder part is taken) or the encoder's own. An existing
+    checkpoint at the path is replaced. Returns the directory."""
+    import orbax.checkpoint as ocp
+
+    path = Path(path).resolve()
+    path.mkdir(parents=True, exist_ok=True)
+    enc = jax.tree.map(np.asarray, encoder_params(params))
+    with ocp.StandardCheckpointer() as ckpt:
+        ckpt.save(path / ENCODER_DIR, enc, force=True)
+        ckpt.wait_until_finished()
+    (path / CONFIG_FILE).write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+    return path
+
+
+def load_config(path: str | Path) -> VAEConfig:
+    """The `VAEConfig` saved at an encoder directory."""
+    f = Path(path) / CONFIG_FILE
+    if not f.is_file():
+        raise ValueError(f"no VAE encoder at {path}: {f} does not exist")
+    return VAEConfig.from_dict(json.loads(f.read_text()))
+
+
+def load_encoder(path: str | Path) -> tuple[dict, VAEConfig]:
+    """`(encoder_variables, config)` from a directory written by `save_encoder`."""
+    import orbax.checkpoint as ocp
+
+    path = Path(path).resolve()
+    config = load_config(path)
+    abstract = abstract_encoder_params(config)
+    with ocp.StandardCheckpointer() as ckpt:
+        params = ckpt.restore(path / ENCODER_DIR, abstract)
+    return params, config
