@@ -61,6 +61,7 @@ def make_river(
     world_res: float = 0.5,
     world_seed: int = 0,
     img_size: int | None = None,
+    encoder_path: str | Path | None = None,
     **overrides: Any,
 ) -> tuple[RiverEnv, EnvParams]:
     """Build a River env (cached per river and world settings) and its params."""
@@ -77,8 +78,14 @@ def make_river(
     params = EnvParams(**overrides)
     if params.obs_mode not in OBS_MODES:
         raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {params.obs_mode!r}")
-    if params.obs_mode == "latent":
-        raise NotImplementedError("obs_mode='latent' (the VAE encoder) is not implemented yet")
+    if params.obs_mode == "latent":  # the rgb env through a frozen VAE encoder (synjax.vision)
+        from synjax.vision.latent import make_latent
+
+        kw = dict(river=river, river_path=river_path, segment_length=segment_length,
+                  bridges=bridges, world_res=world_res, world_seed=world_seed, img_size=img_size)
+        return make_latent(make_river, encoder_path, **kw, **overrides)
+    if encoder_path is not None:
+        raise ValueError("encoder_path is only used with obs_mode='latent'")
     if params.img_height < 8 or params.img_width < 8:
         raise ValueError(f"image sides must be >= 8, got {params.img_height}x{params.img_width}")
     if int(params.max_steps_in_episode) < 1:

@@ -1,0 +1,172 @@
+"""The `latent` observation mode: the camera image through a frozen VAE encoder.
+
+`LatentObsEnv` wraps an environment with an `rgb` observation mode (a `RiverEnv`): it runs the
+inner env's rules and renderer unchanged, then applies the encoder and returns the latent mean
+(float32 `(latent_dim,)`, no sampling), all inside jit, so a trainer sees a plain vector env.
+The encoder's parameters are a pytree field of the env params (`LatentEnvParams`), so they are
+traced like any other param (vmap/jit over them works; no retrace when they change).
+
+Build one with `synjax.make("River-v0", obs_mode="latent", encoder_path="encoders/...")`: the
+image size comes from the saved `VAEConfig`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+from gymnax.environments import environment, spaces
+
+from synjax.vision.vae import VAEConfig, load_encoder, make_encoder
+
+
+@struct.dataclass
+class LatentEnvParams(environment.EnvParams):
+    """Params of a `LatentObsEnv`.
+
+    Attributes:
+        inner: the wrapped env's params (its `obs_mode` is "rgb", its image size the VAE's).
+        encoder_params: the encoder's variables `{"params": ...}` (a pytree, traced).
+        max_steps_in_episode: the time limit gymnax's auto-reset uses (the inner's by default).
+    """
+
+    inner: Any = None
+    encoder_params: Any = None
+    max_steps_in_episode: int = 1000
+
+
+class LatentObsEnv(environment.Environment):
+    """An `rgb` env whose observations are replaced by the frozen encoder's latent mean.
+
+    Args:
+        inner: the wrapped env (e.g. a `RiverEnv`); its state type is this env's state type.
+        config: the encoder's `VAEConfig` (fixes the module and the latent size).
+        params: what `default_params` returns (`make_latent` sets those it built), or None.
+    """
+
+    def __init__(
+        self,
+        inner: environment.Environment,
+        config: VAEConfig,
+        params: LatentEnvParams | None = None,
+    ):
+        super().__init__()
+        self.inner = inner
+        self.config = config
+        self.encoder = make_encoder(config)
+        self._params = params
+
+    def make_params(self, inner_params: Any, encoder_params: Any) -> LatentEnvParams:
+        """Params from the inner env's rgb params and the encoder's variables."""
+        h, w = inner_params.img_height, inner_params.img_width
+        if inner_params.obs_mode != "rgb" or (h, w) != (self.config.image_size,) * 2:
+            raise ValueError(
+                f"the inner params must be rgb {self.config.image_size}x{self.config.image_size}"
+                f" (the encoder's input), got {inner_params.obs_mode} {h}x{w}"
+            )
+        return LatentEnvParams(
+            inner=inner_params,
+            encoder_params=encoder_params,
+            max_steps_in_episode=inner_params.max_steps_in_episode,
+        )
+
+    # -- gymnax interface ---------------------------------------------------------------------
+
+    @property
+    def default_params(self) -> LatentEnvParams:
+        if self._params is None:
+            raise ValueError(
+                "this LatentObsEnv was built without params (they hold the encoder): pass the "
+                "params from synjax.make(..., obs_mode='latent', encoder_path=...) or make_params"
+            )
+        return self._params
+
+    @property
+    def name(self) -> str:
+        return f"Latent[{self.inner.name}]"
+
+    @property
+    def num_actions(self) -> int:
+        return self.inner.num_actions
+
+    def action_space(self, params: LatentEnvParams | None = None):
+        return self.inner.action_space(None if params is None else params.inner)
+
+    def observation_space(self, params: LatentEnvParams | None = None) -> spaces.Box:
+        return spaces.Box(-jnp.inf, jnp.inf, (self.config.latent_dim,), jnp.float32)
+
+    def state_space(self, params: LatentEnvParams):
+        return self.inner.state_space(params.inner)
+
+    def encode(self, image: jax.Array, params: LatentEnvParams) -> jax.Array:
+        """The latent mean of one uint8 image (or a batch `(..., H, W, 3)`)."""
+        mean, _ = self.encoder.apply(params.encoder_params, image)
+        return jax.lax.stop_gradient(mean.astype(jnp.float32))
+
+    def get_obs(self, state: Any, params: LatentEnvParams | None = None, key=None) -> jax.Array:
+        if params is None:
+            params = self.default_params
+        return self.encode(self.inner.get_obs(state, params.inner), params)
+
+    def reset_env(self, key: jax.Array, params: LatentEnvParams) -> tuple[jax.Array, Any]:
+        image, state = self.inner.reset_env(key, params.inner)
+        return self.encode(image, params), state
+
+    def step_env(
+        self, key: jax.Array, state: Any, action: jax.Array, params: LatentEnvParams
+    ) -> tuple[jax.Array, Any, jax.Array, jax.Array, dict[str, Any]]:
+        image, state, reward, terminated, info = self.inner.step_env(
+            key, state, action, params.inner
+        )
+        return self.encode(image, params), state, reward, terminated, info
+
+    def is_terminated(self, state: Any, params: LatentEnvParams) -> jax.Array:
+        return self.inner.is_terminated(state, params.inner)
+
+    # -- the inner env's helpers ----------------------------------------------------------------
+
+    def render(self, state: Any, params: LatentEnvParams) -> jax.Array:
+        """The camera image (uint8 (H, W, 3)) the encoder sees."""
+        return self.inner.render(state, params.inner)
+
+    def __getattr__(self, name: str) -> Any:
+        # Everything else (renderer, world, river, camera_pose, follower helpers, ...) is the
+        # inner env's. Only called for names not found on the wrapper itself.
+        if name in ("inner", "_params", "config", "encoder"):  # not set yet (copy / unpickle)
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+
+def make_latent(
+    make_inner, encoder_path: str | Path | None, **kwargs: Any
+) -> tuple[LatentObsEnv, LatentEnvParams]:
+    """`make_inner(obs_mode="rgb", img_height=S, img_width=S, **kwargs)` wrapped in a
+    `LatentObsEnv` with the encoder saved at `encoder_path` (S is its image size).
+
+    Raises:
+        ValueError: no `encoder_path`, nothing at it, or image sides other than the encoder's.
+    """
+    if encoder_path is None:
+        raise ValueError(
+            "obs_mode='latent' needs encoder_path='...' (a directory written by "
+            "`python -m synjax.vision.train_vae`, e.g. encoders/river-v0-64)"
+        )
+    path = Path(encoder_path)
+    if not path.is_dir():
+        raise ValueError(f"encoder_path {str(path)!r} does not exist or is not a directory")
+    encoder_params, config = load_encoder(path)
+    s = config.image_size
+    kwargs.pop("obs_mode", None)
+    size = kwargs.pop("img_size", None)
+    for name, v in (("img_size", size), ("img_height", kwargs.get("img_height")),
+                    ("img_width", kwargs.get("img_width"))):
+        if v is not None and int(v) != s:
+            raise ValueError(f"{name}={v} but the encoder at {str(path)!r} takes {s}x{s} images")
+    kwargs.update(img_height=s, img_width=s)
+    inner, inner_params = make_inner(obs_mode="rgb", **kwargs)
+    env = LatentObsEnv(inner, config)
+    env._params = env.make_params(inner_params, encoder_params)
+    return env, env._params
