@@ -12,8 +12,8 @@
 
 Presets (`PRESETS`): `paper` is the reference's (128 x 128 input, six convs from 32 to 1024
 channels, a 1024-d latent, beta 0.00025, Adam 1e-3, minibatch 128, 100 epochs); `default` is a
-CPU-sized one (64 x 64 input, four convs 16 .. 128, a 128-d latent) that trains in minutes on
-2 cores. Frames enter as uint8 (H, W, 3) or float in [0, 1]; `to_float` maps uint8 to [0, 1].
+CPU-sized one (64 x 64 input, four convs 16 .. 128, a 128-d latent, minibatch 32 for 4x the
+updates per epoch at about the same cost, 20 epochs) that trains in minutes on 2 cores. Frames enter as uint8 (H, W, 3) or float in [0, 1]; `to_float` maps uint8 to [0, 1].
 
 Checkpoints: `save_encoder(path, params, config)` writes the encoder's parameters with orbax to
 `path/encoder` and the config to `path/vae_config.json`; `load_encoder(path)` restores them
@@ -59,7 +59,7 @@ class VAEConfig:
     beta: float = 0.00025
     lr: float = 1e-3
     batch_size: int = 128
-    epochs: int = 30
+    epochs: int = 20
 
     def __post_init__(self):
         object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
@@ -94,7 +94,9 @@ PRESETS: dict[str, VAEConfig] = {
     "paper": VAEConfig(
         image_size=128, channels=(32, 64, 128, 256, 512, 1024), latent_dim=1024, epochs=100
     ),
-    "default": VAEConfig(image_size=64, channels=(16, 32, 64, 128), latent_dim=128, epochs=30),
+    "default": VAEConfig(
+        image_size=64, channels=(16, 32, 64, 128), latent_dim=128, batch_size=32, epochs=20
+    ),
 }
 
 
@@ -289,7 +291,7 @@ def train_vae(
             f"{config.image_size}, 3) for this config"
         )
     k_init, k_train = jax.random.split(key)
-    params = init_vae(k_init, config)
+    params = jax.jit(init_vae, static_argnums=1)(k_init, config)
     opt_state = make_optimizer(config).init(params)
     epoch = make_epoch(config, int(frames.shape[0]))
     history: dict[str, list[float]] = {"loss": [], "mse": [], "kl": [], "seconds": []}

@@ -1,0 +1,162 @@
+"""Train the VAE on frames from random resets and save its encoder.
+
+    python -m synjax.vision.train_vae --env River-v0 --out encoders/river-v0-64 \\
+        [--preset default|paper] [--n-frames 2000] [--epochs N] [--seed S]
+
+Collects `--n-frames` camera images from random resets of the env (the paper's recipe: one
+vmapped `reset` over n keys), trains the VAE, prints the losses per epoch, and writes to
+`--out`: the encoder (`encoder/`, orbax) and `vae_config.json` (`load_encoder` reads both),
+`reconstructions.png` (originals over their reconstructions), `loss.png` and `metrics.json`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from synjax.vision.vae import PRESETS, VAEConfig, reconstruct, save_encoder, train_vae
+
+
+def collect_frames(key: jax.Array, env, env_params, n: int = 2000, chunk: int = 500) -> jax.Array:
+    """uint8 `(n, H, W, 3)`: the rgb observations of `n` random resets (vmapped, jitted).
+
+    `env_params` must be an rgb mode's. The resets run in jitted chunks of `chunk` keys (the
+    same frames as one vmapped call over all n keys, with less memory at once)."""
+    if getattr(env_params, "obs_mode", "rgb") != "rgb":
+        raise ValueError(f"collect_frames needs rgb observations, got {env_params.obs_mode!r}")
+    keys = jax.random.split(key, n)
+    reset = jax.jit(jax.vmap(lambda k: env.reset(k, env_params)[0]))
+    parts = [reset(keys[i : i + chunk]) for i in range(0, n, chunk)]
+    return jnp.concatenate(parts)
+
+
+def image_grid(rows: list[np.ndarray], pad: int = 2) -> np.ndarray:
+    """Stack lists of (k, H, W, 3) images into one padded (rows x k) grid image (uint8)."""
+    r = len(rows)
+    k, h, w, _ = rows[0].shape
+    out = np.full((r * (h + pad) + pad, k * (w + pad) + pad, 3), 255, np.uint8)
+    for i, imgs in enumerate(rows):
+        for j in range(k):
+            y, x = pad + i * (h + pad), pad + j * (w + pad)
+            out[y : y + h, x : x + w] = imgs[j]
+    return out
+
+
+def to_uint8(x) -> np.ndarray:
+    x = np.asarray(x)
+    if x.dtype == np.uint8:
+        return x
+    return np.clip(np.round(x * 255.0), 0, 255).astype(np.uint8)
+
+
+def write_reconstructions(path: Path, frames, recon, n_cols: int = 12) -> None:
+    """A PNG grid: pairs of rows, originals over their reconstructions."""
+    import matplotlib.image
+
+    f, r = to_uint8(frames), to_uint8(recon)
+    rows = []
+    for start in range(0, len(f) - n_cols + 1, n_cols):
+        rows += [f[start : start + n_cols], r[start : start + n_cols]]
+    matplotlib.image.imsave(path, image_grid(rows))
+
+
+def write_loss_plot(path: Path, metrics: dict[str, np.ndarray]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.2))
+    ep = np.arange(1, len(metrics["loss"]) + 1)
+    ax[0].plot(ep, metrics["loss"], label="loss")
+    ax[0].plot(ep, metrics["mse"], label="reconstruction MSE")
+    ax[0].set_yscale("log")
+    ax[0].set_xlabel("epoch")
+    ax[0].legend()
+    ax[1].plot(ep, metrics["kl"], color="C2")
+    ax[1].set_xlabel("epoch")
+    ax[1].set_ylabel("KL")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--env", default="River-v0", help="an env id with an rgb obs_mode")
+    ap.add_argument("--out", required=True, help="output directory (the encoder goes here)")
+    ap.add_argument("--preset", default="default", choices=sorted(PRESETS))
+    ap.add_argument("--n-frames", type=int, default=2000)
+    ap.add_argument("--epochs", type=int, default=None, help="default: the preset's")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--river-path", default=None, help="for River-file-v0")
+    args = ap.parse_args(argv)
+
+    import synjax
+
+    config: VAEConfig = PRESETS[args.preset]
+    if args.epochs is not None:
+        config = VAEConfig(**{**config.to_dict(), "epochs": args.epochs})
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    kw = {} if args.river_path is None else {"river_path": args.river_path}
+    env, env_params = synjax.make(args.env, obs_mode="rgb", img_size=config.image_size, **kw)
+    k_frames, k_train, k_show = jax.random.split(jax.random.key(args.seed), 3)
+
+    t0 = time.perf_counter()
+    frames = jax.block_until_ready(collect_frames(k_frames, env, env_params, args.n_frames))
+    t_collect = time.perf_counter() - t0
+    print(f"collected {frames.shape[0]} frames {frames.shape[1:]} in {t_collect:.1f} s", flush=True)
+
+    def log(e, m):
+        print(
+            f"epoch {e + 1:3d}/{config.epochs}  loss {m['loss']:.5f}  mse {m['mse']:.5f}  "
+            f"kl {m['kl']:.1f}  ({m['seconds']:.1f} s)",
+            flush=True,
+        )
+
+    t0 = time.perf_counter()
+    params, metrics = train_vae(k_train, frames, config, on_epoch=log)
+    t_train = time.perf_counter() - t0
+
+    save_encoder(out, params, config)
+    # Held-out frames (new resets) and a slice of the training frames, for the figures.
+    show = collect_frames(k_show, env, env_params, 256, chunk=256)
+    rec_eval = jax.jit(lambda x: reconstruct(params, x, config))
+    recon = rec_eval(show)
+    mse_heldout = float(jnp.mean((recon - show.astype(jnp.float32) / 255.0) ** 2))
+    recon_train = rec_eval(frames[:256])
+    mse_train = float(jnp.mean((recon_train - frames[:256].astype(jnp.float32) / 255.0) ** 2))
+    write_reconstructions(out / "reconstructions.png", np.asarray(show[:36]), np.asarray(recon[:36]))
+    write_loss_plot(out / "loss.png", metrics)
+    summary = {
+        "env": args.env,
+        "preset": args.preset,
+        "config": config.to_dict(),
+        "n_frames": int(frames.shape[0]),
+        "seed": args.seed,
+        "collect_seconds": t_collect,
+        "train_seconds": t_train,
+        "final_epoch_loss": float(metrics["loss"][-1]) if config.epochs else None,
+        "final_epoch_mse": float(metrics["mse"][-1]) if config.epochs else None,
+        "mse_train_frames_mean_latent": mse_train,
+        "mse_heldout_frames_mean_latent": mse_heldout,
+        "epochs": {k: [float(x) for x in v] for k, v in metrics.items()},
+    }
+    (out / "metrics.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(
+        f"collect {t_collect:.1f} s, train {t_train:.1f} s; reconstruction MSE (latent mean) "
+        f"train {mse_train:.5f}, held-out {mse_heldout:.5f}; wrote {out}/",
+        flush=True,
+    )
+    return summary
+
+
+if __name__ == "__main__":
+    main()
