@@ -158,3 +158,129 @@ def river_demo_stats(demos: Demonstrations, events: np.ndarray | None = None) ->
         out["events"] = {EVENT_NAMES[e]: int((events == e).sum()) for e in np.unique(events)}
         out["laps"] = int((events == EVENT_LAP).sum())
     return out
+
+
+def pilot_lap_stats(key: jax.Array, env: RiverEnv, env_params: Any, config: PilotConfig,
+                    n_episodes: int) -> dict:
+    """Whole pilot episodes (up to `max_steps_in_episode`): laps, failures by event, returns."""
+    r = rollout_pilot(key, env, env_params, config, n_traj=int(n_episodes),
+                      traj_len=int(env_params.max_steps_in_episode))
+    alive = np.asarray(r["alive"])
+    ret = (np.asarray(r["rew"]) * alive).sum(axis=1)
+    steps = alive.sum(axis=1)
+    last = np.clip(steps - 1, 0, alive.shape[1] - 1)
+    ended = np.asarray(r["done"])[np.arange(len(steps)), last]
+    event = np.where(ended, np.asarray(r["event"])[np.arange(len(steps)), last], -1)
+    act = np.asarray(r["act"])[alive]
+    n_keys = (act != 1).sum(axis=1)
+    return {
+        "episodes": int(n_episodes),
+        "laps": int((event == EVENT_LAP).sum()),
+        "failures": {EVENT_NAMES[e]: int((event == e).sum()) for e in np.unique(event)
+                     if e not in (-1, EVENT_LAP)},
+        "truncated": int((event == -1).sum() + ((event == 0) & ended).sum()),
+        "mean_return": float(ret.mean()),
+        "mean_steps": float(steps.mean()),
+        "one_key": float((n_keys == 1).mean()),
+        "forward_only": float(((n_keys == 1) & (act[:, 2] == 0)).mean()),
+    }
+
+
+def _bc_report(demos: Demonstrations, env: Any, env_params: Any, seed: int, n_eval: int,
+               eval_steps: int, epochs: int = 50) -> dict:
+    """The BC expert on `demos` (PolicyNet (32, 32), Adam 1e-3, minibatch 32, entropy 1e-3)."""
+    from synjax.agents import bc
+    from synjax.agents.evaluation import evaluate
+    from synjax.agents.networks import PolicyNet
+    from synjax.data.buffer import from_demonstrations
+
+    obs_shape = tuple(env.observation_space(env_params).shape)
+    image = len(obs_shape) == 3
+    obs = np.asarray(demos.obs, np.float32).reshape((demos.n_steps,) + obs_shape)
+    if image:  # the CNN torso scales uint8 images by 1/255 and takes floats as already scaled
+        obs = obs / 255.0
+    dims = (3, 3, 3, 3)
+    net = PolicyNet(dims, (32, 32), "cnn" if image else "mlp")
+    k_init, k_train, k_eval = jax.random.split(jax.random.PRNGKey(seed), 3)
+    params = net.init(k_init, jnp.asarray(obs[:1]))
+    lr, ent = jnp.float32(1e-3), jnp.float32(1e-3)
+    opt_state = bc.bc_optimizer(lr).init(params)
+    data = from_demonstrations(obs, demos.act, demos.n_steps + 1)
+    rows = jnp.arange(demos.n_steps)
+    train = jax.jit(lambda p, o, d, k: bc.bc_train(net, p, o, d, rows, jnp.ones_like(rows, bool),
+                                                   k, epochs, 32, lr, ent, True))
+    params, _, m = train(params, opt_state, data, k_train)  # data as an argument, not a constant
+    out = {"bc_accuracy": float(m["bc_accuracy"]), "bc_nll": float(m["bc_nll"])}
+    # Per-branch accuracy (the all-branches figure above is the strict one).
+    from synjax.agents.networks import action_distribution
+
+    mode = np.asarray(action_distribution(net.apply(params, jnp.asarray(obs)), dims, True).mode())
+    out["branch_accuracy"] = [float(x) for x in (mode == demos.act).mean(axis=0)]
+    for greedy in (True, False):
+        res = jax.jit(lambda k, g=greedy: evaluate(
+            k, lambda o: net.apply(params, o), env, env_params, n_eval, eval_steps, dims, True,
+            g, False))(k_eval)
+        name = "greedy" if greedy else "sampled"
+        ret = np.asarray(res.returns)
+        out[f"eval_{name}_mean"] = float(ret.mean())
+        out[f"eval_{name}_std"] = float(ret.std())
+        out[f"eval_{name}_max"] = float(ret.max())
+        out[f"eval_{name}_length"] = float(np.asarray(res.lengths).mean())
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    """`python -m synjax.data.river_demonstrator --obs-mode state [--laps N] [--bc] [--save F]`."""
+    import argparse
+    import json
+    import time
+
+    import synjax
+
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("--env-id", default="River-v0")
+    ap.add_argument("--obs-mode", default="state")
+    ap.add_argument("--img-size", type=int, default=64)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--n-traj", type=int, default=50)
+    ap.add_argument("--traj-len", type=int, default=50)
+    ap.add_argument("--laps", type=int, default=0, help="also run N whole pilot episodes")
+    ap.add_argument("--bc", action="store_true", help="train and evaluate the BC expert")
+    ap.add_argument("--n-eval", type=int, default=20)
+    ap.add_argument("--eval-steps", type=int, default=None)
+    ap.add_argument("--save", default=None)
+    a = ap.parse_args(argv)
+    kw = {"obs_mode": a.obs_mode}
+    if a.obs_mode == "rgb":
+        kw["img_size"] = a.img_size
+    env, params = synjax.make(a.env_id, **kw)
+    key = jax.random.PRNGKey(a.seed)
+    report: dict[str, Any] = {"env_id": a.env_id, "obs_mode": a.obs_mode, "seed": a.seed}
+    if a.laps:
+        for name, cfg in (("mistakes", PilotConfig()),
+                          ("no_mistakes", PilotConfig(p_wrong_key=0.0, p_two_keys=0.0))):
+            t = time.time()
+            report[f"laps_{name}"] = pilot_lap_stats(jax.random.fold_in(key, 1), env, params,
+                                                     cfg, a.laps)
+            report[f"laps_{name}"]["seconds"] = round(time.time() - t, 1)
+    t = time.time()
+    demos = generate_river_demonstrations(key, env, params, a.n_traj, a.traj_len)
+    r = rollout_pilot(key, env, params, PilotConfig(), n_traj=a.n_traj, traj_len=a.traj_len)
+    alive = np.asarray(r["alive"])
+    last = alive.sum(axis=1) - 1
+    events = np.asarray(r["event"])[np.arange(a.n_traj), last]
+    report["demos"] = river_demo_stats(demos, events)
+    report["demos"]["seconds"] = round(time.time() - t, 1)
+    if a.save:
+        demos.save(a.save)
+    if a.bc:
+        t = time.time()
+        steps = a.eval_steps or int(params.max_steps_in_episode)
+        report["bc"] = _bc_report(demos, env, params, a.seed, a.n_eval, steps)
+        report["bc"]["eval_steps"] = steps
+        report["bc"]["seconds"] = round(time.time() - t, 1)
+    print(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()
