@@ -1,296 +1,44 @@
 """The paper's CliffCircular experiment: every method x 5 seeds x 100k steps, in one process.
 
     python experiments/cliff_circular.py                          # scripted demonstrations
-    python experiments/cliff_circular.py --demos ../shared/data/cliff_human_demos.npz \\
-        --out results/cliff_circular_human                        # the paper's human demos
+    python experiments/cliff_circular.py --demos ../shared/data/cliff_human_demos.npz
     python experiments/cliff_circular.py --quick                  # 2 seeds x 20k steps, a smoke run
 
 Methods (seeds vmapped, one compiled program per method): ppo, static_bc, ppo_static_bc,
 ppo_dynamic_bc with the paper's action loss (cross-entropy to the expert's full distribution),
 and the two PPO+BC methods again with the reference code's hard target (the expert's argmax),
-`dynamic_bc` being the evolving expert inside each ppo_dynamic_bc run.
-
-Writes to `--out`: one run directory per method (config, metrics.csv, summary, curves),
-`curves.png` (training return, mean over seeds with the standard error shaded, the static BC
-expert as a horizontal line), `violins.png` (50 evaluation episodes per method with its best
-weights), `results.md` (our figures beside the paper's) and `results.json`.
+`dynamic_bc` being the evolving expert inside each ppo_dynamic_bc run. Writes to `--out`
+(default `results/cliff_circular[_human]`): one run directory per method, `curves.png`,
+`violins.png` (50 evaluation episodes per method with its best weights), `results.md` and
+`results.json` (see `synergy_experiment.py`).
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
-import time
-from pathlib import Path
 
-import numpy as np
+from synergy_experiment import Spec, finish_args, parser, run_experiment
 
-PAPER = {  # ../shared/spec/synergy.md, cliff_circular.md
-    "ppo_dynamic_bc": {"return_85k": 17.90, "eval": 19.04, "length_after_10k": 28.50},
-    "ppo_static_bc": {"return_85k": "< 11.31", "length_after_10k": 32.62},
-    "ppo": {"note": "passes the BC expert only after ~85k steps", "length_after_10k": 88.40},
-    "static_bc": {"eval": -0.24},
-}
-LABELS = {
-    "ppo": "PPO",
-    "static_bc": "BC (static expert)",
-    "ppo_static_bc": "PPO+StaticBC",
-    "ppo_dynamic_bc": "PPO+DynamicBC",
-    "dynamic_bc": "DynamicBC (evolving expert)",
-    "ppo_static_bc_argmax": "PPO+StaticBC, argmax target",
-    "ppo_dynamic_bc_argmax": "PPO+DynamicBC, argmax target",
-    "dynamic_bc_argmax": "DynamicBC, argmax target",
-}
-N_FINAL_EVAL = 50
-
-
-def parse(argv):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--demos", default=None, help=".npz demonstrations (default: scripted demonstrator)")
-    p.add_argument("--out", default=None, help="results folder (default: results/cliff_circular[_human])")
-    p.add_argument("--seeds", type=int, default=5)
-    p.add_argument("--steps", type=int, default=100_000)
-    p.add_argument("--n-envs", type=int, default=16)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--quick", action="store_true", help="2 seeds x 20k steps (labelled quick)")
-    p.add_argument("--no-argmax", action="store_true", help="skip the argmax-target variants")
-    args = p.parse_args(argv)
-    if args.quick:
-        args.seeds, args.steps = 2, 20_000
-    if args.out is None:
-        args.out = "results/cliff_circular" + ("_human" if args.demos else "") + ("_quick" if args.quick else "")
-    return args
+SPEC = Spec(
+    name="cliff_circular",
+    title="CliffCircular",
+    env_id="CliffCircular-v0",
+    base=dict(n_envs=16, eval_interval=10_000, t_reward=18.0, dedup=True),
+    paper={  # ../shared/spec/synergy.md, cliff_circular.md
+        "ppo_dynamic_bc": {"return_85k": 17.90, "eval": 19.04, "length_after_10k": 28.50},
+        "ppo_static_bc": {"return_85k": "< 11.31", "length_after_10k": 32.62},
+        "ppo": {"note": "passes the BC expert only after ~85k steps", "length_after_10k": 88.40},
+        "static_bc": {"eval": -0.24},
+    },
+    checkpoints=(85_000,),
+    ylim=(-105, 21),
+    full_return=20.0,
+)
 
 
 def main(argv=None) -> int:
-    args = parse(sys.argv[1:] if argv is None else argv)
-    from synjax.runner import configure_cpu_devices
-
-    configure_cpu_devices(args.seeds)
-    import jax
-
-    import synjax
-    from synjax.agents.config import TrainConfig
-    from synjax.agents.evaluation import evaluate
-    from synjax.agents.networks import ActorCritic, PolicyNet
-    from synjax.runner import run
-
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    base = TrainConfig(
-        env_id="CliffCircular-v0", total_steps=args.steps, n_seeds=args.seeds, seed=args.seed,
-        n_envs=args.n_envs, eval_interval=10_000, demos=args.demos, t_reward=18.0, dedup=True,
-        checkpoint=False, progress=True,
-    )  # fmt: skip
-    runs = [(m, m, {}) for m in ("ppo", "static_bc", "ppo_static_bc", "ppo_dynamic_bc")]
-    if not args.no_argmax:
-        runs += [(f"{m}_argmax", m, {"action_target": "argmax"}) for m in ("ppo_static_bc", "ppo_dynamic_bc")]
-    env, env_params = synjax.make("CliffCircular-v0")
-    results, t0 = {}, time.time()
-    for name, method, extra in runs:
-        d = out / name
-        if d.exists():  # a fresh experiment: each run directory is rewritten
-            import shutil
-
-            shutil.rmtree(d)
-        cfg = base.replace(method=method, run_dir=str(d), **extra)
-        t = time.time()
-        res = run(cfg)
-        print(f"{name}: {time.time() - t:.1f} s")
-        results[name] = res
-    train_time = time.time() - t0
-
-    # Best weights: the seed whose evaluation peaked, its parameters at that evaluation.
-    def best(res, which):
-        syn = res.carry.synergy
-        ret = np.asarray(syn.best_agent_return if which == "agent" else syn.best_expert_return)
-        s = int(np.nanargmax(ret))
-        params = syn.best_agent_params if which == "agent" else syn.best_expert_params
-        return s, float(ret[s]), jax.tree.map(lambda x: x[s], params)
-
-    final = {}
-    key = jax.random.PRNGKey(args.seed + 12345)
-    for name, res in results.items():
-        cfg = res.config
-        entries = []
-        if cfg.uses_ppo:
-            entries.append((name, "agent"))
-        if cfg.method == "static_bc":
-            entries.append((name, "expert"))
-        if cfg.method == "ppo_dynamic_bc":
-            entries.append((name.replace("ppo_", "", 1), "expert"))
-        for label, which in entries:
-            s, best_eval, params = best(res, which)
-            if which == "agent":
-                net = ActorCritic((5,), cfg.hidden)
-                fn = lambda o, p=params, n=net: n.apply(p, o)[0]
-            else:
-                net = PolicyNet((5,), cfg.bc_hidden)
-                fn = lambda o, p=params, n=net: n.apply(p, o)
-            final[label] = {"seed": s, "best_eval_during_training": best_eval}
-            for mode, greedy in (("sampled", False), ("greedy", True)):
-                r = evaluate(
-                    jax.random.fold_in(key, len(final)), fn, env, env_params, N_FINAL_EVAL, 128,
-                    (5,), False, greedy, False,
-                )  # fmt: skip
-                final[label][mode] = np.asarray(r.returns).tolist()
-
-    summary = summarise(results, final, base)
-    summary["train_time_s"] = train_time
-    summary["config"] = json.loads(base.to_json())
-    (out / "results.json").write_text(json.dumps(summary, indent=2))
-    figures(results, final, out, base)
-    (out / "results.md").write_text(markdown(summary, base, args))
-    print((out / "results.md").read_text())
-    return 0
-
-
-def _at(metrics, name, steps):
-    """Per-seed value of `name` at the last update at or before `steps` env steps."""
-    x = metrics["env_steps"][0]
-    i = int(np.searchsorted(x, steps, side="right")) - 1
-    return metrics[name][:, max(i, 0)]
-
-
-def _mean_se(v):
-    v = np.asarray(v, float)
-    v = v[~np.isnan(v)]
-    if len(v) == 0:
-        return None, None
-    return float(v.mean()), float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
-
-
-def summarise(results, final, base):
-    rows = {}
-    for name, res in results.items():
-        m = res.metrics
-        row = {}
-        if res.config.uses_ppo:
-            row["return_85k"] = _mean_se(_at(m, "mean_return", 85_000))
-            row["return_final"] = _mean_se(m["mean_return"][:, -1])
-            after = m["env_steps"][0] > 10_000
-            row["length_after_10k"] = _mean_se(np.nanmean(m["mean_length"][:, after], axis=1))
-            ev = m["eval_return"]
-            row["eval_during_training_final"] = _mean_se(ev[:, ~np.all(np.isnan(ev), 0)][:, -1])
-        if res.config.uses_expert:
-            ee = m["expert_eval_return"]
-            cols = ~np.all(np.isnan(ee), 0)
-            row["expert_eval_first"] = _mean_se(ee[:, cols][:, 0])
-            row["expert_eval_final"] = _mean_se(ee[:, cols][:, -1])
-            acc = m["expert_accuracy"][:, cols]
-            row["expert_accuracy_first"] = _mean_se(acc[:, 0])
-            row["expert_accuracy_final"] = _mean_se(acc[:, -1])
-            if res.config.method == "ppo_dynamic_bc":
-                row["dataset_final"] = _mean_se(m["dataset_size"][:, cols][:, -1])
-                sw = np.asarray(res.carry.synergy.switched)
-                row["w3_switched_seeds"] = int(sw.sum())
-        rows[name] = row
-    for label, f in final.items():
-        for mode in ("sampled", "greedy"):
-            rows.setdefault(label, {})[f"best_weights_{mode}"] = _mean_se(f[mode])
-            rows[label][f"best_weights_{mode}_full"] = int(np.sum(np.asarray(f[mode]) >= 20))
-    return {"rows": rows, "final_eval": final}
-
-
-def _fmt(ms):
-    if ms is None or ms[0] is None:
-        return "-"
-    m, se = ms
-    return f"{m:.2f} ± {se:.2f}"
-
-
-def markdown(summary, base, args):
-    rows = summary["rows"]
-    demos = args.demos or "scripted demonstrator (100 episodes)"
-    lines = [
-        f"# CliffCircular: {args.seeds} seeds x {args.steps:,} steps{' (QUICK)' if args.quick else ''}",
-        "",
-        f"Demonstrations: {demos}. Training time (all methods, one process): "
-        f"{summary['train_time_s']:.0f} s. Returns: mean ± standard error over seeds of the "
-        f"last-100-episode training return. Best weights: the single best (seed, evaluation) "
-        f"weights by their evaluation during training ({'greedy' if base.eval_greedy else 'sampled'}"
-        f" actions, {base.n_eval_episodes} episodes), then {N_FINAL_EVAL} fresh episodes with "
-        f"sampled and with greedy actions (mean ± standard error over episodes; full = return 20).",
-        "",
-        "| method | return at 85k | final return | best weights, sampled (full /50) | best weights, greedy (full /50) | mean length after 10k | paper |",
-        "|---|---|---|---|---|---|---|",
-    ]
-    for name in LABELS:
-        if name not in rows:
-            continue
-        r = rows[name]
-        paper = PAPER.get(name.replace("_argmax", ""), {}) if not name.endswith("_argmax") else {}
-        ptxt = ", ".join(f"{k}: {v}" for k, v in paper.items()) or "-"
-        ev = [
-            f"{_fmt(r.get(f'best_weights_{m}'))}"
-            + (f" ({r[f'best_weights_{m}_full']})" if f"best_weights_{m}_full" in r else "")
-            for m in ("sampled", "greedy")
-        ]
-        lines.append(
-            f"| {LABELS[name]} | {_fmt(r.get('return_85k'))} | {_fmt(r.get('return_final'))} | "
-            f"{ev[0]} | {ev[1]} | {_fmt(r.get('length_after_10k'))} | {ptxt} |"
-        )
-    lines += ["", "Expert (BC) figures:", "",
-              "| run | expert eval, first | expert eval, final | accuracy first -> final | dataset rows (final) | seeds where w3 switched |",
-              "|---|---|---|---|---|---|"]  # fmt: skip
-    for name in LABELS:
-        r = rows.get(name, {})
-        if "expert_eval_first" not in r:
-            continue
-        acc = f"{_fmt(r['expert_accuracy_first'])} -> {_fmt(r['expert_accuracy_final'])}"
-        lines.append(
-            f"| {LABELS[name]} | {_fmt(r['expert_eval_first'])} | {_fmt(r['expert_eval_final'])} | "
-            f"{acc} | {_fmt(r.get('dataset_final'))} | {r.get('w3_switched_seeds', '-')} |"
-        )
-    lines += ["", "![curves](curves.png)", "", "![violins](violins.png)", ""]
-    return "\n".join(lines)
-
-
-def figures(results, final, out, base):
-    import matplotlib.pyplot as plt
-
-    from synjax.plotting import plot_curves
-
-    fig, axes = plt.subplots(1, 2 if "ppo_dynamic_bc_argmax" in results else 1, figsize=(13, 4.5), squeeze=False)
-    for ax, suffix in zip(axes[0], ("", "_argmax"), strict=False):
-        curves = {}
-        for name in ("ppo", "ppo_static_bc" + suffix, "ppo_dynamic_bc" + suffix):
-            if name in results:
-                m = results[name].metrics
-                curves[LABELS[name]] = (m["env_steps"][0], m["mean_return"])
-        dyn = results.get("ppo_dynamic_bc" + suffix)
-        if dyn is not None:
-            m = dyn.metrics
-            cols = ~np.all(np.isnan(m["expert_eval_return"]), 0)
-            curves[LABELS["dynamic_bc" + suffix] + " (its evaluations)"] = (
-                m["env_steps"][0][cols], m["expert_eval_return"][:, cols]
-            )
-        hl = {}
-        if "static_bc" in results:
-            e = results["static_bc"].metrics["expert_eval_return"]
-            hl[f"BC expert ({np.nanmean(e):.2f})"] = float(np.nanmean(e))
-        plot_curves(ax, curves, hl)
-        ax.set_ylabel("mean episodic return (last 100 episodes)")
-        ax.set_ylim(-105, 21)
-        target = "full-distribution target (paper)" if suffix == "" else "argmax target (reference code)"
-        ax.set_title(f"CliffCircular, {target}")
-        ax.legend(fontsize=7, loc="lower right")
-    fig.tight_layout()
-    fig.savefig(out / "curves.png", dpi=120)
-    plt.close(fig)
-
-    labels = [n for n in LABELS if n in final]
-    fig, axes = plt.subplots(2, 1, figsize=(max(6, 1.5 * len(labels)), 7.5), sharex=True)
-    for ax, mode in zip(axes, ("sampled", "greedy"), strict=True):
-        ax.violinplot([final[n][mode] for n in labels], showmeans=True, showextrema=True)
-        ax.set_ylabel("episodic return")
-        ax.set_title(f"CliffCircular: {N_FINAL_EVAL} evaluation episodes with the best weights, {mode} actions")
-        ax.grid(alpha=0.3)
-    axes[1].set_xticks(range(1, len(labels) + 1), [LABELS[n].replace(", ", ",\n") for n in labels], fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "violins.png", dpi=120)
-    plt.close(fig)
+    args = finish_args(SPEC, parser(SPEC, 100_000).parse_args(sys.argv[1:] if argv is None else argv))
+    return run_experiment(SPEC, args)
 
 
 if __name__ == "__main__":

@@ -33,7 +33,6 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-import synjax
 from synjax.agents.config import Hyperparams, TrainConfig, validate
 from synjax.agents.ppo import TrainCarry, make_train
 
@@ -217,7 +216,7 @@ def run(
         run_dir = Path(config.run_dir) if config.run_dir else default_run_dir(config)
     is_main = jax.process_index() == 0
     write = write and is_main
-    env, env_params = synjax.make(config.env_id)
+    env, env_params = config.make_env()
     trainer = make_train(config, env, env_params)
     sharding = seed_sharding(config.n_seeds)
     keys = _put(seed_keys(config), sharding)

@@ -33,6 +33,8 @@ class TrainConfig:
     # --- what to train -------------------------------------------------------------------
     env_id: str = "CliffCircular-v0"
     """Environment id: a synjax id (CliffCircular-v0, River-v0, ...) or any gymnax id."""
+    env_kwargs: tuple[str, ...] = ()
+    """Options for synjax.make as KEY=VALUE (VALUE read as JSON, else a string), e.g. obs_mode=state img_size=64."""
     method: Method = "ppo_dynamic_bc"
     """ppo | static_bc (BC expert only, no RL) | ppo_static_bc | ppo_dynamic_bc (the paper's)."""
     total_steps: int = 100_000
@@ -168,6 +170,25 @@ class TrainConfig:
     def uses_ppo(self) -> bool:
         return self.method != "static_bc"
 
+    def env_options(self) -> dict:
+        """`env_kwargs` as a dict for `synjax.make(env_id, **options)`."""
+        out = {}
+        for item in self.env_kwargs:
+            if "=" not in item:
+                raise ValueError(f"config.env_kwargs item {item!r}: expected KEY=VALUE")
+            k, v = item.split("=", 1)
+            try:
+                out[k] = json.loads(v)
+            except json.JSONDecodeError:
+                out[k] = v
+        return out
+
+    def make_env(self):
+        """`synjax.make(env_id, **env_options())` -> (env, env_params)."""
+        from synjax.registry import make
+
+        return make(self.env_id, **self.env_options())
+
     def replace(self, **changes) -> TrainConfig:
         return dataclasses.replace(self, **changes)
 
@@ -177,8 +198,9 @@ class TrainConfig:
     @classmethod
     def from_json(cls, text: str) -> TrainConfig:
         d = json.loads(text)
-        for k in ("hidden", "bc_hidden"):
-            d[k] = tuple(d[k])
+        for k in ("hidden", "bc_hidden", "env_kwargs"):
+            if k in d:
+                d[k] = tuple(d[k])
         return cls(**d)
 
     def hyperparams(self) -> Hyperparams:
@@ -293,6 +315,10 @@ def validate(config: TrainConfig) -> None:
     ids = known_ids()
     if config.env_id not in ids:
         bad("env_id", f"one of {ids}")
+    try:
+        config.make_env()
+    except (ValueError, TypeError, NotImplementedError) as e:
+        raise ValueError(f"config.env_kwargs = {config.env_kwargs!r}: {e}") from e
 
 
 __all__ = [

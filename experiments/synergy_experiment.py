@@ -1,0 +1,316 @@
+"""The shared machinery of the paper's experiments (CliffCircular and River).
+
+`run_experiment(spec, args)` trains every method x seeds in one process (seeds vmapped, one
+compiled program per method), evaluates each method's best weights on fresh episodes (sampled
+and greedy actions; also on a held-out env where the spec names one), and writes
+`curves.png`, `violins.png`, `results.md` and `results.json` beside one run directory per
+method. `experiments/cliff_circular.py` and `experiments/river.py` are its two specs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+LABELS = {
+    "ppo": "PPO",
+    "static_bc": "BC (static expert)",
+    "ppo_static_bc": "PPO+StaticBC",
+    "ppo_dynamic_bc": "PPO+DynamicBC",
+    "dynamic_bc": "DynamicBC (evolving expert)",
+    "ppo_static_bc_argmax": "PPO+StaticBC, argmax target",
+    "ppo_dynamic_bc_argmax": "PPO+DynamicBC, argmax target",
+    "dynamic_bc_argmax": "DynamicBC, argmax target",
+}
+N_FINAL_EVAL = 50
+
+
+@dataclass(frozen=True)
+class Spec:
+    """One experiment: the env, the base configuration and the paper's figures to compare."""
+
+    name: str  # results/<name>[_suffix]
+    title: str
+    env_id: str
+    base: dict  # TrainConfig fields shared by every method
+    paper: dict  # method -> {figure: value}
+    env_kwargs: tuple[str, ...] = ()
+    heldout_env_id: str | None = None  # evaluate best weights here too (generalisation)
+    checkpoints: tuple[int, ...] = (85_000,)  # report the training return at these steps
+    ylim: tuple[float, float] | None = None
+    full_return: float | None = None  # a return that counts as a full episode / lap
+    methods: tuple[str, ...] = ("ppo", "static_bc", "ppo_static_bc", "ppo_dynamic_bc")
+    argmax_variants: bool = True
+
+
+def parser(spec: Spec, default_steps: int) -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=spec.title)
+    p.add_argument("--demos", default=None, help=".npz demonstrations (default: scripted demonstrator)")
+    p.add_argument("--out", default=None, help=f"results folder (default: results/{spec.name}[_human|_quick])")
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--steps", type=int, default=default_steps)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quick", action="store_true", help="2 seeds, a fifth of the steps (labelled QUICK)")
+    p.add_argument("--no-argmax", action="store_true", help="skip the argmax-target variants")
+    return p
+
+
+def finish_args(spec: Spec, args):
+    if args.quick:
+        args.seeds, args.steps = 2, args.steps // 5
+    if args.out is None:
+        args.out = "results/" + spec.name + ("_human" if args.demos else "") + ("_quick" if args.quick else "")
+    return args
+
+
+def run_experiment(spec: Spec, args) -> int:
+    from synjax.runner import configure_cpu_devices
+
+    configure_cpu_devices(args.seeds)
+    import jax
+
+    import synjax
+    from synjax.agents.config import TrainConfig
+    from synjax.agents.evaluation import evaluate
+    from synjax.agents.networks import ActorCritic, PolicyNet, action_dims_of
+    from synjax.runner import run
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    base = TrainConfig(
+        env_id=spec.env_id, env_kwargs=spec.env_kwargs, total_steps=args.steps,
+        n_seeds=args.seeds, seed=args.seed, demos=args.demos, checkpoint=False, progress=True,
+        **spec.base,
+    )  # fmt: skip
+    runs = [(m, m, {}) for m in spec.methods]
+    if spec.argmax_variants and not args.no_argmax:
+        runs += [(f"{m}_argmax", m, {"action_target": "argmax"}) for m in ("ppo_static_bc", "ppo_dynamic_bc") if m in spec.methods]
+    env, env_params = base.make_env()
+    dims, multi = action_dims_of(env.action_space(env_params))
+    eval_steps = base.eval_max_steps or int(env_params.max_steps_in_episode)
+    eval_envs = {"": (env, env_params)}
+    if spec.heldout_env_id:
+        eval_envs["heldout_"] = synjax.make(spec.heldout_env_id, **base.env_options())
+    results, t0 = {}, time.time()
+    for name, method, extra in runs:
+        d = out / name
+        if d.exists():  # a fresh experiment: each run directory is rewritten
+            import shutil
+
+            shutil.rmtree(d)
+        cfg = base.replace(method=method, run_dir=str(d), **extra)
+        t = time.time()
+        res = run(cfg)
+        print(f"{name}: {time.time() - t:.1f} s")
+        results[name] = res
+    train_time = time.time() - t0
+
+    # Best weights: the seed whose evaluation peaked, its parameters at that evaluation.
+    def best(res, which):
+        syn = res.carry.synergy
+        ret = np.asarray(syn.best_agent_return if which == "agent" else syn.best_expert_return)
+        s = int(np.nanargmax(ret))
+        params = syn.best_agent_params if which == "agent" else syn.best_expert_params
+        return s, float(ret[s]), jax.tree.map(lambda x: x[s], params)
+
+    final = {}
+    key = jax.random.PRNGKey(args.seed + 12345)
+    for name, res in results.items():
+        cfg = res.config
+        entries = []
+        if cfg.uses_ppo:
+            entries.append((name, "agent"))
+        if cfg.method == "static_bc":
+            entries.append((name, "expert"))
+        if cfg.method == "ppo_dynamic_bc":
+            entries.append((name.replace("ppo_", "", 1), "expert"))
+        for label, which in entries:
+            s, best_eval, params = best(res, which)
+            if which == "agent":
+                net = ActorCritic(dims, cfg.hidden, cfg.torso)
+                fn = lambda o, p=params, n=net: n.apply(p, o)[0]
+            else:
+                net = PolicyNet(dims, cfg.bc_hidden, cfg.torso)
+                fn = lambda o, p=params, n=net: n.apply(p, o)
+            final[label] = {"seed": s, "best_eval_during_training": best_eval}
+            for prefix, (e_env, e_params) in eval_envs.items():
+                for mode, greedy in (("sampled", False), ("greedy", True)):
+                    r = evaluate(
+                        jax.random.fold_in(key, len(final)), fn, e_env, e_params, N_FINAL_EVAL,
+                        eval_steps, dims, multi, greedy, False,
+                    )  # fmt: skip
+                    final[label][prefix + mode] = np.asarray(r.returns).tolist()
+
+    summary = summarise(spec, results, final)
+    summary["train_time_s"] = train_time
+    summary["config"] = json.loads(base.to_json())
+    (out / "results.json").write_text(json.dumps(summary, indent=2))
+    figures(spec, results, final, out)
+    (out / "results.md").write_text(markdown(spec, summary, base, args))
+    print((out / "results.md").read_text())
+    return 0
+
+
+def _at(metrics, name, steps):
+    """Per-seed value of `name` at the last update at or before `steps` env steps."""
+    x = metrics["env_steps"][0]
+    i = int(np.searchsorted(x, steps, side="right")) - 1
+    return metrics[name][:, max(i, 0)]
+
+
+def _mean_se(v):
+    v = np.asarray(v, float)
+    v = v[~np.isnan(v)]
+    if len(v) == 0:
+        return None, None
+    return float(v.mean()), float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
+
+
+def summarise(spec, results, final):
+    rows = {}
+    for name, res in results.items():
+        m = res.metrics
+        row = {}
+        if res.config.uses_ppo:
+            for c in spec.checkpoints:
+                row[f"return_{c // 1000}k"] = _mean_se(_at(m, "mean_return", c))
+            row["return_final"] = _mean_se(m["mean_return"][:, -1])
+            after = m["env_steps"][0] > 10_000
+            row["length_after_10k"] = _mean_se(np.nanmean(m["mean_length"][:, after], axis=1))
+            ev = m["eval_return"]
+            row["eval_during_training_final"] = _mean_se(ev[:, ~np.all(np.isnan(ev), 0)][:, -1])
+        if res.config.uses_expert:
+            ee = m["expert_eval_return"]
+            cols = ~np.all(np.isnan(ee), 0)
+            row["expert_eval_first"] = _mean_se(ee[:, cols][:, 0])
+            row["expert_eval_final"] = _mean_se(ee[:, cols][:, -1])
+            acc = m["expert_accuracy"][:, cols]
+            row["expert_accuracy_first"] = _mean_se(acc[:, 0])
+            row["expert_accuracy_final"] = _mean_se(acc[:, -1])
+            if res.config.method == "ppo_dynamic_bc":
+                row["dataset_final"] = _mean_se(m["dataset_size"][:, cols][:, -1])
+                sw = np.asarray(res.carry.synergy.switched)
+                row["w3_switched_seeds"] = int(sw.sum())
+        rows[name] = row
+    for label, f in final.items():
+        for mode in [k for k in f if k.endswith(("sampled", "greedy"))]:
+            rows.setdefault(label, {})[f"best_weights_{mode}"] = _mean_se(f[mode])
+            if spec.full_return is not None:
+                full = np.asarray(f[mode]) >= spec.full_return - 1e-4
+                rows[label][f"best_weights_{mode}_full"] = int(np.sum(full))
+    return {"rows": rows, "final_eval": final}
+
+
+def _fmt(ms):
+    if ms is None or ms[0] is None:
+        return "-"
+    m, se = ms
+    return f"{m:.2f} ± {se:.2f}"
+
+
+def markdown(spec, summary, base, args):
+    rows = summary["rows"]
+    demos = args.demos or "scripted demonstrator"
+    ck = [f"return_{c // 1000}k" for c in spec.checkpoints]
+    modes = ["sampled", "greedy"] + (["heldout_sampled", "heldout_greedy"] if spec.heldout_env_id else [])
+    full = f"; full = return {spec.full_return:g}" if spec.full_return is not None else ""
+    lines = [
+        f"# {spec.title}: {args.seeds} seeds x {args.steps:,} steps{' (QUICK)' if args.quick else ''}",
+        "",
+        f"Demonstrations: {demos}. Training time (all methods, one process): "
+        f"{summary['train_time_s']:.0f} s. Returns: mean ± standard error over seeds of the "
+        f"last-100-episode training return. Best weights: the single best (seed, evaluation) "
+        f"weights by their evaluation during training ({'greedy' if base.eval_greedy else 'sampled'}"
+        f" actions, {base.n_eval_episodes} episodes), then {N_FINAL_EVAL} fresh episodes with "
+        f"sampled and with greedy actions (mean ± standard error over episodes{full})"
+        + (f"; held-out: the same weights on {spec.heldout_env_id}." if spec.heldout_env_id else "."),
+        "",
+        "| method | " + " | ".join(f"return at {c // 1000}k" for c in spec.checkpoints)
+        + " | final return | " + " | ".join(f"best weights, {m.replace('_', ' ')}" for m in modes)
+        + " | mean length after 10k | paper |",
+        "|" + "---|" * (len(ck) + len(modes) + 4),
+    ]
+    for name in LABELS:
+        if name not in rows:
+            continue
+        r = rows[name]
+        paper = spec.paper.get(name, {})
+        ptxt = ", ".join(f"{k}: {v}" for k, v in paper.items()) or "-"
+        ev = [
+            f"{_fmt(r.get(f'best_weights_{m}'))}"
+            + (f" ({r[f'best_weights_{m}_full']} full)" if f"best_weights_{m}_full" in r else "")
+            for m in modes
+        ]
+        lines.append(
+            f"| {LABELS[name]} | " + " | ".join(_fmt(r.get(k)) for k in ck)
+            + f" | {_fmt(r.get('return_final'))} | " + " | ".join(ev)
+            + f" | {_fmt(r.get('length_after_10k'))} | {ptxt} |"
+        )
+    lines += ["", "Expert (BC) figures:", "",
+              "| run | expert eval, first | expert eval, final | accuracy first -> final | dataset rows (final) | seeds where w3 switched |",
+              "|---|---|---|---|---|---|"]  # fmt: skip
+    for name in LABELS:
+        r = rows.get(name, {})
+        if "expert_eval_first" not in r:
+            continue
+        acc = f"{_fmt(r['expert_accuracy_first'])} -> {_fmt(r['expert_accuracy_final'])}"
+        lines.append(
+            f"| {LABELS[name]} | {_fmt(r['expert_eval_first'])} | {_fmt(r['expert_eval_final'])} | "
+            f"{acc} | {_fmt(r.get('dataset_final'))} | {r.get('w3_switched_seeds', '-')} |"
+        )
+    lines += ["", "![curves](curves.png)", "", "![violins](violins.png)", ""]
+    return "\n".join(lines)
+
+
+def figures(spec, results, final, out):
+    import matplotlib.pyplot as plt
+
+    from synjax.plotting import plot_curves
+
+    fig, axes = plt.subplots(1, 2 if "ppo_dynamic_bc_argmax" in results else 1, figsize=(13, 4.5), squeeze=False)
+    for ax, suffix in zip(axes[0], ("", "_argmax"), strict=False):
+        curves = {}
+        for name in ("ppo", "ppo_static_bc" + suffix, "ppo_dynamic_bc" + suffix):
+            if name in results:
+                m = results[name].metrics
+                curves[LABELS[name]] = (m["env_steps"][0], m["mean_return"])
+        dyn = results.get("ppo_dynamic_bc" + suffix)
+        if dyn is not None:
+            m = dyn.metrics
+            cols = ~np.all(np.isnan(m["expert_eval_return"]), 0)
+            curves[LABELS["dynamic_bc" + suffix] + " (its evaluations)"] = (
+                m["env_steps"][0][cols], m["expert_eval_return"][:, cols]
+            )
+        hl = {}
+        if "static_bc" in results:
+            e = results["static_bc"].metrics["expert_eval_return"]
+            hl[f"BC expert ({np.nanmean(e):.2f})"] = float(np.nanmean(e))
+        plot_curves(ax, curves, hl)
+        ax.set_ylabel("mean episodic return (last 100 episodes)")
+        if spec.ylim:
+            ax.set_ylim(*spec.ylim)
+        target = "full-distribution target (paper)" if suffix == "" else "argmax target (reference code)"
+        ax.set_title(f"{spec.title}, {target}")
+        ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(out / "curves.png", dpi=120)
+    plt.close(fig)
+
+    labels = [n for n in LABELS if n in final]
+    fig, axes = plt.subplots(2, 1, figsize=(max(6, 1.5 * len(labels)), 7.5), sharex=True)
+    for ax, mode in zip(axes, ("sampled", "greedy"), strict=True):
+        ax.violinplot([final[n][mode] for n in labels], showmeans=True, showextrema=True)
+        ax.set_ylabel("episodic return")
+        ax.set_title(f"{spec.title}: {N_FINAL_EVAL} evaluation episodes with the best weights, {mode} actions")
+        ax.grid(alpha=0.3)
+    axes[1].set_xticks(range(1, len(labels) + 1), [LABELS[n].replace(", ", ",\n") for n in labels], fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "violins.png", dpi=120)
+    plt.close(fig)
+
+
