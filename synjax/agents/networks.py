@@ -127,8 +127,10 @@ class MLP(nn.Module):
 
 
 class CNNTorso(nn.Module):
-    """A small conv torso for images `(..., H, W, C)` (uint8 or float in [0, 1]) -> features.
+    """A small conv torso for images `(..., H, W, C)` of pixel values 0..255 -> features.
 
+    Inputs are scaled by 1/255 whatever their dtype: env observations are uint8 and the expert
+    dataset stores the same pixels as float32, so both must meet the same scale.
     Nature-DQN-like but smaller (3 stride-2 convs), ReLU, then a 256-unit dense layer.
     """
 
@@ -137,8 +139,7 @@ class CNNTorso(nn.Module):
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        if x.dtype == jnp.uint8:
-            x = x.astype(jnp.float32) / 255.0
+        x = x.astype(jnp.float32) / 255.0
         batch = x.shape[:-3]
         x = x.reshape((-1,) + x.shape[-3:])
         for c in self.channels:

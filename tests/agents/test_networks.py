@@ -192,3 +192,13 @@ def test_cnn_torso_shapes():
     params = jax.eval_shape(ac.init, jax.random.PRNGKey(0), obs)
     logits, value = jax.eval_shape(ac.apply, params, obs)
     assert logits.shape == (2, 6) and value.shape == (2,)
+
+
+def test_cnn_torso_scales_uint8_and_float_pixels_alike():
+    """Env images (uint8) and the expert dataset's float32 copies of them give the same output."""
+    net = PolicyNet((3, 3), (4,), torso="cnn")
+    img = jax.random.randint(jax.random.PRNGKey(0), (2, 16, 16, 3), 0, 256).astype(jnp.uint8)
+    params = net.init(jax.random.PRNGKey(1), img)
+    np.testing.assert_allclose(
+        net.apply(params, img), net.apply(params, img.astype(jnp.float32)), rtol=1e-6
+    )

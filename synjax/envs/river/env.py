@@ -61,7 +61,7 @@ Observations (`EnvParams.obs_mode`):
   looking downstream); sin, cos of the heading error to the downstream tangent; sin, cos of the
   downstream tangent 5, 10 and 20 m ahead relative to the heading; the downstream distance to the
   next bridge / 100 (clipped to 1; 1 without bridges); the local width / 20.
-* `"latent"`: reserved for the VAE encoder (not implemented yet).
+* `"latent"`: the frozen VAE encoder's mean of the rgb image, provided by the wrapper `synjax.vision.latent.LatentObsEnv` (`synjax.make("River-v0", obs_mode="latent", encoder_path=...)`); `RiverEnv` itself serves `rgb` and `state`.
 """
 
 from __future__ import annotations
