@@ -200,6 +200,22 @@ class CliffCircular(environment.Environment[EnvState, EnvParams]):
         return jnp.logical_or(state.cliffs[state.pos[0] * GRID + state.pos[1]], state.visited.all())
 
 
+def make_state(pos, extra=(), visited=(), time: int = 0) -> EnvState:
+    """A hand-made state: agent at `pos` (row, col), extra cliffs at the `(row, col)` cells in
+    `extra`, the track indices in `visited` already credited, `time` steps taken."""
+    cliffs = BASE_CLIFFS.copy()
+    for r, c in extra:
+        cliffs[r, c] = True
+    vis = np.zeros(N_TRACK, dtype=bool)
+    vis[list(visited)] = True
+    return EnvState(
+        pos=jnp.array(pos, dtype=jnp.int32),
+        cliffs=jnp.asarray(cliffs.reshape(-1)),
+        visited=jnp.asarray(vis),
+        time=jnp.int32(time),
+    )
+
+
 # ---------------------------------------------------------------------------------------------
 # Rendering (host side, for humans and figures)
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -14,7 +13,7 @@ from synjax.data.cliff_demonstrator import (
     demonstrator_action,
     generate_demonstrations,
 )
-from synjax.envs.cliff_circular import BASE_CLIFFS, N_TRACK, EnvParams, EnvState
+from synjax.envs.cliff_circular import EnvParams, EnvState, make_state
 
 PARAMS = EnvParams()
 PERFECT = DemonstratorConfig(p_mistake=0.0, p_slip=0.0)
@@ -82,17 +81,7 @@ def test_errors_are_the_only_source_of_failure_and_can_be_fatal():
 
 
 def _state(pos, visited=(), extra=(), time=1) -> EnvState:
-    cliffs = BASE_CLIFFS.copy()
-    for r, c in extra:
-        cliffs[r, c] = True
-    vis = np.zeros(N_TRACK, dtype=bool)
-    vis[list(visited)] = True
-    return EnvState(
-        pos=jnp.array(pos, dtype=jnp.int32),
-        cliffs=jnp.asarray(cliffs.reshape(-1)),
-        visited=jnp.asarray(vis),
-        time=jnp.int32(time),
-    )
+    return make_state(pos, extra=extra, visited=visited, time=time)
 
 
 _act = jax.jit(demonstrator_action)

@@ -13,14 +13,13 @@ import synjax
 from synjax.envs.cliff_circular import (
     BASE_CLIFFS,
     GRID,
-    N_TRACK,
     PROJECTION,
     TRACK_CELLS,
     WALKABLE,
     WALKABLE_FLAT,
     CliffCircular,
     EnvParams,
-    EnvState,
+    make_state,
     render_rgb,
     render_text,
 )
@@ -51,20 +50,6 @@ SPEC_PROJECTION = [
     [{15}, {15}, {14}, {13}, {12}, {11}, {10}, {10}],
 ]  # fmt: skip
 SPEC_REWARDS = {-100.0, 0.0, 1.0, 2.0, 3.0}
-
-
-def make_state(pos, extra=(), visited=(), time=0) -> EnvState:
-    cliffs = BASE_CLIFFS.copy()
-    for r, c in extra:
-        cliffs[r, c] = True
-    vis = np.zeros(N_TRACK, dtype=bool)
-    vis[list(visited)] = True
-    return EnvState(
-        pos=jnp.array(pos, dtype=jnp.int32),
-        cliffs=jnp.asarray(cliffs.reshape(-1)),
-        visited=jnp.asarray(vis),
-        time=jnp.int32(time),
-    )
 
 
 _step_env = jax.jit(lambda s, a: ENV.step_env(jax.random.key(0), s, a, PARAMS))
