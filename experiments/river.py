@@ -43,6 +43,7 @@ def spec_for(obs: str, encoder: str) -> Spec:
         checkpoints=(105_000,),
         full_return=10.0,
         argmax_variants=False,
+        trajectory_methods=("ppo_static_bc", "ppo_dynamic_bc"),
     )
 
 

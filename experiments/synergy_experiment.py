@@ -46,6 +46,7 @@ class Spec:
     full_return: float | None = None  # a return that counts as a full episode / lap
     methods: tuple[str, ...] = ("ppo", "static_bc", "ppo_static_bc", "ppo_dynamic_bc")
     argmax_variants: bool = True
+    trajectory_methods: tuple[str, ...] = ()  # river: the paper's trajectory figure
 
 
 def parser(spec: Spec, default_steps: int) -> argparse.ArgumentParser:
@@ -118,7 +119,7 @@ def run_experiment(spec: Spec, args) -> int:
         params = syn.best_agent_params if which == "agent" else syn.best_expert_params
         return s, float(ret[s]), jax.tree.map(lambda x: x[s], params)
 
-    final = {}
+    final, policies = {}, {}
     key = jax.random.PRNGKey(args.seed + 12345)
     for name, res in results.items():
         cfg = res.config
@@ -138,6 +139,7 @@ def run_experiment(spec: Spec, args) -> int:
                 net = PolicyNet(dims, cfg.bc_hidden, cfg.torso)
                 fn = lambda o, p=params, n=net: n.apply(p, o)
             final[label] = {"seed": s, "best_eval_during_training": best_eval}
+            policies[label] = fn
             for prefix, (e_env, e_params) in eval_envs.items():
                 for mode, greedy in (("sampled", False), ("greedy", True)):
                     r = evaluate(
@@ -151,6 +153,8 @@ def run_experiment(spec: Spec, args) -> int:
     summary["config"] = json.loads(base.to_json())
     (out / "results.json").write_text(json.dumps(summary, indent=2))
     figures(spec, results, final, out)
+    if spec.trajectory_methods:
+        trajectory_figure(spec, policies, env, env_params, eval_steps, out, jax.random.PRNGKey(args.seed + 777))
     (out / "results.md").write_text(markdown(spec, summary, base, args))
     print((out / "results.md").read_text())
     return 0
@@ -314,3 +318,52 @@ def figures(spec, results, final, out):
     plt.close(fig)
 
 
+def trajectory_figure(spec, policies, env, env_params, max_steps, out, key, n_runs=2, star_every=50):
+    """The paper's trajectory figure: each method's best weights (greedy) from the same start
+    pose on the top-down map, a star every `star_every` steps, stars darker the farther along
+    the path they are; `n_runs` start poses side by side. Writes `trajectories.png`."""
+    import jax
+    import jax.numpy as jnp
+    import matplotlib.colors as mcolors
+    import matplotlib.pyplot as plt
+
+    from synjax.data.river_demonstrator import river_of
+    from synjax.envs.river import render_topdown
+
+    names = [m for m in spec.trajectory_methods if m in policies]
+    fig, axes = plt.subplots(1, n_runs, figsize=(6.5 * n_runs, 6.5), squeeze=False)
+    for run, ax in enumerate(axes[0]):
+        k_reset = jax.random.fold_in(key, run)
+        trajs = []
+        for name in names:
+            fn = policies[name]
+            obs, state = env.reset(k_reset, env_params)  # the same start pose for every method
+
+            def body(carry, k, fn=fn):
+                obs, state, alive = carry
+                logits = fn(obs[None])[0]
+                dims = env.action_space(env_params).nvec
+                parts = jnp.split(logits, np.cumsum(dims)[:-1])
+                action = jnp.stack([jnp.argmax(p) for p in parts]).astype(jnp.int32)
+                obs2, state2, _, term, trunc, _ = env.step(k, state, action, env_params)
+                return (obs2, state2, alive & ~(term | trunc)), (state.pos, alive)
+
+            _, (pos, alive) = jax.lax.scan(
+                body, (obs, state, jnp.bool_(True)), jax.random.split(k_reset, max_steps)
+            )
+            trajs.append(np.asarray(pos)[np.asarray(alive)])
+        render_topdown(river_of(env), trajectories=trajs, ax=ax, labels=[LABELS[n] for n in names])
+        lines = {ln.get_label(): ln for ln in ax.get_lines()}
+        for traj, name in zip(trajs, names, strict=True):
+            along = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(traj, axis=0), axis=1))])
+            idx = np.arange(0, len(traj), star_every)
+            frac = along[idx] / max(along[-1], 1e-6)
+            base = np.array(mcolors.to_rgb(lines[LABELS[name]].get_color()))
+            colours = base[None] * (1.0 - 0.7 * frac[:, None])  # darker the farther along
+            ax.scatter(traj[idx, 0], traj[idx, 1], marker="*", s=160, c=colours,
+                       edgecolors="k", linewidths=0.5, zorder=6)  # fmt: skip
+        ax.set_title(f"run {run + 1}: the same start pose, greedy best weights")
+    fig.suptitle(f"{spec.title}: trajectories (a star every {star_every} steps, darker = farther)")
+    fig.tight_layout()
+    fig.savefig(out / "trajectories.png", dpi=110)
+    plt.close(fig)
