@@ -58,6 +58,11 @@ def parser(spec: Spec, default_steps: int) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--quick", action="store_true", help="2 seeds, a fifth of the steps (labelled QUICK)")
     p.add_argument("--no-argmax", action="store_true", help="skip the argmax-target variants")
+    p.add_argument(
+        "--resume", action="store_true",
+        help="continue each method's run from its latest checkpoint in --out (finished runs are "
+        "only reloaded); without it every run directory is rewritten",
+    )  # fmt: skip
     return p
 
 
@@ -85,7 +90,7 @@ def run_experiment(spec: Spec, args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     base = TrainConfig(
         env_id=spec.env_id, env_kwargs=spec.env_kwargs, total_steps=args.steps,
-        n_seeds=args.seeds, seed=args.seed, demos=args.demos, checkpoint=False, progress=True,
+        n_seeds=args.seeds, seed=args.seed, demos=args.demos, checkpoint=True, progress=True,
         **spec.base,
     )  # fmt: skip
     runs = [(m, m, {}) for m in spec.methods]
@@ -100,14 +105,17 @@ def run_experiment(spec: Spec, args) -> int:
     results, t0 = {}, time.time()
     for name, method, extra in runs:
         d = out / name
-        if d.exists():  # a fresh experiment: each run directory is rewritten
+        cfg = base.replace(method=method, run_dir=str(d), **extra)
+        resumable = args.resume and any(p.name.isdigit() for p in (d / "checkpoints").glob("*"))
+        if resumable and TrainConfig.from_json((d / "config.json").read_text()) != cfg:
+            raise ValueError(f"{d} holds a run of another configuration; drop --resume")
+        if not resumable and d.exists():  # a fresh run: the directory is rewritten
             import shutil
 
             shutil.rmtree(d)
-        cfg = base.replace(method=method, run_dir=str(d), **extra)
         t = time.time()
-        res = run(cfg)
-        print(f"{name}: {time.time() - t:.1f} s")
+        res = run(resume=d) if resumable else run(cfg)
+        print(f"{name}: {time.time() - t:.1f} s{' (resumed)' if resumable else ''}")
         results[name] = res
     train_time = time.time() - t0
 
@@ -187,10 +195,14 @@ def summarise(spec, results, final):
             after = m["env_steps"][0] > 10_000
             row["length_after_10k"] = _mean_se(np.nanmean(m["mean_length"][:, after], axis=1))
             ev = m["eval_return"]
-            row["eval_during_training_final"] = _mean_se(ev[:, ~np.all(np.isnan(ev), 0)][:, -1])
+            ev = ev[:, ~np.all(np.isnan(ev), 0)]
+            row["eval_during_training_final"] = _mean_se(ev[:, -1]) if ev.shape[1] else None
         if res.config.uses_expert:
             ee = m["expert_eval_return"]
             cols = ~np.all(np.isnan(ee), 0)
+            if not cols.any():  # no evaluation fell inside the run
+                rows[name] = row
+                continue
             row["expert_eval_first"] = _mean_se(ee[:, cols][:, 0])
             row["expert_eval_final"] = _mean_se(ee[:, cols][:, -1])
             acc = m["expert_accuracy"][:, cols]
