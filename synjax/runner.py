@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import os
 import time
 from dataclasses import dataclass
@@ -75,7 +74,7 @@ def _put(tree: Any, sharding: NamedSharding | None) -> Any:
 
 def broadcast_hyperparams(hp: Hyperparams, n: int) -> Hyperparams:
     """Give every traced hyperparameter a leading seed axis of length n (if it has none)."""
-    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,)) if jnp.ndim(x) == 0 else x, hp)
+    return hp.broadcast(n)
 
 
 class _Checkpointer:
@@ -228,16 +227,13 @@ def run(
     out_carry = sharding
     out_metrics = None if sharding is None else NamedSharding(sharding.mesh, P(None, "seeds"))
     init_fn = jax.jit(jax.vmap(trainer.init), out_shardings=out_carry)
-    chunk_fns: dict[int, Any] = {}
-
-    def chunk_fn(n: int):
-        if n not in chunk_fns:
-            chunk_fns[n] = jax.jit(
-                lambda c, h, start: trainer.run(c, h, n, start, seeds=True),
-                donate_argnums=0,
-                out_shardings=(out_carry, out_metrics),
-            )
-        return chunk_fns[n]
+    # Every chunk is the same program; updates past the end are no-ops, dropped below.
+    chunk_len = min(config.chunk_updates, config.n_updates)
+    chunk_fn = jax.jit(
+        lambda c, h, start: trainer.run(c, h, chunk_len, start, seeds=True),
+        donate_argnums=0,
+        out_shardings=(out_carry, out_metrics),
+    )
 
     ckpt = None
     done_updates = 0
@@ -273,11 +269,9 @@ def run(
     train_s, timed_updates, compiled = 0.0, 0, False
     try:
         while done_updates < total:
-            # Every chunk is the same program; updates past the end are no-ops, dropped here.
             n = min(config.chunk_updates, total - done_updates)
-            fn = chunk_fn(min(config.chunk_updates, total))
             t0 = time.time()
-            carry, m = fn(carry, hp, jnp.int32(done_updates))
+            carry, m = chunk_fn(carry, hp, jnp.int32(done_updates))
             m = {k: np.asarray(v).T[:, :n] for k, v in _gather(m).items()}  # (seeds, n)
             if compiled:  # the first call includes compilation
                 train_s += time.time() - t0
@@ -371,7 +365,3 @@ def configure_cpu_devices(n_seeds: int, requested: int = 0) -> int:
     if n > 1:
         jax.config.update("jax_num_cpu_devices", n)
     return n
-
-
-def n_chunks(config: TrainConfig) -> int:
-    return math.ceil(config.n_updates / config.chunk_updates)

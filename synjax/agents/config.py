@@ -19,6 +19,7 @@ import json
 from dataclasses import dataclass
 from typing import Literal
 
+import jax
 import jax.numpy as jnp
 from flax import struct
 
@@ -231,6 +232,10 @@ class Hyperparams:
     t_reward: jnp.ndarray
     bc_lr: jnp.ndarray
     bc_ent_coef: jnp.ndarray
+
+    def broadcast(self, n: int) -> Hyperparams:
+        """Every field with a leading (seed) axis of length n; fields that have one stay."""
+        return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,)) if jnp.ndim(x) == 0 else x, self)
 
 
 def stack_hyperparams(configs: list[TrainConfig]) -> Hyperparams:

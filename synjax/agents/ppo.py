@@ -391,7 +391,7 @@ class Trainer:
         """
         n = keys.shape[0]
         hp = self.default_hyperparams() if hp is None else hp
-        hp = jax.tree.map(lambda x: jnp.broadcast_to(x, (n,)) if jnp.ndim(x) == 0 else x, hp)
+        hp = hp.broadcast(n)
         carry = jax.vmap(self.init)(keys, hp)
         return self.run(carry, hp, self.config.n_updates, seeds=True)
 
