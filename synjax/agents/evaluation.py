@@ -10,6 +10,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from synjax.agents.networks import ActionDims, action_distribution
+from synjax.envs.state_obs import auto_reset_step
 
 
 @struct.dataclass
@@ -44,17 +45,23 @@ def evaluate(
 ) -> EvalResult:
     """Run `n_episodes` fresh episodes of the policy `logits_fn(obs_batch) -> logits`.
 
-    Each episode stops at its first termination or truncation, or after `max_steps` steps.
+    Each episode stops at its first termination or truncation, or after `max_steps` steps. The
+    loop stops as soon as every episode has ended (a `while_loop`, so short episodes cost
+    little; under `vmap` it runs until the last episode of the batch ends). Envs with a
+    `step_lazy` observe once per step (`synjax.envs.state_obs`). Step `t` uses the `t`-th key
+    of `split(k_run, max_steps)` whatever the loop length, so results do not depend on it.
     """
     k_reset, k_run = jax.random.split(key)
     obs, state = jax.vmap(env.reset, in_axes=(0, None))(
         jax.random.split(k_reset, n_episodes), env_params
     )
-    step = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+    step = jax.vmap(auto_reset_step(env), in_axes=(0, 0, 0, None))
+    keys = jax.random.split(k_run, max_steps)
+    act_shape = (n_episodes,) if not multi else (n_episodes, len(action_dims))
 
-    def one_step(carry, k):
-        obs, state, alive, ret, length = carry
-        k_act, k_env = jax.random.split(k)
+    def one_step(carry):
+        t, obs, state, alive, ret, length, rec = carry
+        k_act, k_env = jax.random.split(keys[t])
         dist = action_distribution(logits_fn(obs), action_dims, multi)
         action = dist.mode() if greedy else dist.sample(seed=k_act)
         obs2, state2, reward, terminated, truncated, _ = step(
@@ -62,19 +69,32 @@ def evaluate(
         )
         ret = ret + jnp.where(alive, reward, 0.0)
         length = length + alive.astype(jnp.int32)
-        out = (obs if record else None, action if record else None, alive)
+        o_buf, a_buf, v_buf = rec
+        if record:
+            o_buf = o_buf.at[t].set(obs)
+            a_buf = a_buf.at[t].set(action.astype(a_buf.dtype))
+        v_buf = v_buf.at[t].set(alive)
         alive = alive & ~(terminated | truncated)
-        return (obs2, state2, alive, ret, length), out
+        return t + 1, obs2, state2, alive, ret, length, (o_buf, a_buf, v_buf)
 
+    def running(carry):
+        t, alive = carry[0], carry[3]
+        return (t < max_steps) & jnp.any(alive)
+
+    rec = (
+        jnp.zeros((max_steps, *obs.shape), obs.dtype) if record else None,
+        jnp.zeros((max_steps, *act_shape), jnp.int32) if record else None,
+        jnp.zeros((max_steps, n_episodes), bool),
+    )
     init = (
+        jnp.int32(0),
         obs,
         state,
         jnp.ones(n_episodes, bool),
         jnp.zeros(n_episodes),
         jnp.zeros(n_episodes, jnp.int32),
+        rec,
     )
-    (_, _, _, ret, length), (o, a, v) = jax.lax.scan(
-        one_step, init, jax.random.split(k_run, max_steps)
-    )
+    *_, ret, length, (o, a, v) = jax.lax.while_loop(running, one_step, init)
     swap = lambda x: None if x is None else jnp.swapaxes(x, 0, 1)
     return EvalResult(returns=ret, lengths=length, obs=swap(o), actions=swap(a), valid=swap(v))

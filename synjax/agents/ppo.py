@@ -6,9 +6,9 @@ a dict of per-update arrays. The same update body also runs in chunks
 (`trainer.init` then `trainer.run(carry, hparams, n)` repeatedly), which gives identical results;
 that is how the CLI shows progress and checkpoints between chunks.
 
-One update: `n_envs` vmapped envs for `n_steps` steps (gymnax auto-reset), GAE (only
-termination zeroes the bootstrap; a truncated episode bootstraps from the value of its
-`final_observation`), `update_epochs` epochs over shuffled minibatches of the clipped PPO loss
+One update: `n_envs` vmapped envs for `n_steps` steps (gymnax auto-reset; envs with a
+`step_lazy` observe once per step), GAE (only termination zeroes the bootstrap; a truncated
+episode bootstraps from the value of its final observation), `update_epochs` epochs over shuffled minibatches of the clipped PPO loss
 (SB3's form: policy loss + vf_coef * MSE - ent_coef * entropy, plus w3 * the BC action loss
 when an expert guides the agent), gradient-norm clip, Adam. Every `eval_interval` env steps the
 agent (and expert) are evaluated and, for ppo_dynamic_bc, the expert dataset grows and the
@@ -236,12 +236,33 @@ class Trainer:
             synergy=syn,
         )
 
-    def _rollout(self, carry: TrainCarry, key: jax.Array) -> tuple[TrainCarry, Transition]:
-        c, env, env_params = self.config, self.env, self.env_params
-        step_envs = jax.vmap(env.step, in_axes=(0, 0, 0, None))
+    def lazy_final_obs(self) -> bool:
+        """Whether rollouts use the env's `step_lazy` (one observation per step, see
+        `synjax.envs.state_obs`) and observe truncated envs' final states once per rollout.
 
-        def one_step(state, k):
-            env_state, obs, stats = state
+        That needs each env to be truncated at most once per rollout: `n_steps` no more than
+        the env's time limit.
+        """
+        if not hasattr(self.env, "step_lazy"):
+            return False
+        limit = getattr(self.env_params, "max_steps_in_episode", None)
+        return limit is not None and self.config.n_steps <= int(limit)
+
+    def _rollout(self, carry: TrainCarry, key: jax.Array) -> tuple[TrainCarry, Transition]:
+        """`n_steps` steps of the `n_envs` envs: `(carry, traj)` with traj fields `(T, n_envs)`.
+
+        With `lazy_final_obs`, the value of a truncated episode's final observation is computed
+        after the scan, from the final state each env kept (one batch of `n_envs` observations
+        per rollout instead of one per step).
+        """
+        c, env, env_params = self.config, self.env, self.env_params
+        lazy = self.lazy_final_obs()
+        step_envs = jax.vmap(env.step_lazy if lazy else env.step, in_axes=(0, 0, 0, None))
+        zero_values = jnp.zeros((c.n_envs,), jnp.float32)  # GAE reads them only on truncation
+
+        def one_step(state, x):
+            env_state, obs, stats, final = state
+            t, k = x
             k_act, k_env = jax.random.split(k)
             logits, value = self.network.apply(carry.params, obs)
             dist = action_distribution(logits, self.action_dims, self.multi)
@@ -250,15 +271,36 @@ class Trainer:
             obs2, env_state2, reward, terminated, truncated, info = step_envs(
                 jax.random.split(k_env, c.n_envs), env_state, action, env_params
             )
-            _, final_value = self.network.apply(carry.params, info["final_observation"])
+            if lazy:  # keep each truncated env's final state and the step it happened at
+                final_states, final_t = final
+                keep = lambda new, old: jnp.where(
+                    truncated.reshape((-1,) + (1,) * (new.ndim - 1)), new, old
+                )
+                final = (jax.tree.map(keep, info["final_state"], final_states),
+                         jnp.where(truncated, t, final_t))  # fmt: skip
+                final_value = zero_values  # filled in after the scan
+            else:
+                _, final_value = self.network.apply(carry.params, info["final_observation"])
             reward = reward.astype(jnp.float32)
             done = jnp.logical_or(terminated, truncated)
             tr = Transition(obs, action, log_prob, value, reward, terminated, truncated, final_value)
-            return (env_state2, obs2, stats.step(reward, done)), tr
+            return (env_state2, obs2, stats.step(reward, done), final), tr
 
-        (env_state, obs, stats), traj = jax.lax.scan(
-            one_step, (carry.env_state, carry.obs, carry.stats), jax.random.split(key, c.n_steps)
+        final = (carry.env_state, jnp.full((c.n_envs,), -1, jnp.int32))
+        steps = (jnp.arange(c.n_steps, dtype=jnp.int32), jax.random.split(key, c.n_steps))
+        (env_state, obs, stats, final), traj = jax.lax.scan(
+            one_step, (carry.env_state, carry.obs, carry.stats, final), steps
         )
+        if lazy:
+            final_states, final_t = final
+            final_obs = jax.vmap(env.get_obs, in_axes=(0, None))(final_states, env_params)
+            _, values = self.network.apply(carry.params, final_obs)
+            envs = jnp.arange(c.n_envs)
+            at = jnp.maximum(final_t, 0)
+            filled = traj.final_value.at[at, envs].set(
+                jnp.where(final_t >= 0, values, traj.final_value[at, envs])
+            )
+            traj = traj.replace(final_value=filled)
         return carry.replace(env_state=env_state, obs=obs, stats=stats), traj
 
     def _ppo_update(

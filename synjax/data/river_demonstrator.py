@@ -36,10 +36,10 @@ __all__ = ["generate_river_demonstrations", "river_of", "river_demo_stats", "rol
 
 
 def river_of(env: Any) -> RiverEnv:
-    """The `RiverEnv` inside `env` (itself, or a wrapper's `.river_env` / `._env` / `.env`)."""
+    """The `RiverEnv` inside `env` (itself, or a wrapper's `.inner` / `.river_env` / `._env` / `.env`)."""
     seen = 0
     while not isinstance(env, RiverEnv):
-        for name in ("river_env", "_env", "env", "base_env"):
+        for name in ("inner", "river_env", "_env", "env", "base_env"):
             inner = getattr(env, name, None)
             if inner is not None and inner is not env:
                 env = inner

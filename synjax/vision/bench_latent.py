@@ -3,7 +3,8 @@
     python -m synjax.vision.bench_latent --encoder encoders/river-v0-64 [--envs 64] [--steps 50]
 
 Times a jitted `lax.scan` of `--steps` vmapped `env.step` calls over `--envs` envs with random
-actions (auto-reset included), after one compile-and-run, best of `--repeats`.
+actions (auto-reset included), after one compile-and-run, best of `--repeats`; and the same with
+`env.step_lazy` (one render per step instead of two, `synjax.envs.state_obs`).
 """
 
 from __future__ import annotations
@@ -16,8 +17,9 @@ import jax
 import synjax
 
 
-def rollout_fn(env, params, n_envs: int, n_steps: int):
+def rollout_fn(env, params, n_envs: int, n_steps: int, lazy: bool = False):
     space = env.action_space(params)
+    step = env.step_lazy if lazy else env.step
 
     @jax.jit
     def run(key):
@@ -27,7 +29,7 @@ def rollout_fn(env, params, n_envs: int, n_steps: int):
         def body(state, k):
             k_act, k_step = jax.random.split(k)
             acts = jax.vmap(space.sample)(jax.random.split(k_act, n_envs))
-            obs, state, r, term, trunc, _ = jax.vmap(env.step, in_axes=(0, 0, 0, None))(
+            obs, state, r, term, trunc, _ = jax.vmap(step, in_axes=(0, 0, 0, None))(
                 jax.random.split(k_step, n_envs), state, acts, params
             )
             return state, obs.sum()
@@ -49,8 +51,11 @@ def main(argv=None):
     lat_env, lat_params = synjax.make(args.env, obs_mode="latent", encoder_path=args.encoder)
     s = lat_params.inner.img_height
     rgb_env, rgb_params = synjax.make(args.env, obs_mode="rgb", img_size=s)
-    for name, env, params in (("rgb", rgb_env, rgb_params), ("latent", lat_env, lat_params)):
-        run = rollout_fn(env, params, args.envs, args.steps)
+    cases = [(name, env, params, lazy) for name, env, params in
+             (("rgb", rgb_env, rgb_params), ("latent", lat_env, lat_params))
+             for lazy in (False, True)]  # fmt: skip
+    for name, env, params, lazy in cases:
+        run = rollout_fn(env, params, args.envs, args.steps, lazy)
         t0 = time.perf_counter()
         jax.block_until_ready(run(jax.random.key(0)))
         t_first = time.perf_counter() - t0
@@ -60,7 +65,8 @@ def main(argv=None):
             jax.block_until_ready(run(jax.random.key(i + 1)))
             best = min(best, time.perf_counter() - t0)
         n = args.envs * args.steps
-        print(f"{name:6s} {s}x{s}: {args.envs} envs x {args.steps} steps in {best:.2f} s "
+        how = "step_lazy" if lazy else "step     "
+        print(f"{name:6s} {s}x{s} {how}: {args.envs} envs x {args.steps} steps in {best:.2f} s "
               f"= {n / best:,.0f} env steps/s (first call with compile {t_first:.1f} s)",
               flush=True)
 

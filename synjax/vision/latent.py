@@ -20,6 +20,7 @@ import jax.numpy as jnp
 from flax import struct
 from gymnax.environments import environment, spaces
 
+from synjax.envs.state_obs import StateObsEnv
 from synjax.vision.vae import VAEConfig, load_encoder, make_encoder
 
 
@@ -38,8 +39,11 @@ class LatentEnvParams(environment.EnvParams):
     max_steps_in_episode: int = 1000
 
 
-class LatentObsEnv(environment.Environment):
+class LatentObsEnv(StateObsEnv):
     """An `rgb` env whose observations are replaced by the frozen encoder's latent mean.
+
+    The inner env must be a `StateObsEnv` (its `transition` and `reset_state` are used), so this
+    one is too: `step_lazy` renders and encodes once per step.
 
     Args:
         inner: the wrapped env (e.g. a `RiverEnv`); its state type is this env's state type.
@@ -49,11 +53,16 @@ class LatentObsEnv(environment.Environment):
 
     def __init__(
         self,
-        inner: environment.Environment,
+        inner: StateObsEnv,
         config: VAEConfig,
         params: LatentEnvParams | None = None,
     ):
         super().__init__()
+        if not isinstance(inner, StateObsEnv):
+            raise TypeError(
+                f"LatentObsEnv wraps a StateObsEnv (with transition/reset_state), got "
+                f"{type(inner).__name__}"
+            )
         self.inner = inner
         self.config = config
         self.encoder = make_encoder(config)
@@ -111,17 +120,13 @@ class LatentObsEnv(environment.Environment):
             params = self.default_params
         return self.encode(self.inner.get_obs(state, params.inner), params)
 
-    def reset_env(self, key: jax.Array, params: LatentEnvParams) -> tuple[jax.Array, Any]:
-        image, state = self.inner.reset_env(key, params.inner)
-        return self.encode(image, params), state
+    def reset_state(self, key: jax.Array, params: LatentEnvParams | None = None) -> Any:
+        return self.inner.reset_state(key, None if params is None else params.inner)
 
-    def step_env(
+    def transition(
         self, key: jax.Array, state: Any, action: jax.Array, params: LatentEnvParams
-    ) -> tuple[jax.Array, Any, jax.Array, jax.Array, dict[str, Any]]:
-        image, state, reward, terminated, info = self.inner.step_env(
-            key, state, action, params.inner
-        )
-        return self.encode(image, params), state, reward, terminated, info
+    ) -> tuple[Any, jax.Array, jax.Array, dict[str, Any]]:
+        return self.inner.transition(key, state, action, params.inner)
 
     def is_terminated(self, state: Any, params: LatentEnvParams) -> jax.Array:
         return self.inner.is_terminated(state, params.inner)

@@ -6,6 +6,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from flax import struct
+from gymnax.environments import environment, spaces
 
 import synjax
 from synjax.agents.config import TrainConfig
@@ -18,6 +20,7 @@ from synjax.agents.ppo import (
     make_train,
     ppo_loss,
 )
+from synjax.envs.state_obs import StateObsEnv
 
 
 # ------------------------------------------------------------------------------------ GAE
@@ -287,3 +290,72 @@ def test_ppo_cliff_circular_longer():
     # The paper's PPO length (100k steps): well past a random policy (about -97).
     r = _learning_run("CliffCircular-v0", 100 * 1024, seed=1)
     assert r[-1] > -20, r
+
+
+
+@struct.dataclass
+class _DriftState(environment.EnvState):
+    pos: jax.Array
+    time: int
+
+
+class _Drift(StateObsEnv):
+    """A walk on a line: left/right, -1 and the end beyond +-3, else -0.1 |pos|; time limit 6.
+
+    Its episodes often reach the limit, so rollouts see many truncations.
+    """
+
+    @property
+    def default_params(self):
+        return environment.EnvParams(max_steps_in_episode=6)
+
+    def action_space(self, params=None):
+        return spaces.Discrete(2)
+
+    def observation_space(self, params=None):
+        return spaces.Box(-10.0, 10.0, (3,), jnp.float32)
+
+    def transition(self, key, state, action, params):
+        pos = state.pos + 2.0 * action - 1.0
+        terminated = jnp.abs(pos) > 3
+        reward = jnp.where(terminated, -1.0, -0.1 * jnp.abs(pos))
+        return _DriftState(pos=pos, time=state.time + 1), reward, terminated, {}
+
+    def reset_state(self, key, params=None):
+        return _DriftState(pos=jax.random.randint(key, (), -1, 2).astype(jnp.float32), time=0)
+
+    def get_obs(self, state, params=None, key=None):
+        return jnp.stack([state.pos, jnp.sin(state.pos), state.time / 6.0]).astype(jnp.float32)
+
+
+def test_lazy_final_observation_equals_eager():
+    """Rollouts with `step_lazy` (final observations computed once per rollout from the kept
+    final states) train exactly as with gymnax's `step` and its `final_observation`."""
+    c = small_ppo_config(env_id="drift", n_envs=4, rollout_steps=16, minibatch_size=8,
+                         total_steps=256, eval_interval=0)  # fmt: skip
+    env = _Drift()
+    lazy = make_train(c, env, env.default_params)
+    eager = make_train(c, env, env.default_params)
+    eager.lazy_final_obs = lambda: False
+    assert lazy.lazy_final_obs() and c.n_steps == 4
+    key = jax.random.PRNGKey(5)
+    (carry_l, m_l), (carry_e, m_e) = jax.jit(lazy)(key), jax.jit(eager)(key)
+    for k in m_l:
+        np.testing.assert_allclose(np.asarray(m_l[k]), np.asarray(m_e[k]), rtol=1e-5, err_msg=k)
+    for a, b in zip(jax.tree.leaves(carry_l.params), jax.tree.leaves(carry_e.params), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+    # Truncations happen, and the values of their final observations reach the trajectory.
+    rollout = jax.jit(lambda t, cr, k: t._rollout(cr, k), static_argnums=0)
+    carry, n_trunc = jax.jit(lazy.init)(key), 0
+    for i in range(6):  # successive rollouts from the same carry on both paths
+        (next_carry, tl), (_, te) = (rollout(t, carry, jax.random.PRNGKey(i)) for t in (lazy, eager))
+        trunc = np.asarray(tl.truncated) & ~np.asarray(tl.terminated)
+        n_trunc += trunc.sum()
+        np.testing.assert_array_equal(np.asarray(tl.reward), np.asarray(te.reward))
+        np.testing.assert_allclose(np.asarray(tl.final_value)[trunc],
+                                   np.asarray(te.final_value)[trunc], rtol=1e-6)  # fmt: skip
+        carry = next_carry
+    assert n_trunc > 0
+    # An env truncated more than once per rollout needs the eager path.
+    c8 = small_ppo_config(env_id="drift", n_envs=2, rollout_steps=16, minibatch_size=8)
+    assert not make_train(c8, env, env.default_params).lazy_final_obs()

@@ -109,3 +109,26 @@ def test_encoder_params_are_traced_env_params(latent, batch):
     obs_b = get_obs(state, params.replace(encoder_params=other))
     assert obs_a.shape == obs_b.shape == (8,)
     assert not np.allclose(obs_a, obs_b)
+
+
+def test_short_latent_training_run_of_ppo_dynamic_bc(latent):
+    """Pilot demonstrations in latent mode, the BC expert, PPO and an evaluation that grows the
+    dataset: one tiny run compiles and gives finite metrics."""
+    from synjax.agents.config import TrainConfig
+    from synjax.agents.ppo import make_train
+    from synjax.data.river_demonstrator import river_of
+
+    env, params = latent
+    assert river_of(env) is env.inner
+    c = TrainConfig(
+        env_id="River-v0", method="ppo_dynamic_bc", total_steps=64, n_envs=4, rollout_steps=32,
+        minibatch_size=16, update_epochs=1, eval_interval=32, n_eval_episodes=2,
+        eval_max_steps=20, n_demo_episodes=4, bc_init_epochs=2, bc_retrain_epochs=1,
+        t_reward=-10.0, dataset_capacity=2000,
+    )  # fmt: skip
+    trainer = make_train(c, env, params)
+    assert trainer.lazy_final_obs()
+    carry, m = jax.jit(trainer)(jax.random.key(0))
+    for k in ("policy_loss", "value_loss", "eval_return", "expert_eval_return", "rows_added"):
+        assert np.isfinite(np.asarray(m[k])).all(), k
+    assert np.asarray(m["rows_added"]).sum() > 0  # t_reward -10: every evaluation row is kept

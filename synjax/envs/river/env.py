@@ -78,6 +78,7 @@ from gymnax.environments import environment, spaces
 from synjax.envs.river import geometry
 from synjax.envs.river.geometry import River
 from synjax.envs.spaces import MultiDiscrete
+from synjax.envs.state_obs import StateObsEnv
 
 NVEC = (3, 3, 3, 3)
 NOTHING = 1
@@ -148,8 +149,10 @@ def wrap_deg(a):
     return jnp.mod(a + 180.0, 360.0) - 180.0
 
 
-class RiverEnv(environment.Environment[EnvState, EnvParams]):
+class RiverEnv(StateObsEnv):
     """The River environment for one river (see the module docstring for the rules).
+
+    A `StateObsEnv`: `step` is gymnax's, and `step_lazy` renders one image per step.
 
     Args:
         river: the segment table (`geometry.load_river(...)`).
@@ -344,9 +347,10 @@ class RiverEnv(environment.Environment[EnvState, EnvParams]):
         xz = xz - SIDE_STEP * sign[3] * right
         return xz, alt, yaw
 
-    def step_env(
+    def transition(
         self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams
-    ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, dict[str, Any]]:
+    ) -> tuple[EnvState, jax.Array, jax.Array, dict[str, Any]]:
+        """The step rules (module docstring); the observation comes from `get_obs`."""
         n = self.n_segments
         action = jnp.asarray(action, jnp.int32)
         is_idle = jnp.all(action == NOTHING)
@@ -391,26 +395,15 @@ class RiverEnv(environment.Environment[EnvState, EnvParams]):
         )
         stayed = state.replace(idle=counted.astype(jnp.int32), time=state.time + 1)
         new_state = jax.tree.map(lambda s, m: jnp.where(is_idle, s, m), stayed, moved)
-        obs = self.get_obs(new_state, params)
         info = {
             "discount": 1.0 - terminated.astype(jnp.float32),
             "event": event.astype(jnp.int32),
             "new_segments": jnp.where(is_idle, 0, n_new).astype(jnp.int32),
             "visited": jnp.sum(new_state.visited).astype(jnp.int32),
         }
-        return (
-            jax.lax.stop_gradient(obs),
-            jax.lax.stop_gradient(new_state),
-            reward.astype(jnp.float32),
-            terminated,
-            info,
-        )
+        return jax.lax.stop_gradient(new_state), reward.astype(jnp.float32), terminated, info
 
-    def reset_env(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
-        state = self.reset_state(key)
-        return self.get_obs(state, params), state
-
-    def reset_state(self, key: jax.Array) -> EnvState:
+    def reset_state(self, key: jax.Array, params: EnvParams | None = None) -> EnvState:
         """A start state by the reset rule (fixed candidate counts, first accepted taken)."""
         k_pos, k_alt, k_yaw, k_fb = jax.random.split(key, 4)
         # Uniform over the cells that cover the polygon (a uniform proposal over a superset of

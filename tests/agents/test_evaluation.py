@@ -1,0 +1,64 @@
+"""`evaluate` (a while_loop that stops when every episode has ended) against a plain loop."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import synjax
+from synjax.agents.evaluation import evaluate
+from synjax.agents.networks import action_dims_of, action_distribution
+
+
+def _reference(key, logits_fn, env, params, n, max_steps, dims, multi, greedy):
+    """The definition, step by step in Python: every step of `max_steps`, then masked."""
+    k_reset, k_run = jax.random.split(key)
+    obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_reset, n), params)
+    step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
+    alive, ret, length = np.ones(n, bool), np.zeros(n), np.zeros(n, int)
+    obs_rec, act_rec, valid = [], [], []
+    for k in jax.random.split(k_run, max_steps):
+        k_act, k_env = jax.random.split(k)
+        dist = action_distribution(logits_fn(obs), dims, multi)
+        action = dist.mode() if greedy else dist.sample(seed=k_act)
+        obs_rec.append(np.asarray(obs)), act_rec.append(np.asarray(action)), valid.append(alive)
+        obs, state, r, term, trunc, _ = step(jax.random.split(k_env, n), state, action, params)
+        ret += np.where(alive, np.asarray(r), 0.0)
+        length += alive
+        alive = alive & ~np.asarray(term | trunc)
+    return ret, length, np.stack(obs_rec, 1), np.stack(act_rec, 1), np.stack(valid, 1)
+
+
+@pytest.mark.parametrize("env_id,kw,greedy", [
+    ("CliffCircular-v0", {}, False),
+    ("River-v0", {"obs_mode": "state"}, False),
+    ("River-v0", {"obs_mode": "state"}, True),
+])  # fmt: skip
+def test_evaluate_matches_the_plain_loop(env_id, kw, greedy):
+    env, params = synjax.make(env_id, **kw)
+    dims, multi = action_dims_of(env.action_space(params))
+    w = jax.random.normal(jax.random.key(7), (env.observation_space(params).shape[0], sum(dims)))
+    logits_fn = lambda o: jnp.tanh(o.astype(jnp.float32) @ w)  # a fixed, state-dependent policy
+    n, max_steps, key = 5, 60, jax.random.key(3)
+    res = jax.jit(
+        lambda k: evaluate(k, logits_fn, env, params, n, max_steps, dims, multi, greedy, True)
+    )(key)
+    ret, length, obs, act, valid = _reference(key, logits_fn, env, params, n, max_steps, dims,
+                                              multi, greedy)  # fmt: skip
+    np.testing.assert_allclose(np.asarray(res.returns), ret, rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(np.asarray(res.lengths), length)
+    np.testing.assert_array_equal(np.asarray(res.valid), valid)
+    v = valid  # recorded steps agree where they belong to an episode (the rest is unused)
+    np.testing.assert_array_equal(np.asarray(res.obs)[v], obs[v])
+    np.testing.assert_array_equal(np.asarray(res.actions)[v], act[v])
+    assert res.obs.shape[:2] == (n, max_steps)
+    assert (length < max_steps).any()  # some episodes ended early, so the early exit mattered
+
+
+def test_evaluate_without_recording_has_no_trajectories():
+    env, params = synjax.make("CliffCircular-v0")
+    dims, multi = action_dims_of(env.action_space(params))
+    logits_fn = lambda o: jnp.zeros((o.shape[0], sum(dims)))
+    res = evaluate(jax.random.key(0), logits_fn, env, params, 3, 20, dims, multi, False, False)
+    assert res.obs is None and res.actions is None and res.valid.shape == (3, 20)
+    assert np.all(np.asarray(res.lengths) == np.asarray(res.valid).sum(1))
