@@ -51,16 +51,24 @@ class Result:
 
 
 def gymnax_rate(
-    env_id: str, batch: int, steps: int, repeats: int = 3, auto_reset: bool = True, **make_kwargs
+    env_id: str,
+    batch: int,
+    steps: int,
+    repeats: int = 3,
+    auto_reset: bool = True,
+    lazy: bool = False,
+    **make_kwargs,
 ) -> tuple[float, float]:
     """Env steps/s of `synjax.make(env_id, **make_kwargs)` under jit + vmap + scan, and compile s.
 
     `auto_reset=False` times `step_env` alone (no reset computed or selected each step;
     finished episodes just keep stepping): the cost of the dynamics without gymnax's reset.
+    `lazy=True` times `step_lazy` (auto-reset with one observation per step, what the trainer
+    uses; `synjax.envs.state_obs`) instead of gymnax's `step`.
     """
     env, params = synjax.make(env_id, **make_kwargs)
     space = env.action_space(params)
-    step = env.step if auto_reset else env.step_env
+    step = (env.step_lazy if lazy else env.step) if auto_reset else env.step_env
 
     def run(key):
         k_reset, k_run = jax.random.split(key)
@@ -144,8 +152,9 @@ CASES: list[Case] = [
         "CliffCircular-v0 step_env only",
         lambda b, s, r: gymnax_rate("CliffCircular-v0", b, s, r, auto_reset=False),
     ),
-    # River: the privileged state vector, and the camera at the CPU default and the paper's size
-    # (under auto-reset every rgb step renders twice: the step's and the reset's observation).
+    # River: the privileged state vector, and the camera at the CPU default and the paper's size.
+    # gymnax's `step` renders twice per step (the step's and the reset's observation);
+    # `step_lazy`, which the trainer and evaluation use, once.
     Case(
         "River-v0 state",
         lambda b, s, r: gymnax_rate("River-v0", b, s, r, obs_mode="state"),
@@ -153,9 +162,19 @@ CASES: list[Case] = [
     ),
     Case("River-v0 rgb 64x64", lambda b, s, r: gymnax_rate("River-v0", b, s, r), max_work=1_500),
     Case(
+        "River-v0 rgb 64x64 step_lazy",
+        lambda b, s, r: gymnax_rate("River-v0", b, s, r, lazy=True),
+        max_work=4_000,
+    ),
+    Case(
         "River-v0 rgb 128x128",
         lambda b, s, r: gymnax_rate("River-v0", b, s, r, img_size=128),
         max_work=500,
+    ),
+    Case(
+        "River-v0 rgb 128x128 step_lazy",
+        lambda b, s, r: gymnax_rate("River-v0", b, s, r, lazy=True, img_size=128),
+        max_work=1_000,
     ),
 ]
 

@@ -341,6 +341,9 @@ def trajectory_figure(spec, policies, env, env_params, max_steps, out, key, n_ru
 
     from synjax.data.river_demonstrator import river_of
     from synjax.envs.river import render_topdown
+    from synjax.envs.state_obs import auto_reset_step
+
+    step = auto_reset_step(env)
 
     names = [m for m in spec.trajectory_methods if m in policies]
     fig, axes = plt.subplots(1, n_runs, figsize=(6.5 * n_runs, 6.5), squeeze=False)
@@ -357,7 +360,7 @@ def trajectory_figure(spec, policies, env, env_params, max_steps, out, key, n_ru
                 dims = env.action_space(env_params).nvec
                 parts = jnp.split(logits, np.cumsum(dims)[:-1])
                 action = jnp.stack([jnp.argmax(p) for p in parts]).astype(jnp.int32)
-                obs2, state2, _, term, trunc, _ = env.step(k, state, action, env_params)
+                obs2, state2, _, term, trunc, _ = step(k, state, action, env_params)
                 return (obs2, state2, alive & ~(term | trunc)), (state.pos, alive)
 
             _, (pos, alive) = jax.lax.scan(

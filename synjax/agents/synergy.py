@@ -155,7 +155,10 @@ class ExpertSetup:
         k_init, k_train = jax.random.split(key)
         params = self.network.init(k_init, jnp.asarray(self.demo_obs[:1]))
         opt_state = bc.bc_optimizer(hp.bc_lr).init(params)
-        dataset = buffer.from_demonstrations(self.demo_obs, self.demo_act, c.dataset_capacity)
+        obs_dtype = self.env.observation_space(self.env_params).dtype
+        dataset = buffer.from_demonstrations(
+            self.demo_obs, self.demo_act, c.dataset_capacity, obs_dtype
+        )
         n = len(self.demo_obs)
         params, opt_state, m = bc.bc_train(
             self.network, params, opt_state, dataset, jnp.arange(n), jnp.ones(n, bool), k_train,

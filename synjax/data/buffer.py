@@ -31,7 +31,7 @@ _HASH_SEEDS = (0x9E3779B1, 0x85EBCA77)
 
 @struct.dataclass
 class ExpertDataset:
-    obs: jax.Array  # (C, *obs_shape) float32
+    obs: jax.Array  # (C, *obs_shape), the observations' dtype (float32, or uint8 for images)
     act: jax.Array  # (C,) or (C, k) int32
     valid: jax.Array  # (C,) bool
     order: jax.Array  # (C,) int32 insertion order, -1 for never-filled rows
@@ -46,18 +46,30 @@ class ExpertDataset:
         return self.valid.sum()
 
 
-def from_demonstrations(obs: np.ndarray, act: np.ndarray, capacity: int) -> ExpertDataset:
-    """A dataset of `capacity` rows whose first rows are the demonstrations (in file order)."""
+def from_demonstrations(
+    obs: np.ndarray, act: np.ndarray, capacity: int, obs_dtype: np.dtype = np.float32
+) -> ExpertDataset:
+    """A dataset of `capacity` rows whose first rows are the demonstrations (in file order).
+
+    `obs_dtype` is the dtype the rows are stored in (the env's observation dtype: uint8 camera
+    images take a quarter of float32's memory); the demonstrations must be exact in it.
+    """
     n = len(obs)
     if n >= capacity:
         raise ValueError(
             f"dataset_capacity={capacity} must exceed the number of demonstration rows ({n})"
         )
     pad = capacity - n
-    obs = np.asarray(obs, np.float32)
+    obs_dtype = np.dtype(obs_dtype)
+    stored = np.asarray(obs).astype(obs_dtype)
+    if not np.array_equal(stored.astype(np.float64), np.asarray(obs, np.float64)):
+        raise ValueError(
+            f"the demonstration observations are not exact in the observation dtype {obs_dtype} "
+            f"(range {np.min(obs)} .. {np.max(obs)})"
+        )
     act = np.asarray(act, np.int32)
     return ExpertDataset(
-        obs=jnp.asarray(np.concatenate([obs, np.zeros((pad,) + obs.shape[1:], np.float32)])),
+        obs=jnp.asarray(np.concatenate([stored, np.zeros((pad,) + obs.shape[1:], obs_dtype)])),
         act=jnp.asarray(np.concatenate([act, np.zeros((pad,) + act.shape[1:], np.int32)])),
         valid=jnp.asarray(np.arange(capacity) < n),
         order=jnp.asarray(np.where(np.arange(capacity) < n, np.arange(capacity), -1), jnp.int32),
@@ -120,7 +132,7 @@ def append(
         dedup: remove duplicate transitions over the whole dataset (module docstring).
     """
     c = ds.capacity
-    obs = obs.astype(jnp.float32)
+    obs = obs.astype(ds.obs.dtype)
     act = act.astype(jnp.int32)
     new_order = ds.next_order + jnp.cumsum(keep) - 1
     valid, is_demo = ds.valid, ds.is_demo

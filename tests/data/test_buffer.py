@@ -245,3 +245,18 @@ def test_append_matches_reference(demos, appends, dedup):
         # Demonstrations that survive dedup are never evicted.
         demo_rows = {(r[0], r[1]) for r in ref.rows if r[3]}
         assert demo_rows == {(r[0], r[1]) for r in rows_of(ds) if r[3]}
+
+
+def test_image_rows_are_stored_in_the_observation_dtype():
+    """uint8 camera rows take a quarter of float32's memory; demonstrations must be exact in it."""
+    rng = np.random.default_rng(0)
+    demo = rng.integers(0, 256, (3, 4, 4, 3)).astype(np.float32)  # images read from a file
+    ds = buffer.from_demonstrations(demo, np.zeros(3, np.int32), 8, np.uint8)
+    assert ds.obs.dtype == jnp.uint8 and ds.obs.shape == (8, 4, 4, 3)
+    np.testing.assert_array_equal(np.asarray(ds.obs[:3]), demo.astype(np.uint8))
+    new = jnp.asarray(rng.integers(0, 256, (2, 4, 4, 3)), jnp.uint8)
+    ds, added = buffer.append(ds, new, jnp.ones(2, jnp.int32), jnp.ones(2, bool), dedup=True)
+    assert int(added) == 2 and ds.obs.dtype == jnp.uint8
+    np.testing.assert_array_equal(np.asarray(ds.obs[3:5]), np.asarray(new))
+    with pytest.raises(ValueError, match="not exact in the observation dtype uint8"):
+        buffer.from_demonstrations(demo + 0.5, np.zeros(3, np.int32), 8, np.uint8)
