@@ -130,7 +130,7 @@ class CNNTorso(nn.Module):
     """A small conv torso for images `(..., H, W, C)` of pixel values 0..255 -> features.
 
     Inputs are scaled by 1/255 whatever their dtype: env observations are uint8 and the expert
-    dataset stores the same pixels as float32, so both must meet the same scale.
+    dataset stores the same pixels (uint8 too, or float32 from a file), so both meet one scale.
     Nature-DQN-like but smaller (3 stride-2 convs), ReLU, then a 256-unit dense layer.
     """
 
