@@ -126,12 +126,47 @@ class MLP(nn.Module):
         return _dense(self.out, self.out_scale)(x)
 
 
+class PatchConv(nn.Module):
+    """A `k x k`, stride-`s`, 'SAME'-padded convolution as one matmul over image patches.
+
+    The same parameters (`kernel (k, k, C_in, C_out)`, `bias (C_out,)`), initialisers and
+    output as `nn.Conv(features, (k, k), strides=(s, s))` (up to float rounding), computed as
+    `k * k` strided slices concatenated on channels and one `dot`. XLA's CPU backend runs
+    convolutions inside a loop body (the PPO epochs' `lax.scan`) far slower than alone
+    (jax-ml/jax#12868; a CNN minibatch gradient here: 18x), while dots in loops stay fast.
+    """
+
+    features: int
+    kernel_size: int = 3
+    stride: int = 2
+    kernel_init: nn.initializers.Initializer = nn.initializers.lecun_normal()
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        k, s = self.kernel_size, self.stride
+        kernel = self.param("kernel", self.kernel_init, (k, k, x.shape[-1], self.features))
+        bias = self.param("bias", nn.initializers.zeros, (self.features,))
+        h, w = x.shape[-3], x.shape[-2]
+        out_h, out_w = -(-h // s), -(-w // s)
+        pad_h = max((out_h - 1) * s + k - h, 0)  # 'SAME' as XLA pads: the extra row at the end
+        pad_w = max((out_w - 1) * s + k - w, 0)
+        x = jnp.pad(x, ((0, 0), (pad_h // 2, pad_h - pad_h // 2),
+                        (pad_w // 2, pad_w - pad_w // 2), (0, 0)))  # fmt: skip
+        patches = jnp.concatenate(
+            [x[:, i : i + s * (out_h - 1) + 1 : s, j : j + s * (out_w - 1) + 1 : s, :]
+             for i in range(k) for j in range(k)],
+            axis=-1,
+        )  # fmt: skip
+        return patches @ kernel.reshape(-1, self.features) + bias
+
+
 class CNNTorso(nn.Module):
     """A small conv torso for images `(..., H, W, C)` of pixel values 0..255 -> features.
 
     Inputs are scaled by 1/255 whatever their dtype: env observations are uint8 and the expert
     dataset stores the same pixels (uint8 too, or float32 from a file), so both meet one scale.
-    Nature-DQN-like but smaller (3 stride-2 convs), ReLU, then a 256-unit dense layer.
+    Nature-DQN-like but smaller (3 stride-2 3x3 convs, as `PatchConv`s), ReLU, then a 256-unit
+    dense layer.
     """
 
     channels: Sequence[int] = (16, 32, 32)
@@ -142,10 +177,10 @@ class CNNTorso(nn.Module):
         x = x.astype(jnp.float32) / 255.0
         batch = x.shape[:-3]
         x = x.reshape((-1,) + x.shape[-3:])
-        for c in self.channels:
-            x = nn.relu(
-                nn.Conv(c, (3, 3), strides=(2, 2), kernel_init=nn.initializers.orthogonal(np.sqrt(2)))(x)
-            )
+        for i, c in enumerate(self.channels):
+            conv = PatchConv(c, 3, 2, kernel_init=nn.initializers.orthogonal(np.sqrt(2)),
+                             name=f"Conv_{i}")  # fmt: skip
+            x = nn.relu(conv(x))
         x = x.reshape(x.shape[0], -1)
         x = nn.relu(_dense(self.features, np.sqrt(2.0))(x))
         return x.reshape(batch + (self.features,))

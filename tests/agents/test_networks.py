@@ -202,3 +202,24 @@ def test_cnn_torso_scales_uint8_and_float_pixels_alike():
     np.testing.assert_allclose(
         net.apply(params, img), net.apply(params, img.astype(jnp.float32)), rtol=1e-6
     )
+
+
+@pytest.mark.parametrize("shape,features,k,s", [
+    ((64, 64, 3), 16, 3, 2), ((15, 17, 4), 5, 3, 2), ((8, 8, 3), 4, 3, 1), ((9, 9, 2), 3, 5, 3),
+])  # fmt: skip
+def test_patch_conv_equals_flax_conv(shape, features, k, s):
+    """Same parameters, initialisation and output as `nn.Conv` ('SAME' padding)."""
+    import flax.linen as nn
+
+    from synjax.agents.networks import PatchConv
+
+    x = jax.random.normal(jax.random.key(0), (2, *shape))
+    init = nn.initializers.orthogonal(1.4)
+    ref = nn.Conv(features, (k, k), strides=(s, s), kernel_init=init)
+    ours = PatchConv(features, k, s, kernel_init=init)
+    p_ref, p_ours = ref.init(jax.random.key(1), x), ours.init(jax.random.key(1), x)
+    assert jax.tree.structure(p_ref) == jax.tree.structure(p_ours)
+    for a, b in zip(jax.tree.leaves(p_ref), jax.tree.leaves(p_ours), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    p_ref = jax.tree.map(lambda a: a + 0.1, p_ref)  # a nonzero bias too
+    np.testing.assert_allclose(ours.apply(p_ref, x), ref.apply(p_ref, x), rtol=1e-5, atol=1e-5)
