@@ -10,6 +10,11 @@ steps (or `--demos`), as in the paper; the best weights of every method are also
 `River-heldout-v0` (generalisation, which the paper did not measure). Latent observations need a
 trained encoder (`python -m synjax.vision.train_vae --env River-v0 --out encoders/river-v0-64`).
 Writes to `results/river_<obs>[_quick]` as `experiments/cliff_circular.py` does.
+
+Run time on 2 CPU cores (measured): `--obs state` 5 x 140k trains in about 8 minutes;
+`--obs latent --quick` in 801 s (about 25 minutes with the final evaluations); the full
+`--obs latent` needs about 3-4 hours of training, so run it with `--resume` across sittings (or
+on a GPU). Rendering dominates the camera modes (see README, "Vision-driven river following").
 """
 
 from __future__ import annotations
