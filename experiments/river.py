@@ -13,7 +13,7 @@ Writes to `results/river_<obs>[_quick]` as `experiments/cliff_circular.py` does.
 
 Run time on 2 CPU cores (measured): `--obs state` 5 x 140k trains in about 8 minutes;
 `--obs latent --quick` in 801 s (about 25 minutes with the final evaluations); the full
-`--obs latent` needs about 3-4 hours of training, so run it with `--resume` across sittings (or
+`--obs latent` needs about 4-4.5 hours of training (5 seeds on one XLA device), so run it with `--resume` across sittings (or
 on a GPU). Rendering dominates the camera modes (see README, "Vision-driven river following").
 """
 
