@@ -98,7 +98,7 @@ def synjax_child(setting: Setting, env_id: str, seeds: Sequence[int], steps: int
     import synjax
     from synjax.agents.config import TrainConfig, validate
     from synjax.agents.ppo import make_train
-    from synjax.runner import _put, broadcast_hyperparams, seed_keys, seed_sharding
+    from synjax.runner import _put, seed_keys, seed_sharding
 
     if len(jax.devices()) != devices:
         raise RuntimeError(f"asked for {devices} devices, JAX has {jax.devices()} (XLA_FLAGS set?)")
@@ -118,7 +118,7 @@ def synjax_child(setting: Setting, env_id: str, seeds: Sequence[int], steps: int
         trainer = make_train(config, env, env_params)
         sharding = seed_sharding(n)
         keys = _put(seed_keys(config), sharding)
-        hp = _put(broadcast_hyperparams(config.hyperparams(), n), sharding)
+        hp = _put(config.hyperparams().broadcast(n), sharding)
         out = None
         if sharding is not None:
             out = (sharding, NamedSharding(sharding.mesh, P(None, "seeds")))

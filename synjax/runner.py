@@ -72,11 +72,6 @@ def _put(tree: Any, sharding: NamedSharding | None) -> Any:
     return tree if sharding is None else jax.device_put(tree, sharding)
 
 
-def broadcast_hyperparams(hp: Hyperparams, n: int) -> Hyperparams:
-    """Give every traced hyperparameter a leading seed axis of length n (if it has none)."""
-    return hp.broadcast(n)
-
-
 class _Checkpointer:
     """Orbax CheckpointManager of the training carry, keyed by updates done."""
 
@@ -219,7 +214,7 @@ def run(
     trainer = make_train(config, env, env_params)
     sharding = seed_sharding(config.n_seeds)
     keys = _put(seed_keys(config), sharding)
-    hp = broadcast_hyperparams(config.hyperparams() if hparams is None else hparams, config.n_seeds)
+    hp = (config.hyperparams() if hparams is None else hparams).broadcast(config.n_seeds)
     hp = _put(hp, sharding)
 
     # Pin every carry leaf (leading seed axis) and metric (n, seeds) to the seed sharding, so

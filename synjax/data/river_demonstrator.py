@@ -196,9 +196,8 @@ def _bc_report(demos: Demonstrations, env: Any, env_params: Any, seed: int, n_ev
 
     obs_shape = tuple(env.observation_space(env_params).shape)
     image = len(obs_shape) == 3
+    # Pixel values 0..255 as they are: the CNN torso scales every input by 1/255.
     obs = np.asarray(demos.obs, np.float32).reshape((demos.n_steps,) + obs_shape)
-    if image:  # the CNN torso scales uint8 images by 1/255 and takes floats as already scaled
-        obs = obs / 255.0
     dims = (3, 3, 3, 3)
     net = PolicyNet(dims, (32, 32), "cnn" if image else "mlp")
     k_init, k_train, k_eval = jax.random.split(jax.random.PRNGKey(seed), 3)
