@@ -59,6 +59,11 @@ def parser(spec: Spec, default_steps: int) -> argparse.ArgumentParser:
     p.add_argument("--quick", action="store_true", help="2 seeds, a fifth of the steps (labelled QUICK)")
     p.add_argument("--no-argmax", action="store_true", help="skip the argmax-target variants")
     p.add_argument(
+        "--methods", nargs="+", choices=spec.methods, default=None,
+        help="run only these methods (default: all); with --resume, one --out can be filled by "
+        "several processes, one per method, and a last plain --resume reports them all",
+    )  # fmt: skip
+    p.add_argument(
         "--resume", action="store_true",
         help="continue each method's run from its latest checkpoint in --out (finished runs are "
         "only reloaded); without it every run directory is rewritten",
@@ -93,9 +98,10 @@ def run_experiment(spec: Spec, args) -> int:
         n_seeds=args.seeds, seed=args.seed, demos=args.demos, checkpoint=True, progress=True,
         **spec.base,
     )  # fmt: skip
-    runs = [(m, m, {}) for m in spec.methods]
+    methods = [m for m in spec.methods if args.methods is None or m in args.methods]
+    runs = [(m, m, {}) for m in methods]
     if spec.argmax_variants and not args.no_argmax:
-        runs += [(f"{m}_argmax", m, {"action_target": "argmax"}) for m in ("ppo_static_bc", "ppo_dynamic_bc") if m in spec.methods]
+        runs += [(f"{m}_argmax", m, {"action_target": "argmax"}) for m in ("ppo_static_bc", "ppo_dynamic_bc") if m in methods]
     env, env_params = base.make_env()
     dims, multi = action_dims_of(env.action_space(env_params))
     eval_steps = base.eval_max_steps or int(env_params.max_steps_in_episode)
@@ -238,7 +244,7 @@ def markdown(spec, summary, base, args):
     lines = [
         f"# {spec.title}: {args.seeds} seeds x {args.steps:,} steps{' (QUICK)' if args.quick else ''}",
         "",
-        f"Demonstrations: {demos}. Training time (all methods, one process): "
+        f"Demonstrations: {demos}. Training time (the methods run by this invocation; a resumed run counts from its resume): "
         f"{summary['train_time_s']:.0f} s. Returns: mean ± standard error over seeds of the "
         f"last-100-episode training return. Best weights: the single best (seed, evaluation) "
         f"weights by their evaluation during training ({'greedy' if base.eval_greedy else 'sampled'}"
