@@ -139,15 +139,23 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path, reference):
         np.testing.assert_array_equal(x, y)
 
 
+def test_importing_the_trainer_leaves_the_backend_unstarted():
+    """The CLI picks the CPU device count after parsing its flags, so nothing it imports before
+    that may start the JAX backend (gymnax does, on import: synjax.envs must load lazily)."""
+    code = (
+        "import synjax, synjax.train, synjax.runner, synjax.agents.ppo, synjax.agents.config\n"
+        "from jax._src import xla_bridge\nprint('STARTED', xla_bridge.backends_are_initialized())\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
+    assert "STARTED False" in out.stdout, out.stdout + out.stderr
+
+
 def test_sharded_equals_unsharded(tmp_path):
-    """4 forced CPU devices (subprocess) against this process's single device."""
+    """The CLI's `--devices 4` (a subprocess, no XLA_FLAGS) against this process's single device."""
     cfg = small(method="ppo_static_bc", n_seeds=4, chunk_updates=3)
     here = run(cfg, write=False)
     d = tmp_path / "sharded"
-    proc = _cli(
-        _cli_args(cfg.replace(run_dir=str(d), checkpoint=False)),
-        env={"XLA_FLAGS": "--xla_force_host_platform_device_count=4"},
-    )
+    proc = _cli(_cli_args(cfg.replace(run_dir=str(d), checkpoint=False, devices=4)))
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
     s = json.loads((d / "summary.json").read_text())

@@ -10,7 +10,6 @@ import jax.numpy as jnp
 from flax import struct
 
 from synjax.agents.networks import ActionDims, action_distribution
-from synjax.envs.state_obs import auto_reset_step
 
 
 @struct.dataclass
@@ -55,6 +54,10 @@ def evaluate(
     obs, state = jax.vmap(env.reset, in_axes=(0, None))(
         jax.random.split(k_reset, n_episodes), env_params
     )
+    # Imported here: synjax.envs loads gymnax, which starts the JAX backend, and importing the
+    # trainer must not, so that the CLI can still split the CPU into devices.
+    from synjax.envs.state_obs import auto_reset_step
+
     step = jax.vmap(auto_reset_step(env), in_axes=(0, 0, 0, None))
     keys = jax.random.split(k_run, max_steps)
     act_shape = (n_episodes,) if not multi else (n_episodes, len(action_dims))
