@@ -343,20 +343,36 @@ def configure_cpu_devices(n_seeds: int, requested: int = 0) -> int:
     """Split the CPU into several XLA devices (one per core) before JAX starts its backend.
 
     Measured on 2 cores: seeds sharded over one device per core run about 2.3x faster than on
-    one device. Does nothing when XLA_FLAGS already sets a device count or the backend has
-    started. Returns the device count chosen (1 when nothing was done).
+    one device. Does nothing when XLA_FLAGS already sets a device count. Once the backend has
+    started the count is fixed: a `requested` count it cannot give is an error, and an
+    automatic split it can no longer make is a warning. Returns the device count chosen (1 when
+    nothing was done).
     """
+    import warnings
+
     from jax._src import xla_bridge
 
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
-        return 1
-    if xla_bridge.backends_are_initialized():
         return 1
     if requested:
         n = requested
     else:
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
         n = max(d for d in range(1, max(cores or 1, 1) + 1) if n_seeds % d == 0)
+    if xla_bridge.backends_are_initialized():
+        have = jax.local_device_count()
+        if requested and have != requested:
+            raise RuntimeError(
+                f"devices = {requested} requested, but the JAX backend has already started with "
+                f"{have} device(s); choose the device count before anything runs JAX"
+            )  # fmt: skip
+        if n > have and jax.default_backend() == "cpu":
+            warnings.warn(
+                f"{n_seeds} seeds could use {n} CPU devices, but the JAX backend has already "
+                f"started with {have}: something ran JAX before configure_cpu_devices",
+                stacklevel=2,
+            )  # fmt: skip
+        return 1
     if n > 1:
         jax.config.update("jax_num_cpu_devices", n)
     return n

@@ -198,3 +198,19 @@ def test_cli_help_lists_fields():
     assert p.returncode == 0
     for flag in ("--env-id", "--method", "--n-seeds", "--minibatch-size", "--w3-final", "--preset"):
         assert flag in out
+
+
+def test_device_count_after_the_backend_started_is_refused_or_warned():
+    code = (
+        "import warnings, jax; jax.numpy.zeros(1)\n"
+        "from synjax.runner import configure_cpu_devices\n"
+        "try:\n    configure_cpu_devices(4, 4)\nexcept RuntimeError as e:\n    print('ERR', e)\n"
+        "with warnings.catch_warnings(record=True) as w:\n    warnings.simplefilter('always')\n"
+        "    print('AUTO', configure_cpu_devices(4), [str(x.message) for x in w])\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, env=env)
+    assert "ERR devices = 4 requested" in out.stdout and "started with 1 device(s)" in out.stdout, out.stderr
+    cores = len(os.sched_getaffinity(0))
+    if cores > 1:  # 4 seeds split over 2 (or 4) cores, which the started backend can no longer do
+        assert "AUTO 1 ['4 seeds could use" in out.stdout, out.stdout
