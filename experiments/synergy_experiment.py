@@ -164,6 +164,7 @@ def run_experiment(spec: Spec, args) -> int:
 
     summary = summarise(spec, results, final)
     summary["train_time_s"] = train_time
+    summary["method_wall_time_s"] = {n: r.summary.get("wall_time_total_s") for n, r in results.items()}
     summary["config"] = json.loads(base.to_json())
     (out / "results.json").write_text(json.dumps(summary, indent=2))
     figures(spec, results, final, out)
@@ -235,6 +236,12 @@ def _fmt(ms):
     return f"{m:.2f} ± {se:.2f}"
 
 
+def _times(per_method: dict) -> str:
+    t = [f"{LABELS.get(n, n)} {v:,.0f} s" if v is not None else f"{LABELS.get(n, n)} not recorded"
+         for n, v in per_method.items()]  # fmt: skip
+    return ", ".join(t)
+
+
 def markdown(spec, summary, base, args):
     rows = summary["rows"]
     demos = args.demos or "scripted demonstrator"
@@ -244,8 +251,9 @@ def markdown(spec, summary, base, args):
     lines = [
         f"# {spec.title}: {args.seeds} seeds x {args.steps:,} steps{' (QUICK)' if args.quick else ''}",
         "",
-        f"Demonstrations: {demos}. Training time (the methods run by this invocation; a resumed run counts from its resume): "
-        f"{summary['train_time_s']:.0f} s. Returns: mean ± standard error over seeds of the "
+        f"Demonstrations: {demos}. Training time: {summary['train_time_s']:.0f} s in this "
+        f"invocation; per method over all its sittings: {_times(summary['method_wall_time_s'])}. "
+        f"Returns: mean ± standard error over seeds of the "
         f"last-100-episode training return. Best weights: the single best (seed, evaluation) "
         f"weights by their evaluation during training ({'greedy' if base.eval_greedy else 'sampled'}"
         f" actions, {base.n_eval_episodes} episodes), then {N_FINAL_EVAL} fresh episodes with "

@@ -13,7 +13,9 @@ same compiled program each chunk; a shorter final chunk compiles once more); bet
 `metrics.csv` beyond that checkpoint are dropped first, so the files and the final carry equal
 those of an uninterrupted run bit for bit.
 
-A run directory holds `config.json`, `metrics.csv`, `summary.json`, `checkpoints/`, `curves.png`.
+A run directory holds `config.json`, `metrics.csv`, `summary.json`, `checkpoints/`, `curves.png`
+and `timing.json` (the wall time spent on the run when each checkpoint was written, so that a
+resumed run's summary also gives its total over all sittings, `wall_time_total_s`).
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ from synjax.agents.config import Hyperparams, TrainConfig, validate
 from synjax.agents.ppo import TrainCarry, make_train
 
 CSV_NAME, CONFIG_NAME, SUMMARY_NAME = "metrics.csv", "config.json", "summary.json"
+TIMING_NAME = "timing.json"
 
 
 @dataclass
@@ -87,6 +90,9 @@ class _Checkpointer:
     def latest(self) -> int | None:
         return self.manager.latest_step()
 
+    def steps(self) -> set[int]:
+        return set(self.manager.all_steps())
+
     def save(self, step: int, carry: Any) -> None:
         self.manager.save(step, args=self._ocp.args.StandardSave(carry))
         self.manager.wait_until_finished()
@@ -96,6 +102,29 @@ class _Checkpointer:
 
     def close(self) -> None:
         self.manager.close()
+
+
+def _spent_before(run_dir: Path, updates_done: int) -> float | None:
+    """Wall seconds the earlier sittings spent up to the checkpoint at `updates_done`
+    (0 for a fresh run; None when they did not record it)."""
+    if updates_done == 0:
+        return 0.0
+    p = run_dir / TIMING_NAME
+    if not p.exists():
+        return None
+    return json.loads(p.read_text()).get(str(updates_done))
+
+
+def _record_spent(run_dir: Path, updates_done: int, spent: float | None, keep: set[int]) -> None:
+    """Note `spent` wall seconds at the checkpoint `updates_done` (atomically: tmp + rename),
+    keeping only the entries of checkpoints still on disk (`keep`)."""
+    p = run_dir / TIMING_NAME
+    d = json.loads(p.read_text()) if p.exists() else {}
+    d = {k: v for k, v in d.items() if int(k) in keep}
+    d[str(updates_done)] = spent
+    tmp = p.with_suffix(".tmp")
+    tmp.write_text(json.dumps(d))
+    os.replace(tmp, p)
 
 
 def _metric_rows(metrics: dict[str, np.ndarray], first_update: int) -> list[list[Any]]:
@@ -144,7 +173,8 @@ def default_run_dir(config: TrainConfig) -> Path:
 
 
 def _summary(
-    config: TrainConfig, metrics: dict[str, np.ndarray], wall: float, train_s: float, timed: int
+    config: TrainConfig, metrics: dict[str, np.ndarray], wall: float, train_s: float, timed: int,
+    wall_total: float | None = None,
 ):
     per_seed = []
     steps = config.n_updates * config.rollout_steps
@@ -176,7 +206,8 @@ def _summary(
         "method": config.method,
         "n_seeds": config.n_seeds,
         "env_steps_per_seed": steps,
-        "wall_time_s": wall,
+        "wall_time_s": wall,  # this sitting
+        "wall_time_total_s": wall_total,  # all sittings (None if one did not record its time)
         # Throughput over the chunks that ran without compiling (None if every chunk compiled).
         "steps_per_s": timed * config.rollout_steps * config.n_seeds / train_s if timed else None,
         "devices": [str(d) for d in jax.devices()],
@@ -253,6 +284,8 @@ def run(
         _truncate_csv(run_dir / CSV_NAME, done_updates)
     else:
         carry = init_fn(keys, hp)
+    before = _spent_before(run_dir, done_updates) if write else 0.0
+    spent = lambda: None if before is None else before + time.time() - t_start  # noqa: E731
 
     total = config.n_updates
     all_metrics: list[dict[str, np.ndarray]] = []
@@ -278,6 +311,7 @@ def run(
             done_updates += n
             if ckpt is not None:
                 ckpt.save(done_updates, carry)
+                _record_spent(run_dir, done_updates, spent(), ckpt.steps())
             if bar is not None:
                 _advance(bar, config, n, m, train_s, timed_updates)
     finally:
@@ -286,7 +320,10 @@ def run(
         if ckpt is not None:
             ckpt.close()
     metrics = {k: np.concatenate([m[k] for m in all_metrics], axis=1) for k in all_metrics[0]}
-    summary = _summary(config, metrics, time.time() - t_start, train_s, timed_updates)
+    wall = time.time() - t_start
+    # A finished run that is only reloaded keeps its total: the reload trained nothing.
+    total = None if before is None else before + (wall if compiled else 0.0)
+    summary = _summary(config, metrics, wall, train_s, timed_updates, total)
     if write:
         (run_dir / SUMMARY_NAME).write_text(json.dumps(summary, indent=2))
         from synjax.plotting import plot_training_curves

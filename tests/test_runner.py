@@ -86,6 +86,7 @@ def test_run_directory(reference):
     s = json.loads((d / "summary.json").read_text())
     assert len(s["seeds"]) == 2 and s["env_steps_per_seed"] == 6 * 512
     assert s["seeds"][0]["mean_return_last100"] == pytest.approx(m["mean_return"][0, -1])
+    assert s["wall_time_total_s"] == s["wall_time_s"] > 0  # one sitting
     # Evaluations at every 1024 steps: updates 2, 4, 6.
     ev = ~np.isnan(m["eval_return"][0])
     np.testing.assert_array_equal(np.flatnonzero(ev), [1, 3, 5])
@@ -125,6 +126,10 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path, reference):
     a = (d / "metrics.csv").read_text()
     b = (reference.run_dir / "metrics.csv").read_text()
     assert a == b
+    # The total wall time counts the killed sitting up to the checkpoint resumed from.
+    s = json.loads((d / "summary.json").read_text())
+    assert s["wall_time_total_s"] > s["wall_time_s"] > 0
+    assert set(json.loads((d / "timing.json").read_text())) <= {"2", "4", "6"}
     import orbax.checkpoint as ocp
 
     with ocp.CheckpointManager(ckpts.resolve()) as m1, ocp.CheckpointManager(
