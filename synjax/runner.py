@@ -31,7 +31,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, NamedSharding
+from jax.sharding import Mesh, NamedSharding, SingleDeviceSharding
 from jax.sharding import PartitionSpec as P
 
 from synjax.agents.config import Hyperparams, TrainConfig, validate
@@ -275,12 +275,7 @@ def run(
         if ckpt is None or ckpt.latest() is None:
             raise ValueError(f"{run_dir}: no checkpoint to resume from")
         done_updates = int(ckpt.latest())
-        abstract = jax.eval_shape(init_fn, keys, hp)
-        if sharding is not None:
-            abstract = jax.tree.map(
-                lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding), abstract
-            )
-        carry = ckpt.restore(done_updates, abstract)
+        carry = ckpt.restore(done_updates, _abstract(init_fn, keys, hp, sharding))
         _truncate_csv(run_dir / CSV_NAME, done_updates)
     else:
         carry = init_fn(keys, hp)
@@ -330,6 +325,40 @@ def run(
 
         plot_training_curves(metrics, run_dir / "curves.png", title=f"{config.env_id}: {config.method}")
     return RunResult(run_dir if write else None, config, metrics, carry, summary)
+
+
+def _abstract(init_fn, keys: jax.Array, hp: Hyperparams, sharding: NamedSharding | None) -> Any:
+    """The carry's shapes, dtypes and placement for an orbax restore. The placement is always
+    given (one device when `sharding` is None), so a checkpoint written with another device
+    count restores here too."""
+    abstract = jax.eval_shape(init_fn, keys, hp)
+    sharding = sharding or SingleDeviceSharding(jax.devices()[0])
+    return jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding), abstract)
+
+
+def load_checkpoint(
+    run_dir: str | os.PathLike, updates: int | None = None
+) -> tuple[TrainConfig, TrainCarry, int]:
+    """A run directory's config and its training carry (leading seed axis) at the checkpoint
+    after `updates` updates (default: the latest), without training or writing anything."""
+    run_dir = Path(run_dir)
+    config = TrainConfig.from_json((run_dir / CONFIG_NAME).read_text())
+    if not (run_dir / "checkpoints").is_dir():
+        raise ValueError(f"{run_dir}: no checkpoints/ directory (was it run with checkpoint=False?)")
+    ckpt = _Checkpointer(run_dir / "checkpoints")
+    try:
+        steps = ckpt.steps()
+        updates = ckpt.latest() if updates is None else updates
+        if updates is None or updates not in steps:
+            raise ValueError(
+                f"{run_dir}: no checkpoint after {updates} updates (have: {sorted(steps)})"
+            )  # fmt: skip
+        trainer = make_train(config, *config.make_env())
+        keys, hp = seed_keys(config), config.hyperparams().broadcast(config.n_seeds)
+        init_fn = jax.vmap(trainer.init)
+        return config, ckpt.restore(updates, _abstract(init_fn, keys, hp, None)), int(updates)
+    finally:
+        ckpt.close()
 
 
 def _gather(tree: Any) -> Any:

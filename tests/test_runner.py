@@ -93,6 +93,23 @@ def test_run_directory(reference):
     assert np.all(m["rows_added"][:, ev] > 0) and np.all(m["expert_retrained"][:, ev] == 1)
 
 
+def test_load_checkpoint(reference, tmp_path):
+    import jax
+
+    from synjax.runner import load_checkpoint
+
+    cfg, carry, updates = load_checkpoint(reference.run_dir)
+    assert cfg == reference.config and updates == 6
+    for a, b in zip(jax.tree.leaves(carry), jax.tree.leaves(reference.carry), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert int(load_checkpoint(reference.run_dir, 4)[1].update[0]) == 4  # max_to_keep=2: 4 and 6
+    with pytest.raises(ValueError, match="no checkpoint after 2 updates"):
+        load_checkpoint(reference.run_dir, 2)
+    (tmp_path / "config.json").write_text(reference.config.to_json())
+    with pytest.raises(ValueError, match="no checkpoints/ directory"):
+        load_checkpoint(tmp_path)
+
+
 def test_chunked_equals_unchunked(reference):
     one = run(small(method="ppo_dynamic_bc", chunk_updates=6), write=False)
     many = run(small(method="ppo_dynamic_bc", chunk_updates=4), write=False)  # 4 + 2 (padded)
@@ -160,7 +177,7 @@ def test_sharded_equals_unsharded(tmp_path):
     cfg = small(method="ppo_static_bc", n_seeds=4, chunk_updates=3)
     here = run(cfg, write=False)
     d = tmp_path / "sharded"
-    proc = _cli(_cli_args(cfg.replace(run_dir=str(d), checkpoint=False, devices=4)))
+    proc = _cli(_cli_args(cfg.replace(run_dir=str(d), devices=4)))
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
     s = json.loads((d / "summary.json").read_text())
@@ -168,6 +185,14 @@ def test_sharded_equals_unsharded(tmp_path):
     there = read_metrics_csv(d / "metrics.csv")
     for k, v in here.metrics.items():
         np.testing.assert_allclose(there[k], v, rtol=1e-5, atol=1e-6, err_msg=k)
+    # Its checkpoint, written over 4 devices, loads on this process's one.
+    import jax
+
+    from synjax.runner import load_checkpoint
+
+    _, carry, _ = load_checkpoint(d)
+    for a, b in zip(jax.tree.leaves(carry.params), jax.tree.leaves(here.carry.params), strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
 
 
 def test_seed_count_must_divide_devices():
