@@ -64,6 +64,11 @@ def parser(spec: Spec, default_steps: int) -> argparse.ArgumentParser:
         "several processes, one per method, and a last plain --resume reports them all",
     )  # fmt: skip
     p.add_argument(
+        "--train-only", action="store_true",
+        help="train (or reload) the methods and stop: no best-weights evaluations, figures or "
+        "results.md (for the processes that fill one --out piecewise)",
+    )  # fmt: skip
+    p.add_argument(
         "--resume", action="store_true",
         help="continue each method's run from its latest checkpoint in --out (finished runs are "
         "only reloaded); without it every run directory is rewritten",
@@ -124,6 +129,8 @@ def run_experiment(spec: Spec, args) -> int:
         print(f"{name}: {time.time() - t:.1f} s{' (resumed)' if resumable else ''}")
         results[name] = res
     train_time = time.time() - t0
+    if args.train_only:
+        return 0
 
     # Best weights: the seed whose evaluation peaked, its parameters at that evaluation.
     def best(res, which):
