@@ -174,7 +174,7 @@ def default_run_dir(config: TrainConfig) -> Path:
 
 def _summary(
     config: TrainConfig, metrics: dict[str, np.ndarray], wall: float, train_s: float, timed: int,
-    wall_total: float | None = None,
+    wall_total: float | None,
 ):
     per_seed = []
     steps = config.n_updates * config.rollout_steps
@@ -317,8 +317,8 @@ def run(
     metrics = {k: np.concatenate([m[k] for m in all_metrics], axis=1) for k in all_metrics[0]}
     wall = time.time() - t_start
     # A finished run that is only reloaded keeps its total: the reload trained nothing.
-    total = None if before is None else before + (wall if compiled else 0.0)
-    summary = _summary(config, metrics, wall, train_s, timed_updates, total)
+    wall_total = None if before is None else before + (wall if compiled else 0.0)
+    summary = _summary(config, metrics, wall, train_s, timed_updates, wall_total)
     if write:
         (run_dir / SUMMARY_NAME).write_text(json.dumps(summary, indent=2))
         from synjax.plotting import plot_training_curves
