@@ -21,6 +21,7 @@ resumed run's summary also gives its total over all sittings, `wall_time_total_s
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 import time
@@ -104,6 +105,14 @@ class _Checkpointer:
         self.manager.close()
 
 
+def _write_atomic(path: Path, text: str) -> None:
+    """Write `text` to `path` so that a reader sees the old file or the new one, never a part
+    (tmp file + rename, which is atomic on POSIX within one filesystem)."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(text, newline="")
+    os.replace(tmp, path)
+
+
 def _spent_before(run_dir: Path, updates_done: int) -> float | None:
     """Wall seconds the earlier sittings spent up to the checkpoint at `updates_done`
     (0 for a fresh run; None when they did not record it)."""
@@ -122,9 +131,7 @@ def _record_spent(run_dir: Path, updates_done: int, spent: float | None, keep: s
     d = json.loads(p.read_text()) if p.exists() else {}
     d = {k: v for k, v in d.items() if int(k) in keep}
     d[str(updates_done)] = spent
-    tmp = p.with_suffix(".tmp")
-    tmp.write_text(json.dumps(d))
-    os.replace(tmp, p)
+    _write_atomic(p, json.dumps(d))
 
 
 def _metric_rows(metrics: dict[str, np.ndarray], first_update: int) -> list[list[Any]]:
@@ -146,10 +153,9 @@ def _truncate_csv(path: Path, updates_done: int) -> None:
     if not rows:
         return
     kept = [rows[0]] + [r for r in rows[1:] if r and int(r[1]) <= updates_done]
-    tmp = path.with_suffix(".tmp")
-    with open(tmp, "w", newline="") as f:
-        csv.writer(f).writerows(kept)
-    os.replace(tmp, path)
+    buf = io.StringIO()
+    csv.writer(buf).writerows(kept)
+    _write_atomic(path, buf.getvalue())
 
 
 def read_metrics_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -268,7 +274,7 @@ def run(
         if resume is None:
             if (run_dir / CSV_NAME).exists():
                 raise ValueError(f"run directory {run_dir} already holds a run; use --resume")
-            (run_dir / CONFIG_NAME).write_text(config.to_json())
+            _write_atomic(run_dir / CONFIG_NAME, config.to_json())
         if config.checkpoint:
             ckpt = _Checkpointer(run_dir / "checkpoints")
     if resume is not None:
@@ -320,7 +326,7 @@ def run(
     wall_total = None if before is None else before + (wall if compiled else 0.0)
     summary = _summary(config, metrics, wall, train_s, timed_updates, wall_total)
     if write:
-        (run_dir / SUMMARY_NAME).write_text(json.dumps(summary, indent=2))
+        _write_atomic(run_dir / SUMMARY_NAME, json.dumps(summary, indent=2))
         from synjax.plotting import plot_training_curves
 
         plot_training_curves(metrics, run_dir / "curves.png", title=f"{config.env_id}: {config.method}")

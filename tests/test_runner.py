@@ -244,3 +244,20 @@ def test_device_count_after_the_backend_started_is_refused_or_warned():
     cores = len(os.sched_getaffinity(0))
     if cores > 1:  # 4 seeds split over 2 (or 4) cores, which the started backend can no longer do
         assert "AUTO 1 ['4 seeds could use" in out.stdout, out.stdout
+
+
+def test_atomic_write_keeps_the_old_file_when_interrupted(tmp_path, monkeypatch):
+    """A write that dies before its rename leaves the previous contents whole."""
+    from synjax import runner
+
+    p = tmp_path / "summary.json"
+    runner._write_atomic(p, "old\r\n")
+    assert p.read_bytes() == b"old\r\n"  # no newline translation (csv rows end in \r\n)
+
+    def die(*_):
+        raise OSError("killed")
+
+    monkeypatch.setattr(runner.os, "replace", die)
+    with pytest.raises(OSError, match="killed"):
+        runner._write_atomic(p, "new")
+    assert p.read_bytes() == b"old\r\n"
