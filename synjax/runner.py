@@ -247,12 +247,9 @@ def run(
         run_dir = Path(config.run_dir) if config.run_dir else default_run_dir(config)
     is_main = jax.process_index() == 0
     write = write and is_main
-    env, env_params = config.make_env()
-    trainer = make_train(config, env, env_params)
+    trainer, keys, hp = _trainer_inputs(config, hparams)
     sharding = seed_sharding(config.n_seeds)
-    keys = _put(seed_keys(config), sharding)
-    hp = (config.hyperparams() if hparams is None else hparams).broadcast(config.n_seeds)
-    hp = _put(hp, sharding)
+    keys, hp = _put(keys, sharding), _put(hp, sharding)
 
     # Pin every carry leaf (leading seed axis) and metric (n, seeds) to the seed sharding, so
     # each chunk's output feeds the next call of the same compiled program.
@@ -333,6 +330,14 @@ def run(
     return RunResult(run_dir if write else None, config, metrics, carry, summary)
 
 
+def _trainer_inputs(config: TrainConfig, hparams: Hyperparams | None = None):
+    """The trainer of `config`, its per-seed keys (n_seeds, 2) and its traced hyperparameters
+    with a leading seed axis (default: the config's, broadcast over seeds)."""
+    trainer = make_train(config, *config.make_env())
+    hp = (config.hyperparams() if hparams is None else hparams).broadcast(config.n_seeds)
+    return trainer, seed_keys(config), hp
+
+
 def _abstract(init_fn, keys: jax.Array, hp: Hyperparams, sharding: NamedSharding | None) -> Any:
     """The carry's shapes, dtypes and placement for an orbax restore. The placement is always
     given (one device when `sharding` is None), so a checkpoint written with another device
@@ -359,8 +364,7 @@ def load_checkpoint(
             raise ValueError(
                 f"{run_dir}: no checkpoint after {updates} updates (have: {sorted(steps)})"
             )  # fmt: skip
-        trainer = make_train(config, *config.make_env())
-        keys, hp = seed_keys(config), config.hyperparams().broadcast(config.n_seeds)
+        trainer, keys, hp = _trainer_inputs(config)
         init_fn = jax.vmap(trainer.init)
         return config, ckpt.restore(updates, _abstract(init_fn, keys, hp, None)), int(updates)
     finally:
