@@ -337,13 +337,21 @@ def figures(spec, results, final, out):
     fig.tight_layout()
     fig.savefig(out / "curves.png", dpi=120)
     plt.close(fig)
+    violin_figure(spec, final, out)
+
+
+def violin_figure(spec, final, out):
+    """violins.png: each method's final evaluation returns (`final[name][mode]`, a list of
+    episode returns, as in results.json's "final_eval"), sampled above, greedy below."""
+    import matplotlib.pyplot as plt
 
     labels = [n for n in LABELS if n in final]
     fig, axes = plt.subplots(2, 1, figsize=(max(6, 1.5 * len(labels)), 7.5), sharex=True)
+    fig.suptitle(f"{spec.title}: the best weights of each method")
     for ax, mode in zip(axes, ("sampled", "greedy"), strict=True):
         ax.violinplot([final[n][mode] for n in labels], showmeans=True, showextrema=True)
         ax.set_ylabel("episodic return")
-        ax.set_title(f"{spec.title}: {N_FINAL_EVAL} evaluation episodes with the best weights, {mode} actions")
+        ax.set_title(f"{len(final[labels[0]][mode])} evaluation episodes, {mode} actions", fontsize=10)
         ax.grid(alpha=0.3)
     axes[1].set_xticks(range(1, len(labels) + 1), [LABELS[n].replace(", ", ",\n") for n in labels], fontsize=7)
     fig.tight_layout()
