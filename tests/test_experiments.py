@@ -1,0 +1,37 @@
+"""The experiment scripts that run in seconds: `experiments/river_bc_budget.py`."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+import river_bc_budget  # noqa: E402
+
+
+def test_river_bc_budget_writes_one_row_per_budget(tmp_path):
+    out = tmp_path / "budget"
+    args = ["--widths", "8", "--epochs", "1", "3", "--n-eval", "3", "--eval-steps", "20",
+            "--out", str(out)]  # fmt: skip
+    assert river_bc_budget.main(args) == 0
+    rows = json.loads((out / "results.json").read_text())
+    assert [(r["hidden"], r["epochs"]) for r in rows] == [([8, 8], 1), ([8, 8], 3)]
+    for r in rows:
+        for k in ("fit_accuracy", "heldout_accuracy", "accuracy"):
+            assert 0.0 <= r[k] <= 1.0
+        for mode in ("greedy", "sampled"):
+            assert 0 <= r[f"eval_{mode}_laps"] <= 3
+            assert 0 < r[f"eval_{mode}_length"] <= 20
+    md = (out / "results.md").read_text()
+    assert md.count("| (8, 8) |") == 2
+    assert "python experiments/river_bc_budget.py --widths 8" in md
+
+
+@pytest.mark.parametrize("bad", [["--epochs", "0"], ["--widths", "-4"], ["--n-eval", "0"]])
+def test_river_bc_budget_rejects_bad_values(bad, capsys):
+    with pytest.raises(SystemExit):
+        river_bc_budget.main(bad)
+    assert bad[0] in capsys.readouterr().err
