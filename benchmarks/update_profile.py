@@ -47,14 +47,11 @@ def main(argv=None) -> int:
 
     import jax
 
-    from synjax.agents.ppo import make_train
-    from synjax.runner import load_checkpoint
+    from synjax.runner import load_checkpoint, trainer_inputs
 
     config, carry, updates = load_checkpoint(args.run_dir, args.updates)
-    env, env_params = config.make_env()
-    trainer = make_train(config, env, env_params)
+    trainer, _, hp = trainer_inputs(config)  # step keys below, not the run's seed keys
     n = config.n_seeds
-    hp = config.hyperparams().broadcast(n)
     keys = jax.random.split(jax.random.PRNGKey(0), n)
     rollout = jax.jit(jax.vmap(lambda c, k: trainer._rollout(c, k)[1].reward.sum()))
     update = jax.jit(jax.vmap(lambda c, h, k: trainer._ppo_update(c, h, k)[1]))

@@ -247,7 +247,7 @@ def run(
         run_dir = Path(config.run_dir) if config.run_dir else default_run_dir(config)
     is_main = jax.process_index() == 0
     write = write and is_main
-    trainer, keys, hp = _trainer_inputs(config, hparams)
+    trainer, keys, hp = trainer_inputs(config, hparams)
     sharding = seed_sharding(config.n_seeds)
     keys, hp = _put(keys, sharding), _put(hp, sharding)
 
@@ -330,7 +330,7 @@ def run(
     return RunResult(run_dir if write else None, config, metrics, carry, summary)
 
 
-def _trainer_inputs(config: TrainConfig, hparams: Hyperparams | None = None):
+def trainer_inputs(config: TrainConfig, hparams: Hyperparams | None = None):
     """The trainer of `config`, its per-seed keys (n_seeds, 2) and its traced hyperparameters
     with a leading seed axis (default: the config's, broadcast over seeds)."""
     trainer = make_train(config, *config.make_env())
@@ -364,7 +364,7 @@ def load_checkpoint(
             raise ValueError(
                 f"{run_dir}: no checkpoint after {updates} updates (have: {sorted(steps)})"
             )  # fmt: skip
-        trainer, keys, hp = _trainer_inputs(config)
+        trainer, keys, hp = trainer_inputs(config)
         init_fn = jax.vmap(trainer.init)
         return config, ckpt.restore(updates, _abstract(init_fn, keys, hp, None)), int(updates)
     finally:
