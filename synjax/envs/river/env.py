@@ -16,17 +16,20 @@ Rules (those of the reference Unity build; numbers are its defaults):
   past 50: -1, end; otherwise 0 and no movement. (3) Move. (4) Out of volume
   (`1 < y - y_water < 15` strictly, and (x, z) inside the polygon by the even-odd rule): -1, end.
   (5) Heading test on the two centreline points nearest in (x, z) (among all N + 1): not
-  adjacent (indices more than 1 apart around the loop, taken mod N since p_N is p_0, so the
-  pairs (0, N), (N - 1, 0) and (1, N) are adjacent) -> passes, no progress;
-  adjacent -> progress is recorded, then the test fails (-1, end) when the heading is within
+  adjacent (`|i1 - i2| != 1` over the indices 0..N, with no wrap-around, as the reference
+  computes it: near the seam the pairs (0, N), (N - 1, 0) and (1, N) are not adjacent) ->
+  passes, no progress; adjacent -> progress is recorded, then the test fails (-1, end) when the heading is within
   15 degrees of either side of the river normal (the mean of the two tangents turned 90 deg),
   i.e. more than 75 degrees off the river line. (6) Reward `10 * new / N` for newly visited
   segments and idle counter 0; no new segment: idle counter + 1, past 50: -1, end.
   (7) All segments visited: the episode ends (a lap sums to exactly 10).
 * Progress bookkeeping: the first recorded progress marks segment `min(i1, i2)`; later ones mark
   segments `lo .. hi - 1` with lo, hi the lowest and highest index among the previous recorded
-  pair and the current one; when `hi - lo > N / 2` (the seam where the loop closes was
-  crossed) they mark `0 .. lo` and `hi - 1 .. N - 1` instead (both inclusive).
+  pair and the current one; when `hi - lo > SEAM_SPAN` (100, the reference's constant: the
+  seam where the loop closes was crossed) they mark `0 .. lo` and `hi - 1 .. N - 1` instead
+  (both inclusive). The seam's own pairs are never adjacent, so a crossing is credited on the
+  first adjacent pair past it. (On a river of at most 101 segments no span exceeds 100, so
+  there a crossing marks every segment between the two pairs, as the reference's rule does.)
 
 Where this JAX version differs from the reference:
 
@@ -84,6 +87,7 @@ NVEC = (3, 3, 3, 3)
 NOTHING = 1
 ALT_MIN, ALT_MAX = 1.0, 15.0
 IDLE_LIMIT = 50
+SEAM_SPAN = 100  # a recorded span wider than this crossed the seam (the reference's constant)
 HEADING_LIMIT_DEG = 75.0  # fails when more than 75 deg off the river line (15 of the normal)
 RESET_SLACK_DEG = 45.0  # reset yaw: within 75 - 45 = 30 deg of the river line
 YAW_STEP_DEG = 10.0
@@ -263,9 +267,8 @@ class RiverEnv(StateObsEnv):
         return i1.astype(jnp.int32), i2.astype(jnp.int32)
 
     def adjacent(self, i1: jax.Array, i2: jax.Array) -> jax.Array:
-        """Whether i1, i2 differ by at most 1 around the loop (indices mod N: p_N is p_0)."""
-        d = jnp.mod(jnp.abs(i1 - i2), self.n_segments)
-        return jnp.minimum(d, self.n_segments - d) <= 1
+        """Whether `|i1 - i2| == 1` over the point indices 0..N (no wrap-around at the seam)."""
+        return jnp.abs(i1 - i2) == 1
 
     def angle_to_line(self, yaw: jax.Array, i1: jax.Array, i2: jax.Array) -> jax.Array:
         """Degrees in [0, 90] between the heading and the river line (the two tangents' mean)."""
@@ -312,7 +315,7 @@ class RiverEnv(StateObsEnv):
         first = k == jnp.minimum(i1, i2)
         lo = jnp.minimum(jnp.minimum(last_pair[0], last_pair[1]), jnp.minimum(i1, i2))
         hi = jnp.maximum(jnp.maximum(last_pair[0], last_pair[1]), jnp.maximum(i1, i2))
-        seam = 2 * (hi - lo) > n
+        seam = hi - lo > SEAM_SPAN
         later = jnp.where(seam, (k <= lo) | (k >= hi - 1), (k >= lo) & (k < hi))
         return jnp.where(progressed, later, first)
 
