@@ -134,3 +134,27 @@ def _careful(env, state, action, i, n_pts, downstream, t_yaw, off, n):
     careful = (i <= SEAM_WINDOW) | (i >= n_pts - SEAM_WINDOW)
     careful_action = jnp.stack([action[0], yaw_c, fwd_c, side_c]).astype(jnp.int32)
     return jnp.where(careful, careful_action, action)
+
+
+def follower_episodes(
+    env: RiverEnv, params, keys: jax.Array, n_steps: int
+) -> tuple[jax.Array, jax.Array, jax.Array, jax.Array]:
+    """The follower's episodes from `env.reset(key)` for each of `keys (n, 2)`, up to `n_steps`
+    steps each: `(return, steps, final event, visited segments)`, each `(n,)` (event 0: the
+    episode was still running). One jitted, vmapped scan."""
+
+    def episode(key):
+        _, s = env.reset(key, params)
+
+        def body(c, k):
+            s, done, ret, steps, event = c
+            _, s2, r, term, info = env.step_env(k, s, follower_action(env, s), params)
+            ret = ret + jnp.where(done, 0.0, r)
+            event = jnp.where(done, event, info["event"])
+            return (s2, done | term, ret, steps + ~done, event), None
+
+        init = (s, jnp.asarray(False), jnp.float32(0), jnp.int32(0), jnp.int32(0))
+        (s, _, ret, steps, event), _ = jax.lax.scan(body, init, jax.random.split(key, n_steps))
+        return ret, steps, event, jnp.sum(s.visited)
+
+    return jax.jit(jax.vmap(episode))(keys)

@@ -11,6 +11,7 @@ from synjax.envs.reference import RiverNP
 from synjax.envs.reference import river_np as ref_rules
 from synjax.envs.river import env as river_env
 from synjax.envs.river import follower_action, geometry
+from synjax.envs.river.follower import follower_episodes
 
 # Behaviours, drawn per episode so that every ending happens.
 FOLLOW, FOLLOW_NOISY, IDLE, BOB, SPIN, TO_DECK, RANDOM = range(7)
@@ -20,6 +21,7 @@ ENDINGS = {river_env.EVENT_BRIDGE, river_env.EVENT_IDLE, river_env.EVENT_OUT,
            river_env.EVENT_HEADING, river_env.EVENT_NO_PROGRESS, river_env.EVENT_LAP}
 # A bridge at a bend of the held-out river (the short-seam river keeps its control points).
 BEND_BRIDGE = [{"at": [74.0, 22.0]}]
+KEY = jax.random.PRNGKey(5)
 
 
 def _env(which, request):
@@ -137,25 +139,9 @@ def test_seam_span_is_the_reference_constant():
 def test_follower_laps_a_river_with_short_seam_segments(which, request):
     env, params = _env(which, request)
 
-    @jax.jit
-    @jax.vmap
-    def lap(key):
-        _, s = env.reset(key, params)
-
-        def body(c, k):
-            s, done, ret, event = c
-            _, s2, r, term, info = env.step_env(k, s, follower_action(env, s), params)
-            ret = ret + jnp.where(done, 0.0, r)
-            event = jnp.where(done, event, info["event"])
-            return (s2, done | term, ret, event), None
-
-        init = (s, jnp.asarray(False), jnp.float32(0), jnp.int32(0))
-        (s, done, ret, event), _ = jax.lax.scan(body, init, jax.random.split(key, 1500))
-        return ret, event, jnp.sum(s.visited)
-
     seg = np.diff(env.river.arclength)
     assert which == "reference" or min(seg[:2].min(), seg[-2:].min()) < 0.35
-    ret, event, visited = lap(jax.random.split(jax.random.PRNGKey(5), 16))
+    ret, _, event, visited = follower_episodes(env, params, jax.random.split(KEY, 16), 1500)
     assert (np.asarray(visited) == env.n_segments).all(), np.asarray(visited)
     assert (np.asarray(event) == river_env.EVENT_LAP).all()
     np.testing.assert_allclose(np.asarray(ret), 10.0, atol=1e-4)

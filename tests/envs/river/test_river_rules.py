@@ -7,7 +7,8 @@ import pytest
 
 import synjax
 from synjax.envs.river import env as river_env
-from synjax.envs.river import follower_action, geometry
+from synjax.envs.river import geometry
+from synjax.envs.river.follower import follower_episodes
 
 ENV, PARAMS = synjax.make("River-v0", obs_mode="state")
 N = ENV.n_segments
@@ -199,25 +200,6 @@ def test_non_adjacent_pair_passes_without_progress():
     assert bool(term) and int(info["event"]) == river_env.EVENT_HEADING
 
 
-def _lap_runner(env, params):
-    @jax.jit
-    def lap(key):
-        _, s = env.reset(key, params)
-
-        def body(c, k):
-            s, done, ret, steps, event = c
-            o, s2, r, term, info = env.step_env(k, s, follower_action(env, s), params)
-            r = jnp.where(done, 0.0, r)
-            event = jnp.where(done, event, info["event"])
-            return (s2, done | term, ret + r, steps + (~done), event), None
-
-        init = (s, jnp.asarray(False), jnp.float32(0), jnp.int32(0), jnp.int32(0))
-        (s, done, ret, steps, event), _ = jax.lax.scan(body, init, jax.random.split(key, 900))
-        return ret, steps, event, jnp.sum(s.visited)
-
-    return lap
-
-
 @pytest.mark.parametrize("which", ["default", "heldout", "reference"])
 def test_follower_completes_a_lap(which, request):
     if which == "reference":
@@ -225,8 +207,8 @@ def test_follower_completes_a_lap(which, request):
         env, params = synjax.make("River-file-v0", river_path=str(path), obs_mode="state")
     else:
         env, params = synjax.make("River-v0", river=which, obs_mode="state")
-    lap = jax.vmap(_lap_runner(env, params))
-    ret, steps, event, visited = lap(jax.random.split(jax.random.PRNGKey(7), 4))
+    keys = jax.random.split(jax.random.PRNGKey(7), 4)
+    ret, steps, event, visited = follower_episodes(env, params, keys, 900)
     assert (np.asarray(event) == river_env.EVENT_LAP).all()
     assert (np.asarray(visited) == env.n_segments).all()
     np.testing.assert_allclose(np.asarray(ret), 10.0, atol=1e-4)
