@@ -27,13 +27,40 @@ import dataclasses
 import platform
 import time
 from collections.abc import Callable, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 import synjax
+from synjax.envs import cliff_circular
 from synjax.envs.reference import CliffCircularNP
+
+
+class RankResetCliffCircular(cliff_circular.CliffCircular):
+    """CliffCircular with the earlier reset, kept for the side-by-side comparison: extra cliffs
+    by the ranks of 60 uniform floats (a 60 x 60 comparison), the start by the argmax of 60 more,
+    and gymnax's own `step` (which splits the key into a step key and a reset key)."""
+
+    def reset_env(self, key, params):
+        key_cliff, key_start = jax.random.split(key)
+        u = jax.random.uniform(key_cliff, (cliff_circular.N_WALKABLE,))
+        idx = jnp.arange(cliff_circular.N_WALKABLE)
+        before = (u[None, :] < u[:, None]) | ((u[None, :] == u[:, None]) & (idx[None] < idx[:, None]))
+        extra = before.sum(axis=1) < params.n_extra_cliffs
+        walk = jnp.asarray(cliff_circular.WALKABLE_FLAT)
+        cliffs = jnp.asarray(cliff_circular.BASE_CLIFFS.reshape(-1)).at[walk].set(extra)
+        g = jax.random.uniform(key_start, (cliff_circular.N_WALKABLE,))
+        start = walk[jnp.argmax(jnp.where(extra, -1.0, g))]
+        grid = cliff_circular.GRID
+        state = cliff_circular.EnvState(
+            pos=jnp.stack([start // grid, start % grid]).astype(jnp.int32), cliffs=cliffs,
+            visited=jnp.zeros((cliff_circular.N_TRACK,), bool), time=jnp.int32(0),
+        )  # fmt: skip
+        return self.get_obs(state, params), state
+
+    step = cliff_circular.environment.Environment.step
 
 
 @dataclasses.dataclass
@@ -57,16 +84,19 @@ def gymnax_rate(
     repeats: int = 3,
     auto_reset: bool = True,
     lazy: bool = False,
+    env: Any = None,
     **make_kwargs,
 ) -> tuple[float, float]:
     """Env steps/s of `synjax.make(env_id, **make_kwargs)` under jit + vmap + scan, and compile s.
 
+    `env` replaces the made env (its params are still `synjax.make`'s).
     `auto_reset=False` times `step_env` alone (no reset computed or selected each step;
     finished episodes just keep stepping): the cost of the dynamics without gymnax's reset.
     `lazy=True` times `step_lazy` (auto-reset with one observation per step, what the trainer
     uses; `synjax.envs.state_obs`) instead of gymnax's `step`.
     """
-    env, params = synjax.make(env_id, **make_kwargs)
+    made, params = synjax.make(env_id, **make_kwargs)
+    env = made if env is None else env
     space = env.action_space(params)
     step = (env.step_lazy if lazy else env.step) if auto_reset else env.step_env
 
@@ -146,6 +176,11 @@ CASES: list[Case] = [
         "CliffCircular-v0",
         lambda b, s, r: gymnax_rate("CliffCircular-v0", b, s, r),
         cliff_numpy_rate,
+    ),
+    # The earlier reset (60 x 60 rank comparison, gymnax's key split), for the ratio.
+    Case(
+        "CliffCircular-v0 rank reset (before)",
+        lambda b, s, r: gymnax_rate("CliffCircular-v0", b, s, r, env=RankResetCliffCircular()),
     ),
     # Diagnostic: the dynamics alone, without the reset gymnax computes at every step.
     Case(

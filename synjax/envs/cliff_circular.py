@@ -19,6 +19,7 @@ All tables are NumPy constants computed once at import and closed over by the ji
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import jax
@@ -83,6 +84,7 @@ BASE_CLIFFS = _base_cliffs()
 WALKABLE = ~BASE_CLIFFS
 WALKABLE_FLAT = np.flatnonzero(WALKABLE).astype(np.int32)  # (60,) flat indices, row-major
 N_WALKABLE = len(WALKABLE_FLAT)
+UNROLLED_DRAWS = 4  # resets with at most this many extra cliffs draw by unrolled index skips
 PROJECTION = _projection(WALKABLE)
 PROJECTION_FLAT = PROJECTION.reshape(N_CELLS, N_TRACK)
 
@@ -106,9 +108,10 @@ class EnvState(environment.EnvState):
 
 @struct.dataclass
 class EnvParams(environment.EnvParams):
-    """Parameters. `obs_side` gives the observation's shape, so it is static (not traced)."""
+    """Parameters. `obs_side` gives the observation's shape and `n_extra_cliffs` the reset's
+    number of draws, so both are static (not traced)."""
 
-    n_extra_cliffs: int = 2
+    n_extra_cliffs: int = struct.field(pytree_node=False, default=2)
     max_steps_in_episode: int = 128
     obs_side: int = struct.field(pytree_node=False, default=5)
 
@@ -146,20 +149,36 @@ class CliffCircular(environment.Environment[EnvState, EnvParams]):
         )
 
     def reset_env(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
-        key_cliff, key_start = jax.random.split(key)
-        # Extra cliffs: the n walkable cells with the smallest uniform keys (uniform sampling
-        # without replacement that also works when n is traced).
-        u = jax.random.uniform(key_cliff, (N_WALKABLE,))
-        # rank[i] = #{j : u[j] < u[i]} (ties broken by index), as argsort(argsort(u)) but
-        # without two sorts: the reset runs at every step under gymnax's auto-reset.
-        idx = jnp.arange(N_WALKABLE)
-        before = (u[None, :] < u[:, None]) | ((u[None, :] == u[:, None]) & (idx[None] < idx[:, None]))
-        rank = before.sum(axis=1)
-        extra = rank < params.n_extra_cliffs
-        cliffs = jnp.asarray(BASE_CLIFFS.reshape(-1)).at[WALKABLE_FLAT].set(extra)
-        # Start: uniform over the remaining walkable cells.
-        g = jax.random.uniform(key_start, (N_WALKABLE,))
-        start = jnp.asarray(WALKABLE_FLAT)[jnp.argmax(jnp.where(extra, -1.0, g))]
+        """The spec's reset: `n_extra_cliffs` cells without replacement, then the start.
+
+        Draw j (0-based) picks the r_j-th of the `N_WALKABLE - j` walkable cells not taken yet,
+        with r_j uniform on that range (`_uniform_below`), so the extra cliffs are a uniform
+        subset and the start is uniform on the rest, as the spec's sequential draws. One
+        32-bit random word per draw; no sort, no per-cell randomness, since under gymnax's
+        auto-reset a reset is computed at every step.
+        """
+        n = params.n_extra_cliffs
+        spans = jnp.arange(N_WALKABLE, N_WALKABLE - n - 1, -1, dtype=jnp.uint32)
+        r = _uniform_below(jax.random.bits(key, (n + 1,), jnp.uint32), spans)
+        walk = jnp.asarray(WALKABLE_FLAT)
+        cliffs = jnp.asarray(BASE_CLIFFS.reshape(-1))
+        if n <= UNROLLED_DRAWS:  # a few scalar ops per draw, and no scatter
+            extra: list[jax.Array] = []  # walkable indices drawn so far, ascending
+            for j in range(n):
+                extra = _sorted_insert(extra, _nth_free(r[j], extra))
+            cells = jnp.arange(N_CELLS)
+            for t in extra:
+                cliffs = cliffs | (cells == walk[t])
+            start = walk[_nth_free(r[n], extra)]
+        else:  # one pass over the walkable cells per draw
+
+            def draw(taken, rj):
+                pick = jnp.argmax(jnp.cumsum(~taken) > rj)
+                return taken.at[pick].set(True), None
+
+            taken, _ = jax.lax.scan(draw, jnp.zeros((N_WALKABLE,), bool), r[:n])
+            cliffs = cliffs.at[walk].set(taken)
+            start = walk[jnp.argmax(jnp.cumsum(~taken) > r[n])]
         state = EnvState(
             pos=jnp.stack([start // GRID, start % GRID]).astype(jnp.int32),
             cliffs=cliffs,
@@ -167,6 +186,29 @@ class CliffCircular(environment.Environment[EnvState, EnvParams]):
             time=jnp.int32(0),
         )
         return self.get_obs(state, params), state
+
+    def step(
+        self,
+        key: jax.Array,
+        state: EnvState,
+        action: int | jax.Array,
+        params: EnvParams | None = None,
+    ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict[str, Any]]:
+        """gymnax's step with auto-reset, drawing the reset from `key` itself.
+
+        The dynamics use no randomness, so the base class's split of `key` into a step key and
+        a reset key would only cost a hash per env and step. Returns what gymnax's `step` does.
+        """
+        params = self.default_params if params is None else params
+        obs_st, state_st, reward, terminated, info = self.step_env(key, state, action, params)
+        truncated = self.is_truncated(state_st, params)
+        done = jnp.logical_or(terminated, truncated)
+        obs_re, state_re = self.reset_env(key, params)
+        state = jax.tree.map(lambda x, y: jax.lax.select(done, x, y), state_re, state_st)
+        obs = jax.lax.select(done, obs_re, obs_st)
+        info = {**info, "terminated": terminated, "truncated": truncated,
+                "final_observation": obs_st}  # fmt: skip
+        return obs, state, reward, terminated, truncated, info
 
     def step_env(
         self, key: jax.Array, state: EnvState, action: int | jax.Array, params: EnvParams
@@ -190,14 +232,55 @@ class CliffCircular(environment.Environment[EnvState, EnvParams]):
         )
 
     def get_obs(self, state: EnvState, params: EnvParams | None = None, key=None) -> jax.Array:
+        """The window around the agent, gathered from the cliff map by a precomputed table of
+        cell indices (index N_CELLS, past the grid's edge, reads as cliff)."""
         side = (params or self.default_params).obs_side
-        half = side // 2
-        grid = jnp.pad(state.cliffs.reshape(GRID, GRID), half, constant_values=True)
-        window = jax.lax.dynamic_slice(grid, (state.pos[0], state.pos[1]), (side, side))
-        return window.reshape(-1).astype(jnp.float32)
+        cliffs = jnp.concatenate([state.cliffs, jnp.ones((1,), bool)])
+        index = jnp.asarray(_window_index(side))[state.pos[0] * GRID + state.pos[1]]
+        return cliffs[index].astype(jnp.float32)
 
     def is_terminated(self, state: EnvState, params: EnvParams) -> jax.Array:
         return jnp.logical_or(state.cliffs[state.pos[0] * GRID + state.pos[1]], state.visited.all())
+
+
+def _uniform_below(words: jax.Array, spans: jax.Array) -> jax.Array:
+    """`floor(words * spans / 2^32)` as int32: uint32 words to integers uniform on [0, span).
+
+    Each value gets `floor` or `ceil` of `2^32 / span` words, so the probabilities are equal up
+    to a relative `span / 2^32` (1.4e-8 for 60). The 64-bit product is formed from 16-bit
+    halves, exactly, in uint32 (spans < 2^16).
+    """
+    hi, lo = words >> 16, words & 0xFFFF
+    t = hi * spans + ((lo * spans) >> 16)
+    return (t >> 16).astype(jnp.int32)
+
+
+@functools.cache
+def _window_index(side: int) -> np.ndarray:
+    """(N_CELLS, side * side) int32: the flat cells of the window around each cell, row-major,
+    N_CELLS where the window leaves the grid."""
+    row, col = np.divmod(np.arange(N_CELLS), GRID)
+    d_row, d_col = np.divmod(np.arange(side * side), side)
+    r = row[:, None] + d_row[None] - side // 2
+    c = col[:, None] + d_col[None] - side // 2
+    inside = (r >= 0) & (r < GRID) & (c >= 0) & (c < GRID)
+    return np.where(inside, r * GRID + c, N_CELLS).astype(np.int32)
+
+
+def _nth_free(r: jax.Array, taken: list[jax.Array]) -> jax.Array:
+    """The r-th (0-based) index not in `taken` (a Python list of traced scalars, ascending)."""
+    for t in taken:
+        r = r + (r >= t).astype(r.dtype)
+    return r
+
+
+def _sorted_insert(ascending: list[jax.Array], value: jax.Array) -> list[jax.Array]:
+    """`ascending` (a Python list of traced scalars, sorted) with `value` inserted in order."""
+    out = []
+    for t in ascending:
+        out.append(jnp.minimum(t, value))
+        value = jnp.maximum(t, value)
+    return out + [value]
 
 
 def make_state(pos, extra=(), visited=(), time: int = 0) -> EnvState:

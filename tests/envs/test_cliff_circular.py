@@ -182,8 +182,16 @@ def test_observation_is_the_cliff_window():
 # Reset distribution
 
 
+def _chi2_ok(counts: np.ndarray, expected: float) -> bool:
+    """Pearson's chi-square of `counts` against a uniform `expected`, within 5 standard
+    deviations of its mean (the df) by the normal approximation."""
+    k = len(counts) - 1
+    stat = float((((counts - expected) ** 2) / expected).sum())
+    return abs(stat - k) < 5 * np.sqrt(2 * k)
+
+
 def test_reset_distribution_over_many_keys():
-    n = 20000
+    n = 200_000
     _, states = jax.jit(jax.vmap(lambda k: ENV.reset(k, PARAMS)))(
         jax.random.split(jax.random.key(0), n)
     )
@@ -194,15 +202,57 @@ def test_reset_distribution_over_many_keys():
     pos = np.asarray(states.pos)
     start = pos[:, 0] * GRID + pos[:, 1]
     assert not cliffs[np.arange(n), start].any()
+    walk = WALKABLE.reshape(-1)
     starts = np.bincount(start, minlength=GRID * GRID)
     extras = extra.sum(0)
-    walk = WALKABLE.reshape(-1)
-    assert (starts[walk] > 0).all() and (starts[~walk] == 0).all()
-    assert (extras[walk] > 0).all() and (extras[~walk] == 0).all()
-    # roughly uniform: expected 333 starts and 667 extra cliffs per cell
-    assert starts[walk].min() > 240 and starts[walk].max() < 430
-    assert extras[walk].min() > 540 and extras[walk].max() < 800
+    assert (starts[~walk] == 0).all() and (extras[~walk] == 0).all()
+    # The spec: each walkable cell is an extra cliff with probability 2/60 and the start with
+    # 1/60; the unordered pair of extra cliffs is uniform over the 1770 pairs; the start is
+    # uniform over the 58 remaining cells whatever the pair (its rank among them).
+    assert _chi2_ok(starts[walk], n / 60)
+    assert _chi2_ok(extras[walk], 2 * n / 60)
+    index = np.cumsum(walk) - 1  # flat cell -> walkable index
+    cells = np.sort(index[np.nonzero(extra)[1].reshape(n, 2)], axis=1)
+    pair = cells[:, 0] * 60 + cells[:, 1]
+    pair_counts = np.bincount(pair, minlength=3600)
+    upper = np.triu(np.ones((60, 60), bool), 1).reshape(-1)
+    assert (pair_counts[~upper] == 0).all() and _chi2_ok(pair_counts[upper], n / 1770)
+    s = index[start]
+    rank = s - (cells[:, 0] < s) - (cells[:, 1] < s)
+    assert _chi2_ok(np.bincount(rank, minlength=58), n / 58)
+    for lo, hi in ((0, 30), (30, 60)):  # the same within a coarse split of the pairs
+        sub = rank[(cells[:, 0] >= lo) & (cells[:, 0] < hi)]
+        assert _chi2_ok(np.bincount(sub, minlength=58), len(sub) / 58)
     assert not np.asarray(states.visited).any() and (np.asarray(states.time) == 0).all()
+
+
+@pytest.mark.parametrize("n_extra", [0, 1, 2, 5, 59])
+def test_reset_draws_without_replacement(n_extra):
+    env, params = synjax.make("CliffCircular-v0", n_extra_cliffs=n_extra)
+    _, states = jax.jit(jax.vmap(lambda k: env.reset(k, params)))(
+        jax.random.split(jax.random.key(1), 2000)
+    )
+    extra = np.asarray(states.cliffs) & ~BASE_CLIFFS.reshape(-1)
+    assert (extra.sum(1) == n_extra).all()
+    pos = np.asarray(states.pos)
+    start = pos[:, 0] * GRID + pos[:, 1]
+    assert WALKABLE.reshape(-1)[start].all() and not extra[np.arange(2000), start].any()
+
+
+def test_nth_free_cell_and_uniform_words():
+    from synjax.envs import cliff_circular as cc
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        k = int(rng.integers(0, 6))
+        taken = sorted(rng.choice(60, size=k, replace=False).tolist())
+        r = int(rng.integers(0, 60 - k))
+        got = cc._nth_free(jnp.int32(r), [jnp.int32(t) for t in taken])
+        assert int(got) == np.setdiff1d(np.arange(60), taken)[r]
+    words = jnp.array([0, 1, 2**31, 2**32 - 1, 123456789], jnp.uint32)
+    spans = jnp.array([60, 59, 58, 60, 7], jnp.uint32)
+    expect = [(int(w) * int(sp)) >> 32 for w, sp in zip(words, spans, strict=True)]
+    assert np.asarray(cc._uniform_below(words, spans)).tolist() == expect
 
 
 def test_n_extra_cliffs_override():
