@@ -1,10 +1,12 @@
 """The shared machinery of the paper's experiments (CliffCircular and River).
 
-`run_experiment(spec, args)` trains every method x seeds in one process (seeds vmapped, one
-compiled program per method), evaluates each method's best weights on fresh episodes (sampled
-and greedy actions; also on a held-out env where the spec names one), and writes
-`curves.png`, `violins.png`, `results.md` and `results.json` beside one run directory per
-method. `experiments/cliff_circular.py` and `experiments/river.py` are its two specs.
+`run_experiment(spec, args)` trains every method x seeds as the lanes of one compiled program
+(`synjax.runner.run_sweep`: one compile, the lanes sharded over the CPU cores), evaluates each
+method's best weights on fresh episodes (sampled and greedy actions; also on a held-out env
+where the spec names one; batched: one program per network kind and env), and writes
+`curves.png`, `violins.png`, `results.md` and `results.json` beside the sweep's directory (one
+subdirectory per method). `experiments/cliff_circular.py` and `experiments/river.py` are its
+two specs.
 """
 
 from __future__ import annotations
@@ -60,18 +62,17 @@ def parser(spec: Spec, default_steps: int) -> argparse.ArgumentParser:
     p.add_argument("--no-argmax", action="store_true", help="skip the argmax-target variants")
     p.add_argument(
         "--methods", nargs="+", choices=spec.methods, default=None,
-        help="run only these methods (default: all); with --resume, one --out can be filled by "
-        "several processes, one per method, and a last plain --resume reports them all",
+        help="run only these methods (default: all)",
     )  # fmt: skip
     p.add_argument(
         "--train-only", action="store_true",
         help="train (or reload) the methods and stop: no best-weights evaluations, figures or "
-        "results.md (for the processes that fill one --out piecewise)",
+        "results.md",
     )  # fmt: skip
     p.add_argument(
         "--resume", action="store_true",
-        help="continue each method's run from its latest checkpoint in --out (finished runs are "
-        "only reloaded); without it every run directory is rewritten",
+        help="continue the sweep from its latest checkpoint in --out (a finished one is only "
+        "reloaded); without it the sweep in --out is rewritten",
     )  # fmt: skip
     return p
 
@@ -84,17 +85,25 @@ def finish_args(spec: Spec, args):
     return args
 
 
+SWEEP_FILES = ("sweep.json", "summary.json", "timing.json", "checkpoints")
+
+
 def run_experiment(spec: Spec, args) -> int:
+    t_start = time.time()
+    methods = [m for m in spec.methods if args.methods is None or m in args.methods]
+    runs = [(m, m, {}) for m in methods]
+    if spec.argmax_variants and not args.no_argmax:
+        runs += [(f"{m}_argmax", m, {"action_target": "argmax"})
+                 for m in ("ppo_static_bc", "ppo_dynamic_bc") if m in methods]  # fmt: skip
     from synjax.runner import configure_cpu_devices
 
-    configure_cpu_devices(args.seeds)
+    configure_cpu_devices(args.seeds * len(runs))
     import jax
 
     import synjax
     from synjax.agents.config import TrainConfig
-    from synjax.agents.evaluation import evaluate
-    from synjax.agents.networks import ActorCritic, PolicyNet, action_dims_of
-    from synjax.runner import run
+    from synjax.agents.networks import action_dims_of
+    from synjax.runner import run_sweep
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -103,47 +112,77 @@ def run_experiment(spec: Spec, args) -> int:
         n_seeds=args.seeds, seed=args.seed, demos=args.demos, checkpoint=True, progress=True,
         **spec.base,
     )  # fmt: skip
-    methods = [m for m in spec.methods if args.methods is None or m in args.methods]
-    runs = [(m, m, {}) for m in methods]
-    if spec.argmax_variants and not args.no_argmax:
-        runs += [(f"{m}_argmax", m, {"action_target": "argmax"}) for m in ("ppo_static_bc", "ppo_dynamic_bc") if m in methods]
+    configs = {name: base.replace(method=method, run_dir=str(out / name), **extra)
+               for name, method, extra in runs}  # fmt: skip
     env, env_params = base.make_env()
     dims, multi = action_dims_of(env.action_space(env_params))
     eval_steps = base.eval_max_steps or int(env_params.max_steps_in_episode)
     eval_envs = {"": (env, env_params)}
     if spec.heldout_env_id:
         eval_envs["heldout_"] = synjax.make(spec.heldout_env_id, **base.env_options())
-    results, t0 = {}, time.time()
-    for name, method, extra in runs:
-        d = out / name
-        cfg = base.replace(method=method, run_dir=str(d), **extra)
-        resumable = args.resume and any(p.name.isdigit() for p in (d / "checkpoints").glob("*"))
-        if resumable and TrainConfig.from_json((d / "config.json").read_text()) != cfg:
-            raise ValueError(f"{d} holds a run of another configuration; drop --resume")
-        if not resumable and d.exists():  # a fresh run: the directory is rewritten
-            import shutil
+    resumable = args.resume and (out / "sweep.json").exists()
+    if resumable:
+        saved = json.loads((out / "sweep.json").read_text())["configs"]
+        if {n: TrainConfig.from_json(json.dumps(c)) for n, c in saved.items()} != configs:
+            raise ValueError(f"{out} holds a sweep of other configurations; drop --resume")
+    else:  # a fresh sweep: its files and directories in --out are rewritten
+        import shutil
 
-            shutil.rmtree(d)
-        t = time.time()
-        res = run(resume=d) if resumable else run(cfg)
-        print(f"{name}: {time.time() - t:.1f} s{' (resumed)' if resumable else ''}")
-        results[name] = res
-    train_time = time.time() - t0
+        for name in [*configs, *SWEEP_FILES]:
+            path = out / name
+            if path.is_dir():
+                shutil.rmtree(path)
+            elif path.exists():
+                path.unlink()
+    sweep = run_sweep(resume=out) if resumable else run_sweep(configs, run_dir=out)
+    results = sweep.runs
+    print(f"training: {time.time() - t_start:.1f} s{' (resumed)' if resumable else ''}, "
+          f"compile and first chunk {sweep.summary['compile_s']:.1f} s, "
+          f"{sweep.summary['steps_per_s'] or 0:,.0f} env steps/s over {sweep.summary['lanes']} "
+          f"lanes")  # fmt: skip
     if args.train_only:
         return 0
 
-    # Best weights: the seed whose evaluation peaked, its parameters at that evaluation.
-    def best(res, which):
-        syn = res.carry.synergy
-        ret = np.asarray(syn.best_agent_return if which == "agent" else syn.best_expert_return)
-        s = int(np.nanargmax(ret))
-        params = syn.best_agent_params if which == "agent" else syn.best_expert_params
-        return s, float(ret[s]), jax.tree.map(lambda x: x[s], params)
+    t_eval = time.time()
+    final, policies = best_weights_evaluations(
+        results, eval_envs, eval_steps, dims, multi, jax.random.PRNGKey(args.seed + 12345)
+    )
+    summary = summarise(spec, results, final)
+    summary["program"] = sweep.summary
+    summary["config"] = json.loads(base.to_json())
+    (out / "results.json").write_text(json.dumps(summary, indent=2))
+    figures(spec, results, final, out)
+    if spec.trajectory_methods:
+        trajectory_figure(spec, policies, env, env_params, eval_steps, out, jax.random.PRNGKey(args.seed + 777))
+    # The whole experiment over all sittings: training (every sitting) and this sitting's rest.
+    train_total = sweep.summary["wall_time_total_s"]
+    summary["evaluation_s"] = time.time() - t_eval
+    summary["total_wall_time_s"] = (
+        None if train_total is None
+        else train_total + (time.time() - t_start) - sweep.summary["wall_time_s"]
+    )  # fmt: skip
+    (out / "results.json").write_text(json.dumps(summary, indent=2))
+    (out / "results.md").write_text(markdown(spec, summary, base, args))
+    print((out / "results.md").read_text())
+    return 0
 
-    final, policies = {}, {}
-    key = jax.random.PRNGKey(args.seed + 12345)
+
+def best_weights_evaluations(results, eval_envs, eval_steps, dims, multi, key):
+    """Each method's best weights (the seed whose evaluation during training peaked, its
+    parameters at that evaluation), `N_FINAL_EVAL` fresh episodes with sampled and with greedy
+    actions on every env of `eval_envs`, the policies of one network kind batched in one
+    program. Returns `final` (label -> seed, best evaluation, returns per mode) and the
+    greedy-able logits functions (label -> fn) for the trajectory figure."""
+    import jax
+    import jax.numpy as jnp
+
+    from synjax.agents.evaluation import evaluate_policies
+    from synjax.agents.networks import ActorCritic, PolicyNet
+
+    groups = {"agent": [], "expert": []}  # (label, seed, best eval, params)
+    nets = {}
     for name, res in results.items():
-        cfg = res.config
+        cfg, syn = res.config, res.carry.synergy
         entries = []
         if cfg.uses_ppo:
             entries.append((name, "agent"))
@@ -151,35 +190,32 @@ def run_experiment(spec: Spec, args) -> int:
             entries.append((name, "expert"))
         if cfg.method == "ppo_dynamic_bc":
             entries.append((name.replace("ppo_", "", 1), "expert"))
+        nets.setdefault("agent", ActorCritic(dims, cfg.hidden, cfg.torso))
+        nets.setdefault("expert", PolicyNet(dims, cfg.bc_hidden, cfg.torso))
         for label, which in entries:
-            s, best_eval, params = best(res, which)
-            if which == "agent":
-                net = ActorCritic(dims, cfg.hidden, cfg.torso)
-                fn = lambda o, p=params, n=net: n.apply(p, o)[0]
-            else:
-                net = PolicyNet(dims, cfg.bc_hidden, cfg.torso)
-                fn = lambda o, p=params, n=net: n.apply(p, o)
+            ret = np.asarray(syn.best_agent_return if which == "agent" else syn.best_expert_return)
+            s = int(np.nanargmax(ret))
+            params = syn.best_agent_params if which == "agent" else syn.best_expert_params
+            groups[which].append((label, s, float(ret[s]), jax.tree.map(lambda x, s=s: x[s], params)))
+    apply = {"agent": lambda p, o: nets["agent"].apply(p, o)[0],
+             "expert": lambda p, o: nets["expert"].apply(p, o)}  # fmt: skip
+    final, policies = {}, {}
+    for g, (which, members) in enumerate(groups.items()):
+        if not members:
+            continue
+        stacked = jax.tree.map(lambda *x: jnp.stack(x), *[m[3] for m in members])
+        for label, s, best_eval, params in members:
             final[label] = {"seed": s, "best_eval_during_training": best_eval}
-            policies[label] = fn
-            for prefix, (e_env, e_params) in eval_envs.items():
-                for mode, greedy in (("sampled", False), ("greedy", True)):
-                    r = evaluate(
-                        jax.random.fold_in(key, len(final)), fn, e_env, e_params, N_FINAL_EVAL,
-                        eval_steps, dims, multi, greedy, False,
-                    )  # fmt: skip
-                    final[label][prefix + mode] = np.asarray(r.returns).tolist()
-
-    summary = summarise(spec, results, final)
-    summary["train_time_s"] = train_time
-    summary["method_wall_time_s"] = {n: r.summary.get("wall_time_total_s") for n, r in results.items()}
-    summary["config"] = json.loads(base.to_json())
-    (out / "results.json").write_text(json.dumps(summary, indent=2))
-    figures(spec, results, final, out)
-    if spec.trajectory_methods:
-        trajectory_figure(spec, policies, env, env_params, eval_steps, out, jax.random.PRNGKey(args.seed + 777))
-    (out / "results.md").write_text(markdown(spec, summary, base, args))
-    print((out / "results.md").read_text())
-    return 0
+            policies[label] = lambda o, p=params, a=apply[which]: a(p, o)
+        for e, (prefix, (e_env, e_params)) in enumerate(eval_envs.items()):
+            returns = np.asarray(evaluate_policies(
+                jax.random.fold_in(jax.random.fold_in(key, g), e), apply[which], stacked, e_env,
+                e_params, N_FINAL_EVAL, eval_steps, dims, multi,
+            ))  # fmt: skip
+            for i, (label, *_) in enumerate(members):
+                final[label][prefix + "sampled"] = returns[i, 0].tolist()
+                final[label][prefix + "greedy"] = returns[i, 1].tolist()
+    return final, policies
 
 
 def _at(metrics, name, steps):
@@ -243,10 +279,21 @@ def _fmt(ms):
     return f"{m:.2f} ± {se:.2f}"
 
 
-def _times(per_method: dict) -> str:
-    t = [f"{LABELS.get(n, n)} {v:,.0f} s" if v is not None else f"{LABELS.get(n, n)} not recorded"
-         for n, v in per_method.items()]  # fmt: skip
-    return ", ".join(t)
+def _secs(v) -> str:
+    return "not recorded" if v is None else f"{v:,.0f} s"
+
+
+def _program_line(program: dict | None) -> str:
+    """One sentence on the training program: lanes, devices, compile, throughput, wall."""
+    if not program:
+        return ""
+    rate = program.get("steps_per_s")
+    return (
+        f"Training: every method as lanes of one program ({program['lanes']} lanes on "
+        f"{len(program['devices'])} device(s)), {_secs(program.get('wall_time_total_s'))} over "
+        f"all sittings; first chunk (compile and its updates) {_secs(program.get('compile_s'))}; "
+        f"{'-' if rate is None else f'{rate:,.0f}'} env steps/s over all lanes after it."
+    )
 
 
 def markdown(spec, summary, base, args):
@@ -258,8 +305,9 @@ def markdown(spec, summary, base, args):
     lines = [
         f"# {spec.title}: {args.seeds} seeds x {args.steps:,} steps{' (QUICK)' if args.quick else ''}",
         "",
-        f"Demonstrations: {demos}. Training time: {summary['train_time_s']:.0f} s in this "
-        f"invocation; per method over all its sittings: {_times(summary['method_wall_time_s'])}. "
+        f"total wall time: {_secs(summary.get('total_wall_time_s'))}",
+        "",
+        f"Demonstrations: {demos}. {_program_line(summary.get('program'))} "
         f"Returns: mean ± standard error over seeds of the "
         f"last-100-episode training return. Best weights: the single best (seed, evaluation) "
         f"weights by their evaluation during training ({'greedy' if base.eval_greedy else 'sampled'}"

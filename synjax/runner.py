@@ -1,21 +1,30 @@
-"""Running a training job: seeds vmapped and sharded, chunks, progress, metrics, checkpoints.
+"""Running a training job: lanes vmapped and sharded, chunks, progress, metrics, checkpoints.
 
-`run(config)` trains `config.n_seeds` seeds as one program (`jit(vmap(trainer.run))`), the seed
-axis sharded over the visible devices. The scan runs in chunks of `chunk_updates` updates (the
-same compiled program each chunk; a shorter final chunk compiles once more); between chunks:
+`run(config)` trains `config.n_seeds` seeds as one program (`jit(vmap(trainer.run))`);
+`run_sweep({name: config, ...})` trains several configurations, each `n_seeds` seeds, as the
+lanes of one program: they may differ in the traced fields, the lane fields (`method`,
+`action_target`, `w3_switch`) and `n_seeds`, and share everything else (`SWEEP_FIELDS`), so a
+whole methods x seeds experiment compiles once. The lane axis is sharded over the visible
+devices; when the lane count is not a multiple of the device count, copies of lane 0 pad it
+and their results are dropped (each lane's results do not depend on the lanes beside it). The
+scan runs in chunks of `chunk_updates` updates (the same compiled program each chunk); between
+chunks:
 
-* a progress bar (env steps per seed, steps/s over all seeds, latest mean return),
-* `metrics.csv` gets one row per update per seed,
+* a progress bar (env steps per lane, steps/s over all lanes, latest mean return),
+* each configuration's `metrics.csv` gets one row per update per seed,
 * the full training carry is checkpointed with orbax (written to a temporary directory and
   renamed into place, so a kill mid-write leaves the previous checkpoint intact).
 
-`run(config, resume=RUN_DIR)` continues a stopped run from its latest checkpoint; rows of
-`metrics.csv` beyond that checkpoint are dropped first, so the files and the final carry equal
-those of an uninterrupted run bit for bit.
+`run(resume=RUN_DIR)` / `run_sweep(resume=RUN_DIR)` continue a stopped run from its latest
+checkpoint; rows of `metrics.csv` beyond that checkpoint are dropped first, so the files and
+the final carry equal those of an uninterrupted run bit for bit.
 
 A run directory holds `config.json`, `metrics.csv`, `summary.json`, `checkpoints/`, `curves.png`
 and `timing.json` (the wall time spent on the run when each checkpoint was written, so that a
-resumed run's summary also gives its total over all sittings, `wall_time_total_s`).
+resumed run's summary also gives its total over all sittings, `wall_time_total_s`). A sweep's
+directory holds `sweep.json` (every configuration), `checkpoints/`, `timing.json` and
+`summary.json` (the program's wall, compile time and throughput), and one subdirectory per
+configuration with its `config.json`, `metrics.csv`, `summary.json` and `curves.png`.
 """
 
 from __future__ import annotations
@@ -23,8 +32,10 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 import os
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,11 +46,21 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, SingleDeviceSharding
 from jax.sharding import PartitionSpec as P
 
-from synjax.agents.config import Hyperparams, TrainConfig, validate
+from synjax.agents.config import (
+    LANE_FIELDS,
+    TRACED_FIELDS,
+    Hyperparams,
+    LaneValues,
+    TrainConfig,
+    check_program_fields,
+    validate,
+)
 from synjax.agents.ppo import TrainCarry, make_train
 
 CSV_NAME, CONFIG_NAME, SUMMARY_NAME = "metrics.csv", "config.json", "summary.json"
-TIMING_NAME = "timing.json"
+TIMING_NAME, SWEEP_NAME = "timing.json", "sweep.json"
+# What the configurations of one sweep may differ in; everything else is the shared program.
+SWEEP_FIELDS: tuple[str, ...] = TRACED_FIELDS + LANE_FIELDS + ("n_seeds", "run_dir")
 
 
 @dataclass
@@ -49,7 +70,17 @@ class RunResult:
     run_dir: Path | None
     config: TrainConfig
     metrics: dict[str, np.ndarray]  # (n_seeds, n_updates) per metric
-    carry: TrainCarry
+    carry: TrainCarry  # leading seed axis
+    summary: dict[str, Any]
+
+
+@dataclass
+class SweepResult:
+    """What a finished sweep returns: one `RunResult` per configuration, and the program's
+    summary (wall and compile time, throughput over all lanes, devices)."""
+
+    run_dir: Path | None
+    runs: dict[str, RunResult]
     summary: dict[str, Any]
 
 
@@ -59,17 +90,24 @@ def seed_keys(config: TrainConfig) -> jax.Array:
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(config.n_seeds))
 
 
-def seed_sharding(n_seeds: int) -> NamedSharding | None:
-    """Shard the leading (seed) axis over all devices; None on a single device."""
+def lane_sharding(n_lanes: int) -> NamedSharding | None:
+    """Shard the leading (lane) axis over all devices; None on a single device. `n_lanes` must
+    be a multiple of the device count (`padded_lanes`)."""
     devices = jax.devices()
     if len(devices) == 1:
         return None
-    if n_seeds % len(devices):
+    if n_lanes % len(devices):
         raise ValueError(
-            f"config.n_seeds = {n_seeds}: expected a multiple of the {len(devices)} visible "
-            f"devices (the seed axis is split evenly over them); change n_seeds or the device count"
+            f"{n_lanes} lanes: expected a multiple of the {len(devices)} visible devices "
+            "(the lane axis is split evenly over them; see padded_lanes)"
         )
     return NamedSharding(Mesh(np.array(devices), ("seeds",)), P("seeds"))
+
+
+def padded_lanes(n_lanes: int) -> int:
+    """The lane count rounded up to a multiple of the device count."""
+    d = jax.device_count()
+    return math.ceil(n_lanes / d) * d
 
 
 def _put(tree: Any, sharding: NamedSharding | None) -> Any:
@@ -86,6 +124,7 @@ class _Checkpointer:
         self.manager = ocp.CheckpointManager(
             directory.resolve(),
             options=ocp.CheckpointManagerOptions(max_to_keep=2, create=True),
+            item_handlers=ocp.StandardCheckpointHandler(),
         )
 
     def latest(self) -> int | None:
@@ -100,6 +139,14 @@ class _Checkpointer:
 
     def restore(self, step: int, abstract: Any) -> Any:
         return self.manager.restore(step, args=self._ocp.args.StandardRestore(abstract))
+
+    def lanes(self) -> int | None:
+        """The lane count (leading axis) of the latest checkpoint; None without one."""
+        step = self.latest()
+        if step is None:
+            return None
+        meta = self.manager.item_metadata(step)
+        return int(jax.tree.leaves(meta, is_leaf=lambda x: hasattr(x, "shape"))[0].shape[0])
 
     def close(self) -> None:
         self.manager.close()
@@ -173,15 +220,16 @@ def read_metrics_csv(path: str | os.PathLike) -> dict[str, np.ndarray]:
     return out
 
 
-def default_run_dir(config: TrainConfig) -> Path:
+def default_run_dir(config: TrainConfig, what: str | None = None) -> Path:
+    """`runs/<env>-<method or what>-<time>`."""
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    return Path("runs") / f"{config.env_id}-{config.method}-{stamp}"
+    return Path("runs") / f"{config.env_id}-{what or config.method}-{stamp}"
 
 
 def _summary(
-    config: TrainConfig, metrics: dict[str, np.ndarray], wall: float, train_s: float, timed: int,
+    config: TrainConfig, metrics: dict[str, np.ndarray], wall: float, steps_per_s: float | None,
     wall_total: float | None,
-):
+) -> dict[str, Any]:  # fmt: skip
     per_seed = []
     steps = config.n_updates * config.rollout_steps
     for s in range(config.n_seeds):
@@ -215,7 +263,7 @@ def _summary(
         "wall_time_s": wall,  # this sitting
         "wall_time_total_s": wall_total,  # all sittings (None if one did not record its time)
         # Throughput over the chunks that ran without compiling (None if every chunk compiled).
-        "steps_per_s": timed * config.rollout_steps * config.n_seeds / train_s if timed else None,
+        "steps_per_s": steps_per_s,
         "devices": [str(d) for d in jax.devices()],
         "seeds": per_seed,
     }
@@ -236,82 +284,201 @@ def run(
         hparams: traced hyperparameters with a leading seed axis (a sweep); default: the
             config's, broadcast over seeds.
     """
-    t_start = time.time()
     if resume is not None:
         run_dir = Path(resume)
+        _require_run_dir(run_dir, CONFIG_NAME)
         config = TrainConfig.from_json((run_dir / CONFIG_NAME).read_text())
     else:
         if config is None:
             raise ValueError("run() needs a config or a run directory to resume")
         validate(config)
         run_dir = Path(config.run_dir) if config.run_dir else default_run_dir(config)
+    result = _train({"": config}, run_dir, resume is not None, write, hparams, sweep=False)
+    return result.runs[""]
+
+
+def run_sweep(
+    configs: Mapping[str, TrainConfig] | None = None,
+    run_dir: str | os.PathLike | None = None,
+    resume: str | os.PathLike | None = None,
+    write: bool = True,
+) -> SweepResult:
+    """Train several configurations as the lanes of one program (module docstring).
+
+    Args:
+        configs: name -> configuration (names are the subdirectories of the run directory);
+            they may differ only in `SWEEP_FIELDS`.
+        run_dir: the sweep's directory (default: `runs/<env>-sweep-<time>`).
+        resume: a sweep directory to continue (its `sweep.json` gives the configurations).
+        write: write the run directory (False: keep everything in memory, no checkpoints).
+    """
+    if resume is not None:
+        run_dir = Path(resume)
+        _require_run_dir(run_dir, SWEEP_NAME)
+        saved = json.loads((run_dir / SWEEP_NAME).read_text())["configs"]
+        configs = {name: TrainConfig.from_json(json.dumps(c)) for name, c in saved.items()}
+    else:
+        if not configs:
+            raise ValueError("run_sweep() needs configurations or a sweep directory to resume")
+        for name in configs:
+            if not name or "/" in name or name.startswith("."):
+                raise ValueError(f"sweep entry name {name!r}: expected a plain directory name")
+        for c in configs.values():
+            validate(c)
+        check_program_fields(list(configs.values()), allowed=SWEEP_FIELDS)
+        first = next(iter(configs.values()))
+        run_dir = Path(run_dir) if run_dir else default_run_dir(first, "sweep")
+    return _train(dict(configs), run_dir, resume is not None, write, None, sweep=True)
+
+
+def _require_run_dir(run_dir: Path, name: str) -> None:
+    if not (run_dir / name).is_file():
+        raise ValueError(f"{run_dir}: not a run directory to resume (no {name})")
+
+
+@dataclass
+class _Lanes:
+    """Where each configuration's seeds sit on the program's lane axis."""
+
+    names: list[str]
+    configs: list[TrainConfig]
+    starts: list[int]
+    n_real: int
+    n_padded: int
+
+    @classmethod
+    def of(cls, configs: dict[str, TrainConfig], n_padded: int | None = None) -> _Lanes:
+        counts = [c.n_seeds for c in configs.values()]
+        starts = list(np.cumsum([0] + counts[:-1]))
+        n_real = sum(counts)
+        return cls(list(configs), list(configs.values()), [int(x) for x in starts], n_real,
+                   padded_lanes(n_real) if n_padded is None else n_padded)  # fmt: skip
+
+    def part(self, i: int) -> slice:
+        return slice(self.starts[i], self.starts[i] + self.configs[i].n_seeds)
+
+    def pad(self, tree: Any) -> Any:
+        """Lanes `n_real ..` as copies of lane 0 (their results are dropped)."""
+        extra = self.n_padded - self.n_real
+        if extra == 0:
+            return tree
+        return jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[:1], extra, 0)]), tree)
+
+
+def program_inputs(
+    configs: dict[str, TrainConfig], hparams: Hyperparams | None = None,
+    n_padded: int | None = None,
+):  # fmt: skip
+    """The trainer serving every configuration, the lane keys `(lanes, 2)` and hyperparameters
+    (leading lane axis; padded to a multiple of the device count), and the lane layout.
+
+    Seed i of a configuration has the key `fold_in(PRNGKey(config.seed), i)`, whatever lanes
+    sit beside it; `hparams` (with a leading seed axis) replaces a single configuration's.
+    """
+    lanes = _Lanes.of(configs, n_padded)
+    base = lanes.configs[0]
+    trainer = make_train(base, *base.make_env(), LaneValues.of(lanes.configs))
+    keys = jnp.concatenate([seed_keys(c) for c in lanes.configs])
+    if hparams is not None:
+        hp = hparams.broadcast(base.n_seeds)
+    else:
+        hp = jax.tree.map(lambda *x: jnp.concatenate(x),
+                          *[c.hyperparams().broadcast(c.n_seeds) for c in lanes.configs])  # fmt: skip
+    return trainer, lanes.pad(keys), lanes.pad(hp), lanes
+
+
+def trainer_inputs(config: TrainConfig, hparams: Hyperparams | None = None):
+    """The trainer of `config`, its per-seed keys (n_seeds, 2) and its traced hyperparameters
+    with a leading seed axis (default: the config's, broadcast over seeds); no padding."""
+    trainer, keys, hp, _ = program_inputs({"": config}, hparams, n_padded=config.n_seeds)
+    return trainer, keys, hp
+
+
+def _train(
+    configs: dict[str, TrainConfig], run_dir: Path, resume: bool, write: bool,
+    hparams: Hyperparams | None, sweep: bool,
+) -> SweepResult:  # fmt: skip
+    """The loop behind `run` and `run_sweep`: one program for every lane of `configs`."""
+    t_start = time.time()
+    base = next(iter(configs.values()))
     is_main = jax.process_index() == 0
     write = write and is_main
-    trainer, keys, hp = trainer_inputs(config, hparams)
-    sharding = seed_sharding(config.n_seeds)
+    ckpt = _Checkpointer(run_dir / "checkpoints") if write and base.checkpoint else None
+    stored = ckpt.lanes() if (resume and ckpt is not None) else None
+    trainer, keys, hp, lanes = program_inputs(configs, hparams)
+    sharding = lane_sharding(lanes.n_padded)
     keys, hp = _put(keys, sharding), _put(hp, sharding)
 
-    # Pin every carry leaf (leading seed axis) and metric (n, seeds) to the seed sharding, so
+    # Pin every carry leaf (leading lane axis) and metric (n, lanes) to the lane sharding, so
     # each chunk's output feeds the next call of the same compiled program.
-    out_carry = sharding
     out_metrics = None if sharding is None else NamedSharding(sharding.mesh, P(None, "seeds"))
-    init_fn = jax.jit(jax.vmap(trainer.init), out_shardings=out_carry)
+    init_fn = jax.jit(jax.vmap(trainer.init), out_shardings=sharding)
     # Every chunk is the same program; updates past the end are no-ops, dropped below.
-    chunk_len = min(config.chunk_updates, config.n_updates)
+    chunk_len = min(base.chunk_updates, base.n_updates)
     chunk_fn = jax.jit(
         lambda c, h, start: trainer.run(c, h, chunk_len, start, seeds=True),
         donate_argnums=0,
-        out_shardings=(out_carry, out_metrics),
+        out_shardings=(sharding, out_metrics),
     )
+    entry_dirs = [run_dir / name if sweep else run_dir for name in lanes.names]
+    csvs = [d / CSV_NAME for d in entry_dirs]
 
-    ckpt = None
     done_updates = 0
     if write:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        if resume is None:
-            if (run_dir / CSV_NAME).exists():
+        for d in entry_dirs:
+            d.mkdir(parents=True, exist_ok=True)
+        if not resume:
+            if any(p.exists() for p in csvs) or (sweep and (run_dir / SWEEP_NAME).exists()):
                 raise ValueError(f"run directory {run_dir} already holds a run; use --resume")
-            _write_atomic(run_dir / CONFIG_NAME, config.to_json())
-        if config.checkpoint:
-            ckpt = _Checkpointer(run_dir / "checkpoints")
-    if resume is not None:
+            if sweep:
+                saved = {n: json.loads(c.to_json()) for n, c in configs.items()}
+                _write_atomic(run_dir / SWEEP_NAME, json.dumps({"configs": saved}, indent=2))
+            for d, c in zip(entry_dirs, lanes.configs, strict=True):
+                _write_atomic(d / CONFIG_NAME, c.to_json())
+    if resume:
         if ckpt is None or ckpt.latest() is None:
             raise ValueError(f"{run_dir}: no checkpoint to resume from")
         done_updates = int(ckpt.latest())
-        carry = ckpt.restore(done_updates, _abstract(init_fn, keys, hp, sharding))
-        _truncate_csv(run_dir / CSV_NAME, done_updates)
+        carry = _restore(ckpt, done_updates, init_fn, keys, hp, sharding, lanes, stored)
+        for p in csvs:
+            _truncate_csv(p, done_updates)
     else:
         carry = init_fn(keys, hp)
     before = _spent_before(run_dir, done_updates) if write else 0.0
     spent = lambda: None if before is None else before + time.time() - t_start  # noqa: E731
 
-    total = config.n_updates
-    all_metrics: list[dict[str, np.ndarray]] = []
-    if resume is not None and (run_dir / CSV_NAME).exists() and done_updates:
-        all_metrics.append(
-            {k: v[:, :done_updates] for k, v in read_metrics_csv(run_dir / CSV_NAME).items()}
-        )
-    bar = _progress(config, total, done_updates) if (config.progress and is_main) else None
-    train_s, timed_updates, compiled = 0.0, 0, False
+    total = base.n_updates
+    parts = [lanes.part(i) for i in range(len(lanes.names))]
+    all_metrics: list[dict[str, np.ndarray]] = []  # (lanes, n) per chunk, real lanes only
+    if resume and done_updates:
+        old = [read_metrics_csv(p) if p.exists() else None for p in csvs]
+        if all(m is not None for m in old):
+            all_metrics.append({k: np.concatenate([m[k][:, :done_updates] for m in old])
+                                for k in old[0]})  # fmt: skip
+    bar = _progress(base, lanes, total, done_updates) if (base.progress and is_main) else None
+    train_s, timed_updates, compiled, compile_s = 0.0, 0, False, None
     try:
         while done_updates < total:
-            n = min(config.chunk_updates, total - done_updates)
+            n = min(base.chunk_updates, total - done_updates)
             t0 = time.time()
             carry, m = chunk_fn(carry, hp, jnp.int32(done_updates))
-            m = {k: np.asarray(v).T[:, :n] for k, v in _gather(m).items()}  # (seeds, n)
+            m = {k: np.asarray(v).T[: lanes.n_real, :n] for k, v in _gather(m).items()}
             if compiled:  # the first call includes compilation
                 train_s += time.time() - t0
                 timed_updates += n
+            else:
+                compile_s = time.time() - t0
             compiled = True
             all_metrics.append(m)
             if write:
-                _append_csv(run_dir / CSV_NAME, m, done_updates)
+                for p, part in zip(csvs, parts, strict=True):
+                    _append_csv(p, {k: v[part] for k, v in m.items()}, done_updates)
             done_updates += n
             if ckpt is not None:
                 ckpt.save(done_updates, carry)
                 _record_spent(run_dir, done_updates, spent(), ckpt.steps())
             if bar is not None:
-                _advance(bar, config, n, m, train_s, timed_updates)
+                _advance(bar, base, lanes, n, m, train_s, timed_updates)
     finally:
         if bar is not None:
             bar.close()
@@ -321,21 +488,33 @@ def run(
     wall = time.time() - t_start
     # A finished run that is only reloaded keeps its total: the reload trained nothing.
     wall_total = None if before is None else before + (wall if compiled else 0.0)
-    summary = _summary(config, metrics, wall, train_s, timed_updates, wall_total)
-    if write:
-        _write_atomic(run_dir / SUMMARY_NAME, json.dumps(summary, indent=2))
-        from synjax.plotting import plot_training_curves
+    rate = timed_updates * base.rollout_steps * lanes.n_real / train_s if timed_updates else None
+    host_carry = jax.tree.map(lambda x: np.asarray(x)[: lanes.n_real], _gather(carry))
+    runs = {}
+    for name, c, d, part in zip(lanes.names, lanes.configs, entry_dirs, parts, strict=True):
+        mine = {k: v[part] for k, v in metrics.items()}
+        share = None if rate is None else rate * c.n_seeds / lanes.n_real
+        summary = _summary(c, mine, wall, share, wall_total)
+        if write:
+            _write_atomic(d / SUMMARY_NAME, json.dumps(summary, indent=2))
+            from synjax.plotting import plot_training_curves
 
-        plot_training_curves(metrics, run_dir / "curves.png", title=f"{config.env_id}: {config.method}")
-    return RunResult(run_dir if write else None, config, metrics, carry, summary)
-
-
-def trainer_inputs(config: TrainConfig, hparams: Hyperparams | None = None):
-    """The trainer of `config`, its per-seed keys (n_seeds, 2) and its traced hyperparameters
-    with a leading seed axis (default: the config's, broadcast over seeds)."""
-    trainer = make_train(config, *config.make_env())
-    hp = (config.hyperparams() if hparams is None else hparams).broadcast(config.n_seeds)
-    return trainer, seed_keys(config), hp
+            plot_training_curves(mine, d / "curves.png", title=f"{c.env_id}: {c.method}")
+        runs[name] = RunResult(d if write else None, c, mine,
+                               jax.tree.map(lambda x, part=part: x[part], host_carry), summary)  # fmt: skip
+    program = {
+        "configs": {n: c.n_seeds for n, c in configs.items()},
+        "lanes": lanes.n_real,
+        "padded_lanes": lanes.n_padded,
+        "wall_time_s": wall,
+        "wall_time_total_s": wall_total,
+        "compile_s": compile_s,  # the first chunk's time: compilation and its updates
+        "steps_per_s": rate,
+        "devices": [str(d) for d in jax.devices()],
+    }
+    if write and sweep:
+        _write_atomic(run_dir / SUMMARY_NAME, json.dumps(program, indent=2))
+    return SweepResult(run_dir if write else None, runs, program)
 
 
 def _abstract(init_fn, keys: jax.Array, hp: Hyperparams, sharding: NamedSharding | None) -> Any:
@@ -345,6 +524,17 @@ def _abstract(init_fn, keys: jax.Array, hp: Hyperparams, sharding: NamedSharding
     abstract = jax.eval_shape(init_fn, keys, hp)
     sharding = sharding or SingleDeviceSharding(jax.devices()[0])
     return jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding), abstract)
+
+
+def _restore(ckpt, step: int, init_fn, keys, hp, sharding, lanes: _Lanes, stored: int | None):
+    """The checkpointed carry on this program's lanes. A checkpoint padded for another device
+    count (`stored` lanes) is restored on one device, cut to the real lanes and padded anew."""
+    if stored is None or stored == lanes.n_padded:
+        return ckpt.restore(step, _abstract(init_fn, keys, hp, sharding))
+    old = _Lanes(lanes.names, lanes.configs, lanes.starts, lanes.n_real, stored)
+    real = lambda tree: jax.tree.map(lambda x: x[: lanes.n_real], tree)  # noqa: E731
+    carry = ckpt.restore(step, _abstract(init_fn, old.pad(real(keys)), old.pad(real(hp)), None))
+    return _put(lanes.pad(real(carry)), sharding)
 
 
 def load_checkpoint(
@@ -364,9 +554,10 @@ def load_checkpoint(
             raise ValueError(
                 f"{run_dir}: no checkpoint after {updates} updates (have: {sorted(steps)})"
             )  # fmt: skip
-        trainer, keys, hp = trainer_inputs(config)
+        trainer, keys, hp, lanes = program_inputs({"": config}, n_padded=ckpt.lanes())
         init_fn = jax.vmap(trainer.init)
-        return config, ckpt.restore(updates, _abstract(init_fn, keys, hp, None)), int(updates)
+        carry = ckpt.restore(updates, _abstract(init_fn, keys, hp, None))
+        return config, jax.tree.map(lambda x: x[: lanes.n_real], carry), int(updates)
     finally:
         ckpt.close()
 
@@ -390,39 +581,48 @@ def _append_csv(path: Path, m: dict[str, np.ndarray], first_update: int) -> None
         os.fsync(f.fileno())
 
 
-def _progress(config: TrainConfig, total: int, done: int):
+def _progress(config: TrainConfig, lanes: _Lanes, total: int, done: int):
+    """A bar over the env steps of one lane (each seed of each configuration takes as many)."""
     from tqdm.auto import tqdm
 
+    what = (f"{config.method} x{config.n_seeds}" if len(lanes.names) == 1
+            else f"{len(lanes.names)} configs, {lanes.n_real} lanes")  # fmt: skip
     return tqdm(
         total=total * config.rollout_steps,
         initial=done * config.rollout_steps,
         unit="step",
         unit_scale=True,
-        desc=f"{config.env_id} {config.method} x{config.n_seeds}",
+        desc=f"{config.env_id} {what}",
+        bar_format="{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} env steps per seed "
+        "[{elapsed}<{remaining}{postfix}]",
         dynamic_ncols=True,
     )
 
 
-def _advance(bar, config: TrainConfig, n: int, m: dict[str, np.ndarray], train_s: float, timed: int):
+def _advance(
+    bar, config: TrainConfig, lanes: _Lanes, n: int, m: dict[str, np.ndarray], train_s: float,
+    timed: int,
+) -> None:  # fmt: skip
     ret = m["mean_return"][:, -1]
     post = {"return": f"{np.nanmean(ret):.2f}" if not np.all(np.isnan(ret)) else "-"}
     ev = m.get("eval_return")
     if ev is not None and not np.all(np.isnan(ev)):
         post["eval"] = f"{np.nanmean(ev[:, ~np.all(np.isnan(ev), axis=0)][:, -1]):.2f}"
-    if timed:
-        post["steps/s"] = f"{timed * config.rollout_steps * config.n_seeds / train_s:,.0f}"
+    if timed:  # over every lane, the chunks that did not compile
+        rate = timed * config.rollout_steps * lanes.n_real / train_s
+        post["env steps/s, all seeds"] = f"{rate:,.0f}"
     bar.set_postfix(post)
     bar.update(n * config.rollout_steps)
 
 
-def configure_cpu_devices(n_seeds: int, requested: int = 0) -> int:
-    """Split the CPU into several XLA devices (one per core) before JAX starts its backend.
+def configure_cpu_devices(n_lanes: int, requested: int = 0) -> int:
+    """Split the CPU into several XLA devices (one per core, at most one per lane) before JAX
+    starts its backend, so that the lanes (seeds) run on every core; a lane count that the
+    device count does not divide is padded (`padded_lanes`).
 
-    Measured on 2 cores: seeds sharded over one device per core run about 2.3x faster than on
-    one device. Does nothing when XLA_FLAGS already sets a device count. Once the backend has
-    started the count is fixed: a `requested` count it cannot give is an error, and an
-    automatic split it can no longer make is a warning. Returns the device count chosen (1 when
-    nothing was done).
+    Does nothing when XLA_FLAGS already sets a device count. Once the backend has started the
+    count is fixed: a `requested` count it cannot give is an error, and an automatic split it
+    can no longer make is a warning. Returns the device count chosen (1 when nothing was done).
     """
     import warnings
 
@@ -434,7 +634,7 @@ def configure_cpu_devices(n_seeds: int, requested: int = 0) -> int:
         n = requested
     else:
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-        n = max(d for d in range(1, max(cores or 1, 1) + 1) if n_seeds % d == 0)
+        n = max(1, min(cores or 1, n_lanes))
     if xla_bridge.backends_are_initialized():
         have = jax.local_device_count()
         if requested and have != requested:
@@ -444,7 +644,7 @@ def configure_cpu_devices(n_seeds: int, requested: int = 0) -> int:
             )  # fmt: skip
         if n > have and jax.default_backend() == "cpu":
             warnings.warn(
-                f"{n_seeds} seeds could use {n} CPU devices, but the JAX backend has already "
+                f"{n_lanes} lanes could use {n} CPU devices, but the JAX backend has already "
                 f"started with {have}: something ran JAX before configure_cpu_devices",
                 stacklevel=2,
             )  # fmt: skip

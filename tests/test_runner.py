@@ -172,37 +172,37 @@ def test_importing_the_trainer_leaves_the_backend_unstarted():
     assert "STARTED False" in out.stdout, out.stdout + out.stderr
 
 
-def test_sharded_equals_unsharded(tmp_path):
-    """The CLI's `--devices 4` (a subprocess, no XLA_FLAGS) against this process's single device."""
-    cfg = small(method="ppo_static_bc", n_seeds=4, chunk_updates=3)
+def test_sharded_and_padded_equals_unsharded(tmp_path):
+    """The CLI's `--devices 4` with 3 seeds (a subprocess, no XLA_FLAGS: one padding lane)
+    against this process's single device; its checkpoint loads and resumes here."""
+    cfg = small(method="ppo_static_bc", n_seeds=3, chunk_updates=3)
     here = run(cfg, write=False)
     d = tmp_path / "sharded"
     proc = _cli(_cli_args(cfg.replace(run_dir=str(d), devices=4)))
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
     s = json.loads((d / "summary.json").read_text())
-    assert len(s["devices"]) == 4
+    assert len(s["devices"]) == 4 and len(s["seeds"]) == 3
     there = read_metrics_csv(d / "metrics.csv")
     for k, v in here.metrics.items():
+        assert there[k].shape == (3, 6), k
         np.testing.assert_allclose(there[k], v, rtol=1e-5, atol=1e-6, err_msg=k)
-    # Its checkpoint, written over 4 devices, loads on this process's one.
+    # Its checkpoint, written over 4 devices with 4 lanes, loads on this process's one.
+    import shutil
+
     import jax
 
     from synjax.runner import load_checkpoint
 
     _, carry, _ = load_checkpoint(d)
     for a, b in zip(jax.tree.leaves(carry.params), jax.tree.leaves(here.carry.params), strict=True):
+        assert a.shape[0] == 3
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
-
-
-def test_seed_count_must_divide_devices():
-    code = (
-        "import jax; jax.config.update('jax_num_cpu_devices', 4)\n"
-        "from synjax.runner import seed_sharding\n"
-        "try:\n    seed_sharding(6)\nexcept ValueError as e:\n    print('ERR', e)\n"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
-    assert "ERR config.n_seeds = 6" in out.stdout and "4 visible devices" in out.stdout
+    # And resumes here, on 3 lanes, from the checkpoint after 3 updates.
+    shutil.rmtree(d / "checkpoints" / "6")
+    resumed = run(resume=d)
+    for k, v in here.metrics.items():
+        np.testing.assert_allclose(resumed.metrics[k], v, rtol=1e-5, atol=1e-6, err_msg=k)
 
 
 @pytest.mark.parametrize(
@@ -242,8 +242,8 @@ def test_device_count_after_the_backend_started_is_refused_or_warned():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, env=env)
     assert "ERR devices = 4 requested" in out.stdout and "started with 1 device(s)" in out.stdout, out.stderr
     cores = len(os.sched_getaffinity(0))
-    if cores > 1:  # 4 seeds split over 2 (or 4) cores, which the started backend can no longer do
-        assert "AUTO 1 ['4 seeds could use" in out.stdout, out.stdout
+    if cores > 1:  # 4 lanes split over 2 (or 4) cores, which the started backend can no longer do
+        assert "AUTO 1 ['4 lanes could use" in out.stdout, out.stdout
 
 
 def test_atomic_write_keeps_the_old_file_when_interrupted(tmp_path, monkeypatch):

@@ -7,6 +7,10 @@ Fields are of two kinds (rejax-style):
 * **traced** fields (`TRACED_FIELDS`) are plain numbers that enter the compiled program as
   array inputs (`Hyperparams`), so a grid of them is `vmap`ped like seeds: one compile for a
   whole sweep (`make_train(...)(keys, hparams)` with a leading axis on both).
+* **lane** fields (`LANE_FIELDS`: `method`, `action_target`, `w3_switch`) choose which parts
+  of the program a run uses. A program built for several values of them (`LaneValues`) takes
+  each lane's choice as traced switches in its `Hyperparams`, so different methods are lanes of
+  one vmapped program too; a program built for one value has it as a constant.
 
 The CLI (`python -m synjax.train`) is generated from this dataclass by tyro; each field's
 docstring below is its `--help` text.
@@ -25,6 +29,8 @@ from flax import struct
 
 Method = Literal["ppo", "static_bc", "ppo_static_bc", "ppo_dynamic_bc"]
 METHODS: tuple[str, ...] = ("ppo", "static_bc", "ppo_static_bc", "ppo_dynamic_bc")
+ACTION_TARGETS: tuple[str, ...] = ("soft", "argmax", "sample")
+W3_SWITCHES: tuple[str, ...] = ("beat_expert", "threshold", "never")
 
 
 @dataclass(frozen=True)
@@ -139,7 +145,7 @@ class TrainConfig:
     progress: bool = True
     """Show a progress bar."""
     devices: int = 0
-    """CPU devices to split the seed axis over (0: one per core when n_seeds allows; only on CPU and when XLA_FLAGS is unset)."""
+    """CPU devices to split the seeds over (0: one per core, at most one per seed; only on CPU and when XLA_FLAGS is unset; a seed count they do not divide is padded)."""
     distributed: bool = False
     """Call jax.distributed.initialize() (coordinator/process count/id from the flags below or the environment)."""
     coordinator_address: str | None = None
@@ -205,14 +211,23 @@ class TrainConfig:
         return cls(**d)
 
     def hyperparams(self) -> Hyperparams:
-        """The traced fields as an array pytree (scalars; stack them for a sweep)."""
-        return Hyperparams(**{k: jnp.float32(getattr(self, k)) for k in TRACED_FIELDS})
+        """The traced fields and the lane switches as an array pytree (scalars; stack them for
+        a sweep)."""
+        return Hyperparams(
+            **{k: jnp.float32(getattr(self, k)) for k in TRACED_FIELDS},
+            ppo_updates=jnp.bool_(self.uses_ppo),
+            has_expert=jnp.bool_(self.uses_expert),
+            grows_dataset=jnp.bool_(self.method == "ppo_dynamic_bc"),
+            action_target=jnp.int32(ACTION_TARGETS.index(self.action_target)),
+            w3_rule=jnp.int32(W3_SWITCHES.index(self.w3_switch)),
+        )
 
 
 TRACED_FIELDS: tuple[str, ...] = (
     "lr", "gamma", "gae_lambda", "clip_eps", "ent_coef", "vf_coef", "max_grad_norm",
     "w3_init", "w3_final", "w3_switch_return", "t_reward", "bc_lr", "bc_ent_coef",
 )  # fmt: skip
+LANE_FIELDS: tuple[str, ...] = ("method", "action_target", "w3_switch")
 
 
 @struct.dataclass
@@ -232,28 +247,83 @@ class Hyperparams:
     t_reward: jnp.ndarray
     bc_lr: jnp.ndarray
     bc_ent_coef: jnp.ndarray
+    # The lane switches (from LANE_FIELDS): constants of a program built for one method.
+    ppo_updates: jnp.ndarray  # bool: PPO trains the agent (not static_bc)
+    has_expert: jnp.ndarray  # bool: a BC expert guides, and is evaluated (not ppo)
+    grows_dataset: jnp.ndarray  # bool: evaluations grow D_E and retrain (ppo_dynamic_bc)
+    action_target: jnp.ndarray  # int32: index into ACTION_TARGETS
+    w3_rule: jnp.ndarray  # int32: index into W3_SWITCHES
 
     def broadcast(self, n: int) -> Hyperparams:
-        """Every field with a leading (seed) axis of length n; fields that have one stay."""
+        """Every field with a leading (lane) axis of length n; fields that have one stay."""
         return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,)) if jnp.ndim(x) == 0 else x, self)
 
 
 def stack_hyperparams(configs: list[TrainConfig]) -> Hyperparams:
-    """A sweep: the traced fields of several configs stacked on a leading axis.
+    """A sweep: the traced fields and lane switches of several configs, stacked on a leading
+    axis (one entry per config).
 
-    The configs must agree on every static field (they share one compiled program).
+    The configs must agree on every static field but the lane fields (they share one compiled
+    program, built for `LaneValues.of(configs)`).
     """
+    check_program_fields(configs, allowed=TRACED_FIELDS + LANE_FIELDS)
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *[c.hyperparams() for c in configs])
+
+
+def check_program_fields(configs: list[TrainConfig], allowed: tuple[str, ...]) -> None:
+    """ValueError naming the fields outside `allowed` on which `configs` disagree."""
     base = configs[0]
-    for c in configs[1:]:
-        diff = [
-            f.name
-            for f in dataclasses.fields(TrainConfig)
-            if f.name not in TRACED_FIELDS and getattr(c, f.name) != getattr(base, f.name)
-        ]
-        if diff:
-            raise ValueError(f"a sweep may vary only traced fields; these static fields differ: {diff}")
-    hps = [c.hyperparams() for c in configs]
-    return Hyperparams(**{k: jnp.stack([getattr(h, k) for h in hps]) for k in TRACED_FIELDS})
+    diff = sorted({
+        f.name
+        for c in configs[1:]
+        for f in dataclasses.fields(TrainConfig)
+        if f.name not in allowed and getattr(c, f.name) != getattr(base, f.name)
+    })  # fmt: skip
+    if diff:
+        raise ValueError(
+            f"configurations trained as one program may differ only in {sorted(allowed)}; "
+            f"these fields differ: {diff}"
+        )
+
+
+@dataclass(frozen=True)
+class LaneValues:
+    """The values the lane fields take over the lanes of one program (static).
+
+    A switch with one value over all lanes is a constant of the program (a single-method run
+    compiles only what its method uses); a switch with several is read per lane from
+    `Hyperparams`. `any_*` says whether the program needs a part at all, `mixed(name)` whether
+    it must be switched per lane.
+    """
+
+    methods: frozenset[str]
+    action_targets: frozenset[str]
+    w3_switches: frozenset[str]
+
+    @classmethod
+    def of(cls, configs: list[TrainConfig]) -> LaneValues:
+        return cls(
+            methods=frozenset(c.method for c in configs),
+            action_targets=frozenset(c.action_target for c in configs if c.uses_expert)
+            or frozenset({"soft"}),
+            w3_switches=frozenset(c.w3_switch for c in configs),
+        )
+
+    def _values(self, switch: str) -> set[bool]:
+        test = {"ppo_updates": lambda m: m != "static_bc", "has_expert": lambda m: m != "ppo",
+                "grows_dataset": lambda m: m == "ppo_dynamic_bc"}[switch]  # fmt: skip
+        return {test(m) for m in self.methods}
+
+    def any(self, switch: str) -> bool:
+        """Whether some lane has the boolean switch on (`ppo_updates`, `has_expert`,
+        `grows_dataset`)."""
+        return True in self._values(switch)
+
+    def switch(self, name: str, hp: Hyperparams) -> bool | jax.Array:
+        """The boolean switch `name` of a lane: a Python bool when all lanes agree, else the
+        lane's traced value from `hp`."""
+        values = self._values(name)
+        return next(iter(values)) if len(values) == 1 else getattr(hp, name)
 
 
 PRESETS: dict[str, TrainConfig] = {
@@ -313,8 +383,6 @@ def validate(config: TrainConfig) -> None:
         bad("eval_interval", "> 0 for static_bc (its results are its evaluations)")
     if config.method == "ppo_dynamic_bc" and config.eval_interval == 0:
         bad("eval_interval", "> 0 for ppo_dynamic_bc (the dataset grows at evaluations)")
-    if config.devices and config.n_seeds % config.devices:
-        bad("devices", f"a divisor of n_seeds={config.n_seeds}")
     from synjax.registry import known_ids
 
     ids = known_ids()
@@ -329,7 +397,9 @@ def validate(config: TrainConfig) -> None:
 __all__ = [
     "TrainConfig",
     "Hyperparams",
+    "LaneValues",
     "TRACED_FIELDS",
+    "LANE_FIELDS",
     "PRESETS",
     "METHODS",
     "stack_hyperparams",

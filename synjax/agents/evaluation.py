@@ -39,7 +39,7 @@ def evaluate(
     max_steps: int,
     action_dims: ActionDims,
     multi: bool,
-    greedy: bool,
+    greedy: bool | jax.Array,
     record: bool,
 ) -> EvalResult:
     """Run `n_episodes` fresh episodes of the policy `logits_fn(obs_batch) -> logits`.
@@ -49,6 +49,7 @@ def evaluate(
     little; under `vmap` it runs until the last episode of the batch ends). Envs with a
     `step_lazy` observe once per step (`synjax.envs.state_obs`). Step `t` uses the `t`-th key
     of `split(k_run, max_steps)` whatever the loop length, so results do not depend on it.
+    `greedy` may be traced (a bool array): then both actions are formed and it picks one.
     """
     k_reset, k_run = jax.random.split(key)
     obs, state = jax.vmap(env.reset, in_axes=(0, None))(
@@ -66,7 +67,10 @@ def evaluate(
         t, obs, state, alive, ret, length, rec = carry
         k_act, k_env = jax.random.split(keys[t])
         dist = action_distribution(logits_fn(obs), action_dims, multi)
-        action = dist.mode() if greedy else dist.sample(seed=k_act)
+        if isinstance(greedy, bool):
+            action = dist.mode() if greedy else dist.sample(seed=k_act)
+        else:
+            action = jnp.where(greedy, dist.mode(), dist.sample(seed=k_act))
         obs2, state2, reward, terminated, truncated, _ = step(
             jax.random.split(k_env, n_episodes), state, action, env_params
         )
@@ -101,3 +105,33 @@ def evaluate(
     *_, ret, length, (o, a, v) = jax.lax.while_loop(running, one_step, init)
     swap = lambda x: None if x is None else jnp.swapaxes(x, 0, 1)
     return EvalResult(returns=ret, lengths=length, obs=swap(o), actions=swap(a), valid=swap(v))
+
+
+def evaluate_policies(
+    key: jax.Array,
+    apply: Callable[[Any, jax.Array], jax.Array],
+    params: Any,
+    env: Any,
+    env_params: Any,
+    n_episodes: int,
+    max_steps: int,
+    action_dims: ActionDims,
+    multi: bool,
+) -> jax.Array:
+    """Returns `(P, 2, n_episodes)` of `P` policies of one network, stacked in `params` (a
+    leading axis), each evaluated on `n_episodes` fresh episodes with sampled (`[:, 0]`) and
+    greedy (`[:, 1]`) actions: one vmapped program. Policy p, mode m uses the key
+    `fold_in(fold_in(key, p), m)`."""
+    n_policies = jax.tree.leaves(params)[0].shape[0]
+
+    def one(p, k, greedy):
+        res = evaluate(k, lambda o: apply(p, o), env, env_params, n_episodes, max_steps,
+                       action_dims, multi, greedy, False)  # fmt: skip
+        return res.returns
+
+    keys = jax.vmap(lambda i: jax.vmap(lambda m: jax.random.fold_in(jax.random.fold_in(key, i), m))(
+        jnp.arange(2)))(jnp.arange(n_policies))  # fmt: skip
+    modes = jnp.array([False, True])
+    return jax.jit(jax.vmap(lambda p, ks: jax.vmap(lambda k, g: one(p, k, g))(ks, modes)))(
+        params, keys
+    )

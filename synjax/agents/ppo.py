@@ -25,7 +25,7 @@ import optax
 from flax import struct
 
 from synjax.agents import synergy
-from synjax.agents.config import Hyperparams, TrainConfig
+from synjax.agents.config import Hyperparams, LaneValues, TrainConfig
 from synjax.agents.networks import (
     ActorCritic,
     action_dims_of,
@@ -198,17 +198,23 @@ class Trainer:
 
     Attributes:
         config, env, env_params: as given.
+        lanes: the lane-field values the program serves (default: the config's own).
         network: the `ActorCritic`.
         action_dims, multi: the action description (see `synjax.agents.networks`).
     """
 
-    def __init__(self, config: TrainConfig, env: Any, env_params: Any):
+    def __init__(
+        self, config: TrainConfig, env: Any, env_params: Any, lanes: LaneValues | None = None
+    ):
         self.config, self.env, self.env_params = config, env, env_params
+        self.lanes = LaneValues.of([config]) if lanes is None else lanes
         self.action_dims, self.multi = action_dims_of(env.action_space(env_params))
         self.network = ActorCritic(self.action_dims, tuple(config.hidden), config.torso)
         obs_space = env.observation_space(env_params)
         self.obs_shape = tuple(obs_space.shape)
-        self.expert = synergy.ExpertSetup.build(config, env, env_params, self.action_dims, self.multi)
+        self.expert = synergy.ExpertSetup.build(
+            config, env, env_params, self.action_dims, self.multi, self.lanes
+        )
 
     # -- pure pieces ---------------------------------------------------------------------
     def default_hyperparams(self) -> Hyperparams:
@@ -320,8 +326,8 @@ class Trainer:
             "return": ret,
         }
         batch = jax.tree.map(lambda x: x.reshape((c.rollout_steps,) + x.shape[2:]), batch)
-        if c.uses_expert:
-            batch["expert_logits"] = self.expert.targets(carry.synergy, batch["obs"], k_target)
+        if self.lanes.any("has_expert"):
+            batch["expert_logits"] = self.expert.targets(carry.synergy, batch["obs"], k_target, hp)
         tx = make_optimizer(c, hp)
         w3 = carry.synergy.w3
 
@@ -344,6 +350,8 @@ class Trainer:
             epoch, (carry.params, carry.opt_state), jax.random.split(k_epochs, c.update_epochs)
         )
         metrics = jax.tree.map(jnp.mean, m)
+        has_expert = self.lanes.switch("has_expert", hp)
+        metrics["action_loss"] = synergy.lane_where(has_expert, metrics["action_loss"], jnp.float32(0))
         return carry.replace(params=params, opt_state=opt_state), metrics
 
     def _train_part(
@@ -352,10 +360,15 @@ class Trainer:
         """One PPO update of one seed (rollout + epochs); returns the key for its evaluation."""
         key, k_update, k_eval = jax.random.split(carry.key, 3)
         carry = carry.replace(key=key)
-        if self.config.uses_ppo:
-            carry, metrics = self._ppo_update(carry, hp, k_update)
-        else:  # static_bc: no RL; the update only advances the step counter
-            metrics = {k: jnp.float32(jnp.nan) for k in PPO_METRICS}
+        nan_metrics = {k: jnp.float32(jnp.nan) for k in PPO_METRICS}
+        if self.lanes.any("ppo_updates"):
+            updated, metrics = self._ppo_update(carry, hp, k_update)
+            # static_bc lanes: no RL, the update only advances the step counter
+            trains_ppo = self.lanes.switch("ppo_updates", hp)
+            carry = synergy.lane_select(trains_ppo, updated, carry)
+            metrics = synergy.lane_select(trains_ppo, metrics, nan_metrics)
+        else:
+            metrics = nan_metrics
         return carry.replace(update=carry.update + 1), metrics, k_eval
 
     def _eval_part(
@@ -461,6 +474,12 @@ def _nan_like(fn):
 PPO_METRICS = ("policy_loss", "value_loss", "entropy", "action_loss", "approx_kl", "clip_frac")
 
 
-def make_train(config: TrainConfig, env: Any, env_params: Any) -> Trainer:
-    """Build the trainer for `config` on `env`. `make_train(...)(key)` trains one seed."""
-    return Trainer(config, env, env_params)
+def make_train(
+    config: TrainConfig, env: Any, env_params: Any, lanes: LaneValues | None = None
+) -> Trainer:
+    """Build the trainer for `config` on `env`. `make_train(...)(key)` trains one seed.
+
+    `lanes`: the lane-field values the program must serve (`LaneValues.of(configs)`), for
+    several methods as lanes of one program; each lane's `Hyperparams` then say which it runs.
+    """
+    return Trainer(config, env, env_params, lanes)

@@ -17,6 +17,10 @@ provides the pure pieces the trainer calls:
 
 The expert is evaluated before it is retrained at the same evaluation: the w3 switch compares
 the agent with the expert that guided it during the interval that just ended.
+
+A program built for several methods (`LaneValues`) has every part some lane needs; each lane's
+switches (`Hyperparams.has_expert`, ...) select what its method alone would compute and report:
+a PPO lane keeps w3 = 0 and NaN expert metrics, a static lane's dataset never grows.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ import numpy as np
 from flax import struct
 
 from synjax.agents import bc
-from synjax.agents.config import Hyperparams, TrainConfig
+from synjax.agents.config import ACTION_TARGETS, W3_SWITCHES, Hyperparams, LaneValues, TrainConfig
 from synjax.agents.evaluation import evaluate
 from synjax.agents.networks import ActionDims, PolicyNet, action_distribution, one_hot_logits
 from synjax.data import buffer
@@ -120,14 +124,17 @@ class ExpertSetup:
     demo_obs: np.ndarray | None
     demo_act: np.ndarray | None
     eval_steps: int
+    lanes: LaneValues
 
     @classmethod
     def build(
-        cls, config: TrainConfig, env: Any, env_params: Any, action_dims: ActionDims, multi: bool
-    ) -> ExpertSetup:
+        cls, config: TrainConfig, env: Any, env_params: Any, action_dims: ActionDims, multi: bool,
+        lanes: LaneValues,
+    ) -> ExpertSetup:  # fmt: skip
         eval_steps = config.eval_max_steps or int(env_params.max_steps_in_episode)
-        if not config.uses_expert:
-            return cls(config, env, env_params, action_dims, multi, None, None, None, eval_steps)
+        if not lanes.any("has_expert"):
+            return cls(config, env, env_params, action_dims, multi, None, None, None, eval_steps,
+                       lanes)  # fmt: skip
         _, obs, act = load_demos_for(config, env, env_params)
         if len(obs) >= config.dataset_capacity:
             raise ValueError(
@@ -135,7 +142,7 @@ class ExpertSetup:
                 f"{len(obs)} demonstration rows"
             )
         net = PolicyNet(action_dims, tuple(config.bc_hidden), config.torso)
-        return cls(config, env, env_params, action_dims, multi, net, obs, act, eval_steps)
+        return cls(config, env, env_params, action_dims, multi, net, obs, act, eval_steps, lanes)
 
     # ------------------------------------------------------------------------------------
     def init(self, key: jax.Array, hp: Hyperparams, agent_params: Any) -> SynergyState:
@@ -147,7 +154,7 @@ class ExpertSetup:
             best_agent_return=jnp.float32(-jnp.inf),
             n_evals=jnp.int32(0),
         )
-        if not c.uses_expert:
+        if not self.lanes.any("has_expert"):
             return SynergyState(
                 w3=jnp.float32(0.0), expert_params=None, expert_opt_state=None, dataset=None,
                 expert_accuracy=nan, best_expert_params=None, best_expert_return=nan, **common,
@@ -164,21 +171,33 @@ class ExpertSetup:
             self.network, params, opt_state, dataset, jnp.arange(n), jnp.ones(n, bool), k_train,
             c.bc_init_epochs, c.bc_minibatch_size, hp.bc_lr, hp.bc_ent_coef, self.multi,
         )  # fmt: skip
+        has_expert = self.lanes.switch("has_expert", hp)
         return SynergyState(
-            w3=hp.w3_init, expert_params=params, expert_opt_state=opt_state, dataset=dataset,
-            expert_accuracy=m["bc_accuracy"], best_expert_params=params,
-            best_expert_return=jnp.float32(-jnp.inf), **common,
+            w3=lane_where(has_expert, hp.w3_init, jnp.float32(0.0)), expert_params=params,
+            expert_opt_state=opt_state, dataset=dataset,
+            expert_accuracy=lane_where(has_expert, m["bc_accuracy"], nan),
+            best_expert_params=params,
+            best_expert_return=lane_where(has_expert, jnp.float32(-jnp.inf), nan), **common,
         )  # fmt: skip
 
-    def targets(self, state: SynergyState, obs: jax.Array, key: jax.Array) -> jax.Array:
+    def targets(
+        self, state: SynergyState, obs: jax.Array, key: jax.Array, hp: Hyperparams
+    ) -> jax.Array:
         """Action-loss target logits `(B, sum(action_dims))` for the batch `obs`."""
         logits = self.network.apply(state.expert_params, obs)
-        mode = self.config.action_target
-        if mode == "soft":
-            return jax.lax.stop_gradient(logits)
         dist = action_distribution(logits, self.action_dims, self.multi)
-        acts = dist.mode() if mode == "argmax" else dist.sample(seed=key)
-        return one_hot_logits(acts, self.action_dims, self.multi)
+        make = {
+            "soft": lambda: jax.lax.stop_gradient(logits),
+            "argmax": lambda: one_hot_logits(dist.mode(), self.action_dims, self.multi),
+            "sample": lambda: one_hot_logits(dist.sample(seed=key), self.action_dims, self.multi),
+        }
+        used = [t for t in ACTION_TARGETS if t in self.lanes.action_targets]
+        if len(used) == 1:
+            return make[used[0]]()
+        out = make[used[0]]()
+        for t in used[1:]:
+            out = jnp.where(hp.action_target == ACTION_TARGETS.index(t), make[t](), out)
+        return out
 
     def _eval(self, key: jax.Array, net: Any, params: Any, record: bool):
         c = self.config
@@ -192,44 +211,65 @@ class ExpertSetup:
         agent_network: Any,
     ) -> tuple[SynergyState, dict[str, jax.Array]]:  # fmt: skip
         """The evaluation step (module docstring); the trainer decides when it is due."""
-        c = self.config
+        lanes = self.lanes
         nan = jnp.float32(jnp.nan)
         k_agent, k_expert, k_train = jax.random.split(key, 3)
-        dynamic = c.method == "ppo_dynamic_bc"
+        trains_ppo = lanes.switch("ppo_updates", hp)
+        has_expert = lanes.switch("has_expert", hp)
         m = {k: nan for k in EVAL_METRICS}
         m.update(rows_added=jnp.float32(0), expert_retrained=jnp.float32(0))
-        if c.uses_ppo:
+        if lanes.any("ppo_updates"):
             policy = _PolicyOf(agent_network)
-            res = self._eval(k_agent, policy, agent_params, record=dynamic)
+            res = self._eval(k_agent, policy, agent_params, record=lanes.any("grows_dataset"))
             agent_mean = res.returns.mean()
-            m.update(eval_return=agent_mean, eval_length=res.lengths.mean())
-            better = agent_mean > state.best_agent_return
+            m.update(eval_return=lane_where(trains_ppo, agent_mean, nan),
+                     eval_length=lane_where(trains_ppo, res.lengths.mean(), nan))  # fmt: skip
+            better = lane_and(trains_ppo, agent_mean > state.best_agent_return)
             state = state.replace(
                 best_agent_return=jnp.where(better, agent_mean, state.best_agent_return),
                 best_agent_params=_select(better, agent_params, state.best_agent_params),
             )
-        if c.uses_expert:
+        if lanes.any("has_expert"):
             eres = self._eval(k_expert, self.network, state.expert_params, record=False)
             expert_mean = eres.returns.mean()
-            m.update(expert_eval_return=expert_mean, expert_eval_length=eres.lengths.mean())
-            better = expert_mean > state.best_expert_return
+            m.update(expert_eval_return=lane_where(has_expert, expert_mean, nan),
+                     expert_eval_length=lane_where(has_expert, eres.lengths.mean(), nan))  # fmt: skip
+            better = lane_and(has_expert, expert_mean > state.best_expert_return)
             state = state.replace(
                 best_expert_return=jnp.where(better, expert_mean, state.best_expert_return),
                 best_expert_params=_select(better, state.expert_params, state.best_expert_params),
             )
-            if c.uses_ppo and c.w3_switch != "never":
-                bar = expert_mean if c.w3_switch == "beat_expert" else hp.w3_switch_return
-                switched = state.switched | (agent_mean > bar)
-                state = state.replace(
-                    switched=switched, w3=jnp.where(switched, hp.w3_final, hp.w3_init)
-                )
-        if dynamic:
-            state, dm = self._grow_and_retrain(state, res, hp, k_train)
-            m.update(dm)
-        if c.uses_expert:
-            m.update(dataset_size=state.dataset.size().astype(jnp.float32),
-                     expert_accuracy=state.expert_accuracy)  # fmt: skip
+            if lanes.any("ppo_updates") and lanes.w3_switches != {"never"}:
+                state = self._switch_w3(state, hp, agent_mean, expert_mean)
+        if lanes.any("grows_dataset"):
+            grown, dm = self._grow_and_retrain(state, res, hp, k_train)
+            grows = lanes.switch("grows_dataset", hp)
+            state = lane_select(grows, grown, state)
+            m.update({k: lane_where(grows, v, jnp.float32(0)) for k, v in dm.items()})
+        if lanes.any("has_expert"):
+            m.update(dataset_size=lane_where(has_expert, state.dataset.size().astype(jnp.float32), nan),
+                     expert_accuracy=lane_where(has_expert, state.expert_accuracy, nan))  # fmt: skip
         return state.replace(n_evals=state.n_evals + 1), m
+
+    def _switch_w3(self, state: SynergyState, hp: Hyperparams, agent_mean, expert_mean):
+        """w3 drops to w3_final for good once the agent's evaluation beats the bar: the
+        expert's (`beat_expert`) or `w3_switch_return` (`threshold`); only in lanes that train
+        PPO with an expert and a rule other than `never`."""
+        rules = self.lanes.w3_switches
+        if rules == {"beat_expert"}:
+            bar = expert_mean
+        elif rules == {"threshold"}:
+            bar = hp.w3_switch_return
+        else:
+            bar = jnp.where(hp.w3_rule == W3_SWITCHES.index("threshold"), hp.w3_switch_return,
+                            expert_mean)  # fmt: skip
+        active = lane_and(self.lanes.switch("ppo_updates", hp),
+                          self.lanes.switch("has_expert", hp))  # fmt: skip
+        if "never" in rules and len(rules) > 1:
+            active = lane_and(active, hp.w3_rule != W3_SWITCHES.index("never"))
+        switched = state.switched | lane_and(active, agent_mean > bar)
+        w3 = lane_where(active, jnp.where(switched, hp.w3_final, hp.w3_init), state.w3)
+        return state.replace(switched=switched, w3=w3)
 
     def _grow_and_retrain(self, state: SynergyState, res, hp: Hyperparams, key: jax.Array):
         c = self.config
@@ -254,6 +294,27 @@ class ExpertSetup:
             "rows_added": added.astype(jnp.float32),
             "expert_retrained": (added > 0).astype(jnp.float32),
         }
+
+
+def lane_where(on: bool | jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:
+    """`a` in lanes whose switch is on, else `b` (a Python bool picks one statically)."""
+    if isinstance(on, bool):
+        return a if on else b
+    return jnp.where(on, a, b)
+
+
+def lane_and(on: bool | jax.Array, x: jax.Array) -> jax.Array:
+    """`on & x`, with a Python bool `on` folded away."""
+    if isinstance(on, bool):
+        return x if on else jnp.zeros_like(x, bool)
+    return on & x
+
+
+def lane_select(on: bool | jax.Array, new: Any, old: Any) -> Any:
+    """The pytree `new` in lanes whose switch is on, else `old` (leaf by leaf)."""
+    if isinstance(on, bool):
+        return new if on else old
+    return jax.tree.map(lambda a, b: jnp.where(on, a, b), new, old)
 
 
 class _PolicyOf:

@@ -62,3 +62,21 @@ def test_evaluate_without_recording_has_no_trajectories():
     res = evaluate(jax.random.key(0), logits_fn, env, params, 3, 20, dims, multi, False, False)
     assert res.obs is None and res.actions is None and res.valid.shape == (3, 20)
     assert np.all(np.asarray(res.lengths) == np.asarray(res.valid).sum(1))
+
+
+def test_evaluate_policies_equals_one_evaluate_per_policy_and_mode():
+    from synjax.agents.evaluation import evaluate_policies
+
+    env, params = synjax.make("CliffCircular-v0")
+    dims, multi = action_dims_of(env.action_space(params))
+    ws = jax.random.normal(jax.random.key(3), (3, 25, 5))  # three linear policies
+    apply = lambda w, o: o @ w  # noqa: E731
+    key = jax.random.key(11)
+    got = np.asarray(evaluate_policies(key, apply, ws, env, params, 6, 40, dims, multi))
+    assert got.shape == (3, 2, 6)
+    for p in range(3):
+        for m, greedy in enumerate((False, True)):
+            k = jax.random.fold_in(jax.random.fold_in(key, p), m)
+            res = evaluate(k, lambda o, w=ws[p]: o @ w, env, params, 6, 40, dims, multi, greedy,
+                           False)  # fmt: skip
+            np.testing.assert_allclose(got[p, m], np.asarray(res.returns), atol=1e-5)

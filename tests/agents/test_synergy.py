@@ -15,7 +15,7 @@ import pytest
 
 import synjax
 from synjax.agents import synergy
-from synjax.agents.config import METHODS, TrainConfig
+from synjax.agents.config import METHODS, LaneValues, TrainConfig
 from synjax.agents.evaluation import EvalResult
 from synjax.agents.networks import ActorCritic
 from synjax.agents.ppo import PPO_METRICS, make_train
@@ -278,10 +278,15 @@ def test_w3_switch_modes(monkeypatch, steppers, runs):
     base = steppers["ppo_static_bc"].trainer.expert
     carry = runs["ppo_static_bc"][0][0]
     hp = base.config.hyperparams().replace(w3_switch_return=jnp.float32(-20.0))
-    thr = dataclasses.replace(base, config=base.config.replace(w3_switch="threshold"))
+
+    def with_switch(rule):  # the setup of a program built for that rule alone
+        config = base.config.replace(w3_switch=rule)
+        return dataclasses.replace(base, config=config, lanes=LaneValues.of([config]))
+
+    thr = with_switch("threshold")
     states, _ = scripted_evals(monkeypatch, thr, carry, [-50, -10, -90], [0, 0, 0], hp)
     assert [bool(s.switched) for s in states] == [False, True, True]
-    never = dataclasses.replace(base, config=base.config.replace(w3_switch="never"))
+    never = with_switch("never")
     states, _ = scripted_evals(monkeypatch, never, carry, [50, 60], [0, 0])
     assert all(float(s.w3) == base.config.w3_init for s in states)
 

@@ -1,0 +1,110 @@
+"""Several methods as the lanes of one program: each lane equals its method alone; the sweep's
+run directory, resume and errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from synjax.agents.config import TrainConfig
+from synjax.runner import read_metrics_csv, run, run_sweep
+
+BASE = TrainConfig(
+    env_id="CliffCircular-v0", total_steps=6 * 512, n_envs=8, rollout_steps=512,
+    minibatch_size=128, update_epochs=2, n_seeds=2, eval_interval=1024, n_eval_episodes=4,
+    n_demo_episodes=10, bc_init_epochs=2, bc_retrain_epochs=2, bc_retrain_latest=500,
+    dataset_capacity=4000, t_reward=-200.0, progress=False, chunk_updates=3,
+)  # fmt: skip
+# Every switch mixed: PPO on/off, expert on/off, growth on/off, soft and argmax targets, two
+# w3 rules, and a traced hyperparameter that differs.
+CONFIGS = {
+    "ppo": BASE.replace(method="ppo", lr=1e-3),
+    "static_bc": BASE.replace(method="static_bc", n_seeds=1),
+    "ppo_static_bc_argmax": BASE.replace(method="ppo_static_bc", action_target="argmax",
+                                         w3_switch="threshold", w3_switch_return=-50.0),
+    "ppo_dynamic_bc": BASE,
+}
+
+
+@pytest.fixture(scope="module")
+def sweep(tmp_path_factory):
+    return run_sweep(CONFIGS, run_dir=tmp_path_factory.mktemp("sweep") / "s")
+
+
+@pytest.fixture(scope="module")
+def alone():
+    return {name: run(c, write=False) for name, c in CONFIGS.items()}
+
+
+@pytest.mark.parametrize("name", list(CONFIGS))
+def test_each_lane_equals_its_method_alone(sweep, alone, name):
+    lane, single = sweep.runs[name], alone[name]
+    assert set(lane.metrics) == set(single.metrics)
+    for k, v in single.metrics.items():
+        assert lane.metrics[k].shape == v.shape, k
+        np.testing.assert_array_equal(np.isnan(lane.metrics[k]), np.isnan(v), err_msg=k)
+        np.testing.assert_allclose(lane.metrics[k], v, rtol=1e-5, atol=1e-6, err_msg=k)
+    for a, b in zip(lane.summary["seeds"], single.summary["seeds"], strict=True):
+        assert a.keys() == b.keys()
+        for k in a:
+            assert (a[k] is None) == (b[k] is None), k
+            assert a[k] is None or a[k] == pytest.approx(b[k], rel=1e-5, abs=1e-6), k
+
+
+def test_switches_do_what_the_methods_say(sweep):
+    m = {n: r.metrics for n, r in sweep.runs.items()}
+    assert np.isnan(m["static_bc"]["policy_loss"]).all() and np.isnan(m["static_bc"]["eval_return"]).all()
+    assert np.isnan(m["ppo"]["expert_eval_return"]).all() and (m["ppo"]["w3"] == 0).all()
+    assert (m["ppo"]["action_loss"] == 0).all() and (m["ppo_dynamic_bc"]["action_loss"] > 0).all()
+    evals = ~np.isnan(m["ppo_dynamic_bc"]["eval_return"][0])
+    assert evals.sum() == 3 and (m["ppo_static_bc_argmax"]["rows_added"][:, evals] == 0).all()
+    assert (m["ppo_dynamic_bc"]["rows_added"][:, evals] > 0).all()
+    # threshold -50: the first evaluation switches w3 from 1.0 to 0.2
+    w3 = m["ppo_static_bc_argmax"]["w3"][0]
+    assert w3[0] == 1.0 and w3[-1] == pytest.approx(0.2)
+
+
+def test_sweep_directory(sweep):
+    d = sweep.run_dir
+    saved = json.loads((d / "sweep.json").read_text())["configs"]
+    assert {n: TrainConfig(**{**c, "hidden": tuple(c["hidden"]), "bc_hidden": tuple(c["bc_hidden"]),
+                             "env_kwargs": tuple(c["env_kwargs"])}) for n, c in saved.items()} == CONFIGS
+    for name, c in CONFIGS.items():
+        assert TrainConfig.from_json((d / name / "config.json").read_text()) == c
+        csv = read_metrics_csv(d / name / "metrics.csv")
+        np.testing.assert_array_equal(csv["mean_return"], sweep.runs[name].metrics["mean_return"])
+        assert (d / name / "curves.png").exists()
+        assert json.loads((d / name / "summary.json").read_text())["n_seeds"] == c.n_seeds
+    s = json.loads((d / "summary.json").read_text())
+    assert s["lanes"] == 7 and s["configs"]["static_bc"] == 1 and s["compile_s"] > 0
+    assert (d / "checkpoints").is_dir()
+
+
+def test_sweep_resume_is_exact(sweep, tmp_path):
+    import shutil
+
+    d = tmp_path / "s"
+    shutil.copytree(sweep.run_dir, d)
+    # Roll back to the checkpoint after 3 updates, as if killed in the second chunk.
+    for p in (d / "checkpoints").iterdir():
+        if p.name == "6":
+            shutil.rmtree(p)
+    again = run_sweep(resume=d)
+    for name in CONFIGS:
+        first = read_metrics_csv(sweep.run_dir / name / "metrics.csv")
+        second = read_metrics_csv(d / name / "metrics.csv")
+        for k, v in first.items():
+            np.testing.assert_array_equal(second[k], v, err_msg=f"{name} {k}")
+        assert (d / name / "metrics.csv").read_bytes() == (
+            sweep.run_dir / name / "metrics.csv"
+        ).read_bytes()
+    assert again.summary["lanes"] == 7
+
+
+def test_sweep_rejects_configs_that_differ_in_the_program():
+    with pytest.raises(ValueError, match="n_envs"):
+        run_sweep({"a": BASE, "b": BASE.replace(n_envs=16)}, write=False)
+    with pytest.raises(ValueError, match="entry name"):
+        run_sweep({"a/b": BASE}, write=False)
