@@ -19,6 +19,10 @@ chunks:
 checkpoint; rows of `metrics.csv` beyond that checkpoint are dropped first, so the files and
 the final carry equal those of an uninterrupted run bit for bit.
 
+With several processes (`jax.distributed`), the lane axis is sharded over every process's
+devices, each process runs its slice, and process 0 alone writes the run directory: metrics
+and the checkpointed carry are gathered to it. Resuming runs in one process.
+
 A run directory holds `config.json`, `metrics.csv`, `summary.json`, `checkpoints/`, `curves.png`
 and `timing.json` (the wall time spent on the run when each checkpoint was written, so that a
 resumed run's summary also gives its total over all sittings, `wall_time_total_s`). A sweep's
@@ -115,15 +119,26 @@ def _put(tree: Any, sharding: NamedSharding | None) -> Any:
 
 
 class _Checkpointer:
-    """Orbax CheckpointManager of the training carry, keyed by updates done."""
+    """Orbax CheckpointManager of the training carry, keyed by updates done.
+
+    In a multi-process run only process 0 makes one, and it saves the carry gathered to host
+    numpy (`_gather`): orbax is told that process 0 is its only process (`active_processes`),
+    so it waits on no barrier the other processes never reach, and the checkpoint is whole in
+    process 0's run directory (no filesystem shared between hosts is needed).
+    """
 
     def __init__(self, directory: Path):
         import orbax.checkpoint as ocp
 
         self._ocp = ocp
+        multi = ocp.options.MultiprocessingOptions(
+            primary_host=0, active_processes={0} if jax.process_count() > 1 else None
+        )
         self.manager = ocp.CheckpointManager(
             directory.resolve(),
-            options=ocp.CheckpointManagerOptions(max_to_keep=2, create=True),
+            options=ocp.CheckpointManagerOptions(
+                max_to_keep=2, create=True, multiprocessing_options=multi
+            ),
             item_handlers=ocp.StandardCheckpointHandler(),
         )
 
@@ -400,8 +415,12 @@ def _train(
 ) -> SweepResult:  # fmt: skip
     """The loop behind `run` and `run_sweep`: one program for every lane of `configs`."""
     t_start = time.time()
+    if resume and jax.process_count() > 1:  # only process 0 has the checkpoints
+        raise ValueError("resuming runs in one process (without jax.distributed)")
     base = next(iter(configs.values()))
-    is_main = jax.process_index() == 0
+    is_main = jax.process_index() == 0  # the process that writes the run directory
+    # With several processes, checkpointing gathers the carry, which every process takes part in.
+    gather_carry = write and base.checkpoint and jax.process_count() > 1
     write = write and is_main
     ckpt = _Checkpointer(run_dir / "checkpoints") if write and base.checkpoint else None
     stored = ckpt.lanes() if (resume and ckpt is not None) else None
@@ -474,8 +493,9 @@ def _train(
                 for p, part in zip(csvs, parts, strict=True):
                     _append_csv(p, {k: v[part] for k, v in m.items()}, done_updates)
             done_updates += n
+            saved = _gather(carry) if gather_carry else carry
             if ckpt is not None:
-                ckpt.save(done_updates, carry)
+                ckpt.save(done_updates, saved)
                 _record_spent(run_dir, done_updates, spent(), ckpt.steps())
             if bar is not None:
                 _advance(bar, base, lanes, n, m, train_s, timed_updates)
@@ -563,6 +583,8 @@ def load_checkpoint(
 
 
 def _gather(tree: Any) -> Any:
+    """Every leaf's global value as host numpy, on every process (a collective: with several
+    processes each must call it, in the same order); on one process, `tree` itself."""
     if jax.process_count() == 1:
         return tree
     from jax.experimental import multihost_utils

@@ -11,13 +11,21 @@ override) and `--resume RUN_DIR`.
 
 On CPU, unless XLA_FLAGS sets a device count, the CPU is split into one XLA device per core
 (as many as divide n_seeds) and the seed axis is sharded over them (`--devices N` to choose).
-With `--distributed`, `jax.distributed.initialize` is called first (multi-host).
+With `--distributed`, `jax.distributed.initialize` is called first (multi-host): no device
+split then (one CPU device per process unless XLA_FLAGS sets a count), CPU processes exchange
+collectives over gloo, and process 0 alone writes the run directory. `--resume` runs in one
+process (also for a run that was trained with `--distributed`).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from synjax.agents.config import TrainConfig
 
 
 def _pre_parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
@@ -25,6 +33,35 @@ def _pre_parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     pre.add_argument("--preset", default="default")
     pre.add_argument("--resume", default=None)
     return pre.parse_known_args(argv)
+
+
+def _initialize_distributed(config: TrainConfig) -> str | None:
+    """Join the cluster with `jax.distributed.initialize` (the config's coordinator address,
+    process count and id; those left None come from the cluster environment jax detects).
+    Returns an error line when jax finds no complete cluster setting, else None.
+
+    Before that, unless JAX_CPU_COLLECTIVES_IMPLEMENTATION chooses otherwise, CPU collectives
+    are set to gloo (TCP between the processes; read when the CPU backend starts, so it must be
+    set before anything runs JAX). It is jax 0.11's default, set here so that CPU runs do not
+    depend on it; GPU and TPU collectives do not use it.
+    """
+    import jax
+
+    if not os.environ.get("JAX_CPU_COLLECTIVES_IMPLEMENTATION"):
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    try:
+        jax.distributed.initialize(
+            coordinator_address=config.coordinator_address,
+            num_processes=config.num_processes,
+            process_id=config.process_id,
+        )
+    except ValueError as e:  # jax's "coordinator_address should be defined." and the like
+        return (
+            f"--distributed: {e} No cluster environment that jax detects (SLURM, Open MPI, "
+            "Cloud TPU, ...): give --coordinator-address HOST:PORT --num-processes N "
+            "--process-id I"
+        )  # fmt: skip
+    return None
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -45,16 +82,20 @@ def main(argv: list[str] | None = None) -> int:
     if ns.resume is not None:  # the run's own config; flags other than --resume are ignored
         from pathlib import Path
 
+        if config.distributed:
+            print("error: --resume runs in one process: drop --distributed", file=sys.stderr)
+            return 2
+        # A run trained with --distributed resumes in this one process too.
         config = TrainConfig.from_json((Path(ns.resume) / "config.json").read_text())
+        config = config.replace(distributed=False)
 
     import jax
 
     if config.distributed:
-        jax.distributed.initialize(
-            coordinator_address=config.coordinator_address,
-            num_processes=config.num_processes,
-            process_id=config.process_id,
-        )
+        error = _initialize_distributed(config)
+        if error is not None:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
     from synjax.runner import configure_cpu_devices, run
 
     if not config.distributed:
@@ -65,7 +106,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     s = result.summary
-    print(f"run directory: {result.run_dir}")
+    if result.run_dir is not None:
+        print(f"run directory: {result.run_dir}")
+    else:  # not process 0 of a --distributed run
+        i, n = jax.process_index(), jax.process_count()
+        print(f"process {i} of {n}: process 0 writes the run directory")
     rets = [x["mean_return_last100"] for x in s["seeds"]]
     print(f"final mean return (last 100 episodes) per seed: {rets}")
     evals = [x["final_eval_return"] for x in s["seeds"]]

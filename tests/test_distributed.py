@@ -1,0 +1,135 @@
+"""`python -m synjax.train --distributed` for real: 2 processes on one machine over loopback (CPU,
+one XLA device each, gloo collectives), against a single-process run of the same seeds."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from synjax.runner import read_metrics_csv
+
+REPO = Path(__file__).resolve().parents[1]
+
+# A tiny PPO+DynamicBC run: 4 updates in 2 chunks (2 checkpoints), evaluations after updates 2
+# and 4, each adding its trajectories to the dataset and retraining the expert.
+ARGS = [
+    "--method", "ppo_dynamic_bc", "--env-id", "CliffCircular-v0", "--n-seeds", "2",
+    "--total-steps", "2048", "--n-envs", "8", "--rollout-steps", "512", "--minibatch-size", "128",
+    "--update-epochs", "2", "--chunk-updates", "2", "--eval-interval", "1024",
+    "--n-eval-episodes", "4", "--n-demo-episodes", "10", "--bc-init-epochs", "2",
+    "--bc-retrain-epochs", "2", "--bc-retrain-latest", "500", "--dataset-capacity", "4000",
+    "--t-reward", "-200", "--no-progress",
+]  # fmt: skip
+TIMEOUT_S = 180
+
+
+def _env() -> dict[str, str]:
+    """The children's environment, explicit: no JAX_*/XLA_FLAGS or cluster variables from the
+    caller (which jax.distributed would auto-detect), CPU only, this checkout first on the path.
+    XLA_FLAGS forces no device count (a distributed child has one CPU device); it lowers the
+    LLVM optimisation level, which halves the compile time that dominates these tiny runs (both
+    sides of the comparison use it)."""
+    cluster = ("JAX_", "XLA_", "SLURM_", "OMPI_", "PMI_", "TPU_", "CLOUD_TPU")
+    env = {k: v for k, v in os.environ.items() if not k.startswith(cluster)}
+    env["JAX_PLATFORMS"] = "cpu"
+    env["XLA_FLAGS"] = "--xla_backend_optimization_level=0"
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])])
+    return env
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _run_all(
+    jobs: dict[str, tuple[list[str], Path]], logs: Path
+) -> dict[str, tuple[int, str, str]]:
+    """Start every job (`python -m synjax.train ARGS` in its own working directory) at once, wait
+    for all of them up to TIMEOUT_S, and always end them: (returncode, stdout, stderr) per job.
+    SIGKILL, since a process in jax.distributed catches SIGTERM (jax's preemption notifier)."""
+    procs: dict[str, subprocess.Popen] = {}
+    try:
+        for name, (args, cwd) in jobs.items():
+            cwd.mkdir(parents=True, exist_ok=True)
+            with open(logs / f"{name}.out", "w") as out, open(logs / f"{name}.err", "w") as err:
+                procs[name] = subprocess.Popen(
+                    [sys.executable, "-m", "synjax.train", *args],
+                    cwd=cwd, env=_env(), stdout=out, stderr=err, stdin=subprocess.DEVNULL,
+                )  # fmt: skip
+        deadline = time.monotonic() + TIMEOUT_S
+        for p in procs.values():
+            try:
+                p.wait(timeout=max(deadline - time.monotonic(), 0.1))
+            except subprocess.TimeoutExpired:
+                break
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+            p.wait()
+    return {
+        name: (p.returncode, (logs / f"{name}.out").read_text(), (logs / f"{name}.err").read_text())
+        for name, p in procs.items()
+    }
+
+
+def test_two_processes_equal_one(tmp_path):
+    """Seeds 0 and 1 sharded over 2 processes: process 0 alone writes the run directory, and its
+    metrics.csv and checkpoint equal those of one process (2 CPU devices: the same split)."""
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    port = _free_port()
+    dist = ["--distributed", "--coordinator-address", f"127.0.0.1:{port}", "--num-processes", "2"]
+    jobs = {
+        "p0": ([*ARGS, *dist, "--process-id", "0", "--run-dir", "run"], tmp_path / "p0"),
+        "p1": ([*ARGS, *dist, "--process-id", "1", "--run-dir", "run"], tmp_path / "p1"),
+        "one": ([*ARGS, "--devices", "2", "--run-dir", "run"], tmp_path / "one"),
+    }
+    res = _run_all(jobs, logs)
+    for name, (rc, out, err) in res.items():
+        why = f" (killed: not done after {TIMEOUT_S} s)" if rc == -9 else ""
+        assert rc == 0, f"{name}: exit code {rc}{why}\n{out}\n{err[-3000:]}"
+    assert "run directory: run" in res["p0"][1]
+    assert "process 1 of 2: process 0 writes the run directory" in res["p1"][1]
+    assert list((tmp_path / "p1").iterdir()) == [], "process 1 wrote files"
+    d = tmp_path / "p0" / "run"
+    for name in ("config.json", "metrics.csv", "summary.json", "curves.png", "timing.json"):
+        assert (d / name).exists(), name
+    assert sorted(p.name for p in (d / "checkpoints").iterdir()) == ["2", "4"]
+
+    there = read_metrics_csv(d / "metrics.csv")
+    here = read_metrics_csv(tmp_path / "one" / "run" / "metrics.csv")
+    assert sorted(there) == sorted(here) and there["mean_return"].shape == (2, 4)
+    assert not np.array_equal(there["mean_return"][0], there["mean_return"][1])  # 2 seeds, not 1
+    for k, v in here.items():
+        np.testing.assert_allclose(there[k], v, rtol=1e-5, atol=1e-6, err_msg=k)
+
+    import jax
+
+    from synjax.runner import load_checkpoint
+
+    _, a, n = load_checkpoint(d)  # saved from the carry gathered to process 0
+    _, b, _ = load_checkpoint(tmp_path / "one" / "run")
+    assert n == 4
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+
+
+def test_distributed_without_a_cluster_is_one_error_line(tmp_path):
+    p = subprocess.run(
+        [sys.executable, "-m", "synjax.train", "--distributed", "--run-dir", str(tmp_path / "r")],
+        cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    lines = p.stderr.strip().splitlines()
+    assert p.returncode == 2, p.stderr
+    assert len(lines) == 1 and lines[0].startswith("error: --distributed: "), p.stderr
+    assert "coordinator_address" in lines[0] and "--coordinator-address HOST:PORT" in lines[0]
+    assert not (tmp_path / "r").exists()
