@@ -277,7 +277,7 @@ def _summary(
         "env_steps_per_seed": steps,
         "wall_time_s": wall,  # this sitting
         "wall_time_total_s": wall_total,  # all sittings (None if one did not record its time)
-        # Throughput over the chunks that ran without compiling (None if every chunk compiled).
+        # Throughput of the training chunks, compilation excluded (None when none ran).
         "steps_per_s": steps_per_s,
         "devices": [str(d) for d in jax.devices()],
         "seeds": per_seed,
@@ -454,10 +454,12 @@ def _train(
                 _write_atomic(run_dir / SWEEP_NAME, json.dumps({"configs": saved}, indent=2))
             for d, c in zip(entry_dirs, lanes.configs, strict=True):
                 _write_atomic(d / CONFIG_NAME, c.to_json())
+    total = base.n_updates
     if resume:
         if ckpt is None or ckpt.latest() is None:
             raise ValueError(f"{run_dir}: no checkpoint to resume from")
         done_updates = int(ckpt.latest())
+    if resume:
         carry = _restore(ckpt, done_updates, init_fn, keys, hp, sharding, lanes, stored)
         for p in csvs:
             _truncate_csv(p, done_updates)
@@ -466,7 +468,6 @@ def _train(
     before = _spent_before(run_dir, done_updates) if write else 0.0
     spent = lambda: None if before is None else before + time.time() - t_start  # noqa: E731
 
-    total = base.n_updates
     parts = [lanes.part(i) for i in range(len(lanes.names))]
     all_metrics: list[dict[str, np.ndarray]] = []  # (lanes, n) per chunk, real lanes only
     if resume and done_updates:
@@ -475,19 +476,17 @@ def _train(
             all_metrics.append({k: np.concatenate([m[k][:, :done_updates] for m in old])
                                 for k in old[0]})  # fmt: skip
     bar = _progress(base, lanes, total, done_updates) if (base.progress and is_main) else None
-    train_s, timed_updates, compiled, compile_s = 0.0, 0, False, None
+    train_s, timed_updates, trained, compile_s = 0.0, 0, done_updates < total, None
     try:
+        if trained:  # compiled apart, so that the chunks' times are the training's alone
+            chunk_fn, compile_s = _compile(chunk_fn, carry, hp)
         while done_updates < total:
             n = min(base.chunk_updates, total - done_updates)
             t0 = time.time()
             carry, m = chunk_fn(carry, hp, jnp.int32(done_updates))
             m = {k: np.asarray(v).T[: lanes.n_real, :n] for k, v in _gather(m).items()}
-            if compiled:  # the first call includes compilation
-                train_s += time.time() - t0
-                timed_updates += n
-            else:
-                compile_s = time.time() - t0
-            compiled = True
+            train_s += time.time() - t0
+            timed_updates += n
             all_metrics.append(m)
             if write:
                 for p, part in zip(csvs, parts, strict=True):
@@ -507,7 +506,7 @@ def _train(
     metrics = {k: np.concatenate([m[k] for m in all_metrics], axis=1) for k in all_metrics[0]}
     wall = time.time() - t_start
     # A finished run that is only reloaded keeps its total: the reload trained nothing.
-    wall_total = None if before is None else before + (wall if compiled else 0.0)
+    wall_total = None if before is None else before + (wall if trained else 0.0)
     rate = timed_updates * base.rollout_steps * lanes.n_real / train_s if timed_updates else None
     host_carry = jax.tree.map(lambda x: np.asarray(x)[: lanes.n_real], _gather(carry))
     runs = {}
@@ -528,13 +527,22 @@ def _train(
         "padded_lanes": lanes.n_padded,
         "wall_time_s": wall,
         "wall_time_total_s": wall_total,
-        "compile_s": compile_s,  # the first chunk's time: compilation and its updates
+        "compile_s": compile_s,  # the chunk program's
         "steps_per_s": rate,
         "devices": [str(d) for d in jax.devices()],
     }
     if write and sweep:
         _write_atomic(run_dir / SUMMARY_NAME, json.dumps(program, indent=2))
     return SweepResult(run_dir if write else None, runs, program)
+
+
+def _compile(chunk_fn, carry: Any, hp: Hyperparams):
+    """`(compiled chunk program, seconds)`: `chunk_fn` compiled for carries shaped and placed
+    like `carry` (which may still be computing: only its shapes and shardings are read)."""
+    t0 = time.time()
+    like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), carry)
+    compiled = chunk_fn.lower(like, hp, jnp.int32(0)).compile()
+    return compiled, time.time() - t0
 
 
 def _abstract(init_fn, keys: jax.Array, hp: Hyperparams, sharding: NamedSharding | None) -> Any:
