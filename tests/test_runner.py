@@ -172,20 +172,18 @@ def test_importing_the_trainer_leaves_the_backend_unstarted():
     assert "STARTED False" in out.stdout, out.stdout + out.stderr
 
 
-def test_sharded_and_padded_equals_unsharded(tmp_path):
-    """The CLI's `--devices 4` with 3 seeds (a subprocess, no XLA_FLAGS: one padding lane)
-    against this process's single device; its checkpoint loads and resumes here."""
-    cfg = small(method="ppo_static_bc", n_seeds=3, chunk_updates=3)
-    here = run(cfg, write=False)
+def test_sharded_and_padded_equals_unsharded(tmp_path, reference):
+    """The CLI's `--devices 4` with 2 seeds (a subprocess, no device count in XLA_FLAGS: two
+    padding lanes) against this process's single device; its checkpoint loads and resumes here."""
     d = tmp_path / "sharded"
-    proc = _cli(_cli_args(cfg.replace(run_dir=str(d), devices=4)))
+    proc = _cli(_cli_args(reference.config.replace(run_dir=str(d), devices=4)))
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
     s = json.loads((d / "summary.json").read_text())
-    assert len(s["devices"]) == 4 and len(s["seeds"]) == 3
+    assert len(s["devices"]) == 4 and len(s["seeds"]) == 2
     there = read_metrics_csv(d / "metrics.csv")
-    for k, v in here.metrics.items():
-        assert there[k].shape == (3, 6), k
+    for k, v in reference.metrics.items():
+        assert there[k].shape == (2, 6), k
         np.testing.assert_allclose(there[k], v, rtol=1e-5, atol=1e-6, err_msg=k)
     # Its checkpoint, written over 4 devices with 4 lanes, loads on this process's one.
     import shutil
@@ -195,13 +193,14 @@ def test_sharded_and_padded_equals_unsharded(tmp_path):
     from synjax.runner import load_checkpoint
 
     _, carry, _ = load_checkpoint(d)
-    for a, b in zip(jax.tree.leaves(carry.params), jax.tree.leaves(here.carry.params), strict=True):
-        assert a.shape[0] == 3
+    for a, b in zip(jax.tree.leaves(carry.params), jax.tree.leaves(reference.carry.params),
+                    strict=True):  # fmt: skip
+        assert a.shape[0] == 2
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
-    # And resumes here, on 3 lanes, from the checkpoint after 3 updates.
+    # And resumes here, on 2 lanes, from the checkpoint after 4 updates.
     shutil.rmtree(d / "checkpoints" / "6")
     resumed = run(resume=d)
-    for k, v in here.metrics.items():
+    for k, v in reference.metrics.items():
         np.testing.assert_allclose(resumed.metrics[k], v, rtol=1e-5, atol=1e-6, err_msg=k)
 
 

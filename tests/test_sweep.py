@@ -17,14 +17,13 @@ BASE = TrainConfig(
     n_demo_episodes=10, bc_init_epochs=2, bc_retrain_epochs=2, bc_retrain_latest=500,
     dataset_capacity=4000, t_reward=-200.0, progress=False, chunk_updates=3,
 )  # fmt: skip
-# Every switch mixed: PPO on/off, expert on/off, growth on/off, soft and argmax targets, two
-# w3 rules, and a traced hyperparameter that differs.
+# Every switch mixed: PPO on/off, expert on/off, growth on/off, soft (the static expert's) and
+# argmax targets, two w3 rules, and a traced hyperparameter that differs.
 CONFIGS = {
     "ppo": BASE.replace(method="ppo", lr=1e-3),
     "static_bc": BASE.replace(method="static_bc", n_seeds=1),
-    "ppo_static_bc_argmax": BASE.replace(method="ppo_static_bc", action_target="argmax",
-                                         w3_switch="threshold", w3_switch_return=-50.0),
-    "ppo_dynamic_bc": BASE,
+    "ppo_dynamic_bc_argmax": BASE.replace(action_target="argmax", w3_switch="threshold",
+                                          w3_switch_return=-50.0),
 }
 
 
@@ -57,13 +56,14 @@ def test_switches_do_what_the_methods_say(sweep):
     m = {n: r.metrics for n, r in sweep.runs.items()}
     assert np.isnan(m["static_bc"]["policy_loss"]).all() and np.isnan(m["static_bc"]["eval_return"]).all()
     assert np.isnan(m["ppo"]["expert_eval_return"]).all() and (m["ppo"]["w3"] == 0).all()
-    assert (m["ppo"]["action_loss"] == 0).all() and (m["ppo_dynamic_bc"]["action_loss"] > 0).all()
-    evals = ~np.isnan(m["ppo_dynamic_bc"]["eval_return"][0])
-    assert evals.sum() == 3 and (m["ppo_static_bc_argmax"]["rows_added"][:, evals] == 0).all()
-    assert (m["ppo_dynamic_bc"]["rows_added"][:, evals] > 0).all()
+    dyn = m["ppo_dynamic_bc_argmax"]
+    assert (m["ppo"]["action_loss"] == 0).all() and (dyn["action_loss"] > 0).all()
+    evals = ~np.isnan(dyn["eval_return"][0])
+    assert evals.sum() == 3 and (dyn["rows_added"][:, evals] > 0).all()
+    assert (np.nan_to_num(m["static_bc"]["rows_added"]) == 0).all()
+    assert (m["static_bc"]["dataset_size"][:, evals] == m["static_bc"]["dataset_size"][0, 1]).all()
     # threshold -50: the first evaluation switches w3 from 1.0 to 0.2
-    w3 = m["ppo_static_bc_argmax"]["w3"][0]
-    assert w3[0] == 1.0 and w3[-1] == pytest.approx(0.2)
+    assert dyn["w3"][0, 0] == 1.0 and dyn["w3"][0, -1] == pytest.approx(0.2)
 
 
 def test_sweep_directory(sweep):
@@ -78,7 +78,7 @@ def test_sweep_directory(sweep):
         assert (d / name / "curves.png").exists()
         assert json.loads((d / name / "summary.json").read_text())["n_seeds"] == c.n_seeds
     s = json.loads((d / "summary.json").read_text())
-    assert s["lanes"] == 7 and s["configs"]["static_bc"] == 1 and s["compile_s"] > 0
+    assert s["lanes"] == 5 and s["configs"]["static_bc"] == 1 and s["compile_s"] > 0
     assert (d / "checkpoints").is_dir()
 
 
@@ -100,7 +100,7 @@ def test_sweep_resume_is_exact(sweep, tmp_path):
         assert (d / name / "metrics.csv").read_bytes() == (
             sweep.run_dir / name / "metrics.csv"
         ).read_bytes()
-    assert again.summary["lanes"] == 7
+    assert again.summary["lanes"] == 5
 
 
 def test_sweep_rejects_configs_that_differ_in_the_program():

@@ -45,7 +45,7 @@ def test_defaults_and_presets_validate():
         (dict(method="ppo_dynamic_bc", eval_interval=0), "eval_interval"),
         (dict(method="static_bc", eval_interval=0), "eval_interval"),
         (dict(eval_interval=-1), "eval_interval"),
-        (dict(n_seeds=3, devices=2), "devices"),
+        (dict(devices=-1), "devices"),
     ],
 )
 def test_validate_names_the_field(changes, field):
@@ -66,9 +66,16 @@ def test_hyperparams_are_the_traced_fields():
         v = getattr(hp, k)
         assert v.dtype == jnp.float32 and v.shape == ()
         np.testing.assert_allclose(float(v), getattr(c, k), rtol=1e-6)
-    assert set(TRACED_FIELDS) == set(Hyperparams.__dataclass_fields__)
+    switches = {"ppo_updates", "has_expert", "grows_dataset", "action_target", "w3_rule"}
+    assert set(TRACED_FIELDS) | switches == set(Hyperparams.__dataclass_fields__)
     # Hyperparams is a pytree (enters jit as arrays).
-    assert len(jax.tree.leaves(hp)) == len(TRACED_FIELDS)
+    assert len(jax.tree.leaves(hp)) == len(TRACED_FIELDS) + len(switches)
+    # The lane switches of the method (here the default, ppo_dynamic_bc, soft, beat_expert).
+    assert bool(hp.ppo_updates) and bool(hp.has_expert) and bool(hp.grows_dataset)
+    assert int(hp.action_target) == 0 and int(hp.w3_rule) == 0
+    hp = TrainConfig(method="static_bc", action_target="argmax", w3_switch="never").hyperparams()
+    assert not bool(hp.ppo_updates) and bool(hp.has_expert) and not bool(hp.grows_dataset)
+    assert int(hp.action_target) == 1 and int(hp.w3_rule) == 2
 
 
 def test_stack_hyperparams():
@@ -79,10 +86,10 @@ def test_stack_hyperparams():
     np.testing.assert_allclose(np.asarray(hp.gamma), [0.99, 0.9, 0.99], rtol=1e-6)
     with pytest.raises(ValueError, match="n_envs"):
         stack_hyperparams([TrainConfig(), TrainConfig(n_envs=8)])
-    with pytest.raises(ValueError, match="method"):
-        stack_hyperparams(
-            [TrainConfig(), TrainConfig(lr=1e-3), TrainConfig(method="ppo_static_bc")]
-        )
+    # Methods differ per lane too (their switches are traced in a program built for them all).
+    hp = stack_hyperparams([TrainConfig(), TrainConfig(method="ppo"), TrainConfig(method="static_bc")])
+    np.testing.assert_array_equal(np.asarray(hp.has_expert), [True, False, True])
+    np.testing.assert_array_equal(np.asarray(hp.ppo_updates), [True, True, False])
 
 
 def test_json_round_trip():

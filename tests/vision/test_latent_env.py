@@ -111,6 +111,7 @@ def test_encoder_params_are_traced_env_params(latent, batch):
     assert not np.allclose(obs_a, obs_b)
 
 
+@pytest.mark.slow  # compiles the camera and the encoder into the whole trainer (~30 s)
 def test_short_latent_training_run_of_ppo_dynamic_bc(latent):
     """Pilot demonstrations in latent mode, the BC expert, PPO and an evaluation that grows the
     dataset: one tiny run compiles and gives finite metrics."""

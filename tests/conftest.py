@@ -1,0 +1,36 @@
+"""Test-session settings: one persistent JAX compilation cache for the whole session.
+
+Most of the suite's time is XLA compilation, and many tests compile the same small programs
+(the runner's, the trainer's, the env's) again in a new `jit` or in a CLI subprocess. The
+controller process points `JAX_COMPILATION_CACHE_DIR` at a fresh temporary directory before
+anything imports JAX; the test processes (pytest-xdist workers) and the subprocesses they start
+inherit it, so a program compiled once is loaded from the cache afterwards (the same
+executable: results are unchanged). The directory is removed when the session ends.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+
+_CACHE_VARS = {
+    "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
+    "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
+}
+
+
+def pytest_configure(config):
+    if hasattr(config, "workerinput") or "JAX_COMPILATION_CACHE_DIR" in os.environ:
+        return  # a worker (it inherited the controller's) or a cache chosen by the caller
+    cache = tempfile.mkdtemp(prefix="synjax-test-jax-cache-")
+    config._synjax_cache = cache
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = cache
+    for k, v in _CACHE_VARS.items():
+        os.environ.setdefault(k, v)
+
+
+def pytest_unconfigure(config):
+    cache = getattr(config, "_synjax_cache", None)
+    if cache is not None:
+        shutil.rmtree(cache, ignore_errors=True)
