@@ -23,7 +23,7 @@ SPEC = Spec(
     name="cliff_circular",
     title="CliffCircular",
     env_id="CliffCircular-v0",
-    base=dict(n_envs=16, eval_interval=10_000, t_reward=18.0, dedup=True),
+    base=dict(n_envs=16, eval_interval=10_000, t_reward=18.0, dedup=True, chunk_updates=25),
     paper={  # ../shared/spec/synergy.md, cliff_circular.md
         "ppo_dynamic_bc": {"return_85k": 17.90, "eval": 19.04, "length_after_10k": 28.50},
         "ppo_static_bc": {"return_85k": "< 11.31", "length_after_10k": 32.62},

@@ -74,6 +74,11 @@ def parser(spec: Spec, default_steps: int) -> argparse.ArgumentParser:
         help="continue the sweep from its latest checkpoint in --out (a finished one is only "
         "reloaded); without it the sweep in --out is rewritten",
     )  # fmt: skip
+    p.add_argument(
+        "--one-program-per-method", action="store_true",
+        help="train each method as its own program, one after the other (the way before the "
+        "sweep; for benchmarks/experiment_time.py's comparison); implies --train-only",
+    )  # fmt: skip
     return p
 
 
@@ -120,10 +125,13 @@ def run_experiment(spec: Spec, args) -> int:
     eval_envs = {"": (env, env_params)}
     if spec.heldout_env_id:
         eval_envs["heldout_"] = synjax.make(spec.heldout_env_id, **base.env_options())
+    if args.one_program_per_method:
+        return _train_one_program_per_method(configs, t_start)
     resumable = args.resume and (out / "sweep.json").exists()
     if resumable:
         saved = json.loads((out / "sweep.json").read_text())["configs"]
-        if {n: TrainConfig.from_json(json.dumps(c)) for n, c in saved.items()} != configs:
+        expected = {n: c for n, c in configs.items() if n != "static_bc" or "ppo_static_bc" not in configs}
+        if {n: TrainConfig.from_json(json.dumps(c)) for n, c in saved.items()} != expected:
             raise ValueError(f"{out} holds a sweep of other configurations; drop --resume")
     else:  # a fresh sweep: its files and directories in --out are rewritten
         import shutil
@@ -134,12 +142,20 @@ def run_experiment(spec: Spec, args) -> int:
                 shutil.rmtree(path)
             elif path.exists():
                 path.unlink()
-    sweep = run_sweep(resume=out) if resumable else run_sweep(configs, run_dir=out)
-    results = sweep.runs
+    # static_bc's expert is ppo_static_bc's (same seed keys, same demonstrations, never
+    # retrained, evaluated with the same keys): read it off those lanes instead of training
+    # five more lanes of PPO that static_bc would discard.
+    derived = {n: "ppo_static_bc" for n in configs if n == "static_bc" and "ppo_static_bc" in configs}
+    trained = {n: c for n, c in configs.items() if n not in derived}
+    sweep = run_sweep(resume=out) if resumable else run_sweep(trained, run_dir=out)
+    results = dict(sweep.runs)
+    for name, source in derived.items():
+        results[name] = static_expert_of(results[source], configs[name])
+    results = {n: results[n] for n in configs}
     print(f"training: {time.time() - t_start:.1f} s{' (resumed)' if resumable else ''}, "
-          f"compile and first chunk {sweep.summary['compile_s']:.1f} s, "
+          f"compile {sweep.summary['compile_s'] or 0:.1f} s, "
           f"{sweep.summary['steps_per_s'] or 0:,.0f} env steps/s over {sweep.summary['lanes']} "
-          f"lanes")  # fmt: skip
+          f"lanes, 1 program")  # fmt: skip
     if args.train_only:
         return 0
 
@@ -164,6 +180,46 @@ def run_experiment(spec: Spec, args) -> int:
     (out / "results.json").write_text(json.dumps(summary, indent=2))
     (out / "results.md").write_text(markdown(spec, summary, base, args))
     print((out / "results.md").read_text())
+    return 0
+
+
+# What a static_bc run reports of its (untrained) agent: nothing.
+AGENT_METRICS = ("policy_loss", "value_loss", "entropy", "action_loss", "approx_kl", "clip_frac",
+                 "eval_return", "eval_length", "mean_return", "mean_length")  # fmt: skip
+
+
+def static_expert_of(res, config):
+    """The static_bc run that `res` (a ppo_static_bc run of the same seeds) contains: its
+    expert's metrics and best weights as they are, its agent's metrics NaN, no episodes, w3 at
+    `w3_init` (static_bc never switches). Equal to training static_bc itself (tested)."""
+    import dataclasses
+
+    m = dict(res.metrics)
+    for k in AGENT_METRICS:
+        m[k] = np.full_like(m[k], np.nan)
+    m["episodes"] = np.zeros_like(m["episodes"])
+    m["w3"] = np.full_like(m["w3"], config.w3_init)
+    return dataclasses.replace(res, run_dir=None, config=config, metrics=m)
+
+
+def _train_one_program_per_method(configs, t_start: float) -> int:
+    """Each configuration trained alone (`runner.run`), one after the other; prints the same
+    training line as the sweep (compile summed over the programs)."""
+    from synjax.runner import run
+
+    compile_s, steps, train_s = 0.0, 0, 0.0
+    for name, cfg in configs.items():
+        t = time.time()
+        res = run(cfg.replace(run_dir=None, checkpoint=False), write=False)
+        print(f"{name}: {time.time() - t:.1f} s", flush=True)
+        compile_s += res.summary["compile_s"] or 0.0
+        if res.summary["steps_per_s"]:
+            lane_steps = cfg.n_updates * cfg.rollout_steps * cfg.n_seeds
+            steps += lane_steps
+            train_s += lane_steps / res.summary["steps_per_s"]
+    print(f"training: {time.time() - t_start:.1f} s, compile {compile_s:.1f} s, "
+          f"{steps / train_s if train_s else 0:,.0f} env steps/s over {sum(c.n_seeds for c in configs.values())} "
+          f"lanes, {len(configs)} programs")  # fmt: skip
     return 0
 
 

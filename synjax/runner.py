@@ -149,8 +149,12 @@ class _Checkpointer:
         return set(self.manager.all_steps())
 
     def save(self, step: int, carry: Any) -> None:
-        self.manager.save(step, args=self._ocp.args.StandardSave(carry))
+        """Start writing `carry` as checkpoint `step`; the files are written in the background
+        while training goes on (the previous save is waited for first). The carry is copied to
+        host memory here, so the next chunk may reuse (donate) its device buffers."""
         self.manager.wait_until_finished()
+        host = jax.tree.map(np.asarray, jax.device_get(carry))
+        self.manager.save(step, args=self._ocp.args.StandardSave(host))
 
     def restore(self, step: int, abstract: Any) -> Any:
         return self.manager.restore(step, args=self._ocp.args.StandardRestore(abstract))
@@ -164,6 +168,7 @@ class _Checkpointer:
         return int(jax.tree.leaves(meta, is_leaf=lambda x: hasattr(x, "shape"))[0].shape[0])
 
     def close(self) -> None:
+        self.manager.wait_until_finished()
         self.manager.close()
 
 
@@ -243,7 +248,7 @@ def default_run_dir(config: TrainConfig, what: str | None = None) -> Path:
 
 def _summary(
     config: TrainConfig, metrics: dict[str, np.ndarray], wall: float, steps_per_s: float | None,
-    wall_total: float | None,
+    wall_total: float | None, compile_s: float | None,
 ) -> dict[str, Any]:  # fmt: skip
     per_seed = []
     steps = config.n_updates * config.rollout_steps
@@ -277,6 +282,7 @@ def _summary(
         "env_steps_per_seed": steps,
         "wall_time_s": wall,  # this sitting
         "wall_time_total_s": wall_total,  # all sittings (None if one did not record its time)
+        "compile_s": compile_s,  # the program's compilation in this sitting (None: none)
         # Throughput of the training chunks, compilation excluded (None when none ran).
         "steps_per_s": steps_per_s,
         "devices": [str(d) for d in jax.devices()],
@@ -513,7 +519,7 @@ def _train(
     for name, c, d, part in zip(lanes.names, lanes.configs, entry_dirs, parts, strict=True):
         mine = {k: v[part] for k, v in metrics.items()}
         share = None if rate is None else rate * c.n_seeds / lanes.n_real
-        summary = _summary(c, mine, wall, share, wall_total)
+        summary = _summary(c, mine, wall, share, wall_total, compile_s)
         if write:
             _write_atomic(d / SUMMARY_NAME, json.dumps(summary, indent=2))
             from synjax.plotting import plot_training_curves

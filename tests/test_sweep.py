@@ -4,12 +4,17 @@ run directory, resume and errors."""
 from __future__ import annotations
 
 import json
+import sys
+from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
 from synjax.agents.config import TrainConfig
 from synjax.runner import read_metrics_csv, run, run_sweep
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 
 BASE = TrainConfig(
     env_id="CliffCircular-v0", total_steps=6 * 512, n_envs=8, rollout_steps=512,
@@ -24,7 +29,10 @@ CONFIGS = {
     "static_bc": BASE.replace(method="static_bc", n_seeds=1),
     "ppo_dynamic_bc_argmax": BASE.replace(action_target="argmax", w3_switch="threshold",
                                           w3_switch_return=-50.0),
+    # the static expert again, inside PPO (experiments read static_bc off it)
+    "ppo_static_bc": BASE.replace(method="ppo_static_bc", n_seeds=1),
 }
+ALONE = ("ppo", "static_bc", "ppo_dynamic_bc_argmax")  # each compared with its run alone
 
 
 @pytest.fixture(scope="module")
@@ -34,10 +42,10 @@ def sweep(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def alone():
-    return {name: run(c, write=False) for name, c in CONFIGS.items()}
+    return {name: run(CONFIGS[name], write=False) for name in ALONE}
 
 
-@pytest.mark.parametrize("name", list(CONFIGS))
+@pytest.mark.parametrize("name", ALONE)
 def test_each_lane_equals_its_method_alone(sweep, alone, name):
     lane, single = sweep.runs[name], alone[name]
     assert set(lane.metrics) == set(single.metrics)
@@ -66,6 +74,22 @@ def test_switches_do_what_the_methods_say(sweep):
     assert dyn["w3"][0, 0] == 1.0 and dyn["w3"][0, -1] == pytest.approx(0.2)
 
 
+def test_static_bc_is_read_off_ppo_static_bc(sweep):
+    """The experiments' shortcut: static_bc's run equals the static expert inside
+    ppo_static_bc's run of the same seed (same keys, demonstrations, evaluations)."""
+    from synergy_experiment import static_expert_of
+
+    derived = static_expert_of(sweep.runs["ppo_static_bc"], CONFIGS["static_bc"])
+    trained = sweep.runs["static_bc"]
+    assert set(derived.metrics) == set(trained.metrics)
+    for k, v in trained.metrics.items():
+        np.testing.assert_array_equal(derived.metrics[k], v, err_msg=k)
+    for which in ("best_expert_params", "best_expert_return", "expert_params"):
+        a, b = getattr(derived.carry.synergy, which), getattr(trained.carry.synergy, which)
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+            np.testing.assert_array_equal(x, y, err_msg=which)
+
+
 def test_sweep_directory(sweep):
     d = sweep.run_dir
     saved = json.loads((d / "sweep.json").read_text())["configs"]
@@ -78,7 +102,7 @@ def test_sweep_directory(sweep):
         assert (d / name / "curves.png").exists()
         assert json.loads((d / name / "summary.json").read_text())["n_seeds"] == c.n_seeds
     s = json.loads((d / "summary.json").read_text())
-    assert s["lanes"] == 5 and s["configs"]["static_bc"] == 1 and s["compile_s"] > 0
+    assert s["lanes"] == 6 and s["configs"]["static_bc"] == 1 and s["compile_s"] > 0
     assert (d / "checkpoints").is_dir()
 
 
@@ -100,7 +124,7 @@ def test_sweep_resume_is_exact(sweep, tmp_path):
         assert (d / name / "metrics.csv").read_bytes() == (
             sweep.run_dir / name / "metrics.csv"
         ).read_bytes()
-    assert again.summary["lanes"] == 5
+    assert again.summary["lanes"] == 6
 
 
 def test_sweep_rejects_configs_that_differ_in_the_program():

@@ -424,13 +424,11 @@ class Trainer:
         def one_update(carry, u):
             carry, metrics, k_eval = vm(self._train_part)(carry, hp)
             evaluate = lambda c: vm(self._eval_part)(c, hp, k_eval)
-            carry, eval_metrics = jax.lax.cond(
-                self.eval_due(u), evaluate, _nan_like(evaluate), carry
-            )
+            carry, eval_metrics = _cond_else_nan(self.eval_due(u), evaluate, carry)
             return carry, vm(self._record)(carry, {**metrics, **eval_metrics})
 
         def body(carry, u):
-            return jax.lax.cond(u < total, one_update, _nan_like(one_update), carry, u)
+            return _cond_else_nan(u < total, one_update, carry, u)
 
         if start is None:
             start = carry.update[0] if seeds else carry.update
@@ -461,14 +459,25 @@ class Trainer:
         return self.run(self.init(key, hp), hp, self.config.n_updates)
 
 
-def _nan_like(fn):
-    """A `cond` branch returning the carry unchanged and NaN metrics shaped like `fn`'s."""
+def _cond_else_nan(pred: jax.Array, fn, carry: Any, *rest: Any) -> tuple[Any, Metrics]:
+    """`fn(carry, *rest)` (which returns `(carry, metrics)`) where `pred`, else the carry
+    unchanged and NaN metrics of the same shapes: a `lax.cond`.
 
-    def skip(carry, *rest):
-        _, shapes = jax.eval_shape(fn, carry, *rest)
-        return carry, jax.tree.map(lambda s: jnp.full(s.shape, jnp.nan, s.dtype), shapes)
+    `fn` is traced once (to a jaxpr, which both gives the metrics' shapes and is the taken
+    branch), not once for each branch plus once more for the shapes: the update and the
+    evaluation nest two of these conds, so Python tracing would otherwise run four times.
+    """
+    closed, shapes = jax.make_jaxpr(fn, return_shape=True)(carry, *rest)
+    out_tree = jax.tree.structure(shapes)
 
-    return skip
+    def taken(*operands):
+        flat = jax.core.eval_jaxpr(closed.jaxpr, closed.consts, *jax.tree.leaves(operands))
+        return jax.tree.unflatten(out_tree, flat)
+
+    def skipped(carry, *_):
+        return carry, jax.tree.map(lambda s: jnp.full(s.shape, jnp.nan, s.dtype), shapes[1])
+
+    return jax.lax.cond(pred, taken, skipped, carry, *rest)
 
 
 PPO_METRICS = ("policy_loss", "value_loss", "entropy", "action_loss", "approx_kl", "clip_frac")
