@@ -6,11 +6,13 @@ program per method, side by side in one invocation.
 
 Runs, each in a fresh process (the CPU device split is chosen at start-up):
 
-1. `experiments/cliff_circular.py` as a user runs it: the sweep (one compile, the lanes over
-   every core), the best-weights evaluations, the figures; its wall time and what it printed
-   (compile, env steps/s).
+1. `experiments/cliff_circular.py` as a user runs it the first time: the sweep (one compile,
+   the lanes over every core), the best-weights evaluations, the figures, with an empty
+   compilation cache; its wall time and what it printed (compile, env steps/s).
 2. The same methods trained one program per method, one after the other
-   (`--one-program-per-method`, training only), as the experiment ran before the sweep.
+   (`--one-program-per-method`, training only, no compilation cache), as the experiment ran
+   before the sweep.
+3. Run 1 again, as a user reruns it: its programs now load from the compilation cache.
 
 and prints a Markdown table with wall time, compile time, env steps/s and the ratios, plus the
 machine's load average before and after (the machines are shared: compare ratios from one run).
@@ -34,7 +36,7 @@ LINE = re.compile(r"training: ([\d.]+) s.*compile ([\d.]+) s, ([\d,]+) env steps
 
 def timed(args: list[str]) -> tuple[float, dict]:
     """Wall seconds of `python experiments/cliff_circular.py ARGS` and its training line."""
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_COMPILATION_CACHE_DIR")}
     t0 = time.time()
     out = subprocess.run([sys.executable, str(ROOT / "experiments" / "cliff_circular.py"), *args],
                          capture_output=True, text=True, env=env, cwd=ROOT)  # fmt: skip
@@ -59,8 +61,11 @@ def main(argv=None) -> int:
         common += ["--demos", args.demos]
     load0 = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
-        lanes_wall, lanes = timed([*common, "--out", f"{tmp}/lanes"])
-        apart_wall, apart = timed([*common, "--out", f"{tmp}/apart", "--one-program-per-method"])
+        cache = ["--compile-cache", f"{tmp}/xla"]
+        lanes_wall, lanes = timed([*common, "--out", f"{tmp}/lanes", *cache])
+        apart_wall, apart = timed([*common, "--out", f"{tmp}/apart", "--one-program-per-method",
+                                   "--no-compile-cache"])  # fmt: skip
+        warm_wall, warm = timed([*common, "--out", f"{tmp}/warm", *cache])
     load1 = os.getloadavg()
     print(f"CliffCircular experiment, {args.seeds} seeds x {args.steps:,} steps, demonstrations: "
           f"{args.demos or 'scripted'}; {os.cpu_count()} CPUs, load average {load0[0]:.2f} before, "
@@ -72,6 +77,8 @@ def main(argv=None) -> int:
           f"| {lanes['steps_per_s']:,.0f} |")  # fmt: skip
     print(f"| training only, one program per method | {apart_wall:.1f} | {apart['train_s']:.1f} "
           f"| {apart['compile_s']:.1f} | {apart['steps_per_s']:,.0f} |")  # fmt: skip
+    print(f"| the experiment again, programs from the compilation cache | {warm_wall:.1f} "
+          f"| {warm['train_s']:.1f} | {warm['compile_s']:.1f} | {warm['steps_per_s']:,.0f} |")  # fmt: skip
     print(f"\ntraining time, one program per method / lanes: {apart['train_s'] / lanes['train_s']:.2f}x; "
           f"compile: {apart['compile_s'] / lanes['compile_s']:.2f}x")  # fmt: skip
     return 0

@@ -79,6 +79,12 @@ def parser(spec: Spec, default_steps: int) -> argparse.ArgumentParser:
         help="train each method as its own program, one after the other (the way before the "
         "sweep; for benchmarks/experiment_time.py's comparison); implies --train-only",
     )  # fmt: skip
+    p.add_argument(
+        "--compile-cache", default=None, metavar="DIR",
+        help="keep compiled programs in DIR, so a rerun with the same shapes loads them instead "
+        "of compiling (default: ~/.cache/synjax/xla)",
+    )  # fmt: skip
+    p.add_argument("--no-compile-cache", action="store_true", help="compile everything afresh")
     return p
 
 
@@ -100,9 +106,15 @@ def run_experiment(spec: Spec, args) -> int:
     if spec.argmax_variants and not args.no_argmax:
         runs += [(f"{m}_argmax", m, {"action_target": "argmax"})
                  for m in ("ppo_static_bc", "ppo_dynamic_bc") if m in methods]  # fmt: skip
-    from synjax.runner import configure_cpu_devices
+    from synjax.runner import (
+        configure_cpu_devices,
+        default_compilation_cache,
+        use_compilation_cache,
+    )
 
     configure_cpu_devices(args.seeds * len(runs))
+    if not args.no_compile_cache:
+        use_compilation_cache(args.compile_cache or default_compilation_cache())
     import jax
 
     import synjax
@@ -164,7 +176,7 @@ def run_experiment(spec: Spec, args) -> int:
         results, eval_envs, eval_steps, dims, multi, jax.random.PRNGKey(args.seed + 12345)
     )
     summary = summarise(spec, results, final)
-    summary["program"] = sweep.summary
+    summary["program"] = dict(sweep.summary, compile_cache=jax.config.jax_compilation_cache_dir or None)
     summary["config"] = json.loads(base.to_json())
     (out / "results.json").write_text(json.dumps(summary, indent=2))
     figures(spec, results, final, out)
@@ -226,8 +238,8 @@ def _train_one_program_per_method(configs, t_start: float) -> int:
 def best_weights_evaluations(results, eval_envs, eval_steps, dims, multi, key):
     """Each method's best weights (the seed whose evaluation during training peaked, its
     parameters at that evaluation), `N_FINAL_EVAL` fresh episodes with sampled and with greedy
-    actions on every env of `eval_envs`, the policies of one network kind batched in one
-    program. Returns `final` (label -> seed, best evaluation, returns per mode) and the
+    actions on every env of `eval_envs`, every policy's episodes side by side in one program per
+    env. Returns `final` (label -> seed, best evaluation, returns per mode) and the
     greedy-able logits functions (label -> fn) for the trajectory figure."""
     import jax
     import jax.numpy as jnp
@@ -256,21 +268,23 @@ def best_weights_evaluations(results, eval_envs, eval_steps, dims, multi, key):
     apply = {"agent": lambda p, o: nets["agent"].apply(p, o)[0],
              "expert": lambda p, o: nets["expert"].apply(p, o)}  # fmt: skip
     final, policies = {}, {}
-    for g, (which, members) in enumerate(groups.items()):
-        if not members:
-            continue
-        stacked = jax.tree.map(lambda *x: jnp.stack(x), *[m[3] for m in members])
-        for label, s, best_eval, params in members:
+    kinds = [which for which, members in groups.items() if members]
+    stacked = {which: jax.tree.map(lambda *x: jnp.stack(x), *[m[3] for m in groups[which]])
+               for which in kinds}  # fmt: skip
+    for which in kinds:
+        for label, s, best_eval, params in groups[which]:
             final[label] = {"seed": s, "best_eval_during_training": best_eval}
             policies[label] = lambda o, p=params, a=apply[which]: a(p, o)
-        for e, (prefix, (e_env, e_params)) in enumerate(eval_envs.items()):
-            returns = np.asarray(evaluate_policies(
-                jax.random.fold_in(jax.random.fold_in(key, g), e), apply[which], stacked, e_env,
-                e_params, N_FINAL_EVAL, eval_steps, dims, multi,
-            ))  # fmt: skip
-            for i, (label, *_) in enumerate(members):
-                final[label][prefix + "sampled"] = returns[i, 0].tolist()
-                final[label][prefix + "greedy"] = returns[i, 1].tolist()
+    for e, (prefix, (e_env, e_params)) in enumerate(eval_envs.items()):
+        returns = evaluate_policies(
+            jax.random.fold_in(key, e), [(apply[w], stacked[w]) for w in kinds], e_env, e_params,
+            N_FINAL_EVAL, eval_steps, dims, multi,
+        )  # fmt: skip
+        for which, r in zip(kinds, returns, strict=True):
+            r = np.asarray(r)
+            for i, (label, *_) in enumerate(groups[which]):
+                final[label][prefix + "sampled"] = r[i, 0].tolist()
+                final[label][prefix + "greedy"] = r[i, 1].tolist()
     return final, policies
 
 
@@ -347,8 +361,9 @@ def _program_line(program: dict | None) -> str:
     return (
         f"Training: every method as lanes of one program ({program['lanes']} lanes on "
         f"{len(program['devices'])} device(s)), {_secs(program.get('wall_time_total_s'))} over "
-        f"all sittings; first chunk (compile and its updates) {_secs(program.get('compile_s'))}; "
-        f"{'-' if rate is None else f'{rate:,.0f}'} env steps/s over all lanes after it."
+        f"all sittings; compile {_secs(program.get('compile_s'))}"
+        f"{' (compilation cache: ' + program['compile_cache'] + ')' if program.get('compile_cache') else ''}; "
+        f"{'-' if rate is None else f'{rate:,.0f}'} env steps/s over all lanes after compiling."
     )
 
 

@@ -651,6 +651,27 @@ def _advance(
     bar.update(n * config.rollout_steps)
 
 
+def use_compilation_cache(path: str | os.PathLike | None) -> None:
+    """Keep compiled programs on disk in `path` (JAX's persistent compilation cache), so that a
+    later process running the same program with the same shapes, devices and jax version loads
+    it instead of compiling it again; the results are those of a fresh compile (the same
+    executable). `None` or an empty path leaves JAX's setting alone, as does a cache directory
+    the caller already chose (`JAX_COMPILATION_CACHE_DIR`). Call before anything compiles. The
+    cache is trusted code: keep it in a directory only you can write.
+    """
+    if not path or os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return
+    Path(path).mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def default_compilation_cache() -> Path:
+    """`$XDG_CACHE_HOME/synjax/xla`, or `~/.cache/synjax/xla`."""
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "synjax" / "xla"
+
+
 def configure_cpu_devices(n_lanes: int, requested: int = 0) -> int:
     """Split the CPU into several XLA devices (one per core, at most one per lane) before JAX
     starts its backend, so that the lanes (seeds) run on every core; a lane count that the

@@ -260,3 +260,27 @@ def test_atomic_write_keeps_the_old_file_when_interrupted(tmp_path, monkeypatch)
     with pytest.raises(OSError, match="killed"):
         runner._write_atomic(p, "new")
     assert p.read_bytes() == b"old\r\n"
+
+
+def test_use_compilation_cache_keeps_programs_on_disk(tmp_path):
+    """A fresh process with the cache on writes its compiled program into the directory; with a
+    cache already chosen through JAX_COMPILATION_CACHE_DIR, that one is left in charge."""
+    code = (
+        "import sys, jax; from synjax.runner import use_compilation_cache; "
+        "use_compilation_cache(sys.argv[1]); "
+        "jax.config.update('jax_persistent_cache_min_compile_time_secs', 0); "
+        "print(jax.jit(lambda x: x * 2 + 1)(jax.numpy.arange(3.0)).sum())"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
+    ours = tmp_path / "ours"
+    out = subprocess.run([sys.executable, "-c", code, str(ours)], env=env, capture_output=True,
+                         text=True, timeout=120)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "9.0"
+    assert any(ours.iterdir()), "nothing written to the compilation cache"
+    theirs, mine = tmp_path / "theirs", tmp_path / "mine"
+    env["JAX_COMPILATION_CACHE_DIR"] = str(theirs)
+    out = subprocess.run([sys.executable, "-c", code, str(mine)], env=env, capture_output=True,
+                         text=True, timeout=120)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert not mine.exists() and any(theirs.iterdir())

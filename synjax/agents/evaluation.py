@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from synjax.agents.networks import ActionDims, action_distribution
@@ -49,7 +50,8 @@ def evaluate(
     little; under `vmap` it runs until the last episode of the batch ends). Envs with a
     `step_lazy` observe once per step (`synjax.envs.state_obs`). Step `t` uses the `t`-th key
     of `split(k_run, max_steps)` whatever the loop length, so results do not depend on it.
-    `greedy` may be traced (a bool array): then both actions are formed and it picks one.
+    `greedy` may be traced (a bool array, scalar or one per episode): then both actions are
+    formed and it picks one.
     """
     k_reset, k_run = jax.random.split(key)
     obs, state = jax.vmap(env.reset, in_axes=(0, None))(
@@ -70,7 +72,9 @@ def evaluate(
         if isinstance(greedy, bool):
             action = dist.mode() if greedy else dist.sample(seed=k_act)
         else:
-            action = jnp.where(greedy, dist.mode(), dist.sample(seed=k_act))
+            mode, sample = dist.mode(), dist.sample(seed=k_act)
+            g = greedy.reshape(greedy.shape + (1,) * (mode.ndim - greedy.ndim))
+            action = jnp.where(g, mode, sample)
         obs2, state2, reward, terminated, truncated, _ = step(
             jax.random.split(k_env, n_episodes), state, action, env_params
         )
@@ -109,29 +113,45 @@ def evaluate(
 
 def evaluate_policies(
     key: jax.Array,
-    apply: Callable[[Any, jax.Array], jax.Array],
-    params: Any,
+    groups: Sequence[tuple[Callable[[Any, jax.Array], jax.Array], Any]],
     env: Any,
     env_params: Any,
     n_episodes: int,
     max_steps: int,
     action_dims: ActionDims,
     multi: bool,
-) -> jax.Array:
-    """Returns `(P, 2, n_episodes)` of `P` policies of one network, stacked in `params` (a
-    leading axis), each evaluated on `n_episodes` fresh episodes with sampled (`[:, 0]`) and
-    greedy (`[:, 1]`) actions: one vmapped program. Policy p, mode m uses the key
-    `fold_in(fold_in(key, p), m)`."""
-    n_policies = jax.tree.leaves(params)[0].shape[0]
+) -> list[jax.Array]:
+    """Many policies, each on `n_episodes` fresh episodes with sampled and with greedy actions,
+    as one `evaluate` over all their episodes side by side.
 
-    def one(p, k, greedy):
-        res = evaluate(k, lambda o: apply(p, o), env, env_params, n_episodes, max_steps,
-                       action_dims, multi, greedy, False)  # fmt: skip
-        return res.returns
+    `groups` holds `(apply, params)` pairs, one per network kind: `apply(p, obs_batch) ->
+    logits` and `params` a stack of `P_g` parameter sets (a leading axis). The episodes are laid
+    out group by group, policy by policy, sampled then greedy, and each policy's network sees
+    only its own episodes' observations. Returns one `(P_g, 2, n_episodes)` array per group:
+    `[:, 0]` sampled, `[:, 1]` greedy. Every episode draws its own reset and action keys from
+    `key`, so the returns are independent episodes of each policy, as if evaluated alone. One
+    loop (rather than a vmap over policies and modes, which compiles several times slower)."""
+    sizes = [jax.tree.leaves(params)[0].shape[0] for _, params in groups]
+    per_policy = 2 * n_episodes
+    total = sum(sizes) * per_policy
+    greedy = jnp.tile(jnp.repeat(jnp.array([False, True]), n_episodes), sum(sizes))
 
-    keys = jax.vmap(lambda i: jax.vmap(lambda m: jax.random.fold_in(jax.random.fold_in(key, i), m))(
-        jnp.arange(2)))(jnp.arange(n_policies))  # fmt: skip
-    modes = jnp.array([False, True])
-    return jax.jit(jax.vmap(lambda p, ks: jax.vmap(lambda k, g: one(p, k, g))(ks, modes)))(
-        params, keys
-    )
+    def logits_fn(obs: jax.Array) -> jax.Array:
+        out, start = [], 0
+        for (apply, params), n_p in zip(groups, sizes, strict=True):
+            o = obs[start : start + n_p * per_policy].reshape(n_p, per_policy, *obs.shape[1:])
+            logits = jax.vmap(apply)(params, o)
+            out.append(logits.reshape(n_p * per_policy, *logits.shape[2:]))
+            start += n_p * per_policy
+        return jnp.concatenate(out)
+
+    def run(k):
+        return evaluate(k, logits_fn, env, env_params, total, max_steps, action_dims, multi,
+                        greedy, False).returns  # fmt: skip
+
+    returns = jax.jit(run)(key)
+    bounds = np.cumsum([0, *sizes]) * per_policy
+    return [
+        returns[a:b].reshape(n_p, 2, n_episodes)
+        for a, b, n_p in zip(bounds[:-1], bounds[1:], sizes, strict=True)
+    ]

@@ -20,7 +20,11 @@ def _reference(key, logits_fn, env, params, n, max_steps, dims, multi, greedy):
     for k in jax.random.split(k_run, max_steps):
         k_act, k_env = jax.random.split(k)
         dist = action_distribution(logits_fn(obs), dims, multi)
-        action = dist.mode() if greedy else dist.sample(seed=k_act)
+        if isinstance(greedy, bool):
+            action = dist.mode() if greedy else dist.sample(seed=k_act)
+        else:  # one flag per episode
+            g = np.reshape(greedy, (n,) + (1,) * (len(dist.mode().shape) - 1))
+            action = jnp.where(g, dist.mode(), dist.sample(seed=k_act))
         obs_rec.append(np.asarray(obs)), act_rec.append(np.asarray(action)), valid.append(alive)
         obs, state, r, term, trunc, _ = step(jax.random.split(k_env, n), state, action, params)
         ret += np.where(alive, np.asarray(r), 0.0)
@@ -64,19 +68,30 @@ def test_evaluate_without_recording_has_no_trajectories():
     assert np.all(np.asarray(res.lengths) == np.asarray(res.valid).sum(1))
 
 
-def test_evaluate_policies_equals_one_evaluate_per_policy_and_mode():
+@pytest.mark.parametrize("env_id,kw", [("CliffCircular-v0", {}), ("River-v0", {"obs_mode": "state"})])
+def test_evaluate_policies_is_each_policy_on_its_own_episodes(env_id, kw):
+    """Two network kinds (linear, and tanh of linear), 2 + 1 policies, 4 episodes per policy and
+    mode: the result is the plain loop over all 24 episodes side by side, each episode acting
+    with its own policy, greedy in its greedy half."""
     from synjax.agents.evaluation import evaluate_policies
 
-    env, params = synjax.make("CliffCircular-v0")
+    env, params = synjax.make(env_id, **kw)
     dims, multi = action_dims_of(env.action_space(params))
-    ws = jax.random.normal(jax.random.key(3), (3, 25, 5))  # three linear policies
-    apply = lambda w, o: o @ w  # noqa: E731
-    key = jax.random.key(11)
-    got = np.asarray(evaluate_policies(key, apply, ws, env, params, 6, 40, dims, multi))
-    assert got.shape == (3, 2, 6)
-    for p in range(3):
-        for m, greedy in enumerate((False, True)):
-            k = jax.random.fold_in(jax.random.fold_in(key, p), m)
-            res = evaluate(k, lambda o, w=ws[p]: o @ w, env, params, 6, 40, dims, multi, greedy,
-                           False)  # fmt: skip
-            np.testing.assert_allclose(got[p, m], np.asarray(res.returns), atol=1e-5)
+    d = env.observation_space(params).shape[0]
+    lin = jax.random.normal(jax.random.key(3), (2, d, sum(dims)))
+    tanh = jax.random.normal(jax.random.key(4), (1, d, sum(dims)))
+    groups = [(lambda w, o: o @ w, lin), (lambda w, o: jnp.tanh(o @ w), tanh)]
+    n, max_steps, key = 4, 40, jax.random.key(11)
+    got = [np.asarray(r) for r in evaluate_policies(key, groups, env, params, n, max_steps, dims, multi)]
+    assert [g.shape for g in got] == [(2, 2, n), (1, 2, n)]
+    # The layout: policy by policy, sampled episodes then greedy ones.
+    ws = [(f, w) for f, stack in groups for w in stack]
+    def logits_fn(obs):
+        rows = obs.reshape(len(ws), 2 * n, d)
+        return jnp.concatenate([f(w, rows[i]) for i, (f, w) in enumerate(ws)])
+    greedy = np.tile(np.repeat([False, True], n), len(ws))
+    ret, *_ = _reference(key, logits_fn, env, params, len(ws) * 2 * n, max_steps, dims, multi, greedy)
+    ret = ret.reshape(len(ws), 2, n)
+    np.testing.assert_allclose(got[0], ret[:2], atol=1e-5)
+    np.testing.assert_allclose(got[1], ret[2:], atol=1e-5)
+    assert len(np.unique(ret)) > 2  # the episodes differ: not one episode repeated
