@@ -32,6 +32,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from gymnax.environments import spaces as gymnax_spaces
 
 import synjax
 from synjax.envs import cliff_circular
@@ -41,7 +42,8 @@ from synjax.envs.reference import CliffCircularNP
 class RankResetCliffCircular(cliff_circular.CliffCircular):
     """CliffCircular with the earlier reset, kept for the side-by-side comparison: extra cliffs
     by the ranks of 60 uniform floats (a 60 x 60 comparison), the start by the argmax of 60 more,
-    and gymnax's own `step` (which splits the key into a step key and a reset key)."""
+    and gymnax's own `step` (which splits the key into a step key and a reset key). Its state
+    is today's (the extra cliffs as cell indices; the earlier one carried the whole map)."""
 
     def reset_env(self, key, params):
         key_cliff, key_start = jax.random.split(key)
@@ -50,12 +52,12 @@ class RankResetCliffCircular(cliff_circular.CliffCircular):
         before = (u[None, :] < u[:, None]) | ((u[None, :] == u[:, None]) & (idx[None] < idx[:, None]))
         extra = before.sum(axis=1) < params.n_extra_cliffs
         walk = jnp.asarray(cliff_circular.WALKABLE_FLAT)
-        cliffs = jnp.asarray(cliff_circular.BASE_CLIFFS.reshape(-1)).at[walk].set(extra)
+        cells = walk[jnp.nonzero(extra, size=params.n_extra_cliffs)[0]]
         g = jax.random.uniform(key_start, (cliff_circular.N_WALKABLE,))
         start = walk[jnp.argmax(jnp.where(extra, -1.0, g))]
         grid = cliff_circular.GRID
         state = cliff_circular.EnvState(
-            pos=jnp.stack([start // grid, start % grid]).astype(jnp.int32), cliffs=cliffs,
+            pos=jnp.stack([start // grid, start % grid]).astype(jnp.int32), extra=cells,
             visited=jnp.zeros((cliff_circular.N_TRACK,), bool), time=jnp.int32(0),
         )  # fmt: skip
         return self.get_obs(state, params), state
@@ -75,6 +77,15 @@ class Result:
     @property
     def ratio(self) -> float | None:
         return None if self.numpy_rate is None else self.jax_rate / self.numpy_rate
+
+
+def batch_actions(space: Any, key: jax.Array, batch: int) -> jax.Array:
+    """`batch` uniform random actions of `space` from one key: one draw for the whole batch
+    where the space is `Discrete` (a vmap of `space.sample` over `batch` split keys hashes
+    twice per env, as much as some envs' whole step), `space.sample` per env otherwise."""
+    if isinstance(space, gymnax_spaces.Discrete):
+        return jax.random.randint(key, (batch,), 0, space.n).astype(space.dtype)
+    return jax.vmap(space.sample)(jax.random.split(key, batch))
 
 
 def gymnax_rate(
@@ -109,7 +120,7 @@ def gymnax_rate(
         def body(carry, k):
             states, total = carry
             k_act, k_step = jax.random.split(k)
-            actions = jax.vmap(space.sample)(jax.random.split(k_act, batch))
+            actions = batch_actions(space, k_act, batch)
             out = jax.vmap(step, in_axes=(0, 0, 0, None))(
                 jax.random.split(k_step, batch), states, actions, params
             )

@@ -84,6 +84,7 @@ BASE_CLIFFS = _base_cliffs()
 WALKABLE = ~BASE_CLIFFS
 WALKABLE_FLAT = np.flatnonzero(WALKABLE).astype(np.int32)  # (60,) flat indices, row-major
 N_WALKABLE = len(WALKABLE_FLAT)
+NO_CLIFF = N_CELLS + 1  # an extra-cliff slot that matches no cell (N_CELLS is off the grid)
 UNROLLED_DRAWS = 4  # resets with at most this many extra cliffs draw by unrolled index skips
 PROJECTION = _projection(WALKABLE)
 PROJECTION_FLAT = PROJECTION.reshape(N_CELLS, N_TRACK)
@@ -95,15 +96,24 @@ class EnvState(environment.EnvState):
 
     Attributes:
         pos: int32 (2,), the agent's (row, col).
-        cliffs: bool (144,), the cliff map with this episode's extra cliffs, flat row-major.
+        extra: int32 (n_extra_cliffs,), the flat indices of this episode's extra cliffs (the
+            base cliffs are a constant, so a reset draws and a step carries only these);
+            `NO_CLIFF` fills the unused slots of a hand-made state with fewer.
         visited: bool (20,), track cells credited so far.
         time: int32, steps taken in this episode.
     """
 
     pos: jax.Array
-    cliffs: jax.Array
+    extra: jax.Array
     visited: jax.Array
     time: int
+
+    @property
+    def cliffs(self) -> jax.Array:
+        """bool (..., 144): the cliff map with this episode's extra cliffs, flat row-major."""
+        extra = jnp.asarray(self.extra)
+        hit = (extra[..., None] == jnp.arange(N_CELLS)).any(axis=-2)
+        return jnp.asarray(BASE_CLIFFS.reshape(-1)) | hit
 
 
 @struct.dataclass
@@ -142,7 +152,7 @@ class CliffCircular(environment.Environment[EnvState, EnvParams]):
         return spaces.Dict(
             {
                 "pos": spaces.Box(0, GRID - 1, (2,), jnp.int32),
-                "cliffs": spaces.Box(0, 1, (N_CELLS,), jnp.bool_),
+                "extra": spaces.Box(0, NO_CLIFF, (params.n_extra_cliffs,), jnp.int32),
                 "visited": spaces.Box(0, 1, (N_TRACK,), jnp.bool_),
                 "time": spaces.Discrete(params.max_steps_in_episode + 1),
             }
@@ -161,15 +171,12 @@ class CliffCircular(environment.Environment[EnvState, EnvParams]):
         spans = jnp.arange(N_WALKABLE, N_WALKABLE - n - 1, -1, dtype=jnp.uint32)
         r = _uniform_below(jax.random.bits(key, (n + 1,), jnp.uint32), spans)
         walk = jnp.asarray(WALKABLE_FLAT)
-        cliffs = jnp.asarray(BASE_CLIFFS.reshape(-1))
         if n <= UNROLLED_DRAWS:  # a few scalar ops per draw, and no scatter
-            extra: list[jax.Array] = []  # walkable indices drawn so far, ascending
+            taken: list[jax.Array] = []  # walkable indices drawn so far, ascending
             for j in range(n):
-                extra = _sorted_insert(extra, _nth_free(r[j], extra))
-            cells = jnp.arange(N_CELLS)
-            for t in extra:
-                cliffs = cliffs | (cells == walk[t])
-            start = walk[_nth_free(r[n], extra)]
+                taken = _sorted_insert(taken, _nth_free(r[j], taken))
+            extra = walk[jnp.stack(taken)] if n else jnp.zeros((0,), jnp.int32)
+            start = walk[_nth_free(r[n], taken)]
         else:  # one pass over the walkable cells per draw
 
             def draw(taken, rj):
@@ -177,11 +184,11 @@ class CliffCircular(environment.Environment[EnvState, EnvParams]):
                 return taken.at[pick].set(True), None
 
             taken, _ = jax.lax.scan(draw, jnp.zeros((N_WALKABLE,), bool), r[:n])
-            cliffs = cliffs.at[walk].set(taken)
+            extra = walk[jnp.nonzero(taken, size=n)[0]]
             start = walk[jnp.argmax(jnp.cumsum(~taken) > r[n])]
         state = EnvState(
             pos=jnp.stack([start // GRID, start % GRID]).astype(jnp.int32),
-            cliffs=cliffs,
+            extra=extra.astype(jnp.int32),
             visited=jnp.zeros((N_TRACK,), dtype=bool),
             time=jnp.int32(0),
         )
@@ -197,15 +204,18 @@ class CliffCircular(environment.Environment[EnvState, EnvParams]):
         """gymnax's step with auto-reset, drawing the reset from `key` itself.
 
         The dynamics use no randomness, so the base class's split of `key` into a step key and
-        a reset key would only cost a hash per env and step. Returns what gymnax's `step` does.
+        a reset key would only cost a hash per env and step. The observation is read from the
+        state kept (the same window as selecting between the step's and the reset's), so a
+        caller that does not read `info["final_observation"]` computes one window per step.
+        Returns what gymnax's `step` does.
         """
         params = self.default_params if params is None else params
         obs_st, state_st, reward, terminated, info = self.step_env(key, state, action, params)
         truncated = self.is_truncated(state_st, params)
         done = jnp.logical_or(terminated, truncated)
-        obs_re, state_re = self.reset_env(key, params)
+        _, state_re = self.reset_env(key, params)
         state = jax.tree.map(lambda x, y: jax.lax.select(done, x, y), state_re, state_st)
-        obs = jax.lax.select(done, obs_re, obs_st)
+        obs = self.get_obs(state, params)  # one window per step; obs_st only if info is read
         info = {**info, "terminated": terminated, "truncated": truncated,
                 "final_observation": obs_st}  # fmt: skip
         return obs, state, reward, terminated, truncated, info
@@ -216,11 +226,11 @@ class CliffCircular(environment.Environment[EnvState, EnvParams]):
         pos = state.pos + jnp.asarray(ACTION_DELTAS)[action]
         pos = jnp.clip(pos, 0, GRID - 1)  # never binds from a walkable cell; keeps indices valid
         cell = pos[0] * GRID + pos[1]
-        fell = state.cliffs[cell]
+        fell = _is_cliff(cell, state.extra)
         new = jnp.asarray(PROJECTION_FLAT)[cell] & ~state.visited & ~fell
         visited = state.visited | new
         reward = jnp.where(fell, CLIFF_REWARD, new.sum().astype(jnp.float32))
-        state = EnvState(pos=pos, cliffs=state.cliffs, visited=visited, time=state.time + 1)
+        state = EnvState(pos=pos, extra=state.extra, visited=visited, time=state.time + 1)
         terminated = jnp.logical_or(fell, visited.all())
         obs = self.get_obs(state, params)
         return (
@@ -232,15 +242,26 @@ class CliffCircular(environment.Environment[EnvState, EnvParams]):
         )
 
     def get_obs(self, state: EnvState, params: EnvParams | None = None, key=None) -> jax.Array:
-        """The window around the agent, gathered from the cliff map by a precomputed table of
-        cell indices (index N_CELLS, past the grid's edge, reads as cliff)."""
+        """The window around the agent: its cells by a precomputed table of indices (N_CELLS,
+        past the grid's edge, reads as cliff), each a base cliff or one of the extra ones."""
         side = (params or self.default_params).obs_side
-        cliffs = jnp.concatenate([state.cliffs, jnp.ones((1,), bool)])
         index = jnp.asarray(_window_index(side))[state.pos[0] * GRID + state.pos[1]]
-        return cliffs[index].astype(jnp.float32)
+        return _is_cliff(index, state.extra).astype(jnp.float32)
 
     def is_terminated(self, state: EnvState, params: EnvParams) -> jax.Array:
-        return jnp.logical_or(state.cliffs[state.pos[0] * GRID + state.pos[1]], state.visited.all())
+        return jnp.logical_or(_is_cliff(state.pos[0] * GRID + state.pos[1], state.extra),
+                              state.visited.all())  # fmt: skip
+
+
+# The base cliff map with one more cell, N_CELLS, that reads as cliff (off the grid).
+_BASE_PADDED = np.concatenate([BASE_CLIFFS.reshape(-1), [True]])
+
+
+def _is_cliff(cells: jax.Array, extra: jax.Array) -> jax.Array:
+    """Whether each flat cell of `cells` (any shape; N_CELLS is off the grid) is a cliff: a
+    base cliff, off the grid, or one of the `extra` cells."""
+    cells = jnp.asarray(cells)
+    return jnp.asarray(_BASE_PADDED)[cells] | (cells[..., None] == extra).any(axis=-1)
 
 
 def _uniform_below(words: jax.Array, spans: jax.Array) -> jax.Array:
@@ -283,21 +304,21 @@ def _sorted_insert(ascending: list[jax.Array], value: jax.Array) -> list[jax.Arr
     return out + [value]
 
 
-def make_state(pos, extra=(), visited=(), time: int = 0) -> EnvState:
+def make_state(pos, extra=(), visited=(), time: int = 0, n_extra_cliffs: int = 2) -> EnvState:
     """A hand-made state: agent at `pos` (row, col), extra cliffs at the `(row, col)` cells in
-    `extra`, the track indices in `visited` already credited, `time` steps taken."""
-    cliffs = BASE_CLIFFS.copy()
-    for r, c in extra:
-        cliffs[r, c] = True
+    `extra`, the track indices in `visited` already credited, `time` steps taken. The state has
+    the shape of an env with `n_extra_cliffs` (unused slots hold `NO_CLIFF`), so that it can
+    meet that env's resets (the default env's 2, or more when `extra` has more)."""
+    cells = [r * GRID + c for r, c in extra]
+    cells += [NO_CLIFF] * max(0, n_extra_cliffs - len(cells))
     vis = np.zeros(N_TRACK, dtype=bool)
     vis[list(visited)] = True
     return EnvState(
         pos=jnp.array(pos, dtype=jnp.int32),
-        cliffs=jnp.asarray(cliffs.reshape(-1)),
+        extra=jnp.array(cells, dtype=jnp.int32).reshape(-1),
         visited=jnp.asarray(vis),
         time=jnp.int32(time),
     )
-
 
 # ---------------------------------------------------------------------------------------------
 # Rendering (host side, for humans and figures)
