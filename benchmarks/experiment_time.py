@@ -1,8 +1,8 @@
 """The paper's CliffCircular experiment, timed: every method as lanes of one program against one
 program per method, side by side in one invocation.
 
-    python benchmarks/experiment_time.py                       # human demonstrations if found
-    python benchmarks/experiment_time.py --demos PATH --seeds 5 --steps 100000
+    python benchmarks/experiment_time.py                       # the human demonstrations
+    python benchmarks/experiment_time.py --demos scripted --seeds 5 --steps 100000
 
 Runs, each in a fresh process (the CPU device split is chosen at start-up):
 
@@ -30,7 +30,6 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-HUMAN = ROOT.parent / "shared" / "data" / "cliff_human_demos.npz"
 LINE = re.compile(r"training: ([\d.]+) s.*compile ([\d.]+) s, ([\d,]+) env steps/s over (\d+) lanes")
 
 
@@ -52,13 +51,11 @@ def timed(args: list[str]) -> tuple[float, dict]:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--demos", default=str(HUMAN) if HUMAN.is_file() else None)
+    p.add_argument("--demos", default="human", help="scripted, human or an .npz path")
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--steps", type=int, default=100_000)
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
-    common = ["--seeds", str(args.seeds), "--steps", str(args.steps)]
-    if args.demos:
-        common += ["--demos", args.demos]
+    common = ["--seeds", str(args.seeds), "--steps", str(args.steps), "--demos", args.demos]
     load0 = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         cache = ["--compile-cache", f"{tmp}/xla"]
@@ -68,7 +65,7 @@ def main(argv=None) -> int:
         warm_wall, warm = timed([*common, "--out", f"{tmp}/warm", *cache])
     load1 = os.getloadavg()
     print(f"CliffCircular experiment, {args.seeds} seeds x {args.steps:,} steps, demonstrations: "
-          f"{args.demos or 'scripted'}; {os.cpu_count()} CPUs, load average {load0[0]:.2f} before, "
+          f"{args.demos}; {os.cpu_count()} CPUs, load average {load0[0]:.2f} before, "
           f"{load1[0]:.2f} after\n")  # fmt: skip
     print("| | wall (s) | training (s) | compile (s) | env steps/s after compile |")
     print("|---|---:|---:|---:|---:|")

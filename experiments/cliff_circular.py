@@ -1,7 +1,7 @@
 """The paper's CliffCircular experiment: every method x 5 seeds x 100k steps, in one process.
 
     python experiments/cliff_circular.py                          # scripted demonstrations
-    python experiments/cliff_circular.py --demos ../shared/data/cliff_human_demos.npz
+    python experiments/cliff_circular.py --demos human             # the paper's human demonstrations
     python experiments/cliff_circular.py --quick                  # 2 seeds x 20k steps, a smoke run
 
 Methods (seeds vmapped, one compiled program per method): ppo, static_bc, ppo_static_bc,

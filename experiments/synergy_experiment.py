@@ -53,7 +53,11 @@ class Spec:
 
 def parser(spec: Spec, default_steps: int) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=spec.title)
-    p.add_argument("--demos", default=None, help=".npz demonstrations (default: scripted demonstrator)")
+    p.add_argument(
+        "--demos", default="scripted", metavar="{scripted,human,PATH}",
+        help="the expert's demonstrations: the scripted demonstrator (default), 'human' (the "
+        "paper's human demonstrations shipped with synjax, where there are some) or an .npz file",
+    )  # fmt: skip
     p.add_argument("--out", default=None, help=f"results folder (default: results/{spec.name}[_human|_quick])")
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--steps", type=int, default=default_steps)
@@ -92,7 +96,7 @@ def finish_args(spec: Spec, args):
     if args.quick:
         args.seeds, args.steps = 2, args.steps // 5
     if args.out is None:
-        args.out = "results/" + spec.name + ("_human" if args.demos else "") + ("_quick" if args.quick else "")
+        args.out = "results/" + spec.name + ("" if args.demos == "scripted" else "_human") + ("_quick" if args.quick else "")
     return args
 
 
@@ -369,7 +373,8 @@ def _program_line(program: dict | None) -> str:
 
 def markdown(spec, summary, base, args):
     rows = summary["rows"]
-    demos = args.demos or "scripted demonstrator"
+    demos = {"scripted": "scripted demonstrator",
+             "human": "the paper's human demonstrations (shipped with synjax)"}.get(args.demos, args.demos)  # fmt: skip
     ck = [f"return_{c // 1000}k" for c in spec.checkpoints]
     modes = ["sampled", "greedy"] + (["heldout_sampled", "heldout_greedy"] if spec.heldout_env_id else [])
     full = f"; full = return {spec.full_return:g}" if spec.full_return is not None else ""

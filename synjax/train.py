@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         if error is not None:
             print(f"error: {error}", file=sys.stderr)
             return 2
-    from synjax.runner import configure_cpu_devices, run
+    from synjax.runner import configure_cpu_devices, run, run_report
 
     if not config.distributed:
         configure_cpu_devices(config.n_seeds, config.devices)
@@ -105,19 +105,12 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    s = result.summary
     if result.run_dir is not None:
         print(f"run directory: {result.run_dir}")
     else:  # not process 0 of a --distributed run
         i, n = jax.process_index(), jax.process_count()
         print(f"process {i} of {n}: process 0 writes the run directory")
-    rets = [x["mean_return_last100"] for x in s["seeds"]]
-    print(f"final mean return (last 100 episodes) per seed: {rets}")
-    evals = [x["final_eval_return"] for x in s["seeds"]]
-    if any(e is not None for e in evals):
-        print(f"final evaluation return per seed: {evals}")
-    if s["steps_per_s"]:
-        print(f"throughput: {s['steps_per_s']:,.0f} env steps/s over {len(s['devices'])} device(s)")
+    print(run_report(result))
     return 0
 
 

@@ -284,3 +284,31 @@ def test_use_compilation_cache_keeps_programs_on_disk(tmp_path):
                          text=True, timeout=120)  # fmt: skip
     assert out.returncode == 0, out.stderr
     assert not mine.exists() and any(theirs.iterdir())
+
+
+def test_run_report_is_rounded_with_mean_and_standard_error(tmp_path):
+    """The end-of-run lines: per-seed values to 0.1, mean ± standard error over seeds, what a
+    return is out of, wall time and throughput, the curves' path; rows without values left out."""
+    from synjax.runner import RunResult, run_report
+
+    seeds = [{"mean_return_last100": r, "final_eval_return": e, "best_eval_return": e,
+              "final_expert_eval_return": None} for r, e in ((17.25, 19.0), (15.0, None), (16.0, 18.0))]  # fmt: skip
+    summary = {"env_steps_per_seed": 99_328, "seeds": seeds, "wall_time_s": 61.4,
+               "wall_time_total_s": 61.4, "compile_s": 9.6, "steps_per_s": 36_123.4,
+               "devices": ["cpu:0", "cpu:1"]}  # fmt: skip
+    config = TrainConfig(n_seeds=3)
+    text = run_report(RunResult(tmp_path, config, {}, None, summary))
+    lines = text.splitlines()
+    assert lines[0] == ("PPO+DynamicBC on CliffCircular-v0: 3 seed(s) x 99,328 env steps, the paper's "
+                        "human demonstrations")  # fmt: skip
+    train = next(x for x in lines if x.startswith("training return"))
+    mean, se = np.mean([17.25, 15.0, 16.0]), np.std([17.25, 15.0, 16.0], ddof=1) / np.sqrt(3)
+    assert "17.2" in train and "15.0" in train and f"{mean:.2f} ± {se:.2f}" in train
+    final = next(x for x in lines if x.startswith("evaluation, final (greedy, 20 episodes)"))
+    assert final.split()[-5] == "-" and "18.50 ± 0.50" in final  # a seed without one: left out
+    assert not any(x.startswith("expert evaluation") for x in lines)
+    assert "(a return of 20 is a full lap, every track cell credited)" in lines
+    assert "wall time 61 s (compile 10 s); 36,123 env steps/s over all seeds after compiling, 2 device(s)" in lines
+    assert lines[-1] == f"curves: {tmp_path / 'curves.png'}"
+    scripted = run_report(RunResult(None, config.replace(demos="scripted"), {}, None, summary))
+    assert scripted.splitlines()[0].endswith("scripted demonstrations") and "curves" not in scripted

@@ -85,15 +85,17 @@ def default_demonstrations(
 
 
 def load_demos_for(config: TrainConfig, env: Any, env_params: Any):
-    """Demonstrations for a run: `config.demos` (validated against the env) or the scripted ones."""
+    """Demonstrations for a run: `config.demos_path()` (validated against the env) or, where
+    it is None, the scripted demonstrator's."""
     from synjax.agents.networks import action_dims_of
     from synjax.data.demos import load_demonstrations
 
     dims, _ = action_dims_of(env.action_space(env_params))
     obs_shape = tuple(env.observation_space(env_params).shape)
-    if config.demos is not None:
+    path = config.demos_path()
+    if path is not None:
         obs_dim = int(np.prod(obs_shape)) if len(obs_shape) == 1 else None
-        demos = load_demonstrations(config.demos, obs_dim=obs_dim, action_dims=dims)
+        demos = load_demonstrations(path, obs_dim=obs_dim, action_dims=dims)
     else:
         key = jax.random.fold_in(jax.random.PRNGKey(config.seed), 0xDE05)
         demos = default_demonstrations(

@@ -8,9 +8,11 @@ scripted expert. The demonstrator's names load lazily (they import JAX and gymna
 import importlib
 
 from synjax.data.demos import (
+    HUMAN_DEMONSTRATIONS,
     REQUIRED_KEYS,
     DemoFormatError,
     Demonstrations,
+    human_demonstrations_path,
     load_demonstrations,
     validate_arrays,
 )
@@ -23,6 +25,8 @@ _DEMONSTRATOR_NAMES = (
 )
 
 __all__ = [
+    "HUMAN_DEMONSTRATIONS",
+    "human_demonstrations_path",
     "REQUIRED_KEYS",
     "DemoFormatError",
     "Demonstrations",

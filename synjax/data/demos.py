@@ -20,9 +20,9 @@ key        shape                   meaning
 =========  ======================  ==========================================================
 
 Other keys are ignored. The last row of the file must end an episode (`done == 1`): files
-never hold a partial episode. `/work/shared/data/cliff_human_demos.npz` (the paper's human
-CliffCircular demonstrations: obs int8 (3017, 25), act int64, rew float32, done int8,
-episode int32) is such a file.
+never hold a partial episode. The paper's human CliffCircular demonstrations, shipped with
+synjax (`human_demonstrations_path("CliffCircular-v0")`, `synjax/data/files/`; obs int8
+(3017, 25), act int64, rew float32, done int8, episode int32), are such a file.
 
 Loading
 -------
@@ -47,13 +47,31 @@ import numpy as np
 
 REQUIRED_KEYS = ("obs", "act", "rew", "done", "episode")
 
+# Human demonstration files shipped in synjax/data/files/ (see its README for their source).
+HUMAN_DEMONSTRATIONS = {"CliffCircular-v0": "cliff_human_demos.npz"}
+DATA_DIR = Path(__file__).resolve().parent / "files"
+
 __all__ = [
+    "HUMAN_DEMONSTRATIONS",
+    "human_demonstrations_path",
     "REQUIRED_KEYS",
     "DemoFormatError",
     "Demonstrations",
     "load_demonstrations",
     "validate_arrays",
 ]
+
+
+def human_demonstrations_path(env_id: str) -> Path:
+    """The shipped human demonstration file of `env_id`; ValueError naming the envs that have
+    one when it has none."""
+    if env_id not in HUMAN_DEMONSTRATIONS:
+        raise ValueError(
+            f"no human demonstrations are shipped for {env_id!r} (only for "
+            f"{sorted(HUMAN_DEMONSTRATIONS)}): use the scripted demonstrator (demos='scripted') "
+            "or a file of your own (demos=PATH)"
+        )  # fmt: skip
+    return DATA_DIR / HUMAN_DEMONSTRATIONS[env_id]
 
 
 class DemoFormatError(ValueError):

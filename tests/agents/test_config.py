@@ -92,6 +92,26 @@ def test_stack_hyperparams():
     np.testing.assert_array_equal(np.asarray(hp.ppo_updates), [True, True, False])
 
 
+def test_demos_sources():
+    """'auto' (the default) is the shipped human file on CliffCircular and the scripted
+    demonstrator elsewhere; 'human' where none is shipped, or a missing file, fails validation
+    naming the field."""
+    from synjax.agents.config import validate
+    from synjax.data import human_demonstrations_path
+
+    human = human_demonstrations_path("CliffCircular-v0")
+    assert TrainConfig().demos == "auto" and TrainConfig().demos_path() == human
+    assert TrainConfig(demos="human").demos_path() == human
+    assert TrainConfig(demos="scripted").demos_path() is None
+    assert TrainConfig(demos=None).demos_path() is None  # older run directories
+    assert TrainConfig(env_id="River-v0").demos_path() is None
+    assert str(TrainConfig(demos="my.npz").demos_path()) == "my.npz"
+    with pytest.raises(ValueError, match=r"config.demos = 'human': expected .*CliffCircular-v0"):
+        validate(TrainConfig(env_id="CartPole-v1", demos="human"))
+    with pytest.raises(ValueError, match=r"config.demos = 'missing.npz': expected one of"):
+        validate(TrainConfig(demos="missing.npz"))
+
+
 def test_json_round_trip():
     c = TrainConfig(hidden=(32, 16), bc_hidden=(8,), method="ppo_dynamic_bc", demos="x.npz")
     assert TrainConfig.from_json(c.to_json()) == c

@@ -7,10 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from synjax.data import DemoFormatError, Demonstrations, load_demonstrations
+from synjax.data import DemoFormatError, Demonstrations, human_demonstrations_path, load_demonstrations
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
-HUMAN_DEMOS = REPO_ROOT.parent / "shared/data/cliff_human_demos.npz"
+SHARED_HUMAN_DEMOS = REPO_ROOT.parent / "shared/data/cliff_human_demos.npz"
+HUMAN_DEMOS = human_demonstrations_path("CliffCircular-v0")
 
 
 def _valid_arrays(n_episodes: int = 3, length: int = 4, obs_dim: int = 25) -> dict:
@@ -34,8 +35,8 @@ def _write(tmp_path: Path, name: str, arrays: dict) -> Path:
     return path
 
 
-@pytest.mark.skipif(not HUMAN_DEMOS.exists(), reason="shared human demonstrations absent")
 def test_human_file_loads():
+    """The shipped file is the paper's: 100 episodes, 3017 rows, returns as the data README."""
     demos = load_demonstrations(HUMAN_DEMOS, obs_dim=25, action_dims=(5,))
     assert demos.n_steps == 3017
     assert demos.n_episodes == 100
@@ -48,6 +49,17 @@ def test_human_file_loads():
     assert demos.done.dtype == bool and demos.done[-1]
     assert demos.episode_lengths().sum() == 3017
     assert demos.episode_lengths().max() <= 128
+
+
+@pytest.mark.skipif(not SHARED_HUMAN_DEMOS.exists(), reason="shared human demonstrations absent")
+def test_shipped_human_file_is_the_shared_one():
+    assert HUMAN_DEMOS.read_bytes() == SHARED_HUMAN_DEMOS.read_bytes()
+
+
+def test_human_demonstrations_exist_only_where_shipped():
+    assert HUMAN_DEMOS.is_file() and HUMAN_DEMOS.parent.name == "files"
+    with pytest.raises(ValueError, match="no human demonstrations are shipped for 'River-v0'"):
+        human_demonstrations_path("River-v0")
 
 
 def test_valid_file_and_round_trip(tmp_path):
