@@ -7,7 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from synjax.data import DemoFormatError, Demonstrations, human_demonstrations_path, load_demonstrations
+from synjax.data import (
+    DemoFormatError,
+    Demonstrations,
+    human_demonstrations_path,
+    load_demonstrations,
+)
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 SHARED_HUMAN_DEMOS = REPO_ROOT.parent / "shared/data/cliff_human_demos.npz"
