@@ -152,6 +152,9 @@ def run_experiment(spec: Spec, args) -> int:
     else:  # a fresh sweep: its files and directories in --out are rewritten
         import shutil
 
+        from synjax.run_lock import require_free
+
+        require_free(out)  # not while another experiment is writing there
         for name in [*configs, *SWEEP_FILES]:
             path = out / name
             if path.is_dir():

@@ -38,6 +38,7 @@ import io
 import json
 import math
 import os
+import sys
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -60,6 +61,7 @@ from synjax.agents.config import (
     validate,
 )
 from synjax.agents.ppo import TrainCarry, make_train
+from synjax.run_lock import RunDirLock
 
 CSV_NAME, CONFIG_NAME, SUMMARY_NAME = "metrics.csv", "config.json", "summary.json"
 TIMING_NAME, SWEEP_NAME = "timing.json", "sweep.json"
@@ -159,13 +161,17 @@ class _Checkpointer:
     def restore(self, step: int, abstract: Any) -> Any:
         return self.manager.restore(step, args=self._ocp.args.StandardRestore(abstract))
 
-    def lanes(self) -> int | None:
-        """The lane count (leading axis) of the latest checkpoint; None without one."""
-        step = self.latest()
+    def lanes(self, step: int | None = None) -> int | None:
+        """The lane count (leading axis) of checkpoint `step` (default: the latest); None
+        without one."""
+        step = self.latest() if step is None else step
         if step is None:
             return None
         meta = self.manager.item_metadata(step)
         return int(jax.tree.leaves(meta, is_leaf=lambda x: hasattr(x, "shape"))[0].shape[0])
+
+    def delete(self, step: int) -> None:
+        self.manager.delete(step)
 
     def close(self) -> None:
         self.manager.wait_until_finished()
@@ -290,25 +296,63 @@ def _summary(
     }
 
 
+# Fields a resumed run may change: the schedule's length (extending a run equals running the
+# longer schedule from the start: nothing in the program depends on the total but the loop's
+# end, unless the learning rate anneals over it) and how the run is shown and chunked (a run in
+# 1 chunk and in 10 is identical). Every other field would make the result something no
+# uninterrupted run gives.
+RESUME_CHANGEABLE = ("total_steps", "chunk_updates", "progress")
+
+
+def resumed_config(run_dir: Path, changes: Mapping[str, Any] | None = None) -> TrainConfig:
+    """The configuration a resumed run continues with: the run's `config.json`, validated
+    again (it may have been edited by hand), with `changes` applied where they are allowed
+    (`RESUME_CHANGEABLE`); a change to any other field is an error naming it."""
+    _require_run_dir(run_dir, CONFIG_NAME)
+    try:
+        stored = TrainConfig.from_json((run_dir / CONFIG_NAME).read_text())
+        validate(stored)
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"{run_dir / CONFIG_NAME}: {e}") from None
+    changes = {k: v for k, v in (changes or {}).items() if getattr(stored, k) != v}
+    for name, value in changes.items():
+        if name not in RESUME_CHANGEABLE:
+            raise ValueError(
+                f"--{name.replace('_', '-')} {value!r} differs from the run's {getattr(stored, name)!r} "
+                f"({run_dir / CONFIG_NAME}): a resumed run keeps its configuration; only "
+                f"{', '.join('--' + f.replace('_', '-') for f in RESUME_CHANGEABLE)} can change"
+            )  # fmt: skip
+    if "total_steps" in changes and stored.anneal_lr:
+        raise ValueError(
+            f"--total-steps {changes['total_steps']}: the run anneals its learning rate over "
+            f"{stored.total_steps} steps, so a longer schedule would not continue it"
+        )  # fmt: skip
+    config = stored.replace(**changes)
+    validate(config)
+    return config
+
+
 def run(
     config: TrainConfig | None = None,
     resume: str | os.PathLike | None = None,
     write: bool = True,
     hparams: Hyperparams | None = None,
+    changes: Mapping[str, Any] | None = None,
 ) -> RunResult:
     """Train `config` (or resume the run in `resume`); see the module docstring.
 
     Args:
         config: the configuration (ignored when resuming: the run's config.json is used).
         resume: a run directory to continue.
+        changes: field values to change when resuming (`resumed_config`): `total_steps` to
+            extend a run, `chunk_updates`, `progress`.
         write: write the run directory (False: keep everything in memory, no checkpoints).
         hparams: traced hyperparameters with a leading seed axis (a sweep); default: the
             config's, broadcast over seeds.
     """
     if resume is not None:
         run_dir = Path(resume)
-        _require_run_dir(run_dir, CONFIG_NAME)
-        config = TrainConfig.from_json((run_dir / CONFIG_NAME).read_text())
+        config = resumed_config(run_dir, changes)
     else:
         if config is None:
             raise ValueError("run() needs a config or a run directory to resume")
@@ -419,7 +463,18 @@ def _train(
     configs: dict[str, TrainConfig], run_dir: Path, resume: bool, write: bool,
     hparams: Hyperparams | None, sweep: bool,
 ) -> SweepResult:  # fmt: skip
-    """The loop behind `run` and `run_sweep`: one program for every lane of `configs`."""
+    """The loop behind `run` and `run_sweep`: one program for every lane of `configs`. The
+    process that writes the run directory claims it for the whole run (`synjax.run_lock`)."""
+    if not (write and jax.process_index() == 0):
+        return _train_claimed(configs, run_dir, resume, write, hparams, sweep)
+    with RunDirLock(run_dir):
+        return _train_claimed(configs, run_dir, resume, write, hparams, sweep)
+
+
+def _train_claimed(
+    configs: dict[str, TrainConfig], run_dir: Path, resume: bool, write: bool,
+    hparams: Hyperparams | None, sweep: bool,
+) -> SweepResult:  # fmt: skip
     t_start = time.time()
     if resume and jax.process_count() > 1:  # only process 0 has the checkpoints
         raise ValueError("resuming runs in one process (without jax.distributed)")
@@ -429,7 +484,6 @@ def _train(
     gather_carry = write and base.checkpoint and jax.process_count() > 1
     write = write and is_main
     ckpt = _Checkpointer(run_dir / "checkpoints") if write and base.checkpoint else None
-    stored = ckpt.lanes() if (resume and ckpt is not None) else None
     trainer, keys, hp, lanes = program_inputs(configs, hparams)
     sharding = lane_sharding(lanes.n_padded)
     keys, hp = _put(keys, sharding), _put(hp, sharding)
@@ -464,9 +518,17 @@ def _train(
     if resume:
         if ckpt is None or ckpt.latest() is None:
             raise ValueError(f"{run_dir}: no checkpoint to resume from")
-        done_updates = int(ckpt.latest())
+        done_updates, carry = _restore_newest(ckpt, run_dir, init_fn, keys, hp, sharding, lanes)
+        if done_updates > total:
+            raise ValueError(
+                f"config.total_steps = {base.total_steps}: expected at least the {done_updates} "
+                f"updates ({done_updates * base.rollout_steps} steps) {run_dir} has done"
+            )  # fmt: skip
+        if write:  # a changed schedule (resumed_config) is the run's from now on
+            for d, c in zip(entry_dirs, lanes.configs, strict=True):
+                if (d / CONFIG_NAME).read_text() != c.to_json():
+                    _write_atomic(d / CONFIG_NAME, c.to_json())
     if resume:
-        carry = _restore(ckpt, done_updates, init_fn, keys, hp, sharding, lanes, stored)
         for p in csvs:
             _truncate_csv(p, done_updates)
     else:
@@ -483,6 +545,7 @@ def _train(
                                 for k in old[0]})  # fmt: skip
     bar = _progress(base, lanes, total, done_updates) if (base.progress and is_main) else None
     train_s, timed_updates, trained, compile_s = 0.0, 0, done_updates < total, None
+    reported: set[int] = set()  # lanes already reported non-finite (on_nonfinite="warn")
     try:
         if trained:  # compiled apart, so that the chunks' times are the training's alone
             chunk_fn, compile_s = _compile(chunk_fn, carry, hp)
@@ -497,6 +560,16 @@ def _train(
             if write:
                 for p, part in zip(csvs, parts, strict=True):
                     _append_csv(p, {k: v[part] for k, v in m.items()}, done_updates)
+            gone = _newly_nonfinite(m, lanes, done_updates, reported)
+            if gone and base.on_nonfinite == "stop":
+                kept = ckpt.latest() if ckpt is not None else None
+                raise NonFiniteRun(
+                    f"{gone[0]}; the run stops here (--on-nonfinite warn goes on), "
+                    + (f"its last finite checkpoint is after {kept} updates in {run_dir}"
+                       if kept is not None else "with no finite checkpoint")  # fmt: skip
+                )
+            for line in gone:
+                print(f"warning: {line}", file=sys.stderr, flush=True)
             done_updates += n
             saved = _gather(carry) if gather_carry else carry
             if ckpt is not None:
@@ -542,6 +615,37 @@ def _train(
     return SweepResult(run_dir if write else None, runs, program)
 
 
+class NonFiniteRun(ValueError):
+    """A seed's parameters stopped being finite (`TrainConfig.on_nonfinite`)."""
+
+
+# The losses looked at, in this order, to say what went non-finite first.
+_LOSSES = ("policy_loss", "value_loss", "action_loss", "entropy", "approx_kl")
+
+
+def _newly_nonfinite(m: dict[str, np.ndarray], lanes: _Lanes, first_update: int,
+                     reported: set[int]) -> list[str]:  # fmt: skip
+    """One line per lane (not in `reported`, which is updated) whose parameters went
+    non-finite in this chunk's metrics `m` ((lanes, n) arrays): which seed of which config,
+    at which update (1-based, as metrics.csv), and what was non-finite there."""
+    flag = m.get("params_finite")
+    if flag is None:
+        return []
+    lines = []
+    for lane in np.flatnonzero((flag == 0).any(axis=1)):
+        if lane in reported:
+            continue
+        reported.add(int(lane))
+        u = int(np.flatnonzero(flag[lane] == 0)[0])
+        i = max(i for i, start in enumerate(lanes.starts) if start <= lane)
+        name = f" of {lanes.names[i]}" if len(lanes.names) > 1 else ""
+        losses = [k for k in _LOSSES if k in m and not np.isfinite(m[k][lane, u])]
+        what = f"{', '.join(losses)} non-finite, then the parameters" if losses else "the parameters"
+        lines.append(f"seed {lane - lanes.starts[i]}{name} went non-finite at update "
+                     f"{first_update + u + 1}: {what}")  # fmt: skip
+    return lines
+
+
 def _compile(chunk_fn, carry: Any, hp: Hyperparams):
     """`(compiled chunk program, seconds)`: `chunk_fn` compiled for carries shaped and placed
     like `carry` (which may still be computing: only its shapes and shardings are read)."""
@@ -558,6 +662,28 @@ def _abstract(init_fn, keys: jax.Array, hp: Hyperparams, sharding: NamedSharding
     abstract = jax.eval_shape(init_fn, keys, hp)
     sharding = sharding or SingleDeviceSharding(jax.devices()[0])
     return jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding), abstract)
+
+
+def _restore_newest(ckpt, run_dir: Path, init_fn, keys, hp, sharding, lanes: _Lanes):
+    """`(updates, carry)` of the newest checkpoint that restores. One that does not (its files
+    truncated or deleted) is reported in one line on stderr and deleted, and the one before it
+    is tried; when none restores, a ValueError says so."""
+    failed: list[tuple[int, str]] = []
+    for step in sorted(ckpt.steps(), reverse=True):
+        try:
+            carry = _restore(ckpt, step, init_fn, keys, hp, sharding, lanes, ckpt.lanes(step))
+        except Exception as e:  # orbax, tensorstore and zarr each raise their own kinds
+            first = str(e).strip().splitlines()
+            reason = type(e).__name__ + (f": {first[0][:200]}" if first else "")
+            failed.append((step, reason))
+            print(f"warning: {run_dir}: the checkpoint after {step} updates does not restore "
+                  f"({reason}); trying the one before it", file=sys.stderr, flush=True)  # fmt: skip
+            continue
+        for bad, _ in failed:  # deleted, so that the run can write those steps again
+            ckpt.delete(bad)
+        return step, carry
+    tried = "; ".join(f"after {step} updates: {reason}" for step, reason in failed)
+    raise ValueError(f"{run_dir}: no checkpoint restores ({tried})")
 
 
 def _restore(ckpt, step: int, init_fn, keys, hp, sharding, lanes: _Lanes, stored: int | None):

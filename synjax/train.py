@@ -20,8 +20,10 @@ process (also for a run that was trained with `--distributed`).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -33,6 +35,24 @@ def _pre_parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     pre.add_argument("--preset", default="default")
     pre.add_argument("--resume", default=None)
     return pre.parse_known_args(argv)
+
+
+def _given_fields(args: list[str]) -> set[str]:
+    """The TrainConfig fields that command-line flags in `args` set (`--lr 0.1`, `--lr=0.1`,
+    `--dedup` / `--no-dedup`)."""
+    from synjax.agents.config import TrainConfig
+
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    given = set()
+    for a in args:
+        if not a.startswith("--"):
+            continue
+        flag = a[2:].split("=", 1)[0].replace("-", "_")
+        if flag in names:
+            given.add(flag)
+        elif flag.startswith("no_") and flag[3:] in names:
+            given.add(flag[3:])
+    return given
 
 
 def _initialize_distributed(config: TrainConfig) -> str | None:
@@ -79,14 +99,28 @@ def main(argv: list[str] | None = None) -> int:
         + "\n\nAlso: --preset {" + ",".join(PRESETS) + "} (default: default) and --resume RUN_DIR."
     )
     config = tyro.cli(TrainConfig, default=PRESETS[ns.preset], args=rest, description=description)
-    if ns.resume is not None:  # the run's own config; flags other than --resume are ignored
-        from pathlib import Path
-
+    changes = None
+    if ns.resume is None and config.method == "ppo" and "demos" in _given_fields(rest):
+        print(f"error: --demos {config.demos}: unused by --method ppo, which trains no expert",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    if ns.resume is not None:  # the run's own config, with the changes a resume allows
         if config.distributed:
             print("error: --resume runs in one process: drop --distributed", file=sys.stderr)
             return 2
+        # Checked against the run's config.json by the runner (runner.resumed_config), after
+        # the CPU devices are set: validating builds the env, which starts the JAX backend.
+        changes = {f: getattr(config, f) for f in _given_fields(rest) if f != "distributed"}
+        stored = Path(ns.resume) / "config.json"
+        if not stored.is_file():
+            print(f"error: {ns.resume}: not a run directory to resume (no config.json)", file=sys.stderr)
+            return 2
+        try:
+            config = TrainConfig.from_json(stored.read_text())
+        except (ValueError, TypeError) as e:
+            print(f"error: {stored}: {e}", file=sys.stderr)
+            return 2
         # A run trained with --distributed resumes in this one process too.
-        config = TrainConfig.from_json((Path(ns.resume) / "config.json").read_text())
         config = config.replace(distributed=False)
 
     import jax
@@ -101,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     if not config.distributed:
         configure_cpu_devices(config.n_seeds, config.devices)
     try:
-        result = run(config if ns.resume is None else None, resume=ns.resume)
+        result = run(config if ns.resume is None else None, resume=ns.resume, changes=changes)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

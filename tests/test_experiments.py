@@ -12,6 +12,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 import river_bc_budget  # noqa: E402
 
 
+@pytest.mark.slow  # about 50 s: the script end to end (its argument checks below stay fast)
 def test_river_bc_budget_writes_one_row_per_budget(tmp_path):
     out = tmp_path / "budget"
     args = ["--widths", "8", "--epochs", "1", "3", "--n-eval", "3", "--eval-steps", "20",

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -148,6 +149,8 @@ class TrainConfig:
     """Checkpoint the full training carry after every chunk (orbax, atomic)."""
     progress: bool = True
     """Show a progress bar."""
+    on_nonfinite: Literal["stop", "warn"] = "stop"
+    """When a seed's parameters stop being finite (metric params_finite = 0): 'stop' the run at that chunk, naming the seed, the update and the quantity, keeping the last finite checkpoint; 'warn' and go on."""
     devices: int = 0
     """CPU devices to split the seeds over (0: one per core, at most one per seed; only on CPU and when XLA_FLAGS is unset; a seed count they do not divide is padded)."""
     distributed: bool = False
@@ -383,6 +386,12 @@ def validate(config: TrainConfig) -> None:
         bad("hidden", "a non-empty tuple of positive ints")
     if not config.bc_hidden or any(h < 1 for h in config.bc_hidden):
         bad("bc_hidden", "a non-empty tuple of positive ints")
+    for name in TRACED_FIELDS:
+        v = getattr(config, name)
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+            bad(name, "a finite number")
+    if config.on_nonfinite not in ("stop", "warn"):
+        bad("on_nonfinite", "'stop' or 'warn'")
     for name in ("lr", "bc_lr"):
         if not getattr(config, name) > 0:
             bad(name, "> 0")
@@ -399,6 +408,9 @@ def validate(config: TrainConfig) -> None:
         bad("eval_interval", "> 0 for static_bc (its results are its evaluations)")
     if config.method == "ppo_dynamic_bc" and config.eval_interval == 0:
         bad("eval_interval", "> 0 for ppo_dynamic_bc (the dataset grows at evaluations)")
+    if config.method in ("static_bc", "ppo_dynamic_bc") and config.eval_interval > config.total_steps:
+        bad("eval_interval", f"at most total_steps={config.total_steps} for {config.method} "
+                             "(else no evaluation ever happens)")  # fmt: skip
     from synjax.registry import known_ids
 
     ids = known_ids()

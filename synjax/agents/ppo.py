@@ -179,6 +179,12 @@ def ppo_loss(
     return loss, metrics
 
 
+def all_finite(tree: Any) -> jax.Array:
+    """bool: every floating-point value in `tree` is finite (True for a tree without any)."""
+    leaves = [x for x in jax.tree.leaves(tree) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)]
+    return jnp.all(jnp.stack([jnp.isfinite(x).all() for x in leaves])) if leaves else jnp.bool_(True)
+
+
 def make_optimizer(config: TrainConfig, hp: Hyperparams) -> optax.GradientTransformation:
     """Gradient clip + Adam (eps 1e-5, as SB3), with optional linear LR annealing."""
     total = max(config.n_updates * config.update_epochs * config.n_minibatches, 1)
@@ -382,6 +388,9 @@ class Trainer:
         mean_ret, mean_len = carry.stats.means()
         return dict(
             metrics,
+            # 1 while the agent's and the expert's parameters are all finite, else 0: the
+            # runner stops (or warns) at the first update where a seed's are not.
+            params_finite=all_finite((carry.params, carry.synergy.expert_params)).astype(jnp.float32),
             env_steps=(carry.update * self.config.rollout_steps).astype(jnp.float32),
             mean_return=mean_ret,
             mean_length=mean_len,

@@ -55,7 +55,7 @@ def test_validate_names_the_field(changes, field):
 
 def test_static_bc_needs_no_full_update():
     # static_bc runs no PPO updates, so total_steps below one rollout is fine there.
-    validate(TrainConfig(method="static_bc", total_steps=512))
+    validate(TrainConfig(method="static_bc", total_steps=512, eval_interval=512))
 
 
 def test_hyperparams_are_the_traced_fields():

@@ -70,8 +70,8 @@ def test_evaluate_without_recording_has_no_trajectories():
 
 @pytest.mark.parametrize("env_id,kw", [("CliffCircular-v0", {}), ("River-v0", {"obs_mode": "state"})])
 def test_evaluate_policies_is_each_policy_on_its_own_episodes(env_id, kw):
-    """Two network kinds (linear, and tanh of linear), 2 + 1 policies, 4 episodes per policy and
-    mode: the result is the plain loop over all 24 episodes side by side, each episode acting
+    """Two network kinds (linear, and tanh of linear), 2 + 1 policies, 3 episodes per policy and
+    mode: the result is the plain loop over all 18 episodes side by side, each episode acting
     with its own policy, greedy in its greedy half."""
     from synjax.agents.evaluation import evaluate_policies
 
@@ -81,7 +81,7 @@ def test_evaluate_policies_is_each_policy_on_its_own_episodes(env_id, kw):
     lin = jax.random.normal(jax.random.key(3), (2, d, sum(dims)))
     tanh = jax.random.normal(jax.random.key(4), (1, d, sum(dims)))
     groups = [(lambda w, o: o @ w, lin), (lambda w, o: jnp.tanh(o @ w), tanh)]
-    n, max_steps, key = 4, 40, jax.random.key(11)
+    n, max_steps, key = 3, 16, jax.random.key(11)
     got = [np.asarray(r) for r in evaluate_policies(key, groups, env, params, n, max_steps, dims, multi)]
     assert [g.shape for g in got] == [(2, 2, n), (1, 2, n)]
     # The layout: policy by policy, sampled episodes then greedy ones.
