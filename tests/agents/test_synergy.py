@@ -85,8 +85,9 @@ EVAL_UPDATES = np.arange(N_UPDATES) % 2 == 1  # eval_interval = 2 updates
 def test_end_to_end_metrics_finite_where_defined(runs, method):
     carries, m = runs[method]
     assert set(m) == set(PPO_METRICS) | set(EVAL_METRICS) | {
-        "env_steps", "mean_return", "mean_length", "episodes", "w3",
+        "env_steps", "mean_return", "mean_length", "episodes", "w3", "params_finite",
     }  # fmt: skip
+    assert (m["params_finite"] == 1).all()
     for k, v in m.items():
         assert v.shape == (N_UPDATES,), k
     np.testing.assert_array_equal(m["env_steps"], 256 * np.arange(1, N_UPDATES + 1))

@@ -50,6 +50,7 @@ def river(request):
     return env, params, _episode_runner(env, params)
 
 
+@pytest.mark.slow  # about 16 s per river; experiments/river_laps.py measures the same over more laps
 def test_pilot_completes_more_laps_than_it_fails(river):
     env, params, run = river
     ret, steps, event, n_one = (np.asarray(x) for x in run(
