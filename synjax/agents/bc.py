@@ -9,10 +9,13 @@ rows would do). So it can run inside `lax.cond` in the training scan.
 from __future__ import annotations
 
 import math
+import os
+from pathlib import Path
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from synjax.agents.networks import PolicyNet, action_distribution
@@ -107,3 +110,50 @@ def bc_train(
         params, network, dataset.obs[rows], dataset.act[rows], w, multi
     )
     return params, opt_state, metrics
+
+
+def load_expert_weights(
+    path: str | os.PathLike, hidden: tuple[int, ...], obs_dim: int, n_logits: int
+) -> dict[str, Any]:
+    """An MLP expert's weights from an `.npz` as `PolicyNet(hidden)` parameters.
+
+    The file holds `hidden_{i}_kernel` (in, out) and `hidden_{i}_bias` (out,) for each hidden
+    layer (tanh) and `logits_kernel`, `logits_bias`, in the `x @ kernel + bias` convention (the
+    format of the paper's shipped CliffCircular expert, `shared/data/paper_bc_expert_cliff.npz`).
+    Every array is checked against the network (`hidden`), the env's observation size
+    `obs_dim` and its `n_logits` action logits: a ValueError names the file, the array and the
+    shape expected.
+    """
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            arrays = {k: np.asarray(f[k]) for k in f.files}
+    except (OSError, ValueError) as e:
+        raise ValueError(f"{path}: not a readable .npz of expert weights ({e})") from None
+    sizes = [obs_dim, *hidden, n_logits]
+    names = [f"hidden_{i}" for i in range(len(hidden))] + ["logits"]
+    expected = {}
+    for i, name in enumerate(names):
+        expected[f"{name}_kernel"] = (sizes[i], sizes[i + 1])
+        expected[f"{name}_bias"] = (sizes[i + 1],)
+    unknown = sorted(set(arrays) - set(expected))
+    if unknown:
+        raise ValueError(f"{path}: unexpected arrays {unknown}; expected {sorted(expected)} "
+                         f"for a {list(hidden)} MLP")  # fmt: skip
+    for key, shape in expected.items():
+        if key not in arrays:
+            raise ValueError(f"{path}: no array {key!r} (a {list(hidden)} MLP needs {sorted(expected)})")
+        a = arrays[key]
+        if a.shape != shape:
+            raise ValueError(
+                f"{path}: {key!r} has shape {a.shape}, expected {shape} (observation size "
+                f"{obs_dim}, hidden {list(hidden)}, {n_logits} action logits)"
+            )  # fmt: skip
+        if not np.issubdtype(a.dtype, np.floating) or not np.isfinite(a).all():
+            raise ValueError(f"{path}: {key!r} must hold finite floating-point numbers")
+    layers = {
+        f"Dense_{i}": {"kernel": jnp.asarray(arrays[f"{n}_kernel"], jnp.float32),
+                       "bias": jnp.asarray(arrays[f"{n}_bias"], jnp.float32)}
+        for i, n in enumerate(names)
+    }  # fmt: skip
+    return {"params": {"policy": {"MLP_0": layers}}}

@@ -127,6 +127,7 @@ class ExpertSetup:
     demo_act: np.ndarray | None
     eval_steps: int
     lanes: LaneValues
+    initial_weights: Any = None  # the expert's given weights (config.expert_init), or None
 
     @classmethod
     def build(
@@ -144,7 +145,15 @@ class ExpertSetup:
                 f"{len(obs)} demonstration rows"
             )
         net = PolicyNet(action_dims, tuple(config.bc_hidden), config.torso)
-        return cls(config, env, env_params, action_dims, multi, net, obs, act, eval_steps, lanes)
+        weights = None
+        if config.expert_init is not None:
+            if config.torso != "mlp" or obs.ndim != 2:
+                raise ValueError(f"config.expert_init = {config.expert_init!r}: expected an env "
+                                 "with vector observations and the MLP torso")  # fmt: skip
+            weights = bc.load_expert_weights(config.expert_init, tuple(config.bc_hidden),
+                                             obs.shape[1], sum(action_dims))  # fmt: skip
+        return cls(config, env, env_params, action_dims, multi, net, obs, act, eval_steps, lanes,
+                   weights)  # fmt: skip
 
     # ------------------------------------------------------------------------------------
     def init(self, key: jax.Array, hp: Hyperparams, agent_params: Any) -> SynergyState:
@@ -169,10 +178,17 @@ class ExpertSetup:
             self.demo_obs, self.demo_act, c.dataset_capacity, obs_dtype
         )
         n = len(self.demo_obs)
-        params, opt_state, m = bc.bc_train(
-            self.network, params, opt_state, dataset, jnp.arange(n), jnp.ones(n, bool), k_train,
-            c.bc_init_epochs, c.bc_minibatch_size, hp.bc_lr, hp.bc_ent_coef, self.multi,
-        )  # fmt: skip
+        if self.initial_weights is not None:  # given weights, not trained (config.expert_init)
+            params = self.initial_weights
+            opt_state = bc.bc_optimizer(hp.bc_lr).init(params)
+            m = {"bc_accuracy": bc.accuracy(params, self.network, dataset.obs[:n], dataset.act[:n],
+                                            jnp.ones(n, jnp.float32), self.multi)}  # fmt: skip
+        else:
+            params, opt_state, m = bc.bc_train(
+                self.network, params, opt_state, dataset, jnp.arange(n), jnp.ones(n, bool),
+                k_train, c.bc_init_epochs, c.bc_minibatch_size, hp.bc_lr, hp.bc_ent_coef,
+                self.multi,
+            )  # fmt: skip
         has_expert = self.lanes.switch("has_expert", hp)
         return SynergyState(
             w3=lane_where(has_expert, hp.w3_init, jnp.float32(0.0)), expert_params=params,

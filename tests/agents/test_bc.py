@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import synjax
 from synjax.agents import bc
 from synjax.agents.networks import PolicyNet
 from synjax.data import buffer
@@ -146,3 +149,67 @@ def test_reported_accuracy_counts_valid_rows_only(discrete_setup):
     p1, _, m1 = run(net, params, ds, jnp.arange(N), valid, 2, False)
     acc = bc.accuracy(p1, net, ds.obs[:64], ds.act[:64], jnp.ones(64), False)
     np.testing.assert_allclose(float(m1["bc_accuracy"]), float(acc), rtol=1e-6)
+
+
+PAPER_EXPERT = Path(__file__).resolve().parents[3] / "shared/data/paper_bc_expert_cliff.npz"
+
+
+def _weights(hidden=(32, 32), obs_dim=25, n_logits=5, **override):
+    sizes = [obs_dim, *hidden, n_logits]
+    names = [f"hidden_{i}" for i in range(len(hidden))] + ["logits"]
+    rng = np.random.default_rng(0)
+    out = {}
+    for i, n in enumerate(names):
+        out[f"{n}_kernel"] = rng.normal(size=(sizes[i], sizes[i + 1])).astype(np.float32)
+        out[f"{n}_bias"] = rng.normal(size=(sizes[i + 1],)).astype(np.float32)
+    out.update(override)
+    return {k: v for k, v in out.items() if v is not None}
+
+
+def test_expert_weights_are_the_x_at_kernel_plus_bias_mlp(tmp_path):
+    from synjax.agents.bc import load_expert_weights
+    from synjax.agents.networks import PolicyNet
+
+    w = _weights()
+    np.savez(tmp_path / "w.npz", **w)
+    params = load_expert_weights(tmp_path / "w.npz", (32, 32), 25, 5)
+    x = np.random.default_rng(1).normal(size=(7, 25)).astype(np.float32)
+    h = np.tanh(np.tanh(x @ w["hidden_0_kernel"] + w["hidden_0_bias"]) @ w["hidden_1_kernel"] + w["hidden_1_bias"])
+    want = h @ w["logits_kernel"] + w["logits_bias"]
+    got = PolicyNet((5,), (32, 32), "mlp").apply(params, jnp.asarray(x))
+    np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("override,message", [
+    ({"hidden_0_kernel": np.zeros((24, 32), np.float32)}, r"'hidden_0_kernel' has shape \(24, 32\), expected \(25, 32\)"),
+    ({"logits_bias": None}, r"no array 'logits_bias'"),
+    ({"extra": np.zeros(3, np.float32)}, r"unexpected arrays \['extra'\]"),
+    ({"hidden_1_bias": np.full(32, np.nan, np.float32)}, r"'hidden_1_bias' must hold finite"),
+])  # fmt: skip
+def test_bad_expert_weights_are_named(tmp_path, override, message):
+    from synjax.agents.bc import load_expert_weights
+
+    np.savez(tmp_path / "w.npz", **_weights(**override))
+    with pytest.raises(ValueError, match=message):
+        load_expert_weights(tmp_path / "w.npz", (32, 32), 25, 5)
+    (tmp_path / "text.npz").write_text("not an archive")
+    with pytest.raises(ValueError, match=r"text.npz: not a readable .npz"):
+        load_expert_weights(tmp_path / "text.npz", (32, 32), 25, 5)
+
+
+@pytest.mark.skipif(not PAPER_EXPERT.exists(), reason="shared paper expert absent")
+def test_the_papers_expert_flies_as_the_reference_measured():
+    """shared/data/README.md: greedy 69% full laps and 16.5% falls under the reference rules
+    (2000 episodes); 4000 episodes here, binomial standard error about 0.7%."""
+    from synjax.agents.bc import load_expert_weights
+    from synjax.agents.evaluation import evaluate
+    from synjax.agents.networks import PolicyNet
+
+    env, params = synjax.make("CliffCircular-v0")
+    w = load_expert_weights(PAPER_EXPERT, (32, 32), 25, 5)
+    net = PolicyNet((5,), (32, 32), "mlp")
+    res = evaluate(jax.random.PRNGKey(7), lambda o: net.apply(w, o), env, params, 4000, 128, (5,),
+                   False, True, False)  # fmt: skip
+    ret = np.asarray(res.returns)
+    assert 0.65 <= (ret == 20).mean() <= 0.73
+    assert 0.13 <= (ret < 0).mean() <= 0.20
