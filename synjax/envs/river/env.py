@@ -541,15 +541,8 @@ def _cover_cells(river: River) -> np.ndarray:
     centres = corners + CELL_M / 2
     p = river.points[:, [0, 2]]
     a, b = p[:-1], p[1:]
-    ab = b - a
-    ll = np.maximum((ab**2).sum(1), 1e-12)
-    seg_len = np.sqrt(ll)
+    seg_len = np.sqrt(np.maximum(((b - a) ** 2).sum(1), 1e-12))
     half = np.maximum(river.widths[:-1], river.widths[1:]) / 2
     reach = 1.2 * half + 0.5 * seg_len + 0.5 + CELL_M * 0.75
-    keep = np.zeros(len(centres), bool)
-    for start in range(0, len(centres), 4096):
-        c = centres[start : start + 4096, None, :]
-        t = np.clip(((c - a) * ab).sum(-1) / ll, 0.0, 1.0)
-        d = np.linalg.norm(c - (a + t[..., None] * ab), axis=-1)
-        keep[start : start + 4096] = (d < reach).any(1)
+    keep = geometry.segment_clearance(centres, a, b, reach, reach, 0.0) < 0
     return corners[keep].astype(np.float32)

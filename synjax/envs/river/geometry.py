@@ -422,11 +422,14 @@ def load_river(
 # Polygon test (NumPy; the env has its own jnp twin with the same arithmetic)
 
 
-def points_in_polygon(xz: np.ndarray, polygon: np.ndarray) -> np.ndarray:
+def points_in_polygon(xz: np.ndarray, polygon: np.ndarray, band: float = 2.0) -> np.ndarray:
     """Even-odd rule: for each (x, z) in `xz` (..., 2), whether it is inside `polygon` (V, 2).
 
     A horizontal ray toward +x counts the edges it crosses; an edge counts when its end points
-    lie on either side of the point's z (one strictly above, the other at or below).
+    lie on either side of the point's z (one strictly above, the other at or below). The points
+    are grouped by horizontal bands of `band` m and each group is tested against the edges whose
+    z-range meets its band (the only ones that can straddle its points' z), so the cost grows
+    with points times edges per band, not points times all edges; the answer is the same.
     """
     xz = np.asarray(xz, dtype=np.float64)
     shape = xz.shape[:-1]
@@ -434,13 +437,86 @@ def points_in_polygon(xz: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     a = np.asarray(polygon, dtype=np.float64)
     b = np.roll(a, -1, axis=0)
     dz = np.where(b[:, 1] == a[:, 1], 1.0, b[:, 1] - a[:, 1])
-    out = np.empty(len(xz), dtype=bool)
-    for start in range(0, len(xz), 4096):
-        px, pz = xz[start : start + 4096, 0:1], xz[start : start + 4096, 1:2]
-        straddle = (a[:, 1] > pz) != (b[:, 1] > pz)
-        x_cross = a[:, 0] + (pz - a[:, 1]) * (b[:, 0] - a[:, 0]) / dz
-        out[start : start + 4096] = (straddle & (px < x_cross)).sum(-1) % 2 == 1
+    zlo, zhi = np.minimum(a[:, 1], b[:, 1]), np.maximum(a[:, 1], b[:, 1])
+    z0 = float(zlo.min())
+    out = np.zeros(len(xz), dtype=bool)
+    # Points below every edge or at / above every edge straddle none: outside.
+    live = np.flatnonzero((xz[:, 1] >= z0) & (xz[:, 1] < zhi.max()))
+    k = np.floor((xz[live, 1] - z0) / band).astype(np.int64)
+    order = np.argsort(k, kind="stable")
+    live, k = live[order], k[order]
+    starts = np.flatnonzero(np.concatenate([[True], k[1:] != k[:-1]])) if len(k) else []
+    for g, start in enumerate(starts):
+        end = starts[g + 1] if g + 1 < len(starts) else len(k)
+        lo = z0 + k[start] * band
+        # A margin of a band each way covers any rounding of the band index.
+        e = np.flatnonzero((zlo <= lo + 2 * band) & (zhi >= lo - band))
+        ea, eb, edz = a[e], b[e], dz[e]
+        for c0 in range(start, end, 4096):
+            idx = live[c0 : min(c0 + 4096, end)]
+            px, pz = xz[idx, 0:1], xz[idx, 1:2]
+            straddle = (ea[:, 1] > pz) != (eb[:, 1] > pz)
+            x_cross = ea[:, 0] + (pz - ea[:, 1]) * (eb[:, 0] - ea[:, 0]) / edz
+            out[idx] = (straddle & (px < x_cross)).sum(-1) % 2 == 1
     return out.reshape(shape)
+
+
+def segment_clearance(
+    xz: np.ndarray, a: np.ndarray, b: np.ndarray, oa: np.ndarray, ob: np.ndarray,
+    cutoff: float, tile: float = 16.0,
+) -> np.ndarray:
+    """For each point of `xz` (P, 2): the least over segments `a[k]-b[k]` (S, 2) of the
+    distance to the segment minus an offset interpolated along it (`oa[k]` at `a`, `ob[k]` at
+    `b`, both >= 0), exact where it is below `cutoff`, `inf` (or a value >= cutoff) elsewhere.
+
+    The points are bucketed into square tiles of `tile` m, and each segment into the tiles its
+    bounding box, grown by `cutoff` and its larger offset, covers; a tile then looks only at its
+    segments, so the cost grows with the points plus the segments, not with their product.
+    """
+    xz = np.asarray(xz, dtype=np.float64).reshape(-1, 2)
+    out = np.full(len(xz), np.inf)
+    if len(xz) == 0 or len(a) == 0:
+        return out
+    ab = b - a
+    ll = np.maximum((ab**2).sum(1), 1e-12)
+    reach = np.maximum(oa, ob) + cutoff + 1e-6
+    mn = xz.min(axis=0)
+    cell = np.floor((xz - mn) / tile).astype(np.int64)
+    top = cell.max(axis=0)
+    key = cell[:, 0] * (top[1] + 1) + cell[:, 1]
+    order = np.argsort(key, kind="stable")
+    sk = key[order]
+    starts = np.flatnonzero(np.concatenate([[True], sk[1:] != sk[:-1]]))
+    ends = np.concatenate([starts[1:], [len(sk)]])
+    tile_keys = sk[starts]
+    # (segment, tile) pairs: the tiles each segment's grown box covers that hold points.
+    lo = np.floor((np.minimum(a, b) - reach[:, None] - mn) / tile).astype(np.int64)
+    hi = np.floor((np.maximum(a, b) + reach[:, None] - mn) / tile).astype(np.int64)
+    lo, hi = np.maximum(lo, 0), np.minimum(hi, top)
+    span = np.maximum(hi - lo + 1, 0)
+    count = span[:, 0] * span[:, 1]
+    seg = np.repeat(np.arange(len(a)), count)
+    local = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+    rows = np.repeat(span[:, 1], count)
+    pair_key = ((np.repeat(lo[:, 0], count) + local // rows) * (top[1] + 1)
+                + np.repeat(lo[:, 1], count) + local % rows)
+    pos = np.minimum(np.searchsorted(tile_keys, pair_key), len(tile_keys) - 1)
+    hit = tile_keys[pos] == pair_key
+    seg, pos = seg[hit], pos[hit]
+    by_tile = np.argsort(pos, kind="stable")
+    seg, pos = seg[by_tile], pos[by_tile]
+    firsts = np.flatnonzero(np.concatenate([[True], pos[1:] != pos[:-1]])) if len(pos) else []
+    lasts = np.concatenate([firsts[1:], [len(pos)]]) if len(pos) else []
+    for f, e in zip(firsts, lasts, strict=True):
+        g = pos[f]
+        s = seg[f:e]
+        idx = order[starts[g] : ends[g]]
+        p = xz[idx, None, :]
+        sa, sab, sll = a[s], ab[s], ll[s]
+        tt = np.clip(((p - sa) * sab).sum(-1) / sll, 0.0, 1.0)
+        dd = np.linalg.norm(p - (sa + tt[..., None] * sab), axis=-1)
+        out[idx] = (dd - (oa[s] + tt * (ob[s] - oa[s]))).min(axis=1)
+    return out
 
 
 # ---------------------------------------------------------------------------------------------

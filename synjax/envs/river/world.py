@@ -12,6 +12,10 @@ Over the river's bounding box (polygon and tributaries) plus a margin, at `res` 
 
 Bridges are not rasterized: they are boxes (`geometry.bridge_boxes`) that the renderer
 intersects analytically; the world carries their colours.
+
+The build time grows linearly with the cells (about 4 to 7 us a cell): distances to the river
+are computed only for the segments near each 16 m tile (`geometry.segment_clearance`), and the
+polygon test only against the edges of each point's 2 m band.
 """
 
 from __future__ import annotations
@@ -75,19 +79,17 @@ class World:
         return self.x0, self.x0 + nx * self.res, self.z0, self.z0 + nz * self.res
 
 
+# Every use of the bank distance b below is saturated beyond 49.2 m (the hills reach their 7 m
+# cap at b = 15 + 140 ** (1 / 1.4)), so it is computed exactly up to 50 m and clamped there.
+BANK_CUTOFF_M = 50.0
+
+
 def _polyline_bank_distance(xz: np.ndarray, pts: np.ndarray, widths: np.ndarray) -> np.ndarray:
-    """Distance of each point to an open polyline minus the local half width (< 0 inside)."""
-    out = np.full(len(xz), np.inf)
-    a, b = pts[:-1], pts[1:]
-    wa, wb = widths[:-1], widths[1:]
-    ab = b - a
-    ll = np.maximum((ab**2).sum(1), 1e-12)
-    for start in range(0, len(xz), 8192):
-        p = xz[start : start + 8192, None, :]
-        t = np.clip(((p - a) * ab).sum(-1) / ll, 0.0, 1.0)
-        d = np.linalg.norm(p - (a + t[..., None] * ab), axis=-1) - (wa + t * (wb - wa)) / 2
-        out[start : start + 8192] = d.min(1)
-    return out
+    """Distance of each point to an open polyline minus the local half width (< 0 inside),
+    exact below `BANK_CUTOFF_M` and clamped there."""
+    d = geometry.segment_clearance(xz, pts[:-1], pts[1:], widths[:-1] / 2, widths[1:] / 2,
+                                   BANK_CUTOFF_M)
+    return np.minimum(d, BANK_CUTOFF_M)
 
 
 def _value_noise(rng: np.random.Generator, shape, cell: float, res: float) -> np.ndarray:
