@@ -15,6 +15,9 @@ progress, idle, lap):
     reward, terminated, event, info = ref.step((1, 1, 0, 1))   # fly 1 m forward
     ref.state                                           # RiverStateNP
 
+Positions are in the river's local coordinates, those of `River.points` (the loader re-centres
+a river file's coordinates: file = local + `River.origin`), as in the JAX env.
+
 Units: metres and degrees. `alt` is the height above `y_water` (world y = y_water + alt), `yaw`
 is in [0, 360), 0 faces +z and grows clockwise seen from above: forward = (sin yaw, cos yaw) and
 right = (cos yaw, -sin yaw) in (x, z). Computation is float64, but the pose (x, z, alt, yaw) is

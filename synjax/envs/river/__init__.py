@@ -6,18 +6,25 @@ river), and `synjax.make("River-v0", river_path="file.json")` or
 Unity export format. Keyword overrides: any `EnvParams` field (`obs_mode`, `img_height`,
 `img_width`, `max_steps_in_episode`), plus `img_size` (sets both image sides),
 `segment_length` (our format only), `world_res`, `world_seed`, `bridges` (a list of dicts).
+
+River files are validated before anything is built (`geometry.load_river`): each problem is a
+`geometry.RiverFileError` (a `ValueError`) naming the file, the field and the value. With an
+image observation, the world raster's size (the river's extent plus a 30 m margin, at
+`world_res` m a cell) is checked against `world.MAX_WORLD_CELLS` before it is built.
 """
 
 from __future__ import annotations
 
 import functools
 import json
+import math
 from pathlib import Path
 from typing import Any
 
 from synjax.envs.river import geometry
 from synjax.envs.river.env import OBS_MODES, EnvParams, EnvState, RiverEnv
 from synjax.envs.river.follower import follower_action
+from synjax.envs.river.world import check_world_size
 from synjax.registry import register
 
 __all__ = [
@@ -47,9 +54,14 @@ def write_episode_media(*args, **kwargs):
 
 
 @functools.lru_cache(maxsize=16)
-def _cached_env(river: str, segment_length, bridges_json, world_res, world_seed) -> RiverEnv:
+def _cached_river(river: str, segment_length, bridges_json) -> geometry.River:
     bridges = None if bridges_json is None else json.loads(bridges_json)
-    r = geometry.load_river(river, segment_length=segment_length, bridges=bridges)
+    return geometry.load_river(river, segment_length=segment_length, bridges=bridges)
+
+
+@functools.lru_cache(maxsize=16)
+def _cached_env(river: str, segment_length, bridges_json, world_res, world_seed) -> RiverEnv:
+    r = _cached_river(river, segment_length, bridges_json)
     return RiverEnv(r, world_res=world_res, world_seed=world_seed)
 
 
@@ -90,12 +102,18 @@ def make_river(
         raise ValueError(f"image sides must be >= 8, got {params.img_height}x{params.img_width}")
     if int(params.max_steps_in_episode) < 1:
         raise ValueError("max_steps_in_episode must be >= 1")
-    if world_res <= 0:
-        raise ValueError(f"world_res must be positive, got {world_res}")
+    try:
+        res_ok = math.isfinite(float(world_res)) and float(world_res) > 0
+    except (TypeError, ValueError):
+        res_ok = False
+    if not res_ok:
+        raise ValueError(f"world_res must be a positive number of metres, got {world_res!r}")
     source = str(Path(river_path).resolve()) if river_path is not None else river
     if river_path is None and river not in geometry.BUILTIN_RIVERS:
         source = str(Path(river).resolve())
     bridges_json = None if bridges is None else json.dumps(bridges, sort_keys=True)
+    if params.obs_mode == "rgb":  # the raster is built on first render: check its size first
+        check_world_size(_cached_river(source, segment_length, bridges_json), float(world_res))
     env = _cached_env(source, segment_length, bridges_json, float(world_res), int(world_seed))
     return env, params
 

@@ -80,6 +80,7 @@ from gymnax.environments import environment, spaces
 
 from synjax.envs.river import geometry
 from synjax.envs.river.geometry import River
+from synjax.envs.river.world import MAX_WORLD_CELLS
 from synjax.envs.spaces import MultiDiscrete
 from synjax.envs.state_obs import StateObsEnv
 
@@ -118,7 +119,8 @@ class EnvState(environment.EnvState):
     """State of one episode.
 
     Attributes:
-        pos: float32 (2,), the drone's (x, z).
+        pos: float32 (2,), the drone's (x, z) in the river's local coordinates (those of
+            `river.points`; a river file's are re-centred: file = local + `river.origin`).
         alt: float32, its height above `y_water` (world y = y_water + alt).
         yaw: float32, degrees in [0, 360).
         visited: bool (N,), segments credited so far.
@@ -166,6 +168,7 @@ class RiverEnv(StateObsEnv):
 
     def __init__(self, river: River, world_res: float = 0.5, world_seed: int = 0):
         super().__init__()
+        _check_cover_size(river)
         self.river = river
         self.world_res = float(world_res)
         self.world_seed = int(world_seed)
@@ -525,6 +528,26 @@ def _edge_bands(polygon: np.ndarray) -> tuple[float, np.ndarray]:
     return z0, table
 
 
+def _cover_axes(river: River) -> tuple[np.ndarray, np.ndarray]:
+    x0, x1, z0, z1 = river.bounds(0.0)
+    xs = np.arange(np.floor(x0 / CELL_M) * CELL_M, x1 + CELL_M, CELL_M)
+    zs = np.arange(np.floor(z0 / CELL_M) * CELL_M, z1 + CELL_M, CELL_M)
+    return xs, zs
+
+
+def _check_cover_size(river: River) -> None:
+    """A `RiverFileError` when the reset's 1 m cover grid would exceed `MAX_WORLD_CELLS`."""
+    xs, zs = _cover_axes(river)
+    if len(xs) * len(zs) > MAX_WORLD_CELLS:
+        x0, x1, z0, z1 = river.bounds(0.0)
+        raise geometry.RiverFileError(
+            river.source or f"river {river.name!r}", "extent (x, z)",
+            (round(x1 - x0), round(z1 - z0)),
+            f"the river's extent in metres needs {len(xs)} x {len(zs)} reset cells of "
+            f"{CELL_M:g} m, over the limit of MAX_WORLD_CELLS = {MAX_WORLD_CELLS}",
+        )
+
+
 def _cover_cells(river: River) -> np.ndarray:
     """(C, 2) lower corners of the CELL_M cells that cover the river polygon (a superset).
 
@@ -533,9 +556,7 @@ def _cover_cells(river: River) -> np.ndarray:
     half width of the centreline; the Unity export's banks are up to 8% off width / 2). The
     tests check the cover on many random points of each shipped river and the reference.
     """
-    x0, x1, z0, z1 = river.bounds(0.0)
-    xs = np.arange(np.floor(x0 / CELL_M) * CELL_M, x1 + CELL_M, CELL_M)
-    zs = np.arange(np.floor(z0 / CELL_M) * CELL_M, z1 + CELL_M, CELL_M)
+    xs, zs = _cover_axes(river)
     gx, gz = np.meshgrid(xs, zs)
     corners = np.stack([gx.ravel(), gz.ravel()], axis=1)
     centres = corners + CELL_M / 2

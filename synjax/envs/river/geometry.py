@@ -14,12 +14,22 @@ highest `y` over all bank points.
 Rivers are data: either our JSON (`rivers/*.json`, control points `(x, y, z, width)`, optional
 tributaries and bridges) or the Unity export format (`points`, `pointsUp`, `pointsDown`,
 `tangents`, `widths`, `spline_origin_world`), whose points are used as they are.
+
+Loading validates the whole file before anything is built (`load_river`, `river_from_dict`):
+every problem is a `RiverFileError` (a `ValueError`) whose message names the file, the field and
+the offending value. Coordinates are re-centred on the river: the horizontal centre of the
+bounding box of the control points (ours) or of the centreline points (a Unity export), rounded to
+whole metres, is subtracted from every x and z (y is kept), so float32 keeps its precision for
+rivers far from the origin; `River.origin` holds what was subtracted (file = local + origin,
+where a Unity export's file coordinates are its world ones, local + `spline_origin_world`).
+Bridges given `at` an (x, z) are in the file's coordinates, and so are the positions in errors.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -36,6 +46,13 @@ DECK_WIDTH = 3.0
 DECK_OVERHANG = 4.0
 PIER_SIZE = 1.0
 
+# Validation limits (see `load_river`).
+MIN_CONTROL_POINTS = 4  # a closed uniform Catmull-Rom span needs 4 control points
+MIN_SEGMENTS = 8  # also the floor of our sampler's N
+MAX_SEGMENTS = 50_000  # centreline samples: every step scans all N + 1 points, N flags per state
+MAX_CONTROL_POINTS = 10_000  # the arc length is measured on 256 dense samples per span
+MIN_TRIBUTARY_POINTS = 2
+
 # The reference training river's bridge: at centreline point 47 (its mesh is unknown; ours).
 REFERENCE_N = 152
 REFERENCE_BRIDGE_INDEX = 47
@@ -48,8 +65,10 @@ class Bridge:
 
     The deck is a box across the river (long axis along the normal `n_i`), `deck_width` m along
     the river, spanning the river's width plus `overhang` m beyond each bank, between
-    `deck_bottom` and `deck_top` m above `y_water`. With `piers`, a `PIER_SIZE` m square pier
-    stands beyond each bank (never inside the valid polygon), from below the water up to the deck.
+    `deck_bottom` and `deck_top` m above `y_water`. With `piers`, a `pier_size` m square pier
+    (`PIER_SIZE` by default) stands beyond each bank (never inside the valid polygon), from below
+    the water up to the deck. In a river file a bridge is a dict of these fields, with `at`:
+    [x, z] (the nearest centreline point, in the file's coordinates) instead of `index` if wanted.
     """
 
     index: int
@@ -58,6 +77,43 @@ class Bridge:
     deck_width: float = DECK_WIDTH
     overhang: float = DECK_OVERHANG
     piers: bool = True
+    pier_size: float = PIER_SIZE
+
+
+BRIDGE_FIELDS = tuple(f.name for f in dataclasses.fields(Bridge))
+
+
+class RiverFileError(ValueError):
+    """A problem in a river file (or river data): the message names the source, field and value.
+
+    Attributes: `source` (e.g. "river file '/path/r.json'"), `field` (e.g. "bridges[0].index"),
+    `value` (the offending value), `problem` (what is wrong). The message reads
+    `source: field = value: problem`, or `source: field: problem` when the problem itself says
+    the value (`show_value=False`, e.g. where a centreline crosses itself).
+    """
+
+    def __init__(self, source: str, field: str, value: Any, problem: str, show_value=True):
+        self.source, self.field, self.value, self.problem = source, field, value, problem
+        self.show_value = show_value
+        shown = f" = {_brief(value)}" if show_value else ""
+        super().__init__(f"{source}: {field}{shown}: {problem}")
+
+    def __reduce__(self):  # picklable (e.g. across processes) despite the extra arguments
+        args = (self.source, self.field, self.value, self.problem, self.show_value)
+        return self.__class__, args
+
+
+class RiverFileNotFoundError(RiverFileError, FileNotFoundError):
+    """A river file that does not exist (both a `ValueError` and a `FileNotFoundError`)."""
+
+
+def _brief(value: Any, limit: int = 120) -> str:
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if isinstance(value, float | np.floating):
+        return repr(float(value))
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 4] + " ..."
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -77,7 +133,11 @@ class River:
         bridges: the bridges.
         tributaries: list of (M, 4) sampled open polylines `(x, y, z, width)` drawn as water,
             outside the valid polygon.
-        control_points: (M, 4) the spline's control points (None for a Unity export).
+        control_points: (M, 4) the spline's control points (for a Unity export, its
+            `controlPoints_xyzw` or None).
+        origin: (3,) `(x, 0, z)` subtracted from the file's coordinates when loading
+            (file = local + origin; zeros for rivers made from arrays).
+        source: where the river came from (names it in error messages).
     """
 
     name: str
@@ -93,6 +153,8 @@ class River:
     bridges: tuple[Bridge, ...] = ()
     tributaries: tuple[np.ndarray, ...] = ()
     control_points: np.ndarray | None = None
+    origin: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(3))
+    source: str = ""
 
     @property
     def n_segments(self) -> int:
@@ -189,47 +251,78 @@ def river_from_control_points(
     bridges: Sequence[Bridge] = (),
     tributaries: Sequence[np.ndarray] = (),
     dense_per_span: int = 256,
+    origin: Sequence[float] | None = None,
+    source: str | None = None,
 ) -> River:
     """Sample the closed spline through `(x, y, z, width)` control points at nearly equal arc length.
 
     The loop (3D arc length L, measured on a dense sampling) is cut into
     `N = max(8, round(L / segment_length))` segments; point k sits at arc length `k L / N`
     (found on the dense sampling, then evaluated exactly on the spline). `p_N = p_0` exactly.
+    The points are used in the frame they are given in (`origin` is only recorded). Raises a
+    `RiverFileError` (naming `source`) for malformed, non-finite or non-positive input, a
+    sampling of more than `MAX_SEGMENTS` segments, or a centreline or bank that crosses itself.
     """
-    ctrl = np.asarray(control_points, dtype=np.float64)
-    if ctrl.ndim != 2 or ctrl.shape[1] != 4 or len(ctrl) < 4:
-        raise ValueError(f"control points must be (M >= 4, 4) [x, y, z, width], got {ctrl.shape}")
-    if (ctrl[:, 3] <= 0).any():
-        raise ValueError("river widths must be positive")
-    if segment_length <= 0:
-        raise ValueError(f"segment_length must be positive, got {segment_length}")
+    source = source or f"river {name!r}"
+    ctrl = _rows(source, "control_points", control_points, 4, "[x, y, z, width]",
+                 MIN_CONTROL_POINTS, MAX_CONTROL_POINTS)
+    _positive(source, "control_points", ctrl[:, 3], "the width (4th column)", column=3)
+    seg_len = _number(source, "segment_length", segment_length, positive=True)
     m = len(ctrl)
     u_dense = np.linspace(0.0, m, m * dense_per_span + 1)
     v_dense, _ = catmull_rom_closed(ctrl, u_dense)
     s_dense = np.concatenate(
         [[0.0], np.cumsum(np.linalg.norm(np.diff(v_dense[:, :3], axis=0), axis=1))]
     )
+    origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
+    file_ctrl = ctrl + np.concatenate([origin, [0.0]])  # as the file has them, for messages
     total = s_dense[-1]
-    n = max(8, int(round(total / segment_length)))
+    if not total > 0:
+        raise RiverFileError(source, "control_points", file_ctrl,
+                             "the loop through them has no length")
+    n_float = total / seg_len
+    if not n_float < MAX_SEGMENTS + 0.5:
+        raise RiverFileError(
+            source, "segment_length", segment_length,
+            f"the {total:.1f} m loop would be sampled into {n_float:.4g} segments, over the limit "
+            f"of MAX_SEGMENTS = {MAX_SEGMENTS} (every step scans all N + 1 centreline points and "
+            "each state carries N visited flags); use a longer segment_length",
+        )
+    n = max(MIN_SEGMENTS, int(round(n_float)))
     u = np.interp(np.arange(n + 1) * total / n, s_dense, u_dense)
     u[-1] = 0.0  # close the loop exactly
     value, deriv = catmull_rom_closed(ctrl, u)
     points = value[:, :3]
     widths = np.maximum(value[:, 3], 0.5)
+    speed_xz = np.hypot(deriv[:, 0], deriv[:, 2])
+    if not (speed_xz > 1e-9 * max(1.0, total)).all():
+        k = int(np.argmin(speed_xz))
+        raise RiverFileError(
+            source, "control_points", file_ctrl[int(np.floor(u[k])) % m],
+            f"the spline has no horizontal direction at its sampled point {k} (in the span from "
+            f"this control point, index {int(np.floor(u[k])) % m}): repeated or vertical points?",
+        )
     tangents = deriv[:, :3] / np.linalg.norm(deriv[:, :3], axis=1, keepdims=True)
     normals = horizontal_normals(tangents)
     half = (widths / 2)[:, None]
+    up, down = points + half * normals, points - half * normals
+    lines = {"the centreline sampled from them": points, "its right bank (p + w/2 n)": up,
+             "its left bank (p - w/2 n)": down}
+    for what, line in lines.items():
+        _check_simple(source, "control_points", what, line, origin)
     return _table(
         name,
         points,
         tangents,
         widths,
         normals,
-        points + half * normals,
-        points - half * normals,
+        up,
+        down,
         bridges=tuple(bridges),
         tributaries=tuple(tributaries),
         control_points=ctrl,
+        origin=origin,
+        source=source,
     )
 
 
@@ -240,7 +333,7 @@ def river_from_polyline(
     """A river whose centreline points are given as they are (a closed polyline, no spline).
 
     `points_xz` (N, 2) lists p_0 .. p_{N-1}; p_N = p_0 is appended. Tangents are the normalised
-    central differences. For hand-made test rivers.
+    central differences. For hand-made test rivers (not validated, not re-centred).
     """
     p = np.asarray(points_xz, dtype=np.float64)
     w = np.broadcast_to(np.asarray(widths, dtype=np.float64), (len(p),))
@@ -255,34 +348,237 @@ def river_from_polyline(
 
 
 # ---------------------------------------------------------------------------------------------
+# Validation helpers (each problem a RiverFileError naming the source, the field and the value)
+
+
+def _is_number(v: Any) -> bool:
+    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
+
+
+def _number(source: str, field: str, value: Any, positive: bool = False) -> float:
+    """A finite (and, if asked, positive) JSON number."""
+    if not _is_number(value):
+        raise RiverFileError(source, field, value, "must be a number")
+    try:
+        v = float(value)
+    except OverflowError:
+        v = math.inf
+    if not math.isfinite(v):
+        raise RiverFileError(source, field, value, "must be finite (no NaN or infinity)")
+    if positive and not v > 0:
+        raise RiverFileError(source, field, value, "must be positive")
+    return v
+
+
+def _rows(source: str, field: str, value: Any, cols: int | None, what: str, min_rows: int,
+          max_rows: int | None = None) -> np.ndarray:
+    """A JSON list of `cols`-number rows (or of numbers, `cols=None`) as a finite float64 array.
+
+    The first malformed or non-finite element is named in the error; so is a row count below
+    `min_rows` or above `max_rows`.
+    """
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if not isinstance(value, list | tuple):
+        raise RiverFileError(source, field, value, f"must be a list of {what}")
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        arr = None
+    want = 1 if cols is None else 2
+    if arr is None or arr.ndim != want or (cols is not None and arr.shape[1] != cols):
+        if len(value) == 0:
+            arr = np.zeros((0,) if cols is None else (0, cols))
+        else:
+            for i, row in enumerate(value):
+                if cols is None:
+                    _number(source, f"{field}[{i}]", row)
+                    continue
+                if not isinstance(row, list | tuple) or len(row) != cols:
+                    raise RiverFileError(source, f"{field}[{i}]", row, f"must be {what}")
+                for j, v in enumerate(row):
+                    _number(source, f"{field}[{i}][{j}]", v)
+            raise RiverFileError(source, field, value, f"must be a list of {what}")
+    bad = np.argwhere(~np.isfinite(arr))
+    if len(bad):
+        idx = tuple(int(k) for k in bad[0])
+        raise RiverFileError(source, field + "".join(f"[{k}]" for k in idx), float(arr[idx]),
+                             "must be finite (no NaN or infinity)")
+    if min_rows == max_rows and len(arr) != min_rows:
+        raise RiverFileError(source, f"len({field})", len(arr), f"needs exactly {min_rows} {what}")
+    if len(arr) < min_rows:
+        raise RiverFileError(source, f"len({field})", len(arr), f"needs at least {min_rows} {what}")
+    if max_rows is not None and len(arr) > max_rows:
+        raise RiverFileError(source, f"len({field})", len(arr),
+                             f"over the limit of {max_rows} {what}")
+    return arr
+
+
+def _positive(source: str, field: str, values: np.ndarray, what: str, column: int | None = None):
+    bad = np.flatnonzero(~(values > 0))
+    if len(bad):
+        i = int(bad[0])
+        where = f"{field}[{i}]" + ("" if column is None else f"[{column}]")
+        raise RiverFileError(source, where, float(values[i]), f"{what} must be positive")
+
+
+def polyline_crossings(xz: np.ndarray, closed: bool = True, first_only: bool = False
+                       ) -> np.ndarray:
+    """(K, 2) index pairs `i < j` of non-adjacent segments of a polyline that cross or touch.
+
+    Segment k joins `xz[k]` and `xz[k + 1]` (`xz` (P, 2)); consecutive repeated points are
+    dropped first (indices are those of the segments' first points in `xz`). Adjacent segments
+    (sharing a point, and the first and last ones when `closed`) are excluded. Candidate pairs
+    come from a uniform grid of the segments' midpoints with cells as large as the longest
+    segment (two segments that meet have midpoints in the same or neighbouring cells); each is
+    tested with orientation signs (vectorised NumPy; collinear overlaps count).
+    """
+    xz = np.asarray(xz, dtype=np.float64)
+    keep = np.concatenate([[True], (np.diff(xz, axis=0) != 0).any(axis=1)])
+    idx = np.flatnonzero(keep)
+    p = xz[idx]
+    a, b = p[:-1], p[1:]
+    n_seg = len(a)
+    if n_seg < 3:
+        return np.zeros((0, 2), np.int64)
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    cell = float(np.max(hi - lo))
+    mid = (a + b) / 2
+    g = np.floor((mid - mid.min(axis=0)) / cell).astype(np.int64) + 1
+    width = int(g[:, 1].max()) + 2
+    key = g[:, 0] * width + g[:, 1]
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
+    found = []
+    for chunk in range(0, n_seg, 4096):
+        seg = np.arange(chunk, min(chunk + 4096, n_seg))
+        for dx in (-1, 0, 1):
+            for dz in (-1, 0, 1):
+                target = key[seg] + dx * width + dz
+                first = np.searchsorted(sorted_key, target, "left")
+                count = np.searchsorted(sorted_key, target, "right") - first
+                i = np.repeat(seg, count)
+                offs = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
+                j = order[np.repeat(first, count) + offs]
+                ok = (j > i + 1) & ~(closed & (i == 0) & (j == n_seg - 1))
+                i, j = i[ok], j[ok]
+                ok = (lo[i] <= hi[j]).all(axis=1) & (lo[j] <= hi[i]).all(axis=1)
+                i, j = i[ok], j[ok]
+                hit = _segments_meet(a[i], b[i], a[j], b[j])
+                if hit.any():
+                    found.append(np.stack([idx[i[hit]], idx[j[hit]]], axis=1))
+                    if first_only:
+                        return found[0][:1]
+    if not found:
+        return np.zeros((0, 2), np.int64)
+    return np.unique(np.concatenate(found), axis=0)
+
+
+def _segments_meet(a1, b1, a2, b2) -> np.ndarray:
+    """Whether segments a1-b1 and a2-b2 (rows) cross or touch (orientation signs + boxes)."""
+
+    def orient(p, q, r):
+        return np.sign((q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1])
+                       - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0]))
+
+    o1, o2 = orient(a1, b1, a2), orient(a1, b1, b2)
+    o3, o4 = orient(a2, b2, a1), orient(a2, b2, b1)
+    box = ((np.minimum(a1, b1) <= np.maximum(a2, b2)).all(axis=1)
+           & (np.minimum(a2, b2) <= np.maximum(a1, b1)).all(axis=1))
+    return (o1 * o2 <= 0) & (o3 * o4 <= 0) & box
+
+
+def _check_simple(source: str, field: str, what: str, line: np.ndarray, origin: np.ndarray):
+    """A `RiverFileError` if the closed polyline `line` (K, 3) crosses itself in (x, z)."""
+    xz = line[:, [0, 2]]
+    pairs = polyline_crossings(xz, closed=True, first_only=True)
+    if len(pairs) == 0:
+        return
+    i, j = (int(v) for v in pairs[0])
+    a1, a2 = xz[i], xz[j]
+    d1 = xz[min(i + 1, len(xz) - 1)] - a1
+    d2 = xz[min(j + 1, len(xz) - 1)] - a2
+    den = d1[0] * d2[1] - d1[1] * d2[0]
+    t = ((a2 - a1)[0] * d2[1] - (a2 - a1)[1] * d2[0]) / den if den != 0 else 0.0
+    at = a1 + np.clip(t, 0.0, 1.0) * d1 + origin[[0, 2]]
+    x, z = (round(float(v), 3) + 0.0 for v in at)
+    hint = ("a river must be a simple closed loop" if "centreline" in what else
+            "the bank folds over where a bend is tighter than half the river's width: make the "
+            "river narrower there or the bend gentler")
+    raise RiverFileError(
+        source, field, (x, z),
+        f"{what} crosses itself: segments {i} and {j} meet at (x, z) = ({x:.3f}, {z:.3f}) "
+        f"(file coordinates); {hint}",
+        show_value=False,
+    )
+
+
+def _recentre_offset(xz: np.ndarray) -> np.ndarray:
+    """(x, 0, z): the centre of the bounding box of `xz` (K, 2), rounded to whole metres."""
+    c = np.round((xz.min(axis=0) + xz.max(axis=0)) / 2)
+    return np.array([c[0], 0.0, c[1]])
+
+
+# ---------------------------------------------------------------------------------------------
 # Loading
 
 
+UNITY_KEYS = ("points", "pointsUp", "pointsDown", "tangents", "widths")
+
+
 def is_unity_export(data: dict[str, Any]) -> bool:
-    return all(k in data for k in ("points", "pointsUp", "pointsDown", "tangents", "widths"))
+    return isinstance(data, dict) and all(k in data for k in UNITY_KEYS)
 
 
 def river_from_unity_export(
-    data: dict[str, Any], name: str = "unity", bridges: Sequence[Bridge] | None = None
+    data: dict[str, Any], name: str = "unity", bridges: Sequence[Bridge] | None = None,
+    source: str | None = None,
 ) -> River:
-    """The Unity export's own points as they are (world = local + `spline_origin_world`).
+    """The Unity export's own points as they are (world = local + `spline_origin_world`), then
+    re-centred (see the module docstring; `River.origin` is what was subtracted from the world
+    coordinates).
+
+    Validated first: `points`, `pointsUp`, `pointsDown`, `tangents` (n1, 3) and `widths` (n1,)
+    finite, at least `MIN_SEGMENTS + 1` points (the floor of our own sampler: a coarser loop turns
+    45 degrees or more per point on average, so its banks fold over unless the river is many
+    widths across) and at most `MAX_SEGMENTS + 1`, positive widths, `pointsUp` != `pointsDown`
+    horizontally and horizontal tangents at every point, and no crossing of the centreline or a
+    bank.
 
     Bridges: the export has no bridge information; by default, when the file is the reference
     training river (N = 152 with point 47 within 2 m of the documented bridge position), the
     reference bridge is placed at point 47 with our default heights; otherwise there is none.
     """
-    origin = np.asarray(data.get("spline_origin_world", [0.0, 0.0, 0.0]), dtype=np.float64)
-    points = np.asarray(data["points"], dtype=np.float64) + origin
-    up = np.asarray(data["pointsUp"], dtype=np.float64) + origin
-    down = np.asarray(data["pointsDown"], dtype=np.float64) + origin
-    tangents = np.asarray(data["tangents"], dtype=np.float64)
-    widths = np.asarray(data["widths"], dtype=np.float64)
+    source = source or f"river {name!r}"
+    n_max = MAX_SEGMENTS + 1
+    n_min = MIN_SEGMENTS + 1
+    origin_world = np.zeros(3)
+    if data.get("spline_origin_world") is not None:
+        origin_world = _rows(source, "spline_origin_world", data["spline_origin_world"], None,
+                             "numbers [x, y, z]", 3, 3)
+    points = _rows(source, "points", data["points"], 3, "[x, y, z] points", n_min, n_max)
     n1 = len(points)
-    if not (up.shape == down.shape == tangents.shape == (n1, 3) and widths.shape == (n1,)):
-        raise ValueError("Unity export: points, pointsUp, pointsDown, tangents, widths disagree")
+    arrays = {"points": points}
+    for key in ("pointsUp", "pointsDown", "tangents"):
+        arrays[key] = _rows(source, key, data[key], 3, "[x, y, z] rows (one per point)", n1, n1)
+    widths = _rows(source, "widths", data["widths"], None, "numbers (one per point)", n1, n1)
+    _positive(source, "widths", widths, "a width")
+    points, up, down = (arrays[k] + origin_world for k in ("points", "pointsUp", "pointsDown"))
+    tangents = arrays["tangents"]
     normals = up - down
     normals[:, 1] = 0.0
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    gap = np.linalg.norm(normals, axis=1)
+    if not (gap > 0).all():
+        i = int(np.flatnonzero(~(gap > 0))[0])
+        raise RiverFileError(
+            source, f"pointsUp[{i}]", arrays["pointsUp"][i],
+            f"equals pointsDown[{i}] horizontally: a zero-width river there (no bank normal)",
+        )
+    normals /= gap[:, None]
+    t_xz = np.hypot(tangents[:, 0], tangents[:, 2])
+    if not (t_xz > 0).all():
+        i = int(np.flatnonzero(~(t_xz > 0))[0])
+        raise RiverFileError(source, f"tangents[{i}]", tangents[i], "has no horizontal direction")
     if bridges is None:
         bridges = ()
         if n1 - 1 == REFERENCE_N:
@@ -290,7 +586,14 @@ def river_from_unity_export(
             if np.hypot(*(p - np.asarray(REFERENCE_BRIDGE_XZ))) < 2.0:
                 bridges = (Bridge(index=REFERENCE_BRIDGE_INDEX),)
     ctrl = data.get("controlPoints_xyzw")
-    ctrl = None if ctrl is None else np.asarray(ctrl, dtype=np.float64)
+    offset = _recentre_offset(points[:, [0, 2]])
+    if ctrl is not None:
+        ctrl = _rows(source, "controlPoints_xyzw", ctrl, 4, "[x, y, z, width]", 0)
+        ctrl = ctrl + np.concatenate([origin_world - offset, [0.0]])
+    points, up, down = points - offset, up - offset, down - offset
+    for field, what, line in (("points", "the centreline", points),
+                              ("pointsUp", "the bank", up), ("pointsDown", "the bank", down)):
+        _check_simple(source, field, what, line, offset)
     return _table(
         name,
         points,
@@ -301,6 +604,8 @@ def river_from_unity_export(
         down,
         bridges=tuple(bridges),
         control_points=ctrl,
+        origin=offset,
+        source=source,
     )
 
 
@@ -316,7 +621,8 @@ def unity_like_export(
     cm). Each span of the closed Catmull-Rom spline through them is sampled at `per_span`
     uniform parameter steps, from the first control point to the last, so the segments next to
     the seam are short (short spans there, and the spline slows down near the nearly doubled
-    point).
+    point). Its `spline_origin_world` is `river.origin`, so its world coordinates are those of
+    the river's own file.
     """
     length = river.length
     near = np.cumsum(seam_spacings)
@@ -332,7 +638,7 @@ def unity_like_export(
     normals = horizontal_normals(tangents)
     pts, half = value[:, :3], value[:, 3:4] / 2
     return {
-        "spline_origin_world": [0.0, 0.0, 0.0],
+        "spline_origin_world": [float(v) for v in river.origin],
         "points": pts.tolist(),
         "pointsUp": (pts + half * normals).tolist(),
         "pointsDown": (pts - half * normals).tolist(),
@@ -342,24 +648,58 @@ def unity_like_export(
     }
 
 
-def _parse_bridges(items, points: np.ndarray) -> tuple[Bridge, ...]:
-    out = []
+def _parse_bridges(items, points: np.ndarray, source: str = "river",
+                   origin: np.ndarray | None = None, field: str = "bridges") -> tuple[Bridge, ...]:
+    """Bridges from dicts (or `Bridge`s), validated: known fields only, exactly one of `index`
+    (an int in 0..N-1) or `at` ([x, z] in the file's coordinates: `origin` is subtracted),
+    finite numbers, positive `deck_width`, `overhang` and `pier_size`, `piers` a bool, and
+    `1 < deck_bottom < deck_top` (metres above `y_water`)."""
+    if not isinstance(items, list | tuple):
+        raise RiverFileError(source, field, items, "must be a list of bridges (dicts)")
+    origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
     n = len(points) - 1
-    for b in items:
-        b = dict(b)
+    known = ("at", *BRIDGE_FIELDS)
+    out = []
+    for k, item in enumerate(items):
+        where = f"{field}[{k}]"
+        if isinstance(item, Bridge):
+            item = dataclasses.asdict(item)
+        if not isinstance(item, dict):
+            raise RiverFileError(source, where, item, "a bridge must be a dict of bridge fields")
+        for key in item:
+            if key not in known:
+                raise RiverFileError(source, f"{where}.{key}", item[key],
+                                     f"unknown bridge field {key!r} (known: {', '.join(known)})")
+        b = dict(item)
+        if ("index" in b) == ("at" in b):
+            raise RiverFileError(source, where, item,
+                                 "a bridge needs exactly one of 'index' (a centreline point) "
+                                 "or 'at' ([x, z])")
         if "index" in b:
-            index = int(b.pop("index"))
-        elif "at" in b:
-            x, z = b.pop("at")
-            d = np.hypot(points[:n, 0] - x, points[:n, 2] - z)
-            index = int(np.argmin(d))
+            index = b.pop("index")
+            if (not isinstance(index, int | np.integer) or isinstance(index, bool)
+                    or not 0 <= index < n):
+                raise RiverFileError(source, f"{where}.index", index,
+                                     f"must be an integer centreline point index in 0..{n - 1}")
+            index = int(index)
         else:
-            raise ValueError(f"a bridge needs 'index' or 'at': {b}")
-        if not 0 <= index < n:
-            raise ValueError(f"bridge index {index} out of range 0..{n - 1}")
+            at = _rows(source, f"{where}.at", b.pop("at"), None, "numbers [x, z]", 2, 2)
+            x, z = at - origin[[0, 2]]
+            index = int(np.argmin(np.hypot(points[:n, 0] - x, points[:n, 2] - z)))
+        for key in ("deck_bottom", "deck_top", "deck_width", "overhang", "pier_size"):
+            if key in b:
+                size = key not in ("deck_bottom", "deck_top")
+                b[key] = _number(source, f"{where}.{key}", b[key], positive=size)
+        if "piers" in b and not isinstance(b["piers"], bool | np.bool_):
+            raise RiverFileError(source, f"{where}.piers", b["piers"], "must be true or false")
         bridge = Bridge(index=index, **b)
-        if not 1.0 < bridge.deck_bottom < bridge.deck_top:
-            raise ValueError(f"bridge heights must satisfy 1 < deck_bottom < deck_top: {bridge}")
+        if not bridge.deck_bottom > 1.0:
+            raise RiverFileError(source, f"{where}.deck_bottom", bridge.deck_bottom,
+                                 "must be above 1 m (heights are metres above y_water; the "
+                                 "volume's floor is at 1 m)")
+        if not bridge.deck_top > bridge.deck_bottom:
+            raise RiverFileError(source, f"{where}.deck_top", bridge.deck_top,
+                                 f"must be above deck_bottom = {bridge.deck_bottom}")
         out.append(bridge)
     return tuple(out)
 
@@ -369,32 +709,71 @@ def river_from_dict(
     name: str | None = None,
     segment_length: float | None = None,
     bridges: Sequence[Bridge] | Sequence[dict] | None = None,
+    source: str | None = None,
 ) -> River:
-    """A river from our JSON format or the Unity export format (detected by its keys)."""
-    name = name or data.get("name", "river")
+    """A river from our JSON format or the Unity export format (detected by its keys).
+
+    Everything is validated before the river is sampled or built (see `load_river`), and the
+    coordinates are re-centred (module docstring). Our format: `control_points` (at least
+    `MIN_CONTROL_POINTS` = 4 rows [x, y, z, width], the fewest a closed uniform Catmull-Rom
+    spline is made of, at most `MAX_CONTROL_POINTS`), optional `segment_length` (m, default 2),
+    `tributaries` (each with `control_points`: at least 2 rows [x, z, width]) and `bridges`
+    (`Bridge` fields; `at` in the file's coordinates). `bridges` given here replace the file's.
+    """
+    label = name or (data.get("name") if isinstance(data, dict) else None) or "river"
+    source = source or f"river data {str(label)!r}"
+    if not isinstance(data, dict):
+        raise RiverFileError(source, "(top level)", type(data).__name__,
+                             "a river file must hold a JSON object")
+    name = str(label)
     if is_unity_export(data):
+        river = river_from_unity_export(data, name=name, source=source,
+                                        bridges=None if bridges is None else ())
         if bridges is not None:
-            bridges = _parse_bridges(
-                [dataclasses.asdict(b) if isinstance(b, Bridge) else b for b in bridges],
-                np.asarray(data["points"]) + np.asarray(data.get("spline_origin_world", [0, 0, 0])),
-            )
-        return river_from_unity_export(data, name=name, bridges=bridges)
+            river = dataclasses.replace(river, bridges=_parse_bridges(
+                list(bridges), river.points, source, river.origin, "bridges (argument)"))
+        return river
     if "control_points" not in data:
-        raise ValueError("river data needs 'control_points' (ours) or the Unity export keys")
-    seg = float(segment_length or data.get("segment_length", 2.0))
-    ctrl = np.asarray(data["control_points"], dtype=np.float64)
+        missing = [k for k in UNITY_KEYS if k not in data]
+        problem = "missing: a river needs 'control_points' (our format) or all of the Unity "
+        problem += f"export keys {', '.join(UNITY_KEYS)}"
+        if len(missing) < len(UNITY_KEYS):
+            problem += f" (this one lacks {', '.join(missing)})"
+        raise RiverFileError(source, "control_points", None, problem, show_value=False)
+    if segment_length is None:
+        seg = _number(source, "segment_length", data.get("segment_length", 2.0), positive=True)
+    else:
+        seg = _number(source, "segment_length (argument)", segment_length, positive=True)
+    ctrl = _rows(source, "control_points", data["control_points"], 4,
+                 "[x, y, z, width] control points", MIN_CONTROL_POINTS, MAX_CONTROL_POINTS)
+    _positive(source, "control_points", ctrl[:, 3], "the width (4th column)", column=3)
+    offset = _recentre_offset(ctrl[:, [0, 2]])
+    ctrl = ctrl - np.concatenate([offset, [0.0]])
     tribs = []
     y0 = float(ctrl[:, 1].max())
-    for trib in data.get("tributaries", []):
-        c = np.asarray(trib["control_points"], dtype=np.float64)  # (M, 3): x, z, width
-        if c.ndim != 2 or c.shape[1] != 3:
-            raise ValueError("tributary control points must be [x, z, width]")
-        c4 = np.stack([c[:, 0], np.full(len(c), y0), c[:, 1], c[:, 2]], axis=1)
+    trib_items = data.get("tributaries", [])
+    if not isinstance(trib_items, list):
+        raise RiverFileError(source, "tributaries", trib_items, "must be a list of tributaries")
+    for k, trib in enumerate(trib_items):
+        if not isinstance(trib, dict) or "control_points" not in trib:
+            raise RiverFileError(source, f"tributaries[{k}]", trib,
+                                 "a tributary needs 'control_points': [[x, z, width], ...]")
+        c = _rows(source, f"tributaries[{k}].control_points", trib["control_points"], 3,
+                  "[x, z, width] points", MIN_TRIBUTARY_POINTS, MAX_CONTROL_POINTS)
+        _positive(source, f"tributaries[{k}].control_points", c[:, 2], "the width (3rd column)",
+                  column=2)
+        c4 = np.stack([c[:, 0] - offset[0], np.full(len(c), y0), c[:, 1] - offset[2], c[:, 2]],
+                      axis=1)
         tribs.append(catmull_rom_open(c4))
-    river = river_from_control_points(ctrl, seg, name=name, tributaries=tribs)
+    river = river_from_control_points(ctrl, seg, name=name, tributaries=tribs, origin=offset,
+                                      source=source)
     items = data.get("bridges", []) if bridges is None else bridges
-    items = [dataclasses.asdict(b) if isinstance(b, Bridge) else b for b in items]
-    return dataclasses.replace(river, bridges=_parse_bridges(items, river.points))
+    field = "bridges" if bridges is None else "bridges (argument)"
+    if isinstance(items, tuple):
+        items = list(items)
+    return dataclasses.replace(
+        river, bridges=_parse_bridges(items, river.points, source, offset, field)
+    )
 
 
 def load_river(
@@ -402,20 +781,53 @@ def load_river(
     segment_length: float | None = None,
     bridges: Sequence[Bridge] | Sequence[dict] | None = None,
 ) -> River:
-    """Load a shipped river by name (`"default"`, `"heldout"`) or a JSON file (either format)."""
+    """Load a shipped river by name (`"default"`, `"heldout"`) or a JSON file (either format).
+
+    The file is validated before anything is built; every problem raises a `RiverFileError`
+    (a `ValueError`; a missing file a `RiverFileNotFoundError`, also a `FileNotFoundError`)
+    naming the file, the field and the value: a missing or unreadable file, invalid JSON,
+    malformed or non-finite numbers, non-positive widths, bridge sizes or `segment_length`,
+    deck heights not `1 < deck_bottom < deck_top`, too few points (4 control points, 9 points of
+    a Unity export), more than `MAX_CONTROL_POINTS` control points or `MAX_SEGMENTS` centreline
+    segments, unknown bridge fields or a bridge `index` that is not an int in 0..N-1, a tributary
+    without `control_points`, a Unity export whose `pointsUp` equal its `pointsDown`, and a
+    centreline or bank that crosses itself. The world raster's size is checked where the world
+    resolution is known (`synjax.envs.river.world.check_world_size`).
+    """
     if isinstance(river, str) and river in BUILTIN_RIVERS:
         path = RIVERS_DIR / BUILTIN_RIVERS[river]
         name = river
+        source = f"shipped river {river!r} ({path})"
     else:
         path = Path(river)
-        if not path.is_file():
-            raise FileNotFoundError(
-                f"river {river!r} is neither a shipped river ({sorted(BUILTIN_RIVERS)}) nor a file"
-            )
         name = path.stem
-    with open(path) as f:
-        data = json.load(f)
-    return river_from_dict(data, name=name, segment_length=segment_length, bridges=bridges)
+        source = f"river file '{path}'"
+        if not path.exists():
+            raise RiverFileNotFoundError(
+                source, "river_path", str(river),
+                f"no such file (nor a shipped river: {', '.join(sorted(BUILTIN_RIVERS))})",
+            )
+        if not path.is_file():
+            raise RiverFileError(source, "river_path", str(river), "is not a file")
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except OSError as e:
+        raise RiverFileError(source, "river_path", str(river),
+                             f"cannot be read: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        raise RiverFileError(source, "(contents)", f"byte {e.start}",
+                             "not UTF-8 text, so not JSON") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise RiverFileError(source, "(contents)", None,
+                             f"invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}",
+                             show_value=False) from None
+    except RecursionError:
+        raise RiverFileError(source, "(contents)", None, "invalid JSON: nested too deeply",
+                             show_value=False) from None
+    return river_from_dict(data, name=name, segment_length=segment_length, bridges=bridges,
+                           source=source)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -543,12 +955,12 @@ def bridge_boxes(river: River) -> np.ndarray:
         hy = (br.deck_top - br.deck_bottom) / 2
         rows.append([p[0], yc, p[2], w / 2 + br.overhang, hy, br.deck_width / 2, a[0], a[1], k, 0])
         if br.piers:
-            off = w / 2 + 0.3 + PIER_SIZE / 2
+            off = w / 2 + 0.3 + br.pier_size / 2
             bottom, top = yw - 1.0, yw + br.deck_bottom
             for sgn in (1.0, -1.0):
                 c = p[[0, 2]] + sgn * off * a
                 rows.append(
-                    [c[0], (bottom + top) / 2, c[1], PIER_SIZE / 2, (top - bottom) / 2,
-                     PIER_SIZE / 2, a[0], a[1], k, 1]
+                    [c[0], (bottom + top) / 2, c[1], br.pier_size / 2, (top - bottom) / 2,
+                     br.pier_size / 2, a[0], a[1], k, 1]
                 )
     return np.asarray(rows, dtype=np.float64).reshape(-1, 10)

@@ -13,6 +13,8 @@ Over the river's bounding box (polygon and tributaries) plus a margin, at `res` 
 Bridges are not rasterized: they are boxes (`geometry.bridge_boxes`) that the renderer
 intersects analytically; the world carries their colours.
 
+A raster has at most `MAX_WORLD_CELLS` = 2**23 (8.4M) cells: `check_world_size` raises a
+`geometry.RiverFileError` naming the river's file and the resolution before anything is built.
 The build time grows linearly with the cells (about 4 to 7 us a cell): distances to the river
 are computed only for the segments near each 16 m tile (`geometry.segment_clearance`), and the
 polygon test only against the edges of each point's 2 m band.
@@ -82,6 +84,13 @@ class World:
 # Every use of the bank distance b below is saturated beyond 49.2 m (the hills reach their 7 m
 # cap at b = 15 + 140 ** (1 / 1.4)), so it is computed exactly up to 50 m and clamped there.
 BANK_CUTOFF_M = 50.0
+WORLD_MARGIN_M = 30.0
+# The largest raster (cells) a world, or the env's 1 m reset cover, may have: 2**23 = 8.4M
+# cells (2896 x 2896: 1.45 km square at the default 0.5 m; the default river scaled x8 is
+# 6.7M). Building a world takes about 370 bytes a cell of host memory at its peak (3 GiB at
+# the limit) and about 4 us a cell of CPU (half a minute); the renderer keeps 17 bytes a cell
+# on the device.
+MAX_WORLD_CELLS = 2**23
 
 
 def _polyline_bank_distance(xz: np.ndarray, pts: np.ndarray, widths: np.ndarray) -> np.ndarray:
@@ -90,6 +99,32 @@ def _polyline_bank_distance(xz: np.ndarray, pts: np.ndarray, widths: np.ndarray)
     d = geometry.segment_clearance(xz, pts[:-1], pts[1:], widths[:-1] / 2, widths[1:] / 2,
                                    BANK_CUTOFF_M)
     return np.minimum(d, BANK_CUTOFF_M)
+
+
+def world_shape(river: River, res: float = 0.5, margin: float = WORLD_MARGIN_M
+                ) -> tuple[int, int]:
+    """(nz, nx): the raster `build_world` makes for `river` at `res` m a cell (nothing built)."""
+    x_min, x_max, z_min, z_max = river.bounds(margin)
+    return int(np.ceil((z_max - z_min) / res)), int(np.ceil((x_max - x_min) / res))
+
+
+def check_world_size(river: River, res: float = 0.5, margin: float = WORLD_MARGIN_M,
+                     field: str = "world_res") -> None:
+    """A `RiverFileError` naming the river's file and `field` (the resolution) when the raster
+    at `res` m a cell would have more than `MAX_WORLD_CELLS` cells."""
+    source = river.source or f"river {river.name!r}"
+    if not (np.isfinite(res) and res > 0):
+        raise geometry.RiverFileError(source, field, res, "must be a positive number of metres")
+    nz, nx = world_shape(river, res, margin)
+    if nz * nx > MAX_WORLD_CELLS:
+        x0, x1, z0, z1 = river.bounds(0.0)
+        raise geometry.RiverFileError(
+            source, field, res,
+            f"the river spans {x1 - x0:.0f} x {z1 - z0:.0f} m (x by z), so its raster with a "
+            f"{margin:g} m margin at {res:g} m a cell would be {nx} x {nz} = {nx * nz / 1e6:.1f}M "
+            f"cells, over the limit of MAX_WORLD_CELLS = {MAX_WORLD_CELLS} "
+            f"({MAX_WORLD_CELLS / 1e6:.1f}M); use a coarser resolution or a smaller river",
+        )
 
 
 def _value_noise(rng: np.random.Generator, shape, cell: float, res: float) -> np.ndarray:
@@ -117,8 +152,15 @@ def _smoothstep(e0, e1, x):
     return t * t * (3 - 2 * t)
 
 
-def build_world(river: River, res: float = 0.5, margin: float = 30.0, seed: int = 0) -> World:
-    """Rasterize the river's world (see the module docstring). Deterministic in `seed`."""
+def build_world(river: River, res: float = 0.5, margin: float = WORLD_MARGIN_M, seed: int = 0
+                ) -> World:
+    """Rasterize the river's world (see the module docstring). Deterministic in `seed`.
+
+    Raises a `RiverFileError` before building anything when the raster would have more than
+    `MAX_WORLD_CELLS` cells (`check_world_size`). The time grows linearly with the cells and
+    the river's length.
+    """
+    check_world_size(river, res, margin)
     rng = np.random.default_rng(seed)
     x_min, x_max, z_min, z_max = river.bounds(margin)
     nx = int(np.ceil((x_max - x_min) / res))

@@ -1,0 +1,463 @@
+"""River files: one validation pass before anything is built, and re-centred coordinates.
+
+Every bad file is a `ValueError` whose message names the file, the field and the value."""
+
+import copy
+import json
+import math
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+import synjax
+from synjax.envs.river import env as river_env
+from synjax.envs.river import geometry, world
+from synjax.envs.river.follower import follower_episodes
+
+DEFAULT = json.loads((geometry.RIVERS_DIR / "default.json").read_text())
+BEFORE = Path(__file__).parent / "data" / "shipped_rivers_before.npz"
+
+
+def _write(tmp_path, data, name="river.json") -> Path:
+    path = tmp_path / name
+    path.write_text(data if isinstance(data, str) else json.dumps(data))
+    return path
+
+
+def _fails(path, field, value, **kw) -> str:
+    """Loads `path` expecting a ValueError naming the file, `field` and `value`."""
+    with pytest.raises(ValueError) as e:
+        geometry.load_river(path, **kw)
+    msg = str(e.value)
+    assert str(path) in msg, msg
+    assert field in msg, msg
+    assert value in msg, msg
+    assert isinstance(e.value, geometry.RiverFileError)
+    return msg
+
+
+def _edit(**changes):
+    """The default river's data with `changes` applied (keys as paths: "bridges.0.index")."""
+    data = copy.deepcopy(DEFAULT)
+    for key, value in changes.items():
+        *path, last = key.split(".")
+        node = data
+        for k in path:
+            node = node[int(k)] if isinstance(node, list) else node[k]
+        if isinstance(node, list):
+            node[int(last)] = value
+        elif value is _DROP:
+            del node[last]
+        else:
+            node[last] = value
+    return data
+
+
+_DROP = object()
+
+
+def _scaled(factor: float, shift: float = 0.0):
+    """The default river's data with its horizontal coordinates scaled and shifted."""
+    data = copy.deepcopy(DEFAULT)
+    c = np.asarray(data["control_points"])
+    c[:, [0, 2]] = c[:, [0, 2]] * factor + shift
+    data["control_points"] = c.tolist()
+    for trib in data["tributaries"]:
+        t = np.asarray(trib["control_points"])
+        t[:, :2] = t[:, :2] * factor + shift
+        trib["control_points"] = t.tolist()
+    for bridge in data["bridges"]:
+        bridge["at"] = [v * factor + shift for v in bridge["at"]]
+    return data
+
+
+def _unity(n_points: int, radius: float = 30.0, width: float = 6.0):
+    """A circular river in the Unity export format, `n_points` points (the last closes it)."""
+    a = np.linspace(0.0, 2 * np.pi, n_points)
+    p = np.stack([radius * np.sin(a), np.zeros(n_points), radius * np.cos(a)], 1)
+    t = np.stack([np.cos(a), np.zeros(n_points), -np.sin(a)], 1)
+    n = geometry.horizontal_normals(t)
+    return {"spline_origin_world": [0.0, 2.0, 0.0], "points": p.tolist(),
+            "pointsUp": (p + width / 2 * n).tolist(), "pointsDown": (p - width / 2 * n).tolist(),
+            "tangents": t.tolist(), "widths": [width] * n_points}
+
+
+# ---------------------------------------------------------------------------------------------
+# The file itself
+
+
+def test_missing_file(tmp_path):
+    path = tmp_path / "no_such_river.json"
+    msg = _fails(path, "river_path", "no_such_river.json")
+    assert "no such file" in msg
+    with pytest.raises(FileNotFoundError):  # also what it was before
+        geometry.load_river(path)
+    with pytest.raises(ValueError, match="no_such_river"):
+        synjax.make("River-file-v0", river_path=str(path), obs_mode="state")
+
+
+def test_unreadable_file(tmp_path):
+    _fails(tmp_path, "river_path", str(tmp_path))  # a directory
+    path = tmp_path / "latin1.json"
+    path.write_bytes(b'{"name": "caf\xe9"}')
+    _fails(path, "(contents)", "byte 13")
+
+
+def test_invalid_json(tmp_path):
+    path = _write(tmp_path, '{"control_points": [[0, 0, 0, 5],\n ]}')
+    msg = _fails(path, "(contents)", "line 2, column 2")
+    assert "invalid JSON" in msg
+    _fails(_write(tmp_path, "[1, 2, 3]", "list.json"), "(top level)", "list")
+
+
+# ---------------------------------------------------------------------------------------------
+# Numbers
+
+
+@pytest.mark.parametrize("key, value, field, shown", [
+    ("control_points.2", [math.nan, 0.0, 10.0, 6.0], "control_points[2][0]", "nan"),
+    ("control_points.5", [10.0, 0.0, 10.0, math.inf], "control_points[5][3]", "inf"),
+    ("tributaries.0.control_points.1", [52.0, -math.inf, 6.0],
+     "tributaries[0].control_points[1][1]", "-inf"),
+    ("bridges.0.deck_top", math.nan, "bridges[0].deck_top", "nan"),
+    ("bridges.0.at", [math.nan, 108.5], "bridges[0].at[0]", "nan"),
+    ("segment_length", math.inf, "segment_length", "inf"),
+])
+def test_non_finite_numbers(tmp_path, key, value, field, shown):
+    path = _write(tmp_path, _edit(**{key: value}))  # json writes NaN / Infinity literals
+    assert "NaN" in path.read_text() or "Infinity" in path.read_text()
+    assert "finite" in _fails(path, field, shown)
+
+
+@pytest.mark.parametrize("key, value, field, shown", [
+    ("points.4", [math.nan, 0.0, 0.0], "points[4][0]", "nan"),
+    ("widths.7", math.inf, "widths[7]", "inf"),
+    ("spline_origin_world", [0.0, math.nan, 0.0], "spline_origin_world[1]", "nan"),
+])
+def test_non_finite_numbers_unity(tmp_path, key, value, field, shown):
+    data = _unity(33)
+    *path, last = key.split(".")
+    node = data[path[0]] if path else data
+    node[int(last) if path else last] = value
+    _fails(_write(tmp_path, data), field, shown)
+
+
+def test_not_a_number(tmp_path):
+    _fails(_write(tmp_path, _edit(**{"control_points.3": [1.0, 0.0, "ten", 5.0]})),
+           "control_points[3][2]", "'ten'")
+    _fails(_write(tmp_path, _edit(**{"control_points.3": [1.0, 0.0, 5.0]})),
+           "control_points[3]", "[1.0, 0.0, 5.0]")
+    _fails(_write(tmp_path, _edit(**{"bridges.0.deck_width": "3"})), "bridges[0].deck_width",
+           "'3'")
+
+
+@pytest.mark.parametrize("key, value, field, shown", [
+    ("control_points.4", [20.0, 0.0, 30.0, 0.0], "control_points[4][3]", "0.0"),
+    ("control_points.4", [20.0, 0.0, 30.0, -3.0], "control_points[4][3]", "-3.0"),
+    ("tributaries.1.control_points.2", [-40.0, 48.0, 0], "tributaries[1].control_points[2][2]",
+     "0.0"),
+    ("segment_length", 0, "segment_length", "0"),
+    ("segment_length", -2.0, "segment_length", "-2.0"),
+    ("bridges.0.deck_width", 0.0, "bridges[0].deck_width", "0.0"),
+    ("bridges.0.overhang", -1.0, "bridges[0].overhang", "-1.0"),
+    ("bridges.0.pier_size", 0, "bridges[0].pier_size", "0"),
+    ("bridges.0.deck_top", 6.5, "bridges[0].deck_top", "6.5"),  # = the default deck_bottom
+    ("bridges.0.deck_bottom", 0.5, "bridges[0].deck_bottom", "0.5"),
+])
+def test_non_positive_sizes(tmp_path, key, value, field, shown):
+    _fails(_write(tmp_path, _edit(**{key: value})), field, shown)
+
+
+def test_non_positive_segment_length_argument(tmp_path):
+    # An explicit 0 used to fall back to the file's value silently.
+    _fails(_write(tmp_path, DEFAULT), "segment_length (argument)", "0", segment_length=0.0)
+
+
+def test_non_positive_unity_width(tmp_path):
+    data = _unity(33)
+    data["widths"][5] = 0.0
+    _fails(_write(tmp_path, data), "widths[5]", "0.0")
+
+
+def test_unity_banks_equal(tmp_path):
+    """pointsUp == pointsDown (zero width) used to give NaN normals and observations."""
+    data = _unity(33)
+    data["pointsDown"][6] = list(data["pointsUp"][6])
+    _fails(_write(tmp_path, data), "pointsUp[6]", str(data["pointsUp"][6][0])[:6])
+    data["pointsDown"] = copy.deepcopy(data["pointsUp"])
+    assert "pointsDown[0]" in _fails(_write(tmp_path, data), "pointsUp[0]", "[")
+
+
+# ---------------------------------------------------------------------------------------------
+# Counts and structure
+
+
+def test_too_few_points(tmp_path):
+    # Ours: 4 control points, the fewest a closed uniform Catmull-Rom spline is made of.
+    path = _write(tmp_path, _edit(control_points=DEFAULT["control_points"][:3]))
+    assert "at least 4" in _fails(path, "len(control_points)", "3")
+    # A Unity export: 9 points (8 segments, our sampler's floor).
+    assert "at least 9" in _fails(_write(tmp_path, _unity(3)), "len(points)", "3")
+    _fails(_write(tmp_path, _unity(8)), "len(points)", "8")
+    geometry.load_river(_write(tmp_path, _unity(9)))
+    path = _write(tmp_path, _edit(**{"tributaries.0.control_points": [[50.0, -10.0, 8.0]]}))
+    _fails(path, "len(tributaries[0].control_points)", "1")
+    # Unity arrays that disagree in length.
+    data = _unity(33)
+    data["tangents"] = data["tangents"][:-1]
+    _fails(_write(tmp_path, data), "len(tangents)", "32")
+
+
+def test_degenerate_loop(tmp_path):
+    path = _write(tmp_path, {"control_points": [[5.0, 0.0, 5.0, 4.0]] * 6})
+    assert _fails(path, "control_points", "[[5.0, 0.0, 5.0, 4.0]").endswith("has no length")
+
+
+def test_missing_keys(tmp_path):
+    data = _unity(33)
+    del data["widths"]
+    msg = _fails(_write(tmp_path, data), "control_points", "lacks widths")
+    assert "missing" in msg
+
+
+@pytest.mark.parametrize("bridge, field, shown", [
+    ({"at": [36.0, 108.5], "deck_widht": 3.0}, "bridges[0].deck_widht", "3.0"),
+    ({"index": "abc"}, "bridges[0].index", "'abc'"),
+    ({"index": 12.5}, "bridges[0].index", "12.5"),
+    ({"index": True}, "bridges[0].index", "True"),
+    ({"index": 202}, "bridges[0].index", "202"),  # N = 202: 0..201
+    ({"index": -1}, "bridges[0].index", "-1"),
+    ({"index": 3, "at": [36.0, 108.5]}, "bridges[0]", "'index': 3"),
+    ({"deck_top": 9.0}, "bridges[0]", "'deck_top': 9.0"),
+    ({"index": 3, "piers": "yes"}, "bridges[0].piers", "'yes'"),
+    ("bridge", "bridges[0]", "'bridge'"),
+])
+def test_bad_bridges(tmp_path, bridge, field, shown):
+    msg = _fails(_write(tmp_path, _edit(bridges=[bridge])), field, shown)
+    if "deck_widht" in field:
+        assert "unknown bridge field" in msg and "deck_width" in msg
+    if field.endswith(".index") and shown != "True":
+        assert "0..201" in msg
+
+
+def test_bad_bridges_argument(tmp_path):
+    path = _write(tmp_path, DEFAULT)
+    _fails(path, "bridges (argument)[0].index", "'abc'", bridges=[{"index": "abc"}])
+    with pytest.raises(ValueError, match=r"bridges \(argument\)\[0\]\.colour"):
+        synjax.make("River-file-v0", river_path=str(path), obs_mode="state",
+                    bridges=[{"index": 3, "colour": "red"}])
+
+
+def test_tributary_without_control_points(tmp_path):
+    data = _edit(**{"tributaries.1": {"points": [[-12.0, 48.0, 5.0], [-26.0, 52.0, 4.5]]}})
+    msg = _fails(_write(tmp_path, data), "tributaries[1]", "'points'")
+    assert "needs 'control_points'" in msg
+
+
+# ---------------------------------------------------------------------------------------------
+# Geometry
+
+
+def _figure_eight(n=16, width=6.0):
+    t = 2 * np.pi * np.arange(n) / n
+    return [[80 * np.sin(a), 0.0, 40 * np.sin(2 * a), width] for a in t]
+
+
+def test_figure_eight_centreline(tmp_path):
+    path = _write(tmp_path, {"control_points": _figure_eight()})
+    msg = _fails(path, "control_points", "(x, z) = (")
+    assert "centreline" in msg and "crosses itself" in msg
+    # The crossing is at the origin of the file's coordinates (the river is re-centred).
+    x, z = (float(v) for v in msg.split("(x, z) = (")[1].split(")")[0].split(","))
+    assert abs(x) < 1.0 and abs(z) < 1.0
+    # The same in the Unity format: the export's own centreline.
+    r = geometry.river_from_polyline(np.asarray(_figure_eight(64))[:, [0, 2]], 6.0)
+    data = geometry.unity_like_export(r)
+    _fails(_write(tmp_path, data, "unity8.json"), "points", "crosses itself")
+
+
+def test_bank_crossing_itself(tmp_path):
+    """A square loop with a wide river: the centreline is simple, the inner bank loops at the
+    corners."""
+    side = [0.0, 20.0, 40.0, 60.0, 80.0, 100.0]
+    pts = ([(x, 0.0) for x in side] + [(100.0, z) for z in side[1:]]
+           + [(x, 100.0) for x in side[-2::-1]] + [(0.0, z) for z in side[-2:0:-1]])
+    ctrl = [[x, 0.0, z, 34.0] for x, z in pts]
+    msg = _fails(_write(tmp_path, {"control_points": ctrl}), "control_points", "bank")
+    assert "crosses itself" in msg and "centreline" not in msg
+    narrow = [[x, 0.0, z, 6.0] for x, z in pts]
+    geometry.load_river(_write(tmp_path, {"control_points": narrow}, "narrow.json"))
+
+
+def test_crossing_test_itself():
+    ring = np.array([[0, 0], [10, 0], [10, 10], [0, 10], [0, 0]], float)
+    assert len(geometry.polyline_crossings(ring)) == 0
+    bow = np.array([[0, 0], [10, 10], [10, 0], [0, 10], [0, 0]], float)  # a bow tie
+    assert geometry.polyline_crossings(bow).tolist() == [[0, 2]]
+    touch = np.array([[0, 0], [10, 0], [5, 0], [5, 5], [0, 5], [0, 0]], float)  # folds back
+    assert len(geometry.polyline_crossings(touch, closed=True)) > 0
+    # Against every pair on a random closed walk.
+    rng = np.random.default_rng(0)
+    walk = np.cumsum(rng.normal(size=(60, 2)), axis=0)
+    walk = np.concatenate([walk, walk[:1]])
+    a, b = walk[:-1], walk[1:]
+    i, j = np.triu_indices(len(a), 2)
+    keep = ~((i == 0) & (j == len(a) - 1))
+    i, j = i[keep], j[keep]
+    brute = geometry._segments_meet(a[i], b[i], a[j], b[j])
+    got = geometry.polyline_crossings(walk)
+    assert got.tolist() == np.stack([i[brute], j[brute]], 1).tolist() and len(got) > 0
+
+
+# ---------------------------------------------------------------------------------------------
+# Size limits
+
+
+def test_segment_count_limit(tmp_path, monkeypatch):
+    path = _write(tmp_path, DEFAULT)
+    msg = _fails(path, "segment_length", "0.0001", segment_length=1e-4)
+    assert f"MAX_SEGMENTS = {geometry.MAX_SEGMENTS}" in msg
+    msg = _fails(_write(tmp_path, _edit(segment_length=1e-4), "fine.json"), "segment_length",
+                 "0.0001")
+    monkeypatch.setattr(geometry, "MAX_SEGMENTS", 100)  # a Unity export's own points count
+    msg = _fails(_write(tmp_path, _unity(102), "long.json"), "len(points)", "102")
+    assert "over the limit of 101" in msg
+
+
+def test_world_raster_limit(tmp_path):
+    path = _write(tmp_path, _scaled(12.0))  # 2.7 x 2.4 km: 5400 x 4860 cells at 0.5 m
+    river = geometry.load_river(path)
+    nz, nx = world.world_shape(river, 0.5)
+    assert nz * nx > world.MAX_WORLD_CELLS
+    with pytest.raises(ValueError) as e:
+        synjax.make("River-file-v0", river_path=str(path))  # rgb: checked before building
+    msg = str(e.value)
+    assert str(path) in msg and "world_res = 0.5" in msg
+    assert f"MAX_WORLD_CELLS = {world.MAX_WORLD_CELLS}" in msg and f"{nx} x {nz}" in msg
+    with pytest.raises(ValueError, match="world_res = 0.5"):
+        world.build_world(river)
+    # A coarser raster fits; the state observation needs none.
+    world.check_world_size(river, 1.0)
+    synjax.make("River-file-v0", river_path=str(path), obs_mode="state")
+    # The reset's 1 m cover grid has the same limit.
+    far = _write(tmp_path, _scaled(40.0), "huge.json")
+    with pytest.raises(ValueError) as e:
+        synjax.make("River-file-v0", river_path=str(far), obs_mode="state")
+    assert str(far) in str(e.value) and "extent (x, z)" in str(e.value)
+    with pytest.raises(ValueError, match="world_res"):
+        synjax.make("River-v0", world_res=math.nan)
+
+
+# ---------------------------------------------------------------------------------------------
+# Re-centring
+
+
+def test_shifted_river_is_the_same_river(tmp_path):
+    """A river 1e7 m from the origin loads into the same local arrays (float32 would round
+    its absolute coordinates to 1 m), and the follower flies the same lap on it."""
+    near = geometry.load_river(_write(tmp_path, _scaled(1.0), "near.json"))
+    far = geometry.load_river(_write(tmp_path, _scaled(1.0, 1e7), "far.json"))
+    np.testing.assert_array_equal(far.origin - near.origin, [1e7, 0.0, 1e7])
+    for k in ("points", "tangents", "widths", "up", "down", "polygon"):
+        np.testing.assert_array_equal(getattr(far, k), getattr(near, k), err_msg=k)
+    assert [b.index for b in far.bridges] == [b.index for b in near.bridges]
+    for a, b in zip(far.tributaries, near.tributaries, strict=True):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(geometry.bridge_boxes(far), geometry.bridge_boxes(near))
+    assert np.abs(far.points[:, [0, 2]]).max() < 200
+    envs = [synjax.make("River-file-v0", river_path=str(tmp_path / f), obs_mode="state")
+            for f in ("near.json", "far.json")]
+    for k in ("_p_xz", "_t_xz", "_n_xz", "_poly", "_bands", "_cells", "_boxes", "_bridge_gap"):
+        np.testing.assert_array_equal(getattr(envs[0][0], k), getattr(envs[1][0], k), err_msg=k)
+    laps = []
+    for env, params in envs:
+        out = follower_episodes(env, params, jax.random.split(jax.random.PRNGKey(2), 1), 500)
+        laps.append([np.asarray(x).tolist() for x in out])
+    assert laps[0] == laps[1]
+    assert laps[0][2] == [river_env.EVENT_LAP]
+
+
+def test_shifted_unity_export(reference_path, tmp_path):
+    data = json.loads(reference_path.read_text())
+    ref = geometry.load_river(reference_path)
+    x, y, z = data["spline_origin_world"]
+    data["spline_origin_world"] = [x + 1e7, y, z + 1e7]
+    far = geometry.load_river(_write(tmp_path, data, "far.json"))
+    np.testing.assert_allclose(far.origin - ref.origin, [1e7, 0.0, 1e7])
+    for k in ("points", "up", "down"):
+        np.testing.assert_allclose(getattr(far, k), getattr(ref, k), atol=1e-8, err_msg=k)
+    # The reference bridge is recognised by its documented world position: not this copy's.
+    assert [b.index for b in ref.bridges] == [47] and far.bridges == ()
+
+
+def test_bridge_at_is_in_file_coordinates(tmp_path):
+    data = _scaled(1.0, 5000.0)
+    river = geometry.load_river(_write(tmp_path, data))
+    i = river.bridges[0].index
+    at = np.asarray(data["bridges"][0]["at"])
+    assert np.hypot(*(river.points[i, [0, 2]] + river.origin[[0, 2]] - at)) < 3.0
+    assert i == geometry.load_river("default").bridges[0].index
+
+
+# ---------------------------------------------------------------------------------------------
+# The shipped rivers and the reference load as before (up to the re-centring offset)
+
+
+@pytest.mark.parametrize("name", ["default", "heldout"])
+def test_shipped_rivers_unchanged(name):
+    before = np.load(BEFORE)
+    river = geometry.load_river(name)
+    assert river.origin[1] == 0 and np.all(river.origin == np.round(river.origin))
+    for k in ("points", "up", "down"):
+        np.testing.assert_allclose(getattr(river, k) + river.origin, before[f"{name}_{k}"],
+                                   rtol=0, atol=1e-9, err_msg=k)
+    for k in ("tangents", "widths"):
+        np.testing.assert_allclose(getattr(river, k), before[f"{name}_{k}"], rtol=0, atol=1e-12)
+    assert [b.index for b in river.bridges] == before[f"{name}_bridges"].tolist()
+    tribs = np.concatenate(river.tributaries) + np.concatenate([river.origin, [0.0]])
+    np.testing.assert_allclose(tribs, before[f"{name}_tributaries"], rtol=0, atol=1e-9)
+
+
+def test_reference_file_unchanged(reference_path):
+    data = json.loads(reference_path.read_text())
+    river = geometry.load_river(reference_path)
+    origin = np.asarray(data["spline_origin_world"])
+    for key, k in (("points", "points"), ("pointsUp", "up"), ("pointsDown", "down")):
+        np.testing.assert_allclose(getattr(river, k) + river.origin, np.asarray(data[key]) + origin,
+                                   rtol=0, atol=1e-12, err_msg=k)
+    np.testing.assert_array_equal(river.tangents, data["tangents"])
+    np.testing.assert_array_equal(river.widths, data["widths"])
+    assert [b.index for b in river.bridges] == [47]
+
+
+# ---------------------------------------------------------------------------------------------
+# The faster raster helpers give the answers of the plain ones
+
+
+def test_segment_clearance_and_polygon_test_are_exact():
+    river = geometry.load_river("heldout")
+    rng = np.random.default_rng(1)
+    x0, x1, z0, z1 = river.bounds(40.0)
+    xz = rng.uniform([x0, z0], [x1, z1], (3000, 2))
+    p, w = river.points[:, [0, 2]], river.widths
+    a, b = p[:-1], p[1:]
+    ab = b - a
+    t = np.clip(((xz[:, None] - a) * ab).sum(-1) / (ab**2).sum(1), 0, 1)
+    brute = (np.linalg.norm(xz[:, None] - (a + t[..., None] * ab), axis=-1)
+             - (w[:-1] + t * (w[1:] - w[:-1])) / 2).min(1)
+    got = geometry.segment_clearance(xz, a, b, w[:-1] / 2, w[1:] / 2, 20.0)
+    near = brute < 20.0
+    assert near.sum() > 500 and (~near).sum() > 500
+    np.testing.assert_array_equal(got[near], brute[near])
+    assert (got[~near] >= 20.0).all()
+    # Even-odd test against all edges at once.
+    poly = river.polygon
+    e0, e1 = poly, np.roll(poly, -1, axis=0)
+    dz = np.where(e1[:, 1] == e0[:, 1], 1.0, e1[:, 1] - e0[:, 1])
+    pz, px = xz[:, 1:2], xz[:, 0:1]
+    straddle = (e0[:, 1] > pz) != (e1[:, 1] > pz)
+    x_cross = e0[:, 0] + (pz - e0[:, 1]) * (e1[:, 0] - e0[:, 0]) / dz
+    inside = (straddle & (px < x_cross)).sum(-1) % 2 == 1
+    np.testing.assert_array_equal(geometry.points_in_polygon(xz, poly), inside)
