@@ -59,6 +59,11 @@ def parser(spec: Spec, default_steps: int) -> argparse.ArgumentParser:
         "paper's human demonstrations shipped with synjax, where there are some) or an .npz file",
     )  # fmt: skip
     p.add_argument("--out", default=None, help=f"results folder (default: results/{spec.name}[_human|_quick])")
+    p.add_argument(
+        "--expert-init", default=None, metavar="PATH",
+        help="start every method's expert from these weights instead of training it (e.g. the "
+        "paper's shared/data/paper_bc_expert_cliff.npz); results go to <out>_expert_init",
+    )  # fmt: skip
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--steps", type=int, default=default_steps)
     p.add_argument("--seed", type=int, default=0)
@@ -96,7 +101,8 @@ def finish_args(spec: Spec, args):
     if args.quick:
         args.seeds, args.steps = 2, args.steps // 5
     if args.out is None:
-        args.out = "results/" + spec.name + ("" if args.demos == "scripted" else "_human") + ("_quick" if args.quick else "")
+        args.out = "results/" + spec.name + ("" if args.demos == "scripted" else "_human")
+        args.out += ("_expert_init" if args.expert_init else "") + ("_quick" if args.quick else "")
     return args
 
 
@@ -130,7 +136,8 @@ def run_experiment(spec: Spec, args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     base = TrainConfig(
         env_id=spec.env_id, env_kwargs=spec.env_kwargs, total_steps=args.steps,
-        n_seeds=args.seeds, seed=args.seed, demos=args.demos, checkpoint=True, progress=True,
+        n_seeds=args.seeds, seed=args.seed, demos=args.demos, expert_init=args.expert_init,
+        checkpoint=True, progress=True,
         **spec.base,
     )  # fmt: skip
     configs = {name: base.replace(method=method, run_dir=str(out / name), **extra)
@@ -378,6 +385,8 @@ def markdown(spec, summary, base, args):
     rows = summary["rows"]
     demos = {"scripted": "scripted demonstrator",
              "human": "the paper's human demonstrations (shipped with synjax)"}.get(args.demos, args.demos)  # fmt: skip
+    expert = (f" The expert starts from the weights in {args.expert_init} (not trained on the "
+              "demonstrations, which still fill its dataset)." if args.expert_init else "")  # fmt: skip
     ck = [f"return_{c // 1000}k" for c in spec.checkpoints]
     modes = ["sampled", "greedy"] + (["heldout_sampled", "heldout_greedy"] if spec.heldout_env_id else [])
     full = f"; full = return {spec.full_return:g}" if spec.full_return is not None else ""
@@ -386,7 +395,7 @@ def markdown(spec, summary, base, args):
         "",
         f"total wall time: {_secs(summary.get('total_wall_time_s'))}",
         "",
-        f"Demonstrations: {demos}. {_program_line(summary.get('program'))} "
+        f"Demonstrations: {demos}.{expert} {_program_line(summary.get('program'))} "
         f"Returns: mean ± standard error over seeds of the "
         f"last-100-episode training return. Best weights: the single best (seed, evaluation) "
         f"weights by their evaluation during training ({'greedy' if base.eval_greedy else 'sampled'}"
