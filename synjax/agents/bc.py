@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -125,6 +126,9 @@ def load_expert_weights(
     shape expected.
     """
     path = Path(path)
+    if not (path.is_file() and zipfile.is_zipfile(path)):
+        raise ValueError(f"{path}: not an .npz of expert weights (no such file, or not a zip of "
+                         ".npy arrays as np.savez writes)")  # fmt: skip
     try:
         with np.load(path, allow_pickle=False) as f:
             arrays = {k: np.asarray(f[k]) for k in f.files}

@@ -299,6 +299,11 @@ def load_demonstrations(
     p = Path(path)
     if not p.is_file():
         raise DemoFormatError(f"{source}: no such file")
+    if not zipfile.is_zipfile(p):  # np.load would guess a pickle and suggest allowing it
+        head = p.read_bytes()[:8]
+        kind = "a single .npy array" if head.startswith(b"\x93NUMPY") else f"it starts with {head!r}"
+        raise DemoFormatError(f"{source}: not an .npz archive (a zip of .npy arrays, as np.savez "
+                              f"writes): {kind}")  # fmt: skip
     try:
         z = np.load(p, allow_pickle=False)
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:

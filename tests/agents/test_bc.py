@@ -193,7 +193,7 @@ def test_bad_expert_weights_are_named(tmp_path, override, message):
     with pytest.raises(ValueError, match=message):
         load_expert_weights(tmp_path / "w.npz", (32, 32), 25, 5)
     (tmp_path / "text.npz").write_text("not an archive")
-    with pytest.raises(ValueError, match=r"text.npz: not a readable .npz"):
+    with pytest.raises(ValueError, match=r"text.npz: not an .npz of expert weights"):
         load_expert_weights(tmp_path / "text.npz", (32, 32), 25, 5)
 
 

@@ -181,11 +181,12 @@ def test_unreadable_files(tmp_path):
         load_demonstrations(tmp_path / "nope.npz")
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"this is not a zip archive")
-    with pytest.raises(ValueError, match=r"junk\.npz: cannot read"):
+    with pytest.raises(ValueError, match=r"junk\.npz: not an \.npz archive .*: it starts with b'this is ") as e:
         load_demonstrations(junk)
+    assert "pickle" not in str(e.value)  # a text file renamed .npz is not offered unsafe loading
     single = tmp_path / "single.npy"
     np.save(single, np.zeros(3))
-    with pytest.raises(ValueError, match=r"single\.npy: not an \.npz archive"):
+    with pytest.raises(ValueError, match=r"single\.npy: not an \.npz archive .*a single \.npy array"):
         load_demonstrations(single)
 
 
