@@ -483,7 +483,6 @@ def _train_claimed(
     # With several processes, checkpointing gathers the carry, which every process takes part in.
     gather_carry = write and base.checkpoint and jax.process_count() > 1
     write = write and is_main
-    ckpt = _Checkpointer(run_dir / "checkpoints") if write and base.checkpoint else None
     trainer, keys, hp, lanes = program_inputs(configs, hparams)
     sharding = lane_sharding(lanes.n_padded)
     keys, hp = _put(keys, sharding), _put(hp, sharding)
@@ -492,6 +491,8 @@ def _train_claimed(
     # each chunk's output feeds the next call of the same compiled program.
     out_metrics = None if sharding is None else NamedSharding(sharding.mesh, P(None, "seeds"))
     init_fn = jax.jit(jax.vmap(trainer.init), out_shardings=sharding)
+    _check_memory(base, lanes, jax.eval_shape(init_fn, keys, hp))
+    ckpt = _Checkpointer(run_dir / "checkpoints") if write and base.checkpoint else None
     # Every chunk is the same program; updates past the end are no-ops, dropped below.
     chunk_len = min(base.chunk_updates, base.n_updates)
     chunk_fn = jax.jit(
@@ -613,6 +614,36 @@ def _train_claimed(
     if write and sweep:
         _write_atomic(run_dir / SUMMARY_NAME, json.dumps(program, indent=2))
     return SweepResult(run_dir if write else None, runs, program)
+
+
+def _available_memory() -> int | None:
+    """Bytes the program may use: the devices' memory limits where they report one (GPU,
+    TPU), else the host's physical memory; None when unknown."""
+    limits = [(d.memory_stats() or {}).get("bytes_limit") for d in jax.local_devices()]
+    if all(limits):
+        return int(sum(limits))
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _check_memory(config: TrainConfig, lanes: _Lanes, carry_shapes: Any) -> None:
+    """Refuse, before compiling, a program whose training state and one rollout's batch (the
+    lower bound of what an update holds: the observations, actions and the per-step values,
+    kept about three times over while the epochs shuffle it) exceed the memory there is."""
+    nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))  # noqa: E731
+    carry = nbytes(carry_shapes)
+    obs_bytes = nbytes(carry_shapes.obs) // max(lanes.n_padded * config.n_envs, 1)
+    batch = lanes.n_padded * config.rollout_steps * (obs_bytes + 4 * 8) * 3
+    need, have = carry + batch, _available_memory()
+    if have is not None and need > have:
+        raise ValueError(
+            f"config.n_envs = {config.n_envs}, rollout_steps = {config.rollout_steps} over "
+            f"{lanes.n_padded} lanes: the training state ({carry / 2**30:.1f} GiB) and one "
+            f"rollout's batch (about {batch / 2**30:.1f} GiB) need more than the "
+            f"{have / 2**30:.1f} GiB of memory here; use fewer envs, a shorter rollout or fewer seeds"
+        )  # fmt: skip
 
 
 class NonFiniteRun(ValueError):

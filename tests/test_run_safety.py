@@ -231,3 +231,14 @@ def test_settings_that_would_do_nothing_are_errors():
     out = _cli("--method", "ppo", "--demos", "human", "--run-dir", "/nonexistent/never-made")
     assert out.returncode == 2
     assert out.stderr.strip() == "error: --demos human: unused by --method ppo, which trains no expert"
+
+
+def test_a_program_too_big_for_the_memory_is_refused_before_compiling(tmp_path):
+    huge = ["--n-envs", str(2**20), "--rollout-steps", str(2**28), "--minibatch-size", str(2**20),
+            "--total-steps", str(2**28), "--eval-interval", str(2**28)]  # fmt: skip
+    t0 = time.time()
+    out = _cli(*huge, "--run-dir", str(tmp_path / "huge"))
+    assert out.returncode == 2
+    assert out.stderr.startswith("error: config.n_envs = 1048576, rollout_steps = 268435456 over 2 lanes: ")
+    assert "GiB of memory here" in out.stderr and time.time() - t0 < 120
+    assert not (tmp_path / "huge" / "checkpoints").exists()
