@@ -25,15 +25,15 @@ from synjax.run_lock import (
 )
 from synjax.runner import run
 
-# 4 updates of 256 steps (small PPO epochs), 2 seeds, checkpoints after updates 2 and 4.
-TINY = dict(total_steps=1024, n_seeds=2, n_envs=8, rollout_steps=256, minibatch_size=128,
-            update_epochs=2, eval_interval=512, chunk_updates=2, progress=False, demos="scripted",
-            n_demo_episodes=10, bc_init_epochs=2, bc_retrain_epochs=2, devices=1)  # fmt: skip
+# PPO alone (the smallest program: run-directory mechanics do not depend on the method), 4
+# updates of 256 steps, 2 seeds, checkpoints after updates 2 and 4.
+TINY = dict(method="ppo", total_steps=1024, n_seeds=2, n_envs=8, rollout_steps=256,
+            minibatch_size=128, update_epochs=2, eval_interval=0, chunk_updates=2, progress=False,
+            devices=1)  # fmt: skip
 STEP = 256  # env steps per update
-CLI = [sys.executable, "-m", "synjax.train", "--no-progress", "--n-seeds", "2", "--total-steps",
-       "1024", "--n-envs", "8", "--rollout-steps", "256", "--minibatch-size", "128",
-       "--update-epochs", "2", "--eval-interval", "512", "--chunk-updates", "2", "--demos",
-       "scripted", "--n-demo-episodes", "10", "--bc-init-epochs", "2", "--bc-retrain-epochs", "2",
+CLI = [sys.executable, "-m", "synjax.train", "--no-progress", "--method", "ppo", "--n-seeds", "2",
+       "--total-steps", "1024", "--n-envs", "8", "--rollout-steps", "256", "--minibatch-size",
+       "128", "--update-epochs", "2", "--eval-interval", "0", "--chunk-updates", "2",
        "--devices", "1"]  # fmt: skip
 
 
@@ -212,6 +212,10 @@ def test_a_diverging_run_stops_naming_seed_update_and_quantity(tmp_path):
     m = read_metrics_csv(tmp_path / "nan" / "metrics.csv")
     assert (m["params_finite"][:, :2] == 0).all()  # reported per seed in the metrics
     assert not (tmp_path / "nan" / "checkpoints" / "2").exists()  # nothing non-finite kept
+
+
+@pytest.mark.slow  # one more CLI run of the same program
+def test_a_diverging_run_only_warns_when_asked(tmp_path):
     warned = _cli("--lr", "1e30", "--on-nonfinite", "warn", "--run-dir", str(tmp_path / "warn"))
     assert warned.returncode == 0, warned.stderr
     lines = [x for x in warned.stderr.splitlines() if "went non-finite" in x]
@@ -228,7 +232,7 @@ def test_settings_that_would_do_nothing_are_errors():
 
     with pytest.raises(ValueError, match=r"config.eval_interval = 200000: expected at most total_steps=100000"):
         validate(TrainConfig(eval_interval=200_000))
-    out = _cli("--method", "ppo", "--demos", "human", "--run-dir", "/nonexistent/never-made")
+    out = _cli("--demos", "human", "--run-dir", "/nonexistent/never-made")
     assert out.returncode == 2
     assert out.stderr.strip() == "error: --demos human: unused by --method ppo, which trains no expert"
 

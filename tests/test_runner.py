@@ -110,6 +110,7 @@ def test_load_checkpoint(reference, tmp_path):
         load_checkpoint(tmp_path)
 
 
+@pytest.mark.slow  # the trainer's own test: tests/agents/test_ppo.py::test_chunked_run_equals_whole_program
 def test_chunked_equals_unchunked(reference):
     one = run(small(method="ppo_dynamic_bc", chunk_updates=6), write=False)
     many = run(small(method="ppo_dynamic_bc", chunk_updates=4), write=False)  # 4 + 2 (padded)

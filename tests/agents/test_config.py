@@ -127,6 +127,7 @@ def test_derived_sizes():
 
 
 # --------------------------------------------------------------------------------- sweep
+@pytest.mark.slow  # tests/test_sweep.py runs lanes of other learning rates against their runs alone
 def test_vmapped_lr_sweep_matches_separate_runs():
     base = TrainConfig(
         env_id="CliffCircular-v0", method="ppo", total_steps=1024, n_envs=8,

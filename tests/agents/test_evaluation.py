@@ -35,7 +35,7 @@ def _reference(key, logits_fn, env, params, n, max_steps, dims, multi, greedy):
 
 @pytest.mark.parametrize("env_id,kw,greedy", [
     ("CliffCircular-v0", {}, False),
-    ("River-v0", {"obs_mode": "state"}, False),
+    pytest.param("River-v0", {"obs_mode": "state"}, False, marks=pytest.mark.slow),
     ("River-v0", {"obs_mode": "state"}, True),
 ])  # fmt: skip
 def test_evaluate_matches_the_plain_loop(env_id, kw, greedy):

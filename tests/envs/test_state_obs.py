@@ -32,7 +32,8 @@ def _walk(env, params, steps=N_STEPS):
         yield out_e, out_l, observe(out_l[5]["final_state"], params)
 
 
-@pytest.mark.parametrize("mode", ["state", "rgb"])
+# rgb renders the camera over the episode (about 40 s): slow; state runs the same mechanism.
+@pytest.mark.parametrize("mode", ["state", pytest.param("rgb", marks=pytest.mark.slow)])
 def test_step_lazy_equals_step(mode):
     kw = dict(img_size=16) if mode == "rgb" else {}
     env, params = synjax.make("River-v0", obs_mode=mode, max_steps_in_episode=LIMIT, **kw)

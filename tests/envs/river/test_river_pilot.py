@@ -143,6 +143,7 @@ def test_default_demonstrations_river_branch():
     assert demos.n_episodes == 50 and demos.obs.shape[1] == river_env.STATE_DIM
 
 
+@pytest.mark.slow  # for experiments/river_bc_budget.py (itself slow)
 def test_fit_bc_expert_trains_on_the_given_rows_only():
     """The expert's reported accuracy is over its training rows, and those rows are the ones
     asked for: fitted to the first 10 trajectories, it matches them better than the rest."""
