@@ -19,11 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
+from synjax.runner import METHOD_NAMES, mean_se  # imports no backend: devices are chosen later
+
 LABELS = {
-    "ppo": "PPO",
-    "static_bc": "BC (static expert)",
-    "ppo_static_bc": "PPO+StaticBC",
-    "ppo_dynamic_bc": "PPO+DynamicBC",
+    **METHOD_NAMES,
     "dynamic_bc": "DynamicBC (evolving expert)",
     "ppo_static_bc_argmax": "PPO+StaticBC, argmax target",
     "ppo_dynamic_bc_argmax": "PPO+DynamicBC, argmax target",
@@ -309,14 +308,6 @@ def _at(metrics, name, steps):
     return metrics[name][:, max(i, 0)]
 
 
-def _mean_se(v):
-    v = np.asarray(v, float)
-    v = v[~np.isnan(v)]
-    if len(v) == 0:
-        return None, None
-    return float(v.mean()), float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
-
-
 def summarise(spec, results, final):
     rows = {}
     for name, res in results.items():
@@ -324,32 +315,32 @@ def summarise(spec, results, final):
         row = {}
         if res.config.uses_ppo:
             for c in spec.checkpoints:
-                row[f"return_{c // 1000}k"] = _mean_se(_at(m, "mean_return", c))
-            row["return_final"] = _mean_se(m["mean_return"][:, -1])
+                row[f"return_{c // 1000}k"] = mean_se(_at(m, "mean_return", c))
+            row["return_final"] = mean_se(m["mean_return"][:, -1])
             after = m["env_steps"][0] > 10_000
-            row["length_after_10k"] = _mean_se(np.nanmean(m["mean_length"][:, after], axis=1))
+            row["length_after_10k"] = mean_se(np.nanmean(m["mean_length"][:, after], axis=1))
             ev = m["eval_return"]
             ev = ev[:, ~np.all(np.isnan(ev), 0)]
-            row["eval_during_training_final"] = _mean_se(ev[:, -1]) if ev.shape[1] else None
+            row["eval_during_training_final"] = mean_se(ev[:, -1]) if ev.shape[1] else None
         if res.config.uses_expert:
             ee = m["expert_eval_return"]
             cols = ~np.all(np.isnan(ee), 0)
             if not cols.any():  # no evaluation fell inside the run
                 rows[name] = row
                 continue
-            row["expert_eval_first"] = _mean_se(ee[:, cols][:, 0])
-            row["expert_eval_final"] = _mean_se(ee[:, cols][:, -1])
+            row["expert_eval_first"] = mean_se(ee[:, cols][:, 0])
+            row["expert_eval_final"] = mean_se(ee[:, cols][:, -1])
             acc = m["expert_accuracy"][:, cols]
-            row["expert_accuracy_first"] = _mean_se(acc[:, 0])
-            row["expert_accuracy_final"] = _mean_se(acc[:, -1])
+            row["expert_accuracy_first"] = mean_se(acc[:, 0])
+            row["expert_accuracy_final"] = mean_se(acc[:, -1])
             if res.config.method == "ppo_dynamic_bc":
-                row["dataset_final"] = _mean_se(m["dataset_size"][:, cols][:, -1])
+                row["dataset_final"] = mean_se(m["dataset_size"][:, cols][:, -1])
                 sw = np.asarray(res.carry.synergy.switched)
                 row["w3_switched_seeds"] = int(sw.sum())
         rows[name] = row
     for label, f in final.items():
         for mode in [k for k in f if k.endswith(("sampled", "greedy"))]:
-            rows.setdefault(label, {})[f"best_weights_{mode}"] = _mean_se(f[mode])
+            rows.setdefault(label, {})[f"best_weights_{mode}"] = mean_se(f[mode])
             if spec.full_return is not None:
                 full = np.asarray(f[mode]) >= spec.full_return - 1e-4
                 rows[label][f"best_weights_{mode}_full"] = int(np.sum(full))

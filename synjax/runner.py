@@ -529,7 +529,6 @@ def _train_claimed(
             for d, c in zip(entry_dirs, lanes.configs, strict=True):
                 if (d / CONFIG_NAME).read_text() != c.to_json():
                     _write_atomic(d / CONFIG_NAME, c.to_json())
-    if resume:
         for p in csvs:
             _truncate_csv(p, done_updates)
     else:
@@ -818,6 +817,16 @@ METHOD_NAMES = {"ppo": "PPO", "static_bc": "BC (static expert)", "ppo_static_bc"
                 "ppo_dynamic_bc": "PPO+DynamicBC"}  # fmt: skip
 
 
+def mean_se(values: Any) -> tuple[float | None, float | None]:
+    """Mean and standard error of the mean of the non-NaN `values` (0 for a single value;
+    `(None, None)` when there are none)."""
+    v = np.asarray(values, float)
+    v = v[~np.isnan(v)]
+    if len(v) == 0:
+        return None, None
+    return float(v.mean()), float(v.std(ddof=1) / np.sqrt(len(v))) if len(v) > 1 else 0.0
+
+
 def run_report(result: RunResult) -> str:
     """A few lines for a person at the end of a run: per seed and mean ± standard error over
     seeds of the final training return and evaluations (rounded; `summary.json` keeps full
@@ -828,10 +837,12 @@ def run_report(result: RunResult) -> str:
     demos = ""
     if c.uses_expert:
         path = c.demos_path()
-        demos = ", scripted demonstrations" if path is None else (
-            ", the paper's human demonstrations" if path.parent.name == "files" and c.demos in ("auto", "human")
-            else f", demonstrations {path}"
-        )  # fmt: skip
+        if path is None:
+            demos = ", scripted demonstrations"
+        elif c.demos in ("auto", "human"):  # the shipped file (TrainConfig.demos_path)
+            demos = ", the paper's human demonstrations"
+        else:
+            demos = f", demonstrations {path}"
     steps = s["env_steps_per_seed"]
     lines = [f"{METHOD_NAMES.get(c.method, c.method)} on {c.env_id}: {c.n_seeds} seed(s) x "
              f"{steps:,} env steps{demos}"]  # fmt: skip
@@ -851,9 +862,8 @@ def run_report(result: RunResult) -> str:
             continue
         vals = np.array([np.nan if x is None else x for x in v], float)
         cells = "".join(f"{'-':>8}" if np.isnan(x) else f"{x:>8.1f}" for x in vals)
-        ok = vals[~np.isnan(vals)]
-        se = ok.std(ddof=1) / np.sqrt(len(ok)) if len(ok) > 1 else 0.0
-        lines.append(f"{label:<{width}}  {cells}  {f'{ok.mean():.2f} ± {se:.2f}':>14}")
+        mean, se = mean_se(vals)
+        lines.append(f"{label:<{width}}  {cells}  {f'{mean:.2f} ± {se:.2f}':>14}")
     if scale:
         lines.append(f"({scale})")
     wall = s.get("wall_time_total_s") or s.get("wall_time_s")

@@ -111,9 +111,7 @@ class EnvState(environment.EnvState):
     @property
     def cliffs(self) -> jax.Array:
         """bool (..., 144): the cliff map with this episode's extra cliffs, flat row-major."""
-        extra = jnp.asarray(self.extra)
-        hit = (extra[..., None] == jnp.arange(N_CELLS)).any(axis=-2)
-        return jnp.asarray(BASE_CLIFFS.reshape(-1)) | hit
+        return _is_cliff(jnp.arange(N_CELLS), jnp.asarray(self.extra)[..., None, :])
 
 
 @struct.dataclass
