@@ -99,8 +99,8 @@ def main(argv: list[str] | None = None) -> int:
         + "\n\nAlso: --preset {" + ",".join(PRESETS) + "} (default: default) and --resume RUN_DIR."
     )
     config = tyro.cli(TrainConfig, default=PRESETS[ns.preset], args=rest, description=description)
-    changes = None
-    if ns.resume is None and config.method == "ppo" and "demos" in _given_fields(rest):
+    changes, given = None, _given_fields(rest)
+    if ns.resume is None and config.method == "ppo" and "demos" in given:
         print(f"error: --demos {config.demos}: unused by --method ppo, which trains no expert",
               file=sys.stderr)  # fmt: skip
         return 2
@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         # Checked against the run's config.json by the runner (runner.resumed_config), after
         # the CPU devices are set: validating builds the env, which starts the JAX backend.
-        changes = {f: getattr(config, f) for f in _given_fields(rest) if f != "distributed"}
+        changes = {f: getattr(config, f) for f in given if f != "distributed"}
         stored = Path(ns.resume) / "config.json"
         if not stored.is_file():
             print(f"error: {ns.resume}: not a run directory to resume (no config.json)", file=sys.stderr)
