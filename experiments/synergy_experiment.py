@@ -12,14 +12,27 @@ two specs.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from synjax.runner import METHOD_NAMES, mean_se  # imports no backend: devices are chosen later
+# Importing the runner starts no JAX backend, so the CPU devices can still be chosen in
+# run_experiment (jax itself, and synjax.envs through gymnax, are imported after that).
+from synjax.run_lock import require_free
+from synjax.runner import (
+    METHOD_NAMES,
+    configure_cpu_devices,
+    default_compilation_cache,
+    mean_se,
+    run,
+    run_sweep,
+    use_compilation_cache,
+)
 
 LABELS = {
     **METHOD_NAMES,
@@ -115,12 +128,6 @@ def run_experiment(spec: Spec, args) -> int:
     if spec.argmax_variants and not args.no_argmax:
         runs += [(f"{m}_argmax", m, {"action_target": "argmax"})
                  for m in ("ppo_static_bc", "ppo_dynamic_bc") if m in methods]  # fmt: skip
-    from synjax.runner import (
-        configure_cpu_devices,
-        default_compilation_cache,
-        use_compilation_cache,
-    )
-
     configure_cpu_devices(args.seeds * len(runs))
     if not args.no_compile_cache:
         use_compilation_cache(args.compile_cache or default_compilation_cache())
@@ -129,7 +136,6 @@ def run_experiment(spec: Spec, args) -> int:
     import synjax
     from synjax.agents.config import TrainConfig
     from synjax.agents.networks import action_dims_of
-    from synjax.runner import run_sweep
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -156,10 +162,6 @@ def run_experiment(spec: Spec, args) -> int:
         if {n: TrainConfig.from_json(json.dumps(c)) for n, c in saved.items()} != expected:
             raise ValueError(f"{out} holds a sweep of other configurations; drop --resume")
     else:  # a fresh sweep: its files and directories in --out are rewritten
-        import shutil
-
-        from synjax.run_lock import require_free
-
         require_free(out)  # not while another experiment is writing there
         for name in [*configs, *SWEEP_FILES]:
             path = out / name
@@ -217,8 +219,6 @@ def static_expert_of(res, config):
     """The static_bc run that `res` (a ppo_static_bc run of the same seeds) contains: its
     expert's metrics and best weights as they are, its agent's metrics NaN, no episodes, w3 at
     `w3_init` (static_bc never switches). Equal to training static_bc itself (tested)."""
-    import dataclasses
-
     m = dict(res.metrics)
     for k in AGENT_METRICS:
         m[k] = np.full_like(m[k], np.nan)
@@ -230,8 +230,6 @@ def static_expert_of(res, config):
 def _train_one_program_per_method(configs, t_start: float) -> int:
     """Each configuration trained alone (`runner.run`), one after the other; prints the same
     training line as the sweep (compile summed over the programs)."""
-    from synjax.runner import run
-
     compile_s, steps, train_s = 0.0, 0, 0.0
     for name, cfg in configs.items():
         t = time.time()
@@ -503,8 +501,8 @@ def trajectory_figure(spec, policies, env, env_params, max_steps, out, key, n_ru
 
     names = [m for m in spec.trajectory_methods if m in policies]
     fig, axes = plt.subplots(1, n_runs, figsize=(6.5 * n_runs, 6.5), squeeze=False)
-    for run, ax in enumerate(axes[0]):
-        k_reset = jax.random.fold_in(key, run)
+    for i_run, ax in enumerate(axes[0]):
+        k_reset = jax.random.fold_in(key, i_run)
         trajs = []
         for name in names:
             fn = policies[name]
