@@ -133,7 +133,6 @@ def run_experiment(spec: Spec, args) -> int:
         use_compilation_cache(args.compile_cache or default_compilation_cache())
     import jax
 
-    import synjax
     from synjax.agents.config import TrainConfig
     from synjax.agents.networks import action_dims_of
 
@@ -152,7 +151,7 @@ def run_experiment(spec: Spec, args) -> int:
     eval_steps = base.eval_max_steps or int(env_params.max_steps_in_episode)
     eval_envs = {"": (env, env_params)}
     if spec.heldout_env_id:
-        eval_envs["heldout_"] = synjax.make(spec.heldout_env_id, **base.env_options())
+        eval_envs["heldout_"] = base.make_env(spec.heldout_env_id)
     if args.one_program_per_method:
         return _train_one_program_per_method(configs, t_start)
     resumable = args.resume and (out / "sweep.json").exists()
@@ -212,7 +211,8 @@ def run_experiment(spec: Spec, args) -> int:
 
 # What a static_bc run reports of its (untrained) agent: nothing.
 AGENT_METRICS = ("policy_loss", "value_loss", "entropy", "action_loss", "approx_kl", "clip_frac",
-                 "eval_return", "eval_length", "mean_return", "mean_length")  # fmt: skip
+                 "eval_return", "eval_length", "mean_return", "mean_length",
+                 "action_share")  # fmt: skip
 
 
 def static_expert_of(res, config):
@@ -221,7 +221,8 @@ def static_expert_of(res, config):
     `w3_init` (static_bc never switches). Equal to training static_bc itself (tested)."""
     m = dict(res.metrics)
     for k in AGENT_METRICS:
-        m[k] = np.full_like(m[k], np.nan)
+        if k in m:  # action_share only in programs with a filtered lane
+            m[k] = np.full_like(m[k], np.nan)
     m["episodes"] = np.zeros_like(m["episodes"])
     m["w3"] = np.full_like(m["w3"], config.w3_init)
     return dataclasses.replace(res, run_dir=None, config=config, metrics=m)

@@ -31,8 +31,14 @@ CONFIGS = {
                                           w3_switch_return=-50.0),
     # the static expert again, inside PPO (experiments read static_bc off it)
     "ppo_static_bc": BASE.replace(method="ppo_static_bc", n_seeds=1),
+    # the next steps' switches (issue 16): rollout transitions by advantage and evaluation
+    # trajectories by return, w3 both ways, the per-state action-loss filter
+    "ppo_dynamic_bc_next": BASE.replace(n_seeds=1, dataset_selection="both", w3_switch="follow",
+                                        action_filter="advantage", adv_top_fraction=0.02),
 }
-ALONE = ("ppo", "static_bc", "ppo_dynamic_bc_argmax")  # each compared with its run alone
+# Each compared with its run alone (the next steps' lane costs one more compile: slow).
+ALONE = ("ppo", "static_bc", "ppo_dynamic_bc_argmax",
+         pytest.param("ppo_dynamic_bc_next", marks=pytest.mark.slow))  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -42,13 +48,21 @@ def sweep(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def alone():
-    return {name: run(CONFIGS[name], write=False) for name in ALONE}
+    cache: dict = {}
+
+    def get(name):
+        if name not in cache:
+            cache[name] = run(CONFIGS[name], write=False)
+        return cache[name]
+
+    return get
 
 
 @pytest.mark.parametrize("name", ALONE)
 def test_each_lane_equals_its_method_alone(sweep, alone, name):
-    lane, single = sweep.runs[name], alone[name]
-    assert set(lane.metrics) == set(single.metrics)
+    lane, single = sweep.runs[name], alone(name)
+    # A program with a filtered lane reports the filter's share for every lane.
+    assert set(lane.metrics) == set(single.metrics) | {"action_share"}
     for k, v in single.metrics.items():
         assert lane.metrics[k].shape == v.shape, k
         np.testing.assert_array_equal(np.isnan(lane.metrics[k]), np.isnan(v), err_msg=k)
@@ -72,6 +86,13 @@ def test_switches_do_what_the_methods_say(sweep):
     assert (m["static_bc"]["dataset_size"][:, evals] == m["static_bc"]["dataset_size"][0, 1]).all()
     # threshold -50: the first evaluation switches w3 from 1.0 to 0.2
     assert dyn["w3"][0, 0] == 1.0 and dyn["w3"][0, -1] == pytest.approx(0.2)
+    # The next steps' lane: its filter weighs some states 0 (the others' weigh all 1, PPO's
+    # none); its rollouts add rows between evaluations, so every evaluation retrains.
+    nxt = m["ppo_dynamic_bc_next"]
+    assert (0 < nxt["action_share"]).all() and (nxt["action_share"] < 1).all()
+    assert (dyn["action_share"] == 1).all() and np.isnan(m["ppo"]["action_share"]).all()
+    assert (nxt["expert_retrained"][:, evals] == 1).all()
+    assert set(np.unique(nxt["w3"])) <= {1.0, np.float32(0.2)}
 
 
 def test_static_bc_is_read_off_ppo_static_bc(sweep):
@@ -102,7 +123,7 @@ def test_sweep_directory(sweep):
         assert (d / name / "curves.png").exists()
         assert json.loads((d / name / "summary.json").read_text())["n_seeds"] == c.n_seeds
     s = json.loads((d / "summary.json").read_text())
-    assert s["lanes"] == 6 and s["configs"]["static_bc"] == 1 and s["compile_s"] > 0
+    assert s["lanes"] == 7 and s["configs"]["static_bc"] == 1 and s["compile_s"] > 0
     assert (d / "checkpoints").is_dir()
 
 
@@ -124,7 +145,7 @@ def test_sweep_resume_is_exact(sweep, tmp_path):
         assert (d / name / "metrics.csv").read_bytes() == (
             sweep.run_dir / name / "metrics.csv"
         ).read_bytes()
-    assert again.summary["lanes"] == 6
+    assert again.summary["lanes"] == 7
 
 
 def test_sweep_rejects_configs_that_differ_in_the_program():

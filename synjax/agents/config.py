@@ -7,7 +7,8 @@ Fields are of two kinds (rejax-style):
 * **traced** fields (`TRACED_FIELDS`) are plain numbers that enter the compiled program as
   array inputs (`Hyperparams`), so a grid of them is `vmap`ped like seeds: one compile for a
   whole sweep (`make_train(...)(keys, hparams)` with a leading axis on both).
-* **lane** fields (`LANE_FIELDS`: `method`, `action_target`, `w3_switch`) choose which parts
+* **lane** fields (`LANE_FIELDS`: `method`, `action_target`, `w3_switch`, `dataset_selection`,
+  `action_filter`) choose which parts
   of the program a run uses. A program built for several values of them (`LaneValues`) takes
   each lane's choice as traced switches in its `Hyperparams`, so different methods are lanes of
   one vmapped program too; a program built for one value has it as a constant.
@@ -35,7 +36,9 @@ Method = Literal["ppo", "static_bc", "ppo_static_bc", "ppo_dynamic_bc"]
 DEMO_SOURCES: tuple[str, ...] = ("auto", "human", "scripted")  # besides a file's path
 METHODS: tuple[str, ...] = ("ppo", "static_bc", "ppo_static_bc", "ppo_dynamic_bc")
 ACTION_TARGETS: tuple[str, ...] = ("soft", "argmax", "sample")
-W3_SWITCHES: tuple[str, ...] = ("beat_expert", "threshold", "never")
+W3_SWITCHES: tuple[str, ...] = ("beat_expert", "threshold", "never", "follow")
+DATASET_SELECTIONS: tuple[str, ...] = ("returns", "advantage", "both")
+ACTION_FILTERS: tuple[str, ...] = ("none", "advantage")
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,11 @@ class TrainConfig:
     """Seeds trained at once (vmapped; sharded over devices when several are visible)."""
     seed: int = 0
     """Base random seed; seed i of the sweep uses fold_in(PRNGKey(seed), i)."""
+
+    obs_history: int = 1
+    """Observations the agent and the expert see at once: the current one and the obs_history - 1 before it (synjax.envs.history; 1: the env's own observation)."""
+    action_history: int = 0
+    """Past actions, one-hot, added to the observation (synjax.envs.history)."""
 
     # --- PPO: static ---------------------------------------------------------------------
     n_envs: int = 16
@@ -125,8 +133,12 @@ class TrainConfig:
     """Remove duplicate (observation, action) transitions from the dataset."""
     action_target: Literal["soft", "argmax", "sample"] = "soft"
     """Action-loss target: the expert's full distribution (paper), its argmax or a sample (reference code)."""
-    w3_switch: Literal["beat_expert", "threshold", "never"] = "beat_expert"
-    """When w3 drops to w3_final: agent beats expert (paper), mean eval return > w3_switch_return (reference code), or never."""
+    w3_switch: Literal["beat_expert", "threshold", "never", "follow"] = "beat_expert"
+    """When w3 drops to w3_final: for good once the agent's mean evaluation return beats the expert's (paper) or w3_switch_return (threshold, the reference code); never; or follow: w3_final while the agent leads the expert by more than w3_hysteresis, back to w3_init when the expert leads by more than that, unchanged in between."""
+    dataset_selection: Literal["returns", "advantage", "both"] = "returns"
+    """What grows the expert's dataset (ppo_dynamic_bc): returns (the paper: whole evaluation trajectories with return above t_reward); advantage (each training rollout's transitions with the highest GAE advantages: the top adv_top_fraction of them, if above adv_min); or both."""
+    action_filter: Literal["none", "advantage"] = "none"
+    """Where the action loss applies: none (every rollout state, the paper) or advantage (a Q-filter estimated from the rollout: where the agent's sampled action is the expert's choice and its GAE advantage is positive, or is another action and its advantage is not)."""
 
     # --- BC / synergy: traced ------------------------------------------------------------
     w3_init: float = 1.0
@@ -141,6 +153,12 @@ class TrainConfig:
     """BC Adam learning rate (traced)."""
     bc_ent_coef: float = 1e-3
     """BC entropy bonus weight (traced)."""
+    w3_hysteresis: float = 1.0
+    """Return margin by which one side must lead the other before w3_switch=follow moves w3 (traced)."""
+    adv_top_fraction: float = 0.05
+    """dataset_selection advantage/both: the fraction of each rollout's transitions selected (those with the highest GAE advantages; traced)."""
+    adv_min: float = 0.0
+    """dataset_selection advantage/both: a selected transition's GAE advantage must also exceed this (traced)."""
 
     # --- running ------------------------------------------------------------------------
     chunk_updates: int = 10
@@ -199,11 +217,16 @@ class TrainConfig:
                 out[k] = v
         return out
 
-    def make_env(self):
-        """`synjax.make(env_id, **env_options())` -> (env, env_params)."""
+    def make_env(self, env_id: str | None = None):
+        """`synjax.make(env_id, **env_options())` -> (env, env_params), with the observation
+        history (`obs_history`, `action_history`) wrapped around it; `env_id` defaults to the
+        config's (another id gives e.g. the held-out river under the same options)."""
+        from synjax.envs.history import with_history
         from synjax.registry import make
 
-        return make(self.env_id, **self.env_options())
+        env, params = make(self.env_id if env_id is None else env_id, **self.env_options())
+        env = with_history(env, params, obs_k=self.obs_history, action_k=self.action_history)
+        return env, params
 
     def demos_path(self) -> Path | None:
         """The demonstration file this config trains its expert on, or None for the scripted
@@ -241,14 +264,18 @@ class TrainConfig:
             grows_dataset=jnp.bool_(self.method == "ppo_dynamic_bc"),
             action_target=jnp.int32(ACTION_TARGETS.index(self.action_target)),
             w3_rule=jnp.int32(W3_SWITCHES.index(self.w3_switch)),
+            dataset_selection=jnp.int32(DATASET_SELECTIONS.index(self.dataset_selection)),
+            action_filter=jnp.int32(ACTION_FILTERS.index(self.action_filter)),
         )
 
 
 TRACED_FIELDS: tuple[str, ...] = (
     "lr", "gamma", "gae_lambda", "clip_eps", "ent_coef", "vf_coef", "max_grad_norm",
     "w3_init", "w3_final", "w3_switch_return", "t_reward", "bc_lr", "bc_ent_coef",
+    "w3_hysteresis", "adv_top_fraction", "adv_min",
 )  # fmt: skip
-LANE_FIELDS: tuple[str, ...] = ("method", "action_target", "w3_switch")
+LANE_FIELDS: tuple[str, ...] = ("method", "action_target", "w3_switch", "dataset_selection",
+                                "action_filter")  # fmt: skip
 
 
 @struct.dataclass
@@ -268,12 +295,17 @@ class Hyperparams:
     t_reward: jnp.ndarray
     bc_lr: jnp.ndarray
     bc_ent_coef: jnp.ndarray
+    w3_hysteresis: jnp.ndarray
+    adv_top_fraction: jnp.ndarray
+    adv_min: jnp.ndarray
     # The lane switches (from LANE_FIELDS): constants of a program built for one method.
     ppo_updates: jnp.ndarray  # bool: PPO trains the agent (not static_bc)
     has_expert: jnp.ndarray  # bool: a BC expert guides, and is evaluated (not ppo)
     grows_dataset: jnp.ndarray  # bool: evaluations grow D_E and retrain (ppo_dynamic_bc)
     action_target: jnp.ndarray  # int32: index into ACTION_TARGETS
     w3_rule: jnp.ndarray  # int32: index into W3_SWITCHES
+    dataset_selection: jnp.ndarray  # int32: index into DATASET_SELECTIONS
+    action_filter: jnp.ndarray  # int32: index into ACTION_FILTERS
 
     def broadcast(self, n: int) -> Hyperparams:
         """Every field with a leading (lane) axis of length n; fields that have one stay."""
@@ -320,15 +352,36 @@ class LaneValues:
     methods: frozenset[str]
     action_targets: frozenset[str]
     w3_switches: frozenset[str]
+    dataset_selections: frozenset[str] = frozenset({"returns"})
+    action_filters: frozenset[str] = frozenset({"none"})
 
     @classmethod
     def of(cls, configs: list[TrainConfig]) -> LaneValues:
+        grows = [c for c in configs if c.method == "ppo_dynamic_bc"]
+        guided = [c for c in configs if c.uses_expert and c.uses_ppo]
         return cls(
             methods=frozenset(c.method for c in configs),
             action_targets=frozenset(c.action_target for c in configs if c.uses_expert)
             or frozenset({"soft"}),
             w3_switches=frozenset(c.w3_switch for c in configs),
+            dataset_selections=frozenset(c.dataset_selection for c in grows) or frozenset({"returns"}),
+            action_filters=frozenset(c.action_filter for c in guided) or frozenset({"none"}),
         )
+
+    def chooses(self, field: str, value: str, hp: Hyperparams) -> bool | jax.Array:
+        """Whether a lane's `field` (`w3_switch`, `dataset_selection`, `action_filter`) is
+        `value`: a Python bool when the lanes agree (or none has it), else the lane's traced
+        test on `hp`."""
+        values, names, index = {
+            "w3_switch": (self.w3_switches, W3_SWITCHES, hp.w3_rule),
+            "dataset_selection": (self.dataset_selections, DATASET_SELECTIONS, hp.dataset_selection),
+            "action_filter": (self.action_filters, ACTION_FILTERS, hp.action_filter),
+        }[field]  # fmt: skip
+        if value not in values:
+            return False
+        if len(values) == 1:
+            return True
+        return index == names.index(value)
 
     def _values(self, switch: str) -> set[bool]:
         test = {"ppo_updates": lambda m: m != "static_bc", "has_expert": lambda m: m != "ppo",
@@ -366,13 +419,14 @@ def validate(config: TrainConfig) -> None:
     positive = [
         "total_steps", "n_seeds", "n_envs", "rollout_steps", "minibatch_size", "update_epochs",
         "n_eval_episodes", "chunk_updates", "bc_minibatch_size", "bc_retrain_latest",
-        "dataset_capacity", "n_demo_episodes",
+        "dataset_capacity", "n_demo_episodes", "obs_history",
     ]  # fmt: skip
     for name in positive:
         v = getattr(config, name)
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             bad(name, "a positive int")
-    for name in ("eval_interval", "eval_max_steps", "bc_init_epochs", "bc_retrain_epochs", "devices"):
+    for name in ("eval_interval", "eval_max_steps", "bc_init_epochs", "bc_retrain_epochs", "devices",
+                 "action_history"):
         v = getattr(config, name)
         if not isinstance(v, int) or v < 0:
             bad(name, "a non-negative int")
@@ -403,9 +457,15 @@ def validate(config: TrainConfig) -> None:
     for name in ("clip_eps", "max_grad_norm"):
         if not getattr(config, name) > 0:
             bad(name, "> 0")
-    for name in ("ent_coef", "vf_coef", "w3_init", "w3_final", "bc_ent_coef"):
+    for name in ("ent_coef", "vf_coef", "w3_init", "w3_final", "bc_ent_coef", "w3_hysteresis"):
         if not getattr(config, name) >= 0:
             bad(name, ">= 0")
+    if not 0 <= config.adv_top_fraction <= 1:
+        bad("adv_top_fraction", "in [0, 1]")
+    for name, values in (("w3_switch", W3_SWITCHES), ("dataset_selection", DATASET_SELECTIONS),
+                         ("action_filter", ACTION_FILTERS), ("action_target", ACTION_TARGETS)):  # fmt: skip
+        if getattr(config, name) not in values:
+            bad(name, f"one of {values}")
     if config.method == "static_bc" and config.eval_interval == 0:
         bad("eval_interval", "> 0 for static_bc (its results are its evaluations)")
     if config.method == "ppo_dynamic_bc" and config.eval_interval == 0:

@@ -164,7 +164,10 @@ def ppo_loss(
     entropy = dist.entropy().mean()
     loss = policy_loss + hp.vf_coef * value_loss - hp.ent_coef * entropy
     if "expert_logits" in batch:
-        action_loss = cross_entropy(batch["expert_logits"], logits, network.action_dims).mean()
+        per_state = cross_entropy(batch["expert_logits"], logits, network.action_dims)
+        if "action_weight" in batch:  # the per-state filter (TrainConfig.action_filter)
+            per_state = batch["action_weight"] * per_state
+        action_loss = per_state.mean()
         loss = loss + w3 * action_loss
     else:
         action_loss = jnp.float32(0.0)
@@ -176,6 +179,8 @@ def ppo_loss(
         "approx_kl": ((ratio - 1.0) - log_ratio).mean(),
         "clip_frac": (jnp.abs(ratio - 1.0) > hp.clip_eps).mean(),
     }
+    if "action_weight" in batch:
+        metrics["action_share"] = batch["action_weight"].mean()  # states the loss applied to
     return loss, metrics
 
 
@@ -223,6 +228,11 @@ class Trainer:
         )
 
     # -- pure pieces ---------------------------------------------------------------------
+    def ppo_metric_names(self) -> tuple[str, ...]:
+        """The per-update metrics of the PPO update (`action_share` where a lane filters the
+        action loss)."""
+        return PPO_METRICS + (("action_share",) if "advantage" in self.lanes.action_filters else ())
+
     def default_hyperparams(self) -> Hyperparams:
         return self.config.hyperparams()
 
@@ -334,6 +344,11 @@ class Trainer:
         batch = jax.tree.map(lambda x: x.reshape((c.rollout_steps,) + x.shape[2:]), batch)
         if self.lanes.any("has_expert"):
             batch["expert_logits"] = self.expert.targets(carry.synergy, batch["obs"], k_target, hp)
+            weights = self.expert.action_filter_weights(
+                batch["expert_logits"], batch["action"], batch["advantage"], hp
+            )
+            if weights is not None:
+                batch["action_weight"] = weights
         tx = make_optimizer(c, hp)
         w3 = carry.synergy.w3
 
@@ -358,7 +373,13 @@ class Trainer:
         metrics = jax.tree.map(jnp.mean, m)
         has_expert = self.lanes.switch("has_expert", hp)
         metrics["action_loss"] = synergy.lane_where(has_expert, metrics["action_loss"], jnp.float32(0))
-        return carry.replace(params=params, opt_state=opt_state), metrics
+        if "action_share" in metrics:
+            nan = jnp.float32(jnp.nan)
+            metrics["action_share"] = synergy.lane_where(has_expert, metrics["action_share"], nan)
+        syn = self.expert.add_top_advantage(
+            carry.synergy, batch["obs"], batch["action"], batch["advantage"], hp
+        )
+        return carry.replace(params=params, opt_state=opt_state, synergy=syn), metrics
 
     def _train_part(
         self, carry: TrainCarry, hp: Hyperparams
@@ -366,7 +387,7 @@ class Trainer:
         """One PPO update of one seed (rollout + epochs); returns the key for its evaluation."""
         key, k_update, k_eval = jax.random.split(carry.key, 3)
         carry = carry.replace(key=key)
-        nan_metrics = {k: jnp.float32(jnp.nan) for k in PPO_METRICS}
+        nan_metrics = {k: jnp.float32(jnp.nan) for k in self.ppo_metric_names()}
         if self.lanes.any("ppo_updates"):
             updated, metrics = self._ppo_update(carry, hp, k_update)
             # static_bc lanes: no RL, the update only advances the step counter

@@ -36,8 +36,16 @@ from flax import struct
 from synjax.agents import bc
 from synjax.agents.config import ACTION_TARGETS, W3_SWITCHES, Hyperparams, LaneValues, TrainConfig
 from synjax.agents.evaluation import evaluate
-from synjax.agents.networks import ActionDims, PolicyNet, action_distribution, one_hot_logits
+from synjax.agents.networks import (
+    ActionDims,
+    PolicyNet,
+    action_dims_of,
+    action_distribution,
+    one_hot_logits,
+)
 from synjax.data import buffer
+from synjax.data.demos import load_demonstrations
+from synjax.data.history import stack_history
 
 EVAL_METRICS = (
     "eval_return", "eval_length", "expert_eval_return", "expert_eval_length",
@@ -60,6 +68,9 @@ class SynergyState:
     best_expert_params: Any
     best_expert_return: jax.Array
     n_evals: jax.Array
+    # int32, rows the training rollouts added since the last evaluation (dataset_selection
+    # advantage/both); None in programs without that selection, so their carry is unchanged.
+    rows_pending: jax.Array | None = None
 
 
 def default_demonstrations(
@@ -87,9 +98,10 @@ def default_demonstrations(
 def load_demos_for(config: TrainConfig, env: Any, env_params: Any):
     """Demonstrations for a run: `config.demos_path()` (validated against the env) or, where
     it is None, the scripted demonstrator's."""
-    from synjax.agents.networks import action_dims_of
-    from synjax.data.demos import load_demonstrations
-
+    # With an observation history (config.make_env wraps the env), demonstrations are recorded
+    # without it and stacked here as the wrapper stacks observations.
+    history = env if config.obs_history > 1 or config.action_history > 0 else None
+    env = env.inner if history is not None else env
     dims, _ = action_dims_of(env.action_space(env_params))
     obs_shape = tuple(env.observation_space(env_params).shape)
     path = config.demos_path()
@@ -110,7 +122,11 @@ def load_demos_for(config: TrainConfig, env: Any, env_params: Any):
                 f"demonstration observations have shape {obs.shape[1:]}, env {config.env_id} "
                 f"observes {obs_shape}"
             ) from e
-    return demos, obs, np.asarray(demos.act, np.int32)
+    act = np.asarray(demos.act, np.int32)
+    if history is not None:  # each row as the wrapped env shows it (synjax.envs.history)
+        obs = stack_history(obs, act, demos.episode, obs_k=history.obs_k, action_k=history.action_k,
+                            action_dims=dims, plane_on=history.plane_on)  # fmt: skip
+    return demos, obs, act
 
 
 @dataclass(frozen=True)
@@ -165,6 +181,8 @@ class ExpertSetup:
             best_agent_return=jnp.float32(-jnp.inf),
             n_evals=jnp.int32(0),
         )
+        if self._selects_by_advantage():
+            common["rows_pending"] = jnp.int32(0)
         if not self.lanes.any("has_expert"):
             return SynergyState(
                 w3=jnp.float32(0.0), expert_params=None, expert_opt_state=None, dataset=None,
@@ -238,7 +256,8 @@ class ExpertSetup:
         m.update(rows_added=jnp.float32(0), expert_retrained=jnp.float32(0))
         if lanes.any("ppo_updates"):
             policy = _PolicyOf(agent_network)
-            res = self._eval(k_agent, policy, agent_params, record=lanes.any("grows_dataset"))
+            record = lanes.any("grows_dataset") and bool(lanes.dataset_selections - {"advantage"})
+            res = self._eval(k_agent, policy, agent_params, record=record)
             agent_mean = res.returns.mean()
             m.update(eval_return=lane_where(trains_ppo, agent_mean, nan),
                      eval_length=lane_where(trains_ppo, res.lengths.mean(), nan))  # fmt: skip
@@ -270,33 +289,56 @@ class ExpertSetup:
         return state.replace(n_evals=state.n_evals + 1), m
 
     def _switch_w3(self, state: SynergyState, hp: Hyperparams, agent_mean, expert_mean):
-        """w3 drops to w3_final for good once the agent's evaluation beats the bar: the
-        expert's (`beat_expert`) or `w3_switch_return` (`threshold`); only in lanes that train
-        PPO with an expert and a rule other than `never`."""
-        rules = self.lanes.w3_switches
-        if rules == {"beat_expert"}:
-            bar = expert_mean
-        elif rules == {"threshold"}:
-            bar = hp.w3_switch_return
-        else:
-            bar = jnp.where(hp.w3_rule == W3_SWITCHES.index("threshold"), hp.w3_switch_return,
-                            expert_mean)  # fmt: skip
-        active = lane_and(self.lanes.switch("ppo_updates", hp),
-                          self.lanes.switch("has_expert", hp))  # fmt: skip
-        if "never" in rules and len(rules) > 1:
-            active = lane_and(active, hp.w3_rule != W3_SWITCHES.index("never"))
-        switched = state.switched | lane_and(active, agent_mean > bar)
+        """w3 after an evaluation, by the lane's `w3_switch` rule (`w3_switched`); only in
+        lanes that train PPO with an expert and a rule other than `never`."""
+        lanes = self.lanes
+        active = lane_and(lanes.switch("ppo_updates", hp), lanes.switch("has_expert", hp))
+        never = lanes.chooses("w3_switch", "never", hp)
+        if not isinstance(never, bool):
+            active = lane_and(active, ~never)
+        switched = state.switched
+        for rule in sorted(lanes.w3_switches - {"never"}, key=W3_SWITCHES.index):
+            new = w3_switched(rule, state.switched, agent_mean, expert_mean, hp)
+            switched = lane_where(lanes.chooses("w3_switch", rule, hp), new, switched)
+        switched = lane_where(active, switched, state.switched)
         w3 = lane_where(active, jnp.where(switched, hp.w3_final, hp.w3_init), state.w3)
         return state.replace(switched=switched, w3=w3)
 
+    def _selects_by_advantage(self) -> bool:
+        """Whether some lane grows its dataset from the rollouts' advantages."""
+        return self.lanes.any("grows_dataset") and bool(self.lanes.dataset_selections - {"returns"})
+
+    def add_top_advantage(
+        self, state: SynergyState, obs: jax.Array, act: jax.Array, adv: jax.Array,
+        hp: Hyperparams,
+    ) -> SynergyState:  # fmt: skip
+        """Append a training rollout's best transitions to D_E (`dataset_selection` advantage
+        or both; other lanes unchanged): `top_advantage_mask` of the GAE advantages `adv`
+        `(N,)` over the rollout's `obs` `(N, *obs_shape)` and actions `act`. The expert is
+        retrained at the next evaluation (`rows_pending`)."""
+        if not self._selects_by_advantage():
+            return state
+        keep = top_advantage_mask(adv, hp.adv_top_fraction, hp.adv_min)
+        dataset, added = buffer.append(state.dataset, obs, act, keep, self.config.dedup)
+        grown = state.replace(dataset=dataset, rows_pending=state.rows_pending + added.astype(jnp.int32))
+        returns_only = self.lanes.chooses("dataset_selection", "returns", hp)
+        on = lane_and(lane_not(returns_only), self.lanes.switch("grows_dataset", hp))
+        return lane_select(on, grown, state)
+
     def _grow_and_retrain(self, state: SynergyState, res, hp: Hyperparams, key: jax.Array):
         c = self.config
-        good = res.returns > hp.t_reward  # whole trajectories above T_reward
-        keep = (res.valid & good[:, None]).reshape(-1)
-        flat = lambda x: x.reshape((-1,) + x.shape[2:])
-        dataset, added = buffer.append(
-            state.dataset, flat(res.obs), flat(res.actions), keep, c.dedup
-        )
+        added = jnp.int32(0)
+        dataset = state.dataset
+        if self.lanes.dataset_selections - {"advantage"}:  # some lane selects by returns
+            good = res.returns > hp.t_reward  # whole trajectories above T_reward
+            keep = (res.valid & good[:, None]).reshape(-1)
+            advantage_only = self.lanes.chooses("dataset_selection", "advantage", hp)
+            keep = lane_and(lane_not(advantage_only), keep)
+            flat = lambda x: x.reshape((-1,) + x.shape[2:])
+            dataset, added = buffer.append(dataset, flat(res.obs), flat(res.actions), keep, c.dedup)
+        if state.rows_pending is not None:  # rows the rollouts added since the last evaluation
+            added = added + state.rows_pending
+            state = state.replace(rows_pending=jnp.int32(0))
         rows, row_valid = buffer.latest_rows(dataset, c.bc_retrain_latest)
 
         def retrain(s):
@@ -313,6 +355,60 @@ class ExpertSetup:
             "expert_retrained": (added > 0).astype(jnp.float32),
         }
 
+    def action_filter_weights(
+        self, expert_logits: jax.Array, action: jax.Array, adv: jax.Array, hp: Hyperparams
+    ) -> jax.Array | None:
+        """`(B,)` float32 weights of the per-state action loss (`action_filter`), or None
+        when no lane filters.
+
+        `advantage`: a Q-filter (Nair et al. 2018) for a value-only critic. The expert's choice
+        (the argmax of its target) beats the agent's policy at state s where Q(s, a_E) > V(s);
+        the rollout's GAE advantage of the sampled action estimates Q(s, a) - V(s) for that one
+        action. So where the agent sampled the expert's choice, the loss applies if that
+        advantage is positive; where it sampled another action, if that action's advantage is
+        not positive (it did no better than the policy's average, so the expert's may be
+        better). Lanes with `none` weigh every state 1.
+        """
+        if "advantage" not in self.lanes.action_filters:
+            return None
+        choice = action_distribution(expert_logits, self.action_dims, self.multi).mode()
+        agrees = jnp.all(choice == action, axis=-1) if self.multi else choice == action
+        weights = jnp.where(agrees, adv > 0, adv <= 0).astype(jnp.float32)
+        on = self.lanes.chooses("action_filter", "advantage", hp)
+        return lane_where(on, weights, jnp.ones_like(weights))
+
+
+def w3_switched(
+    rule: str, switched: jax.Array, agent_mean: jax.Array, expert_mean: jax.Array, hp: Hyperparams
+) -> jax.Array:  # fmt: skip
+    """Whether w3 is at w3_final after an evaluation, by `rule` (`TrainConfig.w3_switch`).
+
+    `beat_expert` and `threshold` switch for good once the agent's mean evaluation return
+    beats the expert's or `w3_switch_return`; `follow` goes to w3_final when the agent leads
+    the expert by more than `w3_hysteresis`, back to w3_init when the expert leads by more
+    than that, and keeps the last state in between (so two close evaluations do not flip it
+    back and forth). A NaN comparison changes nothing.
+    """
+    if rule == "beat_expert":
+        return switched | (agent_mean > expert_mean)
+    if rule == "threshold":
+        return switched | (agent_mean > hp.w3_switch_return)
+    if rule == "follow":
+        agent_leads = agent_mean > expert_mean + hp.w3_hysteresis
+        expert_leads = expert_mean > agent_mean + hp.w3_hysteresis
+        return jnp.where(agent_leads, True, jnp.where(expert_leads, False, switched))
+    raise ValueError(f"w3 rule {rule!r}: expected one of {W3_SWITCHES[:2] + W3_SWITCHES[3:]}")
+
+
+def top_advantage_mask(adv: jax.Array, top_fraction: jax.Array, min_adv: jax.Array) -> jax.Array:
+    """`(N,)` bool: the `floor(top_fraction * N)` entries of `adv` `(N,)` with the highest
+    values (ties broken by position, earlier first), of those only the ones above `min_adv`."""
+    n = adv.shape[0]
+    k = jnp.floor(top_fraction * n).astype(jnp.int32)
+    order = jnp.argsort(-adv, stable=True)
+    rank = jnp.zeros((n,), jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))
+    return (rank < k) & (adv > min_adv)
+
 
 def lane_where(on: bool | jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:
     """`a` in lanes whose switch is on, else `b` (a Python bool picks one statically)."""
@@ -326,6 +422,11 @@ def lane_and(on: bool | jax.Array, x: jax.Array) -> jax.Array:
     if isinstance(on, bool):
         return x if on else jnp.zeros_like(x, bool)
     return on & x
+
+
+def lane_not(on: bool | jax.Array) -> bool | jax.Array:
+    """The switch `on` negated (a Python bool stays one)."""
+    return (not on) if isinstance(on, bool) else ~on
 
 
 def lane_select(on: bool | jax.Array, new: Any, old: Any) -> Any:

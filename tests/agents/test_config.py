@@ -66,7 +66,8 @@ def test_hyperparams_are_the_traced_fields():
         v = getattr(hp, k)
         assert v.dtype == jnp.float32 and v.shape == ()
         np.testing.assert_allclose(float(v), getattr(c, k), rtol=1e-6)
-    switches = {"ppo_updates", "has_expert", "grows_dataset", "action_target", "w3_rule"}
+    switches = {"ppo_updates", "has_expert", "grows_dataset", "action_target", "w3_rule",
+                "dataset_selection", "action_filter"}
     assert set(TRACED_FIELDS) | switches == set(Hyperparams.__dataclass_fields__)
     # Hyperparams is a pytree (enters jit as arrays).
     assert len(jax.tree.leaves(hp)) == len(TRACED_FIELDS) + len(switches)
