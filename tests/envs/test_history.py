@@ -120,3 +120,18 @@ def test_bad_history_lengths():
         HistoryWrapper(env, params, obs_k=0)
     with pytest.raises(ValueError, match="action_k = -1"):
         HistoryWrapper(env, params, action_k=-1)
+
+
+def test_demonstrations_are_stacked_as_the_wrapped_env_observes():
+    from synjax.agents.config import TrainConfig
+    from synjax.agents.synergy import load_demos_for
+
+    config = TrainConfig(demos="human", obs_history=3, action_history=2)
+    env, params = config.make_env()
+    demos, obs, act = load_demos_for(config, env, params)
+    assert obs.shape == (demos.n_steps,) + env.observation_space(params).shape == (3017, 85)
+    np.testing.assert_array_equal(obs[:, 50:75], demos.obs)  # the current window in the middle
+    first = np.flatnonzero(np.concatenate([[True], demos.episode[1:] != demos.episode[:-1]]))
+    np.testing.assert_array_equal(obs[first, :25], demos.obs[first])  # a reset repeats it
+    assert (obs[first, 75:] == 0).all()  # and has no past action
+    np.testing.assert_array_equal(obs[first + 1, 80:], np.eye(5)[demos.act[first]])

@@ -1,0 +1,259 @@
+"""Past the paper: its three proposed next steps as variants of PPO+DynamicBC, measured beside
+PPO+DynamicBC and PPO+StaticBC from the same run.
+
+    python experiments/next_steps.py                                   # CliffCircular, human demos
+    python experiments/next_steps.py --demos scripted
+    python experiments/next_steps.py --expert-init ../shared/data/paper_bc_expert_cliff.npz
+    python experiments/next_steps.py --env river --obs state           # River, 140k steps
+    python experiments/next_steps.py --env river --obs latent --quick  # needs a trained encoder
+
+Variants (`VARIANTS`; each a configuration of the one trainer, see `TrainConfig`):
+
+1. transitions selected by advantage: the expert's dataset grows with each training rollout's
+   transitions of highest GAE advantage (`dataset_selection` advantage: instead of whole
+   evaluation trajectories above T_reward; both: as well as them);
+2. when to use the action loss: w3 both ways with hysteresis (`w3_switch=follow`), and a
+   per-state Q-filter estimated from the rollout (`action_filter=advantage`);
+3. observation history: the last k observations and k - 1 actions (`obs_history`,
+   `action_history`; k = 2 and 4; not with `--expert-init`, whose weights see one observation).
+
+The variants that share shapes train as lanes of one program; each history length is one more
+program. Every method's best weights are evaluated on fresh episodes (sampled and greedy; on
+the river also on River-heldout-v0). Writes `results.md`, `results.json`, `curves.png` and
+`violins.png` to `--out` (default `results/next_steps_<env>[...]`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from cliff_circular import SPEC as CLIFF_SPEC
+from river import spec_for as river_spec
+from synergy_experiment import best_weights_evaluations, summarise
+
+from synjax.runner import (
+    configure_cpu_devices,
+    default_compilation_cache,
+    mean_se,
+    run_sweep,
+    use_compilation_cache,
+)
+
+# name -> (label, the TrainConfig changes from PPO+DynamicBC)
+VARIANTS: dict[str, tuple[str, dict]] = {
+    "ppo_static_bc": ("PPO+StaticBC", {"method": "ppo_static_bc"}),
+    "ppo_dynamic_bc": ("PPO+DynamicBC (paper)", {}),
+    "ppo_dynamic_bc_advantage": ("1. dataset by advantage", {"dataset_selection": "advantage"}),
+    "ppo_dynamic_bc_advantage_returns": ("1. dataset by advantage and returns",
+                                         {"dataset_selection": "both"}),
+    "ppo_dynamic_bc_w3_follow": ("2. w3 both ways", {"w3_switch": "follow"}),
+    "ppo_dynamic_bc_q_filter": ("2. action loss Q-filtered", {"action_filter": "advantage"}),
+    "ppo_dynamic_bc_history_2": ("3. history k=2", {"obs_history": 2, "action_history": 1}),
+    "ppo_dynamic_bc_history_4": ("3. history k=4", {"obs_history": 4, "action_history": 3}),
+}
+HOPES = {
+    "1": ("ppo_dynamic_bc_advantage", "ppo_dynamic_bc_advantage_returns"),
+    "2": ("ppo_dynamic_bc_w3_follow", "ppo_dynamic_bc_q_filter"),
+    "3": ("ppo_dynamic_bc_history_2", "ppo_dynamic_bc_history_4"),
+}
+
+
+def parse(argv: list[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description="The paper's next steps, measured")
+    p.add_argument("--env", choices=("cliff", "river"), default="cliff")
+    p.add_argument("--obs", choices=("state", "latent", "rgb"), default="state", help="river only")
+    p.add_argument("--encoder", default="encoders/river-v0-64", help="VAE encoder (latent obs)")
+    p.add_argument("--demos", default=None, metavar="{scripted,human,PATH}",
+                   help="default: human on CliffCircular, scripted on the river")  # fmt: skip
+    p.add_argument("--expert-init", default=None, metavar="PATH",
+                   help="start every expert from these weights (history variants are skipped)")  # fmt: skip
+    p.add_argument("--seeds", type=int, default=5)
+    p.add_argument("--steps", type=int, default=None, help="default: 100k CliffCircular, 140k river")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--quick", action="store_true", help="2 seeds, a fifth of the steps (QUICK)")
+    p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=None)
+    p.add_argument("--out", default=None)
+    p.add_argument("--no-compile-cache", action="store_true")
+    args = p.parse_args(argv)
+    river = args.env == "river"
+    args.demos = args.demos or ("scripted" if river else "human")
+    args.steps = args.steps or (140_000 if river else 100_000)
+    if args.quick:
+        args.seeds, args.steps = 2, args.steps // 5
+    if args.out is None:
+        name = "next_steps_" + ("river_" + args.obs if river else "cliff_circular")
+        name += "_" + args.demos if args.demos in ("human", "scripted") else "_file"
+        args.out = "results/" + name + ("_expert_init" if args.expert_init else "")
+        args.out += "_quick" if args.quick else ""
+    return args
+
+
+def threshold_steps(metrics: dict, threshold: float) -> list[float | None]:
+    """Per seed: the env steps of the first update whose last-100-episode training return
+    reaches `threshold` (None where it never does)."""
+    steps, ret = metrics["env_steps"][0], metrics["mean_return"]
+    out = []
+    for row in ret:
+        hit = np.flatnonzero(np.nan_to_num(row, nan=-np.inf) >= threshold)
+        out.append(float(steps[hit[0]]) if hit.size else None)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse(sys.argv[1:] if argv is None else argv)
+    spec = river_spec(args.obs, args.encoder) if args.env == "river" else CLIFF_SPEC
+    threshold = 10.0 if args.env == "river" else 18.0  # a first lap / the paper's T_reward
+    names = [n for n in VARIANTS if args.variants is None or n in args.variants]
+    if args.expert_init:
+        names = [n for n in names if "history" not in n]
+    configure_cpu_devices(args.seeds * len(names))
+    if not args.no_compile_cache:
+        use_compilation_cache(default_compilation_cache())
+    import jax
+
+    from synjax.agents.config import TrainConfig
+    from synjax.agents.networks import action_dims_of
+
+    t_start = time.time()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    base = TrainConfig(
+        env_id=spec.env_id, env_kwargs=spec.env_kwargs, total_steps=args.steps,
+        n_seeds=args.seeds, seed=args.seed, demos=args.demos, expert_init=args.expert_init,
+        method="ppo_dynamic_bc", checkpoint=False, progress=True, **spec.base,
+    )  # fmt: skip
+    configs = {n: base.replace(run_dir=str(out / n), **VARIANTS[n][1]) for n in names}
+    programs: dict[tuple[int, int], dict] = {}  # one per observation shape
+    for n, c in configs.items():
+        programs.setdefault((c.obs_history, c.action_history), {})[n] = c
+    results, final, timing = {}, {}, {}
+    for shape, group in programs.items():
+        t = time.time()
+        sweep = run_sweep(group, run_dir=out / f"program_obs{shape[0]}_act{shape[1]}")
+        results.update(sweep.runs)
+        first = next(iter(group.values()))
+        env, env_params = first.make_env()
+        dims, multi = action_dims_of(env.action_space(env_params))
+        eval_envs = {"": (env, env_params)}
+        if spec.heldout_env_id:
+            eval_envs["heldout_"] = first.make_env(spec.heldout_env_id)
+        eval_steps = first.eval_max_steps or int(env_params.max_steps_in_episode)
+        f, _ = best_weights_evaluations(sweep.runs, eval_envs, eval_steps, dims, multi,
+                                        jax.random.PRNGKey(args.seed + 12345))  # fmt: skip
+        final.update(f)
+        timing[f"obs {shape[0]}, actions {shape[1]}"] = {
+            "variants": list(group), "wall_s": time.time() - t,
+            "compile_s": sweep.summary["compile_s"], "steps_per_s": sweep.summary["steps_per_s"],
+        }  # fmt: skip
+        print(f"program {shape}: {time.time() - t:.1f} s", flush=True)
+    summary = summarise(spec, results, final)
+    for n, res in results.items():
+        row = summary["rows"][n]
+        row["steps_to_threshold"] = threshold_steps(res.metrics, threshold)
+        m = res.metrics
+        cols = ~np.all(np.isnan(m["dataset_size"]), 0)
+        row["dataset_rows_added"] = mean_se(np.nansum(m["rows_added"], axis=1)) if cols.any() else None
+    summary.update(timing=timing, total_wall_time_s=time.time() - t_start, threshold=threshold,
+                   config=json.loads(base.to_json()))  # fmt: skip
+    (out / "results.json").write_text(json.dumps(summary, indent=2))
+    figures(spec, results, final, out, names)
+    (out / "results.md").write_text(markdown(spec, summary, args, names))
+    print((out / "results.md").read_text())
+    return 0
+
+
+def _fmt(ms) -> str:
+    return "-" if ms is None or ms[0] is None else f"{ms[0]:.2f} ± {ms[1]:.2f}"
+
+
+def _steps(values: list) -> str:
+    hit = [v for v in values if v is not None]
+    if not hit:
+        return f"never (0/{len(values)})"
+    return f"{np.mean(hit) / 1000:.0f}k ({len(hit)}/{len(values)} seeds)"
+
+
+def markdown(spec, summary, args, names) -> str:
+    rows, final = summary["rows"], summary["final_eval"]
+    ck = [f"return_{c // 1000}k" for c in spec.checkpoints]
+    modes = ["sampled", "greedy"] + (["heldout_sampled", "heldout_greedy"] if spec.heldout_env_id else [])
+    expert = f"; experts start from {args.expert_init}" if args.expert_init else ""
+    lines = [
+        f"# The paper's next steps on {spec.title}: {args.seeds} seeds x {args.steps:,} steps"
+        + (" (QUICK)" if args.quick else ""),
+        "",
+        f"Demonstrations: {args.demos}{expert}. Total wall time {summary['total_wall_time_s']:.0f} s "
+        f"(`python experiments/next_steps.py {' '.join(sys.argv[1:])}`). Returns: mean ± "
+        "standard error over seeds of the last-100-episode training return; threshold steps: "
+        f"the mean over the seeds that reach a training return of {summary['threshold']:g}; best "
+        "weights: 50 fresh episodes of the best (seed, evaluation) weights, mean ± standard "
+        "error over episodes.",
+        "",
+        "| variant | " + " | ".join(f"return at {c[7:]}" for c in ck) + " | final return | steps to "
+        f"{summary['threshold']:g} | " + " | ".join(f"best weights, {m.replace('_', ' ')}" for m in modes)
+        + " | expert, best weights greedy | expert eval, final | expert accuracy, final | "
+        "dataset rows, final | rows added |",
+        "|" + "---|" * (len(ck) + len(modes) + 8),
+    ]
+    for n in names:
+        r = rows.get(n, {})
+        expert_label = n.replace("ppo_", "", 1) if n != "ppo_static_bc" else None
+        e = final.get(expert_label, {}) if expert_label else {}
+        expert_greedy = _fmt(mean_se(e["greedy"])) if "greedy" in e else "-"
+        lines.append(
+            f"| {VARIANTS[n][0]} | " + " | ".join(_fmt(r.get(k)) for k in ck)
+            + f" | {_fmt(r.get('return_final'))} | {_steps(r['steps_to_threshold'])} | "
+            + " | ".join(_fmt(r.get(f"best_weights_{m}")) for m in modes)
+            + f" | {expert_greedy} | {_fmt(r.get('expert_eval_final'))} | "
+            f"{_fmt(r.get('expert_accuracy_final'))} | {_fmt(r.get('dataset_final'))} | "
+            f"{_fmt(r.get('dataset_rows_added'))} |"
+        )
+    lines += ["", "Programs:", ""]
+    for shape, t in summary["timing"].items():
+        lines.append(f"- {shape}: {', '.join(t['variants'])}: {t['wall_s']:.0f} s wall "
+                     f"(compile {t['compile_s'] or 0:.0f} s, {t['steps_per_s'] or 0:,.0f} env steps/s)")  # fmt: skip
+    lines += ["", "![curves](curves.png)", "", "![violins](violins.png)", ""]
+    return "\n".join(lines)
+
+
+def figures(spec, results, final, out, names) -> None:
+    import matplotlib.pyplot as plt
+
+    from synjax.plotting import plot_curves
+
+    groups = [("the paper's methods", ("ppo_static_bc", "ppo_dynamic_bc"))] + [
+        (f"next step {k}", ("ppo_dynamic_bc",) + v) for k, v in HOPES.items()
+    ]
+    fig, axes = plt.subplots(1, len(groups), figsize=(5 * len(groups), 4.2), squeeze=False)
+    for ax, (title, members) in zip(axes[0], groups, strict=True):
+        curves = {VARIANTS[n][0]: (results[n].metrics["env_steps"][0], results[n].metrics["mean_return"])
+                  for n in members if n in results}  # fmt: skip
+        plot_curves(ax, curves, {})
+        if spec.ylim:
+            ax.set_ylim(*spec.ylim)
+        ax.set_title(f"{spec.title}: {title}", fontsize=9)
+        ax.legend(fontsize=7, loc="lower right")
+    axes[0][0].set_ylabel("mean episodic return (last 100 episodes)")
+    fig.tight_layout()
+    fig.savefig(out / "curves.png", dpi=110)
+    plt.close(fig)
+    labels = [n for n in names if n in final]
+    fig, axes = plt.subplots(2, 1, figsize=(max(7, 1.4 * len(labels)), 7.5), sharex=True)
+    for ax, mode in zip(axes, ("sampled", "greedy"), strict=True):
+        ax.violinplot([final[n][mode] for n in labels], showmeans=True)
+        ax.set_ylabel("episodic return")
+        ax.set_title(f"best weights, 50 episodes, {mode} actions", fontsize=10)
+    axes[1].set_xticks(range(1, len(labels) + 1), [VARIANTS[n][0] for n in labels], rotation=20,
+                       fontsize=7, ha="right")  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(out / "violins.png", dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
