@@ -44,7 +44,12 @@ from synjax.agents.networks import (
     one_hot_logits,
 )
 from synjax.data import buffer
-from synjax.data.demos import load_demonstrations
+from synjax.data.demos import (
+    REQUIRED_KEYS,
+    load_demonstrations,
+    render_observations,
+    validate_arrays,
+)
 from synjax.data.history import stack_history
 
 EVAL_METRICS = (
@@ -97,9 +102,13 @@ def default_demonstrations(
 
 def load_demos_for(config: TrainConfig, env: Any, env_params: Any):
     """Demonstrations for a run: `config.demos_path()` (validated against the env) or, where
-    it is None, the scripted demonstrator's."""
-    # With an observation history (config.make_env wraps the env), demonstrations are recorded
-    # without it and stacked here as the wrapper stacks observations.
+    it is None, the scripted demonstrator's.
+
+    A file that records env states (`state_<field>` keys, as `python -m synjax.teleop` writes)
+    is observed anew in the run's observation mode (`render_observations`), so one recording
+    serves `state`, `rgb` and `latent` runs; a file without states must hold the run's own
+    observations. With an observation history (`config.make_env` wraps the env),
+    demonstrations are recorded without it and stacked here as the wrapper stacks them."""
     history = env if config.obs_history > 1 or config.action_history > 0 else None
     env = env.inner if history is not None else env
     dims, _ = action_dims_of(env.action_space(env_params))
@@ -107,13 +116,18 @@ def load_demos_for(config: TrainConfig, env: Any, env_params: Any):
     path = config.demos_path()
     if path is not None:
         obs_dim = int(np.prod(obs_shape)) if len(obs_shape) == 1 else None
-        demos = load_demonstrations(path, obs_dim=obs_dim, action_dims=dims)
+        demos = load_demonstrations(path, action_dims=dims)
+        if demos.states is not None:
+            obs = np.asarray(render_observations(demos, env, env_params, source=str(path)), np.float32)
+        else:  # the file's own observations must be the run's (checked as the loader does)
+            validate_arrays({k: getattr(demos, k) for k in REQUIRED_KEYS}, str(path), obs_dim=obs_dim)
+            obs = np.asarray(demos.obs, np.float32)
     else:
         key = jax.random.fold_in(jax.random.PRNGKey(config.seed), 0xDE05)
         demos = default_demonstrations(
             config.env_id, env, env_params, key, config.n_demo_episodes
         )
-    obs = np.asarray(demos.obs, np.float32)
+        obs = np.asarray(demos.obs, np.float32)
     if obs.shape[1:] != obs_shape:
         try:
             obs = obs.reshape((len(obs),) + obs_shape)

@@ -19,8 +19,24 @@ key        shape                   meaning
                                    are contiguous and its last row has `done == 1`
 =========  ======================  ==========================================================
 
-Other keys are ignored. The last row of the file must end an episode (`done == 1`): files
-never hold a partial episode. The paper's human CliffCircular demonstrations, shipped with
+Optional keys, for files that record env states (`python -m synjax.teleop` writes them):
+
+=================  ==========  ===================================================================
+key                shape       meaning
+=================  ==========  ===================================================================
+`state_<field>`    (T, ...)    field `<field>` of the env's `EnvState` *before* the action (e.g.
+                               `state_pos`, `state_yaw`, `state_visited` for River); all the
+                               state's fields, numeric or bool, one row per step
+`env`              ()          a string naming the env the states belong to (its `env.name`,
+                               e.g. "River[default]"), so that they are not replayed on another
+=================  ==========  ===================================================================
+
+Observations are a function of the state, so a file with states serves every observation mode
+of its env: the trainer (`synjax.agents.synergy.load_demos_for`) renders `obs` anew from the
+states in the run's mode (`state`, `rgb` or `latent` on the river, `render_observations`), and
+`obs` itself holds one mode's (the teleop's: River's 12-d `state` vector). Other keys are
+ignored. The last row of the file must end an episode (`done == 1`): files never hold a
+partial episode. The paper's human CliffCircular demonstrations, shipped with
 synjax (`human_demonstrations_path("CliffCircular-v0")`, `synjax/data/files/`; obs int8
 (3017, 25), act int64, rew float32, done int8, episode int32), are such a file.
 
@@ -32,7 +48,8 @@ raises `DemoFormatError` (a `ValueError`) whose message starts with the file nam
 what is wrong, e.g. ``"demos.npz: 'act' has value 7 at row 12, expected 0..4"``.
 
 In memory a `Demonstrations` holds obs as float32, act as int32, rew as float32, done as bool
-and episode as int32 (NumPy arrays; `jnp.asarray` them for training).
+and episode as int32 (NumPy arrays; `jnp.asarray` them for training); `states` is None or a
+dict field name -> array (dtypes as stored), `env_name` None or the `env` string.
 """
 
 from __future__ import annotations
@@ -42,10 +59,13 @@ import os
 import zipfile
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 REQUIRED_KEYS = ("obs", "act", "rew", "done", "episode")
+STATE_PREFIX = "state_"  # optional keys `state_<field>`: the env state before each action
+ENV_KEY = "env"  # optional: the name of the env the states belong to
 
 # Human demonstration files shipped in synjax/data/files/ (see its README for their source).
 HUMAN_DEMONSTRATIONS = {"CliffCircular-v0": "cliff_human_demos.npz"}
@@ -58,7 +78,9 @@ __all__ = [
     "DemoFormatError",
     "Demonstrations",
     "load_demonstrations",
+    "render_observations",
     "validate_arrays",
+    "validate_states",
 ]
 
 
@@ -202,6 +224,37 @@ def validate_arrays(
     }
 
 
+def validate_states(
+    states: dict[str, np.ndarray], n_rows: int, source: str = "<arrays>"
+) -> dict[str, np.ndarray]:
+    """Check recorded env states (field name -> (T, ...) array) and return them as arrays.
+
+    Raises:
+        DemoFormatError: naming `source` and the first bad field (not an identifier, not
+            numeric or bool, not one row per step, or non-finite).
+    """
+    if not states:
+        raise DemoFormatError(f"{source}: no state fields ({STATE_PREFIX}<field> keys)")
+    out = {}
+    for name, value in states.items():
+        key = f"{STATE_PREFIX}{name}"
+        a = np.asarray(value)
+        if not name.isidentifier():
+            raise DemoFormatError(f"{source}: {key!r}: the field name must be an identifier")
+        if a.dtype.kind not in "biuf":
+            raise DemoFormatError(f"{source}: {key!r} must be numeric or bool, got dtype {a.dtype}")
+        if a.ndim == 0 or a.shape[0] != n_rows:
+            raise DemoFormatError(
+                f"{source}: {key!r} has shape {a.shape}, expected ({n_rows}, ...): one row per "
+                "step, as 'obs'"
+            )
+        if a.dtype.kind == "f" and not np.isfinite(a).all():
+            row = _first_bad_row(~np.isfinite(a))
+            raise DemoFormatError(f"{source}: {key!r} has a non-finite value at row {row}")
+        out[name] = a
+    return out
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Demonstrations:
     """Validated demonstration steps (see the module docstring for the format).
@@ -212,6 +265,9 @@ class Demonstrations:
         rew: float32 (T,), the reward received.
         done: bool (T,), True on the last step of each episode.
         episode: int32 (T,), episode index, non-decreasing, episodes contiguous.
+        states: None, or the env state before each action, field name -> (T, ...) array
+            (the file's `state_<field>` keys), from which any observation mode is rendered.
+        env_name: None, or the name of the env the states belong to (the file's `env`).
 
     Construction validates and converts the arrays (raising `DemoFormatError`).
     """
@@ -221,14 +277,21 @@ class Demonstrations:
     rew: np.ndarray
     done: np.ndarray
     episode: np.ndarray
+    states: dict[str, np.ndarray] | None = None
+    env_name: str | None = None
 
     def __post_init__(self) -> None:
-        checked = validate_arrays(
-            {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}, "<Demonstrations>"
-        )
+        checked = validate_arrays({k: getattr(self, k) for k in REQUIRED_KEYS}, "<Demonstrations>")
         for k, v in checked.items():
             v.setflags(write=False)
             object.__setattr__(self, k, v)
+        if self.states is not None:
+            states = validate_states(self.states, len(self.obs), "<Demonstrations>")
+            for v in states.values():
+                v.setflags(write=False)
+            object.__setattr__(self, "states", states)
+        if self.env_name is not None:
+            object.__setattr__(self, "env_name", str(self.env_name))
 
     @property
     def n_steps(self) -> int:
@@ -256,24 +319,38 @@ class Demonstrations:
         return np.bincount(self.episode_ids())
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write the file format (compressed `.npz`) to exactly `path` and return it.
+        """Write the file format (compressed `.npz`) to exactly `path`, atomically, and return it.
 
         obs is stored as int8 when all its values are small integers (as in the human file),
-        float32 otherwise; act as int64, rew float32, done int8, episode int32.
+        float32 otherwise; act as int64, rew float32, done int8, episode int32; the states (if
+        any) as they are, and `env_name` as the `env` string. The archive is written to a
+        temporary file beside `path` and renamed over it, so a process killed while saving
+        leaves the previous file whole.
         """
         path = Path(path)
         obs = self.obs
         if np.array_equal(obs, np.round(obs)) and obs.min() >= -128 and obs.max() <= 127:
             obs = obs.astype(np.int8)
-        with open(path, "wb") as f:  # a file object: np.savez would append ".npz" to a name
-            np.savez_compressed(
-                f,
-                obs=obs,
-                act=self.act.astype(np.int64),
-                rew=self.rew.astype(np.float32),
-                done=self.done.astype(np.int8),
-                episode=self.episode.astype(np.int32),
-            )
+        arrays = {
+            "obs": obs,
+            "act": self.act.astype(np.int64),
+            "rew": self.rew.astype(np.float32),
+            "done": self.done.astype(np.int8),
+            "episode": self.episode.astype(np.int32),
+        }
+        for name, value in (self.states or {}).items():
+            arrays[f"{STATE_PREFIX}{name}"] = value
+        if self.env_name is not None:
+            arrays[ENV_KEY] = np.asarray(self.env_name)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        try:
+            with open(tmp, "wb") as f:  # a file object: np.savez would append ".npz" to a name
+                np.savez_compressed(f, **arrays)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        finally:
+            tmp.unlink(missing_ok=True)
         return path
 
 
@@ -319,9 +396,79 @@ def load_demonstrations(
                     f"required {list(REQUIRED_KEYS)}"
                 )
             arrays = {k: z[k] for k in REQUIRED_KEYS}
+            states = {k[len(STATE_PREFIX):]: z[k] for k in z.files if k.startswith(STATE_PREFIX)}
+            env_name = z[ENV_KEY] if ENV_KEY in z.files else None
     except DemoFormatError:
         raise
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
         raise DemoFormatError(f"{source}: cannot read the arrays ({e})") from e
     checked = validate_arrays(arrays, source, obs_dim=obs_dim, action_dims=action_dims)
-    return Demonstrations(**checked)
+    if env_name is not None and (env_name.ndim != 0 or env_name.dtype.kind != "U"):
+        raise DemoFormatError(f"{source}: {ENV_KEY!r} must be a single string, got dtype "
+                              f"{env_name.dtype} shape {env_name.shape}")  # fmt: skip
+    return Demonstrations(
+        **checked,
+        states=validate_states(states, len(checked["obs"]), source) if states else None,
+        env_name=None if env_name is None else str(env_name),
+    )
+
+
+def render_observations(
+    demos: Demonstrations, env: Any, env_params: Any, source: str = "<demonstrations>",
+    chunk: int = 256,
+) -> np.ndarray:
+    """The observations of `demos.states` in `env`'s observation mode: float32 (T, *obs_shape).
+
+    The states are rebuilt as `env`'s state type (checked field by field against a reset
+    state's shapes, so states recorded on another river, whose `visited` has another length,
+    are refused) and observed with `env.get_obs` under `jit(vmap)`, `chunk` rows at a time (the
+    last chunk padded, so one program serves all). Works for any env whose `get_obs` is a
+    function of its state, wrappers included (`latent` on the river renders, then encodes).
+
+    Raises:
+        DemoFormatError: naming `source`: no states, an `env` name other than `env.name` (or
+            its `inner` env's), a missing field or a field of another shape.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    if demos.states is None:
+        raise DemoFormatError(f"{source}: no recorded states ({STATE_PREFIX}<field> keys) to "
+                              "render observations from")  # fmt: skip
+    inner = getattr(env, "inner", None)  # a wrapper's env (LatentObsEnv), whose states these are
+    names = {getattr(env, "name", None), getattr(inner, "name", None)}
+    if demos.env_name is not None and demos.env_name not in names:
+        raise DemoFormatError(
+            f"{source}: its states were recorded on {demos.env_name!r}, not on this run's env "
+            f"{getattr(env, 'name', type(env).__name__)!r}"
+        )
+    template = jax.eval_shape(lambda k: env.reset_env(k, env_params)[1], jax.random.PRNGKey(0))
+    fields = [f.name for f in dataclasses.fields(template)]
+    missing = [f for f in fields if f not in demos.states]
+    if missing:
+        raise DemoFormatError(
+            f"{source}: state field(s) {missing} missing ({STATE_PREFIX}{missing[0]} ...); this "
+            f"env's state has {fields}"
+        )
+    columns = {}
+    for f in fields:
+        want = tuple(getattr(template, f).shape)
+        got = tuple(demos.states[f].shape[1:])
+        if got != want:
+            raise DemoFormatError(
+                f"{source}: {STATE_PREFIX}{f} has shape {got} per row, this env's state has "
+                f"{want} (recorded on another env or river?)"
+            )
+        columns[f] = np.asarray(demos.states[f], getattr(template, f).dtype)
+    n = demos.n_steps
+    chunk = max(1, min(int(chunk), n))
+    observe = jax.jit(jax.vmap(lambda s: env.get_obs(s, env_params)))
+    out = []
+    for start in range(0, n, chunk):
+        rows = {f: c[start : start + chunk] for f, c in columns.items()}
+        k = len(next(iter(rows.values())))
+        rows = {f: np.concatenate([c, np.repeat(c[-1:], chunk - k, 0)]) for f, c in rows.items()}
+        state = type(template)(**{f: jnp.asarray(c) for f, c in rows.items()})
+        out.append(np.asarray(observe(state), np.float32)[:k])
+    return np.concatenate(out)
+

@@ -1,0 +1,107 @@
+"""The command line of `python -m synjax.teleop` (see `synjax.teleop`).
+
+Order of work, so that every bad input is one clear line and a nonzero exit before anything is
+recorded or changed: the options; the env (a broken `--river-path` is its validation error);
+the port (taken: say so, suggest `--port 0`); then the slow part (the world raster, the
+compiled programs); then the output file (another server recording into it, or a file of
+another env, refused); only then the address is printed and the page served.
+"""
+
+from __future__ import annotations
+
+import argparse
+import errno
+import signal
+import sys
+
+HOST = "127.0.0.1"
+DEFAULT_PORT = 8765
+RIVER_TRAJ_LEN = 50  # the paper's river demonstrations: 50 trajectories of 50 steps
+
+
+def _parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="python -m synjax.teleop",
+        description="Record demonstrations at the keyboard in a local web page (127.0.0.1).",
+    )
+    ap.add_argument("--env", default="River-v0",
+                    help="River-v0, River-heldout-v0, River-file-v0 or CliffCircular-v0")
+    ap.add_argument("--river-path", default=None, help="a river file (our JSON or a Unity export)")
+    ap.add_argument("--img-size", type=int, default=128, help="camera frame side (River)")
+    ap.add_argument("--out", required=True,
+                    help="the demonstration .npz written after every trajectory (continued if it "
+                         "holds a recording of the same env)")
+    ap.add_argument("--traj-len", type=int, default=None,
+                    help=f"recorded steps per trajectory (default {RIVER_TRAJ_LEN} for River; "
+                         "0 = whole episodes, the default for CliffCircular)")
+    ap.add_argument("--keep-failed", action="store_true",
+                    help="keep trajectories a failure ended (default: discard them; the page "
+                         "has a box for it too)")
+    ap.add_argument("--seed", type=int, default=None, help="seed of the random resets")
+    ap.add_argument("--max-steps", type=int, default=None, help="the env's time limit")
+    ap.add_argument("--port", type=int, default=DEFAULT_PORT,
+                    help=f"port on {HOST} (default {DEFAULT_PORT}; 0 picks a free one)")
+    ap.add_argument("--verbose", action="store_true", help="log every request")
+    return ap  # fmt: skip
+
+
+def _stop(signum: int, frame) -> None:
+    raise KeyboardInterrupt  # SIGTERM ends the server as Ctrl-C does
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the teleop server until Ctrl-C or SIGTERM; 0, or 2 with one line on stderr."""
+    a = _parser().parse_args(argv)
+
+    def fail(message: str) -> int:
+        print(f"error: {message}", file=sys.stderr)
+        return 2
+
+    if not 0 <= a.port <= 65535:
+        return fail(f"--port {a.port}: expected 0 to 65535")
+    if a.img_size < 8:
+        return fail(f"--img-size {a.img_size}: expected at least 8 pixels")
+    if a.traj_len is not None and a.traj_len < 0:
+        return fail(f"--traj-len {a.traj_len}: expected a number of steps (0 = whole episodes)")
+    from synjax.teleop.server import TeleopServer
+    from synjax.teleop.session import TeleopEngine, TeleopSession, make_teleop_env
+
+    try:
+        kind, _ = make_teleop_env(a.env, river_path=a.river_path, img_size=a.img_size,
+                                  max_steps=a.max_steps)  # fmt: skip
+    except ValueError as e:  # RiverFileError, TeleopError, bad env parameters
+        return fail(str(e))
+    traj_len = a.traj_len if a.traj_len is not None else (RIVER_TRAJ_LEN if kind == "river" else 0)
+    try:
+        server = TeleopServer(a.port, HOST, verbose=a.verbose)
+    except OSError as e:
+        if e.errno == errno.EADDRINUSE:
+            return fail(f"port {a.port} on {HOST} is in use (another teleop server?); nothing "
+                        "was recorded or changed: choose another --port, or --port 0 for a free one")  # fmt: skip
+        return fail(f"cannot listen on {HOST}:{a.port}: {e}")
+    session = None
+    try:
+        print(f"teleop: preparing {a.env} (the world and the compiled programs) ...", flush=True)
+        engine = TeleopEngine(a.env, river_path=a.river_path, img_size=a.img_size,
+                              max_steps=a.max_steps)  # fmt: skip
+        try:
+            session = TeleopSession(engine, a.out, traj_len=traj_len or None,
+                                    keep_failed=a.keep_failed, seed=a.seed)  # fmt: skip
+        except ValueError as e:  # TeleopError, DemoFormatError of an existing --out
+            return fail(str(e))
+        server.session = session
+        signal.signal(signal.SIGTERM, _stop)
+        what = f"trajectories of {traj_len} steps" if traj_len else "whole episodes"
+        print(f"teleop: {a.env} at {server.url} ({what}, recording to {a.out}, seed "
+              f"{session.seed}; Ctrl-C to stop)", flush=True)  # fmt: skip
+        server.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.server_close()
+        if session is not None:
+            session.close()
+            total = session.base_trajectories + session.recorded
+            print(f"teleop: stopped; trajectories recorded in this session: {session.recorded}, "
+                  f"in {a.out}: {total}", flush=True)  # fmt: skip
+    return 0
