@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from synjax.data.demos import REQUIRED_KEYS
+from synjax.data.demos import REQUIRED_KEYS, validate_arrays
 
 __all__ = [
     "ActionError",
@@ -151,6 +151,7 @@ class TeleopEngine:
     def __init__(self, env_id: str, *, river_path: str | os.PathLike | None = None,
                  img_size: int = 128, max_steps: int | None = None):  # fmt: skip
         import jax
+        import jax.numpy as jnp
 
         self.kind, (self.env, self.params) = make_teleop_env(
             env_id, river_path=river_path, img_size=img_size, max_steps=max_steps
@@ -166,7 +167,7 @@ class TeleopEngine:
             self.event_names = river.EVENT_NAMES
             self.failures = frozenset(river.EVENT_NAMES) - {"none", "lap"}
             self.idle_action = np.full(len(river.NVEC), river.NOTHING, np.int32)
-            reset_fn, step_fn = self._river_programs()
+            transition, observe = self._river_pieces()
         else:
             from synjax.envs import cliff_circular as cliff
 
@@ -176,55 +177,64 @@ class TeleopEngine:
             self.event_names = ("none", "cliff", "lap")
             self.failures = frozenset({"cliff"})
             self.idle_action = np.int32(0)
-            reset_fn, step_fn = self._cliff_programs()
-        self._reset, self._step = jax.jit(reset_fn), jax.jit(step_fn)
-        # Compile both now, so the first key press is answered at once.
-        key = jax.random.PRNGKey(0)
-        state, _, _ = self._reset(key)
-        jax.block_until_ready(self._step(key, state, self.idle_action))
-        # Per-row shapes of the state's fields (a recording to continue must have them).
-        self.state_shapes = {k: v.shape for k, v in _state_arrays(state).items()}
+            transition, observe = self._cliff_pieces()
+        env, params = self.env, self.params
+        start = getattr(env, "reset_state", None) or (lambda k, p: env.reset_env(k, p)[1])
 
-    def _river_programs(self):
+        def program(key, state, action, reset):
+            """A step from `state`, or (`reset`) a random start; then the frame and the
+            recorded observation of the state reached. One program for both, so that the
+            camera is compiled once."""
+            nxt, reward, terminated, event = transition(key, state, action)
+            fresh = start(key, params)
+            nxt = jax.tree.map(lambda f, n: jnp.where(reset, f, n), fresh, nxt)
+            frame, obs = observe(nxt)
+            return nxt, reward, terminated, event, frame, obs
+
+        self._program = jax.jit(program)
+        # A state to pass on a reset (ignored there), and the per-row shapes of the state's
+        # fields (a recording to continue must have them).
+        self._blank = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype),
+                                   jax.eval_shape(start, jax.random.PRNGKey(0), params))  # fmt: skip
+        self.state_shapes = {k: v.shape for k, v in _state_arrays(self._blank).items()}
+        # Compile now, so that the first key press is answered at once.
+        jax.block_until_ready(self.reset(jax.random.PRNGKey(0)))
+
+    def _river_pieces(self):
         env, params = self.env, self.params
 
-        def reset(key):
-            state = env.reset_state(key, params)
-            return state, env.render(state, params), env.state_vector(state)
-
-        def step(key, state, action):
+        def transition(key, state, action):
             nxt, reward, terminated, info = env.transition(key, state, action, params)
-            return (nxt, reward, terminated, info["event"], env.render(nxt, params),
-                    env.state_vector(nxt))  # fmt: skip
+            return nxt, reward, terminated, info["event"]
 
-        return reset, step
+        return transition, lambda s: (env.render(s, params), env.state_vector(s))
 
-    def _cliff_programs(self):
+    def _cliff_pieces(self):
         import jax.numpy as jnp
 
         from synjax.envs.cliff_circular import CLIFF_REWARD
 
         env, params = self.env, self.params
 
-        def reset(key):
-            obs, state = env.reset_env(key, params)
-            return state, obs, obs
-
-        def step(key, state, action):
-            obs, nxt, reward, terminated, _ = env.step_env(key, state, action, params)
+        def transition(key, state, action):
+            _, nxt, reward, terminated, _ = env.step_env(key, state, action, params)
             event = jnp.where(reward == CLIFF_REWARD, 1, jnp.where(terminated, 2, 0))
-            return nxt, reward, terminated, event, obs, obs
+            return nxt, reward, terminated, event
 
-        return reset, step
+        def observe(state):
+            obs = env.get_obs(state, params)
+            return obs, obs
+
+        return transition, observe
 
     def reset(self, key) -> tuple[Any, np.ndarray, np.ndarray]:
         """A random start: (state, frame, recorded observation)."""
-        state, frame, obs = self._reset(key)
+        state, _, _, _, frame, obs = self._program(key, self._blank, self.idle_action, True)
         return state, np.asarray(frame), np.asarray(obs)
 
     def step(self, key, state, action: np.ndarray) -> dict[str, Any]:
         """One env step: next state, reward, terminated, event name, frame, observation."""
-        nxt, reward, terminated, event, frame, obs = self._step(key, state, action)
+        nxt, reward, terminated, event, frame, obs = self._program(key, state, action, False)
         return {
             "state": nxt, "reward": float(reward), "terminated": bool(terminated),
             "event": self.event_names[int(event)], "frame": np.asarray(frame),
@@ -392,7 +402,7 @@ class TeleopSession:
 
         if not self.out.exists():
             return None
-        demos = load_demonstrations(self.out, action_dims=self.engine.action_dims)
+        demos = load_demonstrations(self.out)
         name = self.engine.env.name
         shapes = None if demos.states is None else {k: v.shape[1:] for k, v in demos.states.items()}
         if demos.env_name != name or shapes != self.engine.state_shapes:
@@ -402,6 +412,8 @@ class TeleopSession:
                 f"{self.out} exists and {what}, not a teleop recording of {name!r} to continue: "
                 "choose another --out (nothing was changed)"
             )
+        validate_arrays({k: getattr(demos, k) for k in REQUIRED_KEYS}, str(self.out),
+                        action_dims=self.engine.action_dims)  # fmt: skip
         return demos
 
     @property
