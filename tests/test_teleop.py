@@ -17,11 +17,17 @@ import numpy as np
 import pytest
 
 from synjax.data import load_demonstrations
-from synjax.teleop import ActionError, TeleopEngine, TeleopError, TeleopSession, parse_action
+from synjax.teleop import (
+    ActionError,
+    TeleopEngine,
+    TeleopError,
+    TeleopSession,
+    browser,
+    parse_action,
+)
 from synjax.teleop.cli import main
 from synjax.teleop.server import TeleopServer, encode_png
 
-CHROMIUM, CHROMEDRIVER = Path("/usr/bin/chromium"), Path("/usr/bin/chromedriver")
 YAW = ([1, 0, 1, 1], [1, 2, 1, 1])  # turns: never leave the volume from a reset pose
 
 
@@ -215,33 +221,18 @@ def test_png_encoder_round_trips():
     shutil.rmtree(path.parent)
 
 
-def _chrome():
-    """Debian's Chromium under Selenium (its chromedriver: Selenium Manager downloads nothing)."""
-    webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed")
-    from selenium.webdriver.chrome.service import Service
-
-    options = webdriver.ChromeOptions()
-    options.binary_location = str(CHROMIUM)
-    for arg in ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-                "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                f"--user-data-dir={tempfile.mkdtemp(prefix='synjax-chromium-')}"):  # fmt: skip
-        options.add_argument(arg)
-    return webdriver.Chrome(service=Service(str(CHROMEDRIVER)), options=options)
-
-
-@pytest.mark.skipif(not (CHROMIUM.exists() and CHROMEDRIVER.exists()),
-                    reason="no /usr/bin/chromium and /usr/bin/chromedriver (apt-get install "
-                           "chromium chromium-driver; .ci/run does)")  # fmt: skip
 def test_page_in_a_real_browser(river, tmp_path):
     """Load the page, press keys (one, a held one, two at once), see the frame and the counters
     change, record two trajectories of 3 steps and load the file."""
+    if browser.missing():
+        pytest.skip(browser.missing())
     from selenium.webdriver.common.action_chains import ActionChains
     from selenium.webdriver.common.by import By
 
     out = tmp_path / "demos.npz"
     session = TeleopSession(river, out, traj_len=3, seed=0)
     server = _serve(session)
-    driver = _chrome()
+    driver = browser.headless_chromium()
     try:
         driver.get(server.url)
 

@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         return fail(f"cannot listen on {HOST}:{a.port}: {e}")
     session = None
     try:
-        print(f"teleop: preparing {a.env} (the world and the compiled programs) ...", flush=True)
+        print(f"teleop: preparing {a.env} (the env and its compiled programs) ...", flush=True)
         engine = TeleopEngine(a.env, river_path=a.river_path, img_size=a.img_size,
                               max_steps=a.max_steps)  # fmt: skip
         try:
