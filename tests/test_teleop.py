@@ -62,9 +62,7 @@ def test_river_trajectories_are_recorded_with_their_states(river, tmp_path):
     start = s.snapshot()
     s.step([1, 1, 1, 1])  # idle: stepped (the idle counter grows), not recorded
     assert s.snapshot()["traj_steps"] == 0 and s.snapshot()["time"] == 1
-    frames = []
     for a in (YAW[0], YAW[0], YAW[1]):
-        frames.append(s.snapshot()["frame"])
         s.step(a)
     v = s.snapshot()
     assert v["recorded"] == 1 and v["recorded_steps"] == 3 and v["traj_steps"] == 0
@@ -76,13 +74,13 @@ def test_river_trajectories_are_recorded_with_their_states(river, tmp_path):
     assert demos.states["idle"][0] == 1  # the state before each action: after the idle step
     np.testing.assert_allclose(demos.states["yaw"][1:] - demos.states["yaw"][:-1], [-10, -10],
                                atol=1e-4)  # fmt: skip
-    # The file serves the rgb mode: the observations rendered from its states are the frames.
+    # The states rebuild the river's: observed in the state mode, they give the stored rows
+    # (test_recording_serves_the_rgb_mode renders the camera frames from them too).
     import synjax
     from synjax.data.demos import render_observations
 
-    env, params = synjax.make("River-v0", img_size=32)
-    rendered = render_observations(demos, env, params)
-    np.testing.assert_array_equal(rendered.astype(np.uint8), np.stack(frames))
+    env, params = synjax.make("River-v0", obs_mode="state")
+    np.testing.assert_allclose(render_observations(demos, env, params), demos.obs, atol=1e-6)
     s.close()
     # A second session continues the file: its trajectories are appended, episodes numbered on.
     s2 = TeleopSession(river, out, traj_len=2, seed=1)
@@ -92,6 +90,25 @@ def test_river_trajectories_are_recorded_with_their_states(river, tmp_path):
     s2.close()
     demos = load_demonstrations(out, obs_dim=12, action_dims=(3, 3, 3, 3))
     assert demos.episode_lengths().tolist() == [3, 2] and demos.episode.tolist() == [0, 0, 0, 1, 1]
+
+
+@pytest.mark.slow  # a camera compile more (about 2 s); the state mode above covers the states
+def test_recording_serves_the_rgb_mode(river, tmp_path):
+    """The observations the trainer renders from a recording in the rgb mode are the frames the
+    page showed before each recorded action."""
+    import synjax
+    from synjax.data.demos import render_observations
+
+    s = TeleopSession(river, tmp_path / "d.npz", traj_len=2, seed=0)
+    frames = []
+    for a in YAW:
+        frames.append(s.snapshot()["frame"])
+        s.step(a)
+    s.close()
+    demos = load_demonstrations(tmp_path / "d.npz")
+    env, params = synjax.make("River-v0", img_size=32)
+    rendered = render_observations(demos, env, params)
+    np.testing.assert_array_equal(rendered.astype(np.uint8), np.stack(frames))
 
 
 def _fall(session: TeleopSession) -> None:
@@ -209,6 +226,35 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert err.count("\n") == 1
     assert main(["--env", "CartPole-v1", "--out", str(tmp_path / "x.npz")]) == 2
     assert "the teleop knows River ids" in capsys.readouterr().err
+
+
+@pytest.mark.slow  # a fresh process (JAX's import, a compile): the in-process tests cover the rest
+def test_cli_serves_until_sigterm(tmp_path):
+    """`python -m synjax.teleop` prints its address, answers, and ends on SIGTERM with status 0
+    and its last line, the file's lock released."""
+    import re
+    import signal
+    import subprocess
+    import sys
+
+    out = tmp_path / "c.npz"
+    proc = subprocess.Popen([sys.executable, "-m", "synjax.teleop", "--env", "CliffCircular-v0",
+                             "--port", "0", "--seed", "0", "--traj-len", "1", "--out", str(out)],
+                            stdout=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        url = None
+        for line in proc.stdout:
+            m = re.search(r"http://127\.0\.0\.1:\d+/", line)
+            if m:
+                url = m.group(0)
+                break
+        assert url is not None
+        assert _request(url + "step", b'{"action": 1}')[0] == 200
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        rest = proc.communicate(timeout=60)[0]
+    assert proc.returncode == 0 and "teleop: stopped" in rest
+    assert not out.with_name("c.npz.lock").exists()
 
 
 def test_png_encoder_round_trips():
