@@ -11,7 +11,6 @@ saves a screenshot of the window.
 from __future__ import annotations
 
 import argparse
-import re
 import subprocess
 import sys
 import tempfile
@@ -31,6 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     from selenium.webdriver.common.by import By
 
     from synjax.teleop import browser
+    from synjax.teleop.cli import read_address
 
     if browser.missing():
         print(f"error: {browser.missing()}", file=sys.stderr)
@@ -43,12 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     )  # fmt: skip
     driver = None
     try:
-        url = None
-        for line in server.stdout:
-            m = re.search(r"http://127\.0\.0\.1:\d+/", line)
-            if m:
-                url = m.group(0)
-                break
+        url = read_address(server.stdout)
         if url is None:
             print("error: the teleop server ended without an address", file=sys.stderr)
             return 1

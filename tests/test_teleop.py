@@ -25,7 +25,7 @@ from synjax.teleop import (
     browser,
     parse_action,
 )
-from synjax.teleop.cli import main
+from synjax.teleop.cli import main, read_address
 from synjax.teleop.server import TeleopServer, encode_png
 
 YAW = ([1, 0, 1, 1], [1, 2, 1, 1])  # turns: never leave the volume from a reset pose
@@ -232,7 +232,6 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
 def test_cli_serves_until_sigterm(tmp_path):
     """`python -m synjax.teleop` prints its address, answers, and ends on SIGTERM with status 0
     and its last line, the file's lock released."""
-    import re
     import signal
     import subprocess
     import sys
@@ -242,12 +241,7 @@ def test_cli_serves_until_sigterm(tmp_path):
                              "--port", "0", "--seed", "0", "--traj-len", "1", "--out", str(out)],
                             stdout=subprocess.PIPE, text=True)  # fmt: skip
     try:
-        url = None
-        for line in proc.stdout:
-            m = re.search(r"http://127\.0\.0\.1:\d+/", line)
-            if m:
-                url = m.group(0)
-                break
+        url = read_address(proc.stdout)
         assert url is not None
         assert _request(url + "step", b'{"action": 1}')[0] == 200
     finally:

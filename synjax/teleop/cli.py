@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import argparse
 import errno
+import re
 import signal
 import sys
+from collections.abc import Iterable
 
 HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
@@ -43,6 +45,16 @@ def _parser() -> argparse.ArgumentParser:
                     help=f"port on {HOST} (default {DEFAULT_PORT}; 0 picks a free one)")
     ap.add_argument("--verbose", action="store_true", help="log every request")
     return ap  # fmt: skip
+
+
+def read_address(lines: Iterable[str]) -> str | None:
+    """The page's address from the server's output (e.g. a subprocess's stdout), read up to the
+    line that announces it; None when the output ends first."""
+    for line in lines:
+        m = re.search(rf"http://{re.escape(HOST)}:\d+/", line)
+        if m:
+            return m.group(0)
+    return None
 
 
 def _stop(signum: int, frame) -> None:
