@@ -63,7 +63,8 @@ Observations (`EnvParams.obs_mode`):
   lateral offset from the nearest centreline point along its normal / width (+ = right bank
   looking downstream); sin, cos of the heading error to the downstream tangent; sin, cos of the
   downstream tangent 5, 10 and 20 m ahead relative to the heading; the downstream distance to the
-  next bridge / 100 (clipped to 1; 1 without bridges); the local width / 20.
+  next bridge / 100 (clipped to 1; 1 without bridges); the local width / 20. Its `Box` has finite
+  bounds that hold for every state a reset or a step reaches (`_state_obs_bounds`).
 * `"latent"`: the frozen VAE encoder's mean of the rgb image, provided by the wrapper `synjax.vision.latent.LatentObsEnv` (`synjax.make("River-v0", obs_mode="latent", encoder_path=...)`); `RiverEnv` itself serves `rgb` and `state`.
 """
 
@@ -95,6 +96,7 @@ YAW_STEP_DEG = 10.0
 FORWARD_STEP = 1.0
 SIDE_STEP = 0.5
 ALT_STEP = 1.0
+STEP_REACH = float(np.hypot(FORWARD_STEP, SIDE_STEP))  # the farthest (m) one step moves in (x, z)
 AGENT_HALF = 0.25  # the drone's 0.5 m box
 LAP_REWARD = 10.0
 FAIL_REWARD = -1.0
@@ -189,6 +191,7 @@ class RiverEnv(StateObsEnv):
         self.y_water = float(river.y_water)
         self._band_z0, self._bands = _edge_bands(river.polygon)
         self._cells = _cover_cells(river)
+        self._state_low, self._state_high = _state_obs_bounds(river)
         boxes = geometry.bridge_boxes(river)
         self._boxes = boxes.astype(f32)
         self._box_rel_y = (boxes[:, 1] - river.y_water).astype(f32)  # centre y above water
@@ -225,7 +228,7 @@ class RiverEnv(StateObsEnv):
         if params.obs_mode == "rgb":
             return spaces.Box(0, 255, (params.img_height, params.img_width, 3), jnp.uint8)
         if params.obs_mode == "state":
-            return spaces.Box(-jnp.inf, jnp.inf, (STATE_DIM,), jnp.float32)
+            return spaces.Box(self._state_low, self._state_high, (STATE_DIM,), jnp.float32)
         raise NotImplementedError(f"obs_mode {params.obs_mode!r} is not implemented yet")
 
     def state_space(self, params: EnvParams) -> spaces.Dict:
@@ -548,22 +551,58 @@ def _check_cover_size(river: River) -> None:
         )
 
 
-def _cover_cells(river: River) -> np.ndarray:
-    """(C, 2) lower corners of the CELL_M cells that cover the river polygon (a superset).
+def _cover_reach(river: River) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The centreline segments' ends `a`, `b` (N, 2) in (x, z) and the reach (N,) in m within
+    which of one of them every reset cover cell's centre lies (`_cover_cells`):
+    `1.2 * half width + segment length / 2 + 0.5 m + the cell's half diagonal` (the polygon's
+    points are within about the half width of the centreline; the Unity export's banks are up to
+    8% off width / 2)."""
+    p = river.points[:, [0, 2]]
+    a, b = p[:-1], p[1:]
+    seg_len = np.sqrt(np.maximum(((b - a) ** 2).sum(1), 1e-12))
+    half = np.maximum(river.widths[:-1], river.widths[1:]) / 2
+    return a, b, 1.2 * half + 0.5 * seg_len + 0.5 + CELL_M * 0.75
 
-    A cell is kept when its centre is within `1.2 * half width + segment length / 2 + 0.5 m +
-    the cell's half diagonal` of a centreline segment (the polygon's points are within about the
-    half width of the centreline; the Unity export's banks are up to 8% off width / 2). The
-    tests check the cover on many random points of each shipped river and the reference.
+
+def _cover_cells(river: River) -> np.ndarray:
+    """(C, 2) lower corners of the CELL_M cells that cover the river polygon (a superset): those
+    whose centre is within `_cover_reach` of a centreline segment. The tests check the cover on
+    many random points of each shipped river and the reference.
     """
     xs, zs = _cover_axes(river)
     gx, gz = np.meshgrid(xs, zs)
     corners = np.stack([gx.ravel(), gz.ravel()], axis=1)
     centres = corners + CELL_M / 2
-    p = river.points[:, [0, 2]]
-    a, b = p[:-1], p[1:]
-    seg_len = np.sqrt(np.maximum(((b - a) ** 2).sum(1), 1e-12))
-    half = np.maximum(river.widths[:-1], river.widths[1:]) / 2
-    reach = 1.2 * half + 0.5 * seg_len + 0.5 + CELL_M * 0.75
+    a, b, reach = _cover_reach(river)
     keep = geometry.segment_clearance(centres, a, b, reach, reach, 0.0) < 0
     return corners[keep].astype(np.float32)
+
+
+def _state_obs_bounds(river: River) -> tuple[np.ndarray, np.ndarray]:
+    """float32 (STATE_DIM,) low and high of the `state` observation of every state that a reset
+    or a step reaches (bounds, not the range the river gives).
+
+    A reset starts inside the polygon (or on the centreline), and a step moves the drone at most
+    `STEP_REACH` m from a point inside it (the episode ends once it is out). A point of the
+    polygon lies in a cover cell, within `CELL_M * sqrt(2) / 2` of its centre, which is within
+    `reach_j` of some segment j (`_cover_reach`), whose nearer end is at most half the segment's
+    length further, and point N at most `|p_N - p_0|` from point 0 (the offset is measured from
+    the nearest of the N distinct points). So the nearest point is at most D m away, and
+    `|lateral offset| / width <= D / least width` (about 3 on the shipped rivers, where flying
+    within the banks gives about 0.5). Height above water / 15: the height is in (0, 16) m, one
+    metre past the (1, 15) band on a step out of it. Sines and cosines: [-1, 1]; the bridge
+    distance: [0, 1]; width / 20: the least and largest width / 20.
+    """
+    a, b, reach = _cover_reach(river)
+    seg_len = np.sqrt(((b - a) ** 2).sum(1))
+    seam = float(np.hypot(*(river.points[-1, [0, 2]] - river.points[0, [0, 2]])))
+    far = float(np.max(reach + seg_len / 2)) + CELL_M * np.sqrt(2) / 2 + STEP_REACH + seam
+    widths = river.widths[:-1].astype(np.float32)  # those of the N distinct points
+    lateral = far / float(widths.min())
+    low = np.full(STATE_DIM, -1.0, np.float32)
+    high = np.full(STATE_DIM, 1.0, np.float32)
+    low[0], high[0] = 0.0, (ALT_MAX + ALT_STEP) / ALT_MAX
+    low[1], high[1] = -lateral, lateral
+    low[10], high[10] = 0.0, 1.0
+    low[11], high[11] = widths.min() / np.float32(20.0), widths.max() / np.float32(20.0)
+    return low, high
