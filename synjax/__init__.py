@@ -13,6 +13,6 @@ __version__ = "0.1.0"
 
 
 def __getattr__(name: str):
-    if name in ("envs", "agents", "data", "vision"):
+    if name in ("envs", "agents", "data", "vision", "gymnasium"):
         return importlib.import_module(f"synjax.{name}")
     raise AttributeError(f"module 'synjax' has no attribute {name!r}")

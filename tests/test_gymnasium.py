@@ -1,0 +1,174 @@
+"""The Gymnasium adapter (`synjax.gymnasium`): check_env, batches, SAME_STEP auto-reset, seeding,
+errors."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+gym = pytest.importorskip("gymnasium")
+from gymnasium.utils.env_checker import check_env  # noqa: E402
+
+from synjax import gymnasium as sg  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+RIVER_RGB = dict(obs_mode="rgb", img_size=16)  # a small camera keeps the renders quick
+# One CliffCircular batch for every vector test (the same env and shapes: compiled once), with
+# a short time limit for truncations.
+CLIFF = dict(num_envs=6, max_steps_in_episode=4)
+
+
+@pytest.mark.parametrize(
+    ("env_id", "kwargs"),
+    [("CliffCircular-v0", {}), ("River-v0", dict(obs_mode="state")), ("River-v0", RIVER_RGB)],
+    ids=["cliff", "river-state", "river-rgb"],
+)
+def test_check_env(env_id, kwargs):
+    env = sg.make(env_id, **kwargs)
+    check_env(env)  # with its render mode (from env.spec) and close checks; warnings are errors
+    obs, _ = env.reset(seed=0)
+    assert obs in env.observation_space
+
+
+def test_make_vec_batches():
+    venv = sg.make_vec("CliffCircular-v0", **CLIFF)
+    assert venv.metadata["autoreset_mode"] is gym.vector.AutoresetMode.SAME_STEP
+    assert venv.single_observation_space == gym.spaces.Box(0.0, 1.0, (25,), np.float32)
+    assert venv.single_action_space == gym.spaces.Discrete(5)
+    assert venv.observation_space.shape == (6, 25) and venv.action_space.shape == (6,)
+    obs, info = venv.reset(seed=0)
+    assert obs.dtype == np.float32 and obs in venv.observation_space and info == {}
+    obs, rew, term, trunc, info = venv.step(venv.action_space.sample())
+    assert obs.shape == (6, 25) and obs.dtype == np.float32 and obs in venv.observation_space
+    assert rew.shape == term.shape == trunc.shape == (6,)
+    assert rew.dtype == np.float32 and term.dtype == trunc.dtype == np.bool_
+    assert info["discount"].shape == (6,) and info["_discount"].dtype == np.bool_
+    frames = sg.make_vec("CliffCircular-v0", render_mode="rgb_array", **CLIFF)
+    frames.reset(seed=0)
+    assert [f.shape for f in frames.render()] == [(192, 192, 3)] * 6
+
+
+def _run_until_both(venv, actions_at, steps):
+    """Step with `actions_at(t)`; check each step's auto-reset against the env's own `step_env`
+    from the states before it, and every observation against the space; return where
+    terminated and truncated were seen."""
+    env, params = venv.env, venv.env_params
+    keys = jax.random.split(jax.random.key(0), venv.num_envs)  # the rules use no key
+    step_env = jax.jit(jax.vmap(lambda s, a: env.step_env(keys[0], s, a, params)[0]))
+    observe = jax.jit(jax.vmap(lambda s: env.get_obs(s, params)))
+    venv.reset(seed=1)
+    seen_term, seen_trunc = np.zeros(venv.num_envs, bool), np.zeros(venv.num_envs, bool)
+    for t in range(steps):
+        before, actions = venv.states, actions_at(t)
+        obs, _, term, trunc, info = venv.step(actions)
+        assert obs in venv.observation_space
+        done = term | trunc
+        seen_term |= term
+        seen_trunc |= trunc
+        if not done.any():
+            assert "final_obs" not in info
+            continue
+        expected = np.asarray(step_env(before, actions))
+        np.testing.assert_array_equal(info["_final_obs"], done)
+        np.testing.assert_array_equal(info["_final_info"], done)
+        np.testing.assert_array_equal(info["_discount"], ~done)  # the top level: new episodes
+        for i in np.flatnonzero(done):
+            np.testing.assert_array_equal(info["final_obs"][i], expected[i])
+            assert info["final_obs"][i] in venv.single_observation_space
+            assert info["final_info"]["discount"][i] == (0.0 if term[i] else 1.0)
+        assert all(info["final_obs"][i] is None for i in np.flatnonzero(~done))
+        time = np.asarray(venv.states.time)
+        assert (time[done] == 0).all() and (time[~done] > 0).all()  # fresh episodes
+        np.testing.assert_array_equal(obs, np.asarray(observe(venv.states)))
+    return seen_term, seen_trunc
+
+
+def test_same_step_autoreset_cliff():
+    # "up" walks into the border or an extra cliff (terminated); the no-op only hits the limit.
+    venv = sg.make_vec("CliffCircular-v0", **CLIFF)
+    term, trunc = _run_until_both(venv, lambda t: np.ones(6, int), steps=12)
+    assert term.any()
+    term, trunc = _run_until_both(venv, lambda t: np.zeros(6, int), steps=9)
+    assert trunc.all() and not term.any()
+
+
+def test_same_step_autoreset_river():
+    # Random moves, mostly climbing: out of the 1-15 m band or the banks (terminated, its last
+    # observation past them, within the space's bounds), or the 6-step limit first.
+    venv = sg.make_vec("River-v0", num_envs=6, obs_mode="state", max_steps_in_episode=6)
+    assert venv.single_action_space == gym.spaces.MultiDiscrete([3, 3, 3, 3])
+    assert venv.action_space.shape == (6, 4)
+    rng = np.random.default_rng(0)
+    actions = rng.integers(0, 3, (20, 6, 4))
+    actions[:, :3, 0] = 0  # the first three envs climb
+    term, trunc = _run_until_both(venv, lambda t: actions[t], steps=20)
+    assert term.any() and trunc.any()
+
+
+def _trajectory(venv, seed, n_steps=12):
+    rng = np.random.default_rng(0)
+    out = [venv.reset(seed=seed)[0]]
+    for _ in range(n_steps):
+        out.extend(venv.step(rng.integers(0, 5, venv.num_envs))[:4])
+    out.append(venv.reset()[0])  # without a seed: continues from the internal key
+    return out
+
+
+def test_seeding():
+    a, b = (sg.make_vec("CliffCircular-v0", **CLIFF) for _ in range(2))
+    for x, y in zip(_trajectory(a, 7), _trajectory(b, 7), strict=True):
+        np.testing.assert_array_equal(x, y)
+    assert not np.array_equal(a.reset(seed=8)[0], b.reset(seed=7)[0])
+    one = sg.make("CliffCircular-v0")
+    first = [one.reset(seed=3)[0], one.step(2), one.reset()[0]]
+    again = [one.reset(seed=3)[0], one.step(2), one.reset()[0]]
+    np.testing.assert_array_equal(first[0], again[0])
+    np.testing.assert_array_equal(first[2], again[2])
+    assert first[1][1:] == again[1][1:]
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="unknown env id 'Nope-v0'"):
+        sg.make_vec("Nope-v0", num_envs=2)
+    for n in (0, -1, 2.5):
+        with pytest.raises(ValueError, match=re.escape(f"num_envs {n!r}: expected an int >= 1")):
+            sg.make_vec("CliffCircular-v0", num_envs=n)
+    with pytest.raises(ValueError, match="render_mode 'human'"):
+        sg.make("CliffCircular-v0", render_mode="human")
+    venv = sg.make_vec("CliffCircular-v0", **CLIFF)
+    with pytest.raises(RuntimeError, match="before reset"):
+        venv.step(np.zeros(6, int))
+    with pytest.raises(ValueError, match=re.escape("seed -1: expected None or an int in [0, 2**32)")):
+        venv.reset(seed=-1)
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match=re.escape("shape (2,); expected shape (6,) (num_envs=6)")):
+        venv.step(np.zeros(2, int))
+    with pytest.raises(ValueError, match=re.escape("actions[1] = 5 is out of the action space")):
+        venv.step(np.array([0, 5, 1, 0, 0, 0]))
+    with pytest.raises(ValueError, match="dtype float64"):
+        venv.step(np.zeros(6))
+    env = sg.make("CliffCircular-v0")
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=re.escape("action -1 is out of the action space")):
+        env.step(-1)
+    with pytest.raises(ValueError, match=re.escape("action [1, 2] has shape (2,); expected shape ()")):
+        env.step([1, 2])
+
+
+def test_registered_with_gymnasium():
+    env = gym.make("synjax/CliffCircular-v0", max_steps_in_episode=10)
+    assert isinstance(env.unwrapped, sg.SynjaxEnv) and env.unwrapped.env_params.max_steps_in_episode == 10
+    venv = gym.make_vec("synjax/CliffCircular-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    assert isinstance(venv, sg.SynjaxVectorEnv) and venv.num_envs == 2
+
+
+def test_core_does_not_import_gymnasium():
+    """Only synjax/gymnasium.py imports Gymnasium (gymnax, a dependency, does on its own)."""
+    pattern = re.compile(r"^\s*(import|from)\s+gymnasium\b", re.M)
+    users = [p.relative_to(ROOT).as_posix() for p in (ROOT / "synjax").rglob("*.py")
+             if pattern.search(p.read_text())]  # fmt: skip
+    assert users == ["synjax/gymnasium.py"]
