@@ -32,8 +32,8 @@ observation is exactly the one `step_env` gives for that state and action. Per e
 key is split into a step key and a reset key, as gymnax's `step` does.
 
 **Single env** (`SynjaxEnv`): one env, no auto-reset (stepping an ended episode is an error):
-`step_env` and the time limit, or `reset_env`, in one jitted program; the reward a Python float,
-the flags Python bools, the info's values numpy scalars.
+`step_env` and the time limit, and `reset_env`, jitted (for River in one program); the reward a
+Python float, the flags Python bools, the info's values numpy scalars.
 
 **Seeding**: `reset(seed=s)` (an int in [0, 2**32)) sets the JAX key to `jax.random.key(s)`,
 so the same seed and the same actions give the same trajectory; `reset()` without a seed
@@ -222,21 +222,33 @@ class _Step(NamedTuple):
 
 
 @functools.partial(jax.jit, static_argnames=("env",))
+def _reset_one(env: Any, key: jax.Array, params: Any) -> tuple[jax.Array, jax.Array, Any]:
+    """(next key, observation, state) of one env's `reset_env`."""
+    key, sub = jax.random.split(key)
+    obs, state = env.reset_env(sub, params)
+    return key, obs, state
+
+
+@functools.partial(jax.jit, static_argnames=("env",))
 def _step_one(
     env: Any, key: jax.Array, state: Any, action: jax.Array, params: Any, reset: jax.Array
 ) -> _Step:
     """One step of one env: `step_env` from `state` with `action` and the time limit, no
-    auto-reset; or, where `reset` (a bool scalar) is True, a reset instead (then only the
-    observation and state are meaningful): `reset` runs this same program, so an env compiles
-    once, with its observation (a camera render for River) computed once in it."""
+    auto-reset.
+
+    For envs that observe their state apart (`_is_lazy`, River), `reset` (a bool scalar) makes
+    it a reset instead (then only the observation and state are meaningful), so that their
+    observation (a camera render) is compiled once for both. Other envs ignore it and reset by
+    `_reset_one`: their programs are cheap to compile, and the reset in a `lax.cond` made each
+    of their steps about 1.5x slower on CPU.
+    """
     key, sub = jax.random.split(key)
     if _is_lazy(env):
         st, reward, terminated, info = env.transition(sub, state, action, params)
         state = jax.lax.cond(reset, lambda: env.reset_state(sub, params), lambda: st)
         obs = env.get_obs(state, params)
     else:
-        obs, st, reward, terminated, info = env.step_env(sub, state, action, params)
-        obs, state = jax.lax.cond(reset, lambda: env.reset_env(sub, params), lambda: (obs, st))
+        obs, state, reward, terminated, info = env.step_env(sub, state, action, params)
     truncated = env.is_truncated(state, params)
     return _Step(key, state, obs, reward, terminated, truncated, obs, info)
 
@@ -292,31 +304,35 @@ def _step_batch(
 
 
 class _Runner:
-    """An env's internal key and states, stepped by one step program: `_step_batch` for
-    `num_envs` envs, or `_step_one` for one env (`num_envs` None), with checked actions."""
+    """An env's internal key and states, stepped with checked actions: one env by `_step_one`
+    (and `_reset_one`; `num_envs` None), or `num_envs` envs by `_step_batch`."""
 
     def __init__(
         self, env: Any, params: Any, action_space: gym_spaces.Space, num_envs: int | None
     ):
         self.env, self.params, self.num_envs = env, params, num_envs
-        self.program = _step_one if num_envs is None else _step_batch
         self.key = _entropy_key()
         self.states: Any = None  # None before the first reset
         discrete = isinstance(action_space, gym_spaces.Discrete | gym_spaces.MultiDiscrete)
         batch = () if num_envs is None else (num_envs,)
-        self._zero_actions = jnp.zeros(  # `_check_actions`'s dtype: the step's program
-            (*batch, *action_space.shape), jnp.int32 if discrete else action_space.dtype
+        self._zero_actions = np.zeros(  # `_check_actions`'s dtype: the step's program
+            (*batch, *action_space.shape), np.int32 if discrete else action_space.dtype
         )
+        self._flags = {flag: jnp.bool_(flag) for flag in (False, True)}  # made once: costly
 
     def reset(self, seed: int | None) -> jax.Array:
         """Reset (the key restarted from `seed` if given): the observation(s)."""
         if seed is not None:
             self.key = _seed_key(seed)
+        if self.num_envs is None and not _is_lazy(self.env):
+            self.key, obs, self.states = _reset_one(self.env, self.key, self.params)
+            return obs
         if self.states is None:  # zeros of the states' shapes: the reset starts from them
-            reset, key = self.env.reset_env, jax.random.key(0)
+            reset, keys = self.env.reset_env, jax.random.key(0)
             if self.num_envs is not None:
-                reset, key = jax.vmap(reset, in_axes=(0, None)), jax.random.split(key, self.num_envs)
-            shapes = jax.eval_shape(reset, key, self.params)[1]
+                reset = jax.vmap(reset, in_axes=(0, None))
+                keys = jax.random.split(keys, self.num_envs)
+            shapes = jax.eval_shape(reset, keys, self.params)[1]
             self.states = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), shapes)
         return self._run(self._zero_actions, reset=True).obs
 
@@ -324,11 +340,11 @@ class _Runner:
         """One step with checked `actions`."""
         if self.states is None:
             raise RuntimeError("step() before reset(): call reset() first")
-        return self._run(jnp.asarray(actions), reset=False)
+        return self._run(actions, reset=False)
 
-    def _run(self, actions: jax.Array, reset: bool) -> _Step:
-        out = self.program(self.env, self.key, self.states, actions, self.params,
-                           jnp.bool_(reset))  # fmt: skip
+    def _run(self, actions: np.ndarray, reset: bool) -> _Step:
+        program = _step_one if self.num_envs is None else _step_batch
+        out = program(self.env, self.key, self.states, actions, self.params, self._flags[reset])
         self.key, self.states = out.key, out.states
         return out
 
@@ -510,10 +526,10 @@ class SynjaxVectorEnv(_Adapter, gym.vector.VectorEnv):
         for k, v in info.items():  # the top level belongs to the returned (new) episodes
             infos[k], infos[f"_{k}"] = np.array(v), ~done
         if done.any():
-            final = np.asarray(out.final_obs)
+            final = np.array(out.final_obs)
             boxed = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(done):
-                boxed[i] = np.array(final[i])
+                boxed[i] = final[i]  # views of this step's own copy
             final_info: dict[str, Any] = {}
             for k, v in info.items():
                 final_info[k], final_info[f"_{k}"] = np.array(v), done.copy()
