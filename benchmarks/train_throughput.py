@@ -141,46 +141,17 @@ def synjax_child(setting: Setting, env_id: str, seeds: Sequence[int], steps: int
 # ---------------------------------------------------------------------------------------------
 # SB3 side (child process, in a venv with torch + stable-baselines3 + gymnasium)
 # ---------------------------------------------------------------------------------------------
-def _load_cliff_np():
-    """The NumPy reference CliffCircular, loaded from its file (no jax import needed)."""
-    path = ROOT / "synjax" / "envs" / "reference" / "cliff_circular_np.py"
-    spec = importlib.util.spec_from_file_location("_cliff_circular_np", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def make_gym_env(env_id: str):
     """A Gymnasium env: CartPole-v1 from Gymnasium, or CliffCircular wrapping the NumPy reference."""
     import gymnasium as gym
-    import numpy as np
-    from gymnasium import spaces
 
     if env_id == "CartPole-v1":
         return gym.make("CartPole-v1")
     if env_id != "CliffCircular-v0":
         raise ValueError(f"no Gymnasium version of {env_id}")
-    ref = _load_cliff_np()
+    from cliff_gymnasium_np import make_cliff_gym  # benchmarks/: this script's directory
 
-    class CliffCircularGym(gym.Env):
-        """CliffCircular (NumPy reference): Discrete(5) actions, 5 x 5 cliff window as float32."""
-
-        metadata = {"render_modes": []}
-
-        def __init__(self):
-            self.env = ref.CliffCircularNP()
-            self.action_space = spaces.Discrete(5)
-            self.observation_space = spaces.Box(0.0, 1.0, (25,), np.float32)
-
-        def reset(self, *, seed=None, options=None):
-            super().reset(seed=seed)
-            return self.env.reset(self.np_random).astype(np.float32), {}
-
-        def step(self, action):
-            obs, reward, terminated, truncated, info = self.env.step(int(action))
-            return obs.astype(np.float32), reward, terminated, truncated, info
-
-    return gym.wrappers.TimeLimit(CliffCircularGym(), max_episode_steps=ref.MAX_STEPS)
+    return make_cliff_gym()
 
 
 def sb3_child(setting: Setting, env_id: str, steps: int, seed: int) -> dict:

@@ -1,0 +1,181 @@
+"""Env steps through Gymnasium: synjax's adapter (`synjax.gymnasium`) vs the NumPy reference.
+
+Both sides are driven the way a Gymnasium user drives an env, side by side in one process:
+a Python loop of `step` calls with random actions drawn in NumPy (`rng.integers(0, 5, n)` per
+step, the same cost on both sides), numpy arrays out.
+
+* adapter: `make_vec("CliffCircular-v0", num_envs=n)` (one jitted, vmapped call per step for the
+  whole batch, SAME_STEP auto-reset) and, for batch 1, also the single env `make(...)` (one
+  jitted call per step, `reset()` by the loop when an episode ends).
+* reference: the NumPy CliffCircular as a `gymnasium.Env` (`cliff_gymnasium_np.py`, under
+  `TimeLimit`) in `gymnasium.vector.SyncVectorEnv` with the same SAME_STEP auto-reset, and,
+  for batch 1, the plain env in the same loop as the single adapter env.
+
+Each rate is the best of `--repeats` runs of at least `--seconds` each, after a warm-up; the
+adapter's compile time (its first reset and step) is reported apart.
+
+    python benchmarks/gymnasium_adapter.py                         # batch 1, 64, 1024
+    python benchmarks/gymnasium_adapter.py --batch-sizes 1,16,256,4096 --seconds 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import gymnasium as gym
+import jax
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/, for the reference env
+from cliff_gymnasium_np import make_cliff_gym  # noqa: E402
+
+from synjax.gymnasium import make, make_vec  # noqa: E402
+
+ENV_ID = "CliffCircular-v0"
+N_ACTIONS = 5
+
+
+@dataclasses.dataclass
+class Row:
+    kind: str  # "vector" or "single"
+    batch: int
+    adapter_rate: float  # env steps / s
+    compile_s: float
+    reference_rate: float  # env steps / s
+
+    @property
+    def ratio(self) -> float:
+        return self.adapter_rate / self.reference_rate
+
+
+def best_rate(run: Callable[[int], None], n_envs: int, seconds: float, repeats: int) -> float:
+    """Env steps / s of `run(k)` (k steps of `n_envs` envs): the best of `repeats` timed runs,
+    each of at least `seconds` (its step count found by doubling from one warm-up step)."""
+    run(1)
+    k = 1
+    while True:
+        t0 = time.perf_counter()
+        run(k)
+        dt = time.perf_counter() - t0
+        if dt >= seconds:
+            break
+        k = max(2 * k, int(k * 1.2 * seconds / max(dt, 1e-6)))
+    best = dt
+    for _ in range(repeats - 1):
+        t0 = time.perf_counter()
+        run(k)
+        best = min(best, time.perf_counter() - t0)
+    return n_envs * k / best
+
+
+def vector_loop(envs: gym.vector.VectorEnv, rng: np.random.Generator) -> Callable[[int], None]:
+    """`k` steps of a vector env with NumPy random actions (it resets itself)."""
+    n = envs.num_envs
+
+    def run(k: int) -> None:
+        for _ in range(k):
+            envs.step(rng.integers(0, N_ACTIONS, n))
+
+    return run
+
+
+def single_loop(env: gym.Env, rng: np.random.Generator) -> Callable[[int], None]:
+    """`k` steps of one env with NumPy random actions, `reset()` when an episode ends."""
+
+    def run(k: int) -> None:
+        for _ in range(k):
+            _, _, terminated, truncated, _ = env.step(int(rng.integers(N_ACTIONS)))
+            if terminated or truncated:
+                env.reset()
+
+    return run
+
+
+def measure(kind: str, batch: int, seconds: float, repeats: int) -> Row:
+    """One row: the adapter and the reference at this batch size."""
+    rng = np.random.default_rng(0)
+    t0 = time.perf_counter()
+    if kind == "single":
+        ours = make(ENV_ID)
+        ours.reset(seed=0)
+        ours.step(0)
+    else:
+        ours = make_vec(ENV_ID, num_envs=batch)
+        ours.reset(seed=0)
+        ours.step(np.zeros(batch, np.int64))
+    compile_s = time.perf_counter() - t0
+    if kind == "single":
+        ref = make_cliff_gym()
+        ref.reset(seed=0)
+        run_ours, run_ref = single_loop(ours, rng), single_loop(ref, rng)
+    else:
+        ours.reset(seed=0)
+        ref = gym.vector.SyncVectorEnv(
+            [make_cliff_gym] * batch, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+        )
+        ref.reset(seed=0)
+        run_ours, run_ref = vector_loop(ours, rng), vector_loop(ref, rng)
+    adapter = best_rate(run_ours, batch, seconds, repeats)
+    reference = best_rate(run_ref, batch, seconds, repeats)
+    return Row(kind, batch, adapter, compile_s, reference)
+
+
+def format_table(rows: Sequence[Row]) -> str:
+    """A Markdown table of the rows."""
+    lines = [
+        "| interface | batch | adapter steps/s | compile (s) | NumPy reference via Gymnasium "
+        "steps/s | adapter / reference |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    names = {
+        "single": "`make` vs the reference `gymnasium.Env`",
+        "vector": "`make_vec` vs `SyncVectorEnv` of the reference",
+    }
+    for r in rows:
+        lines.append(
+            f"| {names[r.kind]} | {r.batch} | {r.adapter_rate:,.0f} | {r.compile_s:.2f} "
+            f"| {r.reference_rate:,.0f} | {r.ratio:,.1f}x |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> list[Row]:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument(
+        "--batch-sizes",
+        type=lambda s: [int(x) for x in s.split(",")],
+        default=[1, 64, 1024],
+        help="comma-separated numbers of parallel envs (batch 1 adds the single-env row)",
+    )
+    p.add_argument("--seconds", type=float, default=0.5, help="least duration of a timed run")
+    p.add_argument("--repeats", type=int, default=3, help="timed runs; the best is reported")
+    args = p.parse_args(argv)
+    print(
+        f"jax {jax.__version__}, gymnasium {gym.__version__}, backend {jax.default_backend()} "
+        f"({len(jax.devices())} device(s)), {platform.processor() or platform.machine()}, "
+        f"{os.cpu_count()} cores, load average {os.getloadavg()[0]:.2f} at the start",
+        flush=True,
+    )
+    t0 = time.perf_counter()
+    rows = []
+    for b in args.batch_sizes:
+        kinds = ["single", "vector"] if b == 1 else ["vector"]
+        for kind in kinds:
+            rows.append(measure(kind, b, args.seconds, args.repeats))
+            print(f"  {kind} batch {b}: done", flush=True)
+    print(format_table(rows))
+    print(
+        f"{time.perf_counter() - t0:.0f} s in all; load average {os.getloadavg()[0]:.2f} at the end"
+    )
+    return rows
+
+
+if __name__ == "__main__":
+    main()
