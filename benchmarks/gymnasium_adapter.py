@@ -139,9 +139,10 @@ def format_table(rows: Sequence[Row]) -> str:
         "vector": "`make_vec` vs `SyncVectorEnv` of the reference",
     }
     for r in rows:
+        ratio = f"{r.ratio:.2f}x" if r.ratio < 1 else f"{r.ratio:,.1f}x"
         lines.append(
             f"| {names[r.kind]} | {r.batch} | {r.adapter_rate:,.0f} | {r.compile_s:.2f} "
-            f"| {r.reference_rate:,.0f} | {r.ratio:,.1f}x |"
+            f"| {r.reference_rate:,.0f} | {ratio} |"
         )
     return "\n".join(lines)
 
