@@ -190,6 +190,7 @@ def _build(env_id: str, env_kwargs: dict[str, Any]) -> tuple[Any, Any]:
 
 @functools.lru_cache(maxsize=32)
 def _build_cached(key: tuple[str, tuple[tuple[str, Any], ...]]) -> tuple[Any, Any]:
+    """`synjax.make` of `(env_id, sorted keyword items)`, kept for the next adapter."""
     env_id, items = key
     return synjax.make(env_id, **dict(items))
 
@@ -351,6 +352,7 @@ class _Runner:
 
 @functools.partial(jax.jit, static_argnames=("env",))
 def _camera(env: Any, state: Any, params: Any) -> jax.Array:
+    """River's camera frame of one state, uint8 (img_height, img_width, 3)."""
     return env.render(state, params)
 
 
