@@ -79,6 +79,8 @@ def parse(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--variants", nargs="+", choices=list(VARIANTS), default=None)
     p.add_argument("--out", default=None)
     p.add_argument("--no-compile-cache", action="store_true")
+    p.add_argument("--replot", action="store_true",
+                   help="redraw the figures and results.md of --out from its saved files; no training")  # fmt: skip
     args = p.parse_args(argv)
     river = args.env == "river"
     args.demos = args.demos or ("scripted" if river else "human")
@@ -107,10 +109,14 @@ def threshold_steps(metrics: dict, threshold: float) -> list[float | None]:
 def main(argv: list[str] | None = None) -> int:
     args = parse(sys.argv[1:] if argv is None else argv)
     spec = river_spec(args.obs, args.encoder) if args.env == "river" else CLIFF_SPEC
-    threshold = 10.0 if args.env == "river" else 18.0  # a first lap / the paper's T_reward
+    # The paper's T_reward on each task (the trainer logs the last-100-episode mean return, not
+    # single episodes, so the river's "first lap" is read as reaching T_reward = 4 there).
+    threshold = 4.0 if args.env == "river" else 18.0
     names = [n for n in VARIANTS if args.variants is None or n in args.variants]
     if args.expert_init:
         names = [n for n in names if "history" not in n]
+    if args.replot:
+        return replot(spec, args, names)
     configure_cpu_devices(args.seeds * len(names))
     if not args.no_compile_cache:
         use_compilation_cache(default_compilation_cache())
@@ -159,9 +165,24 @@ def main(argv: list[str] | None = None) -> int:
         cols = ~np.all(np.isnan(m["dataset_size"]), 0)
         row["dataset_rows_added"] = mean_se(np.nansum(m["rows_added"], axis=1)) if cols.any() else None
     summary.update(timing=timing, total_wall_time_s=time.time() - t_start, threshold=threshold,
-                   config=json.loads(base.to_json()))  # fmt: skip
+                   config=json.loads(base.to_json()),
+                   command="python experiments/next_steps.py " + " ".join(sys.argv[1:]))  # fmt: skip
     (out / "results.json").write_text(json.dumps(summary, indent=2))
-    figures(spec, results, final, out, names)
+    figures(spec, {n: r.metrics for n, r in results.items()}, final, out, names)
+    (out / "results.md").write_text(markdown(spec, summary, args, names))
+    print((out / "results.md").read_text())
+    return 0
+
+
+def replot(spec, args, names) -> int:
+    """The figures and results.md of `args.out` again, from its results.json and each
+    variant's metrics.csv."""
+    from synjax.runner import read_metrics_csv
+
+    out = Path(args.out)
+    summary = json.loads((out / "results.json").read_text())
+    metrics = {n: read_metrics_csv(next(out.glob(f"program_*/{n}/metrics.csv"))) for n in names}
+    figures(spec, metrics, summary["final_eval"], out, names)
     (out / "results.md").write_text(markdown(spec, summary, args, names))
     print((out / "results.md").read_text())
     return 0
@@ -188,7 +209,7 @@ def markdown(spec, summary, args, names) -> str:
         + (" (QUICK)" if args.quick else ""),
         "",
         f"Demonstrations: {args.demos}{expert}. Total wall time {summary['total_wall_time_s']:.0f} s "
-        f"(`python experiments/next_steps.py {' '.join(sys.argv[1:])}`). Returns: mean ± "
+        f"(`{summary.get('command', 'python experiments/next_steps.py')}`). Returns: mean ± "
         "standard error over seeds of the last-100-episode training return; threshold steps: "
         f"the mean over the seeds that reach a training return of {summary['threshold']:g}; best "
         "weights: 50 fresh episodes of the best (seed, evaluation) weights, mean ± standard "
@@ -221,7 +242,9 @@ def markdown(spec, summary, args, names) -> str:
     return "\n".join(lines)
 
 
-def figures(spec, results, final, out, names) -> None:
+def figures(spec, metrics, final, out, names) -> None:
+    """curves.png (the paper's methods, then each next step beside PPO+DynamicBC; on
+    CliffCircular a second row zooms on the returns near a full lap) and violins.png."""
     import matplotlib.pyplot as plt
 
     from synjax.plotting import plot_curves
@@ -229,16 +252,22 @@ def figures(spec, results, final, out, names) -> None:
     groups = [("the paper's methods", ("ppo_static_bc", "ppo_dynamic_bc"))] + [
         (f"next step {k}", ("ppo_dynamic_bc",) + v) for k, v in HOPES.items()
     ]
-    fig, axes = plt.subplots(1, len(groups), figsize=(5 * len(groups), 4.2), squeeze=False)
-    for ax, (title, members) in zip(axes[0], groups, strict=True):
-        curves = {VARIANTS[n][0]: (results[n].metrics["env_steps"][0], results[n].metrics["mean_return"])
-                  for n in members if n in results}  # fmt: skip
-        plot_curves(ax, curves, {})
-        if spec.ylim:
-            ax.set_ylim(*spec.ylim)
-        ax.set_title(f"{spec.title}: {title}", fontsize=9)
-        ax.legend(fontsize=7, loc="lower right")
-    axes[0][0].set_ylabel("mean episodic return (last 100 episodes)")
+    zoom = (0.0, 21.0) if spec.env_id.startswith("CliffCircular") else None
+    rows = 2 if zoom else 1
+    fig, axes = plt.subplots(rows, len(groups), figsize=(5 * len(groups), 4.2 * rows), squeeze=False)
+    for col, (title, members) in enumerate(groups):
+        curves = {VARIANTS[n][0]: (metrics[n]["env_steps"][0], metrics[n]["mean_return"])
+                  for n in members if n in metrics}  # fmt: skip
+        for row in range(rows):
+            ax = axes[row][col]
+            plot_curves(ax, curves, {})
+            ylim = zoom if row == 1 else spec.ylim
+            if ylim:
+                ax.set_ylim(*ylim)
+            ax.set_title(f"{spec.title}: {title}" + (" (zoom)" if row == 1 else ""), fontsize=9)
+            ax.legend(fontsize=7, loc="lower right")
+    for row in range(rows):
+        axes[row][0].set_ylabel("mean episodic return (last 100 episodes)")
     fig.tight_layout()
     fig.savefig(out / "curves.png", dpi=110)
     plt.close(fig)
