@@ -7,10 +7,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from flax import struct
+from gymnax.environments import spaces
+from gymnax.environments.environment import EnvParams
 
 import synjax
 from synjax.data.history import stack_history
 from synjax.envs.history import HistoryWrapper, LazyHistoryWrapper, with_history
+from synjax.envs.state_obs import StateObsEnv
 
 
 def _roll(env, params, actions, key):
@@ -88,8 +92,63 @@ def test_stack_history_equals_the_wrapper_on_recorded_episodes():
     assert dones.any()  # the check crossed an episode boundary
 
 
-# rgb compiles the camera three times (a CI minute): slow; state covers the same history logic.
-@pytest.mark.parametrize("obs_mode", ["state", pytest.param("rgb", marks=pytest.mark.slow)])
+@struct.dataclass
+class _CounterState:
+    pos: jax.Array
+    time: jax.Array
+
+
+class _Counter(StateObsEnv):
+    """A tiny StateObsEnv: a random start in 0..9, each action adds 0 or 1, terminated at 12,
+    truncated after 4 steps; the observation shows the position twice."""
+
+    @property
+    def default_params(self):
+        return EnvParams(max_steps_in_episode=4)
+
+    def action_space(self, params=None):
+        return spaces.Discrete(2)
+
+    def observation_space(self, params=None):
+        return spaces.Box(0.0, 20.0, (2,), jnp.float32)
+
+    def reset_state(self, key, params=None):
+        return _CounterState(pos=jax.random.randint(key, (), 0, 10), time=jnp.int32(0))
+
+    def transition(self, key, state, action, params):
+        new = _CounterState(pos=state.pos + action, time=state.time + 1)
+        return new, jnp.float32(action), new.pos >= 12, {}
+
+    def get_obs(self, state, params=None, key=None):
+        return jnp.stack([state.pos, state.pos]).astype(jnp.float32)
+
+
+def test_lazy_step_equals_step_on_a_state_obs_env():
+    env = _Counter()
+    params = env.default_params
+    wrapped = with_history(env, params, obs_k=3, action_k=2)
+    assert type(wrapped) is LazyHistoryWrapper
+    key = jax.random.PRNGKey(5)
+    _, s_a = wrapped.reset(key, params)
+    s_b = s_a
+    step, lazy = jax.jit(wrapped.step), jax.jit(wrapped.step_lazy)
+    get_obs = jax.jit(wrapped.get_obs)
+    ends = 0
+    for i in range(12):
+        k = jax.random.fold_in(key, i)
+        a = jnp.int32(i % 3 != 0)
+        obs_a, s_a, r_a, t_a, tr_a, info_a = step(k, s_a, a, params)
+        obs_b, s_b, r_b, t_b, tr_b, info_b = lazy(k, s_b, a, params)
+        np.testing.assert_array_equal(obs_a, obs_b)
+        assert (float(r_a), bool(t_a), bool(tr_a)) == (float(r_b), bool(t_b), bool(tr_b))
+        np.testing.assert_array_equal(get_obs(info_b["final_state"], params), info_a["final_observation"])
+        ends += bool(t_a | tr_a)
+    assert ends >= 2  # the check crossed episode ends
+
+
+# River's own StateObsEnv (the camera's rgb compiles three times: slow, the counter covers it).
+@pytest.mark.parametrize("obs_mode", [pytest.param("state", marks=pytest.mark.slow),
+                                      pytest.param("rgb", marks=pytest.mark.slow)])  # fmt: skip
 def test_river_lazy_step_equals_step(obs_mode):
     env, params = synjax.make("River-v0", obs_mode=obs_mode, img_size=8, world_res=2.0,
                               max_steps_in_episode=3)
