@@ -33,13 +33,9 @@ def budget_rows(env_id: str, obs_mode: str, widths, epochs, n_eval: int, eval_st
                 seed: int, mistakes: bool) -> list[dict]:
     """One row per (width, epochs): split and full-data accuracies, evaluation of the latter."""
     import synjax
-    from synjax.data.river_demonstrator import (
-        bc_action_match,
-        demo_obs,
-        evaluate_bc_expert,
-        fit_bc_expert,
-        generate_river_demonstrations,
-    )  # fmt: skip
+    from synjax.agents.bc import action_match, demo_obs, evaluate_expert, fit_expert
+    from synjax.data.river_demonstrator import generate_river_demonstrations
+    from synjax.envs.river.env import LAP_REWARD
     from synjax.envs.river.pilot import PilotConfig
 
     env, params = synjax.make(env_id, obs_mode=obs_mode)
@@ -55,10 +51,12 @@ def budget_rows(env_id: str, obs_mode: str, widths, epochs, n_eval: int, eval_st
         for n_epochs in epochs:
             t = time.time()
             hidden = (width, width)
-            net, p, _ = fit_bc_expert(demos, env, params, key, hidden, n_epochs, fit_rows)
-            ok = bc_action_match(net, p, obs, act).all(axis=1)
-            net, p, m = fit_bc_expert(demos, env, params, key, hidden, n_epochs)
-            ev = evaluate_bc_expert(net, p, env, params, jax.random.split(key, 3)[2], n_eval, steps)
+            net, p, _ = fit_expert(demos, env, params, key, hidden=hidden, epochs=n_epochs,
+                                   train_rows=fit_rows)  # fmt: skip
+            ok = action_match(net, p, obs, act).all(axis=1)
+            net, p, m = fit_expert(demos, env, params, key, hidden=hidden, epochs=n_epochs)
+            ev = evaluate_expert(net, p, env, params, jax.random.split(key, 3)[2], n_eval=n_eval,
+                                 eval_steps=steps, full_return=LAP_REWARD)  # fmt: skip
             rows.append({
                 "hidden": list(hidden), "epochs": n_epochs,
                 "fit_accuracy": float(ok[~held].mean()), "heldout_accuracy": float(ok[held].mean()),

@@ -1,32 +1,51 @@
-"""Environment registry: `synjax.make(env_id)` for synjax envs, falling through to gymnax."""
+"""Environment registry: `synjax.make(env_id)` for synjax envs, falling through to gymnax.
+
+One explicit table (`SYNJAX_ENVS`) maps each synjax id to the function that builds it; the env
+modules never import this one, so the layers point one way (the registry above the envs).
+
+The table names modules rather than importing them, and this module imports nothing of JAX at
+import time: importing gymnax (which every env module does) initialises the JAX backend, and
+the CLI must choose the CPU device count, or start `jax.distributed`, before that
+(`synjax.train`). This is the one place where that constraint is handled: an env module is
+imported on the first `make` (or `known_ids`) that needs it.
+
+An observation mode that is a wrapper around another one (`latent`: the camera's rgb image
+through a frozen VAE encoder, `synjax.vision.latent`) is composed here too, so the envs do not
+import the vision package.
+"""
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
 from typing import Any
 
-# gymnax is imported inside the functions below: importing it initialises the JAX backend, and
-# the CLI must be able to choose the number of CPU devices first (see synjax.train).
-
 EnvFactory = Callable[..., tuple[Any, Any]]
-_REGISTRY: dict[str, EnvFactory] = {}
+
+# id -> (module, function, fixed keyword arguments): `function(**fixed, **kwargs)` builds it.
+SYNJAX_ENVS: dict[str, tuple[str, str, dict[str, Any]]] = {
+    "CliffCircular-v0": ("synjax.envs.cliff_circular", "make_cliff_circular", {}),
+    "River-v0": ("synjax.envs.river", "make_river", {}),
+    "River-heldout-v0": ("synjax.envs.river", "make_river", {"river": "heldout"}),
+    "River-file-v0": ("synjax.envs.river", "make_river_file", {}),
+}
+# obs_mode -> (module, function): `function(make_inner, encoder_path, **kwargs)` wraps the env
+# that `make_inner` builds (the synjax envs whose observation modes include rgb).
+OBS_WRAPPERS: dict[str, tuple[str, str]] = {"latent": ("synjax.vision.latent", "make_latent")}
+_USER_ENVS: dict[str, EnvFactory] = {}  # register()
 
 
 def register(env_id: str, factory: EnvFactory) -> None:
-    """Register `factory(**kwargs) -> (env, env_params)` under `env_id`."""
-    if env_id in _REGISTRY:
+    """Register your own `factory(**kwargs) -> (env, env_params)` under `env_id`."""
+    if env_id in SYNJAX_ENVS or env_id in _USER_ENVS:
         raise ValueError(f"environment id {env_id!r} is already registered")
-    _REGISTRY[env_id] = factory
-
-
-def _load_envs() -> None:
-    import synjax.envs  # noqa: F401  (registers the synjax environments)
+    _USER_ENVS[env_id] = factory
 
 
 def registered_ids() -> list[str]:
-    """The synjax environment ids (gymnax's own ids are accepted by `make` too)."""
-    _load_envs()
-    return sorted(_REGISTRY)
+    """The synjax environment ids, and those given to `register` (gymnax's own ids are
+    accepted by `make` too)."""
+    return sorted([*SYNJAX_ENVS, *_USER_ENVS])
 
 
 def known_ids() -> list[str]:
@@ -40,6 +59,10 @@ def is_known(env_id: str) -> bool:
     return env_id in known_ids()
 
 
+def _function(module: str, name: str) -> Callable[..., Any]:
+    return getattr(importlib.import_module(module), name)
+
+
 def make(env_id: str, **kwargs: Any) -> tuple[Any, Any]:
     """Build an environment and its default parameters.
 
@@ -47,13 +70,24 @@ def make(env_id: str, **kwargs: Any) -> tuple[Any, Any]:
     options the env documents); any gymnax id is passed to `gymnax.make(env_id, **kwargs)`.
 
     Raises:
-        ValueError: for an unknown id, listing the known ones.
+        ValueError: for an unknown id, listing the known ones, or an option the id fixes.
     """
+    if env_id in _USER_ENVS:
+        return _USER_ENVS[env_id](**kwargs)
+    if env_id in SYNJAX_ENVS:
+        module, name, fixed = SYNJAX_ENVS[env_id]
+        clash = sorted(set(fixed) & set(kwargs))
+        if clash:
+            raise ValueError(f"{env_id} fixes {clash} (to {[fixed[k] for k in clash]}); use "
+                             "River-v0 or River-file-v0 to choose them")  # fmt: skip
+        build = _function(module, name)
+        kwargs = {**fixed, **kwargs}
+        wrapper = OBS_WRAPPERS.get(kwargs.get("obs_mode"))
+        if wrapper is not None:
+            return _function(*wrapper)(build, kwargs.pop("encoder_path", None), **kwargs)
+        return build(**kwargs)
     import gymnax
 
-    _load_envs()
-    if env_id in _REGISTRY:
-        return _REGISTRY[env_id](**kwargs)
     if env_id in gymnax.registered_envs:
         return gymnax.make(env_id, **kwargs)
     raise ValueError(

@@ -1,5 +1,10 @@
 """The behaviour-cloning expert: maximum likelihood with an entropy bonus, pure and jittable.
 
+BC is an agent of its own: the synergy trainer (`synjax.agents.synergy`) trains its expert
+with `bc_train`, and `fit_expert` / `expert_report` fit and evaluate one on demonstrations
+with the same settings (`TrainConfig`'s bc_* fields) for the demonstrators' reports and the
+experiments (`python -m synjax.agents.bc`: the river pilot's demonstrations and their expert).
+
 `bc_train` runs `epochs` passes over a fixed-size set of dataset rows with a validity mask
 (`rows`, `row_valid`), in minibatches of `minibatch_size`; a partly filled last minibatch is
 averaged over its valid rows and an empty one changes nothing (as a data loader over the valid
@@ -19,8 +24,11 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from synjax.agents.networks import PolicyNet, action_distribution
-from synjax.data.buffer import ExpertDataset
+from synjax.agents.config import TrainConfig
+from synjax.agents.evaluation import evaluate
+from synjax.agents.networks import PolicyNet, action_dims_of, action_distribution
+from synjax.data.buffer import ExpertDataset, from_demonstrations
+from synjax.data.demos import Demonstrations
 
 
 def bc_optimizer(lr: jax.Array) -> optax.GradientTransformation:
@@ -161,3 +169,88 @@ def load_expert_weights(
         for i, n in enumerate(names)
     }  # fmt: skip
     return {"params": {"policy": {"MLP_0": layers}}}
+
+
+def demo_obs(demos: Demonstrations, env: Any, env_params: Any) -> np.ndarray:
+    """The demonstrations' rows in the env's observation shape (images back from flat rows;
+    pixel values 0..255 as they are, since the CNN torso scales every input by 1/255)."""
+    obs_shape = tuple(env.observation_space(env_params).shape)
+    return np.asarray(demos.obs, np.float32).reshape((demos.n_steps,) + obs_shape)
+
+
+def fit_expert(
+    demos: Demonstrations, env: Any, env_params: Any, key: jax.Array, *,
+    config: TrainConfig | None = None, hidden: tuple[int, ...] | None = None,
+    epochs: int | None = None, train_rows: np.ndarray | None = None,
+) -> tuple[PolicyNet, Any, dict[str, float]]:  # fmt: skip
+    """A BC expert fitted to `demos` (or to its rows `train_rows`) as the trainer fits its
+    initial one: `PolicyNet(config.bc_hidden)` (the CNN torso for image observations), Adam at
+    `config.bc_lr`, minibatches of `config.bc_minibatch_size`, entropy bonus
+    `config.bc_ent_coef`, `config.bc_init_epochs` epochs (`config` defaults to `TrainConfig()`;
+    `hidden` and `epochs` override it).
+
+    Returns `(net, params, metrics)`; metrics: `bc_accuracy` (all branches right) and `bc_nll`
+    on the training rows after training.
+    """
+    c = TrainConfig() if config is None else config
+    hidden = tuple(c.bc_hidden if hidden is None else hidden)
+    epochs = c.bc_init_epochs if epochs is None else epochs
+    dims, multi = action_dims_of(env.action_space(env_params))
+    obs = demo_obs(demos, env, env_params)
+    net = PolicyNet(dims, hidden, "cnn" if obs.ndim == 4 else "mlp")
+    k_init, k_train, _ = jax.random.split(key, 3)  # the third: the caller's evaluation key
+    params = net.init(k_init, jnp.asarray(obs[:1]))
+    lr, ent = jnp.float32(c.bc_lr), jnp.float32(c.bc_ent_coef)
+    opt_state = bc_optimizer(lr).init(params)
+    data = from_demonstrations(obs, demos.act, demos.n_steps + 1)
+    rows = jnp.arange(demos.n_steps) if train_rows is None else jnp.asarray(train_rows)
+    train = jax.jit(lambda p, o, d, k: bc_train(
+        net, p, o, d, rows, jnp.ones_like(rows, bool), k, epochs, c.bc_minibatch_size, lr, ent,
+        multi))  # fmt: skip
+    params, _, m = train(params, opt_state, data, k_train)  # data as an argument, not a constant
+    return net, params, {"bc_accuracy": float(m["bc_accuracy"]), "bc_nll": float(m["bc_nll"])}
+
+
+def action_match(net: PolicyNet, params: Any, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
+    """`(rows, n_branches)` bool: the expert's greedy action equals the demonstrated one, per
+    branch (one column for a single-branch action)."""
+    multi = len(net.action_dims) > 1
+    mode = action_distribution(net.apply(params, jnp.asarray(obs)), net.action_dims, multi).mode()
+    return (np.asarray(mode) == np.asarray(act)).reshape(len(obs), -1)
+
+
+def evaluate_expert(
+    net: PolicyNet, params: Any, env: Any, env_params: Any, key: jax.Array, *, n_eval: int,
+    eval_steps: int, full_return: float,
+) -> dict[str, float]:  # fmt: skip
+    """`n_eval` fresh episodes of up to `eval_steps` steps with greedy and with sampled actions:
+    `eval_{greedy,sampled}_{mean,std,max,length,laps}` (laps: return >= `full_return`)."""
+    multi = len(net.action_dims) > 1
+    out = {}
+    for greedy in (True, False):
+        res = jax.jit(lambda k, g=greedy: evaluate(
+            k, lambda o: net.apply(params, o), env, env_params, n_eval, eval_steps, net.action_dims,
+            multi, g, False))(key)  # fmt: skip
+        name = "greedy" if greedy else "sampled"
+        ret = np.asarray(res.returns)
+        out[f"eval_{name}_mean"] = float(ret.mean())
+        out[f"eval_{name}_std"] = float(ret.std())
+        out[f"eval_{name}_max"] = float(ret.max())
+        out[f"eval_{name}_length"] = float(np.asarray(res.lengths).mean())
+        out[f"eval_{name}_laps"] = int((ret >= full_return - 1e-4).sum())
+    return out
+
+
+def expert_report(
+    demos: Demonstrations, env: Any, env_params: Any, *, seed: int, n_eval: int, eval_steps: int,
+    full_return: float, config: TrainConfig | None = None,
+) -> dict[str, Any]:  # fmt: skip
+    """The BC expert on `demos` (`fit_expert`'s settings): accuracy overall and per branch, and
+    its evaluation (`evaluate_expert`)."""
+    key = jax.random.PRNGKey(seed)
+    net, params, out = fit_expert(demos, env, env_params, key, config=config)
+    match = action_match(net, params, demo_obs(demos, env, env_params), demos.act)
+    out["branch_accuracy"] = [float(x) for x in match.mean(axis=0)]
+    out.update(evaluate_expert(net, params, env, env_params, jax.random.split(key, 3)[2],
+                               n_eval=n_eval, eval_steps=eval_steps, full_return=full_return))  # fmt: skip
+    return out

@@ -33,8 +33,8 @@ from synjax.envs.river.env import EVENT_LAP, EVENT_NAMES, RiverEnv
 from synjax.envs.river.pilot import PilotConfig, pilot_action
 
 __all__ = [
-    "bc_action_match", "demo_obs", "evaluate_bc_expert", "fit_bc_expert",
-    "generate_river_demonstrations", "river_of", "river_demo_stats", "rollout_pilot",
+    "generate_river_demonstrations", "pilot_lap_stats", "river_of", "river_demo_stats",
+    "rollout_pilot",
 ]
 
 
@@ -189,89 +189,20 @@ def pilot_lap_stats(key: jax.Array, env: RiverEnv, env_params: Any, config: Pilo
     }
 
 
-BC_DIMS = (3, 3, 3, 3)  # the river's four keyboard branches, three choices each
-
-
-def demo_obs(demos: Demonstrations, env: Any, env_params: Any) -> np.ndarray:
-    """The demonstrations' rows in the env's observation shape (images back from flat rows;
-    pixel values 0..255 as they are, since the CNN torso scales every input by 1/255)."""
-    obs_shape = tuple(env.observation_space(env_params).shape)
-    return np.asarray(demos.obs, np.float32).reshape((demos.n_steps,) + obs_shape)
-
-
-def fit_bc_expert(
-    demos: Demonstrations, env: Any, env_params: Any, key: jax.Array,
-    hidden: tuple[int, ...] = (32, 32), epochs: int = 50, train_rows: np.ndarray | None = None,
-) -> tuple[Any, Any, dict]:
-    """A BC expert (`PolicyNet(hidden)`, Adam 1e-3, minibatch 32, entropy 1e-3, the trainer's
-    settings) fitted to `demos` (or to its rows `train_rows`) for `epochs` epochs.
-
-    Returns `(net, params, metrics)`; metrics: `bc_accuracy` (strict: all four branches right)
-    and `bc_nll` on the training rows after training."""
-    from synjax.agents import bc
-    from synjax.agents.networks import PolicyNet
-    from synjax.data.buffer import from_demonstrations
-
-    obs = demo_obs(demos, env, env_params)
-    image = obs.ndim == 4
-    net = PolicyNet(BC_DIMS, tuple(hidden), "cnn" if image else "mlp")
-    k_init, k_train, _ = jax.random.split(key, 3)  # the third: the caller's evaluation key
-    params = net.init(k_init, jnp.asarray(obs[:1]))
-    lr, ent = jnp.float32(1e-3), jnp.float32(1e-3)
-    opt_state = bc.bc_optimizer(lr).init(params)
-    data = from_demonstrations(obs, demos.act, demos.n_steps + 1)
-    rows = jnp.arange(demos.n_steps) if train_rows is None else jnp.asarray(train_rows)
-    train = jax.jit(lambda p, o, d, k: bc.bc_train(net, p, o, d, rows, jnp.ones_like(rows, bool),
-                                                   k, epochs, 32, lr, ent, True))
-    params, _, m = train(params, opt_state, data, k_train)  # data as an argument, not a constant
-    return net, params, {"bc_accuracy": float(m["bc_accuracy"]), "bc_nll": float(m["bc_nll"])}
-
-
-def bc_action_match(net: Any, params: Any, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
-    """(rows, 4) bool: the expert's greedy action equals the demonstrated one, per branch."""
-    from synjax.agents.networks import action_distribution
-
-    mode = action_distribution(net.apply(params, jnp.asarray(obs)), BC_DIMS, True).mode()
-    return np.asarray(mode) == np.asarray(act)
-
-
-def evaluate_bc_expert(net: Any, params: Any, env: Any, env_params: Any, key: jax.Array,
-                       n_eval: int, eval_steps: int) -> dict:
-    """`n_eval` fresh episodes of up to `eval_steps` steps with greedy and with sampled actions:
-    `eval_{greedy,sampled}_{mean,std,max,length,laps}` (laps: return >= the lap reward)."""
-    from synjax.agents.evaluation import evaluate
-    from synjax.envs.river.env import LAP_REWARD
-
-    out = {}
-    for greedy in (True, False):
-        res = jax.jit(lambda k, g=greedy: evaluate(
-            k, lambda o: net.apply(params, o), env, env_params, n_eval, eval_steps, BC_DIMS, True,
-            g, False))(key)
-        name = "greedy" if greedy else "sampled"
-        ret = np.asarray(res.returns)
-        out[f"eval_{name}_mean"] = float(ret.mean())
-        out[f"eval_{name}_std"] = float(ret.std())
-        out[f"eval_{name}_max"] = float(ret.max())
-        out[f"eval_{name}_length"] = float(np.asarray(res.lengths).mean())
-        out[f"eval_{name}_laps"] = int((ret >= LAP_REWARD - 1e-4).sum())
-    return out
-
-
-def _bc_report(demos: Demonstrations, env: Any, env_params: Any, seed: int, n_eval: int,
-               eval_steps: int, epochs: int = 50) -> dict:
-    """The BC expert on `demos` (PolicyNet (32, 32), the trainer's settings): accuracy overall
-    and per branch, and its evaluation."""
-    key = jax.random.PRNGKey(seed)
-    net, params, out = fit_bc_expert(demos, env, env_params, key, (32, 32), epochs)
-    k_eval = jax.random.split(key, 3)[2]
-    match = bc_action_match(net, params, demo_obs(demos, env, env_params), demos.act)
-    out["branch_accuracy"] = [float(x) for x in match.mean(axis=0)]
-    out.update(evaluate_bc_expert(net, params, env, env_params, k_eval, n_eval, eval_steps))
-    return out
+def add_demo_arguments(ap: Any) -> None:
+    """The CLI options that choose the env and the demonstrations (`--env-id`, `--obs-mode`,
+    `--img-size`, `--seed`, `--n-traj`, `--traj-len`), for an `argparse.ArgumentParser`."""
+    ap.add_argument("--env-id", default="River-v0")
+    ap.add_argument("--obs-mode", default="state")
+    ap.add_argument("--img-size", type=int, default=64, help="rgb only")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--n-traj", type=int, default=50)
+    ap.add_argument("--traj-len", type=int, default=50)
 
 
 def main(argv: list[str] | None = None) -> None:
-    """`python -m synjax.data.river_demonstrator --obs-mode state [--laps N] [--bc] [--save F]`."""
+    """`python -m synjax.data.river_demonstrator --obs-mode state [--laps N] [--save F]`
+    (the BC expert fitted to these demonstrations: `python -m synjax.agents.bc`)."""
     import argparse
     import json
     import time
@@ -279,16 +210,8 @@ def main(argv: list[str] | None = None) -> None:
     import synjax
 
     ap = argparse.ArgumentParser(description=main.__doc__)
-    ap.add_argument("--env-id", default="River-v0")
-    ap.add_argument("--obs-mode", default="state")
-    ap.add_argument("--img-size", type=int, default=64)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--n-traj", type=int, default=50)
-    ap.add_argument("--traj-len", type=int, default=50)
+    add_demo_arguments(ap)
     ap.add_argument("--laps", type=int, default=0, help="also run N whole pilot episodes")
-    ap.add_argument("--bc", action="store_true", help="train and evaluate the BC expert")
-    ap.add_argument("--n-eval", type=int, default=20)
-    ap.add_argument("--eval-steps", type=int, default=None)
     ap.add_argument("--save", default=None)
     a = ap.parse_args(argv)
     kw = {"obs_mode": a.obs_mode}
@@ -314,12 +237,6 @@ def main(argv: list[str] | None = None) -> None:
     report["demos"]["seconds"] = round(time.time() - t, 1)
     if a.save:
         demos.save(a.save)
-    if a.bc:
-        t = time.time()
-        steps = a.eval_steps or int(params.max_steps_in_episode)
-        report["bc"] = _bc_report(demos, env, params, a.seed, a.n_eval, steps)
-        report["bc"]["eval_steps"] = steps
-        report["bc"]["seconds"] = round(time.time() - t, 1)
     print(json.dumps(report, indent=1))
 
 

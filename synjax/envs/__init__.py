@@ -1,4 +1,4 @@
-"""synjax environments (gymnax 1.0 API). Importing this module registers them."""
+"""synjax environments (gymnax 1.0 API); `synjax.make` builds them by id (`synjax.registry`)."""
 
 from synjax.envs import cliff_circular as cliff_circular
 from synjax.envs import river as river

@@ -28,8 +28,6 @@ import numpy as np
 from flax import struct
 from gymnax.environments import environment, spaces
 
-from synjax.registry import register
-
 GRID = 12
 N_CELLS = GRID * GRID
 CLIFF_REWARD = -100.0
@@ -398,5 +396,3 @@ def make_cliff_circular(**overrides: Any) -> tuple[CliffCircular, EnvParams]:
         )
     return CliffCircular(), params
 
-
-register("CliffCircular-v0", make_cliff_circular)

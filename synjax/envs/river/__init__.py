@@ -25,7 +25,6 @@ from synjax.envs.river import geometry
 from synjax.envs.river.env import OBS_MODES, EnvParams, EnvState, RiverEnv
 from synjax.envs.river.follower import follower_action
 from synjax.envs.river.world import check_world_size
-from synjax.registry import register
 
 __all__ = [
     "EnvParams",
@@ -34,6 +33,7 @@ __all__ = [
     "follower_action",
     "geometry",
     "make_river",
+    "make_river_file",
     "render_topdown",
     "write_episode_media",
 ]
@@ -91,11 +91,8 @@ def make_river(
     if params.obs_mode not in OBS_MODES:
         raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {params.obs_mode!r}")
     if params.obs_mode == "latent":  # the rgb env through a frozen VAE encoder (synjax.vision)
-        from synjax.vision.latent import make_latent
-
-        kw = dict(river=river, river_path=river_path, segment_length=segment_length,
-                  bridges=bridges, world_res=world_res, world_seed=world_seed, img_size=img_size)
-        return make_latent(make_river, encoder_path, **kw, **overrides)
+        raise ValueError("obs_mode='latent' wraps the rgb env in synjax.vision.latent: build it "
+                         "with synjax.make('River-v0', obs_mode='latent', encoder_path=...)")  # fmt: skip
     if encoder_path is not None:
         raise ValueError("encoder_path is only used with obs_mode='latent'")
     if params.img_height < 8 or params.img_width < 8:
@@ -118,12 +115,8 @@ def make_river(
     return env, params
 
 
-def _make_file(river_path: str | Path | None = None, **kwargs: Any):
+def make_river_file(river_path: str | Path | None = None, **kwargs: Any):
+    """`make_river(river_path=river_path, **kwargs)`, with river_path required (River-file-v0)."""
     if river_path is None:
         raise ValueError("River-file-v0 needs river_path='...json' (our format or a Unity export)")
     return make_river(river_path=river_path, **kwargs)
-
-
-register("River-v0", make_river)
-register("River-heldout-v0", functools.partial(make_river, "heldout"))
-register("River-file-v0", _make_file)

@@ -147,12 +147,13 @@ def test_default_demonstrations_river_branch():
 def test_fit_bc_expert_trains_on_the_given_rows_only():
     """The expert's reported accuracy is over its training rows, and those rows are the ones
     asked for: fitted to the first 10 trajectories, it matches them better than the rest."""
-    from synjax.data.river_demonstrator import bc_action_match, demo_obs, fit_bc_expert
+    from synjax.agents.bc import action_match, demo_obs, fit_expert
 
     env, params = synjax.make("River-v0", obs_mode="state")
     demos = generate_river_demonstrations(jax.random.PRNGKey(0), env, params, n_traj=20)
     rows = np.nonzero(demos.episode < 10)[0]
-    net, p, m = fit_bc_expert(demos, env, params, jax.random.PRNGKey(1), (64, 64), 60, rows)
-    ok = bc_action_match(net, p, demo_obs(demos, env, params), demos.act).all(axis=1)
+    net, p, m = fit_expert(demos, env, params, jax.random.PRNGKey(1), hidden=(64, 64), epochs=60,
+                           train_rows=rows)  # fmt: skip
+    ok = action_match(net, p, demo_obs(demos, env, params), demos.act).all(axis=1)
     assert m["bc_accuracy"] == pytest.approx(ok[rows].mean(), abs=1e-6)
     assert ok[rows].mean() > ok[demos.episode >= 10].mean()
