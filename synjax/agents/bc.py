@@ -66,6 +66,7 @@ def bc_train(
     params: Any,
     opt_state: Any,
     dataset: ExpertDataset,
+    *,
     rows: jax.Array,
     row_valid: jax.Array,
     key: jax.Array,
@@ -205,8 +206,8 @@ def fit_expert(
     data = from_demonstrations(obs, demos.act, demos.n_steps + 1)
     rows = jnp.arange(demos.n_steps) if train_rows is None else jnp.asarray(train_rows)
     train = jax.jit(lambda p, o, d, k: bc_train(
-        net, p, o, d, rows, jnp.ones_like(rows, bool), k, epochs, c.bc_minibatch_size, lr, ent,
-        multi))  # fmt: skip
+        net, p, o, d, rows=rows, row_valid=jnp.ones_like(rows, bool), key=k, epochs=epochs,
+        minibatch_size=c.bc_minibatch_size, lr=lr, ent_coef=ent, multi=multi))  # fmt: skip
     params, _, m = train(params, opt_state, data, k_train)  # data as an argument, not a constant
     return net, params, {"bc_accuracy": float(m["bc_accuracy"]), "bc_nll": float(m["bc_nll"])}
 
@@ -229,8 +230,8 @@ def evaluate_expert(
     out = {}
     for greedy in (True, False):
         res = jax.jit(lambda k, g=greedy: evaluate(
-            k, lambda o: net.apply(params, o), env, env_params, n_eval, eval_steps, net.action_dims,
-            multi, g, False))(key)  # fmt: skip
+            k, lambda o: net.apply(params, o), env, env_params, n_episodes=n_eval,
+            max_steps=eval_steps, action_dims=net.action_dims, multi=multi, greedy=g))(key)  # fmt: skip
         name = "greedy" if greedy else "sampled"
         ret = np.asarray(res.returns)
         out[f"eval_{name}_mean"] = float(ret.mean())

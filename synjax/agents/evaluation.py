@@ -36,12 +36,13 @@ def evaluate(
     logits_fn: Callable[[jax.Array], jax.Array],
     env: Any,
     env_params: Any,
+    *,
     n_episodes: int,
     max_steps: int,
     action_dims: ActionDims,
     multi: bool,
     greedy: bool | jax.Array,
-    record: bool,
+    record: bool = False,
 ) -> EvalResult:
     """Run `n_episodes` fresh episodes of the policy `logits_fn(obs_batch) -> logits`.
 
@@ -146,8 +147,8 @@ def evaluate_policies(
         return jnp.concatenate(out)
 
     def run(k):
-        return evaluate(k, logits_fn, env, env_params, total, max_steps, action_dims, multi,
-                        greedy, False).returns  # fmt: skip
+        return evaluate(k, logits_fn, env, env_params, n_episodes=total, max_steps=max_steps,
+                        action_dims=action_dims, multi=multi, greedy=greedy).returns  # fmt: skip
 
     returns = jax.jit(run)(key)
     bounds = np.cumsum([0, *sizes]) * per_policy

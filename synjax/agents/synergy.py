@@ -217,9 +217,10 @@ class ExpertSetup:
                                             jnp.ones(n, jnp.float32), self.multi)}  # fmt: skip
         else:
             params, opt_state, m = bc.bc_train(
-                self.network, params, opt_state, dataset, jnp.arange(n), jnp.ones(n, bool),
-                k_train, c.bc_init_epochs, c.bc_minibatch_size, hp.bc_lr, hp.bc_ent_coef,
-                self.multi,
+                self.network, params, opt_state, dataset, rows=jnp.arange(n),
+                row_valid=jnp.ones(n, bool), key=k_train, epochs=c.bc_init_epochs,
+                minibatch_size=c.bc_minibatch_size, lr=hp.bc_lr, ent_coef=hp.bc_ent_coef,
+                multi=self.multi,
             )  # fmt: skip
         has_expert = self.lanes.switch("has_expert", hp)
         return SynergyState(
@@ -252,8 +253,9 @@ class ExpertSetup:
     def _eval(self, key: jax.Array, net: Any, params: Any, record: bool):
         c = self.config
         return evaluate(
-            key, lambda o: net.apply(params, o), self.env, self.env_params, c.n_eval_episodes,
-            self.eval_steps, self.action_dims, self.multi, c.eval_greedy, record,
+            key, lambda o: net.apply(params, o), self.env, self.env_params,
+            n_episodes=c.n_eval_episodes, max_steps=self.eval_steps, action_dims=self.action_dims,
+            multi=self.multi, greedy=c.eval_greedy, record=record,
         )  # fmt: skip
 
     def evaluate_now(
@@ -357,8 +359,10 @@ class ExpertSetup:
 
         def retrain(s):
             p, o, bm = bc.bc_train(
-                self.network, s.expert_params, s.expert_opt_state, dataset, rows, row_valid, key,
-                c.bc_retrain_epochs, c.bc_minibatch_size, hp.bc_lr, hp.bc_ent_coef, self.multi,
+                self.network, s.expert_params, s.expert_opt_state, dataset, rows=rows,
+                row_valid=row_valid, key=key, epochs=c.bc_retrain_epochs,
+                minibatch_size=c.bc_minibatch_size, lr=hp.bc_lr, ent_coef=hp.bc_ent_coef,
+                multi=self.multi,
             )  # fmt: skip
             return s.replace(expert_params=p, expert_opt_state=o, expert_accuracy=bm["bc_accuracy"])
 

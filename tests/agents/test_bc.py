@@ -38,7 +38,7 @@ train = jax.jit(bc.bc_train, static_argnames=("network", "epochs", "minibatch_si
 def run(net, params, ds, rows, valid, epochs, multi, seed=0):
     opt = bc.bc_optimizer(jnp.float32(3e-3)).init(params)
     return train(
-        net, params, opt, ds, rows, valid, jax.random.PRNGKey(seed), epochs=epochs,
+        net, params, opt, ds, rows=rows, row_valid=valid, key=jax.random.PRNGKey(seed), epochs=epochs,
         minibatch_size=16, lr=jnp.float32(3e-3), ent_coef=jnp.float32(1e-3), multi=multi,
     )  # fmt: skip
 
@@ -208,8 +208,8 @@ def test_the_papers_expert_flies_as_the_reference_measured():
     env, params = synjax.make("CliffCircular-v0")
     w = load_expert_weights(PAPER_EXPERT, (32, 32), 25, 5)
     net = PolicyNet((5,), (32, 32), "mlp")
-    res = evaluate(jax.random.PRNGKey(7), lambda o: net.apply(w, o), env, params, 4000, 128, (5,),
-                   False, True, False)  # fmt: skip
+    res = evaluate(jax.random.PRNGKey(7), lambda o: net.apply(w, o), env, params, n_episodes=4000,
+                   max_steps=128, action_dims=(5,), multi=False, greedy=True)  # fmt: skip
     ret = np.asarray(res.returns)
     assert 0.65 <= (ret == 20).mean() <= 0.73
     assert 0.13 <= (ret < 0).mean() <= 0.20

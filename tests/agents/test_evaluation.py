@@ -45,7 +45,8 @@ def test_evaluate_matches_the_plain_loop(env_id, kw, greedy):
     logits_fn = lambda o: jnp.tanh(o.astype(jnp.float32) @ w)  # a fixed, state-dependent policy
     n, max_steps, key = 5, 60, jax.random.key(3)
     res = jax.jit(
-        lambda k: evaluate(k, logits_fn, env, params, n, max_steps, dims, multi, greedy, True)
+        lambda k: evaluate(k, logits_fn, env, params, n_episodes=n, max_steps=max_steps,
+                           action_dims=dims, multi=multi, greedy=greedy, record=True)
     )(key)
     ret, length, obs, act, valid = _reference(key, logits_fn, env, params, n, max_steps, dims,
                                               multi, greedy)  # fmt: skip
@@ -63,7 +64,8 @@ def test_evaluate_without_recording_has_no_trajectories():
     env, params = synjax.make("CliffCircular-v0")
     dims, multi = action_dims_of(env.action_space(params))
     logits_fn = lambda o: jnp.zeros((o.shape[0], sum(dims)))
-    res = evaluate(jax.random.key(0), logits_fn, env, params, 3, 20, dims, multi, False, False)
+    res = evaluate(jax.random.key(0), logits_fn, env, params, n_episodes=3, max_steps=20,
+                   action_dims=dims, multi=multi, greedy=False)
     assert res.obs is None and res.actions is None and res.valid.shape == (3, 20)
     assert np.all(np.asarray(res.lengths) == np.asarray(res.valid).sum(1))
 
