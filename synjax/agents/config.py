@@ -4,9 +4,10 @@ Fields are of two kinds (rejax-style):
 
 * **static** fields give shapes or program structure (env id, env count, rollout length,
   network sizes, the method, evaluation sizes). Changing one recompiles.
-* **traced** fields (`TRACED_FIELDS`) are plain numbers that enter the compiled program as
-  array inputs (`Hyperparams`), so a grid of them is `vmap`ped like seeds: one compile for a
-  whole sweep (`make_train(...)(keys, hparams)` with a leading axis on both).
+* **traced** fields, declared with `traced(default)` at the field (`TRACED_FIELDS` lists
+  them), are plain numbers that enter the compiled program as array inputs (`Hyperparams`,
+  which has one field per traced field), so a grid of them is `vmap`ped like seeds: one
+  compile for a whole sweep (`make_train(...)(keys, hparams)` with a leading axis on both).
 * **lane** fields (`LANE_FIELDS`: `method`, `action_target`, `w3_switch`, `dataset_selection`,
   `action_filter`) choose which parts
   of the program a run uses. A program built for several values of them (`LaneValues`) takes
@@ -24,7 +25,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal, get_args
 
 import jax
 import jax.numpy as jnp
@@ -33,12 +34,22 @@ from flax import struct
 from synjax.data.demos import HUMAN_DEMONSTRATIONS, human_demonstrations_path
 
 Method = Literal["ppo", "static_bc", "ppo_static_bc", "ppo_dynamic_bc"]
+ActionTarget = Literal["soft", "argmax", "sample"]
+W3Switch = Literal["beat_expert", "threshold", "never", "follow"]
+DatasetSelection = Literal["returns", "advantage", "both"]
+ActionFilter = Literal["none", "advantage"]
 DEMO_SOURCES: tuple[str, ...] = ("auto", "human", "scripted")  # besides a file's path
-METHODS: tuple[str, ...] = ("ppo", "static_bc", "ppo_static_bc", "ppo_dynamic_bc")
-ACTION_TARGETS: tuple[str, ...] = ("soft", "argmax", "sample")
-W3_SWITCHES: tuple[str, ...] = ("beat_expert", "threshold", "never", "follow")
-DATASET_SELECTIONS: tuple[str, ...] = ("returns", "advantage", "both")
-ACTION_FILTERS: tuple[str, ...] = ("none", "advantage")
+METHODS: tuple[str, ...] = get_args(Method)
+ACTION_TARGETS: tuple[str, ...] = get_args(ActionTarget)
+W3_SWITCHES: tuple[str, ...] = get_args(W3Switch)
+DATASET_SELECTIONS: tuple[str, ...] = get_args(DatasetSelection)
+ACTION_FILTERS: tuple[str, ...] = get_args(ActionFilter)
+
+
+def traced(default: float) -> Any:
+    """A traced field of `TrainConfig`: a number that enters the compiled program as an array
+    (a field of `Hyperparams`), so values of it over the lanes of a sweep share one program."""
+    return dataclasses.field(default=default, metadata={"traced": True})
 
 
 @dataclass(frozen=True)
@@ -85,19 +96,19 @@ class TrainConfig:
     """Normalise advantages per minibatch (SB3 default)."""
 
     # --- PPO: traced ---------------------------------------------------------------------
-    lr: float = 3e-4
+    lr: float = traced(3e-4)
     """Adam learning rate (traced)."""
-    gamma: float = 0.99
+    gamma: float = traced(0.99)
     """Discount (traced)."""
-    gae_lambda: float = 0.95
+    gae_lambda: float = traced(0.95)
     """GAE lambda (traced)."""
-    clip_eps: float = 0.2
+    clip_eps: float = traced(0.2)
     """PPO clip range (traced)."""
-    ent_coef: float = 0.0
+    ent_coef: float = traced(0.0)
     """Entropy bonus coefficient (traced)."""
-    vf_coef: float = 0.5
+    vf_coef: float = traced(0.5)
     """Value-loss coefficient (traced)."""
-    max_grad_norm: float = 0.5
+    max_grad_norm: float = traced(0.5)
     """Global gradient-norm clip (traced)."""
 
     # --- evaluation (static) -------------------------------------------------------------
@@ -131,33 +142,33 @@ class TrainConfig:
     """Rows of the expert dataset (demonstrations + appended); oldest appended rows go first."""
     dedup: bool = True
     """Remove duplicate (observation, action) transitions from the dataset."""
-    action_target: Literal["soft", "argmax", "sample"] = "soft"
+    action_target: ActionTarget = "soft"
     """Action-loss target: the expert's full distribution (paper), its argmax or a sample (reference code)."""
-    w3_switch: Literal["beat_expert", "threshold", "never", "follow"] = "beat_expert"
+    w3_switch: W3Switch = "beat_expert"
     """When w3 drops to w3_final: for good once the agent's mean evaluation return beats the expert's (paper) or w3_switch_return (threshold, the reference code); never; or follow: w3_final while the agent leads the expert by more than w3_hysteresis, back to w3_init when the expert leads by more than that, unchanged in between."""
-    dataset_selection: Literal["returns", "advantage", "both"] = "returns"
+    dataset_selection: DatasetSelection = "returns"
     """What grows the expert's dataset (ppo_dynamic_bc): returns (the paper: whole evaluation trajectories with return above t_reward); advantage (each training rollout's transitions with the highest GAE advantages: the top adv_top_fraction of them, if above adv_min); or both."""
-    action_filter: Literal["none", "advantage"] = "none"
+    action_filter: ActionFilter = "none"
     """Where the action loss applies: none (every rollout state, the paper) or advantage (a Q-filter estimated from the rollout: where the agent's sampled action is the expert's choice and its GAE advantage is positive, or is another action and its advantage is not)."""
 
     # --- BC / synergy: traced ------------------------------------------------------------
-    w3_init: float = 1.0
+    w3_init: float = traced(1.0)
     """Action-loss weight until the switch (traced)."""
-    w3_final: float = 0.2
+    w3_final: float = traced(0.2)
     """Action-loss weight after the switch (traced)."""
-    w3_switch_return: float = 18.0
+    w3_switch_return: float = traced(18.0)
     """Mean evaluation return that triggers the switch when w3_switch=threshold (traced)."""
-    t_reward: float = 18.0
+    t_reward: float = traced(18.0)
     """Evaluation trajectories with return above this join the expert dataset (traced)."""
-    bc_lr: float = 1e-3
+    bc_lr: float = traced(1e-3)
     """BC Adam learning rate (traced)."""
-    bc_ent_coef: float = 1e-3
+    bc_ent_coef: float = traced(1e-3)
     """BC entropy bonus weight (traced)."""
-    w3_hysteresis: float = 1.0
+    w3_hysteresis: float = traced(1.0)
     """Return margin by which one side must lead the other before w3_switch=follow moves w3 (traced)."""
-    adv_top_fraction: float = 0.05
+    adv_top_fraction: float = traced(0.05)
     """dataset_selection advantage/both: the fraction of each rollout's transitions selected (those with the highest GAE advantages; traced)."""
-    adv_min: float = 0.0
+    adv_min: float = traced(0.0)
     """dataset_selection advantage/both: a selected transition's GAE advantage must also exceed this (traced)."""
 
     # --- running ------------------------------------------------------------------------
@@ -269,47 +280,38 @@ class TrainConfig:
         )
 
 
-TRACED_FIELDS: tuple[str, ...] = (
-    "lr", "gamma", "gae_lambda", "clip_eps", "ent_coef", "vf_coef", "max_grad_norm",
-    "w3_init", "w3_final", "w3_switch_return", "t_reward", "bc_lr", "bc_ent_coef",
-    "w3_hysteresis", "adv_top_fraction", "adv_min",
-)  # fmt: skip
+TRACED_FIELDS: tuple[str, ...] = tuple(
+    f.name for f in dataclasses.fields(TrainConfig) if f.metadata.get("traced")
+)
 LANE_FIELDS: tuple[str, ...] = ("method", "action_target", "w3_switch", "dataset_selection",
                                 "action_filter")  # fmt: skip
+# The lane switches (from LANE_FIELDS) as Hyperparams carries them: constants of a program
+# built for one method, traced values of one built for several.
+LANE_SWITCHES: dict[str, str] = {
+    "ppo_updates": "bool: PPO trains the agent (not static_bc)",
+    "has_expert": "bool: a BC expert guides, and is evaluated (not ppo)",
+    "grows_dataset": "bool: evaluations grow D_E and retrain (ppo_dynamic_bc)",
+    "action_target": "int32: index into ACTION_TARGETS",
+    "w3_rule": "int32: index into W3_SWITCHES",
+    "dataset_selection": "int32: index into DATASET_SELECTIONS",
+    "action_filter": "int32: index into ACTION_FILTERS",
+}
 
 
-@struct.dataclass
-class Hyperparams:
-    """The traced numeric hyperparameters (float32 scalars, or arrays with a sweep axis)."""
+def _broadcast(self: Hyperparams, n: int) -> Hyperparams:
+    """Every field with a leading (lane) axis of length n; fields that have one stay."""
+    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,)) if jnp.ndim(x) == 0 else x, self)
 
-    lr: jnp.ndarray
-    gamma: jnp.ndarray
-    gae_lambda: jnp.ndarray
-    clip_eps: jnp.ndarray
-    ent_coef: jnp.ndarray
-    vf_coef: jnp.ndarray
-    max_grad_norm: jnp.ndarray
-    w3_init: jnp.ndarray
-    w3_final: jnp.ndarray
-    w3_switch_return: jnp.ndarray
-    t_reward: jnp.ndarray
-    bc_lr: jnp.ndarray
-    bc_ent_coef: jnp.ndarray
-    w3_hysteresis: jnp.ndarray
-    adv_top_fraction: jnp.ndarray
-    adv_min: jnp.ndarray
-    # The lane switches (from LANE_FIELDS): constants of a program built for one method.
-    ppo_updates: jnp.ndarray  # bool: PPO trains the agent (not static_bc)
-    has_expert: jnp.ndarray  # bool: a BC expert guides, and is evaluated (not ppo)
-    grows_dataset: jnp.ndarray  # bool: evaluations grow D_E and retrain (ppo_dynamic_bc)
-    action_target: jnp.ndarray  # int32: index into ACTION_TARGETS
-    w3_rule: jnp.ndarray  # int32: index into W3_SWITCHES
-    dataset_selection: jnp.ndarray  # int32: index into DATASET_SELECTIONS
-    action_filter: jnp.ndarray  # int32: index into ACTION_FILTERS
 
-    def broadcast(self, n: int) -> Hyperparams:
-        """Every field with a leading (lane) axis of length n; fields that have one stay."""
-        return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,)) if jnp.ndim(x) == 0 else x, self)
+# One field per traced field of TrainConfig (declared there, with `traced`) and per lane switch:
+# scalars, or arrays with a leading sweep axis. A pytree: it enters jit as arrays.
+Hyperparams = struct.dataclass(type("Hyperparams", (), {
+    "__module__": __name__,
+    "__doc__": "The traced hyperparameters (`TRACED_FIELDS`, float32) and the lane switches "
+               "(`LANE_SWITCHES`) of a run, as arrays.",
+    "__annotations__": dict.fromkeys(TRACED_FIELDS + tuple(LANE_SWITCHES), "jax.Array"),
+    "broadcast": _broadcast,
+}))  # fmt: skip
 
 
 def stack_hyperparams(configs: list[TrainConfig]) -> Hyperparams:
