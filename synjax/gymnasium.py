@@ -240,8 +240,8 @@ def _step_one(
     For envs that observe their state apart (`_is_lazy`, River), `reset` (a bool scalar) makes
     it a reset instead (then only the observation and state are meaningful), so that their
     observation (a camera render) is compiled once for both. Other envs ignore it and reset by
-    `_reset_one`: their programs are cheap to compile, and the reset in a `lax.cond` made each
-    of their steps about 1.5x slower on CPU.
+    `_reset_one`: their programs are cheap to compile, and the reset in a `lax.cond` makes each
+    of their steps slower on CPU (docs/benchmarks.md, "Through Gymnasium").
     """
     key, sub = jax.random.split(key)
     if _is_lazy(env):

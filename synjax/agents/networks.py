@@ -133,7 +133,8 @@ class PatchConv(nn.Module):
     output as `nn.Conv(features, (k, k), strides=(s, s))` (up to float rounding), computed as
     `k * k` strided slices concatenated on channels and one `dot`. XLA's CPU backend runs
     convolutions inside a loop body (the PPO epochs' `lax.scan`) far slower than alone
-    (jax-ml/jax#12868; a CNN minibatch gradient here: 18x), while dots in loops stay fast.
+    (jax-ml/jax#12868; `benchmarks/conv_in_scan.py` measures it, docs/benchmarks.md has the
+    figures), while dots in loops stay fast.
     """
 
     features: int
