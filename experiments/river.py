@@ -11,14 +11,10 @@ steps (or `--demos`), as in the paper; the best weights of every method are also
 trained encoder (`python -m synjax.vision.train_vae --env River-v0 --out encoders/river-v0-64`).
 Writes to `results/river_<obs>[_quick]` as `experiments/cliff_circular.py` does.
 
-Run time on 2 CPU cores (measured): `--obs state` 5 x 140k trains in about 8 minutes;
-`--obs latent --quick` in 801 s on one XLA device and 865 s on two (about 25 minutes with the
-final evaluations); the full `--obs latent` (5 seeds, so one XLA device) took about 47 min for
-PPO, 20 for BC, 60-65 for PPO+StaticBC and about 80 for PPO+DynamicBC, then 9 min of final
-evaluations: about 3.5 hours, so run it with `--resume` across sittings (`--methods ...
---train-only` fills one `--out` piecewise), or on a GPU. Evaluation (20 episodes every 5,000
-steps, up to 500 steps each) is about three quarters of a camera run's time
-(`benchmarks/update_profile.py`).
+The full-size camera runs are long on a CPU: run them with `--resume` across sittings
+(`--methods ... --train-only` fills one `--out` piecewise), or on a GPU. Most of a camera run's
+time is its evaluations (`benchmarks/update_profile.py` shows the split). Run times, results and
+figures: docs/river.md.
 """
 
 from __future__ import annotations
