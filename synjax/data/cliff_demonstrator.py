@@ -19,9 +19,8 @@ Policy (`demonstrator_action`), per step:
 (`lax.scan` over the time limit, recording stops once an episode ends) and returns them as
 `Demonstrations` in the file format of `synjax.data.demos`.
 
-Measured (defaults, 100 episodes for each of the keys 0-9): mean return 18.88 (17.62 to 20.00
-per key), 98-100 of 100 full, 0-2 falls, no time-outs, mean length 22.1 steps; the human file:
-19.54, 92 full, no falls, 8 time-outs, mean length 30.2 (see docs/foundation.md).
+How its episodes compare with the paper's human file (returns, full laps, falls, time-outs,
+lengths), with the command that measures both: docs/foundation.md.
 """
 
 from __future__ import annotations
