@@ -25,7 +25,7 @@ Settings (like with like on both sides):
 * fast:  16 envs x 128 steps = 2048 steps per update, 4 minibatches of 512, 4 epochs.
 
     python benchmarks/train_throughput.py --sb3-python /work/venv-bench/bin/python
-    python benchmarks/train_throughput.py --quick          # a smoke run (minutes)
+    python benchmarks/train_throughput.py --quick          # a smoke run (10k steps, seeds 1,4)
     python benchmarks/train_throughput.py --settings fast --envs CartPole-v1 --seeds 1,32
 
 Each process's results are printed as Markdown tables (one per setting), after machine info.

@@ -4,7 +4,7 @@
     python experiments/cliff_circular.py --demos human             # the paper's human demonstrations
     python experiments/cliff_circular.py --quick                  # 2 seeds x 20k steps, a smoke run
 
-Methods (seeds vmapped, one compiled program per method): ppo, static_bc, ppo_static_bc,
+Methods (every method x seeds as the lanes of one compiled program): ppo, static_bc, ppo_static_bc,
 ppo_dynamic_bc with the paper's action loss (cross-entropy to the expert's full distribution),
 and the two PPO+BC methods again with the reference code's hard target (the expert's argmax),
 `dynamic_bc` being the evolving expert inside each ppo_dynamic_bc run. Writes to `--out`

@@ -1,6 +1,6 @@
 """Is the river BC gap (76.5% action accuracy against the paper's 93.27%) the data or the model?
 
-    python experiments/river_bc_budget.py                    # state observations, ~3 minutes
+    python experiments/river_bc_budget.py                    # state observations
     python experiments/river_bc_budget.py --widths 32 256 --epochs 50 400 --n-eval 100
 
 The BC expert of the river experiment is `PolicyNet((32, 32))` trained for the paper's 50 epochs

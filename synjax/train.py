@@ -10,7 +10,8 @@ Two more flags come first: `--preset {paper,default,fast}` (the defaults the oth
 override) and `--resume RUN_DIR`.
 
 On CPU, unless XLA_FLAGS sets a device count, the CPU is split into one XLA device per core
-(as many as divide n_seeds) and the seed axis is sharded over them (`--devices N` to choose).
+(at most one per seed; a seed count they do not divide is padded with dropped lanes) and the
+seed axis is sharded over them (`--devices N` to choose).
 With `--distributed`, `jax.distributed.initialize` is called first (multi-host): no device
 split then (one CPU device per process unless XLA_FLAGS sets a count), CPU processes exchange
 collectives over gloo, and process 0 alone writes the run directory. `--resume` runs in one

@@ -5,15 +5,17 @@
 * `Decoder`: the mirror: a dense layer to the encoder's last feature map, then per encoder conv
   a 2x nearest upsampling and a 3x3 convolution, back through the channels in reverse, the last
   to 3 channels with a sigmoid, so images are float in [0, 1]. (Upsample + conv rather than
-  stride-2 transposed convs: on XLA's CPU backend the transposed convs' gradients were about 2x
-  slower for the same shapes.)
+  stride-2 transposed convs: on XLA's CPU backend the transposed convs' gradients are slower
+  for the same shapes; docs/vision.md has the figure.)
 * Loss (`vae_loss`): reconstruction MSE (the mean over pixels and channels) + beta * KL (the
   KL divergence to N(0, I), summed over latent dims), both averaged over the batch.
 
 Presets (`PRESETS`): `paper` is the reference's (128 x 128 input, six convs from 32 to 1024
 channels, a 1024-d latent, beta 0.00025, Adam 1e-3, minibatch 128, 100 epochs); `default` is a
 CPU-sized one (64 x 64 input, four convs 16 .. 128, a 128-d latent, minibatch 32 for 4x the
-updates per epoch at about the same cost, 20 epochs) that trains in minutes on 2 cores. Frames enter as uint8 (H, W, 3) or float in [0, 1]; `to_float` maps uint8 to [0, 1].
+updates per epoch at about the same cost, 20 epochs) sized to train on a CPU (its time:
+docs/vision.md). Frames enter as uint8 (H, W, 3) or float in [0, 1]; `to_float` maps uint8 to
+[0, 1].
 
 Checkpoints: `save_encoder(path, params, config)` writes the encoder's parameters with orbax to
 `path/encoder` and the config to `path/vae_config.json`; `load_encoder(path)` restores them
@@ -247,8 +249,8 @@ def make_epoch(config: VAEConfig, n_frames: int) -> Callable:
     Shuffles the frames and runs `n_frames // batch_size` minibatches, each one jitted Adam step
     (the remainder of the permutation is dropped; a different remainder each epoch; with fewer
     frames than a minibatch, one minibatch of all frames). The minibatches are a Python loop of
-    jitted steps, not a `lax.scan`: on XLA's CPU backend the convolutions inside a scan body ran
-    about 9x slower than the same step jitted alone."""
+    jitted steps, not a `lax.scan`: on XLA's CPU backend the convolutions inside a scan body run
+    far slower than the same step jitted alone (docs/vision.md)."""
     bs = min(config.batch_size, n_frames)
     n_batches = n_frames // bs
     step = jax.jit(make_train_step(config))

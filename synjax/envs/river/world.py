@@ -15,7 +15,7 @@ intersects analytically; the world carries their colours.
 
 A raster has at most `MAX_WORLD_CELLS` = 2**23 (8.4M) cells: `check_world_size` raises a
 `geometry.RiverFileError` naming the river's file and the resolution before anything is built.
-The build time grows linearly with the cells (about 4 to 7 us a cell): distances to the river
+The build time grows linearly with the cells (docs/environments.md): distances to the river
 are computed only for the segments near each 16 m tile (`geometry.segment_clearance`), and the
 polygon test only against the edges of each point's 2 m band.
 """
@@ -88,8 +88,8 @@ WORLD_MARGIN_M = 30.0
 # The largest raster (cells) a world, or the env's 1 m reset cover, may have: 2**23 = 8.4M
 # cells (2896 x 2896: 1.45 km square at the default 0.5 m; the default river scaled x8 is
 # 6.7M). Building a world takes about 370 bytes a cell of host memory at its peak (3 GiB at
-# the limit) and about 4 us a cell of CPU (half a minute); the renderer keeps 17 bytes a cell
-# on the device.
+# the limit) and CPU time linear in the cells (docs/environments.md); the renderer keeps 17
+# bytes a cell on the device.
 MAX_WORLD_CELLS = 2**23
 
 
