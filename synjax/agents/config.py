@@ -120,6 +120,8 @@ class TrainConfig:
     """Evaluate with the argmax action (SB3 evaluate_policy's default, as the reference code did); --no-eval-greedy samples."""
     eval_max_steps: int = 0
     """Step limit of an evaluation episode (0: the env's max_steps_in_episode)."""
+    eval_episodes_per_slot: int = 1
+    """Evaluation episodes each env slot plays one after another (a divisor of n_eval_episodes): fewer slots step fewer envs past their episode's end (synjax.agents.evaluation.evaluate_in_slots); 1: one slot per episode."""
 
     # --- BC expert and the synergy (static) ----------------------------------------------
     demos: str | None = "auto"
@@ -421,7 +423,7 @@ def validate(config: TrainConfig) -> None:
     positive = [
         "total_steps", "n_seeds", "n_envs", "rollout_steps", "minibatch_size", "update_epochs",
         "n_eval_episodes", "chunk_updates", "bc_minibatch_size", "bc_retrain_latest",
-        "dataset_capacity", "n_demo_episodes", "obs_history",
+        "dataset_capacity", "n_demo_episodes", "obs_history", "eval_episodes_per_slot",
     ]  # fmt: skip
     for name in positive:
         v = getattr(config, name)
@@ -462,6 +464,9 @@ def validate(config: TrainConfig) -> None:
     for name in ("ent_coef", "vf_coef", "w3_init", "w3_final", "bc_ent_coef", "w3_hysteresis"):
         if not getattr(config, name) >= 0:
             bad(name, ">= 0")
+    if isinstance(config.eval_episodes_per_slot, int) and config.eval_episodes_per_slot > 0 \
+            and config.n_eval_episodes % config.eval_episodes_per_slot:
+        bad("eval_episodes_per_slot", f"a divisor of n_eval_episodes={config.n_eval_episodes}")
     if not 0 <= config.adv_top_fraction <= 1:
         bad("adv_top_fraction", "in [0, 1]")
     for name, values in (("w3_switch", W3_SWITCHES), ("dataset_selection", DATASET_SELECTIONS),

@@ -43,8 +43,13 @@ def evaluate(
     multi: bool,
     greedy: bool | jax.Array,
     record: bool = False,
+    episodes_per_slot: int = 1,
 ) -> EvalResult:
     """Run `n_episodes` fresh episodes of the policy `logits_fn(obs_batch) -> logits`.
+
+    With `episodes_per_slot = q > 1` the episodes run in `n_episodes / q` env slots, each
+    playing its `q` episodes one after another (`evaluate_in_slots`), so that few steps are
+    spent on episodes that already ended; the results are the same episodes' (below).
 
     Each episode stops at its first termination or truncation, or after `max_steps` steps. The
     loop stops as soon as every episode has ended (a `while_loop`, so short episodes cost
@@ -54,6 +59,12 @@ def evaluate(
     `greedy` may be traced (a bool array, scalar or one per episode): then both actions are
     formed and it picks one.
     """
+    if episodes_per_slot != 1:
+        return evaluate_in_slots(
+            key, logits_fn, env, env_params, n_episodes=n_episodes, max_steps=max_steps,
+            action_dims=action_dims, multi=multi, greedy=greedy, record=record,
+            episodes_per_slot=episodes_per_slot,
+        )  # fmt: skip
     k_reset, k_run = jax.random.split(key)
     obs, state = jax.vmap(env.reset, in_axes=(0, None))(
         jax.random.split(k_reset, n_episodes), env_params
@@ -112,6 +123,105 @@ def evaluate(
     return EvalResult(returns=ret, lengths=length, obs=swap(o), actions=swap(a), valid=swap(v))
 
 
+def evaluate_in_slots(
+    key: jax.Array,
+    logits_fn: Callable[[jax.Array], jax.Array],
+    env: Any,
+    env_params: Any,
+    *,
+    n_episodes: int,
+    max_steps: int,
+    action_dims: ActionDims,
+    multi: bool,
+    greedy: bool | jax.Array,
+    record: bool = False,
+    episodes_per_slot: int,
+) -> EvalResult:
+    """`evaluate`'s episodes in `S = n_episodes / q` slots of `q = episodes_per_slot` episodes.
+
+    Slot `i` plays episodes `i * q .. i * q + q - 1` one after another: when its episode ends
+    (termination, the env's time limit or `max_steps` steps) it records it and starts the next
+    from a fresh reset, and after its `q`-th it idles. The loop runs until every slot has
+    played its `q` episodes, so it computes `S` env steps per iteration for about the longest
+    slot's total length, instead of `n_episodes` steps per iteration for the longest episode.
+
+    Why the distribution stays the same: every slot plays a fixed number of episodes (not as
+    many as fit in some budget, which would favour short ones), each from its own fresh reset,
+    so the `n_episodes` episodes are independent draws of the same policy's episodes, as in
+    `evaluate`. Episode `e` starts from the reset `evaluate` gives it (the same reset key), so
+    with greedy actions and deterministic dynamics each episode is the one `evaluate` plays;
+    sampled actions draw other keys. `greedy` may be a per-episode array, as in `evaluate`.
+    The result has `evaluate`'s layout (episode `e` in row `e`).
+    """
+    q = int(episodes_per_slot)
+    if q < 1 or n_episodes % q:
+        raise ValueError(f"episodes_per_slot = {episodes_per_slot!r}: expected a positive "
+                         f"divisor of n_episodes = {n_episodes}")  # fmt: skip
+    n_slots = n_episodes // q
+    slot_ids = jnp.arange(n_slots)
+    k_reset, k_run = jax.random.split(key)
+    reset_keys = jax.random.split(k_reset, n_episodes)  # episode e's reset, as in evaluate
+    reset = jax.vmap(env.reset, in_axes=(0, None))
+    obs, state = reset(reset_keys[slot_ids * q], env_params)
+    step = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))
+    truncated_at = jax.vmap(env.is_truncated, in_axes=(0, None))
+    greedy_of = (lambda e: greedy) if isinstance(greedy, bool) else (lambda e: greedy[e])
+    act_shape = (n_episodes,) if not multi else (n_episodes, len(action_dims))
+
+    def one_step(carry):
+        t, obs, state, played, length, ret, out, rec = carry
+        active = played < q  # the slot is playing episode slot * q + played
+        episode = jnp.where(active, slot_ids * q + played, n_episodes)  # n_episodes: dropped
+        k_act, k_env = jax.random.split(jax.random.fold_in(k_run, t))
+        dist = action_distribution(logits_fn(obs), action_dims, multi)
+        g = greedy_of(jnp.minimum(episode, n_episodes - 1))
+        if isinstance(g, bool):
+            action = dist.mode() if g else dist.sample(seed=k_act)
+        else:
+            mode, sample = dist.mode(), dist.sample(seed=k_act)
+            action = jnp.where(g.reshape(g.shape + (1,) * (mode.ndim - g.ndim)), mode, sample)
+        o_buf, a_buf, v_buf = rec
+        if record:
+            o_buf = o_buf.at[episode, length].set(obs, mode="drop")
+            a_buf = a_buf.at[episode, length].set(action.astype(a_buf.dtype), mode="drop")
+        v_buf = v_buf.at[episode, length].set(True, mode="drop")
+        obs2, state2, reward, terminated, _ = step(
+            jax.random.split(k_env, n_slots), state, action, env_params
+        )
+        ret = ret + jnp.where(active, reward, 0.0)
+        length = length + active.astype(jnp.int32)
+        ended = active & (terminated | truncated_at(state2, env_params) | (length >= max_steps))
+        ends_at = jnp.where(ended, episode, n_episodes)
+        out_ret, out_len = out
+        out = (out_ret.at[ends_at].set(ret, mode="drop"), out_len.at[ends_at].set(length, mode="drop"))
+        played = played + ended.astype(jnp.int32)
+        restart = ended & (played < q)
+
+        def fresh(_):
+            nxt = jnp.minimum(slot_ids * q + played, n_episodes - 1)
+            obs_r, state_r = reset(reset_keys[nxt], env_params)
+            pick = lambda r, s: jnp.where(restart.reshape((-1,) + (1,) * (r.ndim - 1)), r, s)
+            return jax.tree.map(pick, obs_r, obs2), jax.tree.map(pick, state_r, state2)
+
+        obs2, state2 = jax.lax.cond(jnp.any(restart), fresh, lambda _: (obs2, state2), None)
+        length = jnp.where(ended, 0, length)
+        ret = jnp.where(ended, 0.0, ret)
+        return t + 1, obs2, state2, played, length, ret, out, (o_buf, a_buf, v_buf)
+
+    rec = (
+        jnp.zeros((n_episodes, max_steps, *obs.shape[1:]), obs.dtype) if record else None,
+        jnp.zeros((n_episodes, max_steps, *act_shape[1:]), jnp.int32) if record else None,
+        jnp.zeros((n_episodes, max_steps), bool),
+    )
+    init = (
+        jnp.int32(0), obs, state, jnp.zeros(n_slots, jnp.int32), jnp.zeros(n_slots, jnp.int32),
+        jnp.zeros(n_slots), (jnp.zeros(n_episodes), jnp.zeros(n_episodes, jnp.int32)), rec,
+    )  # fmt: skip
+    carry = jax.lax.while_loop(lambda c: jnp.any(c[3] < q), one_step, init)
+    (ret, length), (o, a, v) = carry[6], carry[7]
+    return EvalResult(returns=ret, lengths=length, obs=o, actions=a, valid=v)
+
+
 def evaluate_policies(
     key: jax.Array,
     groups: Sequence[tuple[Callable[[Any, jax.Array], jax.Array], Any]],
@@ -121,9 +231,11 @@ def evaluate_policies(
     max_steps: int,
     action_dims: ActionDims,
     multi: bool,
+    episodes_per_slot: int = 1,
 ) -> list[jax.Array]:
     """Many policies, each on `n_episodes` fresh episodes with sampled and with greedy actions,
-    as one `evaluate` over all their episodes side by side.
+    as one `evaluate` over all their episodes side by side (`episodes_per_slot`, a divisor of
+    `n_episodes`: as in `evaluate`).
 
     `groups` holds `(apply, params)` pairs, one per network kind: `apply(p, obs_batch) ->
     logits` and `params` a stack of `P_g` parameter sets (a leading axis). The episodes are laid
@@ -132,23 +244,28 @@ def evaluate_policies(
     `[:, 0]` sampled, `[:, 1]` greedy. Every episode draws its own reset and action keys from
     `key`, so the returns are independent episodes of each policy, as if evaluated alone. One
     loop (rather than a vmap over policies and modes, which compiles several times slower)."""
+    if n_episodes % episodes_per_slot:
+        raise ValueError(f"episodes_per_slot = {episodes_per_slot!r}: expected a divisor of "
+                         f"n_episodes = {n_episodes}")  # fmt: skip
     sizes = [jax.tree.leaves(params)[0].shape[0] for _, params in groups]
     per_policy = 2 * n_episodes
     total = sum(sizes) * per_policy
     greedy = jnp.tile(jnp.repeat(jnp.array([False, True]), n_episodes), sum(sizes))
+    rows = per_policy // episodes_per_slot  # a policy's rows of the batch (its slots)
 
     def logits_fn(obs: jax.Array) -> jax.Array:
         out, start = [], 0
         for (apply, params), n_p in zip(groups, sizes, strict=True):
-            o = obs[start : start + n_p * per_policy].reshape(n_p, per_policy, *obs.shape[1:])
+            o = obs[start : start + n_p * rows].reshape(n_p, rows, *obs.shape[1:])
             logits = jax.vmap(apply)(params, o)
-            out.append(logits.reshape(n_p * per_policy, *logits.shape[2:]))
-            start += n_p * per_policy
+            out.append(logits.reshape(n_p * rows, *logits.shape[2:]))
+            start += n_p * rows
         return jnp.concatenate(out)
 
     def run(k):
         return evaluate(k, logits_fn, env, env_params, n_episodes=total, max_steps=max_steps,
-                        action_dims=action_dims, multi=multi, greedy=greedy).returns  # fmt: skip
+                        action_dims=action_dims, multi=multi, greedy=greedy,
+                        episodes_per_slot=episodes_per_slot).returns  # fmt: skip
 
     returns = jax.jit(run)(key)
     bounds = np.cumsum([0, *sizes]) * per_policy

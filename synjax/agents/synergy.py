@@ -256,6 +256,7 @@ class ExpertSetup:
             key, lambda o: net.apply(params, o), self.env, self.env_params,
             n_episodes=c.n_eval_episodes, max_steps=self.eval_steps, action_dims=self.action_dims,
             multi=self.multi, greedy=c.eval_greedy, record=record,
+            episodes_per_slot=c.eval_episodes_per_slot,
         )  # fmt: skip
 
     def evaluate_now(

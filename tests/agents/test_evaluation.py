@@ -97,3 +97,80 @@ def test_evaluate_policies_is_each_policy_on_its_own_episodes(env_id, kw):
     np.testing.assert_allclose(got[0], ret[:2], atol=1e-5)
     np.testing.assert_allclose(got[1], ret[2:], atol=1e-5)
     assert len(np.unique(ret)) > 2  # the episodes differ: not one episode repeated
+
+
+def _linear_policy(env, params, seed, scale=2.0):
+    dims, multi = action_dims_of(env.action_space(params))
+    w = jax.random.normal(jax.random.key(seed), (env.observation_space(params).shape[0], sum(dims)))
+    return (lambda o: scale * jnp.tanh(o.astype(jnp.float32) @ w)), dims, multi
+
+
+@pytest.mark.parametrize("record", [False, True])
+def test_slots_play_the_same_greedy_episodes(record):
+    """Greedy actions and CliffCircular's deterministic rules: each episode in slots is the one
+    `evaluate` plays (the same reset), its recorded steps included; episodes cut by max_steps
+    too. (Past an episode's end `evaluate` records the next auto-reset episode, the slots
+    nothing: only the valid steps are compared.)"""
+    env, params = synjax.make("CliffCircular-v0")
+    logits_fn, dims, multi = _linear_policy(env, params, 3)
+    run = lambda q: jax.jit(lambda k: evaluate(
+        k, logits_fn, env, params, n_episodes=12, max_steps=40, action_dims=dims, multi=multi,
+        greedy=True, record=record, episodes_per_slot=q))(jax.random.key(1))  # fmt: skip
+    old, new = run(1), run(4)
+    assert (np.asarray(old.lengths) == 40).any() and (np.asarray(old.lengths) < 40).any()
+    for name in ("returns", "lengths", "valid"):
+        np.testing.assert_array_equal(getattr(new, name), getattr(old, name), err_msg=name)
+    if record:
+        valid = np.asarray(old.valid)
+        np.testing.assert_array_equal(np.asarray(new.obs)[valid], np.asarray(old.obs)[valid])
+        np.testing.assert_array_equal(np.asarray(new.actions)[valid], np.asarray(old.actions)[valid])
+
+
+def test_slots_keep_the_distribution_of_sampled_episodes():
+    """Sampled actions: the slots draw other action keys, so compare distributions over 3,000
+    episodes each: mean return and length within 4 standard errors, the lengths' spread and
+    quartiles alike; and the same checks tell another policy apart."""
+    env, params = synjax.make("CliffCircular-v0")
+    n = 3000
+
+    def episodes(seed, q, key):
+        logits_fn, dims, multi = _linear_policy(env, params, seed, scale=0.5)
+        res = jax.jit(lambda k: evaluate(
+            k, logits_fn, env, params, n_episodes=n, max_steps=60, action_dims=dims, multi=multi,
+            greedy=False, episodes_per_slot=q))(jax.random.key(key))  # fmt: skip
+        return np.asarray(res.returns), np.asarray(res.lengths, np.float64)
+
+    def alike(a, b) -> bool:
+        (ra, la), (rb, lb) = a, b
+        close = lambda x, y: abs(x.mean() - y.mean()) < 4 * np.sqrt((x.var() + y.var()) / n)
+        quartiles = np.abs(np.percentile(la, [25, 50, 75]) - np.percentile(lb, [25, 50, 75]))
+        return (close(ra, rb) and close(la, lb) and 0.9 < lb.std() / la.std() < 1.1
+                and bool((quartiles <= 1).all()))  # fmt: skip
+
+    old = episodes(5, 1, 11)
+    assert alike(old, episodes(5, 10, 12))
+    assert not alike(old, episodes(8, 1, 13))  # the comparison can fail
+
+
+def test_slots_reject_a_count_that_does_not_divide():
+    env, params = synjax.make("CliffCircular-v0")
+    logits_fn, dims, multi = _linear_policy(env, params, 3)
+    with pytest.raises(ValueError, match="episodes_per_slot = 3: expected a positive divisor"):
+        evaluate(jax.random.key(0), logits_fn, env, params, n_episodes=10, max_steps=5,
+                 action_dims=dims, multi=multi, greedy=True, episodes_per_slot=3)
+
+
+def test_evaluate_policies_in_slots_keeps_each_policy_on_its_own_episodes():
+    """With slots, each policy's greedy episodes are the ones it plays without (the same
+    resets, CliffCircular's deterministic rules): the slot layout keeps policies apart."""
+    from synjax.agents.evaluation import evaluate_policies
+
+    env, params = synjax.make("CliffCircular-v0")
+    dims, multi = action_dims_of(env.action_space(params))
+    lin = 3.0 * jax.random.normal(jax.random.key(3), (3, 25, 5))
+    groups = [(lambda w, o: jnp.tanh(o @ w), lin)]
+    run = lambda q: np.asarray(evaluate_policies(jax.random.key(2), groups, env, params, 4, 30,
+                                                 dims, multi, episodes_per_slot=q)[0])  # fmt: skip
+    plain, slots = run(1), run(2)
+    np.testing.assert_array_equal(slots[:, 1], plain[:, 1])
+    assert len(np.unique(plain[:, 1])) > 1  # the policies' episodes differ
