@@ -157,21 +157,29 @@ def main(argv: list[str] | None = None) -> int:
             "compile_s": sweep.summary["compile_s"], "steps_per_s": sweep.summary["steps_per_s"],
         }  # fmt: skip
         print(f"program {shape}: {time.time() - t:.1f} s", flush=True)
-    summary = summarise(spec, results, final)
-    for n, res in results.items():
+        # Written after every program, so a long run that stops keeps what it has measured.
+        done = [n for n in names if n in results]
+        write_results(spec, args, base, out, results, final, timing, done, threshold,
+                      wall=time.time() - t_start)  # fmt: skip
+    print((out / "results.md").read_text())
+    return 0
+
+
+def write_results(spec, args, base, out, results, final, timing, names, threshold, wall) -> None:
+    """results.json, results.md and the figures for the variants `names` trained so far."""
+    summary = summarise(spec, {n: results[n] for n in names}, final)
+    for n in names:
         row = summary["rows"][n]
-        row["steps_to_threshold"] = threshold_steps(res.metrics, threshold)
-        m = res.metrics
+        m = results[n].metrics
+        row["steps_to_threshold"] = threshold_steps(m, threshold)
         cols = ~np.all(np.isnan(m["dataset_size"]), 0)
         row["dataset_rows_added"] = mean_se(np.nansum(m["rows_added"], axis=1)) if cols.any() else None
-    summary.update(timing=timing, total_wall_time_s=time.time() - t_start, threshold=threshold,
+    summary.update(timing=timing, total_wall_time_s=wall, threshold=threshold, quick=args.quick,
                    config=json.loads(base.to_json()),
                    command="python experiments/next_steps.py " + " ".join(sys.argv[1:]))  # fmt: skip
     (out / "results.json").write_text(json.dumps(summary, indent=2))
-    figures(spec, {n: r.metrics for n, r in results.items()}, final, out, names)
+    figures(spec, {n: results[n].metrics for n in names}, final, out, names)
     (out / "results.md").write_text(markdown(spec, summary, args, names))
-    print((out / "results.md").read_text())
-    return 0
 
 
 def replot(spec, args, names) -> int:
@@ -180,7 +188,12 @@ def replot(spec, args, names) -> int:
     from synjax.runner import read_metrics_csv
 
     out = Path(args.out)
+    if not (out / "results.json").is_file():
+        print(f"error: --replot: no results.json in {out} (run the experiment there first)",
+              file=sys.stderr)  # fmt: skip
+        return 2
     summary = json.loads((out / "results.json").read_text())
+    names = [n for n in names if n in summary["rows"]]  # a run that stopped early has fewer
     metrics = {n: read_metrics_csv(next(out.glob(f"program_*/{n}/metrics.csv"))) for n in names}
     figures(spec, metrics, summary["final_eval"], out, names)
     (out / "results.md").write_text(markdown(spec, summary, args, names))
@@ -203,12 +216,13 @@ def markdown(spec, summary, args, names) -> str:
     rows, final = summary["rows"], summary["final_eval"]
     ck = [f"return_{c // 1000}k" for c in spec.checkpoints]
     modes = ["sampled", "greedy"] + (["heldout_sampled", "heldout_greedy"] if spec.heldout_env_id else [])
-    expert = f"; experts start from {args.expert_init}" if args.expert_init else ""
+    cfg = summary["config"]  # the run's own (a --replot's flags may differ)
+    expert = f"; experts start from {cfg['expert_init']}" if cfg.get("expert_init") else ""
     lines = [
-        f"# The paper's next steps on {spec.title}: {args.seeds} seeds x {args.steps:,} steps"
-        + (" (QUICK)" if args.quick else ""),
+        f"# The paper's next steps on {spec.title}: {cfg['n_seeds']} seeds x {cfg['total_steps']:,} "
+        "steps" + (" (QUICK)" if summary.get("quick") else ""),
         "",
-        f"Demonstrations: {args.demos}{expert}. Total wall time {summary['total_wall_time_s']:.0f} s "
+        f"Demonstrations: {cfg['demos']}{expert}. Total wall time {summary['total_wall_time_s']:.0f} s "
         f"(`{summary.get('command', 'python experiments/next_steps.py')}`). Returns: mean ± "
         "standard error over seeds of the last-100-episode training return; threshold steps: "
         f"the mean over the seeds that reach a training return of {summary['threshold']:g}; best "
