@@ -24,7 +24,9 @@ CLIFF = dict(num_envs=6, max_steps_in_episode=4)
 
 @pytest.mark.parametrize(
     ("env_id", "kwargs"),
-    [("CliffCircular-v0", {}), ("River-v0", dict(obs_mode="state")), ("River-v0", RIVER_RGB)],
+    # rgb is slow (CI time): the camera's compile; river-state checks the same adapter.
+    [("CliffCircular-v0", {}), ("River-v0", dict(obs_mode="state")),
+     pytest.param("River-v0", RIVER_RGB, marks=pytest.mark.slow)],
     ids=["cliff", "river-state", "river-rgb"],
 )
 def test_check_env(env_id, kwargs):

@@ -70,7 +70,12 @@ def test_evaluate_without_recording_has_no_trajectories():
     assert np.all(np.asarray(res.lengths) == np.asarray(res.valid).sum(1))
 
 
-@pytest.mark.parametrize("env_id,kw", [("CliffCircular-v0", {}), ("River-v0", {"obs_mode": "state"})])
+# The River twin is slow (CI time): CliffCircular checks the layout, and River's multi-discrete
+# actions go through the same evaluate in test_evaluate_matches_the_plain_loop.
+@pytest.mark.parametrize("env_id,kw", [
+    ("CliffCircular-v0", {}),
+    pytest.param("River-v0", {"obs_mode": "state"}, marks=pytest.mark.slow),
+])  # fmt: skip
 def test_evaluate_policies_is_each_policy_on_its_own_episodes(env_id, kw):
     """Two network kinds (linear, and tanh of linear), 2 + 1 policies, 3 episodes per policy and
     mode: the result is the plain loop over all 18 episodes side by side, each episode acting

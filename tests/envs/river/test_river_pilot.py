@@ -44,7 +44,8 @@ def _episode_runner(env, params):
     return jax.jit(jax.vmap(one, in_axes=(0, None)))
 
 
-@pytest.fixture(scope="module", params=["default", "heldout"])
+# The held-out river's twins are slow: the default river runs the same pilot (CI time).
+@pytest.fixture(scope="module", params=["default", pytest.param("heldout", marks=pytest.mark.slow)])
 def river(request):
     env, params = synjax.make("River-v0", river=request.param, obs_mode="state")
     return env, params, _episode_runner(env, params)
