@@ -98,6 +98,7 @@ def test_same_step_autoreset_cliff():
     assert trunc.all() and not term.any()
 
 
+@pytest.mark.slow  # CI time: test_same_step_autoreset_cliff checks the same auto-reset
 def test_same_step_autoreset_river():
     # Random moves, mostly climbing: out of the 1-15 m band or the banks (terminated, its last
     # observation past them, within the space's bounds), or the 6-step limit first.

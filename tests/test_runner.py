@@ -209,9 +209,11 @@ def test_sharded_and_padded_equals_unsharded(tmp_path, reference):
     "args, field",
     [
         (["--minibatch-size", "100"], "minibatch_size"),
-        (["--total-steps", "-5"], "total_steps"),
+        # slow twins (CI time): the same exit before compiling; their messages are
+        # validate()'s, checked in-process in tests/agents/test_config.py
+        pytest.param(["--total-steps", "-5"], "total_steps", marks=pytest.mark.slow),
         (["--env-id", "NoSuchEnv-v0"], "env_id"),
-        (["--n-envs", "3"], "rollout_steps"),
+        pytest.param(["--n-envs", "3"], "rollout_steps", marks=pytest.mark.slow),
     ],
 )
 def test_cli_rejects_bad_values_before_compiling(args, field, tmp_path):

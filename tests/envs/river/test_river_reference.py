@@ -77,7 +77,9 @@ def _record(env, params, key, n_slots, n_steps):
     return jax.tree.map(np.asarray, out)
 
 
-@pytest.mark.parametrize("which", ["default", "heldout", "reference", "short_seam"])
+# The held-out river is slow (CI time): the default and the short-seam rivers run the same rules.
+@pytest.mark.parametrize("which", ["default", pytest.param("heldout", marks=pytest.mark.slow),
+                                   "reference", "short_seam"])  # fmt: skip
 def test_steps_match_the_numpy_reference(which, request):
     env, params = _env(which, request)
     n = env.n_segments
