@@ -80,13 +80,7 @@ def evaluate(
     def one_step(carry):
         t, obs, state, alive, ret, length, rec = carry
         k_act, k_env = jax.random.split(keys[t])
-        dist = action_distribution(logits_fn(obs), action_dims, multi)
-        if isinstance(greedy, bool):
-            action = dist.mode() if greedy else dist.sample(seed=k_act)
-        else:
-            mode, sample = dist.mode(), dist.sample(seed=k_act)
-            g = greedy.reshape(greedy.shape + (1,) * (mode.ndim - greedy.ndim))
-            action = jnp.where(g, mode, sample)
+        action = _choose(action_distribution(logits_fn(obs), action_dims, multi), greedy, k_act)
         obs2, state2, reward, terminated, truncated, _ = step(
             jax.random.split(k_env, n_episodes), state, action, env_params
         )
@@ -121,6 +115,16 @@ def evaluate(
     *_, ret, length, (o, a, v) = jax.lax.while_loop(running, one_step, init)
     swap = lambda x: None if x is None else jnp.swapaxes(x, 0, 1)
     return EvalResult(returns=ret, lengths=length, obs=swap(o), actions=swap(a), valid=swap(v))
+
+
+def _choose(dist: Any, greedy: bool | jax.Array, key: jax.Array) -> jax.Array:
+    """The batch's actions: the mode where `greedy` (a Python bool, or a traced flag, scalar
+    or one per row), else a sample drawn with `key`."""
+    if isinstance(greedy, bool):
+        return dist.mode() if greedy else dist.sample(seed=key)
+    mode, sample = dist.mode(), dist.sample(seed=key)
+    g = jnp.reshape(greedy, jnp.shape(greedy) + (1,) * (mode.ndim - jnp.ndim(greedy)))
+    return jnp.where(g, mode, sample)
 
 
 def evaluate_in_slots(
@@ -165,7 +169,8 @@ def evaluate_in_slots(
     obs, state = reset(reset_keys[slot_ids * q], env_params)
     step = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))
     truncated_at = jax.vmap(env.is_truncated, in_axes=(0, None))
-    greedy_of = (lambda e: greedy) if isinstance(greedy, bool) else (lambda e: greedy[e])
+    per_episode = not isinstance(greedy, bool) and jnp.ndim(greedy) > 0
+    greedy_of = (lambda e: greedy[e]) if per_episode else (lambda e: greedy)
     act_shape = (n_episodes,) if not multi else (n_episodes, len(action_dims))
 
     def one_step(carry):
@@ -174,12 +179,7 @@ def evaluate_in_slots(
         episode = jnp.where(active, slot_ids * q + played, n_episodes)  # n_episodes: dropped
         k_act, k_env = jax.random.split(jax.random.fold_in(k_run, t))
         dist = action_distribution(logits_fn(obs), action_dims, multi)
-        g = greedy_of(jnp.minimum(episode, n_episodes - 1))
-        if isinstance(g, bool):
-            action = dist.mode() if g else dist.sample(seed=k_act)
-        else:
-            mode, sample = dist.mode(), dist.sample(seed=k_act)
-            action = jnp.where(g.reshape(g.shape + (1,) * (mode.ndim - g.ndim)), mode, sample)
+        action = _choose(dist, greedy_of(jnp.minimum(episode, n_episodes - 1)), k_act)
         o_buf, a_buf, v_buf = rec
         if record:
             o_buf = o_buf.at[episode, length].set(obs, mode="drop")

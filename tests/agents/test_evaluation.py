@@ -125,6 +125,11 @@ def test_slots_play_the_same_greedy_episodes(record):
     assert (np.asarray(old.lengths) == 40).any() and (np.asarray(old.lengths) < 40).any()
     for name in ("returns", "lengths", "valid"):
         np.testing.assert_array_equal(getattr(new, name), getattr(old, name), err_msg=name)
+    # A traced scalar flag, as the trainer may pass, picks the same actions in slots.
+    traced = jax.jit(lambda k, g: evaluate(
+        k, logits_fn, env, params, n_episodes=12, max_steps=40, action_dims=dims, multi=multi,
+        greedy=g, episodes_per_slot=4))(jax.random.key(1), jnp.bool_(True))  # fmt: skip
+    np.testing.assert_array_equal(traced.returns, old.returns)
     if record:
         valid = np.asarray(old.valid)
         np.testing.assert_array_equal(np.asarray(new.obs)[valid], np.asarray(old.obs)[valid])
