@@ -273,8 +273,7 @@ class ExpertSetup:
         m.update(rows_added=jnp.float32(0), expert_retrained=jnp.float32(0))
         if lanes.any("ppo_updates"):
             policy = _PolicyOf(agent_network)
-            record = lanes.any("grows_dataset") and bool(lanes.dataset_selections - {"advantage"})
-            res = self._eval(k_agent, policy, agent_params, record=record)
+            res = self._eval(k_agent, policy, agent_params, record=self._selects_by_returns())
             agent_mean = res.returns.mean()
             m.update(eval_return=lane_where(trains_ppo, agent_mean, nan),
                      eval_length=lane_where(trains_ppo, res.lengths.mean(), nan))  # fmt: skip
@@ -321,6 +320,10 @@ class ExpertSetup:
         w3 = lane_where(active, jnp.where(switched, hp.w3_final, hp.w3_init), state.w3)
         return state.replace(switched=switched, w3=w3)
 
+    def _selects_by_returns(self) -> bool:
+        """Whether some lane grows its dataset from evaluation trajectories' returns."""
+        return self.lanes.any("grows_dataset") and bool(self.lanes.dataset_selections - {"advantage"})
+
     def _selects_by_advantage(self) -> bool:
         """Whether some lane grows its dataset from the rollouts' advantages."""
         return self.lanes.any("grows_dataset") and bool(self.lanes.dataset_selections - {"returns"})
@@ -346,7 +349,7 @@ class ExpertSetup:
         c = self.config
         added = jnp.int32(0)
         dataset = state.dataset
-        if self.lanes.dataset_selections - {"advantage"}:  # some lane selects by returns
+        if self._selects_by_returns():
             good = res.returns > hp.t_reward  # whole trajectories above T_reward
             keep = (res.valid & good[:, None]).reshape(-1)
             advantage_only = self.lanes.chooses("dataset_selection", "advantage", hp)
