@@ -434,8 +434,11 @@ def validate(config: TrainConfig) -> None:
         v = getattr(config, name)
         if not isinstance(v, int) or v < 0:
             bad(name, "a non-negative int")
-    if config.method not in METHODS:
-        bad("method", f"one of {METHODS}")
+    for name, values in (("method", METHODS), ("w3_switch", W3_SWITCHES),
+                         ("dataset_selection", DATASET_SELECTIONS), ("action_filter", ACTION_FILTERS),
+                         ("action_target", ACTION_TARGETS)):  # fmt: skip
+        if getattr(config, name) not in values:
+            bad(name, f"one of {values}")
     if config.rollout_steps % config.n_envs:
         bad("rollout_steps", f"a multiple of n_envs={config.n_envs}")
     if config.rollout_steps % config.minibatch_size:
@@ -469,10 +472,6 @@ def validate(config: TrainConfig) -> None:
         bad("eval_episodes_per_slot", f"a divisor of n_eval_episodes={config.n_eval_episodes}")
     if not 0 <= config.adv_top_fraction <= 1:
         bad("adv_top_fraction", "in [0, 1]")
-    for name, values in (("w3_switch", W3_SWITCHES), ("dataset_selection", DATASET_SELECTIONS),
-                         ("action_filter", ACTION_FILTERS), ("action_target", ACTION_TARGETS)):  # fmt: skip
-        if getattr(config, name) not in values:
-            bad(name, f"one of {values}")
     if config.method == "static_bc" and config.eval_interval == 0:
         bad("eval_interval", "> 0 for static_bc (its results are its evaluations)")
     if config.method == "ppo_dynamic_bc" and config.eval_interval == 0:
