@@ -46,7 +46,11 @@ class HistoryState:
     past_obs: jax.Array  # (k - 1, *obs_shape) the observations before the current one, oldest first
     current_obs: jax.Array  # (*obs_shape,) the inner observation of `inner` (a cache, see module doc)
     past_actions: jax.Array  # (m, A) float32 one-hot of the last m actions, oldest first
-    time: jax.Array  # int32, mirrors the inner state's step count (gymnax's EnvState field)
+
+    @property
+    def time(self) -> jax.Array:
+        """The inner state's step count (gymnax's `EnvState.time`)."""
+        return self.inner.time
 
 
 def action_dims_of_space(space: Any) -> tuple[int, ...]:
@@ -152,7 +156,6 @@ class HistoryWrapper(environment.Environment):
             past_obs=jnp.broadcast_to(obs, (self.obs_k - 1,) + obs.shape).astype(obs.dtype),
             current_obs=obs,
             past_actions=jnp.zeros((self.action_k, a), jnp.float32),
-            time=jnp.asarray(getattr(inner, "time", 0), jnp.int32),
         )
 
     def _advance(self, state: HistoryState, inner: Any, obs: jax.Array, action: jax.Array) -> HistoryState:
@@ -160,8 +163,7 @@ class HistoryWrapper(environment.Environment):
         past_obs = jnp.concatenate([state.past_obs, state.current_obs[None]])[1:]
         hot = one_hot_actions(jnp.reshape(action, (len(self.action_dims),)), self.action_dims)[None]
         past_actions = jnp.concatenate([state.past_actions, hot])[1:]
-        return HistoryState(inner=inner, past_obs=past_obs, current_obs=obs, past_actions=past_actions,
-                            time=jnp.asarray(getattr(inner, "time", 0), jnp.int32))  # fmt: skip
+        return HistoryState(inner=inner, past_obs=past_obs, current_obs=obs, past_actions=past_actions)
 
     def _stack(self, past_obs: jax.Array, obs: jax.Array, past_actions: jax.Array) -> jax.Array:
         frames = jnp.concatenate([past_obs, obs[None]]).astype(self.obs_dtype)  # (k, *shape)
@@ -192,8 +194,7 @@ class LazyHistoryWrapper(HistoryWrapper):
         fresh = self._fresh(inner, obs)
         new = jax.tree.map(lambda r, s: jax.lax.select(done, r, s), fresh, stepped)
         # The final state: its history advanced, its own inner state (observed by get_obs).
-        final = stepped.replace(inner=info["final_state"], time=jnp.asarray(
-            getattr(info["final_state"], "time", 0), jnp.int32))  # fmt: skip
+        final = stepped.replace(inner=info["final_state"])
         info = {**info, "final_state": final}
         return self._stack(new.past_obs, obs, new.past_actions), new, reward, terminated, truncated, info
 
