@@ -251,8 +251,9 @@ def best_weights_evaluations(results, eval_envs, eval_steps, dims, multi, key):
     """Each method's best weights (the seed whose evaluation during training peaked, its
     parameters at that evaluation), `N_FINAL_EVAL` fresh episodes with sampled and with greedy
     actions on every env of `eval_envs`, every policy's episodes side by side in one program per
-    env. Returns `final` (label -> seed, best evaluation, returns per mode) and the
-    greedy-able logits functions (label -> fn) for the trajectory figure."""
+    env, in slots of the runs' `eval_episodes_per_slot` episodes. Returns `final` (label ->
+    seed, best evaluation, returns per mode) and the greedy-able logits functions (label -> fn)
+    for the trajectory figure."""
     import jax
     import jax.numpy as jnp
 
@@ -279,6 +280,11 @@ def best_weights_evaluations(results, eval_envs, eval_steps, dims, multi, key):
             groups[which].append((label, s, float(ret[s]), jax.tree.map(lambda x, s=s: x[s], params)))
     apply = {"agent": lambda p, o: nets["agent"].apply(p, o)[0],
              "expert": lambda p, o: nets["expert"].apply(p, o)}  # fmt: skip
+    per_slot = {res.config.eval_episodes_per_slot for res in results.values()}
+    if len(per_slot) != 1:
+        raise ValueError(f"eval_episodes_per_slot = {sorted(per_slot)}: expected one value for "
+                         "all runs")  # fmt: skip
+    (episodes_per_slot,) = per_slot
     final, policies = {}, {}
     kinds = [which for which, members in groups.items() if members]
     stacked = {which: jax.tree.map(lambda *x: jnp.stack(x), *[m[3] for m in groups[which]])
@@ -290,7 +296,7 @@ def best_weights_evaluations(results, eval_envs, eval_steps, dims, multi, key):
     for e, (prefix, (e_env, e_params)) in enumerate(eval_envs.items()):
         returns = evaluate_policies(
             jax.random.fold_in(key, e), [(apply[w], stacked[w]) for w in kinds], e_env, e_params,
-            N_FINAL_EVAL, eval_steps, dims, multi,
+            N_FINAL_EVAL, eval_steps, dims, multi, episodes_per_slot=episodes_per_slot,
         )  # fmt: skip
         for which, r in zip(kinds, returns, strict=True):
             r = np.asarray(r)

@@ -34,3 +34,34 @@ def pytest_unconfigure(config):
     cache = getattr(config, "_synjax_cache", None)
     if cache is not None:
         shutil.rmtree(cache, ignore_errors=True)
+
+
+# The files whose tests take longest, first: `--dist loadfile` hands the files to the two
+# workers in collection order, so a long file collected last would run alone at the end while
+# the other worker idles (longest-first keeps the workers' ends close). The measured times are
+# in docs/benchmarks.md ("The test suite").
+LONGEST_FIRST = (
+    "tests/test_runner.py",
+    "tests/test_sweep.py",
+    "tests/agents/test_ppo.py",
+    "tests/test_distributed.py",
+    "tests/agents/test_evaluation.py",
+    "tests/agents/test_synergy.py",
+    "tests/envs/river/test_river_reference.py",
+    "tests/test_run_safety.py",
+    "tests/vision/test_latent_env.py",
+    "tests/envs/river/test_river_rules.py",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    last = len(rank)
+
+    def file_rank(item) -> int:
+        try:
+            return rank.get(item.path.relative_to(config.rootpath).as_posix(), last)
+        except ValueError:  # a test outside the repository
+            return last
+
+    items.sort(key=file_rank)  # stable: the other files, and the tests in a file, keep their order

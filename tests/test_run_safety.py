@@ -24,6 +24,7 @@ from synjax.run_lock import (
     require_free,
 )
 from synjax.runner import run
+from synjax.train import main as train_main
 
 # PPO alone (the smallest program: run-directory mechanics do not depend on the method), 4
 # updates of 256 steps, 2 seeds, checkpoints after updates 2 and 4.
@@ -38,8 +39,23 @@ CLI = [sys.executable, "-m", "synjax.train", "--no-progress", "--method", "ppo",
 
 
 def _cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    """The CLI in a new process: for the checks that need one beside this one (a live claim)."""
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
     return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout, env=env)
+
+
+@pytest.fixture
+def cli(capsys):
+    """The CLI's `main` in this process (one CPU device, as `--devices 1` asks): its exit code
+    and stderr, without a new interpreter's imports (seconds per call)."""
+
+    def call(*args: str) -> subprocess.CompletedProcess:
+        capsys.readouterr()
+        rc = train_main([*CLI[3:], *args])
+        out = capsys.readouterr()
+        return subprocess.CompletedProcess(args, rc, out.out, out.err)
+
+    return call
 
 
 # --- the lock ------------------------------------------------------------------------------
@@ -121,11 +137,11 @@ def four_updates(tmp_path_factory):
     return root, four, eight
 
 
-def test_resume_rejects_changed_flags_naming_them(four_updates, tmp_path):
+def test_resume_rejects_changed_flags_naming_them(four_updates, tmp_path, cli):
     root, _, _ = four_updates
     for flags, name in ((["--lr", "0.01"], "--lr"), (["--run-dir", str(tmp_path / "elsewhere")], "--run-dir"),
                         (["--no-dedup"], "--dedup")):  # fmt: skip
-        out = _cli("--resume", str(root / "four"), *flags)
+        out = cli("--resume", str(root / "four"), *flags)
         assert out.returncode == 2, out.stderr
         assert f"error: {name} " in out.stderr and "a resumed run keeps its configuration" in out.stderr
         assert out.stderr.count("\n") == 1  # one line, no traceback
@@ -141,16 +157,16 @@ def test_extending_a_finished_run_equals_the_longer_run(four_updates):
     np.testing.assert_array_equal(four.metrics["mean_return"], eight.metrics["mean_return"][:, :4])
 
 
-def test_resume_revalidates_a_hand_edited_config(four_updates, tmp_path):
+def test_resume_revalidates_a_hand_edited_config(four_updates, tmp_path, cli):
     root, _, _ = four_updates
     broken = tmp_path / "broken"
     broken.mkdir()
     config = json.loads((root / "four" / "config.json").read_text())
     (broken / "config.json").write_text(json.dumps({**config, "minibatch_size": 100}))
-    out = _cli("--resume", str(broken))
+    out = cli("--resume", str(broken))
     assert out.returncode == 2
     assert "config.json: config.minibatch_size = 100: expected a divisor of rollout_steps" in out.stderr
-    out = _cli("--resume", str(tmp_path / "nothing-here"))
+    out = cli("--resume", str(tmp_path / "nothing-here"))
     assert out.returncode == 2 and out.stderr.strip().endswith("not a run directory to resume (no config.json)")
     assert out.stderr.count("\n") == 1
 
@@ -166,13 +182,13 @@ def _corrupt(step_dir: Path) -> None:
     assert hit, f"nothing to corrupt in {step_dir}"
 
 
-def test_resume_falls_back_past_a_corrupt_latest_checkpoint(four_updates, tmp_path):
+def test_resume_falls_back_past_a_corrupt_latest_checkpoint(four_updates, tmp_path, cli):
     root, four, _ = four_updates
     config = TrainConfig(**TINY)
     run_dir = tmp_path / "run"
     run(config.replace(total_steps=3 * STEP, run_dir=str(run_dir)))  # checkpoints after 2 and 3
     _corrupt(run_dir / "checkpoints" / "3")
-    out = _cli("--resume", str(run_dir), "--total-steps", str(4 * STEP))
+    out = cli("--resume", str(run_dir), "--total-steps", str(4 * STEP))
     assert out.returncode == 0, out.stderr
     warning = [x for x in out.stderr.splitlines() if "does not restore" in x]
     assert len(warning) == 1 and "the checkpoint after 3 updates does not restore" in warning[0]
@@ -185,7 +201,7 @@ def test_resume_falls_back_past_a_corrupt_latest_checkpoint(four_updates, tmp_pa
     assert kept == [2, 4]  # the corrupt one deleted, then one chunk of 2 updates
     for step in kept:
         _corrupt(run_dir / "checkpoints" / str(step))
-    out = _cli("--resume", str(run_dir))
+    out = cli("--resume", str(run_dir))
     assert out.returncode == 2
     assert "no checkpoint restores (after 4 updates: " in out.stderr and "after 2 updates: " in out.stderr
     assert "Traceback" not in out.stderr
@@ -200,8 +216,8 @@ def test_non_finite_hyperparameters_are_rejected():
             validate(TrainConfig(**{name: float("inf") if name != "gamma" else float("nan")}))
 
 
-def test_a_diverging_run_stops_naming_seed_update_and_quantity(tmp_path):
-    out = _cli("--lr", "1e30", "--run-dir", str(tmp_path / "nan"))
+def test_a_diverging_run_stops_naming_seed_update_and_quantity(tmp_path, cli):
+    out = cli("--lr", "1e30", "--run-dir", str(tmp_path / "nan"))
     assert out.returncode == 2, out.stderr
     line = out.stderr.strip().splitlines()[-1]
     assert line.startswith("error: seed 0 went non-finite at update 1: ")
@@ -214,9 +230,8 @@ def test_a_diverging_run_stops_naming_seed_update_and_quantity(tmp_path):
     assert not (tmp_path / "nan" / "checkpoints" / "2").exists()  # nothing non-finite kept
 
 
-@pytest.mark.slow  # one more CLI run of the same program
-def test_a_diverging_run_only_warns_when_asked(tmp_path):
-    warned = _cli("--lr", "1e30", "--on-nonfinite", "warn", "--run-dir", str(tmp_path / "warn"))
+def test_a_diverging_run_only_warns_when_asked(tmp_path, cli):
+    warned = cli("--lr", "1e30", "--on-nonfinite", "warn", "--run-dir", str(tmp_path / "warn"))
     assert warned.returncode == 0, warned.stderr
     lines = [x for x in warned.stderr.splitlines() if "went non-finite" in x]
     assert [x.split(" went")[0] for x in lines] == ["warning: seed 0", "warning: seed 1"]
@@ -227,21 +242,21 @@ def test_a_healthy_run_reports_finite_parameters(four_updates):
     assert (four.metrics["params_finite"] == 1).all()
 
 
-def test_settings_that_would_do_nothing_are_errors():
+def test_settings_that_would_do_nothing_are_errors(cli):
     from synjax.agents.config import validate
 
     with pytest.raises(ValueError, match=r"config.eval_interval = 200000: expected at most total_steps=100000"):
         validate(TrainConfig(eval_interval=200_000))
-    out = _cli("--demos", "human", "--run-dir", "/nonexistent/never-made")
+    out = cli("--demos", "human", "--run-dir", "/nonexistent/never-made")
     assert out.returncode == 2
     assert out.stderr.strip() == "error: --demos human: unused by --method ppo, which trains no expert"
 
 
-def test_a_program_too_big_for_the_memory_is_refused_before_compiling(tmp_path):
+def test_a_program_too_big_for_the_memory_is_refused_before_compiling(tmp_path, cli):
     huge = ["--n-envs", str(2**20), "--rollout-steps", str(2**28), "--minibatch-size", str(2**20),
             "--total-steps", str(2**28), "--eval-interval", str(2**28)]  # fmt: skip
     t0 = time.time()
-    out = _cli(*huge, "--run-dir", str(tmp_path / "huge"))
+    out = cli(*huge, "--run-dir", str(tmp_path / "huge"))
     assert out.returncode == 2
     assert out.stderr.startswith("error: config.n_envs = 1048576, rollout_steps = 268435456 over 2 lanes: ")
     assert "GiB of memory here" in out.stderr and time.time() - t0 < 120

@@ -15,6 +15,7 @@ import pytest
 
 from synjax.agents.config import TrainConfig
 from synjax.runner import read_metrics_csv, run
+from synjax.train import main as train_main
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -209,25 +210,24 @@ def test_sharded_and_padded_equals_unsharded(tmp_path, reference):
     "args, field",
     [
         (["--minibatch-size", "100"], "minibatch_size"),
-        # slow twins (CI time): the same exit before compiling; their messages are
-        # validate()'s, checked in-process in tests/agents/test_config.py
-        pytest.param(["--total-steps", "-5"], "total_steps", marks=pytest.mark.slow),
+        (["--total-steps", "-5"], "total_steps"),
         (["--env-id", "NoSuchEnv-v0"], "env_id"),
-        pytest.param(["--n-envs", "3"], "rollout_steps", marks=pytest.mark.slow),
+        (["--n-envs", "3"], "rollout_steps"),
     ],
 )
-def test_cli_rejects_bad_values_before_compiling(args, field, tmp_path):
-    p = _cli(args + ["--run-dir", str(tmp_path / "r")])
-    out, err = p.communicate(timeout=120)
-    assert p.returncode == 2
-    assert f"config.{field}" in err
+def test_cli_rejects_bad_values_before_compiling(args, field, tmp_path, capsys):
+    """The CLI's `main` in this process (one device, as `--devices 1` asks): exit code 2, the
+    field named, nothing written."""
+    assert train_main([*args, "--devices", "1", "--run-dir", str(tmp_path / "r")]) == 2
+    assert f"config.{field}" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
 
 
-def test_cli_help_lists_fields():
-    p = _cli(["--help"])
-    out, _ = p.communicate(timeout=60)
-    assert p.returncode == 0
+def test_cli_help_lists_fields(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        train_main(["--help"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
     for flag in ("--env-id", "--method", "--n-seeds", "--minibatch-size", "--w3-final", "--preset"):
         assert flag in out
 
