@@ -263,7 +263,7 @@ def best_weights_evaluations(results, eval_envs, eval_steps, dims, multi, key):
     groups = {"agent": [], "expert": []}  # (label, seed, best eval, params)
     nets = {}
     for name, res in results.items():
-        cfg, syn = res.config, res.carry.synergy
+        cfg, syn, ev = res.config, res.carry.synergy, res.carry.evaluation
         entries = []
         if cfg.uses_ppo:
             entries.append((name, "agent"))
@@ -274,9 +274,9 @@ def best_weights_evaluations(results, eval_envs, eval_steps, dims, multi, key):
         nets.setdefault("agent", ActorCritic(dims, cfg.hidden, cfg.torso))
         nets.setdefault("expert", PolicyNet(dims, cfg.bc_hidden, cfg.torso))
         for label, which in entries:
-            ret = np.asarray(syn.best_agent_return if which == "agent" else syn.best_expert_return)
+            ret = np.asarray(ev.best_agent_return if which == "agent" else syn.best_expert_return)
             s = int(np.nanargmax(ret))
-            params = syn.best_agent_params if which == "agent" else syn.best_expert_params
+            params = ev.best_agent_params if which == "agent" else syn.best_expert_params
             groups[which].append((label, s, float(ret[s]), jax.tree.map(lambda x, s=s: x[s], params)))
     apply = {"agent": lambda p, o: nets["agent"].apply(p, o)[0],
              "expert": lambda p, o: nets["expert"].apply(p, o)}  # fmt: skip

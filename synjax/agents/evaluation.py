@@ -1,8 +1,15 @@
-"""Policy evaluation on its own env states: `n` episodes in parallel, trajectories recorded."""
+"""Policy evaluation on its own env states: `n` episodes in parallel, trajectories recorded.
+
+Also the trainer's evaluation of its agent: `EvalProtocol` (the config's episodes, step limit,
+greedy flag and slots, on the run's env), the per-seed record `EvalState` (evaluations so far,
+the agent's best weights) and `evaluate_agent`, the step the trainer runs at every
+`eval_interval` boundary before the synergy's expert step (`synjax.agents.synergy`).
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import jax
@@ -10,7 +17,11 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from synjax.agents.config import TrainConfig
+from synjax.agents.lanes import lane_and, lane_select, lane_where
 from synjax.agents.networks import ActionDims, action_distribution
+
+AGENT_EVAL_METRICS = ("eval_return", "eval_length")
 
 
 @struct.dataclass
@@ -273,3 +284,84 @@ def evaluate_policies(
         returns[a:b].reshape(n_p, 2, n_episodes)
         for a, b, n_p in zip(bounds[:-1], bounds[1:], sizes, strict=True)
     ]
+
+
+@dataclass(frozen=True)
+class EvalProtocol:
+    """How the trainer evaluates a policy during training: `n_episodes` fresh episodes of at
+    most `max_steps` steps on the run's own env, greedy or sampled, in slots of
+    `episodes_per_slot` episodes (`evaluate`). The agent and the expert use the same one."""
+
+    env: Any
+    env_params: Any
+    n_episodes: int
+    max_steps: int
+    action_dims: ActionDims
+    multi: bool
+    greedy: bool
+    episodes_per_slot: int
+
+    @classmethod
+    def of(
+        cls, config: TrainConfig, env: Any, env_params: Any, action_dims: ActionDims, multi: bool
+    ) -> EvalProtocol:  # fmt: skip
+        """The protocol of `config` (`n_eval_episodes`, `eval_max_steps` or the env's own
+        episode limit, `eval_greedy`, `eval_episodes_per_slot`)."""
+        return cls(
+            env=env, env_params=env_params, n_episodes=config.n_eval_episodes,
+            max_steps=config.eval_max_steps or int(env_params.max_steps_in_episode),
+            action_dims=action_dims, multi=multi, greedy=config.eval_greedy,
+            episodes_per_slot=config.eval_episodes_per_slot,
+        )  # fmt: skip
+
+    def __call__(
+        self, key: jax.Array, logits_fn: Callable[[jax.Array], jax.Array], *, record: bool = False
+    ) -> EvalResult:  # fmt: skip
+        """`evaluate` of the policy `logits_fn(obs_batch) -> logits` under this protocol."""
+        return evaluate(
+            key, logits_fn, self.env, self.env_params, n_episodes=self.n_episodes,
+            max_steps=self.max_steps, action_dims=self.action_dims, multi=self.multi,
+            greedy=self.greedy, record=record, episodes_per_slot=self.episodes_per_slot,
+        )  # fmt: skip
+
+
+@struct.dataclass
+class EvalState:
+    """The trainer's evaluations of one seed: how many so far, and the agent's best weights
+    (its parameters at the evaluation with the highest mean return; -inf before the first)."""
+
+    best_agent_params: Any
+    best_agent_return: jax.Array  # float32
+    n_evals: jax.Array  # int32
+
+    @classmethod
+    def initial(cls, agent_params: Any) -> EvalState:
+        return cls(best_agent_params=agent_params, best_agent_return=jnp.float32(-jnp.inf),
+                   n_evals=jnp.int32(0))  # fmt: skip
+
+
+def evaluate_agent(
+    protocol: EvalProtocol,
+    state: EvalState,
+    logits_fn: Callable[[jax.Array], jax.Array],
+    agent_params: Any,
+    *,
+    key: jax.Array,
+    on: bool | jax.Array,
+    record: bool,
+) -> tuple[EvalState, EvalResult, dict[str, jax.Array]]:
+    """One evaluation of the agent `logits_fn` (its parameters `agent_params`) in lanes whose
+    switch `on` is set (lanes that train PPO): its episodes (`record`: with the trajectories,
+    which the synergy's dataset may grow from), the best weights kept, and the metrics
+    `eval_return`, `eval_length` (means over the episodes; NaN in the other lanes)."""
+    nan = jnp.float32(jnp.nan)
+    res = protocol(key, logits_fn, record=record)
+    mean = res.returns.mean()
+    better = lane_and(on, mean > state.best_agent_return)
+    state = state.replace(
+        best_agent_return=jnp.where(better, mean, state.best_agent_return),
+        best_agent_params=lane_select(better, agent_params, state.best_agent_params),
+    )
+    metrics = {"eval_return": lane_where(on, mean, nan),
+               "eval_length": lane_where(on, res.lengths.mean(), nan)}  # fmt: skip
+    return state, res, metrics

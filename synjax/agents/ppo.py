@@ -11,8 +11,9 @@ One update: `n_envs` vmapped envs for `n_steps` steps (gymnax auto-reset; envs w
 episode bootstraps from the value of its final observation), `update_epochs` epochs over shuffled minibatches of the clipped PPO loss
 (SB3's form: policy loss + vf_coef * MSE - ent_coef * entropy, plus w3 * the BC action loss
 when an expert guides the agent), gradient-norm clip, Adam. Every `eval_interval` env steps the
-agent (and expert) are evaluated and, for ppo_dynamic_bc, the expert dataset grows and the
-expert is retrained (`synjax.agents.synergy`).
+agent is evaluated (`synjax.agents.evaluation`, which keeps its best weights), then the expert
+and, for ppo_dynamic_bc, the expert dataset grows and the expert is retrained
+(`synjax.agents.synergy`).
 """
 
 from __future__ import annotations
@@ -26,6 +27,13 @@ from flax import struct
 
 from synjax.agents import synergy
 from synjax.agents.config import Hyperparams, LaneValues, TrainConfig
+from synjax.agents.evaluation import (
+    AGENT_EVAL_METRICS,
+    EvalProtocol,
+    EvalState,
+    evaluate_agent,
+)
+from synjax.agents.lanes import lane_select, lane_where
 from synjax.agents.networks import (
     ActorCritic,
     action_dims_of,
@@ -35,6 +43,8 @@ from synjax.agents.networks import (
 
 RECENT_EPISODES = 100  # the paper's curve: mean over the last 100 finished episodes
 Metrics = dict[str, jax.Array]
+# What an evaluation reports (NaN at updates without one): the agent's, then the synergy's.
+EVAL_METRICS = AGENT_EVAL_METRICS + synergy.EXPERT_METRICS
 
 
 @struct.dataclass
@@ -106,6 +116,7 @@ class TrainCarry:
     key: jax.Array
     update: jax.Array  # int32, updates done
     stats: EpisodeStats
+    evaluation: EvalState
     synergy: synergy.SynergyState
 
 
@@ -226,6 +237,7 @@ class Trainer:
         self.expert = synergy.ExpertSetup.build(
             config, env, env_params, self.action_dims, self.multi, self.lanes
         )
+        self.eval_protocol = EvalProtocol.of(config, env, env_params, self.action_dims, self.multi)
 
     # -- pure pieces ---------------------------------------------------------------------
     def ppo_metric_names(self) -> tuple[str, ...]:
@@ -246,7 +258,7 @@ class Trainer:
         obs, env_state = jax.vmap(self.env.reset, in_axes=(0, None))(
             jax.random.split(k_env, c.n_envs), self.env_params
         )
-        syn = self.expert.init(k_syn, hp, params)
+        syn = self.expert.init(k_syn, hp)
         return TrainCarry(
             params=params,
             opt_state=opt_state,
@@ -255,6 +267,7 @@ class Trainer:
             key=key,
             update=jnp.int32(0),
             stats=EpisodeStats.zeros(c.n_envs),
+            evaluation=EvalState.initial(params),
             synergy=syn,
         )
 
@@ -372,10 +385,10 @@ class Trainer:
         )
         metrics = jax.tree.map(jnp.mean, m)
         has_expert = self.lanes.switch("has_expert", hp)
-        metrics["action_loss"] = synergy.lane_where(has_expert, metrics["action_loss"], jnp.float32(0))
+        metrics["action_loss"] = lane_where(has_expert, metrics["action_loss"], jnp.float32(0))
         if "action_share" in metrics:
             nan = jnp.float32(jnp.nan)
-            metrics["action_share"] = synergy.lane_where(has_expert, metrics["action_share"], nan)
+            metrics["action_share"] = lane_where(has_expert, metrics["action_share"], nan)
         syn = self.expert.add_top_advantage(
             carry.synergy, batch["obs"], batch["action"], batch["advantage"], hp
         )
@@ -392,8 +405,8 @@ class Trainer:
             updated, metrics = self._ppo_update(carry, hp, k_update)
             # static_bc lanes: no RL, the update only advances the step counter
             trains_ppo = self.lanes.switch("ppo_updates", hp)
-            carry = synergy.lane_select(trains_ppo, updated, carry)
-            metrics = synergy.lane_select(trains_ppo, metrics, nan_metrics)
+            carry = lane_select(trains_ppo, updated, carry)
+            metrics = lane_select(trains_ppo, metrics, nan_metrics)
         else:
             metrics = nan_metrics
         return carry.replace(update=carry.update + 1), metrics, k_eval
@@ -401,9 +414,26 @@ class Trainer:
     def _eval_part(
         self, carry: TrainCarry, hp: Hyperparams, key: jax.Array
     ) -> tuple[TrainCarry, Metrics]:
-        """The evaluation step of one seed (see `synjax.agents.synergy`)."""
-        syn, m = self.expert.evaluate_now(carry.synergy, carry.params, hp, key, self.network)
-        return carry.replace(synergy=syn), m
+        """The evaluation step of one seed: the agent (`evaluate_agent`, in lanes that train
+        PPO), then the synergy's expert step with the agent's episodes (`synjax.agents.synergy`).
+        Returns the carry and the `EVAL_METRICS`."""
+        k_agent, k_expert, k_retrain = jax.random.split(key, 3)
+        m = {k: jnp.float32(jnp.nan) for k in EVAL_METRICS}
+        ev, agent = carry.evaluation, None
+        if self.lanes.any("ppo_updates"):
+            network, params = self.network, carry.params
+            ev, agent, agent_metrics = evaluate_agent(
+                self.eval_protocol, ev, lambda o: network.apply(params, o)[0], params,
+                key=k_agent, on=self.lanes.switch("ppo_updates", hp),
+                record=self.expert.records_agent_trajectories(),
+            )  # fmt: skip
+            m.update(agent_metrics)
+        syn, expert_metrics = self.expert.after_agent_evaluation(
+            carry.synergy, agent, hp, key=k_expert, retrain_key=k_retrain
+        )
+        m.update(expert_metrics)
+        ev = ev.replace(n_evals=ev.n_evals + 1)
+        return carry.replace(evaluation=ev, synergy=syn), m
 
     def _record(self, carry: TrainCarry, metrics: Metrics) -> Metrics:
         mean_ret, mean_len = carry.stats.means()

@@ -1,18 +1,19 @@
-"""PPO + BC synergy: the expert, its dataset and the evaluation step, inside the training scan.
+"""PPO + BC synergy: the expert, its dataset and the w3 rule, inside the training scan.
 
 `ExpertSetup` holds the static parts (the expert network, the demonstrations, the config) and
 provides the pure pieces the trainer calls:
 
-* `init(key, hp, agent_params) -> SynergyState`: the initial BC training of the expert on the
+* `init(key, hp) -> SynergyState`: the initial BC training of the expert on the
   demonstrations (`bc_init_epochs`), the dataset D_E, w3 = w3_init (0 for `ppo`).
 * `targets(state, obs, key)`: the expert's action-loss targets on a batch: its logits
   ("soft", the paper's H(pi_E, pi)) or one-hot logits of its argmax / a sample (reference code).
-* `evaluate_now(state, agent_params, hp, key, agent_network)`, called by the trainer when an
-  `eval_interval` boundary falls inside an update: evaluate the agent and the expert on their
-  own env states; keep each one's best weights; switch w3 to w3_final for good once the agent's
-  mean evaluation return beats the expert's (`w3_switch`); for ppo_dynamic_bc append the
-  agent's evaluation trajectories whose return exceeds T_reward to D_E (dedup optional) and,
-  only if rows were added, retrain the expert for `bc_retrain_epochs` on the latest
+* `after_agent_evaluation(state, agent, hp, ...)`, called by the trainer when an
+  `eval_interval` boundary falls inside an update, right after it evaluated the agent
+  (`synjax.agents.evaluation.evaluate_agent`, whose episodes it receives): evaluate the expert
+  on its own env states and keep its best weights; switch w3 to w3_final for good once the
+  agent's mean evaluation return beats the expert's (`w3_switch`); for ppo_dynamic_bc append
+  the agent's evaluation trajectories whose return exceeds T_reward to D_E (dedup optional)
+  and, only if rows were added, retrain the expert for `bc_retrain_epochs` on the latest
   `bc_retrain_latest` rows. All inside `lax.cond`, so the whole loop stays one program.
 
 The expert is evaluated before it is retrained at the same evaluation: the w3 switch compares
@@ -35,7 +36,8 @@ from flax import struct
 
 from synjax.agents import bc
 from synjax.agents.config import ACTION_TARGETS, W3_SWITCHES, Hyperparams, LaneValues, TrainConfig
-from synjax.agents.evaluation import evaluate
+from synjax.agents.evaluation import EvalProtocol, EvalResult
+from synjax.agents.lanes import lane_and, lane_not, lane_select, lane_where
 from synjax.agents.networks import (
     ActionDims,
     PolicyNet,
@@ -52,9 +54,9 @@ from synjax.data.demos import (
 )
 from synjax.data.history import stack_history
 
-EVAL_METRICS = (
-    "eval_return", "eval_length", "expert_eval_return", "expert_eval_length",
-    "dataset_size", "rows_added", "expert_retrained", "expert_accuracy",
+EXPERT_METRICS = (
+    "expert_eval_return", "expert_eval_length", "dataset_size", "rows_added",
+    "expert_retrained", "expert_accuracy",
 )  # fmt: skip
 
 
@@ -68,11 +70,8 @@ class SynergyState:
     expert_opt_state: Any
     dataset: buffer.ExpertDataset | None
     expert_accuracy: jax.Array  # on its latest training rows
-    best_agent_params: Any
-    best_agent_return: jax.Array
     best_expert_params: Any
     best_expert_return: jax.Array
-    n_evals: jax.Array
     # int32, rows the training rollouts added since the last evaluation (dataset_selection
     # advantage/both); None in programs without that selection, so their carry is unchanged.
     rows_pending: jax.Array | None = None
@@ -155,7 +154,7 @@ class ExpertSetup:
     network: PolicyNet | None
     demo_obs: np.ndarray | None
     demo_act: np.ndarray | None
-    eval_steps: int
+    protocol: EvalProtocol | None  # how the expert is evaluated (the agent's protocol)
     lanes: LaneValues
     initial_weights: Any = None  # the expert's given weights (config.expert_init), or None
 
@@ -164,9 +163,9 @@ class ExpertSetup:
         cls, config: TrainConfig, env: Any, env_params: Any, action_dims: ActionDims, multi: bool,
         lanes: LaneValues,
     ) -> ExpertSetup:  # fmt: skip
-        eval_steps = config.eval_max_steps or int(env_params.max_steps_in_episode)
+        protocol = EvalProtocol.of(config, env, env_params, action_dims, multi)
         if not lanes.any("has_expert"):
-            return cls(config, env, env_params, action_dims, multi, None, None, None, eval_steps,
+            return cls(config, env, env_params, action_dims, multi, None, None, None, protocol,
                        lanes)  # fmt: skip
         _, obs, act = load_demos_for(config, env, env_params)
         if len(obs) >= config.dataset_capacity:
@@ -182,19 +181,14 @@ class ExpertSetup:
                                  "with vector observations and the MLP torso")  # fmt: skip
             weights = bc.load_expert_weights(config.expert_init, tuple(config.bc_hidden),
                                              obs.shape[1], sum(action_dims))  # fmt: skip
-        return cls(config, env, env_params, action_dims, multi, net, obs, act, eval_steps, lanes,
+        return cls(config, env, env_params, action_dims, multi, net, obs, act, protocol, lanes,
                    weights)  # fmt: skip
 
     # ------------------------------------------------------------------------------------
-    def init(self, key: jax.Array, hp: Hyperparams, agent_params: Any) -> SynergyState:
+    def init(self, key: jax.Array, hp: Hyperparams) -> SynergyState:
         c = self.config
         nan = jnp.float32(jnp.nan)
-        common = dict(
-            switched=jnp.bool_(False),
-            best_agent_params=agent_params,
-            best_agent_return=jnp.float32(-jnp.inf),
-            n_evals=jnp.int32(0),
-        )
+        common = dict(switched=jnp.bool_(False))
         if self._selects_by_advantage():
             common["rows_pending"] = jnp.int32(0)
         if not self.lanes.any("has_expert"):
@@ -250,59 +244,46 @@ class ExpertSetup:
             out = jnp.where(hp.action_target == ACTION_TARGETS.index(t), make[t](), out)
         return out
 
-    def _eval(self, key: jax.Array, net: Any, params: Any, record: bool):
-        c = self.config
-        return evaluate(
-            key, lambda o: net.apply(params, o), self.env, self.env_params,
-            n_episodes=c.n_eval_episodes, max_steps=self.eval_steps, action_dims=self.action_dims,
-            multi=self.multi, greedy=c.eval_greedy, record=record,
-            episodes_per_slot=c.eval_episodes_per_slot,
-        )  # fmt: skip
+    def records_agent_trajectories(self) -> bool:
+        """Whether the agent's evaluations must record their trajectories: some lane grows its
+        dataset from them (`dataset_selection` returns or both)."""
+        return self._selects_by_returns()
 
-    def evaluate_now(
-        self, state: SynergyState, agent_params: Any, hp: Hyperparams, key: jax.Array,
-        agent_network: Any,
+    def after_agent_evaluation(
+        self, state: SynergyState, agent: EvalResult | None, hp: Hyperparams, *,
+        key: jax.Array, retrain_key: jax.Array,
     ) -> tuple[SynergyState, dict[str, jax.Array]]:  # fmt: skip
-        """The evaluation step (module docstring); the trainer decides when it is due."""
+        """The synergy's part of an evaluation (module docstring), after the trainer evaluated
+        the agent: `agent` holds those episodes (recorded where `records_agent_trajectories`),
+        None in programs where no lane trains PPO. `key` draws the expert's episodes,
+        `retrain_key` its retraining. Returns the state and the `EXPERT_METRICS`."""
         lanes = self.lanes
         nan = jnp.float32(jnp.nan)
-        k_agent, k_expert, k_train = jax.random.split(key, 3)
-        trains_ppo = lanes.switch("ppo_updates", hp)
         has_expert = lanes.switch("has_expert", hp)
-        m = {k: nan for k in EVAL_METRICS}
+        m = {k: nan for k in EXPERT_METRICS}
         m.update(rows_added=jnp.float32(0), expert_retrained=jnp.float32(0))
-        if lanes.any("ppo_updates"):
-            policy = _PolicyOf(agent_network)
-            res = self._eval(k_agent, policy, agent_params, record=self._selects_by_returns())
-            agent_mean = res.returns.mean()
-            m.update(eval_return=lane_where(trains_ppo, agent_mean, nan),
-                     eval_length=lane_where(trains_ppo, res.lengths.mean(), nan))  # fmt: skip
-            better = lane_and(trains_ppo, agent_mean > state.best_agent_return)
-            state = state.replace(
-                best_agent_return=jnp.where(better, agent_mean, state.best_agent_return),
-                best_agent_params=_select(better, agent_params, state.best_agent_params),
-            )
         if lanes.any("has_expert"):
-            eres = self._eval(k_expert, self.network, state.expert_params, record=False)
+            net, params = self.network, state.expert_params
+            eres = self.protocol(key, lambda o: net.apply(params, o), record=False)
             expert_mean = eres.returns.mean()
             m.update(expert_eval_return=lane_where(has_expert, expert_mean, nan),
                      expert_eval_length=lane_where(has_expert, eres.lengths.mean(), nan))  # fmt: skip
             better = lane_and(has_expert, expert_mean > state.best_expert_return)
             state = state.replace(
                 best_expert_return=jnp.where(better, expert_mean, state.best_expert_return),
-                best_expert_params=_select(better, state.expert_params, state.best_expert_params),
+                best_expert_params=lane_select(better, state.expert_params, state.best_expert_params),
             )
-            if lanes.any("ppo_updates") and lanes.w3_switches != {"never"}:
-                state = self._switch_w3(state, hp, agent_mean, expert_mean)
+            if agent is not None and lanes.w3_switches != {"never"}:
+                state = self._switch_w3(state, hp, agent.returns.mean(), expert_mean)
         if lanes.any("grows_dataset"):
-            grown, dm = self._grow_and_retrain(state, res, hp, k_train)
+            grown, dm = self._grow_and_retrain(state, agent, hp, retrain_key)
             grows = lanes.switch("grows_dataset", hp)
             state = lane_select(grows, grown, state)
             m.update({k: lane_where(grows, v, jnp.float32(0)) for k, v in dm.items()})
         if lanes.any("has_expert"):
             m.update(dataset_size=lane_where(has_expert, state.dataset.size().astype(jnp.float32), nan),
                      expert_accuracy=lane_where(has_expert, state.expert_accuracy, nan))  # fmt: skip
-        return state.replace(n_evals=state.n_evals + 1), m
+        return state, m
 
     def _switch_w3(self, state: SynergyState, hp: Hyperparams, agent_mean, expert_mean):
         """w3 after an evaluation, by the lane's `w3_switch` rule (`w3_switched`); only in
@@ -430,43 +411,3 @@ def top_advantage_mask(adv: jax.Array, top_fraction: jax.Array, min_adv: jax.Arr
     order = jnp.argsort(-adv, stable=True)
     rank = jnp.zeros((n,), jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))
     return (rank < k) & (adv > min_adv)
-
-
-def lane_where(on: bool | jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:
-    """`a` in lanes whose switch is on, else `b` (a Python bool picks one statically)."""
-    if isinstance(on, bool):
-        return a if on else b
-    return jnp.where(on, a, b)
-
-
-def lane_and(on: bool | jax.Array, x: jax.Array) -> jax.Array:
-    """`on & x`, with a Python bool `on` folded away."""
-    if isinstance(on, bool):
-        return x if on else jnp.zeros_like(x, bool)
-    return on & x
-
-
-def lane_not(on: bool | jax.Array) -> bool | jax.Array:
-    """The switch `on` negated (a Python bool stays one)."""
-    return (not on) if isinstance(on, bool) else ~on
-
-
-def lane_select(on: bool | jax.Array, new: Any, old: Any) -> Any:
-    """The pytree `new` in lanes whose switch is on, else `old` (leaf by leaf)."""
-    if isinstance(on, bool):
-        return new if on else old
-    return jax.tree.map(lambda a, b: jnp.where(on, a, b), new, old)
-
-
-class _PolicyOf:
-    """Adapts an ActorCritic (returns logits, value) to the `net.apply -> logits` interface."""
-
-    def __init__(self, network: Any):
-        self.network = network
-
-    def apply(self, params: Any, obs: jax.Array) -> jax.Array:
-        return self.network.apply(params, obs)[0]
-
-
-def _select(pred: jax.Array, a: Any, b: Any) -> Any:
-    return jax.tree.map(lambda x, y: jnp.where(pred, x, y), a, b)

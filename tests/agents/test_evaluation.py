@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import synjax
-from synjax.agents.evaluation import evaluate
+from synjax.agents.evaluation import EvalResult, EvalState, evaluate, evaluate_agent
 from synjax.agents.networks import action_dims_of, action_distribution
 
 
@@ -184,3 +184,29 @@ def test_evaluate_policies_in_slots_keeps_each_policy_on_its_own_episodes():
     plain, slots = run(1), run(2)
     np.testing.assert_array_equal(slots[:, 1], plain[:, 1])
     assert len(np.unique(plain[:, 1])) > 1  # the policies' episodes differ
+
+
+def test_evaluate_agent_keeps_the_best_weights_in_lanes_that_train_ppo():
+    """`evaluate_agent` with a scripted protocol: the best weights follow the highest mean
+    return where the lane switch is on; an off lane keeps them and reports NaN."""
+    means = iter([-5.0, -9.0, 2.0])
+
+    def protocol(key, logits_fn, *, record=False):
+        r = jnp.full((4,), next(means), jnp.float32)
+        return EvalResult(returns=r, lengths=jnp.full((4,), 7, jnp.int32), obs=None,
+                          actions=None, valid=jnp.ones((4, 7), bool))  # fmt: skip
+
+    state = EvalState.initial({"w": jnp.zeros(2)})
+    seen = []
+    for i in range(3):
+        params = {"w": jnp.full(2, float(i + 1))}
+        state, res, m = evaluate_agent(protocol, state, None, params, key=jax.random.key(i),
+                                       on=jnp.bool_(True), record=False)  # fmt: skip
+        seen.append((float(state.best_agent_return), float(state.best_agent_params["w"][0])))
+        assert float(m["eval_length"]) == 7 and float(m["eval_return"]) == float(res.returns[0])
+    assert seen == [(-5.0, 1.0), (-5.0, 1.0), (2.0, 3.0)]
+    means = iter([50.0])
+    off, _, m = evaluate_agent(protocol, state, None, {"w": jnp.full(2, 9.0)},
+                               key=jax.random.key(5), on=jnp.bool_(False), record=False)  # fmt: skip
+    assert float(off.best_agent_return) == 2.0 and float(off.best_agent_params["w"][0]) == 3.0
+    assert np.isnan(float(m["eval_return"])) and np.isnan(float(m["eval_length"]))

@@ -57,7 +57,7 @@ def _setup(multi: bool, filters=("advantage",)):
     lanes = LaneValues(methods=frozenset({"ppo_static_bc"}), action_targets=frozenset({"soft"}),
                        w3_switches=frozenset({"beat_expert"}), action_filters=frozenset(filters))  # fmt: skip
     return ExpertSetup(config=TrainConfig(), env=None, env_params=None, action_dims=dims,
-                       multi=multi, network=None, demo_obs=None, demo_act=None, eval_steps=0,
+                       multi=multi, network=None, demo_obs=None, demo_act=None, protocol=None,
                        lanes=lanes)  # fmt: skip
 
 

@@ -6,6 +6,7 @@ module-scope fixtures, so the tests can look at every intermediate carry.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import jax
@@ -14,12 +15,9 @@ import numpy as np
 import pytest
 
 import synjax
-from synjax.agents import synergy
 from synjax.agents.config import METHODS, LaneValues, TrainConfig
-from synjax.agents.evaluation import EvalResult
-from synjax.agents.networks import ActorCritic
-from synjax.agents.ppo import PPO_METRICS, make_train
-from synjax.agents.synergy import EVAL_METRICS, ExpertSetup
+from synjax.agents.evaluation import EvalProtocol, EvalResult
+from synjax.agents.ppo import EVAL_METRICS, PPO_METRICS, make_train
 
 N_UPDATES = 16
 
@@ -111,7 +109,7 @@ def test_end_to_end_metrics_finite_where_defined(runs, method):
         assert np.isnan(m["mean_return"]).all() and (m["episodes"] == 0).all()
         assert leaves_equal(carries[0].params, carries[-1].params)
     assert np.isfinite(m["w3"]).all()
-    assert all(leaves_equal(c.synergy.n_evals, i // 2) for i, c in enumerate(carries))
+    assert all(leaves_equal(c.evaluation.n_evals, i // 2) for i, c in enumerate(carries))
     for c in carries[1:]:
         for x in jax.tree.leaves((c.params, c.synergy.expert_params)):
             assert np.isfinite(np.asarray(x)).all()
@@ -208,19 +206,19 @@ def test_dynamic_high_t_reward_adds_nothing(steppers, runs):
     assert (runs["ppo_dynamic_bc"][1]["rows_added"] > 0).any()
 
 
-# ------------------------------------------------------------ evaluate_now, scripted
+# ------------------------------------------------- the evaluation step, scripted returns
 class ScriptedEval:
-    """Replaces `ExpertSetup._eval`: returns scripted mean returns for the agent and expert."""
+    """Replaces `EvalProtocol.__call__`: scripted mean returns, the agent's then the expert's
+    at each evaluation (the order in which the trainer evaluates them)."""
 
     def __init__(self, agent, expert, T=3, obs_shape=(25,), seed=0):
-        self.agent, self.expert = list(agent), list(expert)
+        self.calls = [r for pair in zip(agent, expert, strict=True) for r in pair]
         self.T, self.obs_shape = T, obs_shape
         self.rng = np.random.default_rng(seed)
 
-    def __call__(self, setup, key, net, params, record):
-        n = setup.config.n_eval_episodes
-        is_agent = isinstance(net, synergy._PolicyOf)
-        r = (self.agent if is_agent else self.expert).pop(0)
+    def __call__(self, protocol, key, logits_fn, *, record=False):
+        n = protocol.n_episodes
+        r = self.calls.pop(0)
         rets = np.full(n, r, np.float32) if np.isscalar(r) else np.asarray(r, np.float32)
         obs = act = None
         if record:  # distinct real-valued observations: never duplicates
@@ -234,19 +232,19 @@ class ScriptedEval:
         )
 
 
-def scripted_evals(monkeypatch, setup, carry, agent, expert, hp=None):
-    """`evaluate_now` (eagerly) once per scripted pair of mean returns, from `carry`'s state."""
+def scripted_evals(monkeypatch, trainer, carry, agent, expert, hp=None):
+    """The trainer's evaluation step (eagerly) once per scripted pair of mean returns, from
+    `carry`: the carries after each, and their metrics."""
     script = ScriptedEval(agent, expert)
-    state, params = carry.synergy, carry.params
-    net = ActorCritic(setup.action_dims, (64, 64))
-    monkeypatch.setattr(ExpertSetup, "_eval", lambda self, *a, **kw: script(self, *a, **kw))
-    hp = setup.config.hyperparams() if hp is None else hp
-    states, ms = [], []
+    monkeypatch.setattr(EvalProtocol, "__call__", lambda self, *a, **kw: script(self, *a, **kw))
+    hp = trainer.default_hyperparams() if hp is None else hp
+    carries, ms = [], []
     for i in range(len(agent)):
-        state, m = setup.evaluate_now(state, params, hp, jax.random.PRNGKey(i), net)
-        states.append(state)
+        carry, m = trainer._eval_part(carry, hp, jax.random.PRNGKey(i))
+        carries.append(carry)
         ms.append(m)
-    return states, ms
+    assert not script.calls, "every scripted evaluation used"
+    return carries, ms
 
 
 @pytest.mark.parametrize(
@@ -259,49 +257,55 @@ def scripted_evals(monkeypatch, setup, carry, agent, expert, hp=None):
     ],
 )
 def test_w3_switch_fires_once_at_first_win(monkeypatch, steppers, runs, agent, expert, switch_at):
-    setup = steppers["ppo_static_bc"].trainer.expert
+    trainer = steppers["ppo_static_bc"].trainer
     carry = runs["ppo_static_bc"][0][0]
     state = carry.synergy
-    c = setup.config
-    states, ms = scripted_evals(monkeypatch, setup, carry, agent, expert)
-    for i, (s, m) in enumerate(zip(states, ms, strict=True)):
+    c = trainer.config
+    carries, ms = scripted_evals(monkeypatch, trainer, carry, agent, expert)
+    for i, (after, m) in enumerate(zip(carries, ms, strict=True)):
+        s, ev = after.synergy, after.evaluation
         on = switch_at is not None and i >= switch_at
         assert bool(s.switched) == on, i
         np.testing.assert_allclose(float(s.w3), c.w3_final if on else c.w3_init)
         assert float(m["eval_return"]) == agent[i] and float(m["expert_eval_return"]) == expert[i]
-        assert float(s.best_agent_return) == max(agent[: i + 1])
+        assert float(ev.best_agent_return) == max(agent[: i + 1])
         assert float(s.best_expert_return) == max(expert[: i + 1])
-        assert int(s.n_evals) == int(state.n_evals) + i + 1
+        assert int(ev.n_evals) == int(carry.evaluation.n_evals) + i + 1
         assert leaves_equal(s.expert_params, state.expert_params)
+        # the best agent weights are the carry's parameters (they do not change here)
+        assert leaves_equal(ev.best_agent_params, carry.params)
 
 
 def test_w3_switch_modes(monkeypatch, steppers, runs):
-    base = steppers["ppo_static_bc"].trainer.expert
+    base = steppers["ppo_static_bc"].trainer
     carry = runs["ppo_static_bc"][0][0]
     hp = base.config.hyperparams().replace(w3_switch_return=jnp.float32(-20.0))
 
-    def with_switch(rule):  # the setup of a program built for that rule alone
+    def with_switch(rule):  # the trainer of a program built for that rule alone
         config = base.config.replace(w3_switch=rule)
-        return dataclasses.replace(base, config=config, lanes=LaneValues.of([config]))
+        trainer = copy.copy(base)
+        trainer.config, trainer.lanes = config, LaneValues.of([config])
+        trainer.expert = dataclasses.replace(base.expert, config=config, lanes=trainer.lanes)
+        return trainer
 
     thr = with_switch("threshold")
-    states, _ = scripted_evals(monkeypatch, thr, carry, [-50, -10, -90], [0, 0, 0], hp)
-    assert [bool(s.switched) for s in states] == [False, True, True]
+    carries, _ = scripted_evals(monkeypatch, thr, carry, [-50, -10, -90], [0, 0, 0], hp)
+    assert [bool(c.synergy.switched) for c in carries] == [False, True, True]
     never = with_switch("never")
-    states, _ = scripted_evals(monkeypatch, never, carry, [50, 60], [0, 0])
-    assert all(float(s.w3) == base.config.w3_init for s in states)
+    carries, _ = scripted_evals(monkeypatch, never, carry, [50, 60], [0, 0])
+    assert all(float(c.synergy.w3) == base.config.w3_init for c in carries)
 
 
-def test_evaluate_now_grows_and_retrains_only_above_t_reward(monkeypatch, steppers, runs):
-    setup = steppers["ppo_dynamic_bc"].trainer.expert
+def test_evaluation_grows_and_retrains_only_above_t_reward(monkeypatch, steppers, runs):
+    trainer = steppers["ppo_dynamic_bc"].trainer
     carry = runs["ppo_dynamic_bc"][0][0]
     state = carry.synergy
-    n = setup.config.n_eval_episodes  # 4 episodes of lengths 1, 2, 3, 0 (T = 3)
+    n = trainer.config.n_eval_episodes  # 4 episodes of lengths 1, 2, 3, 0 (T = 3)
     # Returns: only episodes 1 and 2 (lengths 2 and 3) beat t_reward = -99.
-    states, ms = scripted_evals(
-        monkeypatch, setup, carry, [[-100, -50, 0, -99], [-100] * n], [-100, -100]
+    carries, ms = scripted_evals(
+        monkeypatch, trainer, carry, [[-100, -50, 0, -99], [-100] * n], [-100, -100]
     )
-    s1, s2 = states
+    s1, s2 = (c.synergy for c in carries)
     assert float(ms[0]["rows_added"]) == 5 and float(ms[0]["expert_retrained"]) == 1
     # With dedup, the first append also drops the demonstrations' own duplicate transitions.
     d = state.dataset
