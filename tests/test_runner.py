@@ -250,18 +250,18 @@ def test_device_count_after_the_backend_started_is_refused_or_warned():
 
 def test_atomic_write_keeps_the_old_file_when_interrupted(tmp_path, monkeypatch):
     """A write that dies before its rename leaves the previous contents whole."""
-    from synjax import runner
+    from synjax.runner import run_dir
 
     p = tmp_path / "summary.json"
-    runner._write_atomic(p, "old\r\n")
+    run_dir._write_atomic(p, "old\r\n")
     assert p.read_bytes() == b"old\r\n"  # no newline translation (csv rows end in \r\n)
 
     def die(*_):
         raise OSError("killed")
 
-    monkeypatch.setattr(runner.os, "replace", die)
+    monkeypatch.setattr(run_dir.os, "replace", die)
     with pytest.raises(OSError, match="killed"):
-        runner._write_atomic(p, "new")
+        run_dir._write_atomic(p, "new")
     assert p.read_bytes() == b"old\r\n"
 
 

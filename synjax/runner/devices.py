@@ -1,0 +1,73 @@
+"""Process setup before anything compiles: the persistent compilation cache and the CPU split.
+
+Both are settings of the JAX process, not of a run: they must be chosen before the backend
+starts (the CPU device count) or before the first compile (the cache), which is why the entry
+points call them first and why importing the runner starts no JAX backend.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import jax
+
+
+def use_compilation_cache(path: str | os.PathLike | None) -> None:
+    """Keep compiled programs on disk in `path` (JAX's persistent compilation cache), so that a
+    later process running the same program with the same shapes, devices and jax version loads
+    it instead of compiling it again; the results are those of a fresh compile (the same
+    executable). `None` or an empty path leaves JAX's setting alone, as does a cache directory
+    the caller already chose (`JAX_COMPILATION_CACHE_DIR`). Call before anything compiles. The
+    cache is trusted code: keep it in a directory only you can write.
+    """
+    if not path or os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return
+    Path(path).mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def default_compilation_cache() -> Path:
+    """`$XDG_CACHE_HOME/synjax/xla`, or `~/.cache/synjax/xla`."""
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "synjax" / "xla"
+
+
+def configure_cpu_devices(n_lanes: int, requested: int = 0) -> int:
+    """Split the CPU into several XLA devices (one per core, at most one per lane) before JAX
+    starts its backend, so that the lanes (seeds) run on every core; a lane count that the
+    device count does not divide is padded (`padded_lanes`).
+
+    Does nothing when XLA_FLAGS already sets a device count. Once the backend has started the
+    count is fixed: a `requested` count it cannot give is an error, and an automatic split it
+    can no longer make is a warning. Returns the device count chosen (1 when nothing was done).
+    """
+    import warnings
+
+    from jax._src import xla_bridge
+
+    if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
+        return 1
+    if requested:
+        n = requested
+    else:
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        n = max(1, min(cores or 1, n_lanes))
+    if xla_bridge.backends_are_initialized():
+        have = jax.local_device_count()
+        if requested and have != requested:
+            raise RuntimeError(
+                f"devices = {requested} requested, but the JAX backend has already started with "
+                f"{have} device(s); choose the device count before anything runs JAX"
+            )  # fmt: skip
+        if n > have and jax.default_backend() == "cpu":
+            warnings.warn(
+                f"{n_lanes} lanes could use {n} CPU devices, but the JAX backend has already "
+                f"started with {have}: something ran JAX before configure_cpu_devices",
+                stacklevel=2,
+            )  # fmt: skip
+        return 1
+    if n > 1:
+        jax.config.update("jax_num_cpu_devices", n)
+    return n

@@ -1,0 +1,121 @@
+"""The lane axis: every seed of every configuration is one lane of one program.
+
+Where each configuration's seeds sit on the axis (`_Lanes`), their keys and traced
+hyperparameters (`program_inputs`), and the axis' placement: sharded evenly over the visible
+devices (`lane_sharding`), padded with copies of lane 0 to a multiple of the device count
+(`padded_lanes`; a lane's results do not depend on the lanes beside it, so the copies' are
+dropped), and gathered back to host numpy on every process (`_gather`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from synjax.agents.config import Hyperparams, LaneValues, TrainConfig
+from synjax.agents.ppo import make_train
+
+
+def seed_keys(config: TrainConfig) -> jax.Array:
+    """(n_seeds, 2) uint32 keys: seed i is fold_in(PRNGKey(config.seed), i)."""
+    base = jax.random.PRNGKey(config.seed)
+    return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(config.n_seeds))
+
+
+def lane_sharding(n_lanes: int) -> NamedSharding | None:
+    """Shard the leading (lane) axis over all devices; None on a single device. `n_lanes` must
+    be a multiple of the device count (`padded_lanes`)."""
+    devices = jax.devices()
+    if len(devices) == 1:
+        return None
+    if n_lanes % len(devices):
+        raise ValueError(
+            f"{n_lanes} lanes: expected a multiple of the {len(devices)} visible devices "
+            "(the lane axis is split evenly over them; see padded_lanes)"
+        )
+    return NamedSharding(Mesh(np.array(devices), ("seeds",)), P("seeds"))
+
+
+def padded_lanes(n_lanes: int) -> int:
+    """The lane count rounded up to a multiple of the device count."""
+    d = jax.device_count()
+    return math.ceil(n_lanes / d) * d
+
+
+def _put(tree: Any, sharding: NamedSharding | None) -> Any:
+    return tree if sharding is None else jax.device_put(tree, sharding)
+
+
+def _gather(tree: Any) -> Any:
+    """Every leaf's global value as host numpy, on every process (a collective: with several
+    processes each must call it, in the same order); on one process, `tree` itself."""
+    if jax.process_count() == 1:
+        return tree
+    from jax.experimental import multihost_utils
+
+    return multihost_utils.process_allgather(tree, tiled=True)
+
+
+@dataclass
+class _Lanes:
+    """Where each configuration's seeds sit on the program's lane axis."""
+
+    names: list[str]
+    configs: list[TrainConfig]
+    starts: list[int]
+    n_real: int
+    n_padded: int
+
+    @classmethod
+    def of(cls, configs: dict[str, TrainConfig], n_padded: int | None = None) -> _Lanes:
+        counts = [c.n_seeds for c in configs.values()]
+        starts = list(np.cumsum([0] + counts[:-1]))
+        n_real = sum(counts)
+        return cls(list(configs), list(configs.values()), [int(x) for x in starts], n_real,
+                   padded_lanes(n_real) if n_padded is None else n_padded)  # fmt: skip
+
+    def part(self, i: int) -> slice:
+        return slice(self.starts[i], self.starts[i] + self.configs[i].n_seeds)
+
+    def pad(self, tree: Any) -> Any:
+        """Lanes `n_real ..` as copies of lane 0 (their results are dropped)."""
+        extra = self.n_padded - self.n_real
+        if extra == 0:
+            return tree
+        return jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[:1], extra, 0)]), tree)
+
+
+def program_inputs(
+    configs: dict[str, TrainConfig], hparams: Hyperparams | None = None,
+    n_padded: int | None = None,
+):  # fmt: skip
+    """The trainer serving every configuration, the lane keys `(lanes, 2)` and hyperparameters
+    (leading lane axis; padded to a multiple of the device count), and the lane layout.
+
+    Seed i of a configuration has the key `fold_in(PRNGKey(config.seed), i)`, whatever lanes
+    sit beside it; `hparams` (with a leading seed axis) replaces a single configuration's.
+    """
+    lanes = _Lanes.of(configs, n_padded)
+    base = lanes.configs[0]
+    trainer = make_train(base, *base.make_env(), LaneValues.of(lanes.configs))
+    keys = jnp.concatenate([seed_keys(c) for c in lanes.configs])
+    if hparams is not None:
+        hp = hparams.broadcast(base.n_seeds)
+    else:
+        hp = jax.tree.map(lambda *x: jnp.concatenate(x),
+                          *[c.hyperparams().broadcast(c.n_seeds) for c in lanes.configs])  # fmt: skip
+    return trainer, lanes.pad(keys), lanes.pad(hp), lanes
+
+
+def trainer_inputs(config: TrainConfig, hparams: Hyperparams | None = None):
+    """The trainer of `config`, its per-seed keys (n_seeds, 2) and its traced hyperparameters
+    with a leading seed axis (default: the config's, broadcast over seeds); no padding."""
+    trainer, keys, hp, _ = program_inputs({"": config}, hparams, n_padded=config.n_seeds)
+    return trainer, keys, hp

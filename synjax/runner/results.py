@@ -1,0 +1,37 @@
+"""What a run and a sweep return: host numpy metrics, the final carry and the summary.
+
+Kept apart from the loop that fills them so that the end-of-run report (`report`) and callers
+that only read results need nothing of the training machinery.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from synjax.agents.config import TrainConfig
+from synjax.agents.ppo import TrainCarry
+
+
+@dataclass
+class RunResult:
+    """What a finished run returns (host numpy arrays)."""
+
+    run_dir: Path | None
+    config: TrainConfig
+    metrics: dict[str, np.ndarray]  # (n_seeds, n_updates) per metric
+    carry: TrainCarry  # leading seed axis
+    summary: dict[str, Any]
+
+
+@dataclass
+class SweepResult:
+    """What a finished sweep returns: one `RunResult` per configuration, and the program's
+    summary (wall and compile time, throughput over all lanes, devices)."""
+
+    run_dir: Path | None
+    runs: dict[str, RunResult]
+    summary: dict[str, Any]

@@ -1,0 +1,80 @@
+"""Run safety: refuse a program that cannot fit in memory, and notice a seed gone non-finite.
+
+The memory check runs before compiling, from the carry's shapes alone, so that an oversized
+configuration fails at once with a message saying what to shrink instead of after a long
+compile or in the allocator. The non-finite check reads each chunk's metrics on the host and
+names the first seed, configuration, update and loss that stopped being finite; the loop then
+stops or warns (`TrainConfig.on_nonfinite`).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import jax
+import numpy as np
+
+from synjax.agents.config import TrainConfig
+from synjax.runner.lanes import _Lanes
+
+
+def _available_memory() -> int | None:
+    """Bytes the program may use: the devices' memory limits where they report one (GPU,
+    TPU), else the host's physical memory; None when unknown."""
+    limits = [(d.memory_stats() or {}).get("bytes_limit") for d in jax.local_devices()]
+    if all(limits):
+        return int(sum(limits))
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def _check_memory(config: TrainConfig, lanes: _Lanes, carry_shapes: Any) -> None:
+    """Refuse, before compiling, a program whose training state and one rollout's batch (the
+    lower bound of what an update holds: the observations, actions and the per-step values,
+    kept about three times over while the epochs shuffle it) exceed the memory there is."""
+    nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))  # noqa: E731
+    carry = nbytes(carry_shapes)
+    obs_bytes = nbytes(carry_shapes.obs) // max(lanes.n_padded * config.n_envs, 1)
+    batch = lanes.n_padded * config.rollout_steps * (obs_bytes + 4 * 8) * 3
+    need, have = carry + batch, _available_memory()
+    if have is not None and need > have:
+        raise ValueError(
+            f"config.n_envs = {config.n_envs}, rollout_steps = {config.rollout_steps} over "
+            f"{lanes.n_padded} lanes: the training state ({carry / 2**30:.1f} GiB) and one "
+            f"rollout's batch (about {batch / 2**30:.1f} GiB) need more than the "
+            f"{have / 2**30:.1f} GiB of memory here; use fewer envs, a shorter rollout or fewer seeds"
+        )  # fmt: skip
+
+
+class NonFiniteRun(ValueError):
+    """A seed's parameters stopped being finite (`TrainConfig.on_nonfinite`)."""
+
+
+# The losses looked at, in this order, to say what went non-finite first.
+_LOSSES = ("policy_loss", "value_loss", "action_loss", "entropy", "approx_kl")
+
+
+def _newly_nonfinite(m: dict[str, np.ndarray], lanes: _Lanes, first_update: int,
+                     reported: set[int]) -> list[str]:  # fmt: skip
+    """One line per lane (not in `reported`, which is updated) whose parameters went
+    non-finite in this chunk's metrics `m` ((lanes, n) arrays): which seed of which config,
+    at which update (1-based, as metrics.csv), and what was non-finite there."""
+    flag = m.get("params_finite")
+    if flag is None:
+        return []
+    lines = []
+    for lane in np.flatnonzero((flag == 0).any(axis=1)):
+        if lane in reported:
+            continue
+        reported.add(int(lane))
+        u = int(np.flatnonzero(flag[lane] == 0)[0])
+        i = max(i for i, start in enumerate(lanes.starts) if start <= lane)
+        name = f" of {lanes.names[i]}" if len(lanes.names) > 1 else ""
+        losses = [k for k in _LOSSES if k in m and not np.isfinite(m[k][lane, u])]
+        what = f"{', '.join(losses)} non-finite, then the parameters" if losses else "the parameters"
+        lines.append(f"seed {lane - lanes.starts[i]}{name} went non-finite at update "
+                     f"{first_update + u + 1}: {what}")  # fmt: skip
+    return lines
