@@ -91,14 +91,15 @@ def _abstract(init_fn, keys: jax.Array, hp: Hyperparams, sharding: NamedSharding
     return jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding), abstract)
 
 
-def _restore_newest(ckpt, run_dir: Path, init_fn, keys, hp, sharding, lanes: _Lanes):
+def _restore_newest(ckpt, run_dir: Path, *, init_fn, keys, hp, sharding, lanes: _Lanes):
     """`(updates, carry)` of the newest checkpoint that restores. One that does not (its files
     truncated or deleted) is reported in one line on stderr and deleted, and the one before it
     is tried; when none restores, a ValueError says so."""
     failed: list[tuple[int, str]] = []
     for step in sorted(ckpt.steps(), reverse=True):
         try:
-            carry = _restore(ckpt, step, init_fn, keys, hp, sharding, lanes, ckpt.lanes(step))
+            carry = _restore(ckpt, step, init_fn=init_fn, keys=keys, hp=hp, sharding=sharding,
+                             lanes=lanes, stored=ckpt.lanes(step))  # fmt: skip
         except Exception as e:  # orbax, tensorstore and zarr each raise their own kinds
             first = str(e).strip().splitlines()
             reason = type(e).__name__ + (f": {first[0][:200]}" if first else "")
@@ -113,7 +114,7 @@ def _restore_newest(ckpt, run_dir: Path, init_fn, keys, hp, sharding, lanes: _La
     raise ValueError(f"{run_dir}: no checkpoint restores ({tried})")
 
 
-def _restore(ckpt, step: int, init_fn, keys, hp, sharding, lanes: _Lanes, stored: int | None):
+def _restore(ckpt, step: int, *, init_fn, keys, hp, sharding, lanes: _Lanes, stored: int | None):
     """The checkpointed carry on this program's lanes. A checkpoint padded for another device
     count (`stored` lanes) is restored on one device, cut to the real lanes and padded anew."""
     if stored is None or stored == lanes.n_padded:

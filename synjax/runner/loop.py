@@ -1,8 +1,10 @@
 """The training loop: one program for every lane, run in chunks, its results written between them.
 
 `run` and `run_sweep` check their configurations and find the run directory; `_train` claims
-it and `_train_claimed` runs one sitting. What each step writes is in `run_dir`,
-`checkpoints` and `progress`.
+it and `_train_claimed` runs one sitting: build the program (`_program`), start it fresh or
+from the newest checkpoint (`_start`), run the chunks (`_chunk`: the same compiled program
+each time, then metrics, non-finite check, checkpoint, progress) and gather the results
+(`_finish`). What each step writes is in `run_dir`, `checkpoints` and `progress`.
 """
 
 from __future__ import annotations
@@ -11,7 +13,8 @@ import json
 import os
 import sys
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -31,23 +34,18 @@ from synjax.agents.config import (
 )
 from synjax.run_lock import RunDirLock
 from synjax.runner.checkpoints import _Checkpointer, _restore_newest
-from synjax.runner.lanes import _gather, _put, lane_sharding, program_inputs
+from synjax.runner.lanes import _gather, _Lanes, _put, lane_sharding, program_inputs
 from synjax.runner.progress import _advance, _progress
 from synjax.runner.results import RunResult, SweepResult
 from synjax.runner.run_dir import (
-    CONFIG_NAME,
-    CSV_NAME,
-    SUMMARY_NAME,
     SWEEP_NAME,
-    _append_csv,
+    _program_summary,
     _record_spent,
     _require_run_dir,
+    _RunFiles,
     _spent_before,
     _summary,
-    _truncate_csv,
-    _write_atomic,
     default_run_dir,
-    read_metrics_csv,
     resumed_config,
 )
 from synjax.runner.safety import NonFiniteRun, _check_memory, _newly_nonfinite
@@ -132,6 +130,32 @@ def _train(
         return _train_claimed(configs, run_dir, resume, write, hparams, sweep)
 
 
+@dataclass
+class _Program:
+    """The one program every lane runs: its lanes, their keys and hyperparameters placed on the
+    lane sharding, and the jitted init and chunk functions."""
+
+    base: TrainConfig  # the first configuration: every field but the lane ones is shared
+    lanes: _Lanes
+    keys: jax.Array
+    hp: Hyperparams
+    sharding: NamedSharding | None
+    init_fn: Any
+    chunk_fn: Any
+
+
+@dataclass
+class _State:
+    """How far a sitting has come: the carry after `done` updates, and the metrics so far."""
+
+    carry: Any
+    done: int
+    metrics: list[dict[str, np.ndarray]]  # (lanes, n) per chunk, real lanes only
+    train_s: float = 0.0  # seconds in the chunks (compilation excluded)
+    timed: int = 0  # updates those chunks did
+    reported: set[int] = field(default_factory=set)  # lanes reported non-finite ("warn")
+
+
 def _train_claimed(
     configs: dict[str, TrainConfig], run_dir: Path, resume: bool, write: bool,
     hparams: Hyperparams | None, sweep: bool,
@@ -144,136 +168,82 @@ def _train_claimed(
     # With several processes, checkpointing gathers the carry, which every process takes part in.
     gather_carry = write and base.checkpoint and jax.process_count() > 1
     write = write and is_main
+    prog = _program(configs, hparams)
+    ckpt = _Checkpointer(run_dir / "checkpoints") if write and base.checkpoint else None
+    files = _RunFiles.of(run_dir, prog.lanes.names, sweep)
+    state = _start(prog, configs, files, ckpt, resume=resume, write=write)
+    before = _spent_before(run_dir, state.done) if write else 0.0
+    spent = lambda: None if before is None else before + time.time() - t_start  # noqa: E731
+    bar = None
+    if base.progress and is_main:
+        bar = _progress(base, prog.lanes, base.n_updates, state.done)
+    trained, compiled, compile_s = state.done < base.n_updates, prog.chunk_fn, None
+    try:
+        if trained:  # compiled apart, so that the chunks' times are the training's alone
+            compiled, compile_s = _compile(prog.chunk_fn, state.carry, prog.hp)
+        while state.done < base.n_updates:
+            _chunk(prog, state, compiled, files=files, write=write, ckpt=ckpt,
+                   gather_carry=gather_carry, spent=spent, bar=bar)  # fmt: skip
+    finally:
+        if bar is not None:
+            bar.close()
+        if ckpt is not None:
+            ckpt.close()
+    wall = time.time() - t_start
+    # A finished run that is only reloaded keeps its total: the reload trained nothing.
+    wall_total = None if before is None else before + (wall if trained else 0.0)
+    return _finish(prog, state, configs, files, write=write, wall=wall, wall_total=wall_total,
+                   compile_s=compile_s)  # fmt: skip
+
+
+def _program(configs: dict[str, TrainConfig], hparams: Hyperparams | None) -> _Program:
+    """The program serving every lane of `configs`, refused before compiling when it would not
+    fit in memory (`_check_memory`)."""
     trainer, keys, hp, lanes = program_inputs(configs, hparams)
+    base = lanes.configs[0]
     sharding = lane_sharding(lanes.n_padded)
     keys, hp = _put(keys, sharding), _put(hp, sharding)
-
     # Pin every carry leaf (leading lane axis) and metric (n, lanes) to the lane sharding, so
     # each chunk's output feeds the next call of the same compiled program.
     out_metrics = None if sharding is None else NamedSharding(sharding.mesh, P(None, "seeds"))
     init_fn = jax.jit(jax.vmap(trainer.init), out_shardings=sharding)
     _check_memory(base, lanes, jax.eval_shape(init_fn, keys, hp))
-    ckpt = _Checkpointer(run_dir / "checkpoints") if write and base.checkpoint else None
-    # Every chunk is the same program; updates past the end are no-ops, dropped below.
+    # Every chunk is the same program; updates past the end are no-ops, dropped in `_chunk`.
     chunk_len = min(base.chunk_updates, base.n_updates)
     chunk_fn = jax.jit(
         lambda c, h, start: trainer.run(c, h, chunk_len, start, seeds=True),
         donate_argnums=0,
         out_shardings=(sharding, out_metrics),
     )
-    entry_dirs = [run_dir / name if sweep else run_dir for name in lanes.names]
-    csvs = [d / CSV_NAME for d in entry_dirs]
+    return _Program(base, lanes, keys, hp, sharding, init_fn, chunk_fn)
 
-    done_updates = 0
+
+def _start(
+    prog: _Program, configs: dict[str, TrainConfig], files: _RunFiles,
+    ckpt: _Checkpointer | None, *, resume: bool, write: bool,
+) -> _State:  # fmt: skip
+    """Where a sitting starts. A fresh run writes its directory's static files (`write`) and
+    starts from the initial carry; a resumed one continues from its newest checkpoint that
+    restores, its files cut back to that checkpoint, with the metrics they hold up to it."""
     if write:
-        for d in entry_dirs:
-            d.mkdir(parents=True, exist_ok=True)
+        files.make_dirs()
         if not resume:
-            if any(p.exists() for p in csvs) or (sweep and (run_dir / SWEEP_NAME).exists()):
-                raise ValueError(f"run directory {run_dir} already holds a run; use --resume")
-            if sweep:
-                saved = {n: json.loads(c.to_json()) for n, c in configs.items()}
-                _write_atomic(run_dir / SWEEP_NAME, json.dumps({"configs": saved}, indent=2))
-            for d, c in zip(entry_dirs, lanes.configs, strict=True):
-                _write_atomic(d / CONFIG_NAME, c.to_json())
-    total = base.n_updates
-    if resume:
-        if ckpt is None or ckpt.latest() is None:
-            raise ValueError(f"{run_dir}: no checkpoint to resume from")
-        done_updates, carry = _restore_newest(ckpt, run_dir, init_fn, keys, hp, sharding, lanes)
-        if done_updates > total:
-            raise ValueError(
-                f"config.total_steps = {base.total_steps}: expected at least the {done_updates} "
-                f"updates ({done_updates * base.rollout_steps} steps) {run_dir} has done"
-            )  # fmt: skip
-        if write:  # a changed schedule (resumed_config) is the run's from now on
-            for d, c in zip(entry_dirs, lanes.configs, strict=True):
-                if (d / CONFIG_NAME).read_text() != c.to_json():
-                    _write_atomic(d / CONFIG_NAME, c.to_json())
-        for p in csvs:
-            _truncate_csv(p, done_updates)
-    else:
-        carry = init_fn(keys, hp)
-    before = _spent_before(run_dir, done_updates) if write else 0.0
-    spent = lambda: None if before is None else before + time.time() - t_start  # noqa: E731
-
-    parts = [lanes.part(i) for i in range(len(lanes.names))]
-    all_metrics: list[dict[str, np.ndarray]] = []  # (lanes, n) per chunk, real lanes only
-    if resume and done_updates:
-        old = [read_metrics_csv(p) if p.exists() else None for p in csvs]
-        if all(m is not None for m in old):
-            all_metrics.append({k: np.concatenate([m[k][:, :done_updates] for m in old])
-                                for k in old[0]})  # fmt: skip
-    bar = _progress(base, lanes, total, done_updates) if (base.progress and is_main) else None
-    train_s, timed_updates, trained, compile_s = 0.0, 0, done_updates < total, None
-    reported: set[int] = set()  # lanes already reported non-finite (on_nonfinite="warn")
-    try:
-        if trained:  # compiled apart, so that the chunks' times are the training's alone
-            chunk_fn, compile_s = _compile(chunk_fn, carry, hp)
-        while done_updates < total:
-            n = min(base.chunk_updates, total - done_updates)
-            t0 = time.time()
-            carry, m = chunk_fn(carry, hp, jnp.int32(done_updates))
-            m = {k: np.asarray(v).T[: lanes.n_real, :n] for k, v in _gather(m).items()}
-            train_s += time.time() - t0
-            timed_updates += n
-            all_metrics.append(m)
-            if write:
-                for p, part in zip(csvs, parts, strict=True):
-                    _append_csv(p, {k: v[part] for k, v in m.items()}, done_updates)
-            gone = _newly_nonfinite(m, lanes, done_updates, reported)
-            if gone and base.on_nonfinite == "stop":
-                kept = ckpt.latest() if ckpt is not None else None
-                raise NonFiniteRun(
-                    f"{gone[0]}; the run stops here (--on-nonfinite warn goes on), "
-                    + (f"its last finite checkpoint is after {kept} updates in {run_dir}"
-                       if kept is not None else "with no finite checkpoint")  # fmt: skip
-                )
-            for line in gone:
-                print(f"warning: {line}", file=sys.stderr, flush=True)
-            done_updates += n
-            saved = _gather(carry) if gather_carry else carry
-            if ckpt is not None:
-                ckpt.save(done_updates, saved)
-                _record_spent(run_dir, done_updates, spent(), ckpt.steps())
-            if bar is not None:
-                _advance(bar, base, lanes, n, m, train_s, timed_updates)
-    finally:
-        if bar is not None:
-            bar.close()
-        if ckpt is not None:
-            ckpt.close()
-    metrics = {k: np.concatenate([m[k] for m in all_metrics], axis=1) for k in all_metrics[0]}
-    wall = time.time() - t_start
-    # A finished run that is only reloaded keeps its total: the reload trained nothing.
-    wall_total = None if before is None else before + (wall if trained else 0.0)
-    rate = timed_updates * base.rollout_steps * lanes.n_real / train_s if timed_updates else None
-    host_carry = jax.tree.map(lambda x: np.asarray(x)[: lanes.n_real], _gather(carry))
-    runs = {}
-    for name, c, d, part in zip(lanes.names, lanes.configs, entry_dirs, parts, strict=True):
-        mine = {k: v[part] for k, v in metrics.items()}
-        share = None if rate is None else rate * c.n_seeds / lanes.n_real
-        summary = _summary(c, mine, wall, share, wall_total, compile_s)
-        if write:
-            _write_atomic(d / SUMMARY_NAME, json.dumps(summary, indent=2))
-            from synjax.plotting import plot_training_curves
-
-            plot_training_curves(mine, d / "curves.png", title=f"{c.env_id}: {c.method}")
-        runs[name] = RunResult(d if write else None, c, mine,
-                               jax.tree.map(lambda x, part=part: x[part], host_carry), summary)  # fmt: skip
-    program = {
-        "configs": {n: c.n_seeds for n, c in configs.items()},
-        "lanes": lanes.n_real,
-        "padded_lanes": lanes.n_padded,
-        "wall_time_s": wall,
-        "wall_time_total_s": wall_total,
-        "compile_s": compile_s,  # the chunk program's
-        "steps_per_s": rate,
-        "devices": [str(d) for d in jax.devices()],
-    }
-    if write and sweep:
-        _write_atomic(run_dir / SUMMARY_NAME, json.dumps(program, indent=2))
-    return SweepResult(run_dir if write else None, runs, program)
+            files.write_new(configs)
+    if not resume:
+        return _State(prog.init_fn(prog.keys, prog.hp), 0, [])
+    if ckpt is None or ckpt.latest() is None:
+        raise ValueError(f"{files.root}: no checkpoint to resume from")
+    done, carry = _restore_newest(ckpt, files.root, init_fn=prog.init_fn, keys=prog.keys,
+                                  hp=prog.hp, sharding=prog.sharding, lanes=prog.lanes)  # fmt: skip
+    base = prog.base
+    if done > base.n_updates:
+        raise ValueError(
+            f"config.total_steps = {base.total_steps}: expected at least the {done} "
+            f"updates ({done * base.rollout_steps} steps) {files.root} has done"
+        )  # fmt: skip
+    files.resume_at(configs, done)  # a checkpoint is only there when the run directory is written
+    old = files.read_metrics(done) if done else None
+    return _State(carry, done, [] if old is None else [old])
 
 
 def _compile(chunk_fn, carry: Any, hp: Hyperparams):
@@ -283,3 +253,66 @@ def _compile(chunk_fn, carry: Any, hp: Hyperparams):
     like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), carry)
     compiled = chunk_fn.lower(like, hp, jnp.int32(0)).compile()
     return compiled, time.time() - t0
+
+
+def _chunk(
+    prog: _Program, state: _State, compiled, *, files: _RunFiles, write: bool,
+    ckpt: _Checkpointer | None, gather_carry: bool, spent: Callable[[], float | None], bar,
+) -> None:  # fmt: skip
+    """One chunk of updates: run, gather its metrics to the host, append them to the csvs
+    (when this process `write`s), stop or warn on a seed gone non-finite, checkpoint the carry
+    with the wall time spent so far, and advance the progress bar."""
+    base, lanes = prog.base, prog.lanes
+    n = min(base.chunk_updates, base.n_updates - state.done)
+    t0 = time.time()
+    state.carry, m = compiled(state.carry, prog.hp, jnp.int32(state.done))
+    m = {k: np.asarray(v).T[: lanes.n_real, :n] for k, v in _gather(m).items()}
+    state.train_s += time.time() - t0
+    state.timed += n
+    state.metrics.append(m)
+    if write:
+        files.append_metrics(m, [lanes.part(i) for i in range(len(lanes.names))], state.done)
+    gone = _newly_nonfinite(m, lanes, state.done, state.reported)
+    if gone and base.on_nonfinite == "stop":
+        kept = ckpt.latest() if ckpt is not None else None
+        raise NonFiniteRun(
+            f"{gone[0]}; the run stops here (--on-nonfinite warn goes on), "
+            + (f"its last finite checkpoint is after {kept} updates in {files.root}"
+               if kept is not None else "with no finite checkpoint")  # fmt: skip
+        )
+    for line in gone:
+        print(f"warning: {line}", file=sys.stderr, flush=True)
+    state.done += n
+    saved = _gather(state.carry) if gather_carry else state.carry  # every process takes part
+    if ckpt is not None:
+        ckpt.save(state.done, saved)
+        _record_spent(files.root, state.done, spent(), ckpt.steps())
+    if bar is not None:
+        _advance(bar, base, lanes, n, m, state.train_s, state.timed)
+
+
+def _finish(
+    prog: _Program, state: _State, configs: dict[str, TrainConfig], files: _RunFiles, *,
+    write: bool, wall: float, wall_total: float | None, compile_s: float | None,
+) -> SweepResult:  # fmt: skip
+    """Each configuration's results (its metrics, carry and summary; when this process
+    `write`s, also its `summary.json` and `curves.png`) and the program's summary."""
+    lanes, base = prog.lanes, prog.base
+    metrics = {k: np.concatenate([m[k] for m in state.metrics], axis=1) for k in state.metrics[0]}
+    rate = state.timed * base.rollout_steps * lanes.n_real / state.train_s if state.timed else None
+    host_carry = jax.tree.map(lambda x: np.asarray(x)[: lanes.n_real], _gather(state.carry))
+    runs = {}
+    for i, (name, c) in enumerate(zip(lanes.names, lanes.configs, strict=True)):
+        part = lanes.part(i)
+        mine = {k: v[part] for k, v in metrics.items()}
+        share = None if rate is None else rate * c.n_seeds / lanes.n_real
+        summary = _summary(c, mine, wall, share, wall_total, compile_s)
+        if write:
+            files.write_results(i, c, summary, mine)
+        runs[name] = RunResult(files.dirs[i] if write else None, c, mine,
+                               jax.tree.map(lambda x, part=part: x[part], host_carry), summary)  # fmt: skip
+    program = _program_summary(configs, lanes=lanes.n_real, padded_lanes=lanes.n_padded, wall=wall,
+                               wall_total=wall_total, compile_s=compile_s, steps_per_s=rate)  # fmt: skip
+    if write:
+        files.write_program_summary(program)
+    return SweepResult(files.root if write else None, runs, program)

@@ -21,6 +21,7 @@ import json
 import os
 import time
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -162,6 +163,23 @@ def _summary(
     }
 
 
+def _program_summary(
+    configs: Mapping[str, TrainConfig], *, lanes: int, padded_lanes: int, wall: float,
+    wall_total: float | None, compile_s: float | None, steps_per_s: float | None,
+) -> dict[str, Any]:  # fmt: skip
+    """The program's summary, over every lane: a sweep's `summary.json`, and `SweepResult.summary`."""
+    return {
+        "configs": {n: c.n_seeds for n, c in configs.items()},
+        "lanes": lanes,
+        "padded_lanes": padded_lanes,
+        "wall_time_s": wall,
+        "wall_time_total_s": wall_total,
+        "compile_s": compile_s,  # the chunk program's
+        "steps_per_s": steps_per_s,
+        "devices": [str(d) for d in jax.devices()],
+    }
+
+
 # Fields a resumed run may change: the schedule's length (extending a run equals running the
 # longer schedule from the start: nothing in the program depends on the total but the loop's
 # end, unless the learning rate anneals over it) and how the run is shown and chunked (a run in
@@ -201,3 +219,74 @@ def resumed_config(run_dir: Path, changes: Mapping[str, Any] | None = None) -> T
 def _require_run_dir(run_dir: Path, name: str) -> None:
     if not (run_dir / name).is_file():
         raise ValueError(f"{run_dir}: not a run directory to resume (no {name})")
+
+
+@dataclass(frozen=True)
+class _RunFiles:
+    """The files of one run directory (`root`) and of each configuration in it (`dirs`: the
+    run directory itself for a run, one subdirectory per configuration for a sweep)."""
+
+    root: Path
+    sweep: bool
+    dirs: list[Path]
+
+    @classmethod
+    def of(cls, root: Path, names: list[str], sweep: bool) -> _RunFiles:
+        return cls(root, sweep, [root / name if sweep else root for name in names])
+
+    @property
+    def csvs(self) -> list[Path]:
+        return [d / CSV_NAME for d in self.dirs]
+
+    def make_dirs(self) -> None:
+        for d in self.dirs:
+            d.mkdir(parents=True, exist_ok=True)
+
+    def write_new(self, configs: Mapping[str, TrainConfig]) -> None:
+        """A fresh run's static files: a sweep's `sweep.json` and each configuration's
+        `config.json`. A directory that already holds a run is an error."""
+        if any(p.exists() for p in self.csvs) or (self.sweep and (self.root / SWEEP_NAME).exists()):
+            raise ValueError(f"run directory {self.root} already holds a run; use --resume")
+        if self.sweep:
+            saved = {n: json.loads(c.to_json()) for n, c in configs.items()}
+            _write_atomic(self.root / SWEEP_NAME, json.dumps({"configs": saved}, indent=2))
+        for d, c in zip(self.dirs, configs.values(), strict=True):
+            _write_atomic(d / CONFIG_NAME, c.to_json())
+
+    def resume_at(self, configs: Mapping[str, TrainConfig], updates_done: int) -> None:
+        """The files of a run resumed from its checkpoint after `updates_done` updates: a
+        changed schedule (`resumed_config`) is written to `config.json`, the run's from now on,
+        and each `metrics.csv` keeps only the rows the checkpoint covers."""
+        for d, c in zip(self.dirs, configs.values(), strict=True):
+            if (d / CONFIG_NAME).read_text() != c.to_json():
+                _write_atomic(d / CONFIG_NAME, c.to_json())
+        for p in self.csvs:
+            _truncate_csv(p, updates_done)
+
+    def read_metrics(self, updates: int) -> dict[str, np.ndarray] | None:
+        """The first `updates` updates of every configuration's `metrics.csv`, their seeds
+        concatenated in lane order (`(lanes, updates)` per metric); None when one is missing."""
+        old = [read_metrics_csv(p) if p.exists() else None for p in self.csvs]
+        if not all(m is not None for m in old):
+            return None
+        return {k: np.concatenate([m[k][:, :updates] for m in old]) for k in old[0]}
+
+    def append_metrics(self, m: dict[str, np.ndarray], parts: list[slice], first_update: int) -> None:
+        """One chunk's metrics (`(lanes, n)` per metric; `parts`: each configuration's lanes)
+        appended to each configuration's `metrics.csv`."""
+        for p, part in zip(self.csvs, parts, strict=True):
+            _append_csv(p, {k: v[part] for k, v in m.items()}, first_update)
+
+    def write_results(self, i: int, config: TrainConfig, summary: dict[str, Any],
+                      metrics: dict[str, np.ndarray]) -> None:  # fmt: skip
+        """Configuration `i`'s `summary.json` and `curves.png`."""
+        _write_atomic(self.dirs[i] / SUMMARY_NAME, json.dumps(summary, indent=2))
+        from synjax.plotting import plot_training_curves
+
+        plot_training_curves(metrics, self.dirs[i] / "curves.png",
+                             title=f"{config.env_id}: {config.method}")  # fmt: skip
+
+    def write_program_summary(self, summary: dict[str, Any]) -> None:
+        """A sweep's own `summary.json` (`_program_summary`); a run's is its configuration's."""
+        if self.sweep:
+            _write_atomic(self.root / SUMMARY_NAME, json.dumps(summary, indent=2))
