@@ -2,7 +2,9 @@
 
 Read from the source (every `import` statement, at module level or inside a function, so a
 deferred import cannot hide an edge): envs <- vision and the registry <- data <- agents <-
-runner <- the entry points. A new import that points up, or closes a cycle, fails here."""
+runner <- the entry points, and inside the runner package its modules in their own order (the
+package's `__init__` re-exports them all). A new import that points up, or closes a cycle,
+fails here."""
 
 from __future__ import annotations
 
@@ -19,6 +21,15 @@ RANK = {
     "agents": 3,
     "runner": 4,
     "train": 5, "gymnasium": 5, "teleop": 5,
+}  # fmt: skip
+# Inside a layer that is a package of modules with one purpose each, the same rule among them.
+SUB_RANK = {
+    "runner": {
+        "results": 0, "devices": 0, "lanes": 0, "run_dir": 0,
+        "checkpoints": 1, "safety": 1, "progress": 1, "report": 1,
+        "loop": 2,
+        "": 3,  # synjax.runner itself: the facade
+    },
 }  # fmt: skip
 
 
@@ -62,6 +73,28 @@ def test_layers_point_one_way():
         if RANK[_layer(n)] > RANK[_layer(m)]
     )  # fmt: skip
     assert not up, "imports that point up a layer:\n" + "\n".join(up)
+
+
+def _sub(module: str) -> tuple[str, str] | None:
+    """`(layer, module within it)` for a module of a layer in `SUB_RANK`; else None."""
+    parts = module.split(".")
+    if len(parts) < 2 or parts[1] not in SUB_RANK:
+        return None
+    return parts[1], ".".join(parts[2:])
+
+
+def test_every_module_of_a_ranked_package_is_ranked():
+    missing = sorted(m for m in _graph() if (s := _sub(m)) and s[1] not in SUB_RANK[s[0]])
+    assert not missing, "new modules in a ranked package: give them a rank in SUB_RANK"
+
+
+def test_modules_inside_a_package_point_one_way():
+    up = sorted(
+        f"{m} -> {n}" for m, deps in _graph().items() for n in deps
+        if (a := _sub(m)) and (b := _sub(n)) and a[0] == b[0]
+        and SUB_RANK[b[0]][b[1]] > SUB_RANK[a[0]][a[1]]
+    )  # fmt: skip
+    assert not up, "imports that point up inside a package:\n" + "\n".join(up)
 
 
 def test_no_import_cycles():
