@@ -98,7 +98,8 @@ def synjax_child(setting: Setting, env_id: str, seeds: Sequence[int], steps: int
     import synjax
     from synjax.agents.config import TrainConfig, validate
     from synjax.agents.ppo import make_train
-    from synjax.runner import _put, seed_keys, seed_sharding
+    from synjax.runner import lane_sharding, seed_keys
+    from synjax.runner.lanes import _put
 
     if len(jax.devices()) != devices:
         raise RuntimeError(f"asked for {devices} devices, JAX has {jax.devices()} (XLA_FLAGS set?)")
@@ -116,7 +117,7 @@ def synjax_child(setting: Setting, env_id: str, seeds: Sequence[int], steps: int
         )  # fmt: skip
         validate(config)
         trainer = make_train(config, env, env_params)
-        sharding = seed_sharding(n)
+        sharding = lane_sharding(n)
         keys = _put(seed_keys(config), sharding)
         hp = _put(config.hyperparams().broadcast(n), sharding)
         out = None
