@@ -64,10 +64,9 @@ def measure(env, params, net, weights, *, n: int, per_slot: int, max_steps: int,
     """Mean env steps computed and in episodes per evaluation, and its wall time (ms)."""
     from synjax.agents.evaluation import evaluate
 
-    dims, multi = net.action_dims, len(net.action_dims) > 1
     ev = jax.jit(lambda k: evaluate(
         k, lambda o: net.apply(weights, o), env, params, n_episodes=n, max_steps=max_steps,
-        action_dims=dims, multi=multi, greedy=greedy, episodes_per_slot=per_slot).lengths)  # fmt: skip
+        action_spec=net.action_spec, greedy=greedy, episodes_per_slot=per_slot).lengths)  # fmt: skip
     jax.block_until_ready(ev(jax.random.PRNGKey(0)))  # compile
     computed = useful = 0
     t = time.perf_counter()

@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     import jax
 
     from synjax.agents.config import TrainConfig
-    from synjax.agents.networks import action_dims_of
+    from synjax.agents.networks import ActionSpec
 
     t_start = time.time()
     out = Path(args.out)
@@ -144,12 +144,12 @@ def main(argv: list[str] | None = None) -> int:
         results.update(sweep.runs)
         first = next(iter(group.values()))
         env, env_params = first.make_env()
-        dims, multi = action_dims_of(env.action_space(env_params))
+        action_spec = ActionSpec.of(env.action_space(env_params))
         eval_envs = {"": (env, env_params)}
         if spec.heldout_env_id:
             eval_envs["heldout_"] = first.make_env(spec.heldout_env_id)
         eval_steps = first.eval_max_steps or int(env_params.max_steps_in_episode)
-        f, _ = best_weights_evaluations(sweep.runs, eval_envs, eval_steps, dims, multi,
+        f, _ = best_weights_evaluations(sweep.runs, eval_envs, eval_steps, action_spec,
                                         jax.random.PRNGKey(args.seed + 12345))  # fmt: skip
         final.update(f)
         timing[f"obs {shape[0]}, actions {shape[1]}"] = {

@@ -134,7 +134,7 @@ def run_experiment(spec: Spec, args) -> int:
     import jax
 
     from synjax.agents.config import TrainConfig
-    from synjax.agents.networks import action_dims_of
+    from synjax.agents.networks import ActionSpec
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -147,7 +147,7 @@ def run_experiment(spec: Spec, args) -> int:
     configs = {name: base.replace(method=method, run_dir=str(out / name), **extra)
                for name, method, extra in runs}  # fmt: skip
     env, env_params = base.make_env()
-    dims, multi = action_dims_of(env.action_space(env_params))
+    action_spec = ActionSpec.of(env.action_space(env_params))
     eval_steps = base.eval_max_steps or int(env_params.max_steps_in_episode)
     eval_envs = {"": (env, env_params)}
     if spec.heldout_env_id:
@@ -187,7 +187,7 @@ def run_experiment(spec: Spec, args) -> int:
 
     t_eval = time.time()
     final, policies = best_weights_evaluations(
-        results, eval_envs, eval_steps, dims, multi, jax.random.PRNGKey(args.seed + 12345)
+        results, eval_envs, eval_steps, action_spec, jax.random.PRNGKey(args.seed + 12345)
     )
     summary = summarise(spec, results, final)
     summary["program"] = dict(sweep.summary, compile_cache=jax.config.jax_compilation_cache_dir or None)
@@ -247,13 +247,13 @@ def _train_one_program_per_method(configs, t_start: float) -> int:
     return 0
 
 
-def best_weights_evaluations(results, eval_envs, eval_steps, dims, multi, key):
+def best_weights_evaluations(results, eval_envs, eval_steps, action_spec, key):
     """Each method's best weights (the seed whose evaluation during training peaked, its
     parameters at that evaluation), `N_FINAL_EVAL` fresh episodes with sampled and with greedy
     actions on every env of `eval_envs`, every policy's episodes side by side in one program per
     env, in slots of the runs' `eval_episodes_per_slot` episodes. Returns `final` (label ->
     seed, best evaluation, returns per mode) and the greedy-able logits functions (label -> fn)
-    for the trajectory figure."""
+    for the trajectory figure. `action_spec`: the env's actions (`ActionSpec.of`)."""
     import jax
     import jax.numpy as jnp
 
@@ -271,8 +271,8 @@ def best_weights_evaluations(results, eval_envs, eval_steps, dims, multi, key):
             entries.append((name, "expert"))
         if cfg.method == "ppo_dynamic_bc":
             entries.append((name.replace("ppo_", "", 1), "expert"))
-        nets.setdefault("agent", ActorCritic(dims, cfg.hidden, cfg.torso))
-        nets.setdefault("expert", PolicyNet(dims, cfg.bc_hidden, cfg.torso))
+        nets.setdefault("agent", ActorCritic(action_spec, cfg.hidden, cfg.torso))
+        nets.setdefault("expert", PolicyNet(action_spec, cfg.bc_hidden, cfg.torso))
         for label, which in entries:
             ret = np.asarray(ev.best_agent_return if which == "agent" else syn.best_expert_return)
             s = int(np.nanargmax(ret))
@@ -296,7 +296,8 @@ def best_weights_evaluations(results, eval_envs, eval_steps, dims, multi, key):
     for e, (prefix, (e_env, e_params)) in enumerate(eval_envs.items()):
         returns = evaluate_policies(
             jax.random.fold_in(key, e), [(apply[w], stacked[w]) for w in kinds], e_env, e_params,
-            N_FINAL_EVAL, eval_steps, dims, multi, episodes_per_slot=episodes_per_slot,
+            n_episodes=N_FINAL_EVAL, max_steps=eval_steps, action_spec=action_spec,
+            episodes_per_slot=episodes_per_slot,
         )  # fmt: skip
         for which, r in zip(kinds, returns, strict=True):
             r = np.asarray(r)

@@ -26,7 +26,7 @@ import optax
 
 from synjax.agents.config import TrainConfig
 from synjax.agents.evaluation import evaluate
-from synjax.agents.networks import PolicyNet, action_dims_of, action_distribution
+from synjax.agents.networks import ActionSpec, PolicyNet
 from synjax.data.buffer import ExpertDataset, from_demonstrations
 from synjax.data.demos import Demonstrations
 
@@ -42,10 +42,10 @@ def bc_loss(
     act: jax.Array,
     weight: jax.Array,
     ent_coef: jax.Array,
-    multi: bool,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """Weighted mean of `-log pi(a|s) - ent_coef * H(pi(.|s))` over the rows with weight 1."""
-    dist = action_distribution(network.apply(params, obs), network.action_dims, multi)
+    """Weighted mean of `-log pi(a|s) - ent_coef * H(pi(.|s))` over the rows with weight 1
+    (`act`: `network.action_spec.shape(B)`)."""
+    dist = network.action_spec.distribution(network.apply(params, obs))
     n = jnp.maximum(weight.sum(), 1.0)
     nll = -(dist.log_prob(act) * weight).sum() / n
     ent = (dist.entropy() * weight).sum() / n
@@ -53,11 +53,11 @@ def bc_loss(
 
 
 def accuracy(
-    params: Any, network: PolicyNet, obs: jax.Array, act: jax.Array, weight: jax.Array, multi: bool
+    params: Any, network: PolicyNet, obs: jax.Array, act: jax.Array, weight: jax.Array
 ) -> jax.Array:
     """Fraction of weighted rows whose greedy action equals `act` (all branches, if several)."""
-    mode = action_distribution(network.apply(params, obs), network.action_dims, multi).mode()
-    hit = jnp.all(mode == act, axis=-1) if multi else mode == act
+    spec = network.action_spec
+    hit = spec.matches(spec.distribution(network.apply(params, obs)).mode(), act)
     return (hit * weight).sum() / jnp.maximum(weight.sum(), 1.0)
 
 
@@ -74,7 +74,6 @@ def bc_train(
     minibatch_size: int,
     lr: jax.Array,
     ent_coef: jax.Array,
-    multi: bool,
 ) -> tuple[Any, Any, dict[str, jax.Array]]:
     """Train on `dataset[rows]` (where `row_valid`) for `epochs` epochs.
 
@@ -90,7 +89,7 @@ def bc_train(
         params, opt_state = state
         idx, w = idx_w
         grads, m = jax.grad(bc_loss, has_aux=True)(
-            params, network, dataset.obs[idx], dataset.act[idx], w, ent_coef, multi
+            params, network, dataset.obs[idx], dataset.act[idx], w, ent_coef
         )
         updates, new_opt = tx.update(grads, opt_state, params)
         new_params = optax.apply_updates(params, updates)
@@ -116,9 +115,7 @@ def bc_train(
     else:
         metrics = {"bc_nll": jnp.float32(jnp.nan), "bc_entropy": jnp.float32(jnp.nan)}
     w = row_valid.astype(jnp.float32)
-    metrics["bc_accuracy"] = accuracy(
-        params, network, dataset.obs[rows], dataset.act[rows], w, multi
-    )
+    metrics["bc_accuracy"] = accuracy(params, network, dataset.obs[rows], dataset.act[rows], w)
     return params, opt_state, metrics
 
 
@@ -196,9 +193,9 @@ def fit_expert(
     c = TrainConfig() if config is None else config
     hidden = tuple(c.bc_hidden if hidden is None else hidden)
     epochs = c.bc_init_epochs if epochs is None else epochs
-    dims, multi = action_dims_of(env.action_space(env_params))
     obs = demo_obs(demos, env, env_params)
-    net = PolicyNet(dims, hidden, "cnn" if obs.ndim == 4 else "mlp")
+    spec = ActionSpec.of(env.action_space(env_params))
+    net = PolicyNet(spec, hidden, "cnn" if obs.ndim == 4 else "mlp")
     k_init, k_train, _ = jax.random.split(key, 3)  # the third: the caller's evaluation key
     params = net.init(k_init, jnp.asarray(obs[:1]))
     lr, ent = jnp.float32(c.bc_lr), jnp.float32(c.bc_ent_coef)
@@ -207,7 +204,7 @@ def fit_expert(
     rows = jnp.arange(demos.n_steps) if train_rows is None else jnp.asarray(train_rows)
     train = jax.jit(lambda p, o, d, k: bc_train(
         net, p, o, d, rows=rows, row_valid=jnp.ones_like(rows, bool), key=k, epochs=epochs,
-        minibatch_size=c.bc_minibatch_size, lr=lr, ent_coef=ent, multi=multi))  # fmt: skip
+        minibatch_size=c.bc_minibatch_size, lr=lr, ent_coef=ent))  # fmt: skip
     params, _, m = train(params, opt_state, data, k_train)  # data as an argument, not a constant
     return net, params, {"bc_accuracy": float(m["bc_accuracy"]), "bc_nll": float(m["bc_nll"])}
 
@@ -215,8 +212,7 @@ def fit_expert(
 def action_match(net: PolicyNet, params: Any, obs: np.ndarray, act: np.ndarray) -> np.ndarray:
     """`(rows, n_branches)` bool: the expert's greedy action equals the demonstrated one, per
     branch (one column for a single-branch action)."""
-    multi = len(net.action_dims) > 1
-    mode = action_distribution(net.apply(params, jnp.asarray(obs)), net.action_dims, multi).mode()
+    mode = net.action_spec.distribution(net.apply(params, jnp.asarray(obs))).mode()
     return (np.asarray(mode) == np.asarray(act)).reshape(len(obs), -1)
 
 
@@ -226,12 +222,11 @@ def evaluate_expert(
 ) -> dict[str, float]:  # fmt: skip
     """`n_eval` fresh episodes of up to `eval_steps` steps with greedy and with sampled actions:
     `eval_{greedy,sampled}_{mean,std,max,length,laps}` (laps: return >= `full_return`)."""
-    multi = len(net.action_dims) > 1
     out = {}
     for greedy in (True, False):
         res = jax.jit(lambda k, g=greedy: evaluate(
             k, lambda o: net.apply(params, o), env, env_params, n_episodes=n_eval,
-            max_steps=eval_steps, action_dims=net.action_dims, multi=multi, greedy=g))(key)  # fmt: skip
+            max_steps=eval_steps, action_spec=net.action_spec, greedy=g))(key)  # fmt: skip
         name = "greedy" if greedy else "sampled"
         ret = np.asarray(res.returns)
         out[f"eval_{name}_mean"] = float(ret.mean())

@@ -19,7 +19,7 @@ from flax import struct
 
 from synjax.agents.config import TrainConfig
 from synjax.agents.lanes import lane_and, lane_select, lane_where
-from synjax.agents.networks import ActionDims, action_distribution
+from synjax.agents.networks import ActionSpec
 
 AGENT_EVAL_METRICS = ("eval_return", "eval_length")
 
@@ -50,13 +50,13 @@ def evaluate(
     *,
     n_episodes: int,
     max_steps: int,
-    action_dims: ActionDims,
-    multi: bool,
+    action_spec: ActionSpec,
     greedy: bool | jax.Array,
     record: bool = False,
     episodes_per_slot: int = 1,
 ) -> EvalResult:
-    """Run `n_episodes` fresh episodes of the policy `logits_fn(obs_batch) -> logits`.
+    """Run `n_episodes` fresh episodes of the policy `logits_fn(obs_batch) -> logits`
+    (`(n_episodes, action_spec.n_logits)`; actions `action_spec.shape(n_episodes)`).
 
     With `episodes_per_slot = q > 1` the episodes run in `n_episodes / q` env slots, each
     playing its `q` episodes one after another (`evaluate_in_slots`), so that few steps are
@@ -73,7 +73,7 @@ def evaluate(
     if episodes_per_slot != 1:
         return evaluate_in_slots(
             key, logits_fn, env, env_params, n_episodes=n_episodes, max_steps=max_steps,
-            action_dims=action_dims, multi=multi, greedy=greedy, record=record,
+            action_spec=action_spec, greedy=greedy, record=record,
             episodes_per_slot=episodes_per_slot,
         )  # fmt: skip
     k_reset, k_run = jax.random.split(key)
@@ -86,12 +86,12 @@ def evaluate(
 
     step = jax.vmap(auto_reset_step(env), in_axes=(0, 0, 0, None))
     keys = jax.random.split(k_run, max_steps)
-    act_shape = (n_episodes,) if not multi else (n_episodes, len(action_dims))
+    act_shape = action_spec.shape(n_episodes)
 
     def one_step(carry):
         t, obs, state, alive, ret, length, rec = carry
         k_act, k_env = jax.random.split(keys[t])
-        action = _choose(action_distribution(logits_fn(obs), action_dims, multi), greedy, k_act)
+        action = _choose(action_spec.distribution(logits_fn(obs)), greedy, k_act)
         obs2, state2, reward, terminated, truncated, _ = step(
             jax.random.split(k_env, n_episodes), state, action, env_params
         )
@@ -146,8 +146,7 @@ def evaluate_in_slots(
     *,
     n_episodes: int,
     max_steps: int,
-    action_dims: ActionDims,
-    multi: bool,
+    action_spec: ActionSpec,
     greedy: bool | jax.Array,
     record: bool = False,
     episodes_per_slot: int,
@@ -182,14 +181,14 @@ def evaluate_in_slots(
     truncated_at = jax.vmap(env.is_truncated, in_axes=(0, None))
     per_episode = not isinstance(greedy, bool) and jnp.ndim(greedy) > 0
     greedy_of = (lambda e: greedy[e]) if per_episode else (lambda e: greedy)
-    act_shape = (n_episodes,) if not multi else (n_episodes, len(action_dims))
+    act_shape = action_spec.shape(n_episodes)
 
     def one_step(carry):
         t, obs, state, played, length, ret, out, rec = carry
         active = played < q  # the slot is playing episode slot * q + played
         episode = jnp.where(active, slot_ids * q + played, n_episodes)  # n_episodes: dropped
         k_act, k_env = jax.random.split(jax.random.fold_in(k_run, t))
-        dist = action_distribution(logits_fn(obs), action_dims, multi)
+        dist = action_spec.distribution(logits_fn(obs))
         action = _choose(dist, greedy_of(jnp.minimum(episode, n_episodes - 1)), k_act)
         o_buf, a_buf, v_buf = rec
         if record:
@@ -238,10 +237,10 @@ def evaluate_policies(
     groups: Sequence[tuple[Callable[[Any, jax.Array], jax.Array], Any]],
     env: Any,
     env_params: Any,
+    *,
     n_episodes: int,
     max_steps: int,
-    action_dims: ActionDims,
-    multi: bool,
+    action_spec: ActionSpec,
     episodes_per_slot: int = 1,
 ) -> list[jax.Array]:
     """Many policies, each on `n_episodes` fresh episodes with sampled and with greedy actions,
@@ -275,7 +274,7 @@ def evaluate_policies(
 
     def run(k):
         return evaluate(k, logits_fn, env, env_params, n_episodes=total, max_steps=max_steps,
-                        action_dims=action_dims, multi=multi, greedy=greedy,
+                        action_spec=action_spec, greedy=greedy,
                         episodes_per_slot=episodes_per_slot).returns  # fmt: skip
 
     returns = jax.jit(run)(key)
@@ -296,21 +295,20 @@ class EvalProtocol:
     env_params: Any
     n_episodes: int
     max_steps: int
-    action_dims: ActionDims
-    multi: bool
+    action_spec: ActionSpec
     greedy: bool
     episodes_per_slot: int
 
     @classmethod
     def of(
-        cls, config: TrainConfig, env: Any, env_params: Any, action_dims: ActionDims, multi: bool
+        cls, config: TrainConfig, env: Any, env_params: Any, action_spec: ActionSpec
     ) -> EvalProtocol:  # fmt: skip
         """The protocol of `config` (`n_eval_episodes`, `eval_max_steps` or the env's own
         episode limit, `eval_greedy`, `eval_episodes_per_slot`)."""
         return cls(
             env=env, env_params=env_params, n_episodes=config.n_eval_episodes,
             max_steps=config.eval_max_steps or int(env_params.max_steps_in_episode),
-            action_dims=action_dims, multi=multi, greedy=config.eval_greedy,
+            action_spec=action_spec, greedy=config.eval_greedy,
             episodes_per_slot=config.eval_episodes_per_slot,
         )  # fmt: skip
 
@@ -320,8 +318,8 @@ class EvalProtocol:
         """`evaluate` of the policy `logits_fn(obs_batch) -> logits` under this protocol."""
         return evaluate(
             key, logits_fn, self.env, self.env_params, n_episodes=self.n_episodes,
-            max_steps=self.max_steps, action_dims=self.action_dims, multi=self.multi,
-            greedy=self.greedy, record=record, episodes_per_slot=self.episodes_per_slot,
+            max_steps=self.max_steps, action_spec=self.action_spec, greedy=self.greedy,
+            record=record, episodes_per_slot=self.episodes_per_slot,
         )  # fmt: skip
 
 

@@ -1,10 +1,10 @@
 """Networks and action distributions.
 
-* `action_dims`: the one description of an action space used everywhere: `(n,)` for
-  `Discrete(n)` (actions are scalars), `(n1, ..., nk)` for `MultiDiscrete` (actions `(k,)`).
-  A policy emits `sum(action_dims)` logits; `action_distribution` turns them into a distrax
-  distribution (a `Categorical`, or `MultiCategorical`: independent branches whose log-prob and
-  entropy sum over branches).
+* `ActionSpec`: the one description of an action space used everywhere: `dims = (n,)` and
+  `multi = False` for `Discrete(n)` (actions are scalars), `dims = (n1, ..., nk)` and
+  `multi = True` for `MultiDiscrete` (actions `(k,)`). A policy emits `n_logits = sum(dims)`
+  logits; `ActionSpec.distribution` turns them into a distrax distribution (a `Categorical`,
+  or `MultiCategorical`: independent branches whose log-prob and entropy sum over branches).
 * `ActorCritic`: separate policy and value networks (MLP, or a small CNN torso for images),
   orthogonal initialisation as in SB3 / purejaxrl.
 * `PolicyNet`: a policy alone (the BC expert).
@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import distrax
 import flax.linen as nn
@@ -20,21 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-ActionDims = tuple[int, ...]
 
-
-def action_dims_of(space) -> tuple[ActionDims, bool]:
-    """`(action_dims, is_multi)` for a gymnax `Discrete` or synjax `MultiDiscrete` space."""
-    if hasattr(space, "nvec"):
-        return tuple(int(n) for n in space.nvec), True
-    if hasattr(space, "n"):
-        return (int(space.n),), False
-    raise ValueError(
-        f"unsupported action space {space!r}: expected Discrete(n) or MultiDiscrete(nvec)"
-    )
-
-
-def _split(x: jax.Array, action_dims: ActionDims) -> list[jax.Array]:
+def _split(x: jax.Array, action_dims: tuple[int, ...]) -> list[jax.Array]:
     return jnp.split(x, np.cumsum(action_dims)[:-1], axis=-1)
 
 
@@ -46,7 +34,7 @@ class MultiCategorical(distrax.Distribution):
         action_dims: branch sizes.
     """
 
-    def __init__(self, logits: jax.Array, action_dims: ActionDims):
+    def __init__(self, logits: jax.Array, action_dims: tuple[int, ...]):
         self._logits = logits
         self._dims = tuple(action_dims)
         self._branches = [distrax.Categorical(logits=lg) for lg in _split(logits, self._dims)]
@@ -78,32 +66,75 @@ class MultiCategorical(distrax.Distribution):
         return jnp.stack([b.mode() for b in self._branches], axis=-1).astype(jnp.int32)
 
 
-def action_distribution(logits: jax.Array, action_dims: ActionDims, multi: bool):
-    """The distrax distribution over actions for `logits (..., sum(action_dims))`."""
-    if multi:
-        return MultiCategorical(logits, action_dims)
-    return distrax.Categorical(logits=logits)
+@dataclass(frozen=True)
+class ActionSpec:
+    """A discrete action space as the agents see it; immutable and hashable, so it is a static
+    value (a jit static argument, a field of a flax module).
 
-
-def cross_entropy(target_logits: jax.Array, logits: jax.Array, action_dims: ActionDims):
-    """`H(p_target, p) = -sum_a p_target(a) log p(a)`, summed over branches: shape `(...)`."""
-    total = 0.0
-    for t, lg in zip(_split(target_logits, action_dims), _split(logits, action_dims), strict=True):
-        total = total - jnp.sum(jax.nn.softmax(t) * jax.nn.log_softmax(lg), axis=-1)
-    return total
-
-
-def one_hot_logits(actions: jax.Array, action_dims: ActionDims, multi: bool) -> jax.Array:
-    """Logits whose softmax is (numerically) one-hot on `actions`: hard targets for the BC loss.
-
-    Returns `(..., sum(action_dims))` with 0 at the chosen action and -1e9 elsewhere.
+    Attributes:
+        dims: the number of choices of each branch: `(n,)` for `Discrete(n)`, `(n1, ..., nk)`
+            for `MultiDiscrete`.
+        multi: whether actions have a branch axis: a batch of actions is `(...)` int for
+            `Discrete` (multi False) and `(..., k)` for `MultiDiscrete` (multi True, even with
+            one branch).
     """
-    acts = actions[..., None] if not multi else actions
-    parts = [
-        jnp.where(jax.nn.one_hot(acts[..., i], n) > 0, 0.0, -1e9)
-        for i, n in enumerate(action_dims)
-    ]
-    return jnp.concatenate(parts, axis=-1)
+
+    dims: tuple[int, ...]
+    multi: bool
+
+    def __post_init__(self):
+        object.__setattr__(self, "dims", tuple(int(n) for n in self.dims))
+
+    @classmethod
+    def of(cls, space) -> ActionSpec:
+        """The spec of a gymnax `Discrete` or synjax `MultiDiscrete` space."""
+        if hasattr(space, "nvec"):
+            return cls(tuple(space.nvec), True)
+        if hasattr(space, "n"):
+            return cls((space.n,), False)
+        raise ValueError(
+            f"unsupported action space {space!r}: expected Discrete(n) or MultiDiscrete(nvec)"
+        )
+
+    @property
+    def n_logits(self) -> int:
+        """Logits a policy emits: the branches' logits concatenated, `sum(dims)`."""
+        return sum(self.dims)
+
+    def shape(self, *batch: int) -> tuple[int, ...]:
+        """The shape of a `batch` of actions: `batch`, plus `(k,)` when `multi`."""
+        return (*batch, len(self.dims)) if self.multi else tuple(batch)
+
+    def distribution(self, logits: jax.Array):
+        """The distrax distribution over actions for `logits (..., n_logits)`: events `(...)`
+        (`Categorical`) or `(..., k)` (`MultiCategorical`)."""
+        if self.multi:
+            return MultiCategorical(logits, self.dims)
+        return distrax.Categorical(logits=logits)
+
+    def one_hot(self, actions: jax.Array) -> jax.Array:
+        """Logits whose softmax is (numerically) one-hot on `actions` (`shape(...)`): hard
+        targets for the BC loss. Returns `(..., n_logits)` with 0 at the chosen action and
+        -1e9 elsewhere."""
+        acts = actions[..., None] if not self.multi else actions
+        parts = [
+            jnp.where(jax.nn.one_hot(acts[..., i], n) > 0, 0.0, -1e9)
+            for i, n in enumerate(self.dims)
+        ]
+        return jnp.concatenate(parts, axis=-1)
+
+    def cross_entropy(self, target_logits: jax.Array, logits: jax.Array) -> jax.Array:
+        """`H(p_target, p) = -sum_a p_target(a) log p(a)`, summed over branches, for logits
+        `(..., n_logits)`: shape `(...)`."""
+        total = 0.0
+        pairs = zip(_split(target_logits, self.dims), _split(logits, self.dims), strict=True)
+        for t, lg in pairs:
+            total = total - jnp.sum(jax.nn.softmax(t) * jax.nn.log_softmax(lg), axis=-1)
+        return total
+
+    def matches(self, a: jax.Array, b: jax.Array) -> jax.Array:
+        """`(...)` bool: actions `a` and `b` (`shape(...)`) are equal on every branch."""
+        return jnp.all(a == b, axis=-1) if self.multi else a == b
 
 
 def _dense(features: int, scale: float) -> nn.Dense:
@@ -202,32 +233,34 @@ class _Head(nn.Module):
 
 
 class ActorCritic(nn.Module):
-    """Separate policy and value networks. Returns `(logits (..., sum(dims)), value (...))`.
+    """Separate policy and value networks. Returns `(logits (..., n_logits), value (...))`.
 
     Attributes:
-        action_dims: branch sizes (see module docstring).
+        action_spec: the action space (see module docstring); the losses and the evaluation
+            read it from the network, so the network and its action description cannot
+            disagree.
         hidden: hidden sizes of both MLPs (64-64 tanh, the paper's PPO).
         torso: "mlp" (vector observations) or "cnn" (images `(H, W, C)`).
     """
 
-    action_dims: ActionDims
+    action_spec: ActionSpec
     hidden: Sequence[int] = (64, 64)
     torso: str = "mlp"
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
-        logits = _Head(self.hidden, sum(self.action_dims), 0.01, self.torso, name="policy")(obs)
+        logits = _Head(self.hidden, self.action_spec.n_logits, 0.01, self.torso, name="policy")(obs)
         value = _Head(self.hidden, 1, 1.0, self.torso, name="value")(obs)
         return logits, value[..., 0]
 
 
 class PolicyNet(nn.Module):
-    """A policy network alone (the BC expert): `logits (..., sum(action_dims))`."""
+    """A policy network alone (the BC expert): `logits (..., action_spec.n_logits)`."""
 
-    action_dims: ActionDims
+    action_spec: ActionSpec
     hidden: Sequence[int] = (32, 32)
     torso: str = "mlp"
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        return _Head(self.hidden, sum(self.action_dims), 0.01, self.torso, name="policy")(obs)
+        return _Head(self.hidden, self.action_spec.n_logits, 0.01, self.torso, name="policy")(obs)

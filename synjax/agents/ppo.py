@@ -34,12 +34,7 @@ from synjax.agents.evaluation import (
     evaluate_agent,
 )
 from synjax.agents.lanes import lane_select, lane_where
-from synjax.agents.networks import (
-    ActorCritic,
-    action_dims_of,
-    action_distribution,
-    cross_entropy,
-)
+from synjax.agents.networks import ActionSpec, ActorCritic
 
 RECENT_EPISODES = 100  # the paper's curve: mean over the last 100 finished episodes
 Metrics = dict[str, jax.Array]
@@ -152,11 +147,11 @@ def ppo_loss(
     hp: Hyperparams,
     w3: jax.Array,
     config: TrainConfig,
-    multi: bool,
 ) -> tuple[jax.Array, Metrics]:
-    """SB3's PPO loss on a minibatch, plus `w3 * H(pi_E, pi)` when `batch` has expert logits."""
+    """SB3's PPO loss on a minibatch, plus `w3 * H(pi_E, pi)` when `batch` has expert logits
+    (the actions as `network.action_spec` describes them)."""
     logits, value = network.apply(params, batch["obs"])
-    dist = action_distribution(logits, network.action_dims, multi)
+    dist = network.action_spec.distribution(logits)
     log_prob = dist.log_prob(batch["action"])
     adv = batch["advantage"]
     if config.normalize_advantage:
@@ -175,7 +170,7 @@ def ppo_loss(
     entropy = dist.entropy().mean()
     loss = policy_loss + hp.vf_coef * value_loss - hp.ent_coef * entropy
     if "expert_logits" in batch:
-        per_state = cross_entropy(batch["expert_logits"], logits, network.action_dims)
+        per_state = network.action_spec.cross_entropy(batch["expert_logits"], logits)
         if "action_weight" in batch:  # the per-state filter (TrainConfig.action_filter)
             per_state = batch["action_weight"] * per_state
         action_loss = per_state.mean()
@@ -222,7 +217,7 @@ class Trainer:
         config, env, env_params: as given.
         lanes: the lane-field values the program serves (default: the config's own).
         network: the `ActorCritic`.
-        action_dims, multi: the action description (see `synjax.agents.networks`).
+        action_spec: the env's action space (`synjax.agents.networks.ActionSpec`).
     """
 
     def __init__(
@@ -230,14 +225,14 @@ class Trainer:
     ):
         self.config, self.env, self.env_params = config, env, env_params
         self.lanes = LaneValues.of([config]) if lanes is None else lanes
-        self.action_dims, self.multi = action_dims_of(env.action_space(env_params))
-        self.network = ActorCritic(self.action_dims, tuple(config.hidden), config.torso)
+        self.action_spec = ActionSpec.of(env.action_space(env_params))
+        self.network = ActorCritic(self.action_spec, tuple(config.hidden), config.torso)
         obs_space = env.observation_space(env_params)
         self.obs_shape = tuple(obs_space.shape)
         self.expert = synergy.ExpertSetup.build(
-            config, env, env_params, self.action_dims, self.multi, self.lanes
+            config, env, env_params, self.action_spec, self.lanes
         )
-        self.eval_protocol = EvalProtocol.of(config, env, env_params, self.action_dims, self.multi)
+        self.eval_protocol = EvalProtocol.of(config, env, env_params, self.action_spec)
 
     # -- pure pieces ---------------------------------------------------------------------
     def ppo_metric_names(self) -> tuple[str, ...]:
@@ -300,7 +295,7 @@ class Trainer:
             t, k = x
             k_act, k_env = jax.random.split(k)
             logits, value = self.network.apply(carry.params, obs)
-            dist = action_distribution(logits, self.action_dims, self.multi)
+            dist = self.action_spec.distribution(logits)
             action = dist.sample(seed=k_act)
             log_prob = dist.log_prob(action)
             obs2, env_state2, reward, terminated, truncated, info = step_envs(
@@ -367,9 +362,7 @@ class Trainer:
 
         def minibatch_step(state, mb):
             params, opt_state = state
-            grads, m = jax.grad(ppo_loss, has_aux=True)(
-                params, self.network, mb, hp, w3, c, self.multi
-            )
+            grads, m = jax.grad(ppo_loss, has_aux=True)(params, self.network, mb, hp, w3, c)
             updates, opt_state = tx.update(grads, opt_state, params)
             return (optax.apply_updates(params, updates), opt_state), m
 

@@ -38,13 +38,7 @@ from synjax.agents import bc
 from synjax.agents.config import ACTION_TARGETS, W3_SWITCHES, Hyperparams, LaneValues, TrainConfig
 from synjax.agents.evaluation import EvalProtocol, EvalResult
 from synjax.agents.lanes import lane_and, lane_not, lane_select, lane_where
-from synjax.agents.networks import (
-    ActionDims,
-    PolicyNet,
-    action_dims_of,
-    action_distribution,
-    one_hot_logits,
-)
+from synjax.agents.networks import ActionSpec, PolicyNet
 from synjax.data import buffer
 from synjax.data.demos import (
     REQUIRED_KEYS,
@@ -110,7 +104,7 @@ def load_demos_for(config: TrainConfig, env: Any, env_params: Any):
     demonstrations are recorded without it and stacked here as the wrapper stacks them."""
     history = env if config.obs_history > 1 or config.action_history > 0 else None
     env = env.inner if history is not None else env
-    dims, _ = action_dims_of(env.action_space(env_params))
+    dims = ActionSpec.of(env.action_space(env_params)).dims
     obs_shape = tuple(env.observation_space(env_params).shape)
     path = config.demos_path()
     if path is not None:
@@ -149,8 +143,7 @@ class ExpertSetup:
     config: TrainConfig
     env: Any
     env_params: Any
-    action_dims: ActionDims
-    multi: bool
+    action_spec: ActionSpec
     network: PolicyNet | None
     demo_obs: np.ndarray | None
     demo_act: np.ndarray | None
@@ -160,29 +153,29 @@ class ExpertSetup:
 
     @classmethod
     def build(
-        cls, config: TrainConfig, env: Any, env_params: Any, action_dims: ActionDims, multi: bool,
+        cls, config: TrainConfig, env: Any, env_params: Any, action_spec: ActionSpec,
         lanes: LaneValues,
     ) -> ExpertSetup:  # fmt: skip
-        protocol = EvalProtocol.of(config, env, env_params, action_dims, multi)
+        protocol = EvalProtocol.of(config, env, env_params, action_spec)
+        common = dict(config=config, env=env, env_params=env_params, action_spec=action_spec,
+                      protocol=protocol, lanes=lanes)  # fmt: skip
         if not lanes.any("has_expert"):
-            return cls(config, env, env_params, action_dims, multi, None, None, None, protocol,
-                       lanes)  # fmt: skip
+            return cls(network=None, demo_obs=None, demo_act=None, **common)
         _, obs, act = load_demos_for(config, env, env_params)
         if len(obs) >= config.dataset_capacity:
             raise ValueError(
                 f"config.dataset_capacity = {config.dataset_capacity}: expected more than the "
                 f"{len(obs)} demonstration rows"
             )
-        net = PolicyNet(action_dims, tuple(config.bc_hidden), config.torso)
+        net = PolicyNet(action_spec, tuple(config.bc_hidden), config.torso)
         weights = None
         if config.expert_init is not None:
             if config.torso != "mlp" or obs.ndim != 2:
                 raise ValueError(f"config.expert_init = {config.expert_init!r}: expected an env "
                                  "with vector observations and the MLP torso")  # fmt: skip
             weights = bc.load_expert_weights(config.expert_init, tuple(config.bc_hidden),
-                                             obs.shape[1], sum(action_dims))  # fmt: skip
-        return cls(config, env, env_params, action_dims, multi, net, obs, act, protocol, lanes,
-                   weights)  # fmt: skip
+                                             obs.shape[1], action_spec.n_logits)  # fmt: skip
+        return cls(network=net, demo_obs=obs, demo_act=act, initial_weights=weights, **common)
 
     # ------------------------------------------------------------------------------------
     def init(self, key: jax.Array, hp: Hyperparams) -> SynergyState:
@@ -208,13 +201,12 @@ class ExpertSetup:
             params = self.initial_weights
             opt_state = bc.bc_optimizer(hp.bc_lr).init(params)
             m = {"bc_accuracy": bc.accuracy(params, self.network, dataset.obs[:n], dataset.act[:n],
-                                            jnp.ones(n, jnp.float32), self.multi)}  # fmt: skip
+                                            jnp.ones(n, jnp.float32))}  # fmt: skip
         else:
             params, opt_state, m = bc.bc_train(
                 self.network, params, opt_state, dataset, rows=jnp.arange(n),
                 row_valid=jnp.ones(n, bool), key=k_train, epochs=c.bc_init_epochs,
                 minibatch_size=c.bc_minibatch_size, lr=hp.bc_lr, ent_coef=hp.bc_ent_coef,
-                multi=self.multi,
             )  # fmt: skip
         has_expert = self.lanes.switch("has_expert", hp)
         return SynergyState(
@@ -228,13 +220,14 @@ class ExpertSetup:
     def targets(
         self, state: SynergyState, obs: jax.Array, key: jax.Array, hp: Hyperparams
     ) -> jax.Array:
-        """Action-loss target logits `(B, sum(action_dims))` for the batch `obs`."""
+        """Action-loss target logits `(B, action_spec.n_logits)` for the batch `obs`."""
         logits = self.network.apply(state.expert_params, obs)
-        dist = action_distribution(logits, self.action_dims, self.multi)
+        spec = self.action_spec
+        dist = spec.distribution(logits)
         make = {
             "soft": lambda: jax.lax.stop_gradient(logits),
-            "argmax": lambda: one_hot_logits(dist.mode(), self.action_dims, self.multi),
-            "sample": lambda: one_hot_logits(dist.sample(seed=key), self.action_dims, self.multi),
+            "argmax": lambda: spec.one_hot(dist.mode()),
+            "sample": lambda: spec.one_hot(dist.sample(seed=key)),
         }
         used = [t for t in ACTION_TARGETS if t in self.lanes.action_targets]
         if len(used) == 1:
@@ -347,7 +340,6 @@ class ExpertSetup:
                 self.network, s.expert_params, s.expert_opt_state, dataset, rows=rows,
                 row_valid=row_valid, key=key, epochs=c.bc_retrain_epochs,
                 minibatch_size=c.bc_minibatch_size, lr=hp.bc_lr, ent_coef=hp.bc_ent_coef,
-                multi=self.multi,
             )  # fmt: skip
             return s.replace(expert_params=p, expert_opt_state=o, expert_accuracy=bm["bc_accuracy"])
 
@@ -374,8 +366,8 @@ class ExpertSetup:
         """
         if "advantage" not in self.lanes.action_filters:
             return None
-        choice = action_distribution(expert_logits, self.action_dims, self.multi).mode()
-        agrees = jnp.all(choice == action, axis=-1) if self.multi else choice == action
+        choice = self.action_spec.distribution(expert_logits).mode()
+        agrees = self.action_spec.matches(choice, action)
         weights = jnp.where(agrees, adv > 0, adv <= 0).astype(jnp.float32)
         on = self.lanes.chooses("action_filter", "advantage", hp)
         return lane_where(on, weights, jnp.ones_like(weights))

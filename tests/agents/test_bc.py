@@ -11,7 +11,7 @@ import pytest
 
 import synjax
 from synjax.agents import bc
-from synjax.agents.networks import PolicyNet
+from synjax.agents.networks import ActionSpec, PolicyNet
 from synjax.data import buffer
 
 D, N, CAP = 6, 100, 160
@@ -32,24 +32,24 @@ def synthetic(dims, multi, seed=0):
     return obs, act.astype(np.int32)
 
 
-train = jax.jit(bc.bc_train, static_argnames=("network", "epochs", "minibatch_size", "multi"))
+train = jax.jit(bc.bc_train, static_argnames=("network", "epochs", "minibatch_size"))
 
 
-def run(net, params, ds, rows, valid, epochs, multi, seed=0):
+def run(net, params, ds, rows, valid, epochs, seed=0):
     opt = bc.bc_optimizer(jnp.float32(3e-3)).init(params)
     return train(
         net, params, opt, ds, rows=rows, row_valid=valid, key=jax.random.PRNGKey(seed), epochs=epochs,
-        minibatch_size=16, lr=jnp.float32(3e-3), ent_coef=jnp.float32(1e-3), multi=multi,
+        minibatch_size=16, lr=jnp.float32(3e-3), ent_coef=jnp.float32(1e-3),
     )  # fmt: skip
 
 
 @pytest.mark.parametrize("dims,multi", [((5,), False), ((2, 3), True)])
 def test_bc_loss_and_accuracy_match_numpy(dims, multi):
     obs, act = synthetic(dims, multi)
-    net = PolicyNet(dims, (8,))
+    net = PolicyNet(ActionSpec(dims, multi), (8,))
     params = jax.tree.map(lambda x: 5 * x, net.init(jax.random.PRNGKey(0), obs[:1]))
     w = (np.arange(N) % 3 != 0).astype(np.float32)
-    loss, m = bc.bc_loss(params, net, obs, act, jnp.asarray(w), jnp.float32(0.1), multi)
+    loss, m = bc.bc_loss(params, net, obs, act, jnp.asarray(w), jnp.float32(0.1))
     logits = np.asarray(net.apply(params, obs), np.float64)
     a2 = act if multi else act[:, None]
     lp, ent, hit = 0.0, 0.0, np.ones(N, bool)
@@ -63,12 +63,12 @@ def test_bc_loss_and_accuracy_match_numpy(dims, multi):
     np.testing.assert_allclose(float(m["bc_nll"]), nll, rtol=1e-5)
     np.testing.assert_allclose(float(m["bc_entropy"]), H, rtol=1e-5)
     np.testing.assert_allclose(float(loss), nll - 0.1 * H, rtol=1e-5)
-    acc = bc.accuracy(params, net, obs, act, jnp.asarray(w), multi)
+    acc = bc.accuracy(params, net, obs, act, jnp.asarray(w))
     np.testing.assert_allclose(float(acc), (hit * w).sum() / w.sum(), rtol=1e-6)
     # No valid rows: zero loss, zero accuracy (no NaN from 0 / 0).
     z = jnp.zeros(N)
-    assert float(bc.bc_loss(params, net, obs, act, z, jnp.float32(0.1), multi)[0]) == 0.0
-    assert float(bc.accuracy(params, net, obs, act, z, multi)) == 0.0
+    assert float(bc.bc_loss(params, net, obs, act, z, jnp.float32(0.1))[0]) == 0.0
+    assert float(bc.accuracy(params, net, obs, act, z)) == 0.0
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +76,7 @@ def discrete_setup():
     dims = (5,)
     obs, act = synthetic(dims, False)
     ds = buffer.from_demonstrations(obs, act, CAP)
-    net = PolicyNet(dims, (32, 32))
+    net = PolicyNet(ActionSpec(dims, False), (32, 32))
     params = net.init(jax.random.PRNGKey(1), obs[:1])
     return net, params, ds
 
@@ -84,11 +84,11 @@ def discrete_setup():
 def test_bc_train_learns(discrete_setup):
     net, params, ds = discrete_setup
     rows, valid = jnp.arange(N), jnp.ones(N, bool)
-    _, _, m0 = run(net, params, ds, rows, valid, 0, False)
-    p1, _, m1 = run(net, params, ds, rows, valid, 40, False)
+    _, _, m0 = run(net, params, ds, rows, valid, 0)
+    p1, _, m1 = run(net, params, ds, rows, valid, 40)
     w = jnp.ones(N)
-    l0 = float(bc.bc_loss(params, net, ds.obs[:N], ds.act[:N], w, jnp.float32(0.0), False)[0])
-    l1 = float(bc.bc_loss(p1, net, ds.obs[:N], ds.act[:N], w, jnp.float32(0.0), False)[0])
+    l0 = float(bc.bc_loss(params, net, ds.obs[:N], ds.act[:N], w, jnp.float32(0.0))[0])
+    l1 = float(bc.bc_loss(p1, net, ds.obs[:N], ds.act[:N], w, jnp.float32(0.0))[0])
     assert l1 < 0.5 * l0, (l0, l1)
     assert float(m1["bc_accuracy"]) > float(m0["bc_accuracy"]) + 0.3
     assert float(m1["bc_accuracy"]) > 0.85
@@ -100,17 +100,17 @@ def test_bc_train_multi_discrete_learns():
     dims = (2, 3)
     obs, act = synthetic(dims, True, seed=3)
     ds = buffer.from_demonstrations(obs, act, CAP)
-    net = PolicyNet(dims, (32, 32))
+    net = PolicyNet(ActionSpec(dims, True), (32, 32))
     params = net.init(jax.random.PRNGKey(2), obs[:1])
     rows, valid = jnp.arange(N), jnp.ones(N, bool)
-    _, _, m = run(net, params, ds, rows, valid, 40, True)
+    _, _, m = run(net, params, ds, rows, valid, 40)
     assert float(m["bc_accuracy"]) > 0.7
 
 
 def test_no_valid_rows_leaves_params_untouched(discrete_setup):
     net, params, ds = discrete_setup
     opt = bc.bc_optimizer(jnp.float32(3e-3)).init(params)
-    p, o, m = run(net, params, ds, jnp.arange(N), jnp.zeros(N, bool), 3, False)
+    p, o, m = run(net, params, ds, jnp.arange(N), jnp.zeros(N, bool), 3)
     for a, b in zip(jax.tree.leaves((params, opt)), jax.tree.leaves((p, o)), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert float(m["bc_accuracy"]) == 0.0
@@ -121,7 +121,7 @@ def test_invalid_rows_do_not_influence_training(discrete_setup):
     rng = np.random.default_rng(5)
     valid = np.asarray(rng.random(N) < 0.6)
     rows = jnp.arange(N)
-    p1, o1, m1 = run(net, params, ds, rows, jnp.asarray(valid), 3, False)
+    p1, o1, m1 = run(net, params, ds, rows, jnp.asarray(valid), 3)
     # Scramble the observations and actions of the invalid rows (and of the unused rows).
     obs = np.asarray(ds.obs).copy()
     act = np.asarray(ds.act).copy()
@@ -129,14 +129,12 @@ def test_invalid_rows_do_not_influence_training(discrete_setup):
     obs[bad] = rng.normal(0, 100, size=(bad.sum(), D))
     act[bad] = rng.integers(0, 5, bad.sum())
     ds2 = ds.replace(obs=jnp.asarray(obs), act=jnp.asarray(act))
-    p2, o2, m2 = run(net, params, ds2, rows, jnp.asarray(valid), 3, False)
+    p2, o2, m2 = run(net, params, ds2, rows, jnp.asarray(valid), 3)
     for a, b in zip(jax.tree.leaves((p1, o1, m1)), jax.tree.leaves((p2, o2, m2)), strict=True):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     # ...whereas changing a valid row does.
     obs[np.flatnonzero(valid)[0]] += 1.0
-    p3, _, _ = run(
-        net, params, ds.replace(obs=jnp.asarray(obs)), rows, jnp.asarray(valid), 3, False
-    )
+    p3, _, _ = run(net, params, ds.replace(obs=jnp.asarray(obs)), rows, jnp.asarray(valid), 3)
     assert any(
         not np.array_equal(np.asarray(a), np.asarray(b))
         for a, b in zip(jax.tree.leaves(p1), jax.tree.leaves(p3), strict=True)
@@ -146,8 +144,8 @@ def test_invalid_rows_do_not_influence_training(discrete_setup):
 def test_reported_accuracy_counts_valid_rows_only(discrete_setup):
     net, params, ds = discrete_setup
     valid = jnp.arange(N) < 64
-    p1, _, m1 = run(net, params, ds, jnp.arange(N), valid, 2, False)
-    acc = bc.accuracy(p1, net, ds.obs[:64], ds.act[:64], jnp.ones(64), False)
+    p1, _, m1 = run(net, params, ds, jnp.arange(N), valid, 2)
+    acc = bc.accuracy(p1, net, ds.obs[:64], ds.act[:64], jnp.ones(64))
     np.testing.assert_allclose(float(m1["bc_accuracy"]), float(acc), rtol=1e-6)
 
 
@@ -168,7 +166,7 @@ def _weights(hidden=(32, 32), obs_dim=25, n_logits=5, **override):
 
 def test_expert_weights_are_the_x_at_kernel_plus_bias_mlp(tmp_path):
     from synjax.agents.bc import load_expert_weights
-    from synjax.agents.networks import PolicyNet
+    from synjax.agents.networks import ActionSpec, PolicyNet
 
     w = _weights()
     np.savez(tmp_path / "w.npz", **w)
@@ -176,7 +174,7 @@ def test_expert_weights_are_the_x_at_kernel_plus_bias_mlp(tmp_path):
     x = np.random.default_rng(1).normal(size=(7, 25)).astype(np.float32)
     h = np.tanh(np.tanh(x @ w["hidden_0_kernel"] + w["hidden_0_bias"]) @ w["hidden_1_kernel"] + w["hidden_1_bias"])
     want = h @ w["logits_kernel"] + w["logits_bias"]
-    got = PolicyNet((5,), (32, 32), "mlp").apply(params, jnp.asarray(x))
+    got = PolicyNet(ActionSpec((5,), False), (32, 32), "mlp").apply(params, jnp.asarray(x))
     np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-5)
 
 
@@ -203,13 +201,13 @@ def test_the_papers_expert_flies_as_the_reference_measured():
     (2000 episodes); 4000 episodes here, binomial standard error about 0.7%."""
     from synjax.agents.bc import load_expert_weights
     from synjax.agents.evaluation import evaluate
-    from synjax.agents.networks import PolicyNet
+    from synjax.agents.networks import ActionSpec, PolicyNet
 
     env, params = synjax.make("CliffCircular-v0")
     w = load_expert_weights(PAPER_EXPERT, (32, 32), 25, 5)
-    net = PolicyNet((5,), (32, 32), "mlp")
+    net = PolicyNet(ActionSpec((5,), False), (32, 32), "mlp")
     res = evaluate(jax.random.PRNGKey(7), lambda o: net.apply(w, o), env, params, n_episodes=4000,
-                   max_steps=128, action_dims=(5,), multi=False, greedy=True)  # fmt: skip
+                   max_steps=128, action_spec=net.action_spec, greedy=True)  # fmt: skip
     ret = np.asarray(res.returns)
     assert 0.65 <= (ret == 20).mean() <= 0.73
     assert 0.13 <= (ret < 0).mean() <= 0.20

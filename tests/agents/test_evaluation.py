@@ -7,10 +7,10 @@ import pytest
 
 import synjax
 from synjax.agents.evaluation import EvalResult, EvalState, evaluate, evaluate_agent
-from synjax.agents.networks import action_dims_of, action_distribution
+from synjax.agents.networks import ActionSpec
 
 
-def _reference(key, logits_fn, env, params, n, max_steps, dims, multi, greedy):
+def _reference(key, logits_fn, env, params, n, max_steps, spec, greedy):
     """The definition, step by step in Python: every step of `max_steps`, then masked."""
     k_reset, k_run = jax.random.split(key)
     obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_reset, n), params)
@@ -19,7 +19,7 @@ def _reference(key, logits_fn, env, params, n, max_steps, dims, multi, greedy):
     obs_rec, act_rec, valid = [], [], []
     for k in jax.random.split(k_run, max_steps):
         k_act, k_env = jax.random.split(k)
-        dist = action_distribution(logits_fn(obs), dims, multi)
+        dist = spec.distribution(logits_fn(obs))
         if isinstance(greedy, bool):
             action = dist.mode() if greedy else dist.sample(seed=k_act)
         else:  # one flag per episode
@@ -40,16 +40,17 @@ def _reference(key, logits_fn, env, params, n, max_steps, dims, multi, greedy):
 ])  # fmt: skip
 def test_evaluate_matches_the_plain_loop(env_id, kw, greedy):
     env, params = synjax.make(env_id, **kw)
-    dims, multi = action_dims_of(env.action_space(params))
-    w = jax.random.normal(jax.random.key(7), (env.observation_space(params).shape[0], sum(dims)))
+    spec = ActionSpec.of(env.action_space(params))
+    d = env.observation_space(params).shape[0]
+    w = jax.random.normal(jax.random.key(7), (d, spec.n_logits))
     logits_fn = lambda o: jnp.tanh(o.astype(jnp.float32) @ w)  # a fixed, state-dependent policy
     n, max_steps, key = 5, 60, jax.random.key(3)
     res = jax.jit(
         lambda k: evaluate(k, logits_fn, env, params, n_episodes=n, max_steps=max_steps,
-                           action_dims=dims, multi=multi, greedy=greedy, record=True)
+                           action_spec=spec, greedy=greedy, record=True)
     )(key)
-    ret, length, obs, act, valid = _reference(key, logits_fn, env, params, n, max_steps, dims,
-                                              multi, greedy)  # fmt: skip
+    ret, length, obs, act, valid = _reference(key, logits_fn, env, params, n, max_steps, spec,
+                                              greedy)  # fmt: skip
     np.testing.assert_allclose(np.asarray(res.returns), ret, rtol=1e-6, atol=1e-6)
     np.testing.assert_array_equal(np.asarray(res.lengths), length)
     np.testing.assert_array_equal(np.asarray(res.valid), valid)
@@ -62,10 +63,10 @@ def test_evaluate_matches_the_plain_loop(env_id, kw, greedy):
 
 def test_evaluate_without_recording_has_no_trajectories():
     env, params = synjax.make("CliffCircular-v0")
-    dims, multi = action_dims_of(env.action_space(params))
-    logits_fn = lambda o: jnp.zeros((o.shape[0], sum(dims)))
+    spec = ActionSpec.of(env.action_space(params))
+    logits_fn = lambda o: jnp.zeros((o.shape[0], spec.n_logits))
     res = evaluate(jax.random.key(0), logits_fn, env, params, n_episodes=3, max_steps=20,
-                   action_dims=dims, multi=multi, greedy=False)
+                   action_spec=spec, greedy=False)
     assert res.obs is None and res.actions is None and res.valid.shape == (3, 20)
     assert np.all(np.asarray(res.lengths) == np.asarray(res.valid).sum(1))
 
@@ -83,13 +84,14 @@ def test_evaluate_policies_is_each_policy_on_its_own_episodes(env_id, kw):
     from synjax.agents.evaluation import evaluate_policies
 
     env, params = synjax.make(env_id, **kw)
-    dims, multi = action_dims_of(env.action_space(params))
+    spec = ActionSpec.of(env.action_space(params))
     d = env.observation_space(params).shape[0]
-    lin = jax.random.normal(jax.random.key(3), (2, d, sum(dims)))
-    tanh = jax.random.normal(jax.random.key(4), (1, d, sum(dims)))
+    lin = jax.random.normal(jax.random.key(3), (2, d, spec.n_logits))
+    tanh = jax.random.normal(jax.random.key(4), (1, d, spec.n_logits))
     groups = [(lambda w, o: o @ w, lin), (lambda w, o: jnp.tanh(o @ w), tanh)]
     n, max_steps, key = 3, 16, jax.random.key(11)
-    got = [np.asarray(r) for r in evaluate_policies(key, groups, env, params, n, max_steps, dims, multi)]
+    got = [np.asarray(r) for r in evaluate_policies(key, groups, env, params, n_episodes=n,
+                                                    max_steps=max_steps, action_spec=spec)]
     assert [g.shape for g in got] == [(2, 2, n), (1, 2, n)]
     # The layout: policy by policy, sampled episodes then greedy ones.
     ws = [(f, w) for f, stack in groups for w in stack]
@@ -97,7 +99,7 @@ def test_evaluate_policies_is_each_policy_on_its_own_episodes(env_id, kw):
         rows = obs.reshape(len(ws), 2 * n, d)
         return jnp.concatenate([f(w, rows[i]) for i, (f, w) in enumerate(ws)])
     greedy = np.tile(np.repeat([False, True], n), len(ws))
-    ret, *_ = _reference(key, logits_fn, env, params, len(ws) * 2 * n, max_steps, dims, multi, greedy)
+    ret, *_ = _reference(key, logits_fn, env, params, len(ws) * 2 * n, max_steps, spec, greedy)
     ret = ret.reshape(len(ws), 2, n)
     np.testing.assert_allclose(got[0], ret[:2], atol=1e-5)
     np.testing.assert_allclose(got[1], ret[2:], atol=1e-5)
@@ -105,9 +107,10 @@ def test_evaluate_policies_is_each_policy_on_its_own_episodes(env_id, kw):
 
 
 def _linear_policy(env, params, seed, scale=2.0):
-    dims, multi = action_dims_of(env.action_space(params))
-    w = jax.random.normal(jax.random.key(seed), (env.observation_space(params).shape[0], sum(dims)))
-    return (lambda o: scale * jnp.tanh(o.astype(jnp.float32) @ w)), dims, multi
+    spec = ActionSpec.of(env.action_space(params))
+    d = env.observation_space(params).shape[0]
+    w = jax.random.normal(jax.random.key(seed), (d, spec.n_logits))
+    return (lambda o: scale * jnp.tanh(o.astype(jnp.float32) @ w)), spec
 
 
 @pytest.mark.parametrize("record", [False, True])
@@ -117,9 +120,9 @@ def test_slots_play_the_same_greedy_episodes(record):
     too. (Past an episode's end `evaluate` records the next auto-reset episode, the slots
     nothing: only the valid steps are compared.)"""
     env, params = synjax.make("CliffCircular-v0")
-    logits_fn, dims, multi = _linear_policy(env, params, 3)
+    logits_fn, spec = _linear_policy(env, params, 3)
     run = lambda q: jax.jit(lambda k: evaluate(
-        k, logits_fn, env, params, n_episodes=12, max_steps=40, action_dims=dims, multi=multi,
+        k, logits_fn, env, params, n_episodes=12, max_steps=40, action_spec=spec,
         greedy=True, record=record, episodes_per_slot=q))(jax.random.key(1))  # fmt: skip
     old, new = run(1), run(4)
     assert (np.asarray(old.lengths) == 40).any() and (np.asarray(old.lengths) < 40).any()
@@ -127,7 +130,7 @@ def test_slots_play_the_same_greedy_episodes(record):
         np.testing.assert_array_equal(getattr(new, name), getattr(old, name), err_msg=name)
     # A traced scalar flag, as the trainer may pass, picks the same actions in slots.
     traced = jax.jit(lambda k, g: evaluate(
-        k, logits_fn, env, params, n_episodes=12, max_steps=40, action_dims=dims, multi=multi,
+        k, logits_fn, env, params, n_episodes=12, max_steps=40, action_spec=spec,
         greedy=g, episodes_per_slot=4))(jax.random.key(1), jnp.bool_(True))  # fmt: skip
     np.testing.assert_array_equal(traced.returns, old.returns)
     if record:
@@ -144,9 +147,9 @@ def test_slots_keep_the_distribution_of_sampled_episodes():
     n = 3000
 
     def episodes(seed, q, key):
-        logits_fn, dims, multi = _linear_policy(env, params, seed, scale=0.5)
+        logits_fn, spec = _linear_policy(env, params, seed, scale=0.5)
         res = jax.jit(lambda k: evaluate(
-            k, logits_fn, env, params, n_episodes=n, max_steps=60, action_dims=dims, multi=multi,
+            k, logits_fn, env, params, n_episodes=n, max_steps=60, action_spec=spec,
             greedy=False, episodes_per_slot=q))(jax.random.key(key))  # fmt: skip
         return np.asarray(res.returns), np.asarray(res.lengths, np.float64)
 
@@ -164,10 +167,10 @@ def test_slots_keep_the_distribution_of_sampled_episodes():
 
 def test_slots_reject_a_count_that_does_not_divide():
     env, params = synjax.make("CliffCircular-v0")
-    logits_fn, dims, multi = _linear_policy(env, params, 3)
+    logits_fn, spec = _linear_policy(env, params, 3)
     with pytest.raises(ValueError, match="episodes_per_slot = 3: expected a positive divisor"):
         evaluate(jax.random.key(0), logits_fn, env, params, n_episodes=10, max_steps=5,
-                 action_dims=dims, multi=multi, greedy=True, episodes_per_slot=3)
+                 action_spec=spec, greedy=True, episodes_per_slot=3)
 
 
 def test_evaluate_policies_in_slots_keeps_each_policy_on_its_own_episodes():
@@ -176,11 +179,12 @@ def test_evaluate_policies_in_slots_keeps_each_policy_on_its_own_episodes():
     from synjax.agents.evaluation import evaluate_policies
 
     env, params = synjax.make("CliffCircular-v0")
-    dims, multi = action_dims_of(env.action_space(params))
+    spec = ActionSpec.of(env.action_space(params))
     lin = 3.0 * jax.random.normal(jax.random.key(3), (3, 25, 5))
     groups = [(lambda w, o: jnp.tanh(o @ w), lin)]
-    run = lambda q: np.asarray(evaluate_policies(jax.random.key(2), groups, env, params, 4, 30,
-                                                 dims, multi, episodes_per_slot=q)[0])  # fmt: skip
+    run = lambda q: np.asarray(evaluate_policies(
+        jax.random.key(2), groups, env, params, n_episodes=4, max_steps=30, action_spec=spec,
+        episodes_per_slot=q)[0])  # fmt: skip
     plain, slots = run(1), run(2)
     np.testing.assert_array_equal(slots[:, 1], plain[:, 1])
     assert len(np.unique(plain[:, 1])) > 1  # the policies' episodes differ

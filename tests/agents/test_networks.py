@@ -9,15 +9,7 @@ import numpy as np
 import pytest
 
 import synjax
-from synjax.agents.networks import (
-    ActorCritic,
-    MultiCategorical,
-    PolicyNet,
-    action_dims_of,
-    action_distribution,
-    cross_entropy,
-    one_hot_logits,
-)
+from synjax.agents.networks import ActionSpec, ActorCritic, MultiCategorical, PolicyNet
 
 
 def np_log_softmax(x: np.ndarray) -> np.ndarray:
@@ -43,7 +35,7 @@ def test_multicategorical_log_prob_entropy_mode(dims):
     logits = random_logits(1, batch, dims)
     rng = np.random.default_rng(2)
     actions = np.stack([rng.integers(0, n, batch) for n in dims], axis=-1).astype(np.int32)
-    dist = action_distribution(jnp.asarray(logits), dims, multi=True)
+    dist = ActionSpec(dims, multi=True).distribution(jnp.asarray(logits))
     assert isinstance(dist, MultiCategorical)
     assert dist.event_shape == (len(dims),)
     assert dist.batch_shape == batch
@@ -69,11 +61,11 @@ def test_multicategorical_log_prob_entropy_mode(dims):
 def test_multicategorical_sample_shapes_and_frequencies(dims):
     batch = (5,)
     logits = random_logits(3, batch, dims)
-    dist = action_distribution(jnp.asarray(logits), dims, multi=True)
+    dist = ActionSpec(dims, multi=True).distribution(jnp.asarray(logits))
     a = np.asarray(dist.sample(seed=jax.random.PRNGKey(0)))
     assert a.shape == batch + (len(dims),) and a.dtype == np.int32
     sample = jax.jit(
-        lambda lg, k: action_distribution(lg, dims, True).sample(seed=k, sample_shape=(4000,))
+        lambda lg, k: ActionSpec(dims, True).distribution(lg).sample(seed=k, sample_shape=(4000,))
     )
     many = np.asarray(sample(jnp.asarray(logits), jax.random.PRNGKey(1)))
     assert many.shape == (4000,) + batch + (len(dims),)
@@ -88,7 +80,7 @@ def test_multicategorical_sample_shapes_and_frequencies(dims):
 def test_branches_sample_independently():
     # Identical branches must not be given the same key (otherwise samples would coincide).
     dims = (6, 6)
-    dist = action_distribution(jnp.zeros((2000, 12)), dims, multi=True)
+    dist = ActionSpec(dims, multi=True).distribution(jnp.zeros((2000, 12)))
     a = np.asarray(dist.sample(seed=jax.random.PRNGKey(4)))
     assert (a[:, 0] != a[:, 1]).mean() > 0.7
 
@@ -97,7 +89,7 @@ def test_discrete_distribution_matches_numpy():
     dims = (5,)
     logits = random_logits(5, (11,), dims)
     acts = np.random.default_rng(6).integers(0, 5, 11).astype(np.int32)
-    dist = action_distribution(jnp.asarray(logits), dims, multi=False)
+    dist = ActionSpec(dims, multi=False).distribution(jnp.asarray(logits))
     assert isinstance(dist, distrax.Categorical)
     ls = np_log_softmax(logits)
     np.testing.assert_allclose(
@@ -121,14 +113,14 @@ def np_cross_entropy(target, logits, dims):
 def test_cross_entropy_matches_numpy(dims):
     target = random_logits(7, (9,), dims)
     logits = random_logits(8, (9,), dims)
-    got = np.asarray(cross_entropy(jnp.asarray(target), jnp.asarray(logits), dims))
+    spec = ActionSpec(dims, multi=len(dims) > 1)
+    got = np.asarray(spec.cross_entropy(jnp.asarray(target), jnp.asarray(logits)))
     assert got.shape == (9,)
     np.testing.assert_allclose(got, np_cross_entropy(target, logits, dims), rtol=1e-5, atol=1e-5)
     # H(p, p) is the entropy of p.
-    multi = len(dims) > 1
-    ent = action_distribution(jnp.asarray(logits), dims, multi).entropy()
+    ent = spec.distribution(jnp.asarray(logits)).entropy()
     np.testing.assert_allclose(
-        np.asarray(cross_entropy(jnp.asarray(logits), jnp.asarray(logits), dims)),
+        np.asarray(spec.cross_entropy(jnp.asarray(logits), jnp.asarray(logits))),
         np.asarray(ent),
         rtol=1e-5,
         atol=1e-5,
@@ -137,47 +129,59 @@ def test_cross_entropy_matches_numpy(dims):
 
 @pytest.mark.parametrize("dims,multi", [((5,), False), ((3, 3, 3, 3), True), ((2, 5), True)])
 def test_one_hot_logits_give_negative_log_prob(dims, multi):
+    spec = ActionSpec(dims, multi)
     batch = (6,)
     rng = np.random.default_rng(9)
     if multi:
         acts = np.stack([rng.integers(0, n, batch) for n in dims], axis=-1).astype(np.int32)
     else:
         acts = rng.integers(0, dims[0], batch).astype(np.int32)
-    oh = one_hot_logits(jnp.asarray(acts), dims, multi)
+    oh = spec.one_hot(jnp.asarray(acts))
     assert oh.shape == batch + (sum(dims),)
     # Its softmax is one-hot on the action.
     for i, part in enumerate(np_branches(np.asarray(oh), dims)):
         a = acts[..., i] if multi else acts
         np.testing.assert_array_equal(np.exp(np_log_softmax(part)), np.eye(part.shape[-1])[a])
     logits = random_logits(10, batch, dims)
-    ce = np.asarray(cross_entropy(oh, jnp.asarray(logits), dims))
-    lp = np.asarray(
-        action_distribution(jnp.asarray(logits), dims, multi).log_prob(jnp.asarray(acts))
-    )
+    ce = np.asarray(spec.cross_entropy(oh, jnp.asarray(logits)))
+    lp = np.asarray(spec.distribution(jnp.asarray(logits)).log_prob(jnp.asarray(acts)))
     np.testing.assert_allclose(ce, -lp, rtol=1e-5, atol=1e-5)
 
 
-def test_action_dims_of_spaces():
+def test_action_spec_of_spaces():
     env, params = synjax.make("CliffCircular-v0")
-    assert action_dims_of(env.action_space(params)) == ((5,), False)
+    assert ActionSpec.of(env.action_space(params)) == ActionSpec((5,), False)
     env, params = synjax.make("CartPole-v1")
-    assert action_dims_of(env.action_space(params)) == ((2,), False)
+    assert ActionSpec.of(env.action_space(params)) == ActionSpec((2,), False)
     from synjax.envs.spaces import MultiDiscrete
 
-    assert action_dims_of(MultiDiscrete([3, 3, 3, 3])) == ((3, 3, 3, 3), True)
+    assert ActionSpec.of(MultiDiscrete([3, 3, 3, 3])) == ActionSpec((3, 3, 3, 3), True)
+    # One branch of a MultiDiscrete keeps its branch axis.
+    assert ActionSpec.of(MultiDiscrete([4])) == ActionSpec((4,), True)
     with pytest.raises(ValueError, match="unsupported action space"):
-        action_dims_of(object())
+        ActionSpec.of(object())
+
+
+def test_action_spec_shapes_and_equality():
+    one, multi = ActionSpec((5,), False), ActionSpec([3, np.int64(2)], True)
+    assert multi.dims == (3, 2) and all(type(n) is int for n in multi.dims)
+    assert hash(multi) == hash(ActionSpec((3, 2), True))  # a static (jit) value
+    assert (one.n_logits, multi.n_logits) == (5, 5)
+    assert one.shape(4, 7) == (4, 7) and multi.shape(4, 7) == (4, 7, 2) and one.shape() == ()
+    a = jnp.array([[0, 1], [2, 1]])
+    np.testing.assert_array_equal(multi.matches(a, jnp.array([[0, 1], [2, 0]])), [True, False])
+    np.testing.assert_array_equal(one.matches(jnp.array([1, 3]), jnp.array([1, 2])), [True, False])
 
 
 def test_network_output_shapes_and_init():
     dims = (2, 5)
     obs = jnp.zeros((4, 3, 25))
-    ac = ActorCritic(dims, (16, 16))
+    ac = ActorCritic(ActionSpec(dims, True), (16, 16))
     params = jax.jit(ac.init)(jax.random.PRNGKey(0), obs)
     assert set(params["params"]) == {"policy", "value"}  # separate networks
     logits, value = jax.eval_shape(ac.apply, params, obs)
     assert logits.shape == (4, 3, sum(dims)) and value.shape == (4, 3)
-    pn = PolicyNet(dims, (8,))
+    pn = PolicyNet(ActionSpec(dims, True), (8,))
     pp = jax.eval_shape(pn.init, jax.random.PRNGKey(1), obs)
     assert jax.eval_shape(pn.apply, pp, obs).shape == (4, 3, sum(dims))
     # Small policy-head init (gain 0.01): near-uniform initial policy.
@@ -188,7 +192,7 @@ def test_network_output_shapes_and_init():
 
 def test_cnn_torso_shapes():
     obs = jnp.zeros((2, 8, 8, 3), jnp.uint8)
-    ac = ActorCritic((3, 3), (4,), torso="cnn")
+    ac = ActorCritic(ActionSpec((3, 3), True), (4,), torso="cnn")
     params = jax.eval_shape(ac.init, jax.random.PRNGKey(0), obs)
     logits, value = jax.eval_shape(ac.apply, params, obs)
     assert logits.shape == (2, 6) and value.shape == (2,)
@@ -196,7 +200,7 @@ def test_cnn_torso_shapes():
 
 def test_cnn_torso_scales_uint8_and_float_pixels_alike():
     """Env images (uint8) and the expert dataset's float32 copies of them give the same output."""
-    net = PolicyNet((3, 3), (4,), torso="cnn")
+    net = PolicyNet(ActionSpec((3, 3), True), (4,), torso="cnn")
     img = jax.random.randint(jax.random.PRNGKey(0), (2, 16, 16, 3), 0, 256).astype(jnp.uint8)
     params = net.init(jax.random.PRNGKey(1), img)
     np.testing.assert_allclose(

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from synjax.agents.config import LaneValues, TrainConfig, validate
+from synjax.agents.networks import ActionSpec
 from synjax.agents.synergy import ExpertSetup, top_advantage_mask, w3_switched
 
 
@@ -53,11 +54,11 @@ def test_w3_rules_on_a_hand_made_evaluation_sequence():
 
 
 def _setup(multi: bool, filters=("advantage",)):
-    dims = (3, 3) if multi else (5,)
+    spec = ActionSpec((3, 3), True) if multi else ActionSpec((5,), False)
     lanes = LaneValues(methods=frozenset({"ppo_static_bc"}), action_targets=frozenset({"soft"}),
                        w3_switches=frozenset({"beat_expert"}), action_filters=frozenset(filters))  # fmt: skip
-    return ExpertSetup(config=TrainConfig(), env=None, env_params=None, action_dims=dims,
-                       multi=multi, network=None, demo_obs=None, demo_act=None, protocol=None,
+    return ExpertSetup(config=TrainConfig(), env=None, env_params=None, action_spec=spec,
+                       network=None, demo_obs=None, demo_act=None, protocol=None,
                        lanes=lanes)  # fmt: skip
 
 

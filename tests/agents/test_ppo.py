@@ -11,7 +11,7 @@ from gymnax.environments import environment, spaces
 
 import synjax
 from synjax.agents.config import TrainConfig
-from synjax.agents.networks import ActorCritic
+from synjax.agents.networks import ActionSpec, ActorCritic
 from synjax.agents.ppo import (
     RECENT_EPISODES,
     EpisodeStats,
@@ -144,7 +144,7 @@ def test_ppo_loss_matches_numpy(dims, multi, normalize, clip_value):
         vf_coef=0.7,
     )  # fmt: skip
     hp = c.hyperparams()
-    net = ActorCritic(dims, (16,))
+    net = ActorCritic(ActionSpec(dims, multi), (16,))
     params = net.init(jax.random.PRNGKey(0), jnp.zeros((1, D)))
     # Larger policy weights so ratios leave the clip range.
     params = jax.tree.map(lambda x: x * 30.0, params)
@@ -161,9 +161,9 @@ def test_ppo_loss_matches_numpy(dims, multi, normalize, clip_value):
         advantage=rng.normal(0.5, 2.0, B).astype(np.float32),
         **{"return": (value + rng.normal(0, 1.0, B)).astype(np.float32)},
     )  # fmt: skip
-    loss_fn = jax.jit(ppo_loss, static_argnums=(1, 5, 6))
+    loss_fn = jax.jit(ppo_loss, static_argnums=(1, 5))
     jb = {k: jnp.asarray(v) for k, v in batch.items()}
-    loss, m = loss_fn(params, net, jb, hp, jnp.float32(0.37), c, multi)
+    loss, m = loss_fn(params, net, jb, hp, jnp.float32(0.37), c)
     e_loss, pl, vl, H, ratio = np_ppo_loss(logits, value, batch, dims, multi, c)
     assert np.mean(np.abs(ratio - 1) > 0.1) > 0.2  # the clip is exercised
     tol = dict(rtol=2e-4, atol=2e-4)
@@ -178,7 +178,7 @@ def test_ppo_loss_matches_numpy(dims, multi, normalize, clip_value):
     expert = rng.normal(0, 2, (B, sum(dims))).astype(np.float32)
     jb["expert_logits"] = jnp.asarray(expert)
     for w3 in (0.0, 0.37, 1.0):
-        loss2, m2 = loss_fn(params, net, jb, hp, jnp.float32(w3), c, multi)
+        loss2, m2 = loss_fn(params, net, jb, hp, jnp.float32(w3), c)
         ce = np_ce(expert, logits, dims).mean()
         np.testing.assert_allclose(float(m2["action_loss"]), ce, rtol=1e-4)
         np.testing.assert_allclose(float(loss2) - float(loss), w3 * ce, rtol=1e-4, atol=1e-4)
