@@ -110,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
             print("error: --resume runs in one process: drop --distributed", file=sys.stderr)
             return 2
         # Checked against the run's config.json by the runner (runner.resumed_config), after
-        # the CPU devices are set: validating builds the env, which starts the JAX backend.
+        # the CPU devices are set: `check_env` builds the env, which starts the JAX backend.
         changes = {f: getattr(config, f) for f in given if f != "distributed"}
         stored = Path(ns.resume) / "config.json"
         if not stored.is_file():

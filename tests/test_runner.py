@@ -213,6 +213,7 @@ def test_sharded_and_padded_equals_unsharded(tmp_path, reference):
         (["--total-steps", "-5"], "total_steps"),
         (["--env-id", "NoSuchEnv-v0"], "env_id"),
         (["--n-envs", "3"], "rollout_steps"),
+        (["--env-kwargs", "no_such_option=1"], "env_kwargs"),
     ],
 )
 def test_cli_rejects_bad_values_before_compiling(args, field, tmp_path, capsys):

@@ -415,7 +415,10 @@ PRESETS: dict[str, TrainConfig] = {
 
 
 def validate(config: TrainConfig) -> None:
-    """Raise ValueError naming the field for any invalid value, before anything compiles."""
+    """Raise ValueError naming the field for any invalid value, before anything compiles.
+
+    The checks read the configuration alone (and the files it names); no env is built. Whether
+    `env_kwargs` build the env is checked where the env is built (`check_env`)."""
 
     def bad(name: str, expected: str) -> None:
         raise ValueError(f"config.{name} = {getattr(config, name)!r}: expected {expected}")
@@ -491,6 +494,13 @@ def validate(config: TrainConfig) -> None:
                      f"{sorted(HUMAN_DEMONSTRATIONS)}")  # fmt: skip
     if config.demos not in DEMO_SOURCES and config.demos is not None and not Path(config.demos).is_file():
         bad("demos", f"one of {DEMO_SOURCES} or the path of an existing .npz file")
+
+
+def check_env(config: TrainConfig) -> None:
+    """Raise ValueError naming `env_kwargs` when the configured env does not build (an option
+    the env does not take, or a value it refuses). Builds the env (`TrainConfig.make_env`,
+    cached by the registry), which starts the JAX backend: the runner calls it after the CPU
+    devices are chosen and before it claims a run directory."""
     try:
         config.make_env()
     except (ValueError, TypeError, NotImplementedError) as e:
@@ -507,4 +517,5 @@ __all__ = [
     "METHODS",
     "stack_hyperparams",
     "validate",
+    "check_env",
 ]

@@ -29,6 +29,7 @@ from synjax.agents.config import (
     TRACED_FIELDS,
     Hyperparams,
     TrainConfig,
+    check_env,
     check_program_fields,
     validate,
 )
@@ -80,6 +81,7 @@ def run(
             raise ValueError("run() needs a config or a run directory to resume")
         validate(config)
         run_dir = Path(config.run_dir) if config.run_dir else default_run_dir(config)
+    check_env(config)
     result = _train({"": config}, run_dir, resume is not None, write, hparams, sweep=False)
     return result.runs[""]
 
@@ -112,6 +114,7 @@ def run_sweep(
                 raise ValueError(f"sweep entry name {name!r}: expected a plain directory name")
         for c in configs.values():
             validate(c)
+            check_env(c)
         check_program_fields(list(configs.values()), allowed=SWEEP_FIELDS)
         first = next(iter(configs.values()))
         run_dir = Path(run_dir) if run_dir else default_run_dir(first, "sweep")

@@ -154,3 +154,15 @@ def test_vmapped_lr_sweep_matches_separate_runs():
     p0, p1 = (jax.tree.leaves(r[0].params)[0] for r in results)
     assert not np.allclose(np.asarray(p0), np.asarray(p1))
     assert np.isfinite(np.asarray(m_v["eval_return"])[:, 1::2]).all()  # evaluations ran
+
+
+def test_validate_reads_the_config_alone_and_check_env_builds_it():
+    """`validate` builds no env (an unknown env option passes it); `check_env` builds the env
+    and names `env_kwargs` in its error."""
+    from synjax.agents.config import check_env, validate
+
+    config = TrainConfig(env_kwargs=("no_such_option=1",))
+    validate(config)
+    with pytest.raises(ValueError, match=r"config.env_kwargs = \('no_such_option=1',\): "):
+        check_env(config)
+    check_env(TrainConfig())
