@@ -1,6 +1,15 @@
 """Agents: networks, PPO, the BC expert and the PPO+BC synergy trainer."""
 
-from synjax.agents.config import PRESETS, Hyperparams, TrainConfig, stack_hyperparams, validate
+from synjax.agents.config import (
+    PRESETS,
+    AlgorithmConfig,
+    ClusterConfig,
+    Hyperparams,
+    RunConfig,
+    TrainConfig,
+    stack_hyperparams,
+    validate,
+)
 from synjax.agents.ppo import Trainer, make_train
 
-__all__ = ["PRESETS", "Hyperparams", "TrainConfig", "Trainer", "make_train", "stack_hyperparams", "validate"]
+__all__ = ["PRESETS", "AlgorithmConfig", "ClusterConfig", "Hyperparams", "RunConfig", "TrainConfig", "Trainer", "make_train", "stack_hyperparams", "validate"]

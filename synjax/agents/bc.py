@@ -2,7 +2,7 @@
 
 BC is an agent of its own: the synergy trainer (`synjax.agents.synergy`) trains its expert
 with `bc_train`, and `fit_expert` / `expert_report` fit and evaluate one on demonstrations
-with the same settings (`TrainConfig`'s bc_* fields) for the demonstrators' reports and the
+with the same settings (`AlgorithmConfig`'s bc_* fields) for the demonstrators' reports and the
 experiments (`python -m synjax.agents.bc`: the river pilot's demonstrations and their expert).
 
 `bc_train` runs `epochs` passes over a fixed-size set of dataset rows with a validity mask
@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from synjax.agents.config import TrainConfig
+from synjax.agents.config import AlgorithmConfig
 from synjax.agents.evaluation import evaluate
 from synjax.agents.networks import ActionSpec, PolicyNet
 from synjax.data.buffer import ExpertDataset, from_demonstrations
@@ -178,19 +178,19 @@ def demo_obs(demos: Demonstrations, env: Any, env_params: Any) -> np.ndarray:
 
 def fit_expert(
     demos: Demonstrations, env: Any, env_params: Any, key: jax.Array, *,
-    config: TrainConfig | None = None, hidden: tuple[int, ...] | None = None,
+    config: AlgorithmConfig | None = None, hidden: tuple[int, ...] | None = None,
     epochs: int | None = None, train_rows: np.ndarray | None = None,
 ) -> tuple[PolicyNet, Any, dict[str, float]]:  # fmt: skip
     """A BC expert fitted to `demos` (or to its rows `train_rows`) as the trainer fits its
     initial one: `PolicyNet(config.bc_hidden)` (the CNN torso for image observations), Adam at
     `config.bc_lr`, minibatches of `config.bc_minibatch_size`, entropy bonus
-    `config.bc_ent_coef`, `config.bc_init_epochs` epochs (`config` defaults to `TrainConfig()`;
+    `config.bc_ent_coef`, `config.bc_init_epochs` epochs (`config` defaults to `AlgorithmConfig()`;
     `hidden` and `epochs` override it).
 
     Returns `(net, params, metrics)`; metrics: `bc_accuracy` (all branches right) and `bc_nll`
     on the training rows after training.
     """
-    c = TrainConfig() if config is None else config
+    c = AlgorithmConfig() if config is None else config
     hidden = tuple(c.bc_hidden if hidden is None else hidden)
     epochs = c.bc_init_epochs if epochs is None else epochs
     obs = demo_obs(demos, env, env_params)
@@ -239,7 +239,7 @@ def evaluate_expert(
 
 def expert_report(
     demos: Demonstrations, env: Any, env_params: Any, *, seed: int, n_eval: int, eval_steps: int,
-    full_return: float, config: TrainConfig | None = None,
+    full_return: float, config: AlgorithmConfig | None = None,
 ) -> dict[str, Any]:  # fmt: skip
     """The BC expert on `demos` (`fit_expert`'s settings): accuracy overall and per branch, and
     its evaluation (`evaluate_expert`)."""

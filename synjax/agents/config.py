@@ -1,4 +1,9 @@
-"""The training configuration: one frozen dataclass, the single source of truth.
+"""The training configuration: frozen dataclasses, the single source of truth.
+
+`TrainConfig` is the flat union of three parts: `AlgorithmConfig` (what the trainer reads:
+env, method, seeds, PPO, evaluation, BC, synergy), `RunConfig` (how the runner runs it) and
+`ClusterConfig` (several processes). `make_train` takes an `AlgorithmConfig`, so a
+`TrainConfig` too.
 
 Fields are of two kinds (rejax-style):
 
@@ -47,14 +52,15 @@ ACTION_FILTERS: tuple[str, ...] = get_args(ActionFilter)
 
 
 def traced(default: float) -> Any:
-    """A traced field of `TrainConfig`: a number that enters the compiled program as an array
+    """A traced field of `AlgorithmConfig`: a number that enters the compiled program as an array
     (a field of `Hyperparams`), so values of it over the lanes of a sweep share one program."""
     return dataclasses.field(default=default, metadata={"traced": True})
 
 
 @dataclass(frozen=True)
-class TrainConfig:
-    """PPO / PPO+BC training (defaults: the paper's PPO+DynamicBC on CliffCircular, 4 seeds, 16 envs)."""
+class AlgorithmConfig:
+    """What a trainer needs (`make_train` reads nothing else): the env, the method, the seeds,
+    PPO, evaluation, the BC expert and the synergy."""
 
     # --- what to train -------------------------------------------------------------------
     env_id: str = "CliffCircular-v0"
@@ -173,28 +179,6 @@ class TrainConfig:
     adv_min: float = traced(0.0)
     """dataset_selection advantage/both: a selected transition's GAE advantage must also exceed this (traced)."""
 
-    # --- running ------------------------------------------------------------------------
-    chunk_updates: int = 10
-    """PPO updates per jitted call; between calls: progress, metrics.csv, checkpoint."""
-    run_dir: str | None = None
-    """Where to write config/metrics/summary/checkpoints/curves (None: runs/<env>-<method>-<time>)."""
-    checkpoint: bool = True
-    """Checkpoint the full training carry after every chunk (orbax, atomic)."""
-    progress: bool = True
-    """Show a progress bar."""
-    on_nonfinite: Literal["stop", "warn"] = "stop"
-    """When a seed's parameters stop being finite (metric params_finite = 0): 'stop' the run at that chunk, naming the seed, the update and the quantity, keeping the last finite checkpoint; 'warn' and go on."""
-    devices: int = 0
-    """CPU devices to split the seeds over (0: one per core, at most one per seed; only on CPU and when XLA_FLAGS is unset; a seed count they do not divide is padded)."""
-    distributed: bool = False
-    """Call jax.distributed.initialize() (coordinator/process count/id from the flags below or the environment)."""
-    coordinator_address: str | None = None
-    """Multi-host: coordinator host:port (else from the environment)."""
-    num_processes: int | None = None
-    """Multi-host: number of processes (else from the environment)."""
-    process_id: int | None = None
-    """Multi-host: this process's id (else from the environment)."""
-
     # ------------------------------------------------------------------------------------
     @property
     def n_steps(self) -> int:
@@ -280,6 +264,54 @@ class TrainConfig:
             dataset_selection=jnp.int32(DATASET_SELECTIONS.index(self.dataset_selection)),
             action_filter=jnp.int32(ACTION_FILTERS.index(self.action_filter)),
         )
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """How the runner runs a training (`synjax.runner`): chunks, the run directory and its
+    checkpoints, progress, non-finite values, the CPU device split. None of it changes what is
+    trained (a run in 1 chunk and in 10 is identical)."""
+
+    chunk_updates: int = 10
+    """PPO updates per jitted call; between calls: progress, metrics.csv, checkpoint."""
+    run_dir: str | None = None
+    """Where to write config/metrics/summary/checkpoints/curves (None: runs/<env>-<method>-<time>)."""
+    checkpoint: bool = True
+    """Checkpoint the full training carry after every chunk (orbax, atomic)."""
+    progress: bool = True
+    """Show a progress bar."""
+    on_nonfinite: Literal["stop", "warn"] = "stop"
+    """When a seed's parameters stop being finite (metric params_finite = 0): 'stop' the run at that chunk, naming the seed, the update and the quantity, keeping the last finite checkpoint; 'warn' and go on."""
+    devices: int = 0
+    """CPU devices to split the seeds over (0: one per core, at most one per seed; only on CPU and when XLA_FLAGS is unset; a seed count they do not divide is padded)."""
+
+
+@dataclass(frozen=True)
+class ClusterConfig:
+    """Several processes, one run (`--distributed`, `jax.distributed.initialize`)."""
+
+    distributed: bool = False
+    """Call jax.distributed.initialize() (coordinator/process count/id from the flags below or the environment)."""
+    coordinator_address: str | None = None
+    """Multi-host: coordinator host:port (else from the environment)."""
+    num_processes: int | None = None
+    """Multi-host: number of processes (else from the environment)."""
+    process_id: int | None = None
+    """Multi-host: this process's id (else from the environment)."""
+
+
+@dataclass(frozen=True)
+class TrainConfig(ClusterConfig, RunConfig, AlgorithmConfig):
+    """PPO / PPO+BC training (defaults: the paper's PPO+DynamicBC on CliffCircular, 4 seeds, 16 envs).
+
+    The union of `AlgorithmConfig`, `RunConfig` and `ClusterConfig`, in that field order: the
+    CLI's flags and `config.json` are its flat fields.
+    """
+
+    def algorithm(self) -> AlgorithmConfig:
+        """The algorithm's part alone (what `make_train` needs)."""
+        return AlgorithmConfig(**{f.name: getattr(self, f.name)
+                                  for f in dataclasses.fields(AlgorithmConfig)})  # fmt: skip
 
 
 TRACED_FIELDS: tuple[str, ...] = tuple(

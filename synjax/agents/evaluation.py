@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from synjax.agents.config import TrainConfig
+from synjax.agents.config import AlgorithmConfig
 from synjax.agents.lanes import lane_and, lane_select, lane_where
 from synjax.agents.networks import ActionSpec
 
@@ -301,7 +301,7 @@ class EvalProtocol:
 
     @classmethod
     def of(
-        cls, config: TrainConfig, env: Any, env_params: Any, action_spec: ActionSpec
+        cls, config: AlgorithmConfig, env: Any, env_params: Any, action_spec: ActionSpec
     ) -> EvalProtocol:  # fmt: skip
         """The protocol of `config` (`n_eval_episodes`, `eval_max_steps` or the env's own
         episode limit, `eval_greedy`, `eval_episodes_per_slot`)."""

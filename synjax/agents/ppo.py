@@ -26,7 +26,7 @@ import optax
 from flax import struct
 
 from synjax.agents import synergy
-from synjax.agents.config import Hyperparams, LaneValues, TrainConfig
+from synjax.agents.config import AlgorithmConfig, Hyperparams, LaneValues
 from synjax.agents.evaluation import (
     AGENT_EVAL_METRICS,
     EvalProtocol,
@@ -146,7 +146,7 @@ def ppo_loss(
     batch: dict[str, jax.Array],
     hp: Hyperparams,
     w3: jax.Array,
-    config: TrainConfig,
+    config: AlgorithmConfig,
 ) -> tuple[jax.Array, Metrics]:
     """SB3's PPO loss on a minibatch, plus `w3 * H(pi_E, pi)` when `batch` has expert logits
     (the actions as `network.action_spec` describes them)."""
@@ -171,7 +171,7 @@ def ppo_loss(
     loss = policy_loss + hp.vf_coef * value_loss - hp.ent_coef * entropy
     if "expert_logits" in batch:
         per_state = network.action_spec.cross_entropy(batch["expert_logits"], logits)
-        if "action_weight" in batch:  # the per-state filter (TrainConfig.action_filter)
+        if "action_weight" in batch:  # the per-state filter (AlgorithmConfig.action_filter)
             per_state = batch["action_weight"] * per_state
         action_loss = per_state.mean()
         loss = loss + w3 * action_loss
@@ -196,7 +196,7 @@ def all_finite(tree: Any) -> jax.Array:
     return jnp.all(jnp.stack([jnp.isfinite(x).all() for x in leaves])) if leaves else jnp.bool_(True)
 
 
-def make_optimizer(config: TrainConfig, hp: Hyperparams) -> optax.GradientTransformation:
+def make_optimizer(config: AlgorithmConfig, hp: Hyperparams) -> optax.GradientTransformation:
     """Gradient clip + Adam (eps 1e-5, as SB3), with optional linear LR annealing."""
     total = max(config.n_updates * config.update_epochs * config.n_minibatches, 1)
     if config.anneal_lr:
@@ -221,7 +221,7 @@ class Trainer:
     """
 
     def __init__(
-        self, config: TrainConfig, env: Any, env_params: Any, lanes: LaneValues | None = None
+        self, config: AlgorithmConfig, env: Any, env_params: Any, lanes: LaneValues | None = None
     ):
         self.config, self.env, self.env_params = config, env, env_params
         self.lanes = LaneValues.of([config]) if lanes is None else lanes
@@ -537,7 +537,7 @@ PPO_METRICS = ("policy_loss", "value_loss", "entropy", "action_loss", "approx_kl
 
 
 def make_train(
-    config: TrainConfig, env: Any, env_params: Any, lanes: LaneValues | None = None
+    config: AlgorithmConfig, env: Any, env_params: Any, lanes: LaneValues | None = None
 ) -> Trainer:
     """Build the trainer for `config` on `env`. `make_train(...)(key)` trains one seed.
 

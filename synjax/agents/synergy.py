@@ -35,7 +35,13 @@ import numpy as np
 from flax import struct
 
 from synjax.agents import bc
-from synjax.agents.config import ACTION_TARGETS, W3_SWITCHES, Hyperparams, LaneValues, TrainConfig
+from synjax.agents.config import (
+    ACTION_TARGETS,
+    W3_SWITCHES,
+    AlgorithmConfig,
+    Hyperparams,
+    LaneValues,
+)
 from synjax.agents.evaluation import EvalProtocol, EvalResult
 from synjax.agents.lanes import lane_and, lane_not, lane_select, lane_where
 from synjax.agents.networks import ActionSpec, PolicyNet
@@ -93,7 +99,7 @@ def default_demonstrations(
     )
 
 
-def load_demos_for(config: TrainConfig, env: Any, env_params: Any):
+def load_demos_for(config: AlgorithmConfig, env: Any, env_params: Any):
     """Demonstrations for a run: `config.demos_path()` (validated against the env) or, where
     it is None, the scripted demonstrator's.
 
@@ -140,7 +146,7 @@ def load_demos_for(config: TrainConfig, env: Any, env_params: Any):
 class ExpertSetup:
     """Static parts of the synergy (network, demonstrations); methods are pure."""
 
-    config: TrainConfig
+    config: AlgorithmConfig
     env: Any
     env_params: Any
     action_spec: ActionSpec
@@ -153,7 +159,7 @@ class ExpertSetup:
 
     @classmethod
     def build(
-        cls, config: TrainConfig, env: Any, env_params: Any, action_spec: ActionSpec,
+        cls, config: AlgorithmConfig, env: Any, env_params: Any, action_spec: ActionSpec,
         lanes: LaneValues,
     ) -> ExpertSetup:  # fmt: skip
         protocol = EvalProtocol.of(config, env, env_params, action_spec)
@@ -376,7 +382,7 @@ class ExpertSetup:
 def w3_switched(
     rule: str, switched: jax.Array, agent_mean: jax.Array, expert_mean: jax.Array, hp: Hyperparams
 ) -> jax.Array:  # fmt: skip
-    """Whether w3 is at w3_final after an evaluation, by `rule` (`TrainConfig.w3_switch`).
+    """Whether w3 is at w3_final after an evaluation, by `rule` (`AlgorithmConfig.w3_switch`).
 
     `beat_expert` and `threshold` switch for good once the agent's mean evaluation return
     beats the expert's or `w3_switch_return`; `follow` goes to w3_final when the agent leads

@@ -166,3 +166,32 @@ def test_validate_reads_the_config_alone_and_check_env_builds_it():
     with pytest.raises(ValueError, match=r"config.env_kwargs = \('no_such_option=1',\): "):
         check_env(config)
     check_env(TrainConfig())
+
+
+def test_the_config_is_the_union_of_its_three_parts_and_the_trainer_needs_one():
+    """`TrainConfig`'s fields are `AlgorithmConfig`'s, `RunConfig`'s and `ClusterConfig`'s, in
+    that order and no others; `make_train` builds from the algorithm's part alone and gives the
+    same initial carry."""
+    import dataclasses
+
+    import jax
+    import numpy as np
+
+    import synjax
+    from synjax.agents.config import AlgorithmConfig, ClusterConfig, RunConfig
+    from synjax.agents.ppo import make_train
+
+    names = lambda cls: [f.name for f in dataclasses.fields(cls)]  # noqa: E731
+    assert names(TrainConfig) == names(AlgorithmConfig) + names(RunConfig) + names(ClusterConfig)
+    assert {"chunk_updates", "run_dir", "devices"} <= set(names(RunConfig))
+    assert {"distributed", "process_id"} <= set(names(ClusterConfig))
+    config = TrainConfig(method="ppo", n_envs=4, rollout_steps=64, minibatch_size=16,
+                         run_dir="/nonexistent", chunk_updates=3)  # fmt: skip
+    algorithm = config.algorithm()
+    assert type(algorithm) is AlgorithmConfig and not hasattr(algorithm, "run_dir")
+    env, params = synjax.make(config.env_id)
+    key = jax.random.PRNGKey(0)
+    a = jax.jit(make_train(algorithm, env, params).init)(key)
+    b = jax.jit(make_train(config, env, params).init)(key)
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
