@@ -222,7 +222,9 @@ def markdown(spec, summary, args, names) -> str:
         f"# The paper's next steps on {spec.title}: {cfg['n_seeds']} seeds x {cfg['total_steps']:,} "
         "steps" + (" (QUICK)" if summary.get("quick") else ""),
         "",
-        f"Demonstrations: {cfg['demos']}{expert}. Total wall time {summary['total_wall_time_s']:.0f} s "
+        f"total wall time: {summary['total_wall_time_s']:.0f} s",
+        "",
+        f"Demonstrations: {cfg['demos']}{expert} "
         f"(`{summary.get('command', 'python experiments/next_steps.py')}`). Returns: mean ± "
         "standard error over seeds of the last-100-episode training return; threshold steps: "
         f"the mean over the seeds that reach a training return of {summary['threshold']:g}; best "

@@ -67,7 +67,7 @@ def budget_rows(env_id: str, obs_mode: str, widths, epochs, n_eval: int, eval_st
     return rows
 
 
-def markdown(rows: list[dict], args, command: str) -> str:
+def markdown(rows: list[dict], args, command: str, wall: float) -> str:
     def ev(r, mode):
         se = r[f"eval_{mode}_std"] / np.sqrt(r["n_eval"])
         return (f"{r[f'eval_{mode}_mean']:.2f} ± {se:.2f} ({r[f'eval_{mode}_laps']} laps), "
@@ -78,6 +78,8 @@ def markdown(rows: list[dict], args, command: str) -> str:
         f"{'on' if not args.no_mistakes else 'off'})",
         "",
         f"`{command}`",
+        "",
+        f"total wall time: {wall:.0f} s",
         "",
         f"Accuracy: strict (all four keys). Split: fitted on {N_FIT} of {N_TRAJ} trajectories, "
         f"measured on those and on the other {N_TRAJ - N_FIT}. Full: fitted on all {N_TRAJ}; "
@@ -117,12 +119,15 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"--{name} must be positive integers, got {bad}")
     if args.n_eval < 1:
         ap.error(f"--n-eval must be >= 1, got {args.n_eval}")
+    t_start = time.time()
     rows = budget_rows(args.env_id, args.obs_mode, args.widths, args.epochs, args.n_eval,
                        args.eval_steps, args.seed, not args.no_mistakes)
+    wall = time.time() - t_start
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps(rows, indent=1) + "\n")
-    (out / "results.md").write_text(markdown(rows, args, command))
+    (out / "results.json").write_text(json.dumps({"rows": rows, "total_wall_time_s": wall},
+                                                 indent=1) + "\n")  # fmt: skip
+    (out / "results.md").write_text(markdown(rows, args, command, wall))
     print((out / "results.md").read_text())
     return 0
 

@@ -18,7 +18,9 @@ def test_river_bc_budget_writes_one_row_per_budget(tmp_path):
     args = ["--widths", "8", "--epochs", "1", "3", "--n-eval", "3", "--eval-steps", "20",
             "--out", str(out)]  # fmt: skip
     assert river_bc_budget.main(args) == 0
-    rows = json.loads((out / "results.json").read_text())
+    saved = json.loads((out / "results.json").read_text())
+    rows = saved["rows"]
+    assert saved["total_wall_time_s"] > 0
     assert [(r["hidden"], r["epochs"]) for r in rows] == [([8, 8], 1), ([8, 8], 3)]
     for r in rows:
         for k in ("fit_accuracy", "heldout_accuracy", "accuracy"):
@@ -29,6 +31,8 @@ def test_river_bc_budget_writes_one_row_per_budget(tmp_path):
     md = (out / "results.md").read_text()
     assert md.count("| (8, 8) |") == 2
     assert "python experiments/river_bc_budget.py --widths 8" in md
+    assert sum(line.startswith("total wall time: ") and line.endswith(" s")
+               for line in md.splitlines()) == 1  # fmt: skip
 
 
 @pytest.mark.parametrize("bad", [["--epochs", "0"], ["--widths", "-4"], ["--n-eval", "0"]])
