@@ -214,9 +214,10 @@ def _steps(values: list) -> str:
 
 def markdown(spec, summary, args, names) -> str:
     rows, final = summary["rows"], summary["final_eval"]
-    ck = [f"return_{c // 1000}k" for c in spec.checkpoints]
-    modes = ["sampled", "greedy"] + (["heldout_sampled", "heldout_greedy"] if spec.heldout_env_id else [])
     cfg = summary["config"]  # the run's own (a --replot's flags may differ)
+    # The paper's checkpoints the run reached (a QUICK run ends before them: its final return).
+    ck = [f"return_{c // 1000}k" for c in spec.checkpoints if c <= cfg["total_steps"]]
+    modes = ["sampled", "greedy"] + (["heldout_sampled", "heldout_greedy"] if spec.heldout_env_id else [])
     expert = f"; experts start from {cfg['expert_init']}" if cfg.get("expert_init") else ""
     lines = [
         f"# The paper's next steps on {spec.title}: {cfg['n_seeds']} seeds x {cfg['total_steps']:,} "
