@@ -212,6 +212,11 @@ def _steps(values: list) -> str:
     return f"{np.mean(hit) / 1000:.0f}k ({len(hit)}/{len(values)} seeds)"
 
 
+def _row(cells) -> str:
+    """One Markdown table row of `cells`."""
+    return "| " + " | ".join(cells) + " |"
+
+
 def markdown(spec, summary, args, names) -> str:
     rows, final = summary["rows"], summary["final_eval"]
     cfg = summary["config"]  # the run's own (a --replot's flags may differ)
@@ -232,10 +237,11 @@ def markdown(spec, summary, args, names) -> str:
         "weights: 50 fresh episodes of the best (seed, evaluation) weights, mean ± standard "
         "error over episodes.",
         "",
-        "| variant | " + " | ".join(f"return at {c[7:]}" for c in ck) + " | final return | steps to "
-        f"{summary['threshold']:g} | " + " | ".join(f"best weights, {m.replace('_', ' ')}" for m in modes)
-        + " | expert, best weights greedy | expert eval, final | expert accuracy, final | "
-        "dataset rows, final | rows added |",
+        _row(["variant", *(f"return at {c[7:]}" for c in ck), "final return",
+              f"steps to {summary['threshold']:g}",
+              *(f"best weights, {m.replace('_', ' ')}" for m in modes),
+              "expert, best weights greedy", "expert eval, final", "expert accuracy, final",
+              "dataset rows, final", "rows added"]),  # fmt: skip
         "|" + "---|" * (len(ck) + len(modes) + 8),
     ]
     for n in names:
@@ -243,14 +249,12 @@ def markdown(spec, summary, args, names) -> str:
         expert_label = n.replace("ppo_", "", 1) if n != "ppo_static_bc" else None
         e = final.get(expert_label, {}) if expert_label else {}
         expert_greedy = _fmt(mean_se(e["greedy"])) if "greedy" in e else "-"
-        lines.append(
-            f"| {VARIANTS[n][0]} | " + " | ".join(_fmt(r.get(k)) for k in ck)
-            + f" | {_fmt(r.get('return_final'))} | {_steps(r['steps_to_threshold'])} | "
-            + " | ".join(_fmt(r.get(f"best_weights_{m}")) for m in modes)
-            + f" | {expert_greedy} | {_fmt(r.get('expert_eval_final'))} | "
-            f"{_fmt(r.get('expert_accuracy_final'))} | {_fmt(r.get('dataset_final'))} | "
-            f"{_fmt(r.get('dataset_rows_added'))} |"
-        )
+        lines.append(_row([
+            VARIANTS[n][0], *(_fmt(r.get(k)) for k in ck), _fmt(r.get("return_final")),
+            _steps(r["steps_to_threshold"]), *(_fmt(r.get(f"best_weights_{m}")) for m in modes),
+            expert_greedy, _fmt(r.get("expert_eval_final")), _fmt(r.get("expert_accuracy_final")),
+            _fmt(r.get("dataset_final")), _fmt(r.get("dataset_rows_added")),
+        ]))  # fmt: skip
     lines += ["", "Programs:", ""]
     for shape, t in summary["timing"].items():
         lines.append(f"- {shape}: {', '.join(t['variants'])}: {t['wall_s']:.0f} s wall "
