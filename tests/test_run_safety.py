@@ -32,10 +32,11 @@ TINY = dict(method="ppo", total_steps=1024, n_seeds=2, n_envs=8, rollout_steps=2
             minibatch_size=128, update_epochs=2, eval_interval=0, chunk_updates=2, progress=False,
             devices=1)  # fmt: skip
 STEP = 256  # env steps per update
-CLI = [sys.executable, "-m", "synjax.train", "--no-progress", "--method", "ppo", "--n-seeds", "2",
-       "--total-steps", "1024", "--n-envs", "8", "--rollout-steps", "256", "--minibatch-size",
-       "128", "--update-epochs", "2", "--eval-interval", "0", "--chunk-updates", "2",
-       "--devices", "1"]  # fmt: skip
+CLI_ARGS = ["--no-progress", "--method", "ppo", "--n-seeds", "2", "--total-steps", "1024",
+            "--n-envs", "8", "--rollout-steps", "256", "--minibatch-size", "128",
+            "--update-epochs", "2", "--eval-interval", "0", "--chunk-updates", "2",
+            "--devices", "1"]  # fmt: skip
+CLI = [sys.executable, "-m", "synjax.train", *CLI_ARGS]
 
 
 def _cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
@@ -51,7 +52,7 @@ def cli(capsys):
 
     def call(*args: str) -> subprocess.CompletedProcess:
         capsys.readouterr()
-        rc = train_main([*CLI[3:], *args])
+        rc = train_main([*CLI_ARGS, *args])
         out = capsys.readouterr()
         return subprocess.CompletedProcess(args, rc, out.out, out.err)
 

@@ -229,10 +229,10 @@ class Trainer:
         self.network = ActorCritic(self.action_spec, tuple(config.hidden), config.torso)
         obs_space = env.observation_space(env_params)
         self.obs_shape = tuple(obs_space.shape)
-        self.expert = synergy.ExpertSetup.build(
-            config, env, env_params, self.action_spec, self.lanes
-        )
         self.eval_protocol = EvalProtocol.of(config, env, env_params, self.action_spec)
+        self.expert = synergy.ExpertSetup.build(
+            config, env, env_params, self.action_spec, self.lanes, self.eval_protocol
+        )
 
     # -- pure pieces ---------------------------------------------------------------------
     def ppo_metric_names(self) -> tuple[str, ...]:
@@ -418,7 +418,7 @@ class Trainer:
             ev, agent, agent_metrics = evaluate_agent(
                 self.eval_protocol, ev, lambda o: network.apply(params, o)[0], params,
                 key=k_agent, on=self.lanes.switch("ppo_updates", hp),
-                record=self.expert.records_agent_trajectories(),
+                record=self.expert.selects_by_returns(),
             )  # fmt: skip
             m.update(agent_metrics)
         syn, expert_metrics = self.expert.after_agent_evaluation(

@@ -160,9 +160,10 @@ class ExpertSetup:
     @classmethod
     def build(
         cls, config: AlgorithmConfig, env: Any, env_params: Any, action_spec: ActionSpec,
-        lanes: LaneValues,
+        lanes: LaneValues, protocol: EvalProtocol,
     ) -> ExpertSetup:  # fmt: skip
-        protocol = EvalProtocol.of(config, env, env_params, action_spec)
+        """The setup for `config`; `protocol` evaluates the expert (the trainer's, which
+        evaluates the agent with it too)."""
         common = dict(config=config, env=env, env_params=env_params, action_spec=action_spec,
                       protocol=protocol, lanes=lanes)  # fmt: skip
         if not lanes.any("has_expert"):
@@ -243,17 +244,12 @@ class ExpertSetup:
             out = jnp.where(hp.action_target == ACTION_TARGETS.index(t), make[t](), out)
         return out
 
-    def records_agent_trajectories(self) -> bool:
-        """Whether the agent's evaluations must record their trajectories: some lane grows its
-        dataset from them (`dataset_selection` returns or both)."""
-        return self._selects_by_returns()
-
     def after_agent_evaluation(
         self, state: SynergyState, agent: EvalResult | None, hp: Hyperparams, *,
         key: jax.Array, retrain_key: jax.Array,
     ) -> tuple[SynergyState, dict[str, jax.Array]]:  # fmt: skip
         """The synergy's part of an evaluation (module docstring), after the trainer evaluated
-        the agent: `agent` holds those episodes (recorded where `records_agent_trajectories`),
+        the agent: `agent` holds those episodes (recorded where `selects_by_returns`),
         None in programs where no lane trains PPO. `key` draws the expert's episodes,
         `retrain_key` its retraining. Returns the state and the `EXPERT_METRICS`."""
         lanes = self.lanes
@@ -300,8 +296,10 @@ class ExpertSetup:
         w3 = lane_where(active, jnp.where(switched, hp.w3_final, hp.w3_init), state.w3)
         return state.replace(switched=switched, w3=w3)
 
-    def _selects_by_returns(self) -> bool:
-        """Whether some lane grows its dataset from evaluation trajectories' returns."""
+    def selects_by_returns(self) -> bool:
+        """Whether some lane grows its dataset from the agent's evaluation trajectories by
+        their returns (`dataset_selection` returns or both), so those evaluations must record
+        their trajectories."""
         return self.lanes.any("grows_dataset") and bool(self.lanes.dataset_selections - {"advantage"})
 
     def _selects_by_advantage(self) -> bool:
@@ -329,7 +327,7 @@ class ExpertSetup:
         c = self.config
         added = jnp.int32(0)
         dataset = state.dataset
-        if self._selects_by_returns():
+        if self.selects_by_returns():
             good = res.returns > hp.t_reward  # whole trajectories above T_reward
             keep = (res.valid & good[:, None]).reshape(-1)
             advantage_only = self.lanes.chooses("dataset_selection", "advantage", hp)
