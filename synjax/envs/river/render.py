@@ -1,24 +1,40 @@
 """A pure-JAX pinhole camera over the rasterized world, plus top-down maps and episode media.
 
 The camera sits at the drone's pose, pitched 20 degrees down, no roll, vertical field of view
-60 degrees. Every pixel's ray is handled in one batched array op (no Python per pixel):
+60 degrees. A batch of frames is computed in batched array ops (no Python per pixel or frame);
+`Renderer.render` renders one frame, and under `jax.vmap` (nested too) hands the whole batch to
+`Renderer.render_batch` at once (`jax.custom_batching.custom_vmap`), which keeps every lookup
+into per-frame data a flat gather.
 
-1. a fixed number of samples along the ray between where it can first meet the terrain (the
-   top of the height field) and where it meets the water plane (or a far limit), denser near
-   the camera, each a nearest-cell height lookup; the first sample below the surface brackets
-   the hit;
-2. the bracket is refined by bisection on the bilinear height field, then a final secant step;
-3. bridge boxes are intersected analytically (slabs in each box's frame) and the nearer of the
-   two hits wins;
-4. colour: the world's baked, shaded colour (bilinear) on land; on water a mix of the water's
-   colour and the sky's reflection by a Schlick Fresnel term; Lambert-shaded boxes; then
-   exponential distance fog; the sky (a vertical gradient with a sun glow) where nothing is hit.
+Terrain hits, two ways (`terrain=`), the same picture to within silhouettes (docs/vision.md):
 
-The output is uint8 RGB (H, W, 3). `render` is jit- and vmap-able.
+* ``"profiles"`` (default). With no roll, every pixel's ray lies in a vertical plane through
+  the camera, and in a vertical plane the first terrain hit is a 1-D question: a ray whose
+  elevation has slope ``tau`` (rise over horizontal run) first meets the terrain at the first
+  horizontal distance ``r`` where the terrain's slope seen from the camera,
+  ``(h(r) - y_camera) / r``, reaches ``tau``. So each frame samples the height field (nearest
+  cell) along a fan of vertical planes, `planes_per_column` per image column, at `n_profile`
+  distances each (denser near the camera, up to `T_FAR`), builds a max tree over each plane's
+  slopes, and every pixel finds the first sample at or above its ray in its nearest plane by
+  descending that tree (log2 of `n_profile` lookups instead of a march). Where the ray reaches
+  the water plane first, the water plane bounds it. The bracket between that sample and the
+  one before it is refined on the pixel's own ray.
+* ``"march"``: every pixel marches its own ray: `n_march` nearest-cell samples between where it
+  can first meet the terrain (the top of the height field) and where it meets the water plane
+  (or the far limit), denser near the camera; the first sample below the surface brackets the
+  hit. The first renderer, kept for comparison (benchmarks, the quality test).
+
+Both refine the bracket by `n_bisect` bisection steps on the bilinear height field and a final
+secant step. Then: bridge boxes are intersected analytically (slabs in each box's frame) and
+the nearer hit wins; colour is the world's baked, shaded colour (bilinear) on land, on water a
+mix of the water's colour and the sky's reflection by a Schlick Fresnel term, Lambert-shaded
+boxes, then exponential distance fog; the sky (a vertical gradient with a sun glow) where
+nothing is hit. The output is uint8 RGB (H, W, 3).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from pathlib import Path
 
@@ -33,7 +49,12 @@ PITCH_DEG = 20.0
 T_FAR = 160.0
 FOG_DIST = 110.0
 N_MARCH = 48
-N_BISECT = 5
+N_BISECT_MARCH = 5
+PLANES_PER_COLUMN = 2
+N_PROFILE = 128
+PROFILE_POWER = 1.6  # sample k of n at T_FAR (k / n) ** PROFILE_POWER: denser near the camera
+N_BISECT_PROFILES = 2
+TERRAIN_METHODS = ("profiles", "march")
 SKY_HORIZON = np.array([0.80, 0.86, 0.92])
 SKY_ZENITH = np.array([0.38, 0.58, 0.86])
 FOG_RGB = np.array([0.76, 0.82, 0.88])
@@ -57,42 +78,144 @@ def camera_rays(height: int, width: int) -> np.ndarray:
     return (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
 
 
-def sky_colour(dy: jax.Array, sun_dot: jax.Array) -> jax.Array:
-    """(..., 3) sky colour for ray elevation dy (sin) and cos of the angle to the sun."""
-    t = jnp.clip(dy, 0.0, 1.0) ** 0.6
+def _sky_base(dy, xp=np):
+    """The sky's colour without the sun's glow: a vertical gradient, fog under the horizon."""
+    t = xp.clip(dy, 0.0, 1.0) ** 0.6
     base = SKY_HORIZON + (SKY_ZENITH - SKY_HORIZON) * t[..., None]
-    glow = 0.25 * jnp.clip(sun_dot, 0.0, 1.0) ** 16
-    below = jnp.clip(-dy * 4, 0.0, 1.0)[..., None]  # under the horizon: fog colour
-    return base + glow[..., None] + (FOG_RGB - base) * below
+    below = xp.clip(-dy * 4, 0.0, 1.0)[..., None]  # under the horizon: fog colour
+    return base + (FOG_RGB - base) * below
+
+
+def _sine(x):
+    """sin(x) to about 4e-6 for |x| < 1e5: Cody-Waite reduction to [-pi, pi], folded to
+    [-pi/2, pi/2], then the Taylor polynomial of degree 9. XLA's CPU sine costs several times
+    more, and the water's ripple, all it serves, is a 5% modulation."""
+    k = jnp.round(x * (1 / (2 * np.pi)))
+    y = x - k * 6.28125 - k * (2 * np.pi - 6.28125)  # 6.28125: 2 pi's high bits, exact in k
+    half_pi = np.pi / 2
+    y = jnp.where(y > half_pi, np.pi - y, jnp.where(y < -half_pi, -np.pi - y, y))
+    y2 = y * y
+    return y * (1 + y2 * (-1 / 6 + y2 * (1 / 120 + y2 * (-1 / 5040 + y2 * (1 / 362880)))))
+
+
+def _sun_glow(sun_dot, xp=jnp):
+    return 0.25 * xp.clip(sun_dot, 0.0, 1.0) ** 16
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraTables:
+    """Per-pixel constants of a camera image size (NumPy, float32 unless said).
+
+    Attributes:
+        rays: (P, 3) unit ray directions at yaw 0 (`camera_rays`), P = H * W.
+        sky: (P, 3) the sky's colour along each ray, without the sun's glow.
+        reflected_sky: (P, 3) the same for the ray mirrored in the water.
+        fresnel: (P,) the water's reflectance along each ray (Schlick, clipped at 0.65).
+        tau: (P,) slope of each ray's elevation, rise over horizontal run.
+        run: (P,) horizontal length of each unit ray.
+        plane: (P,) int32, the profile plane nearest to each ray's azimuth.
+        azimuths: (A,) the profile planes' azimuths (radians, 0 = forward, positive right).
+        samples: (N,) the profiles' horizontal sample distances (m), increasing, last `T_FAR`.
+    """
+
+    rays: np.ndarray
+    sky: np.ndarray
+    reflected_sky: np.ndarray
+    fresnel: np.ndarray
+    tau: np.ndarray
+    run: np.ndarray
+    plane: np.ndarray
+    azimuths: np.ndarray
+    samples: np.ndarray
+
+
+@functools.lru_cache(maxsize=8)
+def camera_tables(height: int, width: int, planes_per_column: int = PLANES_PER_COLUMN,
+                  n_profile: int = N_PROFILE) -> CameraTables:
+    """The per-pixel constants of an image size (cached)."""
+    d = camera_rays(height, width)
+    dd = d.astype(np.float64)
+    cos_i = np.clip(-dd[:, 1], 0.0, 1.0)
+    fresnel = np.clip(0.02 + 0.98 * (1 - cos_i) ** 5, 0.0, 0.65)
+    phi = np.arctan2(dd[:, 0], dd[:, 2])
+    run = np.hypot(dd[:, 0], dd[:, 2])
+    n_planes = planes_per_column * width + 1
+    azimuths = np.linspace(phi.min(), phi.max(), n_planes)
+    plane = np.rint((phi - phi.min()) / max(azimuths[1] - azimuths[0], 1e-12))
+    samples = T_FAR * (np.arange(1, n_profile + 1) / n_profile) ** PROFILE_POWER
+    f32 = np.float32
+    return CameraTables(
+        rays=d,
+        sky=_sky_base(dd[:, 1]).astype(f32),
+        reflected_sky=_sky_base(-dd[:, 1]).astype(f32),
+        fresnel=fresnel.astype(f32),
+        tau=(dd[:, 1] / run).astype(f32),
+        run=run.astype(f32),
+        plane=plane.astype(np.int32),
+        azimuths=azimuths.astype(f32),
+        samples=samples.astype(f32),
+    )
+
+
+def _pack_colour(colour: np.ndarray, water: np.ndarray) -> np.ndarray:
+    """uint32 per cell: red, green, blue in bytes 0-2, the water flag in byte 3."""
+    c = colour.astype(np.uint32)
+    return c[..., 0] | (c[..., 1] << 8) | (c[..., 2] << 16) | (water.astype(np.uint32) << 24)
 
 
 class Renderer:
-    """Renders camera images of one `World` (constants held as jnp arrays)."""
+    """Renders camera images of one `World` (constants held as NumPy arrays, jnp in traces).
 
-    def __init__(self, world: World, n_march: int = N_MARCH, n_bisect: int = N_BISECT):
+    Args:
+        world: the rasterized world.
+        terrain: "profiles" (default) or "march", how terrain hits are found (module docstring).
+        n_march: samples per ray of the "march" method.
+        n_bisect: bisection steps refining a hit (default 2 for "profiles", 5 for "march").
+        planes_per_column, n_profile: the "profiles" method's planes per image column and
+            samples per plane.
+    """
+
+    def __init__(self, world: World, terrain: str = "profiles", n_march: int = N_MARCH,
+                 n_bisect: int | None = None, planes_per_column: int = PLANES_PER_COLUMN,
+                 n_profile: int = N_PROFILE):
+        if terrain not in TERRAIN_METHODS:
+            raise ValueError(f"terrain must be one of {TERRAIN_METHODS}, got {terrain!r}")
+        for name, value, low in (("n_march", n_march, 1), ("planes_per_column",
+                                                            planes_per_column, 1),
+                                 ("n_profile", n_profile, 2)):
+            if int(value) != value or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+        if n_bisect is None:
+            n_bisect = N_BISECT_PROFILES if terrain == "profiles" else N_BISECT_MARCH
+        if int(n_bisect) != n_bisect or n_bisect < 0:
+            raise ValueError(f"n_bisect must be an integer >= 0, got {n_bisect!r}")
         self.world = world
+        self.terrain = terrain
         self.n_march = int(n_march)
         self.n_bisect = int(n_bisect)
+        self.planes_per_column = int(planes_per_column)
+        self.n_profile = int(n_profile)
         nz, nx = world.shape
         self.nx, self.nz = nx, nz
         # Pad by one cell (edge values) so bilinear lookups need no bounds checks.
         h = np.pad(world.height, 1, mode="edge")
-        c = np.pad(world.colour, ((1, 1), (1, 1), (0, 0)), mode="edge").astype(np.float32) / 255
+        c = np.pad(world.colour, ((1, 1), (1, 1), (0, 0)), mode="edge")
         w = np.pad(world.water, 1, mode="edge")
         self._w = nx + 2
         self._height = h.reshape(-1).astype(np.float32)
-        self._colour = c.reshape(-1, 3)
-        self._water = w.reshape(-1)
+        self._colour = _pack_colour(c, w).reshape(-1)
         self._h_max = float(world.height.max()) + 0.05
         self._boxes = world.boxes.astype(np.float32)
         self._box_rgb = world.box_rgb.astype(np.float32) / 255
+        self._batched = {}
 
     # -- lookups (x, z world -> padded raster coordinates) -------------------------------------
 
     def _grid(self, x, z):
         w = self.world
-        gx = jnp.clip((x - w.x0) / w.res + 0.5, 0.0, self.nx + 0.999)  # +1 pad, -0.5 centres
-        gz = jnp.clip((z - w.z0) / w.res + 0.5, 0.0, self.nz + 0.999)
+        inv = 1 / w.res
+        gx = jnp.clip((x - w.x0) * inv + 0.5, 0.0, self.nx + 0.999)  # +1 pad, -0.5 centres
+        gz = jnp.clip((z - w.z0) * inv + 0.5, 0.0, self.nz + 0.999)
         return gx, gz
 
     def height_nearest(self, x, z):
@@ -102,64 +225,59 @@ class Renderer:
         )
         return jnp.asarray(self._height)[idx]
 
-    def _bilinear(self, table, x, z):
+    def height_bilinear(self, x, z):
         gx, gz = self._grid(x, z)
         ix, iz = jnp.floor(gx).astype(jnp.int32), jnp.floor(gz).astype(jnp.int32)
         fx, fz = gx - ix, gz - iz
         i00 = iz * self._w + ix
-        t = jnp.asarray(table)
+        t = jnp.asarray(self._height)
         v00, v01, v10, v11 = t[i00], t[i00 + 1], t[i00 + self._w], t[i00 + self._w + 1]
-        if t.ndim == 2:
-            fx, fz = fx[..., None], fz[..., None]
         top = v00 + (v01 - v00) * fx
         bot = v10 + (v11 - v10) * fx
         return top + (bot - top) * fz
 
-    def height_bilinear(self, x, z):
-        return self._bilinear(self._height, x, z)
-
-    def water_at(self, x, z):
+    def colour_at(self, x, z):
+        """Bilinear colours (..., 3) in [0, 1] and the nearest cell's water flag (...)."""
         gx, gz = self._grid(x, z)
-        idx = jnp.floor(gz + 0.5).astype(jnp.int32) * self._w + jnp.floor(gx + 0.5).astype(
-            jnp.int32
-        )
-        return jnp.asarray(self._water)[idx]
+        ix, iz = jnp.floor(gx).astype(jnp.int32), jnp.floor(gz).astype(jnp.int32)
+        fx, fz = gx - ix, gz - iz
+        i00 = iz * self._w + ix
+        t = jnp.asarray(self._colour)
+        corners = t[i00], t[i00 + 1], t[i00 + self._w], t[i00 + self._w + 1]
+        shift = jnp.array([0, 8, 16], jnp.uint32)  # a channel axis by broadcasting
+        v00, v01, v10, v11 = (((c[..., None] >> shift) & 0xFF).astype(jnp.float32)
+                              for c in corners)
+        top = v00 + (v01 - v00) * fx[..., None]
+        bot = v10 + (v11 - v10) * fx[..., None]
+        rgb = (top + (bot - top) * fz[..., None]) * (1 / 255)
+        right, up = fx >= 0.5, fz >= 0.5  # the nearest cell: floor(g + 0.5)
+        near = jnp.where(up, jnp.where(right, corners[3], corners[2]),
+                         jnp.where(right, corners[1], corners[0]))
+        return rgb, (near >> 24) > 0
 
     # -- the camera ----------------------------------------------------------------------------
 
     def rays(self, yaw: jax.Array, height: int, width: int) -> jax.Array:
         """(H * W, 3) world ray directions for a camera yaw in degrees."""
-        d0 = jnp.asarray(camera_rays(height, width))
-        rad = jnp.radians(yaw)
-        c, s = jnp.cos(rad), jnp.sin(rad)
-        x = d0[:, 0] * c + d0[:, 2] * s
-        z = -d0[:, 0] * s + d0[:, 2] * c
-        return jnp.stack([x, d0[:, 1], z], axis=1)
+        dx, dy, dz = self._ray_components(jnp.asarray(yaw)[None], height, width)
+        return jnp.stack([dx[0], dy[0], dz[0]], axis=1)
 
-    def _march(self, o, d):
-        """Terrain hit distance per ray (inf where none)."""
-        dy = d[:, 1]
-        down = dy < -1e-6
-        t_water = jnp.where(down, (o[1] - self.world.y_water) / jnp.where(down, -dy, 1.0), T_FAR)
-        reaches_water = down & (t_water < T_FAR)
-        t_end = jnp.minimum(t_water * 1.0001 + 1e-3, T_FAR)  # just past the water plane
-        above_top = o[1] > self._h_max
-        t_top = jnp.where(down, (o[1] - self._h_max) / jnp.where(down, -dy, 1.0), T_FAR)
-        t_start = jnp.where(above_top, t_top, 0.0)
-        possible = ~(above_top & ~down) & (t_start < t_end)
-        k = (jnp.arange(1, self.n_march + 1, dtype=jnp.float32) / self.n_march) ** 1.6
-        t = t_start[:, None] + (t_end - t_start)[:, None] * k[None, :]  # (P, K)
-        y = o[1] + t * dy[:, None]
-        h = self.height_nearest(o[0] + t * d[:, 0:1], o[2] + t * d[:, 2:3])
-        below = (y <= h).at[:, -1].set((y[:, -1] <= h[:, -1]) | reaches_water)
-        hit = jnp.any(below, axis=1) & possible
-        first = jnp.argmax(below, axis=1)
-        t_hi = jnp.take_along_axis(t, first[:, None], axis=1)[:, 0]
-        t_lo = jnp.where(first > 0, jnp.take_along_axis(t, (first - 1)[:, None], 1)[:, 0],
-                         t_start)
+    def _ray_components(self, yaw, height, width):
+        """World ray directions of cameras with yaws (B,) degrees: x, y, z, each (B, P)."""
+        d0 = camera_rays(height, width)
+        rad = jnp.radians(yaw)[:, None]
+        c, s = jnp.cos(rad), jnp.sin(rad)
+        dx = d0[None, :, 0] * c + d0[None, :, 2] * s
+        dz = -d0[None, :, 0] * s + d0[None, :, 2] * c
+        return dx, jnp.broadcast_to(d0[None, :, 1], dx.shape), dz
+
+    def _refine(self, o, dx, dy, dz, t_lo, t_hi):
+        """Bisection on the bilinear height field, then a secant step: the hit in each bracket
+        [t_lo, t_hi] (B, P) along rays from o (B, 3)."""
+        ox, oy, oz = o[:, 0:1], o[:, 1:2], o[:, 2:3]
 
         def f(tt):
-            return o[1] + tt * dy - self.height_bilinear(o[0] + tt * d[:, 0], o[2] + tt * d[:, 2])
+            return oy + tt * dy - self.height_bilinear(ox + tt * dx, oz + tt * dz)
 
         def bisect(_, lohi):
             lo, hi = lohi
@@ -171,82 +289,204 @@ class Renderer:
         f_lo, f_hi = f(t_lo), f(t_hi)
         denom = f_lo - f_hi
         frac = jnp.where(jnp.abs(denom) > 1e-6, f_lo / jnp.where(denom == 0, 1.0, denom), 0.5)
-        t_hit = t_lo + jnp.clip(frac, 0.0, 1.0) * (t_hi - t_lo)
+        return t_lo + jnp.clip(frac, 0.0, 1.0) * (t_hi - t_lo)
+
+    def _march(self, o, dx, dy, dz):
+        """Terrain hit distance per ray (inf where none) by marching each ray; o (B, 3), the
+        ray components (B, P)."""
+        oy = o[:, 1:2]
+        down = dy < -1e-6
+        t_water = jnp.where(down, (oy - self.world.y_water) / jnp.where(down, -dy, 1.0), T_FAR)
+        reaches_water = down & (t_water < T_FAR)
+        t_end = jnp.minimum(t_water * 1.0001 + 1e-3, T_FAR)  # just past the water plane
+        above_top = oy > self._h_max
+        t_top = jnp.where(down, (oy - self._h_max) / jnp.where(down, -dy, 1.0), T_FAR)
+        t_start = jnp.where(above_top, t_top, 0.0)
+        possible = ~(above_top & ~down) & (t_start < t_end)
+        k = (jnp.arange(1, self.n_march + 1, dtype=jnp.float32) / self.n_march) ** 1.6
+        t = t_start[..., None] + (t_end - t_start)[..., None] * k  # (B, P, K)
+        y = oy[..., None] + t * dy[..., None]
+        h = self.height_nearest(o[:, 0, None, None] + t * dx[..., None],
+                                o[:, 2, None, None] + t * dz[..., None])
+        below = (y <= h).at[..., -1].set((y[..., -1] <= h[..., -1]) | reaches_water)
+        hit = jnp.any(below, axis=-1) & possible
+        first = jnp.argmax(below, axis=-1)
+        t_hi = jnp.take_along_axis(t, first[..., None], axis=-1)[..., 0]
+        t_lo = jnp.where(first > 0, jnp.take_along_axis(t, (first - 1)[..., None], -1)[..., 0],
+                         t_start)
+        return jnp.where(hit, self._refine(o, dx, dy, dz, t_lo, t_hi), jnp.inf)
+
+    def _profiles(self, o, yaw, dx, dy, dz, tables: CameraTables):
+        """Terrain hit distance per ray (inf where none) from terrain profiles along vertical
+        planes (module docstring); o (B, 3), yaw (B,) degrees, the ray components (B, P)."""
+        b = o.shape[0]
+        n = self.n_profile
+        n_planes = len(tables.azimuths)
+        r = tables.samples
+        azimuth = tables.azimuths[None] + jnp.radians(yaw)[:, None]  # (B, A)
+        sx, sz = jnp.sin(azimuth)[..., None], jnp.cos(azimuth)[..., None]
+        h = self.height_nearest(o[:, 0, None, None] + sx * r, o[:, 2, None, None] + sz * r)
+        slope = (h - o[:, 1, None, None]) * (1 / r)  # (B, A, N): seen from the camera
+        # A max tree over each plane's slopes, flat: level L holds 2**L nodes a plane, and a
+        # node's children are 2i, 2i + 1 one level down (padding: -inf). Built by strided
+        # slices of the flat array, which XLA's CPU backend runs far faster than a reduction
+        # over pairs; the barriers keep XLA from recomputing a level inside each consumer.
+        depth = (n - 1).bit_length()
+        slope = jax.lax.optimization_barrier(slope)
+        if 2**depth > n:
+            slope = jnp.pad(slope,slope, ((0, 0), (0, 0), (0, 2**depth - n)),
+                            constant_values=-jnp.inf)
+        levels = [slope.reshape(-1)]
+        for _ in range(depth):
+            levels.append(jax.lax.optimization_barrier(
+                jnp.maximum(levels[-1][0::2], levels[-1][1::2])))
+        levels = levels[::-1]
+        tau = tables.tau[None]
+        row = jnp.arange(b, dtype=jnp.int32)[:, None] * n_planes + tables.plane[None]  # (B, P)
+        node = jnp.zeros(row.shape, jnp.int32)
+        for lv in range(1, depth + 1):  # descend to the first sample at or above the ray
+            left = levels[lv][row * 2**lv + 2 * node]
+            node = jax.lax.optimization_barrier(2 * node + (left < tau).astype(jnp.int32))
+        # No sample at or above the ray: no hit within T_FAR. The height field never lies
+        # below the water plane, so a descending ray has crossed a sample by the one at or past
+        # where it meets the water plane (r_water); r_water bounds the bracket.
+        j = jnp.where(levels[0][row] >= tau, node, n)
+        oy = o[:, 1:2]
+        down = tau < 0
+        r_water = jnp.where(down, (oy - self.world.y_water) / jnp.where(down, -tau, 1.0),
+                            jnp.inf)
+        r_ext = jnp.asarray(np.concatenate([r, [np.inf]]).astype(np.float32))
+        r_hi = jnp.minimum(r_ext[j], r_water)
+        r_lo = jnp.where(j > 0, r_ext[jnp.maximum(j - 1, 0)], 0.0)
+        run = tables.run[None]
+        hit = (j < n) & (r_hi <= T_FAR * run)
+        t_hit = self._refine(o, dx, dy, dz, r_lo / run, r_hi / run)
         return jnp.where(hit, t_hit, jnp.inf)
 
-    def _boxes_hit(self, o, d):
-        """Nearest bridge-box hit per ray: distance (inf where none), world normal, colour."""
-        p = d.shape[0]
-        if len(self._boxes) == 0:
-            return jnp.full((p,), jnp.inf), jnp.zeros((p, 3)), jnp.zeros((p, 3))
-        bx = jnp.asarray(self._boxes)
-        ux, uz = bx[:, 6], bx[:, 7]  # axis a (across); axis b = (uz, -ux)
-        rel = o[None, :] - bx[:, 0:3]  # (B, 3)
-        o_loc = jnp.stack(
-            [rel[:, 0] * ux + rel[:, 2] * uz, rel[:, 1], rel[:, 0] * uz - rel[:, 2] * ux], -1
-        )  # (B, 3)
-        d_loc = jnp.stack(
-            [
-                d[None, :, 0] * ux[:, None] + d[None, :, 2] * uz[:, None],
-                jnp.broadcast_to(d[None, :, 1], (bx.shape[0], p)),
-                d[None, :, 0] * uz[:, None] - d[None, :, 2] * ux[:, None],
-            ],
-            -1,
-        )  # (B, P, 3)
-        half = bx[:, 3:6][:, None, :]
-        safe = jnp.where(jnp.abs(d_loc) < 1e-9, 1e-9, d_loc)
-        t1 = (-half - o_loc[:, None, :]) / safe
-        t2 = (half - o_loc[:, None, :]) / safe
-        tmin3, tmax3 = jnp.minimum(t1, t2), jnp.maximum(t1, t2)
-        t_near = jnp.max(tmin3, axis=-1)
-        t_far = jnp.min(tmax3, axis=-1)
-        hit = (t_far >= t_near) & (t_near > 0)
-        t_box = jnp.where(hit, t_near, jnp.inf)  # (B, P)
-        which = jnp.argmin(t_box, axis=0)  # (P,)
-        t_best = jnp.min(t_box, axis=0)
-        face = jnp.argmax(tmin3, axis=-1)  # (B, P) entry face axis
-        face = jnp.take_along_axis(face, which[None], 0)[0]
-        dl = jnp.take_along_axis(d_loc, which[None, :, None], 0)[0]  # (P, 3)
-        n_loc = -jnp.sign(jnp.take_along_axis(dl, face[:, None], 1)[:, 0])[:, None] * (
-            jax.nn.one_hot(face, 3)
-        )
-        uxw, uzw = ux[which], uz[which]
-        n_world = jnp.stack(
-            [n_loc[:, 0] * uxw + n_loc[:, 2] * uzw, n_loc[:, 1], n_loc[:, 0] * uzw - n_loc[:, 2] * uxw],
-            -1,
-        )
-        return t_best, n_world, jnp.asarray(self._box_rgb)[which]
+    def _boxes_hit(self, o, dx, dy, dz):
+        """Nearest bridge-box hit per ray: distance (inf where none) and the box's Lambert-shaded
+        colour (B, P, 3); o (B, 3), the ray components (B, P)."""
+        sun = SUN.astype(np.float32)
+        t_best = jnp.full(dx.shape, jnp.inf)
+        lam_best = jnp.zeros(dx.shape)
+        which = jnp.zeros(dx.shape, jnp.int32)
+        def reciprocal(d):
+            return 1 / jnp.where(jnp.abs(d) < 1e-9, 1e-9, d)
+
+        inverse = {}  # 1 / the ray's components along each box axis, shared by equal axes
+        for k, box in enumerate(self._boxes):
+            ux, uz = float(box[6]), float(box[7])  # axis a (across); axis b = (uz, -ux)
+            if (ux, uz) not in inverse:
+                inverse[ux, uz] = (reciprocal(dx * ux + dz * uz), reciprocal(dx * uz - dz * ux))
+            d_loc = (dx * ux + dz * uz, dy, dx * uz - dz * ux)
+            inv = (inverse[ux, uz][0], inverse.setdefault("y", reciprocal(dy)),
+                   inverse[ux, uz][1])
+            rel = o - box[0:3]  # (B, 3)
+            o_loc = (rel[:, 0:1] * ux + rel[:, 2:3] * uz, rel[:, 1:2],
+                     rel[:, 0:1] * uz - rel[:, 2:3] * ux)
+            t_min, t_max = [], []
+            for axis in range(3):
+                t1 = (-box[3 + axis] - o_loc[axis]) * inv[axis]
+                t2 = (box[3 + axis] - o_loc[axis]) * inv[axis]
+                t_min.append(jnp.minimum(t1, t2))
+                t_max.append(jnp.maximum(t1, t2))
+            t_near = jnp.maximum(jnp.maximum(t_min[0], t_min[1]), t_min[2])
+            t_far = jnp.minimum(jnp.minimum(t_max[0], t_max[1]), t_max[2])
+            t_box = jnp.where((t_far >= t_near) & (t_near > 0), t_near, jnp.inf)
+            # The entry face (the first axis whose slab is entered last) and its normal . sun.
+            face_a = (t_min[0] >= t_min[1]) & (t_min[0] >= t_min[2])
+            face_y = ~face_a & (t_min[1] >= t_min[2])
+            sun_dot = jnp.where(
+                face_a, -jnp.sign(d_loc[0]) * (ux * sun[0] + uz * sun[2]),
+                jnp.where(face_y, -jnp.sign(dy) * sun[1],
+                          -jnp.sign(d_loc[2]) * (uz * sun[0] - ux * sun[2])))
+            lam = 0.45 + 0.65 * jnp.clip(sun_dot, 0.0, 1.0)
+            nearer = t_box < t_best  # ties keep the earlier box
+            t_best = jnp.where(nearer, t_box, t_best)
+            lam_best = jnp.where(nearer, lam, lam_best)
+            which = jnp.where(nearer, k, which)
+        # Materialized per pixel before the colour's channel axis, so computed once.
+        t_best, lam_best, which = jax.lax.optimization_barrier((t_best, lam_best, which))
+        rgb = jnp.zeros((*dx.shape, 3))
+        for k, box_rgb in enumerate(self._box_rgb):
+            rgb = jnp.where((which == k)[..., None], box_rgb, rgb)
+        return t_best, lam_best[..., None] * rgb
 
     def render(self, pos: jax.Array, yaw: jax.Array, height: int = 64, width: int = 64):
-        """uint8 (height, width, 3) image from world position `pos` (3,) and yaw (degrees)."""
+        """uint8 (height, width, 3) image from world position `pos` (3,) and yaw (degrees).
+
+        Under `jax.vmap` (nested too) the whole batch goes to `render_batch` in one call."""
+        fn = self._batched_fn(int(height), int(width))
+        return fn(jnp.asarray(pos, jnp.float32)[None], jnp.asarray(yaw, jnp.float32)[None])[0]
+
+    def _batched_fn(self, height: int, width: int):
+        """`render_batch` at one image size as a `custom_vmap` function: a vmap of it flattens
+        the new batch axis into the frames axis and calls it again."""
+        key = (height, width)
+        if key not in self._batched:
+
+            @jax.custom_batching.custom_vmap
+            def frames(pos, yaw):
+                return self.render_batch(pos, yaw, height, width)
+
+            @frames.def_vmap
+            def _flatten(axis_size, in_batched, pos, yaw):
+                pos_batched, yaw_batched = in_batched
+                if not pos_batched:
+                    pos = jnp.broadcast_to(pos, (axis_size, *pos.shape))
+                if not yaw_batched:
+                    yaw = jnp.broadcast_to(yaw, (axis_size, *yaw.shape))
+                n = pos.shape[1]
+                out = frames(pos.reshape(axis_size * n, 3), yaw.reshape(axis_size * n))
+                return out.reshape(axis_size, n, height, width, 3), True
+
+            self._batched[key] = frames
+        return self._batched[key]
+
+    def render_batch(self, pos: jax.Array, yaw: jax.Array, height: int = 64, width: int = 64):
+        """uint8 (B, height, width, 3) images from positions `pos` (B, 3) and yaws (B,) deg."""
         o = jnp.asarray(pos, jnp.float32)
-        d = self.rays(jnp.asarray(yaw, jnp.float32), height, width)
-        t_ter = self._march(o, d)
-        t_box, n_box, rgb_box = self._boxes_hit(o, d)
-        sun = jnp.asarray(SUN, jnp.float32)
-        sun_dot = d @ sun
-        sky = sky_colour(d[:, 1], sun_dot)
+        yaw = jnp.asarray(yaw, jnp.float32)
+        if o.ndim != 2 or o.shape[-1] != 3 or yaw.shape != o.shape[:1]:
+            raise ValueError(f"render_batch needs pos (B, 3) and yaw (B,), got {o.shape} and "
+                             f"{yaw.shape}")
+        tables = camera_tables(height, width, self.planes_per_column, self.n_profile)
+        dx, dy, dz = self._ray_components(yaw, height, width)
+        if self.terrain == "profiles":
+            t_ter = self._profiles(o, yaw, dx, dy, dz, tables)
+        else:
+            t_ter = self._march(o, dx, dy, dz)
+        t_ter = jax.lax.optimization_barrier(t_ter)  # one terrain for the hit tests below
+        t_box, box_rgb = self._boxes_hit(o, dx, dy, dz)
+        sun = SUN.astype(np.float32)
+        sun_dot = dx * sun[0] + dy * sun[1] + dz * sun[2]
+        glow = _sun_glow(sun_dot)
+        glow_reflected = _sun_glow(sun_dot - 2 * dy * sun[1])
 
         t = jnp.minimum(t_ter, t_box)
         hit = jnp.isfinite(t)
         tt = jnp.where(hit, t, 0.0)
-        px, pz = o[0] + tt * d[:, 0], o[2] + tt * d[:, 2]
-        land = self._bilinear(self._colour, px, pz)
-        water = self.water_at(px, pz)
-        cos_i = jnp.clip(-d[:, 1], 0.0, 1.0)
-        fresnel = jnp.clip(0.02 + 0.98 * (1 - cos_i) ** 5, 0.0, 0.65)
-        refl = sky_colour(-d[:, 1], sun_dot - 2 * d[:, 1] * sun[1])
-        ripple = 1 + 0.05 * jnp.sin(px * 1.7 + pz * 0.9) * jnp.sin(pz * 2.3 - px * 0.6)
-        water_rgb = (land * ripple[:, None]) * (1 - fresnel[:, None]) + refl * fresnel[:, None]
-        ter_rgb = jnp.where(water[:, None], water_rgb, land)
-        lam = 0.45 + 0.65 * jnp.clip(n_box @ sun, 0.0, 1.0)
-        box_rgb = rgb_box * lam[:, None]
-        colour = jnp.where((t_box < t_ter)[:, None], box_rgb, ter_rgb)
-        fog = (1 - jnp.exp(-tt / FOG_DIST))[:, None]
-        colour = colour * (1 - fog) + jnp.asarray(FOG_RGB, jnp.float32) * fog
-        colour = jnp.where(hit[:, None], colour, sky)
+        px, pz = o[:, 0:1] + tt * dx, o[:, 2:3] + tt * dz
+        # Materialize the hits, so that XLA does not recompute the terrain and boxes in every
+        # lookup of the colours below.
+        px, pz, tt, hit, box_wins, box_rgb = jax.lax.optimization_barrier(
+            (px, pz, tt, hit, t_box < t_ter, box_rgb))
+        land, water = self.colour_at(px, pz)
+        ripple = 1 + 0.05 * _sine(px * 1.7 + pz * 0.9) * _sine(pz * 2.3 - px * 0.6)
+        fog = 1 - jnp.exp(-tt / FOG_DIST)
+        # Per-pixel values once, not once per channel.
+        ripple, fog, glow, glow_reflected = jax.lax.optimization_barrier(
+            (ripple, fog, glow, glow_reflected))
+        fresnel = tables.fresnel[None, :, None]
+        reflected = tables.reflected_sky[None] + glow_reflected[..., None]
+        water_rgb = land * ripple[..., None] * (1 - fresnel) + reflected * fresnel
+        colour = jnp.where(box_wins[..., None], box_rgb,
+                           jnp.where(water[..., None], water_rgb, land))
+        fog = fog[..., None]
+        colour = colour * (1 - fog) + FOG_RGB.astype(np.float32) * fog
+        colour = jnp.where(hit[..., None], colour, tables.sky[None] + glow[..., None])
         img = jnp.clip(colour * 255 + 0.5, 0, 255).astype(jnp.uint8)
-        return img.reshape(height, width, 3)
+        return img.reshape(o.shape[0], height, width, 3)
 
 
 # ---------------------------------------------------------------------------------------------
