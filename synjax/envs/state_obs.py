@@ -20,6 +20,12 @@ its observation. A caller that needs the final observation (PPO's bootstrap on t
 observes `final_state` itself, only for the envs that were truncated (see
 `synjax.agents.ppo.Trainer._rollout`).
 
+`step_lazy` also computes start states only when some episode ended: under `jax.vmap` (nested
+too: envs, seeds, lanes) the whole batch is flattened (`jax.custom_batching.custom_vmap`) and
+the reset is one `lax.cond` on "any env done", which XLA runs as a branch, where a vmapped
+`cond` would compute both sides for every env. The states, keys and results are exactly those
+of resetting every env and selecting; a step in which no episode ends skips the reset's work.
+
 `auto_reset_step(env)` picks `step_lazy` where an env has it and gymnax's `step` otherwise.
 """
 
@@ -69,11 +75,65 @@ class StateObsEnv(environment.Environment):
         state_st, reward, terminated, info = self.transition(key_step, state, action, params)
         truncated = self.is_truncated(state_st, params)
         done = jnp.logical_or(terminated, truncated)
-        state_re = self.reset_state(key_reset, params)
-        next_state = jax.tree.map(lambda r, s: jax.lax.select(done, r, s), state_re, state_st)
+        next_state = self._reset_where_done()(done, key_reset, state_st, params)
         obs = jax.lax.stop_gradient(self.get_obs(next_state, params))
         info = {**info, "terminated": terminated, "truncated": truncated, "final_state": state_st}
         return obs, next_state, reward, terminated, truncated, info
+
+    def _reset_where_done(self):
+        """`f(done, key, state, params)`: `reset_state(key, params)` where `done`, else `state`;
+        a batch of any shape is one `lax.cond` on "any done" (module docstring)."""
+        cached = self.__dict__.get("_reset_where_done_fn")
+        if cached is not None:
+            return cached
+
+        def select(done, reset, state):
+            return jax.tree.map(lambda r, s: jnp.where(
+                done.reshape(done.shape + (1,) * (r.ndim - done.ndim)), r, s), reset, state)
+
+        @jax.custom_batching.custom_vmap
+        def batch(done, key, state, params):  # every argument batched along axis 0
+            def reset(_):
+                return select(done, jax.vmap(self.reset_state)(key, params), state)
+
+            return jax.lax.cond(jnp.any(done), reset, lambda _: state, None)
+
+        @batch.def_vmap
+        def _flatten(axis_size, in_batched, *args):
+            return _flattened(batch, axis_size, in_batched, args)
+
+        @jax.custom_batching.custom_vmap
+        def one(done, key, state, params):
+            return jax.lax.cond(done, lambda _: self.reset_state(key, params),
+                                lambda _: state, None)
+
+        @one.def_vmap
+        def _batch(axis_size, in_batched, *args):
+            out = batch(*_with_batch_axis(args, in_batched, axis_size))
+            return out, jax.tree.map(lambda _: True, out)
+
+        self.__dict__["_reset_where_done_fn"] = one
+        return one
+
+
+def _with_batch_axis(args, in_batched, size: int):
+    """`args` with every unbatched leaf broadcast along a new leading axis of `size`."""
+    def one(x, batched):
+        return x if batched else jax.vmap(lambda: x, axis_size=size)()  # PRNG keys too
+
+    return [jax.tree.map(one, a, b) for a, b in zip(args, in_batched, strict=True)]
+
+
+def _flattened(fn, axis_size: int, in_batched, args):
+    """`fn`, whose arguments carry a batch axis 0, under one more vmap: the new axis and the
+    old one are flattened into one, `fn` is called on that (again a custom_vmap function, so
+    nested vmaps flatten all the way), and the result is split back."""
+    args = _with_batch_axis(args, in_batched, axis_size)
+    n = jax.tree.leaves(args[0])[0].shape[1]
+    flat = jax.tree.map(lambda x: x.reshape((axis_size * n,) + x.shape[2:]), args)
+    out = fn(*flat)
+    out = jax.tree.map(lambda x: x.reshape((axis_size, n) + x.shape[1:]), out)
+    return out, jax.tree.map(lambda _: True, out)
 
 
 def auto_reset_step(env: Any):

@@ -5,7 +5,8 @@ river), and `synjax.make("River-v0", river_path="file.json")` or
 `synjax.make("River-file-v0", river_path=...)` for a river file in our JSON format or the
 Unity export format. Keyword overrides: any `EnvParams` field (`obs_mode`, `img_height`,
 `img_width`, `max_steps_in_episode`), plus `img_size` (sets both image sides),
-`segment_length` (our format only), `world_res`, `world_seed`, `bridges` (a list of dicts).
+`segment_length` (our format only), `world_res`, `world_seed`, `bridges` (a list of dicts),
+`camera` ("profiles", the default, or "march": `synjax.envs.river.render`).
 
 River files are validated before anything is built (`geometry.load_river`): each problem is a
 `geometry.RiverFileError` (a `ValueError`) naming the file, the field and the value. With an
@@ -24,6 +25,7 @@ from typing import Any
 from synjax.envs.river import geometry
 from synjax.envs.river.env import OBS_MODES, EnvParams, EnvState, RiverEnv
 from synjax.envs.river.follower import follower_action
+from synjax.envs.river.render import CAMERA_METHODS
 from synjax.envs.river.world import check_world_size
 
 __all__ = [
@@ -60,9 +62,10 @@ def _cached_river(river: str, segment_length, bridges_json) -> geometry.River:
 
 
 @functools.lru_cache(maxsize=16)
-def _cached_env(river: str, segment_length, bridges_json, world_res, world_seed) -> RiverEnv:
+def _cached_env(river: str, segment_length, bridges_json, world_res, world_seed,
+               camera) -> RiverEnv:
     r = _cached_river(river, segment_length, bridges_json)
-    return RiverEnv(r, world_res=world_res, world_seed=world_seed)
+    return RiverEnv(r, world_res=world_res, world_seed=world_seed, camera=camera)
 
 
 def make_river(
@@ -72,6 +75,7 @@ def make_river(
     bridges: list[dict] | None = None,
     world_res: float = 0.5,
     world_seed: int = 0,
+    camera: str = "profiles",
     img_size: int | None = None,
     encoder_path: str | Path | None = None,
     **overrides: Any,
@@ -82,7 +86,8 @@ def make_river(
     if unknown:
         raise ValueError(
             f"unknown River parameter(s) {sorted(unknown)}; expected some of {sorted(known)} "
-            "or river, river_path, segment_length, bridges, world_res, world_seed, img_size"
+            "or river, river_path, segment_length, bridges, world_res, world_seed, camera, "
+            "img_size"
         )
     if img_size is not None:
         overrides.setdefault("img_height", img_size)
@@ -111,7 +116,10 @@ def make_river(
     bridges_json = None if bridges is None else json.dumps(bridges, sort_keys=True)
     if params.obs_mode == "rgb":  # the raster is built on first render: check its size first
         check_world_size(_cached_river(source, segment_length, bridges_json), float(world_res))
-    env = _cached_env(source, segment_length, bridges_json, float(world_res), int(world_seed))
+    if camera not in CAMERA_METHODS:
+        raise ValueError(f"camera must be one of {CAMERA_METHODS}, got {camera!r}")
+    env = _cached_env(source, segment_length, bridges_json, float(world_res), int(world_seed),
+                      camera)
     return env, params
 
 

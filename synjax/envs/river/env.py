@@ -81,7 +81,8 @@ from gymnax.environments import environment, spaces
 
 from synjax.envs.river import geometry
 from synjax.envs.river.geometry import River
-from synjax.envs.river.world import MAX_WORLD_CELLS
+from synjax.envs.river.render import CAMERA_METHODS, Renderer
+from synjax.envs.river.world import MAX_WORLD_CELLS, build_world
 from synjax.envs.spaces import MultiDiscrete
 from synjax.envs.state_obs import StateObsEnv
 
@@ -166,10 +167,16 @@ class RiverEnv(StateObsEnv):
         river: the segment table (`geometry.load_river(...)`).
         world_res: raster resolution (m) of the rendered world.
         world_seed: seed of the procedural scenery (trees, rocks).
+        camera: how the camera finds terrain hits, "profiles" (default) or "march"
+            (`synjax.envs.river.render`: the same picture, "march" several times slower).
     """
 
-    def __init__(self, river: River, world_res: float = 0.5, world_seed: int = 0):
+    def __init__(self, river: River, world_res: float = 0.5, world_seed: int = 0,
+                 camera: str = "profiles"):
         super().__init__()
+        if camera not in CAMERA_METHODS:
+            raise ValueError(f"camera must be one of {CAMERA_METHODS}, got {camera!r}")
+        self.camera = camera
         _check_cover_size(river)
         self.river = river
         self.world_res = float(world_res)
@@ -473,15 +480,11 @@ class RiverEnv(StateObsEnv):
     @functools.cached_property
     def world(self):
         """The rasterised world (built on first use: only `rgb` observations need it)."""
-        from synjax.envs.river.world import build_world
-
         return build_world(self.river, res=self.world_res, seed=self.world_seed)
 
     @functools.cached_property
     def renderer(self):
-        from synjax.envs.river.render import Renderer
-
-        return Renderer(self.world)
+        return Renderer(self.world, method=self.camera)
 
     def camera_pose(self, state: EnvState) -> tuple[jax.Array, jax.Array]:
         """World camera position (3,) and yaw (degrees) of a state."""

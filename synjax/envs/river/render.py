@@ -6,7 +6,7 @@ The camera sits at the drone's pose, pitched 20 degrees down, no roll, vertical 
 `Renderer.render_batch` at once (`jax.custom_batching.custom_vmap`), which keeps every lookup
 into per-frame data a flat gather.
 
-Terrain hits, two ways (`terrain=`), the same picture to within silhouettes (docs/vision.md):
+Terrain hits, two ways (`Renderer(method=...)`, the env's `camera=`), the same picture to within silhouettes (docs/vision.md):
 
 * ``"profiles"`` (default). With no roll, every pixel's ray lies in a vertical plane through
   the camera, and in a vertical plane the first terrain hit is a 1-D question: a ray whose
@@ -53,8 +53,8 @@ N_BISECT_MARCH = 5
 PLANES_PER_COLUMN = 2
 N_PROFILE = 128
 PROFILE_POWER = 1.6  # sample k of n at T_FAR (k / n) ** PROFILE_POWER: denser near the camera
-N_BISECT_PROFILES = 2
-TERRAIN_METHODS = ("profiles", "march")
+N_BISECT_PROFILES = 1
+CAMERA_METHODS = ("profiles", "march")
 SKY_HORIZON = np.array([0.80, 0.86, 0.92])
 SKY_ZENITH = np.array([0.38, 0.58, 0.86])
 FOG_RGB = np.array([0.76, 0.82, 0.88])
@@ -157,6 +157,13 @@ def camera_tables(height: int, width: int, planes_per_column: int = PLANES_PER_C
     )
 
 
+def _bilinear(v00, v01, v10, v11, fx, fz):
+    """Bilinear interpolation of corner values (v01 is right of v00, v10 above it)."""
+    top = v00 + (v01 - v00) * fx
+    bot = v10 + (v11 - v10) * fx
+    return top + (bot - top) * fz
+
+
 def _pack_colour(colour: np.ndarray, water: np.ndarray) -> np.ndarray:
     """uint32 per cell: red, green, blue in bytes 0-2, the water flag in byte 3."""
     c = colour.astype(np.uint32)
@@ -168,29 +175,29 @@ class Renderer:
 
     Args:
         world: the rasterized world.
-        terrain: "profiles" (default) or "march", how terrain hits are found (module docstring).
+        method: "profiles" (default) or "march", how terrain hits are found (module docstring).
         n_march: samples per ray of the "march" method.
-        n_bisect: bisection steps refining a hit (default 2 for "profiles", 5 for "march").
+        n_bisect: bisection steps refining a hit (default 1 for "profiles", 5 for "march").
         planes_per_column, n_profile: the "profiles" method's planes per image column and
             samples per plane.
     """
 
-    def __init__(self, world: World, terrain: str = "profiles", n_march: int = N_MARCH,
+    def __init__(self, world: World, method: str = "profiles", n_march: int = N_MARCH,
                  n_bisect: int | None = None, planes_per_column: int = PLANES_PER_COLUMN,
                  n_profile: int = N_PROFILE):
-        if terrain not in TERRAIN_METHODS:
-            raise ValueError(f"terrain must be one of {TERRAIN_METHODS}, got {terrain!r}")
+        if method not in CAMERA_METHODS:
+            raise ValueError(f"method must be one of {CAMERA_METHODS}, got {method!r}")
         for name, value, low in (("n_march", n_march, 1), ("planes_per_column",
                                                             planes_per_column, 1),
                                  ("n_profile", n_profile, 2)):
             if int(value) != value or value < low:
                 raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
         if n_bisect is None:
-            n_bisect = N_BISECT_PROFILES if terrain == "profiles" else N_BISECT_MARCH
+            n_bisect = N_BISECT_PROFILES if method == "profiles" else N_BISECT_MARCH
         if int(n_bisect) != n_bisect or n_bisect < 0:
             raise ValueError(f"n_bisect must be an integer >= 0, got {n_bisect!r}")
         self.world = world
-        self.terrain = terrain
+        self.method = method
         self.n_march = int(n_march)
         self.n_bisect = int(n_bisect)
         self.planes_per_column = int(planes_per_column)
@@ -203,6 +210,13 @@ class Renderer:
         w = np.pad(world.water, 1, mode="edge")
         self._w = nx + 2
         self._height = h.reshape(-1).astype(np.float32)
+        # Heights as 16-bit fixed point over the world's range (steps of range / 65535), each
+        # cell's with its right neighbour's in one uint32: a bilinear lookup is two gathers.
+        self._h_low = float(h.min())
+        self._h_step = max(float(h.max()) - self._h_low, 1e-3) / 65535
+        q = np.rint((h - self._h_low) / self._h_step).astype(np.uint32)
+        q = np.pad(q, ((0, 0), (0, 1)), mode="edge")
+        self._height_pairs = (q[:, :-1] | (q[:, 1:] << 16)).reshape(-1)
         self._colour = _pack_colour(c, w).reshape(-1)
         self._h_max = float(world.height.max()) + 0.05
         self._boxes = world.boxes.astype(np.float32)
@@ -225,31 +239,34 @@ class Renderer:
         )
         return jnp.asarray(self._height)[idx]
 
-    def height_bilinear(self, x, z):
+    def _cell(self, x, z):
+        """Flat index of the padded cell at or below-left of (x, z) and the fractions (fx, fz)
+        of the way to the next cell centres."""
         gx, gz = self._grid(x, z)
         ix, iz = jnp.floor(gx).astype(jnp.int32), jnp.floor(gz).astype(jnp.int32)
-        fx, fz = gx - ix, gz - iz
-        i00 = iz * self._w + ix
+        return iz * self._w + ix, gx - ix, gz - iz
+
+    def height_bilinear(self, x, z):
+        i00, fx, fz = self._cell(x, z)
         t = jnp.asarray(self._height)
-        v00, v01, v10, v11 = t[i00], t[i00 + 1], t[i00 + self._w], t[i00 + self._w + 1]
-        top = v00 + (v01 - v00) * fx
-        bot = v10 + (v11 - v10) * fx
-        return top + (bot - top) * fz
+        return _bilinear(t[i00], t[i00 + 1], t[i00 + self._w], t[i00 + self._w + 1], fx, fz)
+
+    def height_bilinear_packed(self, x, z):
+        """`height_bilinear` from the 16-bit heights (two gathers instead of four)."""
+        i00, fx, fz = self._cell(x, z)
+        t = jnp.asarray(self._height_pairs)
+        near, far = t[i00], t[i00 + self._w]
+        corners = ((v & 0xFFFF).astype(jnp.float32) for v in (near, near >> 16, far, far >> 16))
+        return self._h_low + _bilinear(*corners, fx, fz) * self._h_step
 
     def colour_at(self, x, z):
         """Bilinear colours (..., 3) in [0, 1] and the nearest cell's water flag (...)."""
-        gx, gz = self._grid(x, z)
-        ix, iz = jnp.floor(gx).astype(jnp.int32), jnp.floor(gz).astype(jnp.int32)
-        fx, fz = gx - ix, gz - iz
-        i00 = iz * self._w + ix
+        i00, fx, fz = self._cell(x, z)
         t = jnp.asarray(self._colour)
         corners = t[i00], t[i00 + 1], t[i00 + self._w], t[i00 + self._w + 1]
         shift = jnp.array([0, 8, 16], jnp.uint32)  # a channel axis by broadcasting
-        v00, v01, v10, v11 = (((c[..., None] >> shift) & 0xFF).astype(jnp.float32)
-                              for c in corners)
-        top = v00 + (v01 - v00) * fx[..., None]
-        bot = v10 + (v11 - v10) * fx[..., None]
-        rgb = (top + (bot - top) * fz[..., None]) * (1 / 255)
+        rgb = _bilinear(*(((c[..., None] >> shift) & 0xFF).astype(jnp.float32)
+                          for c in corners), fx[..., None], fz[..., None]) * (1 / 255)
         right, up = fx >= 0.5, fz >= 0.5  # the nearest cell: floor(g + 0.5)
         near = jnp.where(up, jnp.where(right, corners[3], corners[2]),
                          jnp.where(right, corners[1], corners[0]))
@@ -271,21 +288,21 @@ class Renderer:
         dz = -d0[None, :, 0] * s + d0[None, :, 2] * c
         return dx, jnp.broadcast_to(d0[None, :, 1], dx.shape), dz
 
-    def _refine(self, o, dx, dy, dz, t_lo, t_hi):
-        """Bisection on the bilinear height field, then a secant step: the hit in each bracket
-        [t_lo, t_hi] (B, P) along rays from o (B, 3)."""
+    def _refine(self, o, dx, dy, dz, t_lo, t_hi, height):
+        """Bisection on a bilinear height field `height(x, z)`, then a secant step: the hit in
+        each bracket [t_lo, t_hi] (B, P) along rays from o (B, 3)."""
         ox, oy, oz = o[:, 0:1], o[:, 1:2], o[:, 2:3]
 
         def f(tt):
-            return oy + tt * dy - self.height_bilinear(ox + tt * dx, oz + tt * dz)
+            return oy + tt * dy - height(ox + tt * dx, oz + tt * dz)
 
-        def bisect(_, lohi):
-            lo, hi = lohi
-            mid = 0.5 * (lo + hi)
-            above = f(mid) > 0
-            return jnp.where(above, mid, lo), jnp.where(above, hi, mid)
-
-        t_lo, t_hi = jax.lax.fori_loop(0, self.n_bisect, bisect, (t_lo, t_hi))
+        # The bracket halves at every step, so its lower end is the only state; the barrier
+        # keeps XLA from recomputing earlier steps inside later ones.
+        width = t_hi - t_lo
+        for k in range(1, self.n_bisect + 1):
+            mid = t_lo + width * 0.5**k
+            t_lo = jax.lax.optimization_barrier(jnp.where(f(mid) > 0, mid, t_lo))
+        t_hi = t_lo + width * 0.5**self.n_bisect
         f_lo, f_hi = f(t_lo), f(t_hi)
         denom = f_lo - f_hi
         frac = jnp.where(jnp.abs(denom) > 1e-6, f_lo / jnp.where(denom == 0, 1.0, denom), 0.5)
@@ -314,7 +331,8 @@ class Renderer:
         t_hi = jnp.take_along_axis(t, first[..., None], axis=-1)[..., 0]
         t_lo = jnp.where(first > 0, jnp.take_along_axis(t, (first - 1)[..., None], -1)[..., 0],
                          t_start)
-        return jnp.where(hit, self._refine(o, dx, dy, dz, t_lo, t_hi), jnp.inf)
+        t_hit = self._refine(o, dx, dy, dz, t_lo, t_hi, self.height_bilinear)
+        return jnp.where(hit, t_hit, jnp.inf)
 
     def _profiles(self, o, yaw, dx, dy, dz, tables: CameraTables):
         """Terrain hit distance per ray (inf where none) from terrain profiles along vertical
@@ -334,7 +352,7 @@ class Renderer:
         depth = (n - 1).bit_length()
         slope = jax.lax.optimization_barrier(slope)
         if 2**depth > n:
-            slope = jnp.pad(slope,slope, ((0, 0), (0, 0), (0, 2**depth - n)),
+            slope = jnp.pad(slope, ((0, 0), (0, 0), (0, 2**depth - n)),
                             constant_values=-jnp.inf)
         levels = [slope.reshape(-1)]
         for _ in range(depth):
@@ -360,7 +378,8 @@ class Renderer:
         r_lo = jnp.where(j > 0, r_ext[jnp.maximum(j - 1, 0)], 0.0)
         run = tables.run[None]
         hit = (j < n) & (r_hi <= T_FAR * run)
-        t_hit = self._refine(o, dx, dy, dz, r_lo / run, r_hi / run)
+        t_hit = self._refine(o, dx, dy, dz, r_lo / run, r_hi / run,
+                             self.height_bilinear_packed)
         return jnp.where(hit, t_hit, jnp.inf)
 
     def _boxes_hit(self, o, dx, dy, dz):
@@ -452,7 +471,7 @@ class Renderer:
                              f"{yaw.shape}")
         tables = camera_tables(height, width, self.planes_per_column, self.n_profile)
         dx, dy, dz = self._ray_components(yaw, height, width)
-        if self.terrain == "profiles":
+        if self.method == "profiles":
             t_ter = self._profiles(o, yaw, dx, dy, dz, tables)
         else:
             t_ter = self._march(o, dx, dy, dz)
