@@ -56,3 +56,52 @@ def test_step_lazy_equals_step(mode):
 def test_gymnax_envs_keep_their_step():
     env, _ = synjax.make("CartPole-v1")
     assert not hasattr(env, "step_lazy") and auto_reset_step(env) == env.step
+
+
+def test_resets_under_nested_vmaps_and_alone_are_reset_and_select():
+    """`step_lazy` resets by one `lax.cond` over the flattened batch: under one vmap, two
+    nested ones, and unbatched, its states equal resetting every env and selecting."""
+    env, params = synjax.make("River-v0", obs_mode="state", max_steps_in_episode=LIMIT)
+
+    def reference(key, state, action):
+        key_step, key_reset = jax.random.split(key)
+        state_st, _, terminated, _ = env.transition(key_step, state, action, params)
+        done = terminated | env.is_truncated(state_st, params)
+        reset = env.reset_state(key_reset, params)
+        return jax.tree.map(lambda r, s: jax.lax.select(done, r, s), reset, state_st), done
+
+    def lazy(key, state, action):
+        out = env.step_lazy(key, state, action, params)
+        return out[1], out[3] | out[4]
+
+    n = 8
+    _, start = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.key(0), n),
+                                                        params)
+
+    def walk(step, nest):
+        def body(state, k):
+            keys = jax.random.split(k, n)
+            actions = jax.vmap(env.action_space(params).sample)(
+                jax.random.split(jax.random.fold_in(k, 1), n))
+            if nest:  # a (2, 4) batch: seeds x envs
+                split = jax.tree.map(lambda x: x.reshape((2, n // 2) + x.shape[1:]),
+                                     (keys, state, actions))
+                out = jax.vmap(jax.vmap(step))(*split)
+                return jax.tree.map(lambda x: x.reshape((n,) + x.shape[2:]), out)
+            return jax.vmap(step)(keys, state, actions)
+
+        return jax.jit(lambda s: jax.lax.scan(body, s, jax.random.split(jax.random.key(1),
+                                                                        3 * LIMIT)))(start)
+
+    want_state, want_done = walk(reference, False)
+    assert 0 < int(np.sum(want_done)) < want_done.size  # steps with and without resets
+    for nest in (False, True):
+        state, done = walk(lazy, nest)
+        np.testing.assert_array_equal(np.asarray(done), np.asarray(want_done))
+        for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(want_state), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    one = jax.tree.map(lambda x: x[0], start)
+    key, action = jax.random.key(7), jnp.array([1, 1, 0, 1])
+    for a, b in zip(jax.tree.leaves(jax.jit(lazy)(key, one, action)),
+                    jax.tree.leaves(jax.jit(reference)(key, one, action)), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
