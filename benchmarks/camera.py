@@ -2,6 +2,7 @@
 
     python benchmarks/camera.py [--envs 64] [--steps 20] [--rounds 3] [--size 64]
                                 [--encoder encoders/river-v0-64]
+    python benchmarks/camera.py --profile     # where a frame's time goes, per method
 
 For each camera method (`synjax.envs.river.render`: "profiles", the default, and "march", the
 per-pixel march it replaced): `Renderer.render` vmapped over `--envs` poses (reset states),
@@ -10,12 +11,15 @@ then a jitted `lax.scan` of `--steps` vmapped `env.step_lazy` calls with random 
 and, when the encoder exists, on `latent` ones. The cases run round-robin for `--rounds`
 rounds after a compile-and-run each, and every case reports its best round, so that a busy
 minute on a shared machine slows both methods alike; the load average is printed with them.
+`--profile` instead times each method's stages on the same poses (the terrain hits alone, the
+bridge boxes alone, the whole `render_batch`; colour and shading are the rest), the same way.
 Results: docs/vision.md ("The camera").
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import time
 from pathlib import Path
@@ -23,7 +27,7 @@ from pathlib import Path
 import jax
 
 import synjax
-from synjax.envs.river.render import CAMERA_METHODS
+from synjax.envs.river.render import CAMERA_METHODS, camera_tables
 from synjax.vision.bench_latent import rollout_fn
 
 
@@ -51,6 +55,54 @@ def reset_fn(env, params, n_envs: int):
     return run
 
 
+def stage_fns(env, params, n_envs: int) -> dict:
+    """Jitted stages of `Renderer.render_batch` on `n_envs` reset poses (name -> function of
+    nothing, and the poses' own time to subtract)."""
+    h, w = params.img_height, params.img_width
+    renderer = env.renderer
+    _, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.key(0),
+                                                                      n_envs), params)
+    pos, yaw = jax.vmap(env.camera_pose)(state)
+    tables = camera_tables(h, w, renderer.planes_per_column, renderer.n_profile)
+
+    def terrain(o, y):
+        dx, dy, dz = renderer._ray_components(y, h, w)
+        if renderer.method == "profiles":
+            return renderer._profiles(o, y, dx, dy, dz, tables)
+        return renderer._march(o, dx, dy, dz)
+
+    def boxes(o, y):
+        return renderer._boxes_hit(o, *renderer._ray_components(y, h, w))
+
+    fns = {"terrain hits": terrain, "bridge boxes": boxes,
+           "whole frame": lambda o, y: renderer.render_batch(o, y, h, w)}
+    return {name: functools.partial(jax.jit(fn), pos, yaw) for name, fn in fns.items()}
+
+
+def profile(a) -> None:
+    stages = {}
+    for method in CAMERA_METHODS:
+        env, params = synjax.make("River-v0", obs_mode="rgb", img_size=a.size, camera=method)
+        for name, fn in stage_fns(env, params, a.envs).items():
+            jax.block_until_ready(fn())
+            stages[method, name] = fn
+    best = dict.fromkeys(stages, float("inf"))
+    for _ in range(a.rounds):
+        for k, fn in stages.items():
+            t0 = time.perf_counter()
+            jax.block_until_ready(fn())
+            best[k] = min(best[k], time.perf_counter() - t0)
+    print(f"River-v0 {a.size}x{a.size}, {a.envs} frames, best of {a.rounds} rounds (ms per "
+          f"batch); load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+    for method in CAMERA_METHODS:
+        whole = best[method, "whole frame"]
+        parts = {"terrain hits": best[method, "terrain hits"],
+                 "bridge boxes": best[method, "bridge boxes"]}
+        parts["colour and shading (the rest)"] = whole - sum(parts.values())
+        cells = ", ".join(f"{k} {v * 1e3:.1f} ({v / whole:.0%})" for k, v in parts.items())
+        print(f"  {method:8s} whole frame {whole * 1e3:.1f} ms: {cells}")
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--envs", type=int, default=64)
@@ -58,7 +110,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--size", type=int, default=64)
     ap.add_argument("--encoder", default="encoders/river-v0-64")
+    ap.add_argument("--profile", action="store_true", help="time each method's stages instead")
     a = ap.parse_args(argv)
+    if a.profile:
+        return profile(a)
 
     cases = []  # (label, function, env steps or frames per call)
     for method in CAMERA_METHODS:
