@@ -59,8 +59,8 @@ def test_gymnax_envs_keep_their_step():
 
 
 def test_resets_under_nested_vmaps_and_alone_are_reset_and_select():
-    """`step_lazy` resets by one `lax.cond` over the flattened batch: under one vmap, two
-    nested ones, and unbatched, its states equal resetting every env and selecting."""
+    """`step_lazy` resets by one `lax.cond` over the flattened batch: under two nested vmaps
+    and unbatched, its states equal resetting every env and selecting."""
     env, params = synjax.make("River-v0", obs_mode="state", max_steps_in_episode=LIMIT)
 
     def reference(key, state, action):
@@ -95,11 +95,10 @@ def test_resets_under_nested_vmaps_and_alone_are_reset_and_select():
 
     want_state, want_done = walk(reference, False)
     assert 0 < int(np.sum(want_done)) < want_done.size  # steps with and without resets
-    for nest in (False, True):
-        state, done = walk(lazy, nest)
-        np.testing.assert_array_equal(np.asarray(done), np.asarray(want_done))
-        for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(want_state), strict=True):
-            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    state, done = walk(lazy, True)  # one vmap: test_step_lazy_equals_step
+    np.testing.assert_array_equal(np.asarray(done), np.asarray(want_done))
+    for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(want_state), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     one = jax.tree.map(lambda x: x[0], start)
     key, action = jax.random.key(7), jnp.array([1, 1, 0, 1])
     for a, b in zip(jax.tree.leaves(jax.jit(lazy)(key, one, action)),
