@@ -539,7 +539,7 @@ def trajectory_figure(spec, policies, env, env_params, max_steps, out, key, n_ru
             colours = base[None] * (1.0 - 0.7 * frac[:, None])  # darker the farther along
             ax.scatter(traj[idx, 0], traj[idx, 1], marker="*", s=160, c=colours,
                        edgecolors="k", linewidths=0.5, zorder=6)  # fmt: skip
-        ax.set_title(f"run {run + 1}: the same start pose, greedy best weights")
+        ax.set_title(f"run {i_run + 1}: the same start pose, greedy best weights")
     fig.suptitle(f"{spec.title}: trajectories (a star every {star_every} steps, darker = farther)")
     fig.tight_layout()
     fig.savefig(out / "trajectories.png", dpi=110)
