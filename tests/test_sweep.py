@@ -153,3 +153,22 @@ def test_sweep_rejects_configs_that_differ_in_the_program():
         run_sweep({"a": BASE, "b": BASE.replace(n_envs=16)}, write=False)
     with pytest.raises(ValueError, match="entry name"):
         run_sweep({"a/b": BASE}, write=False)
+
+
+def test_trajectory_figure_draws_each_run(tmp_path):
+    """The river's trajectory figure from two policies on the state river (a short flight)."""
+    import jax.numpy as jnp
+    from synergy_experiment import Spec, trajectory_figure
+
+    import synjax
+
+    env, params = synjax.make("River-v0", obs_mode="state")
+    spec = Spec(name="t", title="River", env_id="River-v0", base={}, paper={},
+                trajectory_methods=("ppo_static_bc", "ppo_dynamic_bc"))
+    n_logits = int(np.sum(env.action_space(params).nvec))
+    forward = jnp.zeros(n_logits).at[jnp.array([1, 4, 6, 10])].set(5.0)
+    policies = {name: (lambda obs: jnp.broadcast_to(forward, (obs.shape[0], n_logits)))
+                for name in spec.trajectory_methods}
+    trajectory_figure(spec, policies, env, params, 30, tmp_path, jax.random.PRNGKey(0),
+                      star_every=10)
+    assert (tmp_path / "trajectories.png").stat().st_size > 10_000
