@@ -20,6 +20,7 @@ from flax import struct
 from synjax.agents.config import AlgorithmConfig
 from synjax.agents.lanes import lane_and, lane_select, lane_where
 from synjax.agents.networks import ActionSpec
+from synjax.envs.state_obs import where_any
 
 AGENT_EVAL_METRICS = ("eval_return", "eval_length")
 
@@ -175,8 +176,7 @@ def evaluate_in_slots(
     slot_ids = jnp.arange(n_slots)
     k_reset, k_run = jax.random.split(key)
     reset_keys = jax.random.split(k_reset, n_episodes)  # episode e's reset, as in evaluate
-    reset = jax.vmap(env.reset, in_axes=(0, None))
-    obs, state = reset(reset_keys[slot_ids * q], env_params)
+    obs, state = jax.vmap(env.reset, in_axes=(0, None))(reset_keys[slot_ids * q], env_params)
     step = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))
     truncated_at = jax.vmap(env.is_truncated, in_axes=(0, None))
     per_episode = not isinstance(greedy, bool) and jnp.ndim(greedy) > 0
@@ -207,13 +207,11 @@ def evaluate_in_slots(
         played = played + ended.astype(jnp.int32)
         restart = ended & (played < q)
 
-        def fresh(_):
-            nxt = jnp.minimum(slot_ids * q + played, n_episodes - 1)
-            obs_r, state_r = reset(reset_keys[nxt], env_params)
-            pick = lambda r, s: jnp.where(restart.reshape((-1,) + (1,) * (r.ndim - 1)), r, s)
-            return jax.tree.map(pick, obs_r, obs2), jax.tree.map(pick, state_r, state2)
-
-        obs2, state2 = jax.lax.cond(jnp.any(restart), fresh, lambda _: (obs2, state2), None)
+        # The next episode's reset where a slot restarts: computed only when some slot (of
+        # any lane, under the trainer's vmaps) restarts (`where_any`).
+        nxt = jnp.minimum(slot_ids * q + played, n_episodes - 1)
+        obs2, state2 = jax.vmap(lambda r, old, k: where_any(env.reset, r, old, k, env_params))(
+            restart, (obs2, state2), reset_keys[nxt])
         length = jnp.where(ended, 0, length)
         ret = jnp.where(ended, 0.0, ret)
         return t + 1, obs2, state2, played, length, ret, out, (o_buf, a_buf, v_buf)

@@ -31,6 +31,7 @@ of resetting every env and selecting; a step in which no episode ends skips the 
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -75,45 +76,53 @@ class StateObsEnv(environment.Environment):
         state_st, reward, terminated, info = self.transition(key_step, state, action, params)
         truncated = self.is_truncated(state_st, params)
         done = jnp.logical_or(terminated, truncated)
-        next_state = self._reset_where_done()(done, key_reset, state_st, params)
+        next_state = where_any(self.reset_state, done, state_st, key_reset, params)
         obs = jax.lax.stop_gradient(self.get_obs(next_state, params))
         info = {**info, "terminated": terminated, "truncated": truncated, "final_state": state_st}
         return obs, next_state, reward, terminated, truncated, info
 
-    def _reset_where_done(self):
-        """`f(done, key, state, params)`: `reset_state(key, params)` where `done`, else `state`;
-        a batch of any shape is one `lax.cond` on "any done" (module docstring)."""
-        cached = self.__dict__.get("_reset_where_done_fn")
-        if cached is not None:
-            return cached
 
-        def select(done, reset, state):
+
+_WHERE_ANY: dict[Any, Any] = {}
+
+
+def where_any(fn: Callable[..., Any], pred: jax.Array, fallback: Any, *args: Any) -> Any:
+    """`fn(*args)` where `pred`, else `fallback`, computed only when some `pred` holds.
+
+    One element: `lax.cond(pred, fn(*args), fallback)`. Under `jax.vmap` (nested too) a
+    vmapped `cond` would compute `fn` for every element at every call; here the whole batch
+    is flattened (`jax.custom_batching.custom_vmap`) and `fn`, vmapped over it, runs inside one
+    `lax.cond` on "any `pred`", which XLA runs as a branch. The results are exactly those of
+    computing `fn` everywhere and selecting. `fn` must be a function of its arguments alone
+    (pass traced values as `args`, not in a closure); it is cached by identity.
+    """
+    if fn not in _WHERE_ANY:
+
+        def select(pred, new, old):
             return jax.tree.map(lambda r, s: jnp.where(
-                done.reshape(done.shape + (1,) * (r.ndim - done.ndim)), r, s), reset, state)
+                pred.reshape(pred.shape + (1,) * (r.ndim - pred.ndim)), r, s), new, old)
 
         @jax.custom_batching.custom_vmap
-        def batch(done, key, state, params):  # every argument batched along axis 0
-            def reset(_):
-                return select(done, jax.vmap(self.reset_state)(key, params), state)
-
-            return jax.lax.cond(jnp.any(done), reset, lambda _: state, None)
+        def batch(pred, fallback, *args):  # every argument batched along axis 0
+            return jax.lax.cond(jnp.any(pred), lambda _: select(pred, jax.vmap(fn)(*args),
+                                                               fallback),
+                                lambda _: fallback, None)
 
         @batch.def_vmap
-        def _flatten(axis_size, in_batched, *args):
-            return _flattened(batch, axis_size, in_batched, args)
+        def _flatten(axis_size, in_batched, *all_args):
+            return _flattened(batch, axis_size, in_batched, all_args)
 
         @jax.custom_batching.custom_vmap
-        def one(done, key, state, params):
-            return jax.lax.cond(done, lambda _: self.reset_state(key, params),
-                                lambda _: state, None)
+        def one(pred, fallback, *args):
+            return jax.lax.cond(pred, lambda _: fn(*args), lambda _: fallback, None)
 
         @one.def_vmap
-        def _batch(axis_size, in_batched, *args):
-            out = batch(*_with_batch_axis(args, in_batched, axis_size))
+        def _batch(axis_size, in_batched, *all_args):
+            out = batch(*_with_batch_axis(all_args, in_batched, axis_size))
             return out, jax.tree.map(lambda _: True, out)
 
-        self.__dict__["_reset_where_done_fn"] = one
-        return one
+        _WHERE_ANY[fn] = one
+    return _WHERE_ANY[fn](pred, fallback, *args)
 
 
 def _with_batch_axis(args, in_batched, size: int):
