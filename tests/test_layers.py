@@ -15,7 +15,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "synjax"
 # The rank of each layer (the first part after `synjax.`); a module imports only its own rank
 # or lower ones. The top-level package (`synjax`) is the registry's facade.
 RANK = {
-    "envs": 0, "run_lock": 0, "plotting": 0,
+    "envs": 0, "run_lock": 0, "plotting": 0, "batching": 0,
     "vision": 1, "registry": 1, "synjax": 1,
     "data": 2,
     "agents": 3,

@@ -20,7 +20,7 @@ from flax import struct
 from synjax.agents.config import AlgorithmConfig
 from synjax.agents.lanes import lane_and, lane_select, lane_where
 from synjax.agents.networks import ActionSpec
-from synjax.envs.state_obs import where_any
+from synjax.batching import where_any
 
 AGENT_EVAL_METRICS = ("eval_return", "eval_length")
 
