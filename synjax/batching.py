@@ -1,11 +1,12 @@
-"""Batch-level branches under `jax.vmap`: `where_any`.
+"""Batch-level work under `jax.vmap`: `flat_batched` and `where_any`.
 
 A `lax.cond` under `vmap` becomes a select that computes both branches for every element. For
 work that only a few elements of a batch need at a time (an env reset where an episode ended,
 a slot's next episode), `where_any` flattens the whole batch, across any nesting of vmaps, with
 `jax.custom_batching.custom_vmap`, and runs the work inside one `lax.cond` on "any element
-needs it", which XLA runs as a branch. This module imports no env library, so the trainer can
-use it without starting JAX's backend at import.
+needs it", which XLA runs as a branch. `flat_batched` is the flattening on its own (the River
+camera renders a batch of any shape as one flat batch with it). This module imports no env
+library, so the trainer can use it without starting JAX's backend at import.
 """
 
 from __future__ import annotations
@@ -35,15 +36,11 @@ def where_any(fn: Callable[..., Any], pred: jax.Array, fallback: Any, *args: Any
             return jax.tree.map(lambda r, s: jnp.where(
                 pred.reshape(pred.shape + (1,) * (r.ndim - pred.ndim)), r, s), new, old)
 
-        @jax.custom_batching.custom_vmap
+        @flat_batched
         def batch(pred, fallback, *args):  # every argument batched along axis 0
             return jax.lax.cond(jnp.any(pred), lambda _: select(pred, jax.vmap(fn)(*args),
                                                                fallback),
                                 lambda _: fallback, None)
-
-        @batch.def_vmap
-        def _flatten(axis_size, in_batched, *all_args):
-            return _flattened(batch, axis_size, in_batched, all_args)
 
         @jax.custom_batching.custom_vmap
         def one(pred, fallback, *args):
@@ -58,6 +55,22 @@ def where_any(fn: Callable[..., Any], pred: jax.Array, fallback: Any, *args: Any
     return _WHERE_ANY[fn](pred, fallback, *args)
 
 
+def flat_batched(fn: Callable[..., Any]) -> Any:
+    """`fn`, whose arguments all carry a batch axis 0, as a `custom_vmap` function: under
+    `jax.vmap` the new axis and the batch axis are flattened into one (unbatched arguments
+    broadcast), `fn` is called once on that, and the result is split back; nested vmaps
+    flatten all the way. `fn`'s outputs carry the batch axis 0 too."""
+    @jax.custom_batching.custom_vmap
+    def flat(*args):
+        return fn(*args)
+
+    @flat.def_vmap
+    def _flatten(axis_size, in_batched, *args):
+        return _flattened(flat, axis_size, in_batched, args)
+
+    return flat
+
+
 def _with_batch_axis(args, in_batched, size: int):
     """`args` with every unbatched leaf broadcast along a new leading axis of `size`."""
     def one(x, batched):
@@ -67,9 +80,8 @@ def _with_batch_axis(args, in_batched, size: int):
 
 
 def _flattened(fn, axis_size: int, in_batched, args):
-    """`fn`, whose arguments carry a batch axis 0, under one more vmap: the new axis and the
-    old one are flattened into one, `fn` is called on that (again a custom_vmap function, so
-    nested vmaps flatten all the way), and the result is split back."""
+    """`flat_batched`'s vmap rule: `fn` (the custom_vmap function itself, so that nested vmaps
+    flatten all the way) on the flattened arguments, the result split back."""
     args = _with_batch_axis(args, in_batched, axis_size)
     n = jax.tree.leaves(args[0])[0].shape[1]
     flat = jax.tree.map(lambda x: x.reshape((axis_size * n,) + x.shape[2:]), args)

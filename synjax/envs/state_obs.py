@@ -20,10 +20,10 @@ its observation. A caller that needs the final observation (PPO's bootstrap on t
 observes `final_state` itself, only for the envs that were truncated (see
 `synjax.agents.ppo.Trainer._rollout`).
 
-`step_lazy` also computes start states only when some episode ended (`synjax.batching.where_any`): under `jax.vmap` (nested
-too: envs, seeds, lanes) the whole batch is flattened (`jax.custom_batching.custom_vmap`) and
-the reset is one `lax.cond` on "any env done", which XLA runs as a branch, where a vmapped
-`cond` would compute both sides for every env. The states, keys and results are exactly those
+`step_lazy` also computes start states only when some episode ended
+(`synjax.batching.where_any`): under `jax.vmap` (nested too: envs, seeds, lanes) the whole
+batch is flattened and the reset is one `lax.cond` on "any env done", which XLA runs as a
+branch, where a vmapped `cond` would compute both sides for every env. The states, keys and results are exactly those
 of resetting every env and selecting; a step in which no episode ends skips the reset's work.
 
 `auto_reset_step(env)` picks `step_lazy` where an env has it and gymnax's `step` otherwise.
@@ -81,7 +81,6 @@ class StateObsEnv(environment.Environment):
         obs = jax.lax.stop_gradient(self.get_obs(next_state, params))
         info = {**info, "terminated": terminated, "truncated": truncated, "final_state": state_st}
         return obs, next_state, reward, terminated, truncated, info
-
 
 
 def auto_reset_step(env: Any):

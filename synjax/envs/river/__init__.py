@@ -25,7 +25,6 @@ from typing import Any
 from synjax.envs.river import geometry
 from synjax.envs.river.env import OBS_MODES, EnvParams, EnvState, RiverEnv
 from synjax.envs.river.follower import follower_action
-from synjax.envs.river.render import CAMERA_METHODS
 from synjax.envs.river.world import check_world_size
 
 __all__ = [
@@ -116,8 +115,6 @@ def make_river(
     bridges_json = None if bridges is None else json.dumps(bridges, sort_keys=True)
     if params.obs_mode == "rgb":  # the raster is built on first render: check its size first
         check_world_size(_cached_river(source, segment_length, bridges_json), float(world_res))
-    if camera not in CAMERA_METHODS:
-        raise ValueError(f"camera must be one of {CAMERA_METHODS}, got {camera!r}")
     env = _cached_env(source, segment_length, bridges_json, float(world_res), int(world_seed),
                       camera)
     return env, params

@@ -42,6 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from synjax.batching import flat_batched
 from synjax.envs.river.world import SUN, World
 
 VFOV_DEG = 60.0
@@ -78,11 +79,11 @@ def camera_rays(height: int, width: int) -> np.ndarray:
     return (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
 
 
-def _sky_base(dy, xp=np):
+def _sky_base(dy):
     """The sky's colour without the sun's glow: a vertical gradient, fog under the horizon."""
-    t = xp.clip(dy, 0.0, 1.0) ** 0.6
+    t = np.clip(dy, 0.0, 1.0) ** 0.6
     base = SKY_HORIZON + (SKY_ZENITH - SKY_HORIZON) * t[..., None]
-    below = xp.clip(-dy * 4, 0.0, 1.0)[..., None]  # under the horizon: fog colour
+    below = np.clip(-dy * 4, 0.0, 1.0)[..., None]  # under the horizon: fog colour
     return base + (FOG_RGB - base) * below
 
 
@@ -98,16 +99,15 @@ def _sine(x):
     return y * (1 + y2 * (-1 / 6 + y2 * (1 / 120 + y2 * (-1 / 5040 + y2 * (1 / 362880)))))
 
 
-def _sun_glow(sun_dot, xp=jnp):
-    return 0.25 * xp.clip(sun_dot, 0.0, 1.0) ** 16
+def _sun_glow(sun_dot):
+    return 0.25 * jnp.clip(sun_dot, 0.0, 1.0) ** 16
 
 
 @dataclasses.dataclass(frozen=True)
 class CameraTables:
-    """Per-pixel constants of a camera image size (NumPy, float32 unless said).
+    """Per-pixel constants of a camera image size (NumPy, float32 unless said; P = H * W).
 
     Attributes:
-        rays: (P, 3) unit ray directions at yaw 0 (`camera_rays`), P = H * W.
         sky: (P, 3) the sky's colour along each ray, without the sun's glow.
         reflected_sky: (P, 3) the same for the ray mirrored in the water.
         fresnel: (P,) the water's reflectance along each ray (Schlick, clipped at 0.65).
@@ -118,7 +118,6 @@ class CameraTables:
         samples: (N,) the profiles' horizontal sample distances (m), increasing, last `T_FAR`.
     """
 
-    rays: np.ndarray
     sky: np.ndarray
     reflected_sky: np.ndarray
     fresnel: np.ndarray
@@ -145,7 +144,6 @@ def camera_tables(height: int, width: int, planes_per_column: int = PLANES_PER_C
     samples = T_FAR * (np.arange(1, n_profile + 1) / n_profile) ** PROFILE_POWER
     f32 = np.float32
     return CameraTables(
-        rays=d,
         sky=_sky_base(dd[:, 1]).astype(f32),
         reflected_sky=_sky_base(-dd[:, 1]).astype(f32),
         fresnel=fresnel.astype(f32),
@@ -389,17 +387,18 @@ class Renderer:
         t_best = jnp.full(dx.shape, jnp.inf)
         lam_best = jnp.zeros(dx.shape)
         which = jnp.zeros(dx.shape, jnp.int32)
+
         def reciprocal(d):
             return 1 / jnp.where(jnp.abs(d) < 1e-9, 1e-9, d)
 
-        inverse = {}  # 1 / the ray's components along each box axis, shared by equal axes
+        inv_y = reciprocal(dy)
+        inverse = {}  # 1 / the ray's components along each box's axes, shared by equal axes
         for k, box in enumerate(self._boxes):
             ux, uz = float(box[6]), float(box[7])  # axis a (across); axis b = (uz, -ux)
-            if (ux, uz) not in inverse:
-                inverse[ux, uz] = (reciprocal(dx * ux + dz * uz), reciprocal(dx * uz - dz * ux))
             d_loc = (dx * ux + dz * uz, dy, dx * uz - dz * ux)
-            inv = (inverse[ux, uz][0], inverse.setdefault("y", reciprocal(dy)),
-                   inverse[ux, uz][1])
+            if (ux, uz) not in inverse:
+                inverse[ux, uz] = (reciprocal(d_loc[0]), reciprocal(d_loc[2]))
+            inv = (inverse[ux, uz][0], inv_y, inverse[ux, uz][1])
             rel = o - box[0:3]  # (B, 3)
             o_loc = (rel[:, 0:1] * ux + rel[:, 2:3] * uz, rel[:, 1:2],
                      rel[:, 0:1] * uz - rel[:, 2:3] * ux)
@@ -439,27 +438,11 @@ class Renderer:
         return fn(jnp.asarray(pos, jnp.float32)[None], jnp.asarray(yaw, jnp.float32)[None])[0]
 
     def _batched_fn(self, height: int, width: int):
-        """`render_batch` at one image size as a `custom_vmap` function: a vmap of it flattens
-        the new batch axis into the frames axis and calls it again."""
+        """`render_batch` at one image size as a `flat_batched` function (cached)."""
         key = (height, width)
         if key not in self._batched:
-
-            @jax.custom_batching.custom_vmap
-            def frames(pos, yaw):
-                return self.render_batch(pos, yaw, height, width)
-
-            @frames.def_vmap
-            def _flatten(axis_size, in_batched, pos, yaw):
-                pos_batched, yaw_batched = in_batched
-                if not pos_batched:
-                    pos = jnp.broadcast_to(pos, (axis_size, *pos.shape))
-                if not yaw_batched:
-                    yaw = jnp.broadcast_to(yaw, (axis_size, *yaw.shape))
-                n = pos.shape[1]
-                out = frames(pos.reshape(axis_size * n, 3), yaw.reshape(axis_size * n))
-                return out.reshape(axis_size, n, height, width, 3), True
-
-            self._batched[key] = frames
+            self._batched[key] = flat_batched(
+                lambda pos, yaw: self.render_batch(pos, yaw, height, width))
         return self._batched[key]
 
     def render_batch(self, pos: jax.Array, yaw: jax.Array, height: int = 64, width: int = 64):
