@@ -31,38 +31,34 @@ from synjax.envs.river.render import CAMERA_METHODS, camera_tables
 from synjax.vision.bench_latent import rollout_fn
 
 
-def render_fn(env, params, n_envs: int):
-    """Renders of `n_envs` reset states: a jitted function of a key."""
+def poses_fn(env, params, n_envs: int):
+    """Camera poses of `n_envs` reset states: a function of a key (to jit)."""
 
-    @jax.jit
-    def run(key):
-        _, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, n_envs), params)
-        pos, yaw = jax.vmap(env.camera_pose)(state)
-        return jax.vmap(lambda p, y: env.renderer.render(p, y, params.img_height,
-                                                         params.img_width))(pos, yaw)
-
-    return run
-
-
-def reset_fn(env, params, n_envs: int):
-    """The resets alone, to subtract from `render_fn`'s time."""
-
-    @jax.jit
-    def run(key):
+    def poses(key):
         _, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, n_envs), params)
         return jax.vmap(env.camera_pose)(state)
+
+    return poses
+
+
+def render_fn(env, params, n_envs: int):
+    """Renders of `n_envs` reset states: a jitted function of a key."""
+    poses = poses_fn(env, params, n_envs)
+
+    @jax.jit
+    def run(key):
+        return jax.vmap(lambda p, y: env.renderer.render(p, y, params.img_height,
+                                                         params.img_width))(*poses(key))
 
     return run
 
 
 def stage_fns(env, params, n_envs: int) -> dict:
     """Jitted stages of `Renderer.render_batch` on `n_envs` reset poses (name -> function of
-    nothing, and the poses' own time to subtract)."""
+    nothing)."""
     h, w = params.img_height, params.img_width
     renderer = env.renderer
-    _, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.key(0),
-                                                                      n_envs), params)
-    pos, yaw = jax.vmap(env.camera_pose)(state)
+    pos, yaw = poses_fn(env, params, n_envs)(jax.random.key(0))
     tables = camera_tables(h, w, renderer.planes_per_column, renderer.n_profile)
 
     def terrain(o, y):
@@ -119,7 +115,7 @@ def main(argv: list[str] | None = None) -> None:
     for method in CAMERA_METHODS:
         env, params = synjax.make("River-v0", obs_mode="rgb", img_size=a.size, camera=method)
         cases.append((f"{method:8s} render only (frames/s)", render_fn(env, params, a.envs),
-                      reset_fn(env, params, a.envs), a.envs))
+                      jax.jit(poses_fn(env, params, a.envs)), a.envs))
         cases.append((f"{method:8s} rgb step_lazy (env steps/s)",
                       rollout_fn(env, params, a.envs, a.steps, lazy=True), None,
                       a.envs * a.steps))

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import synjax
-from synjax.envs.river.render import T_FAR, Renderer
+from synjax.envs.river.render import T_FAR, Renderer, camera_tables
 from synjax.envs.river.world import World
 
 ENV, _ = synjax.make("River-v0")
@@ -39,8 +39,6 @@ def terrain_hits(renderer, pos, yaw, size=SIZE):
     y = jnp.asarray([yaw], jnp.float32)
     dx, dy, dz = renderer._ray_components(y, size, size)
     if renderer.method == "profiles":
-        from synjax.envs.river.render import camera_tables
-
         tables = camera_tables(size, size, renderer.planes_per_column, renderer.n_profile)
         t = renderer._profiles(o, y, dx, dy, dz, tables)
     else:
