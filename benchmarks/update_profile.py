@@ -55,7 +55,7 @@ def main(argv=None) -> int:
     keys = jax.random.split(jax.random.PRNGKey(0), n)
     rollout = jax.jit(jax.vmap(lambda c, k: trainer._rollout(c, k)[1].reward.sum()))
     update = jax.jit(jax.vmap(lambda c, h, k: trainer._ppo_update(c, h, k)[1]))
-    evaluate = jax.jit(jax.vmap(lambda c, h, k: trainer._eval_part(c, h, k)[1]))
+    evaluate = jax.jit(lambda c, h, k: trainer._eval_seeds(c, h, k, None)[1])  # one pool
 
     t_roll = best_of(rollout, (carry, keys), args.repeats) if config.uses_ppo else 0.0
     t_update = best_of(update, (carry, hp, keys), args.repeats) if config.uses_ppo else 0.0

@@ -42,7 +42,7 @@ def spec_for(obs: str, encoder: str) -> Spec:
         base=dict(
             n_envs=16, eval_interval=5_000, t_reward=4.0, dedup=False, n_demo_episodes=50,
             dataset_capacity=20_000, eval_max_steps=500, torso="cnn" if obs == "rgb" else "mlp",
-            eval_episodes_per_slot=5,
+            eval_episodes_per_slot=10,
         ),  # fmt: skip
         paper=PAPER,
         heldout_env_id="River-heldout-v0",

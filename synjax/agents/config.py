@@ -127,7 +127,7 @@ class AlgorithmConfig:
     eval_max_steps: int = 0
     """Step limit of an evaluation episode (0: the env's max_steps_in_episode)."""
     eval_episodes_per_slot: int = 1
-    """Evaluation episodes each env slot plays one after another (a divisor of n_eval_episodes): fewer slots step fewer envs past their episode's end (synjax.agents.evaluation.evaluate_in_slots); 1: one slot per episode."""
+    """Evaluation episodes per env slot, on average (a divisor of n_eval_episodes): an evaluation plays every seed's agent and expert episodes in one pool of (their number / this) slots, each taking the next unplayed episode when its own ends (synjax.agents.evaluation.evaluate_pool); fewer slots step fewer envs past the last episodes' ends, more finish sooner; 1: one slot per episode."""
 
     # --- BC expert and the synergy (static) ----------------------------------------------
     demos: str | None = "auto"

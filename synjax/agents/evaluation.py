@@ -1,9 +1,13 @@
-"""Policy evaluation on its own env states: `n` episodes in parallel, trajectories recorded.
+"""Policy evaluation on its own env states: fresh episodes, trajectories recorded.
 
-Also the trainer's evaluation of its agent: `EvalProtocol` (the config's episodes, step limit,
+`evaluate` plays `n` episodes of one policy side by side; `evaluate_pool` plays the episodes of
+many policies (every seed's agent and expert, under the trainer) in a pool of env slots that
+take the next unplayed episode when theirs ends, so an evaluation computes about the steps its
+episodes have. Also the trainer's side: `EvalProtocol` (the config's episodes, step limit,
 greedy flag and slots, on the run's env), the per-seed record `EvalState` (evaluations so far,
-the agent's best weights) and `evaluate_agent`, the step the trainer runs at every
-`eval_interval` boundary before the synergy's expert step (`synjax.agents.synergy`).
+the agent's best weights) and `record_agent_evaluation`, the agent's part of the step the
+trainer runs at every `eval_interval` boundary before the synergy's expert step
+(`synjax.agents.synergy`).
 """
 
 from __future__ import annotations
@@ -23,6 +27,9 @@ from synjax.agents.networks import ActionSpec
 from synjax.batching import where_any
 
 AGENT_EVAL_METRICS = ("eval_return", "eval_length")
+# `(apply, params)` pairs, one per network kind: `apply(p, obs_batch) -> logits`, `params` a stack
+# of parameter sets (a leading axis), one per policy.
+PolicyGroups = Sequence[tuple[Callable[[Any, jax.Array], jax.Array], Any]]
 
 
 @struct.dataclass
@@ -152,87 +159,208 @@ def evaluate_in_slots(
     record: bool = False,
     episodes_per_slot: int,
 ) -> EvalResult:
-    """`evaluate`'s episodes in `S = n_episodes / q` slots of `q = episodes_per_slot` episodes.
+    """`evaluate`'s episodes of one policy in `n_episodes / episodes_per_slot` env slots that
+    take the episodes one after another (`evaluate_pool` with one policy).
 
-    Slot `i` plays episodes `i * q .. i * q + q - 1` one after another: when its episode ends
-    (termination, the env's time limit or `max_steps` steps) it records it and starts the next
-    from a fresh reset, and after its `q`-th it idles. The loop runs until every slot has
-    played its `q` episodes, so it computes `S` env steps per iteration for about the longest
-    slot's total length, instead of `n_episodes` steps per iteration for the longest episode.
-
-    Why the distribution stays the same: every slot plays a fixed number of episodes (not as
-    many as fit in some budget, which would favour short ones), each from its own fresh reset,
-    so the `n_episodes` episodes are independent draws of the same policy's episodes, as in
-    `evaluate`. Episode `e` starts from the reset `evaluate` gives it (the same reset key), so
-    with greedy actions and deterministic dynamics each episode is the one `evaluate` plays;
-    sampled actions draw other keys. `greedy` may be a per-episode array, as in `evaluate`.
-    The result has `evaluate`'s layout (episode `e` in row `e`).
+    Episode `e` starts from the reset `evaluate` gives it (the same reset key), so with greedy
+    actions and deterministic dynamics each episode is the one `evaluate` plays; sampled
+    actions draw each episode's own keys (`evaluate_pool`). `greedy` may be a per-episode
+    array, as in `evaluate`. The result has `evaluate`'s layout (episode `e` in row `e`).
     """
     q = int(episodes_per_slot)
     if q < 1 or n_episodes % q:
         raise ValueError(f"episodes_per_slot = {episodes_per_slot!r}: expected a positive "
                          f"divisor of n_episodes = {n_episodes}")  # fmt: skip
-    n_slots = n_episodes // q
-    slot_ids = jnp.arange(n_slots)
-    k_reset, k_run = jax.random.split(key)
-    reset_keys = jax.random.split(k_reset, n_episodes)  # episode e's reset, as in evaluate
-    obs, state = jax.vmap(env.reset, in_axes=(0, None))(reset_keys[slot_ids * q], env_params)
-    step = jax.vmap(env.step_env, in_axes=(0, 0, 0, None))
-    truncated_at = jax.vmap(env.is_truncated, in_axes=(0, None))
     per_episode = not isinstance(greedy, bool) and jnp.ndim(greedy) > 0
-    greedy_of = (lambda e: greedy[e]) if per_episode else (lambda e: greedy)
-    act_shape = action_spec.shape(n_episodes)
+    res = evaluate_pool(
+        key[None], [(lambda _, obs: logits_fn(obs), jnp.zeros((1,)))], env,
+        env_params, n_episodes=n_episodes, max_steps=max_steps, action_spec=action_spec,
+        greedy=jnp.asarray(greedy)[None] if per_episode else greedy,
+        n_slots=n_episodes // q, record=1 if record else 0,
+    )  # fmt: skip
+    return jax.tree.map(lambda x: x[0], res)
+
+
+def _slot_env(env: Any, env_params: Any):
+    """`(start, advance, observe, truncated)`, one env slot's pieces for `evaluate_pool`.
+
+    Envs built from `transition`, `reset_state` and `get_obs` (`synjax.envs.state_obs`) observe
+    once per step, after a restart has replaced the stepped state; other envs carry their
+    observation beside the state (`(state, obs)`), from `step_env` or `reset_env`."""
+    if hasattr(env, "transition") and hasattr(env, "reset_state"):
+
+        def advance(k, s, a):
+            s2, reward, terminated, _ = env.transition(k, s, a, env_params)
+            return s2, reward, terminated
+
+        return (lambda k: env.reset_state(k, env_params), advance,
+                lambda s: env.get_obs(s, env_params),
+                lambda s: env.is_truncated(s, env_params))  # fmt: skip
+
+    def start(k):
+        obs, state = env.reset_env(k, env_params)
+        return state, obs
+
+    def advance(k, s, a):
+        obs, state, reward, terminated, _ = env.step_env(k, s[0], a, env_params)
+        return (state, obs), reward, terminated
+
+    return start, advance, lambda s: s[1], lambda s: env.is_truncated(s[0], env_params)
+
+
+def evaluate_pool(
+    keys: jax.Array,
+    groups: PolicyGroups,
+    env: Any,
+    env_params: Any,
+    *,
+    n_episodes: int,
+    max_steps: int,
+    action_spec: ActionSpec,
+    greedy: bool | jax.Array,
+    n_slots: int,
+    play: jax.Array | None = None,
+    record: int = 0,
+) -> EvalResult:
+    """`n_episodes` fresh episodes of each of `P` policies, played by `n_slots` env slots that
+    share one queue of episodes: a slot whose episode ends starts the next unplayed one, of
+    whichever policy, so the env steps computed are about the episodes' own total plus one
+    episode's length at the end, however unequal the policies' episode lengths.
+
+    Args:
+        keys: `(P, 2)` one evaluation key per policy (its episodes' resets and actions, below).
+        groups: `(apply, params)` pairs, one per network kind: `apply(p, obs_batch) -> logits`
+            and `params` a stack of `P_g` parameter sets (a leading axis); the policies are laid
+            out group by group (`P = sum P_g`), and each slot's network is its policy's.
+        n_episodes, max_steps: episodes per policy, and the step limit of each (as `evaluate`).
+        greedy: a Python bool, or `(P,)` (per policy) or `(P, n_episodes)` (per episode) bools.
+        n_slots: env slots stepped at every iteration (the loop's batch).
+        play: `(P,)` bool, the policies whose episodes are played (default all); the others'
+            rows report return 0 and length 0, and cost nothing.
+        record: the first `record` policies' trajectories are recorded (`EvalResult.obs`,
+            `actions`, with a leading `record` axis).
+
+    Returns the `EvalResult` with leading axes `(P, n_episodes)` (`valid` too; obs and actions
+    `(record, n_episodes, max_steps, ...)` or None).
+
+    Each episode is a function of its own keys alone: episode `i` of policy `p` starts from
+    reset `split(k_reset, n_episodes)[i]` with `k_reset, k_run = split(keys[p])` (`evaluate`'s
+    resets), and its step `t` draws its action and env keys from
+    `fold_in(split(k_run, n_episodes)[i], t)`. Which slot plays it and when does not change it,
+    so the results are those of playing every episode alone: independent episodes of each
+    policy, whatever the other policies' episodes did (and a policy evaluated among others
+    gives what it gives alone). Every played episode runs to its end, so the reported means
+    are unbiased.
+    """
+    sizes = [jax.tree.leaves(params)[0].shape[0] for _, params in groups]
+    n_pol = sum(sizes)
+    if jnp.shape(keys)[0] != n_pol:
+        raise ValueError(f"keys of shape {jnp.shape(keys)}: expected one per policy ({n_pol})")
+    if n_slots < 1:
+        raise ValueError(f"n_slots = {n_slots!r}: expected a positive count")
+    n_ep = n_pol * n_episodes  # episode e = policy e // n_episodes, its episode e % n_episodes
+    k_reset, k_run = jnp.moveaxis(jax.vmap(jax.random.split)(keys), 1, 0)
+    per_episode_keys = lambda k: (jax.vmap(lambda ki: jax.random.split(ki, n_episodes))(k)  # noqa: E731
+                                  .reshape((n_ep,) + k.shape[1:]))  # fmt: skip
+    reset_keys, run_keys = per_episode_keys(k_reset), per_episode_keys(k_run)
+    policy_of = np.repeat(np.arange(n_pol), n_episodes)
+    group_of = np.repeat(np.arange(len(groups)), sizes)[policy_of]
+    offsets = np.cumsum([0, *sizes])[:-1]
+    if isinstance(greedy, bool):
+        greedy_of = lambda e: greedy  # noqa: E731
+    else:
+        g = jnp.asarray(greedy, bool)
+        g = g[:, None] if g.ndim == 1 else g  # per policy: every episode of it
+        g = jnp.broadcast_to(g, (n_pol, n_episodes)).reshape(-1)
+        greedy_of = lambda e: g[e]  # noqa: E731
+    played = jnp.ones(n_ep, bool) if play is None else jnp.repeat(jnp.asarray(play, bool), n_episodes)
+    order = jnp.argsort(~played, stable=True)  # the episodes to play first, in episode order
+    n_play = played.sum(dtype=jnp.int32)
+    n_rec = int(record) * n_episodes
+    start1, advance, observe, truncated_at = _slot_env(env, env_params)
+    start, advance = jax.vmap(start1), jax.vmap(advance)
+    observe, truncated_at = jax.vmap(observe), jax.vmap(truncated_at)
+    spec = action_spec
+    slots = jnp.arange(n_slots, dtype=jnp.int32)
+
+    def episode_at(pos):  # the episode a slot's queue position holds (clipped when idle)
+        return order[jnp.minimum(pos, n_ep - 1)]
+
+    def group_logits(apply, params, n_p, off, e, obs):
+        if n_p == 1:
+            return apply(jax.tree.map(lambda x: x[0], params), obs)
+        local = jnp.clip(jnp.asarray(policy_of)[e] - off, 0, n_p - 1)  # each slot's own
+        mine = jax.tree.map(lambda x: x[local], params)
+        return jax.vmap(lambda p, o: apply(p, o[None])[0])(mine, obs)
+
+    def logits_of(e, obs):
+        out = None
+        for gi, ((apply, params), n_p, off) in enumerate(zip(groups, sizes, offsets, strict=True)):
+            logits = group_logits(apply, params, n_p, off, e, obs)
+            mine = (jnp.asarray(group_of)[e] == gi)[:, None]
+            out = logits if out is None else jnp.where(mine, logits, out)
+        return out
 
     def one_step(carry):
-        t, obs, state, played, length, ret, out, rec = carry
-        active = played < q  # the slot is playing episode slot * q + played
-        episode = jnp.where(active, slot_ids * q + played, n_episodes)  # n_episodes: dropped
-        k_act, k_env = jax.random.split(jax.random.fold_in(k_run, t))
-        dist = action_spec.distribution(logits_fn(obs))
-        action = _choose(dist, greedy_of(jnp.minimum(episode, n_episodes - 1)), k_act)
+        pos, nxt, state, obs, length, ret, out, rec = carry
+        active = pos < n_play
+        e = episode_at(pos)
+        k_act, k_env = jnp.moveaxis(jax.vmap(lambda k, t: jax.random.split(jax.random.fold_in(k, t)))(
+            run_keys[e], length), 1, 0)  # fmt: skip
+        logits = logits_of(e, obs)
+        mode = spec.distribution(logits).mode()
+        gr = greedy_of(e)
+        if isinstance(gr, bool) and gr:
+            action = mode
+        else:
+            sample = jax.vmap(lambda lg, k: spec.distribution(lg).sample(seed=k))(logits, k_act)
+            action = sample if isinstance(gr, bool) else jnp.where(
+                jnp.reshape(gr, gr.shape + (1,) * (mode.ndim - 1)), mode, sample)  # fmt: skip
+        row = jnp.where(active, e, n_ep)  # n_ep: dropped
         o_buf, a_buf, v_buf = rec
-        if record:
-            o_buf = o_buf.at[episode, length].set(obs, mode="drop")
-            a_buf = a_buf.at[episode, length].set(action.astype(a_buf.dtype), mode="drop")
-        v_buf = v_buf.at[episode, length].set(True, mode="drop")
-        obs2, state2, reward, terminated, _ = step(
-            jax.random.split(k_env, n_slots), state, action, env_params
-        )
+        if n_rec:
+            rrow = jnp.where(row < n_rec, row, n_rec)
+            o_buf = o_buf.at[rrow, length].set(obs, mode="drop")
+            a_buf = a_buf.at[rrow, length].set(action.astype(a_buf.dtype), mode="drop")
+        v_buf = v_buf.at[row, length].set(True, mode="drop")
+        state2, reward, terminated = advance(k_env, state, action)
         ret = ret + jnp.where(active, reward, 0.0)
         length = length + active.astype(jnp.int32)
-        ended = active & (terminated | truncated_at(state2, env_params) | (length >= max_steps))
-        ends_at = jnp.where(ended, episode, n_episodes)
+        ended = active & (terminated | truncated_at(state2) | (length >= max_steps))
+        ends_at = jnp.where(ended, e, n_ep)
         out_ret, out_len = out
         out = (out_ret.at[ends_at].set(ret, mode="drop"), out_len.at[ends_at].set(length, mode="drop"))
-        played = played + ended.astype(jnp.int32)
-        restart = ended & (played < q)
-
-        # The next episode's reset where a slot restarts: computed only when some slot (of
-        # any lane, under the trainer's vmaps) restarts (`where_any`).
-        nxt = jnp.minimum(slot_ids * q + played, n_episodes - 1)
-        obs2, state2 = jax.vmap(lambda r, old, k: where_any(env.reset, r, old, k, env_params))(
-            restart, (obs2, state2), reset_keys[nxt])
+        # Slots whose episode ended take the next queue positions, in slot order.
+        pos = jnp.where(ended, nxt + jnp.cumsum(ended) - 1, pos)
+        nxt = nxt + ended.sum(dtype=jnp.int32)
+        # The restarting slots' next episodes: start states computed only when some slot
+        # restarts (`where_any`: one branch also under vmaps of this loop).
+        restart = ended & (pos < n_play)
+        state2 = jax.vmap(lambda r, old, k: where_any(start1, r, old, k))(
+            restart, state2, reset_keys[episode_at(pos)])
         length = jnp.where(ended, 0, length)
         ret = jnp.where(ended, 0.0, ret)
-        return t + 1, obs2, state2, played, length, ret, out, (o_buf, a_buf, v_buf)
+        return pos, nxt, state2, observe(state2), length, ret, out, (o_buf, a_buf, v_buf)
 
+    state = start(reset_keys[episode_at(slots)])
+    obs = observe(state)
     rec = (
-        jnp.zeros((n_episodes, max_steps, *obs.shape[1:]), obs.dtype) if record else None,
-        jnp.zeros((n_episodes, max_steps, *act_shape[1:]), jnp.int32) if record else None,
-        jnp.zeros((n_episodes, max_steps), bool),
+        jnp.zeros((n_rec, max_steps, *obs.shape[1:]), obs.dtype) if n_rec else None,
+        jnp.zeros((n_rec, max_steps, *spec.shape(1)[1:]), jnp.int32) if n_rec else None,
+        jnp.zeros((n_ep, max_steps), bool),
     )
-    init = (
-        jnp.int32(0), obs, state, jnp.zeros(n_slots, jnp.int32), jnp.zeros(n_slots, jnp.int32),
-        jnp.zeros(n_slots), (jnp.zeros(n_episodes), jnp.zeros(n_episodes, jnp.int32)), rec,
-    )  # fmt: skip
-    carry = jax.lax.while_loop(lambda c: jnp.any(c[3] < q), one_step, init)
+    init = (slots, jnp.int32(n_slots), state, obs, jnp.zeros(n_slots, jnp.int32),
+            jnp.zeros(n_slots), (jnp.zeros(n_ep), jnp.zeros(n_ep, jnp.int32)), rec)  # fmt: skip
+    carry = jax.lax.while_loop(lambda c: jnp.any(c[0] < n_play), one_step, init)
     (ret, length), (o, a, v) = carry[6], carry[7]
-    return EvalResult(returns=ret, lengths=length, obs=o, actions=a, valid=v)
+    per_policy = lambda x: None if x is None else x.reshape(-1, n_episodes, *x.shape[1:])  # noqa: E731
+    return EvalResult(returns=per_policy(ret), lengths=per_policy(length), obs=per_policy(o),
+                      actions=per_policy(a), valid=per_policy(v))  # fmt: skip
 
 
 def evaluate_policies(
     key: jax.Array,
-    groups: Sequence[tuple[Callable[[Any, jax.Array], jax.Array], Any]],
+    groups: PolicyGroups,
     env: Any,
     env_params: Any,
     *,
@@ -242,41 +370,33 @@ def evaluate_policies(
     episodes_per_slot: int = 1,
 ) -> list[jax.Array]:
     """Many policies, each on `n_episodes` fresh episodes with sampled and with greedy actions,
-    as one `evaluate` over all their episodes side by side (`episodes_per_slot`, a divisor of
-    `n_episodes`: as in `evaluate`).
+    as one `evaluate_pool` over all their episodes, in `1 / episodes_per_slot` (a divisor of
+    `n_episodes`) as many slots as episodes.
 
     `groups` holds `(apply, params)` pairs, one per network kind: `apply(p, obs_batch) ->
-    logits` and `params` a stack of `P_g` parameter sets (a leading axis). The episodes are laid
-    out group by group, policy by policy, sampled then greedy, and each policy's network sees
-    only its own episodes' observations. Returns one `(P_g, 2, n_episodes)` array per group:
-    `[:, 0]` sampled, `[:, 1]` greedy. Every episode draws its own reset and action keys from
-    `key`, so the returns are independent episodes of each policy, as if evaluated alone. One
-    loop (rather than a vmap over policies and modes, which compiles several times slower)."""
+    logits` and `params` a stack of `P_g` parameter sets (a leading axis). Returns one
+    `(P_g, 2, n_episodes)` array per group: `[:, 0]` sampled, `[:, 1]` greedy. Every episode
+    draws its own reset and action keys from `key`, so the returns are independent episodes of
+    each policy, as if evaluated alone. One loop (rather than a vmap over policies and modes,
+    which compiles several times slower)."""
     if n_episodes % episodes_per_slot:
         raise ValueError(f"episodes_per_slot = {episodes_per_slot!r}: expected a divisor of "
                          f"n_episodes = {n_episodes}")  # fmt: skip
     sizes = [jax.tree.leaves(params)[0].shape[0] for _, params in groups]
-    per_policy = 2 * n_episodes
-    total = sum(sizes) * per_policy
-    greedy = jnp.tile(jnp.repeat(jnp.array([False, True]), n_episodes), sum(sizes))
-    rows = per_policy // episodes_per_slot  # a policy's rows of the batch (its slots)
-
-    def logits_fn(obs: jax.Array) -> jax.Array:
-        out, start = [], 0
-        for (apply, params), n_p in zip(groups, sizes, strict=True):
-            o = obs[start : start + n_p * rows].reshape(n_p, rows, *obs.shape[1:])
-            logits = jax.vmap(apply)(params, o)
-            out.append(logits.reshape(n_p * rows, *logits.shape[2:]))
-            start += n_p * rows
-        return jnp.concatenate(out)
+    # each policy twice in a row (sampled, greedy), as two policies of `evaluate_pool`
+    twice = [(apply, jax.tree.map(lambda x: jnp.repeat(x, 2, axis=0), params)) for apply, params in groups]
+    n_pol = 2 * sum(sizes)
+    greedy = jnp.tile(jnp.array([False, True]), sum(sizes))
 
     def run(k):
-        return evaluate(k, logits_fn, env, env_params, n_episodes=total, max_steps=max_steps,
-                        action_spec=action_spec, greedy=greedy,
-                        episodes_per_slot=episodes_per_slot).returns  # fmt: skip
+        return evaluate_pool(
+            jax.random.split(k, n_pol), twice, env, env_params, n_episodes=n_episodes,
+            max_steps=max_steps, action_spec=action_spec, greedy=greedy,
+            n_slots=n_pol * n_episodes // episodes_per_slot,
+        ).returns  # fmt: skip
 
     returns = jax.jit(run)(key)
-    bounds = np.cumsum([0, *sizes]) * per_policy
+    bounds = np.cumsum([0, *sizes]) * 2
     return [
         returns[a:b].reshape(n_p, 2, n_episodes)
         for a, b, n_p in zip(bounds[:-1], bounds[1:], sizes, strict=True)
@@ -285,9 +405,10 @@ def evaluate_policies(
 
 @dataclass(frozen=True)
 class EvalProtocol:
-    """How the trainer evaluates a policy during training: `n_episodes` fresh episodes of at
-    most `max_steps` steps on the run's own env, greedy or sampled, in slots of
-    `episodes_per_slot` episodes (`evaluate`). The agent and the expert use the same one."""
+    """How the trainer evaluates its policies during training: `n_episodes` fresh episodes of
+    at most `max_steps` steps each on the run's own env, greedy or sampled, all the seeds'
+    agents' and experts' episodes in one pool of env slots, `episodes_per_slot` episodes per
+    slot on average (`evaluate_pool`, `play`)."""
 
     env: Any
     env_params: Any
@@ -310,14 +431,18 @@ class EvalProtocol:
             episodes_per_slot=config.eval_episodes_per_slot,
         )  # fmt: skip
 
-    def __call__(
-        self, key: jax.Array, logits_fn: Callable[[jax.Array], jax.Array], *, record: bool = False
+    def play(
+        self, keys: jax.Array, groups: PolicyGroups, *, play: jax.Array | None = None, record: int = 0,
     ) -> EvalResult:  # fmt: skip
-        """`evaluate` of the policy `logits_fn(obs_batch) -> logits` under this protocol."""
-        return evaluate(
-            key, logits_fn, self.env, self.env_params, n_episodes=self.n_episodes,
+        """`evaluate_pool` of `P` policies under this protocol (`keys` `(P, 2)`, `groups`,
+        `play` and `record` as there), in `P * n_episodes / episodes_per_slot` slots: the
+        policies' episodes take the slots as the pool's queue gives them. Leading axes
+        `(P, n_episodes)`."""
+        n_pol = jnp.shape(keys)[0]
+        return evaluate_pool(
+            keys, groups, self.env, self.env_params, n_episodes=self.n_episodes,
             max_steps=self.max_steps, action_spec=self.action_spec, greedy=self.greedy,
-            record=record, episodes_per_slot=self.episodes_per_slot,
+            n_slots=n_pol * self.n_episodes // self.episodes_per_slot, play=play, record=record,
         )  # fmt: skip
 
 
@@ -336,22 +461,13 @@ class EvalState:
                    n_evals=jnp.int32(0))  # fmt: skip
 
 
-def evaluate_agent(
-    protocol: EvalProtocol,
-    state: EvalState,
-    logits_fn: Callable[[jax.Array], jax.Array],
-    agent_params: Any,
-    *,
-    key: jax.Array,
-    on: bool | jax.Array,
-    record: bool,
-) -> tuple[EvalState, EvalResult, dict[str, jax.Array]]:
-    """One evaluation of the agent `logits_fn` (its parameters `agent_params`) in lanes whose
-    switch `on` is set (lanes that train PPO): its episodes (`record`: with the trajectories,
-    which the synergy's dataset may grow from), the best weights kept, and the metrics
+def record_agent_evaluation(
+    state: EvalState, res: EvalResult, agent_params: Any, *, on: bool | jax.Array
+) -> tuple[EvalState, dict[str, jax.Array]]:
+    """One evaluation of the agent (its episodes `res`, its parameters `agent_params`) in lanes
+    whose switch `on` is set (lanes that train PPO): the best weights kept, and the metrics
     `eval_return`, `eval_length` (means over the episodes; NaN in the other lanes)."""
     nan = jnp.float32(jnp.nan)
-    res = protocol(key, logits_fn, record=record)
     mean = res.returns.mean()
     better = lane_and(on, mean > state.best_agent_return)
     state = state.replace(
@@ -360,4 +476,4 @@ def evaluate_agent(
     )
     metrics = {"eval_return": lane_where(on, mean, nan),
                "eval_length": lane_where(on, res.lengths.mean(), nan)}  # fmt: skip
-    return state, res, metrics
+    return state, metrics

@@ -18,6 +18,7 @@ and, for ppo_dynamic_bc, the expert dataset grows and the expert is retrained
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -30,14 +31,17 @@ from synjax.agents.config import AlgorithmConfig, Hyperparams, LaneValues
 from synjax.agents.evaluation import (
     AGENT_EVAL_METRICS,
     EvalProtocol,
+    EvalResult,
     EvalState,
-    evaluate_agent,
+    record_agent_evaluation,
 )
 from synjax.agents.lanes import lane_select, lane_where
 from synjax.agents.networks import ActionSpec, ActorCritic
 
 RECENT_EPISODES = 100  # the paper's curve: mean over the last 100 finished episodes
 Metrics = dict[str, jax.Array]
+# Runs a function of arrays with a leading seed axis on blocks of seeds (e.g. one per device).
+SeedMap = Callable[[Callable[..., Any]], Callable[..., Any]]
 # What an evaluation reports (NaN at updates without one): the agent's, then the synergy's.
 EVAL_METRICS = AGENT_EVAL_METRICS + synergy.EXPERT_METRICS
 
@@ -230,9 +234,7 @@ class Trainer:
         obs_space = env.observation_space(env_params)
         self.obs_shape = tuple(obs_space.shape)
         self.eval_protocol = EvalProtocol.of(config, env, env_params, self.action_spec)
-        self.expert = synergy.ExpertSetup.build(
-            config, env, env_params, self.action_spec, self.lanes, self.eval_protocol
-        )
+        self.expert = synergy.ExpertSetup.build(config, env, env_params, self.action_spec, self.lanes)
 
     # -- pure pieces ---------------------------------------------------------------------
     def ppo_metric_names(self) -> tuple[str, ...]:
@@ -404,29 +406,95 @@ class Trainer:
             metrics = nan_metrics
         return carry.replace(update=carry.update + 1), metrics, k_eval
 
-    def _eval_part(
-        self, carry: TrainCarry, hp: Hyperparams, key: jax.Array
-    ) -> tuple[TrainCarry, Metrics]:
-        """The evaluation step of one seed: the agent (`evaluate_agent`, in lanes that train
-        PPO), then the synergy's expert step with the agent's episodes (`synjax.agents.synergy`).
-        Returns the carry and the `EVAL_METRICS`."""
+    def _eval_inputs(self, carry: TrainCarry, hp: Hyperparams, key: jax.Array):
+        """One seed's evaluation inputs: `(policies, retrain_key)`, where `policies` holds one
+        `(params, key, plays)` triple per network the program evaluates (the agent where some
+        lane trains PPO, then the expert where some lane has one); `plays` is the lane's switch
+        (a bool array), so a lane evaluates only the policies its method reports."""
         k_agent, k_expert, k_retrain = jax.random.split(key, 3)
-        m = {k: jnp.float32(jnp.nan) for k in EVAL_METRICS}
-        ev, agent = carry.evaluation, None
+        policies = []
         if self.lanes.any("ppo_updates"):
-            network, params = self.network, carry.params
-            ev, agent, agent_metrics = evaluate_agent(
-                self.eval_protocol, ev, lambda o: network.apply(params, o)[0], params,
-                key=k_agent, on=self.lanes.switch("ppo_updates", hp),
-                record=self.expert.selects_by_returns(),
-            )  # fmt: skip
+            on = jnp.asarray(self.lanes.switch("ppo_updates", hp), bool)
+            policies.append((carry.params, k_agent, on))
+        if self.lanes.any("has_expert"):
+            on = jnp.asarray(self.lanes.switch("has_expert", hp), bool)
+            policies.append((carry.synergy.expert_params, k_expert, on))
+        return tuple(policies), k_retrain
+
+    def _play_evaluations(self, policies) -> tuple[EvalResult, ...]:
+        """The episodes of `_eval_inputs`' policies for a block of seeds (a leading seed axis on
+        every leaf): one `EvalProtocol.play` over all of them, so that the env slots go to
+        whichever seed's and network's episodes are still to play. One `EvalResult` per
+        network, with the leading seed axis; the agent's episodes are recorded where the
+        synergy grows its dataset from them."""
+        applies = []
+        if self.lanes.any("ppo_updates"):
+            network = self.network
+            applies.append(lambda p, o: network.apply(p, o)[0])
+        if self.lanes.any("has_expert"):
+            applies.append(self.expert.network.apply)
+        if not policies:
+            return ()
+        n_seeds = jax.tree.leaves(policies)[0].shape[0]
+        groups = [(apply, params) for apply, (params, _, _) in zip(applies, policies, strict=True)]
+        keys = jnp.concatenate([k for _, k, _ in policies])
+        plays = jnp.concatenate([on for _, _, on in policies])
+        record = n_seeds if self.lanes.any("ppo_updates") and self.expert.selects_by_returns() else 0
+        res = self.eval_protocol.play(keys, groups, play=plays, record=record)
+        out = []
+        for i in range(len(policies)):
+            rows = lambda x, i=i: x[i * n_seeds : (i + 1) * n_seeds]  # noqa: E731
+            recorded = record and i == 0
+            out.append(res.replace(
+                returns=rows(res.returns), lengths=rows(res.lengths), valid=rows(res.valid),
+                obs=res.obs if recorded else None, actions=res.actions if recorded else None,
+            ))  # fmt: skip
+        return tuple(out)
+
+    def _eval_after(
+        self, carry: TrainCarry, hp: Hyperparams, results: tuple[EvalResult, ...], key: jax.Array
+    ) -> tuple[TrainCarry, Metrics]:
+        """One seed's evaluation step given its episodes (`_play_evaluations`): the agent's
+        record (`record_agent_evaluation`, in lanes that train PPO), then the synergy's expert
+        step with the agent's and the expert's episodes (`synjax.agents.synergy`). `key`
+        retrains the expert. Returns the carry and the `EVAL_METRICS`."""
+        m = {k: jnp.float32(jnp.nan) for k in EVAL_METRICS}
+        ev, agent, expert = carry.evaluation, None, None
+        results = list(results)
+        if self.lanes.any("ppo_updates"):
+            agent = results.pop(0)
+            ev, agent_metrics = record_agent_evaluation(
+                ev, agent, carry.params, on=self.lanes.switch("ppo_updates", hp)
+            )
             m.update(agent_metrics)
-        syn, expert_metrics = self.expert.after_agent_evaluation(
-            carry.synergy, agent, hp, key=k_expert, retrain_key=k_retrain
+        if self.lanes.any("has_expert"):
+            expert = results.pop(0)
+        syn, expert_metrics = self.expert.after_evaluation(
+            carry.synergy, agent, expert, hp, retrain_key=key
         )
         m.update(expert_metrics)
         ev = ev.replace(n_evals=ev.n_evals + 1)
         return carry.replace(evaluation=ev, synergy=syn), m
+
+    def _eval_part(
+        self, carry: TrainCarry, hp: Hyperparams, key: jax.Array
+    ) -> tuple[TrainCarry, Metrics]:
+        """The evaluation step of one seed (`_eval_inputs`, `_play_evaluations`,
+        `_eval_after`). Returns the carry and the `EVAL_METRICS`."""
+        policies, k_retrain = self._eval_inputs(carry, hp, key)
+        one = lambda tree: jax.tree.map(lambda x: x[None], tree)  # noqa: E731
+        results = jax.tree.map(lambda x: x[0], self._play_evaluations(one(policies)))
+        return self._eval_after(carry, hp, results, k_retrain)
+
+    def _eval_seeds(
+        self, carry: TrainCarry, hp: Hyperparams, keys: jax.Array, seed_map: SeedMap | None
+    ) -> tuple[TrainCarry, Metrics]:
+        """The evaluation step of every seed (a leading seed axis): the seeds' episodes are
+        one pool (`_play_evaluations`), per block of seeds that `seed_map` gives it (the
+        runner's: one block per device), all seeds at once without one."""
+        policies, k_retrain = jax.vmap(self._eval_inputs)(carry, hp, keys)
+        play = self._play_evaluations if seed_map is None else seed_map(self._play_evaluations)
+        return jax.vmap(self._eval_after)(carry, hp, play(policies), k_retrain)
 
     def _record(self, carry: TrainCarry, metrics: Metrics) -> Metrics:
         mean_ret, mean_len = carry.stats.means()
@@ -457,6 +525,7 @@ class Trainer:
         n_updates: int,
         start: jax.Array | int | None = None,
         seeds: bool = False,
+        seed_map: SeedMap | None = None,
     ) -> tuple[TrainCarry, Metrics]:
         """Updates `start .. start + n_updates - 1` as one `lax.scan`.
 
@@ -468,7 +537,9 @@ class Trainer:
         leading seed axis: the per-seed pieces are vmapped, and the evaluation `cond` is taken
         once for all seeds, since it depends only on the update index (a `cond` inside `vmap`
         would run the evaluation at every update). Metrics: `(n_updates,)` arrays, or
-        `(n_updates, n_seeds)` with `seeds=True`.
+        `(n_updates, n_seeds)` with `seeds=True`. The seeds' evaluations share one pool of
+        env slots (`_eval_seeds`); `seed_map(f)` runs `f` (a function of arrays with a leading
+        seed axis) on blocks of seeds, as the runner does per device (default: all at once).
         """
         hp = self.default_hyperparams() if hp is None else hp
         vm = jax.vmap if seeds else (lambda f: f)
@@ -476,7 +547,10 @@ class Trainer:
 
         def one_update(carry, u):
             carry, metrics, k_eval = vm(self._train_part)(carry, hp)
-            evaluate = lambda c: vm(self._eval_part)(c, hp, k_eval)
+            if seeds:
+                evaluate = lambda c: self._eval_seeds(c, hp, k_eval, seed_map)
+            else:
+                evaluate = lambda c: self._eval_part(c, hp, k_eval)
             carry, eval_metrics = _cond_else_nan(self.eval_due(u), evaluate, carry)
             return carry, vm(self._record)(carry, {**metrics, **eval_metrics})
 

@@ -7,10 +7,10 @@ provides the pure pieces the trainer calls:
   demonstrations (`bc_init_epochs`), the dataset D_E, w3 = w3_init (0 for `ppo`).
 * `targets(state, obs, key)`: the expert's action-loss targets on a batch: its logits
   ("soft", the paper's H(pi_E, pi)) or one-hot logits of its argmax / a sample (reference code).
-* `after_agent_evaluation(state, agent, hp, ...)`, called by the trainer when an
-  `eval_interval` boundary falls inside an update, right after it evaluated the agent
-  (`synjax.agents.evaluation.evaluate_agent`, whose episodes it receives): evaluate the expert
-  on its own env states and keep its best weights; switch w3 to w3_final for good once the
+* `after_evaluation(state, agent, expert, hp, ...)`, called by the trainer when an
+  `eval_interval` boundary falls inside an update, with the episodes it played of the agent
+  and of the expert (one pool for both, `synjax.agents.evaluation.evaluate_pool`): keep the
+  expert's best weights; switch w3 to w3_final for good once the
   agent's mean evaluation return beats the expert's (`w3_switch`); for ppo_dynamic_bc append
   the agent's evaluation trajectories whose return exceeds T_reward to D_E (dedup optional)
   and, only if rows were added, retrain the expert for `bc_retrain_epochs` on the latest
@@ -42,7 +42,7 @@ from synjax.agents.config import (
     Hyperparams,
     LaneValues,
 )
-from synjax.agents.evaluation import EvalProtocol, EvalResult
+from synjax.agents.evaluation import EvalResult
 from synjax.agents.lanes import lane_and, lane_not, lane_select, lane_where
 from synjax.agents.networks import ActionSpec, PolicyNet
 from synjax.data import buffer
@@ -153,19 +153,17 @@ class ExpertSetup:
     network: PolicyNet | None
     demo_obs: np.ndarray | None
     demo_act: np.ndarray | None
-    protocol: EvalProtocol | None  # how the expert is evaluated (the agent's protocol)
     lanes: LaneValues
     initial_weights: Any = None  # the expert's given weights (config.expert_init), or None
 
     @classmethod
     def build(
         cls, config: AlgorithmConfig, env: Any, env_params: Any, action_spec: ActionSpec,
-        lanes: LaneValues, protocol: EvalProtocol,
+        lanes: LaneValues,
     ) -> ExpertSetup:  # fmt: skip
-        """The setup for `config`; `protocol` evaluates the expert (the trainer's, which
-        evaluates the agent with it too)."""
+        """The setup for `config`, serving the program's `lanes`."""
         common = dict(config=config, env=env, env_params=env_params, action_spec=action_spec,
-                      protocol=protocol, lanes=lanes)  # fmt: skip
+                      lanes=lanes)  # fmt: skip
         if not lanes.any("has_expert"):
             return cls(network=None, demo_obs=None, demo_act=None, **common)
         _, obs, act = load_demos_for(config, env, env_params)
@@ -244,25 +242,24 @@ class ExpertSetup:
             out = jnp.where(hp.action_target == ACTION_TARGETS.index(t), make[t](), out)
         return out
 
-    def after_agent_evaluation(
-        self, state: SynergyState, agent: EvalResult | None, hp: Hyperparams, *,
-        key: jax.Array, retrain_key: jax.Array,
+    def after_evaluation(
+        self, state: SynergyState, agent: EvalResult | None, expert: EvalResult | None,
+        hp: Hyperparams, *, retrain_key: jax.Array,
     ) -> tuple[SynergyState, dict[str, jax.Array]]:  # fmt: skip
-        """The synergy's part of an evaluation (module docstring), after the trainer evaluated
-        the agent: `agent` holds those episodes (recorded where `selects_by_returns`),
-        None in programs where no lane trains PPO. `key` draws the expert's episodes,
-        `retrain_key` its retraining. Returns the state and the `EXPERT_METRICS`."""
+        """The synergy's part of an evaluation (module docstring), after the trainer played
+        the episodes: `agent` holds the agent's (recorded where `selects_by_returns`), None in
+        programs where no lane trains PPO; `expert` the expert's (played in lanes with an
+        expert), None in programs without one. `retrain_key` draws the retraining. Returns
+        the state and the `EXPERT_METRICS`."""
         lanes = self.lanes
         nan = jnp.float32(jnp.nan)
         has_expert = lanes.switch("has_expert", hp)
         m = {k: nan for k in EXPERT_METRICS}
         m.update(rows_added=jnp.float32(0), expert_retrained=jnp.float32(0))
         if lanes.any("has_expert"):
-            net, params = self.network, state.expert_params
-            eres = self.protocol(key, lambda o: net.apply(params, o), record=False)
-            expert_mean = eres.returns.mean()
+            expert_mean = expert.returns.mean()
             m.update(expert_eval_return=lane_where(has_expert, expert_mean, nan),
-                     expert_eval_length=lane_where(has_expert, eres.lengths.mean(), nan))  # fmt: skip
+                     expert_eval_length=lane_where(has_expert, expert.lengths.mean(), nan))  # fmt: skip
             better = lane_and(has_expert, expert_mean > state.best_expert_return)
             state = state.replace(
                 best_expert_return=jnp.where(better, expert_mean, state.best_expert_return),

@@ -43,6 +43,18 @@ def lane_sharding(n_lanes: int) -> NamedSharding | None:
     return NamedSharding(Mesh(np.array(devices), ("seeds",)), P("seeds"))
 
 
+def lane_block_map(sharding: NamedSharding | None):
+    """The trainer's `seed_map` for lanes placed by `sharding`: `f` (a function of arrays with
+    a leading lane axis) runs on each device's block of lanes (`jax.shard_map`), so work that
+    mixes lanes (the evaluation's shared pool of env slots) stays on the device that holds
+    them; None (all lanes at once) on a single device."""
+    if sharding is None:
+        return None
+    spec = sharding.spec
+    return lambda f: jax.shard_map(f, mesh=sharding.mesh, in_specs=spec, out_specs=spec,
+                                   check_vma=False)  # fmt: skip
+
+
 def padded_lanes(n_lanes: int) -> int:
     """The lane count rounded up to a multiple of the device count."""
     d = jax.device_count()

@@ -35,7 +35,14 @@ from synjax.agents.config import (
 )
 from synjax.run_lock import RunDirLock
 from synjax.runner.checkpoints import _Checkpointer, _restore_newest
-from synjax.runner.lanes import _gather, _Lanes, _put, lane_sharding, program_inputs
+from synjax.runner.lanes import (
+    _gather,
+    _Lanes,
+    _put,
+    lane_block_map,
+    lane_sharding,
+    program_inputs,
+)
 from synjax.runner.progress import _advance, _progress
 from synjax.runner.results import RunResult, SweepResult
 from synjax.runner.run_dir import (
@@ -214,7 +221,8 @@ def _program(configs: dict[str, TrainConfig], hparams: Hyperparams | None) -> _P
     # Every chunk is the same program; updates past the end are no-ops, dropped in `_chunk`.
     chunk_len = min(base.chunk_updates, base.n_updates)
     chunk_fn = jax.jit(
-        lambda c, h, start: trainer.run(c, h, chunk_len, start, seeds=True),
+        lambda c, h, start: trainer.run(c, h, chunk_len, start, seeds=True,
+                                        seed_map=lane_block_map(sharding)),
         donate_argnums=0,
         out_shardings=(sharding, out_metrics),
     )

@@ -1,12 +1,14 @@
 """`evaluate` (a while_loop that stops when every episode has ended) against a plain loop."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import synjax
-from synjax.agents.evaluation import EvalResult, EvalState, evaluate, evaluate_agent
+from synjax.agents.evaluation import EvalResult, EvalState, evaluate, record_agent_evaluation
 from synjax.agents.networks import ActionSpec
 
 
@@ -71,39 +73,68 @@ def test_evaluate_without_recording_has_no_trajectories():
     assert np.all(np.asarray(res.lengths) == np.asarray(res.valid).sum(1))
 
 
-# The River twin is slow (CI time): CliffCircular checks the layout, and River's multi-discrete
-# actions go through the same evaluate in test_evaluate_matches_the_plain_loop.
+def _alone(key, logits1, env, params, i, n, max_steps, spec, greedy):
+    """Episode `i` of the `n` a policy plays with `key` in `evaluate_pool`, played alone, step
+    by step in Python from the pool's documented keys: `(return, length, observations)`."""
+    k_reset, k_run = jax.random.split(key)
+    obs, state = env.reset(jax.random.split(k_reset, n)[i], params)
+    k_episode = jax.random.split(k_run, n)[i]
+    step = jax.jit(env.step_env)
+    ret, seen = 0.0, []
+    for t in range(max_steps):
+        k_act, k_env = jax.random.split(jax.random.fold_in(k_episode, t))
+        dist = spec.distribution(logits1(obs))
+        action = dist.mode() if greedy else dist.sample(seed=k_act)
+        seen.append(np.asarray(obs))
+        obs, state, r, term, _ = step(k_env, state, action, params)
+        ret += float(r)
+        if bool(term) or bool(env.is_truncated(state, params)):
+            break
+    return np.float32(ret), t + 1, np.stack(seen)
+
+
 @pytest.mark.parametrize("env_id,kw", [
     ("CliffCircular-v0", {}),
     pytest.param("River-v0", {"obs_mode": "state"}, marks=pytest.mark.slow),
 ])  # fmt: skip
-def test_evaluate_policies_is_each_policy_on_its_own_episodes(env_id, kw):
-    """Two network kinds (linear, and tanh of linear), 2 + 1 policies, 3 episodes per policy and
-    mode: the result is the plain loop over all 18 episodes side by side, each episode acting
-    with its own policy, greedy in its greedy half."""
-    from synjax.agents.evaluation import evaluate_policies
+def test_pool_plays_each_episode_as_alone(env_id, kw):
+    """Three policies of two network kinds, 5 episodes each, in 4 slots sharing the queue, the
+    middle policy not played, the first recorded: every played episode is the one its policy
+    plays alone from the pool's keys (return, length, recorded observations), greedy and
+    sampled; the unplayed rows are empty; and a policy in the pool gives what it gives alone."""
+    from synjax.agents.evaluation import evaluate_pool
 
     env, params = synjax.make(env_id, **kw)
     spec = ActionSpec.of(env.action_space(params))
     d = env.observation_space(params).shape[0]
-    lin = jax.random.normal(jax.random.key(3), (2, d, spec.n_logits))
-    tanh = jax.random.normal(jax.random.key(4), (1, d, spec.n_logits))
-    groups = [(lambda w, o: o @ w, lin), (lambda w, o: jnp.tanh(o @ w), tanh)]
-    n, max_steps, key = 3, 16, jax.random.key(11)
-    got = [np.asarray(r) for r in evaluate_policies(key, groups, env, params, n_episodes=n,
-                                                    max_steps=max_steps, action_spec=spec)]
-    assert [g.shape for g in got] == [(2, 2, n), (1, 2, n)]
-    # The layout: policy by policy, sampled episodes then greedy ones.
-    ws = [(f, w) for f, stack in groups for w in stack]
-    def logits_fn(obs):
-        rows = obs.reshape(len(ws), 2 * n, d)
-        return jnp.concatenate([f(w, rows[i]) for i, (f, w) in enumerate(ws)])
-    greedy = np.tile(np.repeat([False, True], n), len(ws))
-    ret, *_ = _reference(key, logits_fn, env, params, len(ws) * 2 * n, max_steps, spec, greedy)
-    ret = ret.reshape(len(ws), 2, n)
-    np.testing.assert_allclose(got[0], ret[:2], atol=1e-5)
-    np.testing.assert_allclose(got[1], ret[2:], atol=1e-5)
-    assert len(np.unique(ret)) > 2  # the episodes differ: not one episode repeated
+    lin = 2.0 * jax.random.normal(jax.random.key(3), (2, d, spec.n_logits))
+    tanh = 2.0 * jax.random.normal(jax.random.key(4), (1, d, spec.n_logits))
+    groups = [(lambda w, o: o @ w, lin), (lambda w, o: 3.0 * jnp.tanh(o @ w), tanh)]
+    policies = [(f, w) for f, stack in groups for w in stack]
+    n, max_steps = 5, 24
+    keys = jax.random.split(jax.random.key(11), 3)
+    play = jnp.array([True, False, True])
+    for greedy in (True, False):
+        res = jax.jit(functools.partial(
+            evaluate_pool, groups=groups, env=env, env_params=params, n_episodes=n,
+            max_steps=max_steps, action_spec=spec, greedy=greedy, n_slots=4, play=play,
+            record=1))(keys)  # fmt: skip
+        ret, length = np.asarray(res.returns), np.asarray(res.lengths)
+        assert ret.shape == (3, n) and res.obs.shape[:3] == (1, n, max_steps)
+        assert (ret[1] == 0).all() and (length[1] == 0).all() and not np.asarray(res.valid[1]).any()
+        for p in (0, 2):
+            f, w = policies[p]
+            for i in range(n):
+                r, t, seen = _alone(keys[p], functools.partial(f, w), env, params, i, n, max_steps,
+                                    spec, greedy)  # fmt: skip
+                assert length[p, i] == t and np.asarray(res.valid)[p, i].sum() == t, (greedy, p, i)
+                np.testing.assert_allclose(ret[p, i], r, atol=1e-4, err_msg=f"{greedy} {p} {i}")
+                if p == 0:
+                    np.testing.assert_allclose(np.asarray(res.obs)[0, i, :t], seen, atol=1e-6)
+        assert len(np.unique(ret[[0, 2]])) > 2  # the episodes differ: not one repeated
+        alone = evaluate_pool(keys[2:], groups[1:], env, params, n_episodes=n,
+                              max_steps=max_steps, action_spec=spec, greedy=greedy, n_slots=2)
+        np.testing.assert_array_equal(np.asarray(alone.returns)[0], ret[2])
 
 
 def _linear_policy(env, params, seed, scale=2.0):
@@ -190,27 +221,23 @@ def test_evaluate_policies_in_slots_keeps_each_policy_on_its_own_episodes():
     assert len(np.unique(plain[:, 1])) > 1  # the policies' episodes differ
 
 
-def test_evaluate_agent_keeps_the_best_weights_in_lanes_that_train_ppo():
-    """`evaluate_agent` with a scripted protocol: the best weights follow the highest mean
-    return where the lane switch is on; an off lane keeps them and reports NaN."""
-    means = iter([-5.0, -9.0, 2.0])
+def test_record_agent_evaluation_keeps_the_best_weights_in_lanes_that_train_ppo():
+    """The best weights follow the highest mean return where the lane switch is on; an off
+    lane keeps them and reports NaN."""
 
-    def protocol(key, logits_fn, *, record=False):
-        r = jnp.full((4,), next(means), jnp.float32)
-        return EvalResult(returns=r, lengths=jnp.full((4,), 7, jnp.int32), obs=None,
-                          actions=None, valid=jnp.ones((4, 7), bool))  # fmt: skip
+    def episodes(mean):
+        return EvalResult(returns=jnp.full((4,), mean, jnp.float32), lengths=jnp.full((4,), 7, jnp.int32),
+                          obs=None, actions=None, valid=jnp.ones((4, 7), bool))  # fmt: skip
 
     state = EvalState.initial({"w": jnp.zeros(2)})
     seen = []
-    for i in range(3):
+    for i, mean in enumerate([-5.0, -9.0, 2.0]):
         params = {"w": jnp.full(2, float(i + 1))}
-        state, res, m = evaluate_agent(protocol, state, None, params, key=jax.random.key(i),
-                                       on=jnp.bool_(True), record=False)  # fmt: skip
+        state, m = record_agent_evaluation(state, episodes(mean), params, on=jnp.bool_(True))
         seen.append((float(state.best_agent_return), float(state.best_agent_params["w"][0])))
-        assert float(m["eval_length"]) == 7 and float(m["eval_return"]) == float(res.returns[0])
+        assert float(m["eval_length"]) == 7 and float(m["eval_return"]) == mean
     assert seen == [(-5.0, 1.0), (-5.0, 1.0), (2.0, 3.0)]
-    means = iter([50.0])
-    off, _, m = evaluate_agent(protocol, state, None, {"w": jnp.full(2, 9.0)},
-                               key=jax.random.key(5), on=jnp.bool_(False), record=False)  # fmt: skip
+    off, m = record_agent_evaluation(state, episodes(50.0), {"w": jnp.full(2, 9.0)},
+                                     on=jnp.bool_(False))  # fmt: skip
     assert float(off.best_agent_return) == 2.0 and float(off.best_agent_params["w"][0]) == 3.0
     assert np.isnan(float(m["eval_return"])) and np.isnan(float(m["eval_length"]))

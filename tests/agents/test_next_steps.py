@@ -58,8 +58,7 @@ def _setup(multi: bool, filters=("advantage",)):
     lanes = LaneValues(methods=frozenset({"ppo_static_bc"}), action_targets=frozenset({"soft"}),
                        w3_switches=frozenset({"beat_expert"}), action_filters=frozenset(filters))  # fmt: skip
     return ExpertSetup(config=TrainConfig(), env=None, env_params=None, action_spec=spec,
-                       network=None, demo_obs=None, demo_act=None, protocol=None,
-                       lanes=lanes)  # fmt: skip
+                       network=None, demo_obs=None, demo_act=None, lanes=lanes)  # fmt: skip
 
 
 def test_action_filter_keeps_the_states_where_the_expert_looks_better():

@@ -208,27 +208,27 @@ def test_dynamic_high_t_reward_adds_nothing(steppers, runs):
 
 # ------------------------------------------------- the evaluation step, scripted returns
 class ScriptedEval:
-    """Replaces `EvalProtocol.__call__`: scripted mean returns, the agent's then the expert's
-    at each evaluation (the order in which the trainer evaluates them)."""
+    """Replaces `EvalProtocol.play`: scripted mean returns, the agent's then the expert's at
+    each evaluation (the order of the trainer's policies), for one seed."""
 
     def __init__(self, agent, expert, T=3, obs_shape=(25,), seed=0):
-        self.calls = [r for pair in zip(agent, expert, strict=True) for r in pair]
+        self.calls = [[a, e] for a, e in zip(agent, expert, strict=True)]
         self.T, self.obs_shape = T, obs_shape
         self.rng = np.random.default_rng(seed)
 
-    def __call__(self, protocol, key, logits_fn, *, record=False):
-        n = protocol.n_episodes
-        r = self.calls.pop(0)
-        rets = np.full(n, r, np.float32) if np.isscalar(r) else np.asarray(r, np.float32)
+    def __call__(self, protocol, keys, groups, *, play=None, record=0):
+        n, pair = protocol.n_episodes, self.calls.pop(0)
+        assert len(groups) == 2 and jnp.shape(keys)[0] == 2  # one seed: agent, expert
+        rets = np.stack([np.full(n, r, np.float32) if np.isscalar(r) else np.asarray(r, np.float32)
+                         for r in pair])  # fmt: skip
         obs = act = None
         if record:  # distinct real-valued observations: never duplicates
-            obs = jnp.asarray(self.rng.normal(size=(n, self.T) + self.obs_shape), jnp.float32)
-            act = jnp.asarray(self.rng.integers(0, 5, (n, self.T)), jnp.int32)
-        valid = jnp.asarray(
-            np.arange(self.T)[None, :] < np.arange(1, n + 1)[:, None] % (self.T + 1)
-        )
+            obs = jnp.asarray(self.rng.normal(size=(record, n, self.T) + self.obs_shape), jnp.float32)
+            act = jnp.asarray(self.rng.integers(0, 5, (record, n, self.T)), jnp.int32)
+        valid = np.arange(self.T)[None, :] < np.arange(1, n + 1)[:, None] % (self.T + 1)
+        valid = jnp.asarray(np.stack([valid, valid]))
         return EvalResult(
-            returns=jnp.asarray(rets), lengths=jnp.sum(valid, 1), obs=obs, actions=act, valid=valid
+            returns=jnp.asarray(rets), lengths=jnp.sum(valid, -1), obs=obs, actions=act, valid=valid
         )
 
 
@@ -236,7 +236,7 @@ def scripted_evals(monkeypatch, trainer, carry, agent, expert, hp=None):
     """The trainer's evaluation step (eagerly) once per scripted pair of mean returns, from
     `carry`: the carries after each, and their metrics."""
     script = ScriptedEval(agent, expert)
-    monkeypatch.setattr(EvalProtocol, "__call__", lambda self, *a, **kw: script(self, *a, **kw))
+    monkeypatch.setattr(EvalProtocol, "play", lambda self, *a, **kw: script(self, *a, **kw))
     hp = trainer.default_hyperparams() if hp is None else hp
     carries, ms = [], []
     for i in range(len(agent)):
