@@ -7,9 +7,10 @@ The policy is a BC expert fitted to the env's demonstrations (the human file on 
 the scripted pilot's 50 x 50 on the river; `synjax.agents.bc.fit_expert`), evaluated as the
 trainer does: `--episodes` (20) episodes of at most `--max-steps` steps, greedy and sampled,
 over `--repeats` keys. For each: the env steps the evaluation computes (`evaluate`: every
-episode's env until the longest episode ends; slots: every slot's env until the longest slot
-ends), the steps that belong to an episode, and the wall time of the compiled evaluation, side
-by side in one run (`--per-slot` episodes per slot for the slotted one).
+episode's env until the longest episode ends; slots: `evaluate_pool`'s slots, each taking the
+next unplayed episode when its own ends, until the last episode ends), the steps that belong to
+an episode, and the wall time of the compiled evaluation, side by side in one run (`--per-slot`
+episodes per slot for the slotted one).
 """
 
 from __future__ import annotations
@@ -66,19 +67,19 @@ def measure(env, params, net, weights, *, n: int, per_slot: int, max_steps: int,
 
     ev = jax.jit(lambda k: evaluate(
         k, lambda o: net.apply(weights, o), env, params, n_episodes=n, max_steps=max_steps,
-        action_spec=net.action_spec, greedy=greedy, episodes_per_slot=per_slot).lengths)  # fmt: skip
+        action_spec=net.action_spec, greedy=greedy, episodes_per_slot=per_slot))  # fmt: skip
     jax.block_until_ready(ev(jax.random.PRNGKey(0)))  # compile
     computed = useful = 0
     t = time.perf_counter()
     for r in range(repeats):
-        lengths = np.asarray(ev(jax.random.PRNGKey(r + 1)))
-        useful += lengths.sum()
-        # evaluate: all n envs until the longest episode ends; slots: the n / s slots' envs
-        # until the slot with the most steps in all ends.
-        computed += (n // per_slot) * lengths.reshape(n // per_slot, per_slot).sum(1).max()
+        res = jax.block_until_ready(ev(jax.random.PRNGKey(r + 1)))
+        useful += np.asarray(res.lengths).sum()
+        # every env (evaluate) or slot (the pool's n / per_slot) at every step of the loop
+        computed += (n // per_slot) * int(res.iterations)
     ms = 1000 * (time.perf_counter() - t) / repeats
     return {"computed": computed / repeats, "useful": useful / repeats,
             "wasted": 1 - useful / computed, "ms": ms}  # fmt: skip
+
 
 if __name__ == "__main__":
     main()

@@ -11,10 +11,11 @@ steps (or `--demos`), as in the paper; the best weights of every method are also
 trained encoder (`python -m synjax.vision.train_vae --env River-v0 --out encoders/river-v0-64`).
 Writes to `results/river_<obs>[_quick]` as `experiments/cliff_circular.py` does.
 
-The full-size camera runs are long on a CPU: run them with `--resume` across sittings
-(`--methods ... --train-only` fills one `--out` piecewise), or on a GPU. Most of a camera run's
-time is its evaluations (`benchmarks/update_profile.py` shows the split). Run times, results and
-figures: docs/river.md.
+Every run checkpoints, so a stopped experiment continues with `--resume` (`--methods ...
+--train-only` fills one `--out` piecewise). The full `latent` experiment runs in about 40
+minutes on 2 CPU cores, about half of it evaluations (`benchmarks/evaluation_pool.py` on its
+checkpoint); `rgb` trains a CNN from pixels and takes several times longer. Run times, results
+and figures: docs/river.md.
 """
 
 from __future__ import annotations

@@ -127,6 +127,23 @@ def test_sweep_directory(sweep):
     assert (d / "checkpoints").is_dir()
 
 
+def test_load_sweep_checkpoint_is_every_lane_in_order(sweep):
+    from synjax.runner import load_sweep_checkpoint
+
+    configs, carry, updates = load_sweep_checkpoint(sweep.run_dir)
+    assert configs == CONFIGS and updates == 6
+    start = 0
+    for name, c in CONFIGS.items():  # each configuration's seeds in a row, as the sweep ran them
+        mine = jax.tree.map(lambda x, s=start, c=c: x[s : s + c.n_seeds], carry)
+        for a, b in zip(jax.tree.leaves(mine.params), jax.tree.leaves(sweep.runs[name].carry.params),
+                        strict=True):  # fmt: skip
+            np.testing.assert_array_equal(a, b, err_msg=name)
+        start += c.n_seeds
+    assert start == jax.tree.leaves(carry)[0].shape[0]
+    with pytest.raises(ValueError, match="not a sweep directory"):
+        load_sweep_checkpoint(sweep.run_dir / "ppo")
+
+
 def test_sweep_resume_is_exact(sweep, tmp_path):
     import shutil
 

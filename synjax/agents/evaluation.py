@@ -41,6 +41,8 @@ class EvalResult:
         obs: (n, T, *obs_shape) the observation before each step (only if recorded).
         actions: (n, T) or (n, T, k).
         valid: (n, T) bool, steps that belong to the episode.
+        iterations: int32, the steps of the loop that played them (each stepped every env or
+            slot), or None: the env steps computed are `iterations * envs or slots`.
     """
 
     returns: jax.Array
@@ -48,6 +50,7 @@ class EvalResult:
     obs: jax.Array | None
     actions: jax.Array | None
     valid: jax.Array
+    iterations: jax.Array | None = None
 
 
 def evaluate(
@@ -131,9 +134,10 @@ def evaluate(
         jnp.zeros(n_episodes, jnp.int32),
         rec,
     )
-    *_, ret, length, (o, a, v) = jax.lax.while_loop(running, one_step, init)
+    t, *_, ret, length, (o, a, v) = jax.lax.while_loop(running, one_step, init)
     swap = lambda x: None if x is None else jnp.swapaxes(x, 0, 1)
-    return EvalResult(returns=ret, lengths=length, obs=swap(o), actions=swap(a), valid=swap(v))
+    return EvalResult(returns=ret, lengths=length, obs=swap(o), actions=swap(a), valid=swap(v),
+                      iterations=t)  # fmt: skip
 
 
 def _choose(dist: Any, greedy: bool | jax.Array, key: jax.Array) -> jax.Array:
@@ -178,7 +182,7 @@ def evaluate_in_slots(
         greedy=jnp.asarray(greedy)[None] if per_episode else greedy,
         n_slots=n_episodes // q, record=1 if record else 0,
     )  # fmt: skip
-    return jax.tree.map(lambda x: x[0], res)
+    return jax.tree.map(lambda x: x[0], res.replace(iterations=None)).replace(iterations=res.iterations)
 
 
 def _slot_env(env: Any, env_params: Any):
@@ -302,7 +306,7 @@ def evaluate_pool(
         return out
 
     def one_step(carry):
-        pos, nxt, state, obs, length, ret, out, rec = carry
+        pos, nxt, state, obs, length, ret, out, rec, it = carry
         active = pos < n_play
         e = episode_at(pos)
         k_act, k_env = jnp.moveaxis(jax.vmap(lambda k, t: jax.random.split(jax.random.fold_in(k, t)))(
@@ -340,7 +344,7 @@ def evaluate_pool(
             restart, state2, reset_keys[episode_at(pos)])
         length = jnp.where(ended, 0, length)
         ret = jnp.where(ended, 0.0, ret)
-        return pos, nxt, state2, observe(state2), length, ret, out, (o_buf, a_buf, v_buf)
+        return pos, nxt, state2, observe(state2), length, ret, out, (o_buf, a_buf, v_buf), it + 1
 
     state = start(reset_keys[episode_at(slots)])
     obs = observe(state)
@@ -350,12 +354,13 @@ def evaluate_pool(
         jnp.zeros((n_ep, max_steps), bool),
     )
     init = (slots, jnp.int32(n_slots), state, obs, jnp.zeros(n_slots, jnp.int32),
-            jnp.zeros(n_slots), (jnp.zeros(n_ep), jnp.zeros(n_ep, jnp.int32)), rec)  # fmt: skip
+            jnp.zeros(n_slots), (jnp.zeros(n_ep), jnp.zeros(n_ep, jnp.int32)), rec,
+            jnp.int32(0))  # fmt: skip
     carry = jax.lax.while_loop(lambda c: jnp.any(c[0] < n_play), one_step, init)
     (ret, length), (o, a, v) = carry[6], carry[7]
     per_policy = lambda x: None if x is None else x.reshape(-1, n_episodes, *x.shape[1:])  # noqa: E731
     return EvalResult(returns=per_policy(ret), lengths=per_policy(length), obs=per_policy(o),
-                      actions=per_policy(a), valid=per_policy(v))  # fmt: skip
+                      actions=per_policy(a), valid=per_policy(v), iterations=carry[8])  # fmt: skip
 
 
 def evaluate_policies(

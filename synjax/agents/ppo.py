@@ -425,8 +425,9 @@ class Trainer:
         """The episodes of `_eval_inputs`' policies for a block of seeds (a leading seed axis on
         every leaf): one `EvalProtocol.play` over all of them, so that the env slots go to
         whichever seed's and network's episodes are still to play. One `EvalResult` per
-        network, with the leading seed axis; the agent's episodes are recorded where the
-        synergy grows its dataset from them."""
+        network, with the leading seed axis (`iterations`: the pool's loop steps, the same
+        for every seed of the block); the agent's episodes are recorded where the synergy
+        grows its dataset from them."""
         applies = []
         if self.lanes.any("ppo_updates"):
             network = self.network
@@ -448,6 +449,7 @@ class Trainer:
             out.append(res.replace(
                 returns=rows(res.returns), lengths=rows(res.lengths), valid=rows(res.valid),
                 obs=res.obs if recorded else None, actions=res.actions if recorded else None,
+                iterations=jnp.full((n_seeds,), res.iterations),
             ))  # fmt: skip
         return tuple(out)
 

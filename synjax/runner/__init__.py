@@ -39,7 +39,7 @@ The modules, each with one purpose (each imports only those above it in this lis
 This package re-exports every public name of those modules.
 """
 
-from synjax.runner.checkpoints import load_checkpoint
+from synjax.runner.checkpoints import load_checkpoint, load_sweep_checkpoint
 from synjax.runner.devices import (
     configure_cpu_devices,
     default_compilation_cache,
@@ -72,7 +72,7 @@ __all__ = [
     "CONFIG_NAME", "CSV_NAME", "METHOD_NAMES", "RESUME_CHANGEABLE", "RETURN_SCALES",
     "SUMMARY_NAME", "SWEEP_FIELDS", "SWEEP_NAME", "TIMING_NAME", "NonFiniteRun", "RunResult",
     "SweepResult", "configure_cpu_devices", "default_compilation_cache", "default_run_dir",
-    "lane_sharding", "load_checkpoint", "mean_se", "padded_lanes", "program_inputs",
+    "lane_sharding", "load_checkpoint", "load_sweep_checkpoint", "mean_se", "padded_lanes", "program_inputs",
     "read_metrics_csv", "resumed_config", "run", "run_report", "run_sweep", "seed_keys",
     "trainer_inputs", "use_compilation_cache",
 ]  # fmt: skip

@@ -21,7 +21,7 @@ from jax.sharding import NamedSharding, SingleDeviceSharding
 from synjax.agents.config import Hyperparams, TrainConfig
 from synjax.agents.ppo import TrainCarry
 from synjax.runner.lanes import _Lanes, _put, program_inputs
-from synjax.runner.run_dir import CONFIG_NAME
+from synjax.runner.run_dir import CONFIG_NAME, SWEEP_NAME, sweep_configs
 
 
 class _Checkpointer:
@@ -132,6 +132,24 @@ def load_checkpoint(
     after `updates` updates (default: the latest), without training or writing anything."""
     run_dir = Path(run_dir)
     config = TrainConfig.from_json((run_dir / CONFIG_NAME).read_text())
+    carry, updates = _load_carry(run_dir, {"": config}, updates)
+    return config, carry, updates
+
+
+def load_sweep_checkpoint(
+    run_dir: str | os.PathLike, updates: int | None = None
+) -> tuple[dict[str, TrainConfig], TrainCarry, int]:
+    """`load_checkpoint` of a sweep directory (`sweep.json`): its configurations by name and
+    the carry of all their lanes, in their order (each configuration's seeds in a row)."""
+    run_dir = Path(run_dir)
+    if not (run_dir / SWEEP_NAME).is_file():
+        raise ValueError(f"{run_dir}: no {SWEEP_NAME} (not a sweep directory)")
+    configs = sweep_configs(run_dir)
+    carry, updates = _load_carry(run_dir, configs, updates)
+    return configs, carry, updates
+
+
+def _load_carry(run_dir: Path, configs: dict[str, TrainConfig], updates: int | None):
     if not (run_dir / "checkpoints").is_dir():
         raise ValueError(f"{run_dir}: no checkpoints/ directory (was it run with checkpoint=False?)")
     ckpt = _Checkpointer(run_dir / "checkpoints")
@@ -142,9 +160,9 @@ def load_checkpoint(
             raise ValueError(
                 f"{run_dir}: no checkpoint after {updates} updates (have: {sorted(steps)})"
             )  # fmt: skip
-        trainer, keys, hp, lanes = program_inputs({"": config}, n_padded=ckpt.lanes())
+        trainer, keys, hp, lanes = program_inputs(configs, n_padded=ckpt.lanes())
         init_fn = jax.vmap(trainer.init)
         carry = ckpt.restore(updates, _abstract(init_fn, keys, hp, None))
-        return config, jax.tree.map(lambda x: x[: lanes.n_real], carry), int(updates)
+        return jax.tree.map(lambda x: x[: lanes.n_real], carry), int(updates)
     finally:
         ckpt.close()

@@ -9,7 +9,6 @@ each time, then metrics, non-finite check, checkpoint, progress) and gather the 
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -55,6 +54,7 @@ from synjax.runner.run_dir import (
     _summary,
     default_run_dir,
     resumed_config,
+    sweep_configs,
 )
 from synjax.runner.safety import NonFiniteRun, _check_memory, _newly_nonfinite
 
@@ -111,8 +111,7 @@ def run_sweep(
     if resume is not None:
         run_dir = Path(resume)
         _require_run_dir(run_dir, SWEEP_NAME)
-        saved = json.loads((run_dir / SWEEP_NAME).read_text())["configs"]
-        configs = {name: TrainConfig.from_json(json.dumps(c)) for name, c in saved.items()}
+        configs = sweep_configs(run_dir)
     else:
         if not configs:
             raise ValueError("run_sweep() needs configurations or a sweep directory to resume")

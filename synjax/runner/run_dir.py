@@ -221,6 +221,12 @@ def _require_run_dir(run_dir: Path, name: str) -> None:
         raise ValueError(f"{run_dir}: not a run directory to resume (no {name})")
 
 
+def sweep_configs(run_dir: Path) -> dict[str, TrainConfig]:
+    """A sweep directory's configurations by name (its `sweep.json`)."""
+    saved = json.loads((run_dir / SWEEP_NAME).read_text())["configs"]
+    return {name: TrainConfig.from_json(json.dumps(c)) for name, c in saved.items()}
+
+
 @dataclass(frozen=True)
 class _RunFiles:
     """The files of one run directory (`root`) and of each configuration in it (`dirs`: the
