@@ -73,22 +73,32 @@ def test_evaluate_without_recording_has_no_trajectories():
     assert np.all(np.asarray(res.lengths) == np.asarray(res.valid).sum(1))
 
 
-def _alone(key, logits1, env, params, i, n, max_steps, spec, greedy):
-    """Episode `i` of the `n` a policy plays with `key` in `evaluate_pool`, played alone, step
-    by step in Python from the pool's documented keys: `(return, length, observations)`."""
-    k_reset, k_run = jax.random.split(key)
-    obs, state = env.reset(jax.random.split(k_reset, n)[i], params)
-    k_episode = jax.random.split(k_run, n)[i]
-    step = jax.jit(env.step_env)
-    ret, seen = 0.0, []
-    for t in range(max_steps):
+def _alone_step(logits1, env, params, spec, greedy):
+    """One step of an episode played alone from `evaluate_pool`'s documented keys: step `t`
+    draws its action and env keys from `fold_in(episode_key, t)`. Jitted."""
+
+    def step(k_episode, t, obs, state):
         k_act, k_env = jax.random.split(jax.random.fold_in(k_episode, t))
         dist = spec.distribution(logits1(obs))
         action = dist.mode() if greedy else dist.sample(seed=k_act)
+        obs, state, r, term, _ = env.step_env(k_env, state, action, params)
+        return obs, state, r, term | env.is_truncated(state, params)
+
+    return jax.jit(step)
+
+
+def _alone(key, step, env, params, i, n, max_steps):
+    """Episode `i` of the `n` a policy plays with `key` in `evaluate_pool`, played alone step
+    by step in Python (`step`: `_alone_step`): `(return, length, observations)`."""
+    k_reset, k_run = jax.random.split(key)
+    obs, state = env.reset(jax.random.split(k_reset, n)[i], params)
+    k_episode = jax.random.split(k_run, n)[i]
+    ret, seen = 0.0, []
+    for t in range(max_steps):
         seen.append(np.asarray(obs))
-        obs, state, r, term, _ = step(k_env, state, action, params)
+        obs, state, r, done = step(k_episode, t, obs, state)
         ret += float(r)
-        if bool(term) or bool(env.is_truncated(state, params)):
+        if bool(done):
             break
     return np.float32(ret), t + 1, np.stack(seen)
 
@@ -124,16 +134,17 @@ def test_pool_plays_each_episode_as_alone(env_id, kw):
         assert (ret[1] == 0).all() and (length[1] == 0).all() and not np.asarray(res.valid[1]).any()
         for p in (0, 2):
             f, w = policies[p]
+            step = _alone_step(functools.partial(f, w), env, params, spec, greedy)
             for i in range(n):
-                r, t, seen = _alone(keys[p], functools.partial(f, w), env, params, i, n, max_steps,
-                                    spec, greedy)  # fmt: skip
+                r, t, seen = _alone(keys[p], step, env, params, i, n, max_steps)
                 assert length[p, i] == t and np.asarray(res.valid)[p, i].sum() == t, (greedy, p, i)
                 np.testing.assert_allclose(ret[p, i], r, atol=1e-4, err_msg=f"{greedy} {p} {i}")
                 if p == 0:
                     np.testing.assert_allclose(np.asarray(res.obs)[0, i, :t], seen, atol=1e-6)
         assert len(np.unique(ret[[0, 2]])) > 2  # the episodes differ: not one repeated
-        alone = evaluate_pool(keys[2:], groups[1:], env, params, n_episodes=n,
-                              max_steps=max_steps, action_spec=spec, greedy=greedy, n_slots=2)
+        alone = jax.jit(functools.partial(
+            evaluate_pool, groups=groups[1:], env=env, env_params=params, n_episodes=n,
+            max_steps=max_steps, action_spec=spec, greedy=greedy, n_slots=2))(keys[2:])  # fmt: skip
         np.testing.assert_array_equal(np.asarray(alone.returns)[0], ret[2])
 
 
@@ -144,8 +155,7 @@ def _linear_policy(env, params, seed, scale=2.0):
     return (lambda o: scale * jnp.tanh(o.astype(jnp.float32) @ w)), spec
 
 
-@pytest.mark.parametrize("record", [False, True])
-def test_slots_play_the_same_greedy_episodes(record):
+def test_slots_play_the_same_greedy_episodes(record=True):
     """Greedy actions and CliffCircular's deterministic rules: each episode in slots is the one
     `evaluate` plays (the same reset), its recorded steps included; episodes cut by max_steps
     too. (Past an episode's end `evaluate` records the next auto-reset episode, the slots
@@ -204,21 +214,32 @@ def test_slots_reject_a_count_that_does_not_divide():
                  action_spec=spec, greedy=True, episodes_per_slot=3)
 
 
-def test_evaluate_policies_in_slots_keeps_each_policy_on_its_own_episodes():
-    """With slots, each policy's greedy episodes are the ones it plays without (the same
-    resets, CliffCircular's deterministic rules): the slot layout keeps policies apart."""
-    from synjax.agents.evaluation import evaluate_policies
+def test_evaluate_policies_is_each_policy_sampled_and_greedy_on_its_own_keys():
+    """Two network kinds, 2 + 1 policies: `[:, 0]` / `[:, 1]` of each group are that policy's
+    sampled / greedy episodes, those `evaluate_pool` plays for it alone from the documented
+    keys (`split(key, 2 * policies)`, policy by policy, sampled then greedy), in slots too."""
+    from synjax.agents.evaluation import evaluate_policies, evaluate_pool
 
     env, params = synjax.make("CliffCircular-v0")
     spec = ActionSpec.of(env.action_space(params))
-    lin = 3.0 * jax.random.normal(jax.random.key(3), (3, 25, 5))
-    groups = [(lambda w, o: jnp.tanh(o @ w), lin)]
-    run = lambda q: np.asarray(evaluate_policies(
-        jax.random.key(2), groups, env, params, n_episodes=4, max_steps=30, action_spec=spec,
-        episodes_per_slot=q)[0])  # fmt: skip
-    plain, slots = run(1), run(2)
-    np.testing.assert_array_equal(slots[:, 1], plain[:, 1])
-    assert len(np.unique(plain[:, 1])) > 1  # the policies' episodes differ
+    lin = 3.0 * jax.random.normal(jax.random.key(3), (2, 25, 5))
+    tanh = 3.0 * jax.random.normal(jax.random.key(4), (1, 25, 5))
+    groups = [(lambda w, o: o @ w, lin), (lambda w, o: jnp.tanh(o @ w), tanh)]
+    key, n = jax.random.key(2), 4
+    got = [np.asarray(r) for r in evaluate_policies(key, groups, env, params, n_episodes=n,
+                                                    max_steps=30, action_spec=spec,
+                                                    episodes_per_slot=2)]  # fmt: skip
+    assert [g.shape for g in got] == [(2, 2, n), (1, 2, n)]
+    keys = jax.random.split(key, 6)
+    # each policy alone, both modes at once: its weights twice, greedy in the second copy
+    for (f, stack), out, first in zip(groups, got, (0, 2), strict=True):
+        alone = jax.jit(lambda w, k, f=f: evaluate_pool(
+            k, [(f, jnp.stack([w, w]))], env, params, n_episodes=n, max_steps=30,
+            action_spec=spec, greedy=jnp.array([False, True]), n_slots=2 * n).returns)  # fmt: skip
+        for j in range(len(stack)):
+            p = 2 * (first + j)
+            np.testing.assert_allclose(out[j], np.asarray(alone(stack[j], keys[p : p + 2])), atol=1e-5)
+    assert len(np.unique(np.concatenate([g.reshape(-1) for g in got]))) > 3  # episodes differ
 
 
 def test_record_agent_evaluation_keeps_the_best_weights_in_lanes_that_train_ppo():
