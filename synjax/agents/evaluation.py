@@ -278,8 +278,11 @@ def evaluate_pool(
         g = jnp.broadcast_to(g, (n_pol, n_episodes)).reshape(-1)
         greedy_of = lambda e: g[e]  # noqa: E731
     played = jnp.ones(n_ep, bool) if play is None else jnp.repeat(jnp.asarray(play, bool), n_episodes)
-    order = jnp.argsort(~played, stable=True)  # the episodes to play first, in episode order
-    n_play = played.sum(dtype=jnp.int32)
+    # With a slot per episode, slot e plays episode e (a fixed layout, so each policy's network
+    # runs on its own block of slots); otherwise the queue holds the episodes to play first.
+    fixed = n_slots >= n_ep
+    order = jnp.arange(n_ep) if fixed else jnp.argsort(~played, stable=True)
+    queued = jnp.concatenate([played[order], jnp.zeros(max(n_slots - n_ep, 0) + 1, bool)])
     n_rec = int(record) * n_episodes
     start1, advance, observe, truncated_at = _slot_env(env, env_params)
     start, advance = jax.vmap(start1), jax.vmap(advance)
@@ -298,6 +301,15 @@ def evaluate_pool(
         return jax.vmap(lambda p, o: apply(p, o[None])[0])(mine, obs)
 
     def logits_of(e, obs):
+        if fixed:  # policy p's episodes in slots p * n_episodes ..: no per-slot parameters
+            blocks, start = [], 0
+            for (apply, params), n_p in zip(groups, sizes, strict=True):
+                o = obs[start : start + n_p * n_episodes].reshape(n_p, n_episodes, *obs.shape[1:])
+                lg = jax.vmap(apply)(params, o)
+                blocks.append(lg.reshape(n_p * n_episodes, *lg.shape[2:]))
+                start += n_p * n_episodes
+            return jnp.concatenate(blocks + ([jnp.zeros((n_slots - n_ep, *blocks[0].shape[1:]),
+                                                        blocks[0].dtype)] if n_slots > n_ep else []))
         out = None
         for gi, ((apply, params), n_p, off) in enumerate(zip(groups, sizes, offsets, strict=True)):
             logits = group_logits(apply, params, n_p, off, e, obs)
@@ -307,7 +319,7 @@ def evaluate_pool(
 
     def one_step(carry):
         pos, nxt, state, obs, length, ret, out, rec, it = carry
-        active = pos < n_play
+        active = queued[jnp.minimum(pos, n_ep)]
         e = episode_at(pos)
         k_act, k_env = jnp.moveaxis(jax.vmap(lambda k, t: jax.random.split(jax.random.fold_in(k, t)))(
             run_keys[e], length), 1, 0)  # fmt: skip
@@ -321,43 +333,44 @@ def evaluate_pool(
             action = sample if isinstance(gr, bool) else jnp.where(
                 jnp.reshape(gr, gr.shape + (1,) * (mode.ndim - 1)), mode, sample)  # fmt: skip
         row = jnp.where(active, e, n_ep)  # n_ep: dropped
-        o_buf, a_buf, v_buf = rec
         if n_rec:
+            o_buf, a_buf = rec
             rrow = jnp.where(row < n_rec, row, n_rec)
-            o_buf = o_buf.at[rrow, length].set(obs, mode="drop")
-            a_buf = a_buf.at[rrow, length].set(action.astype(a_buf.dtype), mode="drop")
-        v_buf = v_buf.at[row, length].set(True, mode="drop")
+            rec = (o_buf.at[rrow, length].set(obs, mode="drop"),
+                   a_buf.at[rrow, length].set(action.astype(a_buf.dtype), mode="drop"))  # fmt: skip
         state2, reward, terminated = advance(k_env, state, action)
         ret = ret + jnp.where(active, reward, 0.0)
         length = length + active.astype(jnp.int32)
         ended = active & (terminated | truncated_at(state2) | (length >= max_steps))
-        ends_at = jnp.where(ended, e, n_ep)
-        out_ret, out_len = out
-        out = (out_ret.at[ends_at].set(ret, mode="drop"), out_len.at[ends_at].set(length, mode="drop"))
+        if not fixed:  # (with the fixed layout the slots' own totals are the results)
+            ends_at = jnp.where(ended, e, n_ep)
+            out = (out[0].at[ends_at].set(ret, mode="drop"), out[1].at[ends_at].set(length, mode="drop"))
         # Slots whose episode ended take the next queue positions, in slot order.
         pos = jnp.where(ended, nxt + jnp.cumsum(ended) - 1, pos)
         nxt = nxt + ended.sum(dtype=jnp.int32)
         # The restarting slots' next episodes: start states computed only when some slot
         # restarts (`where_any`: one branch also under vmaps of this loop).
-        restart = ended & (pos < n_play)
+        restart = ended & queued[jnp.minimum(pos, n_ep)]
         state2 = jax.vmap(lambda r, old, k: where_any(start1, r, old, k))(
             restart, state2, reset_keys[episode_at(pos)])
-        length = jnp.where(ended, 0, length)
-        ret = jnp.where(ended, 0.0, ret)
-        return pos, nxt, state2, observe(state2), length, ret, out, (o_buf, a_buf, v_buf), it + 1
+        length = jnp.where(restart, 0, length)
+        ret = jnp.where(restart, 0.0, ret)
+        return pos, nxt, state2, observe(state2), length, ret, out, rec, it + 1
 
     state = start(reset_keys[episode_at(slots)])
     obs = observe(state)
     rec = (
-        jnp.zeros((n_rec, max_steps, *obs.shape[1:]), obs.dtype) if n_rec else None,
-        jnp.zeros((n_rec, max_steps, *spec.shape(1)[1:]), jnp.int32) if n_rec else None,
-        jnp.zeros((n_ep, max_steps), bool),
-    )
+        jnp.zeros((n_rec, max_steps, *obs.shape[1:]), obs.dtype),
+        jnp.zeros((n_rec, max_steps, *spec.shape(1)[1:]), jnp.int32),
+    ) if n_rec else None  # fmt: skip
     init = (slots, jnp.int32(n_slots), state, obs, jnp.zeros(n_slots, jnp.int32),
             jnp.zeros(n_slots), (jnp.zeros(n_ep), jnp.zeros(n_ep, jnp.int32)), rec,
             jnp.int32(0))  # fmt: skip
-    carry = jax.lax.while_loop(lambda c: jnp.any(c[0] < n_play), one_step, init)
-    (ret, length), (o, a, v) = carry[6], carry[7]
+    carry = jax.lax.while_loop(lambda c: jnp.any(queued[jnp.minimum(c[0], n_ep)]), one_step, init)
+    ret, length = (carry[5][:n_ep], carry[4][:n_ep]) if fixed else carry[6]
+    o, a = carry[7] if n_rec else (None, None)
+    # an episode's steps are its first `length`: every queued episode is played from its start
+    v = jnp.arange(max_steps)[None, :] < length[:, None]
     per_policy = lambda x: None if x is None else x.reshape(-1, n_episodes, *x.shape[1:])  # noqa: E731
     return EvalResult(returns=per_policy(ret), lengths=per_policy(length), obs=per_policy(o),
                       actions=per_policy(a), valid=per_policy(v), iterations=carry[8])  # fmt: skip
