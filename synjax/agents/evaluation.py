@@ -240,7 +240,7 @@ def evaluate_pool(
         greedy: a Python bool, or `(P,)` (per policy) or `(P, n_episodes)` (per episode) bools.
         n_slots: env slots stepped at every iteration (the loop's batch).
         play: `(P,)` bool, the policies whose episodes are played (default all); the others'
-            rows report return 0 and length 0, and cost nothing.
+            rows report return 0 and length 0, and the loop does not wait for them.
         record: the first `record` policies' trajectories are recorded (`EvalResult.obs`,
             `actions`, with a leading `record` axis).
 
@@ -254,7 +254,8 @@ def evaluate_pool(
     so the results are those of playing every episode alone: independent episodes of each
     policy, whatever the other policies' episodes did (and a policy evaluated among others
     gives what it gives alone). Every played episode runs to its end, so the reported means
-    are unbiased.
+    are unbiased. With `n_slots >= P * n_episodes` slot `e` plays episode `e` and nothing else
+    (a fixed layout: each policy's network runs on its own block of slots).
     """
     sizes = [jax.tree.leaves(params)[0].shape[0] for _, params in groups]
     n_pol = sum(sizes)

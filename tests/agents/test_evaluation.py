@@ -110,8 +110,8 @@ def _alone(key, step, env, params, i, n, max_steps):
 def test_pool_plays_each_episode_as_alone(env_id, kw):
     """Three policies of two network kinds, 5 episodes each, in 4 slots sharing the queue, the
     middle policy not played, the first recorded: every played episode is the one its policy
-    plays alone from the pool's keys (return, length, recorded observations), greedy and
-    sampled; the unplayed rows are empty; and a policy in the pool gives what it gives alone."""
+    plays alone from the pool's keys (return, length, recorded observations), with sampled
+    actions; the unplayed rows are empty; and a policy in the pool gives what it gives alone."""
     from synjax.agents.evaluation import evaluate_pool
 
     env, params = synjax.make(env_id, **kw)
@@ -124,7 +124,8 @@ def test_pool_plays_each_episode_as_alone(env_id, kw):
     n, max_steps = 5, 24
     keys = jax.random.split(jax.random.key(11), 3)
     play = jnp.array([True, False, True])
-    for greedy in (True, False):
+    # sampled actions (greedy ones: test_slots_play_the_same_greedy_episodes, against `evaluate`)
+    for greedy in (False,):
         res = jax.jit(functools.partial(
             evaluate_pool, groups=groups, env=env, env_params=params, n_episodes=n,
             max_steps=max_steps, action_spec=spec, greedy=greedy, n_slots=4, play=play,

@@ -273,6 +273,9 @@ def _learning_run(env_id, total_steps, seed=0):
     return np.asarray(m["mean_return"])
 
 
+# CartPole is gymnax's, not this project's: CliffCircular's learning test below is CI's; this
+# cross-check on a standard env runs with the slow set (CI time).
+@pytest.mark.slow
 def test_ppo_learns_cartpole():
     r = _learning_run("CartPole-v1", 30 * 1024)
     assert np.isfinite(r).all()
