@@ -42,14 +42,17 @@ def pytest_unconfigure(config):
 # in docs/benchmarks.md ("The test suite").
 LONGEST_FIRST = (
     "tests/test_runner.py",
-    "tests/test_sweep.py",
     "tests/agents/test_ppo.py",
+    "tests/test_sweep.py",
     "tests/test_distributed.py",
     "tests/agents/test_evaluation.py",
+    "tests/test_run_safety.py",
     "tests/agents/test_synergy.py",
     "tests/envs/river/test_river_reference.py",
-    "tests/test_run_safety.py",
+    "tests/envs/river/test_river_camera.py",
+    "tests/envs/test_state_obs.py",
     "tests/vision/test_latent_env.py",
+    "tests/envs/river/test_river_pilot.py",
     "tests/envs/river/test_river_rules.py",
 )
 
