@@ -26,20 +26,9 @@ import dataclasses
 import json
 import os
 import sys
-import time
 from pathlib import Path
 
-
-def best_of(fn, args, repeats: int):
-    import jax
-
-    out = jax.block_until_ready(fn(*args))  # compile
-    times = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        out = jax.block_until_ready(fn(*args))
-        times.append(time.perf_counter() - t)
-    return min(times), out
+from update_profile import best_of  # benchmarks/: the script's own folder is on sys.path
 
 
 def per_lane_steps(lengths, q: int) -> int:

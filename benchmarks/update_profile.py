@@ -25,16 +25,18 @@ import time
 from pathlib import Path
 
 
-def best_of(fn, args, repeats: int) -> float:
+def best_of(fn, args, repeats: int):
+    """`(seconds, output)`: the best of `repeats` timed calls of `fn(*args)` after a compile
+    and run, and the last call's output."""
     import jax
 
-    jax.block_until_ready(fn(*args))  # compile
+    out = jax.block_until_ready(fn(*args))  # compile
     times = []
     for _ in range(repeats):
         t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
+        out = jax.block_until_ready(fn(*args))
         times.append(time.perf_counter() - t)
-    return min(times)
+    return min(times), out
 
 
 def main(argv=None) -> int:
@@ -57,9 +59,9 @@ def main(argv=None) -> int:
     update = jax.jit(jax.vmap(lambda c, h, k: trainer._ppo_update(c, h, k)[1]))
     evaluate = jax.jit(lambda c, h, k: trainer._eval_seeds(c, h, k, None)[1])  # one pool
 
-    t_roll = best_of(rollout, (carry, keys), args.repeats) if config.uses_ppo else 0.0
-    t_update = best_of(update, (carry, hp, keys), args.repeats) if config.uses_ppo else 0.0
-    t_eval = best_of(evaluate, (carry, hp, keys), args.repeats)
+    t_roll = best_of(rollout, (carry, keys), args.repeats)[0] if config.uses_ppo else 0.0
+    t_update = best_of(update, (carry, hp, keys), args.repeats)[0] if config.uses_ppo else 0.0
+    t_eval = best_of(evaluate, (carry, hp, keys), args.repeats)[0]
     per_interval = config.eval_interval / config.rollout_steps
     interval = per_interval * t_update + t_eval
     env_steps = n * config.rollout_steps

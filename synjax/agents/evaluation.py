@@ -102,7 +102,8 @@ def evaluate(
     def one_step(carry):
         t, obs, state, alive, ret, length, rec = carry
         k_act, k_env = jax.random.split(keys[t])
-        action = _choose(action_spec.distribution(logits_fn(obs)), greedy, k_act)
+        dist = action_spec.distribution(logits_fn(obs))
+        action = _choose(dist, greedy, lambda: dist.sample(seed=k_act))
         obs2, state2, reward, terminated, truncated, _ = step(
             jax.random.split(k_env, n_episodes), state, action, env_params
         )
@@ -140,14 +141,14 @@ def evaluate(
                       iterations=t)  # fmt: skip
 
 
-def _choose(dist: Any, greedy: bool | jax.Array, key: jax.Array) -> jax.Array:
+def _choose(dist: Any, greedy: bool | jax.Array, sample: Callable[[], jax.Array]) -> jax.Array:
     """The batch's actions: the mode where `greedy` (a Python bool, or a traced flag, scalar
-    or one per row), else a sample drawn with `key`."""
+    or one per row), else `sample()` (only called where some row may sample)."""
     if isinstance(greedy, bool):
-        return dist.mode() if greedy else dist.sample(seed=key)
-    mode, sample = dist.mode(), dist.sample(seed=key)
+        return dist.mode() if greedy else sample()
+    mode = dist.mode()
     g = jnp.reshape(greedy, jnp.shape(greedy) + (1,) * (mode.ndim - jnp.ndim(greedy)))
-    return jnp.where(g, mode, sample)
+    return jnp.where(g, mode, sample())
 
 
 def evaluate_in_slots(
@@ -171,18 +172,24 @@ def evaluate_in_slots(
     actions draw each episode's own keys (`evaluate_pool`). `greedy` may be a per-episode
     array, as in `evaluate`. The result has `evaluate`'s layout (episode `e` in row `e`).
     """
-    q = int(episodes_per_slot)
-    if q < 1 or n_episodes % q:
-        raise ValueError(f"episodes_per_slot = {episodes_per_slot!r}: expected a positive "
-                         f"divisor of n_episodes = {n_episodes}")  # fmt: skip
     per_episode = not isinstance(greedy, bool) and jnp.ndim(greedy) > 0
     res = evaluate_pool(
         key[None], [(lambda _, obs: logits_fn(obs), jnp.zeros((1,)))], env,
         env_params, n_episodes=n_episodes, max_steps=max_steps, action_spec=action_spec,
         greedy=jnp.asarray(greedy)[None] if per_episode else greedy,
-        n_slots=n_episodes // q, record=1 if record else 0,
+        n_slots=pool_slots(1, n_episodes, episodes_per_slot), record=1 if record else 0,
     )  # fmt: skip
     return jax.tree.map(lambda x: x[0], res.replace(iterations=None)).replace(iterations=res.iterations)
+
+
+def pool_slots(n_policies: int, n_episodes: int, episodes_per_slot: int) -> int:
+    """The slots of a pool of `n_policies x n_episodes` episodes, `episodes_per_slot` (a
+    positive divisor of `n_episodes`) per slot on average; ValueError naming a bad count."""
+    q = int(episodes_per_slot)
+    if q < 1 or n_episodes % q:
+        raise ValueError(f"episodes_per_slot = {episodes_per_slot!r}: expected a positive "
+                         f"divisor of n_episodes = {n_episodes}")  # fmt: skip
+    return n_policies * n_episodes // q
 
 
 def _slot_env(env: Any, env_params: Any):
@@ -325,14 +332,8 @@ def evaluate_pool(
         k_act, k_env = jnp.moveaxis(jax.vmap(lambda k, t: jax.random.split(jax.random.fold_in(k, t)))(
             run_keys[e], length), 1, 0)  # fmt: skip
         logits = logits_of(e, obs)
-        mode = spec.distribution(logits).mode()
-        gr = greedy_of(e)
-        if isinstance(gr, bool) and gr:
-            action = mode
-        else:
-            sample = jax.vmap(lambda lg, k: spec.distribution(lg).sample(seed=k))(logits, k_act)
-            action = sample if isinstance(gr, bool) else jnp.where(
-                jnp.reshape(gr, gr.shape + (1,) * (mode.ndim - 1)), mode, sample)  # fmt: skip
+        action = _choose(spec.distribution(logits), greedy_of(e), lambda: jax.vmap(  # each slot's key
+            lambda lg, k: spec.distribution(lg).sample(seed=k))(logits, k_act))  # fmt: skip
         row = jnp.where(active, e, n_ep)  # n_ep: dropped
         if n_rec:
             o_buf, a_buf = rec
@@ -398,9 +399,6 @@ def evaluate_policies(
     draws its own reset and action keys from `key`, so the returns are independent episodes of
     each policy, as if evaluated alone. One loop (rather than a vmap over policies and modes,
     which compiles several times slower)."""
-    if n_episodes % episodes_per_slot:
-        raise ValueError(f"episodes_per_slot = {episodes_per_slot!r}: expected a divisor of "
-                         f"n_episodes = {n_episodes}")  # fmt: skip
     sizes = [jax.tree.leaves(params)[0].shape[0] for _, params in groups]
     # each policy twice in a row (sampled, greedy), as two policies of `evaluate_pool`
     twice = [(apply, jax.tree.map(lambda x: jnp.repeat(x, 2, axis=0), params)) for apply, params in groups]
@@ -411,7 +409,7 @@ def evaluate_policies(
         return evaluate_pool(
             jax.random.split(k, n_pol), twice, env, env_params, n_episodes=n_episodes,
             max_steps=max_steps, action_spec=action_spec, greedy=greedy,
-            n_slots=n_pol * n_episodes // episodes_per_slot,
+            n_slots=pool_slots(n_pol, n_episodes, episodes_per_slot),
         ).returns  # fmt: skip
 
     returns = jax.jit(run)(key)
@@ -457,11 +455,11 @@ class EvalProtocol:
         `play` and `record` as there), in `P * n_episodes / episodes_per_slot` slots: the
         policies' episodes take the slots as the pool's queue gives them. Leading axes
         `(P, n_episodes)`."""
-        n_pol = jnp.shape(keys)[0]
         return evaluate_pool(
             keys, groups, self.env, self.env_params, n_episodes=self.n_episodes,
             max_steps=self.max_steps, action_spec=self.action_spec, greedy=self.greedy,
-            n_slots=n_pol * self.n_episodes // self.episodes_per_slot, play=play, record=record,
+            n_slots=pool_slots(jnp.shape(keys)[0], self.n_episodes, self.episodes_per_slot),
+            play=play, record=record,
         )  # fmt: skip
 
 

@@ -449,7 +449,7 @@ class Trainer:
             out.append(res.replace(
                 returns=rows(res.returns), lengths=rows(res.lengths), valid=rows(res.valid),
                 obs=res.obs if recorded else None, actions=res.actions if recorded else None,
-                iterations=None if res.iterations is None else jnp.full((n_seeds,), res.iterations),
+                iterations=jnp.full((n_seeds,), res.iterations),
             ))  # fmt: skip
         return tuple(out)
 

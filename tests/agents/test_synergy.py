@@ -228,7 +228,8 @@ class ScriptedEval:
         valid = np.arange(self.T)[None, :] < np.arange(1, n + 1)[:, None] % (self.T + 1)
         valid = jnp.asarray(np.stack([valid, valid]))
         return EvalResult(
-            returns=jnp.asarray(rets), lengths=jnp.sum(valid, -1), obs=obs, actions=act, valid=valid
+            returns=jnp.asarray(rets), lengths=jnp.sum(valid, -1), obs=obs, actions=act, valid=valid,
+            iterations=jnp.int32(self.T),
         )
 
 
