@@ -508,26 +508,33 @@ def trajectory_figure(spec, policies, env, env_params, max_steps, out, key, n_ru
     step = auto_reset_step(env)
 
     names = [m for m in spec.trajectory_methods if m in policies]
+    dims = env.action_space(env_params).nvec
+
+    def flight(fn):
+        """One jitted flight (reset, then `max_steps` greedy steps) of the policy `fn`."""
+
+        def body(carry, k):
+            obs, state, alive = carry
+            logits = fn(obs[None])[0]
+            parts = jnp.split(logits, np.cumsum(dims)[:-1])
+            action = jnp.stack([jnp.argmax(p) for p in parts]).astype(jnp.int32)
+            obs2, state2, _, term, trunc, _ = step(k, state, action, env_params)
+            return (obs2, state2, alive & ~(term | trunc)), (state.pos, alive)
+
+        def fly(k_reset):
+            obs, state = env.reset(k_reset, env_params)  # the same start pose for every method
+            init = (obs, state, jnp.bool_(True))
+            return jax.lax.scan(body, init, jax.random.split(k_reset, max_steps))[1]
+
+        return jax.jit(fly)
+
+    flights = {name: flight(policies[name]) for name in names}
     fig, axes = plt.subplots(1, n_runs, figsize=(6.5 * n_runs, 6.5), squeeze=False)
     for i_run, ax in enumerate(axes[0]):
         k_reset = jax.random.fold_in(key, i_run)
         trajs = []
         for name in names:
-            fn = policies[name]
-            obs, state = env.reset(k_reset, env_params)  # the same start pose for every method
-
-            def body(carry, k, fn=fn):
-                obs, state, alive = carry
-                logits = fn(obs[None])[0]
-                dims = env.action_space(env_params).nvec
-                parts = jnp.split(logits, np.cumsum(dims)[:-1])
-                action = jnp.stack([jnp.argmax(p) for p in parts]).astype(jnp.int32)
-                obs2, state2, _, term, trunc, _ = step(k, state, action, env_params)
-                return (obs2, state2, alive & ~(term | trunc)), (state.pos, alive)
-
-            _, (pos, alive) = jax.lax.scan(
-                body, (obs, state, jnp.bool_(True)), jax.random.split(k_reset, max_steps)
-            )
+            pos, alive = flights[name](k_reset)
             trajs.append(np.asarray(pos)[np.asarray(alive)])
         render_topdown(river_of(env), trajectories=trajs, ax=ax, labels=[LABELS[n] for n in names])
         lines = {ln.get_label(): ln for ln in ax.get_lines()}

@@ -6,6 +6,13 @@ controller process points `JAX_COMPILATION_CACHE_DIR` at a fresh temporary direc
 anything imports JAX; the test processes (pytest-xdist workers) and the subprocesses they start
 inherit it, so a program compiled once is loaded from the cache afterwards (the same
 executable: results are unchanged). The directory is removed when the session ends.
+
+It also sets `JAX_DISABLE_MOST_OPTIMIZATIONS=1` (unless the caller chose a value): XLA then
+skips its costly LLVM optimisations, which cuts the compile time of the suite's many small
+programs by about a third, and most of those programs run for well under a second. The
+programs compute the same things (tests compare runs with each other at this one setting, and
+against references within their stated tolerances); the numbers in docs/ and results/ come
+from the default optimisation. The test processes and their subprocesses inherit it.
 """
 
 from __future__ import annotations
@@ -14,9 +21,10 @@ import os
 import shutil
 import tempfile
 
-_CACHE_VARS = {
+_SESSION_VARS = {
     "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
     "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
+    "JAX_DISABLE_MOST_OPTIMIZATIONS": "1",
 }
 
 
@@ -26,7 +34,7 @@ def pytest_configure(config):
     cache = tempfile.mkdtemp(prefix="synjax-test-jax-cache-")
     config._synjax_cache = cache
     os.environ["JAX_COMPILATION_CACHE_DIR"] = cache
-    for k, v in _CACHE_VARS.items():
+    for k, v in _SESSION_VARS.items():
         os.environ.setdefault(k, v)
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from synjax.runner import read_metrics_csv
+from synjax.train import main as train_main
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -83,7 +84,7 @@ def _run_all(
 
 def test_two_processes_equal_one(tmp_path):
     """Seeds 0 and 1 sharded over 2 processes: process 0 alone writes the run directory, and its
-    metrics.csv and checkpoint equal those of one process (2 CPU devices: the same split)."""
+    metrics.csv and checkpoint equal those of the same run in this process (one device)."""
     logs = tmp_path / "logs"
     logs.mkdir()
     port = _free_port()
@@ -91,9 +92,10 @@ def test_two_processes_equal_one(tmp_path):
     jobs = {
         "p0": ([*ARGS, *dist, "--process-id", "0", "--run-dir", "run"], tmp_path / "p0"),
         "p1": ([*ARGS, *dist, "--process-id", "1", "--run-dir", "run"], tmp_path / "p1"),
-        "one": ([*ARGS, "--devices", "2", "--run-dir", "run"], tmp_path / "one"),
     }
     res = _run_all(jobs, logs)
+    one = tmp_path / "one" / "run"
+    assert train_main([*ARGS, "--devices", "1", "--run-dir", str(one)]) == 0
     for name, (rc, out, err) in res.items():
         why = f" (killed: not done after {TIMEOUT_S} s)" if rc == -9 else ""
         assert rc == 0, f"{name}: exit code {rc}{why}\n{out}\n{err[-3000:]}"
@@ -106,7 +108,7 @@ def test_two_processes_equal_one(tmp_path):
     assert sorted(p.name for p in (d / "checkpoints").iterdir()) == ["2", "4"]
 
     there = read_metrics_csv(d / "metrics.csv")
-    here = read_metrics_csv(tmp_path / "one" / "run" / "metrics.csv")
+    here = read_metrics_csv(one / "metrics.csv")
     assert sorted(there) == sorted(here) and there["mean_return"].shape == (2, 4)
     assert not np.array_equal(there["mean_return"][0], there["mean_return"][1])  # 2 seeds, not 1
     for k, v in here.items():
@@ -117,7 +119,7 @@ def test_two_processes_equal_one(tmp_path):
     from synjax.runner import load_checkpoint
 
     _, a, n = load_checkpoint(d)  # saved from the carry gathered to process 0
-    _, b, _ = load_checkpoint(tmp_path / "one" / "run")
+    _, b, _ = load_checkpoint(one)
     assert n == 4
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
