@@ -65,6 +65,17 @@ class RankResetCliffCircular(cliff_circular.CliffCircular):
     step = cliff_circular.environment.Environment.step
 
 
+class CellByCellWindowCliffCircular(cliff_circular.CliffCircular):
+    """CliffCircular with the previous observation, kept for the side-by-side comparison: the
+    window's cells looked up one by one in the base-cliff map (today: one precomputed row)."""
+
+    def get_obs(self, state, params=None, key=None):
+        side = (params or self.default_params).obs_side
+        cell = state.pos[0] * cliff_circular.GRID + state.pos[1]
+        index = jnp.asarray(cliff_circular._window_index(side))[cell]
+        return cliff_circular._is_cliff(index, state.extra).astype(jnp.float32)
+
+
 @dataclasses.dataclass
 class Result:
     case: str
@@ -187,6 +198,11 @@ CASES: list[Case] = [
         "CliffCircular-v0",
         lambda b, s, r: gymnax_rate("CliffCircular-v0", b, s, r),
         cliff_numpy_rate,
+    ),
+    # The previous observation (a lookup per window cell), for the ratio.
+    Case(
+        "CliffCircular-v0 cell-by-cell window (before)",
+        lambda b, s, r: gymnax_rate("CliffCircular-v0", b, s, r, env=CellByCellWindowCliffCircular()),
     ),
     # The earlier reset (60 x 60 rank comparison, gymnax's key split), for the ratio.
     Case(

@@ -238,11 +238,15 @@ class CliffCircular(environment.Environment[EnvState, EnvParams]):
         )
 
     def get_obs(self, state: EnvState, params: EnvParams | None = None, key=None) -> jax.Array:
-        """The window around the agent: its cells by a precomputed table of indices (N_CELLS,
-        past the grid's edge, reads as cliff), each a base cliff or one of the extra ones."""
+        """The window around the agent: its base cliffs (N_CELLS, past the grid's edge, reads
+        as cliff) and its cells' indices are one row each of two precomputed tables, and a cell
+        is also a cliff where it is one of the extra ones (row reads, no per-cell lookups)."""
         side = (params or self.default_params).obs_side
-        index = jnp.asarray(_window_index(side))[state.pos[0] * GRID + state.pos[1]]
-        return _is_cliff(index, state.extra).astype(jnp.float32)
+        cell = state.pos[0] * GRID + state.pos[1]
+        index = jnp.asarray(_window_index(side))[cell]
+        base = jnp.asarray(_window_base_cliffs(side))[cell]
+        extra = (index[..., None] == jnp.asarray(state.extra)[..., None, :]).any(axis=-1)
+        return (base | extra).astype(jnp.float32)
 
     def is_terminated(self, state: EnvState, params: EnvParams) -> jax.Array:
         return jnp.logical_or(_is_cliff(state.pos[0] * GRID + state.pos[1], state.extra),
@@ -270,6 +274,12 @@ def _uniform_below(words: jax.Array, spans: jax.Array) -> jax.Array:
     hi, lo = words >> 16, words & 0xFFFF
     t = hi * spans + ((lo * spans) >> 16)
     return (t >> 16).astype(jnp.int32)
+
+
+@functools.cache
+def _window_base_cliffs(side: int) -> np.ndarray:
+    """(N_CELLS, side * side) bool: the base cliffs (and off-grid cells) of each cell's window."""
+    return _BASE_PADDED[_window_index(side)]
 
 
 @functools.cache
