@@ -94,11 +94,11 @@ def test_two_processes_equal_one(tmp_path):
         "p1": ([*ARGS, *dist, "--process-id", "1", "--run-dir", "run"], tmp_path / "p1"),
     }
     res = _run_all(jobs, logs)
-    one = tmp_path / "one" / "run"
-    assert train_main([*ARGS, "--devices", "1", "--run-dir", str(one)]) == 0
     for name, (rc, out, err) in res.items():
         why = f" (killed: not done after {TIMEOUT_S} s)" if rc == -9 else ""
         assert rc == 0, f"{name}: exit code {rc}{why}\n{out}\n{err[-3000:]}"
+    one = tmp_path / "one" / "run"
+    assert train_main([*ARGS, "--devices", "1", "--run-dir", str(one)]) == 0
     assert "run directory: run" in res["p0"][1]
     assert "process 1 of 2: process 0 writes the run directory" in res["p1"][1]
     assert list((tmp_path / "p1").iterdir()) == [], "process 1 wrote files"
