@@ -73,14 +73,13 @@ def test_evaluate_without_recording_has_no_trajectories():
     assert np.all(np.asarray(res.lengths) == np.asarray(res.valid).sum(1))
 
 
-def _alone_step(logits1, env, params, spec, greedy):
-    """One step of an episode played alone from `evaluate_pool`'s documented keys: step `t`
-    draws its action and env keys from `fold_in(episode_key, t)`. Jitted."""
+def _alone_step(logits1, env, params, spec):
+    """One sampled step of an episode played alone from `evaluate_pool`'s documented keys:
+    step `t` draws its action and env keys from `fold_in(episode_key, t)`. Jitted."""
 
     def step(k_episode, t, obs, state):
         k_act, k_env = jax.random.split(jax.random.fold_in(k_episode, t))
-        dist = spec.distribution(logits1(obs))
-        action = dist.mode() if greedy else dist.sample(seed=k_act)
+        action = spec.distribution(logits1(obs)).sample(seed=k_act)
         obs, state, r, term, _ = env.step_env(k_env, state, action, params)
         return obs, state, r, term | env.is_truncated(state, params)
 
@@ -125,28 +124,27 @@ def test_pool_plays_each_episode_as_alone(env_id, kw):
     keys = jax.random.split(jax.random.key(11), 3)
     play = jnp.array([True, False, True])
     # sampled actions (greedy ones: test_slots_play_the_same_greedy_episodes, against `evaluate`)
-    for greedy in (False,):
-        res = jax.jit(functools.partial(
-            evaluate_pool, groups=groups, env=env, env_params=params, n_episodes=n,
-            max_steps=max_steps, action_spec=spec, greedy=greedy, n_slots=4, play=play,
-            record=1))(keys)  # fmt: skip
-        ret, length = np.asarray(res.returns), np.asarray(res.lengths)
-        assert ret.shape == (3, n) and res.obs.shape[:3] == (1, n, max_steps)
-        assert (ret[1] == 0).all() and (length[1] == 0).all() and not np.asarray(res.valid[1]).any()
-        for p in (0, 2):
-            f, w = policies[p]
-            step = _alone_step(functools.partial(f, w), env, params, spec, greedy)
-            for i in range(n):
-                r, t, seen = _alone(keys[p], step, env, params, i, n, max_steps)
-                assert length[p, i] == t and np.asarray(res.valid)[p, i].sum() == t, (greedy, p, i)
-                np.testing.assert_allclose(ret[p, i], r, atol=1e-4, err_msg=f"{greedy} {p} {i}")
-                if p == 0:
-                    np.testing.assert_allclose(np.asarray(res.obs)[0, i, :t], seen, atol=1e-6)
-        assert len(np.unique(ret[[0, 2]])) > 2  # the episodes differ: not one repeated
-        alone = jax.jit(functools.partial(
-            evaluate_pool, groups=groups[1:], env=env, env_params=params, n_episodes=n,
-            max_steps=max_steps, action_spec=spec, greedy=greedy, n_slots=2))(keys[2:])  # fmt: skip
-        np.testing.assert_array_equal(np.asarray(alone.returns)[0], ret[2])
+    res = jax.jit(functools.partial(
+        evaluate_pool, groups=groups, env=env, env_params=params, n_episodes=n,
+        max_steps=max_steps, action_spec=spec, greedy=False, n_slots=4, play=play,
+        record=1))(keys)  # fmt: skip
+    ret, length = np.asarray(res.returns), np.asarray(res.lengths)
+    assert ret.shape == (3, n) and res.obs.shape[:3] == (1, n, max_steps)
+    assert (ret[1] == 0).all() and (length[1] == 0).all() and not np.asarray(res.valid[1]).any()
+    for p in (0, 2):
+        f, w = policies[p]
+        step = _alone_step(functools.partial(f, w), env, params, spec)
+        for i in range(n):
+            r, t, seen = _alone(keys[p], step, env, params, i, n, max_steps)
+            assert length[p, i] == t and np.asarray(res.valid)[p, i].sum() == t, (p, i)
+            np.testing.assert_allclose(ret[p, i], r, atol=1e-4, err_msg=f"{p} {i}")
+            if p == 0:
+                np.testing.assert_allclose(np.asarray(res.obs)[0, i, :t], seen, atol=1e-6)
+    assert len(np.unique(ret[[0, 2]])) > 2  # the episodes differ: not one repeated
+    alone = jax.jit(functools.partial(
+        evaluate_pool, groups=groups[1:], env=env, env_params=params, n_episodes=n,
+        max_steps=max_steps, action_spec=spec, greedy=False, n_slots=2))(keys[2:])  # fmt: skip
+    np.testing.assert_array_equal(np.asarray(alone.returns)[0], ret[2])
 
 
 def _linear_policy(env, params, seed, scale=2.0):
@@ -156,7 +154,7 @@ def _linear_policy(env, params, seed, scale=2.0):
     return (lambda o: scale * jnp.tanh(o.astype(jnp.float32) @ w)), spec
 
 
-def test_slots_play_the_same_greedy_episodes(record=True):
+def test_slots_play_the_same_greedy_episodes():
     """Greedy actions and CliffCircular's deterministic rules: each episode in slots is the one
     `evaluate` plays (the same reset), its recorded steps included; episodes cut by max_steps
     too. (Past an episode's end `evaluate` records the next auto-reset episode, the slots
@@ -165,7 +163,7 @@ def test_slots_play_the_same_greedy_episodes(record=True):
     logits_fn, spec = _linear_policy(env, params, 3)
     run = lambda q: jax.jit(lambda k: evaluate(
         k, logits_fn, env, params, n_episodes=12, max_steps=40, action_spec=spec,
-        greedy=True, record=record, episodes_per_slot=q))(jax.random.key(1))  # fmt: skip
+        greedy=True, record=True, episodes_per_slot=q))(jax.random.key(1))  # fmt: skip
     old, new = run(1), run(4)
     assert (np.asarray(old.lengths) == 40).any() and (np.asarray(old.lengths) < 40).any()
     for name in ("returns", "lengths", "valid"):
@@ -175,10 +173,9 @@ def test_slots_play_the_same_greedy_episodes(record=True):
         k, logits_fn, env, params, n_episodes=12, max_steps=40, action_spec=spec,
         greedy=g, episodes_per_slot=4))(jax.random.key(1), jnp.bool_(True))  # fmt: skip
     np.testing.assert_array_equal(traced.returns, old.returns)
-    if record:
-        valid = np.asarray(old.valid)
-        np.testing.assert_array_equal(np.asarray(new.obs)[valid], np.asarray(old.obs)[valid])
-        np.testing.assert_array_equal(np.asarray(new.actions)[valid], np.asarray(old.actions)[valid])
+    valid = np.asarray(old.valid)
+    np.testing.assert_array_equal(np.asarray(new.obs)[valid], np.asarray(old.obs)[valid])
+    np.testing.assert_array_equal(np.asarray(new.actions)[valid], np.asarray(old.actions)[valid])
 
 
 def test_slots_keep_the_distribution_of_sampled_episodes():
