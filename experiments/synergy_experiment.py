@@ -173,14 +173,7 @@ def run_experiment(spec: Spec, args) -> int:
     # five more lanes of PPO that static_bc would discard.
     derived = {n: "ppo_static_bc" for n in configs if n == "static_bc" and "ppo_static_bc" in configs}
     trained = {n: c for n, c in configs.items() if n not in derived}
-    best_weights = BestWeightsEvaluation(configs, eval_envs, eval_steps, action_spec)
-    # The best-weights programs compile once the sweep has started (its init program compiled
-    # and running), while its chunk program compiles on the other core.
-    beside = None if args.train_only else best_weights.compile
-    if resumable:
-        sweep = run_sweep(resume=out, while_compiling=beside)
-    else:
-        sweep = run_sweep(trained, run_dir=out, while_compiling=beside)
+    sweep = run_sweep(resume=out) if resumable else run_sweep(trained, run_dir=out)
     results = dict(sweep.runs)
     for name, source in derived.items():
         results[name] = static_expert_of(results[source], configs[name])
@@ -193,7 +186,9 @@ def run_experiment(spec: Spec, args) -> int:
         return 0
 
     t_eval = time.time()
-    final, policies = best_weights(results, jax.random.PRNGKey(args.seed + 12345))
+    final, policies = best_weights_evaluations(
+        results, eval_envs, eval_steps, action_spec, jax.random.PRNGKey(args.seed + 12345)
+    )
     summary = summarise(spec, results, final)
     summary["program"] = dict(sweep.summary, compile_cache=jax.config.jax_compilation_cache_dir or None)
     summary["config"] = json.loads(base.to_json())
@@ -252,122 +247,64 @@ def _train_one_program_per_method(configs, t_start: float) -> int:
     return 0
 
 
-def _best_weights_entries(name: str, cfg) -> list[tuple[str, str]]:
-    """`(label, "agent" | "expert")` for each policy of run `name` whose best weights the
-    experiment evaluates: the agent of every PPO run, the expert of static_bc and the evolving
-    expert of ppo_dynamic_bc (labelled without its `ppo_`)."""
-    entries = [(name, "agent")] if cfg.uses_ppo else []
-    if cfg.method == "static_bc":
-        entries.append((name, "expert"))
-    if cfg.method == "ppo_dynamic_bc":
-        entries.append((name.replace("ppo_", "", 1), "expert"))
-    return entries
-
-
-class BestWeightsEvaluation:
+def best_weights_evaluations(results, eval_envs, eval_steps, action_spec, key):
     """Each method's best weights (the seed whose evaluation during training peaked, its
     parameters at that evaluation), `N_FINAL_EVAL` fresh episodes with sampled and with greedy
     actions on every env of `eval_envs`, every policy's episodes side by side in one program per
-    env (`policies_evaluation`), in slots of the runs' `eval_episodes_per_slot` episodes.
+    env, in slots of the runs' `eval_episodes_per_slot` episodes. Returns `final` (label ->
+    seed, best evaluation, returns per mode) and the greedy-able logits functions (label -> fn)
+    for the trajectory figure. `action_spec`: the env's actions (`ActionSpec.of`)."""
+    import jax
+    import jax.numpy as jnp
 
-    Built from the configurations alone, so that `compile()` can compile those programs (for
-    the parameter shapes the networks' init gives) while the methods train; calling it with
-    the runs' results evaluates them (a program compiles then if its shapes were not foreseen).
-    `action_spec`: the env's actions (`ActionSpec.of`)."""
+    from synjax.agents.evaluation import evaluate_policies
+    from synjax.agents.networks import ActorCritic, PolicyNet
 
-    def __init__(self, configs, eval_envs, eval_steps: int, action_spec):
-        from synjax.agents.evaluation import policies_evaluation
-        from synjax.agents.networks import ActorCritic, PolicyNet
-
-        self.groups = {"agent": [], "expert": []}  # kind -> [(label, run name)]
-        self.nets = {}
-        for name, cfg in configs.items():
-            self.nets.setdefault("agent", ActorCritic(action_spec, cfg.hidden, cfg.torso))
-            self.nets.setdefault("expert", PolicyNet(action_spec, cfg.bc_hidden, cfg.torso))
-            for label, which in _best_weights_entries(name, cfg):
-                self.groups[which].append((label, name))
-        self.kinds = [which for which, members in self.groups.items() if members]
-        per_slot = {cfg.eval_episodes_per_slot for cfg in configs.values()}
-        if len(per_slot) != 1:
-            raise ValueError(f"eval_episodes_per_slot = {sorted(per_slot)}: expected one value "
-                             "for all runs")  # fmt: skip
-        (episodes_per_slot,) = per_slot
-        self.applies = {"agent": lambda p, o: self.nets["agent"].apply(p, o)[0],
-                        "expert": lambda p, o: self.nets["expert"].apply(p, o)}  # fmt: skip
-        self.eval_envs = eval_envs
-        self.programs = {
-            prefix: policies_evaluation(
-                [self.applies[w] for w in self.kinds], e_env, e_params, n_episodes=N_FINAL_EVAL,
-                max_steps=eval_steps, action_spec=action_spec, episodes_per_slot=episodes_per_slot,
-            )
-            for prefix, (e_env, e_params) in eval_envs.items()
-        }  # fmt: skip
-        self.compiled = {}  # prefix -> (parameter shapes, compiled program)
-        self.compiled_at_call: list[str] = []  # envs whose shapes `compile()` did not foresee
-
-    def _shapes(self):
-        """The parameter stacks' shapes the programs are compiled for: one set per policy."""
-        import jax
-        import jax.numpy as jnp
-
-        e_env, e_params = next(iter(self.eval_envs.values()))
-        obs = jnp.zeros((1, *e_env.observation_space(e_params).shape), jnp.float32)
-        stacks = []
-        for which in self.kinds:
-            one = jax.eval_shape(self.nets[which].init, jax.random.PRNGKey(0), obs)
-            n = len(self.groups[which])
-            stacks.append(jax.tree.map(lambda a, n=n: jax.ShapeDtypeStruct((n, *a.shape), a.dtype), one))
-        return stacks
-
-    def compile(self) -> None:
-        """Compile every env's program for `_shapes()` (callable from another thread)."""
-        import jax
-
-        key = jax.ShapeDtypeStruct((2,), jax.numpy.uint32)
-        shapes = self._shapes()
-        for prefix, program in self.programs.items():
-            self.compiled[prefix] = (shapes, program.lower(key, shapes).compile())
-
-    def __call__(self, results, key):
-        """`(final, policies)`: `final` label -> seed, best evaluation during training and the
-        returns per mode; `policies` label -> the greedy-able logits function (for the
-        trajectory figure). `results`: run name -> `RunResult`, the names of the configs."""
-        import jax
-        import jax.numpy as jnp
-
-        final, policies, stacks = {}, {}, []
-        for which in self.kinds:
-            members = []
-            for label, name in self.groups[which]:
-                res = results[name]
-                syn, ev = res.carry.synergy, res.carry.evaluation
-                ret = np.asarray(ev.best_agent_return if which == "agent" else syn.best_expert_return)
-                s = int(np.nanargmax(ret))
-                params = ev.best_agent_params if which == "agent" else syn.best_expert_params
-                params = jax.tree.map(lambda x, s=s: x[s], params)
-                final[label] = {"seed": s, "best_eval_during_training": float(ret[s])}
-                policies[label] = lambda o, p=params, a=self.applies[which]: a(p, o)
-                members.append(params)
-            stacks.append(jax.tree.map(lambda *x: jnp.stack(x), *members))
-        like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), stacks)
-        for e, prefix in enumerate(self.eval_envs):
-            shapes, compiled = self.compiled.get(prefix, (None, None))
-            program = compiled if shapes == like else self.programs[prefix]
-            if program is not compiled:
-                self.compiled_at_call.append(prefix)
-            returns = program(jax.random.fold_in(key, e), stacks)
-            for which, r in zip(self.kinds, returns, strict=True):
-                r = np.asarray(r)
-                for i, (label, _) in enumerate(self.groups[which]):
-                    final[label][prefix + "sampled"] = r[i, 0].tolist()
-                    final[label][prefix + "greedy"] = r[i, 1].tolist()
-        return final, policies
-
-
-def best_weights_evaluations(results, eval_envs, eval_steps, action_spec, key):
-    """`BestWeightsEvaluation` of `results` (run name -> `RunResult`), compiled on the spot."""
-    configs = {name: res.config for name, res in results.items()}
-    return BestWeightsEvaluation(configs, eval_envs, eval_steps, action_spec)(results, key)
+    groups = {"agent": [], "expert": []}  # (label, seed, best eval, params)
+    nets = {}
+    for name, res in results.items():
+        cfg, syn, ev = res.config, res.carry.synergy, res.carry.evaluation
+        entries = []
+        if cfg.uses_ppo:
+            entries.append((name, "agent"))
+        if cfg.method == "static_bc":
+            entries.append((name, "expert"))
+        if cfg.method == "ppo_dynamic_bc":
+            entries.append((name.replace("ppo_", "", 1), "expert"))
+        nets.setdefault("agent", ActorCritic(action_spec, cfg.hidden, cfg.torso))
+        nets.setdefault("expert", PolicyNet(action_spec, cfg.bc_hidden, cfg.torso))
+        for label, which in entries:
+            ret = np.asarray(ev.best_agent_return if which == "agent" else syn.best_expert_return)
+            s = int(np.nanargmax(ret))
+            params = ev.best_agent_params if which == "agent" else syn.best_expert_params
+            groups[which].append((label, s, float(ret[s]), jax.tree.map(lambda x, s=s: x[s], params)))
+    apply = {"agent": lambda p, o: nets["agent"].apply(p, o)[0],
+             "expert": lambda p, o: nets["expert"].apply(p, o)}  # fmt: skip
+    per_slot = {res.config.eval_episodes_per_slot for res in results.values()}
+    if len(per_slot) != 1:
+        raise ValueError(f"eval_episodes_per_slot = {sorted(per_slot)}: expected one value for "
+                         "all runs")  # fmt: skip
+    (episodes_per_slot,) = per_slot
+    final, policies = {}, {}
+    kinds = [which for which, members in groups.items() if members]
+    stacked = {which: jax.tree.map(lambda *x: jnp.stack(x), *[m[3] for m in groups[which]])
+               for which in kinds}  # fmt: skip
+    for which in kinds:
+        for label, s, best_eval, params in groups[which]:
+            final[label] = {"seed": s, "best_eval_during_training": best_eval}
+            policies[label] = lambda o, p=params, a=apply[which]: a(p, o)
+    for e, (prefix, (e_env, e_params)) in enumerate(eval_envs.items()):
+        returns = evaluate_policies(
+            jax.random.fold_in(key, e), [(apply[w], stacked[w]) for w in kinds], e_env, e_params,
+            n_episodes=N_FINAL_EVAL, max_steps=eval_steps, action_spec=action_spec,
+            episodes_per_slot=episodes_per_slot,
+        )  # fmt: skip
+        for which, r in zip(kinds, returns, strict=True):
+            r = np.asarray(r)
+            for i, (label, *_) in enumerate(groups[which]):
+                final[label][prefix + "sampled"] = r[i, 0].tolist()
+                final[label][prefix + "greedy"] = r[i, 1].tolist()
+    return final, policies
 
 
 def _at(metrics, name, steps):

@@ -4,9 +4,7 @@ run directory, resume and errors."""
 from __future__ import annotations
 
 import json
-import os
 import sys
-import threading
 from pathlib import Path
 
 import jax
@@ -43,19 +41,9 @@ ALONE = ("ppo", "static_bc", "ppo_dynamic_bc_argmax",
          pytest.param("ppo_dynamic_bc_next", marks=pytest.mark.slow))  # fmt: skip
 
 
-# What the sweep fixture's `while_compiling` saw: (thread, checkpoints written so far).
-BESIDE_COMPILE: list[tuple[threading.Thread, list[str]]] = []
-
-
 @pytest.fixture(scope="module")
 def sweep(tmp_path_factory):
-    d = tmp_path_factory.mktemp("sweep") / "s"
-
-    def beside():
-        ckpts = d / "checkpoints"
-        BESIDE_COMPILE.append((threading.current_thread(), sorted(os.listdir(ckpts)) if ckpts.exists() else []))
-
-    return run_sweep(CONFIGS, run_dir=d, while_compiling=beside)
+    return run_sweep(CONFIGS, run_dir=tmp_path_factory.mktemp("sweep") / "s")
 
 
 @pytest.fixture(scope="module")
@@ -175,34 +163,6 @@ def test_sweep_resume_is_exact(sweep, tmp_path):
             sweep.run_dir / name / "metrics.csv"
         ).read_bytes()
     assert again.summary["lanes"] == 7
-
-
-def test_caller_work_runs_on_its_thread_while_the_chunk_program_compiles(sweep):
-    """`while_compiling` ran once, on the caller's thread, before the first chunk; the chunk
-    program's compile (on another thread) is timed, and so is what the run still waited for."""
-    assert BESIDE_COMPILE == [(threading.main_thread(), [])]
-    s = sweep.summary
-    assert 0.0 <= s["compile_wait_s"] <= s["compile_s"]
-
-
-def test_best_weights_compiled_ahead_equal_compiled_on_the_spot(sweep):
-    """The experiment's best-weights programs compiled from the configurations (before
-    training) are the ones the results need, and evaluate as the programs compiled for them."""
-    from synergy_experiment import BestWeightsEvaluation, best_weights_evaluations
-
-    from synjax.agents.networks import ActionSpec
-
-    env, env_params = BASE.make_env()
-    action_spec = ActionSpec.of(env.action_space(env_params))
-    configs = {name: res.config for name, res in sweep.runs.items()}
-    ahead = BestWeightsEvaluation(configs, {"": (env, env_params)}, 40, action_spec)
-    ahead.compile()
-    key = jax.random.PRNGKey(3)
-    final, _ = ahead(sweep.runs, key)
-    assert ahead.compiled_at_call == []  # the shapes were foreseen
-    spot, _ = best_weights_evaluations(sweep.runs, {"": (env, env_params)}, 40, action_spec, key)
-    assert final == spot
-    assert sorted(final) == sorted([*CONFIGS, "dynamic_bc_argmax", "dynamic_bc_next"])
 
 
 def test_sweep_rejects_configs_that_differ_in_the_program():

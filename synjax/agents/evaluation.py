@@ -378,8 +378,9 @@ def evaluate_pool(
                       actions=per_policy(a), valid=per_policy(v), iterations=carry[8])  # fmt: skip
 
 
-def policies_evaluation(
-    applies: Sequence[Callable[[Any, jax.Array], jax.Array]],
+def evaluate_policies(
+    key: jax.Array,
+    groups: PolicyGroups,
     env: Any,
     env_params: Any,
     *,
@@ -387,39 +388,36 @@ def policies_evaluation(
     max_steps: int,
     action_spec: ActionSpec,
     episodes_per_slot: int = 1,
-) -> Callable[[jax.Array, Sequence[Any]], list[jax.Array]]:
+) -> list[jax.Array]:
     """Many policies, each on `n_episodes` fresh episodes with sampled and with greedy actions,
     as one `evaluate_pool` over all their episodes, in `1 / episodes_per_slot` (a divisor of
-    `n_episodes`) as many slots as episodes: a jitted program `(key, stacks) -> returns`.
+    `n_episodes`) as many slots as episodes.
 
-    `applies` holds one `apply(p, obs_batch) -> logits` per network kind, `stacks` (an argument
-    of the program, so that it can be compiled for their shapes with `.lower(key,
-    shapes).compile()` before the parameters exist) one stack of `P_g` parameter sets (a
-    leading axis) per kind. The program returns one `(P_g, 2, n_episodes)` array per kind:
-    `[:, 0]` sampled, `[:, 1]` greedy. Every episode draws its own reset and action keys from
-    `key`, so the returns are independent episodes of each policy, as if evaluated alone. One
-    loop (rather than a vmap over policies and modes, which compiles several times slower)."""
+    `groups` holds `(apply, params)` pairs, one per network kind: `apply(p, obs_batch) ->
+    logits` and `params` a stack of `P_g` parameter sets (a leading axis). Returns one
+    `(P_g, 2, n_episodes)` array per group: `[:, 0]` sampled, `[:, 1]` greedy. Every episode
+    draws its own reset and action keys from `key`, so the returns are independent episodes of
+    each policy, as if evaluated alone. One loop (rather than a vmap over policies and modes,
+    which compiles several times slower)."""
+    sizes = [jax.tree.leaves(params)[0].shape[0] for _, params in groups]
+    # each policy twice in a row (sampled, greedy), as two policies of `evaluate_pool`
+    twice = [(apply, jax.tree.map(lambda x: jnp.repeat(x, 2, axis=0), params)) for apply, params in groups]
+    n_pol = 2 * sum(sizes)
+    greedy = jnp.tile(jnp.array([False, True]), sum(sizes))
 
-    def run(key: jax.Array, stacks: Sequence[Any]) -> list[jax.Array]:
-        sizes = [jax.tree.leaves(params)[0].shape[0] for params in stacks]
-        # each policy twice in a row (sampled, greedy), as two policies of `evaluate_pool`
-        twice = [(apply, jax.tree.map(lambda x: jnp.repeat(x, 2, axis=0), params))
-                 for apply, params in zip(applies, stacks, strict=True)]  # fmt: skip
-        n_pol = 2 * sum(sizes)
-        returns = evaluate_pool(
-            jax.random.split(key, n_pol), twice, env, env_params, n_episodes=n_episodes,
-            max_steps=max_steps, action_spec=action_spec,
-            greedy=jnp.tile(jnp.array([False, True]), sum(sizes)),
+    def run(k):
+        return evaluate_pool(
+            jax.random.split(k, n_pol), twice, env, env_params, n_episodes=n_episodes,
+            max_steps=max_steps, action_spec=action_spec, greedy=greedy,
             n_slots=pool_slots(n_pol, n_episodes, episodes_per_slot),
         ).returns  # fmt: skip
-        bounds = np.cumsum([0, *sizes]) * 2
-        return [
-            returns[a:b].reshape(n_p, 2, n_episodes)
-            for a, b, n_p in zip(bounds[:-1], bounds[1:], sizes, strict=True)
-        ]
 
-    return jax.jit(run)
-
+    returns = jax.jit(run)(key)
+    bounds = np.cumsum([0, *sizes]) * 2
+    return [
+        returns[a:b].reshape(n_p, 2, n_episodes)
+        for a, b, n_p in zip(bounds[:-1], bounds[1:], sizes, strict=True)
+    ]
 
 
 @dataclass(frozen=True)

@@ -83,9 +83,9 @@ class _Checkpointer:
 
 
 def _abstract(init_fn, keys: jax.Array, hp: Hyperparams, sharding: NamedSharding | None) -> Any:
-    """The carry's shapes, dtypes and placement, for an orbax restore and for compiling the chunk
-    program before the carry exists. The placement is always given (one device when `sharding`
-    is None), so a checkpoint written with another device count restores here too."""
+    """The carry's shapes, dtypes and placement for an orbax restore. The placement is always
+    given (one device when `sharding` is None), so a checkpoint written with another device
+    count restores here too."""
     abstract = jax.eval_shape(init_fn, keys, hp)
     sharding = sharding or SingleDeviceSharding(jax.devices()[0])
     return jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding), abstract)

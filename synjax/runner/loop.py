@@ -13,7 +13,6 @@ import os
 import sys
 import time
 from collections.abc import Callable, Mapping
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -34,7 +33,7 @@ from synjax.agents.config import (
     validate,
 )
 from synjax.run_lock import RunDirLock
-from synjax.runner.checkpoints import _abstract, _Checkpointer, _restore_newest
+from synjax.runner.checkpoints import _Checkpointer, _restore_newest
 from synjax.runner.lanes import (
     _gather,
     _Lanes,
@@ -99,7 +98,6 @@ def run_sweep(
     run_dir: str | os.PathLike | None = None,
     resume: str | os.PathLike | None = None,
     write: bool = True,
-    while_compiling: Callable[[], None] | None = None,
 ) -> SweepResult:
     """Train several configurations as the lanes of one program (`synjax.runner` docstring).
 
@@ -109,9 +107,6 @@ def run_sweep(
         run_dir: the sweep's directory (default: `runs/<env>-sweep-<time>`).
         resume: a sweep directory to continue (its `sweep.json` gives the configurations).
         write: write the run directory (False: keep everything in memory, no checkpoints).
-        while_compiling: work of the caller's (e.g. compiling its own programs) run on this
-            thread once the sweep has started, while its chunk program compiles on another
-            (before the first chunk; also when nothing is left to train).
     """
     if resume is not None:
         run_dir = Path(resume)
@@ -129,20 +124,19 @@ def run_sweep(
         check_program_fields(list(configs.values()), allowed=SWEEP_FIELDS)
         first = next(iter(configs.values()))
         run_dir = Path(run_dir) if run_dir else default_run_dir(first, "sweep")
-    return _train(dict(configs), run_dir, resume is not None, write, None, sweep=True,
-                  while_compiling=while_compiling)
+    return _train(dict(configs), run_dir, resume is not None, write, None, sweep=True)
 
 
 def _train(
     configs: dict[str, TrainConfig], run_dir: Path, resume: bool, write: bool,
-    hparams: Hyperparams | None, sweep: bool, while_compiling: Callable[[], None] | None = None,
+    hparams: Hyperparams | None, sweep: bool,
 ) -> SweepResult:  # fmt: skip
     """The loop behind `run` and `run_sweep`: one program for every lane of `configs`. The
     process that writes the run directory claims it for the whole run (`synjax.run_lock`)."""
     if not (write and jax.process_index() == 0):
-        return _train_claimed(configs, run_dir, resume, write, hparams, sweep, while_compiling)
+        return _train_claimed(configs, run_dir, resume, write, hparams, sweep)
     with RunDirLock(run_dir):
-        return _train_claimed(configs, run_dir, resume, write, hparams, sweep, while_compiling)
+        return _train_claimed(configs, run_dir, resume, write, hparams, sweep)
 
 
 @dataclass
@@ -173,7 +167,7 @@ class _State:
 
 def _train_claimed(
     configs: dict[str, TrainConfig], run_dir: Path, resume: bool, write: bool,
-    hparams: Hyperparams | None, sweep: bool, while_compiling: Callable[[], None] | None,
+    hparams: Hyperparams | None, sweep: bool,
 ) -> SweepResult:  # fmt: skip
     t_start = time.time()
     if resume and jax.process_count() > 1:  # only process 0 has the checkpoints
@@ -186,27 +180,16 @@ def _train_claimed(
     prog = _program(configs, hparams)
     ckpt = _Checkpointer(run_dir / "checkpoints") if write and base.checkpoint else None
     files = _RunFiles.of(run_dir, prog.lanes.names, sweep)
-    # The chunk program needs only the carry's shapes: it compiles on a thread of its own while
-    # this one starts the run (the init program's compile and run, or a checkpoint's restore),
-    # so that the two compiles, each on one core, overlap. Compiled apart from the first chunk,
-    # so that the chunks' times are the training's alone. A finished run, only reloaded, skips it.
-    latest = ckpt.latest() if resume and ckpt is not None else None
-    will_train = not resume or (latest is not None and latest < base.n_updates)
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="compile") as pool:
-        compiling = pool.submit(_compile, prog) if will_train else None
-        state = _start(prog, configs, files, ckpt, resume=resume, write=write)
-        bar = None
-        if base.progress and is_main:
-            bar = _progress(base, prog.lanes, base.n_updates, state.done)
-        if while_compiling is not None:
-            while_compiling()
-        t_started = time.time()
-        compiled, compile_s = compiling.result() if compiling else (prog.chunk_fn, None)
-        compile_wait_s = time.time() - t_started if compiling else None
+    state = _start(prog, configs, files, ckpt, resume=resume, write=write)
     before = _spent_before(run_dir, state.done) if write else 0.0
     spent = lambda: None if before is None else before + time.time() - t_start  # noqa: E731
-    trained = state.done < base.n_updates
+    bar = None
+    if base.progress and is_main:
+        bar = _progress(base, prog.lanes, base.n_updates, state.done)
+    trained, compiled, compile_s = state.done < base.n_updates, prog.chunk_fn, None
     try:
+        if trained:  # compiled apart, so that the chunks' times are the training's alone
+            compiled, compile_s = _compile(prog.chunk_fn, state.carry, prog.hp)
         while state.done < base.n_updates:
             _chunk(prog, state, compiled, files=files, write=write, ckpt=ckpt,
                    gather_carry=gather_carry, spent=spent, bar=bar)  # fmt: skip
@@ -219,7 +202,7 @@ def _train_claimed(
     # A finished run that is only reloaded keeps its total: the reload trained nothing.
     wall_total = None if before is None else before + (wall if trained else 0.0)
     return _finish(prog, state, configs, files, write=write, wall=wall, wall_total=wall_total,
-                   compile_s=compile_s, compile_wait_s=compile_wait_s)  # fmt: skip
+                   compile_s=compile_s)  # fmt: skip
 
 
 def _program(configs: dict[str, TrainConfig], hparams: Hyperparams | None) -> _Program:
@@ -273,13 +256,12 @@ def _start(
     return _State(carry, done, [] if old is None else [old])
 
 
-def _compile(prog: _Program):
-    """`(compiled chunk program, seconds)`: `prog.chunk_fn` compiled for the carry that
-    `prog.init_fn` makes, from its shapes and placement alone (a restored carry is placed the
-    same way)."""
+def _compile(chunk_fn, carry: Any, hp: Hyperparams):
+    """`(compiled chunk program, seconds)`: `chunk_fn` compiled for carries shaped and placed
+    like `carry` (which may still be computing: only its shapes and shardings are read)."""
     t0 = time.time()
-    like = _abstract(prog.init_fn, prog.keys, prog.hp, prog.sharding)
-    compiled = prog.chunk_fn.lower(like, prog.hp, jnp.int32(0)).compile()
+    like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), carry)
+    compiled = chunk_fn.lower(like, hp, jnp.int32(0)).compile()
     return compiled, time.time() - t0
 
 
@@ -322,7 +304,6 @@ def _chunk(
 def _finish(
     prog: _Program, state: _State, configs: dict[str, TrainConfig], files: _RunFiles, *,
     write: bool, wall: float, wall_total: float | None, compile_s: float | None,
-    compile_wait_s: float | None,
 ) -> SweepResult:  # fmt: skip
     """Each configuration's results (its metrics, carry and summary; when this process
     `write`s, also its `summary.json` and `curves.png`) and the program's summary."""
@@ -341,8 +322,7 @@ def _finish(
         runs[name] = RunResult(files.dirs[i] if write else None, c, mine,
                                jax.tree.map(lambda x, part=part: x[part], host_carry), summary)  # fmt: skip
     program = _program_summary(configs, lanes=lanes.n_real, padded_lanes=lanes.n_padded, wall=wall,
-                               wall_total=wall_total, compile_s=compile_s, compile_wait_s=compile_wait_s,
-                               steps_per_s=rate)  # fmt: skip
+                               wall_total=wall_total, compile_s=compile_s, steps_per_s=rate)  # fmt: skip
     if write:
         files.write_program_summary(program)
     return SweepResult(files.root if write else None, runs, program)

@@ -165,8 +165,7 @@ def _summary(
 
 def _program_summary(
     configs: Mapping[str, TrainConfig], *, lanes: int, padded_lanes: int, wall: float,
-    wall_total: float | None, compile_s: float | None, compile_wait_s: float | None,
-    steps_per_s: float | None,
+    wall_total: float | None, compile_s: float | None, steps_per_s: float | None,
 ) -> dict[str, Any]:  # fmt: skip
     """The program's summary, over every lane: a sweep's `summary.json`, and `SweepResult.summary`."""
     return {
@@ -176,8 +175,6 @@ def _program_summary(
         "wall_time_s": wall,
         "wall_time_total_s": wall_total,
         "compile_s": compile_s,  # the chunk program's
-        # how much of it the run still waited for once started (the rest overlapped the start)
-        "compile_wait_s": compile_wait_s,
         "steps_per_s": steps_per_s,
         "devices": [str(d) for d in jax.devices()],
     }

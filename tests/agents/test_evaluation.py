@@ -212,11 +212,11 @@ def test_slots_reject_a_count_that_does_not_divide():
                  action_spec=spec, greedy=True, episodes_per_slot=3)
 
 
-def test_policies_evaluation_is_each_policy_sampled_and_greedy_on_its_own_keys():
+def test_evaluate_policies_is_each_policy_sampled_and_greedy_on_its_own_keys():
     """Two network kinds, 2 + 1 policies: `[:, 0]` / `[:, 1]` of each group are that policy's
     sampled / greedy episodes, those `evaluate_pool` plays for it alone from the documented
     keys (`split(key, 2 * policies)`, policy by policy, sampled then greedy), in slots too."""
-    from synjax.agents.evaluation import evaluate_pool, policies_evaluation
+    from synjax.agents.evaluation import evaluate_policies, evaluate_pool
 
     env, params = synjax.make("CliffCircular-v0")
     spec = ActionSpec.of(env.action_space(params))
@@ -224,9 +224,9 @@ def test_policies_evaluation_is_each_policy_sampled_and_greedy_on_its_own_keys()
     tanh = 3.0 * jax.random.normal(jax.random.key(4), (1, 25, 5))
     groups = [(lambda w, o: o @ w, lin), (lambda w, o: jnp.tanh(o @ w), tanh)]
     key, n = jax.random.key(2), 4
-    program = policies_evaluation([f for f, _ in groups], env, params, n_episodes=n, max_steps=30,
-                                  action_spec=spec, episodes_per_slot=2)  # fmt: skip
-    got = [np.asarray(r) for r in program(key, [stack for _, stack in groups])]
+    got = [np.asarray(r) for r in evaluate_policies(key, groups, env, params, n_episodes=n,
+                                                    max_steps=30, action_spec=spec,
+                                                    episodes_per_slot=2)]  # fmt: skip
     assert [g.shape for g in got] == [(2, 2, n), (1, 2, n)]
     keys = jax.random.split(key, 6)
     # each policy alone, both modes at once: its weights twice, greedy in the second copy
