@@ -11,15 +11,9 @@ from gymnax.environments import environment, spaces
 
 import synjax
 from synjax.agents.config import TrainConfig
+from synjax.agents.losses import Transition, compute_gae, ppo_loss
 from synjax.agents.networks import ActionSpec, ActorCritic
-from synjax.agents.ppo import (
-    RECENT_EPISODES,
-    EpisodeStats,
-    Transition,
-    compute_gae,
-    make_train,
-    ppo_loss,
-)
+from synjax.agents.ppo import RECENT_EPISODES, EpisodeStats, make_train
 from synjax.envs.state_obs import StateObsEnv
 
 
