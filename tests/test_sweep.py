@@ -165,6 +165,27 @@ def test_sweep_resume_is_exact(sweep, tmp_path):
     assert again.summary["lanes"] == 7
 
 
+def test_the_dataset_grows_in_place_in_a_program_of_several_methods():
+    """Lanes that grow their dataset beside lanes that do not: the chunk program writes the
+    new rows in place, so its temporary buffers stay well under one dataset (selecting between
+    a grown and an old dataset per lane would need another whole one: gigabytes of camera
+    frames). Without dedup, as the river experiments run (dedup's sort of the rows needs
+    copies of its own). Compiled only, not run."""
+    import jax.numpy as jnp
+
+    from synjax.runner.checkpoints import _abstract
+    from synjax.runner.loop import _program
+
+    big = {"ppo": BASE.replace(method="ppo", n_seeds=1, dataset_capacity=100_000, dedup=False),
+           "grows": BASE.replace(n_seeds=1, dataset_capacity=100_000, dedup=False)}  # fmt: skip
+    prog = _program(big, None)
+    like = _abstract(prog.init_fn, prog.keys, prog.hp, prog.sharding)
+    compiled = prog.chunk_fn.lower(like, prog.hp, jnp.int32(0)).compile()
+    per_device = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(like.synergy.dataset))
+    per_device /= 1 if prog.sharding is None else len(prog.sharding.mesh.devices)
+    assert compiled.memory_analysis().temp_size_in_bytes < 0.5 * per_device
+
+
 def test_sweep_rejects_configs_that_differ_in_the_program():
     with pytest.raises(ValueError, match="n_envs"):
         run_sweep({"a": BASE, "b": BASE.replace(n_envs=16)}, write=False)

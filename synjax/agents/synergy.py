@@ -268,9 +268,9 @@ class ExpertSetup:
             if agent is not None and lanes.w3_switches != {"never"}:
                 state = self._switch_w3(state, hp, agent.returns.mean(), expert_mean)
         if lanes.any("grows_dataset"):
-            grown, dm = self._grow_and_retrain(state, agent, hp, retrain_key)
             grows = lanes.switch("grows_dataset", hp)
-            state = lane_select(grows, grown, state)
+            grown, dm = self._grow_and_retrain(state, agent, hp, retrain_key, grows)
+            state = _select_but_dataset(grows, grown, state)
             m.update({k: lane_where(grows, v, jnp.float32(0)) for k, v in dm.items()})
         if lanes.any("has_expert"):
             m.update(dataset_size=lane_where(has_expert, state.dataset.size().astype(jnp.float32), nan),
@@ -314,13 +314,17 @@ class ExpertSetup:
         if not self._selects_by_advantage():
             return state
         keep = top_advantage_mask(adv, hp.adv_top_fraction, hp.adv_min)
-        dataset, added = buffer.append(state.dataset, obs, act, keep, self.config.dedup)
-        grown = state.replace(dataset=dataset, rows_pending=state.rows_pending + added.astype(jnp.int32))
         returns_only = self.lanes.chooses("dataset_selection", "returns", hp)
         on = lane_and(lane_not(returns_only), self.lanes.switch("grows_dataset", hp))
-        return lane_select(on, grown, state)
+        dataset, added = buffer.append(state.dataset, obs, act, keep, self.config.dedup, on=on)
+        grown = state.replace(dataset=dataset, rows_pending=state.rows_pending + added.astype(jnp.int32))
+        return _select_but_dataset(on, grown, state)
 
-    def _grow_and_retrain(self, state: SynergyState, res, hp: Hyperparams, key: jax.Array):
+    def _grow_and_retrain(
+        self, state: SynergyState, res, hp: Hyperparams, key: jax.Array, grows: bool | jax.Array
+    ):  # fmt: skip
+        """The dataset grown (in lanes where `grows`; elsewhere as it was) and the expert
+        retrained where rows were added; the caller selects the other fields by `grows`."""
         c = self.config
         added = jnp.int32(0)
         dataset = state.dataset
@@ -330,7 +334,8 @@ class ExpertSetup:
             advantage_only = self.lanes.chooses("dataset_selection", "advantage", hp)
             keep = lane_and(lane_not(advantage_only), keep)
             flat = lambda x: x.reshape((-1,) + x.shape[2:])
-            dataset, added = buffer.append(dataset, flat(res.obs), flat(res.actions), keep, c.dedup)
+            dataset, added = buffer.append(dataset, flat(res.obs), flat(res.actions), keep,
+                                           c.dedup, on=grows)  # fmt: skip
         if state.rows_pending is not None:  # rows the rollouts added since the last evaluation
             added = added + state.rows_pending
             state = state.replace(rows_pending=jnp.int32(0))
@@ -372,6 +377,15 @@ class ExpertSetup:
         weights = jnp.where(agrees, adv > 0, adv <= 0).astype(jnp.float32)
         on = self.lanes.chooses("action_filter", "advantage", hp)
         return lane_where(on, weights, jnp.ones_like(weights))
+
+
+def _select_but_dataset(on: bool | jax.Array, new: SynergyState, old: SynergyState) -> SynergyState:
+    """`lane_select(on, new, old)` on every field but the dataset, which is `new`'s: its
+    growth already left it unchanged in the lanes that are off (`buffer.append(on=...)`), so
+    the program writes its rows in place instead of keeping two whole datasets to select from
+    (with camera observations, gigabytes)."""
+    kept = lane_select(on, new.replace(dataset=None), old.replace(dataset=None))
+    return kept.replace(dataset=new.dataset)
 
 
 def w3_switched(

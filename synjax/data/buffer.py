@@ -121,8 +121,9 @@ def duplicate_mask(rows: jax.Array, valid: jax.Array, order: jax.Array) -> jax.A
 
 
 def append(
-    ds: ExpertDataset, obs: jax.Array, act: jax.Array, keep: jax.Array, dedup: bool
-) -> tuple[ExpertDataset, jax.Array]:
+    ds: ExpertDataset, obs: jax.Array, act: jax.Array, keep: jax.Array, dedup: bool,
+    on: bool | jax.Array = True,
+) -> tuple[ExpertDataset, jax.Array]:  # fmt: skip
     """Insert the rows `obs[i], act[i]` with `keep[i]`; returns `(dataset, rows_added)`.
 
     Args:
@@ -130,10 +131,15 @@ def append(
         act: (M,) or (M, k) actions.
         keep: (M,) bool, the candidate rows to insert (in order; later = newer).
         dedup: remove duplicate transitions over the whole dataset (module docstring).
+        on: whether to append at all (a traced bool in a program of several methods): where
+            off, the dataset comes back as it was (dedup included), while its rows are still
+            written in place, so that a program need not select between two whole datasets.
     """
     c = ds.capacity
     obs = obs.astype(ds.obs.dtype)
     act = act.astype(jnp.int32)
+    if on is not True:
+        keep = keep & on
     new_order = ds.next_order + jnp.cumsum(keep) - 1
     valid, is_demo = ds.valid, ds.is_demo
     if dedup:
@@ -141,7 +147,7 @@ def append(
         all_valid = jnp.concatenate([ds.valid, keep])
         all_order = jnp.concatenate([ds.order, new_order])
         dup = duplicate_mask(rows, all_valid, all_order)
-        valid = ds.valid & ~dup[:c]
+        valid = ds.valid & ~(dup[:c] if on is True else dup[:c] & on)
         keep = keep & ~dup[c:]
     n_new = keep.sum()
     # Slots by eviction priority: free rows, then appended rows oldest first; demos never.

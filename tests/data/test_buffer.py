@@ -149,6 +149,24 @@ def test_dedup_keeps_earliest_over_whole_dataset():
     assert int(ds2.size()) == 4
 
 
+@pytest.mark.parametrize("dedup", [False, True])
+def test_append_switched_off_leaves_every_field_as_it_was(dedup):
+    """`on` False (per lane, as a program of several methods passes it): nothing is added and
+    nothing removed, not even the demonstrations' own duplicate that dedup would drop; `on`
+    True is the plain append. Both under vmap, lanes on and off side by side."""
+    ds, _ = demo_dataset([[1.0, 0.0], [0.0, 1.0], [1.0, 0.0]], [1, 1, 1], 8)
+    obs = jnp.array([[0.0, 1.0], [1.0, 1.0], [2.0, 1.0]])
+    act, keep = jnp.array([1, 0, 2]), jnp.array([True, True, False])
+    lanes = jax.tree.map(lambda x: jnp.stack([x, x]), ds)
+    got, added = jax.vmap(lambda d, on: buffer.append(d, obs, act, keep, dedup, on=on))(
+        lanes, jnp.array([True, False]))  # fmt: skip
+    plain, plain_added = buffer.append(ds, obs, act, keep, dedup)
+    for a, b, c in zip(jax.tree.leaves(got), jax.tree.leaves(plain), jax.tree.leaves(ds), strict=True):
+        np.testing.assert_array_equal(a[0], b)  # on: the plain append
+        np.testing.assert_array_equal(a[1], c)  # off: the dataset as it was
+    assert int(added[0]) == int(plain_added) > 0 and int(added[1]) == 0
+
+
 def test_overflow_evicts_free_then_oldest_appended_never_demos():
     ds, ref = demo_dataset([[9.0], [8.0]], [0, 0], 6)
     ds = do_append(
