@@ -26,7 +26,7 @@ import optax
 
 from synjax.agents.config import AlgorithmConfig
 from synjax.agents.evaluation import evaluate
-from synjax.agents.networks import ActionSpec, PolicyNet
+from synjax.agents.networks import ActionSpec, PolicyNet, apply_rows
 from synjax.data.buffer import ExpertDataset, from_demonstrations
 from synjax.data.demos import Demonstrations
 
@@ -57,7 +57,7 @@ def accuracy(
 ) -> jax.Array:
     """Fraction of weighted rows whose greedy action equals `act` (all branches, if several)."""
     spec = network.action_spec
-    hit = spec.matches(spec.distribution(network.apply(params, obs)).mode(), act)
+    hit = spec.matches(spec.distribution(apply_rows(network, params, obs)).mode(), act)
     return (hit * weight).sum() / jnp.maximum(weight.sum(), 1.0)
 
 

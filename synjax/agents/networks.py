@@ -254,6 +254,28 @@ class ActorCritic(nn.Module):
         return logits, value[..., 0]
 
 
+# Rows a CNN's forward pass over a large batch takes at a time (`apply_rows`): the convolutions'
+# patches are about 0.3 MB per 64 x 64 image in float32, so a whole batch of 2,000 frames (the
+# expert's retraining rows) would hold hundreds of MB per lane at once.
+CNN_CHUNK_ROWS = 128
+
+
+def apply_rows(network: nn.Module, params, obs: jax.Array):
+    """`network.apply(params, obs)` over a batch `obs (N, ...)` of any size: with the CNN torso
+    in chunks of `CNN_CHUNK_ROWS` rows (a `lax.map`), so that the convolutions' intermediate
+    patches exist for one chunk at a time; every row's output is the one the whole batch gives,
+    to float rounding (the convolutions' matmuls see other row counts; tested). The MLP
+    torso's batches are applied whole, as `network.apply`."""
+    n, rows = obs.shape[0], CNN_CHUNK_ROWS
+    if network.torso != "cnn" or n <= rows:
+        return network.apply(params, obs)
+    pad = (-n) % rows
+    if pad:
+        obs = jnp.concatenate([obs, jnp.zeros((pad, *obs.shape[1:]), obs.dtype)])
+    out = jax.lax.map(lambda chunk: network.apply(params, chunk), obs.reshape((-1, rows, *obs.shape[1:])))
+    return jax.tree.map(lambda y: y.reshape((-1, *y.shape[2:]))[:n], out)
+
+
 class PolicyNet(nn.Module):
     """A policy network alone (the BC expert): `logits (..., action_spec.n_logits)`."""
 

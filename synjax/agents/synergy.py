@@ -44,7 +44,7 @@ from synjax.agents.config import (
 )
 from synjax.agents.evaluation import EvalResult
 from synjax.agents.lanes import lane_and, lane_not, lane_select, lane_where
-from synjax.agents.networks import ActionSpec, PolicyNet
+from synjax.agents.networks import ActionSpec, PolicyNet, apply_rows
 from synjax.data import buffer
 from synjax.data.demos import (
     REQUIRED_KEYS,
@@ -226,7 +226,7 @@ class ExpertSetup:
         self, state: SynergyState, obs: jax.Array, key: jax.Array, hp: Hyperparams
     ) -> jax.Array:
         """Action-loss target logits `(B, action_spec.n_logits)` for the batch `obs`."""
-        logits = self.network.apply(state.expert_params, obs)
+        logits = apply_rows(self.network, state.expert_params, obs)
         spec = self.action_spec
         dist = spec.distribution(logits)
         make = {
