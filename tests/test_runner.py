@@ -249,6 +249,58 @@ def test_device_count_after_the_backend_started_is_refused_or_warned():
         assert "AUTO 1 ['4 lanes could use" in out.stdout, out.stdout
 
 
+def test_cpu_split_makes_collectives_patient_and_keeps_the_users_values():
+    """Before the backend starts, configure_cpu_devices adds the collective timeouts to
+    XLA_FLAGS, except one the user set; XLA accepts them (the split runs)."""
+    code = (
+        "import os, jax\n"
+        "from synjax.runner import configure_cpu_devices\n"
+        "print('N', configure_cpu_devices(2, 2), len(jax.devices()), jax.numpy.ones(2).sum())\n"
+        "print('FLAGS', os.environ['XLA_FLAGS'])\n"
+    )
+    mine = "--xla_cpu_collective_call_terminate_timeout_seconds=7"
+    env = {**{k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}, "XLA_FLAGS": mine}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, env=env)
+    assert "N 2 2 2.0" in out.stdout, out.stderr
+    flags = out.stdout.split("FLAGS ", 1)[1].split()
+    assert mine in flags and "--xla_cpu_collective_call_warn_stuck_timeout_seconds=600" in flags
+    assert sum("terminate_timeout" in f for f in flags) == 1
+
+
+LAGGING_DEVICE = """
+import sys, time
+import jax, jax.numpy as jnp, numpy as np
+from jax.sharding import Mesh, PartitionSpec as P
+from synjax.runner import configure_cpu_devices
+configure_cpu_devices(2, 2)
+mesh = Mesh(np.array(jax.devices()), ("d",))
+def make(n):  # device 0 runs n matmuls, device 1 none, then both meet in an all-gather
+    def body(x):
+        def heavy(x):
+            m = jax.lax.fori_loop(0, n, lambda i, m: jnp.tanh(m @ m), jnp.full((256, 256), 1e-3) + x[0])
+            return x + jnp.where(m[0, 0] > 1e30, 1, 0).astype(x.dtype)
+        y = jax.lax.cond(jax.lax.axis_index("d") == 0, heavy, lambda x: x, x)
+        return jax.lax.all_gather(y, "d", tiled=True)
+    return jax.jit(jax.shard_map(body, mesh=mesh, in_specs=P("d"), out_specs=P(), check_vma=False))
+x = jnp.arange(2, dtype=jnp.int32)
+f = make(200); f(x).block_until_ready(); t = time.time(); f(x).block_until_ready()
+g = make(int(70 * 200 / (time.time() - t)))  # about 70 s on device 0
+t = time.time(); out = g(x).block_until_ready()
+print("waited", round(time.time() - t), "s", out)
+"""
+
+
+@pytest.mark.slow
+def test_a_device_that_lags_a_minute_behind_does_not_end_the_run():
+    """XLA:CPU's default ends the process when a device reaches a collective 40 s after the
+    other; with configure_cpu_devices' timeouts the other device waits."""
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    out = subprocess.run([sys.executable, "-c", LAGGING_DEVICE], capture_output=True, text=True,
+                         cwd=REPO, env=env, timeout=900)  # fmt: skip
+    assert out.returncode == 0 and "waited" in out.stdout, out.stderr[-2000:]
+    assert int(out.stdout.split("waited ")[1].split()[0]) > 40
+
+
 def test_atomic_write_keeps_the_old_file_when_interrupted(tmp_path, monkeypatch):
     """A write that dies before its rename leaves the previous contents whole."""
     from synjax.runner import run_dir

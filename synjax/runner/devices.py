@@ -34,6 +34,24 @@ def default_compilation_cache() -> Path:
     return Path(base) / "synjax" / "xla"
 
 
+# XLA:CPU ends the process when one device reaches a collective 40 s after another (the
+# rendezvous' default "termination timeout"), which a run split over CPU devices reaches when
+# one device's lanes take longer (a longer evaluation, a camera run) or the machine is busy:
+# such a run waits instead, and warns after 10 minutes. The user's own values are kept.
+PATIENT_COLLECTIVES = {
+    "xla_cpu_collective_call_warn_stuck_timeout_seconds": 600,
+    "xla_cpu_collective_call_terminate_timeout_seconds": 86_400,
+}
+
+
+def _patient_collectives() -> None:
+    """Add `PATIENT_COLLECTIVES` to XLA_FLAGS (before the backend starts), where not set."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    extra = [f"--{name}={value}" for name, value in PATIENT_COLLECTIVES.items() if name not in flags]
+    if extra:
+        os.environ["XLA_FLAGS"] = " ".join([flags, *extra]).strip()
+
+
 def configure_cpu_devices(n_lanes: int, requested: int = 0) -> int:
     """Split the CPU into several XLA devices (one per core, at most one per lane) before JAX
     starts its backend, so that the lanes (seeds) run on every core; a lane count that the
@@ -42,11 +60,15 @@ def configure_cpu_devices(n_lanes: int, requested: int = 0) -> int:
     Does nothing when XLA_FLAGS already sets a device count. Once the backend has started the
     count is fixed: a `requested` count it cannot give is an error, and an automatic split it
     can no longer make is a warning. Returns the device count chosen (1 when nothing was done).
+    Before the backend starts, the devices' collectives are made patient
+    (`PATIENT_COLLECTIVES`), since lanes on different cores need not keep pace.
     """
     import warnings
 
     from jax._src import xla_bridge
 
+    if not xla_bridge.backends_are_initialized():
+        _patient_collectives()
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
         return 1
     if requested:
