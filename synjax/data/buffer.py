@@ -132,8 +132,8 @@ def append(
         keep: (M,) bool, the candidate rows to insert (in order; later = newer).
         dedup: remove duplicate transitions over the whole dataset (module docstring).
         on: whether to append at all (a traced bool in a program of several methods): where
-            off, the dataset comes back as it was (dedup included), while its rows are still
-            written in place, so that a program need not select between two whole datasets.
+            off, the dataset comes back exactly as it was (dedup included), so the caller need
+            not keep the old dataset beside the grown one to select between them per lane.
     """
     c = ds.capacity
     obs = obs.astype(ds.obs.dtype)
