@@ -106,6 +106,11 @@ def parser(spec: Spec, default_steps: int) -> argparse.ArgumentParser:
         "of compiling (default: ~/.cache/synjax/xla)",
     )  # fmt: skip
     p.add_argument("--no-compile-cache", action="store_true", help="compile everything afresh")
+    p.add_argument(
+        "--chunk-updates", type=int, default=None, metavar="N",
+        help="updates per chunk, i.e. between checkpoints (default 10; results do not depend on "
+        "it); a resumed sweep keeps its own",
+    )  # fmt: skip
     return p
 
 
@@ -144,6 +149,14 @@ def run_experiment(spec: Spec, args) -> int:
         checkpoint=True, progress=True,
         **spec.base,
     )  # fmt: skip
+    resumable = args.resume and (out / "sweep.json").exists()
+    saved = json.loads((out / "sweep.json").read_text())["configs"] if resumable else {}
+    saved_chunk = next((c["chunk_updates"] for c in saved.values()), None)
+    if saved_chunk and args.chunk_updates not in (None, saved_chunk):
+        raise ValueError(f"--chunk-updates {args.chunk_updates}: the sweep in {out} runs in chunks "
+                         f"of {saved_chunk} updates, which a resumed sweep keeps")  # fmt: skip
+    chunk = saved_chunk if args.chunk_updates is None else args.chunk_updates
+    base = base.replace(chunk_updates=chunk) if chunk is not None else base
     configs = {name: base.replace(method=method, run_dir=str(out / name), **extra)
                for name, method, extra in runs}  # fmt: skip
     env, env_params = base.make_env()
@@ -154,9 +167,7 @@ def run_experiment(spec: Spec, args) -> int:
         eval_envs["heldout_"] = base.make_env(spec.heldout_env_id)
     if args.one_program_per_method:
         return _train_one_program_per_method(configs, t_start)
-    resumable = args.resume and (out / "sweep.json").exists()
     if resumable:
-        saved = json.loads((out / "sweep.json").read_text())["configs"]
         expected = {n: c for n, c in configs.items() if n != "static_bc" or "ppo_static_bc" not in configs}
         if {n: TrainConfig.from_json(json.dumps(c)) for n, c in saved.items()} != expected:
             raise ValueError(f"{out} holds a sweep of other configurations; drop --resume")
