@@ -1,4 +1,5 @@
-"""The experiment scripts that run in seconds: `experiments/river_bc_budget.py`."""
+"""The experiment scripts that run in seconds: `experiments/river_bc_budget.py`, and the
+synergy experiments' options (`experiments/cliff_circular.py` on a few updates)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ from pathlib import Path
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+import cliff_circular  # noqa: E402
 import river_bc_budget  # noqa: E402
 
 
@@ -40,3 +42,18 @@ def test_river_bc_budget_rejects_bad_values(bad, capsys):
     with pytest.raises(SystemExit):
         river_bc_budget.main(bad)
     assert bad[0] in capsys.readouterr().err
+
+
+def test_experiment_chunk_updates_is_kept_on_resume(tmp_path):
+    """`--chunk-updates` sets the updates between checkpoints; a resumed sweep keeps its own
+    without the flag and refuses another value, naming both."""
+    out = tmp_path / "cliff"
+    args = ["--methods", "ppo", "--seeds", "1", "--steps", "2048", "--train-only",
+            "--no-compile-cache", "--out", str(out)]  # fmt: skip
+    assert cliff_circular.main([*args, "--chunk-updates", "1"]) == 0
+    saved = json.loads((out / "sweep.json").read_text())["configs"]["ppo"]
+    assert saved["chunk_updates"] == 1
+    assert sorted(p.name for p in (out / "checkpoints").iterdir() if p.name.isdigit()) == ["1", "2"]
+    assert cliff_circular.main([*args, "--resume"]) == 0  # the sweep's 1, not the default 10
+    with pytest.raises(ValueError, match="--chunk-updates 2: .* chunks of 1 updates"):
+        cliff_circular.main([*args, "--resume", "--chunk-updates", "2"])
