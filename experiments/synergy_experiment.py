@@ -26,6 +26,7 @@ import numpy as np
 from synjax.run_lock import require_free
 from synjax.runner import (
     METHOD_NAMES,
+    balanced_order,
     configure_cpu_devices,
     default_compilation_cache,
     mean_se,
@@ -108,7 +109,7 @@ def parser(spec: Spec, default_steps: int) -> argparse.ArgumentParser:
     p.add_argument("--no-compile-cache", action="store_true", help="compile everything afresh")
     p.add_argument(
         "--chunk-updates", type=int, default=None, metavar="N",
-        help="updates per chunk, i.e. between checkpoints (default 10; results do not depend on "
+        help="updates per chunk, i.e. between checkpoints (default: the experiment's; results do not depend on "
         "it); a resumed sweep keeps its own",
     )  # fmt: skip
     return p
@@ -184,7 +185,7 @@ def run_experiment(spec: Spec, args) -> int:
     # five more lanes of PPO that static_bc would discard.
     derived = {n: "ppo_static_bc" for n in configs if n == "static_bc" and "ppo_static_bc" in configs}
     trained = {n: c for n, c in configs.items() if n not in derived}
-    sweep = run_sweep(resume=out) if resumable else run_sweep(trained, run_dir=out)
+    sweep = run_sweep(resume=out) if resumable else run_sweep(balanced_order(trained), run_dir=out)
     results = dict(sweep.runs)
     for name, source in derived.items():
         results[name] = static_expert_of(results[source], configs[name])

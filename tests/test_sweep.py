@@ -11,8 +11,8 @@ import jax
 import numpy as np
 import pytest
 
-from synjax.agents.config import TrainConfig
-from synjax.runner import read_metrics_csv, run, run_sweep
+from synjax.agents.config import LaneValues, TrainConfig
+from synjax.runner import balanced_order, read_metrics_csv, run, run_sweep
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 
@@ -184,6 +184,83 @@ def test_the_dataset_grows_in_place_in_a_program_of_several_methods():
     per_device = sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(like.synergy.dataset))
     per_device /= 1 if prog.sharding is None else len(prog.sharding.mesh.devices)
     assert compiled.memory_analysis().temp_size_in_bytes < 0.5 * per_device
+
+
+def test_lane_layout_bounds_the_expert_retraining_per_block():
+    """The lanes that grow their dataset, in order (padding lanes copy lane 0), and the most
+    of them in any block of lanes a device evaluates: the lanes its retraining computes."""
+    cfgs = [BASE.replace(method=m, n_seeds=n)
+            for m, n in (("ppo", 1), ("ppo_dynamic_bc", 2), ("ppo_static_bc", 1))]  # fmt: skip
+    lanes = LaneValues.of(cfgs, 6)
+    assert lanes.grows_by_lane == (False, True, True, False, False, False)
+    assert lanes.retrains_some_lanes()
+    assert [lanes.retrain_bound(6, b) for b in (1, 2, 3, 6)] == [1, 1, 2, 2]
+    with pytest.raises(ValueError, match="6 lanes in blocks of 4"):
+        lanes.retrain_bound(6, 4)
+    with pytest.raises(ValueError, match="at least the 4 lanes"):
+        LaneValues.of(cfgs, 3)
+    assert not LaneValues.of(cfgs[1:2], 2).retrains_some_lanes()  # every lane grows
+    assert LaneValues.of(cfgs).grows_by_lane == ()  # layout unknown: retrain in every lane
+
+
+def test_balanced_order_spreads_the_growing_lanes_over_the_devices():
+    configs = {m: BASE.replace(method=m, n_seeds=5) for m in ("ppo", "ppo_static_bc", "ppo_dynamic_bc")}
+    # 16 lanes on 2 devices: the 5 growing lanes 3 + 2 instead of 0 + 5
+    assert list(balanced_order(configs, devices=2)) == ["ppo", "ppo_dynamic_bc", "ppo_static_bc"]
+    assert list(balanced_order(configs, devices=1)) == list(configs)
+    given = {n: configs[n] for n in ("ppo_static_bc", "ppo_dynamic_bc", "ppo")}  # 3 + 2 already
+    assert list(balanced_order(given, devices=2)) == list(given)
+
+
+RETRAIN_ON_TWO_DEVICES = """
+import copy, dataclasses, os
+os.environ["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+import jax, numpy as np
+from synjax.agents.config import TrainConfig
+from synjax.runner.lanes import lane_block_map, lane_sharding, program_inputs
+base = TrainConfig(env_id="CliffCircular-v0", total_steps=1024, n_envs=8, rollout_steps=512,
+    minibatch_size=128, update_epochs=1, n_seeds=1, n_eval_episodes=4, n_demo_episodes=10,
+    bc_init_epochs=1, bc_retrain_epochs=2, bc_retrain_latest=300, dataset_capacity=4000,
+    t_reward=-1e9, progress=False)
+configs = {"ppo": base.replace(method="ppo"), "dyn": base.replace(n_seeds=2),
+           "static": base.replace(method="ppo_static_bc")}
+trainer, keys, hp, lanes = program_inputs(configs)
+sharding = lane_sharding(4)
+carry = jax.jit(jax.vmap(trainer.init), out_shardings=sharding)(keys, hp)
+assert trainer.lanes.retrain_bound(4, 2) == 1  # blocks (ppo, dyn) and (dyn, static)
+every_lane = copy.copy(trainer)
+every_lane.lanes = dataclasses.replace(trainer.lanes, grows_by_lane=())
+ks = jax.random.split(jax.random.PRNGKey(3), 4)
+out = {}
+for name, t in (("gathered", trainer), ("every lane", every_lane)):
+    step = jax.jit(lambda c, h, k, t=t: t._eval_seeds(c, h, k, lane_block_map(sharding)))
+    out[name] = jax.device_get(step(carry, hp, ks))
+(c1, m1), (c2, m2) = out["gathered"], out["every lane"]
+assert list(m1["expert_retrained"]) == [0, 1, 1, 0], m1["expert_retrained"]
+for a, b in zip(jax.tree.leaves((c1, m1)), jax.tree.leaves((c2, m2)), strict=True):
+    if np.issubdtype(a.dtype, np.floating):  # one lane trained alone: its dots round apart
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
+    else:
+        np.testing.assert_array_equal(a, b)
+changed = jax.tree.map(lambda a, b: bool((a != b).any()), c1.synergy.expert_params,
+                       carry.synergy.expert_params)
+assert any(jax.tree.leaves(changed))
+print("OK")
+"""
+
+
+def test_expert_retraining_in_the_growing_lanes_alone_equals_every_lane():
+    """On 2 devices, a block of lanes retrains the expert only in as many lanes as grow in any
+    block (here 1 of 2): the carry and metrics equal those of retraining in every lane and
+    keeping it where due (to float rounding: a vmap of one lane compiles other dots; with
+    several, the experiments' lanes came out bit for bit)."""
+    import os
+    import subprocess
+
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    out = subprocess.run([sys.executable, "-c", RETRAIN_ON_TWO_DEVICES], capture_output=True,
+                         text=True, env=env, cwd=Path(__file__).resolve().parents[1])  # fmt: skip
+    assert out.returncode == 0 and out.stdout.strip().endswith("OK"), out.stderr[-3000:]
 
 
 def test_sweep_rejects_configs_that_differ_in_the_program():

@@ -383,6 +383,12 @@ class LaneValues:
     compiles only what its method uses); a switch with several is read per lane from
     `Hyperparams`. `any_*` says whether the program needs a part at all, `mixed(name)` whether
     it must be switched per lane.
+
+    `grows_by_lane`, where known (the runner's programs), is the `grows_dataset` switch of
+    every lane in order, padding lanes included: where only some lanes grow, the evaluation
+    retrains the expert only in as many lanes as grow in any block of lanes it sees at once
+    (`retrain_bound`), instead of computing the retraining in every lane and keeping it in
+    some.
     """
 
     methods: frozenset[str]
@@ -390,11 +396,20 @@ class LaneValues:
     w3_switches: frozenset[str]
     dataset_selections: frozenset[str] = frozenset({"returns"})
     action_filters: frozenset[str] = frozenset({"none"})
+    grows_by_lane: tuple[bool, ...] = ()
 
     @classmethod
-    def of(cls, configs: list[TrainConfig]) -> LaneValues:
+    def of(cls, configs: list[TrainConfig], n_lanes: int | None = None) -> LaneValues:
+        """The values over `configs`; with `n_lanes`, also the lane layout: each config's
+        `n_seeds` lanes in order, then padding lanes (copies of lane 0) up to `n_lanes`."""
         grows = [c for c in configs if c.method == "ppo_dynamic_bc"]
         guided = [c for c in configs if c.uses_expert and c.uses_ppo]
+        layout = ()
+        if n_lanes is not None:
+            layout = tuple(c.method == "ppo_dynamic_bc" for c in configs for _ in range(c.n_seeds))
+            if not layout or n_lanes < len(layout):
+                raise ValueError(f"n_lanes={n_lanes}: expected at least the {len(layout)} lanes of the configs")
+            layout += layout[:1] * (n_lanes - len(layout))
         return cls(
             methods=frozenset(c.method for c in configs),
             action_targets=frozenset(c.action_target for c in configs if c.uses_expert)
@@ -402,7 +417,25 @@ class LaneValues:
             w3_switches=frozenset(c.w3_switch for c in configs),
             dataset_selections=frozenset(c.dataset_selection for c in grows) or frozenset({"returns"}),
             action_filters=frozenset(c.action_filter for c in guided) or frozenset({"none"}),
+            grows_by_lane=layout,
         )
+
+    def retrains_some_lanes(self) -> bool:
+        """Whether the lane layout is known and only some lanes grow their dataset (so the
+        evaluation retrains the expert in those alone, `retrain_bound`)."""
+        return len(set(self.grows_by_lane)) > 1
+
+    def retrain_bound(self, n_lanes: int, block: int) -> int:
+        """The most lanes that grow their dataset in any of the consecutive blocks of `block`
+        lanes that a program of `n_lanes` lanes evaluates at once (a device's lanes).
+        ValueError when the layout is not that of `n_lanes` lanes in such blocks."""
+        layout = self.grows_by_lane
+        if len(layout) != n_lanes or block < 1 or n_lanes % block:
+            raise ValueError(
+                f"a program of {n_lanes} lanes in blocks of {block}: the lane layout has "
+                f"{len(layout)} lanes (LaneValues.of(configs, n_lanes))"
+            )  # fmt: skip
+        return max(sum(layout[i : i + block]) for i in range(0, n_lanes, block))
 
     def chooses(self, field: str, value: str, hp: Hyperparams) -> bool | jax.Array:
         """Whether a lane's `field` (`w3_switch`, `dataset_selection`, `action_filter`) is

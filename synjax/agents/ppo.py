@@ -353,12 +353,14 @@ class Trainer:
         return tuple(out)
 
     def _eval_after(
-        self, carry: TrainCarry, hp: Hyperparams, results: tuple[EvalResult, ...], key: jax.Array
-    ) -> tuple[TrainCarry, Metrics]:
+        self, carry: TrainCarry, hp: Hyperparams, results: tuple[EvalResult, ...], key: jax.Array,
+        retrain: bool = True,
+    ) -> tuple[TrainCarry, Metrics]:  # fmt: skip
         """One seed's evaluation step given its episodes (`_play_evaluations`): the agent's
         record (`record_agent_evaluation`, in lanes that train PPO), then the synergy's expert
         step with the agent's and the expert's episodes (`synjax.agents.synergy`). `key`
-        retrains the expert. Returns the carry and the `EVAL_METRICS`."""
+        retrains the expert (`retrain=False`: left to the caller, `_retrain_due`). Returns
+        the carry and the `EVAL_METRICS`."""
         m = {k: jnp.float32(jnp.nan) for k in EVAL_METRICS}
         ev, agent, expert = carry.evaluation, None, None
         results = list(results)
@@ -371,7 +373,7 @@ class Trainer:
         if self.lanes.any("has_expert"):
             expert = results.pop(0)
         syn, expert_metrics = self.expert.after_evaluation(
-            carry.synergy, agent, expert, hp, retrain_key=key
+            carry.synergy, agent, expert, hp, retrain_key=key, retrain=retrain
         )
         m.update(expert_metrics)
         ev = ev.replace(n_evals=ev.n_evals + 1)
@@ -392,10 +394,36 @@ class Trainer:
     ) -> tuple[TrainCarry, Metrics]:
         """The evaluation step of every seed (a leading seed axis): the seeds' episodes are
         one pool (`_play_evaluations`), per block of seeds that `seed_map` gives it (the
-        runner's: one block per device), all seeds at once without one."""
+        runner's: one block per device), all seeds at once without one. Where only some lanes
+        grow their dataset (and the program knows which, `LaneValues.grows_by_lane`), the
+        expert is retrained per block in those lanes alone (`_retrain_due`)."""
         policies, k_retrain = jax.vmap(self._eval_inputs)(carry, hp, keys)
-        play = self._play_evaluations if seed_map is None else seed_map(self._play_evaluations)
-        return jax.vmap(self._eval_after)(carry, hp, play(policies), k_retrain)
+        block_map = (lambda f: f) if seed_map is None else seed_map
+        results = block_map(self._play_evaluations)(policies)
+        if not self.lanes.retrains_some_lanes():
+            return jax.vmap(self._eval_after)(carry, hp, results, k_retrain)
+        after = lambda c, h, r, k: self._eval_after(c, h, r, k, retrain=False)  # noqa: E731
+        carry, m = jax.vmap(after)(carry, hp, results, k_retrain)
+        return self._retrain_due(carry, hp, m, k_retrain, block_map)
+
+    def _retrain_due(
+        self, carry: TrainCarry, hp: Hyperparams, m: Metrics, keys: jax.Array, block_map
+    ) -> tuple[TrainCarry, Metrics]:  # fmt: skip
+        """The expert retraining that `_eval_after(retrain=False)` left, in the lanes whose
+        `expert_retrained` is 1: per block of lanes, only as many lanes as grow in any block
+        (`LaneValues.retrain_bound`, `ExpertSetup.retrain_lanes`); then their
+        `expert_accuracy` metric."""
+        n_lanes = keys.shape[0]
+
+        def retrain(s, h, k, due):  # one block of lanes
+            most = self.lanes.retrain_bound(n_lanes, due.shape[0])
+            return self.expert.retrain_lanes(s, h, k, due, most)
+
+        due = m["expert_retrained"] > 0
+        params, opt_state, acc = block_map(retrain)(carry.synergy, hp, keys, due)
+        syn = carry.synergy.replace(expert_params=params, expert_opt_state=opt_state,
+                                    expert_accuracy=acc)  # fmt: skip
+        return carry.replace(synergy=syn), dict(m, expert_accuracy=jnp.where(due, acc, m["expert_accuracy"]))
 
     def _record(self, carry: TrainCarry, metrics: Metrics) -> Metrics:
         mean_ret, mean_len = carry.stats.means()

@@ -21,7 +21,10 @@ the agent with the expert that guided it during the interval that just ended.
 
 A program built for several methods (`LaneValues`) has every part some lane needs; each lane's
 switches (`Hyperparams.has_expert`, ...) select what its method alone would compute and report:
-a PPO lane keeps w3 = 0 and NaN expert metrics, a static lane's dataset never grows.
+a PPO lane keeps w3 = 0 and NaN expert metrics, a static lane's dataset never grows. Inside a
+`vmap` over lanes the retraining's `cond` computes both branches in every lane; where the
+program knows which lanes grow (`LaneValues.grows_by_lane`), the trainer instead retrains only
+those (`retrain_lanes`: their latest rows gathered, trained, put back).
 """
 
 from __future__ import annotations
@@ -244,13 +247,17 @@ class ExpertSetup:
 
     def after_evaluation(
         self, state: SynergyState, agent: EvalResult | None, expert: EvalResult | None,
-        hp: Hyperparams, *, retrain_key: jax.Array,
+        hp: Hyperparams, *, retrain_key: jax.Array, retrain: bool = True,
     ) -> tuple[SynergyState, dict[str, jax.Array]]:  # fmt: skip
         """The synergy's part of an evaluation (module docstring), after the trainer played
         the episodes: `agent` holds the agent's (recorded where `selects_by_returns`), None in
         programs where no lane trains PPO; `expert` the expert's (played in lanes with an
         expert), None in programs without one. `retrain_key` draws the retraining. Returns
-        the state and the `EXPERT_METRICS`."""
+        the state and the `EXPERT_METRICS`.
+
+        `retrain=False` leaves the retraining to the caller, who runs `retrain_lanes` over the
+        lanes whose `expert_retrained` metric is 1 (with the same key) and sets their
+        `expert_accuracy` metric to the retrained expert's."""
         lanes = self.lanes
         nan = jnp.float32(jnp.nan)
         has_expert = lanes.switch("has_expert", hp)
@@ -269,7 +276,7 @@ class ExpertSetup:
                 state = self._switch_w3(state, hp, agent.returns.mean(), expert_mean)
         if lanes.any("grows_dataset"):
             grows = lanes.switch("grows_dataset", hp)
-            grown, dm = self._grow_and_retrain(state, agent, hp, retrain_key, grows)
+            grown, dm = self._grow_and_retrain(state, agent, hp, retrain_key, grows, retrain)
             state = _select_but_dataset(grows, grown, state)
             m.update({k: lane_where(grows, v, jnp.float32(0)) for k, v in dm.items()})
         if lanes.any("has_expert"):
@@ -321,10 +328,12 @@ class ExpertSetup:
         return _select_but_dataset(on, grown, state)
 
     def _grow_and_retrain(
-        self, state: SynergyState, res, hp: Hyperparams, key: jax.Array, grows: bool | jax.Array
+        self, state: SynergyState, res, hp: Hyperparams, key: jax.Array, grows: bool | jax.Array,
+        retrain: bool,
     ):  # fmt: skip
-        """The dataset grown (in lanes where `grows`; elsewhere as it was) and the expert
-        retrained where rows were added; the caller selects the other fields by `grows`."""
+        """The dataset grown (in lanes where `grows`; elsewhere as it was) and, with `retrain`,
+        the expert retrained where rows were added; the caller selects the other fields by
+        `grows`."""
         c = self.config
         added = jnp.int32(0)
         dataset = state.dataset
@@ -339,22 +348,56 @@ class ExpertSetup:
         if state.rows_pending is not None:  # rows the rollouts added since the last evaluation
             added = added + state.rows_pending
             state = state.replace(rows_pending=jnp.int32(0))
-        rows, row_valid = buffer.latest_rows(dataset, c.bc_retrain_latest)
-
-        def retrain(s):
-            p, o, bm = bc.bc_train(
-                self.network, s.expert_params, s.expert_opt_state, dataset, rows=rows,
-                row_valid=row_valid, key=key, epochs=c.bc_retrain_epochs,
-                minibatch_size=c.bc_minibatch_size, lr=hp.bc_lr, ent_coef=hp.bc_ent_coef,
-            )  # fmt: skip
-            return s.replace(expert_params=p, expert_opt_state=o, expert_accuracy=bm["bc_accuracy"])
-
         state = state.replace(dataset=dataset)
-        state = jax.lax.cond(added > 0, retrain, lambda s: s, state)
+        if retrain:
+            rows, row_valid = buffer.latest_rows(dataset, c.bc_retrain_latest)
+            retrained = lambda s: self._retrained(s, dataset, rows, row_valid, hp, key)  # noqa: E731
+            state = jax.lax.cond(added > 0, retrained, lambda s: s, state)
         return state, {
             "rows_added": added.astype(jnp.float32),
             "expert_retrained": (added > 0).astype(jnp.float32),
         }
+
+    def _retrained(
+        self, state: SynergyState, dataset: buffer.ExpertDataset, rows: jax.Array,
+        row_valid: jax.Array, hp: Hyperparams, key: jax.Array,
+    ) -> SynergyState:  # fmt: skip
+        """One lane's expert after `bc_retrain_epochs` on `dataset[rows]` (where `row_valid`)."""
+        c = self.config
+        p, o, bm = bc.bc_train(
+            self.network, state.expert_params, state.expert_opt_state, dataset, rows=rows,
+            row_valid=row_valid, key=key, epochs=c.bc_retrain_epochs,
+            minibatch_size=c.bc_minibatch_size, lr=hp.bc_lr, ent_coef=hp.bc_ent_coef,
+        )  # fmt: skip
+        return state.replace(expert_params=p, expert_opt_state=o, expert_accuracy=bm["bc_accuracy"])
+
+    def retrain_lanes(
+        self, state: SynergyState, hp: Hyperparams, keys: jax.Array, due: jax.Array, most: int
+    ) -> tuple[Any, Any, jax.Array]:  # fmt: skip
+        """The expert retrained in the lanes where `due` (a block of lanes: a leading lane
+        axis on `state`, `hp`, `keys (L, 2)` and `due (L,)` bool, at most `most` of them true),
+        training only `most` lanes instead of all `L`: the due lanes' latest rows are gathered
+        (not their whole datasets), trained vmapped and put back; every other lane keeps its
+        expert. Each lane's result is what `after_evaluation` with `retrain=True` gives it.
+        Returns `(expert_params, expert_opt_state, expert_accuracy)` with the lane axis."""
+        latest = jax.vmap(lambda d: buffer.latest_rows(d, self.config.bc_retrain_latest))
+        rows, row_valid = latest(state.dataset)
+        picked = jnp.nonzero(due, size=most, fill_value=0)[0]  # (most,) lanes; fill: unused
+        take = lambda tree: jax.tree.map(lambda x: x[picked], tree)  # noqa: E731
+        subsets = buffer.rows_of(state.dataset, rows, lanes=picked)
+        lane_rows = jnp.broadcast_to(jnp.arange(rows.shape[1]), (most, rows.shape[1]))
+        sub_state = take(state.replace(dataset=None))
+        trained = jax.vmap(self._retrained)(sub_state, subsets, lane_rows, row_valid[picked],
+                                            take(hp), keys[picked])  # fmt: skip
+        slot = jnp.clip(jnp.cumsum(due) - 1, 0, most - 1)  # each due lane's place in `picked`
+
+        def put_back(new, old):
+            new = new[slot]
+            return jnp.where(due.reshape((-1,) + (1,) * (old.ndim - 1)), new, old)
+
+        out = (trained.expert_params, trained.expert_opt_state, trained.expert_accuracy)
+        kept = (state.expert_params, state.expert_opt_state, state.expert_accuracy)
+        return jax.tree.map(put_back, out, kept)
 
     def action_filter_weights(
         self, expert_logits: jax.Array, action: jax.Array, adv: jax.Array, hp: Hyperparams

@@ -13,7 +13,8 @@ order (a global counter: larger is newer) and a demonstration flag.
   rows than that leaves room for, only its latest rows are kept. Nothing is ever corrupted:
   every valid row is a whole transition that was inserted.
 * `latest_rows(k)`: the indices of the `k` newest valid rows (with a validity mask when fewer
-  exist), for retraining the expert on "the latest 2000 transitions".
+  exist), for retraining the expert on "the latest 2000 transitions"; `rows_of` copies such
+  rows of some lanes' datasets out as datasets of their own.
 
 Everything is pure jnp with static shapes.
 """
@@ -179,3 +180,15 @@ def latest_rows(ds: ExpertDataset, k: int) -> tuple[jax.Array, jax.Array]:
     score = jnp.where(ds.valid, ds.order, -1)
     top, idx = jax.lax.top_k(score, k)
     return idx, top >= 0
+
+
+def rows_of(ds: ExpertDataset, rows: jax.Array, lanes: jax.Array) -> ExpertDataset:
+    """The rows `rows[lane]` of the datasets of `lanes`, as datasets of their own: `ds` has a
+    leading lane axis, `rows (L, k)` indexes each lane's rows, `lanes (m,)` picks lanes;
+    returns `m` datasets of capacity `k` whose row `j` is row `rows[lane, j]` of lane `lane`'s
+    dataset (one gather, without copying any lane's whole dataset)."""
+    r = rows[lanes]
+    take = lambda x: x[lanes[:, None], r]  # noqa: E731
+    return ExpertDataset(obs=take(ds.obs), act=take(ds.act), valid=take(ds.valid),
+                         order=take(ds.order), is_demo=take(ds.is_demo),
+                         next_order=ds.next_order[lanes])  # fmt: skip

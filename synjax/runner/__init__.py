@@ -46,6 +46,7 @@ from synjax.runner.devices import (
     use_compilation_cache,
 )
 from synjax.runner.lanes import (
+    balanced_order,
     lane_sharding,
     padded_lanes,
     program_inputs,
@@ -71,7 +72,7 @@ from synjax.runner.safety import NonFiniteRun
 __all__ = [
     "CONFIG_NAME", "CSV_NAME", "METHOD_NAMES", "RESUME_CHANGEABLE", "RETURN_SCALES",
     "SUMMARY_NAME", "SWEEP_FIELDS", "SWEEP_NAME", "TIMING_NAME", "NonFiniteRun", "RunResult",
-    "SweepResult", "configure_cpu_devices", "default_compilation_cache", "default_run_dir",
+    "SweepResult", "balanced_order", "configure_cpu_devices", "default_compilation_cache", "default_run_dir",
     "lane_sharding", "load_checkpoint", "load_sweep_checkpoint", "mean_se", "padded_lanes", "program_inputs",
     "read_metrics_csv", "resumed_config", "run", "run_report", "run_sweep", "seed_keys",
     "trainer_inputs", "use_compilation_cache",

@@ -1,14 +1,16 @@
 """The lane axis: every seed of every configuration is one lane of one program.
 
 Where each configuration's seeds sit on the axis (`_Lanes`), their keys and traced
-hyperparameters (`program_inputs`), and the axis' placement: sharded evenly over the visible
-devices (`lane_sharding`), padded with copies of lane 0 to a multiple of the device count
+hyperparameters (`program_inputs`), an order of the configurations that spreads the expert
+retraining over the devices (`balanced_order`), and the axis' placement: sharded evenly over
+the visible devices (`lane_sharding`), padded with copies of lane 0 to a multiple of the device count
 (`padded_lanes`; a lane's results do not depend on the lanes beside it, so the copies' are
 dropped), and gathered back to host numpy on every process (`_gather`).
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -116,7 +118,7 @@ def program_inputs(
     """
     lanes = _Lanes.of(configs, n_padded)
     base = lanes.configs[0]
-    trainer = make_train(base, *base.make_env(), LaneValues.of(lanes.configs))
+    trainer = make_train(base, *base.make_env(), LaneValues.of(lanes.configs, lanes.n_padded))
     keys = jnp.concatenate([seed_keys(c) for c in lanes.configs])
     if hparams is not None:
         hp = hparams.broadcast(base.n_seeds)
@@ -124,6 +126,28 @@ def program_inputs(
         hp = jax.tree.map(lambda *x: jnp.concatenate(x),
                           *[c.hyperparams().broadcast(c.n_seeds) for c in lanes.configs])  # fmt: skip
     return trainer, lanes.pad(keys), lanes.pad(hp), lanes
+
+
+def balanced_order(
+    configs: dict[str, TrainConfig], devices: int | None = None
+) -> dict[str, TrainConfig]:
+    """`configs` in the order (on the lane axis) that puts the fewest lanes which grow their
+    expert's dataset on any one of `devices` (default: the visible devices), so that the
+    evaluation's expert retraining, which each device runs for as many lanes as the most that
+    grow on one device (`LaneValues.retrain_bound`), is spread over them; the given order
+    where no other is better. Lane results do not depend on their place (to float rounding)."""
+    devices = jax.device_count() if devices is None else devices
+    n_real = sum(c.n_seeds for c in configs.values())
+    n_lanes = -(-n_real // devices) * devices
+    if devices == 1 or len(configs) > 6:  # 720 orders at most
+        return dict(configs)
+
+    def most(order):
+        lanes = LaneValues.of([configs[n] for n in order], n_lanes)
+        return lanes.retrain_bound(n_lanes, n_lanes // devices) if lanes.retrains_some_lanes() else 0
+
+    best = min(itertools.permutations(configs), key=most)  # the first of the fewest
+    return {n: configs[n] for n in best}
 
 
 def trainer_inputs(config: TrainConfig, hparams: Hyperparams | None = None):

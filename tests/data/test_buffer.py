@@ -203,6 +203,21 @@ def test_latest_rows_masks_when_few():
     assert idx.shape == (10,)
 
 
+def test_rows_of_copies_the_picked_lanes_rows_out():
+    """Lane `lanes[i]`'s rows `rows[lanes[i]]`, as a dataset of its own, for a stack of lane
+    datasets (each lane's rows tell its lane apart)."""
+    lanes = [buffer.from_demonstrations(np.arange(6.0)[:, None] + 100 * i, np.arange(6) % 3 + i, 8)
+             for i in range(3)]  # fmt: skip
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *lanes)
+    rows = jnp.asarray([[0, 1], [5, 2], [3, 3]])
+    out = buffer.rows_of(stacked, rows, lanes=jnp.asarray([2, 0]))
+    np.testing.assert_array_equal(out.obs[..., 0], [[203.0, 203.0], [0.0, 1.0]])
+    np.testing.assert_array_equal(out.act, [[2, 2], [0, 1]])
+    np.testing.assert_array_equal(out.order, [[3, 3], [0, 1]])
+    assert out.valid.all() and out.is_demo.all() and out.capacity == 2
+    np.testing.assert_array_equal(out.next_order, [6, 6])
+
+
 def test_multi_discrete_actions():
     ds, ref = demo_dataset([[0.0], [1.0]], [[0, 1], [1, 0]], 5)
     obs = [[0.0], [0.0], [1.0]]
