@@ -12,7 +12,15 @@ import numpy as np
 import pytest
 
 from synjax.agents.config import LaneValues, TrainConfig
-from synjax.runner import balanced_order, read_metrics_csv, run, run_sweep
+from synjax.runner import (
+    balanced_order,
+    expert_sources,
+    init_lanes,
+    program_inputs,
+    read_metrics_csv,
+    run,
+    run_sweep,
+)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 
@@ -210,6 +218,27 @@ def test_balanced_order_spreads_the_growing_lanes_over_the_devices():
     assert list(balanced_order(configs, devices=1)) == list(configs)
     given = {n: configs[n] for n in ("ppo_static_bc", "ppo_dynamic_bc", "ppo")}  # 3 + 2 already
     assert list(balanced_order(given, devices=2)) == list(given)
+
+
+def test_lanes_with_one_initial_expert_train_it_once():
+    """The methods' seed i share a key, so their initial experts are one (a PPO lane carries
+    it unused); a lane with other BC hyperparameters trains its own. The carry of every lane
+    equals `vmap(init)`'s (to float rounding: the BC training's dots see another lane count)."""
+    configs = {"ppo": BASE.replace(method="ppo"), "dyn": BASE,
+               "static": BASE.replace(method="ppo_static_bc", n_seeds=1),
+               "other_lr": BASE.replace(method="ppo_static_bc", n_seeds=1, bc_lr=3e-4)}  # fmt: skip
+    trainer, keys, hp, _ = program_inputs(configs, n_padded=6)
+    sources = expert_sources(keys, hp)
+    assert sources == (0, 1, 0, 1, 0, 5)
+    shared = jax.jit(lambda k, h: init_lanes(trainer, k, h, sources))(keys, hp)
+    every = jax.jit(jax.vmap(trainer.init))(keys, hp)
+    for a, b in zip(jax.tree.leaves(shared), jax.tree.leaves(every), strict=True):
+        if np.issubdtype(a.dtype, np.floating):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+        else:
+            np.testing.assert_array_equal(a, b)
+    lr_params = jax.tree.leaves(shared.synergy.expert_params)[0]
+    assert not np.allclose(lr_params[5], lr_params[0])  # its own expert
 
 
 RETRAIN_ON_TWO_DEVICES = """

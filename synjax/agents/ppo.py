@@ -144,8 +144,11 @@ class Trainer:
     def default_hyperparams(self) -> Hyperparams:
         return self.config.hyperparams()
 
-    def init(self, key: jax.Array, hp: Hyperparams | None = None) -> TrainCarry:
-        """The training carry at update 0 (includes the expert's initial BC training)."""
+    def init(
+        self, key: jax.Array, hp: Hyperparams | None = None, expert: tuple | None = None
+    ) -> TrainCarry:  # fmt: skip
+        """The training carry at update 0 (includes the expert's initial BC training, unless
+        `expert` is `initial_expert(key, hp)` computed already)."""
         hp = self.default_hyperparams() if hp is None else hp
         c = self.config
         key, k_net, k_env, k_syn = jax.random.split(key, 4)
@@ -154,7 +157,7 @@ class Trainer:
         obs, env_state = jax.vmap(self.env.reset, in_axes=(0, None))(
             jax.random.split(k_env, c.n_envs), self.env_params
         )
-        syn = self.expert.init(k_syn, hp)
+        syn = self.expert.init(k_syn, hp, expert)
         return TrainCarry(
             params=params,
             opt_state=opt_state,
@@ -166,6 +169,11 @@ class Trainer:
             evaluation=EvalState.initial(params),
             synergy=syn,
         )
+
+    def initial_expert(self, key: jax.Array, hp: Hyperparams) -> tuple[Any, Any, jax.Array]:
+        """The expert `init(key, hp)` trains (`ExpertSetup.initial_expert`): lanes with the
+        same key and BC hyperparameters train the same one, so it can be computed once."""
+        return self.expert.initial_expert(jax.random.split(key, 4)[3], hp)
 
     def lazy_final_obs(self) -> bool:
         """Whether rollouts use the env's `step_lazy` (one observation per step, see

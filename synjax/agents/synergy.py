@@ -186,8 +186,9 @@ class ExpertSetup:
         return cls(network=net, demo_obs=obs, demo_act=act, initial_weights=weights, **common)
 
     # ------------------------------------------------------------------------------------
-    def init(self, key: jax.Array, hp: Hyperparams) -> SynergyState:
-        c = self.config
+    def init(self, key: jax.Array, hp: Hyperparams, expert: tuple | None = None) -> SynergyState:
+        """The state at update 0; `expert` is `initial_expert(key, hp)` where the caller
+        computed it already (lanes that share one), else it is computed here."""
         nan = jnp.float32(jnp.nan)
         common = dict(switched=jnp.bool_(False))
         if self._selects_by_advantage():
@@ -197,13 +198,31 @@ class ExpertSetup:
                 w3=jnp.float32(0.0), expert_params=None, expert_opt_state=None, dataset=None,
                 expert_accuracy=nan, best_expert_params=None, best_expert_return=nan, **common,
             )  # fmt: skip
+        params, opt_state, accuracy = self.initial_expert(key, hp) if expert is None else expert
+        has_expert = self.lanes.switch("has_expert", hp)
+        return SynergyState(
+            w3=lane_where(has_expert, hp.w3_init, jnp.float32(0.0)), expert_params=params,
+            expert_opt_state=opt_state, dataset=self._initial_dataset(),
+            expert_accuracy=lane_where(has_expert, accuracy, nan),
+            best_expert_params=params,
+            best_expert_return=lane_where(has_expert, jnp.float32(-jnp.inf), nan), **common,
+        )  # fmt: skip
+
+    def _initial_dataset(self) -> buffer.ExpertDataset:
+        obs_dtype = self.env.observation_space(self.env_params).dtype
+        return buffer.from_demonstrations(
+            self.demo_obs, self.demo_act, self.config.dataset_capacity, obs_dtype
+        )
+
+    def initial_expert(self, key: jax.Array, hp: Hyperparams) -> tuple[Any, Any, jax.Array]:
+        """`(params, opt_state, accuracy)` of the expert at update 0: trained on the
+        demonstrations for `bc_init_epochs` (or the given weights, `config.expert_init`), and
+        its accuracy on them. A function of `key`, `hp.bc_lr` and `hp.bc_ent_coef` alone."""
+        c = self.config
         k_init, k_train = jax.random.split(key)
         params = self.network.init(k_init, jnp.asarray(self.demo_obs[:1]))
         opt_state = bc.bc_optimizer(hp.bc_lr).init(params)
-        obs_dtype = self.env.observation_space(self.env_params).dtype
-        dataset = buffer.from_demonstrations(
-            self.demo_obs, self.demo_act, c.dataset_capacity, obs_dtype
-        )
+        dataset = self._initial_dataset()
         n = len(self.demo_obs)
         if self.initial_weights is not None:  # given weights, not trained (config.expert_init)
             params = self.initial_weights
@@ -216,14 +235,7 @@ class ExpertSetup:
                 row_valid=jnp.ones(n, bool), key=k_train, epochs=c.bc_init_epochs,
                 minibatch_size=c.bc_minibatch_size, lr=hp.bc_lr, ent_coef=hp.bc_ent_coef,
             )  # fmt: skip
-        has_expert = self.lanes.switch("has_expert", hp)
-        return SynergyState(
-            w3=lane_where(has_expert, hp.w3_init, jnp.float32(0.0)), expert_params=params,
-            expert_opt_state=opt_state, dataset=dataset,
-            expert_accuracy=lane_where(has_expert, m["bc_accuracy"], nan),
-            best_expert_params=params,
-            best_expert_return=lane_where(has_expert, jnp.float32(-jnp.inf), nan), **common,
-        )  # fmt: skip
+        return params, opt_state, m["bc_accuracy"]
 
     def targets(
         self, state: SynergyState, obs: jax.Array, key: jax.Array, hp: Hyperparams

@@ -47,6 +47,8 @@ from synjax.runner.devices import (
 )
 from synjax.runner.lanes import (
     balanced_order,
+    expert_sources,
+    init_lanes,
     lane_sharding,
     padded_lanes,
     program_inputs,
@@ -72,8 +74,9 @@ from synjax.runner.safety import NonFiniteRun
 __all__ = [
     "CONFIG_NAME", "CSV_NAME", "METHOD_NAMES", "RESUME_CHANGEABLE", "RETURN_SCALES",
     "SUMMARY_NAME", "SWEEP_FIELDS", "SWEEP_NAME", "TIMING_NAME", "NonFiniteRun", "RunResult",
-    "SweepResult", "balanced_order", "configure_cpu_devices", "default_compilation_cache", "default_run_dir",
-    "lane_sharding", "load_checkpoint", "load_sweep_checkpoint", "mean_se", "padded_lanes", "program_inputs",
-    "read_metrics_csv", "resumed_config", "run", "run_report", "run_sweep", "seed_keys",
-    "trainer_inputs", "use_compilation_cache",
+    "SweepResult", "balanced_order", "configure_cpu_devices", "default_compilation_cache",
+    "default_run_dir", "expert_sources", "init_lanes", "lane_sharding", "load_checkpoint",
+    "load_sweep_checkpoint", "mean_se", "padded_lanes", "program_inputs", "read_metrics_csv",
+    "resumed_config", "run", "run_report", "run_sweep", "seed_keys", "trainer_inputs",
+    "use_compilation_cache",
 ]  # fmt: skip

@@ -1,8 +1,9 @@
 """The lane axis: every seed of every configuration is one lane of one program.
 
 Where each configuration's seeds sit on the axis (`_Lanes`), their keys and traced
-hyperparameters (`program_inputs`), an order of the configurations that spreads the expert
-retraining over the devices (`balanced_order`), and the axis' placement: sharded evenly over
+hyperparameters (`program_inputs`), the lanes that share an initial expert (`expert_sources`,
+`init_lanes`), an order of the configurations that spreads the expert retraining over the
+devices (`balanced_order`), and the axis' placement: sharded evenly over
 the visible devices (`lane_sharding`), padded with copies of lane 0 to a multiple of the device count
 (`padded_lanes`; a lane's results do not depend on the lanes beside it, so the copies' are
 dropped), and gathered back to host numpy on every process (`_gather`).
@@ -126,6 +127,33 @@ def program_inputs(
         hp = jax.tree.map(lambda *x: jnp.concatenate(x),
                           *[c.hyperparams().broadcast(c.n_seeds) for c in lanes.configs])  # fmt: skip
     return trainer, lanes.pad(keys), lanes.pad(hp), lanes
+
+
+def expert_sources(keys: Any, hp: Hyperparams) -> tuple[int, ...]:
+    """For each lane, the first lane whose initial expert is the same: the same key and the
+    same BC hyperparameters (`Trainer.initial_expert` depends on nothing else). A sweep's
+    methods share their seeds' keys, so e.g. every expert method's seed i trains one expert."""
+    keys = np.asarray(jax.device_get(keys))
+    lr, ent = (np.asarray(jax.device_get(x)) for x in (hp.bc_lr, hp.bc_ent_coef))
+    first: dict[bytes, int] = {}
+    return tuple(first.setdefault(keys[i].tobytes() + lr[i].tobytes() + ent[i].tobytes(), i)
+                 for i in range(len(keys)))  # fmt: skip
+
+
+def init_lanes(trainer: Any, keys: jax.Array, hp: Hyperparams, sources: tuple[int, ...]) -> Any:
+    """`vmap(trainer.init)(keys, hp)` with each distinct initial expert trained once: the
+    lanes `sources` names (`expert_sources`) train theirs, and every lane takes its source's.
+    The same carry to float rounding (the BC training's dots see another lane count; the
+    CliffCircular experiment's came out bit for bit, with XLA placing the distinct experts'
+    training itself: pinned to the lane sharding, it gave other bits)."""
+    distinct = sorted(set(sources))
+    if not trainer.lanes.any("has_expert") or len(distinct) == len(sources):
+        return jax.vmap(trainer.init)(keys, hp)
+    rows = jnp.asarray(distinct)
+    experts = jax.vmap(trainer.initial_expert)(keys[rows], jax.tree.map(lambda x: x[rows], hp))
+    of_lane = jnp.asarray([distinct.index(s) for s in sources])
+    experts = jax.tree.map(lambda x: x[of_lane], experts)
+    return jax.vmap(trainer.init)(keys, hp, experts)
 
 
 def balanced_order(

@@ -38,6 +38,8 @@ from synjax.runner.lanes import (
     _gather,
     _Lanes,
     _put,
+    expert_sources,
+    init_lanes,
     lane_block_map,
     lane_sharding,
     program_inputs,
@@ -215,7 +217,8 @@ def _program(configs: dict[str, TrainConfig], hparams: Hyperparams | None) -> _P
     # Pin every carry leaf (leading lane axis) and metric (n, lanes) to the lane sharding, so
     # each chunk's output feeds the next call of the same compiled program.
     out_metrics = None if sharding is None else NamedSharding(sharding.mesh, P(None, "seeds"))
-    init_fn = jax.jit(jax.vmap(trainer.init), out_shardings=sharding)
+    sources = expert_sources(keys, hp)  # lanes that train one initial expert train it once
+    init_fn = jax.jit(lambda k, h: init_lanes(trainer, k, h, sources), out_shardings=sharding)
     _check_memory(base, lanes, jax.eval_shape(init_fn, keys, hp))
     # Every chunk is the same program; updates past the end are no-ops, dropped in `_chunk`.
     chunk_len = min(base.chunk_updates, base.n_updates)
