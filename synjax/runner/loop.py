@@ -213,11 +213,11 @@ def _program(configs: dict[str, TrainConfig], hparams: Hyperparams | None) -> _P
     trainer, keys, hp, lanes = program_inputs(configs, hparams)
     base = lanes.configs[0]
     sharding = lane_sharding(lanes.n_padded)
+    sources = expert_sources(keys, hp)  # lanes that train one initial expert train it once
     keys, hp = _put(keys, sharding), _put(hp, sharding)
     # Pin every carry leaf (leading lane axis) and metric (n, lanes) to the lane sharding, so
     # each chunk's output feeds the next call of the same compiled program.
     out_metrics = None if sharding is None else NamedSharding(sharding.mesh, P(None, "seeds"))
-    sources = expert_sources(keys, hp)  # lanes that train one initial expert train it once
     init_fn = jax.jit(lambda k, h: init_lanes(trainer, k, h, sources), out_shardings=sharding)
     _check_memory(base, lanes, jax.eval_shape(init_fn, keys, hp))
     # Every chunk is the same program; updates past the end are no-ops, dropped in `_chunk`.
