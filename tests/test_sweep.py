@@ -281,8 +281,7 @@ print("OK")
 def test_expert_retraining_in_the_growing_lanes_alone_equals_every_lane():
     """On 2 devices, a block of lanes retrains the expert only in as many lanes as grow in any
     block (here 1 of 2): the carry and metrics equal those of retraining in every lane and
-    keeping it where due (to float rounding: a vmap of one lane compiles other dots; with
-    several, the experiments' lanes came out bit for bit)."""
+    keeping it where due (to float rounding: a vmap of one lane compiles other dots)."""
     import os
     import subprocess
 

@@ -143,9 +143,9 @@ def expert_sources(keys: Any, hp: Hyperparams) -> tuple[int, ...]:
 def init_lanes(trainer: Any, keys: jax.Array, hp: Hyperparams, sources: tuple[int, ...]) -> Any:
     """`vmap(trainer.init)(keys, hp)` with each distinct initial expert trained once: the
     lanes `sources` names (`expert_sources`) train theirs, and every lane takes its source's.
-    The same carry to float rounding (the BC training's dots see another lane count; the
-    CliffCircular experiment's came out bit for bit, with XLA placing the distinct experts'
-    training itself: pinned to the lane sharding, it gave other bits)."""
+    The same carry to float rounding (the BC training's dots see another lane count). XLA
+    places the distinct experts' training itself: pinning it to the lane sharding changes
+    the rounding."""
     distinct = sorted(set(sources))
     if not trainer.lanes.any("has_expert") or len(distinct) == len(sources):
         return jax.vmap(trainer.init)(keys, hp)
