@@ -390,7 +390,8 @@ class ExpertSetup:
         axis on `state`, `hp`, `keys (L, 2)` and `due (L,)` bool, at most `most` of them true),
         training only `most` lanes instead of all `L`: the due lanes' latest rows are gathered
         (not their whole datasets), trained vmapped and put back; every other lane keeps its
-        expert. Each lane's result is what `after_evaluation` with `retrain=True` gives it.
+        expert. Each lane's result is what `after_evaluation(retrain=True)` gives it (to float
+        rounding: the training's dots see another lane count).
         Returns `(expert_params, expert_opt_state, expert_accuracy)` with the lane axis."""
         latest = jax.vmap(lambda d: buffer.latest_rows(d, self.config.bc_retrain_latest))
         rows, row_valid = latest(state.dataset)
