@@ -201,6 +201,10 @@ class AlgorithmConfig:
     def uses_ppo(self) -> bool:
         return self.method != "static_bc"
 
+    @property
+    def grows_dataset(self) -> bool:
+        return self.method == "ppo_dynamic_bc"
+
     def env_options(self) -> dict:
         """`env_kwargs` as a dict for `synjax.make(env_id, **options)`."""
         out = {}
@@ -258,7 +262,7 @@ class AlgorithmConfig:
             **{k: jnp.float32(getattr(self, k)) for k in TRACED_FIELDS},
             ppo_updates=jnp.bool_(self.uses_ppo),
             has_expert=jnp.bool_(self.uses_expert),
-            grows_dataset=jnp.bool_(self.method == "ppo_dynamic_bc"),
+            grows_dataset=jnp.bool_(self.grows_dataset),
             action_target=jnp.int32(ACTION_TARGETS.index(self.action_target)),
             w3_rule=jnp.int32(W3_SWITCHES.index(self.w3_switch)),
             dataset_selection=jnp.int32(DATASET_SELECTIONS.index(self.dataset_selection)),
@@ -402,11 +406,11 @@ class LaneValues:
     def of(cls, configs: list[TrainConfig], n_lanes: int | None = None) -> LaneValues:
         """The values over `configs`; with `n_lanes`, also the lane layout: each config's
         `n_seeds` lanes in order, then padding lanes (copies of lane 0) up to `n_lanes`."""
-        grows = [c for c in configs if c.method == "ppo_dynamic_bc"]
+        grows = [c for c in configs if c.grows_dataset]
         guided = [c for c in configs if c.uses_expert and c.uses_ppo]
         layout = ()
         if n_lanes is not None:
-            layout = tuple(c.method == "ppo_dynamic_bc" for c in configs for _ in range(c.n_seeds))
+            layout = tuple(c.grows_dataset for c in configs for _ in range(c.n_seeds))
             if not layout or n_lanes < len(layout):
                 raise ValueError(f"n_lanes={n_lanes}: expected at least the {len(layout)} lanes of the configs")
             layout += layout[:1] * (n_lanes - len(layout))

@@ -3,8 +3,8 @@
 Where each configuration's seeds sit on the axis (`_Lanes`), their keys and traced
 hyperparameters (`program_inputs`), the lanes that share an initial expert (`expert_sources`,
 `init_lanes`), an order of the configurations that spreads the expert retraining over the
-devices (`balanced_order`), and the axis' placement: sharded evenly over
-the visible devices (`lane_sharding`), padded with copies of lane 0 to a multiple of the device count
+devices (`balanced_order`), and the axis' placement: sharded evenly over the visible devices
+(`lane_sharding`), padded with copies of lane 0 to a multiple of the device count
 (`padded_lanes`; a lane's results do not depend on the lanes beside it, so the copies' are
 dropped), and gathered back to host numpy on every process (`_gather`).
 """
@@ -58,9 +58,10 @@ def lane_block_map(sharding: NamedSharding | None):
                                    check_vma=False)  # fmt: skip
 
 
-def padded_lanes(n_lanes: int) -> int:
-    """The lane count rounded up to a multiple of the device count."""
-    d = jax.device_count()
+def padded_lanes(n_lanes: int, devices: int | None = None) -> int:
+    """The lane count rounded up to a multiple of the device count (default: the visible
+    devices')."""
+    d = jax.device_count() if devices is None else devices
     return math.ceil(n_lanes / d) * d
 
 
@@ -165,8 +166,7 @@ def balanced_order(
     grow on one device (`LaneValues.retrain_bound`), is spread over them; the given order
     where no other is better. Lane results do not depend on their place (to float rounding)."""
     devices = jax.device_count() if devices is None else devices
-    n_real = sum(c.n_seeds for c in configs.values())
-    n_lanes = -(-n_real // devices) * devices
+    n_lanes = padded_lanes(sum(c.n_seeds for c in configs.values()), devices)
     if devices == 1 or len(configs) > 6:  # 720 orders at most
         return dict(configs)
 
