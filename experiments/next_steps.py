@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 from cliff_circular import SPEC as CLIFF_SPEC
 from river import spec_for as river_spec
-from synergy_experiment import best_weights_evaluations, summarise
+from synergy_experiment import best_weights_evaluations, summarise, w3_switched
 
 from synjax.runner import (
     configure_cpu_devices,
@@ -167,7 +167,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def write_results(spec, args, base, out, results, final, timing, names, threshold, wall) -> None:
     """results.json, results.md and the figures for the variants `names` trained so far."""
-    summary = summarise(spec, {n: results[n] for n in names}, final)
+    done = {n: results[n] for n in names}
+    summary = summarise(spec, done, final, w3_switched(done))
     for n in names:
         row = summary["rows"][n]
         m = results[n].metrics

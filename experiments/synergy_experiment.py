@@ -80,6 +80,11 @@ def parser(spec: Spec, default_steps: int) -> argparse.ArgumentParser:
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--steps", type=int, default=default_steps)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--seed-offset", type=int, default=None, metavar="K",
+        help="run seeds K .. K + --seeds - 1 of the family (a piece of a larger sweep, e.g. one "
+        "sitting's share; default out: results/<name>_seeds<K>-<last>); --merge joins the pieces",
+    )  # fmt: skip
     p.add_argument("--quick", action="store_true", help="2 seeds, a fifth of the steps (labelled QUICK)")
     p.add_argument("--no-argmax", action="store_true", help="skip the argmax-target variants")
     p.add_argument(
@@ -121,6 +126,8 @@ def finish_args(spec: Spec, args):
     if args.out is None:
         args.out = "results/" + spec.name + ("" if args.demos == "scripted" else "_human")
         args.out += ("_expert_init" if args.expert_init else "") + ("_quick" if args.quick else "")
+        if args.seed_offset is not None:
+            args.out += f"_seeds{args.seed_offset}-{args.seed_offset + args.seeds - 1}"
     return args
 
 
@@ -146,7 +153,7 @@ def run_experiment(spec: Spec, args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     base = TrainConfig(
         env_id=spec.env_id, env_kwargs=spec.env_kwargs, total_steps=args.steps,
-        n_seeds=args.seeds, seed=args.seed, demos=args.demos, expert_init=args.expert_init,
+        n_seeds=args.seeds, seed=args.seed, seed_offset=args.seed_offset or 0, demos=args.demos, expert_init=args.expert_init,
         checkpoint=True, progress=True,
         **spec.base,
     )  # fmt: skip
@@ -201,13 +208,19 @@ def run_experiment(spec: Spec, args) -> int:
     final, policies = best_weights_evaluations(
         results, eval_envs, eval_steps, action_spec, jax.random.PRNGKey(args.seed + 12345)
     )
-    summary = summarise(spec, results, final)
+    switched = w3_switched(results)
+    summary = summarise(spec, results, final, switched)
     summary["program"] = dict(sweep.summary, compile_cache=jax.config.jax_compilation_cache_dir or None)
     summary["config"] = json.loads(base.to_json())
+    # What --merge needs of a piece beside its metrics.csv files: its seeds, w3 per seed, paths.
+    summary["seeds"] = {"offset": base.seed_offset, "count": base.n_seeds}
+    summary["w3_switched"] = switched
     (out / "results.json").write_text(json.dumps(summary, indent=2))
     figures(spec, results, final, out)
     if spec.trajectory_methods:
-        trajectory_figure(spec, policies, env, env_params, eval_steps, out, jax.random.PRNGKey(args.seed + 777))
+        paths = trajectory_paths(spec, policies, env, env_params, eval_steps, jax.random.PRNGKey(args.seed + 777))
+        summary["trajectories"] = {n: [np.round(p, 4).tolist() for p in runs] for n, runs in paths.items()}
+        trajectory_figure(spec, paths, env, out)
     # The whole experiment over all sittings: training (every sitting) and this sitting's rest.
     train_total = sweep.summary["wall_time_total_s"]
     summary["evaluation_s"] = time.time() - t_eval
@@ -326,7 +339,15 @@ def _at(metrics, name, steps):
     return metrics[name][:, max(i, 0)]
 
 
-def summarise(spec, results, final):
+def w3_switched(results) -> dict[str, list[bool]]:
+    """ppo_dynamic_bc run name -> per seed, whether its w3 switched (read off the final carry)."""
+    return {n: np.asarray(r.carry.synergy.switched).tolist()
+            for n, r in results.items() if r.config.method == "ppo_dynamic_bc"}  # fmt: skip
+
+
+def summarise(spec, results, final, switched):
+    """The rows of results.md (method -> figure -> (mean, standard error) or count) and the
+    final evaluations. `switched`: ppo_dynamic_bc run name -> per seed, whether w3 switched."""
     rows = {}
     for name, res in results.items():
         m = res.metrics
@@ -353,8 +374,7 @@ def summarise(spec, results, final):
             row["expert_accuracy_final"] = mean_se(acc[:, -1])
             if res.config.method == "ppo_dynamic_bc":
                 row["dataset_final"] = mean_se(m["dataset_size"][:, cols][:, -1])
-                sw = np.asarray(res.carry.synergy.switched)
-                row["w3_switched_seeds"] = int(sw.sum())
+                row["w3_switched_seeds"] = int(np.sum(switched[name]))
         rows[name] = row
     for label, f in final.items():
         for mode in [k for k in f if k.endswith(("sampled", "greedy"))]:
@@ -390,6 +410,14 @@ def _program_line(program: dict | None) -> str:
     )
 
 
+def _seeds_text(config) -> str:
+    """'5 seeds', or for a piece of a sweep 'seeds 2-3 (2 seeds)'."""
+    n = f"{config.n_seeds} seed{'s' if config.n_seeds > 1 else ''}"
+    if not config.seed_offset:
+        return n
+    return f"seeds {config.seed_offset}-{config.seed_offset + config.n_seeds - 1} ({n})"
+
+
 def markdown(spec, summary, base, args):
     rows = summary["rows"]
     demos = {"scripted": "scripted demonstrator",
@@ -400,7 +428,7 @@ def markdown(spec, summary, base, args):
     modes = ["sampled", "greedy"] + (["heldout_sampled", "heldout_greedy"] if spec.heldout_env_id else [])
     full = f"; full = return {spec.full_return:g}" if spec.full_return is not None else ""
     lines = [
-        f"# {spec.title}: {args.seeds} seeds x {args.steps:,} steps{' (QUICK)' if args.quick else ''}",
+        f"# {spec.title}: {_seeds_text(base)} x {args.steps:,} steps{' (QUICK)' if args.quick else ''}",
         "",
         f"total wall time: {_secs(summary.get('total_wall_time_s'))}",
         "",
@@ -504,17 +532,14 @@ def violin_figure(spec, final, out):
     plt.close(fig)
 
 
-def trajectory_figure(spec, policies, env, env_params, max_steps, out, key, n_runs=2, star_every=50):
-    """The paper's trajectory figure: each method's best weights (greedy) from the same start
-    pose on the top-down map, a star every `star_every` steps, stars darker the farther along
-    the path they are; `n_runs` start poses side by side. Writes `trajectories.png`."""
+def trajectory_paths(spec, policies, env, env_params, max_steps, key, n_runs=2):
+    """The flights of the paper's trajectory figure: each of `spec.trajectory_methods`' best
+    weights (`policies`: name -> logits function), greedy, from the same start poses (`n_runs`
+    of them, from `key`) for up to `max_steps` steps or until the episode ends. Returns name ->
+    one `(steps, 2)` array of positions per start pose."""
     import jax
     import jax.numpy as jnp
-    import matplotlib.colors as mcolors
-    import matplotlib.pyplot as plt
 
-    from synjax.data.river_demonstrator import river_of
-    from synjax.envs.river import render_topdown
     from synjax.envs.state_obs import auto_reset_step
 
     step = auto_reset_step(env)
@@ -541,13 +566,30 @@ def trajectory_figure(spec, policies, env, env_params, max_steps, out, key, n_ru
         return jax.jit(fly)
 
     flights = {name: flight(policies[name]) for name in names}
-    fig, axes = plt.subplots(1, n_runs, figsize=(6.5 * n_runs, 6.5), squeeze=False)
-    for i_run, ax in enumerate(axes[0]):
+    paths = {name: [] for name in names}
+    for i_run in range(n_runs):
         k_reset = jax.random.fold_in(key, i_run)
-        trajs = []
         for name in names:
             pos, alive = flights[name](k_reset)
-            trajs.append(np.asarray(pos)[np.asarray(alive)])
+            paths[name].append(np.asarray(pos)[np.asarray(alive)])
+    return paths
+
+
+def trajectory_figure(spec, paths, env, out, star_every=50):
+    """The paper's trajectory figure: `paths` (`trajectory_paths`: name -> one path per start
+    pose) on the top-down map, start poses side by side, a star every `star_every` steps, stars
+    darker the farther along the path they are. Writes `trajectories.png`."""
+    import matplotlib.colors as mcolors
+    import matplotlib.pyplot as plt
+
+    from synjax.data.river_demonstrator import river_of
+    from synjax.envs.river import render_topdown
+
+    names = list(paths)
+    n_runs = len(next(iter(paths.values()))) if paths else 0
+    fig, axes = plt.subplots(1, n_runs, figsize=(6.5 * n_runs, 6.5), squeeze=False)
+    for i_run, ax in enumerate(axes[0]):
+        trajs = [np.asarray(paths[name][i_run]).reshape(-1, 2) for name in names]
         render_topdown(river_of(env), trajectories=trajs, ax=ax, labels=[LABELS[n] for n in names])
         lines = {ln.get_label(): ln for ln in ax.get_lines()}
         for traj, name in zip(trajs, names, strict=True):

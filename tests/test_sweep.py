@@ -82,6 +82,16 @@ def test_each_lane_equals_its_method_alone(sweep, alone, name):
             assert a[k] is None or a[k] == pytest.approx(b[k], rel=1e-5, abs=1e-6), k
 
 
+def test_seed_offset_runs_the_later_seeds_of_a_family(alone):
+    """A sweep in pieces: n_seeds 1 at seed_offset 1 is seed 1 of the 2-seed run (the lanes
+    beside it change only float rounding), and seed 0 it is not."""
+    whole = alone("ppo").metrics
+    piece = run(CONFIGS["ppo"].replace(n_seeds=1, seed_offset=1), write=False).metrics
+    for k, v in piece.items():
+        np.testing.assert_allclose(v[0], whole[k][1], rtol=1e-5, atol=1e-6, err_msg=k)
+    assert not np.allclose(piece["mean_return"][0], whole["mean_return"][0], equal_nan=True)
+
+
 def test_switches_do_what_the_methods_say(sweep):
     m = {n: r.metrics for n, r in sweep.runs.items()}
     assert np.isnan(m["static_bc"]["policy_loss"]).all() and np.isnan(m["static_bc"]["eval_return"]).all()
@@ -301,7 +311,7 @@ def test_sweep_rejects_configs_that_differ_in_the_program():
 def test_trajectory_figure_draws_each_run(tmp_path):
     """The river's trajectory figure from two policies on the state river (a short flight)."""
     import jax.numpy as jnp
-    from synergy_experiment import Spec, trajectory_figure
+    from synergy_experiment import Spec, trajectory_figure, trajectory_paths
 
     import synjax
 
@@ -312,6 +322,8 @@ def test_trajectory_figure_draws_each_run(tmp_path):
     forward = jnp.zeros(n_logits).at[jnp.array([1, 4, 6, 10])].set(5.0)
     policies = {name: (lambda obs: jnp.broadcast_to(forward, (obs.shape[0], n_logits)))
                 for name in spec.trajectory_methods}
-    trajectory_figure(spec, policies, env, params, 30, tmp_path, jax.random.PRNGKey(0),
-                      star_every=10)
+    paths = trajectory_paths(spec, policies, env, params, 30, jax.random.PRNGKey(0))
+    assert list(paths) == list(spec.trajectory_methods)
+    assert all(len(p) == 2 and p[0].shape[1] == 2 and 1 <= len(p[0]) <= 30 for p in paths.values())
+    trajectory_figure(spec, paths, env, tmp_path, star_every=10)
     assert (tmp_path / "trajectories.png").stat().st_size > 10_000

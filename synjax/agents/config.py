@@ -74,7 +74,9 @@ class AlgorithmConfig:
     n_seeds: int = 4
     """Seeds trained at once (vmapped; sharded over devices when several are visible)."""
     seed: int = 0
-    """Base random seed; seed i of the sweep uses fold_in(PRNGKey(seed), i)."""
+    """Base random seed; seed i of the sweep uses fold_in(PRNGKey(seed), seed_offset + i)."""
+    seed_offset: int = 0
+    """Index of this run's first seed in its family of seeds: the n_seeds seeds from seed_offset on, so one sweep can run in pieces (on several machines or in several sittings) whose lanes are those of the whole, e.g. n_seeds 2 at seed_offset 0 and n_seeds 3 at 2 for a sweep of 5 seeds."""
 
     obs_history: int = 1
     """Observations the agent and the expert see at once: the current one and the obs_history - 1 before it (synjax.envs.history; 1: the env's own observation)."""
@@ -502,7 +504,7 @@ def validate(config: TrainConfig) -> None:
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             bad(name, "a positive int")
     for name in ("eval_interval", "eval_max_steps", "bc_init_epochs", "bc_retrain_epochs", "devices",
-                 "action_history"):
+                 "action_history", "seed_offset"):
         v = getattr(config, name)
         if not isinstance(v, int) or v < 0:
             bad(name, "a non-negative int")

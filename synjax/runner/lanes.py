@@ -27,9 +27,10 @@ from synjax.agents.ppo import make_train
 
 
 def seed_keys(config: TrainConfig) -> jax.Array:
-    """(n_seeds, 2) uint32 keys: seed i is fold_in(PRNGKey(config.seed), i)."""
+    """(n_seeds, 2) uint32 keys: seed i is fold_in(PRNGKey(config.seed), config.seed_offset + i)."""
     base = jax.random.PRNGKey(config.seed)
-    return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(config.n_seeds))
+    indices = config.seed_offset + jnp.arange(config.n_seeds)
+    return jax.vmap(lambda i: jax.random.fold_in(base, i))(indices)
 
 
 def lane_sharding(n_lanes: int) -> NamedSharding | None:
@@ -115,7 +116,7 @@ def program_inputs(
     """The trainer serving every configuration, the lane keys `(lanes, 2)` and hyperparameters
     (leading lane axis; padded to a multiple of the device count), and the lane layout.
 
-    Seed i of a configuration has the key `fold_in(PRNGKey(config.seed), i)`, whatever lanes
+    Seed i of a configuration has the key `fold_in(PRNGKey(config.seed), config.seed_offset + i)`, whatever lanes
     sit beside it; `hparams` (with a leading seed axis) replaces a single configuration's.
     """
     lanes = _Lanes.of(configs, n_padded)

@@ -46,6 +46,7 @@ def test_defaults_and_presets_validate():
         (dict(method="static_bc", eval_interval=0), "eval_interval"),
         (dict(eval_interval=-1), "eval_interval"),
         (dict(devices=-1), "devices"),
+        (dict(seed_offset=-1), "seed_offset"),
     ],
 )
 def test_validate_names_the_field(changes, field):
