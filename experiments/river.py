@@ -14,8 +14,9 @@ Writes to `results/river_<obs>[_quick]` as `experiments/cliff_circular.py` does.
 Every run checkpoints, so a stopped experiment continues with `--resume` (`--methods ...
 --train-only` fills one `--out` piecewise). The full `latent` experiment runs in about 40
 minutes on 2 CPU cores, about half of it evaluations (`benchmarks/evaluation_pool.py` on its
-checkpoint); `rgb` trains a CNN from pixels and takes several times longer. Run times, results
-and figures: docs/river.md.
+checkpoint); `rgb` trains a CNN from pixels and takes several times longer, so it also runs in
+pieces of seeds (`--seeds 1 --seed-offset K`, then `--merge` the pieces' folders:
+docs/configuration.md, "A sweep in pieces"). Run times, results and figures: docs/river.md.
 """
 
 from __future__ import annotations

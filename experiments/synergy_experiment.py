@@ -113,6 +113,12 @@ def parser(spec: Spec, default_steps: int) -> argparse.ArgumentParser:
     )  # fmt: skip
     p.add_argument("--no-compile-cache", action="store_true", help="compile everything afresh")
     p.add_argument(
+        "--merge", nargs="+", default=None, metavar="PIECE",
+        help="train nothing: join the results folders of pieces of this experiment (--seed-offset "
+        "runs of one configuration whose seeds follow on from 0) into --out, as one run of all "
+        "their seeds",
+    )  # fmt: skip
+    p.add_argument(
         "--chunk-updates", type=int, default=None, metavar="N",
         help="updates per chunk, i.e. between checkpoints (default: the experiment's; results do not depend on "
         "it); a resumed sweep keeps its own",
@@ -135,6 +141,8 @@ SWEEP_FILES = ("sweep.json", "summary.json", "timing.json", "checkpoints")
 
 
 def run_experiment(spec: Spec, args) -> int:
+    if args.merge:
+        return merge_pieces(spec, [Path(d) for d in args.merge], Path(args.out))
     t_start = time.time()
     methods = [m for m in spec.methods if args.methods is None or m in args.methods]
     runs = [(m, m, {}) for m in methods]
@@ -214,6 +222,7 @@ def run_experiment(spec: Spec, args) -> int:
     summary["config"] = json.loads(base.to_json())
     # What --merge needs of a piece beside its metrics.csv files: its seeds, w3 per seed, paths.
     summary["seeds"] = {"offset": base.seed_offset, "count": base.n_seeds}
+    summary["quick"] = bool(args.quick)
     summary["w3_switched"] = switched
     (out / "results.json").write_text(json.dumps(summary, indent=2))
     figures(spec, results, final, out)
@@ -229,6 +238,87 @@ def run_experiment(spec: Spec, args) -> int:
         else train_total + (time.time() - t_start) - sweep.summary["wall_time_s"]
     )  # fmt: skip
     (out / "results.json").write_text(json.dumps(summary, indent=2))
+    (out / "results.md").write_text(markdown(spec, summary, base, args))
+    print((out / "results.md").read_text())
+    return 0
+
+
+def merge_pieces(spec: Spec, dirs: list[Path], out: Path) -> int:
+    """Join pieces of one experiment into `out` as if all their seeds had trained together.
+
+    A piece is the results folder of a run with `--seed-offset` (its results.json, sweep.json
+    and one metrics.csv per trained method; the checkpoints are not needed). The pieces must
+    hold one configuration apart from their seeds (and chunking, which results do not depend
+    on), and their seeds must follow on from 0 without gaps or overlaps. Training metrics are
+    the pieces' seeds side by side; the best weights of a method are the piece's whose
+    evaluation during training peaked highest (the rule of one run over all seeds), with that
+    piece's final evaluations and trajectories; the wall time is the pieces' sum.
+    """
+    from synjax.agents.config import TrainConfig
+    from synjax.runner import RunResult, read_metrics_csv
+
+    pieces = []
+    for d in dirs:
+        if not (d / "results.json").is_file() or not (d / "sweep.json").is_file():
+            raise ValueError(f"--merge {d}: expected a piece's results folder (results.json and "
+                             "sweep.json, from a finished run with --seed-offset)")  # fmt: skip
+        pieces.append((d, json.loads((d / "results.json").read_text()),
+                       json.loads((d / "sweep.json").read_text())["configs"]))  # fmt: skip
+    pieces.sort(key=lambda p: p[1]["seeds"]["offset"])
+    expected = 0
+    for d, r, _ in pieces:
+        first, count = r["seeds"]["offset"], r["seeds"]["count"]
+        if first != expected:
+            raise ValueError(f"--merge: {d} holds seeds {first}-{first + count - 1}; expected "
+                             f"the next piece to start at seed {expected} (no gaps, no overlaps)")  # fmt: skip
+        expected += count
+    n_seeds = expected
+
+    def family(c: dict) -> TrainConfig:  # what the pieces must share
+        return TrainConfig.from_json(json.dumps(c)).replace(n_seeds=1, seed_offset=0, chunk_updates=1,
+                                                            run_dir=None)  # fmt: skip
+
+    d0, r0, c0 = pieces[0]
+    for d, _, c in pieces[1:]:
+        if c.keys() != c0.keys() or any(family(c[n]) != family(c0[n]) for n in c):
+            raise ValueError(f"--merge: {d} trained other configurations than {d0}")
+    base = TrainConfig.from_json(json.dumps(r0["config"])).replace(n_seeds=n_seeds, seed_offset=0)
+    results = {}
+    for name, c in c0.items():
+        parts = [read_metrics_csv(d / name / "metrics.csv") for d, _, _ in pieces]
+        metrics = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        config = TrainConfig.from_json(json.dumps(c)).replace(n_seeds=n_seeds, seed_offset=0, run_dir=None)
+        results[name] = RunResult(run_dir=None, config=config, metrics=metrics, carry=None, summary={})
+    if "static_bc" in r0["rows"] and "static_bc" not in results:  # read off ppo_static_bc, as in a run
+        results["static_bc"] = static_expert_of(results["ppo_static_bc"], base.replace(method="static_bc"))
+    results = {n: results[n] for n in r0["rows"] if n in results}
+    final, paths = {}, {}
+    for label in r0["final_eval"]:
+        best = max(pieces, key=lambda p: p[1]["final_eval"][label]["best_eval_during_training"])
+        final[label] = dict(best[1]["final_eval"][label])
+        final[label]["seed"] += best[1]["seeds"]["offset"]
+        if label in best[1].get("trajectories", {}):
+            paths[label] = [np.asarray(p) for p in best[1]["trajectories"][label]]
+    switched = {n: [s for _, r, _ in pieces for s in r["w3_switched"][n]] for n in r0["w3_switched"]}
+    summary = summarise(spec, results, final, switched)
+    walls = [r.get("total_wall_time_s") for _, r, _ in pieces]
+    summary.update(
+        program=None, config=json.loads(base.to_json()), seeds={"offset": 0, "count": n_seeds},
+        quick=r0.get("quick", False), w3_switched=switched,
+        pieces=[{"folder": str(d), "seeds": r["seeds"], "total_wall_time_s": r.get("total_wall_time_s"),
+                 "program": r.get("program")} for d, r, _ in pieces],
+        total_wall_time_s=None if None in walls else float(sum(walls)),
+    )  # fmt: skip
+    if paths:
+        summary["trajectories"] = {n: [p.tolist() for p in runs] for n, runs in paths.items()}
+    out.mkdir(parents=True, exist_ok=True)
+    figures(spec, results, final, out)
+    if paths:
+        trajectory_figure(spec, {n: paths[n] for n in spec.trajectory_methods if n in paths},
+                          base.make_env()[0], out)  # fmt: skip
+    (out / "results.json").write_text(json.dumps(summary, indent=2))
+    args = argparse.Namespace(demos=base.demos, expert_init=base.expert_init, steps=base.total_steps,
+                              quick=summary["quick"])  # fmt: skip
     (out / "results.md").write_text(markdown(spec, summary, base, args))
     print((out / "results.md").read_text())
     return 0
@@ -410,6 +500,17 @@ def _program_line(program: dict | None) -> str:
     )
 
 
+def _pieces_line(summary: dict) -> str:
+    """One sentence on the pieces a merged experiment was trained in ('' for one run)."""
+    pieces = summary.get("pieces")
+    if not pieces:
+        return ""
+    parts = [f"seeds {p['seeds']['offset']}-{p['seeds']['offset'] + p['seeds']['count'] - 1} "
+             f"{_secs(p['total_wall_time_s'])}" for p in pieces]  # fmt: skip
+    return (f"Trained in {len(pieces)} pieces (`--seed-offset`, each one program of every method, "
+            f"joined with `--merge`): {', '.join(parts)}.")
+
+
 def _seeds_text(config) -> str:
     """'5 seeds', or for a piece of a sweep 'seeds 2-3 (2 seeds)'."""
     n = f"{config.n_seeds} seed{'s' if config.n_seeds > 1 else ''}"
@@ -432,7 +533,7 @@ def markdown(spec, summary, base, args):
         "",
         f"total wall time: {_secs(summary.get('total_wall_time_s'))}",
         "",
-        f"Demonstrations: {demos}.{expert} {_program_line(summary.get('program'))} "
+        f"Demonstrations: {demos}.{expert} {_program_line(summary.get('program'))}{_pieces_line(summary)} "
         f"Returns: mean ± standard error over seeds of the "
         f"last-100-episode training return. Best weights: the single best (seed, evaluation) "
         f"weights by their evaluation during training ({'greedy' if base.eval_greedy else 'sampled'}"

@@ -4,14 +4,18 @@ synergy experiments' options (`experiments/cliff_circular.py` on a few updates).
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 import cliff_circular  # noqa: E402
 import river_bc_budget  # noqa: E402
+
+from synjax.runner import read_metrics_csv  # noqa: E402
 
 
 @pytest.mark.slow  # about 50 s: the script end to end (its argument checks below stay fast)
@@ -57,3 +61,37 @@ def test_experiment_chunk_updates_is_kept_on_resume(tmp_path):
     assert cliff_circular.main([*args, "--resume"]) == 0  # the sweep's 1, not the default 10
     with pytest.raises(ValueError, match="--chunk-updates 2: .* chunks of 1 updates"):
         cliff_circular.main([*args, "--resume", "--chunk-updates", "2"])
+
+
+def test_pieces_of_an_experiment_merge_into_one(tmp_path):
+    """Two one-seed pieces (`--seed-offset 0` and `1`) joined with `--merge`: the seeds side by
+    side, the best weights those of the piece whose evaluation peaked, the wall times summed;
+    pieces of other configurations or with a gap between their seeds are refused."""
+    common = ["--seeds", "1", "--steps", "10240", "--no-argmax", "--compile-cache", str(tmp_path / "xla")]
+    pieces = [tmp_path / f"seeds{k}" for k in (0, 1)]
+    for k, piece in enumerate(pieces):
+        assert cliff_circular.main([*common, "--seed-offset", str(k), "--out", str(piece)]) == 0
+    out = tmp_path / "merged"
+    assert cliff_circular.main(["--merge", *map(str, reversed(pieces)), "--out", str(out)]) == 0
+    saved = json.loads((out / "results.json").read_text())
+    parts = [json.loads((p / "results.json").read_text()) for p in pieces]
+    assert saved["seeds"] == {"offset": 0, "count": 2} and saved["config"]["n_seeds"] == 2
+    assert saved["total_wall_time_s"] == pytest.approx(sum(p["total_wall_time_s"] for p in parts))
+    assert saved["w3_switched"]["ppo_dynamic_bc"] == [p["w3_switched"]["ppo_dynamic_bc"][0] for p in parts]
+    for label, f in saved["final_eval"].items():
+        evals = [p["final_eval"][label]["best_eval_during_training"] for p in parts]
+        k = int(np.argmax(evals))
+        assert f["seed"] == k and f["greedy"] == parts[k]["final_eval"][label]["greedy"], label
+    ppo = [read_metrics_csv(p / "ppo" / "metrics.csv")["mean_return"][0, -1] for p in pieces]
+    assert saved["rows"]["ppo"]["return_final"][0] == pytest.approx(np.mean(ppo))
+    md = (out / "results.md").read_text()
+    assert "2 seeds" in md and "Trained in 2 pieces" in md and (out / "curves.png").exists()
+    with pytest.raises(ValueError, match="start at seed 0"):
+        cliff_circular.main(["--merge", str(pieces[1]), "--out", str(tmp_path / "m2")])
+    other = tmp_path / "other"  # seed 1 of another learning rate
+    shutil.copytree(pieces[1], other)
+    sweep = json.loads((other / "sweep.json").read_text())
+    sweep["configs"]["ppo"]["lr"] *= 2
+    (other / "sweep.json").write_text(json.dumps(sweep))
+    with pytest.raises(ValueError, match="other configurations"):
+        cliff_circular.main(["--merge", str(pieces[0]), str(other), "--out", str(tmp_path / "m3")])
