@@ -161,7 +161,8 @@ def run_experiment(spec: Spec, args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     base = TrainConfig(
         env_id=spec.env_id, env_kwargs=spec.env_kwargs, total_steps=args.steps,
-        n_seeds=args.seeds, seed=args.seed, seed_offset=args.seed_offset or 0, demos=args.demos, expert_init=args.expert_init,
+        n_seeds=args.seeds, seed=args.seed, seed_offset=args.seed_offset or 0, demos=args.demos,
+        expert_init=args.expert_init,
         checkpoint=True, progress=True,
         **spec.base,
     )  # fmt: skip
@@ -294,7 +295,8 @@ def merge_pieces(spec: Spec, dirs: list[Path], out: Path) -> int:
     results = {n: results[n] for n in r0["rows"] if n in results}
     final, paths = {}, {}
     for label in r0["final_eval"]:
-        best = max(pieces, key=lambda p: p[1]["final_eval"][label]["best_eval_during_training"])
+        best = max(pieces, key=lambda p: np.nan_to_num(p[1]["final_eval"][label]["best_eval_during_training"],
+                                                       nan=-np.inf))  # as nanargmax over seeds  # fmt: skip
         final[label] = dict(best[1]["final_eval"][label])
         final[label]["seed"] += best[1]["seeds"]["offset"]
         if label in best[1].get("trajectories", {}):
