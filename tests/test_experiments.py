@@ -63,6 +63,8 @@ def test_experiment_chunk_updates_is_kept_on_resume(tmp_path):
         cliff_circular.main([*args, "--resume", "--chunk-updates", "2"])
 
 
+# Under pytest the backend has often started already (other tests), with one CPU device.
+@pytest.mark.filterwarnings("ignore:.*lanes could use .* CPU devices")
 def test_pieces_of_an_experiment_merge_into_one(tmp_path):
     """Two one-seed pieces (`--seed-offset 0` and `1`) joined with `--merge`: the seeds side by
     side, the best weights those of the piece whose evaluation peaked, the wall times summed;
