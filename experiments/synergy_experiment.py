@@ -434,7 +434,7 @@ def _at(metrics, name, steps):
 def w3_switched(results) -> dict[str, list[bool]]:
     """ppo_dynamic_bc run name -> per seed, whether its w3 switched (read off the final carry)."""
     return {n: np.asarray(r.carry.synergy.switched).tolist()
-            for n, r in results.items() if r.config.method == "ppo_dynamic_bc"}  # fmt: skip
+            for n, r in results.items() if r.config.grows_dataset}  # fmt: skip
 
 
 def summarise(spec, results, final, switched):
