@@ -57,9 +57,13 @@ if [ "${1:-}" = "--print-python" ]; then
 fi
 extras="${1:-}"
 
+# A new .venv is byte-compiled after the install on every core at once (pip compiles one file
+# at a time); an existing one is updated by pip alone, which compiles what it installs.
+compile_flag=""
 if [ -x .venv/bin/python ] && runs_new_enough .venv/bin/python; then
   echo "bootstrap: using .venv ($(.venv/bin/python --version))"
 else
+  compile_flag="--no-compile"
   python="$(find_python)"
   if [ -e .venv ]; then
     echo "bootstrap: .venv is not a working Python >= 3.$MIN_MINOR; recreating it"
@@ -71,7 +75,12 @@ else
   fi
 fi
 if [ -n "$extras" ]; then
-  .venv/bin/pip install -e ".[$extras]"
+  .venv/bin/pip install $compile_flag -e ".[$extras]"
 else
-  .venv/bin/pip install -e .
+  .venv/bin/pip install $compile_flag -e .
+fi
+if [ -n "$compile_flag" ]; then
+  # As pip does, a file that does not compile (a template, a test of another Python) is skipped.
+  .venv/bin/python -m compileall -qq -j 0 "$(.venv/bin/python -c 'import sysconfig; print(sysconfig.get_path("purelib"))')" ||
+    true
 fi

@@ -49,19 +49,24 @@ def pytest_unconfigure(config):
 # the other worker idles (longest-first keeps the workers' ends close). The measured times are
 # in docs/benchmarks.md ("The test suite").
 LONGEST_FIRST = (
-    "tests/test_runner.py",
-    "tests/agents/test_ppo.py",
     "tests/test_sweep.py",
+    "tests/test_runner.py",
+    "tests/agents/test_networks.py",
     "tests/test_distributed.py",
-    "tests/agents/test_evaluation.py",
     "tests/test_run_safety.py",
-    "tests/agents/test_synergy.py",
+    "tests/agents/test_ppo.py",
+    "tests/agents/test_evaluation.py",
     "tests/envs/river/test_river_reference.py",
-    "tests/envs/river/test_river_camera.py",
-    "tests/envs/test_state_obs.py",
-    "tests/vision/test_latent_env.py",
-    "tests/envs/river/test_river_pilot.py",
+    "tests/test_experiments.py",
+    "tests/agents/test_synergy.py",
     "tests/envs/river/test_river_rules.py",
+    "tests/envs/river/test_river_camera.py",
+    "tests/data/test_cliff_demonstrator.py",
+    "tests/envs/river/test_river_pilot.py",
+    "tests/data/test_buffer.py",
+    "tests/envs/test_state_obs.py",
+    "tests/envs/river/test_river_render.py",
+    "tests/envs/test_cliff_circular.py",
 )
 
 

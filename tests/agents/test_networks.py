@@ -233,21 +233,27 @@ def test_patch_conv_equals_flax_conv(shape, features, k, s):
 def test_apply_rows_gives_each_row_what_the_whole_batch_gives(n):
     """A CNN applied in chunks of `CNN_CHUNK_ROWS` (the last one padded) gives every row what
     one pass over the whole batch gives, to float rounding (the convolutions' matmuls see
-    other row counts), under vmap over lanes too; an MLP's batch is one pass, bit for bit."""
+    other row counts), under vmap over lanes too; an MLP's batch is one pass, bit for bit. The
+    CNN actor-critic (outputs a tuple) at every size; the CNN policy and the MLPs (one pass
+    whatever the size) at 300 only, since every check compiles two programs."""
     from synjax.agents.networks import CNN_CHUNK_ROWS, apply_rows
 
     spec = ActionSpec(dims=(3, 3), multi=True)
     obs = jax.random.randint(jax.random.key(0), (2, n, 24, 24, 3), 0, 256).astype(jnp.uint8)
-    for torso, x in (("cnn", obs), ("mlp", obs.reshape(2, n, -1).astype(jnp.float32) / 255)):
-        for net in (PolicyNet(spec, (16,), torso), ActorCritic(spec, (16,), torso)):
-            params = jax.vmap(lambda k, net=net, x=x: net.init(k, x[0, :1]))(
-                jax.random.split(jax.random.key(1), 2))  # fmt: skip
-            whole = jax.jit(jax.vmap(net.apply))(params, x)
-            rows = jax.jit(jax.vmap(lambda p, o, net=net: apply_rows(net, p, o)))(params, x)
-            for a, b in zip(jax.tree.leaves(rows), jax.tree.leaves(whole), strict=True):
-                assert a.shape == b.shape
-                if torso == "mlp":
-                    np.testing.assert_array_equal(a, b)
-                else:
-                    np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
+    flat = obs.reshape(2, n, -1).astype(jnp.float32) / 255
+    cases = [(ActorCritic(spec, (16,), "cnn"), obs)]  # a tuple of outputs: value and logits
+    if n == 300:
+        cases += [(PolicyNet(spec, (16,), "cnn"), obs)]
+        cases += [(net(spec, (16,), "mlp"), flat) for net in (PolicyNet, ActorCritic)]
+    for net, x in cases:
+        params = jax.vmap(lambda k, net=net, x=x: net.init(k, x[0, :1]))(
+            jax.random.split(jax.random.key(1), 2))  # fmt: skip
+        whole = jax.jit(jax.vmap(net.apply))(params, x)
+        rows = jax.jit(jax.vmap(lambda p, o, net=net: apply_rows(net, p, o)))(params, x)
+        for a, b in zip(jax.tree.leaves(rows), jax.tree.leaves(whole), strict=True):
+            assert a.shape == b.shape
+            if net.torso == "mlp":
+                np.testing.assert_array_equal(a, b)
+            else:
+                np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-6)
     assert 256 > CNN_CHUNK_ROWS  # the cases above span whole, padded and single chunks
