@@ -464,7 +464,7 @@ def summarise(spec, results, final, switched):
             acc = m["expert_accuracy"][:, cols]
             row["expert_accuracy_first"] = mean_se(acc[:, 0])
             row["expert_accuracy_final"] = mean_se(acc[:, -1])
-            if res.config.method == "ppo_dynamic_bc":
+            if res.config.grows_dataset:
                 row["dataset_final"] = mean_se(m["dataset_size"][:, cols][:, -1])
                 row["w3_switched_seeds"] = int(np.sum(switched[name]))
         rows[name] = row
