@@ -39,12 +39,6 @@ CLI_ARGS = ["--no-progress", "--method", "ppo", "--n-seeds", "2", "--total-steps
 CLI = [sys.executable, "-m", "synjax.train", *CLI_ARGS]
 
 
-def _cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    """The CLI in a new process: for the checks that need one beside this one (a live claim)."""
-    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=timeout, env=env)
-
-
 @pytest.fixture
 def cli(capsys):
     """The CLI's `main` in this process (one CPU device, as `--devices 1` asks): its exit code
@@ -93,10 +87,11 @@ def test_stale_locks_are_taken_over_and_foreign_ones_are_not(tmp_path):
         RunDirLock(tmp_path / "remote").acquire()
 
 
-def test_two_runs_on_one_directory_the_second_stops_at_once(tmp_path):
-    """A long first run claims the directory; a second run and a --resume of it stop at once,
-    naming the owner; the first run's files stay its own. Killed (SIGKILL: no cleanup), it
-    leaves a stale lock that the next claim takes over."""
+def test_two_runs_on_one_directory_the_second_stops_at_once(tmp_path, cli):
+    """A long first run (a process beside this one) claims the directory; a second run and a
+    --resume of it (here, in this process) stop at once, naming the owner; the first run's files
+    stay its own. Killed (SIGKILL: no cleanup), it leaves a stale lock that the next claim takes
+    over."""
     run_dir = tmp_path / "twin"
     log = open(tmp_path / "first.log", "w")  # noqa: SIM115 (closed below)
     first = subprocess.Popen([*CLI, "--total-steps", str(1600 * STEP), "--run-dir", str(run_dir)],
@@ -107,8 +102,8 @@ def test_two_runs_on_one_directory_the_second_stops_at_once(tmp_path):
         while not ((run_dir / LOCK_NAME).exists() and (run_dir / "config.json").exists()):
             assert first.poll() is None and time.time() < deadline, (tmp_path / "first.log").read_text()
             time.sleep(0.1)
-        second = _cli("--seed", "1", "--run-dir", str(run_dir))
-        resumed = _cli("--resume", str(run_dir))
+        second = cli("--seed", "1", "--run-dir", str(run_dir))
+        resumed = cli("--resume", str(run_dir))
         assert first.poll() is None, "the first run ended before the check"
         for out in (second, resumed):
             assert out.returncode == 2, out.stderr

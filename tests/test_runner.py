@@ -124,8 +124,10 @@ def test_chunked_equals_unchunked(reference):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
-def test_resume_after_kill_equals_uninterrupted(tmp_path, reference):
-    """Kill the CLI after its first checkpoints, resume, and compare with the reference run."""
+def test_resume_after_kill_equals_uninterrupted(tmp_path, reference, capsys):
+    """Kill the CLI (a process of its own) after its first checkpoints, resume it (the CLI's
+    `main` in this process, sparing a second interpreter's imports), and compare with the
+    reference run."""
     d = tmp_path / "killed"
     cfg = reference.config.replace(run_dir=str(d), devices=1)
     proc = _cli(_cli_args(cfg))
@@ -139,9 +141,8 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path, reference):
     assert proc.poll() is None, "the run finished before it could be killed: " + proc.stderr.read()
     proc.send_signal(signal.SIGKILL)
     proc.communicate()
-    res = _cli(["--resume", str(d)])
-    out, err = res.communicate(timeout=300)
-    assert res.returncode == 0, err
+    capsys.readouterr()
+    assert train_main(["--resume", str(d)]) == 0, capsys.readouterr().err
     a = (d / "metrics.csv").read_text()
     b = (reference.run_dir / "metrics.csv").read_text()
     assert a == b

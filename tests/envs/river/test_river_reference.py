@@ -85,27 +85,39 @@ def test_steps_match_the_numpy_reference(which, request):
     n = env.n_segments
     s, a, s2, r, term, event = _record(env, params, jax.random.PRNGKey(11), 6, 1200)
     ref = RiverNP(env.river, boxes=geometry.bridge_boxes(env.river))
-    seen, seam_crossings = set(), 0
-    for e in range(a.shape[0]):
-        for t in range(a.shape[1]):
-            before = jax.tree.map(lambda x: x[e, t], s)  # noqa: B023
-            ref.set_state(before.pos[0], before.pos[1], before.alt, before.yaw,
-                          visited=before.visited, progressed=before.progressed,
-                          last_pair=tuple(before.last_pair), idle=before.idle)
+    # Every step from the JAX run's own state before it: the reference's results are gathered
+    # and compared at once, the first step that differs named.
+    shape = a.shape[:2]
+    want = dict(event=np.zeros(shape, int), term=np.zeros(shape, bool), r=np.zeros(shape),
+                pose=np.zeros((*shape, 3)), visited=np.zeros(s2.visited.shape, bool),
+                progressed=np.zeros(shape, bool), last_pair=np.zeros((*shape, 2), int),
+                idle=np.zeros(shape, int))  # fmt: skip
+    seam_crossings = 0
+    for e in range(shape[0]):
+        for t in range(shape[1]):
+            ref.set_state(s.pos[e, t, 0], s.pos[e, t, 1], s.alt[e, t], s.yaw[e, t],
+                          visited=s.visited[e, t], progressed=s.progressed[e, t],
+                          last_pair=tuple(s.last_pair[e, t]), idle=s.idle[e, t])  # fmt: skip
             rr, rterm, revent, info = ref.step(a[e, t])
-            where = f"{which}: slot {e}, step {t}, action {a[e, t]}"
-            assert (revent, rterm) == (event[e, t], term[e, t]), where
-            assert rr == pytest.approx(r[e, t], abs=1e-6), where
-            np.testing.assert_allclose([ref.state.x, ref.state.z, ref.state.alt],
-                                       [s2.pos[e, t, 0], s2.pos[e, t, 1], s2.alt[e, t]],
-                                       atol=1e-4, err_msg=where)
-            assert (ref.state.visited == s2.visited[e, t]).all(), where
-            assert ref.state.progressed == s2.progressed[e, t], where
-            assert ref.state.last_pair == tuple(s2.last_pair[e, t]), where
-            assert ref.state.idle == s2.idle[e, t], where
-            seen.add(int(revent))
+            st = ref.state
+            want["event"][e, t], want["term"][e, t], want["r"][e, t] = revent, rterm, rr
+            want["pose"][e, t] = st.x, st.z, st.alt
+            want["visited"][e, t], want["progressed"][e, t] = st.visited, st.progressed
+            want["last_pair"][e, t], want["idle"][e, t] = st.last_pair, st.idle
             marked = info["marked"]
             seam_crossings += bool(marked) and marked[0] == 0 and marked[-1] == n - 1
+    got = dict(event=event, term=term, r=r, pose=np.concatenate([s2.pos, s2.alt[..., None]], -1),
+               visited=s2.visited, progressed=s2.progressed, last_pair=s2.last_pair, idle=s2.idle)
+    tol = {"r": 1e-6, "pose": 1e-4}  # absolute; the rest exactly
+    for k, w in want.items():
+        g = np.asarray(got[k]).reshape(w.shape)
+        ok = np.isclose(g, w, rtol=0, atol=tol[k]) if k in tol else g == w
+        ok = ok.reshape(*shape, -1).all(-1)
+        if not ok.all():
+            e, t = np.argwhere(~ok)[0]
+            pytest.fail(f"{which}: {k} differs at slot {e}, step {t}, action {a[e, t]}: "
+                        f"JAX {g[e, t]}, reference {w[e, t]}")  # fmt: skip
+    seen = set(want["event"].ravel().tolist())
     assert seam_crossings > 0, "no step crossed the seam"
     assert seen >= ENDINGS, f"endings never seen: {ENDINGS - seen}"
 
