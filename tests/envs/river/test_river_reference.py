@@ -110,7 +110,8 @@ def test_steps_match_the_numpy_reference(which, request):
                visited=s2.visited, progressed=s2.progressed, last_pair=s2.last_pair, idle=s2.idle)
     tol = {"r": 1e-6, "pose": 1e-4}  # absolute; the rest exactly
     for k, w in want.items():
-        g = np.asarray(got[k]).reshape(w.shape)
+        g = np.asarray(got[k])
+        assert g.shape == w.shape, f"{which}: {k} has shape {g.shape}, the reference {w.shape}"
         ok = np.isclose(g, w, rtol=0, atol=tol[k]) if k in tol else g == w
         ok = ok.reshape(*shape, -1).all(-1)
         if not ok.all():
