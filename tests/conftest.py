@@ -5,7 +5,10 @@ Most of the suite's time is XLA compilation, and many tests compile the same sma
 controller process points `JAX_COMPILATION_CACHE_DIR` at a fresh temporary directory before
 anything imports JAX; the test processes (pytest-xdist workers) and the subprocesses they start
 inherit it, so a program compiled once is loaded from the cache afterwards (the same
-executable: results are unchanged). The directory is removed when the session ends.
+executable: results are unchanged). Every program is kept, however small: the suite's many
+tiny ones (an eager `add`, a `broadcast_in_dim`) recur across tests, and keeping only those that
+took half a second or more to compile made the suite slower (docs/benchmarks.md). The directory
+is removed when the session ends.
 
 It also sets `JAX_DISABLE_MOST_OPTIMIZATIONS=1` (unless the caller chose a value): XLA then
 skips its costly LLVM optimisations, which cuts the compile time of the suite's many small
@@ -13,6 +16,11 @@ programs by about a third, and most of those programs run for well under a secon
 programs compute the same things (tests compare runs with each other at this one setting, and
 against references within their stated tolerances); the numbers in docs/ and results/ come
 from the default optimisation. The test processes and their subprocesses inherit it.
+
+And it adds the patient-collective flags to XLA_FLAGS, as the CLI does in its own process
+(`synjax.runner.devices.make_collectives_patient`): XLA_FLAGS are part of a compiled program's
+cache key, so with the same flags a CLI subprocess loads the programs the test processes compiled
+(and the other way round) instead of compiling them again.
 """
 
 from __future__ import annotations
@@ -36,6 +44,10 @@ def pytest_configure(config):
     os.environ["JAX_COMPILATION_CACHE_DIR"] = cache
     for k, v in _SESSION_VARS.items():
         os.environ.setdefault(k, v)
+    # Imported here, after the variables above: JAX reads its JAX_* variables when it is imported.
+    from synjax.runner.devices import make_collectives_patient
+
+    make_collectives_patient()
 
 
 def pytest_unconfigure(config):

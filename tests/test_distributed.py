@@ -1,27 +1,32 @@
 """`python -m synjax.train --distributed` for real: 2 processes on one machine over loopback (CPU,
-one XLA device each, gloo collectives), against a single-process run of the same seeds."""
+two XLA devices each, gloo collectives), against a single-process run of the same seeds."""
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
-from synjax.runner import read_metrics_csv
+from synjax.runner import load_checkpoint, read_metrics_csv, run
 from synjax.train import main as train_main
 
 REPO = Path(__file__).resolve().parents[1]
 
-# A tiny PPO+DynamicBC run: 4 updates in 2 chunks (2 checkpoints), evaluations after updates 2
-# and 4, each adding its trajectories to the dataset and retraining the expert.
+# A tiny PPO+DynamicBC run: 6 updates in 3 chunks (checkpoints after 4 and 6 kept), evaluations
+# after updates 2, 4 and 6, each adding its trajectories to the dataset and retraining the
+# expert. The single-process side is tests/test_runner.py's reference run, flag for flag, so
+# the test session's compilation cache holds its program when test_runner.py ran first.
 ARGS = [
     "--method", "ppo_dynamic_bc", "--env-id", "CliffCircular-v0", "--n-seeds", "2",
-    "--total-steps", "2048", "--n-envs", "8", "--rollout-steps", "512", "--minibatch-size", "128",
+    "--total-steps", "3072", "--n-envs", "8", "--rollout-steps", "512", "--minibatch-size", "128",
     "--update-epochs", "2", "--chunk-updates", "2", "--eval-interval", "1024",
     "--n-eval-episodes", "4", "--n-demo-episodes", "10", "--bc-init-epochs", "2",
     "--bc-retrain-epochs", "2", "--bc-retrain-latest", "500", "--dataset-capacity", "4000",
@@ -33,13 +38,13 @@ TIMEOUT_S = 180
 def _env() -> dict[str, str]:
     """The children's environment, explicit: no JAX_*/XLA_FLAGS or cluster variables from the
     caller (which jax.distributed would auto-detect), CPU only, this checkout first on the path.
-    XLA_FLAGS forces no device count (a distributed child has one CPU device); it lowers the
-    LLVM optimisation level, which halves the compile time that dominates these tiny runs (both
-    sides of the comparison use it)."""
+    XLA_FLAGS gives each child two CPU devices (4 in all, for 2 seeds: two lanes are padding)
+    and lowers the LLVM optimisation level, which halves the compile time that dominates these
+    tiny runs."""
     cluster = ("JAX_", "XLA_", "SLURM_", "OMPI_", "PMI_", "TPU_", "CLOUD_TPU")
     env = {k: v for k, v in os.environ.items() if not k.startswith(cluster)}
     env["JAX_PLATFORMS"] = "cpu"
-    env["XLA_FLAGS"] = "--xla_backend_optimization_level=0"
+    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2 --xla_backend_optimization_level=0"
     env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])])
     return env
 
@@ -83,8 +88,9 @@ def _run_all(
 
 
 def test_two_processes_equal_one(tmp_path):
-    """Seeds 0 and 1 sharded over 2 processes: process 0 alone writes the run directory, and its
-    metrics.csv and checkpoint equal those of the same run in this process (one device)."""
+    """Seeds 0 and 1 sharded over 2 processes of 2 devices each (two padding lanes): process 0
+    alone writes the run directory; its metrics.csv and checkpoint equal those of the same run
+    in this process (one device), and its checkpoint resumes here, on one device."""
     logs = tmp_path / "logs"
     logs.mkdir()
     port = _free_port()
@@ -105,24 +111,28 @@ def test_two_processes_equal_one(tmp_path):
     d = tmp_path / "p0" / "run"
     for name in ("config.json", "metrics.csv", "summary.json", "curves.png", "timing.json"):
         assert (d / name).exists(), name
-    assert sorted(p.name for p in (d / "checkpoints").iterdir()) == ["2", "4"]
+    assert sorted(p.name for p in (d / "checkpoints").iterdir()) == ["4", "6"]
+    s = json.loads((d / "summary.json").read_text())
+    assert len(s["devices"]) == 4 and len(s["seeds"]) == 2
 
     there = read_metrics_csv(d / "metrics.csv")
     here = read_metrics_csv(one / "metrics.csv")
-    assert sorted(there) == sorted(here) and there["mean_return"].shape == (2, 4)
+    assert sorted(there) == sorted(here) and there["mean_return"].shape == (2, 6)
     assert not np.array_equal(there["mean_return"][0], there["mean_return"][1])  # 2 seeds, not 1
     for k, v in here.items():
         np.testing.assert_allclose(there[k], v, rtol=1e-5, atol=1e-6, err_msg=k)
 
-    import jax
-
-    from synjax.runner import load_checkpoint
-
-    _, a, n = load_checkpoint(d)  # saved from the carry gathered to process 0
+    _, a, n = load_checkpoint(d)  # saved from the carry gathered to process 0, 2 lanes of 4
     _, b, _ = load_checkpoint(one)
-    assert n == 4
+    assert n == 6
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+        assert x.shape == y.shape
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-5, atol=1e-6)
+    # It resumes in this process, on one device, from the checkpoint after 4 updates.
+    shutil.rmtree(d / "checkpoints" / "6")
+    resumed = run(resume=d)
+    for k, v in here.items():
+        np.testing.assert_allclose(resumed.metrics[k], v, rtol=1e-5, atol=1e-6, err_msg=k)
 
 
 def test_distributed_without_a_cluster_is_one_error_line(tmp_path):

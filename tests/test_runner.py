@@ -175,6 +175,10 @@ def test_importing_the_trainer_leaves_the_backend_unstarted():
     assert "STARTED False" in out.stdout, out.stdout + out.stderr
 
 
+# Sharding with padding lanes, a checkpoint gathered from 4 devices, and its resume on one are
+# also what tests/test_distributed.py checks (2 processes of 2 devices); this is the one-process
+# `--devices 4` path.
+@pytest.mark.slow
 def test_sharded_and_padded_equals_unsharded(tmp_path, reference):
     """The CLI's `--devices 4` with 2 seeds (a subprocess, no device count in XLA_FLAGS: two
     padding lanes) against this process's single device; its checkpoint loads and resumes here."""

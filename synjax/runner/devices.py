@@ -44,7 +44,7 @@ PATIENT_COLLECTIVES = {
 }
 
 
-def _patient_collectives() -> None:
+def make_collectives_patient() -> None:
     """Add `PATIENT_COLLECTIVES` to XLA_FLAGS (before the backend starts), where not set."""
     flags = os.environ.get("XLA_FLAGS", "")
     extra = [f"--{name}={value}" for name, value in PATIENT_COLLECTIVES.items() if name not in flags]
@@ -68,7 +68,7 @@ def configure_cpu_devices(n_lanes: int, requested: int = 0) -> int:
     from jax._src import xla_bridge
 
     if not xla_bridge.backends_are_initialized():
-        _patient_collectives()
+        make_collectives_patient()
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
         return 1
     if requested:
