@@ -83,10 +83,11 @@ def test_each_lane_equals_its_method_alone(sweep, alone, name):
 
 
 def test_seed_offset_runs_the_later_seeds_of_a_family(alone):
-    """A sweep in pieces: n_seeds 1 at seed_offset 1 is seed 1 of the 2-seed run (the lanes
-    beside it change only float rounding), and seed 0 it is not."""
+    """A sweep in pieces: seeds 1 and 2 (n_seeds 2 at seed_offset 1) begin with seed 1 of the
+    run of seeds 0 and 1 (to float rounding), and seed 0 they do not. The same lane count as
+    that run, so the same compiled program."""
     whole = alone("ppo").metrics
-    piece = run(CONFIGS["ppo"].replace(n_seeds=1, seed_offset=1), write=False).metrics
+    piece = run(CONFIGS["ppo"].replace(seed_offset=1), write=False).metrics
     for k, v in piece.items():
         np.testing.assert_allclose(v[0], whole[k][1], rtol=1e-5, atol=1e-6, err_msg=k)
     assert not np.allclose(piece["mean_return"][0], whole["mean_return"][0], equal_nan=True)

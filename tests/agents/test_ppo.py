@@ -327,7 +327,10 @@ class _Drift(StateObsEnv):
 
 def test_lazy_final_observation_equals_eager():
     """Rollouts with `step_lazy` (final observations computed once per rollout from the kept
-    final states) train exactly as with gymnax's `step` and its `final_observation`."""
+    final states) equal those with gymnax's `step` and its `final_observation`: the same
+    carry after each rollout and the same transitions, final values included where an episode
+    was truncated (the only steps where GAE reads them). The rollout is all that the two paths
+    do differently, so they train alike."""
     c = small_ppo_config(env_id="drift", n_envs=4, rollout_steps=16, minibatch_size=8,
                          total_steps=256, eval_interval=0)  # fmt: skip
     env = _Drift()
@@ -336,22 +339,21 @@ def test_lazy_final_observation_equals_eager():
     eager.lazy_final_obs = lambda: False
     assert lazy.lazy_final_obs() and c.n_steps == 4
     key = jax.random.PRNGKey(5)
-    (carry_l, m_l), (carry_e, m_e) = jax.jit(lazy)(key), jax.jit(eager)(key)
-    for k in m_l:
-        np.testing.assert_allclose(np.asarray(m_l[k]), np.asarray(m_e[k]), rtol=1e-5, err_msg=k)
-    for a, b in zip(jax.tree.leaves(carry_l.params), jax.tree.leaves(carry_e.params), strict=True):
-        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
     # Truncations happen, and the values of their final observations reach the trajectory.
     rollout = jax.jit(lambda t, cr, k: t._rollout(cr, k), static_argnums=0)
     carry, n_trunc = jax.jit(lazy.init)(key), 0
     for i in range(6):  # successive rollouts from the same carry on both paths
-        (next_carry, tl), (_, te) = (rollout(t, carry, jax.random.PRNGKey(i)) for t in (lazy, eager))
+        (next_l, tl), (next_e, te) = (rollout(t, carry, jax.random.PRNGKey(i)) for t in (lazy, eager))
+        for a, b in zip(jax.tree.leaves(next_l), jax.tree.leaves(next_e), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        for field in ("obs", "action", "log_prob", "value", "reward", "terminated", "truncated"):
+            np.testing.assert_array_equal(np.asarray(getattr(tl, field)), np.asarray(getattr(te, field)),
+                                          err_msg=field)  # fmt: skip
         trunc = np.asarray(tl.truncated) & ~np.asarray(tl.terminated)
         n_trunc += trunc.sum()
-        np.testing.assert_array_equal(np.asarray(tl.reward), np.asarray(te.reward))
         np.testing.assert_allclose(np.asarray(tl.final_value)[trunc],
                                    np.asarray(te.final_value)[trunc], rtol=1e-6)  # fmt: skip
-        carry = next_carry
+        carry = next_l
     assert n_trunc > 0
     # An env truncated more than once per rollout needs the eager path.
     c8 = small_ppo_config(env_id="drift", n_envs=2, rollout_steps=16, minibatch_size=8)
