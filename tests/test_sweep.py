@@ -289,6 +289,10 @@ print("OK")
 """
 
 
+# A subprocess of its own (2 CPU devices). What it combines stays checked in the default set:
+# the gathered retraining on one device (the sweep's lanes against each method alone, above)
+# and the lane blocks over several devices (tests/test_distributed.py, 4 devices).
+@pytest.mark.slow
 def test_expert_retraining_in_the_growing_lanes_alone_equals_every_lane():
     """On 2 devices, a block of lanes retrains the expert only in as many lanes as grow in any
     block (here 1 of 2): the carry and metrics equal those of retraining in every lane and

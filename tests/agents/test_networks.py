@@ -229,7 +229,9 @@ def test_patch_conv_equals_flax_conv(shape, features, k, s):
     np.testing.assert_allclose(ours.apply(p_ref, x), ref.apply(p_ref, x), rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("n", [300, 256, 50])
+# 300 rows: whole chunks and a padded one; 50: one padded chunk; 256 (whole chunks only) is
+# the padded case without its padding: slow.
+@pytest.mark.parametrize("n", [300, pytest.param(256, marks=pytest.mark.slow), 50])
 def test_apply_rows_gives_each_row_what_the_whole_batch_gives(n):
     """A CNN applied in chunks of `CNN_CHUNK_ROWS` (the last one padded) gives every row what
     one pass over the whole batch gives, to float rounding (the convolutions' matmuls see
