@@ -14,24 +14,17 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from small_run import cli_args, reference_config
 
 from synjax.runner import load_checkpoint, read_metrics_csv, run
 from synjax.train import main as train_main
 
 REPO = Path(__file__).resolve().parents[1]
 
-# A tiny PPO+DynamicBC run: 6 updates in 3 chunks (checkpoints after 4 and 6 kept), evaluations
-# after updates 2, 4 and 6, each adding its trajectories to the dataset and retraining the
-# expert. The single-process side is tests/test_runner.py's reference run, flag for flag, so
-# the test session's compilation cache holds its program when test_runner.py ran first.
-ARGS = [
-    "--method", "ppo_dynamic_bc", "--env-id", "CliffCircular-v0", "--n-seeds", "2",
-    "--total-steps", "3072", "--n-envs", "8", "--rollout-steps", "512", "--minibatch-size", "128",
-    "--update-epochs", "2", "--chunk-updates", "2", "--eval-interval", "1024",
-    "--n-eval-episodes", "4", "--n-demo-episodes", "10", "--bc-init-epochs", "2",
-    "--bc-retrain-epochs", "2", "--bc-retrain-latest", "500", "--dataset-capacity", "4000",
-    "--t-reward", "-200", "--no-progress",
-]  # fmt: skip
+# The suite's reference run (tests/small_run.py; 6 updates in 3 chunks, checkpoints after 4
+# and 6 kept, evaluations after 2, 4 and 6 growing the dataset and retraining the expert): its
+# single-process side here loads its programs from the test session's compilation cache when
+# tests/test_runner.py compiled them first.
 TIMEOUT_S = 180
 
 
@@ -94,17 +87,18 @@ def test_two_processes_equal_one(tmp_path):
     logs = tmp_path / "logs"
     logs.mkdir()
     port = _free_port()
-    dist = ["--distributed", "--coordinator-address", f"127.0.0.1:{port}", "--num-processes", "2"]
     jobs = {
-        "p0": ([*ARGS, *dist, "--process-id", "0", "--run-dir", "run"], tmp_path / "p0"),
-        "p1": ([*ARGS, *dist, "--process-id", "1", "--run-dir", "run"], tmp_path / "p1"),
-    }
+        f"p{i}": (cli_args(reference_config(distributed=True, coordinator_address=f"127.0.0.1:{port}",
+                                            num_processes=2, process_id=i, run_dir="run")),
+                  tmp_path / f"p{i}")
+        for i in (0, 1)
+    }  # fmt: skip
     res = _run_all(jobs, logs)
     for name, (rc, out, err) in res.items():
         why = f" (killed: not done after {TIMEOUT_S} s)" if rc == -9 else ""
         assert rc == 0, f"{name}: exit code {rc}{why}\n{out}\n{err[-3000:]}"
     one = tmp_path / "one" / "run"
-    assert train_main([*ARGS, "--devices", "1", "--run-dir", str(one)]) == 0
+    assert train_main(cli_args(reference_config(devices=1, run_dir=str(one)))) == 0
     assert "run directory: run" in res["p0"][1]
     assert "process 1 of 2: process 0 writes the run directory" in res["p1"][1]
     assert list((tmp_path / "p1").iterdir()) == [], "process 1 wrote files"

@@ -12,35 +12,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from small_run import cli_args, reference_config, small
 
 from synjax.agents.config import TrainConfig
 from synjax.runner import read_metrics_csv, run
 from synjax.train import main as train_main
 
 REPO = Path(__file__).resolve().parents[1]
-
-SMALL = dict(
-    env_id="CliffCircular-v0",
-    total_steps=6 * 512,
-    n_envs=8,
-    rollout_steps=512,
-    minibatch_size=128,
-    update_epochs=2,
-    n_seeds=2,
-    eval_interval=1024,
-    n_eval_episodes=4,
-    n_demo_episodes=10,
-    bc_init_epochs=2,
-    bc_retrain_epochs=2,
-    bc_retrain_latest=500,
-    dataset_capacity=4000,
-    t_reward=-200.0,  # every evaluation trajectory joins the dataset: exercises growth + retrain
-    progress=False,
-)
-
-
-def small(**kw) -> TrainConfig:
-    return TrainConfig(**{**SMALL, **kw})
 
 
 def _cli(args: list[str], env: dict | None = None, **kw) -> subprocess.Popen:
@@ -53,26 +31,11 @@ def _cli(args: list[str], env: dict | None = None, **kw) -> subprocess.Popen:
     )  # fmt: skip
 
 
-def _cli_args(cfg: TrainConfig) -> list[str]:
-    args = []
-    for k, v in json.loads(cfg.to_json()).items():
-        if v is None:
-            continue
-        flag = "--" + k.replace("_", "-")
-        if isinstance(v, bool):
-            args.append(flag if v else "--no-" + k.replace("_", "-"))
-        elif isinstance(v, list):
-            args += [flag, *map(str, v)]
-        else:
-            args += [flag, str(v)]
-    return args
-
-
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     """An uninterrupted dynamic-BC run in 1 chunk per 2 updates (written to disk)."""
     d = tmp_path_factory.mktemp("ref") / "run"
-    return run(small(method="ppo_dynamic_bc", chunk_updates=2, run_dir=str(d)))
+    return run(reference_config(run_dir=str(d)))
 
 
 def test_run_directory(reference):
@@ -113,8 +76,8 @@ def test_load_checkpoint(reference, tmp_path):
 
 @pytest.mark.slow  # the trainer's own test: tests/agents/test_ppo.py::test_chunked_run_equals_whole_program
 def test_chunked_equals_unchunked(reference):
-    one = run(small(method="ppo_dynamic_bc", chunk_updates=6), write=False)
-    many = run(small(method="ppo_dynamic_bc", chunk_updates=4), write=False)  # 4 + 2 (padded)
+    one = run(small(chunk_updates=6), write=False)
+    many = run(small(chunk_updates=4), write=False)  # 4 + 2 (padded)
     for k, v in reference.metrics.items():
         np.testing.assert_array_equal(one.metrics[k], v, err_msg=k)
         np.testing.assert_array_equal(many.metrics[k], v, err_msg=k)
@@ -130,7 +93,7 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path, reference, capsys):
     reference run."""
     d = tmp_path / "killed"
     cfg = reference.config.replace(run_dir=str(d), devices=1)
-    proc = _cli(_cli_args(cfg))
+    proc = _cli(cli_args(cfg))
     ckpts = d / "checkpoints"
     deadline = time.time() + 240
     while time.time() < deadline:
@@ -183,7 +146,7 @@ def test_sharded_and_padded_equals_unsharded(tmp_path, reference):
     """The CLI's `--devices 4` with 2 seeds (a subprocess, no device count in XLA_FLAGS: two
     padding lanes) against this process's single device; its checkpoint loads and resumes here."""
     d = tmp_path / "sharded"
-    proc = _cli(_cli_args(reference.config.replace(run_dir=str(d), devices=4)))
+    proc = _cli(cli_args(reference.config.replace(run_dir=str(d), devices=4)))
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 0, err
     s = json.loads((d / "summary.json").read_text())
