@@ -1,4 +1,4 @@
-"""Is the river BC gap (76.5% action accuracy against the paper's 93.27%) the data or the model?
+"""Is the river BC gap (77% action accuracy against the paper's 93.27%) the data or the model?
 
     python experiments/river_bc_budget.py                    # state observations
     python experiments/river_bc_budget.py --widths 32 256 --epochs 50 400 --n-eval 100
