@@ -8,9 +8,11 @@ points call them first and why importing the runner starts no JAX backend.
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 
 import jax
+from jax._src import xla_bridge
 
 
 def use_compilation_cache(path: str | os.PathLike | None) -> None:
@@ -63,10 +65,6 @@ def configure_cpu_devices(n_lanes: int, requested: int = 0) -> int:
     Before the backend starts, the devices' collectives are made patient
     (`PATIENT_COLLECTIVES`), since lanes on different cores need not keep pace.
     """
-    import warnings
-
-    from jax._src import xla_bridge
-
     if not xla_bridge.backends_are_initialized():
         make_collectives_patient()
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):

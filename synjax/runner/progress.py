@@ -7,6 +7,7 @@ throughput shown is over every lane and leaves out the chunk that compiled.
 from __future__ import annotations
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from synjax.agents.config import TrainConfig
 from synjax.runner.lanes import _Lanes
@@ -14,8 +15,6 @@ from synjax.runner.lanes import _Lanes
 
 def _progress(config: TrainConfig, lanes: _Lanes, total: int, done: int):
     """A bar over the env steps of one lane (each seed of each configuration takes as many)."""
-    from tqdm.auto import tqdm
-
     what = (f"{config.method} x{config.n_seeds}" if len(lanes.names) == 1
             else f"{len(lanes.names)} configs, {lanes.n_real} lanes")  # fmt: skip
     return tqdm(

@@ -287,6 +287,8 @@ class _RunFiles:
                       metrics: dict[str, np.ndarray]) -> None:  # fmt: skip
         """Configuration `i`'s `summary.json` and `curves.png`."""
         _write_atomic(self.dirs[i] / SUMMARY_NAME, json.dumps(summary, indent=2))
+        # Imported here: synjax.plotting loads matplotlib, which only runs that write their
+        # results need; importing the runner stays light.
         from synjax.plotting import plot_training_curves
 
         plot_training_curves(metrics, self.dirs[i] / "curves.png",
