@@ -42,7 +42,15 @@ from typing import Any
 
 import numpy as np
 
-from synjax.data.demos import REQUIRED_KEYS, validate_arrays
+from synjax.data.demos import (
+    REQUIRED_KEYS,
+    Demonstrations,
+    load_demonstrations,
+    validate_arrays,
+)
+
+# jax and the envs are imported where they are used: importing synjax.teleop (its --help, a
+# bad flag's error) loads neither.
 
 __all__ = [
     "ActionError",
@@ -398,8 +406,6 @@ class TeleopSession:
     def _existing_recording(self):
         """The demonstrations already in `out` (None when there is no file), checked to be a
         recording of this env that can be continued."""
-        from synjax.data.demos import load_demonstrations
-
         if not self.out.exists():
             return None
         demos = load_demonstrations(self.out)
@@ -422,8 +428,6 @@ class TeleopSession:
 
     def _save(self) -> None:
         """Write the base recording plus this session's kept trajectories to `out`."""
-        from synjax.data.demos import Demonstrations
-
         parts = []
         first = 0
         if self._base is not None:
