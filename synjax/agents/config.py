@@ -37,6 +37,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from synjax.data.demos import HUMAN_DEMONSTRATIONS, human_demonstrations_path
+from synjax.registry import known_ids, make
 
 Method = Literal["ppo", "static_bc", "ppo_static_bc", "ppo_dynamic_bc"]
 ActionTarget = Literal["soft", "argmax", "sample"]
@@ -224,8 +225,9 @@ class AlgorithmConfig:
         """`synjax.make(env_id, **env_options())` -> (env, env_params), with the observation
         history (`obs_history`, `action_history`) wrapped around it; `env_id` defaults to the
         config's (another id gives e.g. the held-out river under the same options)."""
+        # Imported here: synjax.envs loads gymnax, which starts the JAX backend, and importing
+        # the trainer must not, so that the CLI can still split the CPU into devices.
         from synjax.envs.history import with_history
-        from synjax.registry import make
 
         env, params = make(self.env_id if env_id is None else env_id, **self.env_options())
         env = with_history(env, params, obs_k=self.obs_history, action_k=self.action_history)
@@ -555,8 +557,6 @@ def validate(config: TrainConfig) -> None:
     if config.method in ("static_bc", "ppo_dynamic_bc") and config.eval_interval > config.total_steps:
         bad("eval_interval", f"at most total_steps={config.total_steps} for {config.method} "
                              "(else no evaluation ever happens)")  # fmt: skip
-    from synjax.registry import known_ids
-
     ids = known_ids()
     if config.env_id not in ids:
         bad("env_id", f"one of {ids}")

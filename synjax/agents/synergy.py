@@ -88,6 +88,8 @@ def default_demonstrations(
     River ids: the scripted pilot's trajectories of 50 steps in `env`'s own observation mode
     (`synjax.data.river_demonstrator`); the paper uses 50 of them (`--n-demo-episodes 50`).
     """
+    # The demonstrators are imported here: they load the envs (gymnax, which starts the JAX
+    # backend), and importing the trainer must not, so that the CLI can still split the CPU.
     if env_id.startswith("CliffCircular"):
         from synjax.data.cliff_demonstrator import generate_demonstrations
 
