@@ -25,6 +25,7 @@ from typing import Any
 from synjax.envs.river import geometry
 from synjax.envs.river.env import OBS_MODES, EnvParams, EnvState, RiverEnv
 from synjax.envs.river.follower import follower_action
+from synjax.envs.river.render import render_topdown, write_episode_media
 from synjax.envs.river.world import check_world_size
 
 __all__ = [
@@ -38,20 +39,6 @@ __all__ = [
     "render_topdown",
     "write_episode_media",
 ]
-
-
-def render_topdown(*args, **kwargs):
-    """See `synjax.envs.river.render.render_topdown`."""
-    from synjax.envs.river.render import render_topdown as impl
-
-    return impl(*args, **kwargs)
-
-
-def write_episode_media(*args, **kwargs):
-    """See `synjax.envs.river.render.write_episode_media`."""
-    from synjax.envs.river.render import write_episode_media as impl
-
-    return impl(*args, **kwargs)
 
 
 @functools.lru_cache(maxsize=16)
