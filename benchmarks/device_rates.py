@@ -35,16 +35,16 @@ from __future__ import annotations
 
 import argparse
 import os
-import re
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from experiment_time import training_line
+
 ROOT = Path(__file__).resolve().parents[1]
 FULL_STEPS = 140_000
-TRAINING = re.compile(r"training: ([\d.]+) s.*?compile ([\d.]+) s, ([\d,]+) env steps/s over (\d+) lanes")
 
 
 def device_text() -> str:
@@ -76,11 +76,11 @@ def stage(args: list[str], deadline: float) -> tuple[str, float | None]:
 def extrapolation(output: str, steps: int) -> str:
     """The full experiment's training time from the training line of a run of `steps` steps
     per seed."""
-    m = TRAINING.search(output)
-    if m is None:
+    line = training_line(output)
+    if line is None:
         return "no training line in the output"
-    train_s, compile_s = float(m[1]), float(m[2])
-    rate, lanes = float(m[3].replace(",", "")), int(m[4])
+    train_s, compile_s = line["train_s"], line["compile_s"]
+    rate, lanes = line["steps_per_s"], line["lanes"]
     full = train_s + lanes * (FULL_STEPS - steps) / rate
     return (f"{lanes} lanes x {steps:,} steps: training {train_s:.1f} s, compile {compile_s:.1f} s, "
             f"{rate:,.0f} env steps/s over all lanes; the full experiment's training ({FULL_STEPS:,} "
@@ -106,9 +106,10 @@ def main(argv: list[str] | None = None) -> int:
              f"--envs {' '.join(map(str, args.envs))}`; {os.cpu_count()} CPUs, load average "
              f"{os.getloadavg()[0]:.2f} at the start", ""]  # fmt: skip
 
-    def report(title: str, text: str, wall: float | None) -> None:
+    def report(title: str, text: str, wall: float | None, *after: str) -> None:
+        """A stage's section (and `after` lines below it), written out at once."""
         took = f"{wall:.0f} s" if wall is not None else "did not finish"
-        lines.extend([f"## {title} ({took})", "", "```", text.strip(), "```", ""])
+        lines.extend([f"## {title} ({took})", "", "```", text.strip(), "```", "", *after])
         (args.out / "device_rates.md").write_text("\n".join(lines))
         print(f"{title}: {took}", flush=True)
 
@@ -120,13 +121,12 @@ def main(argv: list[str] | None = None) -> int:
             text, wall = stage(["experiments/river.py", "--obs", "latent", "--train-only",
                                 "--steps", str(args.steps), "--seeds", str(args.seeds),
                                 "--out", run_dir], deadline)  # fmt: skip
-        report(f"latent experiment, {args.steps:,} steps per seed", text, wall)
-        lines.extend([extrapolation(text, args.steps), ""])
+        report(f"latent experiment, {args.steps:,} steps per seed", text, wall,
+               extrapolation(text, args.steps), "")  # fmt: skip
     for n in args.envs[1:]:
         if time.time() < deadline:
             text, wall = stage([*camera, "--envs", str(n)], deadline)
             report(f"camera, {n} envs", text, wall)
-    (args.out / "device_rates.md").write_text("\n".join(lines))
     print("\n".join(lines))
     return 0
 

@@ -10,7 +10,8 @@ cd "$(dirname "$0")/.."
 py=${1:-.venv/bin/python}
 names='distrax|gymnax|tyro|tfp-nightly|dm-tree|gymnasium|farama-notifications|docstring[-_]parser|typeguard|decorator|gast|flax|optax|orbax-checkpoint|chex'
 mapfile -t pins < <("$py" -m pip freeze | grep -i -E "^($names)==")
-[ "${#pins[@]}" -eq 15 ] || { echo "expected 15 pinned packages in $py's environment, found: ${pins[*]}" >&2; exit 1; }
+n=$(tr "|" "\n" <<< "$names" | wc -l)
+[ "${#pins[@]}" -eq "$n" ] || { echo "expected $n pinned packages in $py's environment, found: ${pins[*]}" >&2; exit 1; }
 grep -qx '/.whl/' .git/info/exclude 2>/dev/null || echo /.whl/ >> .git/info/exclude
 rm -rf .whl && mkdir .whl
 "$py" -m pip download -q --no-deps --only-binary=:all: --python-version 3.12 --implementation cp \

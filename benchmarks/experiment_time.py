@@ -33,6 +33,16 @@ ROOT = Path(__file__).resolve().parents[1]
 LINE = re.compile(r"training: ([\d.]+) s.*compile ([\d.]+) s, ([\d,]+) env steps/s over (\d+) lanes")
 
 
+def training_line(output: str) -> dict | None:
+    """The training line an experiment prints (`training: ... s, compile ... s, N env steps/s
+    over L lanes`) as numbers, None where `output` has none."""
+    m = LINE.search(output)
+    if m is None:
+        return None
+    return {"train_s": float(m[1]), "compile_s": float(m[2]),
+            "steps_per_s": float(m[3].replace(",", "")), "lanes": int(m[4])}  # fmt: skip
+
+
 def timed(args: list[str]) -> tuple[float, dict]:
     """Wall seconds of `python experiments/cliff_circular.py ARGS` and its training line."""
     env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_COMPILATION_CACHE_DIR")}
@@ -42,11 +52,10 @@ def timed(args: list[str]) -> tuple[float, dict]:
     wall = time.time() - t0
     if out.returncode != 0:
         raise RuntimeError(f"cliff_circular.py {' '.join(args)} failed:\n{out.stderr[-3000:]}")
-    m = LINE.search(out.stdout)
-    if m is None:
+    line = training_line(out.stdout)
+    if line is None:
         raise RuntimeError(f"no training line in the output:\n{out.stdout[-2000:]}")
-    return wall, {"train_s": float(m[1]), "compile_s": float(m[2]),
-                  "steps_per_s": float(m[3].replace(",", "")), "lanes": int(m[4])}  # fmt: skip
+    return wall, line
 
 
 def main(argv=None) -> int:
