@@ -1,4 +1,5 @@
-"""The experiment scripts that run in seconds: `experiments/river_bc_budget.py`, and the
+"""The experiment scripts that run in seconds: `experiments/river_bc_budget.py` (and the
+argument checks of `experiments/river_rgb_expert_keys.py`), and the
 synergy experiments' options (`experiments/cliff_circular.py` on a few updates)."""
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
 import cliff_circular  # noqa: E402
 import river_bc_budget  # noqa: E402
+import river_rgb_expert_keys  # noqa: E402
 
 from synjax.runner import read_metrics_csv  # noqa: E402
 
@@ -46,6 +48,13 @@ def test_river_bc_budget_rejects_bad_values(bad, capsys):
     with pytest.raises(SystemExit):
         river_bc_budget.main(bad)
     assert bad[0] in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("keys", [["3", "1"], ["-1", "2"], ["2", "2"]])
+def test_river_rgb_expert_keys_rejects_an_empty_or_negative_range(keys, capsys):
+    with pytest.raises(SystemExit):
+        river_rgb_expert_keys.main(["--keys", *keys])
+    assert f"--keys {keys[0]} {keys[1]}" in capsys.readouterr().err
 
 
 def test_experiment_chunk_updates_is_kept_on_resume(tmp_path):

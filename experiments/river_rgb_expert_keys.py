@@ -1,0 +1,56 @@
+"""How often does the rgb CNN expert fit the scripted demonstrations? One fit per key.
+
+    python experiments/river_rgb_expert_keys.py                # keys 0..7
+    python experiments/river_rgb_expert_keys.py --keys 0 32
+
+The river experiment's `rgb` expert is `PolicyNet((32, 32))` on the CNN torso, trained for the
+paper's 50 epochs on the scripted pilot's 50 x 50 demonstrations (64 x 64 frames), as
+`synjax.agents.bc.fit_expert` trains it. For each `jax.random.PRNGKey(k)` this fits it once and
+prints a markdown row: its strict accuracy (all four keys right), its final NLL, its accuracy per
+key, and the share of each key's most frequent action in the demonstrations (a fit whose
+per-key accuracies equal those shares predicts the majority action whatever it sees). The keys
+are not the training lanes' keys: this measures how often a fit collapses, not which seed's did.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import jax
+import numpy as np
+
+import synjax
+from synjax.agents import bc
+from synjax.agents.synergy import default_demonstrations
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--keys", type=int, nargs=2, default=[0, 8], metavar=("FIRST", "END"),
+                    help="fit with PRNGKey(k) for k in range(FIRST, END)")  # fmt: skip
+    ap.add_argument("--demo-seed", type=int, default=0, help="the experiment's config.seed")
+    args = ap.parse_args(argv)
+    if not 0 <= args.keys[0] < args.keys[1]:
+        ap.error(f"--keys {args.keys[0]} {args.keys[1]}: expected 0 <= FIRST < END")
+    env, params = synjax.make("River-v0", obs_mode="rgb")
+    key = jax.random.fold_in(jax.random.PRNGKey(args.demo_seed), 0xDE05)  # as load_demos_for
+    demos = default_demonstrations("River-v0", env, params, key, 50)
+    act = np.asarray(demos.act).reshape(demos.n_steps, -1)
+    majority = [np.bincount(act[:, j]).max() / len(act) for j in range(act.shape[1])]
+    print(f"{demos.n_steps} demonstration rows; majority action's share per key: "
+          + ", ".join(f"{m:.3f}" for m in majority))  # fmt: skip
+    print("\n| key | accuracy | NLL | accuracy per key | s |\n|---|---|---|---|---|")
+    for k in range(*args.keys):
+        t0 = time.perf_counter()
+        net, p, m = bc.fit_expert(demos, env, params, jax.random.PRNGKey(k))
+        per_key = bc.action_match(net, p, bc.demo_obs(demos, env, params), demos.act).mean(0)
+        print(f"| {k} | {m['bc_accuracy']:.3f} | {m['bc_nll']:.3f} | "
+              f"{', '.join(f'{x:.3f}' for x in per_key)} | {time.perf_counter() - t0:.0f} |",
+              flush=True)  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
