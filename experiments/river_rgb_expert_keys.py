@@ -7,9 +7,12 @@ The river experiment's `rgb` expert is `PolicyNet((32, 32))` on the CNN torso, t
 paper's 50 epochs on the scripted pilot's 50 x 50 demonstrations (64 x 64 frames), as
 `synjax.agents.bc.fit_expert` trains it. For each `jax.random.PRNGKey(k)` this fits it once and
 prints a markdown row: its strict accuracy (all four keys right), its final NLL, its accuracy per
-key, and the share of each key's most frequent action in the demonstrations (a fit whose
-per-key accuracies equal those shares predicts the majority action whatever it sees). The keys
-are not the training lanes' keys: this measures how often a fit collapses, not which seed's did.
+key, the share of each key's most frequent action in the demonstrations (a fit whose per-key
+accuracies equal those shares predicts the majority action whatever it sees), and how much its
+logits vary over the demonstration frames at init and after the fit (standard deviation over
+frames, mean over logits: 0 after the fit means its output no longer depends on the frame). The
+keys are not the training lanes' keys: this measures how often a fit collapses, not which seed's
+did.
 """
 
 from __future__ import annotations
@@ -19,10 +22,12 @@ import sys
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 import synjax
 from synjax.agents import bc
+from synjax.agents.networks import apply_rows
 from synjax.agents.synergy import default_demonstrations
 
 
@@ -41,14 +46,18 @@ def main(argv=None) -> int:
     majority = [np.bincount(act[:, j]).max() / len(act) for j in range(act.shape[1])]
     print(f"{demos.n_steps} demonstration rows; majority action's share per key: "
           + ", ".join(f"{m:.3f}" for m in majority))  # fmt: skip
-    print("\n| key | accuracy | NLL | accuracy per key | s |\n|---|---|---|---|---|")
+    frames = jnp.asarray(bc.demo_obs(demos, env, params))
+    print("\n| key | accuracy | NLL | accuracy per key | logit spread, init -> fitted | s |\n"
+          "|---|---|---|---|---|---|")  # fmt: skip
     for k in range(*args.keys):
         t0 = time.perf_counter()
+        net, p0, _ = bc.fit_expert(demos, env, params, jax.random.PRNGKey(k), epochs=0)
         net, p, m = bc.fit_expert(demos, env, params, jax.random.PRNGKey(k))
         per_key = bc.action_match(net, p, bc.demo_obs(demos, env, params), demos.act).mean(0)
+        spread = [float(apply_rows(net, q, frames).std(0).mean()) for q in (p0, p)]
         print(f"| {k} | {m['bc_accuracy']:.3f} | {m['bc_nll']:.3f} | "
-              f"{', '.join(f'{x:.3f}' for x in per_key)} | {time.perf_counter() - t0:.0f} |",
-              flush=True)  # fmt: skip
+              f"{', '.join(f'{x:.3f}' for x in per_key)} | {spread[0]:.4f} -> {spread[1]:.4f} | "
+              f"{time.perf_counter() - t0:.0f} |", flush=True)  # fmt: skip
     return 0
 
 
