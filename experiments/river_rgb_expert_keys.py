@@ -25,10 +25,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import synjax
 from synjax.agents import bc
+from synjax.agents.config import TrainConfig
 from synjax.agents.networks import apply_rows
-from synjax.agents.synergy import default_demonstrations
+from synjax.agents.synergy import load_demos_for
 
 
 def main(argv=None) -> int:
@@ -39,21 +39,22 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if not 0 <= args.keys[0] < args.keys[1]:
         ap.error(f"--keys {args.keys[0]} {args.keys[1]}: expected 0 <= FIRST < END")
-    env, params = synjax.make("River-v0", obs_mode="rgb")
-    key = jax.random.fold_in(jax.random.PRNGKey(args.demo_seed), 0xDE05)  # as load_demos_for
-    demos = default_demonstrations("River-v0", env, params, key, 50)
+    config = TrainConfig(env_id="River-v0", env_kwargs=("obs_mode=rgb",), n_demo_episodes=50,
+                         torso="cnn", seed=args.demo_seed)  # the experiment's demonstrations
+    env, params = config.make_env()
+    demos, frames, _ = load_demos_for(config, env, params)
     act = np.asarray(demos.act).reshape(demos.n_steps, -1)
     majority = [np.bincount(act[:, j]).max() / len(act) for j in range(act.shape[1])]
     print(f"{demos.n_steps} demonstration rows; majority action's share per key: "
           + ", ".join(f"{m:.3f}" for m in majority))  # fmt: skip
-    frames = jnp.asarray(bc.demo_obs(demos, env, params))
+    frames = jnp.asarray(frames)
     print("\n| key | accuracy | NLL | accuracy per key | logit spread, init -> fitted | s |\n"
           "|---|---|---|---|---|---|")  # fmt: skip
     for k in range(*args.keys):
         t0 = time.perf_counter()
         net, p0, _ = bc.fit_expert(demos, env, params, jax.random.PRNGKey(k), epochs=0)
         net, p, m = bc.fit_expert(demos, env, params, jax.random.PRNGKey(k))
-        per_key = bc.action_match(net, p, bc.demo_obs(demos, env, params), demos.act).mean(0)
+        per_key = bc.action_match(net, p, frames, demos.act).mean(0)
         spread = [float(apply_rows(net, q, frames).std(0).mean()) for q in (p0, p)]
         print(f"| {k} | {m['bc_accuracy']:.3f} | {m['bc_nll']:.3f} | "
               f"{', '.join(f'{x:.3f}' for x in per_key)} | {spread[0]:.4f} -> {spread[1]:.4f} | "
