@@ -4,12 +4,14 @@ endpoints, the command line's errors, and one run of the page in a real browser 
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import socket
 import tempfile
 import threading
 import time
 import urllib.error
+import urllib.parse
 import urllib.request
 from pathlib import Path
 
@@ -26,7 +28,7 @@ from synjax.teleop import (
     parse_action,
 )
 from synjax.teleop.cli import main, read_address
-from synjax.teleop.server import TeleopServer, encode_png
+from synjax.teleop.server import MAX_BODY, TeleopServer, encode_png
 
 YAW = ([1, 0, 1, 1], [1, 2, 1, 1])  # turns: never leave the volume from a reset pose
 
@@ -161,48 +163,231 @@ def test_one_server_per_file_and_files_of_other_envs_refused(cliff, river, tmp_p
 def _serve(session: TeleopSession) -> TeleopServer:
     server = TeleopServer(0)
     server.session = session
-    threading.Thread(target=server.serve_forever, daemon=True).start()
+    threading.Thread(target=server.serve_forever, args=(0.05,), daemon=True).start()
     return server
 
 
-def _request(url: str, body: bytes | None = None) -> tuple[int, dict]:
+@pytest.fixture
+def served(cliff, tmp_path):
+    """A CliffCircular session (trajectories of 2 steps) behind a running server."""
+    session = TeleopSession(cliff, tmp_path / "c.npz", traj_len=2, seed=0)
+    server = _serve(session)
+    yield server, session
+    server.shutdown()
+    server.server_close()
+    session.close()
+
+
+def _request(address: str, path: str, body: bytes | None = None) -> tuple[int, dict]:
+    """`path` of the server at `address` (the printed one, with its token), as the page asks:
+    the token in its header, a body as JSON."""
+    parts = urllib.parse.urlsplit(address)
+    token = urllib.parse.parse_qs(parts.query)["token"][0]
+    headers = {"X-Synjax-Token": token, "Content-Type": "application/json"}
+    request = urllib.request.Request(f"http://{parts.netloc}/{path}", data=body, headers=headers)
     try:
-        with urllib.request.urlopen(urllib.request.Request(url, data=body), timeout=30) as r:
+        with urllib.request.urlopen(request, timeout=30) as r:
             return r.status, json.loads(r.read())
     except urllib.error.HTTPError as e:
         return e.code, json.loads(e.read())
 
 
-def test_http_endpoints(cliff, tmp_path):
-    s = TeleopSession(cliff, tmp_path / "c.npz", traj_len=2, seed=0)
-    server = _serve(s)
-    try:
-        url = server.url
-        with urllib.request.urlopen(url, timeout=30) as r:
-            assert b"synjax teleop" in r.read()
-        code, meta = _request(url + "meta")
-        assert code == 200 and meta["kind"] == "cliff" and meta["keys"][1]["key"] == "ArrowUp"
-        code, view = _request(url + "state")
-        assert view["frame"].startswith("data:image/png;base64,") and view["grid"] is not None
-        code, view = _request(url + "step", b'{"action": 0}')  # no move: never fatal
-        assert code == 200 and view["last_action"] == [0] and view["time"] == 1
-        for body, match in ((b'{"action": 9}', "action 9: out of range; expected an integer 0..4"),
-                            (b'{"action": [1, 2]}', "expected an integer 0..4"),
-                            (b'{"move": 1}', 'expected {"action": ...}'),
-                            (b"up", "the request body is not JSON")):  # fmt: skip
-            code, err = _request(url + "step", body)
-            assert code == 400 and match in err["error"], err
-        assert _request(url + "state")[1]["time"] == 1  # nothing was stepped
-        code, view = _request(url + "options", b'{"keep_failed": true}')
-        assert code == 200 and view["keep_failed"]
-        assert _request(url + "options", b'{"keep_failed": 1}')[0] == 400
-        code, err = _request(url + "nope")
-        assert code == 404 and "expected GET /, /meta, /state" in err["error"]
-        assert _request(url + "reset", b"{}")[1]["time"] == 0
-    finally:
-        server.shutdown()
-        server.server_close()
-        s.close()
+def test_http_endpoints(served, capsys):
+    server, s = served
+    url = server.url
+    assert url == f"http://127.0.0.1:{server.server_address[1]}/?token={server.token}"
+    server.verbose = True  # the request log shows the page's address without its token
+    with urllib.request.urlopen(url, timeout=30) as r:
+        assert b"synjax teleop" in r.read()
+        assert "frame-ancestors 'none'" in r.headers["Content-Security-Policy"]
+    server.verbose = False
+    log = capsys.readouterr().err
+    assert '"GET /?token=<token> HTTP/1.1" 200' in log and server.token not in log, log
+    code, meta = _request(url, "meta")
+    assert code == 200 and meta["kind"] == "cliff" and meta["keys"][1]["key"] == "ArrowUp"
+    code, view = _request(url, "state")
+    assert view["frame"].startswith("data:image/png;base64,") and view["grid"] is not None
+    code, view = _request(url, "step", b'{"action": 0}')  # no move: never fatal
+    assert code == 200 and view["last_action"] == [0] and view["time"] == 1
+    for body, match in ((b'{"action": 9}', "action 9: out of range; expected an integer 0..4"),
+                        (b'{"action": [1, 2]}', "expected an integer 0..4"),
+                        (b'{"move": 1}', 'expected {"action": ...}'),
+                        (b"up", "the request body is not JSON")):  # fmt: skip
+        code, err = _request(url, "step", body)
+        assert code == 400 and match in err["error"], err
+    assert _request(url, "state")[1]["time"] == 1  # nothing was stepped
+    code, view = _request(url, "options", b'{"keep_failed": true}')
+    assert code == 200 and view["keep_failed"]
+    assert _request(url, "options", b'{"keep_failed": 1}')[0] == 400
+    code, err = _request(url, "nope")
+    assert code == 404 and "expected GET /, /meta, /state" in err["error"]
+    assert _request(url, "reset", b"{}")[1]["time"] == 0
+
+
+# -- what other programs and pages may send (synjax issue 42; docs/security.md) ----------------
+
+
+def _http(server: TeleopServer, head: str, body: bytes = b"", **headers: str) -> bytes:
+    """A raw request: `head` ("POST /step"), the served Host unless `headers` has one (None: no
+    Host), `headers` (underscores as dashes), `body` with its Content-Length unless given."""
+    fields = {"Host": f"127.0.0.1:{server.server_address[1]}"}
+    if body:
+        fields["Content-Length"] = str(len(body))
+    fields.update({k.replace("_", "-"): v for k, v in headers.items()})
+    lines = [f"{head} HTTP/1.1"] + [f"{k}: {v}" for k, v in fields.items() if v is not None]
+    return ("\r\n".join(lines) + "\r\n\r\n").encode() + body
+
+
+def _exchange(server: TeleopServer, data: bytes) -> list[tuple[int, dict[str, str], bytes]]:
+    """Send `data` on one connection and read until the server closes it: every response,
+    as (status, headers with lower-case names, body)."""
+    with socket.create_connection(server.server_address[:2], timeout=10) as sock:
+        sock.sendall(data)
+        chunks = []
+        while chunk := sock.recv(65536):
+            chunks.append(chunk)
+    raw, responses = b"".join(chunks), []
+    while raw:
+        head, _, raw = raw.partition(b"\r\n\r\n")
+        status, *lines = head.decode("latin-1").split("\r\n")
+        fields = {k.lower(): v for k, v in (line.split(": ", 1) for line in lines)}
+        n = int(fields["content-length"])
+        responses.append((int(status.split()[1]), fields, raw[:n]))
+        raw = raw[n:]
+    return responses
+
+
+def _refused(server: TeleopServer, data: bytes, code: int, match: str) -> tuple[dict, bytes]:
+    """`data` is answered with one `code` refusal naming `match`, and the connection closed:
+    its headers and body."""
+    responses = _exchange(server, data)
+    assert [r[0] for r in responses] == [code], responses
+    status, fields, body = responses[0]
+    assert fields["connection"] == "close" and match in json.loads(body)["error"], responses
+    return fields, body
+
+
+def _token(server: TeleopServer) -> dict[str, str]:
+    return {"X_Synjax_Token": server.token}
+
+
+def test_cross_origin_requests_are_refused(served):
+    """A page of another site may POST text/plain without a preflight: each of Origin,
+    Sec-Fetch-Site, the token and the content type refuses it on its own."""
+    server, session = served
+    served_origin = f"http://127.0.0.1:{server.server_address[1]}"
+    step = b'{"action": 1}'
+    _refused(server, _http(server, "POST /step", step, Origin="http://evil.example",
+                           Content_Type="text/plain;charset=UTF-8"),
+             403, "Origin 'http://evil.example': expected " + served_origin)  # fmt: skip
+    json_with_token = {"Content_Type": "application/json", **_token(server)}
+    for headers, match in (({"Origin": "http://evil.example"}, "Origin 'http://evil.example'"),
+                           ({"Origin": "null"}, "Origin 'null'"),
+                           ({"Origin": "http://127.0.0.1:1"}, "Origin 'http://127.0.0.1:1'"),
+                           ({"Sec_Fetch_Site": "cross-site"}, "Sec-Fetch-Site 'cross-site'"),
+                           ({"Sec_Fetch_Site": "same-site"}, "Sec-Fetch-Site 'same-site'")):  # fmt: skip
+        _refused(server, _http(server, "POST /step", step, **json_with_token, **headers), 403, match)
+    responses = _exchange(server, _http(server, "POST /step", step, Content_Type="text/plain",
+                                        Connection="close", **_token(server)))  # fmt: skip
+    assert responses[0][0] == 415, responses
+    assert "Content-Type 'text/plain': expected application/json" in responses[0][2].decode()
+    assert session.snapshot()["time"] == 0  # nothing stepped
+    # The page's own request, from the served origin, is served (charset allowed).
+    responses = _exchange(server, _http(server, "POST /step", step, Origin=served_origin,
+                                        Sec_Fetch_Site="same-origin", Connection="close",
+                                        Content_Type="application/json; charset=utf-8",
+                                        **_token(server)))  # fmt: skip
+    assert responses[0][0] == 200 and session.snapshot()["time"] == 1
+
+
+def test_foreign_host_is_refused(served):
+    """A DNS-rebinding page reaches the server under its own name: only the served Host
+    values are answered, and a refusal reveals nothing of the session."""
+    server, session = served
+    port = server.server_address[1]
+    for host in ("evil.example", f"evil.example:{port}", "127.0.0.1:1", f"127.0.0.2:{port}"):
+        _, body = _refused(server, _http(server, "GET /meta", Host=host, **_token(server)),
+                           403, f"Host '{host}': expected 127.0.0.1:{port} or localhost:{port}")  # fmt: skip
+        assert str(session.out) not in body.decode() and b"Cliff" not in body
+    _refused(server, _http(server, "GET /meta", Host=None, **_token(server)), 403,
+             "Host header missing")  # fmt: skip
+    _refused(server, _http(server, "GET /", Host="evil.example"), 403, "DNS-rebinding")
+    responses = _exchange(server, _http(server, "GET /meta", Host=f"localhost:{port}",
+                                        Connection="close", **_token(server)))  # fmt: skip
+    assert responses[0][0] == 200 and json.loads(responses[0][2])["seed"] == 0
+
+
+def _embedded_reset(server: TeleopServer) -> bytes:
+    """A request that resets the session if it is ever parsed."""
+    return _http(server, "POST /reset", b"{}", Content_Type="application/json",
+                 Connection="close", **_token(server))  # fmt: skip
+
+
+def test_unread_bodies_are_never_parsed_as_requests(served):
+    """A body refused before it was read (too long, chunked, of unknown length, on a GET or an
+    unknown method) ends the connection: the request inside it does not run."""
+    server, session = served
+    reset = _embedded_reset(server)
+    post = {"Content_Type": "application/json", **_token(server)}
+    session.step(1)
+    assert _exchange(server, reset)[0][0] == 200 and session.snapshot()["time"] == 0  # it works
+
+    session.step(1)
+    oversized = reset + b" " * (MAX_BODY + 1 - len(reset))
+    _refused(server, _http(server, "POST /step", oversized, **post), 413,
+             f"Content-Length {MAX_BODY + 1}: expected at most {MAX_BODY} bytes")  # fmt: skip
+    chunked = f"{len(reset):x}\r\n".encode() + reset + b"\r\n0\r\n\r\n"
+    for te in ("chunked", "gzip, chunked"):
+        _refused(server, _http(server, "POST /step", chunked, Transfer_Encoding=te, **post), 411,
+                 f"Transfer-Encoding '{te}': expected none; send the body with a Content-Length")  # fmt: skip
+    # A length and a coding at once (request smuggling) is refused for the coding.
+    _refused(server, _http(server, "POST /step", reset, Transfer_Encoding="chunked",
+                           Content_Length="0", **post), 411, "Transfer-Encoding 'chunked'")  # fmt: skip
+    two_lengths = _http(server, "POST /options", **post).replace(
+        b"\r\n\r\n", b"\r\nContent-Length: 0\r\nContent-Length: 1\r\n\r\n") + reset  # fmt: skip
+    _refused(server, two_lengths, 400, "Content-Length given 2 times: expected one")
+    for bad in ("+5", "1_0", "-1", "5, 5"):
+        _refused(server, _http(server, "POST /step", reset, Content_Length=bad, **post), 400,
+                 f"Content-Length {bad!r}: expected a number of bytes")  # fmt: skip
+    _refused(server, _http(server, "GET /state", reset, **_token(server)), 400,
+             "GET /state with a body")  # fmt: skip
+    # Methods the server does not serve (a CORS preflight included): 501, closed, no CORS grant.
+    for head in ("PUT /step", "DELETE /reset", "OPTIONS /step"):
+        fields, _ = _refused(server, _http(server, head, reset, Origin="http://evil.example",
+                                           Access_Control_Request_Method="POST"),
+                             501, f"method '{head.split()[0]}' is not served")  # fmt: skip
+        assert not any(k.startswith("access-control") for k in fields), fields
+    assert session.snapshot()["time"] == 1  # no reset ran
+
+
+def test_every_endpoint_needs_the_token(served):
+    """Without this run's token (header missing, wrong, or in the query, where it does not
+    count) every endpoint but the page is refused, and nothing changes."""
+    server, session = served
+    session.step(1)
+    before = session.snapshot()
+    post = {"Content_Type": "application/json"}
+    wrong = server.token[:-1] + ("A" if server.token[-1] != "A" else "B")
+    for head, body in (("GET /meta", b""), ("GET /state", b""), ("POST /step", b'{"action": 1}'),
+                       ("POST /reset", b"{}"), ("POST /options", b'{"keep_failed": true}')):  # fmt: skip
+        headers = post if head.startswith("POST") else {}
+        requests = (_http(server, head, body, **headers),
+                    _http(server, f"{head}?token={server.token}", body, **headers),
+                    _http(server, head, body, X_Synjax_Token=wrong, **headers),
+                    _http(server, head, body, X_Synjax_Token="x", **headers))  # fmt: skip
+        # One connection: a refusal after the body was read keeps it, and in step.
+        responses = _exchange(server, b"".join(requests) + _http(server, "GET /nope",
+                                                                 Connection="close"))  # fmt: skip
+        assert [r[0] for r in responses] == [403, 403, 403, 403, 404], (head, responses)
+        errors = [json.loads(r[2])["error"] for r in responses[:4]]
+        assert all("without the X-Synjax-Token header" in e for e in errors[:2]), errors
+        assert all("X-Synjax-Token is not this run's token" in e for e in errors[2:]), errors
+        assert server.token not in "".join(errors)
+    after = session.snapshot()
+    assert after["time"] == before["time"] == 1 and after["keep_failed"] is False
+    # The page itself is served without the token (it asks for the printed address).
+    responses = _exchange(server, _http(server, "GET /", Connection="close"))
+    assert responses[0][0] == 200 and b"synjax teleop" in responses[0][2]
 
 
 def test_cli_errors_are_one_line(tmp_path, capsys):
@@ -228,6 +413,41 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert "the teleop knows River ids" in capsys.readouterr().err
 
 
+def test_cli_refuses_an_unwritable_out_and_a_huge_img_size(tmp_path, capsys):
+    """Each is one line and status 2, before the env is built (no lock file, no allocation)."""
+    missing = tmp_path / "nope"
+    a_file = tmp_path / "f"
+    a_file.write_text("")
+    for out, match in ((missing / "x.npz", f"the directory {missing} does not exist"),
+                       (a_file / "x.npz", f"{a_file} is not a directory"),
+                       (tmp_path, "is a directory: expected the path of a .npz file")):  # fmt: skip
+        assert main(["--env", "CliffCircular-v0", "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert err == f"error: --out {out}: " + err.split(": ", 2)[2] and match in err, err
+        assert err.count("\n") == 1 and "Traceback" not in err
+    assert not missing.exists() and not list(tmp_path.glob("*.lock"))
+    assert main(["--img-size", "100000", "--out", str(tmp_path / "r.npz")]) == 2
+    assert capsys.readouterr().err == (
+        "error: --img-size 100000: expected 8 to 512 pixels (the page shows the frame at "
+        "400 x 400; the render's memory grows with the square of the side)\n"
+    )
+
+
+def test_cli_refuses_an_out_it_cannot_write(tmp_path, capsys):
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o500)
+    if os.access(locked, os.W_OK):
+        pytest.skip("the directory's permissions do not bind this user (root)")
+    assert main(["--env", "CliffCircular-v0", "--out", str(locked / "x.npz")]) == 2
+    assert f"cannot write in the directory {locked} (permission denied)" in capsys.readouterr().err
+
+
+def test_read_address_keeps_the_token():
+    line = "teleop: CliffCircular-v0 at http://127.0.0.1:8765/?token=a-B_9 (whole episodes, ...)"
+    assert read_address(["teleop: preparing ...", line]) == "http://127.0.0.1:8765/?token=a-B_9"
+    assert read_address(["teleop: preparing ..."]) is None
+
+
 @pytest.mark.slow  # a fresh process (JAX's import, a compile): the in-process tests cover the rest
 def test_cli_serves_until_sigterm(tmp_path):
     """`python -m synjax.teleop` prints its address, answers, and ends on SIGTERM with status 0
@@ -242,8 +462,8 @@ def test_cli_serves_until_sigterm(tmp_path):
                             stdout=subprocess.PIPE, text=True)  # fmt: skip
     try:
         url = read_address(proc.stdout)
-        assert url is not None
-        assert _request(url + "step", b'{"action": 1}')[0] == 200
+        assert url is not None and "/?token=" in url
+        assert _request(url, "step", b'{"action": 1}')[0] == 200
     finally:
         proc.send_signal(signal.SIGTERM)
         rest = proc.communicate(timeout=60)[0]
@@ -274,7 +494,6 @@ def test_page_in_a_real_browser(river, tmp_path):
     server = _serve(session)
     driver = browser.headless_chromium()
     try:
-        driver.get(server.url)
 
         def text(element_id: str) -> str:
             return driver.find_element(By.ID, element_id).text
@@ -285,6 +504,11 @@ def test_page_in_a_real_browser(river, tmp_path):
                 assert time.time() < deadline, f"timed out waiting for {what}"
                 time.sleep(0.05)
 
+        # Opened without its token, the page says which address to open, and asks nothing.
+        driver.get(server.origin + "/")
+        wait(lambda: "this address has no token" in text("note"), "the missing-token note")
+        assert f"{server.origin}/?token=..." in text("note") and text("out") == ""
+        driver.get(server.url)
         body = driver.find_element(By.TAG_NAME, "body")
         wait(lambda: body.get_attribute("data-ready") == "1", "the page")
         assert "W" in text("keys") and "altitude" in text("keys")

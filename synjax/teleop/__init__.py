@@ -4,10 +4,12 @@
     python -m synjax.teleop --env CliffCircular-v0 --out cliff.npz
     python -m synjax.train --env-id River-v0 --demos demos.npz        # train on them, any obs mode
 
-The server (127.0.0.1, `--port`, default 8765; `--port 0` picks a free one) prints its address;
-the page shows what the agent sees (the camera frame; CliffCircular's 5 x 5 window and its
-grid), a map with the drone's position and heading, the step's reward, the episode's return,
-the visited share of the track, why the last episode ended, and the recording's counters.
+The server (127.0.0.1, `--port`, default 8765; `--port 0` picks a free one) prints its address,
+`http://127.0.0.1:PORT/?token=...`: the token is this run's secret, without which the API
+refuses every request (as it refuses other Hosts and origins: docs/security.md). The page
+shows what the agent sees (the camera frame; CliffCircular's 5 x 5 window and its grid), a map
+with the drone's position and heading, the step's reward, the episode's return, the visited
+share of the track, why the last episode ended, and the recording's counters.
 
 Keys: River, the reference's four pairs, one per action branch: W/S altitude (up/down),
 A/D yaw (left/right), I/K forward/back, J/L left/right; keys held together form one

@@ -1,24 +1,32 @@
 """The command line of `python -m synjax.teleop` (see `synjax.teleop`).
 
 Order of work, so that every bad input is one clear line and a nonzero exit before anything is
-recorded or changed: the options; the env (a broken `--river-path` is its validation error);
-the port (taken: say so, suggest `--port 0`); then the slow part (the world raster, the
+recorded or changed: the options (`--out` in a directory that exists and can be written, an
+`--img-size` of at most `MAX_IMG_SIZE`); the env (a broken `--river-path` is its validation
+error); the port (taken: say so, suggest `--port 0`); then the slow part (the world raster, the
 compiled programs); then the output file (another server recording into it, or a file of
-another env, refused); only then the address is printed and the page served.
+another env, refused); only then the address is printed and the page served. The address
+holds this run's token (`?token=...`), which every request but the page's needs
+(`synjax.teleop.server`; docs/security.md).
 """
 
 from __future__ import annotations
 
 import argparse
 import errno
+import os
 import re
 import signal
 import sys
 from collections.abc import Iterable
+from pathlib import Path
 
 HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
 RIVER_TRAJ_LEN = 50  # the paper's river demonstrations: 50 trajectories of 50 steps
+# The page shows the camera frame at 400 x 400 CSS pixels, so a larger frame adds little to see,
+# while the render's memory grows with the side's square (100000 would take about 75 GiB).
+MAX_IMG_SIZE = 512
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -29,7 +37,8 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument("--env", default="River-v0",
                     help="River-v0, River-heldout-v0, River-file-v0 or CliffCircular-v0")
     ap.add_argument("--river-path", default=None, help="a river file (our JSON or a Unity export)")
-    ap.add_argument("--img-size", type=int, default=128, help="camera frame side (River)")
+    ap.add_argument("--img-size", type=int, default=128,
+                    help=f"camera frame side (River), 8 to {MAX_IMG_SIZE} pixels")
     ap.add_argument("--out", required=True,
                     help="the demonstration .npz written after every trajectory (continued if it "
                          "holds a recording of the same env)")
@@ -48,12 +57,27 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def read_address(lines: Iterable[str]) -> str | None:
-    """The page's address from the server's output (e.g. a subprocess's stdout), read up to the
-    line that announces it; None when the output ends first."""
+    """The page's address with its token (`http://127.0.0.1:PORT/?token=...`) from the server's
+    output (e.g. a subprocess's stdout), read up to the line that announces it; None when the
+    output ends first."""
     for line in lines:
-        m = re.search(rf"http://{re.escape(HOST)}:\d+/", line)
+        m = re.search(rf"http://{re.escape(HOST)}:\d+/\?token=[A-Za-z0-9_-]+", line)
         if m:
             return m.group(0)
+    return None
+
+
+def _out_problem(out: Path) -> str | None:
+    """Why the recording (and its lock file beside it) cannot be written at `out`, or None."""
+    folder = out.parent
+    if out.is_dir():
+        return "is a directory: expected the path of a .npz file"
+    if not folder.exists():
+        return f"the directory {folder} does not exist: create it first, or choose another --out"
+    if not folder.is_dir():
+        return f"{folder} is not a directory: expected the path of a .npz file in one"
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return f"cannot write in the directory {folder} (permission denied): choose another --out"
     return None
 
 
@@ -71,10 +95,16 @@ def main(argv: list[str] | None = None) -> int:
 
     if not 0 <= a.port <= 65535:
         return fail(f"--port {a.port}: expected 0 to 65535")
-    if a.img_size < 8:
-        return fail(f"--img-size {a.img_size}: expected at least 8 pixels")
+    if not 8 <= a.img_size <= MAX_IMG_SIZE:
+        return fail(
+            f"--img-size {a.img_size}: expected 8 to {MAX_IMG_SIZE} pixels (the page shows the "
+            "frame at 400 x 400; the render's memory grows with the square of the side)"
+        )
     if a.traj_len is not None and a.traj_len < 0:
         return fail(f"--traj-len {a.traj_len}: expected a number of steps (0 = whole episodes)")
+    problem = _out_problem(Path(a.out))
+    if problem:
+        return fail(f"--out {a.out}: {problem}")
     from synjax.teleop.server import TeleopServer
     from synjax.teleop.session import TeleopEngine, TeleopSession, make_teleop_env
 
