@@ -11,7 +11,10 @@ Unity export format. Keyword overrides: any `EnvParams` field (`obs_mode`, `img_
 River files are validated before anything is built (`geometry.load_river`): each problem is a
 `geometry.RiverFileError` (a `ValueError`) naming the file, the field and the value. With an
 image observation, the world raster's size (the river's extent plus a 30 m margin, at
-`world_res` m a cell) is checked against `world.MAX_WORLD_CELLS` before it is built.
+`world_res` m a cell) is checked against `world.MAX_WORLD_CELLS` before it is built. The env's
+name is `River[<name>]` with the river's name from its content (`geometry.content_name`:
+`default` / `heldout` for the shipped rivers' content, else `<its "name" key>-<content
+digest>`), never from the file's name; the caches key a file by its path and modification stamp.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from __future__ import annotations
 import functools
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -42,16 +46,26 @@ __all__ = [
 
 
 @functools.lru_cache(maxsize=16)
-def _cached_river(river: str, segment_length, bridges_json) -> geometry.River:
+def _cached_river(river: str, stamp, segment_length, bridges_json) -> geometry.River:
     bridges = None if bridges_json is None else json.loads(bridges_json)
     return geometry.load_river(river, segment_length=segment_length, bridges=bridges)
 
 
 @functools.lru_cache(maxsize=16)
-def _cached_env(river: str, segment_length, bridges_json, world_res, world_seed,
+def _cached_env(river: str, stamp, segment_length, bridges_json, world_res, world_seed,
                camera) -> RiverEnv:
-    r = _cached_river(river, segment_length, bridges_json)
+    r = _cached_river(river, stamp, segment_length, bridges_json)
     return RiverEnv(r, world_res=world_res, world_seed=world_seed, camera=camera)
+
+
+def _file_stamp(path: str) -> tuple[int, int, int] | None:
+    """(mtime ns, size, inode) of a river file, so that the caches see a file edited in place
+    (the river, and its env's name, follow the file's content); None if it cannot be read."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_mtime_ns, st.st_size, st.st_ino
 
 
 def make_river(
@@ -96,14 +110,16 @@ def make_river(
         res_ok = False
     if not res_ok:
         raise ValueError(f"world_res must be a positive number of metres, got {world_res!r}")
-    source = str(Path(river_path).resolve()) if river_path is not None else river
-    if river_path is None and river not in geometry.BUILTIN_RIVERS:
-        source = str(Path(river).resolve())
+    source, stamp = river, None
+    if river_path is not None or river not in geometry.BUILTIN_RIVERS:
+        source = str(geometry.resolve_river_path(river if river_path is None else river_path))
+        stamp = _file_stamp(source)
     bridges_json = None if bridges is None else json.dumps(bridges, sort_keys=True)
     if params.obs_mode == "rgb":  # the raster is built on first render: check its size first
-        check_world_size(_cached_river(source, segment_length, bridges_json), float(world_res))
-    env = _cached_env(source, segment_length, bridges_json, float(world_res), int(world_seed),
-                      camera)
+        river_table = _cached_river(source, stamp, segment_length, bridges_json)
+        check_world_size(river_table, float(world_res))
+    env = _cached_env(source, stamp, segment_length, bridges_json, float(world_res),
+                      int(world_seed), camera)
     return env, params
 
 

@@ -17,7 +17,8 @@ tributaries and bridges) or the Unity export format (`points`, `pointsUp`, `poin
 
 Loading validates the whole file before anything is built (`load_river`, `river_from_dict`):
 every problem is a `RiverFileError` (a `ValueError`) whose message names the file, the field and
-the offending value. Coordinates are re-centred on the river: the horizontal centre of the
+the offending value. A loaded river's name comes from its content (`content_name`), which is
+what the env's name, and so recorded demonstrations, are checked by. Coordinates are re-centred on the river: the horizontal centre of the
 bounding box of the control points (ours) or of the centreline points (a Unity export), rounded to
 whole metres, is subtracted from every x and z (y is kept), so float32 keeps its precision for
 rivers far from the origin; `River.origin` holds what was subtracted (file = local + origin,
@@ -28,8 +29,14 @@ Bridges given `at` an (x, z) are in the file's coordinates, and so are the posit
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import errno
+import functools
+import hashlib
 import json
 import math
+import os
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -52,6 +59,21 @@ MIN_SEGMENTS = 8  # also the floor of our sampler's N
 MAX_SEGMENTS = 50_000  # centreline samples: every step scans all N + 1 points, N flags per state
 MAX_CONTROL_POINTS = 10_000  # the arc length is measured on 256 dense samples per span
 MIN_TRIBUTARY_POINTS = 2
+# The narrowest river (m): the drone's own collision box (2 x env.AGENT_HALF). Narrower widths,
+# in a file or where the spline through the widths dips between control points, are refused.
+MIN_WIDTH = 0.5
+# The most a river (its points and tributaries, with their half widths) may span along x or z
+# (m): 2**23 = world.MAX_WORLD_CELLS, the longest side any raster of at most that many cells
+# has at 1 m a cell (the env's reset cover) or finer, so nothing sized by the extent is built
+# before the rasters' own cell checks run.
+MAX_EXTENT_M = float(2**23)
+# The highest |y| (m) of any point: the world's heights and the camera are float32 in world y,
+# which keep 1 mm steps up to 16 km (and 65 km steps at 1e12).
+MAX_HEIGHT_M = 10_000.0
+
+# The keys of a river file. Ours: `name` and `description` are free text.
+OUR_KEYS = ("name", "description", "segment_length", "control_points", "tributaries", "bridges")
+TRIBUTARY_KEYS = ("control_points",)
 
 # The reference training river's bridge: at centreline point 47 (its mesh is unknown; ours).
 REFERENCE_N = 152
@@ -256,26 +278,32 @@ def river_from_control_points(
 ) -> River:
     """Sample the closed spline through `(x, y, z, width)` control points at nearly equal arc length.
 
-    The loop (3D arc length L, measured on a dense sampling) is cut into
-    `N = max(8, round(L / segment_length))` segments; point k sits at arc length `k L / N`
-    (found on the dense sampling, then evaluated exactly on the spline). `p_N = p_0` exactly.
-    The points are used in the frame they are given in (`origin` is only recorded). Raises a
-    `RiverFileError` (naming `source`) for malformed, non-finite or non-positive input, a
-    sampling of more than `MAX_SEGMENTS` segments, or a centreline or bank that crosses itself.
+    The loop (horizontal arc length L, in (x, z), measured on a dense sampling: the rules are
+    horizontal, and heights only set `y_water`) is cut into `N = max(8, round(L / segment_length))`
+    segments; point k sits at horizontal arc length `k L / N` (found on the dense sampling, then
+    evaluated exactly on the spline). `p_N = p_0` exactly. The points are used in the frame they
+    are given in (`origin` is only recorded). Raises a `RiverFileError` (naming `source`) for
+    malformed, non-finite or non-positive input, a width below `MIN_WIDTH` (at a control point
+    or where the spline through the widths dips between two), a height beyond `MAX_HEIGHT_M`, a
+    sampling of more than `MAX_SEGMENTS` segments, a centreline or bank that crosses itself, a
+    bank turned inside out (`bank_folds`: half the width beyond the bend's radius) and banks
+    that meet.
     """
     source = source or f"river {name!r}"
     ctrl = _rows(source, "control_points", control_points, 4, "[x, y, z, width]",
                  MIN_CONTROL_POINTS, MAX_CONTROL_POINTS)
     _positive(source, "control_points", ctrl[:, 3], "the width (4th column)", column=3)
+    origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
+    file_ctrl = ctrl + np.concatenate([origin, [0.0]])  # as the file has them, for messages
+    _at_least_min_width(source, "control_points", ctrl[:, 3], "the width (4th column)", column=3)
+    _within_height(source, "control_points", file_ctrl[:, 1], column=1)
     seg_len = _number(source, "segment_length", segment_length, positive=True)
     m = len(ctrl)
     u_dense = np.linspace(0.0, m, m * dense_per_span + 1)
     v_dense, _ = catmull_rom_closed(ctrl, u_dense)
     s_dense = np.concatenate(
-        [[0.0], np.cumsum(np.linalg.norm(np.diff(v_dense[:, :3], axis=0), axis=1))]
+        [[0.0], np.cumsum(np.linalg.norm(np.diff(v_dense[:, [0, 2]], axis=0), axis=1))]
     )
-    origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
-    file_ctrl = ctrl + np.concatenate([origin, [0.0]])  # as the file has them, for messages
     total = s_dense[-1]
     if not total > 0:
         raise RiverFileError(source, "control_points", file_ctrl,
@@ -284,23 +312,36 @@ def river_from_control_points(
     if not n_float < MAX_SEGMENTS + 0.5:
         raise RiverFileError(
             source, "segment_length", segment_length,
-            f"the {total:.1f} m loop would be sampled into {n_float:.4g} segments, over the limit "
-            f"of MAX_SEGMENTS = {MAX_SEGMENTS} (every step scans all N + 1 centreline points and "
-            "each state carries N visited flags); use a longer segment_length",
+            f"the loop, {total:.1f} m long horizontally, would be sampled into {n_float:.4g} "
+            f"segments, over the limit of MAX_SEGMENTS = {MAX_SEGMENTS} (every step scans all "
+            "N + 1 centreline points and each state carries N visited flags); use a longer "
+            "segment_length",
         )
     n = max(MIN_SEGMENTS, int(round(n_float)))
     u = np.interp(np.arange(n + 1) * total / n, s_dense, u_dense)
     u[-1] = 0.0  # close the loop exactly
     value, deriv = catmull_rom_closed(ctrl, u)
     points = value[:, :3]
-    widths = np.maximum(value[:, 3], 0.5)
+    widths = value[:, 3]
+    span = np.floor(u).astype(int) % m  # the control point each sampled point's span starts at
+    thin = np.flatnonzero(~(widths >= MIN_WIDTH))
+    if len(thin):
+        k = int(thin[np.argmin(widths[thin])])
+        j = int(span[k])
+        raise RiverFileError(
+            source, f"control_points[{j}]", file_ctrl[j],
+            f"the spline through the widths dips to {widths[k]:.3g} m at sampled point {k}, "
+            f"between this control point and control point {(j + 1) % m} (a Catmull-Rom "
+            f"overshoot next to a sharp change of width), below MIN_WIDTH = {MIN_WIDTH} m (the "
+            "drone's own box): make the change of width more gradual",
+        )
     speed_xz = np.hypot(deriv[:, 0], deriv[:, 2])
     if not (speed_xz > 1e-9 * max(1.0, total)).all():
         k = int(np.argmin(speed_xz))
         raise RiverFileError(
-            source, "control_points", file_ctrl[int(np.floor(u[k])) % m],
+            source, "control_points", file_ctrl[span[k]],
             f"the spline has no horizontal direction at its sampled point {k} (in the span from "
-            f"this control point, index {int(np.floor(u[k])) % m}): repeated or vertical points?",
+            f"this control point, index {span[k]}): repeated or vertical points?",
         )
     tangents = deriv[:, :3] / np.linalg.norm(deriv[:, :3], axis=1, keepdims=True)
     normals = horizontal_normals(tangents)
@@ -310,6 +351,13 @@ def river_from_control_points(
              "its left bank (p - w/2 n)": down}
     for what, line in lines.items():
         _check_simple(source, "control_points", what, line, origin)
+    for what, bank in list(lines.items())[1:]:
+        folds = bank_folds(points, bank)
+        if len(folds):
+            i, problem = _fold_problem(what, int(folds[0]), points, widths, origin)
+            raise RiverFileError(source, f"control_points[{span[i]}]", file_ctrl[span[i]],
+                                 f"{problem} (in the span from this control point)")
+    _check_banks_apart(source, "control_points", up, down, origin)
     return _table(
         name,
         points,
@@ -422,6 +470,128 @@ def _positive(source: str, field: str, values: np.ndarray, what: str, column: in
         raise RiverFileError(source, where, float(values[i]), f"{what} must be positive")
 
 
+def _at_least_min_width(source: str, field: str, values: np.ndarray, what: str,
+                        column: int | None = None):
+    bad = np.flatnonzero(~(values >= MIN_WIDTH))
+    if len(bad):
+        i = int(bad[0])
+        where = f"{field}[{i}]" + ("" if column is None else f"[{column}]")
+        raise RiverFileError(source, where, float(values[i]),
+                             f"{what} is below MIN_WIDTH = {MIN_WIDTH} m: a river narrower than "
+                             "the drone's own 0.5 m box cannot be flown along")
+
+
+def _within_height(source: str, field: str, ys: np.ndarray, column: int | None = None,
+                   note: str = ""):
+    bad = np.flatnonzero(~(np.abs(ys) <= MAX_HEIGHT_M))
+    if len(bad):
+        i = int(bad[np.argmax(np.abs(ys[bad]))])
+        where = f"{field}[{i}]" + ("" if column is None else f"[{column}]")
+        raise RiverFileError(source, where, float(ys[i]),
+                             f"the height y{note} is beyond +-MAX_HEIGHT_M = {MAX_HEIGHT_M:g} m "
+                             "(the world's heights and the camera are float32 in world y)")
+
+
+def _check_extent(source: str, rows: Sequence[tuple[str, np.ndarray, int, int, int | None]]):
+    """A `RiverFileError` when the points of `rows` span more than `MAX_EXTENT_M` along x or z.
+
+    Each of `rows` is (field, (K, C) rows as the file has them, the x column, the z column, the
+    width column or None); the first are the main river's. The error names the row farthest
+    from the main river's median point (its half width included).
+    """
+    parts = []
+    for field, arr, cx, cz, cw in rows:
+        half = np.zeros(len(arr)) if cw is None else arr[:, cw] / 2
+        parts.append((field, arr, arr[:, [cx, cz]], half))
+    lo = np.min([(xz - h[:, None]).min(axis=0) for *_, xz, h in parts], axis=0)
+    hi = np.max([(xz + h[:, None]).max(axis=0) for *_, xz, h in parts], axis=0)
+    if (hi - lo <= MAX_EXTENT_M).all():
+        return
+    centre = np.median(parts[0][2], axis=0)
+    reach = [np.abs(xz - centre).max(axis=1) + h for *_, xz, h in parts]
+    k = int(np.argmax([r.max() for r in reach]))
+    i = int(np.argmax(reach[k]))
+    span = hi - lo
+    with_width = "" if rows[k][4] is None else " (with its half width)"
+    raise RiverFileError(
+        source, f"{parts[k][0]}[{i}]", parts[k][1][i].tolist(),
+        f"this point{with_width} makes the river span {span[0]:.4g} x {span[1]:.4g} m (x by "
+        f"z), over the limit of MAX_EXTENT_M = {MAX_EXTENT_M:.0f} m along either axis",
+    )
+
+
+def bend_radii(points: np.ndarray) -> np.ndarray:
+    """(N + 1,) the radius (m) of the circle through each centreline point and its two
+    neighbours in (x, z) (inf where they are collinear), around the closed loop: point N, which
+    closes it, counts as point 0 (a Unity export's p_N misses p_0 by a few cm)."""
+    q = np.asarray(points, dtype=np.float64)[:-1][:, [0, 2]]
+    a, c = np.roll(q, 1, axis=0), np.roll(q, -1, axis=0)
+    ab, bc, ca = (np.linalg.norm(v, axis=1) for v in (q - a, c - q, a - c))
+    cross = np.abs((q - a)[:, 0] * (c - q)[:, 1] - (q - a)[:, 1] * (c - q)[:, 0])
+    radii = np.full(len(q), np.inf)
+    bent = cross > 0
+    radii[bent] = ab[bent] * bc[bent] * ca[bent] / (2 * cross[bent])
+    return np.append(radii, radii[0])
+
+
+def bank_folds(points: np.ndarray, bank: np.ndarray) -> np.ndarray:
+    """Indices k of the segments along which `bank` runs backwards: where, in (x, z),
+    `bank[k + 1] - bank[k]` points against `points[k + 1] - points[k]` (the bank is turned inside
+    out there, whether or not it also crosses itself)."""
+    dp = np.diff(points[:, [0, 2]], axis=0)
+    db = np.diff(bank[:, [0, 2]], axis=0)
+    return np.flatnonzero((dp * db).sum(axis=1) < 0)
+
+
+def _fold_problem(what: str, k: int, points: np.ndarray, widths: np.ndarray,
+                  origin: np.ndarray) -> tuple[int, str]:
+    """(i, problem): of the ends of folded segment `k`, the centreline point `i` whose half
+    width comes nearest to (or beyond) its bend radius, and the words of the problem."""
+    radii = bend_radii(points)
+    i = min((k, k + 1), key=lambda j: radii[j] - widths[j] / 2)
+    x, z = (round(float(v), 3) + 0.0 for v in points[i, [0, 2]] + origin[[0, 2]])
+    return i, (
+        f"{what} turns back on itself (inside out) at centreline point {i}, (x, z) = "
+        f"({x:.3f}, {z:.3f}) (file coordinates): the river is {widths[i]:.3g} m wide there and "
+        f"bends with a radius of {radii[i]:.3g} m, and an inner bank turns inside out where the "
+        "half width exceeds the bend's radius: make the river narrower there or the bend gentler"
+    )
+
+
+def _check_banks_apart(source: str, field: str, up: np.ndarray, down: np.ndarray,
+                       origin: np.ndarray, names: tuple[str, str] = ("right bank", "left bank")):
+    """A `RiverFileError` if the banks `up` and `down` (N + 1, 3) cross or touch each other in
+    (x, z) (each bank's own crossings are `_check_simple`'s). The river polygon's two edges
+    across the river at the seam are left out: they touch both banks by construction."""
+    n = len(up) - 1
+    poly = np.concatenate([up[:, [0, 2]], down[::-1][:, [0, 2]], up[:1, [0, 2]]])
+    pairs = polyline_crossings(poly, closed=True)
+    pairs = pairs[(pairs[:, 0] < n) & (pairs[:, 1] > n) & (pairs[:, 1] < 2 * n + 1)]
+    if len(pairs) == 0:
+        return
+    i, j = (int(v) for v in pairs[0])
+    x, z = _meeting_point(poly, i, j, origin)
+    raise RiverFileError(
+        source, field, (x, z),
+        f"the {names[0]} (segment {i}) and the {names[1]} (segment {2 * n - j}) meet at "
+        f"(x, z) = ({x:.3f}, {z:.3f}) (file coordinates): the banks must keep the river between "
+        "them",
+        show_value=False,
+    )
+
+
+def _meeting_point(xz: np.ndarray, i: int, j: int, origin: np.ndarray) -> tuple[float, float]:
+    """Where segments `i` and `j` of the polyline `xz` meet, in file coordinates (rounded)."""
+    a1, a2 = xz[i], xz[j]
+    d1 = xz[min(i + 1, len(xz) - 1)] - a1
+    d2 = xz[min(j + 1, len(xz) - 1)] - a2
+    den = d1[0] * d2[1] - d1[1] * d2[0]
+    t = ((a2 - a1)[0] * d2[1] - (a2 - a1)[1] * d2[0]) / den if den != 0 else 0.0
+    at = a1 + np.clip(t, 0.0, 1.0) * d1 + origin[[0, 2]]
+    x, z = (round(float(v), 3) + 0.0 for v in at)
+    return x, z
+
+
 def polyline_crossings(xz: np.ndarray, closed: bool = True, first_only: bool = False
                        ) -> np.ndarray:
     """(K, 2) index pairs `i < j` of non-adjacent segments of a polyline that cross or touch.
@@ -495,13 +665,7 @@ def _check_simple(source: str, field: str, what: str, line: np.ndarray, origin: 
     if len(pairs) == 0:
         return
     i, j = (int(v) for v in pairs[0])
-    a1, a2 = xz[i], xz[j]
-    d1 = xz[min(i + 1, len(xz) - 1)] - a1
-    d2 = xz[min(j + 1, len(xz) - 1)] - a2
-    den = d1[0] * d2[1] - d1[1] * d2[0]
-    t = ((a2 - a1)[0] * d2[1] - (a2 - a1)[1] * d2[0]) / den if den != 0 else 0.0
-    at = a1 + np.clip(t, 0.0, 1.0) * d1 + origin[[0, 2]]
-    x, z = (round(float(v), 3) + 0.0 for v in at)
+    x, z = _meeting_point(xz, i, j, origin)
     hint = ("a river must be a simple closed loop" if "centreline" in what else
             "the bank folds over where a bend is tighter than half the river's width: make the "
             "river narrower there or the bend gentler")
@@ -524,6 +688,11 @@ def _recentre_offset(xz: np.ndarray) -> np.ndarray:
 
 
 UNITY_KEYS = ("points", "pointsUp", "pointsDown", "tangents", "widths")
+# All the keys of a Unity export (those of shared/data/river_spline_train.json, whose
+# `traingleDensity`, `width`, `vertsInShape` and `note` describe its mesh and are not used), and
+# our free-text `name` and `description`.
+UNITY_FILE_KEYS = (*UNITY_KEYS, "spline_origin_world", "controlPoints_xyzw", "note",
+                   "traingleDensity", "width", "vertsInShape", "name", "description")
 
 
 def is_unity_export(data: dict[str, Any]) -> bool:
@@ -541,9 +710,10 @@ def river_from_unity_export(
     Validated first: `points`, `pointsUp`, `pointsDown`, `tangents` (n1, 3) and `widths` (n1,)
     finite, at least `MIN_SEGMENTS + 1` points (the floor of our own sampler: a coarser loop turns
     45 degrees or more per point on average, so its banks fold over unless the river is many
-    widths across) and at most `MAX_SEGMENTS + 1`, positive widths, `pointsUp` != `pointsDown`
-    horizontally and horizontal tangents at every point, and no crossing of the centreline or a
-    bank.
+    widths across) and at most `MAX_SEGMENTS + 1`, `widths` and the horizontal distance from
+    `pointsUp` to `pointsDown` at least `MIN_WIDTH`, heights within `MAX_HEIGHT_M`, an extent
+    within `MAX_EXTENT_M`, horizontal tangents at every point, no crossing of the centreline or
+    a bank, no bank turned inside out and no bank meeting the other.
 
     Bridges: the export has no bridge information; by default, when the file is the reference
     training river (N = 152 with point 47 within 2 m of the documented bridge position), the
@@ -563,17 +733,25 @@ def river_from_unity_export(
         arrays[key] = _rows(source, key, data[key], 3, "[x, y, z] rows (one per point)", n1, n1)
     widths = _rows(source, "widths", data["widths"], None, "numbers (one per point)", n1, n1)
     _positive(source, "widths", widths, "a width")
+    _at_least_min_width(source, "widths", widths, "the width")
     points, up, down = (arrays[k] + origin_world for k in ("points", "pointsUp", "pointsDown"))
+    note = " (world: with spline_origin_world)" if origin_world[1] else ""
+    for key, line in (("points", points), ("pointsUp", up), ("pointsDown", down)):
+        _within_height(source, key, line[:, 1], column=1, note=note)
+    _check_extent(source, [(k, v, 0, 2, None) for k, v in
+                           (("points", points), ("pointsUp", up), ("pointsDown", down))])
     tangents = arrays["tangents"]
     normals = up - down
     normals[:, 1] = 0.0
     gap = np.linalg.norm(normals, axis=1)
-    if not (gap > 0).all():
-        i = int(np.flatnonzero(~(gap > 0))[0])
-        raise RiverFileError(
-            source, f"pointsUp[{i}]", arrays["pointsUp"][i],
-            f"equals pointsDown[{i}] horizontally: a zero-width river there (no bank normal)",
-        )
+    if not (gap >= MIN_WIDTH).all():
+        i = int(np.flatnonzero(~(gap >= MIN_WIDTH))[0])
+        problem = (f"equals pointsDown[{i}] horizontally: a zero-width river there (no bank "
+                   "normal)" if not gap[i] > 0 else
+                   f"is {gap[i]:.3g} m from pointsDown[{i}] horizontally, below MIN_WIDTH = "
+                   f"{MIN_WIDTH} m: a river narrower than the drone's own 0.5 m box cannot be "
+                   "flown along")
+        raise RiverFileError(source, f"pointsUp[{i}]", arrays["pointsUp"][i], problem)
     normals /= gap[:, None]
     t_xz = np.hypot(tangents[:, 0], tangents[:, 2])
     if not (t_xz > 0).all():
@@ -594,6 +772,15 @@ def river_from_unity_export(
     for field, what, line in (("points", "the centreline", points),
                               ("pointsUp", "the bank", up), ("pointsDown", "the bank", down)):
         _check_simple(source, field, what, line, offset)
+    for field, line in (("pointsUp", up), ("pointsDown", down)):
+        folds = bank_folds(points, line)
+        if len(folds):
+            i, problem = _fold_problem(f"the bank {field}", int(folds[0]), points, widths,
+                                       offset)
+            raise RiverFileError(source, f"{field}[{int(folds[0])}]",
+                                 (line[int(folds[0])] + offset).tolist(), problem)
+    _check_banks_apart(source, "pointsUp, pointsDown", up, down, offset,
+                       ("bank pointsUp", "bank pointsDown"))
     return _table(
         name,
         points,
@@ -648,15 +835,35 @@ def unity_like_export(
     }
 
 
-def _parse_bridges(items, points: np.ndarray, source: str = "river",
-                   origin: np.ndarray | None = None, field: str = "bridges") -> tuple[Bridge, ...]:
+def _unknown_keys(source: str, where: str, mapping: dict, known: Sequence[str], what: str,
+                  known_label: str = "known", also: Sequence[str] = (), also_what: str = ""):
+    """A `RiverFileError` naming the first key of `mapping` not in `known`, with the nearest
+    known key (or one of `also`, the keys of `also_what`, the other format) when one is close:
+    "did you mean ...?"."""
+    for key in mapping:
+        if key in known:
+            continue
+        if key in also:
+            hint = f": it is a key of {also_what}, and a file holds one format"
+        else:
+            close = difflib.get_close_matches(str(key), [*known, *also], n=1)
+            hint = f": did you mean {close[0]!r}?" if close else ""
+        raise RiverFileError(source, f"{where}{key}", mapping[key],
+                             f"unknown {what} {key!r}{hint} ({known_label}: {', '.join(known)})")
+
+
+def _parse_bridges(items, river: River, source: str = "river",
+                   field: str = "bridges") -> tuple[Bridge, ...]:
     """Bridges from dicts (or `Bridge`s), validated: known fields only, exactly one of `index`
-    (an int in 0..N-1) or `at` ([x, z] in the file's coordinates: `origin` is subtracted),
+    (an int in 0..N-1) or `at` ([x, z] in the file's coordinates: `river.origin` is subtracted),
     finite numbers, positive `deck_width`, `overhang` and `pier_size`, `piers` a bool, and
-    `1 < deck_bottom < deck_top` (metres above `y_water`)."""
+    `1 < deck_bottom < deck_top` (metres above `y_water`). An `at` must be on the main river:
+    not in a tributary's water outside the river polygon, and within the deck's reach of the
+    nearest centreline point i (half the width there, plus the overhang, plus half the longer
+    segment next to i)."""
     if not isinstance(items, list | tuple):
         raise RiverFileError(source, field, items, "must be a list of bridges (dicts)")
-    origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
+    points, origin = river.points, river.origin
     n = len(points) - 1
     known = ("at", *BRIDGE_FIELDS)
     out = []
@@ -666,15 +873,13 @@ def _parse_bridges(items, points: np.ndarray, source: str = "river",
             item = dataclasses.asdict(item)
         if not isinstance(item, dict):
             raise RiverFileError(source, where, item, "a bridge must be a dict of bridge fields")
-        for key in item:
-            if key not in known:
-                raise RiverFileError(source, f"{where}.{key}", item[key],
-                                     f"unknown bridge field {key!r} (known: {', '.join(known)})")
+        _unknown_keys(source, f"{where}.", item, known, "bridge field")
         b = dict(item)
         if ("index" in b) == ("at" in b):
             raise RiverFileError(source, where, item,
                                  "a bridge needs exactly one of 'index' (a centreline point) "
                                  "or 'at' ([x, z])")
+        at = None
         if "index" in b:
             index = b.pop("index")
             if (not isinstance(index, int | np.integer) or isinstance(index, bool)
@@ -684,8 +889,7 @@ def _parse_bridges(items, points: np.ndarray, source: str = "river",
             index = int(index)
         else:
             at = _rows(source, f"{where}.at", b.pop("at"), None, "numbers [x, z]", 2, 2)
-            x, z = at - origin[[0, 2]]
-            index = int(np.argmin(np.hypot(points[:n, 0] - x, points[:n, 2] - z)))
+            index = int(np.argmin(np.hypot(*(points[:n, [0, 2]] - (at - origin[[0, 2]])).T)))
         for key in ("deck_bottom", "deck_top", "deck_width", "overhang", "pier_size"):
             if key in b:
                 size = key not in ("deck_bottom", "deck_top")
@@ -700,8 +904,40 @@ def _parse_bridges(items, points: np.ndarray, source: str = "river",
         if not bridge.deck_top > bridge.deck_bottom:
             raise RiverFileError(source, f"{where}.deck_top", bridge.deck_top,
                                  f"must be above deck_bottom = {bridge.deck_bottom}")
+        if at is not None:
+            _check_bridge_on_river(source, f"{where}.at", at, bridge, river)
         out.append(bridge)
     return tuple(out)
+
+
+def _check_bridge_on_river(source: str, field: str, at: np.ndarray, bridge: Bridge,
+                           river: River):
+    """A `RiverFileError` when a bridge's `at` (file coordinates) is not on the main river."""
+    i = bridge.index
+    xz = at - river.origin[[0, 2]]
+    p = river.points[:, [0, 2]]
+    dist = float(np.hypot(*(p[i] - xz)))
+    x, z = (round(float(v), 3) + 0.0 for v in p[i] + river.origin[[0, 2]])
+    nearest = f"the main river's nearest centreline point {i}, (x, z) = ({x:.3f}, {z:.3f})"
+    in_main = bool(points_in_polygon(xz[None], river.polygon)[0])
+    for t, trib in enumerate(river.tributaries):
+        a, w = trib[:, [0, 2]], trib[:, 3]
+        inside = segment_clearance(xz[None], a[:-1], a[1:], w[:-1] / 2, w[1:] / 2, 0.0)[0]
+        if not in_main and inside < 0:
+            raise RiverFileError(
+                source, field, at.tolist(),
+                f"is on tributaries[{t}] ({-inside:.2f} m inside its water), not on the main "
+                f"river: {nearest}, is {dist:.1f} m away; bridges cross the main river",
+            )
+    seg = np.diff(river.arclength)
+    reach = river.widths[i] / 2 + bridge.overhang + max(seg[i - 1], seg[i]) / 2
+    if not dist <= reach:
+        raise RiverFileError(
+            source, field, at.tolist(),
+            f"is {dist:.1f} m from {nearest}, beyond the bridge's reach of {reach:.2f} m (half "
+            f"the width there {river.widths[i] / 2:.2f} + overhang {bridge.overhang:g} + half "
+            "the longer adjacent segment): a bridge crosses the main river, so put `at` on it",
+        )
 
 
 def river_from_dict(
@@ -718,28 +954,44 @@ def river_from_dict(
     `MIN_CONTROL_POINTS` = 4 rows [x, y, z, width], the fewest a closed uniform Catmull-Rom
     spline is made of, at most `MAX_CONTROL_POINTS`), optional `segment_length` (m, default 2),
     `tributaries` (each with `control_points`: at least 2 rows [x, z, width]) and `bridges`
-    (`Bridge` fields; `at` in the file's coordinates). `bridges` given here replace the file's.
+    (`Bridge` fields; `at` in the file's coordinates), and free-text `name` and `description`.
+    `bridges` given here replace the file's. A key of neither format is an error.
     """
     label = name or (data.get("name") if isinstance(data, dict) else None) or "river"
     source = source or f"river data {str(label)!r}"
     if not isinstance(data, dict):
         raise RiverFileError(source, "(top level)", type(data).__name__,
                              "a river file must hold a JSON object")
+    unity = "control_points" not in data and any(k in data for k in UNITY_KEYS)
+    formats = {True: (UNITY_FILE_KEYS, "a Unity export"), False: (OUR_KEYS, "our format")}
+    (known, this), (other, that) = formats[unity], formats[not unity]
+    _unknown_keys(source, "", data, known, "key", f"{this}'s keys", also=other, also_what=that)
+    for key in ("name", "description"):
+        if key in data and not isinstance(data[key], str):
+            raise RiverFileError(source, key, data[key], "must be a string (free text)")
     name = str(label)
-    if is_unity_export(data):
+    if unity:
+        missing = [k for k in UNITY_KEYS if k not in data]
+        if missing:
+            raise RiverFileError(
+                source, "control_points", None,
+                "missing: a river needs 'control_points' (our format) or all of the Unity "
+                f"export keys {', '.join(UNITY_KEYS)} (this one lacks {', '.join(missing)})",
+                show_value=False,
+            )
         river = river_from_unity_export(data, name=name, source=source,
                                         bridges=None if bridges is None else ())
         if bridges is not None:
             river = dataclasses.replace(river, bridges=_parse_bridges(
-                list(bridges), river.points, source, river.origin, "bridges (argument)"))
+                list(bridges), river, source, "bridges (argument)"))
         return river
     if "control_points" not in data:
-        missing = [k for k in UNITY_KEYS if k not in data]
-        problem = "missing: a river needs 'control_points' (our format) or all of the Unity "
-        problem += f"export keys {', '.join(UNITY_KEYS)}"
-        if len(missing) < len(UNITY_KEYS):
-            problem += f" (this one lacks {', '.join(missing)})"
-        raise RiverFileError(source, "control_points", None, problem, show_value=False)
+        raise RiverFileError(
+            source, "control_points", None,
+            "missing: a river needs 'control_points' (our format) or all of the Unity export "
+            f"keys {', '.join(UNITY_KEYS)}",
+            show_value=False,
+        )
     if segment_length is None:
         seg = _number(source, "segment_length", data.get("segment_length", 2.0), positive=True)
     else:
@@ -747,33 +999,38 @@ def river_from_dict(
     ctrl = _rows(source, "control_points", data["control_points"], 4,
                  "[x, y, z, width] control points", MIN_CONTROL_POINTS, MAX_CONTROL_POINTS)
     _positive(source, "control_points", ctrl[:, 3], "the width (4th column)", column=3)
-    offset = _recentre_offset(ctrl[:, [0, 2]])
-    ctrl = ctrl - np.concatenate([offset, [0.0]])
-    tribs = []
-    y0 = float(ctrl[:, 1].max())
     trib_items = data.get("tributaries", [])
     if not isinstance(trib_items, list):
         raise RiverFileError(source, "tributaries", trib_items, "must be a list of tributaries")
+    trib_rows = []
     for k, trib in enumerate(trib_items):
         if not isinstance(trib, dict) or "control_points" not in trib:
             raise RiverFileError(source, f"tributaries[{k}]", trib,
                                  "a tributary needs 'control_points': [[x, z, width], ...]")
+        _unknown_keys(source, f"tributaries[{k}].", trib, TRIBUTARY_KEYS, "tributary key")
         c = _rows(source, f"tributaries[{k}].control_points", trib["control_points"], 3,
                   "[x, z, width] points", MIN_TRIBUTARY_POINTS, MAX_CONTROL_POINTS)
         _positive(source, f"tributaries[{k}].control_points", c[:, 2], "the width (3rd column)",
                   column=2)
-        c4 = np.stack([c[:, 0] - offset[0], np.full(len(c), y0), c[:, 1] - offset[2], c[:, 2]],
-                      axis=1)
-        tribs.append(catmull_rom_open(c4))
+        trib_rows.append(c)
+    _check_extent(source, [("control_points", ctrl, 0, 2, 3)]
+                  + [(f"tributaries[{k}].control_points", c, 0, 1, 2)
+                     for k, c in enumerate(trib_rows)])
+    offset = _recentre_offset(ctrl[:, [0, 2]])
+    ctrl = ctrl - np.concatenate([offset, [0.0]])
+    y0 = float(ctrl[:, 1].max())
+    tribs = [
+        catmull_rom_open(np.stack([c[:, 0] - offset[0], np.full(len(c), y0), c[:, 1] - offset[2],
+                                   c[:, 2]], axis=1))
+        for c in trib_rows
+    ]
     river = river_from_control_points(ctrl, seg, name=name, tributaries=tribs, origin=offset,
                                       source=source)
     items = data.get("bridges", []) if bridges is None else bridges
     field = "bridges" if bridges is None else "bridges (argument)"
     if isinstance(items, tuple):
         items = list(items)
-    return dataclasses.replace(
-        river, bridges=_parse_bridges(items, river.points, source, offset, field)
-    )
+    return dataclasses.replace(river, bridges=_parse_bridges(items, river, source, field))
 
 
 def load_river(
@@ -785,23 +1042,30 @@ def load_river(
 
     The file is validated before anything is built; every problem raises a `RiverFileError`
     (a `ValueError`; a missing file a `RiverFileNotFoundError`, also a `FileNotFoundError`)
-    naming the file, the field and the value: a missing or unreadable file, invalid JSON,
-    malformed or non-finite numbers, non-positive widths, bridge sizes or `segment_length`,
-    deck heights not `1 < deck_bottom < deck_top`, too few points (4 control points, 9 points of
-    a Unity export), more than `MAX_CONTROL_POINTS` control points or `MAX_SEGMENTS` centreline
-    segments, unknown bridge fields or a bridge `index` that is not an int in 0..N-1, a tributary
-    without `control_points`, a Unity export whose `pointsUp` equal its `pointsDown`, and a
-    centreline or bank that crosses itself. The world raster's size is checked where the world
-    resolution is known (`synjax.envs.river.world.check_world_size`).
+    naming the file, the field and the value: a missing, unreadable or symlink-loop file,
+    invalid JSON, unknown keys (at the top, in a tributary or a bridge; "did you mean ...?"
+    when one is close), malformed or non-finite numbers, non-positive sizes or
+    `segment_length`, widths below `MIN_WIDTH`, heights beyond `MAX_HEIGHT_M`, an extent beyond
+    `MAX_EXTENT_M`, deck heights not `1 < deck_bottom < deck_top`, too few points (4 control
+    points, 9 points of a Unity export), more than `MAX_CONTROL_POINTS` control points or
+    `MAX_SEGMENTS` centreline segments, a bridge `index` that is not an int in 0..N-1 or an
+    `at` off the main river (on a tributary, or beyond the deck's reach), a tributary without
+    `control_points`, and a centreline or bank that crosses itself, a bank turned inside out or
+    banks that meet. The world raster's size is checked where the world resolution is known
+    (`synjax.envs.river.world.check_world_size`).
+
+    The river's `name` is `content_name(...)`: the shipped river's name for the shipped
+    content, else the file's `name` key (or "river" / "unity") and a digest of the content,
+    never the file's name (so a file named `default.json` is not taken for the shipped river).
     """
     if isinstance(river, str) and river in BUILTIN_RIVERS:
         path = RIVERS_DIR / BUILTIN_RIVERS[river]
-        name = river
         source = f"shipped river {river!r} ({path})"
     else:
         path = Path(river)
-        name = path.stem
         source = f"river file '{path}'"
+        if _symlink_loop(path):
+            raise RiverFileError(source, "river_path", str(river), SYMLINK_LOOP)
         if not path.exists():
             raise RiverFileNotFoundError(
                 source, "river_path", str(river),
@@ -826,8 +1090,103 @@ def load_river(
     except RecursionError:
         raise RiverFileError(source, "(contents)", None, "invalid JSON: nested too deeply",
                              show_value=False) from None
-    return river_from_dict(data, name=name, segment_length=segment_length, bridges=bridges,
-                           source=source)
+    built = river_from_dict(data, segment_length=segment_length, bridges=bridges, source=source)
+    return dataclasses.replace(built, name=content_name(data, segment_length, bridges))
+
+
+SYMLINK_LOOP = "is a symlink loop (following its links leads back to it)"
+
+
+def _symlink_loop(path: Path) -> bool:
+    try:
+        os.stat(path)
+    except OSError as e:
+        return e.errno == errno.ELOOP
+    return False
+
+
+def resolve_river_path(river_path: str | Path) -> Path:
+    """The absolute path of a river file, symlinks resolved (a missing file's as it is: loading
+    it says so). A `RiverFileError` naming the path for a symlink loop."""
+    path = Path(river_path)
+    source = f"river file '{path}'"
+    if _symlink_loop(path):
+        raise RiverFileError(source, "river_path", str(river_path), SYMLINK_LOOP)
+    try:
+        return path.resolve()
+    except (OSError, RuntimeError) as e:  # RuntimeError: a loop met on the way (Python < 3.13)
+        raise RiverFileError(source, "river_path", str(river_path),
+                             f"cannot be resolved: {e}") from None
+
+
+# ---------------------------------------------------------------------------------------------
+# Names from content (the env's name, which recordings are checked against)
+
+OUR_CONTENT_KEYS = ("segment_length", "control_points", "tributaries", "bridges")
+UNITY_CONTENT_KEYS = (*UNITY_KEYS, "spline_origin_world", "controlPoints_xyzw", "bridges")
+NAME_DIGITS = 10  # hex digits of the content digest in a name
+
+
+def _canonical(value: Any) -> Any:
+    """`value` as plain JSON data, every number a float (2 and 2.0 alike)."""
+    if isinstance(value, Bridge):
+        value = dataclasses.asdict(value)
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if isinstance(value, dict):
+        return {str(k): _canonical(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_canonical(v) for v in value]
+    if _is_number(value):
+        return float(value)
+    if value is None or isinstance(value, bool | str):
+        return value
+    return repr(value)
+
+
+def content_digest(data: dict[str, Any], segment_length: float | None = None,
+                   bridges: Sequence[Bridge] | Sequence[dict] | None = None) -> str:
+    """The sha256 (hex) of what defines the river `data` makes: for our format its
+    `segment_length` (2 when absent), `control_points`, `tributaries` and `bridges`; for a
+    Unity export its points, banks, tangents, widths, `spline_origin_world` and
+    `controlPoints_xyzw`; with `load_river`'s `segment_length` (our format) and `bridges` in
+    place of the file's. Free text (`name`, `description`, `note`) and the Unity mesh settings
+    do not count."""
+    if is_unity_export(data):
+        content = {k: data.get(k) for k in UNITY_CONTENT_KEYS}
+    else:
+        content = {"segment_length": 2.0, "tributaries": [], "bridges": []}
+        content |= {k: data[k] for k in OUR_CONTENT_KEYS if k in data}
+        if segment_length is not None:
+            content["segment_length"] = segment_length
+    if bridges is not None:
+        content["bridges"] = list(bridges)
+    text = json.dumps(_canonical(content), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+@functools.lru_cache(maxsize=1)
+def _shipped_digests() -> dict[str, str]:
+    return {content_digest(json.loads((RIVERS_DIR / f).read_text())): name
+            for name, f in BUILTIN_RIVERS.items()}
+
+
+def content_name(data: dict[str, Any], segment_length: float | None = None,
+                 bridges: Sequence[Bridge] | Sequence[dict] | None = None) -> str:
+    """The name of the river `data` makes (`load_river` gives it; `RiverEnv.name` is
+    `River[<name>]`, which recorded demonstrations are checked against): a shipped river's name
+    ("default", "heldout") when its content (`content_digest`) is that river's, else
+    `<label>-<the digest's first NAME_DIGITS hex digits>`, with label the file's `name` (letters,
+    digits and `._-` kept, at most 40) or else "river" ("unity" for a Unity export). So the
+    name follows the content, never the file's name."""
+    digest = content_digest(data, segment_length, bridges)
+    shipped = _shipped_digests().get(digest)
+    if shipped is not None:
+        return shipped
+    label = data.get("name") if isinstance(data.get("name"), str) else ""
+    label = re.sub(r"[^A-Za-z0-9._-]+", "_", label).strip("_")[:40]
+    label = label or ("unity" if is_unity_export(data) else "river")
+    return f"{label}-{digest[:NAME_DIGITS]}"
 
 
 # ---------------------------------------------------------------------------------------------

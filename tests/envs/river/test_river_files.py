@@ -461,3 +461,219 @@ def test_segment_clearance_and_polygon_test_are_exact():
     x_cross = e0[:, 0] + (pz - e0[:, 1]) * (e1[:, 0] - e0[:, 0]) / dz
     inside = (straddle & (px < x_cross)).sum(-1) % 2 == 1
     np.testing.assert_array_equal(geometry.points_in_polygon(xz, poly), inside)
+
+
+# ---------------------------------------------------------------------------------------------
+# Widths, heights and the extent
+
+
+def test_width_below_the_drone(tmp_path):
+    """A width under the drone's 0.5 m box used to be raised to 0.5 m without a word."""
+    assert geometry.MIN_WIDTH == 2 * river_env.AGENT_HALF
+    path = _write(tmp_path, _edit(**{"control_points.5": [92.0, 0.0, 28.0, 1e-6]}))
+    assert "MIN_WIDTH = 0.5" in _fails(path, "control_points[5][3]", "1e-06")
+    # Where the spline through the widths overshoots below it between control points.
+    data = _edit(**{"control_points.4": [88.0, 0.0, 10.0, 30.0],
+                    "control_points.5": [92.0, 0.0, 28.0, 0.6]})
+    msg = _fails(_write(tmp_path, data, "dip.json"), "control_points[", "dips to")
+    assert "MIN_WIDTH" in msg
+    data = _unity(33)
+    data["widths"][7] = 0.1
+    _fails(_write(tmp_path, data, "u1.json"), "widths[7]", "0.1")
+    data = _unity(33)  # banks 0.2 m apart
+    data["pointsUp"][4] = data["pointsDown"][4][:]
+    data["pointsUp"][4][0] += 0.2
+    assert "0.2 m from pointsDown[4]" in _fails(_write(tmp_path, data, "u2.json"), "pointsUp[4]",
+                                                "[")
+
+
+def test_heights_do_not_count_in_the_sampling(tmp_path):
+    """The loop is sampled by horizontal length: one control point 1000 m up used to multiply
+    the segments by 6.5; heights only set y_water."""
+    flat = geometry.load_river("default")
+    high = geometry.load_river(_write(tmp_path, _edit(**{"control_points.5": [92, 1000, 28, 8]})))
+    assert high.n_segments == flat.n_segments and high.y_water > 990.0
+    np.testing.assert_array_equal(high.widths, flat.widths)
+    np.testing.assert_array_equal(high.points[:, [0, 2]], flat.points[:, [0, 2]])
+    np.testing.assert_allclose(high.polygon, flat.polygon, rtol=0, atol=1e-12)
+    path = _write(tmp_path, _edit(**{"control_points.5": [92, 2e4, 28, 8]}), "higher.json")
+    assert "MAX_HEIGHT_M" in _fails(path, "control_points[5][1]", "20000.0")
+    data = _unity(33)
+    data["spline_origin_world"] = [0.0, 1e12, 0.0]
+    msg = _fails(_write(tmp_path, data, "u.json"), "points[", "1000000000000.0")
+    assert "spline_origin_world" in msg
+
+
+def test_extent_bound_before_building(tmp_path):
+    """A tributary point at 1e12 m used to make the env allocate 7.8 TiB for its reset grid."""
+    assert geometry.MAX_EXTENT_M == world.MAX_WORLD_CELLS * river_env.CELL_M
+    path = _write(tmp_path, _edit(**{"tributaries.0.control_points.3": [1e12, -54.0, 4.0]}))
+    msg = _fails(path, "tributaries[0].control_points[3]", "1000000000000.0")
+    assert "MAX_EXTENT_M" in msg
+    with pytest.raises(geometry.RiverFileError, match="MAX_EXTENT_M"):
+        synjax.make("River-file-v0", river_path=str(path), obs_mode="state")
+    data = _unity(33)
+    data["points"][9][2] = -1e12
+    _fails(_write(tmp_path, data, "u.json"), "points[9]", "-1000000000000.0")
+    # A river far from the origin but small is fine (re-centred).
+    geometry.load_river(_write(tmp_path, _scaled(1.0, 1e12), "far.json"))
+
+
+# ---------------------------------------------------------------------------------------------
+# Keys
+
+
+@pytest.mark.parametrize("key, where, field, hint", [
+    ("brigdes", "", "brigdes", "did you mean 'bridges'?"),
+    ("segment_lenght", "", "segment_lenght", "did you mean 'segment_length'?"),
+    ("points", "", "points", "a key of a Unity export"),
+    ("widht", "tributaries.0", "tributaries[0].widht", "known: control_points"),
+    ("deck_botom", "bridges.0", "bridges[0].deck_botom", "did you mean 'deck_bottom'?"),
+])
+def test_unknown_keys(tmp_path, key, where, field, hint):
+    data = _edit()
+    node = data
+    for k in where.split(".") if where else []:
+        node = node[int(k)] if isinstance(node, list) else node[k]
+    node[key] = 5.0
+    assert hint in _fails(_write(tmp_path, data), field, "5.0")
+
+
+def test_unknown_unity_keys(tmp_path, reference_path):
+    data = _unity(33)
+    data["pointsUP"] = data.pop("pointsUp")  # detected as a Unity export by its other keys
+    assert "did you mean 'pointsUp'?" in _fails(_write(tmp_path, data), "pointsUP", "[[")
+    data = _unity(33)
+    data["colour"] = "blue"
+    assert "a Unity export's keys" in _fails(_write(tmp_path, data), "colour", "'blue'")
+    # The reference export's mesh keys (traingleDensity, width, vertsInShape, note) are known.
+    assert set(json.loads(reference_path.read_text())) <= set(geometry.UNITY_FILE_KEYS)
+
+
+# ---------------------------------------------------------------------------------------------
+# Bridges off the main river
+
+
+def test_bridge_off_the_river(tmp_path):
+    """An `at` far away, or on a tributary, used to be moved to the nearest main-river point."""
+    msg = _fails(_write(tmp_path, _edit(bridges=[{"at": [6900.0, 0.0]}])), "bridges[0].at",
+                 "[6900.0, 0.0]")
+    assert "is 6807.9 m from the main river's nearest centreline point 56" in msg
+    msg = _fails(_write(tmp_path, _edit(bridges=[{"at": [57.0, -40.0]}])), "bridges[0].at",
+                 "[57.0, -40.0]")
+    assert "on tributaries[0]" in msg and "30.6 m away" in msg
+    path = _write(tmp_path, DEFAULT, "default_copy.json")
+    _fails(path, "bridges (argument)[0].at", "6900.0", bridges=[{"at": [6900.0, 0.0]}])
+    # Within the deck's reach of the river, beyond its bank, is still a bridge across it.
+    river = geometry.load_river("default")
+    i = river.bridges[0].index
+    p, n = river.points[i, [0, 2]] + river.origin[[0, 2]], river.normals[i, [0, 2]]
+    at = p + n * (river.widths[i] / 2 + 3.0)
+    moved = geometry.load_river(path, bridges=[{"at": at.tolist()}])
+    assert [b.index for b in moved.bridges] == [i]
+
+
+# ---------------------------------------------------------------------------------------------
+# Banks turned inside out or meeting; bends tighter than the drone's flying turn
+
+
+def _circle(radius, width, n=8):
+    a = 2 * np.pi * np.arange(n) / n
+    return [[radius * np.cos(t), 0.0, radius * np.sin(t), width] for t in a]
+
+
+def test_loop_thinner_than_its_width(tmp_path):
+    """A 3 m loop 10 m wide: its inner bank turns inside out without crossing itself."""
+    r = geometry.river_from_polyline(np.asarray(_circle(3.0, 10.0, 12))[:, [0, 2]], 10.0)
+    assert all(len(geometry.polyline_crossings(b[:, [0, 2]])) == 0 for b in (r.up, r.down))
+    assert len(geometry.bank_folds(r.points, r.down)) == r.n_segments
+    msg = _fails(_write(tmp_path, {"control_points": _circle(3.0, 10.0)}), "control_points[",
+                 "turns back on itself")
+    assert "10 m wide" in msg and "radius of 2.98 m" in msg
+    msg = _fails(_write(tmp_path, _unity(33, radius=3.0, width=10.0), "u.json"), "points",
+                 "turns back on itself")
+    assert "radius of 3 m" in msg
+    # 5 m wide, the same loop is a river (its 3 m bend is tighter than the drone's flying turn).
+    geometry.load_river(_write(tmp_path, {"control_points": _circle(3.0, 5.0)}, "ok.json"))
+
+
+def test_banks_meeting(tmp_path):
+    """A Unity export whose banks swap sides at one point: neither bank crosses itself."""
+    data = _unity(33)
+    data["pointsUp"][10], data["pointsDown"][10] = data["pointsDown"][10], data["pointsUp"][10]
+    msg = _fails(_write(tmp_path, data), "pointsUp, pointsDown", "meet at (x, z)")
+    assert "bank pointsUp (segment 9)" in msg and "bank pointsDown (segment 9)" in msg
+
+
+def test_bends_tighter_than_the_flying_turn_are_accepted(reference_path):
+    """Turning 10 degrees and flying 1 m a step, the drone circles with a radius of 5.74 m; it
+    turns on the spot (yaw alone) to fly tighter bends, as the scripted follower does on the
+    reference river's 2.5 m bend (a lap there: test_river_rules), so such bends load silently
+    (pytest turns warnings into errors)."""
+    flying = river_env.FORWARD_STEP / (2 * np.sin(np.radians(river_env.YAW_STEP_DEG / 2)))
+    assert abs(flying - 5.74) < 0.005
+    radii = geometry.bend_radii(geometry.load_river(reference_path).points)
+    assert radii.min() < 2.5 < flying and int(np.argmin(radii)) == 144
+    for name in ("default", "heldout"):
+        assert geometry.bend_radii(geometry.load_river(name).points).min() > flying
+
+
+# ---------------------------------------------------------------------------------------------
+# The env's name comes from the river's content
+
+
+def _env_name(path, **kw) -> str:
+    return synjax.make("River-file-v0", river_path=str(path), obs_mode="state", **kw)[0].name
+
+
+def test_env_name_from_content(tmp_path):
+    """A user's `default.json` used to take the shipped river's env name, so recordings of the
+    shipped river replayed on it."""
+    from synjax.data.demos import DemoFormatError, Demonstrations, render_observations
+
+    shipped, params = synjax.make("River-v0", obs_mode="state")
+    assert shipped.name == "River[default]"
+    assert synjax.make("River-heldout-v0", obs_mode="state")[0].name == "River[heldout]"
+    moved = _edit(**{"control_points.5": [93.0, 0.0, 28.0, 8.0]})
+    user = tmp_path / "user"
+    user.mkdir()
+    path = _write(user, moved, "default.json")
+    env, _ = synjax.make("River-file-v0", river_path=str(path), obs_mode="state")
+    assert env.n_segments == shipped.n_segments  # the states would fit: only the name tells
+    assert env.name == f"River[default-{geometry.content_digest(moved)[:10]}]"
+    state = shipped.reset_state(jax.random.PRNGKey(0), params)
+    states = {k: np.asarray(v)[None] for k, v in vars(state).items()}
+    demos = Demonstrations(obs=np.zeros((1, 12), np.float32), act=np.ones((1, 4), np.int64),
+                           rew=np.zeros(1, np.float32), done=np.ones(1, np.int8),
+                           episode=np.zeros(1, np.int32), states=states, env_name=shipped.name)
+    render_observations(demos, shipped, params)
+    with pytest.raises(DemoFormatError, match=r"recorded on 'River\[default\]'"):
+        render_observations(demos, env, params)
+    # The shipped content is the shipped river, under any file name and description.
+    same = _edit(description="my copy")
+    assert _env_name(_write(tmp_path, same, "mine.json")) == "River[default]"
+    assert _env_name(_write(tmp_path, DEFAULT, "other.json"), segment_length=2) == "River[default]"
+    # Overrides make another river; a file edited in place gets its new name.
+    assert _env_name(_write(tmp_path, DEFAULT, "d.json"), segment_length=1.0) != shipped.name
+    assert synjax.make("River-v0", obs_mode="state", bridges=[])[0].name.startswith(
+        "River[default-")
+    _write(user, _edit(**{"control_points.5": [94.25, 0.0, 28.0, 8.0]}), "default.json")
+    assert _env_name(path) not in (env.name, shipped.name)
+    # Without a name key: "river" (ours) or "unity", whatever the file is called.
+    nameless = _edit(name=_DROP)
+    nameless["control_points"][5] = [93.0, 0.0, 28.0, 8.0]
+    assert _env_name(_write(tmp_path, nameless, "a.json")) == _env_name(
+        _write(tmp_path, nameless, "b.json"))
+    assert _env_name(tmp_path / "a.json").startswith("River[river-")
+    assert _env_name(_write(tmp_path, _unity(33), "u.json")).startswith("River[unity-")
+
+
+def test_symlink_loop(tmp_path):
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.symlink_to(b)
+    b.symlink_to(a)
+    assert "symlink loop" in _fails(a, "river_path", "a.json")
+    for kw in ({"river_path": str(a)}, {"river": str(a)}):
+        with pytest.raises(geometry.RiverFileError, match=r"a\.json.*symlink loop"):
+            synjax.make("River-file-v0" if "river_path" in kw else "River-v0", obs_mode="state",
+                        **kw)
