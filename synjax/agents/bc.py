@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -28,7 +29,7 @@ from synjax.agents.config import AlgorithmConfig
 from synjax.agents.evaluation import evaluate
 from synjax.agents.networks import ActionSpec, PolicyNet, apply_rows
 from synjax.data.buffer import ExpertDataset, from_demonstrations
-from synjax.data.demos import Demonstrations
+from synjax.data.demos import Demonstrations, read_npz
 
 
 def bc_optimizer(lr: jax.Array) -> optax.GradientTransformation:
@@ -129,17 +130,16 @@ def load_expert_weights(
     format of the paper's shipped CliffCircular expert, `shared/data/paper_bc_expert_cliff.npz`).
     Every array is checked against the network (`hidden`), the env's observation size
     `obs_dim` and its `n_logits` action logits: a ValueError names the file, the array and the
-    shape expected.
+    shape expected. The headers are checked before any array is read (`read_npz`: no pickles,
+    sizes as the zip directory gives them, at most `memory_bound()` in all). Weights of a
+    floating dtype are used as float32; float16 ones with a warning (the file keeps about 3
+    significant digits, so an expert saved from float32 weights is not exactly that expert).
     """
     path = Path(path)
     if not (path.is_file() and zipfile.is_zipfile(path)):
         raise ValueError(f"{path}: not an .npz of expert weights (no such file, or not a zip of "
                          ".npy arrays as np.savez writes)")  # fmt: skip
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            arrays = {k: np.asarray(f[k]) for k in f.files}
-    except (OSError, ValueError) as e:
-        raise ValueError(f"{path}: not a readable .npz of expert weights ({e})") from None
+    arrays = read_npz(path, f"{path}: expert weights", error=ValueError)
     sizes = [obs_dim, *hidden, n_logits]
     names = [f"hidden_{i}" for i in range(len(hidden))] + ["logits"]
     expected = {}
@@ -161,12 +161,38 @@ def load_expert_weights(
             )  # fmt: skip
         if not np.issubdtype(a.dtype, np.floating) or not np.isfinite(a).all():
             raise ValueError(f"{path}: {key!r} must hold finite floating-point numbers")
+        if np.abs(a).max(initial=0) > np.finfo(np.float32).max:
+            raise ValueError(f"{path}: {key!r} has values beyond float32's range (the expert's)")
+    half = sorted(k for k, a in arrays.items() if a.dtype.itemsize < 4)
+    if half:
+        warnings.warn(
+            f"{path}: {half[0]!r}{' and others' if len(half) > 1 else ''} hold "
+            f"{arrays[half[0]].dtype} weights (about 3 significant digits), used as float32: if "
+            "they were rounded from a float32 expert, its logits differ from that expert's by "
+            "about 1e-3 and near-tied greedy actions may too; save float32 weights to use the "
+            "expert exactly",
+            stacklevel=2,
+        )
     layers = {
         f"Dense_{i}": {"kernel": jnp.asarray(arrays[f"{n}_kernel"], jnp.float32),
                        "bias": jnp.asarray(arrays[f"{n}_bias"], jnp.float32)}
         for i, n in enumerate(names)
     }  # fmt: skip
     return {"params": {"policy": {"MLP_0": layers}}}
+
+
+def demo_act(act: np.ndarray, spec: ActionSpec) -> np.ndarray:
+    """Demonstrated actions, `(T,)` or `(T, k)`, as int32 in `spec`'s action shape
+    (`spec.shape(T)`): a file's (T, 1) is a Discrete env's (T,), and a (T,) file serves a
+    one-branch MultiDiscrete env as (T, 1). ValueError for another number of branches."""
+    act = np.asarray(act, np.int32)
+    want = spec.shape(len(act))
+    if act.size != math.prod(want):
+        raise ValueError(
+            f"demonstrated actions have shape {act.shape}, expected {want} "
+            f"({len(spec.dims)} branch(es) of {spec.dims} choices)"
+        )
+    return act.reshape(want)
 
 
 def demo_obs(demos: Demonstrations, env: Any, env_params: Any) -> np.ndarray:
@@ -200,7 +226,7 @@ def fit_expert(
     params = net.init(k_init, jnp.asarray(obs[:1]))
     lr, ent = jnp.float32(c.bc_lr), jnp.float32(c.bc_ent_coef)
     opt_state = bc_optimizer(lr).init(params)
-    data = from_demonstrations(obs, demos.act, demos.n_steps + 1)
+    data = from_demonstrations(obs, demo_act(demos.act, spec), demos.n_steps + 1)
     rows = jnp.arange(demos.n_steps) if train_rows is None else jnp.asarray(train_rows)
     train = jax.jit(lambda p, o, d, k: bc_train(
         net, p, o, d, rows=rows, row_valid=jnp.ones_like(rows, bool), key=k, epochs=epochs,
@@ -245,7 +271,8 @@ def expert_report(
     its evaluation (`evaluate_expert`)."""
     key = jax.random.PRNGKey(seed)
     net, params, out = fit_expert(demos, env, env_params, key, config=config)
-    match = action_match(net, params, demo_obs(demos, env, env_params), demos.act)
+    act = demo_act(demos.act, net.action_spec)
+    match = action_match(net, params, demo_obs(demos, env, env_params), act)
     out["branch_accuracy"] = [float(x) for x in match.mean(axis=0)]
     out.update(evaluate_expert(net, params, env, env_params, jax.random.split(key, 3)[2],
                                n_eval=n_eval, eval_steps=eval_steps, full_return=full_return))  # fmt: skip

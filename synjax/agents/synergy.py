@@ -29,6 +29,7 @@ those (`retrain_lanes`: their latest rows gathered, trained, put back).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -51,6 +52,7 @@ from synjax.agents.networks import ActionSpec, PolicyNet, apply_rows
 from synjax.data import buffer
 from synjax.data.demos import (
     REQUIRED_KEYS,
+    DemoFormatError,
     load_demonstrations,
     render_observations,
     validate_arrays,
@@ -111,12 +113,16 @@ def load_demos_for(config: AlgorithmConfig, env: Any, env_params: Any):
     A file that records env states (`state_<field>` keys, as `python -m synjax.teleop` writes)
     is observed anew in the run's observation mode (`render_observations`), so one recording
     serves `state`, `rgb` and `latent` runs; a file without states must hold the run's own
-    observations. With an observation history (`config.make_env` wraps the env),
-    demonstrations are recorded without it and stacked here as the wrapper stacks them."""
+    observations, within the env's observation space (`check_in_space`). Actions come in the
+    env's action shape (`bc.demo_act`: a file's (T, 1) is a Discrete env's (T,)). With an
+    observation history (`config.make_env` wraps the env), demonstrations are recorded
+    without it and stacked here as the wrapper stacks them."""
     history = env if config.obs_history > 1 or config.action_history > 0 else None
     env = env.inner if history is not None else env
-    dims = ActionSpec.of(env.action_space(env_params)).dims
-    obs_shape = tuple(env.observation_space(env_params).shape)
+    spec = ActionSpec.of(env.action_space(env_params))
+    dims = spec.dims
+    space = env.observation_space(env_params)
+    obs_shape = tuple(space.shape)
     path = config.demos_path()
     if path is not None:
         obs_dim = int(np.prod(obs_shape)) if len(obs_shape) == 1 else None
@@ -140,11 +146,36 @@ def load_demos_for(config: AlgorithmConfig, env: Any, env_params: Any):
                 f"demonstration observations have shape {obs.shape[1:]}, env {config.env_id} "
                 f"observes {obs_shape}"
             ) from e
-    act = np.asarray(demos.act, np.int32)
+    if path is not None and demos.states is None:  # rendered observations are the env's own
+        check_in_space(obs, space, str(path))
+    act = bc.demo_act(demos.act, spec)
     if history is not None:  # each row as the wrapped env shows it (synjax.envs.history)
         obs = stack_history(obs, act, demos.episode, obs_k=history.obs_k, action_k=history.action_k,
                             action_dims=dims, plane_on=history.plane_on)  # fmt: skip
     return demos, obs, act
+
+
+def check_in_space(obs: np.ndarray, space: Any, source: str) -> None:
+    """DemoFormatError naming `source`, the first row and column, the value and the bounds
+    where the observations `obs` `(T, ...)` leave the env's observation space `space` (its
+    finite `low` / `high`; a space without bounds checks nothing): the env never observes such
+    a value, so the file was recorded on another env or mode, or is not scaled as the env is."""
+    low, high = getattr(space, "low", None), getattr(space, "high", None)
+    if low is None or high is None:
+        return
+    shape = obs.shape[1:]
+    low = np.broadcast_to(np.asarray(low, np.float64), shape)
+    high = np.broadcast_to(np.asarray(high, np.float64), shape)
+    outside = (obs < low) | (obs > high)
+    if outside.any():
+        row, *col = (int(i) for i in np.argwhere(outside)[0])
+        at = tuple(col) if len(col) > 1 else col[0]
+        raise DemoFormatError(
+            f"{source}: 'obs' has value {float(obs[(row, *col)]):.6g} at row {row}, column {at}, "
+            f"outside the env's observation space [{float(low[tuple(col)]):.6g}, "
+            f"{float(high[tuple(col)]):.6g}] there: the env never observes it (recorded on "
+            "another env or observation mode, or scaled otherwise?)"
+        )
 
 
 @dataclass(frozen=True)
@@ -177,6 +208,7 @@ class ExpertSetup:
                 f"config.dataset_capacity = {config.dataset_capacity}: expected more than the "
                 f"{len(obs)} demonstration rows"
             )
+        obs = buffer.stored_observations(obs, env.observation_space(env_params).dtype)
         net = PolicyNet(action_spec, tuple(config.bc_hidden), config.torso)
         weights = None
         if config.expert_init is not None:
@@ -186,6 +218,25 @@ class ExpertSetup:
             weights = bc.load_expert_weights(config.expert_init, tuple(config.bc_hidden),
                                              obs.shape[1], action_spec.n_logits)  # fmt: skip
         return cls(network=net, demo_obs=obs, demo_act=act, initial_weights=weights, **common)
+
+    def demonstrations(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """`(obs, act)`: the demonstrations that seed the dataset and train the initial expert
+        (obs in the env's observation dtype), to pass to a program as arguments
+        (`with_demonstrations`); None without an expert."""
+        return None if self.demo_obs is None else (self.demo_obs, self.demo_act)
+
+    def with_demonstrations(self, obs: jax.Array, act: jax.Array) -> ExpertSetup:
+        """This setup with the demonstrations `obs`, `act` (those of `demonstrations()`, or
+        the traced arguments of a program that takes them): what `init` and `initial_expert`
+        then compute holds them as values of the program, not as constants in it. Only those
+        two read them; the training updates read the dataset in the carry."""
+        want = self.demonstrations()
+        if want is None or tuple(obs.shape) != want[0].shape or tuple(act.shape) != want[1].shape:
+            raise ValueError(
+                f"demonstrations of shapes {tuple(obs.shape)}, {tuple(act.shape)}: expected "
+                f"those of this setup, {None if want is None else (want[0].shape, want[1].shape)}"
+            )
+        return dataclasses.replace(self, demo_obs=obs, demo_act=act)
 
     # ------------------------------------------------------------------------------------
     def init(self, key: jax.Array, hp: Hyperparams, expert: tuple | None = None) -> SynergyState:
@@ -222,10 +273,10 @@ class ExpertSetup:
         its accuracy on them. A function of `key`, `hp.bc_lr` and `hp.bc_ent_coef` alone."""
         c = self.config
         k_init, k_train = jax.random.split(key)
-        params = self.network.init(k_init, jnp.asarray(self.demo_obs[:1]))
+        n = self.demo_obs.shape[0]
+        params = self.network.init(k_init, jnp.zeros((1,) + self.demo_obs.shape[1:], jnp.float32))
         opt_state = bc.bc_optimizer(hp.bc_lr).init(params)
         dataset = self._initial_dataset()
-        n = len(self.demo_obs)
         if self.initial_weights is not None:  # given weights, not trained (config.expert_init)
             params = self.initial_weights
             opt_state = bc.bc_optimizer(hp.bc_lr).init(params)

@@ -47,20 +47,10 @@ class ExpertDataset:
         return self.valid.sum()
 
 
-def from_demonstrations(
-    obs: np.ndarray, act: np.ndarray, capacity: int, obs_dtype: np.dtype = np.float32
-) -> ExpertDataset:
-    """A dataset of `capacity` rows whose first rows are the demonstrations (in file order).
-
-    `obs_dtype` is the dtype the rows are stored in (the env's observation dtype: uint8 camera
-    images take a quarter of float32's memory); the demonstrations must be exact in it.
-    """
-    n = len(obs)
-    if n >= capacity:
-        raise ValueError(
-            f"dataset_capacity={capacity} must exceed the number of demonstration rows ({n})"
-        )
-    pad = capacity - n
+def stored_observations(obs: np.ndarray, obs_dtype: np.dtype = np.float32) -> np.ndarray:
+    """The demonstration observations `obs` (host values) in the dtype the dataset stores them
+    in (the env's observation dtype: uint8 camera images take a quarter of float32's memory);
+    ValueError where they are not exact in it."""
     obs_dtype = np.dtype(obs_dtype)
     stored = np.asarray(obs).astype(obs_dtype)
     if not np.array_equal(stored.astype(np.float64), np.asarray(obs, np.float64)):
@@ -68,13 +58,40 @@ def from_demonstrations(
             f"the demonstration observations are not exact in the observation dtype {obs_dtype} "
             f"(range {np.min(obs)} .. {np.max(obs)})"
         )
-    act = np.asarray(act, np.int32)
+    return stored
+
+
+def from_demonstrations(
+    obs: np.ndarray | jax.Array,
+    act: np.ndarray | jax.Array,
+    capacity: int,
+    obs_dtype: np.dtype = np.float32,
+) -> ExpertDataset:
+    """A dataset of `capacity` rows whose first rows are the demonstrations (in file order),
+    stored in `obs_dtype`.
+
+    Host (NumPy) observations are checked to be exact in `obs_dtype` (`stored_observations`);
+    JAX arrays, traced ones included, are taken as they are, so that a program can take the
+    demonstrations as arguments (`ExpertSetup.with_demonstrations`) instead of holding them
+    as constants. Only the demonstration rows come in: the empty rows are made in the program.
+    """
+    n = obs.shape[0]
+    if n >= capacity:
+        raise ValueError(
+            f"dataset_capacity={capacity} must exceed the number of demonstration rows ({n})"
+        )
+    pad = capacity - n
+    if isinstance(obs, np.ndarray):
+        obs = stored_observations(obs, obs_dtype)
+    obs = jnp.asarray(obs).astype(obs_dtype)
+    act = jnp.asarray(act).astype(jnp.int32)
+    row = jnp.arange(capacity)
     return ExpertDataset(
-        obs=jnp.asarray(np.concatenate([stored, np.zeros((pad,) + obs.shape[1:], obs_dtype)])),
-        act=jnp.asarray(np.concatenate([act, np.zeros((pad,) + act.shape[1:], np.int32)])),
-        valid=jnp.asarray(np.arange(capacity) < n),
-        order=jnp.asarray(np.where(np.arange(capacity) < n, np.arange(capacity), -1), jnp.int32),
-        is_demo=jnp.asarray(np.arange(capacity) < n),
+        obs=jnp.concatenate([obs, jnp.zeros((pad,) + obs.shape[1:], obs.dtype)]),
+        act=jnp.concatenate([act, jnp.zeros((pad,) + act.shape[1:], jnp.int32)]),
+        valid=row < n,
+        order=jnp.where(row < n, row, -1).astype(jnp.int32),
+        is_demo=row < n,
         next_order=jnp.int32(n),
     )
 

@@ -8,15 +8,20 @@ pickled objects) holding one row per environment step, episodes stored one after
 =========  ======================  ==========================================================
 key        shape                   meaning
 =========  ======================  ==========================================================
-`obs`      (T, obs_dim)            the observation *before* the action; any integer, bool or
-                                   float dtype (e.g. int8 cliff windows or float32); finite
+`obs`      (T, obs_dim)            the observation *before* the action; any integer, bool (0/1)
+                                   or float dtype (e.g. int8 cliff windows or float32); finite
+                                   and within float32's range; for training, within the env's
+                                   observation space
 `act`      (T,) or (T, k)          the action taken, integer; (T, k) for a k-branch
-                                   multi-discrete action space, branch i in 0 .. n_i - 1
-`rew`      (T,)                    the reward received for that step, numeric, finite
+                                   multi-discrete action space, branch i in 0 .. n_i - 1;
+                                   (T, 1) is one branch, as (T,)
+`rew`      (T,)                    the reward received for that step, numeric, finite, within
+                                   float32's range
 `done`     (T,)                    0/1 (or bool): 1 on the last step of an episode (termination
                                    or time limit), 0 elsewhere
 `episode`  (T,)                    integer episode index, non-decreasing; each episode's rows
-                                   are contiguous and its last row has `done == 1`
+                                   are contiguous and its last row has `done == 1`; gaps (0, 2,
+                                   5: episodes dropped from a file) are fine
 =========  ======================  ==========================================================
 
 Optional keys, for files that record env states (`python -m synjax.teleop` writes them):
@@ -47,6 +52,13 @@ Loading
 raises `DemoFormatError` (a `ValueError`) whose message starts with the file name and says
 what is wrong, e.g. ``"demos.npz: 'act' has value 7 at row 12, expected 0..4"``.
 
+Before any array is decompressed, every `.npy` header it reads is checked (`read_npz`): no
+pickled objects; the data size the header declares equals the one the zip directory gives
+(else the file is damaged or forged); and all the arrays together, at 4 bytes or more per
+element as they are held after loading, fit in `memory_bound()` (an eighth of this machine's
+memory). So a zip bomb or a header declaring a huge shape is refused in milliseconds, before
+it can allocate anything.
+
 In memory a `Demonstrations` holds obs as float32, act as int32, rew as float32, done as bool
 and episode as int32 (NumPy arrays; `jnp.asarray` them for training); `states` is None or a
 dict field name -> array (dtypes as stored), `env_name` None or the `env` string.
@@ -55,9 +67,11 @@ dict field name -> array (dtypes as stored), `env_name` None or the `env` string
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import zipfile
-from collections.abc import Sequence
+import zlib
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -78,6 +92,8 @@ __all__ = [
     "DemoFormatError",
     "Demonstrations",
     "load_demonstrations",
+    "memory_bound",
+    "read_npz",
     "render_observations",
     "validate_arrays",
     "validate_states",
@@ -98,6 +114,137 @@ def human_demonstrations_path(env_id: str) -> Path:
 
 class DemoFormatError(ValueError):
     """A demonstration file (or set of arrays) does not follow the format."""
+
+
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+MEMORY_FRACTION = 8  # a file's arrays may take 1/8 of the memory: validation copies them
+_FALLBACK_MEMORY = 16 * 2**30  # where the OS does not tell its physical memory
+
+
+def physical_memory() -> int:
+    """Bytes of physical memory of this machine (`os.sysconf`; 16 GiB where it is unknown)."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (AttributeError, ValueError, OSError):
+        return _FALLBACK_MEMORY
+
+
+def memory_bound() -> int:
+    """The most bytes the arrays read from one `.npz` may take in memory: an eighth of the
+    physical memory, since validating and converting them makes temporary copies."""
+    return physical_memory() // MEMORY_FRACTION
+
+
+def _size(n: int) -> str:
+    """`n` bytes for a message: '512 B', '3.0 GiB', '9.1 TiB'."""
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if n < 1024 or unit == "PiB":
+            return f"{n} B" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    raise AssertionError  # unreachable
+
+
+def _npy_header(f: Any) -> tuple[tuple[int, ...], np.dtype]:
+    """`(shape, dtype)` from the `.npy` header at the start of the open member `f`, reading
+    nothing past it. ValueError for a member that is not a `.npy` of format 1.0 or 2.0 (the
+    ones `np.savez` writes for arrays of plain dtypes)."""
+    version = np.lib.format.read_magic(f)
+    fmt = np.lib.format
+    readers = {(1, 0): fmt.read_array_header_1_0, (2, 0): fmt.read_array_header_2_0}
+    if version not in readers:
+        raise ValueError(f".npy format version {version[0]}.{version[1]}, expected 1.0 or 2.0")
+    shape, _, dtype = readers[version](f)
+    return tuple(int(d) for d in shape), dtype
+
+
+# What reading a damaged archive raises (encrypted members: RuntimeError; unknown compression:
+# NotImplementedError; a bad deflate stream: zlib.error).
+_READ_ERRORS = (
+    OSError,
+    ValueError,
+    EOFError,
+    RuntimeError,
+    NotImplementedError,
+    zipfile.BadZipFile,
+    zlib.error,
+)
+
+
+class _Refused(Exception):
+    """A file `read_npz` refuses; the message without the file's name."""
+
+
+def read_npz(
+    path: str | os.PathLike,
+    source: str,
+    keep: Callable[[str], bool] | None = None,
+    *,
+    required: Sequence[str] = (),
+    max_bytes: int | None = None,
+    error: type[ValueError] = DemoFormatError,
+) -> dict[str, np.ndarray]:
+    """The arrays of the `.npz` at `path` whose keys `keep` accepts (default all), read only
+    after every such array's `.npy` header has been checked, so that nothing is decompressed
+    or allocated for a file that is refused.
+
+    Refused (an `error` whose message starts with `source`): a key of `required` missing; an
+    array of Python objects (a pickle, never loaded); arrays that together take more than
+    `max_bytes` (default `memory_bound()`) in memory, each element counted at 4 bytes at least
+    since the loaders convert to 32 bits; a header whose data size (shape times item size)
+    differs from the member's size in the zip directory (a damaged or forged file). Members
+    whose names do not end in `.npy` are not arrays and are ignored (`np.savez` writes none).
+    """
+    bound = memory_bound() if max_bytes is None else int(max_bytes)
+    of_machine = f" (1/{MEMORY_FRACTION} of this machine's {_size(physical_memory())})"
+    limit = f"{_size(bound)}{of_machine if max_bytes is None else ''}"
+    key = None
+    try:
+        with zipfile.ZipFile(path) as zf:
+            infos = [i for i in zf.infolist() if i.filename.endswith(".npy")]
+            members = {i.filename[: -len(".npy")]: i for i in infos}
+            missing = [k for k in required if k not in members]
+            if missing:
+                raise _Refused(
+                    f"missing key {missing[0]!r}; found keys {sorted(members)}, "
+                    f"required {list(required)}"
+                )
+            chosen = {k: i for k, i in members.items() if keep is None or keep(k)}
+            total = 0
+            for key, info in chosen.items():
+                with zf.open(info) as f:
+                    shape, dtype = _npy_header(f)
+                    offset = f.tell()
+                if dtype.hasobject:
+                    raise _Refused(
+                        f"{key!r} holds Python objects (dtype {dtype}), which are never "
+                        "unpickled: expected a numeric array"
+                    )
+                count = math.prod(shape)
+                held = count * max(dtype.itemsize, 4)
+                total += held
+                if total > bound:
+                    before = f" ({_size(total)} with the arrays before it)" if total > held else ""
+                    raise _Refused(
+                        f"{key!r} declares shape {shape} of {dtype}, {_size(held)} in memory"
+                        f"{before}, above the bound of {limit} for one file: refused before "
+                        "reading it"
+                    )
+                if info.file_size != offset + count * dtype.itemsize:
+                    raise _Refused(
+                        f"{key!r} declares shape {shape} of {dtype} ({_size(count * dtype.itemsize)}) "
+                        f"but the zip directory gives it {_size(max(info.file_size - offset, 0))} of "
+                        "data: a damaged or forged file, refused before decompressing it"
+                    )
+            arrays = {}
+            for key, info in chosen.items():
+                with zf.open(info) as f:
+                    arrays[key] = np.lib.format.read_array(f, allow_pickle=False)
+    except _Refused as e:
+        raise error(f"{source}: {e}") from None
+    except _READ_ERRORS as e:
+        where = "" if key is None else f" {key!r}"
+        raise error(f"{source}: cannot read{where} as an .npz of .npy arrays ({e})") from e
+    return arrays
 
 
 def _first_bad_row(mask: np.ndarray) -> int:
@@ -166,6 +313,17 @@ def validate_arrays(
         raise fail(f"'obs' has a non-finite value at row {_first_bad_row(~np.isfinite(obs))}")
     if a["rew"].dtype.kind == "f" and not np.isfinite(a["rew"]).all():
         raise fail(f"'rew' has a non-finite value at row {_first_bad_row(~np.isfinite(a['rew']))}")
+    for k in ("obs", "rew"):  # float64 values beyond float32's range would become inf
+        x = a[k]
+        if x.dtype.kind == "f" and x.dtype.itemsize > 4:
+            beyond = np.abs(x) > FLOAT32_MAX
+            if beyond.any():
+                row = _first_bad_row(beyond)
+                v = x[row][np.argmax(beyond[row])] if x.ndim == 2 else x[row]
+                raise fail(
+                    f"{k!r} has value {float(v):.3g} at row {row}, beyond the range of "
+                    f"float32 (±{FLOAT32_MAX:.3g}), in which it is held"
+                )
     if act.min() < 0:
         row = _first_bad_row(act < 0)
         raise fail(f"'act' has negative value {act[row].tolist()} at row {row}")
@@ -358,6 +516,8 @@ def load_demonstrations(
     path: str | os.PathLike,
     obs_dim: int | None = None,
     action_dims: Sequence[int] | None = None,
+    *,
+    max_bytes: int | None = None,
 ) -> Demonstrations:
     """Read and validate a demonstration `.npz` file.
 
@@ -367,41 +527,29 @@ def load_demonstrations(
         action_dims: if given, the number of choices per action branch, e.g. `(5,)` for
             CliffCircular's Discrete(5) (act (T,)) or `(3, 3)` for a 2-branch multi-discrete
             space (act (T, 2)); actions must lie in `0 .. n - 1`.
+        max_bytes: the most memory the file's arrays may take (`read_npz`; default
+            `memory_bound()`, an eighth of this machine's memory).
 
     Raises:
-        DemoFormatError (a ValueError): the file is missing, unreadable, not an npz, or does
-        not follow the format; the message names the file and the problem.
+        DemoFormatError (a ValueError): the file is missing, unreadable, not an npz, larger
+        than `max_bytes`, or does not follow the format; the message names the file and the
+        problem. Size and pickles are checked from the headers, before anything is read.
     """
     source = str(path)
     p = Path(path)
     if not p.is_file():
         raise DemoFormatError(f"{source}: no such file")
     if not zipfile.is_zipfile(p):  # np.load would guess a pickle and suggest allowing it
-        head = p.read_bytes()[:8]
+        with open(p, "rb") as f:
+            head = f.read(8)
         kind = "a single .npy array" if head.startswith(b"\x93NUMPY") else f"it starts with {head!r}"
         raise DemoFormatError(f"{source}: not an .npz archive (a zip of .npy arrays, as np.savez "
                               f"writes): {kind}")  # fmt: skip
-    try:
-        z = np.load(p, allow_pickle=False)
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-        raise DemoFormatError(f"{source}: cannot read as an .npz archive ({e})") from e
-    if not isinstance(z, np.lib.npyio.NpzFile):
-        raise DemoFormatError(f"{source}: not an .npz archive (a single .npy array)")
-    try:
-        with z:
-            missing = [k for k in REQUIRED_KEYS if k not in z.files]
-            if missing:
-                raise DemoFormatError(
-                    f"{source}: missing key {missing[0]!r}; found keys {sorted(z.files)}, "
-                    f"required {list(REQUIRED_KEYS)}"
-                )
-            arrays = {k: z[k] for k in REQUIRED_KEYS}
-            states = {k[len(STATE_PREFIX):]: z[k] for k in z.files if k.startswith(STATE_PREFIX)}
-            env_name = z[ENV_KEY] if ENV_KEY in z.files else None
-    except DemoFormatError:
-        raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-        raise DemoFormatError(f"{source}: cannot read the arrays ({e})") from e
+    wanted = lambda k: k in REQUIRED_KEYS or k.startswith(STATE_PREFIX) or k == ENV_KEY  # noqa: E731
+    z = read_npz(p, source, wanted, required=REQUIRED_KEYS, max_bytes=max_bytes)
+    arrays = {k: z[k] for k in REQUIRED_KEYS}
+    states = {k[len(STATE_PREFIX) :]: v for k, v in z.items() if k.startswith(STATE_PREFIX)}
+    env_name = z.get(ENV_KEY)
     checked = validate_arrays(arrays, source, obs_dim=obs_dim, action_dims=action_dims)
     if env_name is not None and (env_name.ndim != 0 or env_name.dtype.kind != "U"):
         raise DemoFormatError(f"{source}: {ENV_KEY!r} must be a single string, got dtype "

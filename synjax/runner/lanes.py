@@ -2,7 +2,8 @@
 
 Where each configuration's seeds sit on the axis (`_Lanes`), their keys and traced
 hyperparameters (`program_inputs`), the lanes that share an initial expert (`expert_sources`,
-`init_lanes`), an order of the configurations that spreads the expert retraining over the
+`init_lanes`), the init program that takes the demonstrations as arguments (`init_program`), an
+order of the configurations that spreads the expert retraining over the
 devices (`balanced_order`), and the axis' placement: sharded evenly over the visible devices
 (`lane_sharding`), padded with copies of lane 0 to a multiple of the device count
 (`padded_lanes`; a lane's results do not depend on the lanes beside it, so the copies' are
@@ -11,6 +12,7 @@ dropped), and gathered back to host numpy on every process (`_gather`).
 
 from __future__ import annotations
 
+import copy
 import itertools
 import math
 from dataclasses import dataclass
@@ -25,6 +27,10 @@ from jax.sharding import PartitionSpec as P
 
 from synjax.agents.config import Hyperparams, LaneValues, TrainConfig
 from synjax.agents.ppo import make_train
+
+# The most bytes of demonstrations an init program may hold as constants (`init_lanes` without
+# `demos`); `init_program` takes any size as arguments.
+CONSTANT_DEMO_BYTES = 64 * 2**20
 
 
 def seed_keys(config: TrainConfig) -> jax.Array:
@@ -141,12 +147,35 @@ def expert_sources(keys: Any, hp: Hyperparams) -> tuple[int, ...]:
                  for i in range(len(keys)))  # fmt: skip
 
 
-def init_lanes(trainer: Any, keys: jax.Array, hp: Hyperparams, sources: tuple[int, ...]) -> Any:
+def init_lanes(
+    trainer: Any,
+    keys: jax.Array,
+    hp: Hyperparams,
+    sources: tuple[int, ...],
+    demos: tuple[jax.Array, jax.Array] | None = None,
+) -> Any:
     """`vmap(trainer.init)(keys, hp)` with each distinct initial expert trained once: the
     lanes `sources` names (`expert_sources`) train theirs, and every lane takes its source's.
     The same carry to float rounding (the BC training's dots see another lane count). XLA
     places the distinct experts' training itself: pinning it to the lane sharding changes
-    the rounding."""
+    the rounding.
+
+    `demos`: the demonstrations (`trainer.expert.demonstrations()`) as arguments of the
+    program that calls this, which then holds no copy of them (`init_program`); None: the
+    trainer's own, constants of the program, refused above `CONSTANT_DEMO_BYTES`."""
+    if demos is not None:
+        trainer = copy.copy(trainer)  # the same trainer, its expert reading `demos`
+        trainer.expert = trainer.expert.with_demonstrations(*demos)
+    elif (own := trainer.expert.demonstrations()) is not None:
+        size = sum(x.nbytes for x in own)
+        if size > CONSTANT_DEMO_BYTES:
+            raise ValueError(
+                f"{len(own[0])} demonstration rows ({size / 2**20:.0f} MiB) would be constants "
+                f"of the compiled init program, above {CONSTANT_DEMO_BYTES >> 20} MiB (XLA "
+                "copies constants into the program and compiles them slowly: 2 GB was still "
+                "compiling after 240 s): build it with synjax.runner.lanes.init_program, which "
+                "takes them as arguments, or use fewer rows"
+            )
     distinct = sorted(set(sources))
     if not trainer.lanes.any("has_expert") or len(distinct) == len(sources):
         return jax.vmap(trainer.init)(keys, hp)
@@ -155,6 +184,35 @@ def init_lanes(trainer: Any, keys: jax.Array, hp: Hyperparams, sources: tuple[in
     of_lane = jnp.asarray([distinct.index(s) for s in sources])
     experts = jax.tree.map(lambda x: x[of_lane], experts)
     return jax.vmap(trainer.init)(keys, hp, experts)
+
+
+@dataclass(frozen=True)
+class InitProgram:
+    """The runner's init program: `init_lanes` jitted with the demonstrations as an argument
+    (`init_program`); called as `(keys, hp) -> carry`, lowered as `.lower(keys, hp)`."""
+
+    jitted: Any
+    demos: tuple[jax.Array, jax.Array] | None
+
+    def __call__(self, keys: jax.Array, hp: Hyperparams) -> Any:
+        return self.jitted(keys, hp, self.demos)
+
+    def lower(self, keys: jax.Array, hp: Hyperparams) -> Any:
+        return self.jitted.lower(keys, hp, self.demos)
+
+
+def init_program(
+    trainer: Any, sources: tuple[int, ...], sharding: NamedSharding | None
+) -> InitProgram:
+    """`init_lanes` jitted, its output placed by `sharding`, with the demonstrations an
+    argument of the compiled program (replicated on every device) rather than constants in
+    it: a program holding them grows with them (10 million rows, 2 GB: still compiling after
+    240 s), one taking them does not. The same carry as `jit(init_lanes)`, bit for bit."""
+    demos = trainer.expert.demonstrations()
+    if demos is not None and sharding is not None:
+        demos = jax.device_put(demos, NamedSharding(sharding.mesh, P()))
+    jitted = jax.jit(lambda k, h, d: init_lanes(trainer, k, h, sources, d), out_shardings=sharding)
+    return InitProgram(jitted, demos)
 
 
 def balanced_order(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import jax
@@ -193,6 +194,51 @@ def test_bad_expert_weights_are_named(tmp_path, override, message):
     (tmp_path / "text.npz").write_text("not an archive")
     with pytest.raises(ValueError, match=r"text.npz: not an .npz of expert weights"):
         load_expert_weights(tmp_path / "text.npz", (32, 32), 25, 5)
+
+
+def test_float16_weights_warn_float64_ones_do_not(tmp_path):
+    """float16 weights are used exactly as stored, as float32, with a warning that they keep
+    about 3 digits; float64 ones are rounded to float32 silently (as any float32 model is)."""
+    from synjax.agents.bc import load_expert_weights
+
+    w = _weights()
+    np.savez(tmp_path / "half.npz", **{k: v.astype(np.float16) for k, v in w.items()})
+    with pytest.warns(
+        UserWarning,
+        match=r"half\.npz: 'hidden_0_bias' and others hold float16 "
+        r"weights \(about 3 significant digits\), used as float32",
+    ):
+        params = load_expert_weights(tmp_path / "half.npz", (32, 32), 25, 5)
+    kernel = params["params"]["policy"]["MLP_0"]["Dense_0"]["kernel"]
+    assert kernel.dtype == jnp.float32
+    np.testing.assert_array_equal(np.asarray(kernel), w["hidden_0_kernel"].astype(np.float16))
+    np.savez(tmp_path / "double.npz", **{k: v.astype(np.float64) for k, v in w.items()})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        load_expert_weights(tmp_path / "double.npz", (32, 32), 25, 5)
+    np.savez(tmp_path / "big.npz", **{**w, "logits_bias": np.full(5, 1e39)})
+    with pytest.raises(ValueError, match=r"'logits_bias' has values beyond float32's range"):
+        load_expert_weights(tmp_path / "big.npz", (32, 32), 25, 5)
+
+
+def test_weights_files_are_checked_from_their_headers(tmp_path):
+    """A weights file declaring a huge array is refused from its header, before reading it."""
+    import zipfile
+
+    from synjax.agents.bc import load_expert_weights
+
+    path = tmp_path / "forged.npz"
+    with zipfile.ZipFile(path, "w") as zf, zf.open("hidden_0_kernel.npy", "w") as f:
+        np.lib.format.write_array_header_1_0(
+            f, {"descr": "<f4", "fortran_order": False, "shape": (2_500_000_000_000,)}
+        )
+        f.write(bytes(16))
+    with pytest.raises(
+        ValueError,
+        match=r"forged\.npz: expert weights: 'hidden_0_kernel' declares "
+        r"shape \(2500000000000,\) of float32, 9\.1 TiB in memory",
+    ):
+        load_expert_weights(path, (32, 32), 25, 5)
 
 
 @pytest.mark.skipif(not PAPER_EXPERT.exists(), reason="shared paper expert absent")

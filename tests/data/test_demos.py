@@ -264,3 +264,73 @@ def test_observations_rendered_from_states_and_the_trainer_uses_them(tmp_path):
         other = Demonstrations(**{**a, "states": states, "env_name": env.name, **changed})
         with pytest.raises(DemoFormatError, match=pattern):
             render_observations(other, env, params)
+
+
+def test_actions_with_a_trailing_axis_of_one_are_one_branch(tmp_path):
+    """`act` (T, 1) is one branch, as (T,): the trainer gives it the env's action shape, (T,)
+    for CliffCircular's Discrete(5) (a (T, 1) dataset used to fail in the first update with a
+    concatenate TypeError), and a (T,) file serves a one-branch MultiDiscrete env as (T, 1)."""
+    import synjax
+    from synjax.agents.bc import demo_act
+    from synjax.agents.config import TrainConfig
+    from synjax.agents.networks import ActionSpec
+    from synjax.agents.ppo import make_train
+
+    a = _valid_arrays()
+    path = _write(tmp_path, "act_column.npz", {**a, "act": a["act"][:, None]})
+    assert load_demonstrations(path, action_dims=(5,)).act.shape == (12, 1)
+    env, params = synjax.make("CliffCircular-v0")
+    config = TrainConfig(env_id="CliffCircular-v0", demos=str(path), dataset_capacity=100)
+    expert = make_train(config, env, params).expert
+    np.testing.assert_array_equal(expert.demo_act, a["act"])  # (12,), the env's shape
+    assert demo_act(a["act"], ActionSpec((5,), True)).shape == (12, 1)
+    with pytest.raises(
+        ValueError, match=r"actions have shape \(12, 2\), expected \(12,\) \(1 branch"
+    ):
+        demo_act(np.zeros((12, 2)), ActionSpec((5,), False))
+
+
+def test_bool_observations_and_episode_gaps_are_accepted(tmp_path):
+    """Bool observations are 0/1 (exact in float32); episode indices only separate episodes,
+    so a file that dropped some (0, 2, 5) loads as it is, its episodes counted from `done`."""
+    a = _valid_arrays()
+    as_bool = load_demonstrations(_write(tmp_path, "bool.npz", {**a, "obs": a["obs"].astype(bool)}))
+    np.testing.assert_array_equal(as_bool.obs, a["obs"].astype(np.float32))
+    gaps = load_demonstrations(
+        _write(tmp_path, "gaps.npz", {**a, "episode": np.repeat([0, 2, 5], 4)})
+    )
+    np.testing.assert_array_equal(gaps.episode, np.repeat([0, 2, 5], 4))
+    np.testing.assert_array_equal(gaps.episode_ids(), np.repeat([0, 1, 2], 4))
+    assert gaps.n_episodes == 3 and gaps.episode_lengths().tolist() == [4, 4, 4]
+
+
+def test_values_beyond_float32_and_outside_the_envs_space_are_refused(tmp_path):
+    """Finite float64 values beyond float32's range would become inf: refused by the loader.
+    Observations the env never makes (1e30 in CliffCircular's 0/1 windows, which saturate the
+    expert's tanh layers) are refused by the trainer, naming the row, the column and the space."""
+    import synjax
+    from synjax.agents.config import TrainConfig
+    from synjax.agents.synergy import load_demos_for
+
+    a = _valid_arrays()
+    obs = a["obs"].astype(np.float64)
+    obs[4, 7] = -1e300
+    with pytest.raises(
+        DemoFormatError, match=r"'obs' has value -1e\+300 at row 4, beyond the range of float32"
+    ):
+        load_demonstrations(_write(tmp_path, "f64.npz", {**a, "obs": obs}))
+    rew = a["rew"].astype(np.float64)
+    rew[9] = 1e39
+    with pytest.raises(DemoFormatError, match=r"'rew' has value 1e\+39 at row 9, beyond the range"):
+        load_demonstrations(_write(tmp_path, "rew64.npz", {**a, "rew": rew}))
+    obs = a["obs"].astype(np.float32)
+    obs[6, 3] = 1e30
+    path = _write(tmp_path, "huge.npz", {**a, "obs": obs})
+    assert load_demonstrations(path).obs[6, 3] == np.float32(1e30)  # the format allows it
+    env, params = synjax.make("CliffCircular-v0")
+    with pytest.raises(
+        DemoFormatError,
+        match=r"huge\.npz: 'obs' has value 1e\+30 at row 6, column 3, "
+        r"outside the env's observation space \[0, 1\] there: the env never observes it",
+    ):
+        load_demos_for(TrainConfig(env_id="CliffCircular-v0", demos=str(path)), env, params)
