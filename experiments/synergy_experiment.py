@@ -15,6 +15,7 @@ import argparse
 import dataclasses
 import json
 import shutil
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -140,7 +141,54 @@ def finish_args(spec: Spec, args):
 SWEEP_FILES = ("sweep.json", "summary.json", "timing.json", "checkpoints")
 
 
+class NotOwnResults(ValueError):
+    """An experiment's --out holds files that no run of an experiment wrote there."""
+
+
+def clear_earlier_sweep(out: Path, names: list[str]) -> None:
+    """Remove what an earlier fresh sweep of an experiment wrote in `out` (its `SWEEP_FILES`
+    and configuration folders `names`), saying what; refuse a folder it cannot tell is one.
+
+    Such a folder's `sweep.json` names each configuration's run directory `out/<name>` (as
+    `run_experiment` writes it); anything else holding those names, a `synjax.train` run
+    directory above all, is refused with nothing removed."""
+    present = [n for n in [*names, *SWEEP_FILES] if (out / n).exists()]
+    if not present:
+        return
+    try:
+        saved = json.loads((out / "sweep.json").read_text())["configs"]
+        own = bool(saved) and all(
+            Path(c["run_dir"]).name == name and Path(c["run_dir"]).parent.name == out.name
+            for name, c in saved.items()
+        )
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        own = False
+    if not own or (out / "config.json").exists():
+        raise NotOwnResults(
+            f"--out {out}: not a results folder of an experiment (it holds "
+            f"{', '.join(present[:4])} but no sweep.json of one), and a fresh sweep would "
+            "replace them; choose another --out, or --resume a sweep there"
+        )
+    print(f"clearing the earlier sweep in {out}: {', '.join(present)}", flush=True)
+    for name in present:
+        path = out / name
+        if path.is_dir():
+            shutil.rmtree(path)
+        else:
+            path.unlink()
+
+
 def run_experiment(spec: Spec, args) -> int:
+    """Run (or `--merge`) the experiment `spec` with the command line's `args`: 0, or 2 with
+    one line on stderr for a mistake in them (a ValueError naming it)."""
+    try:
+        return _run_experiment(spec, args)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+def _run_experiment(spec: Spec, args) -> int:
     if args.merge:
         return merge_pieces(spec, [Path(d) for d in args.merge], Path(args.out))
     t_start = time.time()
@@ -190,12 +238,7 @@ def run_experiment(spec: Spec, args) -> int:
             raise ValueError(f"{out} holds a sweep of other configurations; drop --resume")
     else:  # a fresh sweep: its files and directories in --out are rewritten
         require_free(out)  # not while another experiment is writing there
-        for name in [*configs, *SWEEP_FILES]:
-            path = out / name
-            if path.is_dir():
-                shutil.rmtree(path)
-            elif path.exists():
-                path.unlink()
+        clear_earlier_sweep(out, list(configs))
     # static_bc's expert is ppo_static_bc's (same seed keys, same demonstrations, never
     # retrained, evaluated with the same keys): read it off those lanes instead of training
     # five more lanes of PPO that static_bc would discard.

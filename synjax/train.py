@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
 import os
 import sys
 from pathlib import Path
@@ -33,7 +34,7 @@ if TYPE_CHECKING:
 
 def _pre_parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--preset", default="default")
+    pre.add_argument("--preset", default=None)
     pre.add_argument("--resume", default=None)
     return pre.parse_known_args(argv)
 
@@ -88,12 +89,17 @@ def _initialize_distributed(config: TrainConfig) -> str | None:
 def main(argv: list[str] | None = None) -> int:
     import tyro
 
-    from synjax.agents.config import PRESETS, TrainConfig
+    from synjax.agents.config import PRESETS, TrainConfig, config_from_json
 
     argv = sys.argv[1:] if argv is None else argv
     ns, rest = _pre_parse(argv)
+    if ns.resume is not None and ns.preset is not None:
+        print(f"error: --preset {ns.preset}: a resumed run keeps its own configuration "
+              f"({Path(ns.resume) / 'config.json'}); drop --preset", file=sys.stderr)  # fmt: skip
+        return 2
+    ns.preset = ns.preset or "default"
     if ns.preset not in PRESETS:
-        print(f"--preset {ns.preset!r}: expected one of {sorted(PRESETS)}", file=sys.stderr)
+        print(f"error: --preset {ns.preset!r}: expected one of {sorted(PRESETS)}", file=sys.stderr)
         return 2
     description = (
         __doc__.split("\n\n")[0]
@@ -101,10 +107,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     config = tyro.cli(TrainConfig, default=PRESETS[ns.preset], args=rest, description=description)
     changes, given = None, _given_fields(rest)
-    if ns.resume is None and config.method == "ppo" and "demos" in given:
-        print(f"error: --demos {config.demos}: unused by --method ppo, which trains no expert",
-              file=sys.stderr)  # fmt: skip
-        return 2
+    for name in ("demos", "expert_init"):
+        if ns.resume is None and config.method == "ppo" and name in given:
+            flag = "--" + name.replace("_", "-")
+            print(f"error: {flag} {getattr(config, name)}: unused by --method ppo, which "
+                  "trains no expert", file=sys.stderr)  # fmt: skip
+            return 2
     if ns.resume is not None:  # the run's own config, with the changes a resume allows
         if config.distributed:
             print("error: --resume runs in one process: drop --distributed", file=sys.stderr)
@@ -117,15 +125,18 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {ns.resume}: not a run directory to resume (no config.json)", file=sys.stderr)
             return 2
         try:
-            config = TrainConfig.from_json(stored.read_text())
-        except (ValueError, TypeError) as e:
-            print(f"error: {stored}: {e}", file=sys.stderr)
+            config = config_from_json(stored.read_text(), str(stored))
+        except ValueError as e:
+            print(f"error: {e}", file=sys.stderr)
             return 2
         # A run trained with --distributed resumes in this one process too.
         config = config.replace(distributed=False)
 
     import jax
 
+    # Orbax logs a failed background checkpoint write with its traceback; the runner reports
+    # it in one line (what failed, and how to go on), so only its own line is shown.
+    logging.getLogger("absl").setLevel(logging.CRITICAL)
     if config.distributed:
         error = _initialize_distributed(config)
         if error is not None:

@@ -5,6 +5,7 @@ synergy experiments' options (`experiments/cliff_circular.py` on a few updates).
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import sys
 from pathlib import Path
@@ -57,7 +58,7 @@ def test_river_rgb_expert_keys_rejects_an_empty_or_negative_range(keys, capsys):
     assert f"--keys {keys[0]} {keys[1]}" in capsys.readouterr().err
 
 
-def test_experiment_chunk_updates_is_kept_on_resume(tmp_path):
+def test_experiment_chunk_updates_is_kept_on_resume(tmp_path, capsys):
     """`--chunk-updates` sets the updates between checkpoints; a resumed sweep keeps its own
     without the flag and refuses another value, naming both."""
     out = tmp_path / "cliff"
@@ -68,13 +69,14 @@ def test_experiment_chunk_updates_is_kept_on_resume(tmp_path):
     assert saved["chunk_updates"] == 1
     assert sorted(p.name for p in (out / "checkpoints").iterdir() if p.name.isdigit()) == ["1", "2"]
     assert cliff_circular.main([*args, "--resume"]) == 0  # the sweep's 1, not the default 10
-    with pytest.raises(ValueError, match="--chunk-updates 2: .* chunks of 1 updates"):
-        cliff_circular.main([*args, "--resume", "--chunk-updates", "2"])
+    capsys.readouterr()
+    assert cliff_circular.main([*args, "--resume", "--chunk-updates", "2"]) == 2
+    assert re.fullmatch(r"error: --chunk-updates 2: .* chunks of 1 updates.*\n", capsys.readouterr().err)
 
 
 # Under pytest the backend has often started already (other tests), with one CPU device.
 @pytest.mark.filterwarnings("ignore:.*lanes could use .* CPU devices")
-def test_pieces_of_an_experiment_merge_into_one(tmp_path):
+def test_pieces_of_an_experiment_merge_into_one(tmp_path, capsys):
     """Two one-seed pieces (`--seed-offset 0` and `1`) joined with `--merge`: the seeds side by
     side, the best weights those of the piece whose evaluation peaked, the wall times summed;
     pieces of other configurations or with a gap between their seeds are refused."""
@@ -97,12 +99,15 @@ def test_pieces_of_an_experiment_merge_into_one(tmp_path):
     assert saved["rows"]["ppo"]["return_final"][0] == pytest.approx(np.mean(ppo))
     md = (out / "results.md").read_text()
     assert "2 seeds" in md and "Trained in 2 pieces" in md and (out / "curves.png").exists()
-    with pytest.raises(ValueError, match="start at seed 0"):
-        cliff_circular.main(["--merge", str(pieces[1]), "--out", str(tmp_path / "m2")])
+    capsys.readouterr()
+    assert cliff_circular.main(["--merge", str(pieces[1]), "--out", str(tmp_path / "m2")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: --merge: ") and "start at seed 0" in err and err.count("\n") == 1
     other = tmp_path / "other"  # seed 1 of another learning rate
     shutil.copytree(pieces[1], other)
     sweep = json.loads((other / "sweep.json").read_text())
     sweep["configs"]["ppo"]["lr"] *= 2
     (other / "sweep.json").write_text(json.dumps(sweep))
-    with pytest.raises(ValueError, match="other configurations"):
-        cliff_circular.main(["--merge", str(pieces[0]), str(other), "--out", str(tmp_path / "m3")])
+    assert cliff_circular.main(["--merge", str(pieces[0]), str(other), "--out", str(tmp_path / "m3")]) == 2
+    err = capsys.readouterr().err
+    assert "other configurations" in err and "Traceback" not in err and err.count("\n") == 1

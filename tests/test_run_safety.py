@@ -3,8 +3,11 @@ back past a checkpoint that does not restore."""
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import re
+import shutil
 import socket
 import subprocess
 import sys
@@ -129,6 +132,7 @@ def four_updates(tmp_path_factory):
     root = tmp_path_factory.mktemp("resume")
     config = TrainConfig(**TINY)
     four = run(config.replace(run_dir=str(root / "four")))
+    shutil.copytree(root / "four", root / "pristine")  # never changed: tests copy it
     eight = run(config.replace(total_steps=8 * STEP, run_dir=str(root / "eight")), write=False)
     return root, four, eight
 
@@ -257,3 +261,284 @@ def test_a_program_too_big_for_the_memory_is_refused_before_compiling(tmp_path, 
     assert out.stderr.startswith("error: config.n_envs = 1048576, rollout_steps = 268435456 over 2 lanes: ")
     assert "GiB of memory here" in out.stderr and time.time() - t0 < 120
     assert not (tmp_path / "huge" / "checkpoints").exists()
+
+
+# --- runs inside runs ---------------------------------------------------------------------
+def test_a_run_inside_another_run_is_refused_either_way_round(four_updates, tmp_path, cli):
+    """A run directory in another run's (its checkpoints/999 would be checkpoint step 999 to
+    orbax) is refused before anything is written, and so is one that holds another run."""
+    root, _, _ = four_updates
+    outer = tmp_path / "outer"
+    shutil.copytree(root / "pristine", outer)
+    before = sorted(p.relative_to(outer) for p in outer.rglob("*"))
+    for inner in (outer / "checkpoints" / "999", outer / "sub"):
+        out = cli("--run-dir", str(inner))
+        assert out.returncode == 2, out.stderr
+        assert out.stderr == (
+            f"error: run directory {inner} is inside the run directory {outer} (it holds "
+            "config.json and metrics.csv): its files would be taken for that run's; choose a directory outside it\n"
+        )
+        assert not inner.exists()
+    out = cli("--run-dir", str(tmp_path))
+    assert out.returncode == 2
+    assert f"error: run directory {tmp_path} holds another run's directory {outer}" in out.stderr
+    assert sorted(p.relative_to(outer) for p in outer.rglob("*")) == before
+
+
+def test_a_foreign_folder_among_the_checkpoints_is_never_deleted(four_updates, tmp_path, cli):
+    """A finished run, or any folder orbax did not write, among another run's checkpoints (put
+    there by hand, or by an older synjax) stops the resume with one line; the resume used to
+    restore it as a checkpoint, fail, and delete it."""
+    root, _, _ = four_updates
+    outer = tmp_path / "outer"
+    shutil.copytree(root / "pristine", outer)
+    foreign = outer / "checkpoints" / "999"
+    shutil.copytree(root / "pristine", foreign)
+    out = cli("--resume", str(outer), "--total-steps", str(8 * STEP))
+    assert out.returncode == 2, out.stderr
+    assert out.stderr.startswith(f"error: run directory {outer} holds another run's directory {foreign}")
+    shutil.rmtree(foreign)
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    out = cli("--resume", str(outer), "--total-steps", str(8 * STEP))
+    assert out.returncode == 2, out.stderr
+    assert out.stderr == (
+        f"error: {foreign} is not a checkpoint synjax wrote (it holds notes.txt): move it out "
+        f"of {outer / 'checkpoints'}; nothing was changed\n"
+    )
+    assert (foreign / "notes.txt").read_text() == "mine"
+    assert sorted(p.name for p in (outer / "checkpoints").iterdir()) == ["2", "4", "999"]
+
+
+def test_an_experiment_never_clears_a_training_run(four_updates, tmp_path, capsys):
+    """`--out` of an experiment that is a `synjax.train` run directory is refused, nothing
+    removed; the experiment's own results folder is cleared, saying what."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
+    import cliff_circular
+
+    root, _, _ = four_updates
+    victim = tmp_path / "victim"
+    shutil.copytree(root / "pristine", victim)
+    before = sorted(p.relative_to(victim) for p in victim.rglob("*"))
+    args = ["--methods", "ppo", "--seeds", "1", "--steps", "1024", "--train-only", "--no-compile-cache"]
+    capsys.readouterr()
+    assert cliff_circular.main([*args, "--out", str(victim)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: --out {victim}: not a results folder of an experiment (it holds ")
+    assert err.count("\n") == 1
+    assert sorted(p.relative_to(victim) for p in victim.rglob("*")) == before
+    own = tmp_path / "own"
+    assert cliff_circular.main([*args, "--out", str(own)]) == 0
+    capsys.readouterr()
+    assert cliff_circular.main([*args, "--out", str(own)]) == 0
+    assert f"clearing the earlier sweep in {own}: ppo, sweep.json, summary.json, timing.json, checkpoints" in capsys.readouterr().out
+
+
+# --- resume: the run's own settings win ------------------------------------------------------
+def _edited_copy(src: Path, dst: Path, **edits) -> Path:
+    shutil.copytree(src, dst)
+    config = json.loads((dst / "config.json").read_text())
+    for k, v in edits.items():
+        if v is None:
+            del config[k]
+        else:
+            config[k] = v
+    (dst / "config.json").write_text(json.dumps(config, indent=2))
+    return dst
+
+
+def test_a_hand_edited_setting_is_refused_against_the_checkpoint(four_updates, tmp_path, cli):
+    root, _, _ = four_updates
+    for field, value in (("lr", 0.001), ("seed", 7), ("hidden", [32, 64, 64])):
+        d = _edited_copy(root / "pristine", tmp_path / field, **{field: value})
+        before = (d / "config.json").read_text()
+        out = cli("--resume", str(d), "--total-steps", str(8 * STEP))
+        assert out.returncode == 2, out.stderr
+        then = {"lr": 0.0003, "seed": 0, "hidden": [64, 64]}[field]
+        assert out.stderr == (
+            f"error: {d / 'config.json'}: {field} = {value!r}, but the checkpoint after 2 updates "
+            f"was trained with {then!r}; a resumed run keeps its settings: put {then!r} back, or "
+            "start a new run\n"
+        )
+        assert (d / "config.json").read_text() == before  # nothing rewritten
+        assert sorted(p.name for p in (d / "checkpoints").iterdir()) == ["2", "4"]
+
+
+def test_a_missing_setting_is_an_error_or_a_warning_saying_what_it_means(four_updates, tmp_path, cli):
+    root, _, _ = four_updates
+    d = _edited_copy(root / "pristine", tmp_path / "no-lr", lr=None)
+    out = cli("--resume", str(d))
+    assert out.returncode == 2
+    assert out.stderr.startswith(f"error: {d / 'config.json'}: no lr: a resumed run keeps the settings")
+    d = _edited_copy(root / "pristine", tmp_path / "old", seed_offset=None)
+    out = cli("--resume", str(d))
+    assert out.returncode == 0, out.stderr
+    assert f"warning: {d / 'config.json'}: no seed_offset (written before synjax had it): taking its default, 0" in out.stderr
+
+
+def test_flags_a_resume_or_a_method_would_ignore_are_refused(four_updates, tmp_path, cli):
+    root, _, _ = four_updates
+    out = cli("--resume", str(root / "pristine"), "--preset", "fast")
+    assert out.returncode == 2
+    assert out.stderr == (
+        f"error: --preset fast: a resumed run keeps its own configuration "
+        f"({root / 'pristine' / 'config.json'}); drop --preset\n"
+    )
+    out = cli("--expert-init", __file__, "--run-dir", str(tmp_path / "never"))
+    assert out.returncode == 2
+    assert out.stderr == f"error: --expert-init {__file__}: unused by --method ppo, which trains no expert\n"
+    assert not (tmp_path / "never").exists()
+
+
+def test_more_devices_than_lanes_say_so():
+    """`--devices 3` over one lane trains two padding lanes: said in one line (a fresh process:
+    the split is made before the backend starts)."""
+    code = "from synjax.runner import configure_cpu_devices; print(configure_cpu_devices(1, 3))"
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert out.stdout == "3\n"
+    assert out.stderr == (
+        "warning: devices = 3 for 1 lane(s): 2 padding lane(s), copies of lane 0, are trained "
+        "and dropped; at most one device per lane wastes nothing\n"
+    )
+
+
+# --- a full disk ------------------------------------------------------------------------------
+@pytest.fixture
+def small_disk(tmp_path):
+    """A folder on a tmpfs of a given size, resizable (`resize(bytes)`), when this machine
+    lets the tests mount one (root); else None."""
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    mounted = []
+
+    def make(size: int) -> Path | None:
+        opts = ("remount," if mounted else "") + f"size={size}"
+        ok = subprocess.run(["mount", "-t", "tmpfs", "-o", opts, "tmpfs", str(mnt)],
+                            capture_output=True).returncode == 0  # fmt: skip
+        if ok and not mounted:
+            mounted.append(mnt)
+        return mnt if ok else None
+
+    yield make
+    for m in mounted:
+        subprocess.run(["umount", str(m)], check=False)
+
+
+# After a failed write, orbax's background event loops are collected with work pending
+# ("Event loop is closed", unraisable: nothing the run reads or prints).
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_a_full_disk_stops_in_one_line_and_the_resume_is_exact(
+    four_updates, small_disk, monkeypatch, tmp_path, cli
+):
+    """The disk fills while a checkpoint is written: one line says what could not be written,
+    and the run directory is left as at its last whole checkpoint (metrics.csv cut back in place,
+    orbax's unfinished folder gone); with space again, --resume gives the uninterrupted run's
+    metrics.csv. On a real tmpfs where the machine allows, else orbax's write fails as a full
+    disk fails (ENOSPC)."""
+    root, four, _ = four_updates
+    one = sum(p.stat().st_size for p in (root / "pristine" / "checkpoints" / "2").rglob("*") if p.is_file())
+    disk = small_disk(4096 * 16 + int(1.5 * one))  # the files and one checkpoint, not two
+    if disk is None:
+        import orbax.checkpoint as ocp
+
+        real = ocp.CheckpointManager.save
+
+        def fill_at_4(self, step, *args, **kwargs):
+            if step == 4:
+                raise OSError(errno.ENOSPC, "No space left on device")
+            return real(self, step, *args, **kwargs)
+
+        monkeypatch.setattr(ocp.CheckpointManager, "save", fill_at_4)
+        disk = tmp_path
+    run_dir = disk / "run"
+    out = cli("--run-dir", str(run_dir))
+    assert out.returncode == 2, out.stderr
+    m = re.fullmatch(
+        rf"error: {run_dir}: cannot write the checkpoint after (\d+) updates \(about [\d.]+ MiB\): "
+        rf"no space left on device(, [\d.]+ MiB free)?; the run directory is as it was at its "
+        rf"checkpoint after (\d+) updates: free space \(or fix the cause\), then --resume {run_dir}\n",
+        out.stderr,
+    )
+    assert m, out.stderr
+    failed, kept = int(m.group(1)), int(m.group(3))
+    assert kept == failed - 2
+    steps = sorted(p.name for p in (run_dir / "checkpoints").iterdir())
+    assert steps == [str(kept)]  # no unfinished folder left
+    rows = (run_dir / "metrics.csv").read_text().splitlines()[1:]
+    assert sorted({int(r.split(",")[1]) for r in rows}) == list(range(1, kept + 1))
+    assert not list(run_dir.glob("*.tmp")) and not (run_dir / LOCK_NAME).exists()
+    monkeypatch.undo()
+    small_disk(64 * 2**20)  # space again (a no-op without a mount)
+    out = cli("--resume", str(run_dir))
+    assert out.returncode == 0, out.stderr
+    assert (run_dir / "metrics.csv").read_text() == (root / "pristine" / "metrics.csv").read_text()
+
+
+# --- run-directory paths and hand-edited run files -------------------------------------------
+def test_run_directory_paths_that_cannot_be_one_are_one_line(four_updates, tmp_path, cli):
+    a_file = tmp_path / "a-file"
+    a_file.write_text("mine")
+    for run_dir, line in (
+        (a_file, f"error: run directory {a_file} is a file: expected a directory, or a path where one can be made\n"),
+        (a_file / "run", f"error: run directory {a_file / 'run'}: {a_file} is a file, not a directory\n"),
+    ):
+        out = cli("--run-dir", str(run_dir))
+        assert (out.returncode, out.stderr) == (2, line)
+    assert a_file.read_text() == "mine"
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4M", "tmpfs", str(ro)], capture_output=True)
+    if mounted.returncode != 0:
+        pytest.skip("no read-only mount here (the tests are not root)")
+    try:
+        shutil.copytree(root_run := four_updates[0] / "pristine", ro / "run")
+        subprocess.run(["mount", "-o", "remount,ro", str(ro)], check=True)
+        out = cli("--run-dir", str(ro / "new"))
+        assert (out.returncode, out.stderr) == (2, f"error: run directory {ro / 'new'} cannot be made: read-only file system\n")
+        out = cli("--resume", str(ro / "run"))
+        assert out.returncode == 2
+        assert out.stderr == (
+            f"error: run directory {ro / 'run'} is not writable (read-only file system): a resumed "
+            "run writes its checkpoints and metrics there: make it writable\n"
+        )
+        assert (ro / "run" / "metrics.csv").read_text() == (root_run / "metrics.csv").read_text()
+    finally:
+        subprocess.run(["umount", str(ro)], check=False)
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda lines: lines[:3] + lines[5:], r"metrics.csv: 2 row\(s\) missing, the first seed 0, update 2"),
+        (lambda lines: [], r"metrics.csv: empty, expected its header and rows"),
+        (lambda lines: [lines[0].replace("mean_return", "mean_retrun"), *lines[1:]],
+         r"metrics.csv: the header lacks mean_return; has mean_retrun \(expected the program's metrics\)"),
+        (lambda lines: [*lines, lines[1]], r"metrics.csv: seed 0, update 1 is there twice \(line 10\)"),
+        (lambda lines: [*lines[:2], "0,x", *lines[3:]], r"metrics.csv: line 3 does not parse \('0,x'\)"),
+    ],
+)
+def test_a_hand_edited_metrics_csv_is_refused_on_resume(four_updates, tmp_path, cli, edit, message):
+    root, _, _ = four_updates
+    d = tmp_path / "run"
+    shutil.copytree(root / "pristine", d)
+    lines = (d / "metrics.csv").read_text().splitlines()
+    (d / "metrics.csv").write_text("".join(x + "\n" for x in edit(lines)))
+    before = {p: p.read_bytes() for p in d.rglob("*") if p.is_file()}
+    out = cli("--resume", str(d), "--total-steps", str(8 * STEP))
+    assert out.returncode == 2, out.stderr
+    assert re.fullmatch(
+        rf"error: {re.escape(str(d))}/{message}; it must match the checkpoint after 4 updates: "
+        r"restore it \(nothing was changed\)\n",
+        out.stderr,
+    ), out.stderr
+    assert {p: p.read_bytes() for p in d.rglob("*") if p.is_file()} == before
+
+
+def test_a_bad_episode_length_is_one_line(cli, tmp_path):
+    for value, expected in (("-5", "expected a positive int"), ("5.5", "expected an int")):
+        out = cli("--env-kwargs", f"max_steps_in_episode={value}", "--run-dir", str(tmp_path / "r"))
+        assert out.returncode == 2
+        assert out.stderr.startswith(f"error: config.env_kwargs = ('max_steps_in_episode={value}',): ")
+        assert expected in out.stderr and out.stderr.count("\n") == 1
+    assert not (tmp_path / "r").exists()

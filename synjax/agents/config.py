@@ -28,6 +28,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, get_args
@@ -567,6 +568,58 @@ def validate(config: TrainConfig) -> None:
         bad("demos", f"one of {DEMO_SOURCES} or the path of an existing .npz file")
 
 
+# Fields a run's config.json may lack because it was written before they existed, each with
+# the reason its default is the behaviour that run had (anything else missing is an error).
+ADDED_LATER: dict[str, str] = {
+    "seed_offset": "0, the first seeds of the family",
+    "obs_history": "1, the env's own observation",
+    "action_history": "0, no past actions",
+    "eval_episodes_per_slot": "1, one slot per evaluation episode",
+    "expert_init": "None, the expert trained on its demonstrations",
+    "dataset_selection": "'returns', the paper's dataset growth",
+    "action_filter": "'none', the action loss on every rollout state",
+    "adv_top_fraction": "unused with dataset_selection 'returns'",
+    "adv_min": "unused with dataset_selection 'returns'",
+    "w3_hysteresis": "unused unless w3_switch 'follow', which came with it",
+    "on_nonfinite": "'stop', as before it could be chosen",
+}
+
+
+def config_from_json(text: str, source: str) -> TrainConfig:
+    """A run's saved configuration (`config.json`, a `sweep.json` entry), checked as a resumed
+    run needs it: not JSON, an unknown key, a missing key (but `ADDED_LATER`'s, each a warning
+    that says what its default means) or an invalid value is a ValueError naming `source`."""
+    try:
+        d = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{source}: not JSON ({e})") from None
+    if not isinstance(d, dict):
+        raise ValueError(f"{source}: expected a JSON object of config fields")
+    names = [f.name for f in dataclasses.fields(TrainConfig)]
+    unknown = sorted(set(d) - set(names))
+    if unknown:
+        raise ValueError(f"{source}: unknown field(s) {', '.join(unknown)}: expected {names}")
+    missing = [n for n in names if n not in d]
+    silent = [n for n in missing if n not in ADDED_LATER]
+    if silent:
+        raise ValueError(
+            f"{source}: no {', '.join(silent)}: a resumed run keeps the settings it was trained "
+            "with, and these are not recorded; put them back as they were"
+        )
+    for name in missing:
+        print(
+            f"warning: {source}: no {name} (written before synjax had it): taking its "
+            f"default, {ADDED_LATER[name]}",
+            file=sys.stderr,
+        )
+    try:
+        config = TrainConfig.from_json(text)
+        validate(config)
+    except (ValueError, TypeError) as e:
+        raise ValueError(f"{source}: {e}") from None
+    return config
+
+
 def check_env(config: TrainConfig) -> None:
     """Raise ValueError naming `env_kwargs` when the configured env does not build (an option
     the env does not take, or a value it refuses). Builds the env (`TrainConfig.make_env`,
@@ -589,4 +642,6 @@ __all__ = [
     "stack_hyperparams",
     "validate",
     "check_env",
+    "config_from_json",
+    "ADDED_LATER",
 ]

@@ -397,9 +397,17 @@ def make_cliff_circular(**overrides: Any) -> tuple[CliffCircular, EnvParams]:
         raise ValueError(
             f"unknown CliffCircular parameter(s) {sorted(unknown)}; expected some of {sorted(known)}"
         )
+    for name, value in overrides.items():
+        if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
+            raise ValueError(f"{name} = {value!r}: expected an int")
     params = EnvParams(**overrides)
     if params.obs_side < 1 or params.obs_side % 2 == 0:
         raise ValueError(f"obs_side must be a positive odd int, got {params.obs_side}")
+    if not 1 <= params.max_steps_in_episode < 2**31:
+        raise ValueError(
+            f"max_steps_in_episode = {params.max_steps_in_episode}: expected a positive int "
+            "(steps before an episode is truncated)"
+        )
     if not 0 <= int(params.n_extra_cliffs) <= N_WALKABLE - 1:
         raise ValueError(
             f"n_extra_cliffs must be in [0, {N_WALKABLE - 1}], got {params.n_extra_cliffs}"

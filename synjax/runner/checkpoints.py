@@ -9,7 +9,9 @@ axis; one written for another device count is cut to the real lanes and padded a
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import sys
 from pathlib import Path
 from typing import Any
@@ -18,10 +20,42 @@ import jax
 import numpy as np
 from jax.sharding import NamedSharding, SingleDeviceSharding
 
-from synjax.agents.config import Hyperparams, TrainConfig
+from synjax.agents.config import Hyperparams, TrainConfig, config_from_json
 from synjax.agents.ppo import TrainCarry
 from synjax.runner.lanes import _Lanes, _put, program_inputs
-from synjax.runner.run_dir import CONFIG_NAME, SWEEP_NAME, sweep_configs
+from synjax.runner.run_dir import (
+    CONFIG_NAME,
+    RESUME_CHANGEABLE,
+    SWEEP_NAME,
+    sweep_configs,
+)
+
+# What orbax writes in a step's folder (a folder with anything else is not a checkpoint of ours,
+# and is never restored or deleted as one).
+_ORBAX_STEP_FILES = frozenset(
+    {"_CHECKPOINT_METADATA", "commit_success.txt", "default", "metrics", "descriptor", "_sharding"}
+)
+# Fields a checkpoint's record of its settings and a resumed run's config.json may differ in:
+# what a resume may change, and where the run and its processes live.
+_UNRECORDED = (*RESUME_CHANGEABLE, "run_dir", "distributed", "coordinator_address",
+               "num_processes", "process_id")  # fmt: skip
+
+
+def check_checkpoint_folder(directory: Path) -> None:
+    """Refuse a checkpoints folder holding a step folder that orbax did not write (a run
+    directory placed there, say): orbax would restore it as a checkpoint, and drop it."""
+    if not directory.is_dir():
+        return
+    for entry in sorted(directory.iterdir()):
+        if not entry.name.isdigit():
+            continue
+        names = {p.name for p in entry.iterdir()} if entry.is_dir() else {entry.name}
+        foreign = sorted(names - _ORBAX_STEP_FILES) if entry.is_dir() else sorted(names)
+        if foreign:
+            raise ValueError(
+                f"{entry} is not a checkpoint synjax wrote (it holds {', '.join(foreign[:3])}): "
+                f"move it out of {directory}; nothing was changed"
+            )
 
 
 class _Checkpointer:
@@ -33,10 +67,15 @@ class _Checkpointer:
     process 0's run directory (no filesystem shared between hosts is needed).
     """
 
-    def __init__(self, directory: Path):
+    def __init__(self, directory: Path, settings: dict[str, Any] | None = None):
         import orbax.checkpoint as ocp
 
+        check_checkpoint_folder(directory)
+        self.directory = directory
+        self.confirmed: int | None = None  # the newest checkpoint known to be written whole
+        self.pending: int | None = None  # the one being written in the background
         self._ocp = ocp
+        self.settings = settings  # recorded with every checkpoint (`settings_record`)
         multi = ocp.options.MultiprocessingOptions(
             primary_host=0, active_processes={0} if jax.process_count() > 1 else None
         )
@@ -56,11 +95,34 @@ class _Checkpointer:
 
     def save(self, step: int, carry: Any) -> None:
         """Start writing `carry` as checkpoint `step`; the files are written in the background
-        while training goes on (the previous save is waited for first). The carry is copied to
-        host memory here, so the next chunk may reuse (donate) its device buffers."""
-        self.manager.wait_until_finished()
+        while training goes on (the previous save is waited for first: `wait`). The carry is
+        copied to host memory here, so the next chunk may reuse (donate) its device buffers."""
+        self.wait()
         host = jax.tree.map(np.asarray, jax.device_get(carry))
-        self.manager.save(step, args=self._ocp.args.StandardSave(host))
+        self.pending = step
+        try:
+            self.manager.save(
+                step, args=self._ocp.args.StandardSave(host), custom_metadata=self.settings
+            )
+        except Exception as e:  # noqa: BLE001 (orbax, tensorstore and the OS raise their own)
+            raise CheckpointNotWritten(step, e) from e
+
+    def wait(self) -> None:
+        """Wait for the checkpoint being written; `CheckpointNotWritten` if it failed."""
+        try:
+            self.manager.wait_until_finished()
+        except Exception as e:  # noqa: BLE001 (as in `save`)
+            raise CheckpointNotWritten(self.pending, e) from e
+        finally:
+            step, self.pending = self.pending, None
+        if step is not None:
+            self.confirmed = step
+
+    def recorded_settings(self, step: int) -> dict[str, Any] | None:
+        """The settings checkpoint `step` was trained with (None: it records none). Raises
+        when its metadata does not read (such a checkpoint does not restore either)."""
+        custom = self.manager.metadata(step).custom_metadata or {}
+        return custom.get("configs")
 
     def restore(self, step: int, abstract: Any) -> Any:
         return self.manager.restore(step, args=self._ocp.args.StandardRestore(abstract))
@@ -78,8 +140,27 @@ class _Checkpointer:
         self.manager.delete(step)
 
     def close(self) -> None:
-        self.manager.wait_until_finished()
-        self.manager.close()
+        """Wait for the last checkpoint and close; a failure is not raised here (the loop
+        reports it through `wait`, which it calls when a run ends)."""
+        try:
+            self.manager.wait_until_finished()
+            self.manager.close()
+        except Exception:  # noqa: BLE001, S110 (reported by `wait`, or another error is on its way)
+            pass
+
+    def remove_unfinished(self, step: int) -> None:
+        """Remove what orbax left of the checkpoint `step` it failed to write (its temporary
+        folder, `<step>.orbax-checkpoint-tmp...`), which it would remove when next opened."""
+        for tmp in self.directory.glob(f"{step}.orbax-checkpoint-tmp*"):
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+class CheckpointNotWritten(Exception):
+    """Orbax failed to write checkpoint `step` (`cause`: its error)."""
+
+    def __init__(self, step: int | None, cause: BaseException):
+        super().__init__(f"the checkpoint after {step} updates was not written: {cause}")
+        self.step, self.cause = step, cause
 
 
 def _abstract(init_fn, keys: jax.Array, hp: Hyperparams, sharding: NamedSharding | None) -> Any:
@@ -89,6 +170,46 @@ def _abstract(init_fn, keys: jax.Array, hp: Hyperparams, sharding: NamedSharding
     abstract = jax.eval_shape(init_fn, keys, hp)
     sharding = sharding or SingleDeviceSharding(jax.devices()[0])
     return jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding), abstract)
+
+
+def settings_record(configs: dict[str, TrainConfig]) -> dict[str, Any]:
+    """What every checkpoint records of the settings it was trained with."""
+    return {"configs": {name: json.loads(c.to_json()) for name, c in configs.items()}}
+
+
+def check_recorded_settings(ckpt: _Checkpointer, configs: dict[str, TrainConfig], run_dir: Path):
+    """A resumed run's settings (its config.json, or sweep.json) against those its checkpoints
+    were trained with: a difference outside `_UNRECORDED` (a hand-edited file) is an error
+    naming the field and both values; checkpoints that record none are a warning."""
+    where = run_dir / (CONFIG_NAME if list(configs) == [""] else SWEEP_NAME)
+    unrecorded = []
+    for step in sorted(ckpt.steps()):
+        try:
+            recorded = ckpt.recorded_settings(step)
+        except Exception:  # noqa: BLE001 (unreadable: `_restore_newest` reports and skips it)
+            continue
+        if recorded is None:
+            unrecorded.append(step)
+            continue
+        for name, config in configs.items():
+            then = recorded.get(name)
+            if then is None:
+                raise ValueError(f"{where}: configuration {name!r} is not among those the "
+                                 f"checkpoint after {step} updates was trained with")  # fmt: skip
+            now = json.loads(config.to_json())
+            for field in sorted(set(now) | set(then)):
+                if field in _UNRECORDED or now.get(field) == then.get(field):
+                    continue
+                label = f"{name}: " if name else ""
+                raise ValueError(
+                    f"{where}: {label}{field} = {now.get(field)!r}, but the checkpoint after "
+                    f"{step} updates was trained with {then.get(field)!r}; a resumed run keeps "
+                    f"its settings: put {then.get(field)!r} back, or start a new run"
+                )
+    if unrecorded:
+        print(f"warning: {run_dir}: the checkpoints after {unrecorded} updates record no "
+              f"settings (written by an older synjax); {where.name} is taken as it is",
+              file=sys.stderr, flush=True)  # fmt: skip
 
 
 def _restore_newest(ckpt, run_dir: Path, *, init_fn, keys, hp, sharding, lanes: _Lanes):
@@ -131,7 +252,9 @@ def load_checkpoint(
     """A run directory's config and its training carry (leading seed axis) at the checkpoint
     after `updates` updates (default: the latest), without training or writing anything."""
     run_dir = Path(run_dir)
-    config = TrainConfig.from_json((run_dir / CONFIG_NAME).read_text())
+    if not (run_dir / CONFIG_NAME).is_file():
+        raise ValueError(f"{run_dir}: no {CONFIG_NAME} (not a run directory)")
+    config = config_from_json((run_dir / CONFIG_NAME).read_text(), str(run_dir / CONFIG_NAME))
     carry, updates = _load_carry(run_dir, {"": config}, updates)
     return config, carry, updates
 

@@ -8,6 +8,7 @@ points call them first and why importing the runner starts no JAX backend.
 from __future__ import annotations
 
 import os
+import sys
 import warnings
 from pathlib import Path
 
@@ -71,6 +72,13 @@ def configure_cpu_devices(n_lanes: int, requested: int = 0) -> int:
         return 1
     if requested:
         n = requested
+        if requested > n_lanes:
+            print(
+                f"warning: devices = {requested} for {n_lanes} lane(s): {requested - n_lanes} "
+                "padding lane(s), copies of lane 0, are trained and dropped; at most one "
+                "device per lane wastes nothing",
+                file=sys.stderr,
+            )
     else:
         cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
         n = max(1, min(cores or 1, n_lanes))

@@ -189,16 +189,24 @@ def init_lanes(
 @dataclass(frozen=True)
 class InitProgram:
     """The runner's init program: `init_lanes` jitted with the demonstrations as an argument
-    (`init_program`); called as `(keys, hp) -> carry`, lowered as `.lower(keys, hp)`."""
+    (`init_program`); called as `(keys, hp) -> carry`, lowered as `.lower(keys, hp)`. The
+    demonstrations stay on the host between calls (`replicated`: the placement each call gives
+    them), so that training does not keep a device copy beside the carry's dataset."""
 
     jitted: Any
-    demos: tuple[jax.Array, jax.Array] | None
+    demos: tuple[np.ndarray, np.ndarray] | None
+    replicated: NamedSharding | None
+
+    def _demos(self) -> Any:
+        if self.demos is None or self.replicated is None:
+            return self.demos
+        return jax.device_put(self.demos, self.replicated)
 
     def __call__(self, keys: jax.Array, hp: Hyperparams) -> Any:
-        return self.jitted(keys, hp, self.demos)
+        return self.jitted(keys, hp, self._demos())
 
     def lower(self, keys: jax.Array, hp: Hyperparams) -> Any:
-        return self.jitted.lower(keys, hp, self.demos)
+        return self.jitted.lower(keys, hp, self._demos())
 
 
 def init_program(
@@ -208,11 +216,9 @@ def init_program(
     argument of the compiled program (replicated on every device) rather than constants in
     it: a program holding them grows with them (10 million rows, 2 GB: still compiling after
     240 s), one taking them does not. The same carry as `jit(init_lanes)`, bit for bit."""
-    demos = trainer.expert.demonstrations()
-    if demos is not None and sharding is not None:
-        demos = jax.device_put(demos, NamedSharding(sharding.mesh, P()))
+    replicated = None if sharding is None else NamedSharding(sharding.mesh, P())
     jitted = jax.jit(lambda k, h, d: init_lanes(trainer, k, h, sources, d), out_shardings=sharding)
-    return InitProgram(jitted, demos)
+    return InitProgram(jitted, trainer.expert.demonstrations(), replicated)
 
 
 def balanced_order(

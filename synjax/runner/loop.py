@@ -10,6 +10,7 @@ each time, then metrics, non-finite check, checkpoint, progress) and gather the 
 from __future__ import annotations
 
 import os
+import shutil
 import sys
 import time
 from collections.abc import Callable, Mapping
@@ -33,7 +34,13 @@ from synjax.agents.config import (
     validate,
 )
 from synjax.run_lock import RunDirLock
-from synjax.runner.checkpoints import _Checkpointer, _restore_newest
+from synjax.runner.checkpoints import (
+    CheckpointNotWritten,
+    _Checkpointer,
+    _restore_newest,
+    check_recorded_settings,
+    settings_record,
+)
 from synjax.runner.lanes import (
     _gather,
     _Lanes,
@@ -48,15 +55,21 @@ from synjax.runner.progress import _advance, _progress
 from synjax.runner.results import RunResult, SweepResult
 from synjax.runner.run_dir import (
     SWEEP_NAME,
+    RunWriteError,
     _program_summary,
     _record_spent,
     _require_run_dir,
     _RunFiles,
     _spent_before,
     _summary,
+    check_placement,
     default_run_dir,
+    disk_full,
+    make_run_dir,
+    not_writable,
     resumed_config,
     sweep_configs,
+    why_not_written,
 )
 from synjax.runner.safety import NonFiniteRun, _check_memory, _newly_nonfinite
 
@@ -137,8 +150,17 @@ def _train(
     process that writes the run directory claims it for the whole run (`synjax.run_lock`)."""
     if not (write and jax.process_index() == 0):
         return _train_claimed(configs, run_dir, resume, write, hparams, sweep)
-    with RunDirLock(run_dir):
+    check_placement(run_dir, own=tuple(configs) if sweep else ())
+    make_run_dir(run_dir)
+    lock = RunDirLock(run_dir)
+    try:
+        lock.acquire()
+    except OSError as e:  # RunDirBusy is a ValueError: it passes
+        raise not_writable(run_dir, resume, e) from None
+    try:
         return _train_claimed(configs, run_dir, resume, write, hparams, sweep)
+    finally:
+        lock.release()
 
 
 @dataclass
@@ -165,6 +187,8 @@ class _State:
     train_s: float = 0.0  # seconds in the chunks (compilation excluded)
     timed: int = 0  # updates those chunks did
     reported: set[int] = field(default_factory=set)  # lanes reported non-finite ("warn")
+    # Each metrics.csv's size at each checkpoint (None: at the start), to cut back to.
+    sizes: dict[int | None, dict[Path, int | None]] = field(default_factory=dict)
 
 
 def _train_claimed(
@@ -180,7 +204,9 @@ def _train_claimed(
     gather_carry = write and base.checkpoint and jax.process_count() > 1
     write = write and is_main
     prog = _program(configs, hparams)
-    ckpt = _Checkpointer(run_dir / "checkpoints") if write and base.checkpoint else None
+    ckpt = None
+    if write and base.checkpoint:
+        ckpt = _Checkpointer(run_dir / "checkpoints", settings=settings_record(configs))
     files = _RunFiles.of(run_dir, prog.lanes.names, sweep)
     state = _start(prog, configs, files, ckpt, resume=resume, write=write)
     before = _spent_before(run_dir, state.done) if write else 0.0
@@ -195,6 +221,10 @@ def _train_claimed(
         while state.done < base.n_updates:
             _chunk(prog, state, compiled, files=files, write=write, ckpt=ckpt,
                    gather_carry=gather_carry, spent=spent, bar=bar)  # fmt: skip
+        if ckpt is not None:
+            ckpt.wait()  # the last checkpoint is whole before the run counts as done
+    except (CheckpointNotWritten, OSError) as e:
+        raise _not_written(e, state, files, ckpt) from None
     finally:
         if bar is not None:
             bar.close()
@@ -203,8 +233,43 @@ def _train_claimed(
     wall = time.time() - t_start
     # A finished run that is only reloaded keeps its total: the reload trained nothing.
     wall_total = None if before is None else before + (wall if trained else 0.0)
-    return _finish(prog, state, configs, files, write=write, wall=wall, wall_total=wall_total,
-                   compile_s=compile_s)  # fmt: skip
+    try:
+        return _finish(prog, state, configs, files, write=write, wall=wall,
+                       wall_total=wall_total, compile_s=compile_s)  # fmt: skip
+    except OSError as e:
+        raise RunWriteError(
+            f"{files.root}: cannot write the results ({why_not_written(e)}: {e.filename}); "
+            f"the training is done and checkpointed: fix that, then --resume {files.root} "
+            "writes them"
+        ) from None
+
+
+def _not_written(e: Exception, state: _State, files: _RunFiles, ckpt) -> RunWriteError:
+    """The line for a run that could not write its files: the run directory is cut back to
+    its newest whole checkpoint (metrics.csv rows past it removed, in place; orbax's unfinished
+    folder removed), and the line says what failed, the space a checkpoint needs and how to
+    go on."""
+    cause = e.cause if isinstance(e, CheckpointNotWritten) else e
+    kept = ckpt.confirmed if ckpt is not None else None
+    files.roll_back(state.sizes.get(kept, state.sizes.get(None, {})))
+    if isinstance(e, CheckpointNotWritten) and e.step is not None:
+        ckpt.remove_unfinished(e.step)
+        what = f"the checkpoint after {e.step} updates (about {_mib(state.carry)} MiB)"
+    else:
+        what = getattr(cause, "filename", None) or "the run's files"
+    where = (f"its checkpoint after {kept} updates" if kept is not None
+             else "its start (no checkpoint was written)")  # fmt: skip
+    then = f"--resume {files.root}" if kept is not None else "run it again"
+    free = shutil.disk_usage(files.root).free if files.root.exists() else None
+    room = f", {free / 2**20:.1f} MiB free" if free is not None and disk_full(cause) else ""
+    return RunWriteError(
+        f"{files.root}: cannot write {what}: {why_not_written(cause)}{room}; the run directory "
+        f"is as it was at {where}: free space (or fix the cause), then {then}"
+    )
+
+
+def _mib(tree: Any) -> str:
+    return f"{sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree)) / 2**20:.1f}"
 
 
 def _program(configs: dict[str, TrainConfig], hparams: Hyperparams | None) -> _Program:
@@ -243,9 +308,10 @@ def _start(
         if not resume:
             files.write_new(configs)
     if not resume:
-        return _State(prog.init_fn(prog.keys, prog.hp), 0, [])
+        return _State(prog.init_fn(prog.keys, prog.hp), 0, [], sizes={None: files.sizes()})
     if ckpt is None or ckpt.latest() is None:
         raise ValueError(f"{files.root}: no checkpoint to resume from")
+    check_recorded_settings(ckpt, configs, files.root)
     done, carry = _restore_newest(ckpt, files.root, init_fn=prog.init_fn, keys=prog.keys,
                                   hp=prog.hp, sharding=prog.sharding, lanes=prog.lanes)  # fmt: skip
     base = prog.base
@@ -254,9 +320,12 @@ def _start(
             f"config.total_steps = {base.total_steps}: expected at least the {done} "
             f"updates ({done * base.rollout_steps} steps) {files.root} has done"
         )  # fmt: skip
+    metrics = jax.eval_shape(prog.chunk_fn, carry, prog.hp, jnp.int32(0))[1]
+    files.check_metrics(done, [c.n_seeds for c in prog.lanes.configs], list(metrics))
     files.resume_at(configs, done)  # a checkpoint is only there when the run directory is written
+    ckpt.confirmed = done
     old = files.read_metrics(done) if done else None
-    return _State(carry, done, [] if old is None else [old])
+    return _State(carry, done, [] if old is None else [old], sizes={done: files.sizes()})
 
 
 def _compile(chunk_fn, carry: Any, hp: Hyperparams):
@@ -298,6 +367,7 @@ def _chunk(
     state.done += n
     saved = _gather(state.carry) if gather_carry else state.carry  # every process takes part
     if ckpt is not None:
+        state.sizes[state.done] = files.sizes()  # metrics.csv as this checkpoint covers it
         ckpt.save(state.done, saved)
         _record_spent(files.root, state.done, spent(), ckpt.steps())
     if bar is not None:

@@ -16,6 +16,7 @@ decided here too (`resumed_config`), since it is read from the run's `config.jso
 from __future__ import annotations
 
 import csv
+import errno
 import io
 import json
 import os
@@ -28,18 +29,125 @@ from typing import Any
 import jax
 import numpy as np
 
-from synjax.agents.config import TrainConfig, validate
+from synjax.agents.config import TrainConfig, config_from_json, validate
+from synjax.run_lock import LOCK_NAME
 
 CSV_NAME, CONFIG_NAME, SUMMARY_NAME = "metrics.csv", "config.json", "summary.json"
 TIMING_NAME, SWEEP_NAME = "timing.json", "sweep.json"
+# A folder is a run's when it holds a run's configuration (CONFIG_NAME, SWEEP_NAME) and one of
+# what a run writes beside it (other tools write config.json files and .lock files too).
+RUN_MARKERS = (CONFIG_NAME, SWEEP_NAME)
+_RUN_COMPANIONS = (CSV_NAME, "checkpoints", LOCK_NAME)
+# How deep below a run directory another run is looked for: its checkpoints/<step>/ and a
+# sweep's <configuration>/ are what its own files could be mistaken for (or overwrite).
+_NESTED_DEPTH = 3
+
+
+def _run_marker(d: Path) -> str | None:
+    """What in folder `d` says it is a run's directory (None: it is not)."""
+    config = next((m for m in RUN_MARKERS if (d / m).is_file()), None)
+    companion = next((m for m in _RUN_COMPANIONS if (d / m).exists()), None)
+    return None if config is None or companion is None else f"{config} and {companion}"
+
+
+def check_placement(run_dir: Path, own: tuple[str, ...] = ()) -> None:
+    """Refuse a run directory inside another run's directory, or one holding another run.
+
+    Either way round, one run's files would be taken for the other's: a run in
+    `OUTER/checkpoints/999` is checkpoint step 999 of OUTER to orbax, which drops it when it
+    does not restore. `own`: the run's configuration subdirectories (a sweep's), which hold run
+    files of its own.
+    """
+    root = run_dir.resolve()
+    for parent in root.parents:
+        marker = _run_marker(parent)
+        if marker is not None:
+            raise ValueError(
+                f"run directory {run_dir} is inside the run directory {parent} (it holds "
+                f"{marker}): its files would be taken for that run's; choose a directory "
+                "outside it"
+            )
+    if not root.is_dir():
+        return
+    skip = {root / name for name in own}
+    for dirpath, dirnames, _ in os.walk(root):
+        d = Path(dirpath)
+        depth = len(d.relative_to(root).parts)
+        if depth >= _NESTED_DEPTH:
+            dirnames.clear()
+        if d == root or d in skip:
+            continue
+        marker = _run_marker(d)
+        if marker is not None:
+            raise ValueError(
+                f"run directory {run_dir} holds another run's directory {d} (it holds "
+                f"{marker}): its files would be taken for this run's; move it out or choose "
+                "another directory"
+            )
 
 
 def _write_atomic(path: Path, text: str) -> None:
     """Write `text` to `path` so that a reader sees the old file or the new one, never a part
     (tmp file + rename, which is atomic on POSIX within one filesystem)."""
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text, newline="")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text, newline="")
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)  # a part written before the disk filled
+        raise
+
+
+class RunWriteError(ValueError):
+    """A run's files could not be written (a full disk, a read-only mount, ...)."""
+
+
+def disk_full(e: BaseException) -> bool:
+    """Whether `e` (or an exception it was raised from) says the disk or a quota is full."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if getattr(e, "errno", None) in (errno.ENOSPC, errno.EDQUOT):
+            return True
+        if "No space left on device" in str(e) or "RESOURCE_EXHAUSTED" in str(e):
+            return True
+        e = e.__cause__ or e.__context__
+    return False
+
+
+def why_not_written(e: BaseException) -> str:
+    """The reason a write failed, in a few words."""
+    if disk_full(e):
+        return "no space left on device"
+    seen = set()
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, OSError) and e.strerror:
+            return e.strerror.lower()
+        e = e.__cause__ or e.__context__
+    return str(e).splitlines()[0][:200] if str(e) else type(e).__name__
+
+
+def make_run_dir(run_dir: Path) -> None:
+    """Make `run_dir` (and its parents) where missing, or a `RunWriteError` in one line
+    naming the path and the problem (a file in the way, a read-only or full disk)."""
+    if run_dir.exists() and not run_dir.is_dir():
+        raise RunWriteError(f"run directory {run_dir} is a file: expected a directory, or a path "
+                            "where one can be made")  # fmt: skip
+    parent = next((q for q in run_dir.parents if q.exists()), None)
+    if parent is not None and not parent.is_dir():
+        raise RunWriteError(f"run directory {run_dir}: {parent} is a file, not a directory")
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise RunWriteError(f"run directory {run_dir} cannot be made: {why_not_written(e)}") from None
+
+
+def not_writable(run_dir: Path, resume: bool, e: OSError) -> RunWriteError:
+    """The line for a run directory that cannot be written into."""
+    then = ("a resumed run writes its checkpoints and metrics there: make it writable"
+            if resume else "choose another --run-dir")  # fmt: skip
+    return RunWriteError(f"run directory {run_dir} is not writable ({why_not_written(e)}): {then}")
 
 
 def _spent_before(run_dir: Path, updates_done: int) -> float | None:
@@ -193,11 +301,7 @@ def resumed_config(run_dir: Path, changes: Mapping[str, Any] | None = None) -> T
     again (it may have been edited by hand), with `changes` applied where they are allowed
     (`RESUME_CHANGEABLE`); a change to any other field is an error naming it."""
     _require_run_dir(run_dir, CONFIG_NAME)
-    try:
-        stored = TrainConfig.from_json((run_dir / CONFIG_NAME).read_text())
-        validate(stored)
-    except (ValueError, TypeError) as e:
-        raise ValueError(f"{run_dir / CONFIG_NAME}: {e}") from None
+    stored = config_from_json((run_dir / CONFIG_NAME).read_text(), str(run_dir / CONFIG_NAME))
     changes = {k: v for k, v in (changes or {}).items() if getattr(stored, k) != v}
     for name, value in changes.items():
         if name not in RESUME_CHANGEABLE:
@@ -222,9 +326,15 @@ def _require_run_dir(run_dir: Path, name: str) -> None:
 
 
 def sweep_configs(run_dir: Path) -> dict[str, TrainConfig]:
-    """A sweep directory's configurations by name (its `sweep.json`)."""
-    saved = json.loads((run_dir / SWEEP_NAME).read_text())["configs"]
-    return {name: TrainConfig.from_json(json.dumps(c)) for name, c in saved.items()}
+    """A sweep directory's configurations by name (its `sweep.json`), each checked as a
+    resumed run's `config.json` is (`config_from_json`)."""
+    path = run_dir / SWEEP_NAME
+    try:
+        saved = json.loads(path.read_text())["configs"]
+        names = list(saved.items())
+    except (ValueError, KeyError, TypeError, AttributeError) as e:
+        raise ValueError(f"{path}: expected a JSON object with 'configs' ({e})") from None
+    return {name: config_from_json(json.dumps(c), f"{path} (configs.{name})") for name, c in names}
 
 
 @dataclass(frozen=True)
@@ -276,6 +386,67 @@ class _RunFiles:
         if not all(m is not None for m in old):
             return None
         return {k: np.concatenate([m[k][:, :updates] for m in old]) for k in old[0]}
+
+    def check_metrics(self, updates: int, n_seeds: list[int], names: list[str]) -> None:
+        """Each `metrics.csv` against the checkpoint a run resumes from, before anything is
+        changed: a ValueError naming the file and what does not match (a header that is not
+        the program's metrics, a row that does not parse, a (seed, update) the checkpoint
+        covers that is missing or there twice)."""
+        header = ["seed", "update", *sorted(names)]
+        for path, seeds in zip(self.csvs, n_seeds, strict=True):
+            fix = f"; it must match the checkpoint after {updates} updates: restore it (nothing was changed)"
+            if not path.exists():
+                if updates:
+                    raise ValueError(f"{path}: missing{fix}")
+                continue
+            with open(path, newline="") as f:
+                rows = list(csv.reader(f))
+            if not rows:
+                raise ValueError(f"{path}: empty, expected its header and rows{fix}")
+            if rows[0] != header:
+                gone = sorted(set(header) - set(rows[0]))
+                new = sorted(set(rows[0]) - set(header))
+                what = "; ".join(
+                    part for part in (f"lacks {', '.join(gone)}" * bool(gone),
+                                      f"has {', '.join(new)}" * bool(new)) if part
+                ) or "its columns are in another order"  # fmt: skip
+                raise ValueError(f"{path}: the header {what} (expected the program's metrics){fix}")
+            seen: set[tuple[int, int]] = set()
+            for i, row in enumerate(rows[1:], start=2):
+                try:
+                    seed, update = int(row[0]), int(row[1])
+                    [float(x) for x in row[2:]]
+                except (ValueError, IndexError):
+                    raise ValueError(f"{path}: line {i} does not parse ({','.join(row)[:80]!r}){fix}") from None
+                if len(row) != len(header):
+                    raise ValueError(f"{path}: line {i} has {len(row)} values, expected {len(header)}{fix}")
+                if update <= updates:
+                    if (seed, update) in seen:
+                        raise ValueError(f"{path}: seed {seed}, update {update} is there twice (line {i}){fix}")
+                    seen.add((seed, update))
+            expected = {(s, u) for s in range(seeds) for u in range(1, updates + 1)}
+            missing = sorted(expected - seen, key=lambda su: (su[1], su[0]))
+            if missing:
+                s0, u0 = missing[0]
+                raise ValueError(
+                    f"{path}: {len(missing)} row(s) missing, the first seed {s0}, update {u0}{fix}"
+                )
+            if seen - expected:
+                s0, u0 = sorted(seen - expected)[0]
+                raise ValueError(f"{path}: a row of seed {s0}, which the run does not have{fix}")
+
+    def sizes(self) -> dict[Path, int | None]:
+        """Each `metrics.csv`'s size in bytes (None: not written yet), for `roll_back`."""
+        return {p: p.stat().st_size if p.exists() else None for p in self.csvs}
+
+    def roll_back(self, sizes: dict[Path, int | None]) -> None:
+        """Cut each `metrics.csv` back to the size `sizes` gives (the rows up to a checkpoint),
+        in place, so that it needs no free space; one that did not exist then is removed."""
+        for p, size in sizes.items():
+            if size is None:
+                p.unlink(missing_ok=True)
+            elif p.exists():
+                os.truncate(p, size)
 
     def append_metrics(self, m: dict[str, np.ndarray], parts: list[slice], first_update: int) -> None:
         """One chunk's metrics (`(lanes, n)` per metric; `parts`: each configuration's lanes)
