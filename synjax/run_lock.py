@@ -8,9 +8,10 @@ directory, finds the lock and stops at once with an error naming the directory a
 The owner removes the lock when it ends, however it ends short of being killed.
 
 A lock left by a killed run is *stale*, and is recognised and taken over: on the same host,
-when no process has the recorded pid, or one has it but started at another time (the pid was
-reused). A lock from another host cannot be checked from here and is treated as live; the
-message says to delete the `.lock` file if that run is gone.
+when no process has the recorded pid, it has ended but its parent has not reaped it yet (a
+zombie), or another process has it (started at another time: the pid was reused). A lock from
+another host cannot be checked from here and is treated as live; the message says to delete
+the `.lock` file if that run is gone.
 """
 
 from __future__ import annotations
@@ -43,14 +44,27 @@ class Owner:
         return f"pid {self.pid} on {self.host}, since {when}"
 
 
-def _process_start(pid: int) -> str | None:
-    """The kernel's start time of process `pid` (clock ticks since boot), or None when
-    unknown (no /proc, or no such process)."""
+def _stat_fields(pid: int) -> list[str] | None:
+    """/proc/PID/stat's fields after the process name (field 3 on), or None when unknown."""
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
     except OSError:
         return None
-    return stat.rsplit(")", 1)[1].split()[19]  # field 22 of stat, counted after the name
+    return stat.rsplit(")", 1)[1].split()
+
+
+def _process_start(pid: int) -> str | None:
+    """The kernel's start time of process `pid` (clock ticks since boot), or None when
+    unknown (no /proc, or no such process)."""
+    fields = _stat_fields(pid)
+    return None if fields is None else fields[19]  # field 22 of stat
+
+
+def _ended(pid: int) -> bool:
+    """Whether process `pid` has ended but is not yet reaped (a zombie: it runs nothing, and
+    `kill(pid, 0)` still finds it until its parent waits for it)."""
+    fields = _stat_fields(pid)
+    return fields is not None and fields[0] in ("Z", "X")  # field 3: the state
 
 
 def _alive(owner: Owner) -> bool:
@@ -63,6 +77,8 @@ def _alive(owner: Owner) -> bool:
         return False
     except PermissionError:  # a process of another user has that pid
         pass
+    if _ended(owner.pid):
+        return False
     start = _process_start(owner.pid)
     return owner.process_start is None or start is None or start == owner.process_start
 

@@ -542,3 +542,36 @@ def test_a_bad_episode_length_is_one_line(cli, tmp_path):
         assert out.stderr.startswith(f"error: config.env_kwargs = ('max_steps_in_episode={value}',): ")
         assert expected in out.stderr and out.stderr.count("\n") == 1
     assert not (tmp_path / "r").exists()
+
+
+# --- an expert whose fit collapsed ----------------------------------------------------------
+def test_the_majority_baseline_is_what_a_collapsed_fit_scores():
+    from synjax.runner.safety import majority_accuracy
+
+    act = np.array([[0, 1], [0, 1], [0, 2], [1, 1], [2, 0]])
+    assert majority_accuracy(act) == pytest.approx(2 / 5)  # (0, 1): each branch's majority
+    assert majority_accuracy(np.array([3, 3, 1, 0])) == pytest.approx(0.5)
+    # The most frequent joint action can beat the per-branch majorities' combination.
+    act = np.array([[0, 0], [0, 0], [1, 1], [1, 1], [1, 1], [0, 2], [0, 2], [2, 1]])
+    assert majority_accuracy(act) == pytest.approx(3 / 8)
+
+
+def test_an_expert_no_better_than_the_majority_action_stops_the_run(tmp_path, cli):
+    """An untrained expert (0 epochs) does not beat the majority action of the paper's human
+    demonstrations: the run stops before training, one line naming the seed and the accuracies; with
+    --on-weak-expert warn it goes on, saying so."""
+    weak = ["--method", "ppo_static_bc", "--bc-init-epochs", "0"]  # seed 0's beats it by chance
+    out = cli(*weak, "--run-dir", str(tmp_path / "stop"))
+    assert out.returncode == 2, out.stderr
+    assert re.fullmatch(
+        r"error: the initial BC expert of seed 1 \(0\.\d{3}\) fits its 3017 demonstration rows "
+        r"no better than always answering their majority action \(0\.270\): a fit that "
+        r"collapsed \(or too little training\), and such an expert guides PPO nowhere; the run "
+        r"stops before training \(--on-weak-expert warn goes on\)\n",
+        out.stderr,
+    ), out.stderr
+    assert not (tmp_path / "stop" / "metrics.csv").exists()
+    out = cli(*weak, "--on-weak-expert", "warn", "--run-dir", str(tmp_path / "warn"))
+    assert out.returncode == 0, out.stderr
+    assert out.stderr.startswith("warning: the initial BC expert of seed 1 (")
+    assert (tmp_path / "warn" / "metrics.csv").exists()

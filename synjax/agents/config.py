@@ -289,6 +289,8 @@ class RunConfig:
     """Checkpoint the full training carry after every chunk (orbax, atomic)."""
     progress: bool = True
     """Show a progress bar."""
+    on_weak_expert: Literal["stop", "warn"] = "stop"
+    """When an initial BC expert fits its own demonstrations no better than always answering their majority action (a fit that collapsed): 'stop' the run before training, naming the seeds and the accuracies; 'warn' and go on."""
     on_nonfinite: Literal["stop", "warn"] = "stop"
     """When a seed's parameters stop being finite (metric params_finite = 0): 'stop' the run at that chunk, naming the seed, the update and the quantity, keeping the last finite checkpoint; 'warn' and go on."""
     devices: int = 0
@@ -516,6 +518,14 @@ def validate(config: TrainConfig) -> None:
                          ("action_target", ACTION_TARGETS)):  # fmt: skip
         if getattr(config, name) not in values:
             bad(name, f"one of {values}")
+    # The trainer counts env steps in int32 (update * rollout_steps) and folds the seed index
+    # into the key as a uint32; jax takes a seed of 64 bits.
+    if config.total_steps >= 2**31:
+        bad("total_steps", "at most 2**31 - 1 = 2147483647 env steps per seed (counted in int32)")
+    if not isinstance(config.seed, int) or not -(2**63) <= config.seed < 2**63:
+        bad("seed", "an int of at most 64 bits (-2**63 to 2**63 - 1)")
+    if config.seed_offset + config.n_seeds > 2**32:
+        bad("seed_offset", f"at most 2**32 - n_seeds = {2**32 - config.n_seeds} (seed indices are uint32)")
     if config.rollout_steps % config.n_envs:
         bad("rollout_steps", f"a multiple of n_envs={config.n_envs}")
     if config.rollout_steps % config.minibatch_size:
@@ -530,8 +540,9 @@ def validate(config: TrainConfig) -> None:
         v = getattr(config, name)
         if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
             bad(name, "a finite number")
-    if config.on_nonfinite not in ("stop", "warn"):
-        bad("on_nonfinite", "'stop' or 'warn'")
+    for name in ("on_nonfinite", "on_weak_expert"):
+        if getattr(config, name) not in ("stop", "warn"):
+            bad(name, "'stop' or 'warn'")
     for name in ("lr", "bc_lr"):
         if not getattr(config, name) > 0:
             bad(name, "> 0")
@@ -582,6 +593,7 @@ ADDED_LATER: dict[str, str] = {
     "adv_min": "unused with dataset_selection 'returns'",
     "w3_hysteresis": "unused unless w3_switch 'follow', which came with it",
     "on_nonfinite": "'stop', as before it could be chosen",
+    "on_weak_expert": "'stop' (checked only when a run starts, not on resume)",
 }
 
 

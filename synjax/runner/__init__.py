@@ -55,7 +55,7 @@ from synjax.runner.lanes import (
     seed_keys,
     trainer_inputs,
 )
-from synjax.runner.loop import SWEEP_FIELDS, run, run_sweep
+from synjax.runner.loop import SWEEP_FIELDS, RunInterrupted, run, run_sweep
 from synjax.runner.report import METHOD_NAMES, RETURN_SCALES, mean_se, run_report
 from synjax.runner.results import RunResult, SweepResult
 from synjax.runner.run_dir import (
@@ -73,7 +73,8 @@ from synjax.runner.safety import NonFiniteRun
 
 __all__ = [
     "CONFIG_NAME", "CSV_NAME", "METHOD_NAMES", "RESUME_CHANGEABLE", "RETURN_SCALES",
-    "SUMMARY_NAME", "SWEEP_FIELDS", "SWEEP_NAME", "TIMING_NAME", "NonFiniteRun", "RunResult",
+    "SUMMARY_NAME", "SWEEP_FIELDS", "SWEEP_NAME", "TIMING_NAME", "NonFiniteRun", "RunInterrupted",
+    "RunResult",
     "SweepResult", "balanced_order", "configure_cpu_devices", "default_compilation_cache",
     "default_run_dir", "expert_sources", "init_lanes", "lane_sharding", "load_checkpoint",
     "load_sweep_checkpoint", "mean_se", "padded_lanes", "program_inputs", "read_metrics_csv",

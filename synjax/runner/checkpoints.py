@@ -143,9 +143,12 @@ class _Checkpointer:
         """Wait for the last checkpoint and close; a failure is not raised here (the loop
         reports it through `wait`, which it calls when a run ends)."""
         try:
-            self.manager.wait_until_finished()
+            self.wait()
+        except CheckpointNotWritten:
+            pass
+        try:
             self.manager.close()
-        except Exception:  # noqa: BLE001, S110 (reported by `wait`, or another error is on its way)
+        except Exception:  # noqa: BLE001, S110 (a failed write: reported by `wait`)
             pass
 
     def remove_unfinished(self, step: int) -> None:

@@ -9,9 +9,12 @@ each time, then metrics, non-finite check, checkpoint, progress) and gather the 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
+import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -33,7 +36,7 @@ from synjax.agents.config import (
     check_program_fields,
     validate,
 )
-from synjax.run_lock import RunDirLock
+from synjax.run_lock import RunDirLock, require_free
 from synjax.runner.checkpoints import (
     CheckpointNotWritten,
     _Checkpointer,
@@ -46,7 +49,7 @@ from synjax.runner.lanes import (
     _Lanes,
     _put,
     expert_sources,
-    init_lanes,
+    init_program,
     lane_block_map,
     lane_sharding,
     program_inputs,
@@ -63,6 +66,7 @@ from synjax.runner.run_dir import (
     _spent_before,
     _summary,
     check_placement,
+    check_run_dir_path,
     default_run_dir,
     disk_full,
     make_run_dir,
@@ -71,7 +75,13 @@ from synjax.runner.run_dir import (
     sweep_configs,
     why_not_written,
 )
-from synjax.runner.safety import NonFiniteRun, _check_memory, _newly_nonfinite
+from synjax.runner.safety import (
+    NonFiniteRun,
+    WeakExpert,
+    _check_memory,
+    _newly_nonfinite,
+    weak_experts,
+)
 
 # What the configurations of one sweep may differ in; everything else is the shared program.
 SWEEP_FIELDS: tuple[str, ...] = TRACED_FIELDS + LANE_FIELDS + ("n_seeds", "run_dir")
@@ -147,10 +157,16 @@ def _train(
     hparams: Hyperparams | None, sweep: bool,
 ) -> SweepResult:  # fmt: skip
     """The loop behind `run` and `run_sweep`: one program for every lane of `configs`. The
-    process that writes the run directory claims it for the whole run (`synjax.run_lock`)."""
-    if not (write and jax.process_index() == 0):
-        return _train_claimed(configs, run_dir, resume, write, hparams, sweep)
-    check_placement(run_dir, own=tuple(configs) if sweep else ())
+    process that writes the run directory claims it for the whole run (`synjax.run_lock`),
+    once the program is built: a configuration refused on the way leaves no directory."""
+    claims = write and jax.process_index() == 0
+    if claims:
+        check_run_dir_path(run_dir)
+        check_placement(run_dir, own=tuple(configs) if sweep else ())
+        require_free(run_dir)  # at once, before the program's build (claimed after it)
+    prog = _program(configs, hparams)
+    if not claims:
+        return _train_claimed(prog, configs, run_dir, resume, write, sweep)
     make_run_dir(run_dir)
     lock = RunDirLock(run_dir)
     try:
@@ -158,7 +174,7 @@ def _train(
     except OSError as e:  # RunDirBusy is a ValueError: it passes
         raise not_writable(run_dir, resume, e) from None
     try:
-        return _train_claimed(configs, run_dir, resume, write, hparams, sweep)
+        return _train_claimed(prog, configs, run_dir, resume, write, sweep)
     finally:
         lock.release()
 
@@ -175,6 +191,7 @@ class _Program:
     sharding: NamedSharding | None
     init_fn: Any
     chunk_fn: Any
+    demo_act: np.ndarray | None  # the experts' demonstration actions (None: no expert)
 
 
 @dataclass
@@ -192,8 +209,8 @@ class _State:
 
 
 def _train_claimed(
-    configs: dict[str, TrainConfig], run_dir: Path, resume: bool, write: bool,
-    hparams: Hyperparams | None, sweep: bool,
+    prog: _Program, configs: dict[str, TrainConfig], run_dir: Path, resume: bool, write: bool,
+    sweep: bool,
 ) -> SweepResult:  # fmt: skip
     t_start = time.time()
     if resume and jax.process_count() > 1:  # only process 0 has the checkpoints
@@ -203,7 +220,6 @@ def _train_claimed(
     # With several processes, checkpointing gathers the carry, which every process takes part in.
     gather_carry = write and base.checkpoint and jax.process_count() > 1
     write = write and is_main
-    prog = _program(configs, hparams)
     ckpt = None
     if write and base.checkpoint:
         ckpt = _Checkpointer(run_dir / "checkpoints", settings=settings_record(configs))
@@ -214,22 +230,15 @@ def _train_claimed(
     bar = None
     if base.progress and is_main:
         bar = _progress(base, prog.lanes, base.n_updates, state.done)
-    trained, compiled, compile_s = state.done < base.n_updates, prog.chunk_fn, None
+    trained = state.done < base.n_updates
     try:
-        if trained:  # compiled apart, so that the chunks' times are the training's alone
-            compiled, compile_s = _compile(prog.chunk_fn, state.carry, prog.hp)
-        while state.done < base.n_updates:
-            _chunk(prog, state, compiled, files=files, write=write, ckpt=ckpt,
-                   gather_carry=gather_carry, spent=spent, bar=bar)  # fmt: skip
-        if ckpt is not None:
-            ckpt.wait()  # the last checkpoint is whole before the run counts as done
-    except (CheckpointNotWritten, OSError) as e:
-        raise _not_written(e, state, files, ckpt) from None
-    finally:
-        if bar is not None:
-            bar.close()
-        if ckpt is not None:
-            ckpt.close()
+        compile_s = _run_chunks(prog, state, files=files, write=write, ckpt=ckpt,
+                                gather_carry=gather_carry, spent=spent, bar=bar)  # fmt: skip
+    except KeyboardInterrupt:  # Ctrl-C, or SIGTERM in the CLI: the files as at a checkpoint
+        kept = ckpt.confirmed if ckpt is not None else None
+        if write:
+            files.roll_back(state.sizes.get(kept, state.sizes.get(None, {})))
+        raise RunInterrupted(files.root if write else None, kept, base.n_updates) from None
     wall = time.time() - t_start
     # A finished run that is only reloaded keeps its total: the reload trained nothing.
     wall_total = None if before is None else before + (wall if trained else 0.0)
@@ -242,6 +251,50 @@ def _train_claimed(
             f"the training is done and checkpointed: fix that, then --resume {files.root} "
             "writes them"
         ) from None
+
+
+def _run_chunks(
+    prog: _Program, state: _State, *, files: _RunFiles, write: bool, ckpt: _Checkpointer | None,
+    gather_carry: bool, spent: Callable[[], float | None], bar,
+) -> float | None:  # fmt: skip
+    """Compile the chunk program and run the chunks left (`_chunk`); the compile's seconds (None
+    when nothing was left to train). A failed write is a `RunWriteError` (`_not_written`)."""
+    compile_s = None
+    try:
+        if state.done < prog.base.n_updates:  # compiled apart: the chunks' times are training's
+            compiled, compile_s = _compile(prog.chunk_fn, state.carry, prog.hp)
+        while state.done < prog.base.n_updates:
+            _chunk(prog, state, compiled, files=files, write=write, ckpt=ckpt,
+                   gather_carry=gather_carry, spent=spent, bar=bar)  # fmt: skip
+        if ckpt is not None:
+            with _interrupts_held():
+                ckpt.wait()  # the last checkpoint is whole before the run counts as done
+    except (CheckpointNotWritten, OSError) as e:
+        raise _not_written(e, state, files, ckpt) from None
+    finally:
+        if bar is not None:
+            bar.close()
+        if ckpt is not None:
+            ckpt.close()
+    return compile_s
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """A run stopped by Ctrl-C (or SIGTERM in the CLI), its files as at checkpoint `kept`."""
+
+    def __init__(self, run_dir: Path | None, kept: int | None, n_updates: int):
+        super().__init__(run_dir, kept, n_updates)
+        self.run_dir, self.kept, self.n_updates = run_dir, kept, n_updates
+
+    def line(self) -> str:
+        """What a person needs: where the run stands and how to go on."""
+        if self.run_dir is None:
+            return "interrupted (nothing was written)"
+        if self.kept is None:
+            return (f"interrupted before the first checkpoint: {self.run_dir} holds no training "
+                    "to resume; run it again to start over")  # fmt: skip
+        return (f"interrupted: {self.run_dir} is as at its checkpoint after {self.kept} of "
+                f"{self.n_updates} updates; --resume {self.run_dir} continues it exactly")
 
 
 def _not_written(e: Exception, state: _State, files: _RunFiles, ckpt) -> RunWriteError:
@@ -283,7 +336,7 @@ def _program(configs: dict[str, TrainConfig], hparams: Hyperparams | None) -> _P
     # Pin every carry leaf (leading lane axis) and metric (n, lanes) to the lane sharding, so
     # each chunk's output feeds the next call of the same compiled program.
     out_metrics = None if sharding is None else NamedSharding(sharding.mesh, P(None, "seeds"))
-    init_fn = jax.jit(lambda k, h: init_lanes(trainer, k, h, sources), out_shardings=sharding)
+    init_fn = init_program(trainer, sources, sharding)  # the demonstrations as arguments
     _check_memory(base, lanes, jax.eval_shape(init_fn, keys, hp))
     # Every chunk is the same program; updates past the end are no-ops, dropped in `_chunk`.
     chunk_len = min(base.chunk_updates, base.n_updates)
@@ -293,7 +346,8 @@ def _program(configs: dict[str, TrainConfig], hparams: Hyperparams | None) -> _P
         donate_argnums=0,
         out_shardings=(sharding, out_metrics),
     )
-    return _Program(base, lanes, keys, hp, sharding, init_fn, chunk_fn)
+    demo_act = trainer.expert.demo_act if trainer.expert.network is not None else None
+    return _Program(base, lanes, keys, hp, sharding, init_fn, chunk_fn, demo_act)
 
 
 def _start(
@@ -303,14 +357,25 @@ def _start(
     """Where a sitting starts. A fresh run writes its directory's static files (`write`) and
     starts from the initial carry; a resumed one continues from its newest checkpoint that
     restores, its files cut back to that checkpoint, with the metrics they hold up to it."""
+    if not resume:
+        if write:
+            files.check_new()
+        carry = prog.init_fn(prog.keys, prog.hp)
+        _check_experts(prog, carry)  # before any file: a stopped run leaves none
+        if write:
+            files.make_dirs()
+            files.write_new(configs)
+        return _State(carry, 0, [], sizes={None: files.sizes()})
     if write:
         files.make_dirs()
-        if not resume:
-            files.write_new(configs)
-    if not resume:
+    if ckpt is None:
+        raise ValueError(f"{files.root}: no checkpoint to resume from (checkpoint=False)")
+    if ckpt.latest() is None:  # stopped before its first checkpoint: continuing is starting
+        print(f"warning: {files.root}: no checkpoint yet (the run stopped before its first); "
+              "training it from the start", file=sys.stderr, flush=True)  # fmt: skip
+        files.resume_at(configs, 0)
+        files.roll_back({p: None for p in files.csvs})  # its rows of updates no checkpoint has
         return _State(prog.init_fn(prog.keys, prog.hp), 0, [], sizes={None: files.sizes()})
-    if ckpt is None or ckpt.latest() is None:
-        raise ValueError(f"{files.root}: no checkpoint to resume from")
     check_recorded_settings(ckpt, configs, files.root)
     done, carry = _restore_newest(ckpt, files.root, init_fn=prog.init_fn, keys=prog.keys,
                                   hp=prog.hp, sharding=prog.sharding, lanes=prog.lanes)  # fmt: skip
@@ -326,6 +391,20 @@ def _start(
     ckpt.confirmed = done
     old = files.read_metrics(done) if done else None
     return _State(carry, done, [] if old is None else [old], sizes={done: files.sizes()})
+
+
+def _check_experts(prog: _Program, carry: Any) -> None:
+    """Stop (or warn, `on_weak_expert`) when an initial expert's fit collapsed (`weak_experts`)."""
+    act = prog.demo_act
+    if act is None or carry.synergy.expert_accuracy is None:
+        return
+    accuracy = np.asarray(_gather(carry.synergy.expert_accuracy))
+    line = weak_experts(accuracy, prog.lanes, act)
+    if line is None:
+        return
+    if prog.base.on_weak_expert == "stop":
+        raise WeakExpert(f"{line}; the run stops before training (--on-weak-expert warn goes on)")
+    print(f"warning: {line}", file=sys.stderr, flush=True)
 
 
 def _compile(chunk_fn, carry: Any, hp: Hyperparams):
@@ -352,6 +431,20 @@ def _chunk(
     state.train_s += time.time() - t0
     state.timed += n
     state.metrics.append(m)
+    with _interrupts_held():  # the files and the checkpoint move on together, or not at all
+        _record_chunk(prog, state, m, n, files=files, write=write, ckpt=ckpt,
+                      gather_carry=gather_carry, spent=spent)  # fmt: skip
+    if bar is not None:
+        _advance(bar, base, lanes, n, m, state.train_s, state.timed)
+
+
+def _record_chunk(
+    prog: _Program, state: _State, m: dict[str, np.ndarray], n: int, *, files: _RunFiles,
+    write: bool, ckpt: _Checkpointer | None, gather_carry: bool,
+    spent: Callable[[], float | None],
+) -> None:  # fmt: skip
+    """A chunk's metrics appended, its non-finite lanes reported, its checkpoint started."""
+    base, lanes = prog.base, prog.lanes
     if write:
         files.append_metrics(m, [lanes.part(i) for i in range(len(lanes.names))], state.done)
     gone = _newly_nonfinite(m, lanes, state.done, state.reported)
@@ -370,8 +463,31 @@ def _chunk(
         state.sizes[state.done] = files.sizes()  # metrics.csv as this checkpoint covers it
         ckpt.save(state.done, saved)
         _record_spent(files.root, state.done, spent(), ckpt.steps())
-    if bar is not None:
-        _advance(bar, base, lanes, n, m, state.train_s, state.timed)
+
+
+@contextlib.contextmanager
+def _interrupts_held():
+    """Hold Ctrl-C (and SIGTERM where a handler of the caller's takes it, as the CLI's does)
+    until the block ends, then let it act: an interrupt never lands between a chunk's rows and
+    its checkpoint's start, so the run stops as at a checkpoint. Only in the main thread (where
+    signals are handled); elsewhere the block runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[int] = []
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        handler = signal.getsignal(sig)
+        if callable(handler):
+            previous[sig] = handler
+            signal.signal(sig, lambda signum, frame: held.append(signum))
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    if held:
+        previous[held[0]](held[0], None)
 
 
 def _finish(

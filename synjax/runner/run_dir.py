@@ -128,15 +128,21 @@ def why_not_written(e: BaseException) -> str:
     return str(e).splitlines()[0][:200] if str(e) else type(e).__name__
 
 
-def make_run_dir(run_dir: Path) -> None:
-    """Make `run_dir` (and its parents) where missing, or a `RunWriteError` in one line
-    naming the path and the problem (a file in the way, a read-only or full disk)."""
+def check_run_dir_path(run_dir: Path) -> None:
+    """A `RunWriteError` in one line when `run_dir` cannot be a directory (a file is in the
+    way); nothing is written."""
     if run_dir.exists() and not run_dir.is_dir():
         raise RunWriteError(f"run directory {run_dir} is a file: expected a directory, or a path "
                             "where one can be made")  # fmt: skip
     parent = next((q for q in run_dir.parents if q.exists()), None)
     if parent is not None and not parent.is_dir():
         raise RunWriteError(f"run directory {run_dir}: {parent} is a file, not a directory")
+
+
+def make_run_dir(run_dir: Path) -> None:
+    """Make `run_dir` (and its parents) where missing, or a `RunWriteError` in one line
+    naming the path and the problem (a file in the way, a read-only or full disk)."""
+    check_run_dir_path(run_dir)
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
@@ -192,12 +198,22 @@ def _append_csv(path: Path, m: dict[str, np.ndarray], first_update: int) -> None
         os.fsync(f.fileno())
 
 
+def _csv_rows(path: Path) -> list[list[str]]:
+    """A metrics.csv's rows, without a last line cut short (a run killed while appending it:
+    the file then does not end with a line break)."""
+    text = path.read_text()
+    rows = list(csv.reader(io.StringIO(text)))
+    if rows and text and not text.endswith("\n"):
+        rows.pop()
+    return rows
+
+
 def _truncate_csv(path: Path, updates_done: int) -> None:
-    """Keep the header and the rows of updates <= updates_done (those the checkpoint covers)."""
+    """Keep the header and the rows of updates <= updates_done (those the checkpoint covers;
+    `check_metrics` has checked that they parse)."""
     if not path.exists():
         return
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
+    rows = _csv_rows(path)
     if not rows:
         return
     kept = [rows[0]] + [r for r in rows[1:] if r and int(r[1]) <= updates_done]
@@ -358,11 +374,16 @@ class _RunFiles:
         for d in self.dirs:
             d.mkdir(parents=True, exist_ok=True)
 
+    def check_new(self) -> None:
+        """A ValueError when the directory already holds a run (a fresh one would mix in)."""
+        held = [self.root / SWEEP_NAME] if self.sweep else []
+        if any(p.exists() for p in [*self.csvs, *held]):
+            raise ValueError(f"run directory {self.root} already holds a run; use --resume")
+
     def write_new(self, configs: Mapping[str, TrainConfig]) -> None:
         """A fresh run's static files: a sweep's `sweep.json` and each configuration's
         `config.json`. A directory that already holds a run is an error."""
-        if any(p.exists() for p in self.csvs) or (self.sweep and (self.root / SWEEP_NAME).exists()):
-            raise ValueError(f"run directory {self.root} already holds a run; use --resume")
+        self.check_new()
         if self.sweep:
             saved = {n: json.loads(c.to_json()) for n, c in configs.items()}
             _write_atomic(self.root / SWEEP_NAME, json.dumps({"configs": saved}, indent=2))
@@ -399,8 +420,7 @@ class _RunFiles:
                 if updates:
                     raise ValueError(f"{path}: missing{fix}")
                 continue
-            with open(path, newline="") as f:
-                rows = list(csv.reader(f))
+            rows = _csv_rows(path)
             if not rows:
                 raise ValueError(f"{path}: empty, expected its header and rows{fix}")
             if rows[0] != header:
@@ -420,7 +440,7 @@ class _RunFiles:
                     raise ValueError(f"{path}: line {i} does not parse ({','.join(row)[:80]!r}){fix}") from None
                 if len(row) != len(header):
                     raise ValueError(f"{path}: line {i} has {len(row)} values, expected {len(header)}{fix}")
-                if update <= updates:
+                if update <= updates:  # later rows are the run's past its checkpoint: cut
                     if (seed, update) in seen:
                         raise ValueError(f"{path}: seed {seed}, update {update} is there twice (line {i}){fix}")
                     seen.add((seed, update))

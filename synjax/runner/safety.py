@@ -1,4 +1,5 @@
-"""Run safety: refuse a program that cannot fit in memory, and notice a seed gone non-finite.
+"""Run safety: refuse a program that cannot fit in memory, an expert whose fit collapsed, and
+notice a seed gone non-finite.
 
 The memory check runs before compiling, from the carry's shapes alone, so that an oversized
 configuration fails at once with a message saying what to shrink instead of after a long
@@ -78,3 +79,38 @@ def _newly_nonfinite(m: dict[str, np.ndarray], lanes: _Lanes, first_update: int,
         lines.append(f"seed {lane - lanes.starts[i]}{name} went non-finite at update "
                      f"{first_update + u + 1}: {what}")  # fmt: skip
     return lines
+
+
+class WeakExpert(ValueError):
+    """An initial expert fits its demonstrations no better than their majority action."""
+
+
+def majority_accuracy(act: np.ndarray) -> float:
+    """The strict accuracy on demonstration actions `act` ((T,) or (T, branches)) of always
+    answering one action: the most frequent one, or each branch's most frequent choice (what a
+    collapsed fit answers), whichever matches more rows."""
+    a = np.asarray(act).reshape(len(act), -1)
+    per_branch = np.array([np.bincount(a[:, j]).argmax() for j in range(a.shape[1])])
+    _, counts = np.unique(a, axis=0, return_counts=True)
+    return float(max(np.all(a == per_branch, axis=1).mean(), counts.max() / len(a)))
+
+
+def weak_experts(accuracy: np.ndarray, lanes: _Lanes, act: np.ndarray) -> str | None:
+    """A line naming every lane whose initial expert (strict `accuracy` on its demonstrations,
+    NaN for lanes without one) is not at least one row better than `majority_accuracy(act)`;
+    None when all are."""
+    base, rows = majority_accuracy(act), len(act)
+    weak = [lane for lane in range(lanes.n_real)
+            if np.isfinite(accuracy[lane]) and accuracy[lane] * rows < base * rows + 0.5]  # fmt: skip
+    if not weak:
+        return None
+    names = []
+    for lane in weak:
+        i = max(i for i, start in enumerate(lanes.starts) if start <= lane)
+        name = f" of {lanes.names[i]}" if len(lanes.names) > 1 else ""
+        names.append(f"seed {lane - lanes.starts[i]}{name} ({accuracy[lane]:.3f})")
+    return (
+        f"the initial BC expert of {', '.join(names)} fits its {rows} demonstration rows no "
+        f"better than always answering their majority action ({base:.3f}): a fit that "
+        "collapsed (or too little training), and such an expert guides PPO nowhere"
+    )

@@ -336,20 +336,53 @@ def save_encoder(path: str | Path, params: dict, config: VAEConfig) -> Path:
 
 
 def load_config(path: str | Path) -> VAEConfig:
-    """The `VAEConfig` saved at an encoder directory."""
+    """The `VAEConfig` saved at an encoder directory (a ValueError naming the file when it is
+    missing or not a VAE configuration)."""
     f = Path(path) / CONFIG_FILE
     if not f.is_file():
         raise ValueError(f"no VAE encoder at {path}: {f} does not exist")
-    return VAEConfig.from_dict(json.loads(f.read_text()))
+    try:
+        return VAEConfig.from_dict(json.loads(f.read_text()))
+    except (ValueError, TypeError, KeyError, AttributeError) as e:
+        raise ValueError(f"{f}: not a VAE configuration ({type(e).__name__}: {e})") from None
 
 
 def load_encoder(path: str | Path) -> tuple[dict, VAEConfig]:
-    """`(encoder_variables, config)` from a directory written by `save_encoder`."""
+    """`(encoder_variables, config)` from a directory written by `save_encoder`. Weights that
+    are missing, or whose shapes are not those `vae_config.json` gives, are a ValueError naming
+    the directory, checked from the checkpoint's metadata before anything is read."""
     import orbax.checkpoint as ocp
 
     path = Path(path).resolve()
     config = load_config(path)
+    weights = path / ENCODER_DIR
+    if not weights.is_dir():
+        raise ValueError(f"no VAE encoder weights at {path}: {weights} does not exist "
+                         f"(only {CONFIG_FILE}); save them with save_encoder")  # fmt: skip
     abstract = abstract_encoder_params(config)
     with ocp.StandardCheckpointer() as ckpt:
-        params = ckpt.restore(path / ENCODER_DIR, abstract)
+        try:
+            stored = ckpt.metadata(weights).item_metadata
+        except Exception as e:  # noqa: BLE001 (orbax and tensorstore raise their own kinds)
+            raise ValueError(f"{weights}: not readable encoder weights ({type(e).__name__})") from None
+        _check_shapes(path, config, abstract, stored)
+        params = ckpt.restore(weights, abstract)
     return params, config
+
+
+def _check_shapes(path: Path, config: VAEConfig, expected: Any, stored: Any) -> None:
+    """A ValueError naming the first variable whose stored shape is not the configuration's."""
+    leaf = lambda x: hasattr(x, "shape")  # noqa: E731
+    want = {jax.tree_util.keystr(k): v.shape for k, v in jax.tree_util.tree_leaves_with_path(expected)}
+    have = {
+        jax.tree_util.keystr(k): tuple(v.shape)
+        for k, v in jax.tree_util.tree_leaves_with_path(stored, is_leaf=leaf)
+    }
+    for name in sorted(set(want) | set(have)):
+        if want.get(name) != have.get(name):
+            raise ValueError(
+                f"{path}: the encoder weights do not match {CONFIG_FILE} (image_size "
+                f"{config.image_size}, channels {list(config.channels)}, latent_dim "
+                f"{config.latent_dim}): {name} is {have.get(name)} in the weights, "
+                f"{want.get(name)} for that configuration"
+            )

@@ -47,6 +47,11 @@ def test_defaults_and_presets_validate():
         (dict(eval_interval=-1), "eval_interval"),
         (dict(devices=-1), "devices"),
         (dict(seed_offset=-1), "seed_offset"),
+        # Beyond what the program's counters and keys hold: one line, not an OverflowError in jit.
+        (dict(seed=2**70), "seed"),
+        (dict(seed_offset=2**32), "seed_offset"),
+        (dict(total_steps=97_656_250_000_000_000), "total_steps"),
+        (dict(on_weak_expert="ignore"), "on_weak_expert"),
     ],
 )
 def test_validate_names_the_field(changes, field):

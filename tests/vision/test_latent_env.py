@@ -133,3 +133,33 @@ def test_short_latent_training_run_of_ppo_dynamic_bc(latent):
     for k in ("policy_loss", "value_loss", "eval_return", "expert_eval_return", "rows_added"):
         assert np.isfinite(np.asarray(m[k])).all(), k
     assert np.asarray(m["rows_added"]).sum() > 0  # t_reward -10: every evaluation row is kept
+
+
+def test_an_encoder_folder_that_disagrees_with_its_config_is_one_line(encoder_dir, tmp_path):
+    """Weights of another latent size than vae_config.json says, or no weights at all: a
+    ValueError naming the folder, checked from the checkpoint's metadata (no flax shape error,
+    no orbax traceback)."""
+    import json
+    import shutil
+
+    other = tmp_path / "other"
+    shutil.copytree(encoder_dir, other)
+    config = json.loads((other / vae.CONFIG_FILE).read_text())
+    config["latent_dim"] *= 2
+    (other / vae.CONFIG_FILE).write_text(json.dumps(config))
+    with pytest.raises(ValueError, match=rf"{other}: the encoder weights do not match vae_config.json .*latent_dim {config['latent_dim']}\): .* is \(\d+,\) in the weights, \(\d+,\) for that configuration"):
+        synjax.make("River-v0", obs_mode="latent", encoder_path=str(other))
+    shutil.rmtree(other / vae.ENCODER_DIR)
+    with pytest.raises(ValueError, match=rf"no VAE encoder weights at {other}: .* does not exist"):
+        synjax.make("River-v0", obs_mode="latent", encoder_path=str(other))
+    (other / vae.CONFIG_FILE).write_text("{not json")
+    with pytest.raises(ValueError, match=rf"{other / vae.CONFIG_FILE}: not a VAE configuration"):
+        vae.load_config(other)
+
+
+def test_camera_sizes_beyond_the_bound_are_refused():
+    for size, message in ((100_000, "image sides 100000x100000: expected 8 to 512 pixels"),
+                          (64.5, "img_size = 64.5: expected an int"),
+                          (True, "img_size = True: expected an int")):  # fmt: skip
+        with pytest.raises(ValueError, match=message):
+            synjax.make("River-v0", obs_mode="rgb", img_size=size)

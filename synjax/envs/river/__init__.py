@@ -26,6 +26,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from synjax.envs.river import geometry
 from synjax.envs.river.env import OBS_MODES, EnvParams, EnvState, RiverEnv
 from synjax.envs.river.follower import follower_action
@@ -68,6 +70,9 @@ def _file_stamp(path: str) -> tuple[int, int, int] | None:
     return st.st_mtime_ns, st.st_size, st.st_ino
 
 
+MAX_IMG_SIDE = 512  # pixels: a rollout of 16 envs x 1024 steps of 512 x 512 frames is 12 GiB
+
+
 def make_river(
     river: str = "default",
     river_path: str | Path | None = None,
@@ -92,6 +97,11 @@ def make_river(
     if img_size is not None:
         overrides.setdefault("img_height", img_size)
         overrides.setdefault("img_width", img_size)
+    for name in ("img_height", "img_width", "max_steps_in_episode"):
+        value = overrides.get(name)
+        if value is not None and (not isinstance(value, (int, np.integer)) or isinstance(value, bool)):
+            shown = "img_size" if img_size is not None and name != "max_steps_in_episode" else name
+            raise ValueError(f"{shown} = {value!r}: expected an int")
     params = EnvParams(**overrides)
     if params.obs_mode not in OBS_MODES:
         raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {params.obs_mode!r}")
@@ -100,8 +110,11 @@ def make_river(
                          "with synjax.make('River-v0', obs_mode='latent', encoder_path=...)")  # fmt: skip
     if encoder_path is not None:
         raise ValueError("encoder_path is only used with obs_mode='latent'")
-    if params.img_height < 8 or params.img_width < 8:
-        raise ValueError(f"image sides must be >= 8, got {params.img_height}x{params.img_width}")
+    if not (8 <= params.img_height <= MAX_IMG_SIDE and 8 <= params.img_width <= MAX_IMG_SIDE):
+        raise ValueError(
+            f"image sides {params.img_height}x{params.img_width}: expected 8 to {MAX_IMG_SIDE} "
+            "pixels (a frame's memory grows with its area, per env and per rollout step)"
+        )
     if int(params.max_steps_in_episode) < 1:
         raise ValueError("max_steps_in_episode must be >= 1")
     try:
