@@ -1,5 +1,5 @@
-"""The Gymnasium adapter (`synjax.gymnasium`): check_env, batches, SAME_STEP auto-reset, seeding,
-errors."""
+"""The Gymnasium adapter (`synjax.gymnasium`): check_env, batches, NEXT_STEP and SAME_STEP
+auto-reset, seeding, host-array packing, specs, errors."""
 
 from __future__ import annotations
 
@@ -20,13 +20,17 @@ RIVER_RGB = dict(obs_mode="rgb", img_size=16)  # a small camera keeps the render
 # One CliffCircular batch for every vector test (the same env and shapes: compiled once), with
 # a short time limit for truncations.
 CLIFF = dict(num_envs=6, max_steps_in_episode=4)
+SAME, NEXT = gym.vector.AutoresetMode.SAME_STEP, gym.vector.AutoresetMode.NEXT_STEP
 
 
 @pytest.mark.parametrize(
     ("env_id", "kwargs"),
     # rgb is slow (CI time): the camera's compile; river-state checks the same adapter.
-    [("CliffCircular-v0", {}), ("River-v0", dict(obs_mode="state")),
-     pytest.param("River-v0", RIVER_RGB, marks=pytest.mark.slow)],
+    [
+        ("CliffCircular-v0", {}),
+        ("River-v0", dict(obs_mode="state")),
+        pytest.param("River-v0", RIVER_RGB, marks=pytest.mark.slow),
+    ],
     ids=["cliff", "river-state", "river-rgb"],
 )
 def test_check_env(env_id, kwargs):
@@ -38,7 +42,8 @@ def test_check_env(env_id, kwargs):
 
 def test_make_vec_batches():
     venv = sg.make_vec("CliffCircular-v0", **CLIFF)
-    assert venv.metadata["autoreset_mode"] is gym.vector.AutoresetMode.SAME_STEP
+    assert venv.metadata["autoreset_mode"] is NEXT  # Gymnasium's default
+    assert venv.spec.max_episode_steps == 4 and venv.spec.kwargs["autoreset_mode"] is NEXT
     assert venv.single_observation_space == gym.spaces.Box(0.0, 1.0, (25,), np.float32)
     assert venv.single_action_space == gym.spaces.Discrete(5)
     assert venv.observation_space.shape == (6, 25) and venv.action_space.shape == (6,)
@@ -49,7 +54,7 @@ def test_make_vec_batches():
     assert rew.shape == term.shape == trunc.shape == (6,)
     assert rew.dtype == np.float32 and term.dtype == trunc.dtype == np.bool_
     assert info["discount"].shape == (6,) and info["_discount"].dtype == np.bool_
-    frames = sg.make_vec("CliffCircular-v0", render_mode="rgb_array", **CLIFF)
+    frames = sg.make_vec("CliffCircular-v0", render_mode="rgb_array", autoreset_mode=SAME, **CLIFF)
     frames.reset(seed=0)
     assert [f.shape for f in frames.render()] == [(192, 192, 3)] * 6
 
@@ -91,7 +96,8 @@ def _run_until_both(venv, actions_at, steps):
 
 def test_same_step_autoreset_cliff():
     # "up" walks into the border or an extra cliff (terminated); the no-op only hits the limit.
-    venv = sg.make_vec("CliffCircular-v0", **CLIFF)
+    venv = sg.make_vec("CliffCircular-v0", autoreset_mode="SameStep", **CLIFF)
+    assert venv.metadata["autoreset_mode"] is SAME
     term, trunc = _run_until_both(venv, lambda t: np.ones(6, int), steps=12)
     assert term.any()
     term, trunc = _run_until_both(venv, lambda t: np.zeros(6, int), steps=9)
@@ -102,7 +108,9 @@ def test_same_step_autoreset_cliff():
 def test_same_step_autoreset_river():
     # Random moves, mostly climbing: out of the 1-15 m band or the banks (terminated, its last
     # observation past them, within the space's bounds), or the 6-step limit first.
-    venv = sg.make_vec("River-v0", num_envs=6, obs_mode="state", max_steps_in_episode=6)
+    venv = sg.make_vec(
+        "River-v0", num_envs=6, obs_mode="state", max_steps_in_episode=6, autoreset_mode=SAME
+    )
     assert venv.single_action_space == gym.spaces.MultiDiscrete([3, 3, 3, 3])
     assert venv.action_space.shape == (6, 4)
     rng = np.random.default_rng(0)
@@ -110,6 +118,57 @@ def test_same_step_autoreset_river():
     actions[:, :3, 0] = 0  # the first three envs climb
     term, trunc = _run_until_both(venv, lambda t: actions[t], steps=20)
     assert term.any() and trunc.any()
+
+
+def test_next_step_autoreset_cliff():
+    # NEXT_STEP (the default): an ended episode's step returns its own last observation; the
+    # env's next step ignores its action and resets it (reward 0, flags False, info masked).
+    venv = sg.make_vec("CliffCircular-v0", **CLIFF)
+    env, params = venv.env, venv.env_params
+    key = jax.random.key(0)  # the rules use no key
+    step_env = jax.jit(jax.vmap(lambda s, a: env.step_env(key, s, a, params)))
+    observe = jax.jit(jax.vmap(lambda s: env.get_obs(s, params)))
+    venv.reset(seed=1)
+    rng = np.random.default_rng(0)
+    pending, resets = np.zeros(6, bool), 0
+    for _ in range(16):
+        before, actions = venv.states, rng.integers(0, 5, 6)
+        obs, rew, term, trunc, info = venv.step(actions)
+        assert obs in venv.observation_space and "final_obs" not in info
+        exp_obs, exp_state, exp_rew, exp_term, _ = step_env(before, actions)
+        kept = ~pending
+        np.testing.assert_array_equal(obs[kept], np.asarray(exp_obs)[kept])
+        np.testing.assert_array_equal(rew[kept], np.asarray(exp_rew)[kept])
+        np.testing.assert_array_equal(term[kept], np.asarray(exp_term)[kept])
+        np.testing.assert_array_equal(trunc[kept], np.asarray(exp_state.time >= 4)[kept])
+        np.testing.assert_array_equal(info["_discount"], kept)
+        assert (rew[pending] == 0).all() and not (term | trunc)[pending].any()
+        assert (np.asarray(venv.states.time)[pending] == 0).all()  # fresh episodes
+        np.testing.assert_array_equal(obs[pending], np.asarray(observe(venv.states))[pending])
+        resets += pending.sum()
+        pending = term | trunc
+    assert resets >= 12  # every env ends within 4 steps: reset at least twice in 16
+
+
+def test_host_bytes_round_trip():
+    """The codec that carries states and outputs as one byte array, for every dtype kind the
+    envs use: host bytes -> traced leaves -> bytes give the same bytes and values back."""
+    tree = {
+        "bool": np.array([True, False, True]),
+        "float32": np.array([1.5, -np.inf, 3e-38], np.float32),
+        "int32": np.array(-7, np.int32),
+        "int8": np.array([-3, 127], np.int8),
+        "uint8": np.arange(5, dtype=np.uint8).reshape(5, 1),
+    }
+    codec = sg._Codec.of(tree)
+    assert [offset % 4 for offset, _ in codec.spans] == [0] * 5  # aligned views
+    buf = np.concatenate(codec.pack_host(tuple(jax.tree.leaves(tree))))
+    assert buf.shape == (codec.nbytes,) == (32,)
+    back = np.asarray(jax.jit(lambda b: codec.pack(codec.unpack(b)))(buf))
+    np.testing.assert_array_equal(back, buf)
+    for name, value in codec.unpack_host(back).items():
+        assert value.dtype == tree[name].dtype and value.shape == tree[name].shape
+        np.testing.assert_array_equal(value, tree[name])
 
 
 def _trajectory(venv, seed, n_steps=12):
@@ -122,16 +181,18 @@ def _trajectory(venv, seed, n_steps=12):
 
 
 def test_seeding():
-    a, b = (sg.make_vec("CliffCircular-v0", **CLIFF) for _ in range(2))
-    for x, y in zip(_trajectory(a, 7), _trajectory(b, 7), strict=True):
-        np.testing.assert_array_equal(x, y)
-    assert not np.array_equal(a.reset(seed=8)[0], b.reset(seed=7)[0])
+    for mode in (NEXT, SAME):
+        a, b = (sg.make_vec("CliffCircular-v0", autoreset_mode=mode, **CLIFF) for _ in range(2))
+        for x, y in zip(_trajectory(a, 7), _trajectory(b, 7), strict=True):
+            np.testing.assert_array_equal(x, y)
+        assert not np.array_equal(a.reset(seed=8)[0], b.reset(seed=7)[0])
     one = sg.make("CliffCircular-v0")
     first = [one.reset(seed=3)[0], one.step(2), one.reset()[0]]
-    again = [one.reset(seed=3)[0], one.step(2), one.reset()[0]]
+    again = [one.reset(seed=np.int64(3))[0], one.step(np.int64(2)), one.reset()[0]]
     np.testing.assert_array_equal(first[0], again[0])
     np.testing.assert_array_equal(first[2], again[2])
     assert first[1][1:] == again[1][1:]
+    assert one.np_random_seed == 3  # Gymnasium took it too, as a Python int
 
 
 def test_bad_input():
@@ -145,7 +206,9 @@ def test_bad_input():
     venv = sg.make_vec("CliffCircular-v0", **CLIFF)
     with pytest.raises(RuntimeError, match="before reset"):
         venv.step(np.zeros(6, int))
-    with pytest.raises(ValueError, match=re.escape("seed -1: expected None or an int in [0, 2**32)")):
+    with pytest.raises(
+        ValueError, match=re.escape("seed -1: expected None or an int in [0, 2**32)")
+    ):
         venv.reset(seed=-1)
     venv.reset(seed=0)
     with pytest.raises(ValueError, match=re.escape("shape (2,); expected shape (6,) (num_envs=6)")):
@@ -158,15 +221,49 @@ def test_bad_input():
     env.reset(seed=0)
     with pytest.raises(ValueError, match=re.escape("action -1 is out of the action space")):
         env.step(-1)
-    with pytest.raises(ValueError, match=re.escape("action [1, 2] has shape (2,); expected shape ()")):
+    with pytest.raises(
+        ValueError, match=re.escape("action [1, 2] has shape (2,); expected shape ()")
+    ):
         env.step([1, 2])
+    offered = (
+        "expected AutoresetMode.NEXT_STEP ('NextStep') or AutoresetMode.SAME_STEP ('SameStep')"
+    )
+    for bad in (gym.vector.AutoresetMode.DISABLED, "bogus"):
+        with pytest.raises(ValueError, match=re.escape(f"autoreset_mode {bad!r}: {offered}")):
+            sg.make_vec("CliffCircular-v0", autoreset_mode=bad, **CLIFF)
+
+
+def test_bad_reset_changes_nothing():
+    # A bad seed or option is refused before the reset: the episode goes on as if not called.
+    a, b = (sg.make("CliffCircular-v0") for _ in range(2))
+    for env in (a, b):
+        env.reset(seed=5)
+        env.step(0)
+    for seed in (np.float64(1.0), True, 2**32, [1, 2]):
+        with pytest.raises(ValueError, match=re.escape(f"seed {seed!r}: expected None or an int")):
+            a.reset(seed=seed)
+    with pytest.raises(ValueError, match="reset options"):
+        a.reset(seed=1, options={"x": 1})
+    for x, y in zip(a.step(0), b.step(0), strict=True):
+        np.testing.assert_array_equal(x, y)
 
 
 def test_registered_with_gymnasium():
     env = gym.make("synjax/CliffCircular-v0", max_steps_in_episode=10)
-    assert isinstance(env.unwrapped, sg.SynjaxEnv) and env.unwrapped.env_params.max_steps_in_episode == 10
-    venv = gym.make_vec("synjax/CliffCircular-v0", num_envs=2, vectorization_mode="vector_entry_point")
+    assert (
+        isinstance(env.unwrapped, sg.SynjaxEnv)
+        and env.unwrapped.env_params.max_steps_in_episode == 10
+    )
+    assert env.spec.max_episode_steps == 10  # the env's own limit, and no TimeLimit over it
+    assert (
+        gym.make("synjax/CliffCircular-v0", max_steps_in_episode=300).spec.max_episode_steps == 300
+    )
+    assert sg.make("River-v0", obs_mode="state").spec.max_episode_steps == 1000
+    venv = gym.make_vec(
+        "synjax/CliffCircular-v0", num_envs=2, vectorization_mode="vector_entry_point"
+    )
     assert isinstance(venv, sg.SynjaxVectorEnv) and venv.num_envs == 2
+    assert venv.spec.max_episode_steps == 128
 
 
 def test_core_does_not_import_gymnasium():
