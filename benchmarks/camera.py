@@ -1,7 +1,7 @@
 """The River camera's speed, both methods side by side in one run: frames/s and env steps/s.
 
     python benchmarks/camera.py [--envs 64] [--steps 20] [--rounds 3] [--size 64]
-                                [--encoder encoders/river-v0-64]
+                                [--encoder synjax/vision/encoders/river-v0-64]
     python benchmarks/camera.py --profile     # where a frame's time goes, per method
 
 For each camera method (`synjax.envs.river.render`: "profiles", the default, and "march", the
@@ -105,7 +105,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--steps", type=int, default=20)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--size", type=int, default=64)
-    ap.add_argument("--encoder", default="encoders/river-v0-64")
+    ap.add_argument("--encoder", default="synjax/vision/encoders/river-v0-64")
     ap.add_argument("--profile", action="store_true", help="time each method's stages instead")
     a = ap.parse_args(argv)
     if a.profile:

@@ -67,7 +67,7 @@ def parse(argv: list[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(description="The paper's next steps, measured")
     p.add_argument("--env", choices=("cliff", "river"), default="cliff")
     p.add_argument("--obs", choices=("state", "latent", "rgb"), default="state", help="river only")
-    p.add_argument("--encoder", default="encoders/river-v0-64", help="VAE encoder (latent obs)")
+    p.add_argument("--encoder", default="synjax/vision/encoders/river-v0-64", help="VAE encoder (latent obs)")
     p.add_argument("--demos", default=None, metavar="{scripted,human,PATH}",
                    help="default: human on CliffCircular, scripted on the river")  # fmt: skip
     p.add_argument("--expert-init", default=None, metavar="PATH",

@@ -8,7 +8,7 @@
 Evaluation every 5,000 steps, T_reward 4, no dedup, 50 scripted-pilot demonstrations of 50
 steps (or `--demos`), as in the paper; the best weights of every method are also evaluated on
 `River-heldout-v0` (generalisation, which the paper did not measure). Latent observations need a
-trained encoder (`python -m synjax.vision.train_vae --env River-v0 --out encoders/river-v0-64`).
+trained encoder (`python -m synjax.vision.train_vae --env River-v0 --out synjax/vision/encoders/river-v0-64`).
 Writes to `results/river_<obs>[_quick]` as `experiments/cliff_circular.py` does.
 
 Every run checkpoints, so a stopped experiment continues with `--resume` (`--methods ...
@@ -59,7 +59,7 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     pre = parser(spec_for("state", ""), 140_000)
     pre.add_argument("--obs", choices=("latent", "state", "rgb"), default="latent")
-    pre.add_argument("--encoder", default="encoders/river-v0-64", help="VAE encoder (latent obs)")
+    pre.add_argument("--encoder", default="synjax/vision/encoders/river-v0-64", help="VAE encoder (latent obs)")
     args = pre.parse_args(argv)
     spec = spec_for(args.obs, args.encoder)
     return run_experiment(spec, finish_args(spec, args))

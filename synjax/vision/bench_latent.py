@@ -1,6 +1,6 @@
 """Step rate of the `latent` observation mode vs `rgb` (same env, same image size).
 
-    python -m synjax.vision.bench_latent --encoder encoders/river-v0-64 [--envs 64] [--steps 50]
+    python -m synjax.vision.bench_latent --encoder synjax/vision/encoders/river-v0-64 [--envs 64] [--steps 50]
 
 Times a jitted `lax.scan` of `--steps` vmapped `env.step` calls over `--envs` envs with random
 actions (auto-reset included), after one compile-and-run, best of `--repeats`; and the same with

@@ -6,8 +6,15 @@ inner env's rules and renderer unchanged, then applies the encoder and returns t
 The encoder's parameters are a pytree field of the env params (`LatentEnvParams`), so they are
 traced like any other param (vmap/jit over them works; no retrace when they change).
 
-Build one with `synjax.make("River-v0", obs_mode="latent", encoder_path="encoders/...")`: the
-image size comes from the saved `VAEConfig`.
+Build one with `synjax.make("River-v0", obs_mode="latent")`, which uses the encoder shipped in
+the package (`RIVER_V0_ENCODER`), or with `encoder_path="..."` (a directory written by
+`python -m synjax.vision.train_vae`): the image size comes from the saved `VAEConfig`.
+
+The shipped encoder (`synjax/vision/encoders/river-v0-64`, package data) was trained on 2000
+64 x 64 camera frames of River-v0's `default` river (random resets, default world settings;
+docs/vision.md). It is the default for that river only: for River-heldout-v0, River-file-v0 or
+another `river`, `encoder_path` is required (pass `RIVER_V0_ENCODER` to use it there anyway, on
+frames it has not seen, or train one on that river).
 """
 
 from __future__ import annotations
@@ -22,6 +29,8 @@ from gymnax.environments import environment, spaces
 
 from synjax.envs.state_obs import StateObsEnv
 from synjax.vision.vae import VAEConfig, load_encoder, make_encoder
+
+RIVER_V0_ENCODER = Path(__file__).resolve().parent / "encoders" / "river-v0-64"
 
 
 @struct.dataclass
@@ -149,16 +158,21 @@ def make_latent(
     make_inner, encoder_path: str | Path | None, **kwargs: Any
 ) -> tuple[LatentObsEnv, LatentEnvParams]:
     """`make_inner(obs_mode="rgb", img_height=S, img_width=S, **kwargs)` wrapped in a
-    `LatentObsEnv` with the encoder saved at `encoder_path` (S is its image size).
+    `LatentObsEnv` with the encoder saved at `encoder_path` (S is its image size); None: the
+    shipped `RIVER_V0_ENCODER`, for River-v0's default river only (module docstring).
 
     Raises:
-        ValueError: no `encoder_path`, nothing at it, or image sides other than the encoder's.
+        ValueError: no `encoder_path` for another river, nothing at it, or image sides other
+            than the encoder's.
     """
     if encoder_path is None:
-        raise ValueError(
-            "obs_mode='latent' needs encoder_path='...' (a directory written by "
-            "`python -m synjax.vision.train_vae`, e.g. encoders/river-v0-64)"
-        )
+        if kwargs.get("river", "default") != "default" or kwargs.get("river_path") is not None:
+            raise ValueError(
+                "obs_mode='latent' for a river other than River-v0's default needs "
+                "encoder_path='...' (a directory written by `python -m synjax.vision.train_vae`; "
+                f"the shipped {RIVER_V0_ENCODER} was trained on River-v0's default river)"
+            )
+        encoder_path = RIVER_V0_ENCODER
     path = Path(encoder_path)
     if not path.is_dir():
         raise ValueError(f"encoder_path {str(path)!r} does not exist or is not a directory")

@@ -1,6 +1,6 @@
 """Train the VAE on frames from random resets and save its encoder.
 
-    python -m synjax.vision.train_vae --env River-v0 --out encoders/river-v0-64 \\
+    python -m synjax.vision.train_vae --env River-v0 --out synjax/vision/encoders/river-v0-64 \\
         [--preset default|paper] [--n-frames 2000] [--epochs N] [--seed S]
 
 Collects `--n-frames` camera images from random resets of the env (the paper's recipe: one

@@ -55,8 +55,8 @@ def test_make_builds_the_wrapper(latent, encoder_dir):
 
 
 def test_missing_encoder_path_raises(tmp_path):
-    with pytest.raises(ValueError, match="encoder_path"):
-        synjax.make("River-v0", obs_mode="latent")
+    with pytest.raises(ValueError, match="encoder_path"):  # River-v0's own: the shipped one
+        synjax.make("River-heldout-v0", obs_mode="latent")
     with pytest.raises(ValueError, match="does not exist"):
         synjax.make("River-v0", obs_mode="latent", encoder_path=str(tmp_path / "nope"))
     with pytest.raises(ValueError, match="only used with obs_mode='latent'"):
