@@ -5,17 +5,21 @@ a Python loop of `step` calls with random actions drawn in NumPy (`rng.integers(
 step, the same cost on both sides), numpy arrays out.
 
 * adapter: `make_vec("CliffCircular-v0", num_envs=n)` (one jitted, vmapped call per step for the
-  whole batch, SAME_STEP auto-reset) and, for batch 1, also the single env `make(...)` (one
-  jitted call per step, `reset()` by the loop when an episode ends).
+  whole batch, SAME_STEP auto-reset here, as the reference's) and, for batch 1, also the single
+  env `make(...)` (one jitted call per step, `reset()` by the loop when an episode ends).
 * reference: the NumPy CliffCircular as a `gymnasium.Env` (`cliff_gymnasium_np.py`, under
   `TimeLimit`) in `gymnasium.vector.SyncVectorEnv` with the same SAME_STEP auto-reset, and,
   for batch 1, the plain env in the same loop as the single adapter env.
+* Stable-Baselines3 (the `sb3` extra, when installed; `--sb3-steps 0` skips it): PPO with its
+  defaults (`MlpPolicy`, one env, n_steps 2048, torch on the CPU with one thread) learning
+  `--sb3-steps` steps on `make("CliffCircular-v0")` and on the reference env, end to end (the
+  rollouts and the updates), the two sides alternating, each side's best of `--repeats`.
 
 Each rate is the best of `--repeats` runs of at least `--seconds` each, after a warm-up; the
 adapter's compile time (its first reset and step) is reported apart.
 
-    python benchmarks/gymnasium_adapter.py                         # batch 1, 64, 1024
-    python benchmarks/gymnasium_adapter.py --batch-sizes 1,16,256,4096 --seconds 1
+    python benchmarks/gymnasium_adapter.py                         # batch 1, 64, 1024, and SB3
+    python benchmarks/gymnasium_adapter.py --batch-sizes 1,16,256,4096 --seconds 1 --sb3-steps 0
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from pathlib import Path
 import gymnasium as gym
 import jax
 import numpy as np
+from gymnasium.vector import AutoresetMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # benchmarks/, for the reference env
 from cliff_gymnasium_np import make_cliff_gym  # noqa: E402
@@ -107,7 +112,7 @@ def measure(kind: str, batch: int, seconds: float, repeats: int) -> Row:
         ours.reset(seed=0)
         ours.step(0)
     else:
-        ours = make_vec(ENV_ID, num_envs=batch)
+        ours = make_vec(ENV_ID, num_envs=batch, autoreset_mode=AutoresetMode.SAME_STEP)
         ours.reset(seed=0)
         ours.step(np.zeros(batch, np.int64))
     compile_s = time.perf_counter() - t0
@@ -118,13 +123,42 @@ def measure(kind: str, batch: int, seconds: float, repeats: int) -> Row:
     else:
         ours.reset(seed=0)
         ref = gym.vector.SyncVectorEnv(
-            [make_cliff_gym] * batch, autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+            [make_cliff_gym] * batch, autoreset_mode=AutoresetMode.SAME_STEP
         )
         ref.reset(seed=0)
         run_ours, run_ref = vector_loop(ours, rng), vector_loop(ref, rng)
     adapter = best_rate(run_ours, batch, seconds, repeats)
     reference = best_rate(run_ref, batch, seconds, repeats)
     return Row(kind, batch, adapter, compile_s, reference)
+
+
+def sb3_rates(steps: int, repeats: int) -> tuple[float, float, str] | None:
+    """(SB3 PPO steps/s on the adapter's env, on the reference env, versions) learning `steps`
+    steps with SB3's defaults, each side's best of `repeats` runs, the sides alternating; None
+    without stable-baselines3."""
+    try:
+        import stable_baselines3
+        import torch
+        from stable_baselines3 import PPO
+    except ImportError:
+        return None
+    torch.set_num_threads(1)  # as benchmarks/train_throughput.py: the cores stay XLA's
+
+    def rate(env: gym.Env) -> float:
+        model = PPO("MlpPolicy", env, seed=0, device="cpu")
+        t0 = time.perf_counter()
+        model.learn(total_timesteps=steps)
+        return model.num_timesteps / (time.perf_counter() - t0)
+
+    ours = make(ENV_ID)
+    ours.reset(seed=0)
+    ours.step(0)  # compiled before the timing, as the other rows
+    best = {"adapter": 0.0, "reference": 0.0}
+    for _ in range(repeats):
+        best["adapter"] = max(best["adapter"], rate(ours))
+        best["reference"] = max(best["reference"], rate(make_cliff_gym()))
+    versions = f"stable-baselines3 {stable_baselines3.__version__}, torch {torch.__version__}"
+    return best["adapter"], best["reference"], versions
 
 
 def format_table(rows: Sequence[Row]) -> str:
@@ -157,6 +191,9 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
     )
     p.add_argument("--seconds", type=float, default=0.5, help="least duration of a timed run")
     p.add_argument("--repeats", type=int, default=3, help="timed runs; the best is reported")
+    p.add_argument(
+        "--sb3-steps", type=int, default=8192, help="steps of each SB3 PPO run (0: no SB3 rows)"
+    )
     args = p.parse_args(argv)
     print(
         f"jax {jax.__version__}, gymnasium {gym.__version__}, backend {jax.default_backend()} "
@@ -172,6 +209,15 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
             rows.append(measure(kind, b, args.seconds, args.repeats))
             print(f"  {kind} batch {b}: done", flush=True)
     print(format_table(rows))
+    sb3 = sb3_rates(args.sb3_steps, args.repeats) if args.sb3_steps > 0 else None
+    if sb3 is not None:
+        ours, reference, versions = sb3
+        print(f"\nSB3 PPO (defaults, 1 env, {args.sb3_steps} steps, {versions}):\n")
+        print("| env | SB3 PPO steps/s | adapter / reference |\n|---|---:|---:|")
+        print(f'| `make("{ENV_ID}")` | {ours:,.0f} | {ours / reference:.2f}x |')
+        print(f"| the reference `gymnasium.Env` | {reference:,.0f} | - |")
+    elif args.sb3_steps > 0:
+        print("(no SB3 rows: stable-baselines3 is not installed; pip install 'synjax[sb3]')")
     print(
         f"{time.perf_counter() - t0:.0f} s in all; load average {os.getloadavg()[0]:.2f} at the end"
     )

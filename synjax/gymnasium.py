@@ -415,8 +415,9 @@ class _Program:
         key = jax.eval_shape(jax.random.wrap_key_data, key)
         shapes = jax.eval_shape(functools.partial(program, env), params, key, states, *inputs)
         self.outputs = _Codec.of(shapes[2])
-        self._call = _compiled(program, env, carry, self.inputs, self.outputs)
-        self.params = jax.device_put(params)
+        leaves, treedef = jax.tree.flatten(params)
+        self._call = _compiled(program, env, treedef, carry, self.inputs, self.outputs)
+        self.params = tuple(jax.device_put(leaves))  # flattened once: a step flattens a tuple
 
     def __call__(self, carry: np.ndarray, *inputs: Any) -> tuple[np.ndarray, Any, Any]:
         """(next carry, outputs as read-only numpy views, side) from `carry` and `inputs`."""
@@ -429,12 +430,19 @@ class _Program:
 
 @functools.lru_cache(maxsize=64)
 def _compiled(
-    program: Callable[..., Any], env: Any, carry: _Codec, inputs: _Codec, outputs: _Codec
+    program: Callable[..., Any],
+    env: Any,
+    params_def: Any,
+    carry: _Codec,
+    inputs: _Codec,
+    outputs: _Codec,
 ) -> Callable[..., Any]:
-    """The jitted `(params, bytes) -> (bytes, side)` of `program` for `env`, shared by every
-    adapter of that env (one compile per env, program and shapes)."""
+    """The jitted `(params' leaves, bytes) -> (bytes, side)` of `program` for `env` (`params_def`
+    the params' treedef), shared by every adapter of that env (one compile per env, program
+    and shapes)."""
 
-    def run(params, buf):
+    def run(param_leaves, buf):
+        params = params_def.unflatten(param_leaves)
         key_data, states = carry.unpack(buf[: carry.nbytes])
         args = inputs.unpack(buf[carry.nbytes :])
         key = jax.random.wrap_key_data(key_data)
