@@ -3,9 +3,13 @@
 # checkout, it trains a tiny default job and steps River-v0's latent mode (the shipped VAE
 # encoder, package data) from another folder. Cheap: the venv sees the checkout venv's installed
 # dependencies through one path line (not that venv's .pth files, so not the editable synjax),
-# the wheel goes in with --no-deps, and nothing is downloaded but the wheel build's setuptools.
+# the wheel goes in with --no-deps, nothing is downloaded but the wheel build's setuptools, and
+# the two checks run side by side (one core each).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+# XLA without its costly LLVM optimisations, as the test suite (tests/conftest.py): these
+# programs run for a moment, and their compiles are most of this check's time
+export JAX_DISABLE_MOST_OPTIMIZATIONS="${JAX_DISABLE_MOST_OPTIMIZATIONS:-1}"
 tmp="$(mktemp -d)"
 trap 'rm -rf "$tmp"' EXIT
 start=$SECONDS; lap() { echo "wheel: $1 at $((SECONDS - start)) s" >&2; }
@@ -17,7 +21,7 @@ site=$("$tmp/venv/bin/python" -c 'import sysconfig; print(sysconfig.get_paths()[
 echo "$deps" >"$site/checkout-venv-deps.pth"
 .venv/bin/python -m pip --python "$tmp/venv/bin/python" install --no-deps --quiet "$wheel"
 lap installed; mkdir "$tmp/elsewhere" && cd "$tmp/elsewhere"
-"$tmp/venv/bin/python" - "$wheel" <<'PY'
+"$tmp/venv/bin/python" - "$wheel" >"$tmp/latent.log" 2>&1 <<'PY' &
 import sys
 import zipfile
 from pathlib import Path
@@ -39,7 +43,10 @@ obs, state, reward, terminated, truncated, _ = jax.jit(env.step)(jax.random.key(
 assert obs.shape == (128,) and bool(jax.numpy.isfinite(obs).all()), obs
 print(f"wheel: {len(shipped)} encoder files; River-v0 latent step from {Path.cwd()}: reward {float(reward):.3f}")
 PY
+latent=$!
 "$tmp/venv/bin/python" -m synjax.train --run-dir "$tmp/elsewhere/run" --total-steps 2048 --eval-interval 2048 \
   --n-seeds 1 >"$tmp/train.log" 2>&1 || { cat "$tmp/train.log"; exit 1; }
 test -s "$tmp/elsewhere/run/metrics.csv" || { cat "$tmp/train.log"; echo "ci: no metrics.csv" >&2; exit 1; }
+wait "$latent" || { cat "$tmp/latent.log"; exit 1; }
+cat "$tmp/latent.log"
 echo "wheel: default job (2048 steps, 1 seed, one evaluation) trained from $tmp/elsewhere; $((SECONDS - start)) s in all"

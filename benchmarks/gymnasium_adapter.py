@@ -185,9 +185,9 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument(
         "--batch-sizes",
-        type=lambda s: [int(x) for x in s.split(",")],
+        type=lambda s: [int(x) for x in s.split(",") if x],
         default=[1, 64, 1024],
-        help="comma-separated numbers of parallel envs (batch 1 adds the single-env row)",
+        help="comma-separated numbers of parallel envs (batch 1 adds the single-env row; '' none)",
     )
     p.add_argument("--seconds", type=float, default=0.5, help="least duration of a timed run")
     p.add_argument("--repeats", type=int, default=3, help="timed runs; the best is reported")

@@ -215,7 +215,7 @@ def _fast_discrete(action: Any, space: gym_spaces.Space) -> np.ndarray | None:
         isinstance(space, gym_spaces.Discrete)
         and isinstance(action, int | np.integer)
         and not isinstance(action, bool)
-        and 0 <= action - space.start < space.n
+        and 0 <= int(action) - int(space.start) < int(space.n)  # Python ints: no overflow
     ):
         return np.array(action, np.int32)
     return None
