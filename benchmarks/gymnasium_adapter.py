@@ -14,6 +14,9 @@ step, the same cost on both sides), numpy arrays out.
   defaults (`MlpPolicy`, one env, n_steps 2048, torch on the CPU with one thread) learning
   `--sb3-steps` steps on `make("CliffCircular-v0")` and on the reference env, end to end (the
   rollouts and the updates), the two sides alternating, each side's best of `--repeats`.
+* `--compile-cache`: the first `reset` and `step` of `make("River-v0", obs_mode="rgb")` (the
+  camera: the longest compile) in two fresh processes sharing a new persistent compilation
+  cache (`synjax.runner.use_compilation_cache`): the first compiles and stores, the second loads.
 
 Each rate is the best of `--repeats` runs of at least `--seconds` each, after a warm-up; the
 adapter's compile time (its first reset and step) is reported apart.
@@ -28,7 +31,9 @@ import argparse
 import dataclasses
 import os
 import platform
+import subprocess
 import sys
+import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -161,6 +166,33 @@ def sb3_rates(steps: int, repeats: int) -> tuple[float, float, str] | None:
     return best["adapter"], best["reference"], versions
 
 
+FIRST_STEP = """
+import sys, time
+t0 = time.perf_counter()
+from synjax.runner import use_compilation_cache
+use_compilation_cache(sys.argv[1])
+from synjax.gymnasium import make
+env = make("River-v0", obs_mode="rgb")
+t1 = time.perf_counter()
+env.reset(seed=0)
+env.step(env.action_space.sample())
+print(f"{t1 - t0:.2f} {time.perf_counter() - t1:.2f}")
+"""
+
+
+def compile_cache_times() -> list[tuple[float, float]]:
+    """(import and make s, first reset and step s) of River rgb in two fresh processes that
+    share a new persistent compilation cache."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+        command = [sys.executable, "-c", FIRST_STEP, cache]
+        runs = [
+            subprocess.run(command, env=env, check=True, capture_output=True, text=True)
+            for _ in range(2)
+        ]
+    return [tuple(float(x) for x in run.stdout.split()) for run in runs]
+
+
 def format_table(rows: Sequence[Row]) -> str:
     """A Markdown table of the rows."""
     lines = [
@@ -194,6 +226,9 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
     p.add_argument(
         "--sb3-steps", type=int, default=8192, help="steps of each SB3 PPO run (0: no SB3 rows)"
     )
+    p.add_argument(
+        "--compile-cache", action="store_true", help="River rgb's first step, cold and cached"
+    )
     args = p.parse_args(argv)
     print(
         f"jax {jax.__version__}, gymnasium {gym.__version__}, backend {jax.default_backend()} "
@@ -218,6 +253,13 @@ def main(argv: Sequence[str] | None = None) -> list[Row]:
         print(f"| the reference `gymnasium.Env` | {reference:,.0f} | - |")
     elif args.sb3_steps > 0:
         print("(no SB3 rows: stable-baselines3 is not installed; pip install 'synjax[sb3]')")
+    if args.compile_cache:
+        (make_cold, cold), (make_warm, warm) = compile_cache_times()
+        print(
+            f"\nRiver-v0 rgb, first reset and step in a fresh process: {cold:.2f} s compiling "
+            f"into a new persistent cache, {warm:.2f} s loading from it (import and make: "
+            f"{make_cold:.2f} s, {make_warm:.2f} s)"
+        )
     print(
         f"{time.perf_counter() - t0:.0f} s in all; load average {os.getloadavg()[0]:.2f} at the end"
     )
