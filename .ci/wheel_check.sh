@@ -11,7 +11,10 @@ cd "$(dirname "$0")/.."
 # programs run for a moment, and their compiles are most of this check's time
 export JAX_DISABLE_MOST_OPTIMIZATIONS="${JAX_DISABLE_MOST_OPTIMIZATIONS:-1}"
 tmp="$(mktemp -d)"
-trap 'rm -rf "$tmp"' EXIT
+# setuptools builds in the tree (build/, synjax.egg-info/): remove those this check creates
+made=""
+for d in build synjax.egg-info; do [ -e "$d" ] || made="$made $PWD/$d"; done
+trap 'rm -rf "$tmp" $made' EXIT
 start=$SECONDS; lap() { echo "wheel: $1 at $((SECONDS - start)) s" >&2; }
 .venv/bin/python -m pip wheel --no-deps --quiet -w "$tmp/dist" .
 wheel=$(ls "$tmp"/dist/synjax-*.whl); lap built
