@@ -22,10 +22,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from PIL import Image
-from river_pictures import POSES, bridge_poses, grid, pose_state
 
 import synjax
 from synjax.envs.river.render import Renderer
+from synjax.experiment.river_frames import POSES, bridge_poses, grid, pose_state
 
 ROOT = Path(__file__).resolve().parents[1]
 

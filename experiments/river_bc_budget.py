@@ -23,7 +23,6 @@ import sys
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 
 N_TRAJ, TRAJ_LEN, N_FIT = 50, 50, 40  # the paper's dataset shape; trajectories fitted in the split
@@ -32,6 +31,8 @@ N_TRAJ, TRAJ_LEN, N_FIT = 50, 50, 40  # the paper's dataset shape; trajectories 
 def budget_rows(env_id: str, obs_mode: str, widths, epochs, n_eval: int, eval_steps: int | None,
                 seed: int, mistakes: bool) -> list[dict]:
     """One row per (width, epochs): split and full-data accuracies, evaluation of the latter."""
+    import jax
+
     import synjax
     from synjax.agents.bc import action_match, demo_obs, evaluate_expert, fit_expert
     from synjax.data.river_demonstrator import generate_river_demonstrations

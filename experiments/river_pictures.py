@@ -21,39 +21,10 @@ from PIL import Image
 
 import synjax
 from synjax.envs.river import follower_action, render_topdown, write_episode_media
+from synjax.experiment.river_frames import POSES, bridge_poses, grid, pose_state
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / ".." / "shared" / "data" / "river_spline_train.json"
-
-# (centreline index as a fraction of the loop, height above water, yaw offset from the tangent,
-# metres back from the point): a mix of low and high, straight and turning, and the bridges.
-POSES = [
-    (0.02, 2.0, 0.0, 0.0),
-    (0.15, 5.0, 0.0, 0.0),
-    (0.30, 12.0, 15.0, 0.0),
-    (0.45, 3.0, -20.0, 0.0),
-    (0.60, 8.0, 0.0, 0.0),
-    (0.80, 1.5, 10.0, 0.0),
-]
-
-
-def pose_state(env, frac=None, alt=3.0, yaw_off=0.0, back=0.0, index=None):
-    r = env.river
-    i = int(round(frac * env.n_segments)) % env.n_segments if index is None else index
-    t = r.tangents[i, [0, 2]] / np.linalg.norm(r.tangents[i, [0, 2]])
-    p = r.points[i, [0, 2]] - back * t
-    return env.make_state(p[0], p[1], alt, np.degrees(np.arctan2(t[0], t[1])) + yaw_off)
-
-
-def grid(images, cols):
-    h, w, _ = images[0].shape
-    rows = -(-len(images) // cols)
-    out = np.full((rows * (h + 4) - 4, cols * (w + 4) - 4, 3), 255, np.uint8)
-    for k, img in enumerate(images):
-        r, c = divmod(k, cols)
-        out[r * (h + 4) : r * (h + 4) + h, c * (w + 4) : c * (w + 4) + w] = img
-    return out
-
 
 def follower_lap(env, seed=0, steps=1000):
     """A follower episode from a reset: states (T, ...) up to the end, and the return."""
@@ -86,15 +57,6 @@ def render_states(env, states, size):
         chunk = jax.tree.map(lambda x, a=start: x[a : a + 64], states)
         out.append(np.asarray(f(chunk)))
     return np.concatenate(out)
-
-
-def bridge_poses(env):
-    poses = []
-    for b in env.river.bridges:
-        mid = (b.deck_bottom + b.deck_top) / 2
-        poses.append(pose_state(env, index=b.index, alt=b.deck_bottom - 2.5, back=10.0))
-        poses.append(pose_state(env, index=b.index, alt=mid + 1.0, back=9.0, yaw_off=12.0))
-    return poses
 
 
 def main():

@@ -21,14 +21,7 @@ import argparse
 import sys
 import time
 
-import jax
-import jax.numpy as jnp
 import numpy as np
-
-from synjax.agents import bc
-from synjax.agents.config import TrainConfig
-from synjax.agents.networks import apply_rows
-from synjax.agents.synergy import load_demos_for
 
 
 def main(argv=None) -> int:
@@ -39,6 +32,15 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if not 0 <= args.keys[0] < args.keys[1]:
         ap.error(f"--keys {args.keys[0]} {args.keys[1]}: expected 0 <= FIRST < END")
+    # JAX and synjax after the arguments, so that a mistake in them is told at once.
+    import jax
+    import jax.numpy as jnp
+
+    from synjax.agents import bc
+    from synjax.agents.config import TrainConfig
+    from synjax.agents.networks import apply_rows
+    from synjax.agents.synergy import load_demos_for
+
     config = TrainConfig(env_id="River-v0", env_kwargs=("obs_mode=rgb",), n_demo_episodes=50,
                          torso="cnn", seed=args.demo_seed)  # the experiment's demonstrations
     env, params = config.make_env()

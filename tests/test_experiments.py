@@ -1,32 +1,39 @@
-"""The experiment scripts that run in seconds: `experiments/river_bc_budget.py` (and the
-argument checks of `experiments/river_rgb_expert_keys.py`), and the
-synergy experiments' options (`experiments/cliff_circular.py` on a few updates)."""
+"""The experiment scripts that run in seconds, end to end in a process of their own:
+`experiments/river_bc_budget.py` and the argument checks of it and of
+`experiments/river_rgb_expert_keys.py`; and the synergy experiments' options (the
+CliffCircular experiment, `synjax.experiment.cliff_circular`, on a few updates)."""
 
 from __future__ import annotations
 
+import ast
 import json
 import re
 import shutil
+import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-import cliff_circular  # noqa: E402
-import river_bc_budget  # noqa: E402
-import river_rgb_expert_keys  # noqa: E402
+from synjax.experiment import cliff_circular
+from synjax.runner import read_metrics_csv
 
-from synjax.runner import read_metrics_csv  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def script(name: str, *args: str) -> subprocess.CompletedProcess:
+    """`python experiments/<name>.py ARGS` from the repository's root."""
+    command = [sys.executable, str(ROOT / "experiments" / f"{name}.py"), *args]
+    return subprocess.run(command, capture_output=True, text=True, cwd=ROOT)
 
 
 @pytest.mark.slow  # about 50 s: the script end to end (its argument checks below stay fast)
 def test_river_bc_budget_writes_one_row_per_budget(tmp_path):
     out = tmp_path / "budget"
-    args = ["--widths", "8", "--epochs", "1", "3", "--n-eval", "3", "--eval-steps", "20",
-            "--out", str(out)]  # fmt: skip
-    assert river_bc_budget.main(args) == 0
+    args = [*"--widths 8 --epochs 1 3 --n-eval 3 --eval-steps 20".split(), "--out", str(out)]
+    done = script("river_bc_budget", *args)
+    assert done.returncode == 0, done.stderr[-3000:]
     saved = json.loads((out / "results.json").read_text())
     rows = saved["rows"]
     assert saved["total_wall_time_s"] > 0
@@ -40,30 +47,30 @@ def test_river_bc_budget_writes_one_row_per_budget(tmp_path):
     md = (out / "results.md").read_text()
     assert md.count("| (8, 8) |") == 2
     assert "python experiments/river_bc_budget.py --widths 8" in md
-    assert sum(line.startswith("total wall time: ") and line.endswith(" s")
-               for line in md.splitlines()) == 1  # fmt: skip
+    lines = md.splitlines()
+    assert sum(ln.startswith("total wall time: ") and ln.endswith(" s") for ln in lines) == 1
 
 
 @pytest.mark.parametrize("bad", [["--epochs", "0"], ["--widths", "-4"], ["--n-eval", "0"]])
-def test_river_bc_budget_rejects_bad_values(bad, capsys):
-    with pytest.raises(SystemExit):
-        river_bc_budget.main(bad)
-    assert bad[0] in capsys.readouterr().err
+def test_river_bc_budget_rejects_bad_values(bad):
+    done = script("river_bc_budget", *bad)
+    assert done.returncode == 2 and bad[0] in done.stderr.splitlines()[-1], done.stderr
 
 
 @pytest.mark.parametrize("keys", [["3", "1"], ["-1", "2"], ["2", "2"]])
-def test_river_rgb_expert_keys_rejects_an_empty_or_negative_range(keys, capsys):
-    with pytest.raises(SystemExit):
-        river_rgb_expert_keys.main(["--keys", *keys])
-    assert f"--keys {keys[0]} {keys[1]}" in capsys.readouterr().err
+def test_river_rgb_expert_keys_rejects_an_empty_or_negative_range(keys):
+    done = script("river_rgb_expert_keys", "--keys", *keys)
+    assert done.returncode == 2, done.stderr
+    last = done.stderr.splitlines()[-1]
+    assert last.endswith(f"error: --keys {keys[0]} {keys[1]}: expected 0 <= FIRST < END"), last
 
 
 def test_experiment_chunk_updates_is_kept_on_resume(tmp_path, capsys):
     """`--chunk-updates` sets the updates between checkpoints; a resumed sweep keeps its own
     without the flag and refuses another value, naming both."""
     out = tmp_path / "cliff"
-    args = ["--methods", "ppo", "--seeds", "1", "--steps", "2048", "--train-only",
-            "--no-compile-cache", "--out", str(out)]  # fmt: skip
+    args = "--methods ppo --seeds 1 --steps 2048 --train-only --no-compile-cache".split()
+    args += ["--out", str(out)]
     assert cliff_circular.main([*args, "--chunk-updates", "1"]) == 0
     saved = json.loads((out / "sweep.json").read_text())["configs"]["ppo"]
     assert saved["chunk_updates"] == 1
@@ -71,7 +78,9 @@ def test_experiment_chunk_updates_is_kept_on_resume(tmp_path, capsys):
     assert cliff_circular.main([*args, "--resume"]) == 0  # the sweep's 1, not the default 10
     capsys.readouterr()
     assert cliff_circular.main([*args, "--resume", "--chunk-updates", "2"]) == 2
-    assert re.fullmatch(r"error: --chunk-updates 2: .* chunks of 1 updates.*\n", capsys.readouterr().err)
+    assert re.fullmatch(
+        r"error: --chunk-updates 2: .* chunks of 1 updates.*\n", capsys.readouterr().err
+    )
 
 
 # Under pytest the backend has often started already (other tests), with one CPU device.
@@ -80,7 +89,8 @@ def test_pieces_of_an_experiment_merge_into_one(tmp_path, capsys):
     """Two one-seed pieces (`--seed-offset 0` and `1`) joined with `--merge`: the seeds side by
     side, the best weights those of the piece whose evaluation peaked, the wall times summed;
     pieces of other configurations or with a gap between their seeds are refused."""
-    common = ["--seeds", "1", "--steps", "10240", "--no-argmax", "--compile-cache", str(tmp_path / "xla")]
+    common = "--seeds 1 --steps 10240 --no-argmax".split()
+    common += ["--compile-cache", str(tmp_path / "xla")]
     pieces = [tmp_path / f"seeds{k}" for k in (0, 1)]
     for k, piece in enumerate(pieces):
         assert cliff_circular.main([*common, "--seed-offset", str(k), "--out", str(piece)]) == 0
@@ -90,7 +100,9 @@ def test_pieces_of_an_experiment_merge_into_one(tmp_path, capsys):
     parts = [json.loads((p / "results.json").read_text()) for p in pieces]
     assert saved["seeds"] == {"offset": 0, "count": 2} and saved["config"]["n_seeds"] == 2
     assert saved["total_wall_time_s"] == pytest.approx(sum(p["total_wall_time_s"] for p in parts))
-    assert saved["w3_switched"]["ppo_dynamic_bc"] == [p["w3_switched"]["ppo_dynamic_bc"][0] for p in parts]
+    assert saved["w3_switched"]["ppo_dynamic_bc"] == [
+        p["w3_switched"]["ppo_dynamic_bc"][0] for p in parts
+    ]
     for label, f in saved["final_eval"].items():
         evals = [p["final_eval"][label]["best_eval_during_training"] for p in parts]
         k = int(np.argmax(evals))
@@ -108,6 +120,46 @@ def test_pieces_of_an_experiment_merge_into_one(tmp_path, capsys):
     sweep = json.loads((other / "sweep.json").read_text())
     sweep["configs"]["ppo"]["lr"] *= 2
     (other / "sweep.json").write_text(json.dumps(sweep))
-    assert cliff_circular.main(["--merge", str(pieces[0]), str(other), "--out", str(tmp_path / "m3")]) == 2
+    m3 = ["--merge", str(pieces[0]), str(other), "--out", str(tmp_path / "m3")]
+    assert cliff_circular.main(m3) == 2
     err = capsys.readouterr().err
     assert "other configurations" in err and "Traceback" not in err and err.count("\n") == 1
+
+
+def test_the_cliff_circular_script_runs_the_package_experiment(tmp_path):
+    """`experiments/cliff_circular.py` (which benchmarks/experiment_time.py runs) is the
+    package's experiment: a mistake in its arguments is one line and status 2."""
+    done = script("cliff_circular", "--merge", str(tmp_path), "--out", str(tmp_path / "out"))
+    assert done.returncode == 2, done.stderr[-3000:]
+    assert done.stderr.startswith(f"error: --merge {tmp_path}: expected a piece's")
+    assert done.stderr.count("\n") == 1 and list(tmp_path.iterdir()) == []
+
+
+def test_river_and_next_steps_refuse_a_folder_without_results(tmp_path, capsys):
+    """Their `--merge` and `--replot` read finished results: an empty folder is one line."""
+    from synjax.experiment import next_steps, river
+
+    out = str(tmp_path / "out")
+    assert river.main(["--obs", "state", "--merge", str(tmp_path), "--out", out]) == 2
+    assert capsys.readouterr().err.startswith(f"error: --merge {tmp_path}: expected a piece's")
+    assert next_steps.main(["--replot", "--out", str(tmp_path)]) == 2
+    assert capsys.readouterr().err == (
+        f"error: --replot: no results.json in {tmp_path} (run the experiment there first)\n"
+    )
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_no_script_imports_a_sibling_and_no_test_touches_sys_path():
+    """What the experiments share lives in the package: a script under experiments/ imports
+    none of the others, and no test reaches them through `sys.path`."""
+    scripts = {p.stem for p in (ROOT / "experiments").glob("*.py")}
+    siblings = []
+    for path in (ROOT / "experiments").glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module]
+            siblings += [f"{path.name}: {n}" for n in names if n.split(".")[0] in scripts]
+    assert not siblings, siblings
+    touching = [p.name for p in (ROOT / "tests").rglob("*.py") if "sys.path" in p.read_text()]
+    assert touching == [Path(__file__).name], touching  # this test's own words only

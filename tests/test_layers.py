@@ -20,7 +20,7 @@ RANK = {
     "data": 2,
     "agents": 3,
     "runner": 4,
-    "train": 5, "gymnasium": 5, "teleop": 5,
+    "train": 5, "gymnasium": 5, "teleop": 5, "experiment": 5,
 }  # fmt: skip
 # Inside a layer that is a package of modules with one purpose each, the same rule among them.
 SUB_RANK = {

@@ -313,8 +313,7 @@ def test_a_foreign_folder_among_the_checkpoints_is_never_deleted(four_updates, t
 def test_an_experiment_never_clears_a_training_run(four_updates, tmp_path, capsys):
     """`--out` of an experiment that is a `synjax.train` run directory is refused, nothing
     removed; the experiment's own results folder is cleared, saying what."""
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-    import cliff_circular
+    from synjax.experiment import cliff_circular
 
     root, _, _ = four_updates
     victim = tmp_path / "victim"

@@ -22,8 +22,6 @@ from synjax.runner import (
     run_sweep,
 )
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "experiments"))
-
 BASE = TrainConfig(
     env_id="CliffCircular-v0", total_steps=6 * 512, n_envs=8, rollout_steps=512,
     minibatch_size=128, update_epochs=2, n_seeds=2, eval_interval=1024, n_eval_episodes=4,
@@ -117,7 +115,7 @@ def test_switches_do_what_the_methods_say(sweep):
 def test_static_bc_is_read_off_ppo_static_bc(sweep):
     """The experiments' shortcut: static_bc's run equals the static expert inside
     ppo_static_bc's run of the same seed (same keys, demonstrations, evaluations)."""
-    from synergy_experiment import static_expert_of
+    from synjax.experiment import static_expert_of
 
     derived = static_expert_of(sweep.runs["ppo_static_bc"], CONFIGS["static_bc"])
     trained = sweep.runs["static_bc"]
@@ -316,9 +314,9 @@ def test_sweep_rejects_configs_that_differ_in_the_program():
 def test_trajectory_figure_draws_each_run(tmp_path):
     """The river's trajectory figure from two policies on the state river (a short flight)."""
     import jax.numpy as jnp
-    from synergy_experiment import Spec, trajectory_figure, trajectory_paths
 
     import synjax
+    from synjax.experiment import Spec, trajectory_figure, trajectory_paths
 
     env, params = synjax.make("River-v0", obs_mode="state")
     spec = Spec(name="t", title="River", env_id="River-v0", base={}, paper={},
