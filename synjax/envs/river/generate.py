@@ -64,7 +64,6 @@ from synjax.envs.river.world import MAX_WORLD_CELLS, WORLD_MARGIN_M
 # The circle the drone flies at 1 m a step and 10 degrees a step (its 1 m chords turn 10 deg).
 TURN_RADIUS_M = FORWARD_STEP / (2 * math.sin(math.radians(YAW_STEP_DEG / 2)))
 SPLINE_SAMPLES_PER_SPAN = 32  # curvature samples per span of the centreline spline
-CONSTRUCTION_SAFETY = 1.0  # the curvature budget's bound is this much above the need
 MAX_LOOP_SHAPE = 0.3  # deeper lobes pinch the loop toward its centre
 MAX_ANGLE_JITTER = 0.4  # of the spacing: the control points keep their angular order
 MIN_GENERATED_WIDTH = 1.0  # m: twice the drone's box (geometry.MIN_WIDTH)
@@ -302,23 +301,22 @@ def _check_config(cfg: GeneratorConfig):
     _at_least(cfg, "max_draws", 1, "at least one draw", index=None)
     # Whether the widest river fits the largest, roundest loop (else no draw can succeed).
     r_hi = cfg.loop_radius_m[1]
-    room = r_hi / CONSTRUCTION_SAFETY
-    if cfg.width_m[1] / 2 + cfg.bank_margin_m > room:
+    if cfg.width_m[1] / 2 + cfg.bank_margin_m > r_hi:
         raise GeneratorConfigError(
             "width_m",
             cfg.width_m,
             f"the widest river is wider than the loop: a bend must keep a radius of half the "
             f"width + bank_margin_m = {cfg.width_m[1] / 2 + cfg.bank_margin_m:g} m, and the "
             f"largest loop (loop_radius_m up to {r_hi:g} m) leaves room for widths up to "
-            f"{2 * (room - cfg.bank_margin_m):.3g} m",
+            f"{2 * (r_hi - cfg.bank_margin_m):.3g} m",
         )
-    if cfg.min_bend_radius_m > room:
+    if cfg.min_bend_radius_m > r_hi:
         raise GeneratorConfigError(
             "loop_radius_m",
             cfg.loop_radius_m,
-            f"the largest loop bends tighter than min_bend_radius_m = {cfg.min_bend_radius_m:g}"
-            f" m with room for its shape: expected radii of at least "
-            f"{cfg.min_bend_radius_m * CONSTRUCTION_SAFETY:.3g} m",
+            f"even the largest loop bends tighter than min_bend_radius_m = "
+            f"{cfg.min_bend_radius_m:g} m: expected loops of radius {cfg.min_bend_radius_m:g} m "
+            "or more",
         )
     need = _bend_need(cfg)
     gentlest = _shape_curvature(r_hi, (cfg.loop_shape[0], 0.0, 0.0)) + (
@@ -372,10 +370,8 @@ def _loop_length_bounds(cfg: GeneratorConfig) -> tuple[float, float]:
 
 
 def _bend_need(cfg: GeneratorConfig) -> float:
-    """The construction's bound on the radius: the widest river's need, with the safety."""
-    return max(cfg.min_bend_radius_m, cfg.width_m[1] / 2 + cfg.bank_margin_m) * (
-        CONSTRUCTION_SAFETY
-    )
+    """The construction's bound on the radius: what the widest river needs."""
+    return max(cfg.min_bend_radius_m, cfg.width_m[1] / 2 + cfg.bank_margin_m)
 
 
 LOBE_HARMONICS = np.array([2, 3, 4])
@@ -821,14 +817,16 @@ def draw_rivers(
 
 
 def title_of(seed: int, river: River) -> str:
+    """A map's title: the seed, the loop's length and N, the tributaries and bridges."""
+    t, b = len(river.tributaries), len(river.bridges)
     return (
-        f"seed {seed}: {river.length:.0f} m, N = {river.n_segments}, widths "
-        f"{river.widths.min():.1f}-{river.widths.max():.1f} m, {len(river.tributaries)} trib., "
-        f"{len(river.bridges)} bridge{'' if len(river.bridges) == 1 else 's'}"
+        f"seed {seed}: {river.length:.0f} m, N = {river.n_segments}, {t} tributar"
+        f"{'y' if t == 1 else 'ies'}, {b} bridge{'' if b == 1 else 's'}"
     )
 
 
 MAX_GRID = 48  # maps in one picture
+GRID_DPI = 64  # a grid of 12 maps is about 1 MB
 
 
 class _Parser(argparse.ArgumentParser):
@@ -930,6 +928,7 @@ def main(argv: list[str] | None = None) -> int:
             a.picture,
             columns=4 if a.grid else 1,
             world_res=1.0 if a.grid else 0.5,
+            dpi=GRID_DPI if a.grid else 110,
         )
         print(f"{a.picture}: {len(made)} river{'s' if len(made) > 1 else ''}")
     return 0

@@ -224,6 +224,7 @@ def test_the_numpy_reference_agrees_on_more_generated_rivers(made, seed):
 BAD_CONFIGS = [
     (dict(width_m=(4.0, 200.0)), "width_m", "the widest river is wider than the loop"),
     (dict(loop_radius_m=(4.0, 8.0)), "width_m", "wider than the loop"),
+    (dict(min_bend_radius_m=80.0), "loop_radius_m", "even the largest loop bends tighter"),
     (dict(width_m=(14.0, 4.0)), "width_m", "the range is reversed"),
     (dict(bridges=(2, 1)), "bridges", "the range is reversed"),
     (dict(loop_radius_m=(float("nan"), 70.0)), "loop_radius_m", "must be finite"),
