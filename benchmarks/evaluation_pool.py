@@ -5,7 +5,7 @@ in one pool of env slots), against the per-lane loops it replaced, side by side.
 
 RUN_DIR is a run or a sweep directory (`synjax.runner.load_checkpoint`,
 `load_sweep_checkpoint`). From its checkpoint, every lane's policies are evaluated as at an
-`eval_interval` boundary (`Trainer._eval_inputs`, `Trainer._play_evaluations`), for each
+`eval_interval` boundary (`Trainer._policies`, `Trainer._play`), for each
 `--per-slot` q (the pool has `policies x n_eval_episodes / q` slots): the env steps the pool
 computes (its slots at every step of its loop), the steps that belong to episodes, and its
 wall time, best of `--repeats` after a compile.
@@ -65,7 +65,7 @@ def main(argv=None) -> int:
     trainer, _, hp, _ = program_inputs(configs, n_padded=n_lanes)
     base = next(iter(configs.values()))
     keys = jax.random.split(jax.random.PRNGKey(0), n_lanes)
-    policies, _ = jax.jit(jax.vmap(trainer._eval_inputs))(carry, hp, keys)
+    policies, _ = jax.jit(jax.vmap(trainer._policies))(carry, hp, keys)
     every = tuple((params, k, jnp.ones_like(on)) for params, k, on in policies)
     n, protocol = base.n_eval_episodes, trainer.eval_protocol
     print(f"{base.env_id} {' '.join(base.env_kwargs)}: {', '.join(configs)}; {n_lanes} lanes, "
@@ -74,14 +74,14 @@ def main(argv=None) -> int:
           f"load {os.getloadavg()[0]:.1f}")  # fmt: skip
     if not base.eval_greedy:
         print("  (sampled actions: the per-lane counts below are of other episodes, not exact)")
-    played_all = jax.jit(trainer._play_evaluations)(every)
+    played_all = jax.jit(trainer._play)(every)
     all_lengths = [np.asarray(r.lengths) for r in played_all]
     rows = []
     print(f"  {'q':>3} {'slots':>6} {'in episodes':>12} {'pool computes':>14} {'wasted':>7} "
           f"{'pool s':>7} {'per-lane computes':>18} {'wasted':>7}")  # fmt: skip
     for q in args.per_slot or [base.eval_episodes_per_slot]:
         trainer.eval_protocol = dataclasses.replace(protocol, episodes_per_slot=q)
-        seconds, results = best_of(jax.jit(trainer._play_evaluations), (policies,), args.repeats)
+        seconds, results = best_of(jax.jit(trainer._play), (policies,), args.repeats)
         slots = len(policies) * n_lanes * n // q
         useful = int(sum(np.asarray(r.lengths).sum() for r in results))
         pool = slots * int(results[0].iterations[0])

@@ -3,7 +3,7 @@
 For each hyperparameter setting, environment and seed count it measures
 
 * synjax: `method=ppo`, `eval_interval=0` (pure PPO), `--steps` env steps per seed, all seeds
-  trained as one program (`trainer.train_seeds`, seeds vmapped). The program is built with
+  trained as one program (`trainer.train`, seeds vmapped). The program is built with
   `jax.jit(...).lower(...).compile()` (reported as compile s) and the call is timed alone,
   ended by `block_until_ready`; steps/s counts the env steps of all seeds together.
 * synjax on N XLA CPU devices (one per core; `--devices`, default: the cores this process may
@@ -97,7 +97,7 @@ def synjax_child(setting: Setting, env_id: str, seeds: Sequence[int], steps: int
 
     import synjax
     from synjax.agents.config import TrainConfig, validate
-    from synjax.agents.ppo import make_train
+    from synjax.agents.trainer import make_train
     from synjax.runner import lane_sharding, seed_keys
     from synjax.runner.lanes import _put
 
@@ -124,7 +124,7 @@ def synjax_child(setting: Setting, env_id: str, seeds: Sequence[int], steps: int
         if sharding is not None:
             out = (sharding, NamedSharding(sharding.mesh, P(None, "seeds")))
         t0 = time.perf_counter()
-        compiled = jax.jit(trainer.train_seeds, out_shardings=out).lower(keys, hp).compile()
+        compiled = jax.jit(trainer.train, out_shardings=out).lower(keys, hp).compile()
         compile_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         carry, metrics = jax.block_until_ready(compiled(keys, hp))

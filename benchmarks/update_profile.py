@@ -55,9 +55,9 @@ def main(argv=None) -> int:
     trainer, _, hp = trainer_inputs(config)  # step keys below, not the run's seed keys
     n = config.n_seeds
     keys = jax.random.split(jax.random.PRNGKey(0), n)
-    rollout = jax.jit(jax.vmap(lambda c, k: trainer._rollout(c, k)[1].reward.sum()))
+    rollout = jax.jit(jax.vmap(lambda c, k: trainer.ppo.rollout(c.ppo, k)[1].reward.sum()))
     update = jax.jit(jax.vmap(lambda c, h, k: trainer._ppo_update(c, h, k)[1]))
-    evaluate = jax.jit(lambda c, h, k: trainer._eval_seeds(c, h, k, None)[1])  # one pool
+    evaluate = jax.jit(lambda c, h, k: trainer._evaluate(c, h, k, None)[1])  # one pool
 
     t_roll = best_of(rollout, (carry, keys), args.repeats)[0] if config.uses_ppo else 0.0
     t_update = best_of(update, (carry, hp, keys), args.repeats)[0] if config.uses_ppo else 0.0

@@ -1,45 +1,112 @@
 """Environment registry: `synjax.make(env_id)` for synjax envs, falling through to gymnax.
 
-One explicit table (`SYNJAX_ENVS`) maps each synjax id to the function that builds it; the env
-modules never import this one, so the layers point one way (the registry above the envs).
-
-The table names modules rather than importing them, and this module imports nothing of JAX at
-import time: importing gymnax (which every env module does) initialises the JAX backend, and
-the CLI must choose the CPU device count, or start `jax.distributed`, before that
-(`synjax.train`). This is the one place where that constraint is handled: an env module is
-imported on the first `make` (or `known_ids`) that needs it.
-
-An observation mode that is a wrapper around another one (`latent`: the camera's rgb image
-through a frozen VAE encoder, `synjax.vision.latent`) is composed here too, so the envs do not
-import the vision package.
+One explicit table (`SYNJAX_ENVS`) maps each synjax id to its row (`EnvRow`): how to build it
+and what the rest of synjax asks of it (scripted and human demonstrations, what a return means,
+a frame to render, the teleop's kind). Rows name modules instead of importing them: env modules
+never import this one, and importing it starts no JAX backend (the CLI chooses the CPU device
+count first). `register` adds a row of your own; [docs/architecture.md](../docs/architecture.md)
+says how to add an env.
 """
 
 from __future__ import annotations
 
 import importlib
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 EnvFactory = Callable[..., tuple[Any, Any]]
+# A function, or the "module:function" that names it (imported when first used).
+Ref = str | Callable[..., Any]
 
-# id -> (module, function, fixed keyword arguments): `function(**fixed, **kwargs)` builds it.
-SYNJAX_ENVS: dict[str, tuple[str, str, dict[str, Any]]] = {
-    "CliffCircular-v0": ("synjax.envs.cliff_circular", "make_cliff_circular", {}),
-    "River-v0": ("synjax.envs.river", "make_river", {}),
-    "River-heldout-v0": ("synjax.envs.river", "make_river", {"river": "heldout"}),
-    "River-file-v0": ("synjax.envs.river", "make_river_file", {}),
+
+@dataclass(frozen=True)
+class EnvRow:
+    """What synjax knows of an env id. Functions are given directly or as "module:function".
+
+    build: `build(**fixed, **kwargs) -> (env, env_params)`.
+    demonstrator: `demonstrator(key, env, env_params, n_episodes) -> Demonstrations`, the
+        scripted demonstrations a BC expert trains on by default (None: a file is needed).
+    human_demonstrations: the file of shipped human demonstrations under synjax/data/files.
+    full_return: a return that means a whole episode done well (a full lap).
+    return_scale: what a return means, in words, for the lines a run ends with.
+    frame: `frame(env, env_params) -> (state -> RGB uint8 image)`, to render (Gymnasium).
+    frame_is_obs: `frame_is_obs(env_params) -> bool`, whether that image is the observation.
+    teleop: the teleop's kind of page for it ("river", "cliff"; None: not supported).
+    """
+
+    build: Ref
+    fixed: dict[str, Any] = field(default_factory=dict)
+    demonstrator: Ref | None = None
+    human_demonstrations: str | None = None
+    full_return: float | None = None
+    return_scale: str | None = None
+    frame: Ref | None = None
+    frame_is_obs: Ref | None = None
+    teleop: str | None = None
+
+
+_CLIFF = dict(
+    demonstrator="synjax.data.cliff_demonstrator:demonstrations",
+    full_return=20.0,
+    return_scale="a return of 20 is a full lap, every track cell credited",
+    frame="synjax.envs.cliff_circular:frame_fn",
+    teleop="cliff",
+)
+_RIVER = dict(
+    demonstrator="synjax.data.river_demonstrator:demonstrations",
+    full_return=10.0,
+    return_scale="a return of 10 is a full lap",
+    frame="synjax.envs.river:frame_fn",
+    frame_is_obs="synjax.envs.river:frame_is_obs",
+    teleop="river",
+)
+SYNJAX_ENVS: dict[str, EnvRow] = {
+    "CliffCircular-v0": EnvRow(
+        "synjax.envs.cliff_circular:make_cliff_circular",
+        human_demonstrations="cliff_human_demos.npz",
+        **_CLIFF,
+    ),
+    "River-v0": EnvRow("synjax.envs.river:make_river", **_RIVER),
+    "River-heldout-v0": EnvRow("synjax.envs.river:make_river", {"river": "heldout"}, **_RIVER),
+    "River-file-v0": EnvRow("synjax.envs.river:make_river_file", **_RIVER),
+}
+# gymnax ids synjax has something to say of (any other gymnax id builds, with an empty row).
+GYMNAX_ROWS: dict[str, EnvRow] = {
+    "CartPole-v1": EnvRow("gymnax", return_scale="500 is the most an episode can return"),
 }
 # obs_mode -> (module, function): `function(make_inner, encoder_path, **kwargs)` wraps the env
 # that `make_inner` builds (the synjax envs whose observation modes include rgb).
 OBS_WRAPPERS: dict[str, tuple[str, str]] = {"latent": ("synjax.vision.latent", "make_latent")}
-_USER_ENVS: dict[str, EnvFactory] = {}  # register()
+_USER_ENVS: dict[str, EnvRow] = {}  # register()
 
 
-def register(env_id: str, factory: EnvFactory) -> None:
-    """Register your own `factory(**kwargs) -> (env, env_params)` under `env_id`."""
+def register(env_id: str, factory: EnvFactory, **row: Any) -> None:
+    """Register your own `factory(**kwargs) -> (env, env_params)` under `env_id`, with what
+    else synjax may ask of it (`EnvRow`'s fields: `demonstrator`, `full_return`, ...)."""
     if env_id in SYNJAX_ENVS or env_id in _USER_ENVS:
         raise ValueError(f"environment id {env_id!r} is already registered")
-    _USER_ENVS[env_id] = factory
+    try:
+        _USER_ENVS[env_id] = EnvRow(factory, **row)
+    except TypeError as e:
+        raise ValueError(f"register({env_id!r}): {e}; the fields are those of EnvRow") from None
+
+
+def env_row(env_id: str) -> EnvRow:
+    """The row of `env_id` (a gymnax id without one: an empty row)."""
+    if env_id in _USER_ENVS:
+        return _USER_ENVS[env_id]
+    if env_id in SYNJAX_ENVS:
+        return SYNJAX_ENVS[env_id]
+    return GYMNAX_ROWS.get(env_id, EnvRow("gymnax"))
+
+
+def resolve(ref: Ref) -> Callable[..., Any]:
+    """The function `ref` is or names ("module:function")."""
+    if callable(ref):
+        return ref
+    module, name = ref.split(":")
+    return getattr(importlib.import_module(module), name)
 
 
 def registered_ids() -> list[str]:
@@ -59,10 +126,6 @@ def is_known(env_id: str) -> bool:
     return env_id in known_ids()
 
 
-def _function(module: str, name: str) -> Callable[..., Any]:
-    return getattr(importlib.import_module(module), name)
-
-
 def make(env_id: str, **kwargs: Any) -> tuple[Any, Any]:
     """Build an environment and its default parameters.
 
@@ -73,18 +136,21 @@ def make(env_id: str, **kwargs: Any) -> tuple[Any, Any]:
         ValueError: for an unknown id, listing the known ones, or an option the id fixes.
     """
     if env_id in _USER_ENVS:
-        return _USER_ENVS[env_id](**kwargs)
+        return resolve(_USER_ENVS[env_id].build)(**kwargs)
     if env_id in SYNJAX_ENVS:
-        module, name, fixed = SYNJAX_ENVS[env_id]
-        clash = sorted(set(fixed) & set(kwargs))
+        row = SYNJAX_ENVS[env_id]
+        clash = sorted(set(row.fixed) & set(kwargs))
         if clash:
-            raise ValueError(f"{env_id} fixes {clash} (to {[fixed[k] for k in clash]}); use "
-                             "River-v0 or River-file-v0 to choose them")  # fmt: skip
-        build = _function(module, name)
-        kwargs = {**fixed, **kwargs}
+            raise ValueError(
+                f"{env_id} fixes {clash} (to {[row.fixed[k] for k in clash]}); use River-v0 "
+                "or River-file-v0 to choose them"
+            )
+        build = resolve(row.build)
+        kwargs = {**row.fixed, **kwargs}
         wrapper = OBS_WRAPPERS.get(kwargs.get("obs_mode"))
         if wrapper is not None:
-            return _function(*wrapper)(build, kwargs.pop("encoder_path", None), **kwargs)
+            wrap = resolve(":".join(wrapper))
+            return wrap(build, kwargs.pop("encoder_path", None), **kwargs)
         return build(**kwargs)
     import gymnax
 

@@ -555,6 +555,21 @@ def test_the_majority_baseline_is_what_a_collapsed_fit_scores():
     assert majority_accuracy(act) == pytest.approx(3 / 8)
 
 
+def test_only_a_fit_at_most_the_majority_and_not_perfect_is_weak():
+    from synjax.runner.lanes import _Lanes
+    from synjax.runner.safety import weak_experts
+
+    lanes = _Lanes(names=["a"], configs=[None], starts=[0], n_real=4, n_padded=4)
+    act = np.array([0] * 7 + [1] * 3)  # majority 0.7
+    line = weak_experts(np.array([0.7, 0.8, np.nan, 0.6]), lanes, act)
+    assert line.startswith("the initial BC expert of seed 0 (0.700), seed 3 (0.600) fits its 10 ")
+    assert weak_experts(np.array([0.8, 0.8, 0.8, 0.8]), lanes, act) is None
+    # Demonstrations of one action: a perfect fit is the majority, and is not weak.
+    assert weak_experts(np.array([1.0, 1.0, 1.0, 0.9]), lanes, np.ones(10, int)).startswith(
+        "the initial BC expert of seed 3 (0.900)"
+    )
+
+
 def test_an_expert_no_better_than_the_majority_action_stops_the_run(tmp_path, cli):
     """An untrained expert (0 epochs) does not beat the majority action of the paper's human
     demonstrations: the run stops before training, one line naming the seed and the accuracies; with

@@ -163,7 +163,7 @@ def test_sharded_and_padded_equals_unsharded(tmp_path, reference):
     from synjax.runner import load_checkpoint
 
     _, carry, _ = load_checkpoint(d)
-    for a, b in zip(jax.tree.leaves(carry.params), jax.tree.leaves(reference.carry.params),
+    for a, b in zip(jax.tree.leaves(carry.ppo.params), jax.tree.leaves(reference.carry.ppo.params),
                     strict=True):  # fmt: skip
         assert a.shape[0] == 2
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)

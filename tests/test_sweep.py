@@ -11,7 +11,8 @@ import jax
 import numpy as np
 import pytest
 
-from synjax.agents.config import LaneValues, TrainConfig
+from synjax.agents.config import TrainConfig
+from synjax.agents.lanes import LaneValues
 from synjax.runner import (
     balanced_order,
     expert_sources,
@@ -152,7 +153,7 @@ def test_load_sweep_checkpoint_is_every_lane_in_order(sweep):
     start = 0
     for name, c in CONFIGS.items():  # each configuration's seeds in a row, as the sweep ran them
         mine = jax.tree.map(lambda x, s=start, c=c: x[s : s + c.n_seeds], carry)
-        for a, b in zip(jax.tree.leaves(mine.params), jax.tree.leaves(sweep.runs[name].carry.params),
+        for a, b in zip(jax.tree.leaves(mine.ppo.params), jax.tree.leaves(sweep.runs[name].carry.ppo.params),
                         strict=True):  # fmt: skip
             np.testing.assert_array_equal(a, b, err_msg=name)
         start += c.n_seeds
@@ -271,7 +272,7 @@ every_lane.lanes = dataclasses.replace(trainer.lanes, grows_by_lane=())
 ks = jax.random.split(jax.random.PRNGKey(3), 4)
 out = {}
 for name, t in (("gathered", trainer), ("every lane", every_lane)):
-    step = jax.jit(lambda c, h, k, t=t: t._eval_seeds(c, h, k, lane_block_map(sharding)))
+    step = jax.jit(lambda c, h, k, t=t: t._evaluate(c, h, k, lane_block_map(sharding)))
     out[name] = jax.device_get(step(carry, hp, ks))
 (c1, m1), (c2, m2) = out["gathered"], out["every lane"]
 assert list(m1["expert_retrained"]) == [0, 1, 1, 0], m1["expert_retrained"]

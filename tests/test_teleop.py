@@ -410,7 +410,7 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert err.startswith(f"error: river file '{bad}': len(control_points) = 1")
     assert err.count("\n") == 1
     assert main(["--env", "CartPole-v1", "--out", str(tmp_path / "x.npz")]) == 2
-    assert "the teleop knows River ids" in capsys.readouterr().err
+    assert "--env CartPole-v1: the teleop has no page for it; it knows CliffCircular-v0, River-file-v0" in capsys.readouterr().err
 
 
 def test_cli_refuses_an_unwritable_out_and_a_huge_img_size(tmp_path, capsys):

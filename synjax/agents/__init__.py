@@ -7,9 +7,9 @@ from synjax.agents.config import (
     Hyperparams,
     RunConfig,
     TrainConfig,
-    stack_hyperparams,
     validate,
 )
-from synjax.agents.ppo import Trainer, make_train
+from synjax.agents.lanes import stack_hyperparams
+from synjax.agents.trainer import Trainer, make_train
 
 __all__ = ["PRESETS", "AlgorithmConfig", "ClusterConfig", "Hyperparams", "RunConfig", "TrainConfig", "Trainer", "make_train", "stack_hyperparams", "validate"]

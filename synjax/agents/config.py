@@ -13,7 +13,7 @@ Fields are of two kinds (rejax-style):
   them), are plain numbers that enter the compiled program as array inputs (`Hyperparams`,
   which has one field per traced field), so a grid of them is `vmap`ped like seeds: one
   compile for a whole sweep (`make_train(...)(keys, hparams)` with a leading axis on both).
-* **lane** fields (`LANE_FIELDS`: `method`, `action_target`, `w3_switch`, `dataset_selection`,
+* **lane** fields (`synjax.agents.lanes.LANE_FIELDS`: `method`, `action_target`, `w3_switch`, `dataset_selection`,
   `action_filter`) choose which parts
   of the program a run uses. A program built for several values of them (`LaneValues`) takes
   each lane's choice as traced switches in its `Hyperparams`, so different methods are lanes of
@@ -37,7 +37,7 @@ import jax
 import jax.numpy as jnp
 from flax import struct
 
-from synjax.data.demos import HUMAN_DEMONSTRATIONS, human_demonstrations_path
+from synjax.data.demos import human_demonstration_ids, human_demonstrations_path
 from synjax.registry import known_ids, make
 
 Method = Literal["ppo", "static_bc", "ppo_static_bc", "ppo_dynamic_bc"]
@@ -51,6 +51,14 @@ ACTION_TARGETS: tuple[str, ...] = get_args(ActionTarget)
 W3_SWITCHES: tuple[str, ...] = get_args(W3Switch)
 DATASET_SELECTIONS: tuple[str, ...] = get_args(DatasetSelection)
 ACTION_FILTERS: tuple[str, ...] = get_args(ActionFilter)
+# What each method runs: PPO updates of the agent, a BC expert (guiding it and evaluated), the
+# expert's dataset grown at evaluations and the expert retrained. The one place this is said.
+METHOD_SWITCHES: dict[str, dict[str, bool]] = {
+    "ppo": {"ppo_updates": True, "has_expert": False, "grows_dataset": False},
+    "static_bc": {"ppo_updates": False, "has_expert": True, "grows_dataset": False},
+    "ppo_static_bc": {"ppo_updates": True, "has_expert": True, "grows_dataset": False},
+    "ppo_dynamic_bc": {"ppo_updates": True, "has_expert": True, "grows_dataset": True},
+}
 
 
 def traced(default: float) -> Any:
@@ -199,15 +207,15 @@ class AlgorithmConfig:
 
     @property
     def uses_expert(self) -> bool:
-        return self.method != "ppo"
+        return METHOD_SWITCHES[self.method]["has_expert"]
 
     @property
     def uses_ppo(self) -> bool:
-        return self.method != "static_bc"
+        return METHOD_SWITCHES[self.method]["ppo_updates"]
 
     @property
     def grows_dataset(self) -> bool:
-        return self.method == "ppo_dynamic_bc"
+        return METHOD_SWITCHES[self.method]["grows_dataset"]
 
     def env_options(self) -> dict:
         """`env_kwargs` as a dict for `synjax.make(env_id, **options)`."""
@@ -240,7 +248,7 @@ class AlgorithmConfig:
         if self.demos in (None, "scripted"):
             return None
         if self.demos == "auto":
-            known = self.env_id in HUMAN_DEMONSTRATIONS
+            known = self.env_id in human_demonstration_ids()
             return human_demonstrations_path(self.env_id) if known else None
         if self.demos == "human":
             return human_demonstrations_path(self.env_id)
@@ -328,156 +336,40 @@ class TrainConfig(ClusterConfig, RunConfig, AlgorithmConfig):
 TRACED_FIELDS: tuple[str, ...] = tuple(
     f.name for f in dataclasses.fields(TrainConfig) if f.metadata.get("traced")
 )
-LANE_FIELDS: tuple[str, ...] = ("method", "action_target", "w3_switch", "dataset_selection",
-                                "action_filter")  # fmt: skip
-# The lane switches (from LANE_FIELDS) as Hyperparams carries them: constants of a program
-# built for one method, traced values of one built for several.
-LANE_SWITCHES: dict[str, str] = {
-    "ppo_updates": "bool: PPO trains the agent (not static_bc)",
-    "has_expert": "bool: a BC expert guides, and is evaluated (not ppo)",
-    "grows_dataset": "bool: evaluations grow D_E and retrain (ppo_dynamic_bc)",
-    "action_target": "int32: index into ACTION_TARGETS",
-    "w3_rule": "int32: index into W3_SWITCHES",
-    "dataset_selection": "int32: index into DATASET_SELECTIONS",
-    "action_filter": "int32: index into ACTION_FILTERS",
-}
+@struct.dataclass
+class Hyperparams:
+    """The traced hyperparameters of a run (`TRACED_FIELDS`, float32) and its lane switches
+    (`synjax.agents.lanes.LANE_SWITCHES`), as arrays: scalars, or with a leading lane axis (a
+    sweep). A pytree: it enters jit as arrays, so one program serves every value."""
 
+    lr: jax.Array
+    gamma: jax.Array
+    gae_lambda: jax.Array
+    clip_eps: jax.Array
+    ent_coef: jax.Array
+    vf_coef: jax.Array
+    max_grad_norm: jax.Array
+    w3_init: jax.Array
+    w3_final: jax.Array
+    w3_switch_return: jax.Array
+    t_reward: jax.Array
+    bc_lr: jax.Array
+    bc_ent_coef: jax.Array
+    w3_hysteresis: jax.Array
+    adv_top_fraction: jax.Array
+    adv_min: jax.Array
+    # the lane switches
+    ppo_updates: jax.Array  # bool: PPO trains the agent
+    has_expert: jax.Array  # bool: a BC expert guides it, and is evaluated
+    grows_dataset: jax.Array  # bool: evaluations grow the expert's dataset and retrain it
+    action_target: jax.Array  # int32: index into ACTION_TARGETS
+    w3_rule: jax.Array  # int32: index into W3_SWITCHES
+    dataset_selection: jax.Array  # int32: index into DATASET_SELECTIONS
+    action_filter: jax.Array  # int32: index into ACTION_FILTERS
 
-def _broadcast(self: Hyperparams, n: int) -> Hyperparams:
-    """Every field with a leading (lane) axis of length n; fields that have one stay."""
-    return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,)) if jnp.ndim(x) == 0 else x, self)
-
-
-# One field per traced field of TrainConfig (declared there, with `traced`) and per lane switch:
-# scalars, or arrays with a leading sweep axis. A pytree: it enters jit as arrays.
-Hyperparams = struct.dataclass(type("Hyperparams", (), {
-    "__module__": __name__,
-    "__doc__": "The traced hyperparameters (`TRACED_FIELDS`, float32) and the lane switches "
-               "(`LANE_SWITCHES`) of a run, as arrays.",
-    "__annotations__": dict.fromkeys(TRACED_FIELDS + tuple(LANE_SWITCHES), "jax.Array"),
-    "broadcast": _broadcast,
-}))  # fmt: skip
-
-
-def stack_hyperparams(configs: list[TrainConfig]) -> Hyperparams:
-    """A sweep: the traced fields and lane switches of several configs, stacked on a leading
-    axis (one entry per config).
-
-    The configs must agree on every static field but the lane fields (they share one compiled
-    program, built for `LaneValues.of(configs)`).
-    """
-    check_program_fields(configs, allowed=TRACED_FIELDS + LANE_FIELDS)
-    return jax.tree.map(lambda *xs: jnp.stack(xs), *[c.hyperparams() for c in configs])
-
-
-def check_program_fields(configs: list[TrainConfig], allowed: tuple[str, ...]) -> None:
-    """ValueError naming the fields outside `allowed` on which `configs` disagree."""
-    base = configs[0]
-    diff = sorted({
-        f.name
-        for c in configs[1:]
-        for f in dataclasses.fields(TrainConfig)
-        if f.name not in allowed and getattr(c, f.name) != getattr(base, f.name)
-    })  # fmt: skip
-    if diff:
-        raise ValueError(
-            f"configurations trained as one program may differ only in {sorted(allowed)}; "
-            f"these fields differ: {diff}"
-        )
-
-
-@dataclass(frozen=True)
-class LaneValues:
-    """The values the lane fields take over the lanes of one program (static).
-
-    A switch with one value over all lanes is a constant of the program (a single-method run
-    compiles only what its method uses); a switch with several is read per lane from
-    `Hyperparams`. `any_*` says whether the program needs a part at all, `mixed(name)` whether
-    it must be switched per lane.
-
-    `grows_by_lane`, where known (the runner's programs), is the `grows_dataset` switch of
-    every lane in order, padding lanes included: where only some lanes grow, the evaluation
-    retrains the expert only in as many lanes as grow in any block of lanes it sees at once
-    (`retrain_bound`), instead of computing the retraining in every lane and keeping it in
-    some.
-    """
-
-    methods: frozenset[str]
-    action_targets: frozenset[str]
-    w3_switches: frozenset[str]
-    dataset_selections: frozenset[str] = frozenset({"returns"})
-    action_filters: frozenset[str] = frozenset({"none"})
-    grows_by_lane: tuple[bool, ...] = ()
-
-    @classmethod
-    def of(cls, configs: list[TrainConfig], n_lanes: int | None = None) -> LaneValues:
-        """The values over `configs`; with `n_lanes`, also the lane layout: each config's
-        `n_seeds` lanes in order, then padding lanes (copies of lane 0) up to `n_lanes`."""
-        grows = [c for c in configs if c.grows_dataset]
-        guided = [c for c in configs if c.uses_expert and c.uses_ppo]
-        layout = ()
-        if n_lanes is not None:
-            layout = tuple(c.grows_dataset for c in configs for _ in range(c.n_seeds))
-            if not layout or n_lanes < len(layout):
-                raise ValueError(f"n_lanes={n_lanes}: expected at least the {len(layout)} lanes of the configs")
-            layout += layout[:1] * (n_lanes - len(layout))
-        return cls(
-            methods=frozenset(c.method for c in configs),
-            action_targets=frozenset(c.action_target for c in configs if c.uses_expert)
-            or frozenset({"soft"}),
-            w3_switches=frozenset(c.w3_switch for c in configs),
-            dataset_selections=frozenset(c.dataset_selection for c in grows) or frozenset({"returns"}),
-            action_filters=frozenset(c.action_filter for c in guided) or frozenset({"none"}),
-            grows_by_lane=layout,
-        )
-
-    def retrains_some_lanes(self) -> bool:
-        """Whether the lane layout is known and only some lanes grow their dataset (so the
-        evaluation retrains the expert in those alone, `retrain_bound`)."""
-        return len(set(self.grows_by_lane)) > 1
-
-    def retrain_bound(self, n_lanes: int, block: int) -> int:
-        """The most lanes that grow their dataset in any of the consecutive blocks of `block`
-        lanes that a program of `n_lanes` lanes evaluates at once (a device's lanes).
-        ValueError when the layout is not that of `n_lanes` lanes in such blocks."""
-        layout = self.grows_by_lane
-        if len(layout) != n_lanes or block < 1 or n_lanes % block:
-            raise ValueError(
-                f"a program of {n_lanes} lanes in blocks of {block}: the lane layout has "
-                f"{len(layout)} lanes (LaneValues.of(configs, n_lanes))"
-            )  # fmt: skip
-        return max(sum(layout[i : i + block]) for i in range(0, n_lanes, block))
-
-    def chooses(self, field: str, value: str, hp: Hyperparams) -> bool | jax.Array:
-        """Whether a lane's `field` (`w3_switch`, `dataset_selection`, `action_filter`) is
-        `value`: a Python bool when the lanes agree (or none has it), else the lane's traced
-        test on `hp`."""
-        values, names, index = {
-            "w3_switch": (self.w3_switches, W3_SWITCHES, hp.w3_rule),
-            "dataset_selection": (self.dataset_selections, DATASET_SELECTIONS, hp.dataset_selection),
-            "action_filter": (self.action_filters, ACTION_FILTERS, hp.action_filter),
-        }[field]  # fmt: skip
-        if value not in values:
-            return False
-        if len(values) == 1:
-            return True
-        return index == names.index(value)
-
-    def _values(self, switch: str) -> set[bool]:
-        test = {"ppo_updates": lambda m: m != "static_bc", "has_expert": lambda m: m != "ppo",
-                "grows_dataset": lambda m: m == "ppo_dynamic_bc"}[switch]  # fmt: skip
-        return {test(m) for m in self.methods}
-
-    def any(self, switch: str) -> bool:
-        """Whether some lane has the boolean switch on (`ppo_updates`, `has_expert`,
-        `grows_dataset`)."""
-        return True in self._values(switch)
-
-    def switch(self, name: str, hp: Hyperparams) -> bool | jax.Array:
-        """The boolean switch `name` of a lane: a Python bool when all lanes agree, else the
-        lane's traced value from `hp`."""
-        values = self._values(name)
-        return next(iter(values)) if len(values) == 1 else getattr(hp, name)
+    def broadcast(self, n: int) -> Hyperparams:
+        """Every field with a leading (lane) axis of length n; fields that have one stay."""
+        return jax.tree.map(lambda x: jnp.broadcast_to(x, (n,)) if jnp.ndim(x) == 0 else x, self)
 
 
 PRESETS: dict[str, TrainConfig] = {
@@ -572,9 +464,9 @@ def validate(config: TrainConfig) -> None:
     ids = known_ids()
     if config.env_id not in ids:
         bad("env_id", f"one of {ids}")
-    if config.demos == "human" and config.env_id not in HUMAN_DEMONSTRATIONS:
+    if config.demos == "human" and config.env_id not in human_demonstration_ids():
         bad("demos", f"'scripted', 'auto' or a path: human demonstrations are shipped only for "
-                     f"{sorted(HUMAN_DEMONSTRATIONS)}")  # fmt: skip
+                     f"{human_demonstration_ids()}")  # fmt: skip
     if config.demos not in DEMO_SOURCES and config.demos is not None and not Path(config.demos).is_file():
         bad("demos", f"one of {DEMO_SOURCES} or the path of an existing .npz file")
 
@@ -646,12 +538,10 @@ def check_env(config: TrainConfig) -> None:
 __all__ = [
     "TrainConfig",
     "Hyperparams",
-    "LaneValues",
     "TRACED_FIELDS",
-    "LANE_FIELDS",
     "PRESETS",
     "METHODS",
-    "stack_hyperparams",
+    "METHOD_SWITCHES",
     "validate",
     "check_env",
     "config_from_json",

@@ -1,17 +1,170 @@
-"""Combining a program's lane switches with values.
+"""The lane model: what the lanes of one program may differ in, and how the program reads it.
 
-A program built for several methods (`synjax.agents.config.LaneValues`) asks each lane's
-switch (`LaneValues.switch`, `LaneValues.chooses`): a Python bool where every lane of the
-program agrees, so the other branch is never traced, or a traced bool where lanes differ. These
-helpers take either, so the trainer's pieces read the same in both cases.
+A program's lanes (seeds, and configurations of a sweep) differ in the traced fields
+(`Hyperparams`) and the lane fields (`LANE_FIELDS`: the method and its variants). `LaneValues`
+says which values the lane fields take over a program's lanes: a switch with one value is a
+Python constant (the other branch is never traced), one with several is read per lane from
+`Hyperparams` (`LaneValues.switch`, `LaneValues.chooses`). The `lane_*` helpers combine either
+kind with values, so the trainer's pieces read the same in both cases.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
 from typing import Any
 
 import jax
 import jax.numpy as jnp
+
+from synjax.agents.config import (
+    ACTION_FILTERS,
+    DATASET_SELECTIONS,
+    METHOD_SWITCHES,
+    TRACED_FIELDS,
+    W3_SWITCHES,
+    Hyperparams,
+    TrainConfig,
+)
+
+LANE_FIELDS: tuple[str, ...] = (
+    "method",
+    "action_target",
+    "w3_switch",
+    "dataset_selection",
+    "action_filter",
+)
+# The lane switches (from LANE_FIELDS) as Hyperparams carries them: constants of a program
+# built for one method, traced values of one built for several.
+LANE_SWITCHES: dict[str, str] = {
+    "ppo_updates": "bool: PPO trains the agent (not static_bc)",
+    "has_expert": "bool: a BC expert guides, and is evaluated (not ppo)",
+    "grows_dataset": "bool: evaluations grow D_E and retrain (ppo_dynamic_bc)",
+    "action_target": "int32: index into ACTION_TARGETS",
+    "w3_rule": "int32: index into W3_SWITCHES",
+    "dataset_selection": "int32: index into DATASET_SELECTIONS",
+    "action_filter": "int32: index into ACTION_FILTERS",
+}
+
+
+def stack_hyperparams(configs: list[TrainConfig]) -> Hyperparams:
+    """A sweep: the traced fields and lane switches of several configs, stacked on a leading
+    axis (one entry per config).
+
+    The configs must agree on every static field but the lane fields (they share one compiled
+    program, built for `LaneValues.of(configs)`).
+    """
+    check_program_fields(configs, allowed=TRACED_FIELDS + LANE_FIELDS)
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *[c.hyperparams() for c in configs])
+
+
+def check_program_fields(configs: list[TrainConfig], allowed: tuple[str, ...]) -> None:
+    """ValueError naming the fields outside `allowed` on which `configs` disagree."""
+    base = configs[0]
+    diff = sorted({
+        f.name
+        for c in configs[1:]
+        for f in dataclasses.fields(TrainConfig)
+        if f.name not in allowed and getattr(c, f.name) != getattr(base, f.name)
+    })  # fmt: skip
+    if diff:
+        raise ValueError(
+            f"configurations trained as one program may differ only in {sorted(allowed)}; "
+            f"these fields differ: {diff}"
+        )
+
+
+@dataclass(frozen=True)
+class LaneValues:
+    """The values the lane fields take over the lanes of one program (static).
+
+    A switch with one value over all lanes is a constant of the program (a single-method run
+    compiles only what its method uses); a switch with several is read per lane from
+    `Hyperparams`. `any_*` says whether the program needs a part at all, `mixed(name)` whether
+    it must be switched per lane.
+
+    `grows_by_lane`, where known (the runner's programs), is the `grows_dataset` switch of
+    every lane in order, padding lanes included: where only some lanes grow, the evaluation
+    retrains the expert only in as many lanes as grow in any block of lanes it sees at once
+    (`retrain_bound`), instead of computing the retraining in every lane and keeping it in
+    some.
+    """
+
+    methods: frozenset[str]
+    action_targets: frozenset[str]
+    w3_switches: frozenset[str]
+    dataset_selections: frozenset[str] = frozenset({"returns"})
+    action_filters: frozenset[str] = frozenset({"none"})
+    grows_by_lane: tuple[bool, ...] = ()
+
+    @classmethod
+    def of(cls, configs: list[TrainConfig], n_lanes: int | None = None) -> LaneValues:
+        """The values over `configs`; with `n_lanes`, also the lane layout: each config's
+        `n_seeds` lanes in order, then padding lanes (copies of lane 0) up to `n_lanes`."""
+        grows = [c for c in configs if c.grows_dataset]
+        guided = [c for c in configs if c.uses_expert and c.uses_ppo]
+        layout = ()
+        if n_lanes is not None:
+            layout = tuple(c.grows_dataset for c in configs for _ in range(c.n_seeds))
+            if not layout or n_lanes < len(layout):
+                raise ValueError(f"n_lanes={n_lanes}: expected at least the {len(layout)} lanes of the configs")
+            layout += layout[:1] * (n_lanes - len(layout))
+        return cls(
+            methods=frozenset(c.method for c in configs),
+            action_targets=frozenset(c.action_target for c in configs if c.uses_expert)
+            or frozenset({"soft"}),
+            w3_switches=frozenset(c.w3_switch for c in configs),
+            dataset_selections=frozenset(c.dataset_selection for c in grows) or frozenset({"returns"}),
+            action_filters=frozenset(c.action_filter for c in guided) or frozenset({"none"}),
+            grows_by_lane=layout,
+        )
+
+    def retrains_some_lanes(self) -> bool:
+        """Whether the lane layout is known and only some lanes grow their dataset (so the
+        evaluation retrains the expert in those alone, `retrain_bound`)."""
+        return len(set(self.grows_by_lane)) > 1
+
+    def retrain_bound(self, n_lanes: int, block: int) -> int:
+        """The most lanes that grow their dataset in any of the consecutive blocks of `block`
+        lanes that a program of `n_lanes` lanes evaluates at once (a device's lanes).
+        ValueError when the layout is not that of `n_lanes` lanes in such blocks."""
+        layout = self.grows_by_lane
+        if len(layout) != n_lanes or block < 1 or n_lanes % block:
+            raise ValueError(
+                f"a program of {n_lanes} lanes in blocks of {block}: the lane layout has "
+                f"{len(layout)} lanes (LaneValues.of(configs, n_lanes))"
+            )  # fmt: skip
+        return max(sum(layout[i : i + block]) for i in range(0, n_lanes, block))
+
+    def chooses(self, field: str, value: str, hp: Hyperparams) -> bool | jax.Array:
+        """Whether a lane's `field` (`w3_switch`, `dataset_selection`, `action_filter`) is
+        `value`: a Python bool when the lanes agree (or none has it), else the lane's traced
+        test on `hp`."""
+        values, names, index = {
+            "w3_switch": (self.w3_switches, W3_SWITCHES, hp.w3_rule),
+            "dataset_selection": (self.dataset_selections, DATASET_SELECTIONS, hp.dataset_selection),
+            "action_filter": (self.action_filters, ACTION_FILTERS, hp.action_filter),
+        }[field]  # fmt: skip
+        if value not in values:
+            return False
+        if len(values) == 1:
+            return True
+        return index == names.index(value)
+
+    def _values(self, switch: str) -> set[bool]:
+        return {METHOD_SWITCHES[m][switch] for m in self.methods}
+
+    def any(self, switch: str) -> bool:
+        """Whether some lane has the boolean switch on (`ppo_updates`, `has_expert`,
+        `grows_dataset`)."""
+        return True in self._values(switch)
+
+    def switch(self, name: str, hp: Hyperparams) -> bool | jax.Array:
+        """The boolean switch `name` of a lane: a Python bool when all lanes agree, else the
+        lane's traced value from `hp`."""
+        values = self._values(name)
+        return next(iter(values)) if len(values) == 1 else getattr(hp, name)
+
 
 
 def lane_where(on: bool | jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:

@@ -1,6 +1,6 @@
 """PPO's losses and optimiser: GAE over a rollout, SB3's clipped PPO loss with the BC action
 loss, and the gradient clip + Adam that applies them. Pure functions of arrays; the trainer
-that calls them is `synjax.agents.ppo`."""
+that calls them is `synjax.agents.ppo.PPO`."""
 
 from __future__ import annotations
 

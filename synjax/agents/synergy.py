@@ -39,15 +39,9 @@ import numpy as np
 from flax import struct
 
 from synjax.agents import bc
-from synjax.agents.config import (
-    ACTION_TARGETS,
-    W3_SWITCHES,
-    AlgorithmConfig,
-    Hyperparams,
-    LaneValues,
-)
+from synjax.agents.config import ACTION_TARGETS, W3_SWITCHES, AlgorithmConfig, Hyperparams
 from synjax.agents.evaluation import EvalResult
-from synjax.agents.lanes import lane_and, lane_not, lane_select, lane_where
+from synjax.agents.lanes import LaneValues, lane_and, lane_not, lane_select, lane_where
 from synjax.agents.networks import ActionSpec, PolicyNet, apply_rows
 from synjax.data import buffer
 from synjax.data.demos import (
@@ -58,6 +52,7 @@ from synjax.data.demos import (
     validate_arrays,
 )
 from synjax.data.history import stack_history
+from synjax.registry import env_row, resolve
 
 EXPERT_METRICS = (
     "expert_eval_return", "expert_eval_length", "dataset_size", "rows_added",
@@ -85,25 +80,15 @@ class SynergyState:
 def default_demonstrations(
     env_id: str, env: Any, env_params: Any, key: jax.Array, n_episodes: int
 ):
-    """The scripted demonstrator's episodes for `env_id`; ValueError when there is none.
-
-    River ids: the scripted pilot's trajectories of 50 steps in `env`'s own observation mode
-    (`synjax.data.river_demonstrator`); the paper uses 50 of them (`--n-demo-episodes 50`).
-    """
-    # The demonstrators are imported here: they load the envs (gymnax, which starts the JAX
-    # backend), and importing the trainer must not, so that the CLI can still split the CPU.
-    if env_id.startswith("CliffCircular"):
-        from synjax.data.cliff_demonstrator import generate_demonstrations
-
-        return generate_demonstrations(key, n_episodes, env_params=env_params)
-    if env_id.startswith("River"):
-        from synjax.data.river_demonstrator import generate_river_demonstrations
-
-        return generate_river_demonstrations(key, env, env_params, n_traj=n_episodes, traj_len=50)
-    raise ValueError(
-        f"no scripted demonstrator for env {env_id!r}: pass demonstrations with --demos PATH "
-        "(see synjax.data.demos for the .npz format)"
-    )
+    """The scripted demonstrator's episodes for `env_id` (its registry row's `demonstrator`);
+    ValueError when it has none."""
+    demonstrator = env_row(env_id).demonstrator
+    if demonstrator is None:
+        raise ValueError(
+            f"no scripted demonstrator for env {env_id!r}: pass demonstrations with --demos PATH "
+            "(see synjax.data.demos for the .npz format), or register the env with one"
+        )
+    return resolve(demonstrator)(key, env, env_params, n_episodes)
 
 
 def load_demos_for(config: AlgorithmConfig, env: Any, env_params: Any):
@@ -289,6 +274,28 @@ class ExpertSetup:
                 minibatch_size=c.bc_minibatch_size, lr=hp.bc_lr, ent_coef=hp.bc_ent_coef,
             )  # fmt: skip
         return params, opt_state, m["bc_accuracy"]
+
+    def guide(
+        self, state: SynergyState, batch: dict[str, jax.Array], key: jax.Array, hp: Hyperparams
+    ) -> dict[str, jax.Array]:
+        """PPO's batch with the expert's action-loss targets (`expert_logits`, `targets`) and,
+        where a lane filters the action loss, its per-state weights (`action_weight`)."""
+        batch = dict(batch, expert_logits=self.targets(state, batch["obs"], key, hp))
+        weights = self.action_filter_weights(
+            batch["expert_logits"], batch["action"], batch["advantage"], hp
+        )
+        if weights is not None:
+            batch["action_weight"] = weights
+        return batch
+
+    def mask_metrics(self, metrics: dict[str, jax.Array], hp: Hyperparams) -> dict[str, jax.Array]:
+        """PPO's metrics with the action loss 0 (and its share NaN) in lanes without an expert."""
+        has_expert = self.lanes.switch("has_expert", hp)
+        metrics = dict(metrics, action_loss=lane_where(has_expert, metrics["action_loss"], jnp.float32(0)))
+        if "action_share" in metrics:
+            nan = jnp.float32(jnp.nan)
+            metrics["action_share"] = lane_where(has_expert, metrics["action_share"], nan)
+        return metrics
 
     def targets(
         self, state: SynergyState, obs: jax.Array, key: jax.Array, hp: Hyperparams

@@ -8,10 +8,10 @@ scripted expert. The demonstrator's names load lazily (they import JAX and gymna
 import importlib
 
 from synjax.data.demos import (
-    HUMAN_DEMONSTRATIONS,
     REQUIRED_KEYS,
     DemoFormatError,
     Demonstrations,
+    human_demonstration_ids,
     human_demonstrations_path,
     load_demonstrations,
     validate_arrays,
@@ -25,7 +25,7 @@ _DEMONSTRATOR_NAMES = (
 )
 
 __all__ = [
-    "HUMAN_DEMONSTRATIONS",
+    "human_demonstration_ids",
     "human_demonstrations_path",
     "REQUIRED_KEYS",
     "DemoFormatError",

@@ -26,6 +26,7 @@ lengths), with the command that measures both: docs/foundation.md.
 from __future__ import annotations
 
 from functools import partial
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -274,3 +275,8 @@ def cliff_episode_stats(demos: Demonstrations, max_return: float = float(N_TRACK
         "mean_length": float(demos.episode_lengths().mean()),
         "min_return": float(returns.min()),
     }
+
+
+def demonstrations(key: jax.Array, env: Any, env_params: EnvParams, n_episodes: int) -> Demonstrations:
+    """The registry's demonstrator for CliffCircular ids (`synjax.registry.EnvRow`)."""
+    return generate_demonstrations(key, n_episodes, env_params=env_params)

@@ -77,16 +77,18 @@ from typing import Any
 
 import numpy as np
 
+from synjax.registry import env_row, registered_ids
+
 REQUIRED_KEYS = ("obs", "act", "rew", "done", "episode")
 STATE_PREFIX = "state_"  # optional keys `state_<field>`: the env state before each action
 ENV_KEY = "env"  # optional: the name of the env the states belong to
 
-# Human demonstration files shipped in synjax/data/files/ (see its README for their source).
-HUMAN_DEMONSTRATIONS = {"CliffCircular-v0": "cliff_human_demos.npz"}
+# Human demonstration files shipped here (see its README for their source); an env's registry
+# row names its file (`synjax.registry.EnvRow.human_demonstrations`).
 DATA_DIR = Path(__file__).resolve().parent / "files"
 
 __all__ = [
-    "HUMAN_DEMONSTRATIONS",
+    "human_demonstration_ids",
     "human_demonstrations_path",
     "REQUIRED_KEYS",
     "DemoFormatError",
@@ -100,16 +102,22 @@ __all__ = [
 ]
 
 
+def human_demonstration_ids() -> list[str]:
+    """The env ids whose registry rows ship human demonstrations."""
+    return [i for i in registered_ids() if env_row(i).human_demonstrations]
+
+
 def human_demonstrations_path(env_id: str) -> Path:
     """The shipped human demonstration file of `env_id`; ValueError naming the envs that have
     one when it has none."""
-    if env_id not in HUMAN_DEMONSTRATIONS:
+    name = env_row(env_id).human_demonstrations
+    if name is None:
         raise ValueError(
             f"no human demonstrations are shipped for {env_id!r} (only for "
-            f"{sorted(HUMAN_DEMONSTRATIONS)}): use the scripted demonstrator (demos='scripted') "
+            f"{human_demonstration_ids()}): use the scripted demonstrator (demos='scripted') "
             "or a file of your own (demos=PATH)"
-        )  # fmt: skip
-    return DATA_DIR / HUMAN_DEMONSTRATIONS[env_id]
+        )
+    return DATA_DIR / name
 
 
 class DemoFormatError(ValueError):

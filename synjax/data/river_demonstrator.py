@@ -14,7 +14,7 @@ A trajectory stops being recorded when its episode ends (termination, or the env
 it is still alive then (a cut, not an episode end, but the format requires every trajectory to
 end with `done = 1`). Deterministic for a given key, env and config.
 
-Used by the trainer for river ids (`synjax.agents.synergy.default_demonstrations`); pass
+Used by the trainer for river ids (their registry rows name `demonstrations`); pass
 `--n-demo-episodes 50` for the paper's 50 trajectories (the trainer's default, 100, is the
 CliffCircular one).
 """
@@ -242,3 +242,9 @@ def main(argv: list[str] | None = None) -> None:
 
 if __name__ == "__main__":
     main()
+
+
+def demonstrations(key: jax.Array, env: Any, env_params: Any, n_episodes: int) -> Demonstrations:
+    """The registry's demonstrator for River ids (`synjax.registry.EnvRow`): the pilot's
+    trajectories of 50 steps in `env`'s own observation mode (the paper uses 50 of them)."""
+    return generate_river_demonstrations(key, env, env_params, n_traj=n_episodes, traj_len=50)

@@ -414,3 +414,8 @@ def make_cliff_circular(**overrides: Any) -> tuple[CliffCircular, EnvParams]:
         )
     return CliffCircular(), params
 
+
+
+def frame_fn(env: CliffCircular, params: EnvParams):
+    """The registry's frame (`synjax.registry.EnvRow`): `state -> render_rgb(state)`."""
+    return render_rgb

@@ -18,7 +18,7 @@ state, reward and flags as `step` but computes one observation per step: it sele
 state first, then observes it, and puts the pre-reset state in `info["final_state"]` instead of
 its observation. A caller that needs the final observation (PPO's bootstrap on truncation)
 observes `final_state` itself, only for the envs that were truncated (see
-`synjax.agents.ppo.Trainer._rollout`).
+`synjax.agents.ppo.PPO.rollout`).
 
 `step_lazy` also computes start states only when some episode ended
 (`synjax.batching.where_any`): under `jax.vmap` (nested too: envs, seeds, lanes) the whole

@@ -56,7 +56,7 @@ from synjax.runner.lanes import (
     trainer_inputs,
 )
 from synjax.runner.loop import SWEEP_FIELDS, RunInterrupted, run, run_sweep
-from synjax.runner.report import METHOD_NAMES, RETURN_SCALES, mean_se, run_report
+from synjax.runner.report import METHOD_NAMES, mean_se, run_report
 from synjax.runner.results import RunResult, SweepResult
 from synjax.runner.run_dir import (
     CONFIG_NAME,
@@ -72,7 +72,7 @@ from synjax.runner.run_dir import (
 from synjax.runner.safety import NonFiniteRun
 
 __all__ = [
-    "CONFIG_NAME", "CSV_NAME", "METHOD_NAMES", "RESUME_CHANGEABLE", "RETURN_SCALES",
+    "CONFIG_NAME", "CSV_NAME", "METHOD_NAMES", "RESUME_CHANGEABLE",
     "SUMMARY_NAME", "SWEEP_FIELDS", "SWEEP_NAME", "TIMING_NAME", "NonFiniteRun", "RunInterrupted",
     "RunResult",
     "SweepResult", "balanced_order", "configure_cpu_devices", "default_compilation_cache",

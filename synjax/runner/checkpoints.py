@@ -21,7 +21,7 @@ import numpy as np
 from jax.sharding import NamedSharding, SingleDeviceSharding
 
 from synjax.agents.config import Hyperparams, TrainConfig, config_from_json
-from synjax.agents.ppo import TrainCarry
+from synjax.agents.trainer import TrainCarry
 from synjax.runner.lanes import _Lanes, _put, program_inputs
 from synjax.runner.run_dir import (
     CONFIG_NAME,

@@ -25,8 +25,9 @@ from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from synjax.agents.config import Hyperparams, LaneValues, TrainConfig
-from synjax.agents.ppo import make_train
+from synjax.agents.config import Hyperparams, TrainConfig
+from synjax.agents.lanes import LaneValues
+from synjax.agents.trainer import make_train
 
 # The most bytes of demonstrations an init program may hold as constants (`init_lanes` without
 # `demos`); `init_program` takes any size as arguments.
@@ -55,7 +56,7 @@ def lane_sharding(n_lanes: int) -> NamedSharding | None:
 
 
 def lane_block_map(sharding: NamedSharding | None):
-    """The trainer's `seed_map` for lanes placed by `sharding`: `f` (a function of arrays with
+    """The trainer's `lane_map` for lanes placed by `sharding`: `f` (a function of arrays with
     a leading lane axis) runs on each device's block of lanes (`jax.shard_map`), so work that
     mixes lanes (the evaluation's shared pool of env slots) stays on the device that holds
     them; None (all lanes at once) on a single device."""

@@ -27,15 +27,8 @@ import numpy as np
 from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from synjax.agents.config import (
-    LANE_FIELDS,
-    TRACED_FIELDS,
-    Hyperparams,
-    TrainConfig,
-    check_env,
-    check_program_fields,
-    validate,
-)
+from synjax.agents.config import TRACED_FIELDS, Hyperparams, TrainConfig, check_env, validate
+from synjax.agents.lanes import LANE_FIELDS, check_program_fields
 from synjax.run_lock import RunDirLock, require_free
 from synjax.runner.checkpoints import (
     CheckpointNotWritten,
@@ -341,8 +334,7 @@ def _program(configs: dict[str, TrainConfig], hparams: Hyperparams | None) -> _P
     # Every chunk is the same program; updates past the end are no-ops, dropped in `_chunk`.
     chunk_len = min(base.chunk_updates, base.n_updates)
     chunk_fn = jax.jit(
-        lambda c, h, start: trainer.run(c, h, chunk_len, start, seeds=True,
-                                        seed_map=lane_block_map(sharding)),
+        lambda c, h, start: trainer.run(c, h, chunk_len, start, lane_map=lane_block_map(sharding)),
         donate_argnums=0,
         out_shardings=(sharding, out_metrics),
     )

@@ -11,14 +11,9 @@ from typing import Any
 
 import numpy as np
 
+from synjax.registry import env_row
 from synjax.runner.results import RunResult
 
-# What a return means, per env family: shown beside the figures a run ends with.
-RETURN_SCALES = {
-    "CliffCircular": "a return of 20 is a full lap, every track cell credited",
-    "River": "a return of 10 is a full lap",
-    "CartPole": "500 is the most an episode can return",
-}
 METHOD_NAMES = {"ppo": "PPO", "static_bc": "BC (static expert)", "ppo_static_bc": "PPO+StaticBC",
                 "ppo_dynamic_bc": "PPO+DynamicBC"}  # fmt: skip
 
@@ -39,7 +34,7 @@ def run_report(result: RunResult) -> str:
     precision), with what a return is out of, the wall time and throughput, and where the
     curves are."""
     c, s = result.config, result.summary
-    scale = next((v for k, v in RETURN_SCALES.items() if c.env_id.startswith(k)), None)
+    scale = env_row(c.env_id).return_scale  # what a return means, beside the figures
     demos = ""
     if c.uses_expert:
         path = c.demos_path()

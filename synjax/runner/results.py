@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from synjax.agents.config import TrainConfig
-from synjax.agents.ppo import TrainCarry
+from synjax.agents.trainer import TrainCarry
 
 
 @dataclass

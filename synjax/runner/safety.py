@@ -38,7 +38,7 @@ def _check_memory(config: TrainConfig, lanes: _Lanes, carry_shapes: Any) -> None
     kept about three times over while the epochs shuffle it) exceed the memory there is."""
     nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))  # noqa: E731
     carry = nbytes(carry_shapes)
-    obs_bytes = nbytes(carry_shapes.obs) // max(lanes.n_padded * config.n_envs, 1)
+    obs_bytes = nbytes(carry_shapes.ppo.obs) // max(lanes.n_padded * config.n_envs, 1)
     batch = lanes.n_padded * config.rollout_steps * (obs_bytes + 4 * 8) * 3
     need, have = carry + batch, _available_memory()
     if have is not None and need > have:
@@ -97,11 +97,12 @@ def majority_accuracy(act: np.ndarray) -> float:
 
 def weak_experts(accuracy: np.ndarray, lanes: _Lanes, act: np.ndarray) -> str | None:
     """A line naming every lane whose initial expert (strict `accuracy` on its demonstrations,
-    NaN for lanes without one) is not at least one row better than `majority_accuracy(act)`;
-    None when all are."""
+    NaN for lanes without one) is neither right on every row nor at least one row better than
+    `majority_accuracy(act)`; None when all are."""
     base, rows = majority_accuracy(act), len(act)
-    weak = [lane for lane in range(lanes.n_real)
-            if np.isfinite(accuracy[lane]) and accuracy[lane] * rows < base * rows + 0.5]  # fmt: skip
+    right = np.where(np.isfinite(accuracy), accuracy, 1.0) * rows  # rows each expert gets right
+    not_better = right < base * rows + 0.5  # not one row more than the majority action
+    weak = [lane for lane in range(lanes.n_real) if not_better[lane] and right[lane] < rows - 0.5]
     if not weak:
         return None
     names = []

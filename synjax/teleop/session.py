@@ -48,6 +48,7 @@ from synjax.data.demos import (
     load_demonstrations,
     validate_arrays,
 )
+from synjax.registry import env_row, registered_ids
 
 # jax and the envs are imported where they are used: importing synjax.teleop (its --help, a
 # bad flag's error) loads neither.
@@ -117,6 +118,9 @@ def parse_action(value: Any, action_dims: tuple[int, ...], branch_names: tuple[s
     return np.asarray(items if k > 1 else items[0], np.int32)
 
 
+TELEOP_KINDS = ("river", "cliff")  # the pages the teleop has: a registry row names one
+
+
 def make_teleop_env(env_id: str, *, river_path: str | os.PathLike | None = None,
                     img_size: int = 128, max_steps: int | None = None) -> tuple[str, tuple]:  # fmt: skip
     """`(kind, (env, params))` for the teleop: kind "river" (camera frames of `img_size`) or
@@ -125,13 +129,13 @@ def make_teleop_env(env_id: str, *, river_path: str | os.PathLike | None = None,
     field and the value; an id the teleop does not know is a `TeleopError`."""
     import synjax
 
-    if env_id.startswith("River"):
-        kind = "river"
-    elif env_id.startswith("CliffCircular"):
-        kind = "cliff"
-    else:
-        raise TeleopError(f"--env {env_id}: the teleop knows River ids (River-v0, "
-                          "River-heldout-v0, River-file-v0) and CliffCircular-v0")  # fmt: skip
+    kind = env_row(env_id).teleop  # the registry row says which page the env has
+    if kind not in TELEOP_KINDS:
+        served = [i for i in registered_ids() if env_row(i).teleop in TELEOP_KINDS]
+        raise TeleopError(
+            f"--env {env_id}: the teleop has no page for it; it knows {', '.join(served)} "
+            f"(an env registered with teleop= one of {TELEOP_KINDS})"
+        )
     kwargs: dict[str, Any] = {}
     if kind == "river":
         kwargs.update(obs_mode="rgb", img_size=int(img_size))

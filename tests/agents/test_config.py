@@ -13,10 +13,10 @@ from synjax.agents.config import (
     TRACED_FIELDS,
     Hyperparams,
     TrainConfig,
-    stack_hyperparams,
     validate,
 )
-from synjax.agents.ppo import make_train
+from synjax.agents.lanes import LANE_SWITCHES, stack_hyperparams
+from synjax.agents.trainer import make_train
 
 
 def test_defaults_and_presets_validate():
@@ -74,7 +74,9 @@ def test_hyperparams_are_the_traced_fields():
         np.testing.assert_allclose(float(v), getattr(c, k), rtol=1e-6)
     switches = {"ppo_updates", "has_expert", "grows_dataset", "action_target", "w3_rule",
                 "dataset_selection", "action_filter"}
-    assert set(TRACED_FIELDS) | switches == set(Hyperparams.__dataclass_fields__)
+    # Written out as a class: its fields are the traced fields, then the lane switches.
+    assert tuple(Hyperparams.__dataclass_fields__) == TRACED_FIELDS + tuple(LANE_SWITCHES)
+    assert set(LANE_SWITCHES) == switches
     # Hyperparams is a pytree (enters jit as arrays).
     assert len(jax.tree.leaves(hp)) == len(TRACED_FIELDS) + len(switches)
     # The lane switches of the method (here the default, ppo_dynamic_bc, soft, beat_expert).
@@ -153,11 +155,11 @@ def test_vmapped_lr_sweep_matches_separate_runs():
         for k in m:
             a, b = np.asarray(m_v[k])[i], np.asarray(m[k])
             np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-3, err_msg=k)
-        pv = jax.tree.map(lambda x: x[i], carry_v.params)  # noqa: B023
-        for a, b in zip(jax.tree.leaves(pv), jax.tree.leaves(carry.params), strict=True):
+        pv = jax.tree.map(lambda x: x[i], carry_v.ppo.params)  # noqa: B023
+        for a, b in zip(jax.tree.leaves(pv), jax.tree.leaves(carry.ppo.params), strict=True):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-3, atol=1e-4)
     # The two learning rates really train differently.
-    p0, p1 = (jax.tree.leaves(r[0].params)[0] for r in results)
+    p0, p1 = (jax.tree.leaves(r[0].ppo.params)[0] for r in results)
     assert not np.allclose(np.asarray(p0), np.asarray(p1))
     assert np.isfinite(np.asarray(m_v["eval_return"])[:, 1::2]).all()  # evaluations ran
 
@@ -185,7 +187,7 @@ def test_the_config_is_the_union_of_its_three_parts_and_the_trainer_needs_one():
 
     import synjax
     from synjax.agents.config import AlgorithmConfig, ClusterConfig, RunConfig
-    from synjax.agents.ppo import make_train
+    from synjax.agents.trainer import make_train
 
     names = lambda cls: [f.name for f in dataclasses.fields(cls)]  # noqa: E731
     assert names(TrainConfig) == names(AlgorithmConfig) + names(RunConfig) + names(ClusterConfig)

@@ -9,7 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from synjax.agents.config import LaneValues, TrainConfig, validate
+from synjax.agents.config import TrainConfig, validate
+from synjax.agents.lanes import LaneValues
 from synjax.agents.networks import ActionSpec
 from synjax.agents.synergy import ExpertSetup, top_advantage_mask, w3_switched
 

@@ -13,7 +13,8 @@ import synjax
 from synjax.agents.config import TrainConfig
 from synjax.agents.losses import Transition, compute_gae, ppo_loss
 from synjax.agents.networks import ActionSpec, ActorCritic
-from synjax.agents.ppo import RECENT_EPISODES, EpisodeStats, make_train
+from synjax.agents.ppo import RECENT_EPISODES, EpisodeStats
+from synjax.agents.trainer import make_train
 from synjax.envs.state_obs import StateObsEnv
 
 
@@ -234,18 +235,19 @@ def test_chunked_run_equals_whole_program():
     env, env_params = synjax.make(c.env_id)
     trainer = make_train(c, env, env_params)
     key = jax.random.PRNGKey(3)
-    carry_full, m_full = jax.jit(trainer)(key)
-    carry = jax.jit(trainer.init)(key)
-    run4 = jax.jit(lambda cr, start: trainer.run(cr, None, 4, start=start))
+    carry_full, m_full = jax.jit(trainer)(key)  # one lane, without the lane axis
+    carry = jax.jit(jax.vmap(trainer.init))(key[None])  # a lane axis of one
+    hp = c.hyperparams().broadcast(1)
+    run4 = jax.jit(lambda cr, start: trainer.run(cr, hp, 4, start=start))
     carry, m1 = run4(carry, 0)
     carry, m2 = run4(carry, 4)
-    m_chunks = jax.tree.map(lambda a, b: np.concatenate([a, b]), m1, m2)
+    m_chunks = jax.tree.map(lambda a, b: np.concatenate([a, b])[:, 0], m1, m2)
     assert set(m_full) == set(m_chunks)
     for k in m_full:
         np.testing.assert_array_equal(np.asarray(m_full[k]), m_chunks[k], err_msg=k)
     for a, b in zip(jax.tree.leaves(carry_full), jax.tree.leaves(carry), strict=True):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    assert int(carry.update) == c.n_updates == 8
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b)[0])
+    assert int(carry.update[0]) == c.n_updates == 8
     # Updates past config.n_updates leave the carry unchanged and report NaN metrics.
     carry_past, m_past = run4(carry, 8)
     assert all(np.isnan(np.asarray(v)).all() for v in m_past.values())
@@ -336,12 +338,12 @@ def test_lazy_final_observation_equals_eager():
     env = _Drift()
     lazy = make_train(c, env, env.default_params)
     eager = make_train(c, env, env.default_params)
-    eager.lazy_final_obs = lambda: False
-    assert lazy.lazy_final_obs() and c.n_steps == 4
+    eager.ppo.lazy_final_obs = lambda: False
+    assert lazy.ppo.lazy_final_obs() and c.n_steps == 4
     key = jax.random.PRNGKey(5)
     # Truncations happen, and the values of their final observations reach the trajectory.
-    rollout = jax.jit(lambda t, cr, k: t._rollout(cr, k), static_argnums=0)
-    carry, n_trunc = jax.jit(lazy.init)(key), 0
+    rollout = jax.jit(lambda t, cr, k: t.ppo.rollout(cr, k), static_argnums=0)
+    carry, n_trunc = jax.jit(lazy.init)(key).ppo, 0
     for i in range(6):  # successive rollouts from the same carry on both paths
         (next_l, tl), (next_e, te) = (rollout(t, carry, jax.random.PRNGKey(i)) for t in (lazy, eager))
         for a, b in zip(jax.tree.leaves(next_l), jax.tree.leaves(next_e), strict=True):
@@ -357,4 +359,4 @@ def test_lazy_final_observation_equals_eager():
     assert n_trunc > 0
     # An env truncated more than once per rollout needs the eager path.
     c8 = small_ppo_config(env_id="drift", n_envs=2, rollout_steps=16, minibatch_size=8)
-    assert not make_train(c8, env, env.default_params).lazy_final_obs()
+    assert not make_train(c8, env, env.default_params).ppo.lazy_final_obs()

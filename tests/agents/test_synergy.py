@@ -15,9 +15,11 @@ import numpy as np
 import pytest
 
 import synjax
-from synjax.agents.config import METHODS, LaneValues, TrainConfig
+from synjax.agents.config import METHODS, TrainConfig
 from synjax.agents.evaluation import EvalProtocol, EvalResult
-from synjax.agents.ppo import EVAL_METRICS, PPO_METRICS, make_train
+from synjax.agents.lanes import LaneValues
+from synjax.agents.ppo import PPO_METRICS
+from synjax.agents.trainer import EVAL_METRICS, make_train
 
 N_UPDATES = 16
 
@@ -40,10 +42,16 @@ class Stepper:
         env, env_params = synjax.make(config.env_id)
         self.trainer = make_train(config, env, env_params)
         self.init = jax.jit(self.trainer.init)
-        self.update = jax.jit(lambda c, hp, u: self.trainer.run(c, hp, 1, start=u))
+        lane = lambda tree: jax.tree.map(lambda x: x[None], tree)  # noqa: E731 (a lane axis of one)
+
+        def update(c, hp, u):
+            c, m = self.trainer.run(lane(c), lane(hp), 1, start=u)
+            return jax.tree.map(lambda x: x[0], c), jax.tree.map(lambda x: x[:, 0], m)
+
+        self.update = jax.jit(update)
 
     def roll(self, key, hp=None, n=N_UPDATES):
-        hp = self.trainer.default_hyperparams() if hp is None else hp
+        hp = self.trainer.config.hyperparams() if hp is None else hp
         carry = self.init(key, hp)
         carries, ms = [carry], []
         for u in range(n):
@@ -107,11 +115,11 @@ def test_end_to_end_metrics_finite_where_defined(runs, method):
         assert np.isfinite(m["mean_length"]).all()
     else:  # static_bc never steps the training envs
         assert np.isnan(m["mean_return"]).all() and (m["episodes"] == 0).all()
-        assert leaves_equal(carries[0].params, carries[-1].params)
+        assert leaves_equal(carries[0].ppo.params, carries[-1].ppo.params)
     assert np.isfinite(m["w3"]).all()
     assert all(leaves_equal(c.evaluation.n_evals, i // 2) for i, c in enumerate(carries))
     for c in carries[1:]:
-        for x in jax.tree.leaves((c.params, c.synergy.expert_params)):
+        for x in jax.tree.leaves((c.ppo.params, c.synergy.expert_params)):
             assert np.isfinite(np.asarray(x)).all()
 
 
@@ -129,7 +137,7 @@ def test_different_key_differs(steppers, runs, method):
     carries, m = steppers[method].roll(jax.random.PRNGKey(1))
     carries0, m0 = runs[method]
     assert not np.array_equal(m["mean_return"], m0["mean_return"])
-    assert not leaves_equal(carries[-1].params, carries0[-1].params)
+    assert not leaves_equal(carries[-1].ppo.params, carries0[-1].ppo.params)
 
 
 # ------------------------------------------------------------------ method invariants
@@ -195,7 +203,7 @@ def test_dynamic_retrains_exactly_when_rows_added(runs):
 
 def test_dynamic_high_t_reward_adds_nothing(steppers, runs):
     st = steppers["ppo_dynamic_bc"]
-    hp = st.trainer.default_hyperparams().replace(t_reward=jnp.float32(1e9))
+    hp = st.trainer.config.hyperparams().replace(t_reward=jnp.float32(1e9))
     carries, m = st.roll(jax.random.PRNGKey(0), hp)
     assert (m["rows_added"][EVAL_UPDATES] == 0).all()
     assert (m["expert_retrained"][EVAL_UPDATES] == 0).all()
@@ -238,10 +246,12 @@ def scripted_evals(monkeypatch, trainer, carry, agent, expert, hp=None):
     `carry`: the carries after each, and their metrics."""
     script = ScriptedEval(agent, expert)
     monkeypatch.setattr(EvalProtocol, "play", lambda self, *a, **kw: script(self, *a, **kw))
-    hp = trainer.default_hyperparams() if hp is None else hp
+    hp = trainer.config.hyperparams() if hp is None else hp
     carries, ms = [], []
     for i in range(len(agent)):
-        carry, m = trainer._eval_part(carry, hp, jax.random.PRNGKey(i))
+        lane = lambda tree: jax.tree.map(lambda x: x[None], tree)  # noqa: E731
+        carry, m = trainer._evaluate(lane(carry), lane(hp), jax.random.PRNGKey(i)[None], None)
+        carry, m = jax.tree.map(lambda x: x[0], (carry, m))
         carries.append(carry)
         ms.append(m)
     assert not script.calls, "every scripted evaluation used"
@@ -274,7 +284,7 @@ def test_w3_switch_fires_once_at_first_win(monkeypatch, steppers, runs, agent, e
         assert int(ev.n_evals) == int(carry.evaluation.n_evals) + i + 1
         assert leaves_equal(s.expert_params, state.expert_params)
         # the best agent weights are the carry's parameters (they do not change here)
-        assert leaves_equal(ev.best_agent_params, carry.params)
+        assert leaves_equal(ev.best_agent_params, carry.ppo.params)
 
 
 def test_w3_switch_modes(monkeypatch, steppers, runs):

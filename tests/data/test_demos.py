@@ -274,7 +274,7 @@ def test_actions_with_a_trailing_axis_of_one_are_one_branch(tmp_path):
     from synjax.agents.bc import demo_act
     from synjax.agents.config import TrainConfig
     from synjax.agents.networks import ActionSpec
-    from synjax.agents.ppo import make_train
+    from synjax.agents.trainer import make_train
 
     a = _valid_arrays()
     path = _write(tmp_path, "act_column.npz", {**a, "act": a["act"][:, None]})

@@ -116,7 +116,7 @@ def test_short_latent_training_run_of_ppo_dynamic_bc(latent):
     """Pilot demonstrations in latent mode, the BC expert, PPO and an evaluation that grows the
     dataset: one tiny run compiles and gives finite metrics."""
     from synjax.agents.config import TrainConfig
-    from synjax.agents.ppo import make_train
+    from synjax.agents.trainer import make_train
     from synjax.data.river_demonstrator import river_of
 
     env, params = latent
@@ -128,7 +128,7 @@ def test_short_latent_training_run_of_ppo_dynamic_bc(latent):
         t_reward=-10.0, dataset_capacity=2000,
     )  # fmt: skip
     trainer = make_train(c, env, params)
-    assert trainer.lazy_final_obs()
+    assert trainer.ppo.lazy_final_obs()
     carry, m = jax.jit(trainer)(jax.random.key(0))
     for k in ("policy_loss", "value_loss", "eval_return", "expert_eval_return", "rows_added"):
         assert np.isfinite(np.asarray(m[k])).all(), k

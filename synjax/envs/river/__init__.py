@@ -26,6 +26,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+import jax
 import numpy as np
 
 from synjax.envs.river import geometry
@@ -39,6 +40,8 @@ __all__ = [
     "EnvState",
     "RiverEnv",
     "follower_action",
+    "frame_fn",
+    "frame_is_obs",
     "geometry",
     "make_river",
     "make_river_file",
@@ -141,3 +144,21 @@ def make_river_file(river_path: str | Path | None = None, **kwargs: Any):
     if river_path is None:
         raise ValueError("River-file-v0 needs river_path='...json' (our format or a Unity export)")
     return make_river(river_path=river_path, **kwargs)
+
+
+@functools.partial(jax.jit, static_argnames=("env",))
+def _camera(env: RiverEnv, state: EnvState, params: EnvParams) -> jax.Array:
+    return env.render(state, params)
+
+
+def frame_fn(env: Any, params: Any):
+    """The registry's frame (`synjax.registry.EnvRow`): `state ->` the camera's uint8
+    (img_height, img_width, 3) image of one state; None for a wrapped mode (`latent`)."""
+    if not isinstance(env, RiverEnv):
+        return None
+    return lambda state: np.asarray(_camera(env, state, params))
+
+
+def frame_is_obs(params: Any) -> bool:
+    """Whether the camera's image is the observation (the rgb mode)."""
+    return getattr(params, "obs_mode", None) == "rgb"

@@ -1,0 +1,353 @@
+"""The training program: PPO, its evaluations and the synergy as one `lax.scan` over lanes.
+
+`make_train(config, env, env_params)` returns a `Trainer` of pure functions: `init` (one
+lane's carry), `run` (updates of every lane as one scan: a leading lane axis on the carry and
+the hyperparameters) and `train` (both). One update of every lane is `_update` (PPO, with the
+expert's targets in its batch) and, at each `eval_interval` boundary, `_evaluate` (the agent's
+and the expert's episodes in one pool, then the synergy's step). See
+[docs/architecture.md](../../docs/architecture.md#one-update).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from synjax.agents import synergy
+from synjax.agents.config import AlgorithmConfig, Hyperparams
+from synjax.agents.evaluation import (
+    AGENT_EVAL_METRICS,
+    EvalProtocol,
+    EvalResult,
+    EvalState,
+    record_agent_evaluation,
+)
+from synjax.agents.lanes import LaneValues, lane_select
+from synjax.agents.losses import Metrics
+from synjax.agents.ppo import PPO, PPO_METRICS, PPOState
+
+# Runs a function of arrays with a leading lane axis on blocks of lanes (e.g. one per device).
+LaneMap = Callable[[Callable[..., Any]], Callable[..., Any]]
+# What an evaluation reports (NaN at updates without one): the agent's, then the synergy's.
+EVAL_METRICS = AGENT_EVAL_METRICS + synergy.EXPERT_METRICS
+
+
+@struct.dataclass
+class TrainCarry:
+    """Everything one lane's training needs to continue: checkpoint this and resume exactly."""
+
+    ppo: PPOState
+    key: jax.Array
+    update: jax.Array  # int32, updates done
+    evaluation: EvalState
+    synergy: synergy.SynergyState
+
+
+def all_finite(tree: Any) -> jax.Array:
+    """bool: every floating-point value in `tree` is finite (True for a tree without any)."""
+    leaves = [x for x in jax.tree.leaves(tree) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)]
+    if not leaves:
+        return jnp.bool_(True)
+    return jnp.all(jnp.stack([jnp.isfinite(x).all() for x in leaves]))
+
+
+class Trainer:
+    """The program builder `make_train` returns (pure functions only).
+
+    Attributes:
+        config, env, env_params: as given.
+        lanes: the lane-field values the program serves (default: the config's own).
+        ppo: PPO on the env (`synjax.agents.ppo.PPO`): its network and action space.
+        expert: the BC expert and its synergy (`synjax.agents.synergy.ExpertSetup`).
+        eval_protocol: how evaluation episodes are played (`synjax.agents.evaluation`).
+    """
+
+    def __init__(
+        self, config: AlgorithmConfig, env: Any, env_params: Any, lanes: LaneValues | None = None
+    ):
+        self.config, self.env, self.env_params = config, env, env_params
+        self.lanes = LaneValues.of([config]) if lanes is None else lanes
+        self.ppo = PPO(config, env, env_params)
+        self.network, self.action_spec = self.ppo.network, self.ppo.action_spec
+        self.eval_protocol = EvalProtocol.of(config, env, env_params, self.action_spec)
+        self.expert = synergy.ExpertSetup.build(config, env, env_params, self.action_spec, self.lanes)
+
+    def ppo_metric_names(self) -> tuple[str, ...]:
+        """The per-update metrics of PPO (`action_share` where a lane filters the action loss)."""
+        return PPO_METRICS + (("action_share",) if "advantage" in self.lanes.action_filters else ())
+
+    def init(
+        self, key: jax.Array, hp: Hyperparams | None = None, expert: tuple | None = None
+    ) -> TrainCarry:
+        """One lane's carry at update 0, with its expert's initial BC training (unless `expert`
+        is `initial_expert(key, hp)`, computed already)."""
+        hp = self.config.hyperparams() if hp is None else hp
+        key, k_net, k_env, k_syn = jax.random.split(key, 4)
+        ppo = self.ppo.init(k_net, k_env, hp)
+        return TrainCarry(
+            ppo=ppo,
+            key=key,
+            update=jnp.int32(0),
+            evaluation=EvalState.initial(ppo.params),
+            synergy=self.expert.init(k_syn, hp, expert),
+        )
+
+    def initial_expert(self, key: jax.Array, hp: Hyperparams) -> tuple[Any, Any, jax.Array]:
+        """The expert `init(key, hp)` trains (`ExpertSetup.initial_expert`): lanes with the
+        same key and BC hyperparameters train the same one, so it can be computed once."""
+        return self.expert.initial_expert(jax.random.split(key, 4)[3], hp)
+
+    # -- one update of one lane -------------------------------------------------------------
+    def _ppo_update(
+        self, carry: TrainCarry, hp: Hyperparams, key: jax.Array
+    ) -> tuple[TrainCarry, Metrics]:
+        """A rollout and PPO's epochs, the expert's targets (and filter) in the batch where a
+        lane has an expert, then the synergy's look at the batch's advantages."""
+        k_roll, k_target, k_epochs = jax.random.split(key, 3)
+        ppo, traj = self.ppo.rollout(carry.ppo, k_roll)
+        batch = self.ppo.batch(ppo, traj, hp)
+        if self.lanes.any("has_expert"):
+            batch = self.expert.guide(carry.synergy, batch, k_target, hp)
+        ppo, metrics = self.ppo.learn(ppo, batch, hp, carry.synergy.w3, k_epochs)
+        metrics = self.expert.mask_metrics(metrics, hp)
+        syn = self.expert.add_top_advantage(
+            carry.synergy, batch["obs"], batch["action"], batch["advantage"], hp
+        )
+        return carry.replace(ppo=ppo, synergy=syn), metrics
+
+    def _update(self, carry: TrainCarry, hp: Hyperparams) -> tuple[TrainCarry, Metrics, jax.Array]:
+        """One update of one lane (a PPO update where its method trains PPO, else only the
+        update count); returns the key of its evaluation."""
+        key, k_update, k_eval = jax.random.split(carry.key, 3)
+        carry = carry.replace(key=key)
+        nan_metrics = {k: jnp.float32(jnp.nan) for k in self.ppo_metric_names()}
+        if self.lanes.any("ppo_updates"):
+            updated, metrics = self._ppo_update(carry, hp, k_update)
+            trains_ppo = self.lanes.switch("ppo_updates", hp)
+            carry = lane_select(trains_ppo, updated, carry)
+            metrics = lane_select(trains_ppo, metrics, nan_metrics)
+        else:
+            metrics = nan_metrics
+        return carry.replace(update=carry.update + 1), metrics, k_eval
+
+    # -- the evaluation of every lane -------------------------------------------------------
+    def _policies(self, carry: TrainCarry, hp: Hyperparams, key: jax.Array):
+        """One lane's networks to evaluate: `(policies, retrain_key)`, one `(params, key,
+        plays)` per network the program evaluates (the agent where some lane trains PPO, then
+        the expert where some lane has one); `plays`, the lane's switch, says whether this
+        lane's method reports it."""
+        k_agent, k_expert, k_retrain = jax.random.split(key, 3)
+        policies = []
+        if self.lanes.any("ppo_updates"):
+            on = jnp.asarray(self.lanes.switch("ppo_updates", hp), bool)
+            policies.append((carry.ppo.params, k_agent, on))
+        if self.lanes.any("has_expert"):
+            on = jnp.asarray(self.lanes.switch("has_expert", hp), bool)
+            policies.append((carry.synergy.expert_params, k_expert, on))
+        return tuple(policies), k_retrain
+
+    def _play(self, policies) -> tuple[EvalResult, ...]:
+        """The episodes of a block of lanes' `_policies` (a leading lane axis on every leaf):
+        one `EvalProtocol.play` over all of them, so that the env slots go to whichever lane's
+        and network's episodes are still to play. One `EvalResult` per network, with the lane
+        axis (`iterations`: the pool's loop steps); the agent's episodes are recorded where
+        the synergy grows its dataset from them."""
+        applies = []
+        if self.lanes.any("ppo_updates"):
+            network = self.network
+            applies.append(lambda p, o: network.apply(p, o)[0])
+        if self.lanes.any("has_expert"):
+            applies.append(self.expert.network.apply)
+        if not policies:
+            return ()
+        n_lanes = jax.tree.leaves(policies)[0].shape[0]
+        groups = [(apply, params) for apply, (params, _, _) in zip(applies, policies, strict=True)]
+        keys = jnp.concatenate([k for _, k, _ in policies])
+        plays = jnp.concatenate([on for _, _, on in policies])
+        record = n_lanes if self.lanes.any("ppo_updates") and self.expert.selects_by_returns() else 0
+        res = self.eval_protocol.play(keys, groups, play=plays, record=record)
+        out = []
+        for i in range(len(policies)):
+            rows = lambda x, i=i: x[i * n_lanes : (i + 1) * n_lanes]  # noqa: E731
+            recorded = record and i == 0
+            out.append(
+                res.replace(
+                    returns=rows(res.returns),
+                    lengths=rows(res.lengths),
+                    valid=rows(res.valid),
+                    obs=res.obs if recorded else None,
+                    actions=res.actions if recorded else None,
+                    iterations=jnp.full((n_lanes,), res.iterations),
+                )
+            )
+        return tuple(out)
+
+    def _after_evaluation(
+        self,
+        carry: TrainCarry,
+        hp: Hyperparams,
+        results: tuple[EvalResult, ...],
+        key: jax.Array,
+        retrain: bool = True,
+    ) -> tuple[TrainCarry, Metrics]:
+        """One lane's step after its episodes: the agent's record (its best weights, in lanes
+        that train PPO), then the synergy's (w3, the dataset, the expert's retraining with
+        `key`; `retrain=False` leaves that to `_retrain_due`). Returns the `EVAL_METRICS`."""
+        m = {k: jnp.float32(jnp.nan) for k in EVAL_METRICS}
+        ev, agent, expert = carry.evaluation, None, None
+        results = list(results)
+        if self.lanes.any("ppo_updates"):
+            agent = results.pop(0)
+            on = self.lanes.switch("ppo_updates", hp)
+            ev, agent_metrics = record_agent_evaluation(ev, agent, carry.ppo.params, on=on)
+            m.update(agent_metrics)
+        if self.lanes.any("has_expert"):
+            expert = results.pop(0)
+        syn, expert_metrics = self.expert.after_evaluation(
+            carry.synergy, agent, expert, hp, retrain_key=key, retrain=retrain
+        )
+        m.update(expert_metrics)
+        ev = ev.replace(n_evals=ev.n_evals + 1)
+        return carry.replace(evaluation=ev, synergy=syn), m
+
+    def _evaluate(
+        self, carry: TrainCarry, hp: Hyperparams, keys: jax.Array, lane_map: LaneMap | None
+    ) -> tuple[TrainCarry, Metrics]:
+        """The evaluation step of every lane: their episodes are one pool per block of lanes
+        that `lane_map` gives (the runner's: one per device; default: all lanes). Where only
+        some lanes grow their dataset (and the program knows which, `LaneValues.grows_by_lane`),
+        the expert is retrained per block in those lanes alone (`_retrain_due`)."""
+        policies, k_retrain = jax.vmap(self._policies)(carry, hp, keys)
+        block_map = (lambda f: f) if lane_map is None else lane_map
+        results = block_map(self._play)(policies)
+        if not self.lanes.retrains_some_lanes():
+            return jax.vmap(self._after_evaluation)(carry, hp, results, k_retrain)
+        after = lambda c, h, r, k: self._after_evaluation(c, h, r, k, retrain=False)  # noqa: E731
+        carry, m = jax.vmap(after)(carry, hp, results, k_retrain)
+        return self._retrain_due(carry, hp, m, k_retrain, block_map)
+
+    def _retrain_due(
+        self, carry: TrainCarry, hp: Hyperparams, m: Metrics, keys: jax.Array, block_map
+    ) -> tuple[TrainCarry, Metrics]:
+        """The expert retraining `_after_evaluation(retrain=False)` left, in the lanes whose
+        `expert_retrained` is 1: per block, only as many lanes as grow in any block
+        (`LaneValues.retrain_bound`, `ExpertSetup.retrain_lanes`); then their accuracy."""
+        n_lanes = keys.shape[0]
+
+        def retrain(s, h, k, due):  # one block of lanes
+            most = self.lanes.retrain_bound(n_lanes, due.shape[0])
+            return self.expert.retrain_lanes(s, h, k, due, most)
+
+        due = m["expert_retrained"] > 0
+        params, opt_state, acc = block_map(retrain)(carry.synergy, hp, keys, due)
+        syn = carry.synergy.replace(
+            expert_params=params, expert_opt_state=opt_state, expert_accuracy=acc
+        )
+        accuracy = jnp.where(due, acc, m["expert_accuracy"])
+        return carry.replace(synergy=syn), dict(m, expert_accuracy=accuracy)
+
+    def _metrics(self, carry: TrainCarry, metrics: Metrics) -> Metrics:
+        """One lane's row of metrics.csv after an update."""
+        mean_ret, mean_len = carry.ppo.stats.means()
+        # 1 while the agent's and the expert's parameters are all finite, else 0: the runner
+        # stops (or warns) at the first update where a lane's are not.
+        finite = all_finite((carry.ppo.params, carry.synergy.expert_params))
+        return dict(
+            metrics,
+            params_finite=finite.astype(jnp.float32),
+            env_steps=(carry.update * self.config.rollout_steps).astype(jnp.float32),
+            mean_return=mean_ret,
+            mean_length=mean_len,
+            episodes=carry.ppo.stats.count.astype(jnp.float32),
+            w3=carry.synergy.w3,
+        )
+
+    def eval_due(self, update: jax.Array) -> jax.Array:
+        """Whether an eval_interval boundary falls inside update `update` (0-based)."""
+        c = self.config
+        if c.eval_interval == 0:
+            return jnp.bool_(False)
+        before, after = update * c.rollout_steps, (update + 1) * c.rollout_steps
+        return after // c.eval_interval > before // c.eval_interval
+
+    # -- the program ------------------------------------------------------------------------
+    def run(
+        self,
+        carry: TrainCarry,
+        hp: Hyperparams,
+        n_updates: int,
+        start: jax.Array | int | None = None,
+        lane_map: LaneMap | None = None,
+    ) -> tuple[TrainCarry, Metrics]:
+        """Updates `start .. start + n_updates - 1` of every lane as one `lax.scan`: `carry`
+        and `hp` have a leading lane axis, the metrics are `(n_updates, n_lanes)` arrays.
+
+        `start` defaults to the first lane's update count (all lanes advance together).
+        Updates at or past `config.n_updates` leave the carry unchanged and report NaN metrics,
+        so every chunk can be the same program. The evaluation's `cond` is taken once for all
+        lanes (it depends only on the update index; a `cond` inside `vmap` would evaluate at
+        every update); `lane_map(f)` runs `f` on blocks of lanes (the runner: per device).
+        """
+        total = self.config.n_updates
+
+        def one_update(carry, u):
+            carry, metrics, k_eval = jax.vmap(self._update)(carry, hp)
+            evaluate = lambda c: self._evaluate(c, hp, k_eval, lane_map)  # noqa: E731
+            carry, eval_metrics = _cond_else_nan(self.eval_due(u), evaluate, carry)
+            return carry, jax.vmap(self._metrics)(carry, {**metrics, **eval_metrics})
+
+        def body(carry, u):
+            return _cond_else_nan(u < total, one_update, carry, u)
+
+        start = carry.update[0] if start is None else start
+        updates = jnp.asarray(start, jnp.int32) + jnp.arange(n_updates, dtype=jnp.int32)
+        return jax.lax.scan(body, carry, updates)
+
+    def train(self, keys: jax.Array, hp: Hyperparams | None = None) -> tuple[TrainCarry, Metrics]:
+        """The whole training of the lanes `keys` `(n, 2)` (`hp`: with a leading lane axis, or
+        scalars for all): init and every update, one program; metrics `(n_updates, n)`."""
+        n = keys.shape[0]
+        hp = (self.config.hyperparams() if hp is None else hp).broadcast(n)
+        return self.run(jax.vmap(self.init)(keys, hp), hp, self.config.n_updates)
+
+    def __call__(self, key: jax.Array, hp: Hyperparams | None = None) -> tuple[TrainCarry, Metrics]:
+        """`train` of one lane, without the lane axis: metrics `(n_updates,)`."""
+        hp = self.config.hyperparams() if hp is None else hp
+        carry, metrics = self.train(key[None], jax.tree.map(lambda x: x[None], hp))
+        return jax.tree.map(lambda x: x[0], carry), jax.tree.map(lambda x: x[:, 0], metrics)
+
+
+def _cond_else_nan(pred: jax.Array, fn, carry: Any, *rest: Any) -> tuple[Any, Metrics]:
+    """`fn(carry, *rest)` (which returns `(carry, metrics)`) where `pred`, else the carry
+    unchanged and NaN metrics of the same shapes: a `lax.cond`.
+
+    `fn` is traced once (to a jaxpr, which both gives the metrics' shapes and is the taken
+    branch), not once for each branch plus once more for the shapes: the update and the
+    evaluation nest two of these conds, so Python tracing would otherwise run four times.
+    """
+    closed, shapes = jax.make_jaxpr(fn, return_shape=True)(carry, *rest)
+    out_tree = jax.tree.structure(shapes)
+
+    def taken(*operands):
+        flat = jax.core.eval_jaxpr(closed.jaxpr, closed.consts, *jax.tree.leaves(operands))
+        return jax.tree.unflatten(out_tree, flat)
+
+    def skipped(carry, *_):
+        return carry, jax.tree.map(lambda s: jnp.full(s.shape, jnp.nan, s.dtype), shapes[1])
+
+    return jax.lax.cond(pred, taken, skipped, carry, *rest)
+
+
+def make_train(
+    config: AlgorithmConfig, env: Any, env_params: Any, lanes: LaneValues | None = None
+) -> Trainer:
+    """The trainer for `config` on `env`; `make_train(...)(key)` trains one lane.
+
+    `lanes`: the lane-field values the program must serve (`LaneValues.of(configs)`), for
+    several methods as lanes of one program; each lane's `Hyperparams` then say which it runs.
+    """
+    return Trainer(config, env, env_params, lanes)
