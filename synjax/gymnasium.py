@@ -65,6 +65,9 @@ returning one array (the next state, the observation, reward, flags and info, ea
 read at a fixed offset), so the fixed cost of a step (dispatch and transfers) is that of one
 small program with one input and one output (`docs/benchmarks.md`, "Through Gymnasium").
 `SynjaxEnv.state` and `SynjaxVectorEnv.states` give the state as a gymnax state of JAX arrays.
+The single CliffCircular env goes further: its step runs in plain Python on the host from the
+env module's own tables (`_CliffOnHost`: no JAX call, as its rules draw no randomness; resets
+stay jitted), checked step for step against `step_env` in the tests.
 
 **Seeding**: `reset(seed=s)` (an int or numpy integer in [0, 2**32)) sets the JAX key to
 `jax.random.key(s)`, so the same seed and the same actions give the same trajectory;
@@ -79,9 +82,11 @@ finite bounds); other spaces (gymnax `Dict`, `Tuple`) are refused. Actions are c
 the action space (shape, integer dtype, range) and rejected with an error naming the value and
 what was expected.
 
-**Rendering** (`render_mode="rgb_array"`): CliffCircular's top-down grid picture
-(`render_rgb`, uint8 (192, 192, 3)) and River's camera frame (uint8 (img_height, img_width,
-3): the observation itself in `rgb` mode); the vector env renders a tuple of every env's frame.
+**Rendering** (`render_mode="rgb_array"`): the frame of the env's registry row
+(`synjax.registry.EnvRow.frame`, also for envs given to `synjax.register`): CliffCircular's
+top-down grid picture (`render_rgb`, uint8 (192, 192, 3)) and River's camera frame (uint8
+(img_height, img_width, 3): the observation itself in `rgb` mode); the vector env renders a
+tuple of every env's frame.
 
 **Processes**: JAX's runtime does not survive `fork()`, so an env is refused, with a
 `RuntimeError` saying what to use, in a process forked from one where JAX had started, and an
@@ -123,6 +128,7 @@ from jax._src import xla_bridge
 
 import synjax
 from synjax.envs.spaces import MultiDiscrete
+from synjax.registry import env_row, resolve
 
 __all__ = [
     "AUTORESET_MODES",
@@ -675,37 +681,24 @@ class _Runner:
         return out, side
 
     @property
+    def host_states(self) -> Any:
+        """The gymnax state(s) as read-only numpy views of the carry."""
+        return self.codec.unpack_host(self.carry)[1]
+
+    @property
     def states(self) -> Any:
         """The gymnax state(s) as JAX arrays (None before the first reset)."""
-        if not self.started:
-            return None
-        return jax.tree.map(jnp.asarray, self.codec.unpack_host(self.carry)[1])
+        return jax.tree.map(jnp.asarray, self.host_states) if self.started else None
 
 
-@functools.partial(jax.jit, static_argnames=("env",))
-def _camera(env: Any, state: Any, params: Any) -> jax.Array:
-    """River's camera frame of one state, uint8 (img_height, img_width, 3)."""
-    return env.render(state, params)
-
-
-def _frame_fn(env: Any, params: Any) -> Callable[[Any], np.ndarray] | None:
-    """`state -> uint8 (H, W, 3)` for one (unbatched) state, or None where the env has no
-    picture (gymnax envs, River's latent mode)."""
-    from synjax.envs.cliff_circular import CliffCircular, render_rgb
-    from synjax.envs.river.env import RiverEnv
-
-    if isinstance(env, CliffCircular):
-        return render_rgb
-    if isinstance(env, RiverEnv):
-        return lambda state: np.asarray(_camera(env, state, params))
-    return None
-
-
-def _frame_is_obs(env: Any, params: Any) -> bool:
-    """Whether the frame is the observation (River's rgb mode: the camera image)."""
-    from synjax.envs.river.env import RiverEnv
-
-    return isinstance(env, RiverEnv) and params.obs_mode == "rgb"
+def _frame_fns(env_id: str, env: Any, params: Any) -> tuple[Callable[[Any], Any] | None, bool]:
+    """(`state -> uint8 (H, W, 3)` for one unbatched state, or None where the env has no picture;
+    whether that picture is the observation), from the env's registry row (`EnvRow.frame`,
+    `EnvRow.frame_is_obs`)."""
+    row = env_row(env_id)
+    frame = None if row.frame is None else resolve(row.frame)(env, params)
+    is_obs = frame is not None and row.frame_is_obs is not None
+    return frame, is_obs and bool(resolve(row.frame_is_obs)(params))
 
 
 def _render_modes(env_id: str, frame: Any, render_mode: str | None) -> list[str]:
@@ -721,6 +714,72 @@ def _render_modes(env_id: str, frame: Any, render_mode: str | None) -> list[str]
 def _env_at(states: Any, i: int) -> Any:
     """Env `i`'s state of a batched state."""
     return jax.tree.map(lambda x: x[i], states)
+
+
+class _CliffOnHost:
+    """CliffCircular's `step_env` and time limit in plain Python on the host, read from the env
+    module's own tables: the single env's step without a JAX call, whose dispatch and thread
+    hand-offs would be most of the cost of a program this small. The state is Python ints (the
+    visited track cells a bit mask), the observation a row of the env's window tables with the
+    episode's extra cliffs set. The rules draw no randomness (`synjax.envs.cliff_circular`), so
+    a step draws no key; resets stay the env's jitted `reset_env`. `tests/test_gymnasium.py`
+    checks every step against `step_env`."""
+
+    def __init__(self, params: Any):
+        from synjax.envs import cliff_circular as cc
+
+        self.grid, self.limit, self.n_track = cc.GRID, int(params.max_steps_in_episode), cc.N_TRACK
+        self.lap = (1 << cc.N_TRACK) - 1
+        self.deltas = cc.ACTION_DELTAS.tolist()
+        self.cliff = cc._BASE_PADDED.tolist()  # per flat cell (and off the grid): a base cliff
+        weights = 1 << np.arange(cc.N_TRACK, dtype=np.int64)
+        self.credit = (cc.PROJECTION_FLAT * weights).sum(axis=1).tolist()  # per cell, a mask
+        window = cc._window_index(params.obs_side)  # per cell, the flat cells of its window
+        self.window = cc._window_base_cliffs(params.obs_side).astype(np.float32)
+        self.slot = [{int(c): k for k, c in enumerate(row)} for row in window]  # cell -> index
+
+    def start(self, state: Any) -> dict[str, Any]:
+        """The host state of a gymnax `EnvState` of numpy values (a reset's)."""
+        visited = np.flatnonzero(state.visited)
+        return {
+            "pos": [int(v) for v in state.pos],
+            "extra": [int(v) for v in state.extra],
+            "visited": sum(1 << int(i) for i in visited),
+            "time": int(state.time),
+        }
+
+    def step(self, state: dict[str, Any], action: int):
+        """(observation, reward, terminated, truncated, info) of one step; `state` is updated."""
+        (row, col), (d_row, d_col) = state["pos"], self.deltas[action]
+        row, col = min(max(row + d_row, 0), self.grid - 1), min(max(col + d_col, 0), self.grid - 1)
+        cell, extra = row * self.grid + col, state["extra"]
+        fell = self.cliff[cell] or cell in extra
+        new = 0 if fell else self.credit[cell] & ~state["visited"]
+        state["visited"] |= new
+        state["pos"], state["time"] = [row, col], state["time"] + 1
+        terminated = fell or state["visited"] == self.lap
+        obs = self.window[cell].copy()
+        slot = self.slot[cell]
+        for c in extra:
+            if c in slot:
+                obs[slot[c]] = 1.0
+        reward = -100.0 if fell else float(new.bit_count())
+        info = {"discount": np.float32(0.0 if terminated else 1.0)}
+        return obs, reward, terminated, state["time"] >= self.limit, info
+
+    def env_state(self, template: Any, state: dict[str, Any]) -> Any:
+        """`state` as a gymnax state of JAX arrays, of `template`'s type and dtypes."""
+        visited = [(state["visited"] >> i) & 1 for i in range(self.n_track)]
+        values = {**state, "visited": visited}
+        dtypes = {name: np.asarray(getattr(template, name)).dtype for name in values}
+        return template.replace(**{k: jnp.asarray(v, dtypes[k]) for k, v in values.items()})
+
+
+def _host_stepper(env: Any, params: Any) -> _CliffOnHost | None:
+    """The host stepper of a single env, where there is one (CliffCircular)."""
+    from synjax.envs.cliff_circular import CliffCircular
+
+    return _CliffOnHost(params) if type(env) is CliffCircular else None
 
 
 # Gymnasium's vector wrappers that, before 1.4, handle NEXT_STEP only (module docstring).
@@ -791,8 +850,7 @@ class _Adapter:
         _refuse_fork()
         self.env, self.env_params = _build(env_id, env_kwargs)
         self.env_id = env_id
-        self._frame = _frame_fn(self.env, self.env_params)
-        self._frame_is_obs = _frame_is_obs(self.env, self.env_params)
+        self._frame, self._frame_is_obs = _frame_fns(env_id, self.env, self.env_params)
         self.metadata = {
             "render_modes": _render_modes(env_id, self._frame, render_mode),
             "render_fps": RENDER_FPS,
@@ -849,11 +907,15 @@ class SynjaxEnv(_Adapter, gym.Env):
         )
         self._ended = True
         self._no_reset = np.False_
+        self._host = _host_stepper(self.env, self.env_params)
+        self._host_state: dict[str, Any] | None = None
 
     @property
     def state(self) -> Any:
         """The gymnax state of the current episode (None before the first reset)."""
-        return self._runner.states
+        if self._host is None or self._host_state is None:
+            return self._runner.states
+        return self._host.env_state(self._runner.host_states, self._host_state)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -861,6 +923,8 @@ class SynjaxEnv(_Adapter, gym.Env):
         """Start an episode: (observation, {}); `seed` restarts the key (module docstring)."""
         out = super().reset(seed=seed, options=options)
         self._ended = False
+        if self._host is not None:
+            self._host_state = self._host.start(self._runner.host_states)
         return out
 
     def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
@@ -873,6 +937,11 @@ class SynjaxEnv(_Adapter, gym.Env):
         a = _fast_discrete(action, self.action_space)
         if a is None:
             a = _check_actions(action, self.action_space, None)
+        if self._host is not None:
+            obs, reward, terminated, truncated, info = self._host.step(self._host_state, int(a))
+            self._ended = terminated or truncated
+            self._obs = obs  # a new array each step
+            return obs, reward, terminated, truncated, info
         (obs, reward, terminated, truncated, info), _ = self._runner.step(a, self._no_reset)
         terminated, truncated = bool(terminated), bool(truncated)
         self._ended = terminated or truncated

@@ -150,6 +150,52 @@ def test_next_step_autoreset_cliff():
     assert resets >= 12  # every env ends within 4 steps: reset at least twice in 16
 
 
+@pytest.mark.parametrize(
+    "kwargs",
+    [{}, dict(max_steps_in_episode=5, n_extra_cliffs=6)],
+    ids=["default", "short-6-cliffs"],
+)
+def test_cliff_single_env_steps_as_step_env(kwargs):
+    """The single CliffCircular env steps on the host in NumPy: every step is `step_env`'s
+    (observation, reward, flags, info and next state, values and dtypes), from random play and
+    from a state one cell short of a full lap."""
+    from synjax.envs.cliff_circular import make_state
+
+    env = sg.make("CliffCircular-v0", **kwargs)
+    assert env._host is not None
+    inner, params = env.env, env.env_params
+    step_env = jax.jit(lambda s, a: inner.step_env(jax.random.key(0), s, a, params))
+    truncated = jax.jit(lambda s: inner.is_truncated(s, params))
+
+    def check(action):
+        before = env.state
+        obs, reward, terminated, trunc, info = env.step(action)
+        e_obs, e_state, e_reward, e_terminated, e_info = step_env(before, action)
+        assert obs.dtype == np.float32 and info["discount"].dtype == np.float32
+        np.testing.assert_array_equal(obs, np.asarray(e_obs))
+        expected = (float(e_reward), bool(e_terminated), bool(truncated(e_state)))
+        assert (reward, terminated, trunc) == expected
+        assert info["discount"] == float(e_info["discount"])
+        for x, y in zip(jax.tree.leaves(env.state), jax.tree.leaves(e_state), strict=True):
+            assert x.dtype == y.dtype
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+        return terminated, trunc
+
+    rng = np.random.default_rng(0)
+    env.reset(seed=0)
+    ends = set()
+    for _ in range(400):  # mostly no-ops, so that some episodes reach the time limit
+        terminated, trunc = check(int(rng.choice(5, p=[0.96, 0.01, 0.01, 0.01, 0.01])))
+        if terminated or trunc:
+            ends.add((terminated, trunc))
+            env.reset()
+    assert (True, False) in ends and (False, True) in ends
+    env.reset(seed=1)
+    n = params.n_extra_cliffs
+    env._host_state = env._host.start(make_state((3, 4), visited=range(1, 20), n_extra_cliffs=n))
+    assert check(4) == (True, False)  # left onto track cell 0: the lap is complete
+
+
 def test_host_bytes_round_trip():
     """The codec that carries states and outputs as one byte array, for every dtype kind the
     envs use: host bytes -> traced leaves -> bytes give the same bytes and values back."""
