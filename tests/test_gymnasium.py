@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parents[1]
 RIVER_RGB = dict(obs_mode="rgb", img_size=16)  # a small camera keeps the renders quick
 # One CliffCircular batch for every vector test (the same env and shapes: compiled once), with
 # a short time limit for truncations.
-CLIFF = dict(num_envs=6, max_steps_in_episode=4)
+CLIFF = dict(num_envs=8, max_steps_in_episode=4)
 SAME, NEXT = gym.vector.AutoresetMode.SAME_STEP, gym.vector.AutoresetMode.NEXT_STEP
 
 
@@ -46,17 +46,17 @@ def test_make_vec_batches():
     assert venv.spec.max_episode_steps == 4 and venv.spec.kwargs["autoreset_mode"] is NEXT
     assert venv.single_observation_space == gym.spaces.Box(0.0, 1.0, (25,), np.float32)
     assert venv.single_action_space == gym.spaces.Discrete(5)
-    assert venv.observation_space.shape == (6, 25) and venv.action_space.shape == (6,)
+    assert venv.observation_space.shape == (8, 25) and venv.action_space.shape == (8,)
     obs, info = venv.reset(seed=0)
     assert obs.dtype == np.float32 and obs in venv.observation_space and info == {}
     obs, rew, term, trunc, info = venv.step(venv.action_space.sample())
-    assert obs.shape == (6, 25) and obs.dtype == np.float32 and obs in venv.observation_space
-    assert rew.shape == term.shape == trunc.shape == (6,)
+    assert obs.shape == (8, 25) and obs.dtype == np.float32 and obs in venv.observation_space
+    assert rew.shape == term.shape == trunc.shape == (8,)
     assert rew.dtype == np.float32 and term.dtype == trunc.dtype == np.bool_
-    assert info["discount"].shape == (6,) and info["_discount"].dtype == np.bool_
+    assert info["discount"].shape == (8,) and info["_discount"].dtype == np.bool_
     frames = sg.make_vec("CliffCircular-v0", render_mode="rgb_array", autoreset_mode=SAME, **CLIFF)
     frames.reset(seed=0)
-    assert [f.shape for f in frames.render()] == [(192, 192, 3)] * 6
+    assert [f.shape for f in frames.render()] == [(192, 192, 3)] * 8
 
 
 def _run_until_both(venv, actions_at, steps):
@@ -98,9 +98,9 @@ def test_same_step_autoreset_cliff():
     # "up" walks into the border or an extra cliff (terminated); the no-op only hits the limit.
     venv = sg.make_vec("CliffCircular-v0", autoreset_mode="SameStep", **CLIFF)
     assert venv.metadata["autoreset_mode"] is SAME
-    term, trunc = _run_until_both(venv, lambda t: np.ones(6, int), steps=12)
+    term, trunc = _run_until_both(venv, lambda t: np.ones(8, int), steps=12)
     assert term.any()
-    term, trunc = _run_until_both(venv, lambda t: np.zeros(6, int), steps=9)
+    term, trunc = _run_until_both(venv, lambda t: np.zeros(8, int), steps=9)
     assert trunc.all() and not term.any()
 
 
@@ -130,9 +130,9 @@ def test_next_step_autoreset_cliff():
     observe = jax.jit(jax.vmap(lambda s: env.get_obs(s, params)))
     venv.reset(seed=1)
     rng = np.random.default_rng(0)
-    pending, resets = np.zeros(6, bool), 0
+    pending, resets = np.zeros(8, bool), 0
     for _ in range(16):
-        before, actions = venv.states, rng.integers(0, 5, 6)
+        before, actions = venv.states, rng.integers(0, 5, 8)
         obs, rew, term, trunc, info = venv.step(actions)
         assert obs in venv.observation_space and "final_obs" not in info
         exp_obs, exp_state, exp_rew, exp_term, _ = step_env(before, actions)
@@ -147,7 +147,7 @@ def test_next_step_autoreset_cliff():
         np.testing.assert_array_equal(obs[pending], np.asarray(observe(venv.states))[pending])
         resets += pending.sum()
         pending = term | trunc
-    assert resets >= 12  # every env ends within 4 steps: reset at least twice in 16
+    assert resets >= 16  # every env ends within 4 steps: reset at least twice in 16
 
 
 @pytest.mark.parametrize(
@@ -251,18 +251,18 @@ def test_bad_input():
         sg.make("CliffCircular-v0", render_mode="human")
     venv = sg.make_vec("CliffCircular-v0", **CLIFF)
     with pytest.raises(RuntimeError, match="before reset"):
-        venv.step(np.zeros(6, int))
+        venv.step(np.zeros(8, int))
     with pytest.raises(
         ValueError, match=re.escape("seed -1: expected None or an int in [0, 2**32)")
     ):
         venv.reset(seed=-1)
     venv.reset(seed=0)
-    with pytest.raises(ValueError, match=re.escape("shape (2,); expected shape (6,) (num_envs=6)")):
+    with pytest.raises(ValueError, match=re.escape("shape (2,); expected shape (8,) (num_envs=8)")):
         venv.step(np.zeros(2, int))
     with pytest.raises(ValueError, match=re.escape("actions[1] = 5 is out of the action space")):
-        venv.step(np.array([0, 5, 1, 0, 0, 0]))
+        venv.step(np.array([0, 5, 1, 0, 0, 0, 0, 0]))
     with pytest.raises(ValueError, match="dtype float64"):
-        venv.step(np.zeros(6))
+        venv.step(np.zeros(8))
     env = sg.make("CliffCircular-v0")
     env.reset(seed=0)
     with pytest.raises(ValueError, match=re.escape("action -1 is out of the action space")):

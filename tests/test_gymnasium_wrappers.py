@@ -19,7 +19,7 @@ from synjax import gymnasium as sg  # noqa: E402
 
 SAME, NEXT = gym.vector.AutoresetMode.SAME_STEP, gym.vector.AutoresetMode.NEXT_STEP
 # Short episodes (falls off a cliff, or the 6-step limit) so that every env ends several.
-CLIFF = dict(num_envs=4, max_steps_in_episode=6)
+CLIFF = dict(num_envs=8, max_steps_in_episode=6)
 STEPS = 40
 OLD_GYMNASIUM = sg.GYMNASIUM_VERSION < (1, 4)
 
@@ -101,7 +101,7 @@ def test_observation_wrappers(name):
     for actions in _actions()[:8]:
         obs, *_ = wrapped.step(actions)
         raw, *_ = bare.step(actions)
-    assert obs.shape == raw.shape == (4, 25)
+    assert obs.shape == raw.shape == (8, 25)
     if name == "DtypeObservation":
         assert obs.dtype == np.uint8 and np.array_equal(obs, raw)
     elif name == "TransformObservation":
