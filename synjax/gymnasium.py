@@ -16,7 +16,8 @@ loads no plugins (its entry-point plugin loader was removed in 1.0), so a progra
 imported it names the module in the id, Gymnasium's own way of loading an env's package:
 `gymnasium.make("synjax.gymnasium:synjax/CliffCircular-v0")`, and
 `gymnasium.make_vec("synjax.gymnasium:synjax/CliffCircular-v0", num_envs=8,
-vectorization_mode="vector_entry_point")` builds `make_vec`'s class. Every env's
+vectorization_mode="vector_entry_point")` builds `make_vec`'s class (its keyword arguments,
+`autoreset_mode` too, go to `make_vec`; Gymnasium refuses `vector_kwargs` there). Every env's
 `spec.max_episode_steps` is its own time limit (`max_steps_in_episode`: CliffCircular 128,
 River 1000); the registered specs leave it None, because the env truncates itself and a
 `TimeLimit` added by `gymnasium.make` at the default would cut short an env made with a longer
