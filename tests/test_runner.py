@@ -119,8 +119,8 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path, reference, capsys):
         (reference.run_dir / "checkpoints").resolve()
     ) as m2:
         assert m1.latest_step() == m2.latest_step() == 6
-        p1 = m1.restore(6, args=ocp.args.StandardRestore())["params"]
-        p2 = m2.restore(6, args=ocp.args.StandardRestore())["params"]
+        p1 = m1.restore(6, args=ocp.args.StandardRestore())["ppo"]["params"]
+        p2 = m2.restore(6, args=ocp.args.StandardRestore())["ppo"]["params"]
     import jax
 
     for x, y in zip(jax.tree.leaves(p1), jax.tree.leaves(p2), strict=True):
