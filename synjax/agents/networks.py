@@ -7,7 +7,7 @@
   or `MultiCategorical`: independent branches whose log-prob and entropy sum over branches).
 * `ActorCritic`: separate policy and value networks (MLP, or a small CNN torso for images),
   orthogonal initialisation as in SB3 / purejaxrl.
-* `PolicyNet`: a policy alone (the BC expert).
+* `PolicyNet`: a policy alone (the BC expert); with the CNN torso its head is layer-normalised.
 """
 
 from __future__ import annotations
@@ -144,16 +144,24 @@ def _dense(features: int, scale: float) -> nn.Dense:
 
 
 class MLP(nn.Module):
-    """tanh MLP with orthogonal init (hidden layers gain sqrt 2); output `(..., out)`."""
+    """tanh MLP with orthogonal init (hidden layers gain sqrt 2); output `(..., out)`.
+
+    With `layer_norm`, each hidden layer is layer-normalised before its tanh (Dense ->
+    LayerNorm -> tanh): whatever offset its inputs carry, its pre-activations have mean 0 and
+    variance 1 over its units on every input, so its tanh units cannot all saturate and pass
+    gradient back (the CNN expert's head, see `PolicyNet`).
+    """
 
     hidden: Sequence[int]
     out: int
     out_scale: float
+    layer_norm: bool = False
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for h in self.hidden:
-            x = nn.tanh(_dense(h, np.sqrt(2.0))(x))
+            x = _dense(h, np.sqrt(2.0))(x)
+            x = nn.tanh(nn.LayerNorm()(x) if self.layer_norm else x)
         return _dense(self.out, self.out_scale)(x)
 
 
@@ -219,17 +227,19 @@ class CNNTorso(nn.Module):
 
 
 class _Head(nn.Module):
-    """One network (torso + MLP) producing `out` values."""
+    """One network (torso + MLP, its hidden layers layer-normalised with `layer_norm`)
+    producing `out` values."""
 
     hidden: Sequence[int]
     out: int
     out_scale: float
     torso: str
+    layer_norm: bool = False
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
         x = CNNTorso()(obs) if self.torso == "cnn" else obs.astype(jnp.float32)
-        return MLP(self.hidden, self.out, self.out_scale)(x)
+        return MLP(self.hidden, self.out, self.out_scale, self.layer_norm)(x)
 
 
 class ActorCritic(nn.Module):
@@ -277,7 +287,18 @@ def apply_rows(network: nn.Module, params, obs: jax.Array):
 
 
 class PolicyNet(nn.Module):
-    """A policy network alone (the BC expert): `logits (..., action_spec.n_logits)`."""
+    """A policy network alone (the BC expert): `logits (..., action_spec.n_logits)`.
+
+    With the CNN torso its tanh head is layer-normalised (`MLP.layer_norm`). Adam's first
+    steps move every weight by about the learning rate whatever its gradient, so a layer over
+    many nonnegative inputs shifts on every frame alike: on the river demonstrations the
+    torso's 256 features, over 2,048 ReLU ones, moved 0.2-0.6 per step, 6-8 times more than
+    they moved apart between frames, and drove a plain tanh head toward saturation within the
+    first epoch. In one fit of four that head saturated on every frame, its gradient into the
+    torso vanished (1e-10) and the expert predicted the majority action whatever it saw
+    (docs/river.md, "collapse"). The vector experts (12 state or 128 signed latent inputs) never
+    collapsed and keep the plain MLP, the shipped expert weights' format.
+    """
 
     action_spec: ActionSpec
     hidden: Sequence[int] = (32, 32)
@@ -285,4 +306,5 @@ class PolicyNet(nn.Module):
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        return _Head(self.hidden, self.action_spec.n_logits, 0.01, self.torso, name="policy")(obs)
+        n_logits, cnn = self.action_spec.n_logits, self.torso == "cnn"
+        return _Head(self.hidden, n_logits, 0.01, self.torso, layer_norm=cnn, name="policy")(obs)

@@ -208,6 +208,40 @@ def test_cnn_torso_scales_uint8_and_float_pixels_alike():
     )
 
 
+def test_cnn_expert_head_keeps_its_gradient_when_its_units_are_driven_alike():
+    """Adam's first steps move every input weight of a head unit alike over the torso's
+    nonnegative features, shifting the unit on every frame alike (docs/river.md, "collapse").
+    The CNN expert's layer-normalised head still passes gradient to the torso then; a plain
+    tanh head (the agent's, and the expert's before) saturates on every frame and passes none.
+    The vector expert (the shipped weights' MLP) and the agent keep the plain head."""
+    spec = ActionSpec((3, 3, 3, 3), True)
+    img = jax.random.randint(jax.random.PRNGKey(0), (64, 16, 16, 3), 0, 256).astype(jnp.uint8)
+    act = jax.random.randint(jax.random.PRNGKey(1), (64, 4), 0, 3)
+    unit_sign = jnp.where(jnp.arange(32) % 2 == 0, 1.0, -1.0)
+
+    def torso_gradient(net, logits_of, drive):
+        params = net.init(jax.random.PRNGKey(2), img)
+        head = params["params"]["policy"]["MLP_0"]["Dense_0"]
+        head["kernel"] = head["kernel"] + drive * unit_sign  # (256, 32): each unit's weights alike
+
+        def nll(p):
+            return -spec.distribution(logits_of(p)).log_prob(act).mean()
+
+        grads = jax.grad(nll)(params)["params"]["policy"]["CNNTorso_0"]
+        return float(jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree.leaves(grads))))
+
+    expert, agent = PolicyNet(spec, (32, 32), "cnn"), ActorCritic(spec, (32, 32), "cnn")
+    free, driven = (torso_gradient(expert, lambda p: expert.apply(p, img), d) for d in (0, 0.5))
+    assert driven > 1e-3 * free, (free, driven)  # attenuated as 1 / drive, not lost
+    free, driven = (torso_gradient(agent, lambda p: agent.apply(p, img)[0], d) for d in (0, 0.5))
+    assert driven < 1e-6 * free, (free, driven)
+    params = jax.eval_shape(expert.init, jax.random.PRNGKey(0), img)["params"]["policy"]
+    assert set(params["MLP_0"]) == {"Dense_0", "LayerNorm_0", "Dense_1", "LayerNorm_1", "Dense_2"}
+    vector = PolicyNet(spec, (32, 32)).init(jax.random.PRNGKey(0), jnp.zeros((1, 5)))
+    for tree in (vector, jax.eval_shape(agent.init, jax.random.PRNGKey(0), img)):
+        assert "LayerNorm_0" not in tree["params"]["policy"]["MLP_0"]
+
+
 @pytest.mark.parametrize("shape,features,k,s", [
     ((64, 64, 3), 16, 3, 2), ((15, 17, 4), 5, 3, 2), ((8, 8, 3), 4, 3, 1), ((9, 9, 2), 3, 5, 3),
 ])  # fmt: skip
