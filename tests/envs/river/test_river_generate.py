@@ -11,7 +11,7 @@ import sys
 import jax
 import numpy as np
 import pytest
-from test_river_reference import _record  # the reference comparison's recorder
+from test_river_reference import ENDINGS, _record  # the reference comparison's recorder
 
 import synjax
 from synjax.envs.reference import RiverNP
@@ -142,7 +142,8 @@ def test_the_follower_laps_generated_rivers(made, seed):
     np.testing.assert_allclose(ret, 10.0, atol=1e-4)
 
 
-@pytest.mark.slow  # about 10 s a river (each its own compiled program): half an hour
+# About 6 s a river on an idle 2-core machine (each compiles its own program): 20 minutes.
+@pytest.mark.slow
 def test_the_follower_laps_at_least_95_percent_of_200_rivers(made):
     lapped = []
     for seed, (_, river) in made.items():
@@ -211,14 +212,14 @@ def _assert_reference_agrees(river, key, n_slots, n_steps):
 
 def test_the_numpy_reference_agrees_on_a_generated_river(made):
     seen = _assert_reference_agrees(made[9][1], jax.random.PRNGKey(11), 4, 500)
-    assert {river_env.EVENT_HEADING, river_env.EVENT_LAP} <= seen
+    assert {river_env.EVENT_BRIDGE, river_env.EVENT_HEADING, river_env.EVENT_LAP} <= seen
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [3, 20, 41])
+@pytest.mark.parametrize("seed", [3, 5, 6])  # two bridges each: every ending happens
 def test_the_numpy_reference_agrees_on_more_generated_rivers(made, seed):
     seen = _assert_reference_agrees(made[seed][1], jax.random.PRNGKey(seed), 6, 1200)
-    assert {river_env.EVENT_HEADING, river_env.EVENT_LAP} <= seen
+    assert seen >= ENDINGS, ENDINGS - seen
 
 
 BAD_CONFIGS = [
