@@ -3,16 +3,17 @@
     python experiments/river_rgb_expert_keys.py                # keys 0..7
     python experiments/river_rgb_expert_keys.py --keys 0 32
 
-The river experiment's `rgb` expert is `PolicyNet((32, 32))` on the CNN torso, trained for the
-paper's 50 epochs on the scripted pilot's 50 x 50 demonstrations (64 x 64 frames), as
-`synjax.agents.bc.fit_expert` trains it. For each `jax.random.PRNGKey(k)` this fits it once and
-prints a markdown row: its strict accuracy (all four keys right), its final NLL, its accuracy per
-key, the share of each key's most frequent action in the demonstrations (a fit whose per-key
-accuracies equal those shares predicts the majority action whatever it sees), and how much its
-logits vary over the demonstration frames at init and after the fit (standard deviation over
-frames, mean over logits: 0 after the fit means its output no longer depends on the frame). The
-keys are not the training lanes' keys: this measures how often a fit collapses, not which seed's
-did.
+The river experiment's `rgb` expert is `PolicyNet((32, 32))` on the CNN torso (its tanh head
+layer-normalised), trained for the paper's 50 epochs on the scripted pilot's 50 x 50
+demonstrations (64 x 64 frames), as `synjax.agents.bc.fit_expert` trains it. For each
+`jax.random.PRNGKey(k)` this fits it once and prints a markdown row: its strict accuracy (all four
+keys right), its final NLL, its accuracy per key, the share of each key's most frequent action in
+the demonstrations (a fit whose per-key accuracies equal those shares predicts the majority action
+whatever it sees), and how much its logits vary over the demonstration frames at init and after
+the fit (standard deviation over frames, mean over logits: 0 after the fit means its output no
+longer depends on the frame); then a summary line: the fits that collapsed so (a spread after the
+fit below `COLLAPSED_SPREAD`) and the others' accuracies. The keys are not the training lanes'
+keys: this measures how often a fit collapses, not which seed's did.
 """
 
 from __future__ import annotations
@@ -22,6 +23,11 @@ import sys
 import time
 
 import numpy as np
+
+# A fit whose logits vary less than this over the demonstration frames (standard deviation over
+# frames, mean over logits) no longer depends on the frame: 0.0000 for the collapsed fits, above
+# 1 for the others.
+COLLAPSED_SPREAD = 0.001
 
 
 def main(argv=None) -> int:
@@ -50,6 +56,7 @@ def main(argv=None) -> int:
     print(f"{demos.n_steps} demonstration rows; majority action's share per key: "
           + ", ".join(f"{m:.3f}" for m in majority))  # fmt: skip
     frames = jnp.asarray(frames)
+    collapsed, accuracies = [], []
     print("\n| key | accuracy | NLL | accuracy per key | logit spread, init -> fitted | s |\n"
           "|---|---|---|---|---|---|")  # fmt: skip
     for k in range(*args.keys):
@@ -61,6 +68,13 @@ def main(argv=None) -> int:
         print(f"| {k} | {m['bc_accuracy']:.3f} | {m['bc_nll']:.3f} | "
               f"{', '.join(f'{x:.3f}' for x in per_key)} | {spread[0]:.4f} -> {spread[1]:.4f} | "
               f"{time.perf_counter() - t0:.0f} |", flush=True)  # fmt: skip
+        if spread[1] < COLLAPSED_SPREAD:
+            collapsed.append(k)
+        else:
+            accuracies.append(m["bc_accuracy"])
+    fitted = f": accuracy {min(accuracies):.3f}-{max(accuracies):.3f}" if accuracies else ""
+    print(f"\n{len(range(*args.keys))} fits; collapsed (logit spread after the fit below "
+          f"{COLLAPSED_SPREAD}): {len(collapsed)} {collapsed}; the others{fitted}")  # fmt: skip
     return 0
 
 
