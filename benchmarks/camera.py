@@ -47,8 +47,9 @@ def render_fn(env, params, n_envs: int):
 
     @jax.jit
     def run(key):
-        return jax.vmap(lambda p, y: env.renderer.render(p, y, params.img_height,
-                                                         params.img_width))(*poses(key))
+        return jax.vmap(
+            lambda p, y: env.renderer.render(p, y, params.img_height, params.img_width)
+        )(*poses(key))
 
     return run
 
@@ -70,8 +71,11 @@ def stage_fns(env, params, n_envs: int) -> dict:
     def boxes(o, y):
         return renderer._boxes_hit(o, *renderer._ray_components(y, h, w))
 
-    fns = {"terrain hits": terrain, "bridge boxes": boxes,
-           "whole frame": lambda o, y: renderer.render_batch(o, y, h, w)}
+    fns = {
+        "terrain hits": terrain,
+        "bridge boxes": boxes,
+        "whole frame": lambda o, y: renderer.render_batch(o, y, h, w),
+    }
     return {name: functools.partial(jax.jit(fn), pos, yaw) for name, fn in fns.items()}
 
 
@@ -88,12 +92,16 @@ def profile(a) -> None:
             t0 = time.perf_counter()
             jax.block_until_ready(fn())
             best[k] = min(best[k], time.perf_counter() - t0)
-    print(f"River-v0 {a.size}x{a.size}, {a.envs} frames, best of {a.rounds} rounds (ms per "
-          f"batch); load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+    print(
+        f"River-v0 {a.size}x{a.size}, {a.envs} frames, best of {a.rounds} rounds (ms per "
+        f"batch); load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs"
+    )
     for method in CAMERA_METHODS:
         whole = best[method, "whole frame"]
-        parts = {"terrain hits": best[method, "terrain hits"],
-                 "bridge boxes": best[method, "bridge boxes"]}
+        parts = {
+            "terrain hits": best[method, "terrain hits"],
+            "bridge boxes": best[method, "bridge boxes"],
+        }
         parts["colour and shading (the rest)"] = whole - sum(parts.values())
         cells = ", ".join(f"{k} {v * 1e3:.1f} ({v / whole:.0%})" for k, v in parts.items())
         print(f"  {method:8s} whole frame {whole * 1e3:.1f} ms: {cells}")
@@ -114,17 +122,34 @@ def main(argv: list[str] | None = None) -> None:
     cases = []  # (label, function, env steps or frames per call)
     for method in CAMERA_METHODS:
         env, params = synjax.make("River-v0", obs_mode="rgb", img_size=a.size, camera=method)
-        cases.append((f"{method:8s} render only (frames/s)", render_fn(env, params, a.envs),
-                      jax.jit(poses_fn(env, params, a.envs)), a.envs))
-        cases.append((f"{method:8s} rgb step_lazy (env steps/s)",
-                      rollout_fn(env, params, a.envs, a.steps, lazy=True), None,
-                      a.envs * a.steps))
+        cases.append(
+            (
+                f"{method:8s} render only (frames/s)",
+                render_fn(env, params, a.envs),
+                jax.jit(poses_fn(env, params, a.envs)),
+                a.envs,
+            )
+        )
+        cases.append(
+            (
+                f"{method:8s} rgb step_lazy (env steps/s)",
+                rollout_fn(env, params, a.envs, a.steps, lazy=True),
+                None,
+                a.envs * a.steps,
+            )
+        )
         if Path(a.encoder).exists():
-            lat, lat_params = synjax.make("River-v0", obs_mode="latent", encoder_path=a.encoder,
-                                          camera=method)
-            cases.append((f"{method:8s} latent step_lazy (env steps/s)",
-                          rollout_fn(lat, lat_params, a.envs, a.steps, lazy=True), None,
-                          a.envs * a.steps))
+            lat, lat_params = synjax.make(
+                "River-v0", obs_mode="latent", encoder_path=a.encoder, camera=method
+            )
+            cases.append(
+                (
+                    f"{method:8s} latent step_lazy (env steps/s)",
+                    rollout_fn(lat, lat_params, a.envs, a.steps, lazy=True),
+                    None,
+                    a.envs * a.steps,
+                )
+            )
     best = {}
     for _label, fn, base, _ in cases:  # compile and run once
         jax.block_until_ready(fn(jax.random.key(0)))
@@ -140,14 +165,19 @@ def main(argv: list[str] | None = None) -> None:
                 jax.block_until_ready(base(jax.random.key(r + 1)))
                 t -= time.perf_counter() - t0
             best[label] = min(best.get(label, float("inf")), t)
-    print(f"River-v0 {a.size}x{a.size}, {a.envs} envs, best of {a.rounds} rounds; load average "
-          f"{os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+    print(
+        f"River-v0 {a.size}x{a.size}, {a.envs} envs, best of {a.rounds} rounds; load average "
+        f"{os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs"
+    )
     rates = {label: n / best[label] for label, _, _, n in cases}
     for label, *_ in cases:
         method, rest = label.split(maxsplit=1)
         other = f"{'march':8s} {rest}"
-        ratio = "" if method == "march" or other not in rates else \
-            f"  ({rates[label] / rates[other]:.1f}x march)"
+        ratio = (
+            ""
+            if method == "march" or other not in rates
+            else f"  ({rates[label] / rates[other]:.1f}x march)"
+        )
         print(f"  {label:44s} {rates[label]:10,.0f}{ratio}", flush=True)
 
 

@@ -73,8 +73,10 @@ def main(argv=None):
     for name, torso in (("nn.Conv", ConvTorso()), ("PatchConv (ours)", networks.CNNTorso())):
         a, s = timings(torso, args.batch, args.steps)
         print(f"| {name} | {a * 1e3:,.0f} | {s * 1e3:,.0f} | {s / a:.1f}x |", flush=True)
-    print(f"\nbatch {args.batch} images 64 x 64, jax {jax.__version__}, {jax.devices()[0].platform}, "
-          f"numpy {np.__version__}")
+    print(
+        f"\nbatch {args.batch} images 64 x 64, jax {jax.__version__}, {jax.devices()[0].platform}, "
+        f"numpy {np.__version__}"
+    )
 
 
 if __name__ == "__main__":

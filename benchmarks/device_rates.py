@@ -50,8 +50,10 @@ FULL_STEPS = 140_000
 def device_text() -> str:
     """The device JAX uses by default, in words (run in a subprocess: this process stays
     free of a backend)."""
-    code = ("import jax; d = jax.devices()[0]; "
-            "print(f'{jax.default_backend()}: {len(jax.devices())} x {d.device_kind}, jax {jax.__version__}')")  # fmt: skip
+    code = (
+        "import jax; d = jax.devices()[0]; "
+        "print(f'{jax.default_backend()}: {len(jax.devices())} x {d.device_kind}, jax {jax.__version__}')"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)
     return out.stdout.strip() or f"(no device: {out.stderr.strip()[-500:]})"
 
@@ -62,8 +64,13 @@ def stage(args: list[str], deadline: float) -> tuple[str, float | None]:
     None where it was cut off or failed."""
     t0 = time.time()
     try:
-        out = subprocess.run([sys.executable, *args], capture_output=True, text=True, cwd=ROOT,
-                             timeout=max(1.0, deadline - t0))  # fmt: skip
+        out = subprocess.run(
+            [sys.executable, *args],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            timeout=max(1.0, deadline - t0),
+        )
     except subprocess.TimeoutExpired as e:
         text = (e.stdout or b"").decode() if isinstance(e.stdout, bytes) else (e.stdout or "")
         return f"{text[-4000:]}\n(cut off at the budget after {time.time() - t0:.0f} s)", None
@@ -82,9 +89,11 @@ def extrapolation(output: str, steps: int) -> str:
     train_s, compile_s = line["train_s"], line["compile_s"]
     rate, lanes = line["steps_per_s"], line["lanes"]
     full = train_s + lanes * (FULL_STEPS - steps) / rate
-    return (f"{lanes} lanes x {steps:,} steps: training {train_s:.1f} s, compile {compile_s:.1f} s, "
-            f"{rate:,.0f} env steps/s over all lanes; the full experiment's training ({FULL_STEPS:,} "
-            f"steps per seed) extrapolated: **{full:,.0f} s** ({full / 60:.1f} min)")  # fmt: skip
+    return (
+        f"{lanes} lanes x {steps:,} steps: training {train_s:.1f} s, compile {compile_s:.1f} s, "
+        f"{rate:,.0f} env steps/s over all lanes; the full experiment's training ({FULL_STEPS:,} "
+        f"steps per seed) extrapolated: **{full:,.0f} s** ({full / 60:.1f} min)"
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -92,19 +101,30 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True, help="folder for device_rates.md")
     p.add_argument("--steps", type=int, default=14_000, help="steps per seed of the latent run")
     p.add_argument("--seeds", type=int, default=5, help="seeds of the latent run (the paper's 5)")
-    p.add_argument("--envs", type=int, nargs="+", default=[64, 1024],
-                   help="camera batch sizes; the first runs before the experiment")  # fmt: skip
+    p.add_argument(
+        "--envs",
+        type=int,
+        nargs="+",
+        default=[64, 1024],
+        help="camera batch sizes; the first runs before the experiment",
+    )
     p.add_argument("--budget-s", type=float, default=480.0, help="wall seconds for all stages")
     args = p.parse_args(sys.argv[1:] if argv is None else argv)
     if args.steps <= 0 or args.seeds <= 0 or min(args.envs) <= 0 or args.budget_s <= 0:
-        p.error(f"--steps {args.steps}, --seeds {args.seeds}, --envs {args.envs} and --budget-s "
-                f"{args.budget_s} must all be positive")  # fmt: skip
+        p.error(
+            f"--steps {args.steps}, --seeds {args.seeds}, --envs {args.envs} and --budget-s "
+            f"{args.budget_s} must all be positive"
+        )
     deadline = time.time() + args.budget_s
     args.out.mkdir(parents=True, exist_ok=True)
-    lines = [f"# Device rates: {device_text()}", "",
-             f"`python benchmarks/device_rates.py --steps {args.steps} --seeds {args.seeds} "
-             f"--envs {' '.join(map(str, args.envs))}`; {os.cpu_count()} CPUs, load average "
-             f"{os.getloadavg()[0]:.2f} at the start", ""]  # fmt: skip
+    lines = [
+        f"# Device rates: {device_text()}",
+        "",
+        f"`python benchmarks/device_rates.py --steps {args.steps} --seeds {args.seeds} "
+        f"--envs {' '.join(map(str, args.envs))}`; {os.cpu_count()} CPUs, load average "
+        f"{os.getloadavg()[0]:.2f} at the start",
+        "",
+    ]
 
     def report(title: str, text: str, wall: float | None, *after: str) -> None:
         """A stage's section (and `after` lines below it), written out at once."""
@@ -118,11 +138,28 @@ def main(argv: list[str] | None = None) -> int:
     report(f"camera, {args.envs[0]} envs", text, wall)
     if time.time() < deadline:
         with tempfile.TemporaryDirectory() as run_dir:
-            text, wall = stage(["experiments/river.py", "--obs", "latent", "--train-only",
-                                "--steps", str(args.steps), "--seeds", str(args.seeds),
-                                "--out", run_dir], deadline)  # fmt: skip
-        report(f"latent experiment, {args.steps:,} steps per seed", text, wall,
-               extrapolation(text, args.steps), "")  # fmt: skip
+            text, wall = stage(
+                [
+                    "experiments/river.py",
+                    "--obs",
+                    "latent",
+                    "--train-only",
+                    "--steps",
+                    str(args.steps),
+                    "--seeds",
+                    str(args.seeds),
+                    "--out",
+                    run_dir,
+                ],
+                deadline,
+            )
+        report(
+            f"latent experiment, {args.steps:,} steps per seed",
+            text,
+            wall,
+            extrapolation(text, args.steps),
+            "",
+        )
     for n in args.envs[1:]:
         if time.time() < deadline:
             text, wall = stage([*camera, "--envs", str(n)], deadline)

@@ -49,7 +49,9 @@ class RankResetCliffCircular(cliff_circular.CliffCircular):
         key_cliff, key_start = jax.random.split(key)
         u = jax.random.uniform(key_cliff, (cliff_circular.N_WALKABLE,))
         idx = jnp.arange(cliff_circular.N_WALKABLE)
-        before = (u[None, :] < u[:, None]) | ((u[None, :] == u[:, None]) & (idx[None] < idx[:, None]))
+        before = (u[None, :] < u[:, None]) | (
+            (u[None, :] == u[:, None]) & (idx[None] < idx[:, None])
+        )
         extra = before.sum(axis=1) < params.n_extra_cliffs
         walk = jnp.asarray(cliff_circular.WALKABLE_FLAT)
         cells = walk[jnp.nonzero(extra, size=params.n_extra_cliffs)[0]]
@@ -57,9 +59,11 @@ class RankResetCliffCircular(cliff_circular.CliffCircular):
         start = walk[jnp.argmax(jnp.where(extra, -1.0, g))]
         grid = cliff_circular.GRID
         state = cliff_circular.EnvState(
-            pos=jnp.stack([start // grid, start % grid]).astype(jnp.int32), extra=cells,
-            visited=jnp.zeros((cliff_circular.N_TRACK,), bool), time=jnp.int32(0),
-        )  # fmt: skip
+            pos=jnp.stack([start // grid, start % grid]).astype(jnp.int32),
+            extra=cells,
+            visited=jnp.zeros((cliff_circular.N_TRACK,), bool),
+            time=jnp.int32(0),
+        )
         return self.get_obs(state, params), state
 
     step = cliff_circular.environment.Environment.step
@@ -202,7 +206,9 @@ CASES: list[Case] = [
     # The previous observation (a lookup per window cell), for the ratio.
     Case(
         "CliffCircular-v0 cell-by-cell window (before)",
-        lambda b, s, r: gymnax_rate("CliffCircular-v0", b, s, r, env=CellByCellWindowCliffCircular()),
+        lambda b, s, r: gymnax_rate(
+            "CliffCircular-v0", b, s, r, env=CellByCellWindowCliffCircular()
+        ),
     ),
     # The earlier reset (60 x 60 rank comparison, gymnax's key split), for the ratio.
     Case(
@@ -294,7 +300,9 @@ def main(argv: Sequence[str] | None = None) -> list[Result]:
     )
     p.add_argument("--quick", action="store_true", help="100 steps, batch 1,64,1024, 1 repeat")
     p.add_argument(
-        "--envs", default=None, help=f"comma-separated case names (default: all): {[c.name for c in CASES]}"
+        "--envs",
+        default=None,
+        help=f"comma-separated case names (default: all): {[c.name for c in CASES]}",
     )
     args = p.parse_args(argv)
     if args.quick:

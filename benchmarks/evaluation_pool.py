@@ -43,8 +43,13 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("run_dir")
     p.add_argument("--updates", type=int, default=None, help="checkpoint (default: latest)")
-    p.add_argument("--per-slot", type=int, nargs="+", default=None,
-                   help="episodes per slot (default: the run's eval_episodes_per_slot)")  # fmt: skip
+    p.add_argument(
+        "--per-slot",
+        type=int,
+        nargs="+",
+        default=None,
+        help="episodes per slot (default: the run's eval_episodes_per_slot)",
+    )
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--json", default=None, help="also write the figures here")
     args = p.parse_args(argv)
@@ -68,17 +73,21 @@ def main(argv=None) -> int:
     policies, _ = jax.jit(jax.vmap(trainer._policies))(carry, hp, keys)
     every = tuple((params, k, jnp.ones_like(on)) for params, k, on in policies)
     n, protocol = base.n_eval_episodes, trainer.eval_protocol
-    print(f"{base.env_id} {' '.join(base.env_kwargs)}: {', '.join(configs)}; {n_lanes} lanes, "
-          f"checkpoint after {updates} updates, {len(policies)} network(s), {n} episodes each "
-          f"of at most {protocol.max_steps} steps, {'greedy' if base.eval_greedy else 'sampled'}; "
-          f"load {os.getloadavg()[0]:.1f}")  # fmt: skip
+    print(
+        f"{base.env_id} {' '.join(base.env_kwargs)}: {', '.join(configs)}; {n_lanes} lanes, "
+        f"checkpoint after {updates} updates, {len(policies)} network(s), {n} episodes each "
+        f"of at most {protocol.max_steps} steps, {'greedy' if base.eval_greedy else 'sampled'}; "
+        f"load {os.getloadavg()[0]:.1f}"
+    )
     if not base.eval_greedy:
         print("  (sampled actions: the per-lane counts below are of other episodes, not exact)")
     played_all = jax.jit(trainer._play)(every)
     all_lengths = [np.asarray(r.lengths) for r in played_all]
     rows = []
-    print(f"  {'q':>3} {'slots':>6} {'in episodes':>12} {'pool computes':>14} {'wasted':>7} "
-          f"{'pool s':>7} {'per-lane computes':>18} {'wasted':>7}")  # fmt: skip
+    print(
+        f"  {'q':>3} {'slots':>6} {'in episodes':>12} {'pool computes':>14} {'wasted':>7} "
+        f"{'pool s':>7} {'per-lane computes':>18} {'wasted':>7}"
+    )
     for q in args.per_slot or [base.eval_episodes_per_slot]:
         trainer.eval_protocol = dataclasses.replace(protocol, episodes_per_slot=q)
         seconds, results = best_of(jax.jit(trainer._play), (policies,), args.repeats)
@@ -86,13 +95,28 @@ def main(argv=None) -> int:
         useful = int(sum(np.asarray(r.lengths).sum() for r in results))
         pool = slots * int(results[0].iterations[0])
         per_lane = sum(per_lane_steps(lengths, q) for lengths in all_lengths)
-        rows.append({"per_slot": q, "slots": slots, "in_episodes": useful, "pool_computed": pool,
-                     "pool_s": seconds, "per_lane_computed": per_lane})  # fmt: skip
-        print(f"  {q:3d} {slots:6d} {useful:12,d} {pool:14,d} {1 - useful / pool:7.0%} "
-              f"{seconds:7.2f} {per_lane:18,d} {1 - useful / per_lane:7.0%}", flush=True)  # fmt: skip
+        rows.append(
+            {
+                "per_slot": q,
+                "slots": slots,
+                "in_episodes": useful,
+                "pool_computed": pool,
+                "pool_s": seconds,
+                "per_lane_computed": per_lane,
+            }
+        )
+        print(
+            f"  {q:3d} {slots:6d} {useful:12,d} {pool:14,d} {1 - useful / pool:7.0%} "
+            f"{seconds:7.2f} {per_lane:18,d} {1 - useful / per_lane:7.0%}",
+            flush=True,
+        )
     if args.json:
-        Path(args.json).write_text(json.dumps({"run_dir": str(run_dir), "updates": updates,
-                                               "lanes": n_lanes, "rows": rows}, indent=2))  # fmt: skip
+        Path(args.json).write_text(
+            json.dumps(
+                {"run_dir": str(run_dir), "updates": updates, "lanes": n_lanes, "rows": rows},
+                indent=2,
+            )
+        )
     return 0
 
 

@@ -30,7 +30,9 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-LINE = re.compile(r"training: ([\d.]+) s.*compile ([\d.]+) s, ([\d,]+) env steps/s over (\d+) lanes")
+LINE = re.compile(
+    r"training: ([\d.]+) s.*compile ([\d.]+) s, ([\d,]+) env steps/s over (\d+) lanes"
+)
 
 
 def training_line(output: str) -> dict | None:
@@ -39,16 +41,27 @@ def training_line(output: str) -> dict | None:
     m = LINE.search(output)
     if m is None:
         return None
-    return {"train_s": float(m[1]), "compile_s": float(m[2]),
-            "steps_per_s": float(m[3].replace(",", "")), "lanes": int(m[4])}  # fmt: skip
+    return {
+        "train_s": float(m[1]),
+        "compile_s": float(m[2]),
+        "steps_per_s": float(m[3].replace(",", "")),
+        "lanes": int(m[4]),
+    }
 
 
 def timed(args: list[str]) -> tuple[float, dict]:
     """Wall seconds of `python experiments/cliff_circular.py ARGS` and its training line."""
-    env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_COMPILATION_CACHE_DIR")}
+    env = {
+        k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_COMPILATION_CACHE_DIR")
+    }
     t0 = time.time()
-    out = subprocess.run([sys.executable, str(ROOT / "experiments" / "cliff_circular.py"), *args],
-                         capture_output=True, text=True, env=env, cwd=ROOT)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, str(ROOT / "experiments" / "cliff_circular.py"), *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=ROOT,
+    )
     wall = time.time() - t0
     if out.returncode != 0:
         raise RuntimeError(f"cliff_circular.py {' '.join(args)} failed:\n{out.stderr[-3000:]}")
@@ -69,24 +82,35 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         cache = ["--compile-cache", f"{tmp}/xla"]
         lanes_wall, lanes = timed([*common, "--out", f"{tmp}/lanes", *cache])
-        apart_wall, apart = timed([*common, "--out", f"{tmp}/apart", "--one-program-per-method",
-                                   "--no-compile-cache"])  # fmt: skip
+        apart_wall, apart = timed(
+            [*common, "--out", f"{tmp}/apart", "--one-program-per-method", "--no-compile-cache"]
+        )
         warm_wall, warm = timed([*common, "--out", f"{tmp}/warm", *cache])
     load1 = os.getloadavg()
-    print(f"CliffCircular experiment, {args.seeds} seeds x {args.steps:,} steps, demonstrations: "
-          f"{args.demos}; {os.cpu_count()} CPUs, load average {load0[0]:.2f} before, "
-          f"{load1[0]:.2f} after\n")  # fmt: skip
+    print(
+        f"CliffCircular experiment, {args.seeds} seeds x {args.steps:,} steps, demonstrations: "
+        f"{args.demos}; {os.cpu_count()} CPUs, load average {load0[0]:.2f} before, "
+        f"{load1[0]:.2f} after\n"
+    )
     print("| | wall (s) | training (s) | compile (s) | env steps/s after compile |")
     print("|---|---:|---:|---:|---:|")
-    print(f"| the experiment: methods as lanes of one program (with the evaluations and figures) "
-          f"| {lanes_wall:.1f} | {lanes['train_s']:.1f} | {lanes['compile_s']:.1f} "
-          f"| {lanes['steps_per_s']:,.0f} |")  # fmt: skip
-    print(f"| training only, one program per method | {apart_wall:.1f} | {apart['train_s']:.1f} "
-          f"| {apart['compile_s']:.1f} | {apart['steps_per_s']:,.0f} |")  # fmt: skip
-    print(f"| the experiment again, programs from the compilation cache | {warm_wall:.1f} "
-          f"| {warm['train_s']:.1f} | {warm['compile_s']:.1f} | {warm['steps_per_s']:,.0f} |")  # fmt: skip
-    print(f"\ntraining time, one program per method / lanes: {apart['train_s'] / lanes['train_s']:.2f}x; "
-          f"compile: {apart['compile_s'] / lanes['compile_s']:.2f}x")  # fmt: skip
+    print(
+        f"| the experiment: methods as lanes of one program (with the evaluations and figures) "
+        f"| {lanes_wall:.1f} | {lanes['train_s']:.1f} | {lanes['compile_s']:.1f} "
+        f"| {lanes['steps_per_s']:,.0f} |"
+    )
+    print(
+        f"| training only, one program per method | {apart_wall:.1f} | {apart['train_s']:.1f} "
+        f"| {apart['compile_s']:.1f} | {apart['steps_per_s']:,.0f} |"
+    )
+    print(
+        f"| the experiment again, programs from the compilation cache | {warm_wall:.1f} "
+        f"| {warm['train_s']:.1f} | {warm['compile_s']:.1f} | {warm['steps_per_s']:,.0f} |"
+    )
+    print(
+        f"\ntraining time, one program per method / lanes: {apart['train_s'] / lanes['train_s']:.2f}x; "
+        f"compile: {apart['compile_s'] / lanes['compile_s']:.2f}x"
+    )
     return 0
 
 

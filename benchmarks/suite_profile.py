@@ -78,7 +78,9 @@ def summary(prefix: str) -> str:
     total: collections.Counter = collections.Counter()
     for name, row in sorted(rows.items(), key=lambda kv: -kv[1].get("wall", 0.0)):
         total.update({k: row.get(k, 0.0) for k in COLUMNS.values()})
-        lines.append(f"{name[-70:]:70s} " + " ".join(f"{row.get(k, 0.0):10.1f}" for k in COLUMNS.values()))
+        lines.append(
+            f"{name[-70:]:70s} " + " ".join(f"{row.get(k, 0.0):10.1f}" for k in COLUMNS.values())
+        )
     lines.append(f"{'TOTAL':70s} " + " ".join(f"{total[k]:10.1f}" for k in COLUMNS.values()))
     return "\n".join(lines)
 

@@ -49,8 +49,9 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULT_TAG = "@@RESULT@@ "
 
 # PPO hyperparameters shared by both sides (SB3's defaults; synjax's TrainConfig defaults).
-COMMON = dict(lr=3e-4, gamma=0.99, gae_lambda=0.95, clip_eps=0.2, ent_coef=0.0, vf_coef=0.5,
-              max_grad_norm=0.5)  # fmt: skip
+COMMON = dict(
+    lr=3e-4, gamma=0.99, gae_lambda=0.95, clip_eps=0.2, ent_coef=0.0, vf_coef=0.5, max_grad_norm=0.5
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,8 +84,9 @@ ENVS = ("CliffCircular-v0", "CartPole-v1")
 # ---------------------------------------------------------------------------------------------
 # synjax side (child process: the device count is set before the JAX backend starts)
 # ---------------------------------------------------------------------------------------------
-def synjax_child(setting: Setting, env_id: str, seeds: Sequence[int], steps: int, devices: int,
-                 seed: int) -> dict:  # fmt: skip
+def synjax_child(
+    setting: Setting, env_id: str, seeds: Sequence[int], steps: int, devices: int, seed: int
+) -> dict:
     import jax
 
     from synjax.runner import configure_cpu_devices
@@ -107,14 +109,25 @@ def synjax_child(setting: Setting, env_id: str, seeds: Sequence[int], steps: int
     rows = []
     for n in seeds:
         if n % devices:
-            rows.append({"seeds": n, "skipped": f"{n} seed(s) do not split evenly over {devices} devices"})
+            rows.append(
+                {"seeds": n, "skipped": f"{n} seed(s) do not split evenly over {devices} devices"}
+            )
             continue
         config = TrainConfig(
-            env_id=env_id, method="ppo", eval_interval=0, total_steps=steps, n_seeds=n, seed=seed,
-            n_envs=setting.n_envs, rollout_steps=setting.rollout_steps,
-            minibatch_size=setting.minibatch_size, update_epochs=setting.update_epochs,
-            progress=False, checkpoint=False, **COMMON,
-        )  # fmt: skip
+            env_id=env_id,
+            method="ppo",
+            eval_interval=0,
+            total_steps=steps,
+            n_seeds=n,
+            seed=seed,
+            n_envs=setting.n_envs,
+            rollout_steps=setting.rollout_steps,
+            minibatch_size=setting.minibatch_size,
+            update_epochs=setting.update_epochs,
+            progress=False,
+            checkpoint=False,
+            **COMMON,
+        )
         validate(config)
         trainer = make_train(config, env, env_params)
         sharding = lane_sharding(n)
@@ -131,10 +144,16 @@ def synjax_child(setting: Setting, env_id: str, seeds: Sequence[int], steps: int
         train_s = time.perf_counter() - t0
         total = config.n_updates * config.rollout_steps * n
         ret = np.asarray(metrics["mean_return"])[-1]  # (seeds,) mean of the last 100 episodes
-        rows.append({
-            "seeds": n, "compile_s": compile_s, "train_s": train_s, "steps_total": total,
-            "steps_per_s": total / train_s, "final_return": float(np.nanmean(ret)),
-        })  # fmt: skip
+        rows.append(
+            {
+                "seeds": n,
+                "compile_s": compile_s,
+                "train_s": train_s,
+                "steps_total": total,
+                "steps_per_s": total / train_s,
+                "final_return": float(np.nanmean(ret)),
+            }
+        )
         del carry, metrics, compiled
     return {"devices": [str(d) for d in jax.devices()], "jax": jax.__version__, "rows": rows}
 
@@ -169,14 +188,24 @@ def sb3_child(setting: Setting, env_id: str, steps: int, seed: int) -> dict:
     vec_env = DummyVecEnv([lambda: Monitor(make_gym_env(env_id))] * setting.n_envs)
     t0 = time.perf_counter()
     model = PPO(
-        "MlpPolicy", vec_env,
-        n_steps=setting.n_steps, batch_size=setting.minibatch_size, n_epochs=setting.update_epochs,
-        learning_rate=COMMON["lr"], gamma=COMMON["gamma"], gae_lambda=COMMON["gae_lambda"],
-        clip_range=COMMON["clip_eps"], ent_coef=COMMON["ent_coef"], vf_coef=COMMON["vf_coef"],
-        max_grad_norm=COMMON["max_grad_norm"], normalize_advantage=True,
+        "MlpPolicy",
+        vec_env,
+        n_steps=setting.n_steps,
+        batch_size=setting.minibatch_size,
+        n_epochs=setting.update_epochs,
+        learning_rate=COMMON["lr"],
+        gamma=COMMON["gamma"],
+        gae_lambda=COMMON["gae_lambda"],
+        clip_range=COMMON["clip_eps"],
+        ent_coef=COMMON["ent_coef"],
+        vf_coef=COMMON["vf_coef"],
+        max_grad_norm=COMMON["max_grad_norm"],
+        normalize_advantage=True,
         policy_kwargs=dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=torch.nn.Tanh),
-        device="cpu", seed=seed, verbose=0,
-    )  # fmt: skip
+        device="cpu",
+        seed=seed,
+        verbose=0,
+    )
     setup_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     model.learn(total_timesteps=steps, progress_bar=False)
@@ -184,11 +213,15 @@ def sb3_child(setting: Setting, env_id: str, steps: int, seed: int) -> dict:
     done = int(model.num_timesteps)
     returns = [ep["r"] for ep in model.ep_info_buffer]  # the last 100 finished episodes
     return {
-        "setup_s": setup_s, "train_s": train_s, "steps_total": done,
-        "steps_per_s": done / train_s, "final_return": float(np.mean(returns)) if returns else None,
-        "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
+        "setup_s": setup_s,
+        "train_s": train_s,
+        "steps_total": done,
+        "steps_per_s": done / train_s,
+        "final_return": float(np.mean(returns)) if returns else None,
+        "torch": torch.__version__,
+        "torch_threads": torch.get_num_threads(),
         "sb3": importlib.import_module("stable_baselines3").__version__,
-    }  # fmt: skip
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -203,7 +236,7 @@ def _child(python: str, args: list[str], timeout: float | None = None) -> dict:
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout, cwd=ROOT)
     for line in proc.stdout.splitlines():
         if line.startswith(RESULT_TAG):
-            return json.loads(line[len(RESULT_TAG):])
+            return json.loads(line[len(RESULT_TAG) :])
     tail = (proc.stderr or proc.stdout).strip().splitlines()[-15:]
     raise RuntimeError(f"child {' '.join(args)} failed (rc {proc.returncode}):\n" + "\n".join(tail))
 
@@ -238,8 +271,10 @@ def format_table(setting: Setting, results: list[dict], steps: int, sb3_note: st
         sb3 = r.get("sb3") or {}
         sb3_rate = sb3.get("steps_per_s")
         if "skipped" in r:
-            lines.append(f"| {r['env']} | {r['seeds']} | {r['devices']} | skipped: {r['skipped']} "
-                         "| | | | | | | |")  # fmt: skip
+            lines.append(
+                f"| {r['env']} | {r['seeds']} | {r['devices']} | skipped: {r['skipped']} "
+                "| | | | | | | |"
+            )
             continue
         ratio = None if not sb3_rate else r["steps_per_s"] / sb3_rate
         speedup = r.get("speedup")
@@ -257,22 +292,33 @@ def main(argv: Sequence[str] | None = None) -> dict:
     ints = lambda s: [int(x) for x in s.split(",") if x]
     names = lambda s: [x for x in s.split(",") if x]
     p.add_argument("--steps", type=int, default=100_000, help="synjax env steps per seed")
-    p.add_argument("--sb3-steps", type=int, default=None,
-                   help="SB3 env steps (1 seed; default: --steps)")  # fmt: skip
+    p.add_argument(
+        "--sb3-steps", type=int, default=None, help="SB3 env steps (1 seed; default: --steps)"
+    )
     p.add_argument("--seeds", type=ints, default=[1, 5, 32], help="comma-separated seed counts")
     p.add_argument("--settings", type=names, default=list(SETTINGS), help="paper,fast")
     p.add_argument("--envs", type=names, default=list(ENVS), help="comma-separated env ids")
-    p.add_argument("--devices", type=int, default=0,
-                   help="CPU devices of the split variant (0: the cores this process may use; "
-                        "1: no split variant)")  # fmt: skip
-    p.add_argument("--sb3-python", default=None,
-                   help="Python with torch + stable-baselines3 + gymnasium (default: this one, "
-                        "if it has them)")  # fmt: skip
+    p.add_argument(
+        "--devices",
+        type=int,
+        default=0,
+        help="CPU devices of the split variant (0: the cores this process may use; "
+        "1: no split variant)",
+    )
+    p.add_argument(
+        "--sb3-python",
+        default=None,
+        help="Python with torch + stable-baselines3 + gymnasium (default: this one, "
+        "if it has them)",
+    )
     p.add_argument("--no-sb3", action="store_true", help="skip the SB3 comparison")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", default=None, help="also write all results to this JSON file")
-    p.add_argument("--quick", action="store_true",
-                   help="smoke run: 10k steps per seed, seeds 1,4, SB3 5k steps")  # fmt: skip
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="smoke run: 10k steps per seed, seeds 1,4, SB3 5k steps",
+    )
     p.add_argument("--child", choices=["synjax", "sb3"], default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
 
@@ -299,9 +345,11 @@ def main(argv: Sequence[str] | None = None) -> dict:
         if importlib.util.find_spec("stable_baselines3") is not None:
             sb3_python = sys.executable
         else:
-            sb3_skip = (f"SB3 skipped: stable_baselines3 is not importable in {sys.executable}; "
-                        "install torch==2.13.0 (CPU build), stable-baselines3 and gymnasium in a "
-                        "venv and pass --sb3-python")  # fmt: skip
+            sb3_skip = (
+                f"SB3 skipped: stable_baselines3 is not importable in {sys.executable}; "
+                "install torch==2.13.0 (CPU build), stable-baselines3 and gymnasium in a "
+                "venv and pass --sb3-python"
+            )
     if sb3_skip:
         print(sb3_skip, flush=True)
 
@@ -319,8 +367,15 @@ def main(argv: Sequence[str] | None = None) -> dict:
         flush=True,
     )
     t_start = time.perf_counter()
-    all_results: dict = {"settings": {}, "machine": {"cpu": _cpu_model(), "cores": _cores(),
-                                                     "jax": jax_version, "load_start": load0}}  # fmt: skip
+    all_results: dict = {
+        "settings": {},
+        "machine": {
+            "cpu": _cpu_model(),
+            "cores": _cores(),
+            "jax": jax_version,
+            "load_start": load0,
+        },
+    }
     device_lists: dict[int, list[str]] = {}
     sb3_info = None
     tables = []
@@ -331,10 +386,24 @@ def main(argv: Sequence[str] | None = None) -> dict:
             base = ["--settings", sname, "--envs", env_id, "--seed", str(args.seed)]
             by_dev = {}
             for d in device_counts:  # the 1-device and the split runs, one after the other
-                print(f"  {sname} {env_id}: synjax on {d} device(s), seeds {args.seeds} ...",
-                      flush=True)  # fmt: skip
-                out = _child(sys.executable, base + ["--child", "synjax", "--devices", str(d),
-                             "--steps", str(args.steps), "--seeds", ",".join(map(str, args.seeds))])  # fmt: skip
+                print(
+                    f"  {sname} {env_id}: synjax on {d} device(s), seeds {args.seeds} ...",
+                    flush=True,
+                )
+                out = _child(
+                    sys.executable,
+                    base
+                    + [
+                        "--child",
+                        "synjax",
+                        "--devices",
+                        str(d),
+                        "--steps",
+                        str(args.steps),
+                        "--seeds",
+                        ",".join(map(str, args.seeds)),
+                    ],
+                )
                 device_lists[d] = out["devices"]
                 by_dev[d] = {r["seeds"]: r for r in out["rows"]}
             sb3 = None
@@ -358,7 +427,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
                     results.append(r)
         note = "SB3 columns: " + (
             f"1 seed, {sb3_steps:,} steps (SB3 trains seeds one after another: N seeds take N "
-            f"times as long at the same steps/s)" if sb3_info else "not measured"
+            f"times as long at the same steps/s)"
+            if sb3_info
+            else "not measured"
         )
         if sb3_skip is None and sb3_info is None:
             note += " (SB3 failed, see above)"
@@ -369,10 +440,14 @@ def main(argv: Sequence[str] | None = None) -> dict:
     for d, devs in device_lists.items():
         print(f"{d} device(s): {', '.join(devs)}")
     if sb3_info:
-        print(f"SB3 {sb3_info['sb3']}, torch {sb3_info['torch']} ({sb3_info['torch_threads']} "
-              f"thread), python {sb3_python}")  # fmt: skip
-    print(f"total {time.perf_counter() - t_start:.0f} s; load average at the end "
-          f"{load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}\n")  # fmt: skip
+        print(
+            f"SB3 {sb3_info['sb3']}, torch {sb3_info['torch']} ({sb3_info['torch_threads']} "
+            f"thread), python {sb3_python}"
+        )
+    print(
+        f"total {time.perf_counter() - t_start:.0f} s; load average at the end "
+        f"{load1[0]:.2f} {load1[1]:.2f} {load1[2]:.2f}\n"
+    )
     print("\n\n".join(tables))
     all_results["machine"].update(load_end=load1, devices=device_lists, sb3=sb3_info)
     if args.json:

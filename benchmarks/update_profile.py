@@ -66,22 +66,36 @@ def main(argv=None) -> int:
     interval = per_interval * t_update + t_eval
     env_steps = n * config.rollout_steps
     res = {
-        "run_dir": str(Path(args.run_dir)), "env_id": config.env_id, "env_kwargs": config.env_kwargs,
-        "method": config.method, "n_seeds": n, "checkpoint_updates": updates,
-        "rollout_s": t_roll, "epochs_s": t_update - t_roll, "update_s": t_update,
-        "evaluation_s": t_eval, "updates_per_eval_interval": per_interval,
-        "eval_interval_s": interval, "devices": [str(d) for d in jax.devices()],
-    }  # fmt: skip
-    print(f"{config.env_id} {' '.join(config.env_kwargs)} {config.method}, {n} seeds, "
-          f"checkpoint after {updates} updates, {jax.devices()[0].platform}:")  # fmt: skip
+        "run_dir": str(Path(args.run_dir)),
+        "env_id": config.env_id,
+        "env_kwargs": config.env_kwargs,
+        "method": config.method,
+        "n_seeds": n,
+        "checkpoint_updates": updates,
+        "rollout_s": t_roll,
+        "epochs_s": t_update - t_roll,
+        "update_s": t_update,
+        "evaluation_s": t_eval,
+        "updates_per_eval_interval": per_interval,
+        "eval_interval_s": interval,
+        "devices": [str(d) for d in jax.devices()],
+    }
+    print(
+        f"{config.env_id} {' '.join(config.env_kwargs)} {config.method}, {n} seeds, "
+        f"checkpoint after {updates} updates, {jax.devices()[0].platform}:"
+    )
     if config.uses_ppo:
-        print(f"  rollout ({env_steps:,} env steps):   {t_roll:7.2f} s  ({env_steps / t_roll:,.0f} env steps/s)")
+        print(
+            f"  rollout ({env_steps:,} env steps):   {t_roll:7.2f} s  ({env_steps / t_roll:,.0f} env steps/s)"
+        )
         print(f"  PPO epochs ({config.update_epochs}):           {t_update - t_roll:7.2f} s")
         print(f"  one update:               {t_update:7.2f} s")
     print(f"  one evaluation:           {t_eval:7.2f} s")
-    print(f"  one eval interval ({per_interval:.2f} updates + 1 evaluation): {interval:.1f} s, of which "
-          f"rollouts {per_interval * t_roll / interval:.0%}, epochs "
-          f"{per_interval * (t_update - t_roll) / interval:.0%}, evaluation {t_eval / interval:.0%}")  # fmt: skip
+    print(
+        f"  one eval interval ({per_interval:.2f} updates + 1 evaluation): {interval:.1f} s, of which "
+        f"rollouts {per_interval * t_roll / interval:.0%}, epochs "
+        f"{per_interval * (t_update - t_roll) / interval:.0%}, evaluation {t_eval / interval:.0%}"
+    )
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2))
     return 0

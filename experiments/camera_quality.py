@@ -42,8 +42,9 @@ def stats(a: np.ndarray, b: np.ndarray) -> dict:
 
 def row(label: str, s: dict) -> str:
     r, g, b = s["mae"]
-    return (f"| {label} | {r:.2f} / {g:.2f} / {b:.2f} | {100 * s['over32']:.1f}% | "
-            f"{s['worst']:.2f} |")
+    return (
+        f"| {label} | {r:.2f} / {g:.2f} / {b:.2f} | {100 * s['over32']:.1f}% | {s['worst']:.2f} |"
+    )
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -53,37 +54,57 @@ def main(argv: list[str] | None = None) -> None:
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    print("| frames | method vs | MAE per channel (R / G / B) | pixels off > 32 | worst frame MAE |")
+    print(
+        "| frames | method vs | MAE per channel (R / G / B) | pixels off > 32 | worst frame MAE |"
+    )
     print("|---|---|---|---|---|")
     for name in ("default", "heldout"):
         env, _ = synjax.make("River-v0", river=name)
-        renderers = {"march": Renderer(env.world, method="march"),
-                     "profiles": Renderer(env.world, method="profiles"),
-                     "fine": Renderer(env.world, method="march", n_march=512, n_bisect=10)}
+        renderers = {
+            "march": Renderer(env.world, method="march"),
+            "profiles": Renderer(env.world, method="profiles"),
+            "fine": Renderer(env.world, method="march", n_march=512, n_bisect=10),
+        }
         docs = [pose_state(env, f, al, y, b) for f, al, y, b in POSES] + bridge_poses(env)[:2]
         docs = jax.tree.map(lambda *x: jnp.stack(x), *docs)
         keys = jax.random.split(jax.random.key(0), a.resets)
         _, resets = jax.jit(jax.vmap(env.reset))(keys)
-        for label, states, sizes in ((f"{name}: docs poses", docs, (128, 64)),
-                                     (f"{name}: {a.resets} resets", resets, (64,))):
+        for label, states, sizes in (
+            (f"{name}: docs poses", docs, (128, 64)),
+            (f"{name}: {a.resets} resets", resets, (64,)),
+        ):
             pos, yaw = jax.vmap(env.camera_pose)(states)
             for size in sizes:
                 imgs = {}
                 for method, renderer in renderers.items():
                     fn = jax.jit(lambda p, y, r=renderer, s=size: r.render_batch(p, y, s, s))
-                    imgs[method] = np.concatenate([np.asarray(fn(pos[k:k + 64], yaw[k:k + 64]))
-                                                   for k in range(0, len(pos), 64)])
-                print(row(f"{label}, {size} x {size} | profiles vs march",
-                          stats(imgs["profiles"], imgs["march"])))
+                    imgs[method] = np.concatenate(
+                        [
+                            np.asarray(fn(pos[k : k + 64], yaw[k : k + 64]))
+                            for k in range(0, len(pos), 64)
+                        ]
+                    )
+                print(
+                    row(
+                        f"{label}, {size} x {size} | profiles vs march",
+                        stats(imgs["profiles"], imgs["march"]),
+                    )
+                )
                 for method in ("march", "profiles"):
-                    print(row(f"{label}, {size} x {size} | {method} vs fine",
-                              stats(imgs[method], imgs["fine"])))
+                    print(
+                        row(
+                            f"{label}, {size} x {size} | {method} vs fine",
+                            stats(imgs[method], imgs["fine"]),
+                        )
+                    )
                 if label.endswith("docs poses"):
                     diff = np.abs(imgs["profiles"].astype(int) - imgs["march"].astype(int))
                     diff = np.clip(diff * 4, 0, 255).astype(np.uint8)
-                    rows = [grid(list(imgs["march"]), len(imgs["march"])),
-                            grid(list(imgs["profiles"]), len(imgs["profiles"])),
-                            grid(list(diff), len(diff))]
+                    rows = [
+                        grid(list(imgs["march"]), len(imgs["march"])),
+                        grid(list(imgs["profiles"]), len(imgs["profiles"])),
+                        grid(list(diff), len(diff)),
+                    ]
                     gap = np.full((4, rows[0].shape[1], 3), 255, np.uint8)
                     picture = np.concatenate([rows[0], gap, rows[1], gap, rows[2]])
                     path = out / f"camera_{name}_{size}.png"

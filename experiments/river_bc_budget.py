@@ -28,8 +28,16 @@ import numpy as np
 N_TRAJ, TRAJ_LEN, N_FIT = 50, 50, 40  # the paper's dataset shape; trajectories fitted in the split
 
 
-def budget_rows(env_id: str, obs_mode: str, widths, epochs, n_eval: int, eval_steps: int | None,
-                seed: int, mistakes: bool) -> list[dict]:
+def budget_rows(
+    env_id: str,
+    obs_mode: str,
+    widths,
+    epochs,
+    n_eval: int,
+    eval_steps: int | None,
+    seed: int,
+    mistakes: bool,
+) -> list[dict]:
     """One row per (width, epochs): split and full-data accuracies, evaluation of the latter."""
     import jax
 
@@ -43,7 +51,11 @@ def budget_rows(env_id: str, obs_mode: str, widths, epochs, n_eval: int, eval_st
     cfg = PilotConfig() if mistakes else PilotConfig(p_wrong_key=0.0, p_two_keys=0.0)
     key = jax.random.PRNGKey(seed)
     demos = generate_river_demonstrations(key, env, params, N_TRAJ, TRAJ_LEN, cfg)
-    obs, act, episode = demo_obs(demos, env, params), np.asarray(demos.act), np.asarray(demos.episode)
+    obs, act, episode = (
+        demo_obs(demos, env, params),
+        np.asarray(demos.act),
+        np.asarray(demos.episode),
+    )
     fit_rows = np.nonzero(episode < N_FIT)[0]
     held = episode >= N_FIT
     steps = eval_steps or int(params.max_steps_in_episode)
@@ -52,18 +64,34 @@ def budget_rows(env_id: str, obs_mode: str, widths, epochs, n_eval: int, eval_st
         for n_epochs in epochs:
             t = time.time()
             hidden = (width, width)
-            net, p, _ = fit_expert(demos, env, params, key, hidden=hidden, epochs=n_epochs,
-                                   train_rows=fit_rows)  # fmt: skip
+            net, p, _ = fit_expert(
+                demos, env, params, key, hidden=hidden, epochs=n_epochs, train_rows=fit_rows
+            )
             ok = action_match(net, p, obs, act).all(axis=1)
             net, p, m = fit_expert(demos, env, params, key, hidden=hidden, epochs=n_epochs)
-            ev = evaluate_expert(net, p, env, params, jax.random.split(key, 3)[2], n_eval=n_eval,
-                                 eval_steps=steps, full_return=LAP_REWARD)  # fmt: skip
-            rows.append({
-                "hidden": list(hidden), "epochs": n_epochs,
-                "fit_accuracy": float(ok[~held].mean()), "heldout_accuracy": float(ok[held].mean()),
-                "accuracy": m["bc_accuracy"], **ev, "n_eval": n_eval, "eval_steps": steps,
-                "seconds": round(time.time() - t, 1),
-            })  # fmt: skip
+            ev = evaluate_expert(
+                net,
+                p,
+                env,
+                params,
+                jax.random.split(key, 3)[2],
+                n_eval=n_eval,
+                eval_steps=steps,
+                full_return=LAP_REWARD,
+            )
+            rows.append(
+                {
+                    "hidden": list(hidden),
+                    "epochs": n_epochs,
+                    "fit_accuracy": float(ok[~held].mean()),
+                    "heldout_accuracy": float(ok[held].mean()),
+                    "accuracy": m["bc_accuracy"],
+                    **ev,
+                    "n_eval": n_eval,
+                    "eval_steps": steps,
+                    "seconds": round(time.time() - t, 1),
+                }
+            )
             print(json.dumps(rows[-1]), flush=True)
     return rows
 
@@ -71,8 +99,10 @@ def budget_rows(env_id: str, obs_mode: str, widths, epochs, n_eval: int, eval_st
 def markdown(rows: list[dict], args, command: str, wall: float) -> str:
     def ev(r, mode):
         se = r[f"eval_{mode}_std"] / np.sqrt(r["n_eval"])
-        return (f"{r[f'eval_{mode}_mean']:.2f} ± {se:.2f} ({r[f'eval_{mode}_laps']} laps), "
-                f"{r[f'eval_{mode}_length']:.0f} steps")
+        return (
+            f"{r[f'eval_{mode}_mean']:.2f} ± {se:.2f} ({r[f'eval_{mode}_laps']} laps), "
+            f"{r[f'eval_{mode}_length']:.0f} steps"
+        )
 
     lines = [
         f"# BC budget on the river ({args.env_id}, {args.obs_mode} observations, pilot mistakes "
@@ -102,8 +132,12 @@ def markdown(rows: list[dict], args, command: str, wall: float) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--env-id", default="River-v0")
-    ap.add_argument("--obs-mode", default="state", choices=("state",),
-                    help="state only: the question is about the data and the MLP")
+    ap.add_argument(
+        "--obs-mode",
+        default="state",
+        choices=("state",),
+        help="state only: the question is about the data and the MLP",
+    )
     ap.add_argument("--widths", type=int, nargs="+", default=[32, 256])
     ap.add_argument("--epochs", type=int, nargs="+", default=[50, 400])
     ap.add_argument("--n-eval", type=int, default=100)
@@ -121,13 +155,22 @@ def main(argv: list[str] | None = None) -> int:
     if args.n_eval < 1:
         ap.error(f"--n-eval must be >= 1, got {args.n_eval}")
     t_start = time.time()
-    rows = budget_rows(args.env_id, args.obs_mode, args.widths, args.epochs, args.n_eval,
-                       args.eval_steps, args.seed, not args.no_mistakes)
+    rows = budget_rows(
+        args.env_id,
+        args.obs_mode,
+        args.widths,
+        args.epochs,
+        args.n_eval,
+        args.eval_steps,
+        args.seed,
+        not args.no_mistakes,
+    )
     wall = time.time() - t_start
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps({"rows": rows, "total_wall_time_s": wall},
-                                                 indent=1) + "\n")  # fmt: skip
+    (out / "results.json").write_text(
+        json.dumps({"rows": rows, "total_wall_time_s": wall}, indent=1) + "\n"
+    )
     (out / "results.md").write_text(markdown(rows, args, command, wall))
     print((out / "results.md").read_text())
     return 0

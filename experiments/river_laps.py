@@ -37,9 +37,11 @@ def follower_laps(env, params, key, n_starts: int, n_steps: int) -> dict:
     ret, _, event, visited = map(
         np.asarray, follower_episodes(env, params, jax.random.split(key, n_starts), n_steps)
     )
-    return {"laps": int((event == EVENT_LAP).sum()),
-            "all_segments": int((visited == env.n_segments).sum()),
-            "mean_return": float(ret.mean())}  # fmt: skip
+    return {
+        "laps": int((event == EVENT_LAP).sum()),
+        "all_segments": int((visited == env.n_segments).sum()),
+        "mean_return": float(ret.mean()),
+    }
 
 
 def main(argv=None) -> int:
@@ -52,22 +54,32 @@ def main(argv=None) -> int:
     tmp = Path(tempfile.mkdtemp())
     short = tmp / "short_seam.json"
     short.write_text(json.dumps(geometry.unity_like_export(geometry.load_river("heldout"))))
-    rivers = {"River-v0": ("River-v0", {}), "River-heldout-v0": ("River-heldout-v0", {}),
-              "short-seam held-out export": ("River-file-v0",
-                                             {"river_path": str(short), "bridges": BEND_BRIDGE})}  # fmt: skip
+    rivers = {
+        "River-v0": ("River-v0", {}),
+        "River-heldout-v0": ("River-heldout-v0", {}),
+        "short-seam held-out export": (
+            "River-file-v0",
+            {"river_path": str(short), "bridges": BEND_BRIDGE},
+        ),
+    }
     if args.reference:
         rivers["reference file"] = ("River-file-v0", {"river_path": args.reference})
-    print("| river | N | shortest seam segment (m) | follower laps | follower, every segment "
-          "visited | follower mean return | pilot laps | pilot failures |")
+    print(
+        "| river | N | shortest seam segment (m) | follower laps | follower, every segment "
+        "visited | follower mean return | pilot laps | pilot failures |"
+    )
     print("|---|---:|---:|---:|---:|---:|---:|---|")
     for name, (env_id, kw) in rivers.items():
         env, params = synjax.make(env_id, obs_mode="state", **kw)
         seg = np.diff(env.river.arclength)
         f = follower_laps(env, params, jax.random.PRNGKey(5), args.starts, args.steps)
         st = pilot_lap_stats(jax.random.PRNGKey(1), env, params, PilotConfig(), args.episodes)
-        print(f"| {name} | {env.n_segments} | {min(seg[0], seg[-1]):.2f} | {f['laps']}/{args.starts} "
-              f"| {f['all_segments']}/{args.starts} | {f['mean_return']:.3f} "
-              f"| {st['laps']}/{st['episodes']} | {st['failures'] or 'none'} |", flush=True)
+        print(
+            f"| {name} | {env.n_segments} | {min(seg[0], seg[-1]):.2f} | {f['laps']}/{args.starts} "
+            f"| {f['all_segments']}/{args.starts} | {f['mean_return']:.3f} "
+            f"| {st['laps']}/{st['episodes']} | {st['failures'] or 'none'} |",
+            flush=True,
+        )
     return 0
 
 

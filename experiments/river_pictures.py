@@ -26,6 +26,7 @@ from synjax.experiment.river_frames import POSES, bridge_poses, grid, pose_state
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / ".." / "shared" / "data" / "river_spline_train.json"
 
+
 def follower_lap(env, seed=0, steps=1000):
     """A follower episode from a reset: states (T, ...) up to the end, and the return."""
     params = synjax.envs.river.EnvParams(obs_mode="state", max_steps_in_episode=steps)
@@ -78,24 +79,43 @@ def main():
             Image.fromarray(grid(list(imgs), 4)).save(out / f"{prefix}_{name}.png")
         lap, ret, n = follower_lap(env, seed=1)
         xz = np.asarray(lap.pos)
-        print(f"{name}: N={env.n_segments}, loop {env.river.length:.0f} m, follower lap "
-              f"{n + 1} steps, return {ret:.4f}")
-        render_topdown(env, [xz], path=out / f"topdown_{name}.png", labels=["scripted follower"],
-                       title=f"River-{'v0' if name == 'default' else 'heldout-v0'}: {name} river, "
-                       f"{env.river.length:.0f} m, N = {env.n_segments}")
+        print(
+            f"{name}: N={env.n_segments}, loop {env.river.length:.0f} m, follower lap "
+            f"{n + 1} steps, return {ret:.4f}"
+        )
+        render_topdown(
+            env,
+            [xz],
+            path=out / f"topdown_{name}.png",
+            labels=["scripted follower"],
+            title=f"River-{'v0' if name == 'default' else 'heldout-v0'}: {name} river, "
+            f"{env.river.length:.0f} m, N = {env.n_segments}",
+        )
         if name == "default":
             frames = render_states(env, lap, args.gif_size)
-            write_episode_media(frames, out / "lap_default.gif", out / "lap_strip_default.png",
-                                every=args.gif_every, fps=15, strip_frames=8)
+            write_episode_media(
+                frames,
+                out / "lap_default.gif",
+                out / "lap_strip_default.png",
+                every=args.gif_every,
+                fps=15,
+                strip_frames=8,
+            )
     if REFERENCE.is_file():
         env, _ = synjax.make("River-file-v0", river_path=str(REFERENCE))
         lap, ret, n = follower_lap(env, seed=1)
         print(f"reference: N={env.n_segments}, follower lap {n + 1} steps, return {ret:.4f}")
-        render_topdown(env, [np.asarray(lap.pos)], path=out / "topdown_reference.png",
-                       labels=["scripted follower"],
-                       title="The reference training river (Unity export), N = 152")
+        render_topdown(
+            env,
+            [np.asarray(lap.pos)],
+            path=out / "topdown_reference.png",
+            labels=["scripted follower"],
+            title="The reference training river (Unity export), N = 152",
+        )
     for p in sorted(out.iterdir()):
-        print(f"{p.relative_to(ROOT) if p.is_relative_to(ROOT) else p}  {p.stat().st_size / 1e3:.0f} kB")
+        print(
+            f"{p.relative_to(ROOT) if p.is_relative_to(ROOT) else p}  {p.stat().st_size / 1e3:.0f} kB"
+        )
 
 
 if __name__ == "__main__":

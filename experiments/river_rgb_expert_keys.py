@@ -32,8 +32,14 @@ COLLAPSED_SPREAD = 0.001
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--keys", type=int, nargs=2, default=[0, 8], metavar=("FIRST", "END"),
-                    help="fit with PRNGKey(k) for k in range(FIRST, END)")  # fmt: skip
+    ap.add_argument(
+        "--keys",
+        type=int,
+        nargs=2,
+        default=[0, 8],
+        metavar=("FIRST", "END"),
+        help="fit with PRNGKey(k) for k in range(FIRST, END)",
+    )
     ap.add_argument("--demo-seed", type=int, default=0, help="the experiment's config.seed")
     args = ap.parse_args(argv)
     if not 0 <= args.keys[0] < args.keys[1]:
@@ -47,34 +53,48 @@ def main(argv=None) -> int:
     from synjax.agents.networks import apply_rows
     from synjax.agents.synergy import load_demos_for
 
-    config = TrainConfig(env_id="River-v0", env_kwargs=("obs_mode=rgb",), n_demo_episodes=50,
-                         torso="cnn", seed=args.demo_seed)  # the experiment's demonstrations
+    config = TrainConfig(
+        env_id="River-v0",
+        env_kwargs=("obs_mode=rgb",),
+        n_demo_episodes=50,
+        torso="cnn",
+        seed=args.demo_seed,
+    )  # the experiment's demonstrations
     env, params = config.make_env()
     demos, frames, _ = load_demos_for(config, env, params)
     act = np.asarray(demos.act).reshape(demos.n_steps, -1)
     majority = [np.bincount(act[:, j]).max() / len(act) for j in range(act.shape[1])]
-    print(f"{demos.n_steps} demonstration rows; majority action's share per key: "
-          + ", ".join(f"{m:.3f}" for m in majority))  # fmt: skip
+    print(
+        f"{demos.n_steps} demonstration rows; majority action's share per key: "
+        + ", ".join(f"{m:.3f}" for m in majority)
+    )
     frames = jnp.asarray(frames)
     collapsed, accuracies = [], []
-    print("\n| key | accuracy | NLL | accuracy per key | logit spread, init -> fitted | s |\n"
-          "|---|---|---|---|---|---|")  # fmt: skip
+    print(
+        "\n| key | accuracy | NLL | accuracy per key | logit spread, init -> fitted | s |\n"
+        "|---|---|---|---|---|---|"
+    )
     for k in range(*args.keys):
         t0 = time.perf_counter()
         net, p0, _ = bc.fit_expert(demos, env, params, jax.random.PRNGKey(k), epochs=0)
         net, p, m = bc.fit_expert(demos, env, params, jax.random.PRNGKey(k))
         per_key = bc.action_match(net, p, frames, demos.act).mean(0)
         spread = [float(apply_rows(net, q, frames).std(0).mean()) for q in (p0, p)]
-        print(f"| {k} | {m['bc_accuracy']:.3f} | {m['bc_nll']:.3f} | "
-              f"{', '.join(f'{x:.3f}' for x in per_key)} | {spread[0]:.4f} -> {spread[1]:.4f} | "
-              f"{time.perf_counter() - t0:.0f} |", flush=True)  # fmt: skip
+        print(
+            f"| {k} | {m['bc_accuracy']:.3f} | {m['bc_nll']:.3f} | "
+            f"{', '.join(f'{x:.3f}' for x in per_key)} | {spread[0]:.4f} -> {spread[1]:.4f} | "
+            f"{time.perf_counter() - t0:.0f} |",
+            flush=True,
+        )
         if spread[1] < COLLAPSED_SPREAD:
             collapsed.append(k)
         else:
             accuracies.append(m["bc_accuracy"])
     fitted = f": accuracy {min(accuracies):.3f}-{max(accuracies):.3f}" if accuracies else ""
-    print(f"\n{len(range(*args.keys))} fits; collapsed (logit spread after the fit below "
-          f"{COLLAPSED_SPREAD}): {len(collapsed)} {collapsed}; the others{fitted}")  # fmt: skip
+    print(
+        f"\n{len(range(*args.keys))} fits; collapsed (logit spread after the fit below "
+        f"{COLLAPSED_SPREAD}): {len(collapsed)} {collapsed}; the others{fitted}"
+    )
     return 0
 
 

@@ -37,10 +37,24 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     scratch = Path(tempfile.mkdtemp(prefix="synjax-teleop-shot-"))
     server = subprocess.Popen(
-        [sys.executable, "-m", "synjax.teleop", "--env", "River-v0", "--img-size", "128",
-         "--port", "0", "--seed", str(a.seed), "--out", str(scratch / "demos.npz")],
-        stdout=subprocess.PIPE, text=True,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "synjax.teleop",
+            "--env",
+            "River-v0",
+            "--img-size",
+            "128",
+            "--port",
+            "0",
+            "--seed",
+            str(a.seed),
+            "--out",
+            str(scratch / "demos.npz"),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     driver = None
     try:
         url = read_address(server.stdout)
@@ -60,8 +74,10 @@ def main(argv: list[str] | None = None) -> int:
         time.sleep(0.5)
         Path(a.out).parent.mkdir(parents=True, exist_ok=True)
         driver.save_screenshot(a.out)
-        print(f"wrote {a.out} ({driver.find_element(By.ID, 'traj').text}, "
-              f"{driver.find_element(By.ID, 'message').text or 'no message'})")  # fmt: skip
+        print(
+            f"wrote {a.out} ({driver.find_element(By.ID, 'traj').text}, "
+            f"{driver.find_element(By.ID, 'message').text or 'no message'})"
+        )
     finally:
         if driver is not None:
             driver.quit()

@@ -33,14 +33,22 @@ def where_any(fn: Callable[..., Any], pred: jax.Array, fallback: Any, *args: Any
     if fn not in _WHERE_ANY:
 
         def select(pred, new, old):
-            return jax.tree.map(lambda r, s: jnp.where(
-                pred.reshape(pred.shape + (1,) * (r.ndim - pred.ndim)), r, s), new, old)
+            return jax.tree.map(
+                lambda r, s: jnp.where(
+                    pred.reshape(pred.shape + (1,) * (r.ndim - pred.ndim)), r, s
+                ),
+                new,
+                old,
+            )
 
         @flat_batched
         def batch(pred, fallback, *args):  # every argument batched along axis 0
-            return jax.lax.cond(jnp.any(pred), lambda _: select(pred, jax.vmap(fn)(*args),
-                                                               fallback),
-                                lambda _: fallback, None)
+            return jax.lax.cond(
+                jnp.any(pred),
+                lambda _: select(pred, jax.vmap(fn)(*args), fallback),
+                lambda _: fallback,
+                None,
+            )
 
         @jax.custom_batching.custom_vmap
         def one(pred, fallback, *args):
@@ -60,6 +68,7 @@ def flat_batched(fn: Callable[..., Any]) -> Any:
     `jax.vmap` the new axis and the batch axis are flattened into one (unbatched arguments
     broadcast), `fn` is called once on that, and the result is split back; nested vmaps
     flatten all the way. `fn`'s outputs carry the batch axis 0 too."""
+
     @jax.custom_batching.custom_vmap
     def flat(*args):
         return fn(*args)
@@ -73,6 +82,7 @@ def flat_batched(fn: Callable[..., Any]) -> Any:
 
 def _with_batch_axis(args, in_batched, size: int):
     """`args` with every unbatched leaf broadcast along a new leading axis of `size`."""
+
     def one(x, batched):
         return x if batched else jax.vmap(lambda: x, axis_size=size)()  # PRNG keys too
 

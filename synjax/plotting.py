@@ -16,7 +16,11 @@ def mean_and_stderr(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     n = np.sum(~np.isnan(values), axis=0)
     with np.errstate(invalid="ignore"):
         mean = np.nanmean(values, axis=0)
-        se = np.nanstd(values, axis=0, ddof=1) / np.sqrt(np.maximum(n, 1)) if values.shape[0] > 1 else np.zeros_like(mean)
+        se = (
+            np.nanstd(values, axis=0, ddof=1) / np.sqrt(np.maximum(n, 1))
+            if values.shape[0] > 1
+            else np.zeros_like(mean)
+        )
     return mean, np.nan_to_num(se)
 
 
@@ -26,7 +30,9 @@ def _eval_points(metrics, name):
     return metrics["env_steps"][0][cols], v[:, cols]
 
 
-def plot_curves(ax, curves: dict[str, tuple[np.ndarray, np.ndarray]], hlines: dict[str, float] | None = None):
+def plot_curves(
+    ax, curves: dict[str, tuple[np.ndarray, np.ndarray]], hlines: dict[str, float] | None = None
+):
     """Draw `{label: (x (n,), y (seeds, n))}` as mean lines with standard-error bands."""
     for label, (x, y) in curves.items():
         mean, se = mean_and_stderr(y)
@@ -45,7 +51,10 @@ def plot_training_curves(metrics: dict[str, np.ndarray], path: str | os.PathLike
     curves = {}
     if not np.all(np.isnan(metrics["mean_return"])):
         curves["training return (last 100 episodes)"] = (x, metrics["mean_return"])
-    for name, label in (("eval_return", "agent evaluation"), ("expert_eval_return", "expert evaluation")):
+    for name, label in (
+        ("eval_return", "agent evaluation"),
+        ("expert_eval_return", "expert evaluation"),
+    ):
         if name in metrics and not np.all(np.isnan(metrics[name])):
             curves[label] = _eval_points(metrics, name)
     plot_curves(ax, curves)

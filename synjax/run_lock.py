@@ -90,8 +90,10 @@ def read_owner(run_dir: str | os.PathLike) -> Owner | None:
     except FileNotFoundError:
         return None
     except (ValueError, TypeError) as e:  # not written by this module
-        raise RunDirBusy(f"{Path(run_dir) / LOCK_NAME}: unreadable lock file ({e}); delete it "
-                         "if no run is using this directory") from e  # fmt: skip
+        raise RunDirBusy(
+            f"{Path(run_dir) / LOCK_NAME}: unreadable lock file ({e}); delete it "
+            "if no run is using this directory"
+        ) from e
 
 
 def live_owner(run_dir: str | os.PathLike) -> Owner | None:
@@ -111,7 +113,7 @@ def _busy(run_dir: Path, owner: Owner) -> RunDirBusy:
     return RunDirBusy(
         f"run directory {run_dir} is in use by another run ({owner.describe()}); wait for it to "
         f"end or stop it (if that run is gone, delete {run_dir / LOCK_NAME})"
-    )  # fmt: skip
+    )
 
 
 class RunDirLock:

@@ -84,7 +84,7 @@ def _initialize_distributed(config: TrainConfig) -> str | None:
             f"--distributed: {e} No cluster environment that jax detects (SLURM, Open MPI, "
             "Cloud TPU, ...): give --coordinator-address HOST:PORT --num-processes N "
             "--process-id I"
-        )  # fmt: skip
+        )
     return None
 
 
@@ -100,8 +100,11 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     ns, rest = _pre_parse(argv)
     if ns.resume is not None and ns.preset is not None:
-        print(f"error: --preset {ns.preset}: a resumed run keeps its own configuration "
-              f"({Path(ns.resume) / 'config.json'}); drop --preset", file=sys.stderr)  # fmt: skip
+        print(
+            f"error: --preset {ns.preset}: a resumed run keeps its own configuration "
+            f"({Path(ns.resume) / 'config.json'}); drop --preset",
+            file=sys.stderr,
+        )
         return 2
     ns.preset = ns.preset or "default"
     if ns.preset not in PRESETS:
@@ -109,15 +112,20 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     description = (
         __doc__.split("\n\n")[0]
-        + "\n\nAlso: --preset {" + ",".join(PRESETS) + "} (default: default) and --resume RUN_DIR."
+        + "\n\nAlso: --preset {"
+        + ",".join(PRESETS)
+        + "} (default: default) and --resume RUN_DIR."
     )
     config = tyro.cli(TrainConfig, default=PRESETS[ns.preset], args=rest, description=description)
     changes, given = None, _given_fields(rest)
     for name in ("demos", "expert_init"):
         if ns.resume is None and config.method == "ppo" and name in given:
             flag = "--" + name.replace("_", "-")
-            print(f"error: {flag} {getattr(config, name)}: unused by --method ppo, which "
-                  "trains no expert", file=sys.stderr)  # fmt: skip
+            print(
+                f"error: {flag} {getattr(config, name)}: unused by --method ppo, which "
+                "trains no expert",
+                file=sys.stderr,
+            )
             return 2
     if ns.resume is not None:  # the run's own config, with the changes a resume allows
         if config.distributed:
@@ -128,7 +136,10 @@ def main(argv: list[str] | None = None) -> int:
         changes = {f: getattr(config, f) for f in given if f != "distributed"}
         stored = Path(ns.resume) / "config.json"
         if not stored.is_file():
-            print(f"error: {ns.resume}: not a run directory to resume (no config.json)", file=sys.stderr)
+            print(
+                f"error: {ns.resume}: not a run directory to resume (no config.json)",
+                file=sys.stderr,
+            )
             return 2
         try:
             config = config_from_json(stored.read_text(), str(stored))

@@ -35,7 +35,10 @@ def bin_dir(tmp_path):
 
 def _find(bin_dir, **env):
     return subprocess.run(
-        ["bash", str(SCRIPT), "--print-python"], capture_output=True, text=True, timeout=30,
+        ["bash", str(SCRIPT), "--print-python"],
+        capture_output=True,
+        text=True,
+        timeout=30,
         env={"PATH": str(bin_dir), "HOME": str(bin_dir.parent), **env},
     )
 
@@ -64,10 +67,13 @@ def test_pyenv_with_an_older_global_version(bin_dir, tmp_path):
     good = root / "versions" / "3.12.1" / "bin" / "python"
     good.parent.mkdir(parents=True)
     good.symlink_to(sys.executable)
-    _script(bin_dir / "pyenv", f"""case "$1" in
+    _script(
+        bin_dir / "pyenv",
+        f"""case "$1" in
   root) echo {root} ;;
   versions) printf '3.11.7\\n3.13.0\\n3.12.1\\nsystem\\n' ;;
-esac""")
+esac""",
+    )
     out = _find(bin_dir)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == str(good)

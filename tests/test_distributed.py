@@ -61,8 +61,12 @@ def _run_all(
             with open(logs / f"{name}.out", "w") as out, open(logs / f"{name}.err", "w") as err:
                 procs[name] = subprocess.Popen(
                     [sys.executable, "-m", "synjax.train", *args],
-                    cwd=cwd, env=_env(), stdout=out, stderr=err, stdin=subprocess.DEVNULL,
-                )  # fmt: skip
+                    cwd=cwd,
+                    env=_env(),
+                    stdout=out,
+                    stderr=err,
+                    stdin=subprocess.DEVNULL,
+                )
         deadline = time.monotonic() + TIMEOUT_S
         for p in procs.values():
             try:
@@ -88,11 +92,20 @@ def test_two_processes_equal_one(tmp_path):
     logs.mkdir()
     port = _free_port()
     jobs = {
-        f"p{i}": (cli_args(reference_config(distributed=True, coordinator_address=f"127.0.0.1:{port}",
-                                            num_processes=2, process_id=i, run_dir="run")),
-                  tmp_path / f"p{i}")
+        f"p{i}": (
+            cli_args(
+                reference_config(
+                    distributed=True,
+                    coordinator_address=f"127.0.0.1:{port}",
+                    num_processes=2,
+                    process_id=i,
+                    run_dir="run",
+                )
+            ),
+            tmp_path / f"p{i}",
+        )
         for i in (0, 1)
-    }  # fmt: skip
+    }
     res = _run_all(jobs, logs)
     for name, (rc, out, err) in res.items():
         why = f" (killed: not done after {TIMEOUT_S} s)" if rc == -9 else ""
@@ -132,8 +145,12 @@ def test_two_processes_equal_one(tmp_path):
 def test_distributed_without_a_cluster_is_one_error_line(tmp_path):
     p = subprocess.run(
         [sys.executable, "-m", "synjax.train", "--distributed", "--run-dir", str(tmp_path / "r")],
-        cwd=tmp_path, env=_env(), capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+        cwd=tmp_path,
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     lines = p.stderr.strip().splitlines()
     assert p.returncode == 2, p.stderr
     assert len(lines) == 1 and lines[0].startswith("error: --distributed: "), p.stderr

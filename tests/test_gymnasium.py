@@ -315,6 +315,9 @@ def test_registered_with_gymnasium():
 def test_core_does_not_import_gymnasium():
     """Only synjax/gymnasium.py imports Gymnasium (gymnax, a dependency, does on its own)."""
     pattern = re.compile(r"^\s*(import|from)\s+gymnasium\b", re.M)
-    users = [p.relative_to(ROOT).as_posix() for p in (ROOT / "synjax").rglob("*.py")
-             if pattern.search(p.read_text())]  # fmt: skip
+    users = [
+        p.relative_to(ROOT).as_posix()
+        for p in (ROOT / "synjax").rglob("*.py")
+        if pattern.search(p.read_text())
+    ]
     assert users == ["synjax/gymnasium.py"]

@@ -20,17 +20,41 @@ import pytest
 from synjax.run_lock import LOCK_NAME, RunDirLock, _process_start, read_owner
 
 UPDATES, STEP = 12, 256
-ARGS = ["--no-progress", "--method", "ppo", "--n-seeds", "2", "--total-steps", str(UPDATES * STEP),
-        "--n-envs", "8", "--rollout-steps", str(STEP), "--minibatch-size", "128",
-        "--update-epochs", "2", "--eval-interval", "0", "--chunk-updates", "2", "--devices", "1"]  # fmt: skip
+ARGS = [
+    "--no-progress",
+    "--method",
+    "ppo",
+    "--n-seeds",
+    "2",
+    "--total-steps",
+    str(UPDATES * STEP),
+    "--n-envs",
+    "8",
+    "--rollout-steps",
+    str(STEP),
+    "--minibatch-size",
+    "128",
+    "--update-epochs",
+    "2",
+    "--eval-interval",
+    "0",
+    "--chunk-updates",
+    "2",
+    "--devices",
+    "1",
+]
 ROWS = 2 * UPDATES  # metrics.csv rows of the whole run (2 seeds)
 
 
 def _cli(*args: str) -> subprocess.Popen:
     """The CLI in a new process (the test session's compilation cache and XLA flags: it loads
     the programs this process compiled)."""
-    return subprocess.Popen([sys.executable, "-m", "synjax.train", *args], text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    return subprocess.Popen(
+        [sys.executable, "-m", "synjax.train", *args],
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
 
 
 def _rows(path: Path) -> int:
@@ -63,7 +87,10 @@ def _interrupt_and_resume(run_dir: Path, sig: int, at_rows: int, whole: Path) ->
     resumed = _cli("--resume", str(run_dir))
     _, rerr = resumed.communicate(timeout=300)
     assert resumed.returncode == 0, f"signal {sig} at {at_rows} rows: {err}\n{rerr}"
-    assert (run_dir / "metrics.csv").read_text() == (whole / "metrics.csv").read_text(), (sig, at_rows)
+    assert (run_dir / "metrics.csv").read_text() == (whole / "metrics.csv").read_text(), (
+        sig,
+        at_rows,
+    )
     assert not (run_dir / LOCK_NAME).exists()
     return err
 
@@ -85,7 +112,9 @@ def test_sigkill_as_the_run_finishes_leaves_nothing_in_the_way(uninterrupted, tm
 
 
 @pytest.mark.slow  # 15 runs and their resumes, about 5 minutes
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGKILL], ids=lambda s: s.name)
+@pytest.mark.parametrize(
+    "sig", [signal.SIGTERM, signal.SIGINT, signal.SIGKILL], ids=lambda s: s.name
+)
 def test_interrupted_at_random_moments_the_resume_is_exact(uninterrupted, tmp_path, sig):
     rng = random.Random(sig)
     for k in range(5):
@@ -93,7 +122,9 @@ def test_interrupted_at_random_moments_the_resume_is_exact(uninterrupted, tmp_pa
         _interrupt_and_resume(tmp_path / f"run{k}", sig, at, uninterrupted)
 
 
-def test_a_run_stopped_before_its_first_checkpoint_resumes_from_the_start(uninterrupted, tmp_path, capsys):
+def test_a_run_stopped_before_its_first_checkpoint_resumes_from_the_start(
+    uninterrupted, tmp_path, capsys
+):
     """No checkpoint yet (killed mid-way through its first chunk, a metrics.csv line cut short):
     --resume trains it from the start, saying so."""
     from synjax.train import main
@@ -106,7 +137,10 @@ def test_a_run_stopped_before_its_first_checkpoint_resumes_from_the_start(uninte
     capsys.readouterr()
     assert main(["--resume", str(d)]) == 0
     err = capsys.readouterr().err
-    assert f"warning: {d}: no checkpoint yet (the run stopped before its first); training it from the start" in err
+    assert (
+        f"warning: {d}: no checkpoint yet (the run stopped before its first); training it from the start"
+        in err
+    )
     assert (d / "metrics.csv").read_text() == (uninterrupted / "metrics.csv").read_text()
 
 
@@ -117,8 +151,16 @@ def test_the_lock_of_a_killed_run_not_yet_reaped_is_stale(tmp_path):
     start = _process_start(child.pid)
     run_dir = tmp_path / "run"
     run_dir.mkdir()
-    (run_dir / LOCK_NAME).write_text(json.dumps({"pid": child.pid, "host": socket.gethostname(),
-                                                 "process_start": start, "claimed_at": time.time()}))  # fmt: skip
+    (run_dir / LOCK_NAME).write_text(
+        json.dumps(
+            {
+                "pid": child.pid,
+                "host": socket.gethostname(),
+                "process_start": start,
+                "claimed_at": time.time(),
+            }
+        )
+    )
     child.kill()
     deadline = time.time() + 10
     while Path(f"/proc/{child.pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z":

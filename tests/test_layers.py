@@ -15,22 +15,36 @@ PACKAGE = Path(__file__).resolve().parents[1] / "synjax"
 # The rank of each layer (the first part after `synjax.`); a module imports only its own rank
 # or lower ones. The top-level package (`synjax`) is the registry's facade.
 RANK = {
-    "envs": 0, "run_lock": 0, "plotting": 0, "batching": 0,
-    "vision": 1, "registry": 1, "synjax": 1,
+    "envs": 0,
+    "run_lock": 0,
+    "plotting": 0,
+    "batching": 0,
+    "vision": 1,
+    "registry": 1,
+    "synjax": 1,
     "data": 2,
     "agents": 3,
     "runner": 4,
-    "train": 5, "gymnasium": 5, "teleop": 5, "experiment": 5,
-}  # fmt: skip
+    "train": 5,
+    "gymnasium": 5,
+    "teleop": 5,
+    "experiment": 5,
+}
 # Inside a layer that is a package of modules with one purpose each, the same rule among them.
 SUB_RANK = {
     "runner": {
-        "results": 0, "devices": 0, "lanes": 0, "run_dir": 0,
-        "checkpoints": 1, "safety": 1, "progress": 1, "report": 1,
+        "results": 0,
+        "devices": 0,
+        "lanes": 0,
+        "run_dir": 0,
+        "checkpoints": 1,
+        "safety": 1,
+        "progress": 1,
+        "report": 1,
         "loop": 2,
         "": 3,  # synjax.runner itself: the facade
     },
-}  # fmt: skip
+}
 
 
 def _module_name(path: Path) -> str:
@@ -69,9 +83,11 @@ def test_every_layer_is_ranked():
 
 def test_layers_point_one_way():
     up = sorted(
-        f"{m} -> {n}" for m, deps in _graph().items() for n in deps
+        f"{m} -> {n}"
+        for m, deps in _graph().items()
+        for n in deps
         if RANK[_layer(n)] > RANK[_layer(m)]
-    )  # fmt: skip
+    )
     assert not up, "imports that point up a layer:\n" + "\n".join(up)
 
 
@@ -90,10 +106,14 @@ def test_every_module_of_a_ranked_package_is_ranked():
 
 def test_modules_inside_a_package_point_one_way():
     up = sorted(
-        f"{m} -> {n}" for m, deps in _graph().items() for n in deps
-        if (a := _sub(m)) and (b := _sub(n)) and a[0] == b[0]
+        f"{m} -> {n}"
+        for m, deps in _graph().items()
+        for n in deps
+        if (a := _sub(m))
+        and (b := _sub(n))
+        and a[0] == b[0]
         and SUB_RANK[b[0]][b[1]] > SUB_RANK[a[0]][a[1]]
-    )  # fmt: skip
+    )
     assert not up, "imports that point up inside a package:\n" + "\n".join(up)
 
 
@@ -105,7 +125,7 @@ def test_no_import_cycles():
         state[m] = "open"
         for n in sorted(graph.get(m, ())):
             if state.get(n) == "open":
-                cycles.append(" -> ".join(path[path.index(n):] + [n]))
+                cycles.append(" -> ".join(path[path.index(n) :] + [n]))
             elif n not in state:
                 visit(n, path + [n])
         state[m] = "done"

@@ -31,14 +31,43 @@ from synjax.train import main as train_main
 
 # PPO alone (the smallest program: run-directory mechanics do not depend on the method), 4
 # updates of 256 steps, 2 seeds, checkpoints after updates 2 and 4.
-TINY = dict(method="ppo", total_steps=1024, n_seeds=2, n_envs=8, rollout_steps=256,
-            minibatch_size=128, update_epochs=2, eval_interval=0, chunk_updates=2, progress=False,
-            devices=1)  # fmt: skip
+TINY = dict(
+    method="ppo",
+    total_steps=1024,
+    n_seeds=2,
+    n_envs=8,
+    rollout_steps=256,
+    minibatch_size=128,
+    update_epochs=2,
+    eval_interval=0,
+    chunk_updates=2,
+    progress=False,
+    devices=1,
+)
 STEP = 256  # env steps per update
-CLI_ARGS = ["--no-progress", "--method", "ppo", "--n-seeds", "2", "--total-steps", "1024",
-            "--n-envs", "8", "--rollout-steps", "256", "--minibatch-size", "128",
-            "--update-epochs", "2", "--eval-interval", "0", "--chunk-updates", "2",
-            "--devices", "1"]  # fmt: skip
+CLI_ARGS = [
+    "--no-progress",
+    "--method",
+    "ppo",
+    "--n-seeds",
+    "2",
+    "--total-steps",
+    "1024",
+    "--n-envs",
+    "8",
+    "--rollout-steps",
+    "256",
+    "--minibatch-size",
+    "128",
+    "--update-epochs",
+    "2",
+    "--eval-interval",
+    "0",
+    "--chunk-updates",
+    "2",
+    "--devices",
+    "1",
+]
 CLI = [sys.executable, "-m", "synjax.train", *CLI_ARGS]
 
 
@@ -59,7 +88,10 @@ def cli(capsys):
 # --- the lock ------------------------------------------------------------------------------
 def test_a_live_claim_stops_a_second_one_naming_the_owner(tmp_path):
     with RunDirLock(tmp_path / "run") as first:
-        with pytest.raises(RunDirBusy, match=rf"run directory .*run is in use by another run \(pid {os.getpid()} on "):
+        with pytest.raises(
+            RunDirBusy,
+            match=rf"run directory .*run is in use by another run \(pid {os.getpid()} on ",
+        ):
             RunDirLock(tmp_path / "run").acquire()
         with pytest.raises(RunDirBusy):
             require_free(tmp_path / "run")
@@ -70,14 +102,22 @@ def test_a_live_claim_stops_a_second_one_naming_the_owner(tmp_path):
 
 def _write_lock(run_dir: Path, **owner) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
-    base = {"pid": os.getpid(), "host": socket.gethostname(), "process_start": _process_start(os.getpid()),
-            "claimed_at": time.time()}  # fmt: skip
+    base = {
+        "pid": os.getpid(),
+        "host": socket.gethostname(),
+        "process_start": _process_start(os.getpid()),
+        "claimed_at": time.time(),
+    }
     (run_dir / LOCK_NAME).write_text(json.dumps({**base, **owner}))
 
 
 def test_stale_locks_are_taken_over_and_foreign_ones_are_not(tmp_path):
-    ended = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
-                           capture_output=True, text=True, check=True)  # fmt: skip
+    ended = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     _write_lock(tmp_path / "dead", pid=int(ended.stdout))  # a run that was killed
     with RunDirLock(tmp_path / "dead") as lock:
         assert read_owner(tmp_path / "dead") == lock.owner
@@ -97,20 +137,28 @@ def test_two_runs_on_one_directory_the_second_stops_at_once(tmp_path, cli):
     over."""
     run_dir = tmp_path / "twin"
     log = open(tmp_path / "first.log", "w")  # noqa: SIM115 (closed below)
-    first = subprocess.Popen([*CLI, "--total-steps", str(1600 * STEP), "--run-dir", str(run_dir)],
-                             stdout=log, stderr=subprocess.STDOUT,
-                             env={k: v for k, v in os.environ.items() if k != "XLA_FLAGS"})  # fmt: skip
+    first = subprocess.Popen(
+        [*CLI, "--total-steps", str(1600 * STEP), "--run-dir", str(run_dir)],
+        stdout=log,
+        stderr=subprocess.STDOUT,
+        env={k: v for k, v in os.environ.items() if k != "XLA_FLAGS"},
+    )
     try:
         deadline = time.time() + 180
         while not ((run_dir / LOCK_NAME).exists() and (run_dir / "config.json").exists()):
-            assert first.poll() is None and time.time() < deadline, (tmp_path / "first.log").read_text()
+            assert first.poll() is None and time.time() < deadline, (
+                tmp_path / "first.log"
+            ).read_text()
             time.sleep(0.1)
         second = cli("--seed", "1", "--run-dir", str(run_dir))
         resumed = cli("--resume", str(run_dir))
         assert first.poll() is None, "the first run ended before the check"
         for out in (second, resumed):
             assert out.returncode == 2, out.stderr
-            assert f"run directory {run_dir} is in use by another run (pid {first.pid} on " in out.stderr
+            assert (
+                f"run directory {run_dir} is in use by another run (pid {first.pid} on "
+                in out.stderr
+            )
     finally:
         first.kill()
         first.wait(timeout=60)
@@ -118,7 +166,9 @@ def test_two_runs_on_one_directory_the_second_stops_at_once(tmp_path, cli):
     config = json.loads((run_dir / "config.json").read_text())
     assert config["seed"] == 0 and config["total_steps"] == 1600 * STEP  # the first run's
     if (run_dir / "metrics.csv").exists():  # each (seed, update) once: nothing mixed in
-        rows = [tuple(r.split(",")[:2]) for r in (run_dir / "metrics.csv").read_text().splitlines()[1:]]
+        rows = [
+            tuple(r.split(",")[:2]) for r in (run_dir / "metrics.csv").read_text().splitlines()[1:]
+        ]
         assert len(rows) == len(set(rows))
     assert read_owner(run_dir).pid == first.pid  # left behind by the kill: stale
     with RunDirLock(run_dir) as lock:
@@ -139,11 +189,17 @@ def four_updates(tmp_path_factory):
 
 def test_resume_rejects_changed_flags_naming_them(four_updates, tmp_path, cli):
     root, _, _ = four_updates
-    for flags, name in ((["--lr", "0.01"], "--lr"), (["--run-dir", str(tmp_path / "elsewhere")], "--run-dir"),
-                        (["--no-dedup"], "--dedup")):  # fmt: skip
+    for flags, name in (
+        (["--lr", "0.01"], "--lr"),
+        (["--run-dir", str(tmp_path / "elsewhere")], "--run-dir"),
+        (["--no-dedup"], "--dedup"),
+    ):
         out = cli("--resume", str(root / "four"), *flags)
         assert out.returncode == 2, out.stderr
-        assert f"error: {name} " in out.stderr and "a resumed run keeps its configuration" in out.stderr
+        assert (
+            f"error: {name} " in out.stderr
+            and "a resumed run keeps its configuration" in out.stderr
+        )
         assert out.stderr.count("\n") == 1  # one line, no traceback
     assert not (tmp_path / "elsewhere").exists()
 
@@ -165,9 +221,14 @@ def test_resume_revalidates_a_hand_edited_config(four_updates, tmp_path, cli):
     (broken / "config.json").write_text(json.dumps({**config, "minibatch_size": 100}))
     out = cli("--resume", str(broken))
     assert out.returncode == 2
-    assert "config.json: config.minibatch_size = 100: expected a divisor of rollout_steps" in out.stderr
+    assert (
+        "config.json: config.minibatch_size = 100: expected a divisor of rollout_steps"
+        in out.stderr
+    )
     out = cli("--resume", str(tmp_path / "nothing-here"))
-    assert out.returncode == 2 and out.stderr.strip().endswith("not a run directory to resume (no config.json)")
+    assert out.returncode == 2 and out.stderr.strip().endswith(
+        "not a run directory to resume (no config.json)"
+    )
     assert out.stderr.count("\n") == 1
 
 
@@ -203,7 +264,10 @@ def test_resume_falls_back_past_a_corrupt_latest_checkpoint(four_updates, tmp_pa
         _corrupt(run_dir / "checkpoints" / str(step))
     out = cli("--resume", str(run_dir))
     assert out.returncode == 2
-    assert "no checkpoint restores (after 4 updates: " in out.stderr and "after 2 updates: " in out.stderr
+    assert (
+        "no checkpoint restores (after 4 updates: " in out.stderr
+        and "after 2 updates: " in out.stderr
+    )
     assert "Traceback" not in out.stderr
 
 
@@ -212,7 +276,9 @@ def test_non_finite_hyperparameters_are_rejected():
     from synjax.agents.config import validate
 
     for name in ("lr", "gamma", "t_reward", "bc_lr"):
-        with pytest.raises(ValueError, match=rf"config.{name} = (inf|nan): expected a finite number"):
+        with pytest.raises(
+            ValueError, match=rf"config.{name} = (inf|nan): expected a finite number"
+        ):
             validate(TrainConfig(**{name: float("inf") if name != "gamma" else float("nan")}))
 
 
@@ -245,20 +311,36 @@ def test_a_healthy_run_reports_finite_parameters(four_updates):
 def test_settings_that_would_do_nothing_are_errors(cli):
     from synjax.agents.config import validate
 
-    with pytest.raises(ValueError, match=r"config.eval_interval = 200000: expected at most total_steps=100000"):
+    with pytest.raises(
+        ValueError, match=r"config.eval_interval = 200000: expected at most total_steps=100000"
+    ):
         validate(TrainConfig(eval_interval=200_000))
     out = cli("--demos", "human", "--run-dir", "/nonexistent/never-made")
     assert out.returncode == 2
-    assert out.stderr.strip() == "error: --demos human: unused by --method ppo, which trains no expert"
+    assert (
+        out.stderr.strip() == "error: --demos human: unused by --method ppo, which trains no expert"
+    )
 
 
 def test_a_program_too_big_for_the_memory_is_refused_before_compiling(tmp_path, cli):
-    huge = ["--n-envs", str(2**20), "--rollout-steps", str(2**28), "--minibatch-size", str(2**20),
-            "--total-steps", str(2**28), "--eval-interval", str(2**28)]  # fmt: skip
+    huge = [
+        "--n-envs",
+        str(2**20),
+        "--rollout-steps",
+        str(2**28),
+        "--minibatch-size",
+        str(2**20),
+        "--total-steps",
+        str(2**28),
+        "--eval-interval",
+        str(2**28),
+    ]
     t0 = time.time()
     out = cli(*huge, "--run-dir", str(tmp_path / "huge"))
     assert out.returncode == 2
-    assert out.stderr.startswith("error: config.n_envs = 1048576, rollout_steps = 268435456 over 2 lanes: ")
+    assert out.stderr.startswith(
+        "error: config.n_envs = 1048576, rollout_steps = 268435456 over 2 lanes: "
+    )
     assert "GiB of memory here" in out.stderr and time.time() - t0 < 120
     assert not (tmp_path / "huge" / "checkpoints").exists()
 
@@ -296,7 +378,9 @@ def test_a_foreign_folder_among_the_checkpoints_is_never_deleted(four_updates, t
     shutil.copytree(root / "pristine", foreign)
     out = cli("--resume", str(outer), "--total-steps", str(8 * STEP))
     assert out.returncode == 2, out.stderr
-    assert out.stderr.startswith(f"error: run directory {outer} holds another run's directory {foreign}")
+    assert out.stderr.startswith(
+        f"error: run directory {outer} holds another run's directory {foreign}"
+    )
     shutil.rmtree(foreign)
     foreign.mkdir()
     (foreign / "notes.txt").write_text("mine")
@@ -319,18 +403,32 @@ def test_an_experiment_never_clears_a_training_run(four_updates, tmp_path, capsy
     victim = tmp_path / "victim"
     shutil.copytree(root / "pristine", victim)
     before = sorted(p.relative_to(victim) for p in victim.rglob("*"))
-    args = ["--methods", "ppo", "--seeds", "1", "--steps", "1024", "--train-only", "--no-compile-cache"]
+    args = [
+        "--methods",
+        "ppo",
+        "--seeds",
+        "1",
+        "--steps",
+        "1024",
+        "--train-only",
+        "--no-compile-cache",
+    ]
     capsys.readouterr()
     assert cliff_circular.main([*args, "--out", str(victim)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith(f"error: --out {victim}: not a results folder of an experiment (it holds ")
+    assert err.startswith(
+        f"error: --out {victim}: not a results folder of an experiment (it holds "
+    )
     assert err.count("\n") == 1
     assert sorted(p.relative_to(victim) for p in victim.rglob("*")) == before
     own = tmp_path / "own"
     assert cliff_circular.main([*args, "--out", str(own)]) == 0
     capsys.readouterr()
     assert cliff_circular.main([*args, "--out", str(own)]) == 0
-    assert f"clearing the earlier sweep in {own}: ppo, sweep.json, summary.json, timing.json, checkpoints" in capsys.readouterr().out
+    assert (
+        f"clearing the earlier sweep in {own}: ppo, sweep.json, summary.json, timing.json, checkpoints"
+        in capsys.readouterr().out
+    )
 
 
 # --- resume: the run's own settings win ------------------------------------------------------
@@ -363,16 +461,23 @@ def test_a_hand_edited_setting_is_refused_against_the_checkpoint(four_updates, t
         assert sorted(p.name for p in (d / "checkpoints").iterdir()) == ["2", "4"]
 
 
-def test_a_missing_setting_is_an_error_or_a_warning_saying_what_it_means(four_updates, tmp_path, cli):
+def test_a_missing_setting_is_an_error_or_a_warning_saying_what_it_means(
+    four_updates, tmp_path, cli
+):
     root, _, _ = four_updates
     d = _edited_copy(root / "pristine", tmp_path / "no-lr", lr=None)
     out = cli("--resume", str(d))
     assert out.returncode == 2
-    assert out.stderr.startswith(f"error: {d / 'config.json'}: no lr: a resumed run keeps the settings")
+    assert out.stderr.startswith(
+        f"error: {d / 'config.json'}: no lr: a resumed run keeps the settings"
+    )
     d = _edited_copy(root / "pristine", tmp_path / "old", seed_offset=None)
     out = cli("--resume", str(d))
     assert out.returncode == 0, out.stderr
-    assert f"warning: {d / 'config.json'}: no seed_offset (written before synjax had it): taking its default, 0" in out.stderr
+    assert (
+        f"warning: {d / 'config.json'}: no seed_offset (written before synjax had it): taking its default, 0"
+        in out.stderr
+    )
 
 
 def test_flags_a_resume_or_a_method_would_ignore_are_refused(four_updates, tmp_path, cli):
@@ -385,7 +490,10 @@ def test_flags_a_resume_or_a_method_would_ignore_are_refused(four_updates, tmp_p
     )
     out = cli("--expert-init", __file__, "--run-dir", str(tmp_path / "never"))
     assert out.returncode == 2
-    assert out.stderr == f"error: --expert-init {__file__}: unused by --method ppo, which trains no expert\n"
+    assert (
+        out.stderr
+        == f"error: --expert-init {__file__}: unused by --method ppo, which trains no expert\n"
+    )
     assert not (tmp_path / "never").exists()
 
 
@@ -394,7 +502,9 @@ def test_more_devices_than_lanes_say_so():
     the split is made before the backend starts)."""
     code = "from synjax.runner import configure_cpu_devices; print(configure_cpu_devices(1, 3))"
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True
+    )
     assert out.stdout == "3\n"
     assert out.stderr == (
         "warning: devices = 3 for 1 lane(s): 2 padding lane(s), copies of lane 0, are trained "
@@ -413,8 +523,12 @@ def small_disk(tmp_path):
 
     def make(size: int) -> Path | None:
         opts = ("remount," if mounted else "") + f"size={size}"
-        ok = subprocess.run(["mount", "-t", "tmpfs", "-o", opts, "tmpfs", str(mnt)],
-                            capture_output=True).returncode == 0  # fmt: skip
+        ok = (
+            subprocess.run(
+                ["mount", "-t", "tmpfs", "-o", opts, "tmpfs", str(mnt)], capture_output=True
+            ).returncode
+            == 0
+        )
         if ok and not mounted:
             mounted.append(mnt)
         return mnt if ok else None
@@ -436,7 +550,11 @@ def test_a_full_disk_stops_in_one_line_and_the_resume_is_exact(
     metrics.csv. On a real tmpfs where the machine allows, else orbax's write fails as a full
     disk fails (ENOSPC)."""
     root, four, _ = four_updates
-    one = sum(p.stat().st_size for p in (root / "pristine" / "checkpoints" / "2").rglob("*") if p.is_file())
+    one = sum(
+        p.stat().st_size
+        for p in (root / "pristine" / "checkpoints" / "2").rglob("*")
+        if p.is_file()
+    )
     disk = small_disk(4096 * 16 + int(1.5 * one))  # the files and one checkpoint, not two
     if disk is None:
         import orbax.checkpoint as ocp
@@ -479,22 +597,33 @@ def test_run_directory_paths_that_cannot_be_one_are_one_line(four_updates, tmp_p
     a_file = tmp_path / "a-file"
     a_file.write_text("mine")
     for run_dir, line in (
-        (a_file, f"error: run directory {a_file} is a file: expected a directory, or a path where one can be made\n"),
-        (a_file / "run", f"error: run directory {a_file / 'run'}: {a_file} is a file, not a directory\n"),
+        (
+            a_file,
+            f"error: run directory {a_file} is a file: expected a directory, or a path where one can be made\n",
+        ),
+        (
+            a_file / "run",
+            f"error: run directory {a_file / 'run'}: {a_file} is a file, not a directory\n",
+        ),
     ):
         out = cli("--run-dir", str(run_dir))
         assert (out.returncode, out.stderr) == (2, line)
     assert a_file.read_text() == "mine"
     ro = tmp_path / "ro"
     ro.mkdir()
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4M", "tmpfs", str(ro)], capture_output=True)
+    mounted = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=4M", "tmpfs", str(ro)], capture_output=True
+    )
     if mounted.returncode != 0:
         pytest.skip("no read-only mount here (the tests are not root)")
     try:
         shutil.copytree(root_run := four_updates[0] / "pristine", ro / "run")
         subprocess.run(["mount", "-o", "remount,ro", str(ro)], check=True)
         out = cli("--run-dir", str(ro / "new"))
-        assert (out.returncode, out.stderr) == (2, f"error: run directory {ro / 'new'} cannot be made: read-only file system\n")
+        assert (out.returncode, out.stderr) == (
+            2,
+            f"error: run directory {ro / 'new'} cannot be made: read-only file system\n",
+        )
         out = cli("--resume", str(ro / "run"))
         assert out.returncode == 2
         assert out.stderr == (
@@ -509,12 +638,23 @@ def test_run_directory_paths_that_cannot_be_one_are_one_line(four_updates, tmp_p
 @pytest.mark.parametrize(
     "edit, message",
     [
-        (lambda lines: lines[:3] + lines[5:], r"metrics.csv: 2 row\(s\) missing, the first seed 0, update 2"),
+        (
+            lambda lines: lines[:3] + lines[5:],
+            r"metrics.csv: 2 row\(s\) missing, the first seed 0, update 2",
+        ),
         (lambda lines: [], r"metrics.csv: empty, expected its header and rows"),
-        (lambda lines: [lines[0].replace("mean_return", "mean_retrun"), *lines[1:]],
-         r"metrics.csv: the header lacks mean_return; has mean_retrun \(expected the program's metrics\)"),
-        (lambda lines: [*lines, lines[1]], r"metrics.csv: seed 0, update 1 is there twice \(line 10\)"),
-        (lambda lines: [*lines[:2], "0,x", *lines[3:]], r"metrics.csv: line 3 does not parse \('0,x'\)"),
+        (
+            lambda lines: [lines[0].replace("mean_return", "mean_retrun"), *lines[1:]],
+            r"metrics.csv: the header lacks mean_return; has mean_retrun \(expected the program's metrics\)",
+        ),
+        (
+            lambda lines: [*lines, lines[1]],
+            r"metrics.csv: seed 0, update 1 is there twice \(line 10\)",
+        ),
+        (
+            lambda lines: [*lines[:2], "0,x", *lines[3:]],
+            r"metrics.csv: line 3 does not parse \('0,x'\)",
+        ),
     ],
 )
 def test_a_hand_edited_metrics_csv_is_refused_on_resume(four_updates, tmp_path, cli, edit, message):
@@ -538,7 +678,9 @@ def test_a_bad_episode_length_is_one_line(cli, tmp_path):
     for value, expected in (("-5", "expected a positive int"), ("5.5", "expected an int")):
         out = cli("--env-kwargs", f"max_steps_in_episode={value}", "--run-dir", str(tmp_path / "r"))
         assert out.returncode == 2
-        assert out.stderr.startswith(f"error: config.env_kwargs = ('max_steps_in_episode={value}',): ")
+        assert out.stderr.startswith(
+            f"error: config.env_kwargs = ('max_steps_in_episode={value}',): "
+        )
         assert expected in out.stderr and out.stderr.count("\n") == 1
     assert not (tmp_path / "r").exists()
 

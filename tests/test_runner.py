@@ -27,8 +27,13 @@ def _cli(args: list[str], env: dict | None = None, **kw) -> subprocess.Popen:
     e.update(env or {})
     return subprocess.Popen(
         [sys.executable, "-m", "synjax.train", *args],
-        cwd=REPO, env=e, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw,
-    )  # fmt: skip
+        cwd=REPO,
+        env=e,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kw,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -115,9 +120,10 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path, reference, capsys):
     assert set(json.loads((d / "timing.json").read_text())) <= {"2", "4", "6"}
     import orbax.checkpoint as ocp
 
-    with ocp.CheckpointManager(ckpts.resolve()) as m1, ocp.CheckpointManager(
-        (reference.run_dir / "checkpoints").resolve()
-    ) as m2:
+    with (
+        ocp.CheckpointManager(ckpts.resolve()) as m1,
+        ocp.CheckpointManager((reference.run_dir / "checkpoints").resolve()) as m2,
+    ):
         assert m1.latest_step() == m2.latest_step() == 6
         p1 = m1.restore(6, args=ocp.args.StandardRestore())["ppo"]["params"]
         p2 = m2.restore(6, args=ocp.args.StandardRestore())["ppo"]["params"]
@@ -163,8 +169,9 @@ def test_sharded_and_padded_equals_unsharded(tmp_path, reference):
     from synjax.runner import load_checkpoint
 
     _, carry, _ = load_checkpoint(d)
-    for a, b in zip(jax.tree.leaves(carry.ppo.params), jax.tree.leaves(reference.carry.ppo.params),
-                    strict=True):  # fmt: skip
+    for a, b in zip(
+        jax.tree.leaves(carry.ppo.params), jax.tree.leaves(reference.carry.ppo.params), strict=True
+    ):
         assert a.shape[0] == 2
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
     # And resumes here, on 2 lanes, from the checkpoint after 4 updates.
@@ -210,8 +217,12 @@ def test_device_count_after_the_backend_started_is_refused_or_warned():
         "    print('AUTO', configure_cpu_devices(4), [str(x.message) for x in w])\n"
     )
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, env=env)
-    assert "ERR devices = 4 requested" in out.stdout and "started with 1 device(s)" in out.stdout, out.stderr
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, env=env
+    )
+    assert "ERR devices = 4 requested" in out.stdout and "started with 1 device(s)" in out.stdout, (
+        out.stderr
+    )
     cores = len(os.sched_getaffinity(0))
     if cores > 1:  # 4 lanes split over 2 (or 4) cores, which the started backend can no longer do
         assert "AUTO 1 ['4 lanes could use" in out.stdout, out.stdout
@@ -228,7 +239,9 @@ def test_cpu_split_makes_collectives_patient_and_keeps_the_users_values():
     )
     mine = "--xla_cpu_collective_call_terminate_timeout_seconds=7"
     env = {**{k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}, "XLA_FLAGS": mine}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, env=env)
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, env=env
+    )
     assert "N 2 2 2.0" in out.stdout, out.stderr
     flags = out.stdout.split("FLAGS ", 1)[1].split()
     assert mine in flags and "--xla_cpu_collective_call_warn_stuck_timeout_seconds=600" in flags
@@ -263,8 +276,14 @@ def test_a_device_that_lags_a_minute_behind_does_not_end_the_run():
     """XLA:CPU's default ends the process when a device reaches a collective 40 s after the
     other; with configure_cpu_devices' timeouts the other device waits."""
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    out = subprocess.run([sys.executable, "-c", LAGGING_DEVICE], capture_output=True, text=True,
-                         cwd=REPO, env=env, timeout=900)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-c", LAGGING_DEVICE],
+        capture_output=True,
+        text=True,
+        cwd=REPO,
+        env=env,
+        timeout=900,
+    )
     assert out.returncode == 0 and "waited" in out.stdout, out.stderr[-2000:]
     assert int(out.stdout.split("waited ")[1].split()[0]) > 40
 
@@ -297,15 +316,25 @@ def test_use_compilation_cache_keeps_programs_on_disk(tmp_path):
     )
     env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
     ours = tmp_path / "ours"
-    out = subprocess.run([sys.executable, "-c", code, str(ours)], env=env, capture_output=True,
-                         text=True, timeout=120)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(ours)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "9.0"
     assert any(ours.iterdir()), "nothing written to the compilation cache"
     theirs, mine = tmp_path / "theirs", tmp_path / "mine"
     env["JAX_COMPILATION_CACHE_DIR"] = str(theirs)
-    out = subprocess.run([sys.executable, "-c", code, str(mine)], env=env, capture_output=True,
-                         text=True, timeout=120)  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-c", code, str(mine)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 0, out.stderr
     assert not mine.exists() and any(theirs.iterdir())
 
@@ -315,16 +344,31 @@ def test_run_report_is_rounded_with_mean_and_standard_error(tmp_path):
     return is out of, wall time and throughput, the curves' path; rows without values left out."""
     from synjax.runner import RunResult, run_report
 
-    seeds = [{"mean_return_last100": r, "final_eval_return": e, "best_eval_return": e,
-              "final_expert_eval_return": None} for r, e in ((17.25, 19.0), (15.0, None), (16.0, 18.0))]  # fmt: skip
-    summary = {"env_steps_per_seed": 99_328, "seeds": seeds, "wall_time_s": 61.4,
-               "wall_time_total_s": 61.4, "compile_s": 9.6, "steps_per_s": 36_123.4,
-               "devices": ["cpu:0", "cpu:1"]}  # fmt: skip
+    seeds = [
+        {
+            "mean_return_last100": r,
+            "final_eval_return": e,
+            "best_eval_return": e,
+            "final_expert_eval_return": None,
+        }
+        for r, e in ((17.25, 19.0), (15.0, None), (16.0, 18.0))
+    ]
+    summary = {
+        "env_steps_per_seed": 99_328,
+        "seeds": seeds,
+        "wall_time_s": 61.4,
+        "wall_time_total_s": 61.4,
+        "compile_s": 9.6,
+        "steps_per_s": 36_123.4,
+        "devices": ["cpu:0", "cpu:1"],
+    }
     config = TrainConfig(n_seeds=3)
     text = run_report(RunResult(tmp_path, config, {}, None, summary))
     lines = text.splitlines()
-    assert lines[0] == ("PPO+DynamicBC on CliffCircular-v0: 3 seed(s) x 99,328 env steps, the paper's "
-                        "human demonstrations")  # fmt: skip
+    assert lines[0] == (
+        "PPO+DynamicBC on CliffCircular-v0: 3 seed(s) x 99,328 env steps, the paper's "
+        "human demonstrations"
+    )
     train = next(x for x in lines if x.startswith("training return"))
     mean, se = np.mean([17.25, 15.0, 16.0]), np.std([17.25, 15.0, 16.0], ddof=1) / np.sqrt(3)
     assert "17.2" in train and "15.0" in train and f"{mean:.2f} ± {se:.2f}" in train
@@ -332,7 +376,10 @@ def test_run_report_is_rounded_with_mean_and_standard_error(tmp_path):
     assert final.split()[-5] == "-" and "18.50 ± 0.50" in final  # a seed without one: left out
     assert not any(x.startswith("expert evaluation") for x in lines)
     assert "(a return of 20 is a full lap, every track cell credited)" in lines
-    assert "wall time 61 s (compile 10 s); 36,123 env steps/s over all seeds after compiling, 2 device(s)" in lines
+    assert (
+        "wall time 61 s (compile 10 s); 36,123 env steps/s over all seeds after compiling, 2 device(s)"
+        in lines
+    )
     assert lines[-1] == f"curves: {tmp_path / 'curves.png'}"
     scripted = run_report(RunResult(None, config.replace(demos="scripted"), {}, None, summary))
     assert scripted.splitlines()[0].endswith("scripted demonstrations") and "curves" not in scripted

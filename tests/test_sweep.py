@@ -24,28 +24,51 @@ from synjax.runner import (
 )
 
 BASE = TrainConfig(
-    env_id="CliffCircular-v0", total_steps=6 * 512, n_envs=8, rollout_steps=512,
-    minibatch_size=128, update_epochs=2, n_seeds=2, eval_interval=1024, n_eval_episodes=4,
-    n_demo_episodes=10, bc_init_epochs=2, bc_retrain_epochs=2, bc_retrain_latest=500,
-    dataset_capacity=4000, t_reward=-200.0, progress=False, chunk_updates=3,
-)  # fmt: skip
+    env_id="CliffCircular-v0",
+    total_steps=6 * 512,
+    n_envs=8,
+    rollout_steps=512,
+    minibatch_size=128,
+    update_epochs=2,
+    n_seeds=2,
+    eval_interval=1024,
+    n_eval_episodes=4,
+    n_demo_episodes=10,
+    bc_init_epochs=2,
+    bc_retrain_epochs=2,
+    bc_retrain_latest=500,
+    dataset_capacity=4000,
+    t_reward=-200.0,
+    progress=False,
+    chunk_updates=3,
+)
 # Every switch mixed: PPO on/off, expert on/off, growth on/off, soft (the static expert's) and
 # argmax targets, two w3 rules, and a traced hyperparameter that differs.
 CONFIGS = {
     "ppo": BASE.replace(method="ppo", lr=1e-3),
     "static_bc": BASE.replace(method="static_bc", n_seeds=1),
-    "ppo_dynamic_bc_argmax": BASE.replace(action_target="argmax", w3_switch="threshold",
-                                          w3_switch_return=-50.0),
+    "ppo_dynamic_bc_argmax": BASE.replace(
+        action_target="argmax", w3_switch="threshold", w3_switch_return=-50.0
+    ),
     # the static expert again, inside PPO (experiments read static_bc off it)
     "ppo_static_bc": BASE.replace(method="ppo_static_bc", n_seeds=1),
     # the next steps' switches (issue 16): rollout transitions by advantage and evaluation
     # trajectories by return, w3 both ways, the per-state action-loss filter
-    "ppo_dynamic_bc_next": BASE.replace(n_seeds=1, dataset_selection="both", w3_switch="follow",
-                                        action_filter="advantage", adv_top_fraction=0.02),
+    "ppo_dynamic_bc_next": BASE.replace(
+        n_seeds=1,
+        dataset_selection="both",
+        w3_switch="follow",
+        action_filter="advantage",
+        adv_top_fraction=0.02,
+    ),
 }
 # Each compared with its run alone (the next steps' lane costs one more compile: slow).
-ALONE = ("ppo", "static_bc", "ppo_dynamic_bc_argmax",
-         pytest.param("ppo_dynamic_bc_next", marks=pytest.mark.slow))  # fmt: skip
+ALONE = (
+    "ppo",
+    "static_bc",
+    "ppo_dynamic_bc_argmax",
+    pytest.param("ppo_dynamic_bc_next", marks=pytest.mark.slow),
+)
 
 
 @pytest.fixture(scope="module")
@@ -94,7 +117,10 @@ def test_seed_offset_runs_the_later_seeds_of_a_family(alone):
 
 def test_switches_do_what_the_methods_say(sweep):
     m = {n: r.metrics for n, r in sweep.runs.items()}
-    assert np.isnan(m["static_bc"]["policy_loss"]).all() and np.isnan(m["static_bc"]["eval_return"]).all()
+    assert (
+        np.isnan(m["static_bc"]["policy_loss"]).all()
+        and np.isnan(m["static_bc"]["eval_return"]).all()
+    )
     assert np.isnan(m["ppo"]["expert_eval_return"]).all() and (m["ppo"]["w3"] == 0).all()
     dyn = m["ppo_dynamic_bc_argmax"]
     assert (m["ppo"]["action_loss"] == 0).all() and (dyn["action_loss"] > 0).all()
@@ -132,8 +158,17 @@ def test_static_bc_is_read_off_ppo_static_bc(sweep):
 def test_sweep_directory(sweep):
     d = sweep.run_dir
     saved = json.loads((d / "sweep.json").read_text())["configs"]
-    assert {n: TrainConfig(**{**c, "hidden": tuple(c["hidden"]), "bc_hidden": tuple(c["bc_hidden"]),
-                             "env_kwargs": tuple(c["env_kwargs"])}) for n, c in saved.items()} == CONFIGS
+    assert {
+        n: TrainConfig(
+            **{
+                **c,
+                "hidden": tuple(c["hidden"]),
+                "bc_hidden": tuple(c["bc_hidden"]),
+                "env_kwargs": tuple(c["env_kwargs"]),
+            }
+        )
+        for n, c in saved.items()
+    } == CONFIGS
     for name, c in CONFIGS.items():
         assert TrainConfig.from_json((d / name / "config.json").read_text()) == c
         csv = read_metrics_csv(d / name / "metrics.csv")
@@ -153,8 +188,11 @@ def test_load_sweep_checkpoint_is_every_lane_in_order(sweep):
     start = 0
     for name, c in CONFIGS.items():  # each configuration's seeds in a row, as the sweep ran them
         mine = jax.tree.map(lambda x, s=start, c=c: x[s : s + c.n_seeds], carry)
-        for a, b in zip(jax.tree.leaves(mine.ppo.params), jax.tree.leaves(sweep.runs[name].carry.ppo.params),
-                        strict=True):  # fmt: skip
+        for a, b in zip(
+            jax.tree.leaves(mine.ppo.params),
+            jax.tree.leaves(sweep.runs[name].carry.ppo.params),
+            strict=True,
+        ):
             np.testing.assert_array_equal(a, b, err_msg=name)
         start += c.n_seeds
     assert start == jax.tree.leaves(carry)[0].shape[0]
@@ -194,8 +232,10 @@ def test_the_dataset_grows_in_place_in_a_program_of_several_methods():
     from synjax.runner.checkpoints import _abstract
     from synjax.runner.loop import _program
 
-    big = {"ppo": BASE.replace(method="ppo", n_seeds=1, dataset_capacity=100_000, dedup=False),
-           "grows": BASE.replace(n_seeds=1, dataset_capacity=100_000, dedup=False)}  # fmt: skip
+    big = {
+        "ppo": BASE.replace(method="ppo", n_seeds=1, dataset_capacity=100_000, dedup=False),
+        "grows": BASE.replace(n_seeds=1, dataset_capacity=100_000, dedup=False),
+    }
     prog = _program(big, None)
     like = _abstract(prog.init_fn, prog.keys, prog.hp, prog.sharding)
     compiled = prog.chunk_fn.lower(like, prog.hp, jnp.int32(0)).compile()
@@ -207,8 +247,10 @@ def test_the_dataset_grows_in_place_in_a_program_of_several_methods():
 def test_lane_layout_bounds_the_expert_retraining_per_block():
     """The lanes that grow their dataset, in order (padding lanes copy lane 0), and the most
     of them in any block of lanes a device evaluates: the lanes its retraining computes."""
-    cfgs = [BASE.replace(method=m, n_seeds=n)
-            for m, n in (("ppo", 1), ("ppo_dynamic_bc", 2), ("ppo_static_bc", 1))]  # fmt: skip
+    cfgs = [
+        BASE.replace(method=m, n_seeds=n)
+        for m, n in (("ppo", 1), ("ppo_dynamic_bc", 2), ("ppo_static_bc", 1))
+    ]
     lanes = LaneValues.of(cfgs, 6)
     assert lanes.grows_by_lane == (False, True, True, False, False, False)
     assert lanes.retrains_some_lanes()
@@ -222,7 +264,9 @@ def test_lane_layout_bounds_the_expert_retraining_per_block():
 
 
 def test_balanced_order_spreads_the_growing_lanes_over_the_devices():
-    configs = {m: BASE.replace(method=m, n_seeds=5) for m in ("ppo", "ppo_static_bc", "ppo_dynamic_bc")}
+    configs = {
+        m: BASE.replace(method=m, n_seeds=5) for m in ("ppo", "ppo_static_bc", "ppo_dynamic_bc")
+    }
     # 16 lanes on 2 devices: the 5 growing lanes 3 + 2 instead of 0 + 5
     assert list(balanced_order(configs, devices=2)) == ["ppo", "ppo_dynamic_bc", "ppo_static_bc"]
     assert list(balanced_order(configs, devices=1)) == list(configs)
@@ -234,9 +278,12 @@ def test_lanes_with_one_initial_expert_train_it_once():
     """The methods' seed i share a key, so their initial experts are one (a PPO lane carries
     it unused); a lane with other BC hyperparameters trains its own. The carry of every lane
     equals `vmap(init)`'s (to float rounding: the BC training's dots see another lane count)."""
-    configs = {"ppo": BASE.replace(method="ppo"), "dyn": BASE,
-               "static": BASE.replace(method="ppo_static_bc", n_seeds=1),
-               "other_lr": BASE.replace(method="ppo_static_bc", n_seeds=1, bc_lr=3e-4)}  # fmt: skip
+    configs = {
+        "ppo": BASE.replace(method="ppo"),
+        "dyn": BASE,
+        "static": BASE.replace(method="ppo_static_bc", n_seeds=1),
+        "other_lr": BASE.replace(method="ppo_static_bc", n_seeds=1, bc_lr=3e-4),
+    }
     trainer, keys, hp, _ = program_inputs(configs, n_padded=6)
     sources = expert_sources(keys, hp)
     assert sources == (0, 1, 0, 1, 0, 5)
@@ -300,8 +347,13 @@ def test_expert_retraining_in_the_growing_lanes_alone_equals_every_lane():
     import subprocess
 
     env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
-    out = subprocess.run([sys.executable, "-c", RETRAIN_ON_TWO_DEVICES], capture_output=True,
-                         text=True, env=env, cwd=Path(__file__).resolve().parents[1])  # fmt: skip
+    out = subprocess.run(
+        [sys.executable, "-c", RETRAIN_ON_TWO_DEVICES],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=Path(__file__).resolve().parents[1],
+    )
     assert out.returncode == 0 and out.stdout.strip().endswith("OK"), out.stderr[-3000:]
 
 
@@ -320,12 +372,20 @@ def test_trajectory_figure_draws_each_run(tmp_path):
     from synjax.experiment import Spec, trajectory_figure, trajectory_paths
 
     env, params = synjax.make("River-v0", obs_mode="state")
-    spec = Spec(name="t", title="River", env_id="River-v0", base={}, paper={},
-                trajectory_methods=("ppo_static_bc", "ppo_dynamic_bc"))
+    spec = Spec(
+        name="t",
+        title="River",
+        env_id="River-v0",
+        base={},
+        paper={},
+        trajectory_methods=("ppo_static_bc", "ppo_dynamic_bc"),
+    )
     n_logits = int(np.sum(env.action_space(params).nvec))
     forward = jnp.zeros(n_logits).at[jnp.array([1, 4, 6, 10])].set(5.0)
-    policies = {name: (lambda obs: jnp.broadcast_to(forward, (obs.shape[0], n_logits)))
-                for name in spec.trajectory_methods}
+    policies = {
+        name: (lambda obs: jnp.broadcast_to(forward, (obs.shape[0], n_logits)))
+        for name in spec.trajectory_methods
+    }
     paths = trajectory_paths(spec, policies, env, params, 30, jax.random.PRNGKey(0))
     assert list(paths) == list(spec.trajectory_methods)
     assert all(len(p) == 2 and p[0].shape[1] == 2 and 1 <= len(p[0]) <= 30 for p in paths.values())

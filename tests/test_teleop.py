@@ -48,8 +48,11 @@ def test_parse_action_names_the_bad_value():
     assert parse_action([1, 0, 2, 1], dims, names).tolist() == [1, 0, 2, 1]
     assert parse_action(3, (5,)).tolist() == 3
     assert parse_action([4], (5,)).tolist() == 4
-    with pytest.raises(ActionError, match=r"branch 1 \(yaw\) has 5: out of range; expected a list "
-                                          r"of 4 integers"):  # fmt: skip
+    with pytest.raises(
+        ActionError,
+        match=r"branch 1 \(yaw\) has 5: out of range; expected a list "
+        r"of 4 integers",
+    ):
         parse_action([1, 5, 1, 1], dims, names)
     for bad in ([1, 1, 1], "up", [1, 1.5, 1, 1], [True, 1, 1, 1], None):
         with pytest.raises(ActionError, match=r"action .*: expected a list of 4 integers"):
@@ -74,8 +77,9 @@ def test_river_trajectories_are_recorded_with_their_states(river, tmp_path):
     assert demos.n_episodes == 1 and demos.act.tolist() == [YAW[0], YAW[0], YAW[1]]
     assert demos.env_name == "River[default]" and set(demos.states) == set(river.state_shapes)
     assert demos.states["idle"][0] == 1  # the state before each action: after the idle step
-    np.testing.assert_allclose(demos.states["yaw"][1:] - demos.states["yaw"][:-1], [-10, -10],
-                               atol=1e-4)  # fmt: skip
+    np.testing.assert_allclose(
+        demos.states["yaw"][1:] - demos.states["yaw"][:-1], [-10, -10], atol=1e-4
+    )
     # The states rebuild the river's: observed in the state mode, they give the stored rows
     # (test_recording_serves_the_rgb_mode renders the camera frames from them too).
     import synjax
@@ -153,8 +157,9 @@ def test_one_server_per_file_and_files_of_other_envs_refused(cliff, river, tmp_p
     assert out.read_bytes() == before  # nothing changed
     scripted = tmp_path / "scripted.npz"
     demos = load_demonstrations(out)
-    type(demos)(obs=demos.obs, act=demos.act, rew=demos.rew, done=demos.done,
-                episode=demos.episode).save(scripted)  # fmt: skip
+    type(demos)(
+        obs=demos.obs, act=demos.act, rew=demos.rew, done=demos.done, episode=demos.episode
+    ).save(scripted)
     with pytest.raises(TeleopError, match="has no recorded states"):
         TeleopSession(cliff, scripted, traj_len=1, seed=0)
     TeleopSession(cliff, out, traj_len=1, seed=0).close()  # the lock went with its session
@@ -209,10 +214,12 @@ def test_http_endpoints(served, capsys):
     assert view["frame"].startswith("data:image/png;base64,") and view["grid"] is not None
     code, view = _request(url, "step", b'{"action": 0}')  # no move: never fatal
     assert code == 200 and view["last_action"] == [0] and view["time"] == 1
-    for body, match in ((b'{"action": 9}', "action 9: out of range; expected an integer 0..4"),
-                        (b'{"action": [1, 2]}', "expected an integer 0..4"),
-                        (b'{"move": 1}', 'expected {"action": ...}'),
-                        (b"up", "the request body is not JSON")):  # fmt: skip
+    for body, match in (
+        (b'{"action": 9}', "action 9: out of range; expected an integer 0..4"),
+        (b'{"action": [1, 2]}', "expected an integer 0..4"),
+        (b'{"move": 1}', 'expected {"action": ...}'),
+        (b"up", "the request body is not JSON"),
+    ):
         code, err = _request(url, "step", body)
         assert code == 400 and match in err["error"], err
     assert _request(url, "state")[1]["time"] == 1  # nothing was stepped
@@ -277,26 +284,57 @@ def test_cross_origin_requests_are_refused(served):
     server, session = served
     served_origin = f"http://127.0.0.1:{server.server_address[1]}"
     step = b'{"action": 1}'
-    _refused(server, _http(server, "POST /step", step, Origin="http://evil.example",
-                           Content_Type="text/plain;charset=UTF-8"),
-             403, "Origin 'http://evil.example': expected " + served_origin)  # fmt: skip
+    _refused(
+        server,
+        _http(
+            server,
+            "POST /step",
+            step,
+            Origin="http://evil.example",
+            Content_Type="text/plain;charset=UTF-8",
+        ),
+        403,
+        "Origin 'http://evil.example': expected " + served_origin,
+    )
     json_with_token = {"Content_Type": "application/json", **_token(server)}
-    for headers, match in (({"Origin": "http://evil.example"}, "Origin 'http://evil.example'"),
-                           ({"Origin": "null"}, "Origin 'null'"),
-                           ({"Origin": "http://127.0.0.1:1"}, "Origin 'http://127.0.0.1:1'"),
-                           ({"Sec_Fetch_Site": "cross-site"}, "Sec-Fetch-Site 'cross-site'"),
-                           ({"Sec_Fetch_Site": "same-site"}, "Sec-Fetch-Site 'same-site'")):  # fmt: skip
-        _refused(server, _http(server, "POST /step", step, **json_with_token, **headers), 403, match)
-    responses = _exchange(server, _http(server, "POST /step", step, Content_Type="text/plain",
-                                        Connection="close", **_token(server)))  # fmt: skip
+    for headers, match in (
+        ({"Origin": "http://evil.example"}, "Origin 'http://evil.example'"),
+        ({"Origin": "null"}, "Origin 'null'"),
+        ({"Origin": "http://127.0.0.1:1"}, "Origin 'http://127.0.0.1:1'"),
+        ({"Sec_Fetch_Site": "cross-site"}, "Sec-Fetch-Site 'cross-site'"),
+        ({"Sec_Fetch_Site": "same-site"}, "Sec-Fetch-Site 'same-site'"),
+    ):
+        _refused(
+            server, _http(server, "POST /step", step, **json_with_token, **headers), 403, match
+        )
+    responses = _exchange(
+        server,
+        _http(
+            server,
+            "POST /step",
+            step,
+            Content_Type="text/plain",
+            Connection="close",
+            **_token(server),
+        ),
+    )
     assert responses[0][0] == 415, responses
     assert "Content-Type 'text/plain': expected application/json" in responses[0][2].decode()
     assert session.snapshot()["time"] == 0  # nothing stepped
     # The page's own request, from the served origin, is served (charset allowed).
-    responses = _exchange(server, _http(server, "POST /step", step, Origin=served_origin,
-                                        Sec_Fetch_Site="same-origin", Connection="close",
-                                        Content_Type="application/json; charset=utf-8",
-                                        **_token(server)))  # fmt: skip
+    responses = _exchange(
+        server,
+        _http(
+            server,
+            "POST /step",
+            step,
+            Origin=served_origin,
+            Sec_Fetch_Site="same-origin",
+            Connection="close",
+            Content_Type="application/json; charset=utf-8",
+            **_token(server),
+        ),
+    )
     assert responses[0][0] == 200 and session.snapshot()["time"] == 1
 
 
@@ -306,21 +344,34 @@ def test_foreign_host_is_refused(served):
     server, session = served
     port = server.server_address[1]
     for host in ("evil.example", f"evil.example:{port}", "127.0.0.1:1", f"127.0.0.2:{port}"):
-        _, body = _refused(server, _http(server, "GET /meta", Host=host, **_token(server)),
-                           403, f"Host '{host}': expected 127.0.0.1:{port} or localhost:{port}")  # fmt: skip
+        _, body = _refused(
+            server,
+            _http(server, "GET /meta", Host=host, **_token(server)),
+            403,
+            f"Host '{host}': expected 127.0.0.1:{port} or localhost:{port}",
+        )
         assert str(session.out) not in body.decode() and b"Cliff" not in body
-    _refused(server, _http(server, "GET /meta", Host=None, **_token(server)), 403,
-             "Host header missing")  # fmt: skip
+    _refused(
+        server, _http(server, "GET /meta", Host=None, **_token(server)), 403, "Host header missing"
+    )
     _refused(server, _http(server, "GET /", Host="evil.example"), 403, "DNS-rebinding")
-    responses = _exchange(server, _http(server, "GET /meta", Host=f"localhost:{port}",
-                                        Connection="close", **_token(server)))  # fmt: skip
+    responses = _exchange(
+        server,
+        _http(server, "GET /meta", Host=f"localhost:{port}", Connection="close", **_token(server)),
+    )
     assert responses[0][0] == 200 and json.loads(responses[0][2])["seed"] == 0
 
 
 def _embedded_reset(server: TeleopServer) -> bytes:
     """A request that resets the session if it is ever parsed."""
-    return _http(server, "POST /reset", b"{}", Content_Type="application/json",
-                 Connection="close", **_token(server))  # fmt: skip
+    return _http(
+        server,
+        "POST /reset",
+        b"{}",
+        Content_Type="application/json",
+        Connection="close",
+        **_token(server),
+    )
 
 
 def test_unread_bodies_are_never_parsed_as_requests(served):
@@ -334,28 +385,58 @@ def test_unread_bodies_are_never_parsed_as_requests(served):
 
     session.step(1)
     oversized = reset + b" " * (MAX_BODY + 1 - len(reset))
-    _refused(server, _http(server, "POST /step", oversized, **post), 413,
-             f"Content-Length {MAX_BODY + 1}: expected at most {MAX_BODY} bytes")  # fmt: skip
+    _refused(
+        server,
+        _http(server, "POST /step", oversized, **post),
+        413,
+        f"Content-Length {MAX_BODY + 1}: expected at most {MAX_BODY} bytes",
+    )
     chunked = f"{len(reset):x}\r\n".encode() + reset + b"\r\n0\r\n\r\n"
     for te in ("chunked", "gzip, chunked"):
-        _refused(server, _http(server, "POST /step", chunked, Transfer_Encoding=te, **post), 411,
-                 f"Transfer-Encoding '{te}': expected none; send the body with a Content-Length")  # fmt: skip
+        _refused(
+            server,
+            _http(server, "POST /step", chunked, Transfer_Encoding=te, **post),
+            411,
+            f"Transfer-Encoding '{te}': expected none; send the body with a Content-Length",
+        )
     # A length and a coding at once (request smuggling) is refused for the coding.
-    _refused(server, _http(server, "POST /step", reset, Transfer_Encoding="chunked",
-                           Content_Length="0", **post), 411, "Transfer-Encoding 'chunked'")  # fmt: skip
-    two_lengths = _http(server, "POST /options", **post).replace(
-        b"\r\n\r\n", b"\r\nContent-Length: 0\r\nContent-Length: 1\r\n\r\n") + reset  # fmt: skip
+    _refused(
+        server,
+        _http(server, "POST /step", reset, Transfer_Encoding="chunked", Content_Length="0", **post),
+        411,
+        "Transfer-Encoding 'chunked'",
+    )
+    two_lengths = (
+        _http(server, "POST /options", **post).replace(
+            b"\r\n\r\n", b"\r\nContent-Length: 0\r\nContent-Length: 1\r\n\r\n"
+        )
+        + reset
+    )
     _refused(server, two_lengths, 400, "Content-Length given 2 times: expected one")
     for bad in ("+5", "1_0", "-1", "5, 5"):
-        _refused(server, _http(server, "POST /step", reset, Content_Length=bad, **post), 400,
-                 f"Content-Length {bad!r}: expected a number of bytes")  # fmt: skip
-    _refused(server, _http(server, "GET /state", reset, **_token(server)), 400,
-             "GET /state with a body")  # fmt: skip
+        _refused(
+            server,
+            _http(server, "POST /step", reset, Content_Length=bad, **post),
+            400,
+            f"Content-Length {bad!r}: expected a number of bytes",
+        )
+    _refused(
+        server, _http(server, "GET /state", reset, **_token(server)), 400, "GET /state with a body"
+    )
     # Methods the server does not serve (a CORS preflight included): 501, closed, no CORS grant.
     for head in ("PUT /step", "DELETE /reset", "OPTIONS /step"):
-        fields, _ = _refused(server, _http(server, head, reset, Origin="http://evil.example",
-                                           Access_Control_Request_Method="POST"),
-                             501, f"method '{head.split()[0]}' is not served")  # fmt: skip
+        fields, _ = _refused(
+            server,
+            _http(
+                server,
+                head,
+                reset,
+                Origin="http://evil.example",
+                Access_Control_Request_Method="POST",
+            ),
+            501,
+            f"method '{head.split()[0]}' is not served",
+        )
         assert not any(k.startswith("access-control") for k in fields), fields
     assert session.snapshot()["time"] == 1  # no reset ran
 
@@ -368,16 +449,24 @@ def test_every_endpoint_needs_the_token(served):
     before = session.snapshot()
     post = {"Content_Type": "application/json"}
     wrong = server.token[:-1] + ("A" if server.token[-1] != "A" else "B")
-    for head, body in (("GET /meta", b""), ("GET /state", b""), ("POST /step", b'{"action": 1}'),
-                       ("POST /reset", b"{}"), ("POST /options", b'{"keep_failed": true}')):  # fmt: skip
+    for head, body in (
+        ("GET /meta", b""),
+        ("GET /state", b""),
+        ("POST /step", b'{"action": 1}'),
+        ("POST /reset", b"{}"),
+        ("POST /options", b'{"keep_failed": true}'),
+    ):
         headers = post if head.startswith("POST") else {}
-        requests = (_http(server, head, body, **headers),
-                    _http(server, f"{head}?token={server.token}", body, **headers),
-                    _http(server, head, body, X_Synjax_Token=wrong, **headers),
-                    _http(server, head, body, X_Synjax_Token="x", **headers))  # fmt: skip
+        requests = (
+            _http(server, head, body, **headers),
+            _http(server, f"{head}?token={server.token}", body, **headers),
+            _http(server, head, body, X_Synjax_Token=wrong, **headers),
+            _http(server, head, body, X_Synjax_Token="x", **headers),
+        )
         # One connection: a refusal after the body was read keeps it, and in step.
-        responses = _exchange(server, b"".join(requests) + _http(server, "GET /nope",
-                                                                 Connection="close"))  # fmt: skip
+        responses = _exchange(
+            server, b"".join(requests) + _http(server, "GET /nope", Connection="close")
+        )
         assert [r[0] for r in responses] == [403, 403, 403, 403, 404], (head, responses)
         errors = [json.loads(r[2])["error"] for r in responses[:4]]
         assert all("without the X-Synjax-Token header" in e for e in errors[:2]), errors
@@ -410,7 +499,10 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
     assert err.startswith(f"error: river file '{bad}': len(control_points) = 1")
     assert err.count("\n") == 1
     assert main(["--env", "CartPole-v1", "--out", str(tmp_path / "x.npz")]) == 2
-    assert "--env CartPole-v1: the teleop has no page for it; it knows CliffCircular-v0, River-file-v0" in capsys.readouterr().err
+    assert (
+        "--env CartPole-v1: the teleop has no page for it; it knows CliffCircular-v0, River-file-v0"
+        in capsys.readouterr().err
+    )
 
 
 def test_cli_refuses_an_unwritable_out_and_a_huge_img_size(tmp_path, capsys):
@@ -418,9 +510,11 @@ def test_cli_refuses_an_unwritable_out_and_a_huge_img_size(tmp_path, capsys):
     missing = tmp_path / "nope"
     a_file = tmp_path / "f"
     a_file.write_text("")
-    for out, match in ((missing / "x.npz", f"the directory {missing} does not exist"),
-                       (a_file / "x.npz", f"{a_file} is not a directory"),
-                       (tmp_path, "is a directory: expected the path of a .npz file")):  # fmt: skip
+    for out, match in (
+        (missing / "x.npz", f"the directory {missing} does not exist"),
+        (a_file / "x.npz", f"{a_file} is not a directory"),
+        (tmp_path, "is a directory: expected the path of a .npz file"),
+    ):
         assert main(["--env", "CliffCircular-v0", "--out", str(out)]) == 2
         err = capsys.readouterr().err
         assert err == f"error: --out {out}: " + err.split(": ", 2)[2] and match in err, err
@@ -457,9 +551,25 @@ def test_cli_serves_until_sigterm(tmp_path):
     import sys
 
     out = tmp_path / "c.npz"
-    proc = subprocess.Popen([sys.executable, "-m", "synjax.teleop", "--env", "CliffCircular-v0",
-                             "--port", "0", "--seed", "0", "--traj-len", "1", "--out", str(out)],
-                            stdout=subprocess.PIPE, text=True)  # fmt: skip
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "synjax.teleop",
+            "--env",
+            "CliffCircular-v0",
+            "--port",
+            "0",
+            "--seed",
+            "0",
+            "--traj-len",
+            "1",
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     try:
         url = read_address(proc.stdout)
         assert url is not None and "/?token=" in url
@@ -525,7 +635,8 @@ def test_page_in_a_real_browser(river, tmp_path):
         assert frame() != first and text("traj") == "1 / 3 steps" and text("action") == "[1,0,1,1]"
         # A key held down: auto-repeat is ignored, and the page says so.
         driver.execute_script(
-            "document.dispatchEvent(new KeyboardEvent('keydown', {key: 'a', repeat: true}))")
+            "document.dispatchEvent(new KeyboardEvent('keydown', {key: 'a', repeat: true}))"
+        )
         wait(lambda: "held down" in text("note"), "the held-key note")
         assert text("traj") == "1 / 3 steps"
         # Two keys at once: D held, then I: one action, yaw right and forward.
@@ -550,4 +661,3 @@ def test_page_in_a_real_browser(river, tmp_path):
     demos = load_demonstrations(out, obs_dim=12, action_dims=(3, 3, 3, 3))
     assert demos.n_episodes == 2 and demos.episode_lengths().tolist() == [3, 3]
     assert demos.states is not None and demos.states["visited"].shape == (6, river.n_track)
-

@@ -12,4 +12,15 @@ from synjax.agents.config import (
 from synjax.agents.lanes import stack_hyperparams
 from synjax.agents.trainer import Trainer, make_train
 
-__all__ = ["PRESETS", "AlgorithmConfig", "ClusterConfig", "Hyperparams", "RunConfig", "TrainConfig", "Trainer", "make_train", "stack_hyperparams", "validate"]
+__all__ = [
+    "PRESETS",
+    "AlgorithmConfig",
+    "ClusterConfig",
+    "Hyperparams",
+    "RunConfig",
+    "TrainConfig",
+    "Trainer",
+    "make_train",
+    "stack_hyperparams",
+    "validate",
+]

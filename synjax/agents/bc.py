@@ -137,8 +137,10 @@ def load_expert_weights(
     """
     path = Path(path)
     if not (path.is_file() and zipfile.is_zipfile(path)):
-        raise ValueError(f"{path}: not an .npz of expert weights (no such file, or not a zip of "
-                         ".npy arrays as np.savez writes)")  # fmt: skip
+        raise ValueError(
+            f"{path}: not an .npz of expert weights (no such file, or not a zip of "
+            ".npy arrays as np.savez writes)"
+        )
     arrays = read_npz(path, f"{path}: expert weights", error=ValueError)
     sizes = [obs_dim, *hidden, n_logits]
     names = [f"hidden_{i}" for i in range(len(hidden))] + ["logits"]
@@ -148,17 +150,21 @@ def load_expert_weights(
         expected[f"{name}_bias"] = (sizes[i + 1],)
     unknown = sorted(set(arrays) - set(expected))
     if unknown:
-        raise ValueError(f"{path}: unexpected arrays {unknown}; expected {sorted(expected)} "
-                         f"for a {list(hidden)} MLP")  # fmt: skip
+        raise ValueError(
+            f"{path}: unexpected arrays {unknown}; expected {sorted(expected)} "
+            f"for a {list(hidden)} MLP"
+        )
     for key, shape in expected.items():
         if key not in arrays:
-            raise ValueError(f"{path}: no array {key!r} (a {list(hidden)} MLP needs {sorted(expected)})")
+            raise ValueError(
+                f"{path}: no array {key!r} (a {list(hidden)} MLP needs {sorted(expected)})"
+            )
         a = arrays[key]
         if a.shape != shape:
             raise ValueError(
                 f"{path}: {key!r} has shape {a.shape}, expected {shape} (observation size "
                 f"{obs_dim}, hidden {list(hidden)}, {n_logits} action logits)"
-            )  # fmt: skip
+            )
         if not np.issubdtype(a.dtype, np.floating) or not np.isfinite(a).all():
             raise ValueError(f"{path}: {key!r} must hold finite floating-point numbers")
         if np.abs(a).max(initial=0) > np.finfo(np.float32).max:
@@ -174,10 +180,12 @@ def load_expert_weights(
             stacklevel=2,
         )
     layers = {
-        f"Dense_{i}": {"kernel": jnp.asarray(arrays[f"{n}_kernel"], jnp.float32),
-                       "bias": jnp.asarray(arrays[f"{n}_bias"], jnp.float32)}
+        f"Dense_{i}": {
+            "kernel": jnp.asarray(arrays[f"{n}_kernel"], jnp.float32),
+            "bias": jnp.asarray(arrays[f"{n}_bias"], jnp.float32),
+        }
         for i, n in enumerate(names)
-    }  # fmt: skip
+    }
     return {"params": {"policy": {"MLP_0": layers}}}
 
 
@@ -203,10 +211,16 @@ def demo_obs(demos: Demonstrations, env: Any, env_params: Any) -> np.ndarray:
 
 
 def fit_expert(
-    demos: Demonstrations, env: Any, env_params: Any, key: jax.Array, *,
-    config: AlgorithmConfig | None = None, hidden: tuple[int, ...] | None = None,
-    epochs: int | None = None, train_rows: np.ndarray | None = None,
-) -> tuple[PolicyNet, Any, dict[str, float]]:  # fmt: skip
+    demos: Demonstrations,
+    env: Any,
+    env_params: Any,
+    key: jax.Array,
+    *,
+    config: AlgorithmConfig | None = None,
+    hidden: tuple[int, ...] | None = None,
+    epochs: int | None = None,
+    train_rows: np.ndarray | None = None,
+) -> tuple[PolicyNet, Any, dict[str, float]]:
     """A BC expert fitted to `demos` (or to its rows `train_rows`) as the trainer fits its
     initial one: `PolicyNet(config.bc_hidden)` (the CNN torso for image observations), Adam at
     `config.bc_lr`, minibatches of `config.bc_minibatch_size`, entropy bonus
@@ -228,9 +242,21 @@ def fit_expert(
     opt_state = bc_optimizer(lr).init(params)
     data = from_demonstrations(obs, demo_act(demos.act, spec), demos.n_steps + 1)
     rows = jnp.arange(demos.n_steps) if train_rows is None else jnp.asarray(train_rows)
-    train = jax.jit(lambda p, o, d, k: bc_train(
-        net, p, o, d, rows=rows, row_valid=jnp.ones_like(rows, bool), key=k, epochs=epochs,
-        minibatch_size=c.bc_minibatch_size, lr=lr, ent_coef=ent))  # fmt: skip
+    train = jax.jit(
+        lambda p, o, d, k: bc_train(
+            net,
+            p,
+            o,
+            d,
+            rows=rows,
+            row_valid=jnp.ones_like(rows, bool),
+            key=k,
+            epochs=epochs,
+            minibatch_size=c.bc_minibatch_size,
+            lr=lr,
+            ent_coef=ent,
+        )
+    )
     params, _, m = train(params, opt_state, data, k_train)  # data as an argument, not a constant
     return net, params, {"bc_accuracy": float(m["bc_accuracy"]), "bc_nll": float(m["bc_nll"])}
 
@@ -243,16 +269,32 @@ def action_match(net: PolicyNet, params: Any, obs: np.ndarray, act: np.ndarray) 
 
 
 def evaluate_expert(
-    net: PolicyNet, params: Any, env: Any, env_params: Any, key: jax.Array, *, n_eval: int,
-    eval_steps: int, full_return: float,
-) -> dict[str, float]:  # fmt: skip
+    net: PolicyNet,
+    params: Any,
+    env: Any,
+    env_params: Any,
+    key: jax.Array,
+    *,
+    n_eval: int,
+    eval_steps: int,
+    full_return: float,
+) -> dict[str, float]:
     """`n_eval` fresh episodes of up to `eval_steps` steps with greedy and with sampled actions:
     `eval_{greedy,sampled}_{mean,std,max,length,laps}` (laps: return >= `full_return`)."""
     out = {}
     for greedy in (True, False):
-        res = jax.jit(lambda k, g=greedy: evaluate(
-            k, lambda o: net.apply(params, o), env, env_params, n_episodes=n_eval,
-            max_steps=eval_steps, action_spec=net.action_spec, greedy=g))(key)  # fmt: skip
+        res = jax.jit(
+            lambda k, g=greedy: evaluate(
+                k,
+                lambda o: net.apply(params, o),
+                env,
+                env_params,
+                n_episodes=n_eval,
+                max_steps=eval_steps,
+                action_spec=net.action_spec,
+                greedy=g,
+            )
+        )(key)
         name = "greedy" if greedy else "sampled"
         ret = np.asarray(res.returns)
         out[f"eval_{name}_mean"] = float(ret.mean())
@@ -264,9 +306,16 @@ def evaluate_expert(
 
 
 def expert_report(
-    demos: Demonstrations, env: Any, env_params: Any, *, seed: int, n_eval: int, eval_steps: int,
-    full_return: float, config: AlgorithmConfig | None = None,
-) -> dict[str, Any]:  # fmt: skip
+    demos: Demonstrations,
+    env: Any,
+    env_params: Any,
+    *,
+    seed: int,
+    n_eval: int,
+    eval_steps: int,
+    full_return: float,
+    config: AlgorithmConfig | None = None,
+) -> dict[str, Any]:
     """The BC expert on `demos` (`fit_expert`'s settings): accuracy overall and per branch, and
     its evaluation (`evaluate_expert`)."""
     key = jax.random.PRNGKey(seed)
@@ -274,6 +323,16 @@ def expert_report(
     act = demo_act(demos.act, net.action_spec)
     match = action_match(net, params, demo_obs(demos, env, env_params), act)
     out["branch_accuracy"] = [float(x) for x in match.mean(axis=0)]
-    out.update(evaluate_expert(net, params, env, env_params, jax.random.split(key, 3)[2],
-                               n_eval=n_eval, eval_steps=eval_steps, full_return=full_return))  # fmt: skip
+    out.update(
+        evaluate_expert(
+            net,
+            params,
+            env,
+            env_params,
+            jax.random.split(key, 3)[2],
+            n_eval=n_eval,
+            eval_steps=eval_steps,
+            full_return=full_return,
+        )
+    )
     return out

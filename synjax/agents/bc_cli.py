@@ -32,12 +32,19 @@ def main(argv: list[str] | None = None) -> None:
     kw = {"obs_mode": a.obs_mode} | ({"img_size": a.img_size} if a.obs_mode == "rgb" else {})
     env, params = synjax.make(a.env_id, **kw)
     t = time.time()
-    demos = generate_river_demonstrations(jax.random.PRNGKey(a.seed), env, params, a.n_traj, a.traj_len)
-    report = {"env_id": a.env_id, "obs_mode": a.obs_mode, "seed": a.seed,
-              "demos": river_demo_stats(demos)}  # fmt: skip
+    demos = generate_river_demonstrations(
+        jax.random.PRNGKey(a.seed), env, params, a.n_traj, a.traj_len
+    )
+    report = {
+        "env_id": a.env_id,
+        "obs_mode": a.obs_mode,
+        "seed": a.seed,
+        "demos": river_demo_stats(demos),
+    }
     steps = a.eval_steps or int(params.max_steps_in_episode)
-    report["bc"] = expert_report(demos, env, params, seed=a.seed, n_eval=a.n_eval,
-                                 eval_steps=steps, full_return=LAP_REWARD)  # fmt: skip
+    report["bc"] = expert_report(
+        demos, env, params, seed=a.seed, n_eval=a.n_eval, eval_steps=steps, full_return=LAP_REWARD
+    )
     report["bc"]["eval_steps"] = steps
     report["seconds"] = round(time.time() - t, 1)
     print(json.dumps(report, indent=1))

@@ -329,13 +329,16 @@ class TrainConfig(ClusterConfig, RunConfig, AlgorithmConfig):
 
     def algorithm(self) -> AlgorithmConfig:
         """The algorithm's part alone (what `make_train` needs)."""
-        return AlgorithmConfig(**{f.name: getattr(self, f.name)
-                                  for f in dataclasses.fields(AlgorithmConfig)})  # fmt: skip
+        return AlgorithmConfig(
+            **{f.name: getattr(self, f.name) for f in dataclasses.fields(AlgorithmConfig)}
+        )
 
 
 TRACED_FIELDS: tuple[str, ...] = tuple(
     f.name for f in dataclasses.fields(TrainConfig) if f.metadata.get("traced")
 )
+
+
 @struct.dataclass
 class Hyperparams:
     """The traced hyperparameters of a run (`TRACED_FIELDS`, float32) and its lane switches
@@ -392,22 +395,44 @@ def validate(config: TrainConfig) -> None:
         raise ValueError(f"config.{name} = {getattr(config, name)!r}: expected {expected}")
 
     positive = [
-        "total_steps", "n_seeds", "n_envs", "rollout_steps", "minibatch_size", "update_epochs",
-        "n_eval_episodes", "chunk_updates", "bc_minibatch_size", "bc_retrain_latest",
-        "dataset_capacity", "n_demo_episodes", "obs_history", "eval_episodes_per_slot",
-    ]  # fmt: skip
+        "total_steps",
+        "n_seeds",
+        "n_envs",
+        "rollout_steps",
+        "minibatch_size",
+        "update_epochs",
+        "n_eval_episodes",
+        "chunk_updates",
+        "bc_minibatch_size",
+        "bc_retrain_latest",
+        "dataset_capacity",
+        "n_demo_episodes",
+        "obs_history",
+        "eval_episodes_per_slot",
+    ]
     for name in positive:
         v = getattr(config, name)
         if not isinstance(v, int) or isinstance(v, bool) or v < 1:
             bad(name, "a positive int")
-    for name in ("eval_interval", "eval_max_steps", "bc_init_epochs", "bc_retrain_epochs", "devices",
-                 "action_history", "seed_offset"):
+    for name in (
+        "eval_interval",
+        "eval_max_steps",
+        "bc_init_epochs",
+        "bc_retrain_epochs",
+        "devices",
+        "action_history",
+        "seed_offset",
+    ):
         v = getattr(config, name)
         if not isinstance(v, int) or v < 0:
             bad(name, "a non-negative int")
-    for name, values in (("method", METHODS), ("w3_switch", W3_SWITCHES),
-                         ("dataset_selection", DATASET_SELECTIONS), ("action_filter", ACTION_FILTERS),
-                         ("action_target", ACTION_TARGETS)):  # fmt: skip
+    for name, values in (
+        ("method", METHODS),
+        ("w3_switch", W3_SWITCHES),
+        ("dataset_selection", DATASET_SELECTIONS),
+        ("action_filter", ACTION_FILTERS),
+        ("action_target", ACTION_TARGETS),
+    ):
         if getattr(config, name) not in values:
             bad(name, f"one of {values}")
     # The trainer counts env steps in int32 (update * rollout_steps) and folds the seed index
@@ -417,7 +442,10 @@ def validate(config: TrainConfig) -> None:
     if not isinstance(config.seed, int) or not -(2**63) <= config.seed < 2**63:
         bad("seed", "an int of at most 64 bits (-2**63 to 2**63 - 1)")
     if config.seed_offset + config.n_seeds > 2**32:
-        bad("seed_offset", f"at most 2**32 - n_seeds = {2**32 - config.n_seeds} (seed indices are uint32)")
+        bad(
+            "seed_offset",
+            f"at most 2**32 - n_seeds = {2**32 - config.n_seeds} (seed indices are uint32)",
+        )
     if config.rollout_steps % config.n_envs:
         bad("rollout_steps", f"a multiple of n_envs={config.n_envs}")
     if config.rollout_steps % config.minibatch_size:
@@ -447,8 +475,11 @@ def validate(config: TrainConfig) -> None:
     for name in ("ent_coef", "vf_coef", "w3_init", "w3_final", "bc_ent_coef", "w3_hysteresis"):
         if not getattr(config, name) >= 0:
             bad(name, ">= 0")
-    if isinstance(config.eval_episodes_per_slot, int) and config.eval_episodes_per_slot > 0 \
-            and config.n_eval_episodes % config.eval_episodes_per_slot:
+    if (
+        isinstance(config.eval_episodes_per_slot, int)
+        and config.eval_episodes_per_slot > 0
+        and config.n_eval_episodes % config.eval_episodes_per_slot
+    ):
         bad("eval_episodes_per_slot", f"a divisor of n_eval_episodes={config.n_eval_episodes}")
     if not 0 <= config.adv_top_fraction <= 1:
         bad("adv_top_fraction", "in [0, 1]")
@@ -458,16 +489,29 @@ def validate(config: TrainConfig) -> None:
         bad("eval_interval", "> 0 for ppo_dynamic_bc (the dataset grows at evaluations)")
     if config.expert_init is not None and not Path(config.expert_init).is_file():
         bad("expert_init", "the path of an existing .npz of expert weights")
-    if config.method in ("static_bc", "ppo_dynamic_bc") and config.eval_interval > config.total_steps:
-        bad("eval_interval", f"at most total_steps={config.total_steps} for {config.method} "
-                             "(else no evaluation ever happens)")  # fmt: skip
+    if (
+        config.method in ("static_bc", "ppo_dynamic_bc")
+        and config.eval_interval > config.total_steps
+    ):
+        bad(
+            "eval_interval",
+            f"at most total_steps={config.total_steps} for {config.method} "
+            "(else no evaluation ever happens)",
+        )
     ids = known_ids()
     if config.env_id not in ids:
         bad("env_id", f"one of {ids}")
     if config.demos == "human" and config.env_id not in human_demonstration_ids():
-        bad("demos", f"'scripted', 'auto' or a path: human demonstrations are shipped only for "
-                     f"{human_demonstration_ids()}")  # fmt: skip
-    if config.demos not in DEMO_SOURCES and config.demos is not None and not Path(config.demos).is_file():
+        bad(
+            "demos",
+            f"'scripted', 'auto' or a path: human demonstrations are shipped only for "
+            f"{human_demonstration_ids()}",
+        )
+    if (
+        config.demos not in DEMO_SOURCES
+        and config.demos is not None
+        and not Path(config.demos).is_file()
+    ):
         bad("demos", f"one of {DEMO_SOURCES} or the path of an existing .npz file")
 
 

@@ -83,10 +83,17 @@ def evaluate(
     """
     if episodes_per_slot != 1:
         return evaluate_in_slots(
-            key, logits_fn, env, env_params, n_episodes=n_episodes, max_steps=max_steps,
-            action_spec=action_spec, greedy=greedy, record=record,
+            key,
+            logits_fn,
+            env,
+            env_params,
+            n_episodes=n_episodes,
+            max_steps=max_steps,
+            action_spec=action_spec,
+            greedy=greedy,
+            record=record,
             episodes_per_slot=episodes_per_slot,
-        )  # fmt: skip
+        )
     k_reset, k_run = jax.random.split(key)
     obs, state = jax.vmap(env.reset, in_axes=(0, None))(
         jax.random.split(k_reset, n_episodes), env_params
@@ -137,8 +144,9 @@ def evaluate(
     )
     t, *_, ret, length, (o, a, v) = jax.lax.while_loop(running, one_step, init)
     swap = lambda x: None if x is None else jnp.swapaxes(x, 0, 1)
-    return EvalResult(returns=ret, lengths=length, obs=swap(o), actions=swap(a), valid=swap(v),
-                      iterations=t)  # fmt: skip
+    return EvalResult(
+        returns=ret, lengths=length, obs=swap(o), actions=swap(a), valid=swap(v), iterations=t
+    )
 
 
 def _choose(dist: Any, greedy: bool | jax.Array, sample: Callable[[], jax.Array]) -> jax.Array:
@@ -174,12 +182,20 @@ def evaluate_in_slots(
     """
     per_episode = not isinstance(greedy, bool) and jnp.ndim(greedy) > 0
     res = evaluate_pool(
-        key[None], [(lambda _, obs: logits_fn(obs), jnp.zeros((1,)))], env,
-        env_params, n_episodes=n_episodes, max_steps=max_steps, action_spec=action_spec,
+        key[None],
+        [(lambda _, obs: logits_fn(obs), jnp.zeros((1,)))],
+        env,
+        env_params,
+        n_episodes=n_episodes,
+        max_steps=max_steps,
+        action_spec=action_spec,
         greedy=jnp.asarray(greedy)[None] if per_episode else greedy,
-        n_slots=pool_slots(1, n_episodes, episodes_per_slot), record=1 if record else 0,
-    )  # fmt: skip
-    return jax.tree.map(lambda x: x[0], res.replace(iterations=None)).replace(iterations=res.iterations)
+        n_slots=pool_slots(1, n_episodes, episodes_per_slot),
+        record=1 if record else 0,
+    )
+    return jax.tree.map(lambda x: x[0], res.replace(iterations=None)).replace(
+        iterations=res.iterations
+    )
 
 
 def pool_slots(n_policies: int, n_episodes: int, episodes_per_slot: int) -> int:
@@ -187,8 +203,10 @@ def pool_slots(n_policies: int, n_episodes: int, episodes_per_slot: int) -> int:
     positive divisor of `n_episodes`) per slot on average; ValueError naming a bad count."""
     q = int(episodes_per_slot)
     if q < 1 or n_episodes % q:
-        raise ValueError(f"episodes_per_slot = {episodes_per_slot!r}: expected a positive "
-                         f"divisor of n_episodes = {n_episodes}")  # fmt: skip
+        raise ValueError(
+            f"episodes_per_slot = {episodes_per_slot!r}: expected a positive "
+            f"divisor of n_episodes = {n_episodes}"
+        )
     return n_policies * n_episodes // q
 
 
@@ -204,9 +222,12 @@ def _slot_env(env: Any, env_params: Any):
             s2, reward, terminated, _ = env.transition(k, s, a, env_params)
             return s2, reward, terminated
 
-        return (lambda k: env.reset_state(k, env_params), advance,
-                lambda s: env.get_obs(s, env_params),
-                lambda s: env.is_truncated(s, env_params))  # fmt: skip
+        return (
+            lambda k: env.reset_state(k, env_params),
+            advance,
+            lambda s: env.get_obs(s, env_params),
+            lambda s: env.is_truncated(s, env_params),
+        )
 
     def start(k):
         obs, state = env.reset_env(k, env_params)
@@ -272,8 +293,11 @@ def evaluate_pool(
         raise ValueError(f"n_slots = {n_slots!r}: expected a positive count")
     n_ep = n_pol * n_episodes  # episode e = policy e // n_episodes, its episode e % n_episodes
     k_reset, k_run = jnp.moveaxis(jax.vmap(jax.random.split)(keys), 1, 0)
-    per_episode_keys = lambda k: (jax.vmap(lambda ki: jax.random.split(ki, n_episodes))(k)  # noqa: E731
-                                  .reshape((n_ep,) + k.shape[1:]))  # fmt: skip
+    per_episode_keys = (
+        lambda k: jax.vmap(lambda ki: jax.random.split(ki, n_episodes))(k).reshape(  # noqa: E731
+            (n_ep,) + k.shape[1:]
+        )
+    )
     reset_keys, run_keys = per_episode_keys(k_reset), per_episode_keys(k_run)
     policy_of = np.repeat(np.arange(n_pol), n_episodes)
     group_of = np.repeat(np.arange(len(groups)), sizes)[policy_of]
@@ -285,7 +309,9 @@ def evaluate_pool(
         g = g[:, None] if g.ndim == 1 else g  # per policy: every episode of it
         g = jnp.broadcast_to(g, (n_pol, n_episodes)).reshape(-1)
         greedy_of = lambda e: g[e]  # noqa: E731
-    played = jnp.ones(n_ep, bool) if play is None else jnp.repeat(jnp.asarray(play, bool), n_episodes)
+    played = (
+        jnp.ones(n_ep, bool) if play is None else jnp.repeat(jnp.asarray(play, bool), n_episodes)
+    )
     # With a slot per episode, slot e plays episode e (a fixed layout, so each policy's network
     # runs on its own block of slots); otherwise the queue holds the episodes to play first.
     fixed = n_slots >= n_ep
@@ -316,8 +342,14 @@ def evaluate_pool(
                 lg = jax.vmap(apply)(params, o)
                 blocks.append(lg.reshape(n_p * n_episodes, *lg.shape[2:]))
                 start += n_p * n_episodes
-            return jnp.concatenate(blocks + ([jnp.zeros((n_slots - n_ep, *blocks[0].shape[1:]),
-                                                        blocks[0].dtype)] if n_slots > n_ep else []))
+            return jnp.concatenate(
+                blocks
+                + (
+                    [jnp.zeros((n_slots - n_ep, *blocks[0].shape[1:]), blocks[0].dtype)]
+                    if n_slots > n_ep
+                    else []
+                )
+            )
         out = None
         for gi, ((apply, params), n_p, off) in enumerate(zip(groups, sizes, offsets, strict=True)):
             logits = group_logits(apply, params, n_p, off, e, obs)
@@ -329,24 +361,37 @@ def evaluate_pool(
         pos, nxt, state, obs, length, ret, out, rec, it = carry
         active = queued[jnp.minimum(pos, n_ep)]
         e = episode_at(pos)
-        k_act, k_env = jnp.moveaxis(jax.vmap(lambda k, t: jax.random.split(jax.random.fold_in(k, t)))(
-            run_keys[e], length), 1, 0)  # fmt: skip
+        k_act, k_env = jnp.moveaxis(
+            jax.vmap(lambda k, t: jax.random.split(jax.random.fold_in(k, t)))(run_keys[e], length),
+            1,
+            0,
+        )
         logits = logits_of(e, obs)
-        action = _choose(spec.distribution(logits), greedy_of(e), lambda: jax.vmap(  # each slot's key
-            lambda lg, k: spec.distribution(lg).sample(seed=k))(logits, k_act))  # fmt: skip
+        action = _choose(
+            spec.distribution(logits),
+            greedy_of(e),
+            lambda: jax.vmap(  # each slot's key
+                lambda lg, k: spec.distribution(lg).sample(seed=k)
+            )(logits, k_act),
+        )
         row = jnp.where(active, e, n_ep)  # n_ep: dropped
         if n_rec:
             o_buf, a_buf = rec
             rrow = jnp.where(row < n_rec, row, n_rec)
-            rec = (o_buf.at[rrow, length].set(obs, mode="drop"),
-                   a_buf.at[rrow, length].set(action.astype(a_buf.dtype), mode="drop"))  # fmt: skip
+            rec = (
+                o_buf.at[rrow, length].set(obs, mode="drop"),
+                a_buf.at[rrow, length].set(action.astype(a_buf.dtype), mode="drop"),
+            )
         state2, reward, terminated = advance(k_env, state, action)
         ret = ret + jnp.where(active, reward, 0.0)
         length = length + active.astype(jnp.int32)
         ended = active & (terminated | truncated_at(state2) | (length >= max_steps))
         if not fixed:  # (with the fixed layout the slots' own totals are the results)
             ends_at = jnp.where(ended, e, n_ep)
-            out = (out[0].at[ends_at].set(ret, mode="drop"), out[1].at[ends_at].set(length, mode="drop"))
+            out = (
+                out[0].at[ends_at].set(ret, mode="drop"),
+                out[1].at[ends_at].set(length, mode="drop"),
+            )
         # Slots whose episode ended take the next queue positions, in slot order.
         pos = jnp.where(ended, nxt + jnp.cumsum(ended) - 1, pos)
         nxt = nxt + ended.sum(dtype=jnp.int32)
@@ -354,7 +399,8 @@ def evaluate_pool(
         # restarts (`where_any`: one branch also under vmaps of this loop).
         restart = ended & queued[jnp.minimum(pos, n_ep)]
         state2 = jax.vmap(lambda r, old, k: where_any(start1, r, old, k))(
-            restart, state2, reset_keys[episode_at(pos)])
+            restart, state2, reset_keys[episode_at(pos)]
+        )
         length = jnp.where(restart, 0, length)
         ret = jnp.where(restart, 0.0, ret)
         return pos, nxt, state2, observe(state2), length, ret, out, rec, it + 1
@@ -362,20 +408,38 @@ def evaluate_pool(
     state = start(reset_keys[episode_at(slots)])
     obs = observe(state)
     rec = (
-        jnp.zeros((n_rec, max_steps, *obs.shape[1:]), obs.dtype),
-        jnp.zeros((n_rec, max_steps, *spec.shape(1)[1:]), jnp.int32),
-    ) if n_rec else None  # fmt: skip
-    init = (slots, jnp.int32(n_slots), state, obs, jnp.zeros(n_slots, jnp.int32),
-            jnp.zeros(n_slots), (jnp.zeros(n_ep), jnp.zeros(n_ep, jnp.int32)), rec,
-            jnp.int32(0))  # fmt: skip
+        (
+            jnp.zeros((n_rec, max_steps, *obs.shape[1:]), obs.dtype),
+            jnp.zeros((n_rec, max_steps, *spec.shape(1)[1:]), jnp.int32),
+        )
+        if n_rec
+        else None
+    )
+    init = (
+        slots,
+        jnp.int32(n_slots),
+        state,
+        obs,
+        jnp.zeros(n_slots, jnp.int32),
+        jnp.zeros(n_slots),
+        (jnp.zeros(n_ep), jnp.zeros(n_ep, jnp.int32)),
+        rec,
+        jnp.int32(0),
+    )
     carry = jax.lax.while_loop(lambda c: jnp.any(queued[jnp.minimum(c[0], n_ep)]), one_step, init)
     ret, length = (carry[5][:n_ep], carry[4][:n_ep]) if fixed else carry[6]
     o, a = carry[7] if n_rec else (None, None)
     # an episode's steps are its first `length`: every queued episode is played from its start
     v = jnp.arange(max_steps)[None, :] < length[:, None]
     per_policy = lambda x: None if x is None else x.reshape(-1, n_episodes, *x.shape[1:])  # noqa: E731
-    return EvalResult(returns=per_policy(ret), lengths=per_policy(length), obs=per_policy(o),
-                      actions=per_policy(a), valid=per_policy(v), iterations=carry[8])  # fmt: skip
+    return EvalResult(
+        returns=per_policy(ret),
+        lengths=per_policy(length),
+        obs=per_policy(o),
+        actions=per_policy(a),
+        valid=per_policy(v),
+        iterations=carry[8],
+    )
 
 
 def evaluate_policies(
@@ -401,16 +465,25 @@ def evaluate_policies(
     which compiles several times slower)."""
     sizes = [jax.tree.leaves(params)[0].shape[0] for _, params in groups]
     # each policy twice in a row (sampled, greedy), as two policies of `evaluate_pool`
-    twice = [(apply, jax.tree.map(lambda x: jnp.repeat(x, 2, axis=0), params)) for apply, params in groups]
+    twice = [
+        (apply, jax.tree.map(lambda x: jnp.repeat(x, 2, axis=0), params))
+        for apply, params in groups
+    ]
     n_pol = 2 * sum(sizes)
     greedy = jnp.tile(jnp.array([False, True]), sum(sizes))
 
     def run(k):
         return evaluate_pool(
-            jax.random.split(k, n_pol), twice, env, env_params, n_episodes=n_episodes,
-            max_steps=max_steps, action_spec=action_spec, greedy=greedy,
+            jax.random.split(k, n_pol),
+            twice,
+            env,
+            env_params,
+            n_episodes=n_episodes,
+            max_steps=max_steps,
+            action_spec=action_spec,
+            greedy=greedy,
             n_slots=pool_slots(n_pol, n_episodes, episodes_per_slot),
-        ).returns  # fmt: skip
+        ).returns
 
     returns = jax.jit(run)(key)
     bounds = np.cumsum([0, *sizes]) * 2
@@ -438,29 +511,44 @@ class EvalProtocol:
     @classmethod
     def of(
         cls, config: AlgorithmConfig, env: Any, env_params: Any, action_spec: ActionSpec
-    ) -> EvalProtocol:  # fmt: skip
+    ) -> EvalProtocol:
         """The protocol of `config` (`n_eval_episodes`, `eval_max_steps` or the env's own
         episode limit, `eval_greedy`, `eval_episodes_per_slot`)."""
         return cls(
-            env=env, env_params=env_params, n_episodes=config.n_eval_episodes,
+            env=env,
+            env_params=env_params,
+            n_episodes=config.n_eval_episodes,
             max_steps=config.eval_max_steps or int(env_params.max_steps_in_episode),
-            action_spec=action_spec, greedy=config.eval_greedy,
+            action_spec=action_spec,
+            greedy=config.eval_greedy,
             episodes_per_slot=config.eval_episodes_per_slot,
-        )  # fmt: skip
+        )
 
     def play(
-        self, keys: jax.Array, groups: PolicyGroups, *, play: jax.Array | None = None, record: int = 0,
-    ) -> EvalResult:  # fmt: skip
+        self,
+        keys: jax.Array,
+        groups: PolicyGroups,
+        *,
+        play: jax.Array | None = None,
+        record: int = 0,
+    ) -> EvalResult:
         """`evaluate_pool` of `P` policies under this protocol (`keys` `(P, 2)`, `groups`,
         `play` and `record` as there), in `P * n_episodes / episodes_per_slot` slots: the
         policies' episodes take the slots as the pool's queue gives them. Leading axes
         `(P, n_episodes)`."""
         return evaluate_pool(
-            keys, groups, self.env, self.env_params, n_episodes=self.n_episodes,
-            max_steps=self.max_steps, action_spec=self.action_spec, greedy=self.greedy,
+            keys,
+            groups,
+            self.env,
+            self.env_params,
+            n_episodes=self.n_episodes,
+            max_steps=self.max_steps,
+            action_spec=self.action_spec,
+            greedy=self.greedy,
             n_slots=pool_slots(jnp.shape(keys)[0], self.n_episodes, self.episodes_per_slot),
-            play=play, record=record,
-        )  # fmt: skip
+            play=play,
+            record=record,
+        )
 
 
 @struct.dataclass
@@ -474,8 +562,11 @@ class EvalState:
 
     @classmethod
     def initial(cls, agent_params: Any) -> EvalState:
-        return cls(best_agent_params=agent_params, best_agent_return=jnp.float32(-jnp.inf),
-                   n_evals=jnp.int32(0))  # fmt: skip
+        return cls(
+            best_agent_params=agent_params,
+            best_agent_return=jnp.float32(-jnp.inf),
+            n_evals=jnp.int32(0),
+        )
 
 
 def record_agent_evaluation(
@@ -491,6 +582,8 @@ def record_agent_evaluation(
         best_agent_return=jnp.where(better, mean, state.best_agent_return),
         best_agent_params=lane_select(better, agent_params, state.best_agent_params),
     )
-    metrics = {"eval_return": lane_where(on, mean, nan),
-               "eval_length": lane_where(on, res.lengths.mean(), nan)}  # fmt: skip
+    metrics = {
+        "eval_return": lane_where(on, mean, nan),
+        "eval_length": lane_where(on, res.lengths.mean(), nan),
+    }
     return state, metrics

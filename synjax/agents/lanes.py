@@ -61,12 +61,14 @@ def stack_hyperparams(configs: list[TrainConfig]) -> Hyperparams:
 def check_program_fields(configs: list[TrainConfig], allowed: tuple[str, ...]) -> None:
     """ValueError naming the fields outside `allowed` on which `configs` disagree."""
     base = configs[0]
-    diff = sorted({
-        f.name
-        for c in configs[1:]
-        for f in dataclasses.fields(TrainConfig)
-        if f.name not in allowed and getattr(c, f.name) != getattr(base, f.name)
-    })  # fmt: skip
+    diff = sorted(
+        {
+            f.name
+            for c in configs[1:]
+            for f in dataclasses.fields(TrainConfig)
+            if f.name not in allowed and getattr(c, f.name) != getattr(base, f.name)
+        }
+    )
     if diff:
         raise ValueError(
             f"configurations trained as one program may differ only in {sorted(allowed)}; "
@@ -107,14 +109,17 @@ class LaneValues:
         if n_lanes is not None:
             layout = tuple(c.grows_dataset for c in configs for _ in range(c.n_seeds))
             if not layout or n_lanes < len(layout):
-                raise ValueError(f"n_lanes={n_lanes}: expected at least the {len(layout)} lanes of the configs")
+                raise ValueError(
+                    f"n_lanes={n_lanes}: expected at least the {len(layout)} lanes of the configs"
+                )
             layout += layout[:1] * (n_lanes - len(layout))
         return cls(
             methods=frozenset(c.method for c in configs),
             action_targets=frozenset(c.action_target for c in configs if c.uses_expert)
             or frozenset({"soft"}),
             w3_switches=frozenset(c.w3_switch for c in configs),
-            dataset_selections=frozenset(c.dataset_selection for c in grows) or frozenset({"returns"}),
+            dataset_selections=frozenset(c.dataset_selection for c in grows)
+            or frozenset({"returns"}),
             action_filters=frozenset(c.action_filter for c in guided) or frozenset({"none"}),
             grows_by_lane=layout,
         )
@@ -133,7 +138,7 @@ class LaneValues:
             raise ValueError(
                 f"a program of {n_lanes} lanes in blocks of {block}: the lane layout has "
                 f"{len(layout)} lanes (LaneValues.of(configs, n_lanes))"
-            )  # fmt: skip
+            )
         return max(sum(layout[i : i + block]) for i in range(0, n_lanes, block))
 
     def chooses(self, field: str, value: str, hp: Hyperparams) -> bool | jax.Array:
@@ -142,9 +147,13 @@ class LaneValues:
         test on `hp`."""
         values, names, index = {
             "w3_switch": (self.w3_switches, W3_SWITCHES, hp.w3_rule),
-            "dataset_selection": (self.dataset_selections, DATASET_SELECTIONS, hp.dataset_selection),
+            "dataset_selection": (
+                self.dataset_selections,
+                DATASET_SELECTIONS,
+                hp.dataset_selection,
+            ),
             "action_filter": (self.action_filters, ACTION_FILTERS, hp.action_filter),
-        }[field]  # fmt: skip
+        }[field]
         if value not in values:
             return False
         if len(values) == 1:
@@ -164,7 +173,6 @@ class LaneValues:
         lane's traced value from `hp`."""
         values = self._values(name)
         return next(iter(values)) if len(values) == 1 else getattr(hp, name)
-
 
 
 def lane_where(on: bool | jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:

@@ -190,13 +190,17 @@ class PatchConv(nn.Module):
         out_h, out_w = -(-h // s), -(-w // s)
         pad_h = max((out_h - 1) * s + k - h, 0)  # 'SAME' as XLA pads: the extra row at the end
         pad_w = max((out_w - 1) * s + k - w, 0)
-        x = jnp.pad(x, ((0, 0), (pad_h // 2, pad_h - pad_h // 2),
-                        (pad_w // 2, pad_w - pad_w // 2), (0, 0)))  # fmt: skip
+        x = jnp.pad(
+            x, ((0, 0), (pad_h // 2, pad_h - pad_h // 2), (pad_w // 2, pad_w - pad_w // 2), (0, 0))
+        )
         patches = jnp.concatenate(
-            [x[:, i : i + s * (out_h - 1) + 1 : s, j : j + s * (out_w - 1) + 1 : s, :]
-             for i in range(k) for j in range(k)],
+            [
+                x[:, i : i + s * (out_h - 1) + 1 : s, j : j + s * (out_w - 1) + 1 : s, :]
+                for i in range(k)
+                for j in range(k)
+            ],
             axis=-1,
-        )  # fmt: skip
+        )
         return patches @ kernel.reshape(-1, self.features) + bias
 
 
@@ -218,8 +222,9 @@ class CNNTorso(nn.Module):
         batch = x.shape[:-3]
         x = x.reshape((-1,) + x.shape[-3:])
         for i, c in enumerate(self.channels):
-            conv = PatchConv(c, 3, 2, kernel_init=nn.initializers.orthogonal(np.sqrt(2)),
-                             name=f"Conv_{i}")  # fmt: skip
+            conv = PatchConv(
+                c, 3, 2, kernel_init=nn.initializers.orthogonal(np.sqrt(2)), name=f"Conv_{i}"
+            )
             x = nn.relu(conv(x))
         x = x.reshape(x.shape[0], -1)
         x = nn.relu(_dense(self.features, np.sqrt(2.0))(x))
@@ -282,7 +287,9 @@ def apply_rows(network: nn.Module, params, obs: jax.Array):
     pad = (-n) % rows
     if pad:
         obs = jnp.concatenate([obs, jnp.zeros((pad, *obs.shape[1:]), obs.dtype)])
-    out = jax.lax.map(lambda chunk: network.apply(params, chunk), obs.reshape((-1, rows, *obs.shape[1:])))
+    out = jax.lax.map(
+        lambda chunk: network.apply(params, chunk), obs.reshape((-1, rows, *obs.shape[1:]))
+    )
     return jax.tree.map(lambda y: y.reshape((-1, *y.shape[2:]))[:n], out)
 
 

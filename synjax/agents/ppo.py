@@ -143,7 +143,9 @@ class PPO:
                 _, final_value = self.network.apply(state.params, info["final_observation"])
             reward = reward.astype(jnp.float32)
             done = jnp.logical_or(terminated, truncated)
-            tr = Transition(obs, action, log_prob, value, reward, terminated, truncated, final_value)
+            tr = Transition(
+                obs, action, log_prob, value, reward, terminated, truncated, final_value
+            )
             return (env_state2, obs2, stats.step(reward, done), final), tr
 
         final = (state.env_state, jnp.full((c.n_envs,), -1, jnp.int32))

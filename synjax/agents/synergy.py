@@ -55,9 +55,13 @@ from synjax.data.history import stack_history
 from synjax.registry import env_row, resolve
 
 EXPERT_METRICS = (
-    "expert_eval_return", "expert_eval_length", "dataset_size", "rows_added",
-    "expert_retrained", "expert_accuracy",
-)  # fmt: skip
+    "expert_eval_return",
+    "expert_eval_length",
+    "dataset_size",
+    "rows_added",
+    "expert_retrained",
+    "expert_accuracy",
+)
 
 
 @struct.dataclass
@@ -77,9 +81,7 @@ class SynergyState:
     rows_pending: jax.Array | None = None
 
 
-def default_demonstrations(
-    env_id: str, env: Any, env_params: Any, key: jax.Array, n_episodes: int
-):
+def default_demonstrations(env_id: str, env: Any, env_params: Any, key: jax.Array, n_episodes: int):
     """The scripted demonstrator's episodes for `env_id` (its registry row's `demonstrator`);
     ValueError when it has none."""
     demonstrator = env_row(env_id).demonstrator
@@ -113,15 +115,17 @@ def load_demos_for(config: AlgorithmConfig, env: Any, env_params: Any):
         obs_dim = int(np.prod(obs_shape)) if len(obs_shape) == 1 else None
         demos = load_demonstrations(path, action_dims=dims)
         if demos.states is not None:
-            obs = np.asarray(render_observations(demos, env, env_params, source=str(path)), np.float32)
+            obs = np.asarray(
+                render_observations(demos, env, env_params, source=str(path)), np.float32
+            )
         else:  # the file's own observations must be the run's (checked as the loader does)
-            validate_arrays({k: getattr(demos, k) for k in REQUIRED_KEYS}, str(path), obs_dim=obs_dim)
+            validate_arrays(
+                {k: getattr(demos, k) for k in REQUIRED_KEYS}, str(path), obs_dim=obs_dim
+            )
             obs = np.asarray(demos.obs, np.float32)
     else:
         key = jax.random.fold_in(jax.random.PRNGKey(config.seed), 0xDE05)
-        demos = default_demonstrations(
-            config.env_id, env, env_params, key, config.n_demo_episodes
-        )
+        demos = default_demonstrations(config.env_id, env, env_params, key, config.n_demo_episodes)
         obs = np.asarray(demos.obs, np.float32)
     if obs.shape[1:] != obs_shape:
         try:
@@ -135,8 +139,15 @@ def load_demos_for(config: AlgorithmConfig, env: Any, env_params: Any):
         check_in_space(obs, space, str(path))
     act = bc.demo_act(demos.act, spec)
     if history is not None:  # each row as the wrapped env shows it (synjax.envs.history)
-        obs = stack_history(obs, act, demos.episode, obs_k=history.obs_k, action_k=history.action_k,
-                            action_dims=dims, plane_on=history.plane_on)  # fmt: skip
+        obs = stack_history(
+            obs,
+            act,
+            demos.episode,
+            obs_k=history.obs_k,
+            action_k=history.action_k,
+            action_dims=dims,
+            plane_on=history.plane_on,
+        )
     return demos, obs, act
 
 
@@ -179,12 +190,17 @@ class ExpertSetup:
 
     @classmethod
     def build(
-        cls, config: AlgorithmConfig, env: Any, env_params: Any, action_spec: ActionSpec,
+        cls,
+        config: AlgorithmConfig,
+        env: Any,
+        env_params: Any,
+        action_spec: ActionSpec,
         lanes: LaneValues,
-    ) -> ExpertSetup:  # fmt: skip
+    ) -> ExpertSetup:
         """The setup for `config`, serving the program's `lanes`."""
-        common = dict(config=config, env=env, env_params=env_params, action_spec=action_spec,
-                      lanes=lanes)  # fmt: skip
+        common = dict(
+            config=config, env=env, env_params=env_params, action_spec=action_spec, lanes=lanes
+        )
         if not lanes.any("has_expert"):
             return cls(network=None, demo_obs=None, demo_act=None, **common)
         _, obs, act = load_demos_for(config, env, env_params)
@@ -198,10 +214,13 @@ class ExpertSetup:
         weights = None
         if config.expert_init is not None:
             if config.torso != "mlp" or obs.ndim != 2:
-                raise ValueError(f"config.expert_init = {config.expert_init!r}: expected an env "
-                                 "with vector observations and the MLP torso")  # fmt: skip
-            weights = bc.load_expert_weights(config.expert_init, tuple(config.bc_hidden),
-                                             obs.shape[1], action_spec.n_logits)  # fmt: skip
+                raise ValueError(
+                    f"config.expert_init = {config.expert_init!r}: expected an env "
+                    "with vector observations and the MLP torso"
+                )
+            weights = bc.load_expert_weights(
+                config.expert_init, tuple(config.bc_hidden), obs.shape[1], action_spec.n_logits
+            )
         return cls(network=net, demo_obs=obs, demo_act=act, initial_weights=weights, **common)
 
     def demonstrations(self) -> tuple[np.ndarray, np.ndarray] | None:
@@ -233,18 +252,27 @@ class ExpertSetup:
             common["rows_pending"] = jnp.int32(0)
         if not self.lanes.any("has_expert"):
             return SynergyState(
-                w3=jnp.float32(0.0), expert_params=None, expert_opt_state=None, dataset=None,
-                expert_accuracy=nan, best_expert_params=None, best_expert_return=nan, **common,
-            )  # fmt: skip
+                w3=jnp.float32(0.0),
+                expert_params=None,
+                expert_opt_state=None,
+                dataset=None,
+                expert_accuracy=nan,
+                best_expert_params=None,
+                best_expert_return=nan,
+                **common,
+            )
         params, opt_state, accuracy = self.initial_expert(key, hp) if expert is None else expert
         has_expert = self.lanes.switch("has_expert", hp)
         return SynergyState(
-            w3=lane_where(has_expert, hp.w3_init, jnp.float32(0.0)), expert_params=params,
-            expert_opt_state=opt_state, dataset=self._initial_dataset(),
+            w3=lane_where(has_expert, hp.w3_init, jnp.float32(0.0)),
+            expert_params=params,
+            expert_opt_state=opt_state,
+            dataset=self._initial_dataset(),
             expert_accuracy=lane_where(has_expert, accuracy, nan),
             best_expert_params=params,
-            best_expert_return=lane_where(has_expert, jnp.float32(-jnp.inf), nan), **common,
-        )  # fmt: skip
+            best_expert_return=lane_where(has_expert, jnp.float32(-jnp.inf), nan),
+            **common,
+        )
 
     def _initial_dataset(self) -> buffer.ExpertDataset:
         obs_dtype = self.env.observation_space(self.env_params).dtype
@@ -265,14 +293,25 @@ class ExpertSetup:
         if self.initial_weights is not None:  # given weights, not trained (config.expert_init)
             params = self.initial_weights
             opt_state = bc.bc_optimizer(hp.bc_lr).init(params)
-            m = {"bc_accuracy": bc.accuracy(params, self.network, dataset.obs[:n], dataset.act[:n],
-                                            jnp.ones(n, jnp.float32))}  # fmt: skip
+            m = {
+                "bc_accuracy": bc.accuracy(
+                    params, self.network, dataset.obs[:n], dataset.act[:n], jnp.ones(n, jnp.float32)
+                )
+            }
         else:
             params, opt_state, m = bc.bc_train(
-                self.network, params, opt_state, dataset, rows=jnp.arange(n),
-                row_valid=jnp.ones(n, bool), key=k_train, epochs=c.bc_init_epochs,
-                minibatch_size=c.bc_minibatch_size, lr=hp.bc_lr, ent_coef=hp.bc_ent_coef,
-            )  # fmt: skip
+                self.network,
+                params,
+                opt_state,
+                dataset,
+                rows=jnp.arange(n),
+                row_valid=jnp.ones(n, bool),
+                key=k_train,
+                epochs=c.bc_init_epochs,
+                minibatch_size=c.bc_minibatch_size,
+                lr=hp.bc_lr,
+                ent_coef=hp.bc_ent_coef,
+            )
         return params, opt_state, m["bc_accuracy"]
 
     def guide(
@@ -291,7 +330,9 @@ class ExpertSetup:
     def mask_metrics(self, metrics: dict[str, jax.Array], hp: Hyperparams) -> dict[str, jax.Array]:
         """PPO's metrics with the action loss 0 (and its share NaN) in lanes without an expert."""
         has_expert = self.lanes.switch("has_expert", hp)
-        metrics = dict(metrics, action_loss=lane_where(has_expert, metrics["action_loss"], jnp.float32(0)))
+        metrics = dict(
+            metrics, action_loss=lane_where(has_expert, metrics["action_loss"], jnp.float32(0))
+        )
         if "action_share" in metrics:
             nan = jnp.float32(jnp.nan)
             metrics["action_share"] = lane_where(has_expert, metrics["action_share"], nan)
@@ -318,9 +359,15 @@ class ExpertSetup:
         return out
 
     def after_evaluation(
-        self, state: SynergyState, agent: EvalResult | None, expert: EvalResult | None,
-        hp: Hyperparams, *, retrain_key: jax.Array, retrain: bool = True,
-    ) -> tuple[SynergyState, dict[str, jax.Array]]:  # fmt: skip
+        self,
+        state: SynergyState,
+        agent: EvalResult | None,
+        expert: EvalResult | None,
+        hp: Hyperparams,
+        *,
+        retrain_key: jax.Array,
+        retrain: bool = True,
+    ) -> tuple[SynergyState, dict[str, jax.Array]]:
         """The synergy's part of an evaluation (module docstring), after the trainer played
         the episodes: `agent` holds the agent's (recorded where `selects_by_returns`), None in
         programs where no lane trains PPO; `expert` the expert's (played in lanes with an
@@ -337,12 +384,16 @@ class ExpertSetup:
         m.update(rows_added=jnp.float32(0), expert_retrained=jnp.float32(0))
         if lanes.any("has_expert"):
             expert_mean = expert.returns.mean()
-            m.update(expert_eval_return=lane_where(has_expert, expert_mean, nan),
-                     expert_eval_length=lane_where(has_expert, expert.lengths.mean(), nan))  # fmt: skip
+            m.update(
+                expert_eval_return=lane_where(has_expert, expert_mean, nan),
+                expert_eval_length=lane_where(has_expert, expert.lengths.mean(), nan),
+            )
             better = lane_and(has_expert, expert_mean > state.best_expert_return)
             state = state.replace(
                 best_expert_return=jnp.where(better, expert_mean, state.best_expert_return),
-                best_expert_params=lane_select(better, state.expert_params, state.best_expert_params),
+                best_expert_params=lane_select(
+                    better, state.expert_params, state.best_expert_params
+                ),
             )
             if agent is not None and lanes.w3_switches != {"never"}:
                 state = self._switch_w3(state, hp, agent.returns.mean(), expert_mean)
@@ -352,8 +403,10 @@ class ExpertSetup:
             state = _select_but_dataset(grows, grown, state)
             m.update({k: lane_where(grows, v, jnp.float32(0)) for k, v in dm.items()})
         if lanes.any("has_expert"):
-            m.update(dataset_size=lane_where(has_expert, state.dataset.size().astype(jnp.float32), nan),
-                     expert_accuracy=lane_where(has_expert, state.expert_accuracy, nan))  # fmt: skip
+            m.update(
+                dataset_size=lane_where(has_expert, state.dataset.size().astype(jnp.float32), nan),
+                expert_accuracy=lane_where(has_expert, state.expert_accuracy, nan),
+            )
         return state, m
 
     def _switch_w3(self, state: SynergyState, hp: Hyperparams, agent_mean, expert_mean):
@@ -376,16 +429,22 @@ class ExpertSetup:
         """Whether some lane grows its dataset from the agent's evaluation trajectories by
         their returns (`dataset_selection` returns or both), so those evaluations must record
         their trajectories."""
-        return self.lanes.any("grows_dataset") and bool(self.lanes.dataset_selections - {"advantage"})
+        return self.lanes.any("grows_dataset") and bool(
+            self.lanes.dataset_selections - {"advantage"}
+        )
 
     def _selects_by_advantage(self) -> bool:
         """Whether some lane grows its dataset from the rollouts' advantages."""
         return self.lanes.any("grows_dataset") and bool(self.lanes.dataset_selections - {"returns"})
 
     def add_top_advantage(
-        self, state: SynergyState, obs: jax.Array, act: jax.Array, adv: jax.Array,
+        self,
+        state: SynergyState,
+        obs: jax.Array,
+        act: jax.Array,
+        adv: jax.Array,
         hp: Hyperparams,
-    ) -> SynergyState:  # fmt: skip
+    ) -> SynergyState:
         """Append a training rollout's best transitions to D_E (`dataset_selection` advantage
         or both; other lanes unchanged): `top_advantage_mask` of the GAE advantages `adv`
         `(N,)` over the rollout's `obs` `(N, *obs_shape)` and actions `act`. The expert is
@@ -396,13 +455,20 @@ class ExpertSetup:
         returns_only = self.lanes.chooses("dataset_selection", "returns", hp)
         on = lane_and(lane_not(returns_only), self.lanes.switch("grows_dataset", hp))
         dataset, added = buffer.append(state.dataset, obs, act, keep, self.config.dedup, on=on)
-        grown = state.replace(dataset=dataset, rows_pending=state.rows_pending + added.astype(jnp.int32))
+        grown = state.replace(
+            dataset=dataset, rows_pending=state.rows_pending + added.astype(jnp.int32)
+        )
         return _select_but_dataset(on, grown, state)
 
     def _grow_and_retrain(
-        self, state: SynergyState, res, hp: Hyperparams, key: jax.Array, grows: bool | jax.Array,
+        self,
+        state: SynergyState,
+        res,
+        hp: Hyperparams,
+        key: jax.Array,
+        grows: bool | jax.Array,
         retrain: bool,
-    ):  # fmt: skip
+    ):
         """The dataset grown (in lanes where `grows`; elsewhere as it was) and, with `retrain`,
         the expert retrained where rows were added; the caller selects the other fields by
         `grows`."""
@@ -415,8 +481,9 @@ class ExpertSetup:
             advantage_only = self.lanes.chooses("dataset_selection", "advantage", hp)
             keep = lane_and(lane_not(advantage_only), keep)
             flat = lambda x: x.reshape((-1,) + x.shape[2:])
-            dataset, added = buffer.append(dataset, flat(res.obs), flat(res.actions), keep,
-                                           c.dedup, on=grows)  # fmt: skip
+            dataset, added = buffer.append(
+                dataset, flat(res.obs), flat(res.actions), keep, c.dedup, on=grows
+            )
         if state.rows_pending is not None:  # rows the rollouts added since the last evaluation
             added = added + state.rows_pending
             state = state.replace(rows_pending=jnp.int32(0))
@@ -431,21 +498,34 @@ class ExpertSetup:
         }
 
     def _retrained(
-        self, state: SynergyState, dataset: buffer.ExpertDataset, rows: jax.Array,
-        row_valid: jax.Array, hp: Hyperparams, key: jax.Array,
-    ) -> SynergyState:  # fmt: skip
+        self,
+        state: SynergyState,
+        dataset: buffer.ExpertDataset,
+        rows: jax.Array,
+        row_valid: jax.Array,
+        hp: Hyperparams,
+        key: jax.Array,
+    ) -> SynergyState:
         """One lane's expert after `bc_retrain_epochs` on `dataset[rows]` (where `row_valid`)."""
         c = self.config
         p, o, bm = bc.bc_train(
-            self.network, state.expert_params, state.expert_opt_state, dataset, rows=rows,
-            row_valid=row_valid, key=key, epochs=c.bc_retrain_epochs,
-            minibatch_size=c.bc_minibatch_size, lr=hp.bc_lr, ent_coef=hp.bc_ent_coef,
-        )  # fmt: skip
+            self.network,
+            state.expert_params,
+            state.expert_opt_state,
+            dataset,
+            rows=rows,
+            row_valid=row_valid,
+            key=key,
+            epochs=c.bc_retrain_epochs,
+            minibatch_size=c.bc_minibatch_size,
+            lr=hp.bc_lr,
+            ent_coef=hp.bc_ent_coef,
+        )
         return state.replace(expert_params=p, expert_opt_state=o, expert_accuracy=bm["bc_accuracy"])
 
     def retrain_lanes(
         self, state: SynergyState, hp: Hyperparams, keys: jax.Array, due: jax.Array, most: int
-    ) -> tuple[Any, Any, jax.Array]:  # fmt: skip
+    ) -> tuple[Any, Any, jax.Array]:
         """The expert retrained in the lanes where `due` (a block of lanes: a leading lane
         axis on `state`, `hp`, `keys (L, 2)` and `due (L,)` bool, at most `most` of them true),
         training only `most` lanes instead of all `L`: the due lanes' latest rows are gathered
@@ -460,8 +540,9 @@ class ExpertSetup:
         subsets = buffer.rows_of(state.dataset, rows, lanes=picked)
         lane_rows = jnp.broadcast_to(jnp.arange(rows.shape[1]), (most, rows.shape[1]))
         sub_state = take(state.replace(dataset=None))
-        trained = jax.vmap(self._retrained)(sub_state, subsets, lane_rows, row_valid[picked],
-                                            take(hp), keys[picked])  # fmt: skip
+        trained = jax.vmap(self._retrained)(
+            sub_state, subsets, lane_rows, row_valid[picked], take(hp), keys[picked]
+        )
         slot = jnp.clip(jnp.cumsum(due) - 1, 0, most - 1)  # each due lane's place in `picked`
 
         def put_back(new, old):
@@ -506,7 +587,7 @@ def _select_but_dataset(on: bool | jax.Array, new: SynergyState, old: SynergySta
 
 def w3_switched(
     rule: str, switched: jax.Array, agent_mean: jax.Array, expert_mean: jax.Array, hp: Hyperparams
-) -> jax.Array:  # fmt: skip
+) -> jax.Array:
     """Whether w3 is at w3_final after an evaluation, by `rule` (`AlgorithmConfig.w3_switch`).
 
     `beat_expert` and `threshold` switch for good once the agent's mean evaluation return

@@ -49,7 +49,9 @@ class TrainCarry:
 
 def all_finite(tree: Any) -> jax.Array:
     """bool: every floating-point value in `tree` is finite (True for a tree without any)."""
-    leaves = [x for x in jax.tree.leaves(tree) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)]
+    leaves = [
+        x for x in jax.tree.leaves(tree) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)
+    ]
     if not leaves:
         return jnp.bool_(True)
     return jnp.all(jnp.stack([jnp.isfinite(x).all() for x in leaves]))
@@ -74,7 +76,9 @@ class Trainer:
         self.ppo = PPO(config, env, env_params)
         self.network, self.action_spec = self.ppo.network, self.ppo.action_spec
         self.eval_protocol = EvalProtocol.of(config, env, env_params, self.action_spec)
-        self.expert = synergy.ExpertSetup.build(config, env, env_params, self.action_spec, self.lanes)
+        self.expert = synergy.ExpertSetup.build(
+            config, env, env_params, self.action_spec, self.lanes
+        )
 
     def ppo_metric_names(self) -> tuple[str, ...]:
         """The per-update metrics of PPO (`action_share` where a lane filters the action loss)."""
@@ -168,7 +172,9 @@ class Trainer:
         groups = [(apply, params) for apply, (params, _, _) in zip(applies, policies, strict=True)]
         keys = jnp.concatenate([k for _, k, _ in policies])
         plays = jnp.concatenate([on for _, _, on in policies])
-        record = n_lanes if self.lanes.any("ppo_updates") and self.expert.selects_by_returns() else 0
+        record = (
+            n_lanes if self.lanes.any("ppo_updates") and self.expert.selects_by_returns() else 0
+        )
         res = self.eval_protocol.play(keys, groups, play=plays, record=record)
         out = []
         for i in range(len(policies)):

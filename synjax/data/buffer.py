@@ -118,8 +118,9 @@ def duplicate_mask(rows: jax.Array, valid: jax.Array, order: jax.Array) -> jax.A
     d = rows.shape[1]
     w = [
         jnp.asarray(
-            (np.random.default_rng(s).integers(0, 2**31, d, dtype=np.uint64) * 2 + 1)
-            .astype(np.uint32)
+            (np.random.default_rng(s).integers(0, 2**31, d, dtype=np.uint64) * 2 + 1).astype(
+                np.uint32
+            )
         )
         for s in _HASH_SEEDS
     ]
@@ -131,17 +132,24 @@ def duplicate_mask(rows: jax.Array, valid: jax.Array, order: jax.Array) -> jax.A
     perm = jnp.lexsort((order, h2, h1, ~valid))  # last key is primary: valid rows first
     rs, vs, h1s, h2s = rows[perm], valid[perm], h1[perm], h2[perm]
     same_prev = (
-        vs[1:] & vs[:-1] & (h1s[1:] == h1s[:-1]) & (h2s[1:] == h2s[:-1])
+        vs[1:]
+        & vs[:-1]
+        & (h1s[1:] == h1s[:-1])
+        & (h2s[1:] == h2s[:-1])
         & jnp.all(rs[1:] == rs[:-1], axis=1)
-    )  # fmt: skip
+    )
     dup_sorted = jnp.concatenate([jnp.zeros((1,), bool), same_prev])
     return jnp.zeros_like(valid).at[perm].set(dup_sorted)
 
 
 def append(
-    ds: ExpertDataset, obs: jax.Array, act: jax.Array, keep: jax.Array, dedup: bool,
+    ds: ExpertDataset,
+    obs: jax.Array,
+    act: jax.Array,
+    keep: jax.Array,
+    dedup: bool,
     on: bool | jax.Array = True,
-) -> tuple[ExpertDataset, jax.Array]:  # fmt: skip
+) -> tuple[ExpertDataset, jax.Array]:
     """Insert the rows `obs[i], act[i]` with `keep[i]`; returns `(dataset, rows_added)`.
 
     Args:
@@ -206,6 +214,11 @@ def rows_of(ds: ExpertDataset, rows: jax.Array, lanes: jax.Array) -> ExpertDatas
     dataset (one gather, without copying any lane's whole dataset)."""
     r = rows[lanes]
     take = lambda x: x[lanes[:, None], r]  # noqa: E731
-    return ExpertDataset(obs=take(ds.obs), act=take(ds.act), valid=take(ds.valid),
-                         order=take(ds.order), is_demo=take(ds.is_demo),
-                         next_order=ds.next_order[lanes])  # fmt: skip
+    return ExpertDataset(
+        obs=take(ds.obs),
+        act=take(ds.act),
+        valid=take(ds.valid),
+        order=take(ds.order),
+        is_demo=take(ds.is_demo),
+        next_order=ds.next_order[lanes],
+    )

@@ -277,6 +277,8 @@ def cliff_episode_stats(demos: Demonstrations, max_return: float = float(N_TRACK
     }
 
 
-def demonstrations(key: jax.Array, env: Any, env_params: EnvParams, n_episodes: int) -> Demonstrations:
+def demonstrations(
+    key: jax.Array, env: Any, env_params: EnvParams, n_episodes: int
+) -> Demonstrations:
     """The registry's demonstrator for CliffCircular ids (`synjax.registry.EnvRow`)."""
     return generate_demonstrations(key, n_episodes, env_params=env_params)

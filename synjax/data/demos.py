@@ -550,9 +550,12 @@ def load_demonstrations(
     if not zipfile.is_zipfile(p):  # np.load would guess a pickle and suggest allowing it
         with open(p, "rb") as f:
             head = f.read(8)
-        kind = "a single .npy array" if head.startswith(b"\x93NUMPY") else f"it starts with {head!r}"
-        raise DemoFormatError(f"{source}: not an .npz archive (a zip of .npy arrays, as np.savez "
-                              f"writes): {kind}")  # fmt: skip
+        kind = (
+            "a single .npy array" if head.startswith(b"\x93NUMPY") else f"it starts with {head!r}"
+        )
+        raise DemoFormatError(
+            f"{source}: not an .npz archive (a zip of .npy arrays, as np.savez writes): {kind}"
+        )
     wanted = lambda k: k in REQUIRED_KEYS or k.startswith(STATE_PREFIX) or k == ENV_KEY  # noqa: E731
     z = read_npz(p, source, wanted, required=REQUIRED_KEYS, max_bytes=max_bytes)
     arrays = {k: z[k] for k in REQUIRED_KEYS}
@@ -560,8 +563,10 @@ def load_demonstrations(
     env_name = z.get(ENV_KEY)
     checked = validate_arrays(arrays, source, obs_dim=obs_dim, action_dims=action_dims)
     if env_name is not None and (env_name.ndim != 0 or env_name.dtype.kind != "U"):
-        raise DemoFormatError(f"{source}: {ENV_KEY!r} must be a single string, got dtype "
-                              f"{env_name.dtype} shape {env_name.shape}")  # fmt: skip
+        raise DemoFormatError(
+            f"{source}: {ENV_KEY!r} must be a single string, got dtype "
+            f"{env_name.dtype} shape {env_name.shape}"
+        )
     return Demonstrations(
         **checked,
         states=validate_states(states, len(checked["obs"]), source) if states else None,
@@ -570,7 +575,10 @@ def load_demonstrations(
 
 
 def render_observations(
-    demos: Demonstrations, env: Any, env_params: Any, source: str = "<demonstrations>",
+    demos: Demonstrations,
+    env: Any,
+    env_params: Any,
+    source: str = "<demonstrations>",
     chunk: int = 256,
 ) -> np.ndarray:
     """The observations of `demos.states` in `env`'s observation mode: float32 (T, *obs_shape).
@@ -589,8 +597,9 @@ def render_observations(
     import jax.numpy as jnp
 
     if demos.states is None:
-        raise DemoFormatError(f"{source}: no recorded states ({STATE_PREFIX}<field> keys) to "
-                              "render observations from")  # fmt: skip
+        raise DemoFormatError(
+            f"{source}: no recorded states ({STATE_PREFIX}<field> keys) to render observations from"
+        )
     inner = getattr(env, "inner", None)  # a wrapper's env (LatentObsEnv), whose states these are
     names = {getattr(env, "name", None), getattr(inner, "name", None)}
     if demos.env_name is not None and demos.env_name not in names:
@@ -627,4 +636,3 @@ def render_observations(
         state = type(template)(**{f: jnp.asarray(c) for f, c in rows.items()})
         out.append(np.asarray(observe(state), np.float32)[:k])
     return np.concatenate(out)
-

@@ -33,7 +33,10 @@ from synjax.envs.river.env import EVENT_LAP, EVENT_NAMES, RiverEnv
 from synjax.envs.river.pilot import PilotConfig, pilot_action
 
 __all__ = [
-    "generate_river_demonstrations", "pilot_lap_stats", "river_of", "river_demo_stats",
+    "generate_river_demonstrations",
+    "pilot_lap_stats",
+    "river_of",
+    "river_demo_stats",
     "rollout_pilot",
 ]
 
@@ -77,12 +80,20 @@ def rollout_pilot(
             act = pilot_action(k_act, state, river, env_params, config)
             obs2, state2, rew, terminated, info = env.step_env(k_env, state, act, env_params)
             done = terminated | (state2.time >= env_params.max_steps_in_episode)
-            row = {"obs": obs, "act": act, "rew": rew, "done": done, "alive": alive,
-                   "event": info["event"], "time": state.time}
+            row = {
+                "obs": obs,
+                "act": act,
+                "rew": rew,
+                "done": done,
+                "alive": alive,
+                "event": info["event"],
+                "time": state.time,
+            }
             return (obs2, state2, alive & ~done), row
 
-        _, rows = jax.lax.scan(body, (obs, state, jnp.bool_(True)),
-                               jax.random.split(k_steps, traj_len))
+        _, rows = jax.lax.scan(
+            body, (obs, state, jnp.bool_(True)), jax.random.split(k_steps, traj_len)
+        )
         return rows
 
     return jax.vmap(episode)(jax.random.split(key, n_traj))
@@ -163,11 +174,18 @@ def river_demo_stats(demos: Demonstrations, events: np.ndarray | None = None) ->
     return out
 
 
-def pilot_lap_stats(key: jax.Array, env: RiverEnv, env_params: Any, config: PilotConfig,
-                    n_episodes: int) -> dict:
+def pilot_lap_stats(
+    key: jax.Array, env: RiverEnv, env_params: Any, config: PilotConfig, n_episodes: int
+) -> dict:
     """Whole pilot episodes (up to `max_steps_in_episode`): laps, failures by event, returns."""
-    r = rollout_pilot(key, env, env_params, config, n_traj=int(n_episodes),
-                      traj_len=int(env_params.max_steps_in_episode))
+    r = rollout_pilot(
+        key,
+        env,
+        env_params,
+        config,
+        n_traj=int(n_episodes),
+        traj_len=int(env_params.max_steps_in_episode),
+    )
     alive = np.asarray(r["alive"])
     ret = (np.asarray(r["rew"]) * alive).sum(axis=1)
     steps = alive.sum(axis=1)
@@ -179,8 +197,11 @@ def pilot_lap_stats(key: jax.Array, env: RiverEnv, env_params: Any, config: Pilo
     return {
         "episodes": int(n_episodes),
         "laps": int((event == EVENT_LAP).sum()),
-        "failures": {EVENT_NAMES[e]: int((event == e).sum()) for e in np.unique(event)
-                     if e not in (-1, EVENT_LAP)},
+        "failures": {
+            EVENT_NAMES[e]: int((event == e).sum())
+            for e in np.unique(event)
+            if e not in (-1, EVENT_LAP)
+        },
         "truncated": int((event == -1).sum() + ((event == 0) & ended).sum()),
         "mean_return": float(ret.mean()),
         "mean_steps": float(steps.mean()),
@@ -221,11 +242,14 @@ def main(argv: list[str] | None = None) -> None:
     key = jax.random.PRNGKey(a.seed)
     report: dict[str, Any] = {"env_id": a.env_id, "obs_mode": a.obs_mode, "seed": a.seed}
     if a.laps:
-        for name, cfg in (("mistakes", PilotConfig()),
-                          ("no_mistakes", PilotConfig(p_wrong_key=0.0, p_two_keys=0.0))):
+        for name, cfg in (
+            ("mistakes", PilotConfig()),
+            ("no_mistakes", PilotConfig(p_wrong_key=0.0, p_two_keys=0.0)),
+        ):
             t = time.time()
-            report[f"laps_{name}"] = pilot_lap_stats(jax.random.fold_in(key, 1), env, params,
-                                                     cfg, a.laps)
+            report[f"laps_{name}"] = pilot_lap_stats(
+                jax.random.fold_in(key, 1), env, params, cfg, a.laps
+            )
             report[f"laps_{name}"]["seconds"] = round(time.time() - t, 1)
     t = time.time()
     demos = generate_river_demonstrations(key, env, params, a.n_traj, a.traj_len)

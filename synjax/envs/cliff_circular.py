@@ -212,8 +212,12 @@ class CliffCircular(environment.Environment[EnvState, EnvParams]):
         _, state_re = self.reset_env(key, params)
         state = jax.tree.map(lambda x, y: jax.lax.select(done, x, y), state_re, state_st)
         obs = self.get_obs(state, params)  # one window per step; obs_st only if info is read
-        info = {**info, "terminated": terminated, "truncated": truncated,
-                "final_observation": obs_st}  # fmt: skip
+        info = {
+            **info,
+            "terminated": terminated,
+            "truncated": truncated,
+            "final_observation": obs_st,
+        }
         return obs, state, reward, terminated, truncated, info
 
     def step_env(
@@ -249,8 +253,9 @@ class CliffCircular(environment.Environment[EnvState, EnvParams]):
         return (base | extra).astype(jnp.float32)
 
     def is_terminated(self, state: EnvState, params: EnvParams) -> jax.Array:
-        return jnp.logical_or(_is_cliff(state.pos[0] * GRID + state.pos[1], state.extra),
-                              state.visited.all())  # fmt: skip
+        return jnp.logical_or(
+            _is_cliff(state.pos[0] * GRID + state.pos[1], state.extra), state.visited.all()
+        )
 
 
 # The base cliff map with one more cell, N_CELLS, that reads as cliff (off the grid).
@@ -325,6 +330,7 @@ def make_state(pos, extra=(), visited=(), time: int = 0, n_extra_cliffs: int = 2
         visited=jnp.asarray(vis),
         time=jnp.int32(time),
     )
+
 
 # ---------------------------------------------------------------------------------------------
 # Rendering (host side, for humans and figures)
@@ -413,7 +419,6 @@ def make_cliff_circular(**overrides: Any) -> tuple[CliffCircular, EnvParams]:
             f"n_extra_cliffs must be in [0, {N_WALKABLE - 1}], got {params.n_extra_cliffs}"
         )
     return CliffCircular(), params
-
 
 
 def frame_fn(env: CliffCircular, params: EnvParams):

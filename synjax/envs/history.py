@@ -44,7 +44,9 @@ class HistoryState:
 
     inner: Any
     past_obs: jax.Array  # (k - 1, *obs_shape) the observations before the current one, oldest first
-    current_obs: jax.Array  # (*obs_shape,) the inner observation of `inner` (a cache, see module doc)
+    current_obs: (
+        jax.Array
+    )  # (*obs_shape,) the inner observation of `inner` (a cache, see module doc)
     past_actions: jax.Array  # (m, A) float32 one-hot of the last m actions, oldest first
 
     @property
@@ -59,13 +61,17 @@ def action_dims_of_space(space: Any) -> tuple[int, ...]:
         return tuple(space.nvec)
     if isinstance(space, spaces.Discrete):
         return (int(space.n),)
-    raise TypeError(f"observation history needs a Discrete or MultiDiscrete action space, got {space}")
+    raise TypeError(
+        f"observation history needs a Discrete or MultiDiscrete action space, got {space}"
+    )
 
 
 def one_hot_actions(action: jax.Array, action_dims: Sequence[int]) -> jax.Array:
     """`(..., A)` float32: one one-hot block per branch of `action` `(..., n_branches)`."""
     action = jnp.asarray(action)
-    blocks = [jax.nn.one_hot(action[..., i], n, dtype=jnp.float32) for i, n in enumerate(action_dims)]
+    blocks = [
+        jax.nn.one_hot(action[..., i], n, dtype=jnp.float32) for i, n in enumerate(action_dims)
+    ]
     return jnp.concatenate(blocks, axis=-1)
 
 
@@ -91,8 +97,10 @@ class HistoryWrapper(environment.Environment):
         self.inner_shape = tuple(space.shape)
         self.image = len(self.inner_shape) == 3
         if len(self.inner_shape) not in (1, 3):
-            raise ValueError(f"observation history needs vector (D,) or image (H, W, C) "
-                             f"observations, got shape {self.inner_shape}")  # fmt: skip
+            raise ValueError(
+                f"observation history needs vector (D,) or image (H, W, C) "
+                f"observations, got shape {self.inner_shape}"
+            )
         self.obs_dtype = jnp.dtype(space.dtype)
         self.plane_on = 255 if self.obs_dtype == jnp.uint8 else 1
         self._space = space
@@ -115,15 +123,21 @@ class HistoryWrapper(environment.Environment):
 
     def observation_space(self, params: Any = None) -> spaces.Box:
         a = sum(self.action_dims) * self.action_k
-        low, high = np.broadcast_to(np.asarray(self._space.low), self.inner_shape), np.broadcast_to(
-            np.asarray(self._space.high), self.inner_shape)  # fmt: skip
+        low, high = (
+            np.broadcast_to(np.asarray(self._space.low), self.inner_shape),
+            np.broadcast_to(np.asarray(self._space.high), self.inner_shape),
+        )
         axis = -1
         zeros = np.zeros(self.inner_shape[:-1] + (a,)) if self.image else np.zeros((a,))
         ones = np.full_like(zeros, self.plane_on)
         low = np.concatenate([low] * self.obs_k + [zeros], axis=axis)
         high = np.concatenate([high] * self.obs_k + [ones], axis=axis)
-        return spaces.Box(jnp.asarray(low, self.obs_dtype), jnp.asarray(high, self.obs_dtype),
-                          low.shape, self.obs_dtype)  # fmt: skip
+        return spaces.Box(
+            jnp.asarray(low, self.obs_dtype),
+            jnp.asarray(high, self.obs_dtype),
+            low.shape,
+            self.obs_dtype,
+        )
 
     def is_truncated(self, state: HistoryState, params: Any) -> jax.Array:
         return self.inner.is_truncated(state.inner, params)
@@ -134,7 +148,9 @@ class HistoryWrapper(environment.Environment):
     def get_obs(self, state: HistoryState, params: Any = None, key: Any = None) -> jax.Array:
         """The stacked observation of `state` (observes the inner state afresh)."""
         params = self.default_params if params is None else params
-        return self._stack(state.past_obs, self.inner.get_obs(state.inner, params), state.past_actions)
+        return self._stack(
+            state.past_obs, self.inner.get_obs(state.inner, params), state.past_actions
+        )
 
     def reset_env(self, key: jax.Array, params: Any) -> tuple[jax.Array, HistoryState]:
         obs, inner = self.inner.reset_env(key, params)
@@ -158,19 +174,25 @@ class HistoryWrapper(environment.Environment):
             past_actions=jnp.zeros((self.action_k, a), jnp.float32),
         )
 
-    def _advance(self, state: HistoryState, inner: Any, obs: jax.Array, action: jax.Array) -> HistoryState:
+    def _advance(
+        self, state: HistoryState, inner: Any, obs: jax.Array, action: jax.Array
+    ) -> HistoryState:
         """The state after `action` led to `inner` (observed as `obs`)."""
         past_obs = jnp.concatenate([state.past_obs, state.current_obs[None]])[1:]
         hot = one_hot_actions(jnp.reshape(action, (len(self.action_dims),)), self.action_dims)[None]
         past_actions = jnp.concatenate([state.past_actions, hot])[1:]
-        return HistoryState(inner=inner, past_obs=past_obs, current_obs=obs, past_actions=past_actions)
+        return HistoryState(
+            inner=inner, past_obs=past_obs, current_obs=obs, past_actions=past_actions
+        )
 
     def _stack(self, past_obs: jax.Array, obs: jax.Array, past_actions: jax.Array) -> jax.Array:
         frames = jnp.concatenate([past_obs, obs[None]]).astype(self.obs_dtype)  # (k, *shape)
         if self.image:
             h, w, _ = self.inner_shape
             frames = jnp.moveaxis(frames, 0, 2).reshape(h, w, -1)  # oldest frame's channels first
-            planes = jnp.broadcast_to(past_actions.reshape(-1) * self.plane_on, (h, w, past_actions.size))
+            planes = jnp.broadcast_to(
+                past_actions.reshape(-1) * self.plane_on, (h, w, past_actions.size)
+            )
             return jnp.concatenate([frames, planes.astype(self.obs_dtype)], axis=-1)
         acts = (past_actions.reshape(-1) * self.plane_on).astype(self.obs_dtype)
         return jnp.concatenate([frames.reshape(-1), acts])
@@ -196,7 +218,14 @@ class LazyHistoryWrapper(HistoryWrapper):
         # The final state: its history advanced, its own inner state (observed by get_obs).
         final = stepped.replace(inner=info["final_state"])
         info = {**info, "final_state": final}
-        return self._stack(new.past_obs, obs, new.past_actions), new, reward, terminated, truncated, info
+        return (
+            self._stack(new.past_obs, obs, new.past_actions),
+            new,
+            reward,
+            terminated,
+            truncated,
+            info,
+        )
 
 
 def with_history(env: Any, params: Any, obs_k: int = 1, action_k: int = 0) -> Any:

@@ -37,8 +37,14 @@ _ORBAX_STEP_FILES = frozenset(
 )
 # Fields a checkpoint's record of its settings and a resumed run's config.json may differ in:
 # what a resume may change, and where the run and its processes live.
-_UNRECORDED = (*RESUME_CHANGEABLE, "run_dir", "distributed", "coordinator_address",
-               "num_processes", "process_id")  # fmt: skip
+_UNRECORDED = (
+    *RESUME_CHANGEABLE,
+    "run_dir",
+    "distributed",
+    "coordinator_address",
+    "num_processes",
+    "process_id",
+)
 
 
 def check_checkpoint_folder(directory: Path) -> None:
@@ -172,7 +178,9 @@ def _abstract(init_fn, keys: jax.Array, hp: Hyperparams, sharding: NamedSharding
     count restores here too."""
     abstract = jax.eval_shape(init_fn, keys, hp)
     sharding = sharding or SingleDeviceSharding(jax.devices()[0])
-    return jax.tree.map(lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding), abstract)
+    return jax.tree.map(
+        lambda a: jax.ShapeDtypeStruct(a.shape, a.dtype, sharding=sharding), abstract
+    )
 
 
 def settings_record(configs: dict[str, TrainConfig]) -> dict[str, Any]:
@@ -197,8 +205,10 @@ def check_recorded_settings(ckpt: _Checkpointer, configs: dict[str, TrainConfig]
         for name, config in configs.items():
             then = recorded.get(name)
             if then is None:
-                raise ValueError(f"{where}: configuration {name!r} is not among those the "
-                                 f"checkpoint after {step} updates was trained with")  # fmt: skip
+                raise ValueError(
+                    f"{where}: configuration {name!r} is not among those the "
+                    f"checkpoint after {step} updates was trained with"
+                )
             now = json.loads(config.to_json())
             for field in sorted(set(now) | set(then)):
                 if field in _UNRECORDED or now.get(field) == then.get(field):
@@ -210,9 +220,12 @@ def check_recorded_settings(ckpt: _Checkpointer, configs: dict[str, TrainConfig]
                     f"its settings: put {then.get(field)!r} back, or start a new run"
                 )
     if unrecorded:
-        print(f"warning: {run_dir}: the checkpoints after {unrecorded} updates record no "
-              f"settings (written by an older synjax); {where.name} is taken as it is",
-              file=sys.stderr, flush=True)  # fmt: skip
+        print(
+            f"warning: {run_dir}: the checkpoints after {unrecorded} updates record no "
+            f"settings (written by an older synjax); {where.name} is taken as it is",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def _restore_newest(ckpt, run_dir: Path, *, init_fn, keys, hp, sharding, lanes: _Lanes):
@@ -222,14 +235,26 @@ def _restore_newest(ckpt, run_dir: Path, *, init_fn, keys, hp, sharding, lanes: 
     failed: list[tuple[int, str]] = []
     for step in sorted(ckpt.steps(), reverse=True):
         try:
-            carry = _restore(ckpt, step, init_fn=init_fn, keys=keys, hp=hp, sharding=sharding,
-                             lanes=lanes, stored=ckpt.lanes(step))  # fmt: skip
+            carry = _restore(
+                ckpt,
+                step,
+                init_fn=init_fn,
+                keys=keys,
+                hp=hp,
+                sharding=sharding,
+                lanes=lanes,
+                stored=ckpt.lanes(step),
+            )
         except Exception as e:  # orbax, tensorstore and zarr each raise their own kinds
             first = str(e).strip().splitlines()
             reason = type(e).__name__ + (f": {first[0][:200]}" if first else "")
             failed.append((step, reason))
-            print(f"warning: {run_dir}: the checkpoint after {step} updates does not restore "
-                  f"({reason}); trying the one before it", file=sys.stderr, flush=True)  # fmt: skip
+            print(
+                f"warning: {run_dir}: the checkpoint after {step} updates does not restore "
+                f"({reason}); trying the one before it",
+                file=sys.stderr,
+                flush=True,
+            )
             continue
         for bad, _ in failed:  # deleted, so that the run can write those steps again
             ckpt.delete(bad)
@@ -277,7 +302,9 @@ def load_sweep_checkpoint(
 
 def _load_carry(run_dir: Path, configs: dict[str, TrainConfig], updates: int | None):
     if not (run_dir / "checkpoints").is_dir():
-        raise ValueError(f"{run_dir}: no checkpoints/ directory (was it run with checkpoint=False?)")
+        raise ValueError(
+            f"{run_dir}: no checkpoints/ directory (was it run with checkpoint=False?)"
+        )
     ckpt = _Checkpointer(run_dir / "checkpoints")
     try:
         steps = ckpt.steps()
@@ -285,7 +312,7 @@ def _load_carry(run_dir: Path, configs: dict[str, TrainConfig], updates: int | N
         if updates is None or updates not in steps:
             raise ValueError(
                 f"{run_dir}: no checkpoint after {updates} updates (have: {sorted(steps)})"
-            )  # fmt: skip
+            )
         trainer, keys, hp, lanes = program_inputs(configs, n_padded=ckpt.lanes())
         init_fn = jax.vmap(trainer.init)
         carry = ckpt.restore(updates, _abstract(init_fn, keys, hp, None))

@@ -50,7 +50,9 @@ PATIENT_COLLECTIVES = {
 def make_collectives_patient() -> None:
     """Add `PATIENT_COLLECTIVES` to XLA_FLAGS (before the backend starts), where not set."""
     flags = os.environ.get("XLA_FLAGS", "")
-    extra = [f"--{name}={value}" for name, value in PATIENT_COLLECTIVES.items() if name not in flags]
+    extra = [
+        f"--{name}={value}" for name, value in PATIENT_COLLECTIVES.items() if name not in flags
+    ]
     if extra:
         os.environ["XLA_FLAGS"] = " ".join([flags, *extra]).strip()
 
@@ -88,13 +90,13 @@ def configure_cpu_devices(n_lanes: int, requested: int = 0) -> int:
             raise RuntimeError(
                 f"devices = {requested} requested, but the JAX backend has already started with "
                 f"{have} device(s); choose the device count before anything runs JAX"
-            )  # fmt: skip
+            )
         if n > have and jax.default_backend() == "cpu":
             warnings.warn(
                 f"{n_lanes} lanes could use {n} CPU devices, but the JAX backend has already "
                 f"started with {have}: something ran JAX before configure_cpu_devices",
                 stacklevel=2,
-            )  # fmt: skip
+            )
         return 1
     if n > 1:
         jax.config.update("jax_num_cpu_devices", n)

@@ -63,8 +63,9 @@ def lane_block_map(sharding: NamedSharding | None):
     if sharding is None:
         return None
     spec = sharding.spec
-    return lambda f: jax.shard_map(f, mesh=sharding.mesh, in_specs=spec, out_specs=spec,
-                                   check_vma=False)  # fmt: skip
+    return lambda f: jax.shard_map(
+        f, mesh=sharding.mesh, in_specs=spec, out_specs=spec, check_vma=False
+    )
 
 
 def padded_lanes(n_lanes: int, devices: int | None = None) -> int:
@@ -101,8 +102,13 @@ class _Lanes:
         counts = [c.n_seeds for c in configs.values()]
         starts = list(np.cumsum([0] + counts[:-1]))
         n_real = sum(counts)
-        return cls(list(configs), list(configs.values()), [int(x) for x in starts], n_real,
-                   padded_lanes(n_real) if n_padded is None else n_padded)  # fmt: skip
+        return cls(
+            list(configs),
+            list(configs.values()),
+            [int(x) for x in starts],
+            n_real,
+            padded_lanes(n_real) if n_padded is None else n_padded,
+        )
 
     def part(self, i: int) -> slice:
         return slice(self.starts[i], self.starts[i] + self.configs[i].n_seeds)
@@ -116,9 +122,10 @@ class _Lanes:
 
 
 def program_inputs(
-    configs: dict[str, TrainConfig], hparams: Hyperparams | None = None,
+    configs: dict[str, TrainConfig],
+    hparams: Hyperparams | None = None,
     n_padded: int | None = None,
-):  # fmt: skip
+):
     """The trainer serving every configuration, the lane keys `(lanes, 2)` and hyperparameters
     (leading lane axis; padded to a multiple of the device count), and the lane layout.
 
@@ -132,8 +139,10 @@ def program_inputs(
     if hparams is not None:
         hp = hparams.broadcast(base.n_seeds)
     else:
-        hp = jax.tree.map(lambda *x: jnp.concatenate(x),
-                          *[c.hyperparams().broadcast(c.n_seeds) for c in lanes.configs])  # fmt: skip
+        hp = jax.tree.map(
+            lambda *x: jnp.concatenate(x),
+            *[c.hyperparams().broadcast(c.n_seeds) for c in lanes.configs],
+        )
     return trainer, lanes.pad(keys), lanes.pad(hp), lanes
 
 
@@ -144,8 +153,10 @@ def expert_sources(keys: Any, hp: Hyperparams) -> tuple[int, ...]:
     keys = np.asarray(jax.device_get(keys))
     lr, ent = (np.asarray(jax.device_get(x)) for x in (hp.bc_lr, hp.bc_ent_coef))
     first: dict[bytes, int] = {}
-    return tuple(first.setdefault(keys[i].tobytes() + lr[i].tobytes() + ent[i].tobytes(), i)
-                 for i in range(len(keys)))  # fmt: skip
+    return tuple(
+        first.setdefault(keys[i].tobytes() + lr[i].tobytes() + ent[i].tobytes(), i)
+        for i in range(len(keys))
+    )
 
 
 def init_lanes(
@@ -237,7 +248,9 @@ def balanced_order(
 
     def most(order):
         lanes = LaneValues.of([configs[n] for n in order], n_lanes)
-        return lanes.retrain_bound(n_lanes, n_lanes // devices) if lanes.retrains_some_lanes() else 0
+        return (
+            lanes.retrain_bound(n_lanes, n_lanes // devices) if lanes.retrains_some_lanes() else 0
+        )
 
     best = min(itertools.permutations(configs), key=most)  # the first of the fewest
     return {n: configs[n] for n in best}

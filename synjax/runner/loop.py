@@ -146,9 +146,13 @@ def run_sweep(
 
 
 def _train(
-    configs: dict[str, TrainConfig], run_dir: Path, resume: bool, write: bool,
-    hparams: Hyperparams | None, sweep: bool,
-) -> SweepResult:  # fmt: skip
+    configs: dict[str, TrainConfig],
+    run_dir: Path,
+    resume: bool,
+    write: bool,
+    hparams: Hyperparams | None,
+    sweep: bool,
+) -> SweepResult:
     """The loop behind `run` and `run_sweep`: one program for every lane of `configs`. The
     process that writes the run directory claims it for the whole run (`synjax.run_lock`),
     once the program is built: a configuration refused on the way leaves no directory."""
@@ -202,9 +206,13 @@ class _State:
 
 
 def _train_claimed(
-    prog: _Program, configs: dict[str, TrainConfig], run_dir: Path, resume: bool, write: bool,
+    prog: _Program,
+    configs: dict[str, TrainConfig],
+    run_dir: Path,
+    resume: bool,
+    write: bool,
     sweep: bool,
-) -> SweepResult:  # fmt: skip
+) -> SweepResult:
     t_start = time.time()
     if resume and jax.process_count() > 1:  # only process 0 has the checkpoints
         raise ValueError("resuming runs in one process (without jax.distributed)")
@@ -225,8 +233,16 @@ def _train_claimed(
         bar = _progress(base, prog.lanes, base.n_updates, state.done)
     trained = state.done < base.n_updates
     try:
-        compile_s = _run_chunks(prog, state, files=files, write=write, ckpt=ckpt,
-                                gather_carry=gather_carry, spent=spent, bar=bar)  # fmt: skip
+        compile_s = _run_chunks(
+            prog,
+            state,
+            files=files,
+            write=write,
+            ckpt=ckpt,
+            gather_carry=gather_carry,
+            spent=spent,
+            bar=bar,
+        )
     except KeyboardInterrupt:  # Ctrl-C, or SIGTERM in the CLI: the files as at a checkpoint
         kept = ckpt.confirmed if ckpt is not None else None
         if write:
@@ -236,8 +252,16 @@ def _train_claimed(
     # A finished run that is only reloaded keeps its total: the reload trained nothing.
     wall_total = None if before is None else before + (wall if trained else 0.0)
     try:
-        return _finish(prog, state, configs, files, write=write, wall=wall,
-                       wall_total=wall_total, compile_s=compile_s)  # fmt: skip
+        return _finish(
+            prog,
+            state,
+            configs,
+            files,
+            write=write,
+            wall=wall,
+            wall_total=wall_total,
+            compile_s=compile_s,
+        )
     except OSError as e:
         raise RunWriteError(
             f"{files.root}: cannot write the results ({why_not_written(e)}: {e.filename}); "
@@ -247,9 +271,16 @@ def _train_claimed(
 
 
 def _run_chunks(
-    prog: _Program, state: _State, *, files: _RunFiles, write: bool, ckpt: _Checkpointer | None,
-    gather_carry: bool, spent: Callable[[], float | None], bar,
-) -> float | None:  # fmt: skip
+    prog: _Program,
+    state: _State,
+    *,
+    files: _RunFiles,
+    write: bool,
+    ckpt: _Checkpointer | None,
+    gather_carry: bool,
+    spent: Callable[[], float | None],
+    bar,
+) -> float | None:
     """Compile the chunk program and run the chunks left (`_chunk`); the compile's seconds (None
     when nothing was left to train). A failed write is a `RunWriteError` (`_not_written`)."""
     compile_s = None
@@ -257,8 +288,17 @@ def _run_chunks(
         if state.done < prog.base.n_updates:  # compiled apart: the chunks' times are training's
             compiled, compile_s = _compile(prog.chunk_fn, state.carry, prog.hp)
         while state.done < prog.base.n_updates:
-            _chunk(prog, state, compiled, files=files, write=write, ckpt=ckpt,
-                   gather_carry=gather_carry, spent=spent, bar=bar)  # fmt: skip
+            _chunk(
+                prog,
+                state,
+                compiled,
+                files=files,
+                write=write,
+                ckpt=ckpt,
+                gather_carry=gather_carry,
+                spent=spent,
+                bar=bar,
+            )
         if ckpt is not None:
             with _interrupts_held():
                 ckpt.wait()  # the last checkpoint is whole before the run counts as done
@@ -284,10 +324,14 @@ class RunInterrupted(KeyboardInterrupt):
         if self.run_dir is None:
             return "interrupted (nothing was written)"
         if self.kept is None:
-            return (f"interrupted before the first checkpoint: {self.run_dir} holds no training "
-                    "to resume; run it again to start over")  # fmt: skip
-        return (f"interrupted: {self.run_dir} is as at its checkpoint after {self.kept} of "
-                f"{self.n_updates} updates; --resume {self.run_dir} continues it exactly")
+            return (
+                f"interrupted before the first checkpoint: {self.run_dir} holds no training "
+                "to resume; run it again to start over"
+            )
+        return (
+            f"interrupted: {self.run_dir} is as at its checkpoint after {self.kept} of "
+            f"{self.n_updates} updates; --resume {self.run_dir} continues it exactly"
+        )
 
 
 def _not_written(e: Exception, state: _State, files: _RunFiles, ckpt) -> RunWriteError:
@@ -303,8 +347,11 @@ def _not_written(e: Exception, state: _State, files: _RunFiles, ckpt) -> RunWrit
         what = f"the checkpoint after {e.step} updates (about {_mib(state.carry)} MiB)"
     else:
         what = getattr(cause, "filename", None) or "the run's files"
-    where = (f"its checkpoint after {kept} updates" if kept is not None
-             else "its start (no checkpoint was written)")  # fmt: skip
+    where = (
+        f"its checkpoint after {kept} updates"
+        if kept is not None
+        else "its start (no checkpoint was written)"
+    )
     then = f"--resume {files.root}" if kept is not None else "run it again"
     free = shutil.disk_usage(files.root).free if files.root.exists() else None
     room = f", {free / 2**20:.1f} MiB free" if free is not None and disk_full(cause) else ""
@@ -343,9 +390,14 @@ def _program(configs: dict[str, TrainConfig], hparams: Hyperparams | None) -> _P
 
 
 def _start(
-    prog: _Program, configs: dict[str, TrainConfig], files: _RunFiles,
-    ckpt: _Checkpointer | None, *, resume: bool, write: bool,
-) -> _State:  # fmt: skip
+    prog: _Program,
+    configs: dict[str, TrainConfig],
+    files: _RunFiles,
+    ckpt: _Checkpointer | None,
+    *,
+    resume: bool,
+    write: bool,
+) -> _State:
     """Where a sitting starts. A fresh run writes its directory's static files (`write`) and
     starts from the initial carry; a resumed one continues from its newest checkpoint that
     restores, its files cut back to that checkpoint, with the metrics they hold up to it."""
@@ -363,20 +415,31 @@ def _start(
     if ckpt is None:
         raise ValueError(f"{files.root}: no checkpoint to resume from (checkpoint=False)")
     if ckpt.latest() is None:  # stopped before its first checkpoint: continuing is starting
-        print(f"warning: {files.root}: no checkpoint yet (the run stopped before its first); "
-              "training it from the start", file=sys.stderr, flush=True)  # fmt: skip
+        print(
+            f"warning: {files.root}: no checkpoint yet (the run stopped before its first); "
+            "training it from the start",
+            file=sys.stderr,
+            flush=True,
+        )
         files.resume_at(configs, 0)
         files.roll_back({p: None for p in files.csvs})  # its rows of updates no checkpoint has
         return _State(prog.init_fn(prog.keys, prog.hp), 0, [], sizes={None: files.sizes()})
     check_recorded_settings(ckpt, configs, files.root)
-    done, carry = _restore_newest(ckpt, files.root, init_fn=prog.init_fn, keys=prog.keys,
-                                  hp=prog.hp, sharding=prog.sharding, lanes=prog.lanes)  # fmt: skip
+    done, carry = _restore_newest(
+        ckpt,
+        files.root,
+        init_fn=prog.init_fn,
+        keys=prog.keys,
+        hp=prog.hp,
+        sharding=prog.sharding,
+        lanes=prog.lanes,
+    )
     base = prog.base
     if done > base.n_updates:
         raise ValueError(
             f"config.total_steps = {base.total_steps}: expected at least the {done} "
             f"updates ({done * base.rollout_steps} steps) {files.root} has done"
-        )  # fmt: skip
+        )
     metrics = jax.eval_shape(prog.chunk_fn, carry, prog.hp, jnp.int32(0))[1]
     files.check_metrics(done, [c.n_seeds for c in prog.lanes.configs], list(metrics))
     files.resume_at(configs, done)  # a checkpoint is only there when the run directory is written
@@ -403,15 +466,25 @@ def _compile(chunk_fn, carry: Any, hp: Hyperparams):
     """`(compiled chunk program, seconds)`: `chunk_fn` compiled for carries shaped and placed
     like `carry` (which may still be computing: only its shapes and shardings are read)."""
     t0 = time.time()
-    like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), carry)
+    like = jax.tree.map(
+        lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), carry
+    )
     compiled = chunk_fn.lower(like, hp, jnp.int32(0)).compile()
     return compiled, time.time() - t0
 
 
 def _chunk(
-    prog: _Program, state: _State, compiled, *, files: _RunFiles, write: bool,
-    ckpt: _Checkpointer | None, gather_carry: bool, spent: Callable[[], float | None], bar,
-) -> None:  # fmt: skip
+    prog: _Program,
+    state: _State,
+    compiled,
+    *,
+    files: _RunFiles,
+    write: bool,
+    ckpt: _Checkpointer | None,
+    gather_carry: bool,
+    spent: Callable[[], float | None],
+    bar,
+) -> None:
     """One chunk of updates: run, gather its metrics to the host, append them to the csvs
     (when this process `write`s), stop or warn on a seed gone non-finite, checkpoint the carry
     with the wall time spent so far, and advance the progress bar."""
@@ -424,17 +497,33 @@ def _chunk(
     state.timed += n
     state.metrics.append(m)
     with _interrupts_held():  # the files and the checkpoint move on together, or not at all
-        _record_chunk(prog, state, m, n, files=files, write=write, ckpt=ckpt,
-                      gather_carry=gather_carry, spent=spent)  # fmt: skip
+        _record_chunk(
+            prog,
+            state,
+            m,
+            n,
+            files=files,
+            write=write,
+            ckpt=ckpt,
+            gather_carry=gather_carry,
+            spent=spent,
+        )
     if bar is not None:
         _advance(bar, base, lanes, n, m, state.train_s, state.timed)
 
 
 def _record_chunk(
-    prog: _Program, state: _State, m: dict[str, np.ndarray], n: int, *, files: _RunFiles,
-    write: bool, ckpt: _Checkpointer | None, gather_carry: bool,
+    prog: _Program,
+    state: _State,
+    m: dict[str, np.ndarray],
+    n: int,
+    *,
+    files: _RunFiles,
+    write: bool,
+    ckpt: _Checkpointer | None,
+    gather_carry: bool,
     spent: Callable[[], float | None],
-) -> None:  # fmt: skip
+) -> None:
     """A chunk's metrics appended, its non-finite lanes reported, its checkpoint started."""
     base, lanes = prog.base, prog.lanes
     if write:
@@ -444,8 +533,11 @@ def _record_chunk(
         kept = ckpt.latest() if ckpt is not None else None
         raise NonFiniteRun(
             f"{gone[0]}; the run stops here (--on-nonfinite warn goes on), "
-            + (f"its last finite checkpoint is after {kept} updates in {files.root}"
-               if kept is not None else "with no finite checkpoint")  # fmt: skip
+            + (
+                f"its last finite checkpoint is after {kept} updates in {files.root}"
+                if kept is not None
+                else "with no finite checkpoint"
+            )
         )
     for line in gone:
         print(f"warning: {line}", file=sys.stderr, flush=True)
@@ -483,9 +575,16 @@ def _interrupts_held():
 
 
 def _finish(
-    prog: _Program, state: _State, configs: dict[str, TrainConfig], files: _RunFiles, *,
-    write: bool, wall: float, wall_total: float | None, compile_s: float | None,
-) -> SweepResult:  # fmt: skip
+    prog: _Program,
+    state: _State,
+    configs: dict[str, TrainConfig],
+    files: _RunFiles,
+    *,
+    write: bool,
+    wall: float,
+    wall_total: float | None,
+    compile_s: float | None,
+) -> SweepResult:
     """Each configuration's results (its metrics, carry and summary; when this process
     `write`s, also its `summary.json` and `curves.png`) and the program's summary."""
     lanes, base = prog.lanes, prog.base
@@ -500,10 +599,22 @@ def _finish(
         summary = _summary(c, mine, wall, share, wall_total, compile_s)
         if write:
             files.write_results(i, c, summary, mine)
-        runs[name] = RunResult(files.dirs[i] if write else None, c, mine,
-                               jax.tree.map(lambda x, part=part: x[part], host_carry), summary)  # fmt: skip
-    program = _program_summary(configs, lanes=lanes.n_real, padded_lanes=lanes.n_padded, wall=wall,
-                               wall_total=wall_total, compile_s=compile_s, steps_per_s=rate)  # fmt: skip
+        runs[name] = RunResult(
+            files.dirs[i] if write else None,
+            c,
+            mine,
+            jax.tree.map(lambda x, part=part: x[part], host_carry),
+            summary,
+        )
+    program = _program_summary(
+        configs,
+        lanes=lanes.n_real,
+        padded_lanes=lanes.n_padded,
+        wall=wall,
+        wall_total=wall_total,
+        compile_s=compile_s,
+        steps_per_s=rate,
+    )
     if write:
         files.write_program_summary(program)
     return SweepResult(files.root if write else None, runs, program)

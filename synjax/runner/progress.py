@@ -15,8 +15,11 @@ from synjax.runner.lanes import _Lanes
 
 def _progress(config: TrainConfig, lanes: _Lanes, total: int, done: int):
     """A bar over the env steps of one lane (each seed of each configuration takes as many)."""
-    what = (f"{config.method} x{config.n_seeds}" if len(lanes.names) == 1
-            else f"{len(lanes.names)} configs, {lanes.n_real} lanes")  # fmt: skip
+    what = (
+        f"{config.method} x{config.n_seeds}"
+        if len(lanes.names) == 1
+        else f"{len(lanes.names)} configs, {lanes.n_real} lanes"
+    )
     return tqdm(
         total=total * config.rollout_steps,
         initial=done * config.rollout_steps,
@@ -30,9 +33,14 @@ def _progress(config: TrainConfig, lanes: _Lanes, total: int, done: int):
 
 
 def _advance(
-    bar, config: TrainConfig, lanes: _Lanes, n: int, m: dict[str, np.ndarray], train_s: float,
+    bar,
+    config: TrainConfig,
+    lanes: _Lanes,
+    n: int,
+    m: dict[str, np.ndarray],
+    train_s: float,
     timed: int,
-) -> None:  # fmt: skip
+) -> None:
     ret = m["mean_return"][:, -1]
     post = {"return": f"{np.nanmean(ret):.2f}" if not np.all(np.isnan(ret)) else "-"}
     ev = m.get("eval_return")

@@ -14,8 +14,12 @@ import numpy as np
 from synjax.registry import env_row
 from synjax.runner.results import RunResult
 
-METHOD_NAMES = {"ppo": "PPO", "static_bc": "BC (static expert)", "ppo_static_bc": "PPO+StaticBC",
-                "ppo_dynamic_bc": "PPO+DynamicBC"}  # fmt: skip
+METHOD_NAMES = {
+    "ppo": "PPO",
+    "static_bc": "BC (static expert)",
+    "ppo_static_bc": "PPO+StaticBC",
+    "ppo_dynamic_bc": "PPO+DynamicBC",
+}
 
 
 def mean_se(values: Any) -> tuple[float | None, float | None]:
@@ -45,15 +49,19 @@ def run_report(result: RunResult) -> str:
         else:
             demos = f", demonstrations {path}"
     steps = s["env_steps_per_seed"]
-    lines = [f"{METHOD_NAMES.get(c.method, c.method)} on {c.env_id}: {c.n_seeds} seed(s) x "
-             f"{steps:,} env steps{demos}"]  # fmt: skip
+    lines = [
+        f"{METHOD_NAMES.get(c.method, c.method)} on {c.env_id}: {c.n_seeds} seed(s) x "
+        f"{steps:,} env steps{demos}"
+    ]
     rows = [
         ("training return, last 100 episodes", "mean_return_last100"),
-        (f"evaluation, final ({'greedy' if c.eval_greedy else 'sampled'}, {c.n_eval_episodes} episodes)",
-         "final_eval_return"),
+        (
+            f"evaluation, final ({'greedy' if c.eval_greedy else 'sampled'}, {c.n_eval_episodes} episodes)",
+            "final_eval_return",
+        ),
         ("evaluation, best during training", "best_eval_return"),
         ("expert evaluation, final", "final_expert_eval_return"),
-    ]  # fmt: skip
+    ]
     width = max(len(r[0]) for r in rows)
     header = " " * width + "  " + "".join(f"{'seed ' + str(i):>8}" for i in range(c.n_seeds))
     lines.append(header + f"  {'mean ± s.e.':>14}")
@@ -72,8 +80,10 @@ def run_report(result: RunResult) -> str:
     if s.get("compile_s"):
         timing += f" (compile {s['compile_s']:.0f} s)"
     if s.get("steps_per_s"):
-        timing += (f"; {s['steps_per_s']:,.0f} env steps/s over all seeds after compiling, "
-                   f"{len(s['devices'])} device(s)")  # fmt: skip
+        timing += (
+            f"; {s['steps_per_s']:,.0f} env steps/s over all seeds after compiling, "
+            f"{len(s['devices'])} device(s)"
+        )
     lines.append(timing)
     if result.run_dir is not None:
         lines.append(f"curves: {result.run_dir / 'curves.png'}")

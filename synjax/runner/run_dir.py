@@ -132,8 +132,10 @@ def check_run_dir_path(run_dir: Path) -> None:
     """A `RunWriteError` in one line when `run_dir` cannot be a directory (a file is in the
     way); nothing is written."""
     if run_dir.exists() and not run_dir.is_dir():
-        raise RunWriteError(f"run directory {run_dir} is a file: expected a directory, or a path "
-                            "where one can be made")  # fmt: skip
+        raise RunWriteError(
+            f"run directory {run_dir} is a file: expected a directory, or a path "
+            "where one can be made"
+        )
     parent = next((q for q in run_dir.parents if q.exists()), None)
     if parent is not None and not parent.is_dir():
         raise RunWriteError(f"run directory {run_dir}: {parent} is a file, not a directory")
@@ -146,13 +148,18 @@ def make_run_dir(run_dir: Path) -> None:
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
-        raise RunWriteError(f"run directory {run_dir} cannot be made: {why_not_written(e)}") from None
+        raise RunWriteError(
+            f"run directory {run_dir} cannot be made: {why_not_written(e)}"
+        ) from None
 
 
 def not_writable(run_dir: Path, resume: bool, e: OSError) -> RunWriteError:
     """The line for a run directory that cannot be written into."""
-    then = ("a resumed run writes its checkpoints and metrics there: make it writable"
-            if resume else "choose another --run-dir")  # fmt: skip
+    then = (
+        "a resumed run writes its checkpoints and metrics there: make it writable"
+        if resume
+        else "choose another --run-dir"
+    )
     return RunWriteError(f"run directory {run_dir} is not writable ({why_not_written(e)}): {then}")
 
 
@@ -244,12 +251,17 @@ def default_run_dir(config: TrainConfig, what: str | None = None) -> Path:
 
 
 def _summary(
-    config: TrainConfig, metrics: dict[str, np.ndarray], wall: float, steps_per_s: float | None,
-    wall_total: float | None, compile_s: float | None,
-) -> dict[str, Any]:  # fmt: skip
+    config: TrainConfig,
+    metrics: dict[str, np.ndarray],
+    wall: float,
+    steps_per_s: float | None,
+    wall_total: float | None,
+    compile_s: float | None,
+) -> dict[str, Any]:
     per_seed = []
     steps = config.n_updates * config.rollout_steps
     for s in range(config.n_seeds):
+
         def last(name, s=s):
             v = metrics.get(name)
             if v is None:
@@ -263,15 +275,17 @@ def _summary(
                 return None
             return float(np.nanmax(v[s]))
 
-        per_seed.append({
-            "seed": s,
-            "mean_return_last100": last("mean_return"),
-            "mean_length_last100": last("mean_length"),
-            "final_eval_return": last("eval_return"),
-            "best_eval_return": best("eval_return"),
-            "final_expert_eval_return": last("expert_eval_return"),
-            "best_expert_eval_return": best("expert_eval_return"),
-        })  # fmt: skip
+        per_seed.append(
+            {
+                "seed": s,
+                "mean_return_last100": last("mean_return"),
+                "mean_length_last100": last("mean_length"),
+                "final_eval_return": last("eval_return"),
+                "best_eval_return": best("eval_return"),
+                "final_expert_eval_return": last("expert_eval_return"),
+                "best_expert_eval_return": best("expert_eval_return"),
+            }
+        )
     return {
         "env_id": config.env_id,
         "method": config.method,
@@ -288,9 +302,15 @@ def _summary(
 
 
 def _program_summary(
-    configs: Mapping[str, TrainConfig], *, lanes: int, padded_lanes: int, wall: float,
-    wall_total: float | None, compile_s: float | None, steps_per_s: float | None,
-) -> dict[str, Any]:  # fmt: skip
+    configs: Mapping[str, TrainConfig],
+    *,
+    lanes: int,
+    padded_lanes: int,
+    wall: float,
+    wall_total: float | None,
+    compile_s: float | None,
+    steps_per_s: float | None,
+) -> dict[str, Any]:
     """The program's summary, over every lane: a sweep's `summary.json`, and `SweepResult.summary`."""
     return {
         "configs": {n: c.n_seeds for n, c in configs.items()},
@@ -325,12 +345,12 @@ def resumed_config(run_dir: Path, changes: Mapping[str, Any] | None = None) -> T
                 f"--{name.replace('_', '-')} {value!r} differs from the run's {getattr(stored, name)!r} "
                 f"({run_dir / CONFIG_NAME}): a resumed run keeps its configuration; only "
                 f"{', '.join('--' + f.replace('_', '-') for f in RESUME_CHANGEABLE)} can change"
-            )  # fmt: skip
+            )
     if "total_steps" in changes and stored.anneal_lr:
         raise ValueError(
             f"--total-steps {changes['total_steps']}: the run anneals its learning rate over "
             f"{stored.total_steps} steps, so a longer schedule would not continue it"
-        )  # fmt: skip
+        )
     config = stored.replace(**changes)
     validate(config)
     return config
@@ -426,10 +446,17 @@ class _RunFiles:
             if rows[0] != header:
                 gone = sorted(set(header) - set(rows[0]))
                 new = sorted(set(rows[0]) - set(header))
-                what = "; ".join(
-                    part for part in (f"lacks {', '.join(gone)}" * bool(gone),
-                                      f"has {', '.join(new)}" * bool(new)) if part
-                ) or "its columns are in another order"  # fmt: skip
+                what = (
+                    "; ".join(
+                        part
+                        for part in (
+                            f"lacks {', '.join(gone)}" * bool(gone),
+                            f"has {', '.join(new)}" * bool(new),
+                        )
+                        if part
+                    )
+                    or "its columns are in another order"
+                )
                 raise ValueError(f"{path}: the header {what} (expected the program's metrics){fix}")
             seen: set[tuple[int, int]] = set()
             for i, row in enumerate(rows[1:], start=2):
@@ -437,12 +464,18 @@ class _RunFiles:
                     seed, update = int(row[0]), int(row[1])
                     [float(x) for x in row[2:]]
                 except (ValueError, IndexError):
-                    raise ValueError(f"{path}: line {i} does not parse ({','.join(row)[:80]!r}){fix}") from None
+                    raise ValueError(
+                        f"{path}: line {i} does not parse ({','.join(row)[:80]!r}){fix}"
+                    ) from None
                 if len(row) != len(header):
-                    raise ValueError(f"{path}: line {i} has {len(row)} values, expected {len(header)}{fix}")
+                    raise ValueError(
+                        f"{path}: line {i} has {len(row)} values, expected {len(header)}{fix}"
+                    )
                 if update <= updates:  # later rows are the run's past its checkpoint: cut
                     if (seed, update) in seen:
-                        raise ValueError(f"{path}: seed {seed}, update {update} is there twice (line {i}){fix}")
+                        raise ValueError(
+                            f"{path}: seed {seed}, update {update} is there twice (line {i}){fix}"
+                        )
                     seen.add((seed, update))
             expected = {(s, u) for s in range(seeds) for u in range(1, updates + 1)}
             missing = sorted(expected - seen, key=lambda su: (su[1], su[0]))
@@ -468,22 +501,26 @@ class _RunFiles:
             elif p.exists():
                 os.truncate(p, size)
 
-    def append_metrics(self, m: dict[str, np.ndarray], parts: list[slice], first_update: int) -> None:
+    def append_metrics(
+        self, m: dict[str, np.ndarray], parts: list[slice], first_update: int
+    ) -> None:
         """One chunk's metrics (`(lanes, n)` per metric; `parts`: each configuration's lanes)
         appended to each configuration's `metrics.csv`."""
         for p, part in zip(self.csvs, parts, strict=True):
             _append_csv(p, {k: v[part] for k, v in m.items()}, first_update)
 
-    def write_results(self, i: int, config: TrainConfig, summary: dict[str, Any],
-                      metrics: dict[str, np.ndarray]) -> None:  # fmt: skip
+    def write_results(
+        self, i: int, config: TrainConfig, summary: dict[str, Any], metrics: dict[str, np.ndarray]
+    ) -> None:
         """Configuration `i`'s `summary.json` and `curves.png`."""
         _write_atomic(self.dirs[i] / SUMMARY_NAME, json.dumps(summary, indent=2))
         # Imported here: synjax.plotting loads matplotlib, which only runs that write their
         # results need; importing the runner stays light.
         from synjax.plotting import plot_training_curves
 
-        plot_training_curves(metrics, self.dirs[i] / "curves.png",
-                             title=f"{config.env_id}: {config.method}")  # fmt: skip
+        plot_training_curves(
+            metrics, self.dirs[i] / "curves.png", title=f"{config.env_id}: {config.method}"
+        )
 
     def write_program_summary(self, summary: dict[str, Any]) -> None:
         """A sweep's own `summary.json` (`_program_summary`); a run's is its configuration's."""

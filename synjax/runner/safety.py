@@ -47,7 +47,7 @@ def _check_memory(config: TrainConfig, lanes: _Lanes, carry_shapes: Any) -> None
             f"{lanes.n_padded} lanes: the training state ({carry / 2**30:.1f} GiB) and one "
             f"rollout's batch (about {batch / 2**30:.1f} GiB) need more than the "
             f"{have / 2**30:.1f} GiB of memory here; use fewer envs, a shorter rollout or fewer seeds"
-        )  # fmt: skip
+        )
 
 
 class NonFiniteRun(ValueError):
@@ -58,8 +58,9 @@ class NonFiniteRun(ValueError):
 _LOSSES = ("policy_loss", "value_loss", "action_loss", "entropy", "approx_kl")
 
 
-def _newly_nonfinite(m: dict[str, np.ndarray], lanes: _Lanes, first_update: int,
-                     reported: set[int]) -> list[str]:  # fmt: skip
+def _newly_nonfinite(
+    m: dict[str, np.ndarray], lanes: _Lanes, first_update: int, reported: set[int]
+) -> list[str]:
     """One line per lane (not in `reported`, which is updated) whose parameters went
     non-finite in this chunk's metrics `m` ((lanes, n) arrays): which seed of which config,
     at which update (1-based, as metrics.csv), and what was non-finite there."""
@@ -75,9 +76,13 @@ def _newly_nonfinite(m: dict[str, np.ndarray], lanes: _Lanes, first_update: int,
         i = max(i for i, start in enumerate(lanes.starts) if start <= lane)
         name = f" of {lanes.names[i]}" if len(lanes.names) > 1 else ""
         losses = [k for k in _LOSSES if k in m and not np.isfinite(m[k][lane, u])]
-        what = f"{', '.join(losses)} non-finite, then the parameters" if losses else "the parameters"
-        lines.append(f"seed {lane - lanes.starts[i]}{name} went non-finite at update "
-                     f"{first_update + u + 1}: {what}")  # fmt: skip
+        what = (
+            f"{', '.join(losses)} non-finite, then the parameters" if losses else "the parameters"
+        )
+        lines.append(
+            f"seed {lane - lanes.starts[i]}{name} went non-finite at update "
+            f"{first_update + u + 1}: {what}"
+        )
     return lines
 
 

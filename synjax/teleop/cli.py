@@ -34,26 +34,47 @@ def _parser() -> argparse.ArgumentParser:
         prog="python -m synjax.teleop",
         description="Record demonstrations at the keyboard in a local web page (127.0.0.1).",
     )
-    ap.add_argument("--env", default="River-v0",
-                    help="River-v0, River-heldout-v0, River-file-v0 or CliffCircular-v0")
+    ap.add_argument(
+        "--env",
+        default="River-v0",
+        help="River-v0, River-heldout-v0, River-file-v0 or CliffCircular-v0",
+    )
     ap.add_argument("--river-path", default=None, help="a river file (our JSON or a Unity export)")
-    ap.add_argument("--img-size", type=int, default=128,
-                    help=f"camera frame side (River), 8 to {MAX_IMG_SIZE} pixels")
-    ap.add_argument("--out", required=True,
-                    help="the demonstration .npz written after every trajectory (continued if it "
-                         "holds a recording of the same env)")
-    ap.add_argument("--traj-len", type=int, default=None,
-                    help=f"recorded steps per trajectory (default {RIVER_TRAJ_LEN} for River; "
-                         "0 = whole episodes, the default for CliffCircular)")
-    ap.add_argument("--keep-failed", action="store_true",
-                    help="keep trajectories a failure ended (default: discard them; the page "
-                         "has a box for it too)")
+    ap.add_argument(
+        "--img-size",
+        type=int,
+        default=128,
+        help=f"camera frame side (River), 8 to {MAX_IMG_SIZE} pixels",
+    )
+    ap.add_argument(
+        "--out",
+        required=True,
+        help="the demonstration .npz written after every trajectory (continued if it "
+        "holds a recording of the same env)",
+    )
+    ap.add_argument(
+        "--traj-len",
+        type=int,
+        default=None,
+        help=f"recorded steps per trajectory (default {RIVER_TRAJ_LEN} for River; "
+        "0 = whole episodes, the default for CliffCircular)",
+    )
+    ap.add_argument(
+        "--keep-failed",
+        action="store_true",
+        help="keep trajectories a failure ended (default: discard them; the page "
+        "has a box for it too)",
+    )
     ap.add_argument("--seed", type=int, default=None, help="seed of the random resets")
     ap.add_argument("--max-steps", type=int, default=None, help="the env's time limit")
-    ap.add_argument("--port", type=int, default=DEFAULT_PORT,
-                    help=f"port on {HOST} (default {DEFAULT_PORT}; 0 picks a free one)")
+    ap.add_argument(
+        "--port",
+        type=int,
+        default=DEFAULT_PORT,
+        help=f"port on {HOST} (default {DEFAULT_PORT}; 0 picks a free one)",
+    )
     ap.add_argument("--verbose", action="store_true", help="log every request")
-    return ap  # fmt: skip
+    return ap
 
 
 def read_address(lines: Iterable[str]) -> str | None:
@@ -109,8 +130,9 @@ def main(argv: list[str] | None = None) -> int:
     from synjax.teleop.session import TeleopEngine, TeleopSession, make_teleop_env
 
     try:
-        kind, _ = make_teleop_env(a.env, river_path=a.river_path, img_size=a.img_size,
-                                  max_steps=a.max_steps)  # fmt: skip
+        kind, _ = make_teleop_env(
+            a.env, river_path=a.river_path, img_size=a.img_size, max_steps=a.max_steps
+        )
     except ValueError as e:  # RiverFileError, TeleopError, bad env parameters
         return fail(str(e))
     traj_len = a.traj_len if a.traj_len is not None else (RIVER_TRAJ_LEN if kind == "river" else 0)
@@ -118,24 +140,31 @@ def main(argv: list[str] | None = None) -> int:
         server = TeleopServer(a.port, HOST, verbose=a.verbose)
     except OSError as e:
         if e.errno == errno.EADDRINUSE:
-            return fail(f"port {a.port} on {HOST} is in use (another teleop server?); nothing "
-                        "was recorded or changed: choose another --port, or --port 0 for a free one")  # fmt: skip
+            return fail(
+                f"port {a.port} on {HOST} is in use (another teleop server?); nothing "
+                "was recorded or changed: choose another --port, or --port 0 for a free one"
+            )
         return fail(f"cannot listen on {HOST}:{a.port}: {e}")
     session = None
     try:
         print(f"teleop: preparing {a.env} (the env and its compiled programs) ...", flush=True)
-        engine = TeleopEngine(a.env, river_path=a.river_path, img_size=a.img_size,
-                              max_steps=a.max_steps)  # fmt: skip
+        engine = TeleopEngine(
+            a.env, river_path=a.river_path, img_size=a.img_size, max_steps=a.max_steps
+        )
         try:
-            session = TeleopSession(engine, a.out, traj_len=traj_len or None,
-                                    keep_failed=a.keep_failed, seed=a.seed)  # fmt: skip
+            session = TeleopSession(
+                engine, a.out, traj_len=traj_len or None, keep_failed=a.keep_failed, seed=a.seed
+            )
         except ValueError as e:  # TeleopError, DemoFormatError of an existing --out
             return fail(str(e))
         server.session = session
         signal.signal(signal.SIGTERM, _stop)
         what = f"trajectories of {traj_len} steps" if traj_len else "whole episodes"
-        print(f"teleop: {a.env} at {server.url} ({what}, recording to {a.out}, seed "
-              f"{session.seed}; Ctrl-C to stop)", flush=True)  # fmt: skip
+        print(
+            f"teleop: {a.env} at {server.url} ({what}, recording to {a.out}, seed "
+            f"{session.seed}; Ctrl-C to stop)",
+            flush=True,
+        )
         server.serve_forever()
     except KeyboardInterrupt:
         pass
@@ -144,6 +173,9 @@ def main(argv: list[str] | None = None) -> int:
         if session is not None:
             session.close()
             total = session.base_trajectories + session.recorded
-            print(f"teleop: stopped; trajectories recorded in this session: {session.recorded}, "
-                  f"in {a.out}: {total}", flush=True)  # fmt: skip
+            print(
+                f"teleop: stopped; trajectories recorded in this session: {session.recorded}, "
+                f"in {a.out}: {total}",
+                flush=True,
+            )
     return 0

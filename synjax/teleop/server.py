@@ -85,8 +85,12 @@ def encode_png(img: np.ndarray, level: int = 6) -> bytes:
         return struct.pack(">I", len(data)) + tag + data + struct.pack(">I", crc)
 
     header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
-    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header)
-            + chunk(b"IDAT", zlib.compress(rows.tobytes(), level)) + chunk(b"IEND", b""))  # fmt: skip
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", header)
+        + chunk(b"IDAT", zlib.compress(rows.tobytes(), level))
+        + chunk(b"IEND", b"")
+    )
 
 
 def data_url(img: np.ndarray | None) -> str | None:
@@ -145,13 +149,19 @@ class TeleopServer(ThreadingHTTPServer):
             s = self.session
             e = s.engine
             meta: dict[str, Any] = {
-                "env_id": e.env_id, "kind": e.kind, "action_dims": list(e.action_dims),
-                "traj_len": s.traj_len, "max_steps": e.max_steps, "out": str(s.out),
+                "env_id": e.env_id,
+                "kind": e.kind,
+                "action_dims": list(e.action_dims),
+                "traj_len": s.traj_len,
+                "max_steps": e.max_steps,
+                "out": str(s.out),
                 "seed": s.seed,
-            }  # fmt: skip
+            }
             if e.kind == "river":
-                meta["branches"] = [{"name": n, "keys": list(k), "labels": list(lab)}
-                                    for n, k, lab in RIVER_BRANCHES]  # fmt: skip
+                meta["branches"] = [
+                    {"name": n, "keys": list(k), "labels": list(lab)}
+                    for n, k, lab in RIVER_BRANCHES
+                ]
                 img, _ = e.map_image()
                 meta["map"] = data_url(img)
                 meta["bridges"] = e.bridges_uv()
@@ -410,8 +420,9 @@ class _Handler(BaseHTTPRequestHandler):
             else:
                 keep = body.get("keep_failed")
                 if not isinstance(keep, bool):
-                    self._error(400, f"POST /options {body!r}: expected {{\"keep_failed\": "
-                                     "true or false}")  # fmt: skip
+                    self._error(
+                        400, f'POST /options {body!r}: expected {{"keep_failed": true or false}}'
+                    )
                     return
                 session.set_keep_failed(keep)
         except ActionError as e:

@@ -103,8 +103,10 @@ def parse_action(value: Any, action_dims: tuple[int, ...], branch_names: tuple[s
         expected = f"an integer 0..{action_dims[0] - 1} (Discrete({action_dims[0]}))"
     else:
         names = f" ({', '.join(branch_names)})" if branch_names else ""
-        expected = (f"a list of {k} integers, one per branch{names}, branch i in "
-                    f"0..n_i - 1 (MultiDiscrete({list(action_dims)}))")  # fmt: skip
+        expected = (
+            f"a list of {k} integers, one per branch{names}, branch i in "
+            f"0..n_i - 1 (MultiDiscrete({list(action_dims)}))"
+        )
     items = value if isinstance(value, list) else [value]
     if k == 1 and isinstance(value, list) and len(value) != 1:
         raise ActionError(f"action {value!r}: expected {expected}")
@@ -112,8 +114,13 @@ def parse_action(value: Any, action_dims: tuple[int, ...], branch_names: tuple[s
         raise ActionError(f"action {value!r}: expected {expected}")
     for i, (v, n) in enumerate(zip(items, action_dims, strict=True)):
         if not 0 <= v < n:
-            where = "" if k == 1 else f": branch {i}" + (
-                f" ({branch_names[i]})" if branch_names else "") + f" has {v}"  # fmt: skip
+            where = (
+                ""
+                if k == 1
+                else f": branch {i}"
+                + (f" ({branch_names[i]})" if branch_names else "")
+                + f" has {v}"
+            )
             raise ActionError(f"action {value!r}{where}: out of range; expected {expected}")
     return np.asarray(items if k > 1 else items[0], np.int32)
 
@@ -121,8 +128,13 @@ def parse_action(value: Any, action_dims: tuple[int, ...], branch_names: tuple[s
 TELEOP_KINDS = ("river", "cliff")  # the pages the teleop has: a registry row names one
 
 
-def make_teleop_env(env_id: str, *, river_path: str | os.PathLike | None = None,
-                    img_size: int = 128, max_steps: int | None = None) -> tuple[str, tuple]:  # fmt: skip
+def make_teleop_env(
+    env_id: str,
+    *,
+    river_path: str | os.PathLike | None = None,
+    img_size: int = 128,
+    max_steps: int | None = None,
+) -> tuple[str, tuple]:
     """`(kind, (env, params))` for the teleop: kind "river" (camera frames of `img_size`) or
     "cliff". Quick (the world raster and the programs come later), so a command line calls it
     first: a broken `river_path` is a `RiverFileError` (a `ValueError`) naming the file, the
@@ -160,8 +172,14 @@ class TeleopEngine:
         max_steps: the env's time limit, if not its default.
     """
 
-    def __init__(self, env_id: str, *, river_path: str | os.PathLike | None = None,
-                 img_size: int = 128, max_steps: int | None = None):  # fmt: skip
+    def __init__(
+        self,
+        env_id: str,
+        *,
+        river_path: str | os.PathLike | None = None,
+        img_size: int = 128,
+        max_steps: int | None = None,
+    ):
         import jax
         import jax.numpy as jnp
 
@@ -206,8 +224,10 @@ class TeleopEngine:
         self._program = jax.jit(program)
         # A state to pass on a reset (ignored there), and the per-row shapes of the state's
         # fields (a recording to continue must have them).
-        self._blank = jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype),
-                                   jax.eval_shape(start, jax.random.PRNGKey(0), params))  # fmt: skip
+        self._blank = jax.tree.map(
+            lambda x: jnp.zeros(x.shape, x.dtype),
+            jax.eval_shape(start, jax.random.PRNGKey(0), params),
+        )
         self.state_shapes = {k: v.shape for k, v in _state_arrays(self._blank).items()}
         # Compile now, so that the first key press is answered at once.
         jax.block_until_ready(self.reset(jax.random.PRNGKey(0)))
@@ -248,10 +268,13 @@ class TeleopEngine:
         """One env step: next state, reward, terminated, event name, frame, observation."""
         nxt, reward, terminated, event, frame, obs = self._program(key, state, action, False)
         return {
-            "state": nxt, "reward": float(reward), "terminated": bool(terminated),
-            "event": self.event_names[int(event)], "frame": np.asarray(frame),
+            "state": nxt,
+            "reward": float(reward),
+            "terminated": bool(terminated),
+            "event": self.event_names[int(event)],
+            "frame": np.asarray(frame),
             "obs": np.asarray(obs),
-        }  # fmt: skip
+        }
 
     # -- pictures for the page (host side) ----------------------------------------------------
 
@@ -298,8 +321,10 @@ class TeleopEngine:
         out = []
         for bx in self.env.world.boxes:
             a, b, c = bx[6:8], np.array([bx[7], -bx[6]]), bx[[0, 2]]
-            corners = [c + sa * bx[3] * a + sb * bx[5] * b
-                       for sa, sb in ((1, 1), (1, -1), (-1, -1), (-1, 1))]  # fmt: skip
+            corners = [
+                c + sa * bx[3] * a + sb * bx[5] * b
+                for sa, sb in ((1, 1), (1, -1), (-1, -1), (-1, 1))
+            ]
             out.append([[(p[0] - x0) / (x1 - x0), (z1 - p[1]) / (z1 - z0)] for p in corners])
         return out
 
@@ -311,12 +336,12 @@ class TeleopEngine:
             "bridge": "hit a bridge",
             "idle": f"more than {IDLE_LIMIT} idle steps in a row",
             "out_of_volume": "left the flight volume (the river's outline, 1 to 15 m above "
-                             "the water)",
+            "the water)",
             "heading": f"heading more than {HEADING_LIMIT_DEG:g}° off the river line",
             "no_progress": f"more than {IDLE_LIMIT} steps without progress",
             "lap": "a full lap: every segment visited",
             "cliff": "fell off a cliff",
-        }  # fmt: skip
+        }
         if self.kind == "cliff" and event == "lap":
             return "a full lap: all 20 track cells visited"
         return text.get(event, event)
@@ -372,8 +397,15 @@ class TeleopSession:
             records into it.
     """
 
-    def __init__(self, engine: TeleopEngine, out: str | os.PathLike, *, traj_len: int | None,
-                 keep_failed: bool = False, seed: int | None = None):  # fmt: skip
+    def __init__(
+        self,
+        engine: TeleopEngine,
+        out: str | os.PathLike,
+        *,
+        traj_len: int | None,
+        keep_failed: bool = False,
+        seed: int | None = None,
+    ):
         import jax
 
         if traj_len is not None and traj_len < 1:
@@ -403,7 +435,8 @@ class TeleopSession:
         self.last_action: list[int] | None = None
         self.reset()
         self.message = f"recording to {self.out}" + (
-            f" (continuing its {self.base_trajectories} trajectories)" if self._base else "")
+            f" (continuing its {self.base_trajectories} trajectories)" if self._base else ""
+        )
 
     # -- the file ----------------------------------------------------------------------------
 
@@ -416,14 +449,20 @@ class TeleopSession:
         name = self.engine.env.name
         shapes = None if demos.states is None else {k: v.shape[1:] for k, v in demos.states.items()}
         if demos.env_name != name or shapes != self.engine.state_shapes:
-            what = ("has no recorded states" if demos.states is None
-                    else f"holds states of {demos.env_name!r} {shapes}")  # fmt: skip
+            what = (
+                "has no recorded states"
+                if demos.states is None
+                else f"holds states of {demos.env_name!r} {shapes}"
+            )
             raise TeleopError(
                 f"{self.out} exists and {what}, not a teleop recording of {name!r} to continue: "
                 "choose another --out (nothing was changed)"
             )
-        validate_arrays({k: getattr(demos, k) for k in REQUIRED_KEYS}, str(self.out),
-                        action_dims=self.engine.action_dims)  # fmt: skip
+        validate_arrays(
+            {k: getattr(demos, k) for k in REQUIRED_KEYS},
+            str(self.out),
+            action_dims=self.engine.action_dims,
+        )
         return demos
 
     @property
@@ -436,8 +475,16 @@ class TeleopSession:
         first = 0
         if self._base is not None:
             b = self._base
-            parts.append({"obs": b.obs, "act": b.act, "rew": b.rew, "done": b.done,
-                          "episode": b.episode, "states": b.states})  # fmt: skip
+            parts.append(
+                {
+                    "obs": b.obs,
+                    "act": b.act,
+                    "rew": b.rew,
+                    "done": b.done,
+                    "episode": b.episode,
+                    "states": b.states,
+                }
+            )
             first = int(b.episode.max()) + 1
         for i, t in enumerate(self._kept):
             parts.append({**t, "episode": np.full(len(t["obs"]), first + i, np.int32)})
@@ -514,23 +561,29 @@ class TeleopSession:
             note = "nothing recorded (only idle steps)"
         elif failed and not self.keep_failed:
             self.discarded += 1
-            note = f"trajectory discarded ({len(rows)} steps, failed; keep failed ones to save them)"
+            note = (
+                f"trajectory discarded ({len(rows)} steps, failed; keep failed ones to save them)"
+            )
         else:
-            self._kept.append({
-                "obs": np.stack([r[1] for r in rows]),
-                "act": np.stack([r[2] for r in rows]),
-                "rew": np.asarray([r[3] for r in rows], np.float32),
-                "done": np.arange(len(rows)) == len(rows) - 1,
-                "states": {k: np.stack([r[0][k] for r in rows]) for k in rows[0][0]},
-            })
+            self._kept.append(
+                {
+                    "obs": np.stack([r[1] for r in rows]),
+                    "act": np.stack([r[2] for r in rows]),
+                    "rew": np.asarray([r[3] for r in rows], np.float32),
+                    "done": np.arange(len(rows)) == len(rows) - 1,
+                    "states": {k: np.stack([r[0][k] for r in rows]) for k in rows[0][0]},
+                }
+            )
             try:
                 self._save()
             except Exception:
                 self._kept.pop()
                 raise
             self.recorded += 1
-            note = (f"trajectory {self.base_trajectories + self.recorded} saved ({len(rows)} "
-                    f"steps, return {ret:.2f}) to {self.out}")  # fmt: skip
+            note = (
+                f"trajectory {self.base_trajectories + self.recorded} saved ({len(rows)} "
+                f"steps, return {ret:.2f}) to {self.out}"
+            )
         self._new_start()
         self.message = f"episode ended: {reason}; {note}"
 
@@ -577,9 +630,12 @@ class TeleopSession:
             }
             if e.kind == "river":
                 view["pose"] = {
-                    "x": float(s.pos[0]), "z": float(s.pos[1]), "alt": float(s.alt),
-                    "yaw": float(s.yaw), "idle": int(s.idle),
-                }  # fmt: skip
+                    "x": float(s.pos[0]),
+                    "z": float(s.pos[1]),
+                    "alt": float(s.alt),
+                    "yaw": float(s.yaw),
+                    "idle": int(s.idle),
+                }
                 view["path"] = [[round(u, 4), round(v, 4)] for u, v in self._path]
             else:
                 view["pose"] = {"row": int(s.pos[0]), "col": int(s.pos[1])}

@@ -51,9 +51,11 @@ def main(argv=None):
     lat_env, lat_params = synjax.make(args.env, obs_mode="latent", encoder_path=args.encoder)
     s = lat_params.inner.img_height
     rgb_env, rgb_params = synjax.make(args.env, obs_mode="rgb", img_size=s)
-    cases = [(name, env, params, lazy) for name, env, params in
-             (("rgb", rgb_env, rgb_params), ("latent", lat_env, lat_params))
-             for lazy in (False, True)]  # fmt: skip
+    cases = [
+        (name, env, params, lazy)
+        for name, env, params in (("rgb", rgb_env, rgb_params), ("latent", lat_env, lat_params))
+        for lazy in (False, True)
+    ]
     for name, env, params, lazy in cases:
         run = rollout_fn(env, params, args.envs, args.steps, lazy)
         t0 = time.perf_counter()
@@ -66,9 +68,11 @@ def main(argv=None):
             best = min(best, time.perf_counter() - t0)
         n = args.envs * args.steps
         how = "step_lazy" if lazy else "step     "
-        print(f"{name:6s} {s}x{s} {how}: {args.envs} envs x {args.steps} steps in {best:.2f} s "
-              f"= {n / best:,.0f} env steps/s (first call with compile {t_first:.1f} s)",
-              flush=True)
+        print(
+            f"{name:6s} {s}x{s} {how}: {args.envs} envs x {args.steps} steps in {best:.2f} s "
+            f"= {n / best:,.0f} env steps/s (first call with compile {t_first:.1f} s)",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

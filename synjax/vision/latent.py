@@ -180,8 +180,11 @@ def make_latent(
     s = config.image_size
     kwargs.pop("obs_mode", None)
     size = kwargs.pop("img_size", None)
-    for name, v in (("img_size", size), ("img_height", kwargs.get("img_height")),
-                    ("img_width", kwargs.get("img_width"))):
+    for name, v in (
+        ("img_size", size),
+        ("img_height", kwargs.get("img_height")),
+        ("img_width", kwargs.get("img_width")),
+    ):
         if v is not None and int(v) != s:
             raise ValueError(f"{name}={v} but the encoder at {str(path)!r} takes {s}x{s} images")
     kwargs.update(img_height=s, img_width=s)

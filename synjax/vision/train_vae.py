@@ -133,7 +133,9 @@ def main(argv: list[str] | None = None) -> dict:
     mse_heldout = float(jnp.mean((recon - show.astype(jnp.float32) / 255.0) ** 2))
     recon_train = rec_eval(frames[:256])
     mse_train = float(jnp.mean((recon_train - frames[:256].astype(jnp.float32) / 255.0) ** 2))
-    write_reconstructions(out / "reconstructions.png", np.asarray(show[:36]), np.asarray(recon[:36]))
+    write_reconstructions(
+        out / "reconstructions.png", np.asarray(show[:36]), np.asarray(recon[:36])
+    )
     write_loss_plot(out / "loss.png", metrics)
     summary = {
         "env": args.env,

@@ -357,14 +357,18 @@ def load_encoder(path: str | Path) -> tuple[dict, VAEConfig]:
     config = load_config(path)
     weights = path / ENCODER_DIR
     if not weights.is_dir():
-        raise ValueError(f"no VAE encoder weights at {path}: {weights} does not exist "
-                         f"(only {CONFIG_FILE}); save them with save_encoder")  # fmt: skip
+        raise ValueError(
+            f"no VAE encoder weights at {path}: {weights} does not exist "
+            f"(only {CONFIG_FILE}); save them with save_encoder"
+        )
     abstract = abstract_encoder_params(config)
     with ocp.StandardCheckpointer() as ckpt:
         try:
             stored = ckpt.metadata(weights).item_metadata
         except Exception as e:  # noqa: BLE001 (orbax and tensorstore raise their own kinds)
-            raise ValueError(f"{weights}: not readable encoder weights ({type(e).__name__})") from None
+            raise ValueError(
+                f"{weights}: not readable encoder weights ({type(e).__name__})"
+            ) from None
         _check_shapes(path, config, abstract, stored)
         params = ckpt.restore(weights, abstract)
     return params, config
@@ -373,7 +377,9 @@ def load_encoder(path: str | Path) -> tuple[dict, VAEConfig]:
 def _check_shapes(path: Path, config: VAEConfig, expected: Any, stored: Any) -> None:
     """A ValueError naming the first variable whose stored shape is not the configuration's."""
     leaf = lambda x: hasattr(x, "shape")  # noqa: E731
-    want = {jax.tree_util.keystr(k): v.shape for k, v in jax.tree_util.tree_leaves_with_path(expected)}
+    want = {
+        jax.tree_util.keystr(k): v.shape for k, v in jax.tree_util.tree_leaves_with_path(expected)
+    }
     have = {
         jax.tree_util.keystr(k): tuple(v.shape)
         for k, v in jax.tree_util.tree_leaves_with_path(stored, is_leaf=leaf)

@@ -39,9 +39,18 @@ train = jax.jit(bc.bc_train, static_argnames=("network", "epochs", "minibatch_si
 def run(net, params, ds, rows, valid, epochs, seed=0):
     opt = bc.bc_optimizer(jnp.float32(3e-3)).init(params)
     return train(
-        net, params, opt, ds, rows=rows, row_valid=valid, key=jax.random.PRNGKey(seed), epochs=epochs,
-        minibatch_size=16, lr=jnp.float32(3e-3), ent_coef=jnp.float32(1e-3),
-    )  # fmt: skip
+        net,
+        params,
+        opt,
+        ds,
+        rows=rows,
+        row_valid=valid,
+        key=jax.random.PRNGKey(seed),
+        epochs=epochs,
+        minibatch_size=16,
+        lr=jnp.float32(3e-3),
+        ent_coef=jnp.float32(1e-3),
+    )
 
 
 @pytest.mark.parametrize("dims,multi", [((5,), False), ((2, 3), True)])
@@ -173,18 +182,27 @@ def test_expert_weights_are_the_x_at_kernel_plus_bias_mlp(tmp_path):
     np.savez(tmp_path / "w.npz", **w)
     params = load_expert_weights(tmp_path / "w.npz", (32, 32), 25, 5)
     x = np.random.default_rng(1).normal(size=(7, 25)).astype(np.float32)
-    h = np.tanh(np.tanh(x @ w["hidden_0_kernel"] + w["hidden_0_bias"]) @ w["hidden_1_kernel"] + w["hidden_1_bias"])
+    h = np.tanh(
+        np.tanh(x @ w["hidden_0_kernel"] + w["hidden_0_bias"]) @ w["hidden_1_kernel"]
+        + w["hidden_1_bias"]
+    )
     want = h @ w["logits_kernel"] + w["logits_bias"]
     got = PolicyNet(ActionSpec((5,), False), (32, 32), "mlp").apply(params, jnp.asarray(x))
     np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-5)
 
 
-@pytest.mark.parametrize("override,message", [
-    ({"hidden_0_kernel": np.zeros((24, 32), np.float32)}, r"'hidden_0_kernel' has shape \(24, 32\), expected \(25, 32\)"),
-    ({"logits_bias": None}, r"no array 'logits_bias'"),
-    ({"extra": np.zeros(3, np.float32)}, r"unexpected arrays \['extra'\]"),
-    ({"hidden_1_bias": np.full(32, np.nan, np.float32)}, r"'hidden_1_bias' must hold finite"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "override,message",
+    [
+        (
+            {"hidden_0_kernel": np.zeros((24, 32), np.float32)},
+            r"'hidden_0_kernel' has shape \(24, 32\), expected \(25, 32\)",
+        ),
+        ({"logits_bias": None}, r"no array 'logits_bias'"),
+        ({"extra": np.zeros(3, np.float32)}, r"unexpected arrays \['extra'\]"),
+        ({"hidden_1_bias": np.full(32, np.nan, np.float32)}, r"'hidden_1_bias' must hold finite"),
+    ],
+)
 def test_bad_expert_weights_are_named(tmp_path, override, message):
     from synjax.agents.bc import load_expert_weights
 
@@ -252,8 +270,16 @@ def test_the_papers_expert_flies_as_the_reference_measured():
     env, params = synjax.make("CliffCircular-v0")
     w = load_expert_weights(PAPER_EXPERT, (32, 32), 25, 5)
     net = PolicyNet(ActionSpec((5,), False), (32, 32), "mlp")
-    res = evaluate(jax.random.PRNGKey(7), lambda o: net.apply(w, o), env, params, n_episodes=4000,
-                   max_steps=128, action_spec=net.action_spec, greedy=True)  # fmt: skip
+    res = evaluate(
+        jax.random.PRNGKey(7),
+        lambda o: net.apply(w, o),
+        env,
+        params,
+        n_episodes=4000,
+        max_steps=128,
+        action_spec=net.action_spec,
+        greedy=True,
+    )
     ret = np.asarray(res.returns)
     assert 0.65 <= (ret == 20).mean() <= 0.73
     assert 0.13 <= (ret < 0).mean() <= 0.20

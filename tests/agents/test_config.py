@@ -72,8 +72,15 @@ def test_hyperparams_are_the_traced_fields():
         v = getattr(hp, k)
         assert v.dtype == jnp.float32 and v.shape == ()
         np.testing.assert_allclose(float(v), getattr(c, k), rtol=1e-6)
-    switches = {"ppo_updates", "has_expert", "grows_dataset", "action_target", "w3_rule",
-                "dataset_selection", "action_filter"}
+    switches = {
+        "ppo_updates",
+        "has_expert",
+        "grows_dataset",
+        "action_target",
+        "w3_rule",
+        "dataset_selection",
+        "action_filter",
+    }
     # Written out as a class: its fields are the traced fields, then the lane switches.
     assert tuple(Hyperparams.__dataclass_fields__) == TRACED_FIELDS + tuple(LANE_SWITCHES)
     assert set(LANE_SWITCHES) == switches
@@ -96,7 +103,9 @@ def test_stack_hyperparams():
     with pytest.raises(ValueError, match="n_envs"):
         stack_hyperparams([TrainConfig(), TrainConfig(n_envs=8)])
     # Methods differ per lane too (their switches are traced in a program built for them all).
-    hp = stack_hyperparams([TrainConfig(), TrainConfig(method="ppo"), TrainConfig(method="static_bc")])
+    hp = stack_hyperparams(
+        [TrainConfig(), TrainConfig(method="ppo"), TrainConfig(method="static_bc")]
+    )
     np.testing.assert_array_equal(np.asarray(hp.has_expert), [True, False, True])
     np.testing.assert_array_equal(np.asarray(hp.ppo_updates), [True, True, False])
 
@@ -139,10 +148,16 @@ def test_derived_sizes():
 @pytest.mark.slow  # tests/test_sweep.py runs lanes of other learning rates against their runs alone
 def test_vmapped_lr_sweep_matches_separate_runs():
     base = TrainConfig(
-        env_id="CliffCircular-v0", method="ppo", total_steps=1024, n_envs=8,
-        rollout_steps=256, minibatch_size=64, update_epochs=2, n_eval_episodes=4,
+        env_id="CliffCircular-v0",
+        method="ppo",
+        total_steps=1024,
+        n_envs=8,
+        rollout_steps=256,
+        minibatch_size=64,
+        update_epochs=2,
+        n_eval_episodes=4,
         eval_interval=512,
-    )  # fmt: skip
+    )
     configs = [base.replace(lr=3e-4), base.replace(lr=3e-3)]
     hps = stack_hyperparams(configs)
     env, env_params = synjax.make(base.env_id)
@@ -193,8 +208,14 @@ def test_the_config_is_the_union_of_its_three_parts_and_the_trainer_needs_one():
     assert names(TrainConfig) == names(AlgorithmConfig) + names(RunConfig) + names(ClusterConfig)
     assert {"chunk_updates", "run_dir", "devices"} <= set(names(RunConfig))
     assert {"distributed", "process_id"} <= set(names(ClusterConfig))
-    config = TrainConfig(method="ppo", n_envs=4, rollout_steps=64, minibatch_size=16,
-                         run_dir="/nonexistent", chunk_updates=3)  # fmt: skip
+    config = TrainConfig(
+        method="ppo",
+        n_envs=4,
+        rollout_steps=64,
+        minibatch_size=16,
+        run_dir="/nonexistent",
+        chunk_updates=3,
+    )
     algorithm = config.algorithm()
     assert type(algorithm) is AlgorithmConfig and not hasattr(algorithm, "run_dir")
     env, params = synjax.make(config.env_id)

@@ -242,9 +242,15 @@ def test_cnn_expert_head_keeps_its_gradient_when_its_units_are_driven_alike():
         assert "LayerNorm_0" not in tree["params"]["policy"]["MLP_0"]
 
 
-@pytest.mark.parametrize("shape,features,k,s", [
-    ((64, 64, 3), 16, 3, 2), ((15, 17, 4), 5, 3, 2), ((8, 8, 3), 4, 3, 1), ((9, 9, 2), 3, 5, 3),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    "shape,features,k,s",
+    [
+        ((64, 64, 3), 16, 3, 2),
+        ((15, 17, 4), 5, 3, 2),
+        ((8, 8, 3), 4, 3, 1),
+        ((9, 9, 2), 3, 5, 3),
+    ],
+)
 def test_patch_conv_equals_flax_conv(shape, features, k, s):
     """Same parameters, initialisation and output as `nn.Conv` ('SAME' padding)."""
     import flax.linen as nn
@@ -283,7 +289,8 @@ def test_apply_rows_gives_each_row_what_the_whole_batch_gives(n):
         cases += [(net(spec, (16,), "mlp"), flat) for net in (PolicyNet, ActorCritic)]
     for net, x in cases:
         params = jax.vmap(lambda k, net=net, x=x: net.init(k, x[0, :1]))(
-            jax.random.split(jax.random.key(1), 2))  # fmt: skip
+            jax.random.split(jax.random.key(1), 2)
+        )
         whole = jax.jit(jax.vmap(net.apply))(params, x)
         rows = jax.jit(jax.vmap(lambda p, o, net=net: apply_rows(net, p, o)))(params, x)
         for a, b in zip(jax.tree.leaves(rows), jax.tree.leaves(whole), strict=True):

@@ -24,8 +24,9 @@ def test_top_advantage_mask_picks_exactly_the_best_rows():
     np.testing.assert_array_equal(pick(1.0, 0.0), [0, 2, 3, 4, 5, 7])  # every positive one
     assert pick(0.1, -np.inf).size == 0  # floor(0.8) = 0 rows
     ties = jnp.ones(6)
-    np.testing.assert_array_equal(np.flatnonzero(np.asarray(top_advantage_mask(ties, 0.5, 0.0))),
-                                  [0, 1, 2])  # fmt: skip
+    np.testing.assert_array_equal(
+        np.flatnonzero(np.asarray(top_advantage_mask(ties, 0.5, 0.0))), [0, 1, 2]
+    )
 
 
 def _run_rule(rule, sequence, **fields):
@@ -48,18 +49,46 @@ def test_w3_rules_on_a_hand_made_evaluation_sequence():
     # follow, margin 1: the agent must lead by more than 1 (0.5 is not enough), the expert
     # likewise to bring the loss back; within the margin nothing changes, NaN changes nothing.
     assert _run_rule("follow", SEQUENCE, w3_hysteresis=1.0) == [
-        False, False, True, True, True, False, True, True]  # fmt: skip
+        False,
+        False,
+        True,
+        True,
+        True,
+        False,
+        True,
+        True,
+    ]
     # margin 0: follows every comparison.
     assert _run_rule("follow", SEQUENCE, w3_hysteresis=0.0) == [
-        False, True, True, False, False, False, True, True]  # fmt: skip
+        False,
+        True,
+        True,
+        False,
+        False,
+        False,
+        True,
+        True,
+    ]
 
 
 def _setup(multi: bool, filters=("advantage",)):
     spec = ActionSpec((3, 3), True) if multi else ActionSpec((5,), False)
-    lanes = LaneValues(methods=frozenset({"ppo_static_bc"}), action_targets=frozenset({"soft"}),
-                       w3_switches=frozenset({"beat_expert"}), action_filters=frozenset(filters))  # fmt: skip
-    return ExpertSetup(config=TrainConfig(), env=None, env_params=None, action_spec=spec,
-                       network=None, demo_obs=None, demo_act=None, lanes=lanes)  # fmt: skip
+    lanes = LaneValues(
+        methods=frozenset({"ppo_static_bc"}),
+        action_targets=frozenset({"soft"}),
+        w3_switches=frozenset({"beat_expert"}),
+        action_filters=frozenset(filters),
+    )
+    return ExpertSetup(
+        config=TrainConfig(),
+        env=None,
+        env_params=None,
+        action_spec=spec,
+        network=None,
+        demo_obs=None,
+        demo_act=None,
+        lanes=lanes,
+    )
 
 
 def test_action_filter_keeps_the_states_where_the_expert_looks_better():
@@ -77,18 +106,29 @@ def test_action_filter_keeps_the_states_where_the_expert_looks_better():
     adv = jnp.array([0.5, -0.5, 0.5])
     np.testing.assert_array_equal(setup.action_filter_weights(logits, action, adv, hp), [1, 1, 0])
     # A program without the filter has no weights at all; a mixed one weighs 'none' lanes 1.
-    assert _setup(multi=False, filters=("none",)).action_filter_weights(logits, action, adv, hp) is None
+    assert (
+        _setup(multi=False, filters=("none",)).action_filter_weights(logits, action, adv, hp)
+        is None
+    )
     mixed = _setup(multi=True, filters=("none", "advantage"))
     none_hp = TrainConfig(action_filter="none").hyperparams()
-    np.testing.assert_array_equal(mixed.action_filter_weights(logits, action, adv, none_hp), [1, 1, 1])
+    np.testing.assert_array_equal(
+        mixed.action_filter_weights(logits, action, adv, none_hp), [1, 1, 1]
+    )
 
 
 @pytest.mark.parametrize(
     "field, value, expected",
-    [("adv_top_fraction", 1.5, "in [0, 1]"), ("w3_hysteresis", -1.0, ">= 0"),
-     ("dataset_selection", "best", "one of"), ("obs_history", 0, "a positive int"),
-     ("action_history", -1, "a non-negative int")],
-)  # fmt: skip
+    [
+        ("adv_top_fraction", 1.5, "in [0, 1]"),
+        ("w3_hysteresis", -1.0, ">= 0"),
+        ("dataset_selection", "best", "one of"),
+        ("obs_history", 0, "a positive int"),
+        ("action_history", -1, "a non-negative int"),
+    ],
+)
 def test_bad_values_are_named(field, value, expected):
-    with pytest.raises(ValueError, match=re.escape(f"config.{field} = {value!r}: expected {expected}")):
+    with pytest.raises(
+        ValueError, match=re.escape(f"config.{field} = {value!r}: expected {expected}")
+    ):
         validate(TrainConfig(**{field: value}))

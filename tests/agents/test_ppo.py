@@ -46,10 +46,15 @@ def to_transition(d):
     T, n = d["reward"].shape
     z = jnp.zeros((T, n))
     return Transition(
-        obs=z, action=z, log_prob=z, value=jnp.asarray(d["value"]),
-        reward=jnp.asarray(d["reward"]), terminated=jnp.asarray(d["terminated"]),
-        truncated=jnp.asarray(d["truncated"]), final_value=jnp.asarray(d["final_value"]),
-    )  # fmt: skip
+        obs=z,
+        action=z,
+        log_prob=z,
+        value=jnp.asarray(d["value"]),
+        reward=jnp.asarray(d["reward"]),
+        terminated=jnp.asarray(d["terminated"]),
+        truncated=jnp.asarray(d["truncated"]),
+        final_value=jnp.asarray(d["final_value"]),
+    )
 
 
 gae_jit = jax.jit(compute_gae)
@@ -135,9 +140,12 @@ def test_ppo_loss_matches_numpy(dims, multi, normalize, clip_value):
     B, D = 32, 7
     rng = np.random.default_rng(0)
     c = TrainConfig(
-        normalize_advantage=normalize, clip_value=clip_value, clip_eps=0.1, ent_coef=0.03,
+        normalize_advantage=normalize,
+        clip_value=clip_value,
+        clip_eps=0.1,
+        ent_coef=0.03,
         vf_coef=0.7,
-    )  # fmt: skip
+    )
     hp = c.hyperparams()
     net = ActorCritic(ActionSpec(dims, multi), (16,))
     params = net.init(jax.random.PRNGKey(0), jnp.zeros((1, D)))
@@ -150,12 +158,13 @@ def test_ppo_loss_matches_numpy(dims, multi, normalize, clip_value):
         action = rng.integers(0, dims[0], B).astype(np.int32)
     logits, value = (np.asarray(x, np.float64) for x in net.apply(params, jnp.asarray(obs)))
     batch = dict(
-        obs=obs, action=action,
+        obs=obs,
+        action=action,
         log_prob=rng.normal(-1.7, 0.5, B).astype(np.float32),
         value=(value + rng.normal(0, 0.3, B)).astype(np.float32),
         advantage=rng.normal(0.5, 2.0, B).astype(np.float32),
         **{"return": (value + rng.normal(0, 1.0, B)).astype(np.float32)},
-    )  # fmt: skip
+    )
     loss_fn = jax.jit(ppo_loss, static_argnums=(1, 5))
     jb = {k: jnp.asarray(v) for k, v in batch.items()}
     loss, m = loss_fn(params, net, jb, hp, jnp.float32(0.37), c)
@@ -223,9 +232,16 @@ def test_episode_stats_ring_matches_numpy(n_envs):
 # ---------------------------------------------------------------- trainer: chunks, learning
 def small_ppo_config(**kw) -> TrainConfig:
     base = dict(
-        env_id="CliffCircular-v0", method="ppo", total_steps=2048, n_envs=8, rollout_steps=256,
-        minibatch_size=64, update_epochs=2, n_eval_episodes=4, eval_interval=512,
-    )  # fmt: skip
+        env_id="CliffCircular-v0",
+        method="ppo",
+        total_steps=2048,
+        n_envs=8,
+        rollout_steps=256,
+        minibatch_size=64,
+        update_epochs=2,
+        n_eval_episodes=4,
+        eval_interval=512,
+    )
     base.update(kw)
     return TrainConfig(**base)
 
@@ -261,9 +277,15 @@ def test_chunked_run_equals_whole_program():
 
 def _learning_run(env_id, total_steps, seed=0):
     c = TrainConfig(
-        env_id=env_id, method="ppo", total_steps=total_steps, n_envs=8, rollout_steps=1024,
-        minibatch_size=64, update_epochs=10, eval_interval=0,
-    )  # fmt: skip
+        env_id=env_id,
+        method="ppo",
+        total_steps=total_steps,
+        n_envs=8,
+        rollout_steps=1024,
+        minibatch_size=64,
+        update_epochs=10,
+        eval_interval=0,
+    )
     env, env_params = synjax.make(env_id)
     _, m = jax.jit(make_train(c, env, env_params))(jax.random.PRNGKey(seed))
     return np.asarray(m["mean_return"])
@@ -289,7 +311,6 @@ def test_ppo_cliff_circular_longer():
     # The paper's PPO length (100k steps): well past a random policy (about -97).
     r = _learning_run("CliffCircular-v0", 100 * 1024, seed=1)
     assert r[-1] > -20, r
-
 
 
 @struct.dataclass
@@ -333,8 +354,14 @@ def test_lazy_final_observation_equals_eager():
     carry after each rollout and the same transitions, final values included where an episode
     was truncated (the only steps where GAE reads them). The rollout is all that the two paths
     do differently, so they train alike."""
-    c = small_ppo_config(env_id="drift", n_envs=4, rollout_steps=16, minibatch_size=8,
-                         total_steps=256, eval_interval=0)  # fmt: skip
+    c = small_ppo_config(
+        env_id="drift",
+        n_envs=4,
+        rollout_steps=16,
+        minibatch_size=8,
+        total_steps=256,
+        eval_interval=0,
+    )
     env = _Drift()
     lazy = make_train(c, env, env.default_params)
     eager = make_train(c, env, env.default_params)
@@ -345,16 +372,20 @@ def test_lazy_final_observation_equals_eager():
     rollout = jax.jit(lambda t, cr, k: t.ppo.rollout(cr, k), static_argnums=0)
     carry, n_trunc = jax.jit(lazy.init)(key).ppo, 0
     for i in range(6):  # successive rollouts from the same carry on both paths
-        (next_l, tl), (next_e, te) = (rollout(t, carry, jax.random.PRNGKey(i)) for t in (lazy, eager))
+        (next_l, tl), (next_e, te) = (
+            rollout(t, carry, jax.random.PRNGKey(i)) for t in (lazy, eager)
+        )
         for a, b in zip(jax.tree.leaves(next_l), jax.tree.leaves(next_e), strict=True):
             np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
         for field in ("obs", "action", "log_prob", "value", "reward", "terminated", "truncated"):
-            np.testing.assert_array_equal(np.asarray(getattr(tl, field)), np.asarray(getattr(te, field)),
-                                          err_msg=field)  # fmt: skip
+            np.testing.assert_array_equal(
+                np.asarray(getattr(tl, field)), np.asarray(getattr(te, field)), err_msg=field
+            )
         trunc = np.asarray(tl.truncated) & ~np.asarray(tl.terminated)
         n_trunc += trunc.sum()
-        np.testing.assert_allclose(np.asarray(tl.final_value)[trunc],
-                                   np.asarray(te.final_value)[trunc], rtol=1e-6)  # fmt: skip
+        np.testing.assert_allclose(
+            np.asarray(tl.final_value)[trunc], np.asarray(te.final_value)[trunc], rtol=1e-6
+        )
         carry = next_l
     assert n_trunc > 0
     # An env truncated more than once per rollout needs the eager path.

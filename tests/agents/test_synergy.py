@@ -26,11 +26,22 @@ N_UPDATES = 16
 
 def small_config(method: str, **kw) -> TrainConfig:
     base = dict(
-        env_id="CliffCircular-v0", method=method, total_steps=N_UPDATES * 256, n_envs=8,
-        rollout_steps=256, minibatch_size=64, update_epochs=2, bc_init_epochs=3,
-        bc_retrain_epochs=2, bc_retrain_latest=500, n_demo_episodes=10, n_eval_episodes=4,
-        eval_interval=512, dataset_capacity=4000, t_reward=-99.0,
-    )  # fmt: skip
+        env_id="CliffCircular-v0",
+        method=method,
+        total_steps=N_UPDATES * 256,
+        n_envs=8,
+        rollout_steps=256,
+        minibatch_size=64,
+        update_epochs=2,
+        bc_init_epochs=3,
+        bc_retrain_epochs=2,
+        bc_retrain_latest=500,
+        n_demo_episodes=10,
+        n_eval_episodes=4,
+        eval_interval=512,
+        dataset_capacity=4000,
+        t_reward=-99.0,
+    )
     base.update(kw)
     return TrainConfig(**base)
 
@@ -91,8 +102,13 @@ EVAL_UPDATES = np.arange(N_UPDATES) % 2 == 1  # eval_interval = 2 updates
 def test_end_to_end_metrics_finite_where_defined(runs, method):
     carries, m = runs[method]
     assert set(m) == set(PPO_METRICS) | set(EVAL_METRICS) | {
-        "env_steps", "mean_return", "mean_length", "episodes", "w3", "params_finite",
-    }  # fmt: skip
+        "env_steps",
+        "mean_return",
+        "mean_length",
+        "episodes",
+        "w3",
+        "params_finite",
+    }
     assert (m["params_finite"] == 1).all()
     for k, v in m.items():
         assert v.shape == (N_UPDATES,), k
@@ -101,11 +117,15 @@ def test_end_to_end_metrics_finite_where_defined(runs, method):
     for k in PPO_METRICS:
         assert (np.isfinite(m[k]) if ppo_ok else np.isnan(m[k])).all(), k
     defined = {
-        "eval_return": ppo_ok, "eval_length": ppo_ok,
-        "expert_eval_return": method != "ppo", "expert_eval_length": method != "ppo",
-        "dataset_size": method != "ppo", "expert_accuracy": method != "ppo",
-        "rows_added": True, "expert_retrained": True,
-    }  # fmt: skip
+        "eval_return": ppo_ok,
+        "eval_length": ppo_ok,
+        "expert_eval_return": method != "ppo",
+        "expert_eval_length": method != "ppo",
+        "dataset_size": method != "ppo",
+        "expert_accuracy": method != "ppo",
+        "rows_added": True,
+        "expert_retrained": True,
+    }
     for k in EVAL_METRICS:
         assert np.isnan(m[k][~EVAL_UPDATES]).all(), k  # no evaluation, no value
         at_eval = m[k][EVAL_UPDATES]
@@ -227,16 +247,26 @@ class ScriptedEval:
     def __call__(self, protocol, keys, groups, *, play=None, record=0):
         n, pair = protocol.n_episodes, self.calls.pop(0)
         assert len(groups) == 2 and jnp.shape(keys)[0] == 2  # one seed: agent, expert
-        rets = np.stack([np.full(n, r, np.float32) if np.isscalar(r) else np.asarray(r, np.float32)
-                         for r in pair])  # fmt: skip
+        rets = np.stack(
+            [
+                np.full(n, r, np.float32) if np.isscalar(r) else np.asarray(r, np.float32)
+                for r in pair
+            ]
+        )
         obs = act = None
         if record:  # distinct real-valued observations: never duplicates
-            obs = jnp.asarray(self.rng.normal(size=(record, n, self.T) + self.obs_shape), jnp.float32)
+            obs = jnp.asarray(
+                self.rng.normal(size=(record, n, self.T) + self.obs_shape), jnp.float32
+            )
             act = jnp.asarray(self.rng.integers(0, 5, (record, n, self.T)), jnp.int32)
         valid = np.arange(self.T)[None, :] < np.arange(1, n + 1)[:, None] % (self.T + 1)
         valid = jnp.asarray(np.stack([valid, valid]))
         return EvalResult(
-            returns=jnp.asarray(rets), lengths=jnp.sum(valid, -1), obs=obs, actions=act, valid=valid,
+            returns=jnp.asarray(rets),
+            lengths=jnp.sum(valid, -1),
+            obs=obs,
+            actions=act,
+            valid=valid,
             iterations=jnp.int32(self.T),
         )
 

@@ -159,9 +159,12 @@ def test_append_switched_off_leaves_every_field_as_it_was(dedup):
     act, keep = jnp.array([1, 0, 2]), jnp.array([True, True, False])
     lanes = jax.tree.map(lambda x: jnp.stack([x, x]), ds)
     got, added = jax.vmap(lambda d, on: buffer.append(d, obs, act, keep, dedup, on=on))(
-        lanes, jnp.array([True, False]))  # fmt: skip
+        lanes, jnp.array([True, False])
+    )
     plain, plain_added = buffer.append(ds, obs, act, keep, dedup)
-    for a, b, c in zip(jax.tree.leaves(got), jax.tree.leaves(plain), jax.tree.leaves(ds), strict=True):
+    for a, b, c in zip(
+        jax.tree.leaves(got), jax.tree.leaves(plain), jax.tree.leaves(ds), strict=True
+    ):
         np.testing.assert_array_equal(a[0], b)  # on: the plain append
         np.testing.assert_array_equal(a[1], c)  # off: the dataset as it was
     assert int(added[0]) == int(plain_added) > 0 and int(added[1]) == 0
@@ -206,8 +209,10 @@ def test_latest_rows_masks_when_few():
 def test_rows_of_copies_the_picked_lanes_rows_out():
     """Lane `lanes[i]`'s rows `rows[lanes[i]]`, as a dataset of its own, for a stack of lane
     datasets (each lane's rows tell its lane apart)."""
-    lanes = [buffer.from_demonstrations(np.arange(6.0)[:, None] + 100 * i, np.arange(6) % 3 + i, 8)
-             for i in range(3)]  # fmt: skip
+    lanes = [
+        buffer.from_demonstrations(np.arange(6.0)[:, None] + 100 * i, np.arange(6) % 3 + i, 8)
+        for i in range(3)
+    ]
     stacked = jax.tree.map(lambda *x: jnp.stack(x), *lanes)
     rows = jnp.asarray([[0, 1], [5, 2], [3, 3]])
     out = buffer.rows_of(stacked, rows, lanes=jnp.asarray([2, 0]))
@@ -258,8 +263,13 @@ row = st.tuples(
 batch = st.lists(st.tuples(row, st.booleans()), min_size=M, max_size=M)
 
 
-@settings(max_examples=80, deadline=None, database=None, derandomize=True,
-          suppress_health_check=[HealthCheck.too_slow])  # fmt: skip
+@settings(
+    max_examples=80,
+    deadline=None,
+    database=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 @given(
     demos=st.lists(row, min_size=0, max_size=CAP - 1),
     appends=st.lists(batch, min_size=1, max_size=4),

@@ -181,12 +181,16 @@ def test_unreadable_files(tmp_path):
         load_demonstrations(tmp_path / "nope.npz")
     junk = tmp_path / "junk.npz"
     junk.write_bytes(b"this is not a zip archive")
-    with pytest.raises(ValueError, match=r"junk\.npz: not an \.npz archive .*: it starts with b'this is ") as e:
+    with pytest.raises(
+        ValueError, match=r"junk\.npz: not an \.npz archive .*: it starts with b'this is "
+    ) as e:
         load_demonstrations(junk)
     assert "pickle" not in str(e.value)  # a text file renamed .npz is not offered unsafe loading
     single = tmp_path / "single.npy"
     np.save(single, np.zeros(3))
-    with pytest.raises(ValueError, match=r"single\.npy: not an \.npz archive .*a single \.npy array"):
+    with pytest.raises(
+        ValueError, match=r"single\.npy: not an \.npz archive .*a single \.npy array"
+    ):
         load_demonstrations(single)
 
 
@@ -204,7 +208,9 @@ def _cliff_states(n: int) -> tuple[dict, np.ndarray]:
     import synjax
 
     env, params = synjax.make("CliffCircular-v0")
-    obs, states = jax.vmap(lambda k: env.reset_env(k, params))(jax.random.split(jax.random.key(0), n))
+    obs, states = jax.vmap(lambda k: env.reset_env(k, params))(
+        jax.random.split(jax.random.key(0), n)
+    )
     fields = {k: np.asarray(getattr(states, k)) for k in ("pos", "extra", "visited", "time")}
     return fields, np.asarray(obs)
 
@@ -215,8 +221,11 @@ def test_recorded_states_round_trip_and_old_files_have_none(tmp_path):
     them load as before too (`states` None)."""
     a = _valid_arrays()
     rng = np.random.default_rng(1)
-    states = {"pos": rng.integers(2, 10, (12, 2)).astype(np.int32),
-              "visited": rng.random((12, 20)) < 0.5, "yaw": rng.random(12).astype(np.float32)}
+    states = {
+        "pos": rng.integers(2, 10, (12, 2)).astype(np.int32),
+        "visited": rng.random((12, 20)) < 0.5,
+        "yaw": rng.random(12).astype(np.float32),
+    }
     demos = Demonstrations(**a, states=states, env_name="CliffCircular-v0")
     path = demos.save(tmp_path / "with_states.npz")
     assert not list(tmp_path.glob(".*.tmp"))  # written through a temporary file, renamed
@@ -228,7 +237,9 @@ def test_recorded_states_round_trip_and_old_files_have_none(tmp_path):
     old = load_demonstrations(_write(tmp_path, "old.npz", a), obs_dim=25, action_dims=(5,))
     assert old.states is None and old.env_name is None
     bad = {**a, "state_pos": np.zeros((3, 2))}
-    with pytest.raises(DemoFormatError, match=r"'state_pos' has shape \(3, 2\), expected \(12, \.\.\.\)"):
+    with pytest.raises(
+        DemoFormatError, match=r"'state_pos' has shape \(3, 2\), expected \(12, \.\.\.\)"
+    ):
         load_demonstrations(_write(tmp_path, "bad_state.npz", bad))
     bad = {**a, "state_pos": states["pos"], "env": np.zeros(2)}
     with pytest.raises(DemoFormatError, match=r"'env' must be a single string"):
@@ -248,19 +259,28 @@ def test_observations_rendered_from_states_and_the_trainer_uses_them(tmp_path):
     np.testing.assert_array_equal(render_observations(demos, env, params, chunk=5), obs)
     # The trainer observes a file with states in its own mode, whatever `obs` holds.
     path = demos.save(tmp_path / "d.npz")
-    _, run_obs, _ = load_demos_for(TrainConfig(env_id="CliffCircular-v0", demos=str(path)), env, params)
+    _, run_obs, _ = load_demos_for(
+        TrainConfig(env_id="CliffCircular-v0", demos=str(path)), env, params
+    )
     np.testing.assert_array_equal(run_obs, obs)
     # A file without states must hold the run's observations, as before.
     plain = _write(tmp_path, "plain.npz", _valid_arrays(obs_dim=9))
-    with pytest.raises(DemoFormatError, match=r"plain\.npz: 'obs' has shape \(12, 9\), expected obs_dim 25"):
+    with pytest.raises(
+        DemoFormatError, match=r"plain\.npz: 'obs' has shape \(12, 9\), expected obs_dim 25"
+    ):
         load_demos_for(TrainConfig(env_id="CliffCircular-v0", demos=str(plain)), env, params)
     for changed, pattern in (
         ({"env_name": "River[default]"}, r"recorded on 'River\[default\]', not on this run's env"),
-        ({"states": {k: v for k, v in states.items() if k != "visited"}}, r"field\(s\) \['visited'\] missing"),
-        ({"states": {**states, "visited": states["visited"][:, :5]}},
-         r"state_visited has shape \(5,\) per row, this env's state has \(20,\)"),
+        (
+            {"states": {k: v for k, v in states.items() if k != "visited"}},
+            r"field\(s\) \['visited'\] missing",
+        ),
+        (
+            {"states": {**states, "visited": states["visited"][:, :5]}},
+            r"state_visited has shape \(5,\) per row, this env's state has \(20,\)",
+        ),
         ({"states": None}, "no recorded states"),
-    ):  # fmt: skip
+    ):
         other = Demonstrations(**{**a, "states": states, "env_name": env.name, **changed})
         with pytest.raises(DemoFormatError, match=pattern):
             render_observations(other, env, params)

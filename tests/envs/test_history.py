@@ -141,17 +141,22 @@ def test_lazy_step_equals_step_on_a_state_obs_env():
         obs_b, s_b, r_b, t_b, tr_b, info_b = lazy(k, s_b, a, params)
         np.testing.assert_array_equal(obs_a, obs_b)
         assert (float(r_a), bool(t_a), bool(tr_a)) == (float(r_b), bool(t_b), bool(tr_b))
-        np.testing.assert_array_equal(get_obs(info_b["final_state"], params), info_a["final_observation"])
+        np.testing.assert_array_equal(
+            get_obs(info_b["final_state"], params), info_a["final_observation"]
+        )
         ends += bool(t_a | tr_a)
     assert ends >= 2  # the check crossed episode ends
 
 
 # River's own StateObsEnv (the camera's rgb compiles three times: slow, the counter covers it).
-@pytest.mark.parametrize("obs_mode", [pytest.param("state", marks=pytest.mark.slow),
-                                      pytest.param("rgb", marks=pytest.mark.slow)])  # fmt: skip
+@pytest.mark.parametrize(
+    "obs_mode",
+    [pytest.param("state", marks=pytest.mark.slow), pytest.param("rgb", marks=pytest.mark.slow)],
+)
 def test_river_lazy_step_equals_step(obs_mode):
-    env, params = synjax.make("River-v0", obs_mode=obs_mode, img_size=8, world_res=2.0,
-                              max_steps_in_episode=3)
+    env, params = synjax.make(
+        "River-v0", obs_mode=obs_mode, img_size=8, world_res=2.0, max_steps_in_episode=3
+    )
     wrapped = with_history(env, params, obs_k=2, action_k=1)
     assert type(wrapped) is LazyHistoryWrapper
     space = wrapped.observation_space(params)

@@ -75,23 +75,27 @@ def test_resets_under_nested_vmaps_and_alone_are_reset_and_select():
         return out[1], out[3] | out[4]
 
     n = 8
-    _, start = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(jax.random.key(0), n),
-                                                        params)
+    _, start = jax.vmap(env.reset, in_axes=(0, None))(
+        jax.random.split(jax.random.key(0), n), params
+    )
 
     def walk(step, nest):
         def body(state, k):
             keys = jax.random.split(k, n)
             actions = jax.vmap(env.action_space(params).sample)(
-                jax.random.split(jax.random.fold_in(k, 1), n))
+                jax.random.split(jax.random.fold_in(k, 1), n)
+            )
             if nest:  # a (2, 4) batch: seeds x envs
-                split = jax.tree.map(lambda x: x.reshape((2, n // 2) + x.shape[1:]),
-                                     (keys, state, actions))
+                split = jax.tree.map(
+                    lambda x: x.reshape((2, n // 2) + x.shape[1:]), (keys, state, actions)
+                )
                 out = jax.vmap(jax.vmap(step))(*split)
                 return jax.tree.map(lambda x: x.reshape((n,) + x.shape[2:]), out)
             return jax.vmap(step)(keys, state, actions)
 
-        return jax.jit(lambda s: jax.lax.scan(body, s, jax.random.split(jax.random.key(1),
-                                                                        3 * LIMIT)))(start)
+        return jax.jit(
+            lambda s: jax.lax.scan(body, s, jax.random.split(jax.random.key(1), 3 * LIMIT))
+        )(start)
 
     want_state, want_done = walk(reference, False)
     assert 0 < int(np.sum(want_done)) < want_done.size  # steps with and without resets
@@ -101,6 +105,9 @@ def test_resets_under_nested_vmaps_and_alone_are_reset_and_select():
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     one = jax.tree.map(lambda x: x[0], start)
     key, action = jax.random.key(7), jnp.array([1, 1, 0, 1])
-    for a, b in zip(jax.tree.leaves(jax.jit(lazy)(key, one, action)),
-                    jax.tree.leaves(jax.jit(reference)(key, one, action)), strict=True):
+    for a, b in zip(
+        jax.tree.leaves(jax.jit(lazy)(key, one, action)),
+        jax.tree.leaves(jax.jit(reference)(key, one, action)),
+        strict=True,
+    ):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

@@ -47,8 +47,9 @@ def test_make_builds_the_wrapper(latent, encoder_dir):
     assert env.default_params is params
     assert env.renderer is env.inner.renderer  # the inner env's helpers are reachable
     # Overrides pass through to the inner env; a conflicting image size is refused.
-    _, p2 = synjax.make("River-v0", obs_mode="latent", encoder_path=encoder_dir,
-                        max_steps_in_episode=7, img_size=16)
+    _, p2 = synjax.make(
+        "River-v0", obs_mode="latent", encoder_path=encoder_dir, max_steps_in_episode=7, img_size=16
+    )
     assert p2.max_steps_in_episode == p2.inner.max_steps_in_episode == 7
     with pytest.raises(ValueError, match="takes 16x16"):
         synjax.make("River-v0", obs_mode="latent", encoder_path=encoder_dir, img_size=32)
@@ -93,8 +94,7 @@ def test_deterministic_jit_vmap_and_equal_to_encoding_the_image(latent, batch):
     want = vae.encode_mean(params.encoder_params, images, TINY)
     keep = ~(np.asarray(term1) | np.asarray(trunc1))  # (done ones were auto-reset)
     assert keep.any()
-    np.testing.assert_allclose(np.asarray(o1)[keep], np.asarray(want)[keep], rtol=1e-5,
-                               atol=1e-6)
+    np.testing.assert_allclose(np.asarray(o1)[keep], np.asarray(want)[keep], rtol=1e-5, atol=1e-6)
 
 
 def test_encoder_params_are_traced_env_params(latent, batch):
@@ -122,11 +122,22 @@ def test_short_latent_training_run_of_ppo_dynamic_bc(latent):
     env, params = latent
     assert river_of(env) is env.inner
     c = TrainConfig(
-        env_id="River-v0", method="ppo_dynamic_bc", total_steps=64, n_envs=4, rollout_steps=32,
-        minibatch_size=16, update_epochs=1, eval_interval=32, n_eval_episodes=2,
-        eval_max_steps=20, n_demo_episodes=4, bc_init_epochs=2, bc_retrain_epochs=1,
-        t_reward=-10.0, dataset_capacity=2000,
-    )  # fmt: skip
+        env_id="River-v0",
+        method="ppo_dynamic_bc",
+        total_steps=64,
+        n_envs=4,
+        rollout_steps=32,
+        minibatch_size=16,
+        update_epochs=1,
+        eval_interval=32,
+        n_eval_episodes=2,
+        eval_max_steps=20,
+        n_demo_episodes=4,
+        bc_init_epochs=2,
+        bc_retrain_epochs=1,
+        t_reward=-10.0,
+        dataset_capacity=2000,
+    )
     trainer = make_train(c, env, params)
     assert trainer.ppo.lazy_final_obs()
     carry, m = jax.jit(trainer)(jax.random.key(0))
@@ -147,7 +158,10 @@ def test_an_encoder_folder_that_disagrees_with_its_config_is_one_line(encoder_di
     config = json.loads((other / vae.CONFIG_FILE).read_text())
     config["latent_dim"] *= 2
     (other / vae.CONFIG_FILE).write_text(json.dumps(config))
-    with pytest.raises(ValueError, match=rf"{other}: the encoder weights do not match vae_config.json .*latent_dim {config['latent_dim']}\): .* is \(\d+,\) in the weights, \(\d+,\) for that configuration"):
+    with pytest.raises(
+        ValueError,
+        match=rf"{other}: the encoder weights do not match vae_config.json .*latent_dim {config['latent_dim']}\): .* is \(\d+,\) in the weights, \(\d+,\) for that configuration",
+    ):
         synjax.make("River-v0", obs_mode="latent", encoder_path=str(other))
     shutil.rmtree(other / vae.ENCODER_DIR)
     with pytest.raises(ValueError, match=rf"no VAE encoder weights at {other}: .* does not exist"):
@@ -158,8 +172,10 @@ def test_an_encoder_folder_that_disagrees_with_its_config_is_one_line(encoder_di
 
 
 def test_camera_sizes_beyond_the_bound_are_refused():
-    for size, message in ((100_000, "image sides 100000x100000: expected 8 to 512 pixels"),
-                          (64.5, "img_size = 64.5: expected an int"),
-                          (True, "img_size = True: expected an int")):  # fmt: skip
+    for size, message in (
+        (100_000, "image sides 100000x100000: expected 8 to 512 pixels"),
+        (64.5, "img_size = 64.5: expected an int"),
+        (True, "img_size = True: expected an int"),
+    ):
         with pytest.raises(ValueError, match=message):
             synjax.make("River-v0", obs_mode="rgb", img_size=size)

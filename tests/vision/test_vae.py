@@ -30,7 +30,9 @@ def test_config_validates_and_round_trips():
         assert VAEConfig.from_dict(c.to_dict()) == c
     paper = PRESETS["paper"]
     assert (paper.image_size, paper.channels, paper.latent_dim) == (
-        128, (32, 64, 128, 256, 512, 1024), 1024
+        128,
+        (32, 64, 128, 256, 512, 1024),
+        1024,
     )
     assert (paper.beta, paper.lr, paper.batch_size, paper.epochs) == (0.00025, 1e-3, 128, 100)
 
@@ -41,8 +43,9 @@ def test_encode_decode_shapes(name):
     s, d = c.image_size, c.latent_dim
     x = jax.ShapeDtypeStruct((5, s, s, 3), jnp.uint8)
     params = jax.eval_shape(lambda k: vae.init_vae(k, c), jax.random.key(0))
-    mean, logvar = jax.eval_shape(lambda p, x: vae.VAE(c).apply(p, x, method=vae.VAE.encode),
-                                  params, x)
+    mean, logvar = jax.eval_shape(
+        lambda p, x: vae.VAE(c).apply(p, x, method=vae.VAE.encode), params, x
+    )
     assert mean.shape == logvar.shape == (5, d)
     z = jax.ShapeDtypeStruct((5, d), jnp.float32)
     img = jax.eval_shape(lambda p, z: vae.VAE(c).apply(p, z, method=vae.VAE.decode), params, z)
@@ -98,14 +101,17 @@ def test_save_load_round_trip_bit_exact(tmp_path, frames):
     for a, b in zip(jax.tree.leaves(loaded), jax.tree.leaves(want), strict=True):
         assert a.dtype == b.dtype and a.shape == b.shape
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    np.testing.assert_array_equal(vae.encode_mean(loaded, frames, config),
-                                  vae.encode_mean(p, frames, TINY))
+    np.testing.assert_array_equal(
+        vae.encode_mean(loaded, frames, config), vae.encode_mean(p, frames, TINY)
+    )
     # Saving again over it replaces it.
     p2 = vae.init_vae(jax.random.key(6), TINY)
     vae.save_encoder(tmp_path / "enc", p2, TINY)
     loaded2, _ = vae.load_encoder(tmp_path / "enc")
-    np.testing.assert_array_equal(np.asarray(jax.tree.leaves(loaded2)[0]),
-                                  np.asarray(jax.tree.leaves(vae.encoder_params(p2))[0]))
+    np.testing.assert_array_equal(
+        np.asarray(jax.tree.leaves(loaded2)[0]),
+        np.asarray(jax.tree.leaves(vae.encoder_params(p2))[0]),
+    )
 
 
 def test_load_missing_raises(tmp_path):

@@ -57,8 +57,9 @@ def _cached_river(river: str, stamp, segment_length, bridges_json) -> geometry.R
 
 
 @functools.lru_cache(maxsize=16)
-def _cached_env(river: str, stamp, segment_length, bridges_json, world_res, world_seed,
-               camera) -> RiverEnv:
+def _cached_env(
+    river: str, stamp, segment_length, bridges_json, world_res, world_seed, camera
+) -> RiverEnv:
     r = _cached_river(river, stamp, segment_length, bridges_json)
     return RiverEnv(r, world_res=world_res, world_seed=world_seed, camera=camera)
 
@@ -102,15 +103,19 @@ def make_river(
         overrides.setdefault("img_width", img_size)
     for name in ("img_height", "img_width", "max_steps_in_episode"):
         value = overrides.get(name)
-        if value is not None and (not isinstance(value, (int, np.integer)) or isinstance(value, bool)):
+        if value is not None and (
+            not isinstance(value, (int, np.integer)) or isinstance(value, bool)
+        ):
             shown = "img_size" if img_size is not None and name != "max_steps_in_episode" else name
             raise ValueError(f"{shown} = {value!r}: expected an int")
     params = EnvParams(**overrides)
     if params.obs_mode not in OBS_MODES:
         raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {params.obs_mode!r}")
     if params.obs_mode == "latent":  # the rgb env through a frozen VAE encoder (synjax.vision)
-        raise ValueError("obs_mode='latent' wraps the rgb env in synjax.vision.latent: build it "
-                         "with synjax.make('River-v0', obs_mode='latent', encoder_path=...)")  # fmt: skip
+        raise ValueError(
+            "obs_mode='latent' wraps the rgb env in synjax.vision.latent: build it "
+            "with synjax.make('River-v0', obs_mode='latent', encoder_path=...)"
+        )
     if encoder_path is not None:
         raise ValueError("encoder_path is only used with obs_mode='latent'")
     if not (8 <= params.img_height <= MAX_IMG_SIDE and 8 <= params.img_width <= MAX_IMG_SIDE):
@@ -134,8 +139,9 @@ def make_river(
     if params.obs_mode == "rgb":  # the raster is built on first render: check its size first
         river_table = _cached_river(source, stamp, segment_length, bridges_json)
         check_world_size(river_table, float(world_res))
-    env = _cached_env(source, stamp, segment_length, bridges_json, float(world_res),
-                      int(world_seed), camera)
+    env = _cached_env(
+        source, stamp, segment_length, bridges_json, float(world_res), int(world_seed), camera
+    )
     return env, params
 
 

@@ -171,8 +171,9 @@ class RiverEnv(StateObsEnv):
             (`synjax.envs.river.render`: the same picture, "march" several times slower).
     """
 
-    def __init__(self, river: River, world_res: float = 0.5, world_seed: int = 0,
-                 camera: str = "profiles"):
+    def __init__(
+        self, river: River, world_res: float = 0.5, world_seed: int = 0, camera: str = "profiles"
+    ):
         super().__init__()
         if camera not in CAMERA_METHODS:
             raise ValueError(f"camera must be one of {CAMERA_METHODS}, got {camera!r}")
@@ -192,8 +193,13 @@ class RiverEnv(StateObsEnv):
         self._widths = river.widths.astype(f32)
         self._poly = river.polygon.astype(f32)
         self._bbox = np.array(
-            [river.polygon[:, 0].min(), river.polygon[:, 0].max(),
-             river.polygon[:, 1].min(), river.polygon[:, 1].max()], dtype=f32,
+            [
+                river.polygon[:, 0].min(),
+                river.polygon[:, 0].max(),
+                river.polygon[:, 1].min(),
+                river.polygon[:, 1].max(),
+            ],
+            dtype=f32,
         )
         self.y_water = float(river.y_water)
         self._band_z0, self._bands = _edge_bands(river.polygon)
@@ -334,8 +340,9 @@ class RiverEnv(StateObsEnv):
 
     # -- dynamics -----------------------------------------------------------------------------
 
-    def make_state(self, x, z, alt, yaw, visited=None, progressed=False, last_pair=(0, 0), idle=0,
-                   time=0) -> EnvState:
+    def make_state(
+        self, x, z, alt, yaw, visited=None, progressed=False, last_pair=(0, 0), idle=0, time=0
+    ) -> EnvState:
         """A hand-made state (alt is the height above water, yaw in degrees)."""
         n = self.n_segments
         visited = jnp.zeros((n,), bool) if visited is None else jnp.asarray(visited, bool)
@@ -430,8 +437,11 @@ class RiverEnv(StateObsEnv):
         u = jax.random.uniform(k_in, (RESET_POS_CANDIDATES, 2))
         cand = jnp.asarray(self._cells)[cell] + CELL_M * u
         alts = jax.random.uniform(k_alt, (RESET_POS_CANDIDATES,), minval=ALT_MIN, maxval=ALT_MAX)
-        alts = jnp.clip(alts, jnp.nextafter(jnp.float32(ALT_MIN), jnp.float32(ALT_MAX)),
-                        jnp.nextafter(jnp.float32(ALT_MAX), jnp.float32(ALT_MIN)))
+        alts = jnp.clip(
+            alts,
+            jnp.nextafter(jnp.float32(ALT_MIN), jnp.float32(ALT_MAX)),
+            jnp.nextafter(jnp.float32(ALT_MAX), jnp.float32(ALT_MIN)),
+        )
         yaws = jax.random.uniform(k_yaw, (RESET_YAW_CANDIDATES,), minval=0.0, maxval=360.0)
         inside = self.inside_polygon(cand)
         # Clear of the bridges whatever the yaw: a square of half-size 0.25 * sqrt(2) holds
@@ -547,7 +557,8 @@ def _check_cover_size(river: River) -> None:
     if len(xs) * len(zs) > MAX_WORLD_CELLS:
         x0, x1, z0, z1 = river.bounds(0.0)
         raise geometry.RiverFileError(
-            river.source or f"river {river.name!r}", "extent (x, z)",
+            river.source or f"river {river.name!r}",
+            "extent (x, z)",
             (round(x1 - x0), round(z1 - z0)),
             f"the river's extent in metres needs {len(xs)} x {len(zs)} reset cells of "
             f"{CELL_M:g} m, over the limit of MAX_WORLD_CELLS = {MAX_WORLD_CELLS}",

@@ -31,7 +31,7 @@ CAREFUL_LATERAL_M = 0.25
 def needs_care(env: RiverEnv) -> bool:
     """Whether the river has segments shorter than 1.5 m next to its seam (a static fact)."""
     seg = np.diff(env.river.arclength)
-    near = np.concatenate([seg[:SEAM_WINDOW + 1], seg[-SEAM_WINDOW - 1:]])
+    near = np.concatenate([seg[: SEAM_WINDOW + 1], seg[-SEAM_WINDOW - 1 :]])
     return bool(near.min() < SHORT_SEGMENT_M)
 
 
@@ -74,8 +74,11 @@ def follower_action(
         top = box[1] + box[4] - env.y_water
         target = jnp.where(
             near,
-            jnp.where(state.alt > bottom - 1.0, jnp.maximum(target, top + 1.5),
-                      jnp.minimum(target, bottom - 1.5)),
+            jnp.where(
+                state.alt > bottom - 1.0,
+                jnp.maximum(target, top + 1.5),
+                jnp.minimum(target, bottom - 1.5),
+            ),
             target,
         )
     alt_a = jnp.where(

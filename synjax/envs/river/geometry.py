@@ -290,8 +290,15 @@ def river_from_control_points(
     that meet.
     """
     source = source or f"river {name!r}"
-    ctrl = _rows(source, "control_points", control_points, 4, "[x, y, z, width]",
-                 MIN_CONTROL_POINTS, MAX_CONTROL_POINTS)
+    ctrl = _rows(
+        source,
+        "control_points",
+        control_points,
+        4,
+        "[x, y, z, width]",
+        MIN_CONTROL_POINTS,
+        MAX_CONTROL_POINTS,
+    )
     _positive(source, "control_points", ctrl[:, 3], "the width (4th column)", column=3)
     origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
     file_ctrl = ctrl + np.concatenate([origin, [0.0]])  # as the file has them, for messages
@@ -306,12 +313,15 @@ def river_from_control_points(
     )
     total = s_dense[-1]
     if not total > 0:
-        raise RiverFileError(source, "control_points", file_ctrl,
-                             "the loop through them has no length")
+        raise RiverFileError(
+            source, "control_points", file_ctrl, "the loop through them has no length"
+        )
     n_float = total / seg_len
     if not n_float < MAX_SEGMENTS + 0.5:
         raise RiverFileError(
-            source, "segment_length", segment_length,
+            source,
+            "segment_length",
+            segment_length,
             f"the loop, {total:.1f} m long horizontally, would be sampled into {n_float:.4g} "
             f"segments, over the limit of MAX_SEGMENTS = {MAX_SEGMENTS} (every step scans all "
             "N + 1 centreline points and each state carries N visited flags); use a longer "
@@ -329,7 +339,9 @@ def river_from_control_points(
         k = int(thin[np.argmin(widths[thin])])
         j = int(span[k])
         raise RiverFileError(
-            source, f"control_points[{j}]", file_ctrl[j],
+            source,
+            f"control_points[{j}]",
+            file_ctrl[j],
             f"the spline through the widths dips to {widths[k]:.3g} m at sampled point {k}, "
             f"between this control point and control point {(j + 1) % m} (a Catmull-Rom "
             f"overshoot next to a sharp change of width), below MIN_WIDTH = {MIN_WIDTH} m (the "
@@ -339,7 +351,9 @@ def river_from_control_points(
     if not (speed_xz > 1e-9 * max(1.0, total)).all():
         k = int(np.argmin(speed_xz))
         raise RiverFileError(
-            source, "control_points", file_ctrl[span[k]],
+            source,
+            "control_points",
+            file_ctrl[span[k]],
             f"the spline has no horizontal direction at its sampled point {k} (in the span from "
             f"this control point, index {span[k]}): repeated or vertical points?",
         )
@@ -347,16 +361,23 @@ def river_from_control_points(
     normals = horizontal_normals(tangents)
     half = (widths / 2)[:, None]
     up, down = points + half * normals, points - half * normals
-    lines = {"the centreline sampled from them": points, "its right bank (p + w/2 n)": up,
-             "its left bank (p - w/2 n)": down}
+    lines = {
+        "the centreline sampled from them": points,
+        "its right bank (p + w/2 n)": up,
+        "its left bank (p - w/2 n)": down,
+    }
     for what, line in lines.items():
         _check_simple(source, "control_points", what, line, origin)
     for what, bank in list(lines.items())[1:]:
         folds = bank_folds(points, bank)
         if len(folds):
             i, problem = _fold_problem(what, int(folds[0]), points, widths, origin)
-            raise RiverFileError(source, f"control_points[{span[i]}]", file_ctrl[span[i]],
-                                 f"{problem} (in the span from this control point)")
+            raise RiverFileError(
+                source,
+                f"control_points[{span[i]}]",
+                file_ctrl[span[i]],
+                f"{problem} (in the span from this control point)",
+            )
     _check_banks_apart(source, "control_points", up, down, origin)
     return _table(
         name,
@@ -375,8 +396,11 @@ def river_from_control_points(
 
 
 def river_from_polyline(
-    points_xz: Sequence[Sequence[float]], widths: Sequence[float] | float, name: str = "polyline",
-    y: float = 0.0, bridges: Sequence[Bridge] = (),
+    points_xz: Sequence[Sequence[float]],
+    widths: Sequence[float] | float,
+    name: str = "polyline",
+    y: float = 0.0,
+    bridges: Sequence[Bridge] = (),
 ) -> River:
     """A river whose centreline points are given as they are (a closed polyline, no spline).
 
@@ -418,8 +442,15 @@ def _number(source: str, field: str, value: Any, positive: bool = False) -> floa
     return v
 
 
-def _rows(source: str, field: str, value: Any, cols: int | None, what: str, min_rows: int,
-          max_rows: int | None = None) -> np.ndarray:
+def _rows(
+    source: str,
+    field: str,
+    value: Any,
+    cols: int | None,
+    what: str,
+    min_rows: int,
+    max_rows: int | None = None,
+) -> np.ndarray:
     """A JSON list of `cols`-number rows (or of numbers, `cols=None`) as a finite float64 array.
 
     The first malformed or non-finite element is named in the error; so is a row count below
@@ -450,15 +481,20 @@ def _rows(source: str, field: str, value: Any, cols: int | None, what: str, min_
     bad = np.argwhere(~np.isfinite(arr))
     if len(bad):
         idx = tuple(int(k) for k in bad[0])
-        raise RiverFileError(source, field + "".join(f"[{k}]" for k in idx), float(arr[idx]),
-                             "must be finite (no NaN or infinity)")
+        raise RiverFileError(
+            source,
+            field + "".join(f"[{k}]" for k in idx),
+            float(arr[idx]),
+            "must be finite (no NaN or infinity)",
+        )
     if min_rows == max_rows and len(arr) != min_rows:
         raise RiverFileError(source, f"len({field})", len(arr), f"needs exactly {min_rows} {what}")
     if len(arr) < min_rows:
         raise RiverFileError(source, f"len({field})", len(arr), f"needs at least {min_rows} {what}")
     if max_rows is not None and len(arr) > max_rows:
-        raise RiverFileError(source, f"len({field})", len(arr),
-                             f"over the limit of {max_rows} {what}")
+        raise RiverFileError(
+            source, f"len({field})", len(arr), f"over the limit of {max_rows} {what}"
+        )
     return arr
 
 
@@ -470,26 +506,36 @@ def _positive(source: str, field: str, values: np.ndarray, what: str, column: in
         raise RiverFileError(source, where, float(values[i]), f"{what} must be positive")
 
 
-def _at_least_min_width(source: str, field: str, values: np.ndarray, what: str,
-                        column: int | None = None):
+def _at_least_min_width(
+    source: str, field: str, values: np.ndarray, what: str, column: int | None = None
+):
     bad = np.flatnonzero(~(values >= MIN_WIDTH))
     if len(bad):
         i = int(bad[0])
         where = f"{field}[{i}]" + ("" if column is None else f"[{column}]")
-        raise RiverFileError(source, where, float(values[i]),
-                             f"{what} is below MIN_WIDTH = {MIN_WIDTH} m: a river narrower than "
-                             "the drone's own 0.5 m box cannot be flown along")
+        raise RiverFileError(
+            source,
+            where,
+            float(values[i]),
+            f"{what} is below MIN_WIDTH = {MIN_WIDTH} m: a river narrower than "
+            "the drone's own 0.5 m box cannot be flown along",
+        )
 
 
-def _within_height(source: str, field: str, ys: np.ndarray, column: int | None = None,
-                   note: str = ""):
+def _within_height(
+    source: str, field: str, ys: np.ndarray, column: int | None = None, note: str = ""
+):
     bad = np.flatnonzero(~(np.abs(ys) <= MAX_HEIGHT_M))
     if len(bad):
         i = int(bad[np.argmax(np.abs(ys[bad]))])
         where = f"{field}[{i}]" + ("" if column is None else f"[{column}]")
-        raise RiverFileError(source, where, float(ys[i]),
-                             f"the height y{note} is beyond +-MAX_HEIGHT_M = {MAX_HEIGHT_M:g} m "
-                             "(the world's heights and the camera are float32 in world y)")
+        raise RiverFileError(
+            source,
+            where,
+            float(ys[i]),
+            f"the height y{note} is beyond +-MAX_HEIGHT_M = {MAX_HEIGHT_M:g} m "
+            "(the world's heights and the camera are float32 in world y)",
+        )
 
 
 def _check_extent(source: str, rows: Sequence[tuple[str, np.ndarray, int, int, int | None]]):
@@ -514,7 +560,9 @@ def _check_extent(source: str, rows: Sequence[tuple[str, np.ndarray, int, int, i
     span = hi - lo
     with_width = "" if rows[k][4] is None else " (with its half width)"
     raise RiverFileError(
-        source, f"{parts[k][0]}[{i}]", parts[k][1][i].tolist(),
+        source,
+        f"{parts[k][0]}[{i}]",
+        parts[k][1][i].tolist(),
         f"this point{with_width} makes the river span {span[0]:.4g} x {span[1]:.4g} m (x by "
         f"z), over the limit of MAX_EXTENT_M = {MAX_EXTENT_M:.0f} m along either axis",
     )
@@ -543,8 +591,9 @@ def bank_folds(points: np.ndarray, bank: np.ndarray) -> np.ndarray:
     return np.flatnonzero((dp * db).sum(axis=1) < 0)
 
 
-def _fold_problem(what: str, k: int, points: np.ndarray, widths: np.ndarray,
-                  origin: np.ndarray) -> tuple[int, str]:
+def _fold_problem(
+    what: str, k: int, points: np.ndarray, widths: np.ndarray, origin: np.ndarray
+) -> tuple[int, str]:
     """(i, problem): of the ends of folded segment `k`, the centreline point `i` whose half
     width comes nearest to (or beyond) its bend radius, and the words of the problem."""
     radii = bend_radii(points)
@@ -558,8 +607,14 @@ def _fold_problem(what: str, k: int, points: np.ndarray, widths: np.ndarray,
     )
 
 
-def _check_banks_apart(source: str, field: str, up: np.ndarray, down: np.ndarray,
-                       origin: np.ndarray, names: tuple[str, str] = ("right bank", "left bank")):
+def _check_banks_apart(
+    source: str,
+    field: str,
+    up: np.ndarray,
+    down: np.ndarray,
+    origin: np.ndarray,
+    names: tuple[str, str] = ("right bank", "left bank"),
+):
     """A `RiverFileError` if the banks `up` and `down` (N + 1, 3) cross or touch each other in
     (x, z) (each bank's own crossings are `_check_simple`'s). The river polygon's two edges
     across the river at the seam are left out: they touch both banks by construction."""
@@ -572,7 +627,9 @@ def _check_banks_apart(source: str, field: str, up: np.ndarray, down: np.ndarray
     i, j = (int(v) for v in pairs[0])
     x, z = _meeting_point(poly, i, j, origin)
     raise RiverFileError(
-        source, field, (x, z),
+        source,
+        field,
+        (x, z),
         f"the {names[0]} (segment {i}) and the {names[1]} (segment {2 * n - j}) meet at "
         f"(x, z) = ({x:.3f}, {z:.3f}) (file coordinates): the banks must keep the river between "
         "them",
@@ -592,8 +649,7 @@ def _meeting_point(xz: np.ndarray, i: int, j: int, origin: np.ndarray) -> tuple[
     return x, z
 
 
-def polyline_crossings(xz: np.ndarray, closed: bool = True, first_only: bool = False
-                       ) -> np.ndarray:
+def polyline_crossings(xz: np.ndarray, closed: bool = True, first_only: bool = False) -> np.ndarray:
     """(K, 2) index pairs `i < j` of non-adjacent segments of a polyline that cross or touch.
 
     Segment k joins `xz[k]` and `xz[k + 1]` (`xz` (P, 2)); consecutive repeated points are
@@ -648,13 +704,15 @@ def _segments_meet(a1, b1, a2, b2) -> np.ndarray:
     """Whether segments a1-b1 and a2-b2 (rows) cross or touch (orientation signs + boxes)."""
 
     def orient(p, q, r):
-        return np.sign((q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1])
-                       - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0]))
+        return np.sign(
+            (q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (r[:, 0] - p[:, 0])
+        )
 
     o1, o2 = orient(a1, b1, a2), orient(a1, b1, b2)
     o3, o4 = orient(a2, b2, a1), orient(a2, b2, b1)
-    box = ((np.minimum(a1, b1) <= np.maximum(a2, b2)).all(axis=1)
-           & (np.minimum(a2, b2) <= np.maximum(a1, b1)).all(axis=1))
+    box = (np.minimum(a1, b1) <= np.maximum(a2, b2)).all(axis=1) & (
+        np.minimum(a2, b2) <= np.maximum(a1, b1)
+    ).all(axis=1)
     return (o1 * o2 <= 0) & (o3 * o4 <= 0) & box
 
 
@@ -666,11 +724,16 @@ def _check_simple(source: str, field: str, what: str, line: np.ndarray, origin: 
         return
     i, j = (int(v) for v in pairs[0])
     x, z = _meeting_point(xz, i, j, origin)
-    hint = ("a river must be a simple closed loop" if "centreline" in what else
-            "the bank folds over where a bend is tighter than half the river's width: make the "
-            "river narrower there or the bend gentler")
+    hint = (
+        "a river must be a simple closed loop"
+        if "centreline" in what
+        else "the bank folds over where a bend is tighter than half the river's width: make the "
+        "river narrower there or the bend gentler"
+    )
     raise RiverFileError(
-        source, field, (x, z),
+        source,
+        field,
+        (x, z),
         f"{what} crosses itself: segments {i} and {j} meet at (x, z) = ({x:.3f}, {z:.3f}) "
         f"(file coordinates); {hint}",
         show_value=False,
@@ -691,8 +754,17 @@ UNITY_KEYS = ("points", "pointsUp", "pointsDown", "tangents", "widths")
 # All the keys of a Unity export (those of shared/data/river_spline_train.json, whose
 # `traingleDensity`, `width`, `vertsInShape` and `note` describe its mesh and are not used), and
 # our free-text `name` and `description`.
-UNITY_FILE_KEYS = (*UNITY_KEYS, "spline_origin_world", "controlPoints_xyzw", "note",
-                   "traingleDensity", "width", "vertsInShape", "name", "description")
+UNITY_FILE_KEYS = (
+    *UNITY_KEYS,
+    "spline_origin_world",
+    "controlPoints_xyzw",
+    "note",
+    "traingleDensity",
+    "width",
+    "vertsInShape",
+    "name",
+    "description",
+)
 
 
 def is_unity_export(data: dict[str, Any]) -> bool:
@@ -700,7 +772,9 @@ def is_unity_export(data: dict[str, Any]) -> bool:
 
 
 def river_from_unity_export(
-    data: dict[str, Any], name: str = "unity", bridges: Sequence[Bridge] | None = None,
+    data: dict[str, Any],
+    name: str = "unity",
+    bridges: Sequence[Bridge] | None = None,
     source: str | None = None,
 ) -> River:
     """The Unity export's own points as they are (world = local + `spline_origin_world`), then
@@ -724,8 +798,15 @@ def river_from_unity_export(
     n_min = MIN_SEGMENTS + 1
     origin_world = np.zeros(3)
     if data.get("spline_origin_world") is not None:
-        origin_world = _rows(source, "spline_origin_world", data["spline_origin_world"], None,
-                             "numbers [x, y, z]", 3, 3)
+        origin_world = _rows(
+            source,
+            "spline_origin_world",
+            data["spline_origin_world"],
+            None,
+            "numbers [x, y, z]",
+            3,
+            3,
+        )
     points = _rows(source, "points", data["points"], 3, "[x, y, z] points", n_min, n_max)
     n1 = len(points)
     arrays = {"points": points}
@@ -738,19 +819,26 @@ def river_from_unity_export(
     note = " (world: with spline_origin_world)" if origin_world[1] else ""
     for key, line in (("points", points), ("pointsUp", up), ("pointsDown", down)):
         _within_height(source, key, line[:, 1], column=1, note=note)
-    _check_extent(source, [(k, v, 0, 2, None) for k, v in
-                           (("points", points), ("pointsUp", up), ("pointsDown", down))])
+    _check_extent(
+        source,
+        [
+            (k, v, 0, 2, None)
+            for k, v in (("points", points), ("pointsUp", up), ("pointsDown", down))
+        ],
+    )
     tangents = arrays["tangents"]
     normals = up - down
     normals[:, 1] = 0.0
     gap = np.linalg.norm(normals, axis=1)
     if not (gap >= MIN_WIDTH).all():
         i = int(np.flatnonzero(~(gap >= MIN_WIDTH))[0])
-        problem = (f"equals pointsDown[{i}] horizontally: a zero-width river there (no bank "
-                   "normal)" if not gap[i] > 0 else
-                   f"is {gap[i]:.3g} m from pointsDown[{i}] horizontally, below MIN_WIDTH = "
-                   f"{MIN_WIDTH} m: a river narrower than the drone's own 0.5 m box cannot be "
-                   "flown along")
+        problem = (
+            f"equals pointsDown[{i}] horizontally: a zero-width river there (no bank normal)"
+            if not gap[i] > 0
+            else f"is {gap[i]:.3g} m from pointsDown[{i}] horizontally, below MIN_WIDTH = "
+            f"{MIN_WIDTH} m: a river narrower than the drone's own 0.5 m box cannot be "
+            "flown along"
+        )
         raise RiverFileError(source, f"pointsUp[{i}]", arrays["pointsUp"][i], problem)
     normals /= gap[:, None]
     t_xz = np.hypot(tangents[:, 0], tangents[:, 2])
@@ -769,18 +857,25 @@ def river_from_unity_export(
         ctrl = _rows(source, "controlPoints_xyzw", ctrl, 4, "[x, y, z, width]", 0)
         ctrl = ctrl + np.concatenate([origin_world - offset, [0.0]])
     points, up, down = points - offset, up - offset, down - offset
-    for field, what, line in (("points", "the centreline", points),
-                              ("pointsUp", "the bank", up), ("pointsDown", "the bank", down)):
+    for field, what, line in (
+        ("points", "the centreline", points),
+        ("pointsUp", "the bank", up),
+        ("pointsDown", "the bank", down),
+    ):
         _check_simple(source, field, what, line, offset)
     for field, line in (("pointsUp", up), ("pointsDown", down)):
         folds = bank_folds(points, line)
         if len(folds):
-            i, problem = _fold_problem(f"the bank {field}", int(folds[0]), points, widths,
-                                       offset)
-            raise RiverFileError(source, f"{field}[{int(folds[0])}]",
-                                 (line[int(folds[0])] + offset).tolist(), problem)
-    _check_banks_apart(source, "pointsUp, pointsDown", up, down, offset,
-                       ("bank pointsUp", "bank pointsDown"))
+            i, problem = _fold_problem(f"the bank {field}", int(folds[0]), points, widths, offset)
+            raise RiverFileError(
+                source,
+                f"{field}[{int(folds[0])}]",
+                (line[int(folds[0])] + offset).tolist(),
+                problem,
+            )
+    _check_banks_apart(
+        source, "pointsUp, pointsDown", up, down, offset, ("bank pointsUp", "bank pointsDown")
+    )
     return _table(
         name,
         points,
@@ -797,8 +892,11 @@ def river_from_unity_export(
 
 
 def unity_like_export(
-    river: River, spacing_m: float = 8.0, seam_spacings: Sequence[float] = (1.2, 2.5, 5.0),
-    per_span: int = 4, gap: Sequence[float] = (0.03, 0.0, 0.02),
+    river: River,
+    spacing_m: float = 8.0,
+    seam_spacings: Sequence[float] = (1.2, 2.5, 5.0),
+    per_span: int = 4,
+    gap: Sequence[float] = (0.03, 0.0, 0.02),
 ) -> dict[str, Any]:
     """A river in the Unity export format, sampled the way the Unity exporter samples a spline.
 
@@ -835,8 +933,16 @@ def unity_like_export(
     }
 
 
-def _unknown_keys(source: str, where: str, mapping: dict, known: Sequence[str], what: str,
-                  known_label: str = "known", also: Sequence[str] = (), also_what: str = ""):
+def _unknown_keys(
+    source: str,
+    where: str,
+    mapping: dict,
+    known: Sequence[str],
+    what: str,
+    known_label: str = "known",
+    also: Sequence[str] = (),
+    also_what: str = "",
+):
     """A `RiverFileError` naming the first key of `mapping` not in `known`, with the nearest
     known key (or one of `also`, the keys of `also_what`, the other format) when one is close:
     "did you mean ...?"."""
@@ -848,12 +954,17 @@ def _unknown_keys(source: str, where: str, mapping: dict, known: Sequence[str], 
         else:
             close = difflib.get_close_matches(str(key), [*known, *also], n=1)
             hint = f": did you mean {close[0]!r}?" if close else ""
-        raise RiverFileError(source, f"{where}{key}", mapping[key],
-                             f"unknown {what} {key!r}{hint} ({known_label}: {', '.join(known)})")
+        raise RiverFileError(
+            source,
+            f"{where}{key}",
+            mapping[key],
+            f"unknown {what} {key!r}{hint} ({known_label}: {', '.join(known)})",
+        )
 
 
-def _parse_bridges(items, river: River, source: str = "river",
-                   field: str = "bridges") -> tuple[Bridge, ...]:
+def _parse_bridges(
+    items, river: River, source: str = "river", field: str = "bridges"
+) -> tuple[Bridge, ...]:
     """Bridges from dicts (or `Bridge`s), validated: known fields only, exactly one of `index`
     (an int in 0..N-1) or `at` ([x, z] in the file's coordinates: `river.origin` is subtracted),
     finite numbers, positive `deck_width`, `overhang` and `pier_size`, `piers` a bool, and
@@ -876,16 +987,26 @@ def _parse_bridges(items, river: River, source: str = "river",
         _unknown_keys(source, f"{where}.", item, known, "bridge field")
         b = dict(item)
         if ("index" in b) == ("at" in b):
-            raise RiverFileError(source, where, item,
-                                 "a bridge needs exactly one of 'index' (a centreline point) "
-                                 "or 'at' ([x, z])")
+            raise RiverFileError(
+                source,
+                where,
+                item,
+                "a bridge needs exactly one of 'index' (a centreline point) or 'at' ([x, z])",
+            )
         at = None
         if "index" in b:
             index = b.pop("index")
-            if (not isinstance(index, int | np.integer) or isinstance(index, bool)
-                    or not 0 <= index < n):
-                raise RiverFileError(source, f"{where}.index", index,
-                                     f"must be an integer centreline point index in 0..{n - 1}")
+            if (
+                not isinstance(index, int | np.integer)
+                or isinstance(index, bool)
+                or not 0 <= index < n
+            ):
+                raise RiverFileError(
+                    source,
+                    f"{where}.index",
+                    index,
+                    f"must be an integer centreline point index in 0..{n - 1}",
+                )
             index = int(index)
         else:
             at = _rows(source, f"{where}.at", b.pop("at"), None, "numbers [x, z]", 2, 2)
@@ -898,20 +1019,27 @@ def _parse_bridges(items, river: River, source: str = "river",
             raise RiverFileError(source, f"{where}.piers", b["piers"], "must be true or false")
         bridge = Bridge(index=index, **b)
         if not bridge.deck_bottom > 1.0:
-            raise RiverFileError(source, f"{where}.deck_bottom", bridge.deck_bottom,
-                                 "must be above 1 m (heights are metres above y_water; the "
-                                 "volume's floor is at 1 m)")
+            raise RiverFileError(
+                source,
+                f"{where}.deck_bottom",
+                bridge.deck_bottom,
+                "must be above 1 m (heights are metres above y_water; the "
+                "volume's floor is at 1 m)",
+            )
         if not bridge.deck_top > bridge.deck_bottom:
-            raise RiverFileError(source, f"{where}.deck_top", bridge.deck_top,
-                                 f"must be above deck_bottom = {bridge.deck_bottom}")
+            raise RiverFileError(
+                source,
+                f"{where}.deck_top",
+                bridge.deck_top,
+                f"must be above deck_bottom = {bridge.deck_bottom}",
+            )
         if at is not None:
             _check_bridge_on_river(source, f"{where}.at", at, bridge, river)
         out.append(bridge)
     return tuple(out)
 
 
-def _check_bridge_on_river(source: str, field: str, at: np.ndarray, bridge: Bridge,
-                           river: River):
+def _check_bridge_on_river(source: str, field: str, at: np.ndarray, bridge: Bridge, river: River):
     """A `RiverFileError` when a bridge's `at` (file coordinates) is not on the main river."""
     i = bridge.index
     xz = at - river.origin[[0, 2]]
@@ -925,7 +1053,9 @@ def _check_bridge_on_river(source: str, field: str, at: np.ndarray, bridge: Brid
         inside = segment_clearance(xz[None], a[:-1], a[1:], w[:-1] / 2, w[1:] / 2, 0.0)[0]
         if not in_main and inside < 0:
             raise RiverFileError(
-                source, field, at.tolist(),
+                source,
+                field,
+                at.tolist(),
                 f"is on tributaries[{t}] ({-inside:.2f} m inside its water), not on the main "
                 f"river: {nearest}, is {dist:.1f} m away; bridges cross the main river",
             )
@@ -933,7 +1063,9 @@ def _check_bridge_on_river(source: str, field: str, at: np.ndarray, bridge: Brid
     reach = river.widths[i] / 2 + bridge.overhang + max(seg[i - 1], seg[i]) / 2
     if not dist <= reach:
         raise RiverFileError(
-            source, field, at.tolist(),
+            source,
+            field,
+            at.tolist(),
             f"is {dist:.1f} m from {nearest}, beyond the bridge's reach of {reach:.2f} m (half "
             f"the width there {river.widths[i] / 2:.2f} + overhang {bridge.overhang:g} + half "
             "the longer adjacent segment): a bridge crosses the main river, so put `at` on it",
@@ -960,8 +1092,9 @@ def river_from_dict(
     label = name or (data.get("name") if isinstance(data, dict) else None) or "river"
     source = source or f"river data {str(label)!r}"
     if not isinstance(data, dict):
-        raise RiverFileError(source, "(top level)", type(data).__name__,
-                             "a river file must hold a JSON object")
+        raise RiverFileError(
+            source, "(top level)", type(data).__name__, "a river file must hold a JSON object"
+        )
     unity = "control_points" not in data and any(k in data for k in UNITY_KEYS)
     formats = {True: (UNITY_FILE_KEYS, "a Unity export"), False: (OUR_KEYS, "our format")}
     (known, this), (other, that) = formats[unity], formats[not unity]
@@ -974,20 +1107,26 @@ def river_from_dict(
         missing = [k for k in UNITY_KEYS if k not in data]
         if missing:
             raise RiverFileError(
-                source, "control_points", None,
+                source,
+                "control_points",
+                None,
                 "missing: a river needs 'control_points' (our format) or all of the Unity "
                 f"export keys {', '.join(UNITY_KEYS)} (this one lacks {', '.join(missing)})",
                 show_value=False,
             )
-        river = river_from_unity_export(data, name=name, source=source,
-                                        bridges=None if bridges is None else ())
+        river = river_from_unity_export(
+            data, name=name, source=source, bridges=None if bridges is None else ()
+        )
         if bridges is not None:
-            river = dataclasses.replace(river, bridges=_parse_bridges(
-                list(bridges), river, source, "bridges (argument)"))
+            river = dataclasses.replace(
+                river, bridges=_parse_bridges(list(bridges), river, source, "bridges (argument)")
+            )
         return river
     if "control_points" not in data:
         raise RiverFileError(
-            source, "control_points", None,
+            source,
+            "control_points",
+            None,
             "missing: a river needs 'control_points' (our format) or all of the Unity export "
             f"keys {', '.join(UNITY_KEYS)}",
             show_value=False,
@@ -996,8 +1135,15 @@ def river_from_dict(
         seg = _number(source, "segment_length", data.get("segment_length", 2.0), positive=True)
     else:
         seg = _number(source, "segment_length (argument)", segment_length, positive=True)
-    ctrl = _rows(source, "control_points", data["control_points"], 4,
-                 "[x, y, z, width] control points", MIN_CONTROL_POINTS, MAX_CONTROL_POINTS)
+    ctrl = _rows(
+        source,
+        "control_points",
+        data["control_points"],
+        4,
+        "[x, y, z, width] control points",
+        MIN_CONTROL_POINTS,
+        MAX_CONTROL_POINTS,
+    )
     _positive(source, "control_points", ctrl[:, 3], "the width (4th column)", column=3)
     trib_items = data.get("tributaries", [])
     if not isinstance(trib_items, list):
@@ -1005,27 +1151,45 @@ def river_from_dict(
     trib_rows = []
     for k, trib in enumerate(trib_items):
         if not isinstance(trib, dict) or "control_points" not in trib:
-            raise RiverFileError(source, f"tributaries[{k}]", trib,
-                                 "a tributary needs 'control_points': [[x, z, width], ...]")
+            raise RiverFileError(
+                source,
+                f"tributaries[{k}]",
+                trib,
+                "a tributary needs 'control_points': [[x, z, width], ...]",
+            )
         _unknown_keys(source, f"tributaries[{k}].", trib, TRIBUTARY_KEYS, "tributary key")
-        c = _rows(source, f"tributaries[{k}].control_points", trib["control_points"], 3,
-                  "[x, z, width] points", MIN_TRIBUTARY_POINTS, MAX_CONTROL_POINTS)
-        _positive(source, f"tributaries[{k}].control_points", c[:, 2], "the width (3rd column)",
-                  column=2)
+        c = _rows(
+            source,
+            f"tributaries[{k}].control_points",
+            trib["control_points"],
+            3,
+            "[x, z, width] points",
+            MIN_TRIBUTARY_POINTS,
+            MAX_CONTROL_POINTS,
+        )
+        _positive(
+            source, f"tributaries[{k}].control_points", c[:, 2], "the width (3rd column)", column=2
+        )
         trib_rows.append(c)
-    _check_extent(source, [("control_points", ctrl, 0, 2, 3)]
-                  + [(f"tributaries[{k}].control_points", c, 0, 1, 2)
-                     for k, c in enumerate(trib_rows)])
+    _check_extent(
+        source,
+        [("control_points", ctrl, 0, 2, 3)]
+        + [(f"tributaries[{k}].control_points", c, 0, 1, 2) for k, c in enumerate(trib_rows)],
+    )
     offset = _recentre_offset(ctrl[:, [0, 2]])
     ctrl = ctrl - np.concatenate([offset, [0.0]])
     y0 = float(ctrl[:, 1].max())
     tribs = [
-        catmull_rom_open(np.stack([c[:, 0] - offset[0], np.full(len(c), y0), c[:, 1] - offset[2],
-                                   c[:, 2]], axis=1))
+        catmull_rom_open(
+            np.stack(
+                [c[:, 0] - offset[0], np.full(len(c), y0), c[:, 1] - offset[2], c[:, 2]], axis=1
+            )
+        )
         for c in trib_rows
     ]
-    river = river_from_control_points(ctrl, seg, name=name, tributaries=tribs, origin=offset,
-                                      source=source)
+    river = river_from_control_points(
+        ctrl, seg, name=name, tributaries=tribs, origin=offset, source=source
+    )
     items = data.get("bridges", []) if bridges is None else bridges
     field = "bridges" if bridges is None else "bridges (argument)"
     if isinstance(items, tuple):
@@ -1068,7 +1232,9 @@ def load_river(
             raise RiverFileError(source, "river_path", str(river), SYMLINK_LOOP)
         if not path.exists():
             raise RiverFileNotFoundError(
-                source, "river_path", str(river),
+                source,
+                "river_path",
+                str(river),
                 f"no such file (nor a shipped river: {', '.join(sorted(BUILTIN_RIVERS))})",
             )
         if not path.is_file():
@@ -1076,20 +1242,27 @@ def load_river(
     try:
         text = path.read_bytes().decode("utf-8")
     except OSError as e:
-        raise RiverFileError(source, "river_path", str(river),
-                             f"cannot be read: {e.strerror or e}") from None
+        raise RiverFileError(
+            source, "river_path", str(river), f"cannot be read: {e.strerror or e}"
+        ) from None
     except UnicodeDecodeError as e:
-        raise RiverFileError(source, "(contents)", f"byte {e.start}",
-                             "not UTF-8 text, so not JSON") from None
+        raise RiverFileError(
+            source, "(contents)", f"byte {e.start}", "not UTF-8 text, so not JSON"
+        ) from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as e:
-        raise RiverFileError(source, "(contents)", None,
-                             f"invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}",
-                             show_value=False) from None
+        raise RiverFileError(
+            source,
+            "(contents)",
+            None,
+            f"invalid JSON at line {e.lineno}, column {e.colno}: {e.msg}",
+            show_value=False,
+        ) from None
     except RecursionError:
-        raise RiverFileError(source, "(contents)", None, "invalid JSON: nested too deeply",
-                             show_value=False) from None
+        raise RiverFileError(
+            source, "(contents)", None, "invalid JSON: nested too deeply", show_value=False
+        ) from None
     built = river_from_dict(data, segment_length=segment_length, bridges=bridges, source=source)
     return dataclasses.replace(built, name=content_name(data, segment_length, bridges))
 
@@ -1115,8 +1288,9 @@ def resolve_river_path(river_path: str | Path) -> Path:
     try:
         return path.resolve()
     except (OSError, RuntimeError) as e:  # RuntimeError: a loop met on the way (Python < 3.13)
-        raise RiverFileError(source, "river_path", str(river_path),
-                             f"cannot be resolved: {e}") from None
+        raise RiverFileError(
+            source, "river_path", str(river_path), f"cannot be resolved: {e}"
+        ) from None
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1144,8 +1318,11 @@ def _canonical(value: Any) -> Any:
     return repr(value)
 
 
-def content_digest(data: dict[str, Any], segment_length: float | None = None,
-                   bridges: Sequence[Bridge] | Sequence[dict] | None = None) -> str:
+def content_digest(
+    data: dict[str, Any],
+    segment_length: float | None = None,
+    bridges: Sequence[Bridge] | Sequence[dict] | None = None,
+) -> str:
     """The sha256 (hex) of what defines the river `data` makes: for our format its
     `segment_length` (2 when absent), `control_points`, `tributaries` and `bridges`; for a
     Unity export its points, banks, tangents, widths, `spline_origin_world` and
@@ -1167,12 +1344,17 @@ def content_digest(data: dict[str, Any], segment_length: float | None = None,
 
 @functools.lru_cache(maxsize=1)
 def _shipped_digests() -> dict[str, str]:
-    return {content_digest(json.loads((RIVERS_DIR / f).read_text())): name
-            for name, f in BUILTIN_RIVERS.items()}
+    return {
+        content_digest(json.loads((RIVERS_DIR / f).read_text())): name
+        for name, f in BUILTIN_RIVERS.items()
+    }
 
 
-def content_name(data: dict[str, Any], segment_length: float | None = None,
-                 bridges: Sequence[Bridge] | Sequence[dict] | None = None) -> str:
+def content_name(
+    data: dict[str, Any],
+    segment_length: float | None = None,
+    bridges: Sequence[Bridge] | Sequence[dict] | None = None,
+) -> str:
     """The name of the river `data` makes (`load_river` gives it; `RiverEnv.name` is
     `River[<name>]`, which recorded demonstrations are checked against): a shipped river's name
     ("default", "heldout") when its content (`content_digest`) is that river's, else
@@ -1233,8 +1415,13 @@ def points_in_polygon(xz: np.ndarray, polygon: np.ndarray, band: float = 2.0) ->
 
 
 def segment_clearance(
-    xz: np.ndarray, a: np.ndarray, b: np.ndarray, oa: np.ndarray, ob: np.ndarray,
-    cutoff: float, tile: float = 16.0,
+    xz: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    oa: np.ndarray,
+    ob: np.ndarray,
+    cutoff: float,
+    tile: float = 16.0,
 ) -> np.ndarray:
     """For each point of `xz` (P, 2): the least over segments `a[k]-b[k]` (S, 2) of the
     distance to the segment minus an offset interpolated along it (`oa[k]` at `a`, `ob[k]` at
@@ -1269,8 +1456,11 @@ def segment_clearance(
     seg = np.repeat(np.arange(len(a)), count)
     local = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
     rows = np.repeat(span[:, 1], count)
-    pair_key = ((np.repeat(lo[:, 0], count) + local // rows) * (top[1] + 1)
-                + np.repeat(lo[:, 1], count) + local % rows)
+    pair_key = (
+        (np.repeat(lo[:, 0], count) + local // rows) * (top[1] + 1)
+        + np.repeat(lo[:, 1], count)
+        + local % rows
+    )
     pos = np.minimum(np.searchsorted(tile_keys, pair_key), len(tile_keys) - 1)
     hit = tile_keys[pos] == pair_key
     seg, pos = seg[hit], pos[hit]
@@ -1319,7 +1509,17 @@ def bridge_boxes(river: River) -> np.ndarray:
             for sgn in (1.0, -1.0):
                 c = p[[0, 2]] + sgn * off * a
                 rows.append(
-                    [c[0], (bottom + top) / 2, c[1], br.pier_size / 2, (top - bottom) / 2,
-                     br.pier_size / 2, a[0], a[1], k, 1]
+                    [
+                        c[0],
+                        (bottom + top) / 2,
+                        c[1],
+                        br.pier_size / 2,
+                        (top - bottom) / 2,
+                        br.pier_size / 2,
+                        a[0],
+                        a[1],
+                        k,
+                        1,
+                    ]
                 )
     return np.asarray(rows, dtype=np.float64).reshape(-1, 10)

@@ -146,13 +146,16 @@ def _ok(env: RiverEnv, state: EnvState, action: jax.Array) -> jax.Array:
     return band & env.inside_polygon(xz) & ~env.bridge_hit(xz, alt, yaw) & heading
 
 
-def _safe_keys(env: RiverEnv, state: EnvState, planned: jax.Array, keys: jax.Array,
-               order: jax.Array) -> jax.Array:
+def _safe_keys(
+    env: RiverEnv, state: EnvState, planned: jax.Array, keys: jax.Array, order: jax.Array
+) -> jax.Array:
     """`planned` if safe, else the first safe single key: the branches' wanted keys in order
     of urgency, then a turn either way, then a side-step either way; else `planned`."""
     wanted = jax.vmap(lambda b: _one_key(b, keys[b]))(order)
-    others = jnp.stack([_one_key(jnp.int32(1), jnp.int32(v)) for v in (0, 2)]
-                       + [_one_key(jnp.int32(3), jnp.int32(v)) for v in (0, 2)])
+    others = jnp.stack(
+        [_one_key(jnp.int32(1), jnp.int32(v)) for v in (0, 2)]
+        + [_one_key(jnp.int32(3), jnp.int32(v)) for v in (0, 2)]
+    )
     cands = jnp.concatenate([planned[None], wanted, others])
     good = jax.vmap(lambda a: _ok(env, state, a))(cands)
     k = jnp.where(jnp.any(good), jnp.argmax(good), 0)
@@ -182,8 +185,11 @@ def pilot_action(
     # Two keys: the second most urgent as well (when it wants something); never "forward"
     # with a big turn still to make.
     big_turn = jnp.abs(it["heading_error"]) > follower.TURN_IN_PLACE_DEG
-    two = ((jax.random.uniform(k_two) < config.p_two_keys) & (urgency[second] > 0)
-           & ~((second == 2) & big_turn))
+    two = (
+        (jax.random.uniform(k_two) < config.p_two_keys)
+        & (urgency[second] > 0)
+        & ~((second == 2) & big_turn)
+    )
     action = jnp.where(two, action.at[second].set(keys[second]), action)
     action = _safe_keys(env, state, action, keys, order)
     if follower.needs_care(env):  # static: short segments at the seam (the reference file)
@@ -192,6 +198,7 @@ def pilot_action(
         seam = (i <= follower.SEAM_WINDOW) | (i >= n_pts - follower.SEAM_WINDOW)
         target = 0.5 * (it["band"][0] + jnp.minimum(it["band"][1], config.alt_low + 2.0))
         action = jnp.where(seam, follower.follower_action(env, state, target), action)
-    wrong = _one_key(jax.random.randint(k_branch, (), 0, 4),
-                     2 * jax.random.randint(k_val, (), 0, 2))
+    wrong = _one_key(
+        jax.random.randint(k_branch, (), 0, 4), 2 * jax.random.randint(k_val, (), 0, 2)
+    )
     return jnp.where(jax.random.uniform(k_wrong) < config.p_wrong_key, wrong, action)

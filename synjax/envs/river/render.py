@@ -129,8 +129,9 @@ class CameraTables:
 
 
 @functools.lru_cache(maxsize=8)
-def camera_tables(height: int, width: int, planes_per_column: int = PLANES_PER_COLUMN,
-                  n_profile: int = N_PROFILE) -> CameraTables:
+def camera_tables(
+    height: int, width: int, planes_per_column: int = PLANES_PER_COLUMN, n_profile: int = N_PROFILE
+) -> CameraTables:
     """The per-pixel constants of an image size (cached)."""
     d = camera_rays(height, width)
     dd = d.astype(np.float64)
@@ -180,14 +181,22 @@ class Renderer:
             samples per plane.
     """
 
-    def __init__(self, world: World, method: str = "profiles", n_march: int = N_MARCH,
-                 n_bisect: int | None = None, planes_per_column: int = PLANES_PER_COLUMN,
-                 n_profile: int = N_PROFILE):
+    def __init__(
+        self,
+        world: World,
+        method: str = "profiles",
+        n_march: int = N_MARCH,
+        n_bisect: int | None = None,
+        planes_per_column: int = PLANES_PER_COLUMN,
+        n_profile: int = N_PROFILE,
+    ):
         if method not in CAMERA_METHODS:
             raise ValueError(f"method must be one of {CAMERA_METHODS}, got {method!r}")
-        for name, value, low in (("n_march", n_march, 1), ("planes_per_column",
-                                                            planes_per_column, 1),
-                                 ("n_profile", n_profile, 2)):
+        for name, value, low in (
+            ("n_march", n_march, 1),
+            ("planes_per_column", planes_per_column, 1),
+            ("n_profile", n_profile, 2),
+        ):
             if int(value) != value or value < low:
                 raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
         if n_bisect is None:
@@ -263,11 +272,15 @@ class Renderer:
         t = jnp.asarray(self._colour)
         corners = t[i00], t[i00 + 1], t[i00 + self._w], t[i00 + self._w + 1]
         shift = jnp.array([0, 8, 16], jnp.uint32)  # a channel axis by broadcasting
-        rgb = _bilinear(*(((c[..., None] >> shift) & 0xFF).astype(jnp.float32)
-                          for c in corners), fx[..., None], fz[..., None]) * (1 / 255)
+        rgb = _bilinear(
+            *(((c[..., None] >> shift) & 0xFF).astype(jnp.float32) for c in corners),
+            fx[..., None],
+            fz[..., None],
+        ) * (1 / 255)
         right, up = fx >= 0.5, fz >= 0.5  # the nearest cell: floor(g + 0.5)
-        near = jnp.where(up, jnp.where(right, corners[3], corners[2]),
-                         jnp.where(right, corners[1], corners[0]))
+        near = jnp.where(
+            up, jnp.where(right, corners[3], corners[2]), jnp.where(right, corners[1], corners[0])
+        )
         return rgb, (near >> 24) > 0
 
     # -- the camera ----------------------------------------------------------------------------
@@ -321,14 +334,16 @@ class Renderer:
         k = (jnp.arange(1, self.n_march + 1, dtype=jnp.float32) / self.n_march) ** 1.6
         t = t_start[..., None] + (t_end - t_start)[..., None] * k  # (B, P, K)
         y = oy[..., None] + t * dy[..., None]
-        h = self.height_nearest(o[:, 0, None, None] + t * dx[..., None],
-                                o[:, 2, None, None] + t * dz[..., None])
+        h = self.height_nearest(
+            o[:, 0, None, None] + t * dx[..., None], o[:, 2, None, None] + t * dz[..., None]
+        )
         below = (y <= h).at[..., -1].set((y[..., -1] <= h[..., -1]) | reaches_water)
         hit = jnp.any(below, axis=-1) & possible
         first = jnp.argmax(below, axis=-1)
         t_hi = jnp.take_along_axis(t, first[..., None], axis=-1)[..., 0]
-        t_lo = jnp.where(first > 0, jnp.take_along_axis(t, (first - 1)[..., None], -1)[..., 0],
-                         t_start)
+        t_lo = jnp.where(
+            first > 0, jnp.take_along_axis(t, (first - 1)[..., None], -1)[..., 0], t_start
+        )
         t_hit = self._refine(o, dx, dy, dz, t_lo, t_hi, self.height_bilinear)
         return jnp.where(hit, t_hit, jnp.inf)
 
@@ -350,12 +365,12 @@ class Renderer:
         depth = (n - 1).bit_length()
         slope = jax.lax.optimization_barrier(slope)
         if 2**depth > n:
-            slope = jnp.pad(slope, ((0, 0), (0, 0), (0, 2**depth - n)),
-                            constant_values=-jnp.inf)
+            slope = jnp.pad(slope, ((0, 0), (0, 0), (0, 2**depth - n)), constant_values=-jnp.inf)
         levels = [slope.reshape(-1)]
         for _ in range(depth):
-            levels.append(jax.lax.optimization_barrier(
-                jnp.maximum(levels[-1][0::2], levels[-1][1::2])))
+            levels.append(
+                jax.lax.optimization_barrier(jnp.maximum(levels[-1][0::2], levels[-1][1::2]))
+            )
         levels = levels[::-1]
         tau = tables.tau[None]
         row = jnp.arange(b, dtype=jnp.int32)[:, None] * n_planes + tables.plane[None]  # (B, P)
@@ -369,15 +384,13 @@ class Renderer:
         j = jnp.where(levels[0][row] >= tau, node, n)
         oy = o[:, 1:2]
         down = tau < 0
-        r_water = jnp.where(down, (oy - self.world.y_water) / jnp.where(down, -tau, 1.0),
-                            jnp.inf)
+        r_water = jnp.where(down, (oy - self.world.y_water) / jnp.where(down, -tau, 1.0), jnp.inf)
         r_ext = jnp.asarray(np.concatenate([r, [np.inf]]).astype(np.float32))
         r_hi = jnp.minimum(r_ext[j], r_water)
         r_lo = jnp.where(j > 0, r_ext[jnp.maximum(j - 1, 0)], 0.0)
         run = tables.run[None]
         hit = (j < n) & (r_hi <= T_FAR * run)
-        t_hit = self._refine(o, dx, dy, dz, r_lo / run, r_hi / run,
-                             self.height_bilinear_packed)
+        t_hit = self._refine(o, dx, dy, dz, r_lo / run, r_hi / run, self.height_bilinear_packed)
         return jnp.where(hit, t_hit, jnp.inf)
 
     def _boxes_hit(self, o, dx, dy, dz):
@@ -400,8 +413,11 @@ class Renderer:
                 inverse[ux, uz] = (reciprocal(d_loc[0]), reciprocal(d_loc[2]))
             inv = (inverse[ux, uz][0], inv_y, inverse[ux, uz][1])
             rel = o - box[0:3]  # (B, 3)
-            o_loc = (rel[:, 0:1] * ux + rel[:, 2:3] * uz, rel[:, 1:2],
-                     rel[:, 0:1] * uz - rel[:, 2:3] * ux)
+            o_loc = (
+                rel[:, 0:1] * ux + rel[:, 2:3] * uz,
+                rel[:, 1:2],
+                rel[:, 0:1] * uz - rel[:, 2:3] * ux,
+            )
             t_min, t_max = [], []
             for axis in range(3):
                 t1 = (-box[3 + axis] - o_loc[axis]) * inv[axis]
@@ -415,9 +431,14 @@ class Renderer:
             face_a = (t_min[0] >= t_min[1]) & (t_min[0] >= t_min[2])
             face_y = ~face_a & (t_min[1] >= t_min[2])
             sun_dot = jnp.where(
-                face_a, -jnp.sign(d_loc[0]) * (ux * sun[0] + uz * sun[2]),
-                jnp.where(face_y, -jnp.sign(dy) * sun[1],
-                          -jnp.sign(d_loc[2]) * (uz * sun[0] - ux * sun[2])))
+                face_a,
+                -jnp.sign(d_loc[0]) * (ux * sun[0] + uz * sun[2]),
+                jnp.where(
+                    face_y,
+                    -jnp.sign(dy) * sun[1],
+                    -jnp.sign(d_loc[2]) * (uz * sun[0] - ux * sun[2]),
+                ),
+            )
             lam = 0.45 + 0.65 * jnp.clip(sun_dot, 0.0, 1.0)
             nearer = t_box < t_best  # ties keep the earlier box
             t_best = jnp.where(nearer, t_box, t_best)
@@ -442,7 +463,8 @@ class Renderer:
         key = (height, width)
         if key not in self._batched:
             self._batched[key] = flat_batched(
-                lambda pos, yaw: self.render_batch(pos, yaw, height, width))
+                lambda pos, yaw: self.render_batch(pos, yaw, height, width)
+            )
         return self._batched[key]
 
     def render_batch(self, pos: jax.Array, yaw: jax.Array, height: int = 64, width: int = 64):
@@ -450,8 +472,9 @@ class Renderer:
         o = jnp.asarray(pos, jnp.float32)
         yaw = jnp.asarray(yaw, jnp.float32)
         if o.ndim != 2 or o.shape[-1] != 3 or yaw.shape != o.shape[:1]:
-            raise ValueError(f"render_batch needs pos (B, 3) and yaw (B,), got {o.shape} and "
-                             f"{yaw.shape}")
+            raise ValueError(
+                f"render_batch needs pos (B, 3) and yaw (B,), got {o.shape} and {yaw.shape}"
+            )
         tables = camera_tables(height, width, self.planes_per_column, self.n_profile)
         dx, dy, dz = self._ray_components(yaw, height, width)
         if self.method == "profiles":
@@ -472,18 +495,21 @@ class Renderer:
         # Materialize the hits, so that XLA does not recompute the terrain and boxes in every
         # lookup of the colours below.
         px, pz, tt, hit, box_wins, box_rgb = jax.lax.optimization_barrier(
-            (px, pz, tt, hit, t_box < t_ter, box_rgb))
+            (px, pz, tt, hit, t_box < t_ter, box_rgb)
+        )
         land, water = self.colour_at(px, pz)
         ripple = 1 + 0.05 * _sine(px * 1.7 + pz * 0.9) * _sine(pz * 2.3 - px * 0.6)
         fog = 1 - jnp.exp(-tt / FOG_DIST)
         # Per-pixel values once, not once per channel.
         ripple, fog, glow, glow_reflected = jax.lax.optimization_barrier(
-            (ripple, fog, glow, glow_reflected))
+            (ripple, fog, glow, glow_reflected)
+        )
         fresnel = tables.fresnel[None, :, None]
         reflected = tables.reflected_sky[None] + glow_reflected[..., None]
         water_rgb = land * ripple[..., None] * (1 - fresnel) + reflected * fresnel
-        colour = jnp.where(box_wins[..., None], box_rgb,
-                           jnp.where(water[..., None], water_rgb, land))
+        colour = jnp.where(
+            box_wins[..., None], box_rgb, jnp.where(water[..., None], water_rgb, land)
+        )
         fog = fog[..., None]
         colour = colour * (1 - fog) + FOG_RGB.astype(np.float32) * fog
         colour = jnp.where(hit[..., None], colour, tables.sky[None] + glow[..., None])
@@ -541,8 +567,10 @@ def render_topdown(
             b = np.array([bx[7], -bx[6]])
             c = bx[[0, 2]]
             corners = np.array(
-                [c + sa * bx[3] * a + sb * bx[5] * b for sa, sb in ((1, 1), (1, -1), (-1, -1),
-                                                                    (-1, 1), (1, 1))]
+                [
+                    c + sa * bx[3] * a + sb * bx[5] * b
+                    for sa, sb in ((1, 1), (1, -1), (-1, -1), (-1, 1), (1, 1))
+                ]
             )
             ax.fill(corners[:, 0], corners[:, 1], color=world.box_rgb[0] / 255 * 0.9, zorder=3)
     colours = matplotlib.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -594,7 +622,11 @@ def write_episode_media(
         sel = frames[:: max(1, every)]
         images = [Image.fromarray(f) for f in sel]
         images[0].save(
-            gif_path, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0,
+            gif_path,
+            save_all=True,
+            append_images=images[1:],
+            duration=int(1000 / fps),
+            loop=0,
             optimize=True,
         )
     if strip_path is not None:

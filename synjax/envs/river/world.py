@@ -96,20 +96,21 @@ MAX_WORLD_CELLS = 2**23
 def _polyline_bank_distance(xz: np.ndarray, pts: np.ndarray, widths: np.ndarray) -> np.ndarray:
     """Distance of each point to an open polyline minus the local half width (< 0 inside),
     exact below `BANK_CUTOFF_M` and clamped there."""
-    d = geometry.segment_clearance(xz, pts[:-1], pts[1:], widths[:-1] / 2, widths[1:] / 2,
-                                   BANK_CUTOFF_M)
+    d = geometry.segment_clearance(
+        xz, pts[:-1], pts[1:], widths[:-1] / 2, widths[1:] / 2, BANK_CUTOFF_M
+    )
     return np.minimum(d, BANK_CUTOFF_M)
 
 
-def world_shape(river: River, res: float = 0.5, margin: float = WORLD_MARGIN_M
-                ) -> tuple[int, int]:
+def world_shape(river: River, res: float = 0.5, margin: float = WORLD_MARGIN_M) -> tuple[int, int]:
     """(nz, nx): the raster `build_world` makes for `river` at `res` m a cell (nothing built)."""
     x_min, x_max, z_min, z_max = river.bounds(margin)
     return int(np.ceil((z_max - z_min) / res)), int(np.ceil((x_max - x_min) / res))
 
 
-def check_world_size(river: River, res: float = 0.5, margin: float = WORLD_MARGIN_M,
-                     field: str = "world_res") -> None:
+def check_world_size(
+    river: River, res: float = 0.5, margin: float = WORLD_MARGIN_M, field: str = "world_res"
+) -> None:
     """A `RiverFileError` naming the river's file and `field` (the resolution) when the raster
     at `res` m a cell would have more than `MAX_WORLD_CELLS` cells."""
     source = river.source or f"river {river.name!r}"
@@ -119,7 +120,9 @@ def check_world_size(river: River, res: float = 0.5, margin: float = WORLD_MARGI
     if nz * nx > MAX_WORLD_CELLS:
         x0, x1, z0, z1 = river.bounds(0.0)
         raise geometry.RiverFileError(
-            source, field, res,
+            source,
+            field,
+            res,
             f"the river spans {x1 - x0:.0f} x {z1 - z0:.0f} m (x by z), so its raster with a "
             f"{margin:g} m margin at {res:g} m a cell would be {nx} x {nz} = {nx * nz / 1e6:.1f}M "
             f"cells, over the limit of MAX_WORLD_CELLS = {MAX_WORLD_CELLS} "
@@ -152,8 +155,9 @@ def _smoothstep(e0, e1, x):
     return t * t * (3 - 2 * t)
 
 
-def build_world(river: River, res: float = 0.5, margin: float = WORLD_MARGIN_M, seed: int = 0
-                ) -> World:
+def build_world(
+    river: River, res: float = 0.5, margin: float = WORLD_MARGIN_M, seed: int = 0
+) -> World:
     """Rasterize the river's world (see the module docstring). Deterministic in `seed`.
 
     Raises a `RiverFileError` before building anything when the raster would have more than
@@ -226,8 +230,11 @@ def build_world(river: River, res: float = 0.5, margin: float = WORLD_MARGIN_M, 
     tz = rng.uniform(z_min, z_max, n_try)
     ci = np.clip(((tz - z_min) / res).astype(int), 0, nz - 1)
     cj = np.clip(((tx - x_min) / res).astype(int), 0, nx - 1)
-    keep = free[ci, cj] & (b[ci, cj] > 2.5) & (rng.uniform(0, 1, n_try) < 0.25 + 0.6 * (
-        n_big[ci, cj] > 0.1))
+    keep = (
+        free[ci, cj]
+        & (b[ci, cj] > 2.5)
+        & (rng.uniform(0, 1, n_try) < 0.25 + 0.6 * (n_big[ci, cj] > 0.1))
+    )
     keep &= rng.uniform(0, 1, n_try) < np.clip(0.2 + 0.15 * b[ci, cj], 0, 1)  # sparse at banks
     for x, z, r0, c0 in zip(tx[keep], tz[keep], ci[keep], cj[keep], strict=True):
         radius = rng.uniform(1.3, 2.8)

@@ -7,7 +7,9 @@ import pytest
 
 from synjax.envs.river import geometry
 
-REFERENCE = Path(__file__).resolve().parents[3] / ".." / "shared" / "data" / "river_spline_train.json"
+REFERENCE = (
+    Path(__file__).resolve().parents[3] / ".." / "shared" / "data" / "river_spline_train.json"
+)
 
 
 @pytest.fixture(scope="session")

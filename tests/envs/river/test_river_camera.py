@@ -26,12 +26,20 @@ def flat_world(pillar=None, n=200, res=0.5):
     colour = np.full((n, n, 3), 90, np.uint8)
     if pillar is not None:
         r, c, k, h = pillar
-        height[r - k:r + k, c - k:c + k] = h
-        water[r - k:r + k, c - k:c + k] = False
-        colour[r - k:r + k, c - k:c + k] = (200, 40, 40)
-    return World(x0=0.0, z0=0.0, res=res, height=height, colour=colour, water=water,
-                 y_water=0.0, boxes=np.zeros((0, 10), np.float32),
-                 box_rgb=np.zeros((0, 3), np.uint8))
+        height[r - k : r + k, c - k : c + k] = h
+        water[r - k : r + k, c - k : c + k] = False
+        colour[r - k : r + k, c - k : c + k] = (200, 40, 40)
+    return World(
+        x0=0.0,
+        z0=0.0,
+        res=res,
+        height=height,
+        colour=colour,
+        water=water,
+        y_water=0.0,
+        boxes=np.zeros((0, 10), np.float32),
+        box_rgb=np.zeros((0, 3), np.uint8),
+    )
 
 
 def terrain_hits(renderer, pos, yaw, size=SIZE):
@@ -83,17 +91,27 @@ def test_profiles_and_march_draw_the_same_picture():
     more poses and both rivers."""
     r = ENV.river
     states = []
-    for frac, alt, yaw_off in [(0.02, 2.0, 0.0), (0.15, 5.0, 0.0), (0.30, 12.0, 15.0),
-                               (0.45, 3.0, -20.0), (0.60, 8.0, 0.0), (0.80, 1.5, 10.0)]:
+    for frac, alt, yaw_off in [
+        (0.02, 2.0, 0.0),
+        (0.15, 5.0, 0.0),
+        (0.30, 12.0, 15.0),
+        (0.45, 3.0, -20.0),
+        (0.60, 8.0, 0.0),
+        (0.80, 1.5, 10.0),
+    ]:
         i = int(round(frac * ENV.n_segments)) % ENV.n_segments
         t = r.tangents[i, [0, 2]] / np.linalg.norm(r.tangents[i, [0, 2]])
-        states.append(ENV.make_state(*r.points[i, [0, 2]], alt,
-                                     np.degrees(np.arctan2(t[0], t[1])) + yaw_off))
+        states.append(
+            ENV.make_state(*r.points[i, [0, 2]], alt, np.degrees(np.arctan2(t[0], t[1])) + yaw_off)
+        )
     b = r.bridges[0]
     t = r.tangents[b.index, [0, 2]] / np.linalg.norm(r.tangents[b.index, [0, 2]])
     p = r.points[b.index, [0, 2]] - 9.0 * t
-    states.append(ENV.make_state(*p, (b.deck_bottom + b.deck_top) / 2 + 1.0,
-                                 np.degrees(np.arctan2(t[0], t[1])) + 12.0))
+    states.append(
+        ENV.make_state(
+            *p, (b.deck_bottom + b.deck_top) / 2 + 1.0, np.degrees(np.arctan2(t[0], t[1])) + 12.0
+        )
+    )
     batch = jax.tree.map(lambda *x: jnp.stack(x), *states)
     pos, yaw = jax.vmap(ENV.camera_pose)(batch)
     images = {}
@@ -118,7 +136,8 @@ def test_batching_renders_every_frame_alike():
     singles = np.stack([np.asarray(one(pos[k], yaw[k])) for k in range(6)])
     batched = np.asarray(jax.jit(jax.vmap(lambda p, y: renderer.render(p, y, 24, 32)))(pos, yaw))
     nested = jax.jit(jax.vmap(jax.vmap(lambda p, y: renderer.render(p, y, 24, 32))))(
-        pos.reshape(2, 3, 3), yaw.reshape(2, 3))
+        pos.reshape(2, 3, 3), yaw.reshape(2, 3)
+    )
     flat = np.asarray(jax.jit(lambda p, y: renderer.render_batch(p, y, 24, 32))(pos, yaw))
     assert singles.shape == (6, 24, 32, 3)
     np.testing.assert_array_equal(batched, flat)

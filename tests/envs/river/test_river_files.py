@@ -79,9 +79,14 @@ def _unity(n_points: int, radius: float = 30.0, width: float = 6.0):
     p = np.stack([radius * np.sin(a), np.zeros(n_points), radius * np.cos(a)], 1)
     t = np.stack([np.cos(a), np.zeros(n_points), -np.sin(a)], 1)
     n = geometry.horizontal_normals(t)
-    return {"spline_origin_world": [0.0, 2.0, 0.0], "points": p.tolist(),
-            "pointsUp": (p + width / 2 * n).tolist(), "pointsDown": (p - width / 2 * n).tolist(),
-            "tangents": t.tolist(), "widths": [width] * n_points}
+    return {
+        "spline_origin_world": [0.0, 2.0, 0.0],
+        "points": p.tolist(),
+        "pointsUp": (p + width / 2 * n).tolist(),
+        "pointsDown": (p - width / 2 * n).tolist(),
+        "tangents": t.tolist(),
+        "widths": [width] * n_points,
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -116,26 +121,36 @@ def test_invalid_json(tmp_path):
 # Numbers
 
 
-@pytest.mark.parametrize("key, value, field, shown", [
-    ("control_points.2", [math.nan, 0.0, 10.0, 6.0], "control_points[2][0]", "nan"),
-    ("control_points.5", [10.0, 0.0, 10.0, math.inf], "control_points[5][3]", "inf"),
-    ("tributaries.0.control_points.1", [52.0, -math.inf, 6.0],
-     "tributaries[0].control_points[1][1]", "-inf"),
-    ("bridges.0.deck_top", math.nan, "bridges[0].deck_top", "nan"),
-    ("bridges.0.at", [math.nan, 108.5], "bridges[0].at[0]", "nan"),
-    ("segment_length", math.inf, "segment_length", "inf"),
-])
+@pytest.mark.parametrize(
+    "key, value, field, shown",
+    [
+        ("control_points.2", [math.nan, 0.0, 10.0, 6.0], "control_points[2][0]", "nan"),
+        ("control_points.5", [10.0, 0.0, 10.0, math.inf], "control_points[5][3]", "inf"),
+        (
+            "tributaries.0.control_points.1",
+            [52.0, -math.inf, 6.0],
+            "tributaries[0].control_points[1][1]",
+            "-inf",
+        ),
+        ("bridges.0.deck_top", math.nan, "bridges[0].deck_top", "nan"),
+        ("bridges.0.at", [math.nan, 108.5], "bridges[0].at[0]", "nan"),
+        ("segment_length", math.inf, "segment_length", "inf"),
+    ],
+)
 def test_non_finite_numbers(tmp_path, key, value, field, shown):
     path = _write(tmp_path, _edit(**{key: value}))  # json writes NaN / Infinity literals
     assert "NaN" in path.read_text() or "Infinity" in path.read_text()
     assert "finite" in _fails(path, field, shown)
 
 
-@pytest.mark.parametrize("key, value, field, shown", [
-    ("points.4", [math.nan, 0.0, 0.0], "points[4][0]", "nan"),
-    ("widths.7", math.inf, "widths[7]", "inf"),
-    ("spline_origin_world", [0.0, math.nan, 0.0], "spline_origin_world[1]", "nan"),
-])
+@pytest.mark.parametrize(
+    "key, value, field, shown",
+    [
+        ("points.4", [math.nan, 0.0, 0.0], "points[4][0]", "nan"),
+        ("widths.7", math.inf, "widths[7]", "inf"),
+        ("spline_origin_world", [0.0, math.nan, 0.0], "spline_origin_world[1]", "nan"),
+    ],
+)
 def test_non_finite_numbers_unity(tmp_path, key, value, field, shown):
     data = _unity(33)
     *path, last = key.split(".")
@@ -145,27 +160,39 @@ def test_non_finite_numbers_unity(tmp_path, key, value, field, shown):
 
 
 def test_not_a_number(tmp_path):
-    _fails(_write(tmp_path, _edit(**{"control_points.3": [1.0, 0.0, "ten", 5.0]})),
-           "control_points[3][2]", "'ten'")
-    _fails(_write(tmp_path, _edit(**{"control_points.3": [1.0, 0.0, 5.0]})),
-           "control_points[3]", "[1.0, 0.0, 5.0]")
-    _fails(_write(tmp_path, _edit(**{"bridges.0.deck_width": "3"})), "bridges[0].deck_width",
-           "'3'")
+    _fails(
+        _write(tmp_path, _edit(**{"control_points.3": [1.0, 0.0, "ten", 5.0]})),
+        "control_points[3][2]",
+        "'ten'",
+    )
+    _fails(
+        _write(tmp_path, _edit(**{"control_points.3": [1.0, 0.0, 5.0]})),
+        "control_points[3]",
+        "[1.0, 0.0, 5.0]",
+    )
+    _fails(_write(tmp_path, _edit(**{"bridges.0.deck_width": "3"})), "bridges[0].deck_width", "'3'")
 
 
-@pytest.mark.parametrize("key, value, field, shown", [
-    ("control_points.4", [20.0, 0.0, 30.0, 0.0], "control_points[4][3]", "0.0"),
-    ("control_points.4", [20.0, 0.0, 30.0, -3.0], "control_points[4][3]", "-3.0"),
-    ("tributaries.1.control_points.2", [-40.0, 48.0, 0], "tributaries[1].control_points[2][2]",
-     "0.0"),
-    ("segment_length", 0, "segment_length", "0"),
-    ("segment_length", -2.0, "segment_length", "-2.0"),
-    ("bridges.0.deck_width", 0.0, "bridges[0].deck_width", "0.0"),
-    ("bridges.0.overhang", -1.0, "bridges[0].overhang", "-1.0"),
-    ("bridges.0.pier_size", 0, "bridges[0].pier_size", "0"),
-    ("bridges.0.deck_top", 6.5, "bridges[0].deck_top", "6.5"),  # = the default deck_bottom
-    ("bridges.0.deck_bottom", 0.5, "bridges[0].deck_bottom", "0.5"),
-])
+@pytest.mark.parametrize(
+    "key, value, field, shown",
+    [
+        ("control_points.4", [20.0, 0.0, 30.0, 0.0], "control_points[4][3]", "0.0"),
+        ("control_points.4", [20.0, 0.0, 30.0, -3.0], "control_points[4][3]", "-3.0"),
+        (
+            "tributaries.1.control_points.2",
+            [-40.0, 48.0, 0],
+            "tributaries[1].control_points[2][2]",
+            "0.0",
+        ),
+        ("segment_length", 0, "segment_length", "0"),
+        ("segment_length", -2.0, "segment_length", "-2.0"),
+        ("bridges.0.deck_width", 0.0, "bridges[0].deck_width", "0.0"),
+        ("bridges.0.overhang", -1.0, "bridges[0].overhang", "-1.0"),
+        ("bridges.0.pier_size", 0, "bridges[0].pier_size", "0"),
+        ("bridges.0.deck_top", 6.5, "bridges[0].deck_top", "6.5"),  # = the default deck_bottom
+        ("bridges.0.deck_bottom", 0.5, "bridges[0].deck_bottom", "0.5"),
+    ],
+)
 def test_non_positive_sizes(tmp_path, key, value, field, shown):
     _fails(_write(tmp_path, _edit(**{key: value})), field, shown)
 
@@ -222,18 +249,21 @@ def test_missing_keys(tmp_path):
     assert "missing" in msg
 
 
-@pytest.mark.parametrize("bridge, field, shown", [
-    ({"at": [36.0, 108.5], "deck_widht": 3.0}, "bridges[0].deck_widht", "3.0"),
-    ({"index": "abc"}, "bridges[0].index", "'abc'"),
-    ({"index": 12.5}, "bridges[0].index", "12.5"),
-    ({"index": True}, "bridges[0].index", "True"),
-    ({"index": 202}, "bridges[0].index", "202"),  # N = 202: 0..201
-    ({"index": -1}, "bridges[0].index", "-1"),
-    ({"index": 3, "at": [36.0, 108.5]}, "bridges[0]", "'index': 3"),
-    ({"deck_top": 9.0}, "bridges[0]", "'deck_top': 9.0"),
-    ({"index": 3, "piers": "yes"}, "bridges[0].piers", "'yes'"),
-    ("bridge", "bridges[0]", "'bridge'"),
-])
+@pytest.mark.parametrize(
+    "bridge, field, shown",
+    [
+        ({"at": [36.0, 108.5], "deck_widht": 3.0}, "bridges[0].deck_widht", "3.0"),
+        ({"index": "abc"}, "bridges[0].index", "'abc'"),
+        ({"index": 12.5}, "bridges[0].index", "12.5"),
+        ({"index": True}, "bridges[0].index", "True"),
+        ({"index": 202}, "bridges[0].index", "202"),  # N = 202: 0..201
+        ({"index": -1}, "bridges[0].index", "-1"),
+        ({"index": 3, "at": [36.0, 108.5]}, "bridges[0]", "'index': 3"),
+        ({"deck_top": 9.0}, "bridges[0]", "'deck_top': 9.0"),
+        ({"index": 3, "piers": "yes"}, "bridges[0].piers", "'yes'"),
+        ("bridge", "bridges[0]", "'bridge'"),
+    ],
+)
 def test_bad_bridges(tmp_path, bridge, field, shown):
     msg = _fails(_write(tmp_path, _edit(bridges=[bridge])), field, shown)
     if "deck_widht" in field:
@@ -246,8 +276,12 @@ def test_bad_bridges_argument(tmp_path):
     path = _write(tmp_path, DEFAULT)
     _fails(path, "bridges (argument)[0].index", "'abc'", bridges=[{"index": "abc"}])
     with pytest.raises(ValueError, match=r"bridges \(argument\)\[0\]\.colour"):
-        synjax.make("River-file-v0", river_path=str(path), obs_mode="state",
-                    bridges=[{"index": 3, "colour": "red"}])
+        synjax.make(
+            "River-file-v0",
+            river_path=str(path),
+            obs_mode="state",
+            bridges=[{"index": 3, "colour": "red"}],
+        )
 
 
 def test_tributary_without_control_points(tmp_path):
@@ -282,8 +316,12 @@ def test_bank_crossing_itself(tmp_path):
     """A square loop with a wide river: the centreline is simple, the inner bank loops at the
     corners."""
     side = [0.0, 20.0, 40.0, 60.0, 80.0, 100.0]
-    pts = ([(x, 0.0) for x in side] + [(100.0, z) for z in side[1:]]
-           + [(x, 100.0) for x in side[-2::-1]] + [(0.0, z) for z in side[-2:0:-1]])
+    pts = (
+        [(x, 0.0) for x in side]
+        + [(100.0, z) for z in side[1:]]
+        + [(x, 100.0) for x in side[-2::-1]]
+        + [(0.0, z) for z in side[-2:0:-1]]
+    )
     ctrl = [[x, 0.0, z, 34.0] for x, z in pts]
     msg = _fails(_write(tmp_path, {"control_points": ctrl}), "control_points", "bank")
     assert "crosses itself" in msg and "centreline" not in msg
@@ -319,8 +357,9 @@ def test_segment_count_limit(tmp_path, monkeypatch):
     path = _write(tmp_path, DEFAULT)
     msg = _fails(path, "segment_length", "0.0001", segment_length=1e-4)
     assert f"MAX_SEGMENTS = {geometry.MAX_SEGMENTS}" in msg
-    msg = _fails(_write(tmp_path, _edit(segment_length=1e-4), "fine.json"), "segment_length",
-                 "0.0001")
+    msg = _fails(
+        _write(tmp_path, _edit(segment_length=1e-4), "fine.json"), "segment_length", "0.0001"
+    )
     monkeypatch.setattr(geometry, "MAX_SEGMENTS", 100)  # a Unity export's own points count
     msg = _fails(_write(tmp_path, _unity(102), "long.json"), "len(points)", "102")
     assert "over the limit of 101" in msg
@@ -367,8 +406,10 @@ def test_shifted_river_is_the_same_river(tmp_path):
         np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(geometry.bridge_boxes(far), geometry.bridge_boxes(near))
     assert np.abs(far.points[:, [0, 2]]).max() < 200
-    envs = [synjax.make("River-file-v0", river_path=str(tmp_path / f), obs_mode="state")
-            for f in ("near.json", "far.json")]
+    envs = [
+        synjax.make("River-file-v0", river_path=str(tmp_path / f), obs_mode="state")
+        for f in ("near.json", "far.json")
+    ]
     for k in ("_p_xz", "_t_xz", "_n_xz", "_poly", "_bands", "_cells", "_boxes", "_bridge_gap"):
         np.testing.assert_array_equal(getattr(envs[0][0], k), getattr(envs[1][0], k), err_msg=k)
     laps = []
@@ -411,8 +452,9 @@ def test_shipped_rivers_unchanged(name):
     river = geometry.load_river(name)
     assert river.origin[1] == 0 and np.all(river.origin == np.round(river.origin))
     for k in ("points", "up", "down"):
-        np.testing.assert_allclose(getattr(river, k) + river.origin, before[f"{name}_{k}"],
-                                   rtol=0, atol=1e-9, err_msg=k)
+        np.testing.assert_allclose(
+            getattr(river, k) + river.origin, before[f"{name}_{k}"], rtol=0, atol=1e-9, err_msg=k
+        )
     for k in ("tangents", "widths"):
         np.testing.assert_allclose(getattr(river, k), before[f"{name}_{k}"], rtol=0, atol=1e-12)
     assert [b.index for b in river.bridges] == before[f"{name}_bridges"].tolist()
@@ -425,8 +467,13 @@ def test_reference_file_unchanged(reference_path):
     river = geometry.load_river(reference_path)
     origin = np.asarray(data["spline_origin_world"])
     for key, k in (("points", "points"), ("pointsUp", "up"), ("pointsDown", "down")):
-        np.testing.assert_allclose(getattr(river, k) + river.origin, np.asarray(data[key]) + origin,
-                                   rtol=0, atol=1e-12, err_msg=k)
+        np.testing.assert_allclose(
+            getattr(river, k) + river.origin,
+            np.asarray(data[key]) + origin,
+            rtol=0,
+            atol=1e-12,
+            err_msg=k,
+        )
     np.testing.assert_array_equal(river.tangents, data["tangents"])
     np.testing.assert_array_equal(river.widths, data["widths"])
     assert [b.index for b in river.bridges] == [47]
@@ -445,8 +492,10 @@ def test_segment_clearance_and_polygon_test_are_exact():
     a, b = p[:-1], p[1:]
     ab = b - a
     t = np.clip(((xz[:, None] - a) * ab).sum(-1) / (ab**2).sum(1), 0, 1)
-    brute = (np.linalg.norm(xz[:, None] - (a + t[..., None] * ab), axis=-1)
-             - (w[:-1] + t * (w[1:] - w[:-1])) / 2).min(1)
+    brute = (
+        np.linalg.norm(xz[:, None] - (a + t[..., None] * ab), axis=-1)
+        - (w[:-1] + t * (w[1:] - w[:-1])) / 2
+    ).min(1)
     got = geometry.segment_clearance(xz, a, b, w[:-1] / 2, w[1:] / 2, 20.0)
     near = brute < 20.0
     assert near.sum() > 500 and (~near).sum() > 500
@@ -473,8 +522,9 @@ def test_width_below_the_drone(tmp_path):
     path = _write(tmp_path, _edit(**{"control_points.5": [92.0, 0.0, 28.0, 1e-6]}))
     assert "MIN_WIDTH = 0.5" in _fails(path, "control_points[5][3]", "1e-06")
     # Where the spline through the widths overshoots below it between control points.
-    data = _edit(**{"control_points.4": [88.0, 0.0, 10.0, 30.0],
-                    "control_points.5": [92.0, 0.0, 28.0, 0.6]})
+    data = _edit(
+        **{"control_points.4": [88.0, 0.0, 10.0, 30.0], "control_points.5": [92.0, 0.0, 28.0, 0.6]}
+    )
     msg = _fails(_write(tmp_path, data, "dip.json"), "control_points[", "dips to")
     assert "MIN_WIDTH" in msg
     data = _unity(33)
@@ -483,8 +533,9 @@ def test_width_below_the_drone(tmp_path):
     data = _unity(33)  # banks 0.2 m apart
     data["pointsUp"][4] = data["pointsDown"][4][:]
     data["pointsUp"][4][0] += 0.2
-    assert "0.2 m from pointsDown[4]" in _fails(_write(tmp_path, data, "u2.json"), "pointsUp[4]",
-                                                "[")
+    assert "0.2 m from pointsDown[4]" in _fails(
+        _write(tmp_path, data, "u2.json"), "pointsUp[4]", "["
+    )
 
 
 def test_heights_do_not_count_in_the_sampling(tmp_path):
@@ -523,13 +574,16 @@ def test_extent_bound_before_building(tmp_path):
 # Keys
 
 
-@pytest.mark.parametrize("key, where, field, hint", [
-    ("brigdes", "", "brigdes", "did you mean 'bridges'?"),
-    ("segment_lenght", "", "segment_lenght", "did you mean 'segment_length'?"),
-    ("points", "", "points", "a key of a Unity export"),
-    ("widht", "tributaries.0", "tributaries[0].widht", "known: control_points"),
-    ("deck_botom", "bridges.0", "bridges[0].deck_botom", "did you mean 'deck_bottom'?"),
-])
+@pytest.mark.parametrize(
+    "key, where, field, hint",
+    [
+        ("brigdes", "", "brigdes", "did you mean 'bridges'?"),
+        ("segment_lenght", "", "segment_lenght", "did you mean 'segment_length'?"),
+        ("points", "", "points", "a key of a Unity export"),
+        ("widht", "tributaries.0", "tributaries[0].widht", "known: control_points"),
+        ("deck_botom", "bridges.0", "bridges[0].deck_botom", "did you mean 'deck_bottom'?"),
+    ],
+)
 def test_unknown_keys(tmp_path, key, where, field, hint):
     data = _edit()
     node = data
@@ -556,11 +610,13 @@ def test_unknown_unity_keys(tmp_path, reference_path):
 
 def test_bridge_off_the_river(tmp_path):
     """An `at` far away, or on a tributary, used to be moved to the nearest main-river point."""
-    msg = _fails(_write(tmp_path, _edit(bridges=[{"at": [6900.0, 0.0]}])), "bridges[0].at",
-                 "[6900.0, 0.0]")
+    msg = _fails(
+        _write(tmp_path, _edit(bridges=[{"at": [6900.0, 0.0]}])), "bridges[0].at", "[6900.0, 0.0]"
+    )
     assert "is 6807.9 m from the main river's nearest centreline point 56" in msg
-    msg = _fails(_write(tmp_path, _edit(bridges=[{"at": [57.0, -40.0]}])), "bridges[0].at",
-                 "[57.0, -40.0]")
+    msg = _fails(
+        _write(tmp_path, _edit(bridges=[{"at": [57.0, -40.0]}])), "bridges[0].at", "[57.0, -40.0]"
+    )
     assert "on tributaries[0]" in msg and "30.6 m away" in msg
     path = _write(tmp_path, DEFAULT, "default_copy.json")
     _fails(path, "bridges (argument)[0].at", "6900.0", bridges=[{"at": [6900.0, 0.0]}])
@@ -587,11 +643,17 @@ def test_loop_thinner_than_its_width(tmp_path):
     r = geometry.river_from_polyline(np.asarray(_circle(3.0, 10.0, 12))[:, [0, 2]], 10.0)
     assert all(len(geometry.polyline_crossings(b[:, [0, 2]])) == 0 for b in (r.up, r.down))
     assert len(geometry.bank_folds(r.points, r.down)) == r.n_segments
-    msg = _fails(_write(tmp_path, {"control_points": _circle(3.0, 10.0)}), "control_points[",
-                 "turns back on itself")
+    msg = _fails(
+        _write(tmp_path, {"control_points": _circle(3.0, 10.0)}),
+        "control_points[",
+        "turns back on itself",
+    )
     assert "10 m wide" in msg and "radius of 2.98 m" in msg
-    msg = _fails(_write(tmp_path, _unity(33, radius=3.0, width=10.0), "u.json"), "points",
-                 "turns back on itself")
+    msg = _fails(
+        _write(tmp_path, _unity(33, radius=3.0, width=10.0), "u.json"),
+        "points",
+        "turns back on itself",
+    )
     assert "radius of 3 m" in msg
     # 5 m wide, the same loop is a river (its 3 m bend is tighter than the drone's flying turn).
     geometry.load_river(_write(tmp_path, {"control_points": _circle(3.0, 5.0)}, "ok.json"))
@@ -643,9 +705,15 @@ def test_env_name_from_content(tmp_path):
     assert env.name == f"River[default-{geometry.content_digest(moved)[:10]}]"
     state = shipped.reset_state(jax.random.PRNGKey(0), params)
     states = {k: np.asarray(v)[None] for k, v in vars(state).items()}
-    demos = Demonstrations(obs=np.zeros((1, 12), np.float32), act=np.ones((1, 4), np.int64),
-                           rew=np.zeros(1, np.float32), done=np.ones(1, np.int8),
-                           episode=np.zeros(1, np.int32), states=states, env_name=shipped.name)
+    demos = Demonstrations(
+        obs=np.zeros((1, 12), np.float32),
+        act=np.ones((1, 4), np.int64),
+        rew=np.zeros(1, np.float32),
+        done=np.ones(1, np.int8),
+        episode=np.zeros(1, np.int32),
+        states=states,
+        env_name=shipped.name,
+    )
     render_observations(demos, shipped, params)
     with pytest.raises(DemoFormatError, match=r"recorded on 'River\[default\]'"):
         render_observations(demos, env, params)
@@ -656,14 +724,16 @@ def test_env_name_from_content(tmp_path):
     # Overrides make another river; a file edited in place gets its new name.
     assert _env_name(_write(tmp_path, DEFAULT, "d.json"), segment_length=1.0) != shipped.name
     assert synjax.make("River-v0", obs_mode="state", bridges=[])[0].name.startswith(
-        "River[default-")
+        "River[default-"
+    )
     _write(user, _edit(**{"control_points.5": [94.25, 0.0, 28.0, 8.0]}), "default.json")
     assert _env_name(path) not in (env.name, shipped.name)
     # Without a name key: "river" (ours) or "unity", whatever the file is called.
     nameless = _edit(name=_DROP)
     nameless["control_points"][5] = [93.0, 0.0, 28.0, 8.0]
     assert _env_name(_write(tmp_path, nameless, "a.json")) == _env_name(
-        _write(tmp_path, nameless, "b.json"))
+        _write(tmp_path, nameless, "b.json")
+    )
     assert _env_name(tmp_path / "a.json").startswith("River[river-")
     assert _env_name(_write(tmp_path, _unity(33), "u.json")).startswith("River[unity-")
 
@@ -675,5 +745,6 @@ def test_symlink_loop(tmp_path):
     assert "symlink loop" in _fails(a, "river_path", "a.json")
     for kw in ({"river_path": str(a)}, {"river": str(a)}):
         with pytest.raises(geometry.RiverFileError, match=r"a\.json.*symlink loop"):
-            synjax.make("River-file-v0" if "river_path" in kw else "River-v0", obs_mode="state",
-                        **kw)
+            synjax.make(
+                "River-file-v0" if "river_path" in kw else "River-v0", obs_mode="state", **kw
+            )

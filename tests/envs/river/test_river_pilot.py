@@ -54,8 +54,10 @@ def river(request):
 @pytest.mark.slow  # about 16 s per river; experiments/river_laps.py measures the same over more laps
 def test_pilot_completes_more_laps_than_it_fails(river):
     env, params, run = river
-    ret, steps, event, n_one = (np.asarray(x) for x in run(
-        jax.random.split(jax.random.PRNGKey(0), N_EPISODES), PilotConfig()))
+    ret, steps, event, n_one = (
+        np.asarray(x)
+        for x in run(jax.random.split(jax.random.PRNGKey(0), N_EPISODES), PilotConfig())
+    )
     laps = (event == river_env.EVENT_LAP) & np.isclose(ret, 10.0, atol=1e-3)
     failures = (event != river_env.EVENT_LAP) & (event != river_env.EVENT_NONE)
     assert laps.sum() > failures.sum()
@@ -66,8 +68,9 @@ def test_pilot_completes_more_laps_than_it_fails(river):
 
 def test_pilot_without_mistakes_completes_nearly_all_laps(river):
     env, params, run = river
-    ret, steps, event, n_one = (np.asarray(x) for x in run(
-        jax.random.split(jax.random.PRNGKey(1), N_EPISODES), PERFECT))
+    ret, steps, event, n_one = (
+        np.asarray(x) for x in run(jax.random.split(jax.random.PRNGKey(1), N_EPISODES), PERFECT)
+    )
     assert (event == river_env.EVENT_LAP).sum() >= N_EPISODES - 1
     assert (n_one == steps).all()  # no two-key steps, and never idle
     assert (steps < params.max_steps_in_episode).all()
@@ -113,8 +116,9 @@ def test_river_demonstrations_shape_and_keys():
     assert stats["forward_only"] > 0.5
     assert stats["mean_return"] > 0.5
     # The recorded observation is the env's own, before the action.
-    _, s0 = env.reset_env(jax.random.split(jax.random.split(jax.random.PRNGKey(4), 50)[0])[0],
-                          params)
+    _, s0 = env.reset_env(
+        jax.random.split(jax.random.split(jax.random.PRNGKey(4), 50)[0])[0], params
+    )
     np.testing.assert_allclose(demos.obs[0], np.asarray(env.get_obs(s0, params)), atol=1e-6)
     # Deterministic per key; another key gives other demonstrations.
     again = generate_river_demonstrations(jax.random.PRNGKey(4), env, params)
@@ -127,8 +131,7 @@ def test_river_demonstrations_shape_and_keys():
 @pytest.mark.slow  # compiles the renderer (~20 s)
 def test_river_demonstrations_cut_and_flatten_images():
     env, params = synjax.make("River-v0", obs_mode="rgb", img_size=8)
-    demos = generate_river_demonstrations(jax.random.PRNGKey(6), env, params, n_traj=3,
-                                          traj_len=5)
+    demos = generate_river_demonstrations(jax.random.PRNGKey(6), env, params, n_traj=3, traj_len=5)
     assert demos.obs.shape[1] == 8 * 8 * 3
     assert demos.n_episodes == 3
     assert 0.0 <= demos.obs.min() and demos.obs.max() <= 255.0
@@ -153,8 +156,9 @@ def test_fit_bc_expert_trains_on_the_given_rows_only():
     env, params = synjax.make("River-v0", obs_mode="state")
     demos = generate_river_demonstrations(jax.random.PRNGKey(0), env, params, n_traj=20)
     rows = np.nonzero(demos.episode < 10)[0]
-    net, p, m = fit_expert(demos, env, params, jax.random.PRNGKey(1), hidden=(64, 64), epochs=60,
-                           train_rows=rows)  # fmt: skip
+    net, p, m = fit_expert(
+        demos, env, params, jax.random.PRNGKey(1), hidden=(64, 64), epochs=60, train_rows=rows
+    )
     ok = action_match(net, p, demo_obs(demos, env, params), demos.act).all(axis=1)
     assert m["bc_accuracy"] == pytest.approx(ok[rows].mean(), abs=1e-6)
     assert ok[rows].mean() > ok[demos.episode >= 10].mean()

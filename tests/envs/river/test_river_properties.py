@@ -29,7 +29,8 @@ def rollout(key, codes):
 
 
 forward_heavy = st.lists(
-    st.one_of(st.sampled_from([37, 37, 37, 36, 38, 28, 46, 40]), st.integers(0, 80)), min_size=T,
+    st.one_of(st.sampled_from([37, 37, 37, 36, 38, 28, 46, 40]), st.integers(0, 80)),
+    min_size=T,
     max_size=T,
 )
 

@@ -17,8 +17,14 @@ from synjax.envs.river.follower import follower_episodes
 FOLLOW, FOLLOW_NOISY, IDLE, BOB, SPIN, TO_DECK, RANDOM = range(7)
 N_MODES = 7
 NOISE = 0.15
-ENDINGS = {river_env.EVENT_BRIDGE, river_env.EVENT_IDLE, river_env.EVENT_OUT,
-           river_env.EVENT_HEADING, river_env.EVENT_NO_PROGRESS, river_env.EVENT_LAP}
+ENDINGS = {
+    river_env.EVENT_BRIDGE,
+    river_env.EVENT_IDLE,
+    river_env.EVENT_OUT,
+    river_env.EVENT_HEADING,
+    river_env.EVENT_NO_PROGRESS,
+    river_env.EVENT_LAP,
+}
 # A bridge at a bend of the held-out river (the short-seam river keeps its control points).
 BEND_BRIDGE = [{"at": [74.0, 22.0]}]
 KEY = jax.random.PRNGKey(5)
@@ -31,8 +37,7 @@ def _env(which, request):
         path = request.getfixturevalue("reference_path")
         return synjax.make("River-file-v0", river_path=str(path), obs_mode="state")
     path = request.getfixturevalue("short_seam_path")
-    return synjax.make("River-file-v0", river_path=str(path), obs_mode="state",
-                       bridges=BEND_BRIDGE)
+    return synjax.make("River-file-v0", river_path=str(path), obs_mode="state", bridges=BEND_BRIDGE)
 
 
 def _record(env, params, key, n_slots, n_steps):
@@ -78,8 +83,9 @@ def _record(env, params, key, n_slots, n_steps):
 
 
 # The held-out river is slow (CI time): the default and the short-seam rivers run the same rules.
-@pytest.mark.parametrize("which", ["default", pytest.param("heldout", marks=pytest.mark.slow),
-                                   "reference", "short_seam"])  # fmt: skip
+@pytest.mark.parametrize(
+    "which", ["default", pytest.param("heldout", marks=pytest.mark.slow), "reference", "short_seam"]
+)
 def test_steps_match_the_numpy_reference(which, request):
     env, params = _env(which, request)
     n = env.n_segments
@@ -88,16 +94,29 @@ def test_steps_match_the_numpy_reference(which, request):
     # Every step from the JAX run's own state before it: the reference's results are gathered
     # and compared at once, the first step that differs named.
     shape = a.shape[:2]
-    want = dict(event=np.zeros(shape, int), term=np.zeros(shape, bool), r=np.zeros(shape),
-                pose=np.zeros((*shape, 3)), visited=np.zeros(s2.visited.shape, bool),
-                progressed=np.zeros(shape, bool), last_pair=np.zeros((*shape, 2), int),
-                idle=np.zeros(shape, int))  # fmt: skip
+    want = dict(
+        event=np.zeros(shape, int),
+        term=np.zeros(shape, bool),
+        r=np.zeros(shape),
+        pose=np.zeros((*shape, 3)),
+        visited=np.zeros(s2.visited.shape, bool),
+        progressed=np.zeros(shape, bool),
+        last_pair=np.zeros((*shape, 2), int),
+        idle=np.zeros(shape, int),
+    )
     seam_crossings = 0
     for e in range(shape[0]):
         for t in range(shape[1]):
-            ref.set_state(s.pos[e, t, 0], s.pos[e, t, 1], s.alt[e, t], s.yaw[e, t],
-                          visited=s.visited[e, t], progressed=s.progressed[e, t],
-                          last_pair=tuple(s.last_pair[e, t]), idle=s.idle[e, t])  # fmt: skip
+            ref.set_state(
+                s.pos[e, t, 0],
+                s.pos[e, t, 1],
+                s.alt[e, t],
+                s.yaw[e, t],
+                visited=s.visited[e, t],
+                progressed=s.progressed[e, t],
+                last_pair=tuple(s.last_pair[e, t]),
+                idle=s.idle[e, t],
+            )
             rr, rterm, revent, info = ref.step(a[e, t])
             st = ref.state
             want["event"][e, t], want["term"][e, t], want["r"][e, t] = revent, rterm, rr
@@ -106,8 +125,16 @@ def test_steps_match_the_numpy_reference(which, request):
             want["last_pair"][e, t], want["idle"][e, t] = st.last_pair, st.idle
             marked = info["marked"]
             seam_crossings += bool(marked) and marked[0] == 0 and marked[-1] == n - 1
-    got = dict(event=event, term=term, r=r, pose=np.concatenate([s2.pos, s2.alt[..., None]], -1),
-               visited=s2.visited, progressed=s2.progressed, last_pair=s2.last_pair, idle=s2.idle)
+    got = dict(
+        event=event,
+        term=term,
+        r=r,
+        pose=np.concatenate([s2.pos, s2.alt[..., None]], -1),
+        visited=s2.visited,
+        progressed=s2.progressed,
+        last_pair=s2.last_pair,
+        idle=s2.idle,
+    )
     tol = {"r": 1e-6, "pose": 1e-4}  # absolute; the rest exactly
     for k, w in want.items():
         g = np.asarray(got[k])
@@ -116,8 +143,10 @@ def test_steps_match_the_numpy_reference(which, request):
         ok = ok.reshape(*shape, -1).all(-1)
         if not ok.all():
             e, t = np.argwhere(~ok)[0]
-            pytest.fail(f"{which}: {k} differs at slot {e}, step {t}, action {a[e, t]}: "
-                        f"JAX {g[e, t]}, reference {w[e, t]}")  # fmt: skip
+            pytest.fail(
+                f"{which}: {k} differs at slot {e}, step {t}, action {a[e, t]}: "
+                f"JAX {g[e, t]}, reference {w[e, t]}"
+            )
     seen = set(want["event"].ravel().tolist())
     assert seam_crossings > 0, "no step crossed the seam"
     assert seen >= ENDINGS, f"endings never seen: {ENDINGS - seen}"
@@ -138,8 +167,9 @@ def test_seam_span_is_the_reference_constant():
     assert n > 101 and river_env.SEAM_SPAN == ref_rules.SEAM_SPAN == 100
 
     def marked(last, pair):
-        m = env.progress_mask(jnp.asarray(True), jnp.array(last), jnp.int32(pair[0]),
-                              jnp.int32(pair[1]))
+        m = env.progress_mask(
+            jnp.asarray(True), jnp.array(last), jnp.int32(pair[0]), jnp.int32(pair[1])
+        )
         return np.flatnonzero(np.asarray(m)).tolist()
 
     # A span of exactly 100 is not a seam crossing; 101 is (0 ..= lo and hi - 1 ..= N - 1).

@@ -77,12 +77,14 @@ def test_rgb_observations_through_gymnax():
     obs, s = env.reset(jax.random.PRNGKey(0), params)
     assert obs.shape == (16, 16, 3) and obs.dtype == jnp.uint8
     assert env.observation_space(params).contains(obs)
-    obs2, s2, r, term, trunc, info = env.step(jax.random.PRNGKey(1), s, jnp.array([1, 1, 0, 1]),
-                                              params)
+    obs2, s2, r, term, trunc, info = env.step(
+        jax.random.PRNGKey(1), s, jnp.array([1, 1, 0, 1]), params
+    )
     assert obs2.shape == (16, 16, 3) and obs2.dtype == jnp.uint8
     assert info["final_observation"].shape == (16, 16, 3)
-    np.testing.assert_array_equal(np.asarray(obs), np.asarray(env.reset(jax.random.PRNGKey(0),
-                                                                        params)[0]))
+    np.testing.assert_array_equal(
+        np.asarray(obs), np.asarray(env.reset(jax.random.PRNGKey(0), params)[0])
+    )
 
 
 def test_topdown_and_media(tmp_path):

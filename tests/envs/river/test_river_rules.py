@@ -66,35 +66,42 @@ def test_action_magnitudes_and_order():
 
 @pytest.mark.parametrize("alt, action", [(2.0, DOWN), (14.0, UP)])
 def test_altitude_band_is_strict(alt, action):
-    (r, term, event, s), = run(pose(30, alt=alt), [action])
+    ((r, term, event, s),) = run(pose(30, alt=alt), [action])
     assert float(s.alt) in (1.0, 15.0)
     assert (r, term, event) == (-1.0, True, river_env.EVENT_OUT)
-    (r, term, event, _), = run(pose(30, alt=alt), [UP if action == DOWN else DOWN])
+    ((r, term, event, _),) = run(pose(30, alt=alt), [UP if action == DOWN else DOWN])
     assert not term and r >= 0
 
 
 def test_outside_the_bank():
     w = ENV.river.widths[30]
-    (r, term, event, _), = run(pose(30, across=w / 2 - 0.3), [SIDE_RIGHT])
+    ((r, term, event, _),) = run(pose(30, across=w / 2 - 0.3), [SIDE_RIGHT])
     assert (r, term, event) == (-1.0, True, river_env.EVENT_OUT)
-    (r, term, event, _), = run(pose(30, across=-(w / 2 - 0.3)), [SIDE_LEFT])
+    ((r, term, event, _),) = run(pose(30, across=-(w / 2 - 0.3)), [SIDE_LEFT])
     assert (r, term, event) == (-1.0, True, river_env.EVENT_OUT)
-    (r, term, _, _), = run(pose(30, across=w / 2 - 0.6), [SIDE_RIGHT])
+    ((r, term, _, _),) = run(pose(30, across=w / 2 - 0.6), [SIDE_RIGHT])
     assert not term and r > 0
 
 
 @pytest.mark.parametrize(
     "off, turn, fails",
-    [(70, RIGHT_TURN, True), (60, RIGHT_TURN, False), (-70, LEFT_TURN, True),
-     (-60, LEFT_TURN, False), (170, RIGHT_TURN, False), (110, LEFT_TURN, True),
-     (120, LEFT_TURN, False), (-110, RIGHT_TURN, True)],
+    [
+        (70, RIGHT_TURN, True),
+        (60, RIGHT_TURN, False),
+        (-70, LEFT_TURN, True),
+        (-60, LEFT_TURN, False),
+        (170, RIGHT_TURN, False),
+        (110, LEFT_TURN, True),
+        (120, LEFT_TURN, False),
+        (-110, RIGHT_TURN, True),
+    ],
 )
 def test_heading(off, turn, fails):
     # After the turn: 80 degrees off the line fails, 70 passes (either way along the line).
     s = pose(60, along=0.3, yaw_off=off)
     i1, i2 = ENV.nearest_pair(s.pos)
     assert bool(ENV.adjacent(i1, i2))
-    (r, term, event, s2), = run(s, [turn])
+    ((r, term, event, s2),) = run(s, [turn])
     if fails:
         assert (r, term, event) == (-1.0, True, river_env.EVENT_HEADING)
         assert bool(s2.progressed)  # progress is recorded before the test fails
@@ -105,15 +112,17 @@ def test_heading(off, turn, fails):
 def test_bridge_hit_and_pass():
     b = ENV.river.bridges[0]
     deck_mid = (b.deck_bottom + b.deck_top) / 2
-    start = pose(b.index, along=-3.0, alt=deck_mid, progressed=True,
-                 last_pair=(b.index - 2, b.index - 1))
+    start = pose(
+        b.index, along=-3.0, alt=deck_mid, progressed=True, last_pair=(b.index - 2, b.index - 1)
+    )
     out = run(start, [FORWARD, FORWARD])
     assert not out[0][1]
     assert out[1][:3] == (-1.0, True, river_env.EVENT_BRIDGE)
     # Under the deck bottom - 0.25 (the box's half size) and over its top + 0.25: no hit.
     for alt in (b.deck_bottom - 0.3, b.deck_top + 0.3):
-        s = pose(b.index, along=-3.0, alt=alt, progressed=True,
-                 last_pair=(b.index - 2, b.index - 1))
+        s = pose(
+            b.index, along=-3.0, alt=alt, progressed=True, last_pair=(b.index - 2, b.index - 1)
+        )
         assert not any(term for _, term, _, _ in run(s, [FORWARD] * 6))
     # The box is 0.5 m: just inside its reach from below hits.
     s = pose(b.index, alt=b.deck_bottom - 1.2)
@@ -145,10 +154,12 @@ def test_first_progress_marks_min_of_pair():
     for i in (10, 50, 100):
         s = pose(i, along=0.9)  # nearest pair (i + 1, i) (segments are 2 m long)
         assert sorted(map(int, ENV.nearest_pair(s.pos))) == [i, i + 1]
-        (r, term, _, s2), = run(s, [UP])
+        ((r, term, _, s2),) = run(s, [UP])
         assert np.flatnonzero(np.asarray(s2.visited)).tolist() == [i]
-        assert r == pytest.approx(10 / N) and tuple(np.asarray(s2.last_pair)) in {(i, i + 1),
-                                                                                 (i + 1, i)}
+        assert r == pytest.approx(10 / N) and tuple(np.asarray(s2.last_pair)) in {
+            (i, i + 1),
+            (i + 1, i),
+        }
 
 
 def test_later_progress_spans_pairs():
@@ -157,8 +168,7 @@ def test_later_progress_spans_pairs():
     m = ENV.progress_mask(jnp.asarray(True), jnp.array([14, 13]), jnp.int32(11), jnp.int32(12))
     assert np.flatnonzero(np.asarray(m)).tolist() == [11, 12, 13]
     # Across the seam: the two end runs 0 .. lo and hi - 1 .. N - 1.
-    m = ENV.progress_mask(jnp.asarray(True), jnp.array([N - 2, N - 1]), jnp.int32(0),
-                          jnp.int32(1))
+    m = ENV.progress_mask(jnp.asarray(True), jnp.array([N - 2, N - 1]), jnp.int32(0), jnp.int32(1))
     assert np.flatnonzero(np.asarray(m)).tolist() == [0, N - 2, N - 1]
     m = ENV.progress_mask(jnp.asarray(True), jnp.array([1, 2]), jnp.int32(N), jnp.int32(N - 1))
     assert np.flatnonzero(np.asarray(m)).tolist() == [0, 1, N - 1]
@@ -184,8 +194,12 @@ def test_seam_crossing_by_flight():
 def test_non_adjacent_pair_passes_without_progress():
     # A hand-made rectangular loop (2 m spacing, 6 m wide): inside a corner, the corner point is
     # farther than its two neighbours, so the nearest pair is not adjacent.
-    ring = ([(x, 0) for x in range(0, 40, 2)] + [(40, z) for z in range(0, 20, 2)]
-            + [(x, 20) for x in range(40, 0, -2)] + [(0, z) for z in range(20, 0, -2)])
+    ring = (
+        [(x, 0) for x in range(0, 40, 2)]
+        + [(40, z) for z in range(0, 20, 2)]
+        + [(x, 20) for x in range(40, 0, -2)]
+        + [(0, z) for z in range(20, 0, -2)]
+    )
     env = river_env.RiverEnv(geometry.river_from_polyline(ring, 6.0, name="rect"))
     params = river_env.EnvParams(obs_mode="state")
     s = env.make_state(38.6, 1.6, 4.0, 0.0)  # yaw 0 faces +z, across the river's line here
@@ -195,8 +209,9 @@ def test_non_adjacent_pair_passes_without_progress():
     assert not bool(term) and float(r) == 0.0 and not bool(s2.progressed)
     assert int(s2.idle) == 1
     # Off the corner, the same heading across the line fails the heading test.
-    _, s3, r, term, info = env.step_env(KEY, env.make_state(30.5, 0.5, 4.0, 0.0), jnp.array(UP),
-                                        params)
+    _, s3, r, term, info = env.step_env(
+        KEY, env.make_state(30.5, 0.5, 4.0, 0.0), jnp.array(UP), params
+    )
     assert bool(term) and int(info["event"]) == river_env.EVENT_HEADING
 
 
@@ -225,8 +240,11 @@ def test_reset_poses_in_volume_and_heading_band(river):
 
         def one(s):
             i1, i2 = env.nearest_pair(s.pos)
-            return (env.adjacent(i1, i2), env.angle_to_line(s.yaw, i1, i2),
-                    env.bridge_hit(s.pos, s.alt, s.yaw))
+            return (
+                env.adjacent(i1, i2),
+                env.angle_to_line(s.yaw, i1, i2),
+                env.bridge_hit(s.pos, s.alt, s.yaw),
+            )
 
         return s, jax.vmap(one)(s)
 
