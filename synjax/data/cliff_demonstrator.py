@@ -20,7 +20,7 @@ Policy (`demonstrator_action`), per step:
 `Demonstrations` in the file format of `synjax.data.demos`.
 
 How its episodes compare with the paper's human file (returns, full laps, falls, time-outs,
-lengths), with the command that measures both: docs/foundation.md.
+lengths), with the command that measures both: docs/demonstrations.md.
 """
 
 from __future__ import annotations
