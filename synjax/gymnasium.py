@@ -1,103 +1,8 @@
-"""Gymnasium 1.x adapters over the jitted synjax (and gymnax) environments.
+"""Gymnasium 1.x adapters over the jitted synjax (and gymnax) environments: `make` gives one
+`gymnasium.Env`, `make_vec` a `gymnasium.vector.VectorEnv` stepped in one jitted, vmapped call.
+Importing the module registers every synjax id with Gymnasium as `synjax/<id>`.
 
-    from synjax.gymnasium import make, make_vec
-
-    envs = make_vec("CliffCircular-v0", num_envs=64)              # a gymnasium.vector.VectorEnv
-    obs, infos = envs.reset(seed=0)                               # float32 (64, 25)
-    obs, rewards, terminations, truncations, infos = envs.step(envs.action_space.sample())
-    env = make("River-v0", obs_mode="state", render_mode="rgb_array")   # a gymnasium.Env
-
-`env_id` and `env_kwargs` are what `synjax.make` accepts (synjax ids with their `EnvParams`
-overrides and options, e.g. River's `obs_mode="state"|"rgb"|"latent"`, `img_size`,
-`river_path`; any gymnax id).
-
-**Registered with Gymnasium** as `synjax/<id>` when this module is imported. Gymnasium 1.x
-loads no plugins (its entry-point plugin loader was removed in 1.0), so a program that has not
-imported it names the module in the id, Gymnasium's own way of loading an env's package:
-`gymnasium.make("synjax.gymnasium:synjax/CliffCircular-v0")`, and
-`gymnasium.make_vec("synjax.gymnasium:synjax/CliffCircular-v0", num_envs=8,
-vectorization_mode="vector_entry_point")` builds `make_vec`'s class (its keyword arguments,
-`autoreset_mode` too, go to `make_vec`; Gymnasium refuses `vector_kwargs` there). Every env's
-`spec.max_episode_steps` is its own time limit (`max_steps_in_episode`: CliffCircular 128,
-River 1000); the registered specs leave it None, because the env truncates itself and a
-`TimeLimit` added by `gymnasium.make` at the default would cut short an env made with a longer
-`max_steps_in_episode` (`gymnasium.make(..., max_episode_steps=n)` still adds one).
-
-**Vector env** (`SynjaxVectorEnv`): the whole batch is one jitted, vmapped call per `step` (and
-per `reset`, which runs the same compiled program); numpy arrays come out: observations of
-`observation_space` (the single space batched, e.g. float32 (num_envs, 25)), rewards float32
-(num_envs,), terminations and truncations bool (num_envs,) kept apart as gymnax 1.0 gives them
-(both may be True), infos as Gymnasium batches them (each key an array over the envs, with a
-bool mask `_key`).
-
-**Autoreset** (`make_vec(..., autoreset_mode=...)`, an `AutoresetMode` or its value):
-
-* `AutoresetMode.NEXT_STEP` (the default, as in Gymnasium's own vector envs): an env whose
-  episode ends returns that episode's last observation; its next `step` ignores its action and
-  resets it, returning the new episode's first observation with reward 0, both flags False
-  and an info whose masks are False for it. Gymnasium's vector wrappers are written for this
-  mode: those of Gymnasium < 1.4 (`RecordEpisodeStatistics`, `NormalizeReward`, the
-  observation wrappers) assume it whatever the env says, so it is the mode whose episode
-  statistics are right with every Gymnasium 1.x.
-* `AutoresetMode.SAME_STEP`, the gymnax auto-reset itself: an env whose episode ends is reset
-  within that step, so the observation returned for it is the first one of its next episode.
-  The last observation of the ended episode is in `infos["final_obs"]` (an object array over
-  the envs, holding the env's observation where `infos["_final_obs"]` is True and None
-  elsewhere) and that step's info in `infos["final_info"]`, as `SyncVectorEnv` gives them in
-  this mode; the top-level infos then belong to the new episode, so their masks are False for
-  the envs just reset (the values are kept). The final observation is exactly the one
-  `step_env` gives for that state and action (for envs with `transition`/`reset_state`/
-  `get_obs`, such as River, the kept state is observed once and the ended states only on steps
-  where an episode ended). No step is spent on resets. Under Gymnasium < 1.4, whose
-  `RecordEpisodeStatistics` would drop the first step of every later episode and whose
-  observation wrappers accept NEXT_STEP only, building either on a SAME_STEP env raises a
-  `ValueError` saying so (instead of wrong statistics or a bare `AssertionError`);
-  Gymnasium < 1.4's `NormalizeReward`, which reads no mode, would count wrongly: use NEXT_STEP.
-
-Per env, a step's key is split into a step key and a reset key, as gymnax's `step` does.
-
-**Single env** (`SynjaxEnv`): one env, no auto-reset (stepping an ended episode is an error):
-`step_env` and the time limit, and `reset_env`, jitted (for River in one program); the reward a
-Python float, the flags Python bools, the info's values numpy scalars.
-
-**Host arrays in, host arrays out**: the key and the env state live on the host as the bytes
-of one numpy array; a `step` is one jitted call taking one array (that state, the action) and
-returning one array (the next state, the observation, reward, flags and info, each a view
-read at a fixed offset), so the fixed cost of a step (dispatch and transfers) is that of one
-small program with one input and one output (`docs/benchmarks.md`, "Through Gymnasium").
-`SynjaxEnv.state` and `SynjaxVectorEnv.states` give the state as a gymnax state of JAX arrays.
-The single CliffCircular env goes further: its step runs in plain Python on the host from the
-env module's own tables (`_CliffOnHost`: no JAX call, as its rules draw no randomness; resets
-stay jitted), checked step for step against `step_env` in the tests.
-
-**Seeding**: `reset(seed=s)` (an int or numpy integer in [0, 2**32)) sets the JAX key to
-`jax.random.key(s)`, so the same seed and the same actions give the same trajectory;
-`reset()` without a seed continues from the internal key, which starts from OS entropy. The
-keys of one `make_vec` batch are split from one key, so a seed gives different episodes to the
-different envs. A bad seed or option is refused before anything is reset.
-
-**Spaces**: gymnax `Discrete(n)` -> `gymnasium.spaces.Discrete(n)` (int64), synjax
-`MultiDiscrete(nvec)` -> `MultiDiscrete(nvec)` (int64), `Box` -> `Box` with the env's bounds
-and dtype (CliffCircular float32 [0, 1]; River rgb uint8 [0, 255], River state float32 with
-finite bounds); other spaces (gymnax `Dict`, `Tuple`) are refused. Actions are checked against
-the action space (shape, integer dtype, range) and rejected with an error naming the value and
-what was expected.
-
-**Rendering** (`render_mode="rgb_array"`): the frame of the env's registry row
-(`synjax.registry.EnvRow.frame`, also for envs given to `synjax.register`): CliffCircular's
-top-down grid picture (`render_rgb`, uint8 (192, 192, 3)) and River's camera frame (uint8
-(img_height, img_width, 3): the observation itself in `rgb` mode); the vector env renders a
-tuple of every env's frame.
-
-**Processes**: JAX's runtime does not survive `fork()`, so an env is refused, with a
-`RuntimeError` saying what to use, in a process forked from one where JAX had started, and an
-`AsyncVectorEnv` whose context forks is refused when it builds its first env (in the calling
-process): use `AsyncVectorEnv(..., context="spawn")` or `"forkserver"`, or `make_vec`, which
-steps the whole batch in this process without copies of Python envs. Compiled programs can be
-kept across processes with `synjax.runner.use_compilation_cache(path)`, called first.
-
-Gymnasium is synjax's optional extra `synjax[gymnasium]` (gymnax 1.0 itself depends on it, so it
-is usually there already); no other synjax module imports it.
+Specification/details: docs/environments.md#through-gymnasium
 """
 
 from __future__ import annotations
@@ -146,13 +51,11 @@ AUTORESET_MODES = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)  # the firs
 GYMNASIUM_VERSION = tuple(int(part) for part in re.findall(r"\d+", gym.__version__)[:2])
 
 
-# ---------------------------------------------------------------------------------------------
 # spaces and actions
 
 
 def to_gymnasium_space(space: Any) -> gym_spaces.Space:
-    """The Gymnasium space of a gymnax or synjax `Discrete`, `MultiDiscrete` or `Box` (the
-    adapter's observations and actions are single arrays); a `ValueError` names any other."""
+    """The Gymnasium space of a gymnax/synjax `Discrete`, `MultiDiscrete` or `Box`."""
     from gymnax.environments import spaces as gx
 
     if isinstance(space, gx.Discrete):
@@ -181,9 +84,8 @@ def _expected(space: gym_spaces.Space) -> str:
 
 
 def _check_actions(actions: Any, space: gym_spaces.Space, num_envs: int | None) -> np.ndarray:
-    """`actions` as a numpy array for the env (int32 for discrete spaces, else the space's
-    dtype): one action of `space` (`num_envs` None) or a batch (num_envs, *space.shape). A
-    `ValueError` names the value and what was expected."""
+    """One action of `space` (`num_envs` None) or a batch (num_envs, *space.shape), checked, as
+    int32 for discrete spaces, else the space's dtype."""
     a = np.asarray(actions)
     if num_envs is None:
         shape, name, given = space.shape, "action", f"action {actions!r} has"
@@ -216,8 +118,8 @@ def _check_actions(actions: Any, space: gym_spaces.Space, num_envs: int | None) 
 
 
 def _fast_discrete(action: Any, space: gym_spaces.Space) -> np.ndarray | None:
-    """`action` as int32 when it is a Python or numpy integer inside a `Discrete` space (the
-    common case, checked without numpy's array machinery); else None (`_check_actions`)."""
+    """An in-range int `action` of a `Discrete` space as int32 (without numpy's array
+    machinery: the common case); else None."""
     if (
         isinstance(space, gym_spaces.Discrete)
         and isinstance(action, int | np.integer)
@@ -229,8 +131,7 @@ def _fast_discrete(action: Any, space: gym_spaces.Space) -> np.ndarray | None:
 
 
 def _check_seed(seed: Any) -> int | None:
-    """`seed` as a Python int (numpy integers accepted) after checking it is None or in
-    [0, MAX_SEED); a `ValueError` otherwise, before anything is reset."""
+    """`seed` as a Python int, after checking it is None or an integer in [0, MAX_SEED)."""
     if seed is None:
         return None
     if (
@@ -255,8 +156,7 @@ def _check_options(options: dict[str, Any] | None) -> None:
 
 
 def _check_autoreset_mode(mode: Any) -> AutoresetMode:
-    """`mode` (an `AutoresetMode` or its value, e.g. "NextStep") as one of `AUTORESET_MODES`;
-    else a `ValueError` naming it."""
+    """`mode` (an `AutoresetMode` or its value, e.g. "NextStep") as one of `AUTORESET_MODES`."""
     try:
         mode = AutoresetMode(mode)
     except (ValueError, TypeError):
@@ -267,7 +167,6 @@ def _check_autoreset_mode(mode: Any) -> AutoresetMode:
     return mode
 
 
-# ---------------------------------------------------------------------------------------------
 # processes: JAX does not survive fork()
 
 _fork = {"jax_started": False, "in_child": False}  # at the last fork: JAX running, we the child
@@ -302,7 +201,7 @@ def _async_vector_context() -> str | None:
 
 
 def _refuse_fork() -> None:
-    """A `RuntimeError` where an env would run JAX in a forked process (module docstring)."""
+    """A `RuntimeError` where an env would run JAX in a forked process."""
     if _fork["in_child"]:
         raise RuntimeError(
             "synjax.gymnasium: this process was forked from one running JAX, whose runtime "
@@ -315,7 +214,6 @@ def _refuse_fork() -> None:
         )
 
 
-# ---------------------------------------------------------------------------------------------
 # host arrays: pytrees as the bytes of one array
 
 
@@ -325,9 +223,8 @@ def _pad4(n: int) -> int:
 
 @dataclasses.dataclass(frozen=True)
 class _Codec:
-    """How a pytree of arrays (fixed shapes and dtypes) travels as one uint8 array: each
-    leaf's bytes in flattening order, padded to a multiple of 4 (so that every leaf is aligned
-    for a view of its dtype); bools as one byte each."""
+    """A pytree of fixed-shape arrays as one uint8 array: the leaves' bytes in flattening order,
+    each padded to a multiple of 4 (aligned for a view of its dtype); bools one byte each."""
 
     treedef: Any
     shapes: tuple[tuple[int, ...], ...]
@@ -401,11 +298,9 @@ class _Codec:
 
 
 class _Program:
-    """One jitted env program on host arrays: `program(env, params, key, states, *inputs) ->
-    (key, states, outputs, side)` compiled as one call from one uint8 array (the carry, i.e.
-    the key and states, then the inputs) to one uint8 array (the next carry, then the
-    outputs), plus `side`, device arrays left on the device (None, or SAME_STEP's final
-    observations, fetched only when an episode ended)."""
+    """`program(env, params, key, states, *inputs) -> (key, states, outputs, side)` jitted as
+    one call from one uint8 array (carry = key and states, then inputs) to one (next carry, then
+    outputs); `side` stays on the device (SAME_STEP's final observations, fetched on demand)."""
 
     def __init__(
         self,
@@ -444,9 +339,8 @@ def _compiled(
     inputs: _Codec,
     outputs: _Codec,
 ) -> Callable[..., Any]:
-    """The jitted `(params' leaves, bytes) -> (bytes, side)` of `program` for `env` (`params_def`
-    the params' treedef), shared by every adapter of that env (one compile per env, program
-    and shapes)."""
+    """The jitted `(params' leaves, bytes) -> (bytes, side)` of `program` for `env`, shared by
+    every adapter of that env: one compile per env, program and shapes."""
 
     def run(param_leaves, buf):
         params = params_def.unflatten(param_leaves)
@@ -460,14 +354,12 @@ def _compiled(
     return jax.jit(run)
 
 
-# ---------------------------------------------------------------------------------------------
 # environments and their programs
 
 
 def _build(env_id: str, env_kwargs: dict[str, Any]) -> tuple[Any, Any]:
-    """`synjax.make(env_id, **env_kwargs)`, the same objects again for the same hashable
-    arguments, so that adapters of one env share compiled programs (they are cached per env
-    object)."""
+    """`synjax.make(env_id, **env_kwargs)`, cached for hashable arguments so that adapters of
+    one env share its compiled programs (cached per env object)."""
     try:
         key = (env_id, tuple(sorted(env_kwargs.items())))
         hash(key)
@@ -507,15 +399,9 @@ def _reset_one(env: Any, params: Any, key: jax.Array, state: Any):
 def _step_one(
     env: Any, params: Any, key: jax.Array, state: Any, action: jax.Array, reset: jax.Array
 ):
-    """One step of one env: `step_env` from `state` with `action` and the time limit, no
-    auto-reset: (key, state, (obs, reward, terminated, truncated, info), None).
-
-    For envs that observe their state apart (`_is_lazy`, River), `reset` (a bool scalar) makes
-    it a reset instead (then only the observation and state are meaningful), so that their
-    observation (a camera render) is compiled once for both. Other envs ignore it and reset by
-    `_reset_one`: their programs are cheap to compile, and the reset in a `lax.cond` makes each
-    of their steps slower on CPU (docs/benchmarks.md, "Through Gymnasium").
-    """
+    """`step_env` and the time limit, no auto-reset: (key, state, (obs, reward, terminated,
+    truncated, info), None). For lazy envs (River) `reset` makes it a reset, so the camera
+    compiles once; others reset by `_reset_one` (a `lax.cond` reset slows their steps)."""
     key, sub = jax.random.split(key)
     if _is_lazy(env):
         st, reward, terminated, info = env.transition(sub, state, action, params)
@@ -543,9 +429,9 @@ def _observe_twice(env: Any, params: Any, kept: Any, ended: Any, any_ended: jax.
 
 
 def _batch_transition(env: Any, params: Any, key: jax.Array, states: Any, actions: jax.Array):
-    """Every env's step from `states` with `actions` (per env, a step key and a reset key split
-    from one, as gymnax's `step` does): (key, reset keys, stepped states, step observations or
-    None for lazy envs, reward, terminated, truncated, info)."""
+    """Every env's step (per env a step key and a reset key split from one, as in gymnax):
+    (key, reset keys, states, observations or None for lazy envs, reward, terminated,
+    truncated, info)."""
     key, sub = jax.random.split(key)
     pairs = jax.vmap(jax.random.split)(jax.random.split(sub, actions.shape[0]))  # (n, 2) keys
     k_step, k_reset = pairs[:, 0], pairs[:, 1]
@@ -570,12 +456,9 @@ def _batch_reset(env: Any, params: Any, keys: jax.Array, lazy: bool) -> tuple[An
 def _step_same(
     env: Any, params: Any, key: jax.Array, states: Any, actions: jax.Array, reset_all: jax.Array
 ):
-    """One SAME_STEP step of the batch: `step_env` from `states` with `actions`, the time
-    limit, and `reset_env` where the episode ended: (key, next states, (obs, reward,
-    terminated, truncated, info), final observations). `reset_all` (a bool scalar) resets
-    every env instead: `reset` runs this same program (then only the observations and states
-    are meaningful), so an env and batch size compile once. For lazy envs the kept states are
-    observed, and the ended ones too on steps where an episode ended (`_observe_twice`)."""
+    """One SAME_STEP step of the batch, resetting the envs whose episode ended: (key, states,
+    outputs, final observations). `reset_all` resets every env instead, so that `reset` runs
+    this same program (one compile per env and batch size)."""
     lazy = _is_lazy(env)
     key, k_reset, st, final_obs, reward, terminated, truncated, info = _batch_transition(
         env, params, key, states, actions
@@ -593,10 +476,8 @@ def _step_same(
 def _step_next(
     env: Any, params: Any, key: jax.Array, states: Any, actions: jax.Array, resets: jax.Array
 ):
-    """One NEXT_STEP step of the batch: the envs in `resets` (bool (n,): those whose episode
-    ended at the last step, or all for `reset`) are reset, with reward 0, both flags False and
-    their info zeroed; the others step from `states` with `actions` and the time limit:
-    (key, next states, (obs, reward, terminated, truncated, info), None)."""
+    """One NEXT_STEP step of the batch: the envs in `resets` (bool (n,)) are reset with reward
+    0, flags False and info zeroed, the others step: (key, states, outputs, None)."""
     lazy = _is_lazy(env)
     key, k_reset, st, obs, reward, terminated, truncated, info = _batch_transition(
         env, params, key, states, actions
@@ -616,8 +497,7 @@ def _step_next(
 
 class _Runner:
     """An env's key and states as host bytes (the carry), stepped and reset by its programs:
-    one env (`num_envs` None: `_step_one`, and `_reset_one` for envs that are not lazy) or
-    `num_envs` envs (`_step_next` or `_step_same` by `mode`, which also reset them)."""
+    one env (`num_envs` None) or a batch (`_step_next` or `_step_same` by `mode`)."""
 
     def __init__(
         self,
@@ -661,8 +541,7 @@ class _Runner:
         self.reset_flag = np.ones(flag_shape, np.bool_)
 
     def reset(self, seed: int | None) -> np.ndarray:
-        """Reset (the key restarted from `seed` if given): the observation(s), a read-only
-        view."""
+        """Reset (the key restarted from `seed` if given): the observation(s), read-only."""
         carry = self.carry
         if seed is not None:
             carry = carry.copy()
@@ -693,9 +572,8 @@ class _Runner:
 
 
 def _frame_fns(env_id: str, env: Any, params: Any) -> tuple[Callable[[Any], Any] | None, bool]:
-    """(`state -> uint8 (H, W, 3)` for one unbatched state, or None where the env has no picture;
-    whether that picture is the observation), from the env's registry row (`EnvRow.frame`,
-    `EnvRow.frame_is_obs`)."""
+    """(`state -> uint8 (H, W, 3)` for one state or None, whether that frame is the
+    observation), from the env's registry row."""
     row = env_row(env_id)
     frame = None if row.frame is None else resolve(row.frame)(env, params)
     is_obs = frame is not None and row.frame_is_obs is not None
@@ -718,13 +596,9 @@ def _env_at(states: Any, i: int) -> Any:
 
 
 class _CliffOnHost:
-    """CliffCircular's `step_env` and time limit in plain Python on the host, read from the env
-    module's own tables: the single env's step without a JAX call, whose dispatch and thread
-    hand-offs would be most of the cost of a program this small. The state is Python ints (the
-    visited track cells a bit mask), the observation a row of the env's window tables with the
-    episode's extra cliffs set. The rules draw no randomness (`synjax.envs.cliff_circular`), so
-    a step draws no key; resets stay the env's jitted `reset_env`. `tests/test_gymnasium.py`
-    checks every step against `step_env`."""
+    """CliffCircular's `step_env` and time limit in plain Python from the env module's tables
+    (a JAX call's dispatch would be most of the cost of a step this small). The state is Python
+    ints, the visited cells a bit mask; resets stay jitted. Tested against `step_env`."""
 
     def __init__(self, params: Any):
         from synjax.envs import cliff_circular as cc
@@ -783,7 +657,7 @@ def _host_stepper(env: Any, params: Any) -> _CliffOnHost | None:
     return _CliffOnHost(params) if type(env) is CliffCircular else None
 
 
-# Gymnasium's vector wrappers that, before 1.4, handle NEXT_STEP only (module docstring).
+# Gymnasium's vector wrappers that, before 1.4, handle NEXT_STEP only (docs/environments.md#through-gymnasium).
 _NEXT_STEP_ONLY = (
     (gym.vector.VectorObservationWrapper, gym.wrappers.vector.RecordEpisodeStatistics)
     if GYMNASIUM_VERSION < (1, 4)
@@ -792,10 +666,8 @@ _NEXT_STEP_ONLY = (
 
 
 class _SameStepMetadata(dict):
-    """A SAME_STEP vector env's metadata. The wrappers of `_NEXT_STEP_ONLY` read
-    `metadata["autoreset_mode"]` in their constructors (the observation wrappers then fail a
-    bare `assert`; `RecordEpisodeStatistics` would record wrong statistics): read from one of
-    them, it raises a `ValueError` saying why and what to use instead."""
+    """A SAME_STEP vector env's metadata: `metadata["autoreset_mode"]` read by a wrapper of
+    `_NEXT_STEP_ONLY` (a bare `assert` or wrong statistics otherwise) raises a `ValueError`."""
 
     def __getitem__(self, key: Any) -> Any:
         if key == "autoreset_mode":
@@ -836,8 +708,7 @@ def _spec(env_id: str, kwargs: dict[str, Any], max_episode_steps: int | None) ->
 
 
 class _Adapter:
-    """What both adapters share: the env and its params, spaces, render modes, spec, runner,
-    and `reset`."""
+    """What both adapters share: env, params, spaces, render modes, spec, runner, `reset`."""
 
     def _setup(
         self,
@@ -875,8 +746,7 @@ class _Adapter:
 
     @spec.setter
     def spec(self, spec: EnvSpec | None) -> None:
-        # `gymnasium.make` sets the registered spec, which leaves `max_episode_steps` None
-        # (module docstring): the env's own limit goes in
+        # `gymnasium.make` sets the registered spec, whose `max_episode_steps` is None
         if spec is not None and spec.max_episode_steps is None:
             spec = dataclasses.replace(spec, max_episode_steps=self.max_episode_steps)
         self._spec = spec
@@ -884,8 +754,7 @@ class _Adapter:
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
-        """Start new episodes: (observation(s), {}); `seed` restarts the key (module
-        docstring). A bad `seed` or `options` is refused before anything is reset."""
+        """Start new episodes: (observation(s), {}); `seed` restarts the key."""
         _check_options(options)
         seed = _check_seed(seed)
         self._obs = self._runner.reset(seed)
@@ -894,13 +763,7 @@ class _Adapter:
 
 
 class SynjaxEnv(_Adapter, gym.Env):
-    """One synjax/gymnax env as a `gymnasium.Env` (no auto-reset; see the module docstring).
-
-    Args:
-        env_id: an id `synjax.make` knows.
-        render_mode: None or "rgb_array" (where `metadata["render_modes"]` has it).
-        **env_kwargs: passed to `synjax.make(env_id, ...)`.
-    """
+    """One synjax/gymnax env as a `gymnasium.Env`, no auto-reset (`make`)."""
 
     def __init__(self, env_id: str, render_mode: str | None = None, **env_kwargs: Any):
         self.observation_space, self.action_space = self._setup(
@@ -921,7 +784,7 @@ class SynjaxEnv(_Adapter, gym.Env):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
-        """Start an episode: (observation, {}); `seed` restarts the key (module docstring)."""
+        """Start an episode: (observation, {}); `seed` restarts the key."""
         out = super().reset(seed=seed, options=options)
         self._ended = False
         if self._host is not None:
@@ -958,16 +821,8 @@ class SynjaxEnv(_Adapter, gym.Env):
 
 
 class SynjaxVectorEnv(_Adapter, gym.vector.VectorEnv):
-    """`num_envs` copies of a synjax/gymnax env as one `gymnasium.vector.VectorEnv`, stepped by
-    one jitted, vmapped call (NEXT_STEP or SAME_STEP auto-reset; see the module docstring).
-
-    Args:
-        env_id: an id `synjax.make` knows.
-        num_envs: the batch size, >= 1.
-        render_mode: None or "rgb_array" (where `metadata["render_modes"]` has it).
-        autoreset_mode: one of `AUTORESET_MODES` (or its value), NEXT_STEP by default.
-        **env_kwargs: passed to `synjax.make(env_id, ...)`.
-    """
+    """`num_envs` copies of a synjax/gymnax env as one `gymnasium.vector.VectorEnv` stepped by
+    one jitted, vmapped call (`make_vec`)."""
 
     def __init__(
         self,
@@ -1001,14 +856,14 @@ class SynjaxVectorEnv(_Adapter, gym.vector.VectorEnv):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
-        """Reset every env: (observations, {}); `seed` restarts the key (module docstring)."""
+        """Reset every env: (observations, {}); `seed` restarts the key."""
         out = super().reset(seed=seed, options=options)
         self._pending = np.zeros(self.num_envs, np.bool_)
         return out
 
     def step(self, actions: Any) -> tuple[Any, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        """(observations, rewards, terminations, truncations, infos) of one auto-resetting step
-        of every env; `actions` has the shape of `action_space` (num_envs, ...)."""
+        """(observations, rewards, terminations, truncations, infos) of one auto-resetting step;
+        `actions` (num_envs, ...)."""
         actions = _check_actions(actions, self.single_action_space, self.num_envs)
         same = self.autoreset_mode is AutoresetMode.SAME_STEP
         flag = self._no_reset if same else self._pending
@@ -1048,16 +903,9 @@ class SynjaxVectorEnv(_Adapter, gym.vector.VectorEnv):
 
 
 def make(env_id: str, render_mode: str | None = None, **env_kwargs: Any) -> SynjaxEnv:
-    """One env as a `gymnasium.Env`; `env_kwargs` as for `synjax.make` (module docstring).
-    This is the env to give Stable-Baselines3 (`PPO("MlpPolicy", make(...))`, or
-    `make_vec_env(lambda: make(...), n_envs=n)`): SB3 takes a `gymnasium.Env` or its own
-    `VecEnv`, not a `gymnasium.vector.VectorEnv` such as `make_vec`'s.
-
-    Raises:
-        ValueError: an unknown `env_id` (listing the known ones), bad `env_kwargs` (as
-            `synjax.make` reports them) or an unsupported `render_mode`.
-        RuntimeError: in a process forked from one running JAX (module docstring).
-    """
+    """One env as a `gymnasium.Env` (no auto-reset); `env_kwargs` go to `synjax.make`,
+    `render_mode` is None or "rgb_array". The env to give Stable-Baselines3, which takes no
+    `gymnasium.vector.VectorEnv`. A `RuntimeError` in a process forked from one running JAX."""
     return SynjaxEnv(env_id, render_mode=render_mode, **env_kwargs)
 
 
@@ -1068,25 +916,16 @@ def make_vec(
     autoreset_mode: AutoresetMode | str = AUTORESET_MODES[0],
     **env_kwargs: Any,
 ) -> SynjaxVectorEnv:
-    """`num_envs` envs as one `gymnasium.vector.VectorEnv` (one jitted call per step; NEXT_STEP
-    auto-reset by default, or `autoreset_mode=AutoresetMode.SAME_STEP`); `env_kwargs` as for
-    `synjax.make` (module docstring). For Gymnasium-vector and CleanRL-style loops; not for
-    Stable-Baselines3, which takes `make`'s env (SB3 says a `VectorEnv` is "not a Gymnasium
-    environment").
-
-    Raises:
-        ValueError: `num_envs` < 1, an `autoreset_mode` not offered, an unknown `env_id`, bad
-            `env_kwargs` or `render_mode`.
-        RuntimeError: in a process forked from one running JAX (module docstring).
-    """
+    """`num_envs` (>= 1) envs as one `gymnasium.vector.VectorEnv`, one jitted call per step;
+    `autoreset_mode` NEXT_STEP (the default) or SAME_STEP; `env_kwargs` as for `make`. For
+    Gymnasium-vector and CleanRL-style loops, not Stable-Baselines3 (give it `make`'s env)."""
     return SynjaxVectorEnv(
         env_id, num_envs, render_mode=render_mode, autoreset_mode=autoreset_mode, **env_kwargs
     )
 
 
 def _register() -> None:
-    """Register every synjax id with Gymnasium as `synjax/<id>` (once); `max_episode_steps` is
-    left None (module docstring)."""
+    """Register every synjax id with Gymnasium as `synjax/<id>` (once), time limit None."""
     for env_id in synjax.registered_ids():
         name = f"synjax/{env_id}"
         if name not in gym.registry:
