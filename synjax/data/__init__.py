@@ -1,8 +1,6 @@
-"""Demonstration data: the `.npz` format and loader, and the scripted CliffCircular demonstrator.
-
-See `synjax.data.demos` for the file format and `synjax.data.cliff_demonstrator` for the
-scripted expert. The demonstrator's names load lazily (they import JAX and gymnax), so that
-`from synjax.data import load_demonstrations` stays light.
+"""Demonstration data: the `.npz` format and loader, and the scripted CliffCircular demonstrator,
+whose names load lazily (they import JAX), so that `from synjax.data import load_demonstrations`
+stays light. Specification/details: docs/demonstrations.md
 """
 
 import importlib

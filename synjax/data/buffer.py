@@ -1,22 +1,7 @@
-"""The expert dataset D_E: fixed-capacity arrays that grow inside the jitted training scan.
+"""The expert's dataset D_E: fixed-capacity (observation, action) rows that grow inside the
+jitted training scan (pure jnp, static shapes); demonstration rows are never evicted.
 
-Rows hold one transition (observation, action). Each row has a validity flag, an insertion
-order (a global counter: larger is newer) and a demonstration flag.
-
-* `from_demonstrations` fills the first rows with the demonstrations (orders 0 .. n-1).
-* `append` adds the rows of the given trajectories that are marked `keep` (whole trajectories
-  whose return beat `T_reward`, chosen by the caller). With `dedup`, duplicate transitions
-  (identical observation and action) are removed from the whole dataset first: of each group of
-  identical rows only the earliest inserted stays.
-* Capacity overflow: new rows go into free rows first, then replace the oldest appended
-  (non-demonstration) rows; demonstration rows are never evicted. If one append brings more
-  rows than that leaves room for, only its latest rows are kept. Nothing is ever corrupted:
-  every valid row is a whole transition that was inserted.
-* `latest_rows(k)`: the indices of the `k` newest valid rows (with a validity mask when fewer
-  exist), for retraining the expert on "the latest 2000 transitions"; `rows_of` copies such
-  rows of some lanes' datasets out as datasets of their own.
-
-Everything is pure jnp with static shapes.
+Specification/details: docs/demonstrations.md#the-experts-dataset-synjaxdatabuffer
 """
 
 from __future__ import annotations
@@ -48,9 +33,8 @@ class ExpertDataset:
 
 
 def stored_observations(obs: np.ndarray, obs_dtype: np.dtype = np.float32) -> np.ndarray:
-    """The demonstration observations `obs` (host values) in the dtype the dataset stores them
-    in (the env's observation dtype: uint8 camera images take a quarter of float32's memory);
-    ValueError where they are not exact in it."""
+    """The host demonstration observations `obs` in the dataset's dtype (the env's: uint8 for
+    camera images); a ValueError where they are not exact in it."""
     obs_dtype = np.dtype(obs_dtype)
     stored = np.asarray(obs).astype(obs_dtype)
     if not np.array_equal(stored.astype(np.float64), np.asarray(obs, np.float64)):
@@ -67,14 +51,9 @@ def from_demonstrations(
     capacity: int,
     obs_dtype: np.dtype = np.float32,
 ) -> ExpertDataset:
-    """A dataset of `capacity` rows whose first rows are the demonstrations (in file order),
-    stored in `obs_dtype`.
-
-    Host (NumPy) observations are checked to be exact in `obs_dtype` (`stored_observations`);
-    JAX arrays, traced ones included, are taken as they are, so that a program can take the
-    demonstrations as arguments (`ExpertSetup.with_demonstrations`) instead of holding them
-    as constants. Only the demonstration rows come in: the empty rows are made in the program.
-    """
+    """A dataset of `capacity` rows whose first are the demonstrations, in `obs_dtype`. JAX
+    arrays (traced ones too) are taken as they are, so that a program can take the
+    demonstrations as arguments instead of constants; host ones must be exact in `obs_dtype`."""
     n = obs.shape[0]
     if n >= capacity:
         raise ValueError(
@@ -124,9 +103,8 @@ def duplicate_mask(rows: jax.Array, valid: jax.Array, order: jax.Array) -> jax.A
         )
         for s in _HASH_SEEDS
     ]
-    # Mix each word first: a plain weighted sum of raw float bits keeps only ~9 bits of a {0, 1}
-    # observation (1.0f = 127 * 2^23), so distinct rows collided and, interleaved in the sort,
-    # let true duplicates through.
+    # Mix each word first: a weighted sum of raw float bits keeps ~9 bits of a {0, 1} observation
+    # (1.0f = 127 * 2^23), and collisions interleaved in the sort let true duplicates through.
     h1 = jnp.sum(_mix32(rows) * w[0], axis=1, dtype=jnp.uint32)
     h2 = jnp.sum(_mix32(rows ^ jnp.uint32(0x5BD1E995)) * w[1], axis=1, dtype=jnp.uint32)
     perm = jnp.lexsort((order, h2, h1, ~valid))  # last key is primary: valid rows first
@@ -150,17 +128,10 @@ def append(
     dedup: bool,
     on: bool | jax.Array = True,
 ) -> tuple[ExpertDataset, jax.Array]:
-    """Insert the rows `obs[i], act[i]` with `keep[i]`; returns `(dataset, rows_added)`.
-
-    Args:
-        obs: (M, *obs_shape) candidate observations (e.g. flattened evaluation trajectories).
-        act: (M,) or (M, k) actions.
-        keep: (M,) bool, the candidate rows to insert (in order; later = newer).
-        dedup: remove duplicate transitions over the whole dataset (module docstring).
-        on: whether to append at all (a traced bool in a program of several methods): where
-            off, the dataset comes back exactly as it was (dedup included), so the caller need
-            not keep the old dataset beside the grown one to select between them per lane.
-    """
+    """Insert the rows of `obs` (M, *obs_shape) and `act` (M,) or (M, k) where `keep` (M,)
+    (later = newer), first removing duplicates over the whole dataset with `dedup`; returns
+    `(dataset, rows_added)`. Where the traced `on` is False the dataset comes back unchanged,
+    so the caller need not keep the old one beside it to select per lane."""
     c = ds.capacity
     obs = obs.astype(ds.obs.dtype)
     act = act.astype(jnp.int32)
@@ -208,10 +179,8 @@ def latest_rows(ds: ExpertDataset, k: int) -> tuple[jax.Array, jax.Array]:
 
 
 def rows_of(ds: ExpertDataset, rows: jax.Array, lanes: jax.Array) -> ExpertDataset:
-    """The rows `rows[lane]` of the datasets of `lanes`, as datasets of their own: `ds` has a
-    leading lane axis, `rows (L, k)` indexes each lane's rows, `lanes (m,)` picks lanes;
-    returns `m` datasets of capacity `k` whose row `j` is row `rows[lane, j]` of lane `lane`'s
-    dataset (one gather, without copying any lane's whole dataset)."""
+    """`m` datasets of capacity `k`: row `j` of the `i`-th is row `rows[lanes[i], j]` of lane
+    `lanes[i]` of `ds` (leading lane axis; `rows` (L, k), `lanes` (m,)), in one gather."""
     r = rows[lanes]
     take = lambda x: x[lanes[:, None], r]  # noqa: E731
     return ExpertDataset(

@@ -1,26 +1,7 @@
-"""A scripted, human-like CliffCircular demonstrator (pure JAX) and a demonstration generator.
+"""A scripted, human-like CliffCircular demonstrator in pure JAX (`demonstrator_action`) and
+`generate_demonstrations`, which rolls out its episodes in one jitted, vmapped call.
 
-Policy (`demonstrator_action`), per step:
-
-1. Knowledge: the base cliff map (the visible border and centre block) plus the extra cliffs
-   inside its own 5 x 5 observation window; extra cliffs further away are unknown to it.
-2. Target: walking the track in its direction (clockwise or counter-clockwise, chosen per
-   episode), the next track cell not yet credited. It aims at that track cell itself, or, once
-   it sees an extra cliff on it, at the walkable cells that project onto it (the cells beside
-   it on the outer or inner ring).
-3. Move: a fixed-iteration breadth-first distance transform (a min-plus relaxation over the
-   12 x 12 grid, known cliffs blocked) from the target cells; it takes the move that lowers
-   the distance, ties broken at random.
-4. Errors: with probability `p_mistake` it makes a wrong but safe move (another move that
-   does not enter a cliff it sees), with probability `p_slip` a blind wrong move (any other
-   move), which is fatal when it leads onto a cliff: its demonstrations are good, not perfect.
-
-`generate_demonstrations` rolls out `n_episodes` episodes in one jitted, vmapped call
-(`lax.scan` over the time limit, recording stops once an episode ends) and returns them as
-`Demonstrations` in the file format of `synjax.data.demos`.
-
-How its episodes compare with the paper's human file (returns, full laps, falls, time-outs,
-lengths), with the command that measures both: docs/demonstrations.md.
+Specification/details: docs/demonstrations.md#scripted-cliffcircular-demonstrator-synjaxdatacliff_demonstrator
 """
 
 from __future__ import annotations
@@ -61,11 +42,8 @@ _MOVE_OFFSETS = np.array([0, -GRID, 1, GRID, -1], dtype=np.int32)
 
 
 def _track_position() -> np.ndarray:
-    """(144,) int32: one track index per walkable cell, the middle of its projection.
-
-    A cell projecting onto one track cell gets that one; an inner-ring corner projecting onto
-    {i-1, i, i+1} gets i. Cliff cells get 0 (never used).
-    """
+    """(144,) int32: per walkable cell, the middle track index of its projection (an inner-ring
+    corner projecting onto {i-1, i, i+1} gets i); cliff cells 0 (never used)."""
     pos = np.zeros(N_CELLS, dtype=np.int32)
     for cell in range(N_CELLS):
         idx = np.flatnonzero(PROJECTION_FLAT[cell])
@@ -82,19 +60,10 @@ _TRACK_POS = _track_position()
 
 @struct.dataclass
 class DemonstratorConfig:
-    """Settings of the scripted demonstrator.
-
-    Attributes:
-        p_mistake: probability, per step, of a wrong but safe move instead of the planned
-            one (another move that does not enter a cliff it can see).
-        p_slip: probability, per step, of a blind wrong move (any other move; fatal when it
-            enters a cliff). About 10% of slips are fatal with the defaults.
-        p_clockwise: probability that an episode is walked clockwise (used by
-            `generate_demonstrations`; `demonstrator_action` takes the direction directly).
-        full_map: if True it knows every extra cliff, not just those in its 5 x 5 window.
-        bfs_iters: relaxation sweeps of the distance transform (static; 40 covers any
-            shortest path on the 60 walkable cells with a couple of detours).
-    """
+    """Per-step probabilities of a wrong but safe move (`p_mistake`) and of a blind wrong move
+    (`p_slip`, fatal onto a cliff); of walking an episode clockwise (`p_clockwise`, used by
+    `generate_demonstrations`); `full_map`: it knows every extra cliff, not only its window's;
+    `bfs_iters`: distance-transform sweeps (40 covers any shortest path on the 60 cells)."""
 
     p_mistake: float = 0.04
     p_slip: float = 0.005
@@ -117,11 +86,8 @@ def _known_cliffs(state: EnvState, params: EnvParams, config: DemonstratorConfig
 
 
 def _distance_to(targets: jax.Array, blocked: jax.Array, iters: int) -> jax.Array:
-    """float (144,): steps from each cell to the nearest target, through unblocked cells.
-
-    Cells >= `_BIG` are unreachable (or blocked). Walkable cells are at least 2 cells from the
-    grid edge, so `jnp.roll`'s wrap-around only ever connects cliff cells.
-    """
+    """float (144,): steps from each cell to the nearest target through unblocked cells (>=
+    `_BIG`: unreachable). Walkable cells are 2+ from the edge: `jnp.roll` wraps cliffs only."""
     d0 = jnp.where(targets & ~blocked, 0.0, _BIG).reshape(GRID, GRID)
     blocked2 = blocked.reshape(GRID, GRID)
 
@@ -142,18 +108,8 @@ def demonstrator_action(
     config: DemonstratorConfig = DemonstratorConfig(),  # noqa: B008  (immutable)
     clockwise: bool | jax.Array = True,
 ) -> jax.Array:
-    """The scripted demonstrator's action (int32 scalar in 0..4) for one unbatched state.
-
-    Pure and jittable; `vmap` it over a batch of states (and `clockwise` flags).
-
-    Args:
-        key: PRNG key for tie-breaking and mistakes.
-        state: the CliffCircular `EnvState` (its position, visited set and cliff map; only the
-            extra cliffs inside the 5 x 5 window are used unless `config.full_map`).
-        params: the env's `EnvParams` (`obs_side` sets the window).
-        config: `DemonstratorConfig`.
-        clockwise: the episode's walking direction (True: increasing track index).
-    """
+    """The scripted demonstrator's action (int32 scalar in 0..4) for one unbatched `state`
+    (`vmap` it for a batch); `clockwise`: the episode's direction (increasing track index)."""
     key_tie, key_err, key_wrong = jax.random.split(key, 3)
     cell = state.pos[0] * GRID + state.pos[1]
     known = _known_cliffs(state, params, config)
@@ -228,16 +184,9 @@ def generate_demonstrations(
     env_params: EnvParams | None = None,
     return_directions: bool = False,
 ) -> Demonstrations | tuple[Demonstrations, np.ndarray]:
-    """Roll out the scripted demonstrator for `n_episodes` episodes (one jitted vmapped call).
-
-    Each episode starts from its own `reset`, runs until it terminates or reaches
-    `env_params.max_steps_in_episode` (128), and contributes its rows in episode order with
-    `done = 1` on its last step. Deterministic for a given key (and config).
-
-    Returns:
-        `Demonstrations` (obs float32 (T, 25), act int32 (T,), ...); with
-        `return_directions=True` also a bool (n_episodes,) array, True = clockwise.
-    """
+    """`n_episodes` whole episodes of the scripted demonstrator as `Demonstrations` (obs
+    float32 (T, 25)), deterministic per key; with `return_directions` also a bool
+    (n_episodes,) array, True where an episode was walked clockwise."""
     config = DemonstratorConfig() if config is None else config
     params = EnvParams() if env_params is None else env_params
     n_steps = int(params.max_steps_in_episode)

@@ -1,67 +1,7 @@
-"""Demonstration files: the `.npz` format, a validating loader and the `Demonstrations` container.
+"""Demonstration files: the `.npz` format's validating loader (`load_demonstrations`,
+`read_npz`), the `Demonstrations` container and `render_observations` from recorded states.
 
-Format
-------
-A demonstration file is a NumPy `.npz` archive (`np.savez` / `np.savez_compressed`, no
-pickled objects) holding one row per environment step, episodes stored one after another:
-
-=========  ======================  ==========================================================
-key        shape                   meaning
-=========  ======================  ==========================================================
-`obs`      (T, obs_dim)            the observation *before* the action; any integer, bool (0/1)
-                                   or float dtype (e.g. int8 cliff windows or float32); finite
-                                   and within float32's range; for training, within the env's
-                                   observation space
-`act`      (T,) or (T, k)          the action taken, integer; (T, k) for a k-branch
-                                   multi-discrete action space, branch i in 0 .. n_i - 1;
-                                   (T, 1) is one branch, as (T,)
-`rew`      (T,)                    the reward received for that step, numeric, finite, within
-                                   float32's range
-`done`     (T,)                    0/1 (or bool): 1 on the last step of an episode (termination
-                                   or time limit), 0 elsewhere
-`episode`  (T,)                    integer episode index, non-decreasing; each episode's rows
-                                   are contiguous and its last row has `done == 1`; gaps (0, 2,
-                                   5: episodes dropped from a file) are fine
-=========  ======================  ==========================================================
-
-Optional keys, for files that record env states (`python -m synjax.teleop` writes them):
-
-=================  ==========  ===================================================================
-key                shape       meaning
-=================  ==========  ===================================================================
-`state_<field>`    (T, ...)    field `<field>` of the env's `EnvState` *before* the action (e.g.
-                               `state_pos`, `state_yaw`, `state_visited` for River); all the
-                               state's fields, numeric or bool, one row per step
-`env`              ()          a string naming the env the states belong to (its `env.name`,
-                               e.g. "River[default]"), so that they are not replayed on another
-=================  ==========  ===================================================================
-
-Observations are a function of the state, so a file with states serves every observation mode
-of its env: the trainer (`synjax.agents.synergy.load_demos_for`) renders `obs` anew from the
-states in the run's mode (`state`, `rgb` or `latent` on the river, `render_observations`), and
-`obs` itself holds one mode's (the teleop's: River's 12-d `state` vector). Other keys are
-ignored. The last row of the file must end an episode (`done == 1`): files never hold a
-partial episode. The paper's human CliffCircular demonstrations, shipped with
-synjax (`human_demonstrations_path("CliffCircular-v0")`, `synjax/data/files/`; obs int8
-(3017, 25), act int64, rew float32, done int8, episode int32), are such a file.
-
-Loading
--------
-`load_demonstrations(path, obs_dim=None, action_dims=None)` checks all of the above (plus
-`obs_dim` and, given `action_dims` such as `(5,)` for CliffCircular, the action ranges) and
-raises `DemoFormatError` (a `ValueError`) whose message starts with the file name and says
-what is wrong, e.g. ``"demos.npz: 'act' has value 7 at row 12, expected 0..4"``.
-
-Before any array is decompressed, every `.npy` header it reads is checked (`read_npz`): no
-pickled objects; the data size the header declares equals the one the zip directory gives
-(else the file is damaged or forged); and all the arrays together, at 4 bytes or more per
-element as they are held after loading, fit in `memory_bound()` (an eighth of this machine's
-memory). So a zip bomb or a header declaring a huge shape is refused in milliseconds, before
-it can allocate anything.
-
-In memory a `Demonstrations` holds obs as float32, act as int32, rew as float32, done as bool
-and episode as int32 (NumPy arrays; `jnp.asarray` them for training); `states` is None or a
-dict field name -> array (dtypes as stored), `env_name` None or the `env` string.
+Specification/details: docs/demonstrations.md#demonstration-format-synjaxdata
 """
 
 from __future__ import annotations
@@ -83,8 +23,7 @@ REQUIRED_KEYS = ("obs", "act", "rew", "done", "episode")
 STATE_PREFIX = "state_"  # optional keys `state_<field>`: the env state before each action
 ENV_KEY = "env"  # optional: the name of the env the states belong to
 
-# Human demonstration files shipped here (see its README for their source); an env's registry
-# row names its file (`synjax.registry.EnvRow.human_demonstrations`).
+# shipped human demonstrations (source: files/README), named by `EnvRow.human_demonstrations`
 DATA_DIR = Path(__file__).resolve().parent / "files"
 
 __all__ = [
@@ -108,8 +47,7 @@ def human_demonstration_ids() -> list[str]:
 
 
 def human_demonstrations_path(env_id: str) -> Path:
-    """The shipped human demonstration file of `env_id`; ValueError naming the envs that have
-    one when it has none."""
+    """The shipped human demonstration file of `env_id` (a ValueError where there is none)."""
     name = env_row(env_id).human_demonstrations
     if name is None:
         raise ValueError(
@@ -138,8 +76,7 @@ def physical_memory() -> int:
 
 
 def memory_bound() -> int:
-    """The most bytes the arrays read from one `.npz` may take in memory: an eighth of the
-    physical memory, since validating and converting them makes temporary copies."""
+    """The most bytes the arrays of one `.npz` may take in memory (validation copies them)."""
     return physical_memory() // MEMORY_FRACTION
 
 
@@ -153,9 +90,8 @@ def _size(n: int) -> str:
 
 
 def _npy_header(f: Any) -> tuple[tuple[int, ...], np.dtype]:
-    """`(shape, dtype)` from the `.npy` header at the start of the open member `f`, reading
-    nothing past it. ValueError for a member that is not a `.npy` of format 1.0 or 2.0 (the
-    ones `np.savez` writes for arrays of plain dtypes)."""
+    """`(shape, dtype)` from the `.npy` header (format 1.0 or 2.0, as `np.savez` writes) at the
+    start of the open member `f`, reading nothing past it."""
     version = np.lib.format.read_magic(f)
     fmt = np.lib.format
     readers = {(1, 0): fmt.read_array_header_1_0, (2, 0): fmt.read_array_header_2_0}
@@ -165,8 +101,7 @@ def _npy_header(f: Any) -> tuple[tuple[int, ...], np.dtype]:
     return tuple(int(d) for d in shape), dtype
 
 
-# What reading a damaged archive raises (encrypted members: RuntimeError; unknown compression:
-# NotImplementedError; a bad deflate stream: zlib.error).
+# what a damaged archive raises (RuntimeError: encrypted; NotImplementedError: compression)
 _READ_ERRORS = (
     OSError,
     ValueError,
@@ -192,16 +127,9 @@ def read_npz(
     error: type[ValueError] = DemoFormatError,
 ) -> dict[str, np.ndarray]:
     """The arrays of the `.npz` at `path` whose keys `keep` accepts (default all), read only
-    after every such array's `.npy` header has been checked, so that nothing is decompressed
-    or allocated for a file that is refused.
-
-    Refused (an `error` whose message starts with `source`): a key of `required` missing; an
-    array of Python objects (a pickle, never loaded); arrays that together take more than
-    `max_bytes` (default `memory_bound()`) in memory, each element counted at 4 bytes at least
-    since the loaders convert to 32 bits; a header whose data size (shape times item size)
-    differs from the member's size in the zip directory (a damaged or forged file). Members
-    whose names do not end in `.npy` are not arrays and are ignored (`np.savez` writes none).
-    """
+    after every one's `.npy` header passed (no pickles; at most `max_bytes`, default
+    `memory_bound()`, at >= 4 bytes an element; data size as in the zip directory), so that a
+    refused file (an `error` starting with `source`) decompresses and allocates nothing."""
     bound = memory_bound() if max_bytes is None else int(max_bytes)
     of_machine = f" (1/{MEMORY_FRACTION} of this machine's {_size(physical_memory())})"
     limit = f"{_size(bound)}{of_machine if max_bytes is None else ''}"
@@ -267,11 +195,8 @@ def validate_arrays(
     obs_dim: int | None = None,
     action_dims: Sequence[int] | None = None,
 ) -> dict[str, np.ndarray]:
-    """Check arrays against the format and return them converted to the in-memory dtypes.
-
-    Raises:
-        DemoFormatError: naming `source` and the first problem found.
-    """
+    """The arrays in the in-memory dtypes, after checking them against the format (else a
+    `DemoFormatError` naming `source` and the first problem)."""
 
     def fail(msg: str) -> DemoFormatError:
         return DemoFormatError(f"{source}: {msg}")
@@ -285,7 +210,6 @@ def validate_arrays(
         )
     a = {k: np.asarray(arrays[k]) for k in REQUIRED_KEYS}
 
-    # dtypes
     def numeric(x: np.ndarray) -> bool:
         return x.dtype.kind in "biuf"
 
@@ -300,7 +224,6 @@ def validate_arrays(
     if a["episode"].dtype.kind not in "iu":
         raise fail(f"'episode' must be an integer array, got dtype {a['episode'].dtype}")
 
-    # shapes
     obs = a["obs"]
     if obs.ndim != 2:
         raise fail(f"'obs' must be 2-D (T, obs_dim), got shape {obs.shape}")
@@ -316,7 +239,6 @@ def validate_arrays(
     if act.ndim not in (1, 2) or act.shape[0] != n:
         raise fail(f"'act' has shape {act.shape}, expected ({n},) or ({n}, k) to match 'obs'")
 
-    # values
     if obs.dtype.kind == "f" and not np.isfinite(obs).all():
         raise fail(f"'obs' has a non-finite value at row {_first_bad_row(~np.isfinite(obs))}")
     if a["rew"].dtype.kind == "f" and not np.isfinite(a["rew"]).all():
@@ -364,7 +286,7 @@ def validate_arrays(
             f"'episode' decreases at row {row} ({int(ep[row - 1])} -> {int(ep[row])}): "
             "episode indices must be non-decreasing, each episode's rows contiguous"
         )
-    last_of_episode = np.append(ep[1:] != ep[:-1], True)  # the last row of each episode
+    last_of_episode = np.append(ep[1:] != ep[:-1], True)
     ended_early = np.flatnonzero((done == 1) & ~last_of_episode)
     if ended_early.size:
         row = int(ended_early[0])
@@ -393,12 +315,8 @@ def validate_arrays(
 def validate_states(
     states: dict[str, np.ndarray], n_rows: int, source: str = "<arrays>"
 ) -> dict[str, np.ndarray]:
-    """Check recorded env states (field name -> (T, ...) array) and return them as arrays.
-
-    Raises:
-        DemoFormatError: naming `source` and the first bad field (not an identifier, not
-            numeric or bool, not one row per step, or non-finite).
-    """
+    """Recorded env states (field name -> (T, ...) array) as arrays, after checking them (else a
+    `DemoFormatError` naming `source` and the first bad field)."""
     if not states:
         raise DemoFormatError(f"{source}: no state fields ({STATE_PREFIX}<field> keys)")
     out = {}
@@ -423,20 +341,10 @@ def validate_states(
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class Demonstrations:
-    """Validated demonstration steps (see the module docstring for the format).
-
-    Attributes:
-        obs: float32 (T, obs_dim), the observation before each action.
-        act: int32 (T,) or (T, k), the action taken.
-        rew: float32 (T,), the reward received.
-        done: bool (T,), True on the last step of each episode.
-        episode: int32 (T,), episode index, non-decreasing, episodes contiguous.
-        states: None, or the env state before each action, field name -> (T, ...) array
-            (the file's `state_<field>` keys), from which any observation mode is rendered.
-        env_name: None, or the name of the env the states belong to (the file's `env`).
-
-    Construction validates and converts the arrays (raising `DemoFormatError`).
-    """
+    """Validated, read-only demonstration steps: obs float32 (T, obs_dim), act int32 (T,) or
+    (T, k), rew float32 (T,), done bool (T,), episode int32 (T,); `states` None or field name ->
+    (T, ...) array, the env state before each action; `env_name` None or the states' env.
+    Construction validates and converts the arrays (`DemoFormatError`)."""
 
     obs: np.ndarray
     act: np.ndarray
@@ -485,14 +393,8 @@ class Demonstrations:
         return np.bincount(self.episode_ids())
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write the file format (compressed `.npz`) to exactly `path`, atomically, and return it.
-
-        obs is stored as int8 when all its values are small integers (as in the human file),
-        float32 otherwise; act as int64, rew float32, done int8, episode int32; the states (if
-        any) as they are, and `env_name` as the `env` string. The archive is written to a
-        temporary file beside `path` and renamed over it, so a process killed while saving
-        leaves the previous file whole.
-        """
+        """Write the file format (compressed `.npz`; obs int8 where its values are small
+        integers) to exactly `path`, atomically, and return it."""
         path = Path(path)
         obs = self.obs
         if np.array_equal(obs, np.round(obs)) and obs.min() >= -128 and obs.max() <= 127:
@@ -527,22 +429,10 @@ def load_demonstrations(
     *,
     max_bytes: int | None = None,
 ) -> Demonstrations:
-    """Read and validate a demonstration `.npz` file.
-
-    Args:
-        path: the file.
-        obs_dim: if given, the required observation width (25 for CliffCircular).
-        action_dims: if given, the number of choices per action branch, e.g. `(5,)` for
-            CliffCircular's Discrete(5) (act (T,)) or `(3, 3)` for a 2-branch multi-discrete
-            space (act (T, 2)); actions must lie in `0 .. n - 1`.
-        max_bytes: the most memory the file's arrays may take (`read_npz`; default
-            `memory_bound()`, an eighth of this machine's memory).
-
-    Raises:
-        DemoFormatError (a ValueError): the file is missing, unreadable, not an npz, larger
-        than `max_bytes`, or does not follow the format; the message names the file and the
-        problem. Size and pickles are checked from the headers, before anything is read.
-    """
+    """Read and validate a demonstration `.npz` (a `DemoFormatError` naming the file and the
+    problem). Given, `obs_dim` is the observation width (25 for CliffCircular) and
+    `action_dims` the choices per action branch (`(5,)`, or `(3, 3)` for act (T, 2));
+    `max_bytes` as for `read_npz`."""
     source = str(path)
     p = Path(path)
     if not p.is_file():
@@ -581,18 +471,10 @@ def render_observations(
     source: str = "<demonstrations>",
     chunk: int = 256,
 ) -> np.ndarray:
-    """The observations of `demos.states` in `env`'s observation mode: float32 (T, *obs_shape).
-
-    The states are rebuilt as `env`'s state type (checked field by field against a reset
-    state's shapes, so states recorded on another river, whose `visited` has another length,
-    are refused) and observed with `env.get_obs` under `jit(vmap)`, `chunk` rows at a time (the
-    last chunk padded, so one program serves all). Works for any env whose `get_obs` is a
-    function of its state, wrappers included (`latent` on the river renders, then encodes).
-
-    Raises:
-        DemoFormatError: naming `source`: no states, an `env` name other than `env.name` (or
-            its `inner` env's), a missing field or a field of another shape.
-    """
+    """The observations of `demos.states` in `env`'s observation mode: float32 (T, *obs_shape),
+    by `jit(vmap(env.get_obs))` over `chunk` rows at a time (the last padded: one program).
+    States of another env (name, or a field's shape: another river) are refused with a
+    `DemoFormatError` naming `source`."""
     import jax
     import jax.numpy as jnp
 

@@ -18,19 +18,10 @@ def stack_history(
     action_dims: Sequence[int],
     plane_on: float = 1.0,
 ) -> np.ndarray:
-    """The wrapped observations of recorded episodes: row t as `HistoryWrapper` shows it.
-
-    Args:
-        obs: `(T, D)` or `(T, H, W, C)` observations before each action, episodes one after
-            another, each starting at a reset.
-        act: `(T,)` or `(T, n_branches)` the actions taken.
-        episode: `(T,)` episode index per row (rows of an episode contiguous).
-        obs_k, action_k, action_dims: as the wrapper's.
-        plane_on: the value of a one-hot entry (the wrapper's: 255 for uint8 images, else 1).
-
-    Returns:
-        `(T, k * D + m * A)` or `(T, H, W, k * C + m * A)` in `obs`'s dtype.
-    """
+    """Row t of recorded episodes as `HistoryWrapper` shows it: `obs` (T, D) or (T, H, W, C),
+    `act` (T,) or (T, n_branches), `episode` (T,) contiguous; `obs_k`, `action_k`, `action_dims`
+    as the wrapper's, `plane_on` a one-hot entry's value (255 for uint8 images). Returns
+    (T, k * D + m * A) or (T, H, W, k * C + m * A) in obs's dtype."""
     obs, act, episode = np.asarray(obs), np.asarray(act), np.asarray(episode)
     n = len(obs)
     start = np.concatenate([[True], episode[1:] != episode[:-1]])

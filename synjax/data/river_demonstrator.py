@@ -1,22 +1,7 @@
-"""River demonstrations from the scripted pilot (`synjax.envs.river.pilot`), pure JAX.
+"""River demonstrations from the scripted pilot (`synjax.envs.river.pilot`) in pure JAX: the
+paper's 50 trajectories of 50 steps, in the env's own observation mode, and their statistics.
 
-`generate_river_demonstrations(key, env, env_params, n_traj=50, traj_len=50)` is the paper's
-dataset shape (50 trajectories of 50 steps): one jitted `vmap` over trajectories of a
-`lax.scan` of `traj_len` steps. Each trajectory starts from its own reset and records, before
-each action, the observation the env itself returned (so whatever `env_params.obs_mode` gives:
-the 12-d `state` vector, the camera image, or the latent code of a wrapper env whose states are
-the river `EnvState`). Images are flattened to rows of `H * W * 3` values (0..255 as float32 in
-`Demonstrations`), since the file format keeps `obs` 2-D; the trainer (`load_demos_for`)
-reshapes the rows back to the env's observation shape.
-
-A trajectory stops being recorded when its episode ends (termination, or the env's
-`max_steps_in_episode`); `done = 1` on its last recorded row, which is row `traj_len - 1` when
-it is still alive then (a cut, not an episode end, but the format requires every trajectory to
-end with `done = 1`). Deterministic for a given key, env and config.
-
-Used by the trainer for river ids (their registry rows name `demonstrations`); pass
-`--n-demo-episodes 50` for the paper's 50 trajectories (the trainer's default, 100, is the
-CliffCircular one).
+Specification/details: docs/river_demos.md#the-demonstrations-synjaxdatariver_demonstratorpy
 """
 
 from __future__ import annotations
@@ -62,12 +47,8 @@ def river_of(env: Any) -> RiverEnv:
 def rollout_pilot(
     key: jax.Array, env: Any, env_params: Any, config: PilotConfig, n_traj: int, traj_len: int
 ) -> dict[str, jax.Array]:
-    """`n_traj` pilot episodes of up to `traj_len` steps: arrays (n_traj, traj_len, ...).
-
-    Keys: obs (the env's observation before each action), act, rew, done (the episode ends at
-    this step: termination or time limit), alive (the row belongs to the episode), event
-    (`info["event"]`), time.
-    """
+    """`n_traj` pilot episodes of up to `traj_len` steps: arrays (n_traj, traj_len, ...) of obs
+    (before each action), act, rew, done, alive (the row is in the episode), event, time."""
     river = river_of(env)
 
     def episode(k):
@@ -107,20 +88,9 @@ def generate_river_demonstrations(
     traj_len: int = 50,
     config: PilotConfig | None = None,
 ) -> Demonstrations:
-    """The pilot's demonstrations: `n_traj` trajectories of at most `traj_len` steps.
-
-    Args:
-        key: PRNG key (resets, the pilot's mistakes).
-        env: a River env (`synjax.make("River-v0", ...)`), or a wrapper of one whose states are
-            the river `EnvState` (see `river_of`).
-        env_params: its params; the observation mode recorded is theirs.
-        n_traj, traj_len: the dataset shape (the paper: 50 x 50).
-        config: `PilotConfig` (default: mistakes on).
-
-    Returns:
-        `Demonstrations` with obs float32 (T, obs_dim) (images flattened), act int32 (T, 4),
-        T <= n_traj * traj_len, episode = trajectory index, done = 1 on each one's last row.
-    """
+    """The pilot's `n_traj` trajectories of at most `traj_len` steps in `env_params`' observation
+    mode (`env` a River env or a wrapper of one): obs float32 (T, obs_dim), images flattened,
+    act int32 (T, 4), episode the trajectory index, done = 1 on each one's last row."""
     config = PilotConfig() if config is None else config
     r = rollout_pilot(key, env, env_params, config, n_traj=int(n_traj), traj_len=int(traj_len))
     alive = np.asarray(r["alive"])  # (n_traj, traj_len), each row a prefix of True
@@ -139,13 +109,8 @@ def generate_river_demonstrations(
 
 
 def river_demo_stats(demos: Demonstrations, events: np.ndarray | None = None) -> dict:
-    """Return and key-press statistics of river demonstrations.
-
-    Keys: trajectories, steps, mean/min/max/std per-trajectory return, mean length, ended
-    (trajectories whose episode ended by a failure, i.e. a -1 reward), and the fractions of
-    steps with exactly one key, two or more, "forward" alone, and each branch pressed. With
-    `events` (the final event of each trajectory) also a count per event name.
-    """
+    """Return and key-press statistics of river demonstrations (failed: a -1 reward); with
+    `events` (each trajectory's final event) also a count per event name."""
     ret = demos.episode_returns()
     act = np.asarray(demos.act)
     pressed = act != 1
@@ -211,8 +176,7 @@ def pilot_lap_stats(
 
 
 def add_demo_arguments(ap: Any) -> None:
-    """The CLI options that choose the env and the demonstrations (`--env-id`, `--obs-mode`,
-    `--img-size`, `--seed`, `--n-traj`, `--traj-len`), for an `argparse.ArgumentParser`."""
+    """Add the options that choose the env and the demonstrations to the parser `ap`."""
     ap.add_argument("--env-id", default="River-v0")
     ap.add_argument("--obs-mode", default="state")
     ap.add_argument("--img-size", type=int, default=64, help="rgb only")
