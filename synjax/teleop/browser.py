@@ -1,8 +1,6 @@
 """Debian's Chromium under Selenium, headless, for the teleop page's test and its screenshot.
-
-Selenium is a test dependency (the `test` extra), not the package's: it is imported here only.
-The driver is Debian's `/usr/bin/chromedriver` (`apt-get install chromium chromium-driver`),
-given explicitly, so Selenium Manager downloads nothing; every profile is a fresh directory.
+Selenium (the `test` extra) is imported only here; the driver is Debian's, given explicitly,
+so Selenium Manager downloads nothing; every profile is a fresh directory.
 """
 
 from __future__ import annotations

@@ -1,13 +1,8 @@
-"""The command line of `python -m synjax.teleop` (see `synjax.teleop`).
+"""The command line of `python -m synjax.teleop`. Every bad input is one line and exit 2
+before anything is recorded: the options, the env (a broken `--river-path`), the port, then the
+slow part (the compile), the output file; only then is the address, with its token, printed.
 
-Order of work, so that every bad input is one clear line and a nonzero exit before anything is
-recorded or changed: the options (`--out` in a directory that exists and can be written, an
-`--img-size` of at most `MAX_IMG_SIZE`); the env (a broken `--river-path` is its validation
-error); the port (taken: say so, suggest `--port 0`); then the slow part (the world raster, the
-compiled programs); then the output file (another server recording into it, or a file of
-another env, refused); only then the address is printed and the page served. The address
-holds this run's token (`?token=...`), which every request but the page's needs
-(`synjax.teleop.server`; docs/security.md).
+Specification/details: docs/demonstrations.md#recording-your-own-demonstrations
 """
 
 from __future__ import annotations
@@ -78,9 +73,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def read_address(lines: Iterable[str]) -> str | None:
-    """The page's address with its token (`http://127.0.0.1:PORT/?token=...`) from the server's
-    output (e.g. a subprocess's stdout), read up to the line that announces it; None when the
-    output ends first."""
+    """The page's address with its token from the server's output (e.g. a subprocess's stdout),
+    read up to the line that announces it; None when the output ends first."""
     for line in lines:
         m = re.search(rf"http://{re.escape(HOST)}:\d+/\?token=[A-Za-z0-9_-]+", line)
         if m:

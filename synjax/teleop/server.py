@@ -1,41 +1,7 @@
-"""The teleop's local web server: Python's `ThreadingHTTPServer`, one static page, JSON endpoints.
+"""The teleop's local web server: Python's `ThreadingHTTPServer`, one static page and JSON
+endpoints, every request checked before it is served; images are PNGs written here (zlib only).
 
-Endpoints (all answers JSON except the page):
-
-* `GET /`: the page (`page.html`, package data);
-* `GET /meta`: what does not change: env id, the keys of each action branch, the river map
-  (a PNG data URL) with its bridges, the trajectory length, the output file;
-* `GET /state`: the session's view (`TeleopSession.snapshot`), the frame (and CliffCircular's
-  grid) as PNG data URLs;
-* `POST /step` with `{"action": A}`: one step, answered with the new view; a malformed body or
-  an action that is not one of the env's is HTTP 400 with `{"error": "..."}` naming the bad value
-  and what was expected;
-* `POST /reset`: a new random start (the unfinished trajectory is dropped);
-* `POST /options` with `{"keep_failed": true|false}`.
-
-Every request is checked before it is served (docs/security.md has the threat model), each
-refusal a JSON `{"error": "..."}` naming the bad value and what was expected:
-
-* `Host` must be the served address, `127.0.0.1:PORT` or `localhost:PORT` (else 403: the
-  defence against DNS rebinding);
-* an `Origin` other than the served one (`null` included) or a `Sec-Fetch-Site` other than
-  `same-origin` or `none` is 403: no other site, nor another port of this machine, is served;
-* the body's length is a single `Content-Length` of at most `MAX_BODY` bytes: a
-  `Transfer-Encoding` is 411, a longer body 413, a malformed or repeated length 400, a body on
-  a GET 400;
-* every endpoint but the page needs this run's token (`TeleopServer.token`, in the printed
-  address `http://127.0.0.1:PORT/?token=...`) in the `X-Synjax-Token` header (else 403): a
-  custom header, so a cross-origin caller cannot send it without a CORS preflight, which is
-  never granted (OPTIONS is 501);
-* a POST's `Content-Type` must be `application/json` (else 415).
-
-A request refused before its body was read (the first three checks, and http.server's own
-refusals: a malformed request line, an unknown method) is answered with `Connection: close`,
-and the connection is closed after draining what the client still sends: no byte of it is
-ever read as a further request.
-
-The session serialises env access with its own lock, so the server's threads may call it at
-once. Images are PNGs written here (zlib, no image library needed).
+Specification/details: docs/security.md#the-teleop-server
 """
 
 from __future__ import annotations
@@ -101,15 +67,9 @@ def data_url(img: np.ndarray | None) -> str | None:
 
 
 class TeleopServer(ThreadingHTTPServer):
-    """The HTTP server of one `TeleopSession`, on `host:port` (port 0: a free one).
-
-    The socket is bound at construction (an `OSError` with errno EADDRINUSE when the port is
-    taken), before the session exists, so a busy port is reported before the env is built; set
-    `session` before `serve_forever`. Requests wait in the socket's queue until then.
-
-    `token` is this run's secret (`secrets.token_urlsafe(32)`), `url` the page's address with
-    it, the one to print and open; `origin` is the address without path or token.
-    """
+    """The HTTP server of one `TeleopSession` on `host:port` (0: a free one), bound at
+    construction (EADDRINUSE before the env is built); set `session` before `serve_forever`.
+    `token` is this run's secret, `url` the address to print, with it."""
 
     daemon_threads = True
 
@@ -178,8 +138,7 @@ class TeleopServer(ThreadingHTTPServer):
 
 
 class _Refused(Exception):
-    """A request answered with `code` and `{"error": message}`; `close`: its body is unread, so
-    the connection is closed."""
+    """A request answered with `code` and `{"error": message}`; `close`: its body is unread."""
 
     def __init__(self, code: int, message: str, close: bool):
         super().__init__(message)
@@ -192,9 +151,8 @@ def _shown(value: str, limit: int = 80) -> str:
 
 
 def _linger_close(sock: socket.socket) -> None:
-    """Half-close `sock`, then read and drop what the client still sends (at most `LINGER_S`
-    seconds and `LINGER_BYTES`): a socket closed with unread bytes is reset, and a reset can
-    discard the refusal on the client's side before it is read."""
+    """Half-close `sock`, then drop what the client still sends (`LINGER_S`, `LINGER_BYTES`):
+    closed with unread bytes, it would be reset, which can discard the refusal unread."""
     try:
         sock.shutdown(socket.SHUT_WR)
         deadline = time.monotonic() + LINGER_S

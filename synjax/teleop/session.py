@@ -1,34 +1,8 @@
-"""Human demonstrations at the keyboard, without HTTP: `TeleopEngine` and `TeleopSession`.
+"""Human demonstrations at the keyboard, without HTTP: `TeleopEngine` (an env and its compiled
+reset and step, shared by sessions and tests) and `TeleopSession` (one person's recording, by
+the reference's protocol; thread-safe, as the HTTP server calls it from several threads).
 
-`TeleopEngine(env_id, river_path=..., img_size=...)` builds the env and compiles its two
-programs once (a reset and a step, each returning the next state, the frame the page shows
-and the observation recorded), so that sessions and tests share them. `TeleopSession(engine,
-out, traj_len=..., keep_failed=...)` holds one env state and records what a person does,
-following the reference's protocol:
-
-* a step happens on a key press (`step(action)`), one env step per press;
-* idle steps (River: every branch "nothing"; CliffCircular: the no-op) are stepped, so the
-  env's idle rule counts them, but not recorded, as the reference's demonstrations hold none;
-* a trajectory starts at a random reset and ends after `traj_len` recorded steps (50 for the
-  river, the paper's 50 x 50 dataset), or when the episode ends (a failure, a lap, the time
-  limit); then a new random reset starts the next one. `traj_len=None`: whole episodes (the
-  paper's CliffCircular demonstrations);
-* a failed trajectory (a failure ended the episode: River's -1 events, a CliffCircular fall)
-  is discarded, or kept when `keep_failed` (an option, changeable during the session);
-* after every kept trajectory the whole recording is written to `out` in the project's
-  demonstration format (`synjax.data.demos`), atomically (a temporary file renamed over it), so
-  killing the server or closing the page loses nothing recorded. An existing `out` recorded for
-  the same env is continued, not overwritten; one server at a time may record into a file
-  (an OS lock on `out + ".lock"`, released when the process ends however it ends).
-
-What is recorded: per step the env state *before* the action (every `EnvState` field, as
-`state_<field>` keys), the observation then (River: the 12-d `state` vector; CliffCircular: the
-5 x 5 window), the action, the reward; episode = trajectory index, done = 1 on each
-trajectory's last row. Since the states are there, the trainer renders the observations of its
-own mode from them (`--demos FILE` serves `state`, `rgb` and `latent` runs alike).
-
-The session is thread-safe (one lock around the env state), as the HTTP server calls it from
-several threads.
+Specification/details: docs/demonstrations.md#recording-your-own-demonstrations
 """
 
 from __future__ import annotations
@@ -93,11 +67,8 @@ class ActionError(ValueError):
 
 
 def parse_action(value: Any, action_dims: tuple[int, ...], branch_names: tuple[str, ...] = ()):
-    """`value` (JSON: an int for a one-branch space, a list of ints per branch) as an int32 array.
-
-    Raises:
-        ActionError: naming the bad value and what an action of this env is.
-    """
+    """`value` (JSON: an int for a one-branch space, a list of ints per branch) as an int32
+    array; an `ActionError` names a bad one and what an action of this env is."""
     k = len(action_dims)
     if k == 1:
         expected = f"an integer 0..{action_dims[0] - 1} (Discrete({action_dims[0]}))"
@@ -136,12 +107,11 @@ def make_teleop_env(
     max_steps: int | None = None,
 ) -> tuple[str, tuple]:
     """`(kind, (env, params))` for the teleop: kind "river" (camera frames of `img_size`) or
-    "cliff". Quick (the world raster and the programs come later), so a command line calls it
-    first: a broken `river_path` is a `RiverFileError` (a `ValueError`) naming the file, the
-    field and the value; an id the teleop does not know is a `TeleopError`."""
+    "cliff". Quick, so that a command line calls it first: a broken `river_path` is a
+    `RiverFileError` (a `ValueError`), an id the teleop does not serve a `TeleopError`."""
     import synjax
 
-    kind = env_row(env_id).teleop  # the registry row says which page the env has
+    kind = env_row(env_id).teleop
     if kind not in TELEOP_KINDS:
         served = [i for i in registered_ids() if env_row(i).teleop in TELEOP_KINDS]
         raise TeleopError(
@@ -161,16 +131,8 @@ def make_teleop_env(
 
 
 class TeleopEngine:
-    """An env for teleoperation and its compiled reset and step (see the module docstring).
-
-    Args:
-        env_id: a River id (`River-v0`, `River-heldout-v0`, `River-file-v0`) or
-            `CliffCircular-v0`.
-        river_path: a river file (our JSON or a Unity export) for River ids; validated here, so
-            a broken file is a `RiverFileError` (a `ValueError`) before anything else starts.
-        img_size: the camera frame's side (River), what the page shows.
-        max_steps: the env's time limit, if not its default.
-    """
+    """An env for teleoperation (a River id, `river_path` optional, or `CliffCircular-v0`;
+    `img_size` the camera frame's side, `max_steps` the time limit), its compiled reset and step."""
 
     def __init__(
         self,
@@ -212,9 +174,8 @@ class TeleopEngine:
         start = getattr(env, "reset_state", None) or (lambda k, p: env.reset_env(k, p)[1])
 
         def program(key, state, action, reset):
-            """A step from `state`, or (`reset`) a random start; then the frame and the
-            recorded observation of the state reached. One program for both, so that the
-            camera is compiled once."""
+            """A step from `state` or (`reset`) a random start, then the frame and recorded
+            observation of the state reached: one program, so the camera compiles once."""
             nxt, reward, terminated, event = transition(key, state, action)
             fresh = start(key, params)
             nxt = jax.tree.map(lambda f, n: jnp.where(reset, f, n), fresh, nxt)
@@ -383,19 +344,9 @@ class _FileClaim:
 
 
 class TeleopSession:
-    """One person's recording session on a `TeleopEngine` (see the module docstring).
-
-    Args:
-        engine: the env and its programs.
-        out: the demonstration file (continued when it holds a recording of the same env).
-        traj_len: recorded steps per trajectory; None for whole episodes.
-        keep_failed: keep trajectories that a failure ended (else they are discarded).
-        seed: the resets' random seed (None: a fresh one from the OS).
-
-    Raises:
-        TeleopError: `out` exists but is not a recording of this env, or another server
-            records into it.
-    """
+    """One person's recording session on a `TeleopEngine` into `out` (continued when it holds
+    a recording of the same env, else a `TeleopError`); `traj_len` recorded steps per
+    trajectory (None: whole episodes); `seed` the resets' (None: from the OS)."""
 
     def __init__(
         self,
