@@ -1,14 +1,8 @@
 """The behaviour-cloning expert: maximum likelihood with an entropy bonus, pure and jittable.
 
-BC is an agent of its own: the synergy trainer (`synjax.agents.synergy`) trains its expert
-with `bc_train`, and `fit_expert` / `expert_report` fit and evaluate one on demonstrations
-with the same settings (`AlgorithmConfig`'s bc_* fields) for the demonstrators' reports and the
-experiments (`python -m synjax.agents.bc`: the river pilot's demonstrations and their expert).
-
-`bc_train` runs `epochs` passes over a fixed-size set of dataset rows with a validity mask
-(`rows`, `row_valid`), in minibatches of `minibatch_size`; a partly filled last minibatch is
-averaged over its valid rows and an empty one changes nothing (as a data loader over the valid
-rows would do). So it can run inside `lax.cond` in the training scan.
+The synergy trains its expert with `bc_train` (fixed-size masked rows, so it runs inside the
+training scan); `fit_expert` / `expert_report` fit and evaluate one with the same settings for
+reports and experiments (`python -m synjax.agents.bc_cli`).
 """
 
 from __future__ import annotations
@@ -76,10 +70,10 @@ def bc_train(
     lr: jax.Array,
     ent_coef: jax.Array,
 ) -> tuple[Any, Any, dict[str, jax.Array]]:
-    """Train on `dataset[rows]` (where `row_valid`) for `epochs` epochs.
+    """Train on `dataset[rows]` (where `row_valid`) for `epochs` epochs; a partly filled
+    minibatch averages its valid rows, an empty one changes nothing.
 
-    Returns `(params, opt_state, metrics)`; metrics: mean loss terms of the last epoch and the
-    action accuracy on the training rows after training.
+    Returns `(params, opt_state, metrics)`: the last epoch's loss terms, then the accuracy.
     """
     tx = bc_optimizer(lr)
     n_rows = rows.shape[0]
@@ -123,18 +117,8 @@ def bc_train(
 def load_expert_weights(
     path: str | os.PathLike, hidden: tuple[int, ...], obs_dim: int, n_logits: int
 ) -> dict[str, Any]:
-    """An MLP expert's weights from an `.npz` as `PolicyNet(hidden)` parameters.
-
-    The file holds `hidden_{i}_kernel` (in, out) and `hidden_{i}_bias` (out,) for each hidden
-    layer (tanh) and `logits_kernel`, `logits_bias`, in the `x @ kernel + bias` convention (the
-    format of the paper's shipped CliffCircular expert, `shared/data/paper_bc_expert_cliff.npz`).
-    Every array is checked against the network (`hidden`), the env's observation size
-    `obs_dim` and its `n_logits` action logits: a ValueError names the file, the array and the
-    shape expected. The headers are checked before any array is read (`read_npz`: no pickles,
-    sizes as the zip directory gives them, at most `memory_bound()` in all). Weights of a
-    floating dtype are used as float32; float16 ones with a warning (the file keeps about 3
-    significant digits, so an expert saved from float32 weights is not exactly that expert).
-    """
+    """An MLP expert's weights from an `.npz` (the paper's format, docs/cliff_circular.md) as
+    `PolicyNet(hidden)` parameters, float32; ValueError naming a mismatched array."""
     path = Path(path)
     if not (path.is_file() and zipfile.is_zipfile(path)):
         raise ValueError(
@@ -190,9 +174,8 @@ def load_expert_weights(
 
 
 def demo_act(act: np.ndarray, spec: ActionSpec) -> np.ndarray:
-    """Demonstrated actions, `(T,)` or `(T, k)`, as int32 in `spec`'s action shape
-    (`spec.shape(T)`): a file's (T, 1) is a Discrete env's (T,), and a (T,) file serves a
-    one-branch MultiDiscrete env as (T, 1). ValueError for another number of branches."""
+    """Demonstrated actions `(T,)` or `(T, k)` as int32 `spec.shape(T)` ((T, 1) and (T,) serve
+    either one-branch kind); ValueError for another number of branches."""
     act = np.asarray(act, np.int32)
     want = spec.shape(len(act))
     if act.size != math.prod(want):
@@ -204,8 +187,7 @@ def demo_act(act: np.ndarray, spec: ActionSpec) -> np.ndarray:
 
 
 def demo_obs(demos: Demonstrations, env: Any, env_params: Any) -> np.ndarray:
-    """The demonstrations' rows in the env's observation shape (images back from flat rows;
-    pixel values 0..255 as they are, since the CNN torso scales every input by 1/255)."""
+    """The demonstrations' rows in the env's observation shape (pixels left 0..255)."""
     obs_shape = tuple(env.observation_space(env_params).shape)
     return np.asarray(demos.obs, np.float32).reshape((demos.n_steps,) + obs_shape)
 
@@ -221,14 +203,10 @@ def fit_expert(
     epochs: int | None = None,
     train_rows: np.ndarray | None = None,
 ) -> tuple[PolicyNet, Any, dict[str, float]]:
-    """A BC expert fitted to `demos` (or to its rows `train_rows`) as the trainer fits its
-    initial one: `PolicyNet(config.bc_hidden)` (the CNN torso for image observations), Adam at
-    `config.bc_lr`, minibatches of `config.bc_minibatch_size`, entropy bonus
-    `config.bc_ent_coef`, `config.bc_init_epochs` epochs (`config` defaults to `AlgorithmConfig()`;
-    `hidden` and `epochs` override it).
+    """A BC expert fitted to `demos` (or its `train_rows`) as the trainer fits its initial one,
+    by `config`'s bc_* fields (`hidden`, `epochs` override them).
 
-    Returns `(net, params, metrics)`; metrics: `bc_accuracy` (all branches right) and `bc_nll`
-    on the training rows after training.
+    Returns `(net, params, metrics)`: `bc_accuracy`, `bc_nll` on the training rows.
     """
     c = AlgorithmConfig() if config is None else config
     hidden = tuple(c.bc_hidden if hidden is None else hidden)

@@ -1,13 +1,8 @@
 """Policy evaluation on its own env states: fresh episodes, trajectories recorded.
 
-`evaluate` plays `n` episodes of one policy side by side; `evaluate_pool` plays the episodes of
-many policies (every seed's agent and expert, under the trainer) in a pool of env slots that
-take the next unplayed episode when theirs ends, so an evaluation computes about the steps its
-episodes have. Also the trainer's side: `EvalProtocol` (the config's episodes, step limit,
-greedy flag and slots, on the run's env), the per-seed record `EvalState` (evaluations so far,
-the agent's best weights) and `record_agent_evaluation`, the agent's part of the step the
-trainer runs at every `eval_interval` boundary before the synergy's expert step
-(`synjax.agents.synergy`).
+`evaluate` plays one policy's episodes side by side; `evaluate_pool` plays many policies'
+episodes in a pool of env slots that take the next unplayed episode when theirs ends. The
+trainer's side: `EvalProtocol`, `EvalState`, `record_agent_evaluation` (docs/configuration.md).
 """
 
 from __future__ import annotations
@@ -27,23 +22,14 @@ from synjax.agents.networks import ActionSpec
 from synjax.batching import where_any
 
 AGENT_EVAL_METRICS = ("eval_return", "eval_length")
-# `(apply, params)` pairs, one per network kind: `apply(p, obs_batch) -> logits`, `params` a stack
-# of parameter sets (a leading axis), one per policy.
+# `(apply, params)` per network kind: `apply(p, obs_batch) -> logits`, params stacked per policy.
 PolicyGroups = Sequence[tuple[Callable[[Any, jax.Array], jax.Array], Any]]
 
 
 @struct.dataclass
 class EvalResult:
-    """`n` evaluation episodes of at most `T` steps.
-
-    Attributes:
-        returns, lengths: (n,) episodic return and length (steps).
-        obs: (n, T, *obs_shape) the observation before each step (only if recorded).
-        actions: (n, T) or (n, T, k).
-        valid: (n, T) bool, steps that belong to the episode.
-        iterations: int32, the steps of the loop that played them (each stepped every env or
-            slot), or None: the env steps computed are `iterations * envs or slots`.
-    """
+    """`n` episodes of at most `T` steps: `returns`, `lengths` (n,); `obs` (n, T, ...) and
+    `actions` (n, T[, k]) where recorded; `valid` (n, T) bool; `iterations` int32 loop steps."""
 
     returns: jax.Array
     lengths: jax.Array
@@ -66,21 +52,9 @@ def evaluate(
     record: bool = False,
     episodes_per_slot: int = 1,
 ) -> EvalResult:
-    """Run `n_episodes` fresh episodes of the policy `logits_fn(obs_batch) -> logits`
-    (`(n_episodes, action_spec.n_logits)`; actions `action_spec.shape(n_episodes)`).
-
-    With `episodes_per_slot = q > 1` the episodes run in `n_episodes / q` env slots, each
-    playing its `q` episodes one after another (`evaluate_in_slots`), so that few steps are
-    spent on episodes that already ended; the results are the same episodes' (below).
-
-    Each episode stops at its first termination or truncation, or after `max_steps` steps. The
-    loop stops as soon as every episode has ended (a `while_loop`, so short episodes cost
-    little; under `vmap` it runs until the last episode of the batch ends). Envs with a
-    `step_lazy` observe once per step (`synjax.envs.state_obs`). Step `t` uses the `t`-th key
-    of `split(k_run, max_steps)` whatever the loop length, so results do not depend on it.
-    `greedy` may be traced (a bool array, scalar or one per episode): then both actions are
-    formed and it picks one.
-    """
+    """`n_episodes` fresh episodes of `logits_fn(obs_batch) -> (n_episodes, n_logits)`, each
+    to its end or `max_steps`; `greedy` may be traced (scalar or per episode). Step `t` uses
+    key `t` of `split(k_run, max_steps)`, whatever the loop's length."""
     if episodes_per_slot != 1:
         return evaluate_in_slots(
             key,
@@ -98,8 +72,7 @@ def evaluate(
     obs, state = jax.vmap(env.reset, in_axes=(0, None))(
         jax.random.split(k_reset, n_episodes), env_params
     )
-    # Imported here: synjax.envs loads gymnax, which starts the JAX backend, and importing the
-    # trainer must not, so that the CLI can still split the CPU into devices.
+    # Imported here: gymnax starts the JAX backend, which the CLI must still split into devices.
     from synjax.envs.state_obs import auto_reset_step
 
     step = jax.vmap(auto_reset_step(env), in_axes=(0, 0, 0, None))
@@ -150,8 +123,7 @@ def evaluate(
 
 
 def _choose(dist: Any, greedy: bool | jax.Array, sample: Callable[[], jax.Array]) -> jax.Array:
-    """The batch's actions: the mode where `greedy` (a Python bool, or a traced flag, scalar
-    or one per row), else `sample()` (only called where some row may sample)."""
+    """The mode where `greedy` (bool, or traced scalar / per row), else `sample()`."""
     if isinstance(greedy, bool):
         return dist.mode() if greedy else sample()
     mode = dist.mode()
@@ -172,14 +144,8 @@ def evaluate_in_slots(
     record: bool = False,
     episodes_per_slot: int,
 ) -> EvalResult:
-    """`evaluate`'s episodes of one policy in `n_episodes / episodes_per_slot` env slots that
-    take the episodes one after another (`evaluate_pool` with one policy).
-
-    Episode `e` starts from the reset `evaluate` gives it (the same reset key), so with greedy
-    actions and deterministic dynamics each episode is the one `evaluate` plays; sampled
-    actions draw each episode's own keys (`evaluate_pool`). `greedy` may be a per-episode
-    array, as in `evaluate`. The result has `evaluate`'s layout (episode `e` in row `e`).
-    """
+    """`evaluate`'s episodes (same resets, same layout) in `n_episodes / episodes_per_slot`
+    slots: `evaluate_pool` with one policy."""
     per_episode = not isinstance(greedy, bool) and jnp.ndim(greedy) > 0
     res = evaluate_pool(
         key[None],
@@ -199,8 +165,7 @@ def evaluate_in_slots(
 
 
 def pool_slots(n_policies: int, n_episodes: int, episodes_per_slot: int) -> int:
-    """The slots of a pool of `n_policies x n_episodes` episodes, `episodes_per_slot` (a
-    positive divisor of `n_episodes`) per slot on average; ValueError naming a bad count."""
+    """Slots for `n_policies x n_episodes` episodes at `episodes_per_slot` per slot."""
     q = int(episodes_per_slot)
     if q < 1 or n_episodes % q:
         raise ValueError(
@@ -211,11 +176,8 @@ def pool_slots(n_policies: int, n_episodes: int, episodes_per_slot: int) -> int:
 
 
 def _slot_env(env: Any, env_params: Any):
-    """`(start, advance, observe, truncated)`, one env slot's pieces for `evaluate_pool`.
-
-    Envs built from `transition`, `reset_state` and `get_obs` (`synjax.envs.state_obs`) observe
-    once per step, after a restart has replaced the stepped state; other envs carry their
-    observation beside the state (`(state, obs)`), from `step_env` or `reset_env`."""
+    """`(start, advance, observe, truncated)` of one env slot; envs with `transition` and
+    `reset_state` observe once per step, others carry `(state, obs)`."""
     if hasattr(env, "transition") and hasattr(env, "reset_state"):
 
         def advance(k, s, a):
@@ -254,36 +216,14 @@ def evaluate_pool(
     play: jax.Array | None = None,
     record: int = 0,
 ) -> EvalResult:
-    """`n_episodes` fresh episodes of each of `P` policies, played by `n_slots` env slots that
-    share one queue of episodes: a slot whose episode ends starts the next unplayed one, of
-    whichever policy, so the env steps computed are about the episodes' own total plus one
-    episode's length at the end, however unequal the policies' episode lengths.
+    """`n_episodes` fresh episodes of each of `P` policies in `n_slots` env slots sharing one
+    queue: a slot whose episode ends starts the next unplayed one, of any policy.
 
-    Args:
-        keys: `(P, 2)` one evaluation key per policy (its episodes' resets and actions, below).
-        groups: `(apply, params)` pairs, one per network kind: `apply(p, obs_batch) -> logits`
-            and `params` a stack of `P_g` parameter sets (a leading axis); the policies are laid
-            out group by group (`P = sum P_g`), and each slot's network is its policy's.
-        n_episodes, max_steps: episodes per policy, and the step limit of each (as `evaluate`).
-        greedy: a Python bool, or `(P,)` (per policy) or `(P, n_episodes)` (per episode) bools.
-        n_slots: env slots stepped at every iteration (the loop's batch).
-        play: `(P,)` bool, the policies whose episodes are played (default all); the others'
-            rows report return 0 and length 0, and the loop does not wait for them.
-        record: the first `record` policies' trajectories are recorded (`EvalResult.obs`,
-            `actions`, with a leading `record` axis).
-
-    Returns the `EvalResult` with leading axes `(P, n_episodes)` (`valid` too; obs and actions
-    `(record, n_episodes, max_steps, ...)` or None).
-
-    Each episode is a function of its own keys alone: episode `i` of policy `p` starts from
-    reset `split(k_reset, n_episodes)[i]` with `k_reset, k_run = split(keys[p])` (`evaluate`'s
-    resets), and its step `t` draws its action and env keys from
-    `fold_in(split(k_run, n_episodes)[i], t)`. Which slot plays it and when does not change it,
-    so the results are those of playing every episode alone: independent episodes of each
-    policy, whatever the other policies' episodes did (and a policy evaluated among others
-    gives what it gives alone). Every played episode runs to its end, so the reported means
-    are unbiased. With `n_slots >= P * n_episodes` slot `e` plays episode `e` and nothing else
-    (a fixed layout: each policy's network runs on its own block of slots).
+    `keys` `(P, 2)`; `groups` laid out group by group (`P = sum P_g`); `greedy` a bool, `(P,)`
+    or `(P, n_episodes)`; `play` `(P,)` the policies played (others report 0); the first
+    `record` policies' trajectories are recorded. Returns an `EvalResult` with leading axes
+    `(P, n_episodes)`. Episode `i` of policy `p` draws only from `split(keys[p])` by `i` and
+    its step, so which slot plays it changes nothing.
     """
     sizes = [jax.tree.leaves(params)[0].shape[0] for _, params in groups]
     n_pol = sum(sizes)
@@ -312,8 +252,7 @@ def evaluate_pool(
     played = (
         jnp.ones(n_ep, bool) if play is None else jnp.repeat(jnp.asarray(play, bool), n_episodes)
     )
-    # With a slot per episode, slot e plays episode e (a fixed layout, so each policy's network
-    # runs on its own block of slots); otherwise the queue holds the episodes to play first.
+    # A slot per episode: slot e plays episode e, each network on its own block of slots.
     fixed = n_slots >= n_ep
     order = jnp.arange(n_ep) if fixed else jnp.argsort(~played, stable=True)
     queued = jnp.concatenate([played[order], jnp.zeros(max(n_slots - n_ep, 0) + 1, bool)])
@@ -324,7 +263,7 @@ def evaluate_pool(
     spec = action_spec
     slots = jnp.arange(n_slots, dtype=jnp.int32)
 
-    def episode_at(pos):  # the episode a slot's queue position holds (clipped when idle)
+    def episode_at(pos):  # clipped when idle
         return order[jnp.minimum(pos, n_ep - 1)]
 
     def group_logits(apply, params, n_p, off, e, obs):
@@ -335,7 +274,7 @@ def evaluate_pool(
         return jax.vmap(lambda p, o: apply(p, o[None])[0])(mine, obs)
 
     def logits_of(e, obs):
-        if fixed:  # policy p's episodes in slots p * n_episodes ..: no per-slot parameters
+        if fixed:  # no per-slot parameters
             blocks, start = [], 0
             for (apply, params), n_p in zip(groups, sizes, strict=True):
                 o = obs[start : start + n_p * n_episodes].reshape(n_p, n_episodes, *obs.shape[1:])
@@ -386,17 +325,15 @@ def evaluate_pool(
         ret = ret + jnp.where(active, reward, 0.0)
         length = length + active.astype(jnp.int32)
         ended = active & (terminated | truncated_at(state2) | (length >= max_steps))
-        if not fixed:  # (with the fixed layout the slots' own totals are the results)
+        if not fixed:  # (fixed: the slots' own totals are the results)
             ends_at = jnp.where(ended, e, n_ep)
             out = (
                 out[0].at[ends_at].set(ret, mode="drop"),
                 out[1].at[ends_at].set(length, mode="drop"),
             )
-        # Slots whose episode ended take the next queue positions, in slot order.
         pos = jnp.where(ended, nxt + jnp.cumsum(ended) - 1, pos)
         nxt = nxt + ended.sum(dtype=jnp.int32)
-        # The restarting slots' next episodes: start states computed only when some slot
-        # restarts (`where_any`: one branch also under vmaps of this loop).
+        # `where_any`: start states computed only when some slot restarts, also under vmap.
         restart = ended & queued[jnp.minimum(pos, n_ep)]
         state2 = jax.vmap(lambda r, old, k: where_any(start1, r, old, k))(
             restart, state2, reset_keys[episode_at(pos)]
@@ -429,7 +366,6 @@ def evaluate_pool(
     carry = jax.lax.while_loop(lambda c: jnp.any(queued[jnp.minimum(c[0], n_ep)]), one_step, init)
     ret, length = (carry[5][:n_ep], carry[4][:n_ep]) if fixed else carry[6]
     o, a = carry[7] if n_rec else (None, None)
-    # an episode's steps are its first `length`: every queued episode is played from its start
     v = jnp.arange(max_steps)[None, :] < length[:, None]
     per_policy = lambda x: None if x is None else x.reshape(-1, n_episodes, *x.shape[1:])  # noqa: E731
     return EvalResult(
@@ -453,18 +389,12 @@ def evaluate_policies(
     action_spec: ActionSpec,
     episodes_per_slot: int = 1,
 ) -> list[jax.Array]:
-    """Many policies, each on `n_episodes` fresh episodes with sampled and with greedy actions,
-    as one `evaluate_pool` over all their episodes, in `1 / episodes_per_slot` (a divisor of
-    `n_episodes`) as many slots as episodes.
+    """Returns of `n_episodes` sampled and greedy episodes of every policy in `groups`, as one
+    `evaluate_pool` (a vmap over policies and modes compiles several times slower).
 
-    `groups` holds `(apply, params)` pairs, one per network kind: `apply(p, obs_batch) ->
-    logits` and `params` a stack of `P_g` parameter sets (a leading axis). Returns one
-    `(P_g, 2, n_episodes)` array per group: `[:, 0]` sampled, `[:, 1]` greedy. Every episode
-    draws its own reset and action keys from `key`, so the returns are independent episodes of
-    each policy, as if evaluated alone. One loop (rather than a vmap over policies and modes,
-    which compiles several times slower)."""
+    Returns one `(P_g, 2, n_episodes)` array per group: `[:, 0]` sampled, `[:, 1]` greedy."""
     sizes = [jax.tree.leaves(params)[0].shape[0] for _, params in groups]
-    # each policy twice in a row (sampled, greedy), as two policies of `evaluate_pool`
+    # each policy twice in a row: sampled, greedy
     twice = [
         (apply, jax.tree.map(lambda x: jnp.repeat(x, 2, axis=0), params))
         for apply, params in groups
@@ -495,10 +425,7 @@ def evaluate_policies(
 
 @dataclass(frozen=True)
 class EvalProtocol:
-    """How the trainer evaluates its policies during training: `n_episodes` fresh episodes of
-    at most `max_steps` steps each on the run's own env, greedy or sampled, all the seeds'
-    agents' and experts' episodes in one pool of env slots, `episodes_per_slot` episodes per
-    slot on average (`evaluate_pool`, `play`)."""
+    """How the trainer evaluates: every seed's agent and expert episodes in one pool."""
 
     env: Any
     env_params: Any
@@ -512,8 +439,7 @@ class EvalProtocol:
     def of(
         cls, config: AlgorithmConfig, env: Any, env_params: Any, action_spec: ActionSpec
     ) -> EvalProtocol:
-        """The protocol of `config` (`n_eval_episodes`, `eval_max_steps` or the env's own
-        episode limit, `eval_greedy`, `eval_episodes_per_slot`)."""
+        """The protocol of `config` (`eval_max_steps` 0: the env's episode limit)."""
         return cls(
             env=env,
             env_params=env_params,
@@ -532,10 +458,7 @@ class EvalProtocol:
         play: jax.Array | None = None,
         record: int = 0,
     ) -> EvalResult:
-        """`evaluate_pool` of `P` policies under this protocol (`keys` `(P, 2)`, `groups`,
-        `play` and `record` as there), in `P * n_episodes / episodes_per_slot` slots: the
-        policies' episodes take the slots as the pool's queue gives them. Leading axes
-        `(P, n_episodes)`."""
+        """`evaluate_pool` of `P` policies (`keys` `(P, 2)`) under this protocol."""
         return evaluate_pool(
             keys,
             groups,
@@ -553,8 +476,7 @@ class EvalProtocol:
 
 @struct.dataclass
 class EvalState:
-    """The trainer's evaluations of one seed: how many so far, and the agent's best weights
-    (its parameters at the evaluation with the highest mean return; -inf before the first)."""
+    """One seed's evaluation count and the agent's best weights (highest mean return)."""
 
     best_agent_params: Any
     best_agent_return: jax.Array  # float32
@@ -572,9 +494,8 @@ class EvalState:
 def record_agent_evaluation(
     state: EvalState, res: EvalResult, agent_params: Any, *, on: bool | jax.Array
 ) -> tuple[EvalState, dict[str, jax.Array]]:
-    """One evaluation of the agent (its episodes `res`, its parameters `agent_params`) in lanes
-    whose switch `on` is set (lanes that train PPO): the best weights kept, and the metrics
-    `eval_return`, `eval_length` (means over the episodes; NaN in the other lanes)."""
+    """The agent's best weights kept and its `eval_return`, `eval_length` means, in lanes where
+    `on` (NaN elsewhere)."""
     nan = jnp.float32(jnp.nan)
     mean = res.returns.mean()
     better = lane_and(on, mean > state.best_agent_return)

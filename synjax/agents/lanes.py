@@ -1,11 +1,8 @@
 """The lane model: what the lanes of one program may differ in, and how the program reads it.
 
-A program's lanes (seeds, and configurations of a sweep) differ in the traced fields
-(`Hyperparams`) and the lane fields (`LANE_FIELDS`: the method and its variants). `LaneValues`
-says which values the lane fields take over a program's lanes: a switch with one value is a
-Python constant (the other branch is never traced), one with several is read per lane from
-`Hyperparams` (`LaneValues.switch`, `LaneValues.chooses`). The `lane_*` helpers combine either
-kind with values, so the trainer's pieces read the same in both cases.
+A switch with one value over the lanes is a Python constant (the other branch is never traced),
+one with several is read per lane from `Hyperparams`; the `lane_*` helpers take either. See
+docs/architecture.md ("Adding a method") and docs/configuration.md ("Sweeps of methods").
 """
 
 from __future__ import annotations
@@ -34,8 +31,7 @@ LANE_FIELDS: tuple[str, ...] = (
     "dataset_selection",
     "action_filter",
 )
-# The lane switches (from LANE_FIELDS) as Hyperparams carries them: constants of a program
-# built for one method, traced values of one built for several.
+# The lane switches as Hyperparams carries them
 LANE_SWITCHES: dict[str, str] = {
     "ppo_updates": "bool: PPO trains the agent (not static_bc)",
     "has_expert": "bool: a BC expert guides, and is evaluated (not ppo)",
@@ -48,12 +44,8 @@ LANE_SWITCHES: dict[str, str] = {
 
 
 def stack_hyperparams(configs: list[TrainConfig]) -> Hyperparams:
-    """A sweep: the traced fields and lane switches of several configs, stacked on a leading
-    axis (one entry per config).
-
-    The configs must agree on every static field but the lane fields (they share one compiled
-    program, built for `LaneValues.of(configs)`).
-    """
+    """The traced fields and lane switches of `configs`, stacked on a leading axis; they must
+    agree on every other static field (one program)."""
     check_program_fields(configs, allowed=TRACED_FIELDS + LANE_FIELDS)
     return jax.tree.map(lambda *xs: jnp.stack(xs), *[c.hyperparams() for c in configs])
 
@@ -80,16 +72,8 @@ def check_program_fields(configs: list[TrainConfig], allowed: tuple[str, ...]) -
 class LaneValues:
     """The values the lane fields take over the lanes of one program (static).
 
-    A switch with one value over all lanes is a constant of the program (a single-method run
-    compiles only what its method uses); a switch with several is read per lane from
-    `Hyperparams`. `any_*` says whether the program needs a part at all, `mixed(name)` whether
-    it must be switched per lane.
-
-    `grows_by_lane`, where known (the runner's programs), is the `grows_dataset` switch of
-    every lane in order, padding lanes included: where only some lanes grow, the evaluation
-    retrains the expert only in as many lanes as grow in any block of lanes it sees at once
-    (`retrain_bound`), instead of computing the retraining in every lane and keeping it in
-    some.
+    `grows_by_lane`, where known, is every lane's `grows_dataset` in order, padding included,
+    so the evaluation retrains only the lanes that grow (`retrain_bound`).
     """
 
     methods: frozenset[str]
@@ -101,8 +85,8 @@ class LaneValues:
 
     @classmethod
     def of(cls, configs: list[TrainConfig], n_lanes: int | None = None) -> LaneValues:
-        """The values over `configs`; with `n_lanes`, also the lane layout: each config's
-        `n_seeds` lanes in order, then padding lanes (copies of lane 0) up to `n_lanes`."""
+        """The values over `configs`; with `n_lanes`, also the layout (each config's seeds in
+        order, then copies of lane 0)."""
         grows = [c for c in configs if c.grows_dataset]
         guided = [c for c in configs if c.uses_expert and c.uses_ppo]
         layout = ()
@@ -125,14 +109,12 @@ class LaneValues:
         )
 
     def retrains_some_lanes(self) -> bool:
-        """Whether the lane layout is known and only some lanes grow their dataset (so the
-        evaluation retrains the expert in those alone, `retrain_bound`)."""
+        """Whether the layout is known and only some lanes grow their dataset."""
         return len(set(self.grows_by_lane)) > 1
 
     def retrain_bound(self, n_lanes: int, block: int) -> int:
-        """The most lanes that grow their dataset in any of the consecutive blocks of `block`
-        lanes that a program of `n_lanes` lanes evaluates at once (a device's lanes).
-        ValueError when the layout is not that of `n_lanes` lanes in such blocks."""
+        """The most growing lanes in any consecutive block of `block` of the `n_lanes` lanes
+        (a device's)."""
         layout = self.grows_by_lane
         if len(layout) != n_lanes or block < 1 or n_lanes % block:
             raise ValueError(
@@ -142,9 +124,8 @@ class LaneValues:
         return max(sum(layout[i : i + block]) for i in range(0, n_lanes, block))
 
     def chooses(self, field: str, value: str, hp: Hyperparams) -> bool | jax.Array:
-        """Whether a lane's `field` (`w3_switch`, `dataset_selection`, `action_filter`) is
-        `value`: a Python bool when the lanes agree (or none has it), else the lane's traced
-        test on `hp`."""
+        """Whether a lane's `field` is `value`: a Python bool when the lanes agree (or none
+        has it), else traced from `hp`."""
         values, names, index = {
             "w3_switch": (self.w3_switches, W3_SWITCHES, hp.w3_rule),
             "dataset_selection": (
@@ -164,19 +145,17 @@ class LaneValues:
         return {METHOD_SWITCHES[m][switch] for m in self.methods}
 
     def any(self, switch: str) -> bool:
-        """Whether some lane has the boolean switch on (`ppo_updates`, `has_expert`,
-        `grows_dataset`)."""
+        """Whether some lane has the boolean switch on."""
         return True in self._values(switch)
 
     def switch(self, name: str, hp: Hyperparams) -> bool | jax.Array:
-        """The boolean switch `name` of a lane: a Python bool when all lanes agree, else the
-        lane's traced value from `hp`."""
+        """A lane's boolean switch: a Python bool when all lanes agree, else traced from `hp`."""
         values = self._values(name)
         return next(iter(values)) if len(values) == 1 else getattr(hp, name)
 
 
 def lane_where(on: bool | jax.Array, a: jax.Array, b: jax.Array) -> jax.Array:
-    """`a` in lanes whose switch is on, else `b` (a Python bool picks one statically)."""
+    """`a` where `on`, else `b`."""
     if isinstance(on, bool):
         return a if on else b
     return jnp.where(on, a, b)
@@ -190,12 +169,12 @@ def lane_and(on: bool | jax.Array, x: jax.Array) -> jax.Array:
 
 
 def lane_not(on: bool | jax.Array) -> bool | jax.Array:
-    """The switch `on` negated (a Python bool stays one)."""
+    """`~on`; a Python bool stays one."""
     return (not on) if isinstance(on, bool) else ~on
 
 
 def lane_select(on: bool | jax.Array, new: Any, old: Any) -> Any:
-    """The pytree `new` in lanes whose switch is on, else `old` (leaf by leaf)."""
+    """The pytree `new` where `on`, else `old`."""
     if isinstance(on, bool):
         return new if on else old
     return jax.tree.map(lambda a, b: jnp.where(on, a, b), new, old)

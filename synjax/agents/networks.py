@@ -1,13 +1,6 @@
-"""Networks and action distributions.
-
-* `ActionSpec`: the one description of an action space used everywhere: `dims = (n,)` and
-  `multi = False` for `Discrete(n)` (actions are scalars), `dims = (n1, ..., nk)` and
-  `multi = True` for `MultiDiscrete` (actions `(k,)`). A policy emits `n_logits = sum(dims)`
-  logits; `ActionSpec.distribution` turns them into a distrax distribution (a `Categorical`,
-  or `MultiCategorical`: independent branches whose log-prob and entropy sum over branches).
-* `ActorCritic`: separate policy and value networks (MLP, or a small CNN torso for images),
-  orthogonal initialisation as in SB3 / purejaxrl.
-* `PolicyNet`: a policy alone (the BC expert); with the CNN torso its head is layer-normalised.
+"""Networks and action distributions: `ActionSpec` (the one description of a discrete action
+space), `ActorCritic` (the agent), `PolicyNet` (the BC expert), MLP and CNN torsos with
+orthogonal initialisation as in SB3 / purejaxrl.
 """
 
 from __future__ import annotations
@@ -27,12 +20,8 @@ def _split(x: jax.Array, action_dims: tuple[int, ...]) -> list[jax.Array]:
 
 
 class MultiCategorical(distrax.Distribution):
-    """Independent categoricals over branches; events are int32 `(..., k)`.
-
-    Args:
-        logits: `(..., sum(action_dims))`, the branches' logits concatenated.
-        action_dims: branch sizes.
-    """
+    """Independent categoricals over branches: `logits (..., sum(action_dims))`, events int32
+    `(..., k)`; log-prob and entropy sum over branches."""
 
     def __init__(self, logits: jax.Array, action_dims: tuple[int, ...]):
         self._logits = logits
@@ -68,15 +57,10 @@ class MultiCategorical(distrax.Distribution):
 
 @dataclass(frozen=True)
 class ActionSpec:
-    """A discrete action space as the agents see it; immutable and hashable, so it is a static
-    value (a jit static argument, a field of a flax module).
+    """A discrete action space as the agents see it; hashable, so a static value.
 
-    Attributes:
-        dims: the number of choices of each branch: `(n,)` for `Discrete(n)`, `(n1, ..., nk)`
-            for `MultiDiscrete`.
-        multi: whether actions have a branch axis: a batch of actions is `(...)` int for
-            `Discrete` (multi False) and `(..., k)` for `MultiDiscrete` (multi True, even with
-            one branch).
+    `dims`: choices per branch, `(n,)` for `Discrete(n)`; `multi`: actions have a branch axis,
+    `(..., k)` (`MultiDiscrete`, even with one branch), else `(...)`.
     """
 
     dims: tuple[int, ...]
@@ -98,24 +82,21 @@ class ActionSpec:
 
     @property
     def n_logits(self) -> int:
-        """Logits a policy emits: the branches' logits concatenated, `sum(dims)`."""
+        """Logits a policy emits, `sum(dims)`."""
         return sum(self.dims)
 
     def shape(self, *batch: int) -> tuple[int, ...]:
-        """The shape of a `batch` of actions: `batch`, plus `(k,)` when `multi`."""
+        """The shape of a `batch` of actions."""
         return (*batch, len(self.dims)) if self.multi else tuple(batch)
 
     def distribution(self, logits: jax.Array):
-        """The distrax distribution over actions for `logits (..., n_logits)`: events `(...)`
-        (`Categorical`) or `(..., k)` (`MultiCategorical`)."""
+        """The distrax distribution over actions for `logits (..., n_logits)`."""
         if self.multi:
             return MultiCategorical(logits, self.dims)
         return distrax.Categorical(logits=logits)
 
     def one_hot(self, actions: jax.Array) -> jax.Array:
-        """Logits whose softmax is (numerically) one-hot on `actions` (`shape(...)`): hard
-        targets for the BC loss. Returns `(..., n_logits)` with 0 at the chosen action and
-        -1e9 elsewhere."""
+        """`(..., n_logits)` hard-target logits for `actions`: 0 at the action, -1e9 elsewhere."""
         acts = actions[..., None] if not self.multi else actions
         parts = [
             jnp.where(jax.nn.one_hot(acts[..., i], n) > 0, 0.0, -1e9)
@@ -124,8 +105,7 @@ class ActionSpec:
         return jnp.concatenate(parts, axis=-1)
 
     def cross_entropy(self, target_logits: jax.Array, logits: jax.Array) -> jax.Array:
-        """`H(p_target, p) = -sum_a p_target(a) log p(a)`, summed over branches, for logits
-        `(..., n_logits)`: shape `(...)`."""
+        """`(...)`: `H(p_target, p)` summed over branches, for logits `(..., n_logits)`."""
         total = 0.0
         pairs = zip(_split(target_logits, self.dims), _split(logits, self.dims), strict=True)
         for t, lg in pairs:
@@ -133,7 +113,7 @@ class ActionSpec:
         return total
 
     def matches(self, a: jax.Array, b: jax.Array) -> jax.Array:
-        """`(...)` bool: actions `a` and `b` (`shape(...)`) are equal on every branch."""
+        """`(...)` bool: `a == b` on every branch."""
         return jnp.all(a == b, axis=-1) if self.multi else a == b
 
 
@@ -144,13 +124,8 @@ def _dense(features: int, scale: float) -> nn.Dense:
 
 
 class MLP(nn.Module):
-    """tanh MLP with orthogonal init (hidden layers gain sqrt 2); output `(..., out)`.
-
-    With `layer_norm`, each hidden layer is layer-normalised before its tanh (Dense ->
-    LayerNorm -> tanh): whatever offset its inputs carry, its pre-activations have mean 0 and
-    variance 1 over its units on every input, so its tanh units cannot all saturate and pass
-    gradient back (the CNN expert's head, see `PolicyNet`).
-    """
+    """tanh MLP with orthogonal init (hidden gain sqrt 2); output `(..., out)`. `layer_norm`:
+    Dense -> LayerNorm -> tanh, so the units cannot all saturate."""
 
     hidden: Sequence[int]
     out: int
@@ -166,15 +141,9 @@ class MLP(nn.Module):
 
 
 class PatchConv(nn.Module):
-    """A `k x k`, stride-`s`, 'SAME'-padded convolution as one matmul over image patches.
-
-    The same parameters (`kernel (k, k, C_in, C_out)`, `bias (C_out,)`), initialisers and
-    output as `nn.Conv(features, (k, k), strides=(s, s))` (up to float rounding), computed as
-    `k * k` strided slices concatenated on channels and one `dot`. XLA's CPU backend runs
-    convolutions inside a loop body (the PPO epochs' `lax.scan`) far slower than alone
-    (jax-ml/jax#12868; `benchmarks/conv_in_scan.py` measures it, docs/benchmarks.md has the
-    figures), while dots in loops stay fast.
-    """
+    """`nn.Conv(features, (k, k), strides=(s, s))`, 'SAME', with its parameters, as one matmul
+    over image patches: XLA:CPU runs convolutions inside a `lax.scan` far slower (jax-ml/jax#12868,
+    docs/benchmarks.md)."""
 
     features: int
     kernel_size: int = 3
@@ -188,7 +157,7 @@ class PatchConv(nn.Module):
         bias = self.param("bias", nn.initializers.zeros, (self.features,))
         h, w = x.shape[-3], x.shape[-2]
         out_h, out_w = -(-h // s), -(-w // s)
-        pad_h = max((out_h - 1) * s + k - h, 0)  # 'SAME' as XLA pads: the extra row at the end
+        pad_h = max((out_h - 1) * s + k - h, 0)  # as XLA pads: the extra row at the end
         pad_w = max((out_w - 1) * s + k - w, 0)
         x = jnp.pad(
             x, ((0, 0), (pad_h // 2, pad_h - pad_h // 2), (pad_w // 2, pad_w - pad_w // 2), (0, 0))
@@ -205,13 +174,8 @@ class PatchConv(nn.Module):
 
 
 class CNNTorso(nn.Module):
-    """A small conv torso for images `(..., H, W, C)` of pixel values 0..255 -> features.
-
-    Inputs are scaled by 1/255 whatever their dtype: env observations are uint8 and the expert
-    dataset stores the same pixels (uint8 too, or float32 from a file), so both meet one scale.
-    Nature-DQN-like but smaller (3 stride-2 3x3 convs, as `PatchConv`s), ReLU, then a 256-unit
-    dense layer.
-    """
+    """Images `(..., H, W, C)` of pixel values 0..255 (any dtype, scaled by 1/255) -> features:
+    3 stride-2 3x3 `PatchConv`s, ReLU, a 256-unit dense layer."""
 
     channels: Sequence[int] = (16, 32, 32)
     features: int = 256
@@ -232,8 +196,7 @@ class CNNTorso(nn.Module):
 
 
 class _Head(nn.Module):
-    """One network (torso + MLP, its hidden layers layer-normalised with `layer_norm`)
-    producing `out` values."""
+    """Torso + MLP producing `out` values."""
 
     hidden: Sequence[int]
     out: int
@@ -248,15 +211,8 @@ class _Head(nn.Module):
 
 
 class ActorCritic(nn.Module):
-    """Separate policy and value networks. Returns `(logits (..., n_logits), value (...))`.
-
-    Attributes:
-        action_spec: the action space (see module docstring); the losses and the evaluation
-            read it from the network, so the network and its action description cannot
-            disagree.
-        hidden: hidden sizes of both MLPs (64-64 tanh, the paper's PPO).
-        torso: "mlp" (vector observations) or "cnn" (images `(H, W, C)`).
-    """
+    """Separate policy and value networks: `(logits (..., n_logits), value (...))`. `torso`:
+    "mlp" or "cnn" (images `(H, W, C)`); losses read `action_spec` from the network."""
 
     action_spec: ActionSpec
     hidden: Sequence[int] = (64, 64)
@@ -269,18 +225,13 @@ class ActorCritic(nn.Module):
         return logits, value[..., 0]
 
 
-# Rows a CNN's forward pass over a large batch takes at a time (`apply_rows`): the convolutions'
-# patches are about 0.3 MB per 64 x 64 image in float32, so a whole batch of 2,000 frames (the
-# expert's retraining rows) would hold hundreds of MB per lane at once.
+# CNN rows per forward pass (`apply_rows`): patches are ~0.3 MB per 64 x 64 frame.
 CNN_CHUNK_ROWS = 128
 
 
 def apply_rows(network: nn.Module, params, obs: jax.Array):
-    """`network.apply(params, obs)` over a batch `obs (N, ...)` of any size: with the CNN torso
-    in chunks of `CNN_CHUNK_ROWS` rows (a `lax.map`), so that the convolutions' intermediate
-    patches exist for one chunk at a time; every row's output is the one the whole batch gives,
-    to float rounding (the convolutions' matmuls see other row counts; tested). The MLP
-    torso's batches are applied whole, as `network.apply`."""
+    """`network.apply(params, obs)` for `obs (N, ...)`; with the CNN torso in chunks of
+    `CNN_CHUNK_ROWS` (a `lax.map`), so the patches exist for one chunk at a time."""
     n, rows = obs.shape[0], CNN_CHUNK_ROWS
     if network.torso != "cnn" or n <= rows:
         return network.apply(params, obs)
@@ -294,18 +245,9 @@ def apply_rows(network: nn.Module, params, obs: jax.Array):
 
 
 class PolicyNet(nn.Module):
-    """A policy network alone (the BC expert): `logits (..., action_spec.n_logits)`.
-
-    With the CNN torso its tanh head is layer-normalised (`MLP.layer_norm`). Adam's first
-    steps move every weight by about the learning rate whatever its gradient, so a layer over
-    many nonnegative inputs shifts on every frame alike: on the river demonstrations the
-    torso's 256 features, over 2,048 ReLU ones, moved 0.2-0.6 per step, 6-8 times more than
-    they moved apart between frames, and drove a plain tanh head toward saturation within the
-    first epoch. In one fit of four that head saturated on every frame, its gradient into the
-    torso vanished (1e-10) and the expert predicted the majority action whatever it saw
-    (docs/river.md, "collapse"). The vector experts (12 state or 128 signed latent inputs) never
-    collapsed and keep the plain MLP, the shipped expert weights' format.
-    """
+    """A policy alone (the BC expert): `logits (..., action_spec.n_logits)`. With the CNN torso
+    its head is layer-normalised, against the collapse in docs/river.md; the MLP keeps the
+    shipped expert weights' format."""
 
     action_spec: ActionSpec
     hidden: Sequence[int] = (32, 32)

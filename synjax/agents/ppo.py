@@ -1,9 +1,7 @@
 """PPO alone: the rollout and the clipped update, pure functions of a small `PPOState`.
 
-`PPO(config, env, env_params)` holds what does not change; `init`, `rollout`, `batch` and
-`learn` are the steps of one update, in the shape of purejaxrl's `_update_step`. The trainer
-(`synjax.agents.trainer`) puts an expert's targets in the batch between `batch` and `learn`.
-The rules are in [docs/architecture.md](../../docs/architecture.md#one-update).
+`init`, `rollout`, `batch` and `learn` are the steps of one update, as purejaxrl's
+`_update_step`; [docs/architecture.md](../../docs/architecture.md#one-update) has the rules.
 """
 
 from __future__ import annotations
@@ -100,10 +98,8 @@ class PPO:
         return PPOState(params, opt_state, env_state, obs, EpisodeStats.zeros(c.n_envs))
 
     def lazy_final_obs(self) -> bool:
-        """Whether rollouts use the env's `step_lazy` (one observation per step,
-        `synjax.envs.state_obs`) and observe truncated envs' final states once per rollout,
-        which needs each env truncated at most once per rollout (`n_steps` within the time
-        limit)."""
+        """Whether rollouts use `step_lazy` and observe truncated envs' final states once per
+        rollout (needs `n_steps` within the time limit: one truncation per env)."""
         if not hasattr(self.env, "step_lazy"):
             return False
         limit = getattr(self.env_params, "max_steps_in_episode", None)
@@ -111,8 +107,7 @@ class PPO:
 
     def rollout(self, state: PPOState, key: jax.Array) -> tuple[PPOState, Transition]:
         """`n_steps` steps of the `n_envs` envs: the state after them and the trajectory,
-        fields `(n_steps, n_envs)`. With `lazy_final_obs`, a truncated episode's final value is
-        computed after the scan from the final state its env kept."""
+        fields `(n_steps, n_envs)`."""
         c, env, env_params = self.config, self.env, self.env_params
         lazy = self.lazy_final_obs()
         step_envs = jax.vmap(env.step_lazy if lazy else env.step, in_axes=(0, 0, 0, None))
@@ -129,7 +124,7 @@ class PPO:
             obs2, env_state2, reward, terminated, truncated, info = step_envs(
                 jax.random.split(k_env, c.n_envs), env_state, action, env_params
             )
-            if lazy:  # keep each truncated env's final state and the step it happened at
+            if lazy:  # final values computed after the scan, from the kept final states
                 final_states, final_t = final
                 keep = lambda new, old: jnp.where(
                     truncated.reshape((-1,) + (1,) * (new.ndim - 1)), new, old
@@ -138,7 +133,7 @@ class PPO:
                     jax.tree.map(keep, info["final_state"], final_states),
                     jnp.where(truncated, t, final_t),
                 )
-                final_value = zero_values  # filled in after the scan
+                final_value = zero_values
             else:
                 _, final_value = self.network.apply(state.params, info["final_observation"])
             reward = reward.astype(jnp.float32)
@@ -166,9 +161,7 @@ class PPO:
         return state.replace(env_state=env_state, obs=obs, stats=stats), traj
 
     def batch(self, state: PPOState, traj: Transition, hp: Hyperparams) -> dict[str, jax.Array]:
-        """The rollout as one batch of `rollout_steps` rows: observations, actions, their
-        log-probabilities and values, GAE advantages and returns (bootstrapped from the value
-        of the state after the rollout)."""
+        """The rollout as one batch of `rollout_steps` rows, with GAE advantages and returns."""
         _, last_value = self.network.apply(state.params, state.obs)
         adv, ret = compute_gae(traj, last_value, hp.gamma, hp.gae_lambda)
         batch = {
@@ -190,9 +183,8 @@ class PPO:
         w3: jax.Array,
         key: jax.Array,
     ) -> tuple[PPOState, Metrics]:
-        """`update_epochs` epochs over shuffled minibatches of the clipped loss (plus `w3`
-        times the action loss where `batch` has `expert_logits`), gradient clip and Adam; the
-        metrics are means over every minibatch."""
+        """`update_epochs` epochs of minibatches of the clipped loss (plus `w3` times the
+        action loss where `batch` has `expert_logits`); metrics are minibatch means."""
         c = self.config
         tx = make_optimizer(c, hp)
 

@@ -1,30 +1,8 @@
-"""PPO + BC synergy: the expert, its dataset and the w3 rule, inside the training scan.
+"""The BC expert beside PPO: its targets, its dataset D_E, its retraining and w3.
 
-`ExpertSetup` holds the static parts (the expert network, the demonstrations, the config) and
-provides the pure pieces the trainer calls:
-
-* `init(key, hp) -> SynergyState`: the initial BC training of the expert on the
-  demonstrations (`bc_init_epochs`), the dataset D_E, w3 = w3_init (0 for `ppo`).
-* `targets(state, obs, key)`: the expert's action-loss targets on a batch: its logits
-  ("soft", the paper's H(pi_E, pi)) or one-hot logits of its argmax / a sample (reference code).
-* `after_evaluation(state, agent, expert, hp, ...)`, called by the trainer when an
-  `eval_interval` boundary falls inside an update, with the episodes it played of the agent
-  and of the expert (one pool for both, `synjax.agents.evaluation.evaluate_pool`): keep the
-  expert's best weights; switch w3 to w3_final for good once the
-  agent's mean evaluation return beats the expert's (`w3_switch`); for ppo_dynamic_bc append
-  the agent's evaluation trajectories whose return exceeds T_reward to D_E (dedup optional)
-  and, only if rows were added, retrain the expert for `bc_retrain_epochs` on the latest
-  `bc_retrain_latest` rows. All inside `lax.cond`, so the whole loop stays one program.
-
-The expert is evaluated before it is retrained at the same evaluation: the w3 switch compares
-the agent with the expert that guided it during the interval that just ended.
-
-A program built for several methods (`LaneValues`) has every part some lane needs; each lane's
-switches (`Hyperparams.has_expert`, ...) select what its method alone would compute and report:
-a PPO lane keeps w3 = 0 and NaN expert metrics, a static lane's dataset never grows. Inside a
-`vmap` over lanes the retraining's `cond` computes both branches in every lane; where the
-program knows which lanes grow (`LaneValues.grows_by_lane`), the trainer instead retrains only
-those (`retrain_lanes`: their latest rows gathered, trained, put back).
+`ExpertSetup` holds the static parts and the pure steps the trainer calls (`init`, `guide`,
+`after_evaluation`, `retrain_lanes`); the algorithm is ../shared/spec/synergy.md, its place in
+an update docs/architecture.md, the variants docs/next_steps.md.
 """
 
 from __future__ import annotations
@@ -69,21 +47,19 @@ class SynergyState:
     """The evolving synergy state of one seed (fields are None where a method has no expert)."""
 
     w3: jax.Array
-    switched: jax.Array  # bool, w3 has dropped to w3_final
+    switched: jax.Array  # bool, w3 is at w3_final
     expert_params: Any
     expert_opt_state: Any
     dataset: buffer.ExpertDataset | None
     expert_accuracy: jax.Array  # on its latest training rows
     best_expert_params: Any
     best_expert_return: jax.Array
-    # int32, rows the training rollouts added since the last evaluation (dataset_selection
-    # advantage/both); None in programs without that selection, so their carry is unchanged.
+    # int32 rows the rollouts added since the last evaluation; None without advantage selection
     rows_pending: jax.Array | None = None
 
 
 def default_demonstrations(env_id: str, env: Any, env_params: Any, key: jax.Array, n_episodes: int):
-    """The scripted demonstrator's episodes for `env_id` (its registry row's `demonstrator`);
-    ValueError when it has none."""
+    """The scripted demonstrator's episodes for `env_id`; ValueError when it has none."""
     demonstrator = env_row(env_id).demonstrator
     if demonstrator is None:
         raise ValueError(
@@ -94,16 +70,8 @@ def default_demonstrations(env_id: str, env: Any, env_params: Any, key: jax.Arra
 
 
 def load_demos_for(config: AlgorithmConfig, env: Any, env_params: Any):
-    """Demonstrations for a run: `config.demos_path()` (validated against the env) or, where
-    it is None, the scripted demonstrator's.
-
-    A file that records env states (`state_<field>` keys, as `python -m synjax.teleop` writes)
-    is observed anew in the run's observation mode (`render_observations`), so one recording
-    serves `state`, `rgb` and `latent` runs; a file without states must hold the run's own
-    observations, within the env's observation space (`check_in_space`). Actions come in the
-    env's action shape (`bc.demo_act`: a file's (T, 1) is a Discrete env's (T,)). With an
-    observation history (`config.make_env` wraps the env), demonstrations are recorded
-    without it and stacked here as the wrapper stacks them."""
+    """`(demos, obs, act)` for a run: `config.demos_path()` or the scripted demonstrator's,
+    in the run's observation mode and history (docs/demonstrations.md)."""
     history = env if config.obs_history > 1 or config.action_history > 0 else None
     env = env.inner if history is not None else env
     spec = ActionSpec.of(env.action_space(env_params))
@@ -118,7 +86,7 @@ def load_demos_for(config: AlgorithmConfig, env: Any, env_params: Any):
             obs = np.asarray(
                 render_observations(demos, env, env_params, source=str(path)), np.float32
             )
-        else:  # the file's own observations must be the run's (checked as the loader does)
+        else:
             validate_arrays(
                 {k: getattr(demos, k) for k in REQUIRED_KEYS}, str(path), obs_dim=obs_dim
             )
@@ -152,10 +120,8 @@ def load_demos_for(config: AlgorithmConfig, env: Any, env_params: Any):
 
 
 def check_in_space(obs: np.ndarray, space: Any, source: str) -> None:
-    """DemoFormatError naming `source`, the first row and column, the value and the bounds
-    where the observations `obs` `(T, ...)` leave the env's observation space `space` (its
-    finite `low` / `high`; a space without bounds checks nothing): the env never observes such
-    a value, so the file was recorded on another env or mode, or is not scaled as the env is."""
+    """DemoFormatError at the first value of `obs` `(T, ...)` outside `space`'s low/high
+    (a space without bounds checks nothing)."""
     low, high = getattr(space, "low", None), getattr(space, "high", None)
     if low is None or high is None:
         return
@@ -186,7 +152,7 @@ class ExpertSetup:
     demo_obs: np.ndarray | None
     demo_act: np.ndarray | None
     lanes: LaneValues
-    initial_weights: Any = None  # the expert's given weights (config.expert_init), or None
+    initial_weights: Any = None  # config.expert_init's weights, or None
 
     @classmethod
     def build(
@@ -224,16 +190,13 @@ class ExpertSetup:
         return cls(network=net, demo_obs=obs, demo_act=act, initial_weights=weights, **common)
 
     def demonstrations(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """`(obs, act)`: the demonstrations that seed the dataset and train the initial expert
-        (obs in the env's observation dtype), to pass to a program as arguments
-        (`with_demonstrations`); None without an expert."""
+        """`(obs, act)` that seed D_E, to pass to a program as arguments; None without an
+        expert."""
         return None if self.demo_obs is None else (self.demo_obs, self.demo_act)
 
     def with_demonstrations(self, obs: jax.Array, act: jax.Array) -> ExpertSetup:
-        """This setup with the demonstrations `obs`, `act` (those of `demonstrations()`, or
-        the traced arguments of a program that takes them): what `init` and `initial_expert`
-        then compute holds them as values of the program, not as constants in it. Only those
-        two read them; the training updates read the dataset in the carry."""
+        """This setup with `obs`, `act` (traced program arguments), so `init` and
+        `initial_expert` do not bake the demonstrations in as constants."""
         want = self.demonstrations()
         if want is None or tuple(obs.shape) != want[0].shape or tuple(act.shape) != want[1].shape:
             raise ValueError(
@@ -242,10 +205,8 @@ class ExpertSetup:
             )
         return dataclasses.replace(self, demo_obs=obs, demo_act=act)
 
-    # ------------------------------------------------------------------------------------
     def init(self, key: jax.Array, hp: Hyperparams, expert: tuple | None = None) -> SynergyState:
-        """The state at update 0; `expert` is `initial_expert(key, hp)` where the caller
-        computed it already (lanes that share one), else it is computed here."""
+        """The state at update 0; `expert` is `initial_expert(key, hp)` if already computed."""
         nan = jnp.float32(jnp.nan)
         common = dict(switched=jnp.bool_(False))
         if self._selects_by_advantage():
@@ -281,16 +242,15 @@ class ExpertSetup:
         )
 
     def initial_expert(self, key: jax.Array, hp: Hyperparams) -> tuple[Any, Any, jax.Array]:
-        """`(params, opt_state, accuracy)` of the expert at update 0: trained on the
-        demonstrations for `bc_init_epochs` (or the given weights, `config.expert_init`), and
-        its accuracy on them. A function of `key`, `hp.bc_lr` and `hp.bc_ent_coef` alone."""
+        """`(params, opt_state, accuracy)` of the expert at update 0; depends on `key`,
+        `hp.bc_lr`, `hp.bc_ent_coef` only."""
         c = self.config
         k_init, k_train = jax.random.split(key)
         n = self.demo_obs.shape[0]
         params = self.network.init(k_init, jnp.zeros((1,) + self.demo_obs.shape[1:], jnp.float32))
         opt_state = bc.bc_optimizer(hp.bc_lr).init(params)
         dataset = self._initial_dataset()
-        if self.initial_weights is not None:  # given weights, not trained (config.expert_init)
+        if self.initial_weights is not None:
             params = self.initial_weights
             opt_state = bc.bc_optimizer(hp.bc_lr).init(params)
             m = {
@@ -317,8 +277,7 @@ class ExpertSetup:
     def guide(
         self, state: SynergyState, batch: dict[str, jax.Array], key: jax.Array, hp: Hyperparams
     ) -> dict[str, jax.Array]:
-        """PPO's batch with the expert's action-loss targets (`expert_logits`, `targets`) and,
-        where a lane filters the action loss, its per-state weights (`action_weight`)."""
+        """PPO's batch with `expert_logits` and, where a lane filters, `action_weight`."""
         batch = dict(batch, expert_logits=self.targets(state, batch["obs"], key, hp))
         weights = self.action_filter_weights(
             batch["expert_logits"], batch["action"], batch["advantage"], hp
@@ -368,15 +327,9 @@ class ExpertSetup:
         retrain_key: jax.Array,
         retrain: bool = True,
     ) -> tuple[SynergyState, dict[str, jax.Array]]:
-        """The synergy's part of an evaluation (module docstring), after the trainer played
-        the episodes: `agent` holds the agent's (recorded where `selects_by_returns`), None in
-        programs where no lane trains PPO; `expert` the expert's (played in lanes with an
-        expert), None in programs without one. `retrain_key` draws the retraining. Returns
-        the state and the `EXPERT_METRICS`.
-
-        `retrain=False` leaves the retraining to the caller, who runs `retrain_lanes` over the
-        lanes whose `expert_retrained` metric is 1 (with the same key) and sets their
-        `expert_accuracy` metric to the retrained expert's."""
+        """The synergy's step at an evaluation, given the episodes played (None where no lane
+        has that network); returns the state and the `EXPERT_METRICS`. `retrain=False` leaves
+        the retraining to `retrain_lanes` over the lanes whose `expert_retrained` is 1."""
         lanes = self.lanes
         nan = jnp.float32(jnp.nan)
         has_expert = lanes.switch("has_expert", hp)
@@ -410,8 +363,7 @@ class ExpertSetup:
         return state, m
 
     def _switch_w3(self, state: SynergyState, hp: Hyperparams, agent_mean, expert_mean):
-        """w3 after an evaluation, by the lane's `w3_switch` rule (`w3_switched`); only in
-        lanes that train PPO with an expert and a rule other than `never`."""
+        """w3 after an evaluation, by each lane's `w3_switch` rule."""
         lanes = self.lanes
         active = lane_and(lanes.switch("ppo_updates", hp), lanes.switch("has_expert", hp))
         never = lanes.chooses("w3_switch", "never", hp)
@@ -426,9 +378,7 @@ class ExpertSetup:
         return state.replace(switched=switched, w3=w3)
 
     def selects_by_returns(self) -> bool:
-        """Whether some lane grows its dataset from the agent's evaluation trajectories by
-        their returns (`dataset_selection` returns or both), so those evaluations must record
-        their trajectories."""
+        """Whether evaluations must record the agent's trajectories (selection by returns)."""
         return self.lanes.any("grows_dataset") and bool(
             self.lanes.dataset_selections - {"advantage"}
         )
@@ -445,10 +395,8 @@ class ExpertSetup:
         adv: jax.Array,
         hp: Hyperparams,
     ) -> SynergyState:
-        """Append a training rollout's best transitions to D_E (`dataset_selection` advantage
-        or both; other lanes unchanged): `top_advantage_mask` of the GAE advantages `adv`
-        `(N,)` over the rollout's `obs` `(N, *obs_shape)` and actions `act`. The expert is
-        retrained at the next evaluation (`rows_pending`)."""
+        """Append the rollout's top-advantage rows (`obs` `(N, ...)`, `adv` `(N,)`) to D_E in
+        lanes selecting by advantage; the expert retrains at the next evaluation."""
         if not self._selects_by_advantage():
             return state
         keep = top_advantage_mask(adv, hp.adv_top_fraction, hp.adv_min)
@@ -469,9 +417,8 @@ class ExpertSetup:
         grows: bool | jax.Array,
         retrain: bool,
     ):
-        """The dataset grown (in lanes where `grows`; elsewhere as it was) and, with `retrain`,
-        the expert retrained where rows were added; the caller selects the other fields by
-        `grows`."""
+        """D_E grown where `grows` and, with `retrain`, the expert retrained where rows were
+        added; the caller selects the other fields by `grows`."""
         c = self.config
         added = jnp.int32(0)
         dataset = state.dataset
@@ -484,7 +431,7 @@ class ExpertSetup:
             dataset, added = buffer.append(
                 dataset, flat(res.obs), flat(res.actions), keep, c.dedup, on=grows
             )
-        if state.rows_pending is not None:  # rows the rollouts added since the last evaluation
+        if state.rows_pending is not None:
             added = added + state.rows_pending
             state = state.replace(rows_pending=jnp.int32(0))
         state = state.replace(dataset=dataset)
@@ -526,13 +473,9 @@ class ExpertSetup:
     def retrain_lanes(
         self, state: SynergyState, hp: Hyperparams, keys: jax.Array, due: jax.Array, most: int
     ) -> tuple[Any, Any, jax.Array]:
-        """The expert retrained in the lanes where `due` (a block of lanes: a leading lane
-        axis on `state`, `hp`, `keys (L, 2)` and `due (L,)` bool, at most `most` of them true),
-        training only `most` lanes instead of all `L`: the due lanes' latest rows are gathered
-        (not their whole datasets), trained vmapped and put back; every other lane keeps its
-        expert. Each lane's result is what `after_evaluation(retrain=True)` gives it (to float
-        rounding: the training's dots see another lane count).
-        Returns `(expert_params, expert_opt_state, expert_accuracy)` with the lane axis."""
+        """`(expert_params, expert_opt_state, expert_accuracy)` retrained where `due` `(L,)`
+        (at most `most` true), training only `most` lanes; inputs and outputs carry the lane
+        axis."""
         latest = jax.vmap(lambda d: buffer.latest_rows(d, self.config.bc_retrain_latest))
         rows, row_valid = latest(state.dataset)
         picked = jnp.nonzero(due, size=most, fill_value=0)[0]  # (most,) lanes; fill: unused
@@ -556,17 +499,8 @@ class ExpertSetup:
     def action_filter_weights(
         self, expert_logits: jax.Array, action: jax.Array, adv: jax.Array, hp: Hyperparams
     ) -> jax.Array | None:
-        """`(B,)` float32 weights of the per-state action loss (`action_filter`), or None
-        when no lane filters.
-
-        `advantage`: a Q-filter (Nair et al. 2018) for a value-only critic. The expert's choice
-        (the argmax of its target) beats the agent's policy at state s where Q(s, a_E) > V(s);
-        the rollout's GAE advantage of the sampled action estimates Q(s, a) - V(s) for that one
-        action. So where the agent sampled the expert's choice, the loss applies if that
-        advantage is positive; where it sampled another action, if that action's advantage is
-        not positive (it did no better than the policy's average, so the expert's may be
-        better). Lanes with `none` weigh every state 1.
-        """
+        """`(B,)` float32 weights of the action loss, or None when no lane filters (`advantage`:
+        a Q-filter for a value-only critic, docs/next_steps.md)."""
         if "advantage" not in self.lanes.action_filters:
             return None
         choice = self.action_spec.distribution(expert_logits).mode()
@@ -577,10 +511,8 @@ class ExpertSetup:
 
 
 def _select_but_dataset(on: bool | jax.Array, new: SynergyState, old: SynergyState) -> SynergyState:
-    """`lane_select(on, new, old)` on every field but the dataset, which is `new`'s: its
-    growth already left it unchanged in the lanes that are off (`buffer.append(on=...)`), so
-    the program writes its rows in place instead of keeping two whole datasets to select from
-    (with camera observations, gigabytes)."""
+    """`lane_select(on, new, old)` on every field but the dataset, which is `new`'s (already
+    unchanged where off), so two whole datasets are never kept to select from."""
     kept = lane_select(on, new.replace(dataset=None), old.replace(dataset=None))
     return kept.replace(dataset=new.dataset)
 
@@ -588,14 +520,8 @@ def _select_but_dataset(on: bool | jax.Array, new: SynergyState, old: SynergySta
 def w3_switched(
     rule: str, switched: jax.Array, agent_mean: jax.Array, expert_mean: jax.Array, hp: Hyperparams
 ) -> jax.Array:
-    """Whether w3 is at w3_final after an evaluation, by `rule` (`AlgorithmConfig.w3_switch`).
-
-    `beat_expert` and `threshold` switch for good once the agent's mean evaluation return
-    beats the expert's or `w3_switch_return`; `follow` goes to w3_final when the agent leads
-    the expert by more than `w3_hysteresis`, back to w3_init when the expert leads by more
-    than that, and keeps the last state in between (so two close evaluations do not flip it
-    back and forth). A NaN comparison changes nothing.
-    """
+    """Whether w3 is at w3_final after an evaluation, by `rule` (`AlgorithmConfig.w3_switch`);
+    a NaN comparison changes nothing."""
     if rule == "beat_expert":
         return switched | (agent_mean > expert_mean)
     if rule == "threshold":
@@ -608,8 +534,8 @@ def w3_switched(
 
 
 def top_advantage_mask(adv: jax.Array, top_fraction: jax.Array, min_adv: jax.Array) -> jax.Array:
-    """`(N,)` bool: the `floor(top_fraction * N)` entries of `adv` `(N,)` with the highest
-    values (ties broken by position, earlier first), of those only the ones above `min_adv`."""
+    """`(N,)` bool: the `floor(top_fraction * N)` largest of `adv` `(N,)` (ties: earlier
+    first) that exceed `min_adv`."""
     n = adv.shape[0]
     k = jnp.floor(top_fraction * n).astype(jnp.int32)
     order = jnp.argsort(-adv, stable=True)

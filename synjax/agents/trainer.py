@@ -1,11 +1,7 @@
 """The training program: PPO, its evaluations and the synergy as one `lax.scan` over lanes.
 
-`make_train(config, env, env_params)` returns a `Trainer` of pure functions: `init` (one
-lane's carry), `run` (updates of every lane as one scan: a leading lane axis on the carry and
-the hyperparameters) and `train` (both). One update of every lane is `_update` (PPO, with the
-expert's targets in its batch) and, at each `eval_interval` boundary, `_evaluate` (the agent's
-and the expert's episodes in one pool, then the synergy's step). See
-[docs/architecture.md](../../docs/architecture.md#one-update).
+`make_train` returns a `Trainer` of pure functions (`init`, `run`, `train`); one update is
+described in [docs/architecture.md](../../docs/architecture.md#one-update).
 """
 
 from __future__ import annotations
@@ -30,15 +26,15 @@ from synjax.agents.lanes import LaneValues, lane_select
 from synjax.agents.losses import Metrics
 from synjax.agents.ppo import PPO, PPO_METRICS, PPOState
 
-# Runs a function of arrays with a leading lane axis on blocks of lanes (e.g. one per device).
+# Runs a function of lane-axis arrays on blocks of lanes (e.g. one per device).
 LaneMap = Callable[[Callable[..., Any]], Callable[..., Any]]
-# What an evaluation reports (NaN at updates without one): the agent's, then the synergy's.
+# NaN at updates without an evaluation
 EVAL_METRICS = AGENT_EVAL_METRICS + synergy.EXPERT_METRICS
 
 
 @struct.dataclass
 class TrainCarry:
-    """Everything one lane's training needs to continue: checkpoint this and resume exactly."""
+    """Everything one lane's training needs to continue: checkpointed, resumed exactly."""
 
     ppo: PPOState
     key: jax.Array
@@ -48,7 +44,7 @@ class TrainCarry:
 
 
 def all_finite(tree: Any) -> jax.Array:
-    """bool: every floating-point value in `tree` is finite (True for a tree without any)."""
+    """bool: every floating-point value in `tree` is finite."""
     leaves = [
         x for x in jax.tree.leaves(tree) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.floating)
     ]
@@ -58,15 +54,8 @@ def all_finite(tree: Any) -> jax.Array:
 
 
 class Trainer:
-    """The program builder `make_train` returns (pure functions only).
-
-    Attributes:
-        config, env, env_params: as given.
-        lanes: the lane-field values the program serves (default: the config's own).
-        ppo: PPO on the env (`synjax.agents.ppo.PPO`): its network and action space.
-        expert: the BC expert and its synergy (`synjax.agents.synergy.ExpertSetup`).
-        eval_protocol: how evaluation episodes are played (`synjax.agents.evaluation`).
-    """
+    """The program builder `make_train` returns (pure functions only); `lanes` are the
+    lane-field values it serves (default: the config's own)."""
 
     def __init__(
         self, config: AlgorithmConfig, env: Any, env_params: Any, lanes: LaneValues | None = None
@@ -81,14 +70,13 @@ class Trainer:
         )
 
     def ppo_metric_names(self) -> tuple[str, ...]:
-        """The per-update metrics of PPO (`action_share` where a lane filters the action loss)."""
+        """PPO's per-update metric names."""
         return PPO_METRICS + (("action_share",) if "advantage" in self.lanes.action_filters else ())
 
     def init(
         self, key: jax.Array, hp: Hyperparams | None = None, expert: tuple | None = None
     ) -> TrainCarry:
-        """One lane's carry at update 0, with its expert's initial BC training (unless `expert`
-        is `initial_expert(key, hp)`, computed already)."""
+        """One lane's carry at update 0; `expert` is `initial_expert(key, hp)` if computed."""
         hp = self.config.hyperparams() if hp is None else hp
         key, k_net, k_env, k_syn = jax.random.split(key, 4)
         ppo = self.ppo.init(k_net, k_env, hp)
@@ -101,16 +89,13 @@ class Trainer:
         )
 
     def initial_expert(self, key: jax.Array, hp: Hyperparams) -> tuple[Any, Any, jax.Array]:
-        """The expert `init(key, hp)` trains (`ExpertSetup.initial_expert`): lanes with the
-        same key and BC hyperparameters train the same one, so it can be computed once."""
+        """The expert `init(key, hp)` trains, to compute once for lanes that share it."""
         return self.expert.initial_expert(jax.random.split(key, 4)[3], hp)
 
-    # -- one update of one lane -------------------------------------------------------------
     def _ppo_update(
         self, carry: TrainCarry, hp: Hyperparams, key: jax.Array
     ) -> tuple[TrainCarry, Metrics]:
-        """A rollout and PPO's epochs, the expert's targets (and filter) in the batch where a
-        lane has an expert, then the synergy's look at the batch's advantages."""
+        """A rollout and PPO's epochs, guided by the expert where a lane has one."""
         k_roll, k_target, k_epochs = jax.random.split(key, 3)
         ppo, traj = self.ppo.rollout(carry.ppo, k_roll)
         batch = self.ppo.batch(ppo, traj, hp)
@@ -124,8 +109,7 @@ class Trainer:
         return carry.replace(ppo=ppo, synergy=syn), metrics
 
     def _update(self, carry: TrainCarry, hp: Hyperparams) -> tuple[TrainCarry, Metrics, jax.Array]:
-        """One update of one lane (a PPO update where its method trains PPO, else only the
-        update count); returns the key of its evaluation."""
+        """One update of one lane; returns the key of its evaluation."""
         key, k_update, k_eval = jax.random.split(carry.key, 3)
         carry = carry.replace(key=key)
         nan_metrics = {k: jnp.float32(jnp.nan) for k in self.ppo_metric_names()}
@@ -138,12 +122,9 @@ class Trainer:
             metrics = nan_metrics
         return carry.replace(update=carry.update + 1), metrics, k_eval
 
-    # -- the evaluation of every lane -------------------------------------------------------
     def _policies(self, carry: TrainCarry, hp: Hyperparams, key: jax.Array):
-        """One lane's networks to evaluate: `(policies, retrain_key)`, one `(params, key,
-        plays)` per network the program evaluates (the agent where some lane trains PPO, then
-        the expert where some lane has one); `plays`, the lane's switch, says whether this
-        lane's method reports it."""
+        """`(policies, retrain_key)`: one `(params, key, plays)` per network the program
+        evaluates (agent, then expert); `plays`: this lane's method reports it."""
         k_agent, k_expert, k_retrain = jax.random.split(key, 3)
         policies = []
         if self.lanes.any("ppo_updates"):
@@ -155,11 +136,8 @@ class Trainer:
         return tuple(policies), k_retrain
 
     def _play(self, policies) -> tuple[EvalResult, ...]:
-        """The episodes of a block of lanes' `_policies` (a leading lane axis on every leaf):
-        one `EvalProtocol.play` over all of them, so that the env slots go to whichever lane's
-        and network's episodes are still to play. One `EvalResult` per network, with the lane
-        axis (`iterations`: the pool's loop steps); the agent's episodes are recorded where
-        the synergy grows its dataset from them."""
+        """A block of lanes' `_policies` played as one pool; one `EvalResult` per network,
+        with the lane axis."""
         applies = []
         if self.lanes.any("ppo_updates"):
             network = self.network
@@ -200,9 +178,8 @@ class Trainer:
         key: jax.Array,
         retrain: bool = True,
     ) -> tuple[TrainCarry, Metrics]:
-        """One lane's step after its episodes: the agent's record (its best weights, in lanes
-        that train PPO), then the synergy's (w3, the dataset, the expert's retraining with
-        `key`; `retrain=False` leaves that to `_retrain_due`). Returns the `EVAL_METRICS`."""
+        """One lane's step after its episodes: the agent's record, then the synergy's
+        (`retrain=False`: see `_retrain_due`). Returns the `EVAL_METRICS`."""
         m = {k: jnp.float32(jnp.nan) for k in EVAL_METRICS}
         ev, agent, expert = carry.evaluation, None, None
         results = list(results)
@@ -223,10 +200,8 @@ class Trainer:
     def _evaluate(
         self, carry: TrainCarry, hp: Hyperparams, keys: jax.Array, lane_map: LaneMap | None
     ) -> tuple[TrainCarry, Metrics]:
-        """The evaluation step of every lane: their episodes are one pool per block of lanes
-        that `lane_map` gives (the runner's: one per device; default: all lanes). Where only
-        some lanes grow their dataset (and the program knows which, `LaneValues.grows_by_lane`),
-        the expert is retrained per block in those lanes alone (`_retrain_due`)."""
+        """Every lane's evaluation: one pool per `lane_map` block; where the program knows
+        which lanes grow their dataset, only those retrain (`_retrain_due`)."""
         policies, k_retrain = jax.vmap(self._policies)(carry, hp, keys)
         block_map = (lambda f: f) if lane_map is None else lane_map
         results = block_map(self._play)(policies)
@@ -239,9 +214,8 @@ class Trainer:
     def _retrain_due(
         self, carry: TrainCarry, hp: Hyperparams, m: Metrics, keys: jax.Array, block_map
     ) -> tuple[TrainCarry, Metrics]:
-        """The expert retraining `_after_evaluation(retrain=False)` left, in the lanes whose
-        `expert_retrained` is 1: per block, only as many lanes as grow in any block
-        (`LaneValues.retrain_bound`, `ExpertSetup.retrain_lanes`); then their accuracy."""
+        """The retraining `_after_evaluation(retrain=False)` left, in the lanes whose
+        `expert_retrained` is 1 (`ExpertSetup.retrain_lanes` per block)."""
         n_lanes = keys.shape[0]
 
         def retrain(s, h, k, due):  # one block of lanes
@@ -259,8 +233,7 @@ class Trainer:
     def _metrics(self, carry: TrainCarry, metrics: Metrics) -> Metrics:
         """One lane's row of metrics.csv after an update."""
         mean_ret, mean_len = carry.ppo.stats.means()
-        # 1 while the agent's and the expert's parameters are all finite, else 0: the runner
-        # stops (or warns) at the first update where a lane's are not.
+        # the runner stops (or warns) at the first update where a lane's are not
         finite = all_finite((carry.ppo.params, carry.synergy.expert_params))
         return dict(
             metrics,
@@ -280,7 +253,6 @@ class Trainer:
         before, after = update * c.rollout_steps, (update + 1) * c.rollout_steps
         return after // c.eval_interval > before // c.eval_interval
 
-    # -- the program ------------------------------------------------------------------------
     def run(
         self,
         carry: TrainCarry,
@@ -289,14 +261,12 @@ class Trainer:
         start: jax.Array | int | None = None,
         lane_map: LaneMap | None = None,
     ) -> tuple[TrainCarry, Metrics]:
-        """Updates `start .. start + n_updates - 1` of every lane as one `lax.scan`: `carry`
-        and `hp` have a leading lane axis, the metrics are `(n_updates, n_lanes)` arrays.
+        """Updates `start ..` of every lane as one `lax.scan`: `carry`, `hp` with a lane axis,
+        metrics `(n_updates, n_lanes)`.
 
-        `start` defaults to the first lane's update count (all lanes advance together).
-        Updates at or past `config.n_updates` leave the carry unchanged and report NaN metrics,
-        so every chunk can be the same program. The evaluation's `cond` is taken once for all
-        lanes (it depends only on the update index; a `cond` inside `vmap` would evaluate at
-        every update); `lane_map(f)` runs `f` on blocks of lanes (the runner: per device).
+        Updates past `config.n_updates` change nothing and report NaN, so every chunk is the
+        same program. The evaluation's `cond` sits outside the lanes' `vmap` (inside, it would
+        evaluate at every update).
         """
         total = self.config.n_updates
 
@@ -314,8 +284,7 @@ class Trainer:
         return jax.lax.scan(body, carry, updates)
 
     def train(self, keys: jax.Array, hp: Hyperparams | None = None) -> tuple[TrainCarry, Metrics]:
-        """The whole training of the lanes `keys` `(n, 2)` (`hp`: with a leading lane axis, or
-        scalars for all): init and every update, one program; metrics `(n_updates, n)`."""
+        """Init and every update of the lanes `keys` `(n, 2)`; metrics `(n_updates, n)`."""
         n = keys.shape[0]
         hp = (self.config.hyperparams() if hp is None else hp).broadcast(n)
         return self.run(jax.vmap(self.init)(keys, hp), hp, self.config.n_updates)
@@ -328,13 +297,8 @@ class Trainer:
 
 
 def _cond_else_nan(pred: jax.Array, fn, carry: Any, *rest: Any) -> tuple[Any, Metrics]:
-    """`fn(carry, *rest)` (which returns `(carry, metrics)`) where `pred`, else the carry
-    unchanged and NaN metrics of the same shapes: a `lax.cond`.
-
-    `fn` is traced once (to a jaxpr, which both gives the metrics' shapes and is the taken
-    branch), not once for each branch plus once more for the shapes: the update and the
-    evaluation nest two of these conds, so Python tracing would otherwise run four times.
-    """
+    """`lax.cond`: `fn(carry, *rest) -> (carry, metrics)` where `pred`, else the carry and NaN
+    metrics. `fn` is traced once (nested, these would otherwise trace four times)."""
     closed, shapes = jax.make_jaxpr(fn, return_shape=True)(carry, *rest)
     out_tree = jax.tree.structure(shapes)
 
@@ -351,9 +315,6 @@ def _cond_else_nan(pred: jax.Array, fn, carry: Any, *rest: Any) -> tuple[Any, Me
 def make_train(
     config: AlgorithmConfig, env: Any, env_params: Any, lanes: LaneValues | None = None
 ) -> Trainer:
-    """The trainer for `config` on `env`; `make_train(...)(key)` trains one lane.
-
-    `lanes`: the lane-field values the program must serve (`LaneValues.of(configs)`), for
-    several methods as lanes of one program; each lane's `Hyperparams` then say which it runs.
-    """
+    """The trainer for `config` on `env`; `make_train(...)(key)` trains one lane. `lanes`
+    (`LaneValues.of(configs)`) serves several methods as lanes of one program."""
     return Trainer(config, env, env_params, lanes)
