@@ -1,20 +1,8 @@
 """CliffCircular: the paper's 12 x 12 grid track-following task, as a gymnax 1.0 environment.
 
-Rules (exactly those of the reference environment):
-
-* Grid 12 x 12, cell `(row, col)`, flat index `row * 12 + col`. Base cliffs are the two-cell
-  border and the central 2 x 2 block; the 60 walkable cells form three rings.
-* The track is the 20-cell middle ring, indexed clockwise from (3, 3). Every walkable cell
-  projects onto 1 or 3 track cells (`PROJECTION`, a fixed table that ignores extra cliffs).
-* Reset: 2 extra cliffs drawn without replacement from the 60 walkable cells, then a start cell
-  drawn uniformly from the remaining walkable ones; nothing is credited at reset.
-* Observation: the 5 x 5 cliff window centred on the agent, row-major, 1 = cliff (float32).
-* Actions `Discrete(5)`: 0 no-op, 1 up, 2 right, 3 down, 4 left.
-* Step: move; a cliff gives -100 and terminates; otherwise the projected track cells are
-  marked visited and the reward is how many were new (a first-step no-op credits the start
-  cell). Terminated when all 20 are visited; truncated after `max_steps_in_episode` (128).
-
-All tables are NumPy constants computed once at import and closed over by the jitted code.
+The rules are ../shared/spec/cliff_circular.md exactly (summary in docs/environments.md).
+Cells are `(row, col)`, flat index `row * 12 + col`; the tables are NumPy constants built at
+import.
 """
 
 from __future__ import annotations
@@ -33,7 +21,7 @@ N_CELLS = GRID * GRID
 CLIFF_REWARD = -100.0
 NUM_ACTIONS = 5
 ACTION_NAMES = ("noop", "up", "right", "down", "left")
-# (d_row, d_col) per action, in the order above.
+# (d_row, d_col) per action
 ACTION_DELTAS = np.array([[0, 0], [-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.int32)
 
 TRACK_CELLS = np.array(
@@ -55,13 +43,8 @@ def _base_cliffs() -> np.ndarray:
 
 
 def _projection(walkable: np.ndarray) -> np.ndarray:
-    """(GRID, GRID, N_TRACK) bool: the track cells each walkable cell projects onto.
-
-    A track cell maps to itself; any other walkable cell to the track cells at Manhattan
-    distance 1. The four outer-ring corners have none and take the one at distance 2; the four
-    inner-ring corners have two, and also take the track corner between them (the cell at
-    distance 1 from both), so they project onto three.
-    """
+    """(GRID, GRID, N_TRACK) bool: the track cells each walkable cell projects onto (the
+    spec's table, derived from Manhattan distances)."""
     proj = np.zeros((GRID, GRID, N_TRACK), dtype=bool)
     between = np.abs(TRACK_CELLS[:, None] - TRACK_CELLS[None]).sum(-1)  # track-to-track dist
     for r, c in zip(*np.nonzero(walkable), strict=True):
@@ -82,24 +65,16 @@ BASE_CLIFFS = _base_cliffs()
 WALKABLE = ~BASE_CLIFFS
 WALKABLE_FLAT = np.flatnonzero(WALKABLE).astype(np.int32)  # (60,) flat indices, row-major
 N_WALKABLE = len(WALKABLE_FLAT)
-NO_CLIFF = N_CELLS + 1  # an extra-cliff slot that matches no cell (N_CELLS is off the grid)
-UNROLLED_DRAWS = 4  # resets with at most this many extra cliffs draw by unrolled index skips
+NO_CLIFF = N_CELLS + 1  # an extra-cliff slot that matches no cell
+UNROLLED_DRAWS = 4  # up to this many extra cliffs, resets draw by unrolled index skips
 PROJECTION = _projection(WALKABLE)
 PROJECTION_FLAT = PROJECTION.reshape(N_CELLS, N_TRACK)
 
 
 @struct.dataclass
 class EnvState(environment.EnvState):
-    """State of one episode.
-
-    Attributes:
-        pos: int32 (2,), the agent's (row, col).
-        extra: int32 (n_extra_cliffs,), the flat indices of this episode's extra cliffs (the
-            base cliffs are a constant, so a reset draws and a step carries only these);
-            `NO_CLIFF` fills the unused slots of a hand-made state with fewer.
-        visited: bool (20,), track cells credited so far.
-        time: int32, steps taken in this episode.
-    """
+    """One episode: `pos` int32 (2,) (row, col); `extra` int32 (n_extra_cliffs,) flat cells
+    (`NO_CLIFF` in unused slots); `visited` bool (20,); `time` int32 steps taken."""
 
     pos: jax.Array
     extra: jax.Array
@@ -108,14 +83,13 @@ class EnvState(environment.EnvState):
 
     @property
     def cliffs(self) -> jax.Array:
-        """bool (..., 144): the cliff map with this episode's extra cliffs, flat row-major."""
+        """bool (..., 144): the cliff map with the extra cliffs, flat."""
         return _is_cliff(jnp.arange(N_CELLS), jnp.asarray(self.extra)[..., None, :])
 
 
 @struct.dataclass
 class EnvParams(environment.EnvParams):
-    """Parameters. `obs_side` gives the observation's shape and `n_extra_cliffs` the reset's
-    number of draws, so both are static (not traced)."""
+    """`obs_side` and `n_extra_cliffs` set shapes, so they are static."""
 
     n_extra_cliffs: int = struct.field(pytree_node=False, default=2)
     max_steps_in_episode: int = 128
@@ -123,7 +97,7 @@ class EnvParams(environment.EnvParams):
 
 
 class CliffCircular(environment.Environment[EnvState, EnvParams]):
-    """The CliffCircular grid world (see the module docstring for the exact rules)."""
+    """The CliffCircular grid world."""
 
     @property
     def default_params(self) -> EnvParams:
@@ -157,18 +131,15 @@ class CliffCircular(environment.Environment[EnvState, EnvParams]):
     def reset_env(self, key: jax.Array, params: EnvParams) -> tuple[jax.Array, EnvState]:
         """The spec's reset: `n_extra_cliffs` cells without replacement, then the start.
 
-        Draw j (0-based) picks the r_j-th of the `N_WALKABLE - j` walkable cells not taken yet,
-        with r_j uniform on that range (`_uniform_below`), so the extra cliffs are a uniform
-        subset and the start is uniform on the rest, as the spec's sequential draws. One
-        32-bit random word per draw; no sort, no per-cell randomness, since under gymnax's
-        auto-reset a reset is computed at every step.
+        Draw j picks the r_j-th free walkable cell, r_j uniform: one random word per draw and
+        no sort, since auto-reset computes a reset at every step.
         """
         n = params.n_extra_cliffs
         spans = jnp.arange(N_WALKABLE, N_WALKABLE - n - 1, -1, dtype=jnp.uint32)
         r = _uniform_below(jax.random.bits(key, (n + 1,), jnp.uint32), spans)
         walk = jnp.asarray(WALKABLE_FLAT)
         if n <= UNROLLED_DRAWS:  # a few scalar ops per draw, and no scatter
-            taken: list[jax.Array] = []  # walkable indices drawn so far, ascending
+            taken: list[jax.Array] = []  # ascending
             for j in range(n):
                 taken = _sorted_insert(taken, _nth_free(r[j], taken))
             extra = walk[jnp.stack(taken)] if n else jnp.zeros((0,), jnp.int32)
@@ -197,21 +168,16 @@ class CliffCircular(environment.Environment[EnvState, EnvParams]):
         action: int | jax.Array,
         params: EnvParams | None = None,
     ) -> tuple[jax.Array, EnvState, jax.Array, jax.Array, jax.Array, dict[str, Any]]:
-        """gymnax's step with auto-reset, drawing the reset from `key` itself.
-
-        The dynamics use no randomness, so the base class's split of `key` into a step key and
-        a reset key would only cost a hash per env and step. The observation is read from the
-        state kept (the same window as selecting between the step's and the reset's), so a
-        caller that does not read `info["final_observation"]` computes one window per step.
-        Returns what gymnax's `step` does.
-        """
+        """gymnax's auto-reset step, with the reset drawn from `key` itself (the dynamics use
+        no randomness, so splitting it would only cost a hash) and one window per step unless
+        `info["final_observation"]` is read."""
         params = self.default_params if params is None else params
         obs_st, state_st, reward, terminated, info = self.step_env(key, state, action, params)
         truncated = self.is_truncated(state_st, params)
         done = jnp.logical_or(terminated, truncated)
         _, state_re = self.reset_env(key, params)
         state = jax.tree.map(lambda x, y: jax.lax.select(done, x, y), state_re, state_st)
-        obs = self.get_obs(state, params)  # one window per step; obs_st only if info is read
+        obs = self.get_obs(state, params)
         info = {
             **info,
             "terminated": terminated,
@@ -242,9 +208,8 @@ class CliffCircular(environment.Environment[EnvState, EnvParams]):
         )
 
     def get_obs(self, state: EnvState, params: EnvParams | None = None, key=None) -> jax.Array:
-        """The window around the agent: its base cliffs (N_CELLS, past the grid's edge, reads
-        as cliff) and its cells' indices are one row each of two precomputed tables, and a cell
-        is also a cliff where it is one of the extra ones (row reads, no per-cell lookups)."""
+        """The cliff window around the agent, from two precomputed per-cell tables (off-grid
+        reads as cliff) plus the extra cliffs."""
         side = (params or self.default_params).obs_side
         cell = state.pos[0] * GRID + state.pos[1]
         index = jnp.asarray(_window_index(side))[cell]
@@ -258,24 +223,19 @@ class CliffCircular(environment.Environment[EnvState, EnvParams]):
         )
 
 
-# The base cliff map with one more cell, N_CELLS, that reads as cliff (off the grid).
+# The base cliff map plus cell N_CELLS (off the grid), a cliff
 _BASE_PADDED = np.concatenate([BASE_CLIFFS.reshape(-1), [True]])
 
 
 def _is_cliff(cells: jax.Array, extra: jax.Array) -> jax.Array:
-    """Whether each flat cell of `cells` (any shape; N_CELLS is off the grid) is a cliff: a
-    base cliff, off the grid, or one of the `extra` cells."""
+    """Whether each flat cell of `cells` (any shape) is a base, off-grid or `extra` cliff."""
     cells = jnp.asarray(cells)
     return jnp.asarray(_BASE_PADDED)[cells] | (cells[..., None] == extra).any(axis=-1)
 
 
 def _uniform_below(words: jax.Array, spans: jax.Array) -> jax.Array:
-    """`floor(words * spans / 2^32)` as int32: uint32 words to integers uniform on [0, span).
-
-    Each value gets `floor` or `ceil` of `2^32 / span` words, so the probabilities are equal up
-    to a relative `span / 2^32` (1.4e-8 for 60). The 64-bit product is formed from 16-bit
-    halves, exactly, in uint32 (spans < 2^16).
-    """
+    """`floor(words * spans / 2^32)` as int32: uint32 words to integers uniform on [0, span)
+    (bias below span / 2^32), exact in uint32 from 16-bit halves (spans < 2^16)."""
     hi, lo = words >> 16, words & 0xFFFF
     t = hi * spans + ((lo * spans) >> 16)
     return (t >> 16).astype(jnp.int32)
@@ -283,14 +243,13 @@ def _uniform_below(words: jax.Array, spans: jax.Array) -> jax.Array:
 
 @functools.cache
 def _window_base_cliffs(side: int) -> np.ndarray:
-    """(N_CELLS, side * side) bool: the base cliffs (and off-grid cells) of each cell's window."""
+    """(N_CELLS, side * side) bool: the base cliffs of each cell's window."""
     return _BASE_PADDED[_window_index(side)]
 
 
 @functools.cache
 def _window_index(side: int) -> np.ndarray:
-    """(N_CELLS, side * side) int32: the flat cells of the window around each cell, row-major,
-    N_CELLS where the window leaves the grid."""
+    """(N_CELLS, side * side) int32: each cell's window, row-major, N_CELLS off the grid."""
     row, col = np.divmod(np.arange(N_CELLS), GRID)
     d_row, d_col = np.divmod(np.arange(side * side), side)
     r = row[:, None] + d_row[None] - side // 2
@@ -300,14 +259,14 @@ def _window_index(side: int) -> np.ndarray:
 
 
 def _nth_free(r: jax.Array, taken: list[jax.Array]) -> jax.Array:
-    """The r-th (0-based) index not in `taken` (a Python list of traced scalars, ascending)."""
+    """The r-th index not in `taken` (traced scalars, ascending)."""
     for t in taken:
         r = r + (r >= t).astype(r.dtype)
     return r
 
 
 def _sorted_insert(ascending: list[jax.Array], value: jax.Array) -> list[jax.Array]:
-    """`ascending` (a Python list of traced scalars, sorted) with `value` inserted in order."""
+    """`ascending` (traced scalars) with `value` inserted in order."""
     out = []
     for t in ascending:
         out.append(jnp.minimum(t, value))
@@ -316,10 +275,8 @@ def _sorted_insert(ascending: list[jax.Array], value: jax.Array) -> list[jax.Arr
 
 
 def make_state(pos, extra=(), visited=(), time: int = 0, n_extra_cliffs: int = 2) -> EnvState:
-    """A hand-made state: agent at `pos` (row, col), extra cliffs at the `(row, col)` cells in
-    `extra`, the track indices in `visited` already credited, `time` steps taken. The state has
-    the shape of an env with `n_extra_cliffs` (unused slots hold `NO_CLIFF`), so that it can
-    meet that env's resets (the default env's 2, or more when `extra` has more)."""
+    """A hand-made state: agent at `pos`, extra cliffs at `(row, col)` cells, `visited` track
+    indices; shaped for an env with `n_extra_cliffs` so it can meet that env's resets."""
     cells = [r * GRID + c for r, c in extra]
     cells += [NO_CLIFF] * max(0, n_extra_cliffs - len(cells))
     vis = np.zeros(N_TRACK, dtype=bool)
@@ -332,18 +289,14 @@ def make_state(pos, extra=(), visited=(), time: int = 0, n_extra_cliffs: int = 2
     )
 
 
-# ---------------------------------------------------------------------------------------------
-# Rendering (host side, for humans and figures)
+# Rendering (host side)
 
 _TRACK_INDEX = {(int(r), int(c)): i for i, (r, c) in enumerate(TRACK_CELLS)}
 
 
 def render_text(state: EnvState) -> str:
-    """A text picture of one (unbatched) state.
-
-    `#` base cliff, `X` extra cliff, `A` agent, `*` visited track cell, `o` unvisited track
-    cell, `.` other walkable cell.
-    """
+    """One state as text: `#` base cliff, `X` extra, `A` agent, `*` / `o` visited / unvisited
+    track, `.` walkable."""
     pos = tuple(int(v) for v in np.asarray(state.pos))
     cliffs = np.asarray(state.cliffs).reshape(GRID, GRID)
     visited = np.asarray(state.visited)
@@ -422,5 +375,5 @@ def make_cliff_circular(**overrides: Any) -> tuple[CliffCircular, EnvParams]:
 
 
 def frame_fn(env: CliffCircular, params: EnvParams):
-    """The registry's frame (`synjax.registry.EnvRow`): `state -> render_rgb(state)`."""
+    """The registry's frame: `render_rgb`."""
     return render_rgb

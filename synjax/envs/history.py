@@ -1,26 +1,9 @@
 """Observation history: a gymnax env whose observation also holds the last k observations and
-the last m actions.
+the last m actions (one-hot), for vector `(k * D + m * A,)` and image `(H, W, k * C + m * A)`
+observations.
 
-A 5 x 5 CliffCircular window or one camera frame does not tell a memoryless policy where it
-came from; the history makes the task closer to Markovian. `with_history(env, params,
-obs_k=k, action_k=m)` wraps any synjax env (every observation mode: `state`, `rgb`, `latent`):
-
-* vector observations `(D,)` become `(k * D + m * A,)`: `[o_{t-k+1}, ..., o_t,
-  onehot(a_{t-m}), ..., onehot(a_{t-1})]`, with `A = sum(action_dims)` (one one-hot block per
-  action branch);
-* image observations `(H, W, C)` become `(H, W, k * C + m * A)`: the frames on the channel
-  axis, oldest first, then one constant plane per one-hot entry of the past actions (the
-  image's maximum, 255 for uint8, where the entry is 1, else 0).
-
-At a reset the observation history is the first observation repeated and the action history
-all zeros ("no action yet"); `synjax.data.history.stack_history` builds exactly these
-observations from recorded episodes (demonstrations), so an expert trained on them sees what
-the wrapped env shows.
-
-The wrapper's params are the inner env's. It auto-resets through gymnax's `step`; around an
-inner `StateObsEnv` it also has `step_lazy` (one inner observation per step, see
-`synjax.envs.state_obs`): its state caches the current inner observation, and `get_obs`
-re-observes the inner state, so a final state kept by `step_lazy` observes correctly.
+The layout is docs/next_steps.md's ("History layout"); `synjax.data.history.stack_history`
+builds the same rows from recorded episodes. The wrapper's params are the inner env's.
 """
 
 from __future__ import annotations
@@ -43,15 +26,13 @@ class HistoryState:
     """The inner env's state and the history that goes with it."""
 
     inner: Any
-    past_obs: jax.Array  # (k - 1, *obs_shape) the observations before the current one, oldest first
-    current_obs: (
-        jax.Array
-    )  # (*obs_shape,) the inner observation of `inner` (a cache, see module doc)
-    past_actions: jax.Array  # (m, A) float32 one-hot of the last m actions, oldest first
+    past_obs: jax.Array  # (k - 1, *obs_shape), oldest first
+    current_obs: jax.Array  # (*obs_shape,) cache; `get_obs` re-observes `inner`
+    past_actions: jax.Array  # (m, A) float32 one-hot, oldest first
 
     @property
     def time(self) -> jax.Array:
-        """The inner state's step count (gymnax's `EnvState.time`)."""
+        """The inner state's step count."""
         return self.inner.time
 
 
@@ -76,14 +57,8 @@ def one_hot_actions(action: jax.Array, action_dims: Sequence[int]) -> jax.Array:
 
 
 class HistoryWrapper(environment.Environment):
-    """`env` with `obs_k` observations and `action_k` actions of history (module docstring).
-
-    Args:
-        env: the inner gymnax env (a synjax env).
-        params: its params (they fix the observation space).
-        obs_k: observations in the history, the current one included (>= 1).
-        action_k: past actions in the history (>= 0).
-    """
+    """`env` with `obs_k` observations (the current one included) and `action_k` past actions
+    of history; `params` fix the observation space."""
 
     def __init__(self, env: Any, params: Any, obs_k: int = 1, action_k: int = 0):
         super().__init__()
@@ -105,7 +80,6 @@ class HistoryWrapper(environment.Environment):
         self.plane_on = 255 if self.obs_dtype == jnp.uint8 else 1
         self._space = space
 
-    # -- gymnax interface ---------------------------------------------------------------------
     @property
     def default_params(self) -> Any:
         return self.inner.default_params
@@ -146,7 +120,7 @@ class HistoryWrapper(environment.Environment):
         return self.inner.is_terminated(state.inner, params)
 
     def get_obs(self, state: HistoryState, params: Any = None, key: Any = None) -> jax.Array:
-        """The stacked observation of `state` (observes the inner state afresh)."""
+        """The stacked observation of `state`, observing the inner state afresh."""
         params = self.default_params if params is None else params
         return self._stack(
             state.past_obs, self.inner.get_obs(state.inner, params), state.past_actions
@@ -164,7 +138,6 @@ class HistoryWrapper(environment.Environment):
         new = self._advance(state, inner, obs, action)
         return self._stack(new.past_obs, obs, new.past_actions), new, reward, terminated, info
 
-    # -- pieces ---------------------------------------------------------------------------
     def _fresh(self, inner: Any, obs: jax.Array) -> HistoryState:
         a = sum(self.action_dims)
         return HistoryState(
@@ -189,7 +162,7 @@ class HistoryWrapper(environment.Environment):
         frames = jnp.concatenate([past_obs, obs[None]]).astype(self.obs_dtype)  # (k, *shape)
         if self.image:
             h, w, _ = self.inner_shape
-            frames = jnp.moveaxis(frames, 0, 2).reshape(h, w, -1)  # oldest frame's channels first
+            frames = jnp.moveaxis(frames, 0, 2).reshape(h, w, -1)  # oldest first
             planes = jnp.broadcast_to(
                 past_actions.reshape(-1) * self.plane_on, (h, w, past_actions.size)
             )
@@ -204,18 +177,16 @@ class LazyHistoryWrapper(HistoryWrapper):
     def step_lazy(
         self, key: jax.Array, state: HistoryState, action: jax.Array, params: Any = None
     ) -> tuple[jax.Array, HistoryState, jax.Array, jax.Array, jax.Array, dict[str, Any]]:
-        """gymnax's auto-resetting `step` with one inner observation per step
-        (`StateObsEnv.step_lazy`); `info["final_state"]` is the wrapper's pre-reset state."""
+        """`StateObsEnv.step_lazy` through the wrapper; `info["final_state"]` is the wrapper's
+        pre-reset state."""
         params = self.default_params if params is None else params
         obs, inner, reward, terminated, truncated, info = self.inner.step_lazy(
             key, state.inner, action, params
         )
         done = jnp.logical_or(terminated, truncated)
-        # `obs` observes the next inner state: the reset one where the episode ended.
         stepped = self._advance(state, inner, obs, action)
         fresh = self._fresh(inner, obs)
         new = jax.tree.map(lambda r, s: jax.lax.select(done, r, s), fresh, stepped)
-        # The final state: its history advanced, its own inner state (observed by get_obs).
         final = stepped.replace(inner=info["final_state"])
         info = {**info, "final_state": final}
         return (
@@ -229,8 +200,7 @@ class LazyHistoryWrapper(HistoryWrapper):
 
 
 def with_history(env: Any, params: Any, obs_k: int = 1, action_k: int = 0) -> Any:
-    """`env` itself when there is no history (`obs_k == 1`, `action_k == 0`), else its
-    `HistoryWrapper` (`LazyHistoryWrapper` around a `StateObsEnv`)."""
+    """`env` itself without history, else its (`Lazy`)`HistoryWrapper`."""
     if obs_k == 1 and action_k == 0:
         return env
     cls = LazyHistoryWrapper if isinstance(env, StateObsEnv) else HistoryWrapper

@@ -1,15 +1,8 @@
-"""An independent plain NumPy/Python CliffCircular, written from the spec, one env at a time.
+"""An independent NumPy CliffCircular, one env at a time (gym style), for equivalence tests
+and the NumPy side of the throughput benchmark.
 
-It shares no code or tables with `synjax.envs.cliff_circular`: the track order and the
-projection table below are typed in from `shared/spec/cliff_circular.md` literally. It is
-the reference for step-by-step equivalence tests and the NumPy side of the throughput
-benchmark, with a gym-style interface:
-
-    env = CliffCircularNP()
-    obs = env.reset(np.random.default_rng(0))          # or env.reset_to(extra, start)
-    obs, reward, terminated, truncated, info = env.step(action)
-
-Observations are int8 (25,) (1 = cliff); actions 0 no-op, 1 up, 2 right, 3 down, 4 left.
+Shares no code or tables with `synjax.envs.cliff_circular`: the track and projection table are
+typed in from ../shared/spec/cliff_circular.md. Observations int8 (25,), 1 = cliff.
 """
 
 from __future__ import annotations

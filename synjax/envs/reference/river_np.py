@@ -1,31 +1,9 @@
-"""An independent plain NumPy/Python River rule set, written from the spec, one env at a time.
+"""An independent NumPy River rule set, one env at a time, for step-by-step equivalence tests.
 
-It shares no code with `synjax.envs.river.env` (or its follower / pilot): the rules below are
-written from `shared/spec/river.md` ("Step, in this order" and "Progress bookkeeping") plus the
-JAX env's documented design choices (bridge tested on the step of the hit, altitude above
-`y_water`, 0.5 m drone box against the bridge boxes by the separating axis test). Only the input
-geometry comes from the package: a `geometry.River` (centreline points, tangents, polygon,
-`y_water`) and the bridge boxes of `geometry.bridge_boxes`. It renders nothing: it is the
-reference for step-by-step equivalence tests of the rules (moves, volume, bridge, heading,
-progress, idle, lap):
-
-    river = geometry.load_river("default")
-    ref = RiverNP(river, boxes=geometry.bridge_boxes(river))
-    ref.set_state(x, z, alt, yaw)                       # visited, progressed, last_pair, idle
-    reward, terminated, event, info = ref.step((1, 1, 0, 1))   # fly 1 m forward
-    ref.state                                           # RiverStateNP
-
-Positions are in the river's local coordinates, those of `River.points` (the loader re-centres
-a river file's coordinates: file = local + `River.origin`), as in the JAX env.
-
-Units: metres and degrees. `alt` is the height above `y_water` (world y = y_water + alt), `yaw`
-is in [0, 360), 0 faces +z and grows clockwise seen from above: forward = (sin yaw, cos yaw) and
-right = (cos yaw, -sin yaw) in (x, z). Computation is float64, but the pose (x, z, alt, yaw) is
-rounded to float32 after every move, as the JAX env stores it.
-
-Actions are 4 ints in {0, 1, 2} (1 = nothing in every branch), applied in order:
-altitude (0: +1 m, 2: -1 m), yaw (0: -10 deg, 2: +10 deg), forward (0: +1 m, 2: -1 m, along
-the yaw after this step's turn), sideways (0: 0.5 m left, 2: 0.5 m right).
+Written from ../shared/spec/river.md ("Agent and actions", "Step, in this order", "Progress
+bookkeeping") plus the JAX env's design choices (docs/environments.md); it shares no code with
+`synjax.envs.river` but its input geometry. Positions are the river's local coordinates,
+`alt` is metres above `y_water`; float64, with the pose rounded to float32 after every move.
 """
 
 from __future__ import annotations
@@ -38,7 +16,7 @@ import numpy as np
 
 from synjax.envs.river import geometry
 
-# Event codes (`step`'s third return value).
+# `step`'s event codes
 EVENT_NONE = 0
 EVENT_BRIDGE = 1
 EVENT_IDLE = 2
@@ -64,17 +42,8 @@ SIDE_STEP = 0.5  # m
 
 @dataclasses.dataclass
 class RiverStateNP:
-    """The rule state of one episode.
-
-    Attributes:
-        x, z: horizontal world position (m), float32 values.
-        alt: height above `y_water` (m), float32 value.
-        yaw: heading (deg, [0, 360)), float32 value.
-        visited: bool (N,), segment k visited (segment k joins points k and k + 1).
-        progressed: whether any progress was recorded this episode.
-        last_pair: the nearest pair (i1, i2) stored at the last recorded progress.
-        idle: the idle / no-progress counter.
-    """
+    """One episode's rule state: pose (m, deg; float32 values), `visited` (N,) bool per
+    segment, the last recorded progress pair and the idle counter."""
 
     x: float
     z: float
@@ -87,16 +56,12 @@ class RiverStateNP:
 
 
 def _f32(v: float) -> float:
-    """Round to the nearest float32 (returned as a Python float)."""
+    """Round to float32."""
     return float(np.float32(v))
 
 
 def in_polygon(x: float, z: float, polygon: np.ndarray) -> bool:
-    """Even-odd rule with a ray toward +x.
-
-    An edge (a, b) is crossed when one end is strictly above z and the other at or below it,
-    and the ray's origin lies strictly left of the crossing point.
-    """
+    """Even-odd rule with a ray toward +x."""
     a = np.asarray(polygon, dtype=np.float64)
     b = np.roll(a, -1, axis=0)
     crosses = (a[:, 1] > z) != (b[:, 1] > z)
@@ -108,15 +73,9 @@ def in_polygon(x: float, z: float, polygon: np.ndarray) -> bool:
 def box_overlap(
     x: float, y: float, z: float, yaw: float, box: Sequence[float], half: float = DRONE_HALF
 ) -> bool:
-    """Whether the drone's box (centre (x, y, z) world, half-size `half` m, horizontal axes its
-    forward and right at `yaw` deg) overlaps one bridge box row
-    `cx, cy, cz, half_a, half_y, half_b, ux, uz, ...` (world centre, half extents along
-    a = (ux, uz), the vertical and b = (uz, -ux)).
-
-    Separating axis test over the vertical and the 4 horizontal axes (drone forward, drone
-    right, box a, box b): an axis separates when the centres' distance along it is strictly
-    greater than the sum of the projected radii.
-    """
+    """Whether the drone's box (centre (x, y, z), half-size `half` m, turned by `yaw` deg)
+    overlaps a bridge box row `cx, cy, cz, half_a, half_y, half_b, ux, uz, ...`, by the
+    separating axis test (vertical, drone forward/right, box a = (ux, uz), b = (uz, -ux))."""
     cx, cy, cz, ha, hy, hb, ux, uz = (float(v) for v in box[:8])
     if abs(y - cy) > half + hy:
         return False
@@ -141,10 +100,7 @@ def box_overlap(
 class RiverNP:
     """The River rules for one episode at a time (no rendering, no reset sampling).
 
-    Args:
-        river: a `geometry.River` (its points, tangents, polygon, y_water are used).
-        boxes: (B, 10) bridge box rows as `geometry.bridge_boxes` gives them (world coords);
-            None means `geometry.bridge_boxes(river)`; pass `np.zeros((0, 10))` for none.
+    `boxes`: (B, 10) bridge box rows; None: `geometry.bridge_boxes(river)`.
     """
 
     def __init__(self, river, boxes: np.ndarray | None = None):
@@ -159,9 +115,6 @@ class RiverNP:
         self.polygon = np.asarray(river.polygon, dtype=np.float64)
         self.y_water = float(river.y_water)
         self.state: RiverStateNP | None = None
-
-    # -----------------------------------------------------------------------------------------
-    # State
 
     def set_state(
         self,
@@ -198,11 +151,8 @@ class RiverNP:
         y = _f32(float(yaw) % 360.0)
         return 0.0 if y >= 360.0 else y
 
-    # -----------------------------------------------------------------------------------------
-    # Rules, usable on their own
-
     def in_volume(self, x: float, z: float, alt: float) -> bool:
-        """`1 < alt < 15` (m above y_water, strict) and (x, z) inside the river polygon."""
+        """`1 < alt < 15` and (x, z) inside the river polygon."""
         return ALT_MIN < alt < ALT_MAX and in_polygon(x, z, self.polygon)
 
     def hits_bridge(self, x: float, z: float, alt: float, yaw: float) -> bool:
@@ -211,8 +161,7 @@ class RiverNP:
         return any(box_overlap(x, y, z, yaw, box) for box in self.boxes)
 
     def nearest_pair(self, x: float, z: float) -> tuple[int, int]:
-        """The nearest and second-nearest of the N + 1 centreline points in (x, z), by
-        squared distance, ties to the lower index."""
+        """The two nearest centreline points in (x, z), ties to the lower index."""
         d2 = (self.points_xz[:, 0] - x) ** 2 + (self.points_xz[:, 1] - z) ** 2
         i1 = int(np.argmin(d2))
         d2[i1] = np.inf
@@ -220,8 +169,8 @@ class RiverNP:
         return i1, i2
 
     def heading_angle(self, yaw: float, pair: tuple[int, int]) -> float:
-        """Angle (deg, [0, 90]) between the heading and the river line at the pair: the
-        normalised mean of the two unit horizontal tangents (either direction counts)."""
+        """Angle (deg, [0, 90]) between the heading and the river line (the two tangents'
+        mean) at `pair`."""
         i1, i2 = pair
         line = self.tangents_xz[i1] + self.tangents_xz[i2]
         norm = float(np.hypot(line[0], line[1]))
@@ -236,9 +185,7 @@ class RiverNP:
         self, pair: tuple[int, int], progressed: bool, last_pair: tuple[int, int]
     ) -> list[int]:
         """The segments a recorded progress at adjacent `pair` marks (spec, "Progress
-        bookkeeping"): the first one of an episode marks min(i1, i2); later ones mark lo..hi-1
-        with lo, hi the min and max over the previous and current pairs, or, when hi - lo > 100
-        (a seam crossing), the end runs 0..=lo and hi-1..=N-1."""
+        bookkeeping")."""
         if not progressed:
             return [min(pair)]
         idx = (*last_pair, *pair)
@@ -247,15 +194,11 @@ class RiverNP:
             return list(range(0, lo + 1)) + list(range(hi - 1, self.n))
         return list(range(lo, hi))
 
-    # -----------------------------------------------------------------------------------------
-    # Step
-
     def step(self, action: Sequence[int]) -> tuple[float, bool, int, dict]:
-        """One step. Returns (reward, terminated, event, info).
+        """One step of 4 branches in {0, 1, 2}: `(reward, terminated, event, info)`.
 
-        info: `new_segments` (int), `pair` (nearest pair after the move, i1 the nearest),
-        `adjacent` (|i1 - i2| == 1), `hit`, `out`, `heading_angle` (deg, or None when not
-        adjacent), `marked` (the segments the progress update marked, [] if none), `idle`.
+        info: `new_segments`, `pair`, `adjacent`, `hit`, `out`, `heading_angle` (None when
+        not adjacent), `marked`, `idle`.
         """
         s = self.state
         if s is None:
@@ -267,7 +210,6 @@ class RiverNP:
 
         info = {"new_segments": 0, "hit": False, "out": False, "heading_angle": None, "marked": []}
 
-        # Idle: no movement, no rule other than the idle counter.
         if (a_alt, a_yaw, a_fwd, a_side) == (1, 1, 1, 1):
             s.idle += 1
             pair = self.nearest_pair(s.x, s.z)
@@ -276,7 +218,7 @@ class RiverNP:
                 return FAIL_REWARD, True, EVENT_IDLE, info
             return 0.0, False, EVENT_NONE, info
 
-        # Move: altitude, yaw, forward, sideways (forward / right from the new yaw).
+        # forward / right from the new yaw
         alt = s.alt + {0: ALT_STEP, 1: 0.0, 2: -ALT_STEP}[a_alt]
         yaw = s.yaw + {0: -YAW_STEP, 1: 0.0, 2: YAW_STEP}[a_yaw]
         yaw = self._wrap_yaw(yaw)
