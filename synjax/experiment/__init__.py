@@ -1,9 +1,6 @@
-"""The paper's experiments: a `Spec` (env, base configuration, the paper's figures), trained
-as the lanes of one program per group of configurations, each method's best weights evaluated
-on fresh episodes, tables (`results.md`, `results.json`) and figures; pieces of a sweep merged.
-
-The experiments themselves are modules here (`cliff_circular`, `river`, `next_steps`), each
-with the `main` its script under `experiments/` runs.
+"""The paper's experiments: each module (`cliff_circular`, `river`, `next_steps`) holds a
+`Spec` and the `main` its script under `experiments/` runs; docs/architecture.md ("Adding an
+experiment") has the protocol.
 """
 
 from synjax.experiment.figures import (

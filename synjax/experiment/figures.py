@@ -72,10 +72,8 @@ def violin_figure(spec, final, out) -> None:
 
 
 def trajectory_paths(spec, policies, env, env_params, max_steps, key, n_runs=2):
-    """The flights of the paper's trajectory figure: each of `spec.trajectory_methods`' best
-    weights (`policies`: name -> logits function), greedy, from the same start poses (`n_runs`
-    of them, from `key`) for up to `max_steps` steps or until the episode ends. Returns name ->
-    one `(steps, 2)` array of positions per start pose."""
+    """Greedy flights of each of `spec.trajectory_methods`' best weights from the same `n_runs`
+    start poses: name -> one `(steps, 2)` array of positions per start pose."""
     import jax
     import jax.numpy as jnp
 
@@ -115,9 +113,8 @@ def trajectory_paths(spec, policies, env, env_params, max_steps, key, n_runs=2):
 
 
 def trajectory_figure(spec, paths, env, out, star_every=50) -> None:
-    """The paper's trajectory figure: `paths` (`trajectory_paths`: name -> one path per start
-    pose) on the top-down map, start poses side by side, a star every `star_every` steps, stars
-    darker the farther along the path they are. Writes `trajectories.png`."""
+    """trajectories.png: `paths` (`trajectory_paths`) on the top-down map, a star every
+    `star_every` steps, darker the farther along."""
     import matplotlib.colors as mcolors
     import matplotlib.pyplot as plt
 

@@ -1,9 +1,6 @@
 """The paper's three next steps as variants of PPO+DynamicBC, measured beside PPO+DynamicBC
-and PPO+StaticBC from the same run (`experiments/next_steps.py` runs `main`; docs/next_steps.md).
-
-The protocol is the experiments' (`synjax.experiment.protocol`); what this adds is its
-variants (`VARIANTS`: one program per observation shape), its columns (steps to the paper's
-T_reward, rows added to the dataset), its table and its figures."""
+and PPO+StaticBC with the experiments' protocol (`experiments/next_steps.py` runs `main`;
+docs/next_steps.md). Adds only the variants, their columns, table and figures."""
 
 from __future__ import annotations
 
@@ -111,8 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     """The next steps with the command line `argv` (default: `sys.argv[1:]`): 0, or 2."""
     args = parse(sys.argv[1:] if argv is None else argv)
     spec = river_spec(args.obs, args.encoder) if args.env == "river" else CLIFF_SPEC
-    # The paper's T_reward on each task (the trainer logs the last-100-episode mean return, not
-    # single episodes, so the river's "first lap" is read as reaching T_reward = 4 there).
+    # The paper's T_reward, read off the last-100-episode mean (docs/next_steps.md, "Threshold")
     threshold = 4.0 if args.env == "river" else 18.0
     names = [n for n in VARIANTS if args.variants is None or n in args.variants]
     if args.expert_init:
@@ -213,7 +209,7 @@ def markdown(spec, summary, args, names) -> str:
     """results.md: one row per variant, then the programs it ran in."""
     rows, final = summary["rows"], summary["final_eval"]
     cfg = summary["config"]  # the run's own (a --replot's flags may differ)
-    # The paper's checkpoints the run reached (a QUICK run ends before them: its final return).
+    # the checkpoints the run reached (a QUICK run ends before them)
     ck = [f"return_{c // 1000}k" for c in spec.checkpoints if c <= cfg["total_steps"]]
     modes = eval_modes(spec)
     expert = f"; experts start from {cfg['expert_init']}" if cfg.get("expert_init") else ""

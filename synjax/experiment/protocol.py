@@ -15,8 +15,7 @@ from typing import Any
 
 import numpy as np
 
-# Importing the runner starts no JAX backend, so the CPU devices can still be chosen in
-# `start_backend` (jax itself, and synjax.envs through gymnax, are imported after that).
+# These start no JAX backend, so `start_backend` can still split the CPU (jax comes later).
 from synjax.experiment.figures import figures, trajectory_figure, trajectory_paths
 from synjax.experiment.report import markdown, summarise, w3_switched
 from synjax.experiment.spec import N_FINAL_EVAL, Spec
@@ -60,9 +59,8 @@ def base_config(spec: Spec, args: argparse.Namespace, **fields):
 
 @dataclass(frozen=True)
 class EvalEnvs:
-    """Where best weights are evaluated: `envs` (prefix of the results' keys -> (env, env
-    params): "" the training env, "heldout_" the spec's held-out one), episodes of at most
-    `max_steps` steps, the env's actions (`ActionSpec`)."""
+    """Where best weights are evaluated: `envs` maps a results-key prefix ("" training,
+    "heldout_") to `(env, env_params)`."""
 
     envs: dict[str, tuple[Any, Any]]
     max_steps: int
@@ -90,12 +88,8 @@ class NotOwnResults(ValueError):
 
 
 def clear_earlier_sweep(out: Path, names: list[str]) -> None:
-    """Remove what an earlier fresh sweep of an experiment wrote in `out` (its `SWEEP_FILES`
-    and configuration folders `names`), saying what; refuse a folder it cannot tell is one.
-
-    Such a folder's `sweep.json` names each configuration's run directory `out/<name>` (as
-    `run_experiment` writes it); anything else holding those names, a `synjax.train` run
-    directory above all, is refused with nothing removed."""
+    """Remove an earlier fresh sweep's `SWEEP_FILES` and folders `names` from `out`, saying
+    what; `NotOwnResults` where its `sweep.json` does not name them (docs/configuration.md)."""
     present = [n for n in [*names, *SWEEP_FILES] if (out / n).exists()]
     if not present:
         return
@@ -123,13 +117,9 @@ def clear_earlier_sweep(out: Path, names: list[str]) -> None:
 
 
 def train_program(configs: dict, run_dir: Path, resume: bool = False, balance: bool = True):
-    """Train `configs` (name -> `TrainConfig`, sharing one program) as the lanes of one program
-    in `run_dir` (`resume`: continue the sweep there), in `balanced_order` where `balance`.
-    Returns the sweep and its runs by name, in the order of `configs`.
-
-    static_bc's expert is ppo_static_bc's (same seed keys, same demonstrations, never
-    retrained, evaluated with the same keys): it is read off those lanes (`static_expert_of`)
-    instead of training more lanes of PPO that static_bc would discard."""
+    """Train `configs` (name -> `TrainConfig`) as the lanes of one program in `run_dir`;
+    returns the sweep and its runs by name. static_bc is read off ppo_static_bc's lanes, whose
+    expert it is (`static_expert_of`)."""
     derived = {
         n: "ppo_static_bc" for n in configs if n == "static_bc" and "ppo_static_bc" in configs
     }
@@ -145,8 +135,8 @@ def train_program(configs: dict, run_dir: Path, resume: bool = False, balance: b
 
 
 def run_experiment(spec: Spec, args: argparse.Namespace) -> int:
-    """Run (or `--merge`) the experiment `spec` with the command line's `args`: 0, or 2 with
-    one line on stderr for a mistake in them (a ValueError naming it)."""
+    """Run (or `--merge`) the experiment `spec`: 0, or 2 with one line on stderr for a
+    mistake in `args`."""
     try:
         return _run_experiment(spec, args)
     except ValueError as e:
@@ -197,7 +187,7 @@ def _run_experiment(spec: Spec, args: argparse.Namespace) -> int:
         }
         if {n: TrainConfig.from_json(json.dumps(c)) for n, c in saved.items()} != expected:
             raise ValueError(f"{out} holds a sweep of other configurations; drop --resume")
-    else:  # a fresh sweep: its files and directories in --out are rewritten
+    else:
         require_free(out)  # not while another experiment is writing there
         clear_earlier_sweep(out, list(configs))
     sweep, results = train_program(configs, out, resume=resumable)
@@ -217,7 +207,7 @@ def _run_experiment(spec: Spec, args: argparse.Namespace) -> int:
     cache = jax.config.jax_compilation_cache_dir or None
     summary["program"] = dict(sweep.summary, compile_cache=cache)
     summary["config"] = json.loads(base.to_json())
-    # What --merge needs of a piece beside its metrics.csv files: its seeds, w3 per seed, paths.
+    # what --merge needs of a piece beside its metrics.csv files
     summary["seeds"] = {"offset": base.seed_offset, "count": base.n_seeds}
     summary["quick"] = bool(args.quick)
     summary["w3_switched"] = switched
@@ -231,7 +221,7 @@ def _run_experiment(spec: Spec, args: argparse.Namespace) -> int:
             n: [np.round(p, 4).tolist() for p in runs] for n, runs in paths.items()
         }
         trajectory_figure(spec, paths, env, out)
-    # The whole experiment over all sittings: training (every sitting) and this sitting's rest.
+    # over all sittings: training (every sitting) and this sitting's rest
     train_total = sweep.summary["wall_time_total_s"]
     summary["evaluation_s"] = time.time() - t_eval
     summary["total_wall_time_s"] = (
@@ -246,16 +236,8 @@ def _run_experiment(spec: Spec, args: argparse.Namespace) -> int:
 
 
 def merge_pieces(spec: Spec, dirs: list[Path], out: Path) -> int:
-    """Join pieces of one experiment into `out` as if all their seeds had trained together.
-
-    A piece is the results folder of a run with `--seed-offset` (its results.json, sweep.json
-    and one metrics.csv per trained method; the checkpoints are not needed). The pieces must
-    hold one configuration apart from their seeds (and chunking, which results do not depend
-    on), and their seeds must follow on from 0 without gaps or overlaps. Training metrics are
-    the pieces' seeds side by side; the best weights of a method are the piece's whose
-    evaluation during training peaked highest (the rule of one run over all seeds), with that
-    piece's final evaluations and trajectories; the wall time is the pieces' sum.
-    """
+    """Join `--seed-offset` pieces of one experiment into `out` as if all their seeds had
+    trained together (the rules: docs/configuration.md, "A sweep in pieces")."""
     from synjax.agents.config import TrainConfig
     from synjax.runner import RunResult, read_metrics_csv
 
@@ -376,9 +358,8 @@ AGENT_METRICS = (
 
 
 def static_expert_of(res, config):
-    """The static_bc run that `res` (a ppo_static_bc run of the same seeds) contains: its
-    expert's metrics and best weights as they are, its agent's metrics NaN, no episodes, w3 at
-    `w3_init` (static_bc never switches). Equal to training static_bc itself (tested)."""
+    """The static_bc run inside the ppo_static_bc run `res`: its expert as is, agent metrics
+    NaN, w3 at `w3_init`. Equal to training static_bc itself (tested)."""
     m = dict(res.metrics)
     for k in AGENT_METRICS:
         if k in m:  # action_share only in programs with a filtered lane
@@ -389,8 +370,7 @@ def static_expert_of(res, config):
 
 
 def _train_one_program_per_method(configs, t_start: float) -> int:
-    """Each configuration trained alone (`runner.run`), one after the other; prints the same
-    training line as the sweep (compile summed over the programs)."""
+    """Each configuration trained alone, one after the other; prints the sweep's line."""
     compile_s, steps, train_s = 0.0, 0, 0.0
     for name, cfg in configs.items():
         t = time.time()
@@ -411,12 +391,11 @@ def _train_one_program_per_method(configs, t_start: float) -> int:
 
 
 def best_weights_evaluations(results, where: EvalEnvs, seed: int):
-    """Each method's best weights (the seed whose evaluation during training peaked, its
-    parameters at that evaluation), `N_FINAL_EVAL` fresh episodes with sampled and with greedy
-    actions on every env of `where`, every policy's episodes side by side in one program per
-    env, in slots of the runs' `eval_episodes_per_slot` episodes, with keys from `seed`.
-    Returns `final` (label -> seed, best evaluation, returns per mode) and the greedy-able
-    logits functions (label -> fn) for the trajectory figure."""
+    """Each method's best weights (of the seed whose evaluation peaked) on `N_FINAL_EVAL`
+    sampled and greedy episodes per env of `where`, one program per env.
+
+    Returns `final` (label -> seed, best evaluation, returns per mode) and the logits
+    functions (label -> fn) for the trajectory figure."""
     import jax
     import jax.numpy as jnp
 
