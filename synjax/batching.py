@@ -1,12 +1,6 @@
-"""Batch-level work under `jax.vmap`: `flat_batched` and `where_any`.
-
-A `lax.cond` under `vmap` becomes a select that computes both branches for every element. For
-work that only a few elements of a batch need at a time (an env reset where an episode ended,
-a slot's next episode), `where_any` flattens the whole batch, across any nesting of vmaps, with
-`jax.custom_batching.custom_vmap`, and runs the work inside one `lax.cond` on "any element
-needs it", which XLA runs as a branch. `flat_batched` is the flattening on its own (the River
-camera renders a batch of any shape as one flat batch with it). This module imports no env
-library, so the trainer can use it without starting JAX's backend at import.
+"""Batch-level work under `jax.vmap`: `where_any` (work few elements need, as one real branch)
+and `flat_batched` (nested vmaps flattened into one batch). Imports no env library, so the
+trainer can use it without starting JAX's backend at import.
 """
 
 from __future__ import annotations
@@ -23,12 +17,10 @@ _WHERE_ANY: dict[Any, Any] = {}
 def where_any(fn: Callable[..., Any], pred: jax.Array, fallback: Any, *args: Any) -> Any:
     """`fn(*args)` where `pred`, else `fallback`, computed only when some `pred` holds.
 
-    One element: `lax.cond(pred, fn(*args), fallback)`. Under `jax.vmap` (nested too) a
-    vmapped `cond` would compute `fn` for every element at every call; here the whole batch
-    is flattened (`jax.custom_batching.custom_vmap`) and `fn`, vmapped over it, runs inside one
-    `lax.cond` on "any `pred`", which XLA runs as a branch. The results are exactly those of
-    computing `fn` everywhere and selecting. `fn` must be a function of its arguments alone
-    (pass traced values as `args`, not in a closure); it is cached by identity.
+    Under `jax.vmap` (nested too) the batch is flattened and `fn` runs inside one `lax.cond`
+    on "any `pred`" (a vmapped `cond` would compute it everywhere); results equal computing
+    `fn` everywhere and selecting. `fn` is cached by identity: pass traced values as `args`,
+    not in a closure.
     """
     if fn not in _WHERE_ANY:
 
@@ -64,10 +56,8 @@ def where_any(fn: Callable[..., Any], pred: jax.Array, fallback: Any, *args: Any
 
 
 def flat_batched(fn: Callable[..., Any]) -> Any:
-    """`fn`, whose arguments all carry a batch axis 0, as a `custom_vmap` function: under
-    `jax.vmap` the new axis and the batch axis are flattened into one (unbatched arguments
-    broadcast), `fn` is called once on that, and the result is split back; nested vmaps
-    flatten all the way. `fn`'s outputs carry the batch axis 0 too."""
+    """`fn` (arguments and outputs with a batch axis 0) as a `custom_vmap` function that, under
+    any nesting of `jax.vmap`, is called once on the flattened batch."""
 
     @jax.custom_batching.custom_vmap
     def flat(*args):
@@ -90,8 +80,8 @@ def _with_batch_axis(args, in_batched, size: int):
 
 
 def _flattened(fn, axis_size: int, in_batched, args):
-    """`flat_batched`'s vmap rule: `fn` (the custom_vmap function itself, so that nested vmaps
-    flatten all the way) on the flattened arguments, the result split back."""
+    """`flat_batched`'s vmap rule; `fn` is the custom_vmap function itself, so nested vmaps
+    flatten all the way."""
     args = _with_batch_axis(args, in_batched, axis_size)
     n = jax.tree.leaves(args[0])[0].shape[1]
     flat = jax.tree.map(lambda x: x.reshape((axis_size * n,) + x.shape[2:]), args)

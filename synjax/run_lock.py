@@ -1,17 +1,5 @@
-"""Claiming a run directory, so that two runs never write into one.
-
-A run claims its directory when it starts by creating `RUN_DIR/.lock` atomically: the owner's
-record (pid, host, the process's start time, when it claimed) is written to a private file
-first and then hard-linked to `.lock`, which fails if the name exists, so the lock file is
-always whole and exactly one claimant wins. A second run, or a `--resume` of the same
-directory, finds the lock and stops at once with an error naming the directory and the owner.
-The owner removes the lock when it ends, however it ends short of being killed.
-
-A lock left by a killed run is *stale*, and is recognised and taken over: on the same host,
-when no process has the recorded pid, it has ended but its parent has not reaped it yet (a
-zombie), or another process has it (started at another time: the pid was reused). A lock from
-another host cannot be checked from here and is treated as live; the message says to delete
-the `.lock` file if that run is gone.
+"""Claiming a run directory (`RUN_DIR/.lock`, atomic), so that two runs never write into one;
+a killed run's stale lock is taken over. The rules: docs/security.md ("Run directories").
 """
 
 from __future__ import annotations
@@ -36,8 +24,8 @@ class Owner:
 
     pid: int
     host: str
-    process_start: str | None  # the process's start time as /proc gives it (None elsewhere)
-    claimed_at: float  # time.time() of the claim
+    process_start: str | None  # as /proc gives it (None elsewhere)
+    claimed_at: float  # time.time()
 
     def describe(self) -> str:
         when = time.strftime("%Y-%m-%d %H:%M:%S", time.localtime(self.claimed_at))
@@ -45,7 +33,7 @@ class Owner:
 
 
 def _stat_fields(pid: int) -> list[str] | None:
-    """/proc/PID/stat's fields after the process name (field 3 on), or None when unknown."""
+    """/proc/PID/stat's fields from field 3 on, or None when unknown."""
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
     except OSError:
@@ -54,21 +42,19 @@ def _stat_fields(pid: int) -> list[str] | None:
 
 
 def _process_start(pid: int) -> str | None:
-    """The kernel's start time of process `pid` (clock ticks since boot), or None when
-    unknown (no /proc, or no such process)."""
+    """Process `pid`'s start time (clock ticks since boot), or None when unknown."""
     fields = _stat_fields(pid)
     return None if fields is None else fields[19]  # field 22 of stat
 
 
 def _ended(pid: int) -> bool:
-    """Whether process `pid` has ended but is not yet reaped (a zombie: it runs nothing, and
-    `kill(pid, 0)` still finds it until its parent waits for it)."""
+    """Whether process `pid` is a zombie (`kill(pid, 0)` still finds it)."""
     fields = _stat_fields(pid)
     return fields is not None and fields[0] in ("Z", "X")  # field 3: the state
 
 
 def _alive(owner: Owner) -> bool:
-    """Whether the lock's owner may still be running (True whenever that cannot be ruled out)."""
+    """Whether the owner may still be running (True unless ruled out)."""
     if owner.host != socket.gethostname():
         return True
     try:
