@@ -1,8 +1,6 @@
-"""Vision: a convolutional VAE over camera frames and the `latent` observation wrapper.
-
-`synjax.vision.vae` (the model, training, checkpoints), `synjax.vision.latent` (the
-`LatentObsEnv` wrapper behind `synjax.make("River-v0", obs_mode="latent", encoder_path=...)`),
-`python -m synjax.vision.train_vae` (collect frames, train, save the encoder).
+"""Vision: a convolutional VAE over camera frames (`synjax.vision.vae`, trained by
+`python -m synjax.vision.train_vae`) and the `latent` observation wrapper (`synjax.vision.latent`).
+Specification/details: docs/vision.md#vision-the-vae-encoder-and-the-latent-observation-mode
 """
 
 from synjax.vision.vae import (

@@ -1,10 +1,6 @@
-"""Step rate of the `latent` observation mode vs `rgb` (same env, same image size).
-
-    python -m synjax.vision.bench_latent --encoder synjax/vision/encoders/river-v0-64 [--envs 64] [--steps 50]
-
-Times a jitted `lax.scan` of `--steps` vmapped `env.step` calls over `--envs` envs with random
-actions (auto-reset included), after one compile-and-run, best of `--repeats`; and the same with
-`env.step_lazy` (one render per step instead of two, `synjax.envs.state_obs`).
+"""Step rate of the `latent` observation mode vs `rgb` (same env, same image size): a jitted
+`lax.scan` of vmapped `env.step` (and `env.step_lazy`) calls with random actions, best of
+`--repeats`. Figures and command: docs/vision.md#the-encoders-step-rate-measured-with-the-renderer-before-terrain-profiles
 """
 
 from __future__ import annotations

@@ -1,20 +1,8 @@
-"""The `latent` observation mode: the camera image through a frozen VAE encoder.
+"""The `latent` observation mode: the camera image through a frozen VAE encoder
+(`LatentObsEnv`, built by `synjax.make("River-v0", obs_mode="latent", encoder_path=...)`); the
+shipped `RIVER_V0_ENCODER` is the default for River-v0's default river only.
 
-`LatentObsEnv` wraps an environment with an `rgb` observation mode (a `RiverEnv`): it runs the
-inner env's rules and renderer unchanged, then applies the encoder and returns the latent mean
-(float32 `(latent_dim,)`, no sampling), all inside jit, so a trainer sees a plain vector env.
-The encoder's parameters are a pytree field of the env params (`LatentEnvParams`), so they are
-traced like any other param (vmap/jit over them works; no retrace when they change).
-
-Build one with `synjax.make("River-v0", obs_mode="latent")`, which uses the encoder shipped in
-the package (`RIVER_V0_ENCODER`), or with `encoder_path="..."` (a directory written by
-`python -m synjax.vision.train_vae`): the image size comes from the saved `VAEConfig`.
-
-The shipped encoder (`synjax/vision/encoders/river-v0-64`, package data) was trained on 2000
-64 x 64 camera frames of River-v0's `default` river (random resets, default world settings;
-docs/vision.md). It is the default for that river only: for River-heldout-v0, River-file-v0 or
-another `river`, `encoder_path` is required (pass `RIVER_V0_ENCODER` to use it there anyway, on
-frames it has not seen, or train one on that river).
+Specification/details: docs/vision.md#vision-the-vae-encoder-and-the-latent-observation-mode
 """
 
 from __future__ import annotations
@@ -35,13 +23,8 @@ RIVER_V0_ENCODER = Path(__file__).resolve().parent / "encoders" / "river-v0-64"
 
 @struct.dataclass
 class LatentEnvParams(environment.EnvParams):
-    """Params of a `LatentObsEnv`.
-
-    Attributes:
-        inner: the wrapped env's params (its `obs_mode` is "rgb", its image size the VAE's).
-        encoder_params: the encoder's variables `{"params": ...}` (a pytree, traced).
-        max_steps_in_episode: the time limit gymnax's auto-reset uses (the inner's by default).
-    """
+    """Params of a `LatentObsEnv`: the inner env's (rgb, the VAE's image size) and the
+    encoder's variables, traced like any param (no retrace when they change)."""
 
     inner: Any = None
     encoder_params: Any = None
@@ -49,16 +32,8 @@ class LatentEnvParams(environment.EnvParams):
 
 
 class LatentObsEnv(StateObsEnv):
-    """An `rgb` env whose observations are replaced by the frozen encoder's latent mean.
-
-    The inner env must be a `StateObsEnv` (its `transition` and `reset_state` are used), so this
-    one is too: `step_lazy` renders and encodes once per step.
-
-    Args:
-        inner: the wrapped env (e.g. a `RiverEnv`); its state type is this env's state type.
-        config: the encoder's `VAEConfig` (fixes the module and the latent size).
-        params: what `default_params` returns (`make_latent` sets those it built), or None.
-    """
+    """An `rgb` `StateObsEnv` (its state this env's) whose observations are the frozen
+    encoder's latent mean, float32 (latent_dim,); `step_lazy` renders and encodes once a step."""
 
     def __init__(
         self,
@@ -147,8 +122,7 @@ class LatentObsEnv(StateObsEnv):
         return self.inner.render(state, params.inner)
 
     def __getattr__(self, name: str) -> Any:
-        # Everything else (renderer, world, river, camera_pose, follower helpers, ...) is the
-        # inner env's. Only called for names not found on the wrapper itself.
+        # everything else (renderer, world, river, ...) is the inner env's
         if name in ("inner", "_params", "config", "encoder"):  # not set yet (copy / unpickle)
             raise AttributeError(name)
         return getattr(self.inner, name)
@@ -158,13 +132,8 @@ def make_latent(
     make_inner, encoder_path: str | Path | None, **kwargs: Any
 ) -> tuple[LatentObsEnv, LatentEnvParams]:
     """`make_inner(obs_mode="rgb", img_height=S, img_width=S, **kwargs)` wrapped in a
-    `LatentObsEnv` with the encoder saved at `encoder_path` (S is its image size); None: the
-    shipped `RIVER_V0_ENCODER`, for River-v0's default river only (module docstring).
-
-    Raises:
-        ValueError: no `encoder_path` for another river, nothing at it, or image sides other
-            than the encoder's.
-    """
+    `LatentObsEnv` with the encoder at `encoder_path` (S its image size; None: the shipped
+    `RIVER_V0_ENCODER`, for River-v0's default river only)."""
     if encoder_path is None:
         if kwargs.get("river", "default") != "default" or kwargs.get("river_path") is not None:
             raise ValueError(

@@ -1,12 +1,8 @@
 """Train the VAE on frames from random resets and save its encoder.
 
-    python -m synjax.vision.train_vae --env River-v0 --out synjax/vision/encoders/river-v0-64 \\
-        [--preset default|paper] [--n-frames 2000] [--epochs N] [--seed S]
+    python -m synjax.vision.train_vae --env River-v0 --out synjax/vision/encoders/river-v0-64
 
-Collects `--n-frames` camera images from random resets of the env (the paper's recipe: one
-vmapped `reset` over n keys), trains the VAE, prints the losses per epoch, and writes to
-`--out`: the encoder (`encoder/`, orbax) and `vae_config.json` (`load_encoder` reads both),
-`reconstructions.png` (originals over their reconstructions), `loss.png` and `metrics.json`.
+Specification/details: docs/vision.md#vision-the-vae-encoder-and-the-latent-observation-mode
 """
 
 from __future__ import annotations
@@ -24,10 +20,8 @@ from synjax.vision.vae import PRESETS, VAEConfig, reconstruct, save_encoder, tra
 
 
 def collect_frames(key: jax.Array, env, env_params, n: int = 2000, chunk: int = 500) -> jax.Array:
-    """uint8 `(n, H, W, 3)`: the rgb observations of `n` random resets (vmapped, jitted).
-
-    `env_params` must be an rgb mode's. The resets run in jitted chunks of `chunk` keys (the
-    same frames as one vmapped call over all n keys, with less memory at once)."""
+    """uint8 `(n, H, W, 3)`: the rgb observations of `n` random resets, in jitted, vmapped
+    chunks of `chunk` keys (the frames of one call over all n keys, in less memory)."""
     if getattr(env_params, "obs_mode", "rgb") != "rgb":
         raise ValueError(f"collect_frames needs rgb observations, got {env_params.obs_mode!r}")
     keys = jax.random.split(key, n)

@@ -1,25 +1,8 @@
-"""A convolutional VAE over camera frames, whose frozen encoder gives the `latent` observations.
+"""A convolutional VAE over camera frames (`Encoder`, `Decoder`, `vae_loss`, `train_vae`, the
+`PRESETS`) and its encoder's checkpoints; the frozen encoder gives the `latent` observations.
+Frames enter as uint8 (H, W, 3) or float in [0, 1].
 
-* `Encoder`: stride-2 3x3 convolutions (ReLU, `SAME` padding) over `config.channels`, flatten,
-  then two dense heads: the Gaussian latent's mean and log-variance, each `(..., latent_dim)`.
-* `Decoder`: the mirror: a dense layer to the encoder's last feature map, then per encoder conv
-  a 2x nearest upsampling and a 3x3 convolution, back through the channels in reverse, the last
-  to 3 channels with a sigmoid, so images are float in [0, 1]. (Upsample + conv rather than
-  stride-2 transposed convs: on XLA's CPU backend the transposed convs' gradients are slower
-  for the same shapes; docs/vision.md has the figure.)
-* Loss (`vae_loss`): reconstruction MSE (the mean over pixels and channels) + beta * KL (the
-  KL divergence to N(0, I), summed over latent dims), both averaged over the batch.
-
-Presets (`PRESETS`): `paper` is the reference's (128 x 128 input, six convs from 32 to 1024
-channels, a 1024-d latent, beta 0.00025, Adam 1e-3, minibatch 128, 100 epochs); `default` is a
-CPU-sized one (64 x 64 input, four convs 16 .. 128, a 128-d latent, minibatch 32 for 4x the
-updates per epoch at about the same cost, 20 epochs) sized to train on a CPU (its time:
-docs/vision.md). Frames enter as uint8 (H, W, 3) or float in [0, 1]; `to_float` maps uint8 to
-[0, 1].
-
-Checkpoints: `save_encoder(path, params, config)` writes the encoder's parameters with orbax to
-`path/encoder` and the config to `path/vae_config.json`; `load_encoder(path)` restores them
-(with an abstract target built from the config, so the pytree types are the same, bit-exact).
+Specification/details: docs/vision.md#vision-the-vae-encoder-and-the-latent-observation-mode
 """
 
 from __future__ import annotations
@@ -43,17 +26,9 @@ ENCODER_DIR = "encoder"
 
 @dataclasses.dataclass(frozen=True)
 class VAEConfig:
-    """Sizes and training settings of a VAE.
-
-    Attributes:
-        image_size: side of the square input (a multiple of 2 ** len(channels)).
-        channels: output channels of the encoder's stride-2 convolutions, in order.
-        latent_dim: size of the Gaussian latent.
-        beta: weight of the KL term.
-        lr: Adam learning rate.
-        batch_size: minibatch size.
-        epochs: passes over the frames.
-    """
+    """Sizes and training settings of a VAE: `image_size` the square input's side (a multiple
+    of 2 ** len(channels)), `channels` those of the encoder's stride-2 convs, `beta` the KL
+    term's weight, `lr` Adam's, `epochs` passes over the frames."""
 
     image_size: int = 64
     channels: tuple[int, ...] = (16, 32, 64, 128)
@@ -129,7 +104,8 @@ class Encoder(nn.Module):
 
 
 class Decoder(nn.Module):
-    """Latents `(..., latent_dim)` -> images `(..., S, S, 3)` in [0, 1]."""
+    """Latents `(..., latent_dim)` -> images `(..., S, S, 3)` in [0, 1], by upsample + conv
+    (on XLA's CPU, stride-2 transposed convs' gradients are slower)."""
 
     channels: tuple[int, ...]
     image_size: int
@@ -191,10 +167,8 @@ def encoder_params(vae_params: dict) -> dict:
 
 
 def encode_mean(params: dict, frames: jax.Array, config: VAEConfig | None = None) -> jax.Array:
-    """Latent means `(..., latent_dim)` of frames (uint8 or float in [0, 1]); no sampling.
-
-    `params`: the VAE's variables or the encoder's own (`encoder_params`). The encoder's sizes
-    are read off the parameters when `config` is None."""
+    """Latent means `(..., latent_dim)` of frames (uint8 or float in [0, 1]), no sampling;
+    `params` the VAE's variables or the encoder's, whose sizes give the module without `config`."""
     enc = encoder_params(params)
     module = make_encoder(config) if config is not None else _encoder_from_params(enc)
     mean, _ = module.apply(enc, frames)
@@ -244,13 +218,9 @@ def make_train_step(config: VAEConfig) -> Callable:
 
 
 def make_epoch(config: VAEConfig, n_frames: int) -> Callable:
-    """An epoch: `(params, opt_state, frames, key) -> (params, opt_state, mean metrics)`.
-
-    Shuffles the frames and runs `n_frames // batch_size` minibatches, each one jitted Adam step
-    (the remainder of the permutation is dropped; a different remainder each epoch; with fewer
-    frames than a minibatch, one minibatch of all frames). The minibatches are a Python loop of
-    jitted steps, not a `lax.scan`: on XLA's CPU backend the convolutions inside a scan body run
-    far slower than the same step jitted alone (docs/vision.md)."""
+    """An epoch: `(params, opt_state, frames, key) -> (params, opt_state, mean metrics)` over
+    `n_frames // batch_size` shuffled minibatches, a Python loop of jitted steps (on XLA's CPU a
+    `lax.scan` body's convolutions run far slower)."""
     bs = min(config.batch_size, n_frames)
     n_batches = n_frames // bs
     step = jax.jit(make_train_step(config))
@@ -280,12 +250,9 @@ def train_vae(
     config: VAEConfig,
     on_epoch: Callable[[int, dict[str, float]], None] | None = None,
 ) -> tuple[dict, dict[str, np.ndarray]]:
-    """Train a VAE on frames `(n, S, S, 3)` (uint8 or float in [0, 1]).
-
-    Returns `(vae_params, metrics)`: metrics maps "loss", "mse", "kl" (epoch means of the
-    minibatch values) and "seconds" (wall time of each epoch, the first includes compiling) to
-    arrays of length `config.epochs`. `on_epoch(epoch, metrics)` is called after each epoch.
-    """
+    """Train a VAE on frames `(n, S, S, 3)` (uint8 or float in [0, 1]): `(vae_params, metrics)`,
+    metrics "loss", "mse", "kl" (epoch means) and "seconds" (the first with the compile), each
+    `(config.epochs,)`; `on_epoch(epoch, metrics)` is called after each epoch."""
     frames = jnp.asarray(frames)
     if frames.shape[1:] != (config.image_size, config.image_size, 3):
         raise ValueError(
@@ -319,10 +286,8 @@ def abstract_encoder_params(config: VAEConfig) -> Any:
 
 
 def save_encoder(path: str | Path, params: dict, config: VAEConfig) -> Path:
-    """Write the encoder's variables (orbax, `path/encoder`) and `path/vae_config.json`.
-
-    `params`: the VAE's variables (the encoder part is taken) or the encoder's own. An existing
-    checkpoint at the path is replaced. Returns the directory."""
+    """Write the encoder's variables (orbax, `path/encoder`; from the VAE's or its own) and
+    `path/vae_config.json`, replacing a checkpoint there; returns the directory."""
     import orbax.checkpoint as ocp
 
     path = Path(path).resolve()
@@ -348,9 +313,8 @@ def load_config(path: str | Path) -> VAEConfig:
 
 
 def load_encoder(path: str | Path) -> tuple[dict, VAEConfig]:
-    """`(encoder_variables, config)` from a directory written by `save_encoder`. Weights that
-    are missing, or whose shapes are not those `vae_config.json` gives, are a ValueError naming
-    the directory, checked from the checkpoint's metadata before anything is read."""
+    """`(encoder_variables, config)` from a directory written by `save_encoder`; missing weights
+    or shapes other than the config's are a ValueError, checked before anything is read."""
     import orbax.checkpoint as ocp
 
     path = Path(path).resolve()
