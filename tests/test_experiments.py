@@ -89,7 +89,7 @@ def test_pieces_of_an_experiment_merge_into_one(tmp_path, capsys):
     """Two one-seed pieces (`--seed-offset 0` and `1`) joined with `--merge`: the seeds side by
     side, the best weights those of the piece whose evaluation peaked, the wall times summed;
     pieces of other configurations or with a gap between their seeds are refused."""
-    common = "--seeds 1 --steps 10240 --no-argmax".split()
+    common = "--seeds 1 --steps 10240 --no-argmax --methods ppo_dynamic_bc".split()
     common += ["--compile-cache", str(tmp_path / "xla")]
     pieces = [tmp_path / f"seeds{k}" for k in (0, 1)]
     for k, piece in enumerate(pieces):
@@ -107,8 +107,10 @@ def test_pieces_of_an_experiment_merge_into_one(tmp_path, capsys):
         evals = [p["final_eval"][label]["best_eval_during_training"] for p in parts]
         k = int(np.argmax(evals))
         assert f["seed"] == k and f["greedy"] == parts[k]["final_eval"][label]["greedy"], label
-    ppo = [read_metrics_csv(p / "ppo" / "metrics.csv")["mean_return"][0, -1] for p in pieces]
-    assert saved["rows"]["ppo"]["return_final"][0] == pytest.approx(np.mean(ppo))
+    final = [
+        read_metrics_csv(p / "ppo_dynamic_bc" / "metrics.csv")["mean_return"][0, -1] for p in pieces
+    ]
+    assert saved["rows"]["ppo_dynamic_bc"]["return_final"][0] == pytest.approx(np.mean(final))
     md = (out / "results.md").read_text()
     assert "2 seeds" in md and "Trained in 2 pieces" in md and (out / "curves.png").exists()
     capsys.readouterr()
@@ -118,7 +120,7 @@ def test_pieces_of_an_experiment_merge_into_one(tmp_path, capsys):
     other = tmp_path / "other"  # seed 1 of another learning rate
     shutil.copytree(pieces[1], other)
     sweep = json.loads((other / "sweep.json").read_text())
-    sweep["configs"]["ppo"]["lr"] *= 2
+    sweep["configs"]["ppo_dynamic_bc"]["lr"] *= 2
     (other / "sweep.json").write_text(json.dumps(sweep))
     m3 = ["--merge", str(pieces[0]), str(other), "--out", str(tmp_path / "m3")]
     assert cliff_circular.main(m3) == 2

@@ -219,21 +219,26 @@ def test_cnn_expert_head_keeps_its_gradient_when_its_units_are_driven_alike():
     act = jax.random.randint(jax.random.PRNGKey(1), (64, 4), 0, 3)
     unit_sign = jnp.where(jnp.arange(32) % 2 == 0, 1.0, -1.0)
 
-    def torso_gradient(net, logits_of, drive):
-        params = net.init(jax.random.PRNGKey(2), img)
-        head = params["params"]["policy"]["MLP_0"]["Dense_0"]
-        head["kernel"] = head["kernel"] + drive * unit_sign  # (256, 32): each unit's weights alike
+    def torso_gradients(net, logits_of):
+        """The torso's gradient norm with the head undriven and driven (one compile)."""
 
-        def nll(p):
-            return -spec.distribution(logits_of(p)).log_prob(act).mean()
+        def norm(drive):
+            params = net.init(jax.random.PRNGKey(2), img)
+            head = params["params"]["policy"]["MLP_0"]["Dense_0"]
+            head["kernel"] = head["kernel"] + drive * unit_sign  # (256, 32): units' weights alike
 
-        grads = jax.grad(nll)(params)["params"]["policy"]["CNNTorso_0"]
-        return float(jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree.leaves(grads))))
+            def nll(p):
+                return -spec.distribution(logits_of(p)).log_prob(act).mean()
+
+            grads = jax.grad(nll)(params)["params"]["policy"]["CNNTorso_0"]
+            return jnp.sqrt(sum(jnp.sum(g**2) for g in jax.tree.leaves(grads)))
+
+        return np.asarray(jax.jit(jax.vmap(norm))(jnp.array([0.0, 0.5])))
 
     expert, agent = PolicyNet(spec, (32, 32), "cnn"), ActorCritic(spec, (32, 32), "cnn")
-    free, driven = (torso_gradient(expert, lambda p: expert.apply(p, img), d) for d in (0, 0.5))
+    free, driven = torso_gradients(expert, lambda p: expert.apply(p, img))
     assert driven > 1e-3 * free, (free, driven)  # attenuated as 1 / drive, not lost
-    free, driven = (torso_gradient(agent, lambda p: agent.apply(p, img)[0], d) for d in (0, 0.5))
+    free, driven = torso_gradients(agent, lambda p: agent.apply(p, img)[0])
     assert driven < 1e-6 * free, (free, driven)
     params = jax.eval_shape(expert.init, jax.random.PRNGKey(0), img)["params"]["policy"]
     assert set(params["MLP_0"]) == {"Dense_0", "LayerNorm_0", "Dense_1", "LayerNorm_1", "Dense_2"}
