@@ -1421,15 +1421,20 @@ def segment_clearance(
     oa: np.ndarray,
     ob: np.ndarray,
     cutoff: float,
-    tile: float = 16.0,
+    tile: float = 3.0,
 ) -> np.ndarray:
     """For each point of `xz` (P, 2): the least over segments `a[k]-b[k]` (S, 2) of the
     distance to the segment minus an offset interpolated along it (`oa[k]` at `a`, `ob[k]` at
     `b`, both >= 0), exact where it is below `cutoff`, `inf` (or a value >= cutoff) elsewhere.
 
     The points are bucketed into square tiles of `tile` m, and each segment into the tiles its
-    bounding box, grown by `cutoff` and its larger offset, covers; a tile then looks only at its
-    segments, so the cost grows with the points plus the segments, not with their product.
+    bounding box, grown by `cutoff` and its larger offset, covers. Within a tile of half
+    diagonal `r` a segment's value moves by at most `L r` from its value at the tile's centre
+    (`L = 1 + |ob - oa| / length`, the value's Lipschitz bound), so a tile keeps only the
+    segments whose value at its centre minus `L r` is at most the least centre value plus
+    `L r` (and below `cutoff`): every point's least value comes from a kept segment, computed
+    by the same arithmetic as over all segments, so the answer is the same, at a cost that
+    grows with the points times the few segments near each, not with their product.
     """
     xz = np.asarray(xz, dtype=np.float64).reshape(-1, 2)
     out = np.full(len(xz), np.inf)
@@ -1437,6 +1442,7 @@ def segment_clearance(
         return out
     ab = b - a
     ll = np.maximum((ab**2).sum(1), 1e-12)
+    lip = 1.0 + np.abs(ob - oa) / np.sqrt(ll)
     reach = np.maximum(oa, ob) + cutoff + 1e-6
     mn = xz.min(axis=0)
     cell = np.floor((xz - mn) / tile).astype(np.int64)
@@ -1445,7 +1451,7 @@ def segment_clearance(
     order = np.argsort(key, kind="stable")
     sk = key[order]
     starts = np.flatnonzero(np.concatenate([[True], sk[1:] != sk[:-1]]))
-    ends = np.concatenate([starts[1:], [len(sk)]])
+    counts = np.diff(np.concatenate([starts, [len(sk)]]))
     tile_keys = sk[starts]
     # (segment, tile) pairs: the tiles each segment's grown box covers that hold points.
     lo = np.floor((np.minimum(a, b) - reach[:, None] - mn) / tile).astype(np.int64)
@@ -1456,28 +1462,51 @@ def segment_clearance(
     seg = np.repeat(np.arange(len(a)), count)
     local = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count)
     rows = np.repeat(span[:, 1], count)
-    pair_key = (
-        (np.repeat(lo[:, 0], count) + local // rows) * (top[1] + 1)
-        + np.repeat(lo[:, 1], count)
-        + local % rows
-    )
+    cx = np.repeat(lo[:, 0], count) + local // rows
+    cz = np.repeat(lo[:, 1], count) + local % rows
+    pair_key = cx * (top[1] + 1) + cz
     pos = np.minimum(np.searchsorted(tile_keys, pair_key), len(tile_keys) - 1)
     hit = tile_keys[pos] == pair_key
-    seg, pos = seg[hit], pos[hit]
+    seg, pos, cx, cz = seg[hit], pos[hit], cx[hit], cz[hit]
+    if len(seg) == 0:
+        return out
     by_tile = np.argsort(pos, kind="stable")
-    seg, pos = seg[by_tile], pos[by_tile]
-    firsts = np.flatnonzero(np.concatenate([[True], pos[1:] != pos[:-1]])) if len(pos) else []
-    lasts = np.concatenate([firsts[1:], [len(pos)]]) if len(pos) else []
-    for f, e in zip(firsts, lasts, strict=True):
-        g = pos[f]
-        s = seg[f:e]
-        idx = order[starts[g] : ends[g]]
-        p = xz[idx, None, :]
-        sa, sab, sll = a[s], ab[s], ll[s]
-        tt = np.clip(((p - sa) * sab).sum(-1) / sll, 0.0, 1.0)
-        dd = np.linalg.norm(p - (sa + tt[..., None] * sab), axis=-1)
-        out[idx] = (dd - (oa[s] + tt * (ob[s] - oa[s]))).min(axis=1)
+    seg, pos, cx, cz = seg[by_tile], pos[by_tile], cx[by_tile], cz[by_tile]
+    # Each pair's value at its tile's centre, and the bounds it gives over the tile.
+    g = _clearance_values(
+        mn[0] + (cx + 0.5) * tile, mn[1] + (cz + 0.5) * tile, seg, a, ab, ll, oa, ob
+    )
+    slack = lip[seg] * (tile * np.sqrt(0.5)) + 1e-3
+    firsts = np.flatnonzero(np.concatenate([[True], pos[1:] != pos[:-1]]))
+    upper = np.full(len(tile_keys), np.inf)
+    upper[pos[firsts]] = np.minimum.reduceat(g + slack, firsts)
+    keep = (g - slack <= upper[pos]) & (g - slack < cutoff)
+    seg, pos = seg[keep], pos[keep]
+    k_tile = np.bincount(pos, minlength=len(tile_keys))  # kept segments per tile
+    k_first = np.cumsum(k_tile) - k_tile
+    # (point, kept segment) pairs, point-major: each point's values are contiguous.
+    k_point = np.repeat(k_tile, counts)  # per point, in `order`
+    has = k_point > 0
+    pts = np.repeat(order, k_point)
+    first = np.cumsum(k_point) - k_point
+    j = np.arange(len(pts)) - np.repeat(first, k_point)
+    s = seg[np.repeat(np.repeat(k_first, counts), k_point) + j]
+    vals = _clearance_values(xz[pts, 0], xz[pts, 1], s, a, ab, ll, oa, ob)
+    if has.any():
+        out[order[has]] = np.minimum.reduceat(vals, first[has])
     return out
+
+
+def _clearance_values(px, pz, s, a, ab, ll, oa, ob):
+    """Distance from points (px, pz) to segments `s` minus the offset interpolated along them,
+    one value per (point, segment) pair (the arithmetic of a sum over (x, z) and of the norm,
+    written per component)."""
+    ax, az, abx, abz = a[s, 0], a[s, 1], ab[s, 0], ab[s, 1]
+    tt = np.clip(((px - ax) * abx + (pz - az) * abz) / ll[s], 0.0, 1.0)
+    dx = px - (ax + tt * abx)
+    dz = pz - (az + tt * abz)
+    o0 = oa[s]
+    return np.sqrt(dx * dx + dz * dz) - (o0 + tt * (ob[s] - o0))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -16,7 +16,7 @@ intersects analytically; the world carries their colours.
 A raster has at most `MAX_WORLD_CELLS` = 2**23 (8.4M) cells: `check_world_size` raises a
 `geometry.RiverFileError` naming the river's file and the resolution before anything is built.
 The build time grows linearly with the cells (docs/environments.md): distances to the river
-are computed only for the segments near each 16 m tile (`geometry.segment_clearance`), and the
+are computed only for the few segments near each 3 m tile (`geometry.segment_clearance`), and the
 polygon test only against the edges of each point's 2 m band.
 """
 
