@@ -1,42 +1,8 @@
-"""Running a training job: lanes vmapped and sharded, chunks, progress, metrics, checkpoints.
+"""Running a training job: lanes vmapped and sharded over devices, chunks, checkpoints, resuming.
 
-`run(config)` trains `config.n_seeds` seeds as one program (`jit(vmap(trainer.run))`);
-`run_sweep({name: config, ...})` trains several configurations, each `n_seeds` seeds, as the
-lanes of one program: they may differ in the traced fields, the lane fields (`method`,
-`action_target`, `w3_switch`) and `n_seeds`, and share everything else (`SWEEP_FIELDS`), so a
-whole methods x seeds experiment compiles once. The lane axis is sharded over the visible
-devices; when the lane count is not a multiple of the device count, copies of lane 0 pad it
-and their results are dropped (each lane's results do not depend on the lanes beside it). The
-scan runs in chunks of `chunk_updates` updates (the same compiled program each chunk); between
-chunks:
-
-* a progress bar (env steps per lane, steps/s over all lanes, latest mean return),
-* each configuration's `metrics.csv` gets one row per update per seed,
-* the full training carry is checkpointed with orbax (written to a temporary directory and
-  renamed into place, so a kill mid-write leaves the previous checkpoint intact).
-
-`run(resume=RUN_DIR)` / `run_sweep(resume=RUN_DIR)` continue a stopped run from its latest
-checkpoint; rows of `metrics.csv` beyond that checkpoint are dropped first, so the files and
-the final carry equal those of an uninterrupted run bit for bit.
-
-With several processes (`jax.distributed`), the lane axis is sharded over every process's
-devices, each process runs its slice, and process 0 alone writes the run directory: metrics
-and the checkpointed carry are gathered to it. Resuming runs in one process.
-
-The modules, each with one purpose (each imports only those above it in this list):
-
-* `results`: what a run and a sweep return (`RunResult`, `SweepResult`);
-* `devices`: process setup before anything compiles (compilation cache, CPU device split);
-* `lanes`: the lane axis: layout, keys and hyperparameters, sharding, padding, gathering;
-* `run_dir`: the run directory's files (what they hold is in its docstring), and which fields
-  a resumed run may change;
-* `checkpoints`: the carry's orbax checkpoints, restored across device counts;
-* `safety`: the memory check before compiling, and seeds gone non-finite;
-* `progress`: the progress bar;
-* `report`: the lines a person reads at the end of a run;
-* `loop`: `run`, `run_sweep` and the chunked loop behind them.
-
-This package re-exports every public name of those modules.
+`run(config)` trains one configuration's seeds, `run_sweep({name: config})` several as lanes of
+one program. What a run writes and how it resumes: docs/configuration.md; the modules and their
+order: docs/architecture.md. This package re-exports their public names.
 """
 
 from synjax.runner.checkpoints import load_checkpoint, load_sweep_checkpoint

@@ -1,10 +1,6 @@
 """Checkpoints of the training carry: orbax, keyed by updates done, restored across device counts.
 
-A checkpoint is written in the background while training goes on, to a temporary directory
-renamed into place, so a kill mid-write leaves the previous one intact; a resumed run restores
-the newest one that does restore (`_restore_newest`). The carry is saved with its padded lane
-axis; one written for another device count is cut to the real lanes and padded anew
-(`_restore`). `load_checkpoint` reads a run's carry without training.
+How checkpoints are written, recorded and resumed: docs/configuration.md (resuming).
 """
 
 from __future__ import annotations
@@ -30,13 +26,11 @@ from synjax.runner.run_dir import (
     sweep_configs,
 )
 
-# What orbax writes in a step's folder (a folder with anything else is not a checkpoint of ours,
-# and is never restored or deleted as one).
+# What orbax writes in a step's folder; a folder with anything else is never restored or deleted.
 _ORBAX_STEP_FILES = frozenset(
     {"_CHECKPOINT_METADATA", "commit_success.txt", "default", "metrics", "descriptor", "_sharding"}
 )
-# Fields a checkpoint's record of its settings and a resumed run's config.json may differ in:
-# what a resume may change, and where the run and its processes live.
+# Fields a resumed run's config.json may change against its checkpoints' record.
 _UNRECORDED = (
     *RESUME_CHANGEABLE,
     "run_dir",
@@ -48,8 +42,7 @@ _UNRECORDED = (
 
 
 def check_checkpoint_folder(directory: Path) -> None:
-    """Refuse a checkpoints folder holding a step folder that orbax did not write (a run
-    directory placed there, say): orbax would restore it as a checkpoint, and drop it."""
+    """Refuse a step folder orbax did not write: orbax would restore it, and delete it."""
     if not directory.is_dir():
         return
     for entry in sorted(directory.iterdir()):
@@ -65,23 +58,19 @@ def check_checkpoint_folder(directory: Path) -> None:
 
 
 class _Checkpointer:
-    """Orbax CheckpointManager of the training carry, keyed by updates done.
-
-    In a multi-process run only process 0 makes one, and it saves the carry gathered to host
-    numpy (`_gather`): orbax is told that process 0 is its only process (`active_processes`),
-    so it waits on no barrier the other processes never reach, and the checkpoint is whole in
-    process 0's run directory (no filesystem shared between hosts is needed).
-    """
+    """Orbax CheckpointManager of the training carry, keyed by updates done. With several
+    processes only process 0 makes one, as orbax's only process, so it waits on no barrier
+    the others never reach."""
 
     def __init__(self, directory: Path, settings: dict[str, Any] | None = None):
         import orbax.checkpoint as ocp
 
         check_checkpoint_folder(directory)
         self.directory = directory
-        self.confirmed: int | None = None  # the newest checkpoint known to be written whole
-        self.pending: int | None = None  # the one being written in the background
+        self.confirmed: int | None = None  # the newest known to be written whole
+        self.pending: int | None = None
         self._ocp = ocp
-        self.settings = settings  # recorded with every checkpoint (`settings_record`)
+        self.settings = settings
         multi = ocp.options.MultiprocessingOptions(
             primary_host=0, active_processes={0} if jax.process_count() > 1 else None
         )
@@ -100,9 +89,8 @@ class _Checkpointer:
         return set(self.manager.all_steps())
 
     def save(self, step: int, carry: Any) -> None:
-        """Start writing `carry` as checkpoint `step`; the files are written in the background
-        while training goes on (the previous save is waited for first: `wait`). The carry is
-        copied to host memory here, so the next chunk may reuse (donate) its device buffers."""
+        """Start writing `carry` as checkpoint `step` in the background, after the previous one.
+        It is copied to the host first, so the next chunk may donate its device buffers."""
         self.wait()
         host = jax.tree.map(np.asarray, jax.device_get(carry))
         self.pending = step
@@ -125,8 +113,7 @@ class _Checkpointer:
             self.confirmed = step
 
     def recorded_settings(self, step: int) -> dict[str, Any] | None:
-        """The settings checkpoint `step` was trained with (None: it records none). Raises
-        when its metadata does not read (such a checkpoint does not restore either)."""
+        """The settings checkpoint `step` was trained with (None: it records none)."""
         custom = self.manager.metadata(step).custom_metadata or {}
         return custom.get("configs")
 
@@ -134,8 +121,7 @@ class _Checkpointer:
         return self.manager.restore(step, args=self._ocp.args.StandardRestore(abstract))
 
     def lanes(self, step: int | None = None) -> int | None:
-        """The lane count (leading axis) of checkpoint `step` (default: the latest); None
-        without one."""
+        """The lane count of checkpoint `step` (default: the latest); None without one."""
         step = self.latest() if step is None else step
         if step is None:
             return None
@@ -146,8 +132,7 @@ class _Checkpointer:
         self.manager.delete(step)
 
     def close(self) -> None:
-        """Wait for the last checkpoint and close; a failure is not raised here (the loop
-        reports it through `wait`, which it calls when a run ends)."""
+        """Wait for the last checkpoint and close; a failed write is raised by `wait`, not here."""
         try:
             self.wait()
         except CheckpointNotWritten:
@@ -158,8 +143,7 @@ class _Checkpointer:
             pass
 
     def remove_unfinished(self, step: int) -> None:
-        """Remove what orbax left of the checkpoint `step` it failed to write (its temporary
-        folder, `<step>.orbax-checkpoint-tmp...`), which it would remove when next opened."""
+        """Remove orbax's temporary folder of the checkpoint `step` it failed to write."""
         for tmp in self.directory.glob(f"{step}.orbax-checkpoint-tmp*"):
             shutil.rmtree(tmp, ignore_errors=True)
 
@@ -173,9 +157,8 @@ class CheckpointNotWritten(Exception):
 
 
 def _abstract(init_fn, keys: jax.Array, hp: Hyperparams, sharding: NamedSharding | None) -> Any:
-    """The carry's shapes, dtypes and placement for an orbax restore. The placement is always
-    given (one device when `sharding` is None), so a checkpoint written with another device
-    count restores here too."""
+    """The carry's shapes, dtypes and placement for an orbax restore; the placement is always
+    given, so a checkpoint of another device count restores too."""
     abstract = jax.eval_shape(init_fn, keys, hp)
     sharding = sharding or SingleDeviceSharding(jax.devices()[0])
     return jax.tree.map(
@@ -189,9 +172,8 @@ def settings_record(configs: dict[str, TrainConfig]) -> dict[str, Any]:
 
 
 def check_recorded_settings(ckpt: _Checkpointer, configs: dict[str, TrainConfig], run_dir: Path):
-    """A resumed run's settings (its config.json, or sweep.json) against those its checkpoints
-    were trained with: a difference outside `_UNRECORDED` (a hand-edited file) is an error
-    naming the field and both values; checkpoints that record none are a warning."""
+    """Refuse a resumed run whose config.json (or sweep.json) differs from its checkpoints'
+    record outside `_UNRECORDED`; warn for checkpoints that record none."""
     where = run_dir / (CONFIG_NAME if list(configs) == [""] else SWEEP_NAME)
     unrecorded = []
     for step in sorted(ckpt.steps()):
@@ -229,9 +211,8 @@ def check_recorded_settings(ckpt: _Checkpointer, configs: dict[str, TrainConfig]
 
 
 def _restore_newest(ckpt, run_dir: Path, *, init_fn, keys, hp, sharding, lanes: _Lanes):
-    """`(updates, carry)` of the newest checkpoint that restores. One that does not (its files
-    truncated or deleted) is reported in one line on stderr and deleted, and the one before it
-    is tried; when none restores, a ValueError says so."""
+    """`(updates, carry)` of the newest checkpoint that restores; those that do not are
+    reported and deleted."""
     failed: list[tuple[int, str]] = []
     for step in sorted(ckpt.steps(), reverse=True):
         try:
@@ -256,7 +237,7 @@ def _restore_newest(ckpt, run_dir: Path, *, init_fn, keys, hp, sharding, lanes: 
                 flush=True,
             )
             continue
-        for bad, _ in failed:  # deleted, so that the run can write those steps again
+        for bad, _ in failed:  # so that the run can write those steps again
             ckpt.delete(bad)
         return step, carry
     tried = "; ".join(f"after {step} updates: {reason}" for step, reason in failed)
@@ -264,8 +245,8 @@ def _restore_newest(ckpt, run_dir: Path, *, init_fn, keys, hp, sharding, lanes: 
 
 
 def _restore(ckpt, step: int, *, init_fn, keys, hp, sharding, lanes: _Lanes, stored: int | None):
-    """The checkpointed carry on this program's lanes. A checkpoint padded for another device
-    count (`stored` lanes) is restored on one device, cut to the real lanes and padded anew."""
+    """The checkpointed carry on this program's lanes; one of `stored` lanes (another device
+    count) is restored on one device, cut to the real lanes and padded anew."""
     if stored is None or stored == lanes.n_padded:
         return ckpt.restore(step, _abstract(init_fn, keys, hp, sharding))
     old = _Lanes(lanes.names, lanes.configs, lanes.starts, lanes.n_real, stored)
@@ -277,8 +258,8 @@ def _restore(ckpt, step: int, *, init_fn, keys, hp, sharding, lanes: _Lanes, sto
 def load_checkpoint(
     run_dir: str | os.PathLike, updates: int | None = None
 ) -> tuple[TrainConfig, TrainCarry, int]:
-    """A run directory's config and its training carry (leading seed axis) at the checkpoint
-    after `updates` updates (default: the latest), without training or writing anything."""
+    """A run directory's config and carry (leading seed axis) after `updates` updates
+    (default: the latest), writing nothing."""
     run_dir = Path(run_dir)
     if not (run_dir / CONFIG_NAME).is_file():
         raise ValueError(f"{run_dir}: no {CONFIG_NAME} (not a run directory)")
@@ -290,8 +271,7 @@ def load_checkpoint(
 def load_sweep_checkpoint(
     run_dir: str | os.PathLike, updates: int | None = None
 ) -> tuple[dict[str, TrainConfig], TrainCarry, int]:
-    """`load_checkpoint` of a sweep directory (`sweep.json`): its configurations by name and
-    the carry of all their lanes, in their order (each configuration's seeds in a row)."""
+    """`load_checkpoint` of a sweep directory: its configurations and all their lanes' carry."""
     run_dir = Path(run_dir)
     if not (run_dir / SWEEP_NAME).is_file():
         raise ValueError(f"{run_dir}: no {SWEEP_NAME} (not a sweep directory)")

@@ -1,8 +1,7 @@
 """Process setup before anything compiles: the persistent compilation cache and the CPU split.
 
-Both are settings of the JAX process, not of a run: they must be chosen before the backend
-starts (the CPU device count) or before the first compile (the cache), which is why the entry
-points call them first and why importing the runner starts no JAX backend.
+Settings of the JAX process, not of a run, so importing the runner starts no backend; see
+docs/configuration.md (devices).
 """
 
 from __future__ import annotations
@@ -17,13 +16,8 @@ from jax._src import xla_bridge
 
 
 def use_compilation_cache(path: str | os.PathLike | None) -> None:
-    """Keep compiled programs on disk in `path` (JAX's persistent compilation cache), so that a
-    later process running the same program with the same shapes, devices and jax version loads
-    it instead of compiling it again; the results are those of a fresh compile (the same
-    executable). `None` or an empty path leaves JAX's setting alone, as does a cache directory
-    the caller already chose (`JAX_COMPILATION_CACHE_DIR`). Call before anything compiles. The
-    cache is trusted code: keep it in a directory only you can write.
-    """
+    """Keep compiled programs in `path` (JAX's persistent cache; trusted code: keep it where only
+    you can write). None, "" or a set `JAX_COMPILATION_CACHE_DIR` change nothing."""
     if not path or os.environ.get("JAX_COMPILATION_CACHE_DIR"):
         return
     Path(path).mkdir(parents=True, exist_ok=True)
@@ -37,10 +31,8 @@ def default_compilation_cache() -> Path:
     return Path(base) / "synjax" / "xla"
 
 
-# XLA:CPU ends the process when one device reaches a collective 40 s after another (the
-# rendezvous' default "termination timeout"), which a run split over CPU devices reaches when
-# one device's lanes take longer (a longer evaluation, a camera run) or the machine is busy:
-# such a run waits instead, and warns after 10 minutes. The user's own values are kept.
+# XLA:CPU ends the process when one device reaches a collective 40 s after another, which lanes
+# of unequal work or a busy machine bring about: wait instead, and warn after 10 minutes.
 PATIENT_COLLECTIVES = {
     "xla_cpu_collective_call_warn_stuck_timeout_seconds": 600,
     "xla_cpu_collective_call_terminate_timeout_seconds": 86_400,
@@ -58,16 +50,9 @@ def make_collectives_patient() -> None:
 
 
 def configure_cpu_devices(n_lanes: int, requested: int = 0) -> int:
-    """Split the CPU into several XLA devices (one per core, at most one per lane) before JAX
-    starts its backend, so that the lanes (seeds) run on every core; a lane count that the
-    device count does not divide is padded (`padded_lanes`).
-
-    Does nothing when XLA_FLAGS already sets a device count. Once the backend has started the
-    count is fixed: a `requested` count it cannot give is an error, and an automatic split it
-    can no longer make is a warning. Returns the device count chosen (1 when nothing was done).
-    Before the backend starts, the devices' collectives are made patient
-    (`PATIENT_COLLECTIVES`), since lanes on different cores need not keep pace.
-    """
+    """Split the CPU into XLA devices (one per core, at most one per lane) before the backend
+    starts, unless XLA_FLAGS sets a count; returns the count chosen (1: nothing done). After
+    the start, a `requested` count it cannot give is an error, an automatic one a warning."""
     if not xla_bridge.backends_are_initialized():
         make_collectives_patient()
     if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):

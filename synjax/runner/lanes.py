@@ -1,13 +1,7 @@
 """The lane axis: every seed of every configuration is one lane of one program.
 
-Where each configuration's seeds sit on the axis (`_Lanes`), their keys and traced
-hyperparameters (`program_inputs`), the lanes that share an initial expert (`expert_sources`,
-`init_lanes`), the init program that takes the demonstrations as arguments (`init_program`), an
-order of the configurations that spreads the expert retraining over the
-devices (`balanced_order`), and the axis' placement: sharded evenly over the visible devices
-(`lane_sharding`), padded with copies of lane 0 to a multiple of the device count
-(`padded_lanes`; a lane's results do not depend on the lanes beside it, so the copies' are
-dropped), and gathered back to host numpy on every process (`_gather`).
+Its layout, keys and hyperparameters, shared initial experts, sharding, padding and gathering;
+the rules are in docs/configuration.md (sweeps of methods, devices).
 """
 
 from __future__ import annotations
@@ -30,7 +24,7 @@ from synjax.agents.lanes import LaneValues
 from synjax.agents.trainer import make_train
 
 # The most bytes of demonstrations an init program may hold as constants (`init_lanes` without
-# `demos`); `init_program` takes any size as arguments.
+# `demos`).
 CONSTANT_DEMO_BYTES = 64 * 2**20
 
 
@@ -42,8 +36,7 @@ def seed_keys(config: TrainConfig) -> jax.Array:
 
 
 def lane_sharding(n_lanes: int) -> NamedSharding | None:
-    """Shard the leading (lane) axis over all devices; None on a single device. `n_lanes` must
-    be a multiple of the device count (`padded_lanes`)."""
+    """Shard the leading (lane) axis over all devices; None on a single device."""
     devices = jax.devices()
     if len(devices) == 1:
         return None
@@ -56,10 +49,8 @@ def lane_sharding(n_lanes: int) -> NamedSharding | None:
 
 
 def lane_block_map(sharding: NamedSharding | None):
-    """The trainer's `lane_map` for lanes placed by `sharding`: `f` (a function of arrays with
-    a leading lane axis) runs on each device's block of lanes (`jax.shard_map`), so work that
-    mixes lanes (the evaluation's shared pool of env slots) stays on the device that holds
-    them; None (all lanes at once) on a single device."""
+    """The trainer's `lane_map`: `f` runs on each device's block of lanes (`shard_map`), so work
+    that mixes lanes (the evaluation's pool of env slots) stays on its device; None on one."""
     if sharding is None:
         return None
     spec = sharding.spec
@@ -69,8 +60,7 @@ def lane_block_map(sharding: NamedSharding | None):
 
 
 def padded_lanes(n_lanes: int, devices: int | None = None) -> int:
-    """The lane count rounded up to a multiple of the device count (default: the visible
-    devices')."""
+    """The lane count rounded up to a multiple of the device count (default: visible ones)."""
     d = jax.device_count() if devices is None else devices
     return math.ceil(n_lanes / d) * d
 
@@ -80,8 +70,8 @@ def _put(tree: Any, sharding: NamedSharding | None) -> Any:
 
 
 def _gather(tree: Any) -> Any:
-    """Every leaf's global value as host numpy, on every process (a collective: with several
-    processes each must call it, in the same order); on one process, `tree` itself."""
+    """Every leaf's global value as host numpy on every process (a collective: every process
+    calls it, in the same order)."""
     if jax.process_count() == 1:
         return tree
     return multihost_utils.process_allgather(tree, tiled=True)
@@ -126,12 +116,8 @@ def program_inputs(
     hparams: Hyperparams | None = None,
     n_padded: int | None = None,
 ):
-    """The trainer serving every configuration, the lane keys `(lanes, 2)` and hyperparameters
-    (leading lane axis; padded to a multiple of the device count), and the lane layout.
-
-    Seed i of a configuration has the key `fold_in(PRNGKey(config.seed), config.seed_offset + i)`, whatever lanes
-    sit beside it; `hparams` (with a leading seed axis) replaces a single configuration's.
-    """
+    """The trainer serving every configuration, the padded lane keys `(lanes, 2)` and
+    hyperparameters (leading lane axis), and the layout; `hparams` replaces a single config's."""
     lanes = _Lanes.of(configs, n_padded)
     base = lanes.configs[0]
     trainer = make_train(base, *base.make_env(), LaneValues.of(lanes.configs, lanes.n_padded))
@@ -147,9 +133,8 @@ def program_inputs(
 
 
 def expert_sources(keys: Any, hp: Hyperparams) -> tuple[int, ...]:
-    """For each lane, the first lane whose initial expert is the same: the same key and the
-    same BC hyperparameters (`Trainer.initial_expert` depends on nothing else). A sweep's
-    methods share their seeds' keys, so e.g. every expert method's seed i trains one expert."""
+    """For each lane, the first lane with the same key and BC hyperparameters, hence the same
+    initial expert (`Trainer.initial_expert` depends on nothing else)."""
     keys = np.asarray(jax.device_get(keys))
     lr, ent = (np.asarray(jax.device_get(x)) for x in (hp.bc_lr, hp.bc_ent_coef))
     first: dict[bytes, int] = {}
@@ -166,17 +151,12 @@ def init_lanes(
     sources: tuple[int, ...],
     demos: tuple[jax.Array, jax.Array] | None = None,
 ) -> Any:
-    """`vmap(trainer.init)(keys, hp)` with each distinct initial expert trained once: the
-    lanes `sources` names (`expert_sources`) train theirs, and every lane takes its source's.
-    The same carry to float rounding (the BC training's dots see another lane count). XLA
-    places the distinct experts' training itself: pinning it to the lane sharding changes
-    the rounding.
-
-    `demos`: the demonstrations (`trainer.expert.demonstrations()`) as arguments of the
-    program that calls this, which then holds no copy of them (`init_program`); None: the
-    trainer's own, constants of the program, refused above `CONSTANT_DEMO_BYTES`."""
+    """`vmap(trainer.init)(keys, hp)` with each distinct initial expert (`sources`) trained
+    once, to float rounding; XLA places that training (pinning it to the lanes changes the
+    rounding). `demos`: the demonstrations as program arguments; None: the trainer's own, as
+    constants, refused above `CONSTANT_DEMO_BYTES`."""
     if demos is not None:
-        trainer = copy.copy(trainer)  # the same trainer, its expert reading `demos`
+        trainer = copy.copy(trainer)
         trainer.expert = trainer.expert.with_demonstrations(*demos)
     elif (own := trainer.expert.demonstrations()) is not None:
         size = sum(x.nbytes for x in own)
@@ -200,10 +180,8 @@ def init_lanes(
 
 @dataclass(frozen=True)
 class InitProgram:
-    """The runner's init program: `init_lanes` jitted with the demonstrations as an argument
-    (`init_program`); called as `(keys, hp) -> carry`, lowered as `.lower(keys, hp)`. The
-    demonstrations stay on the host between calls (`replicated`: the placement each call gives
-    them), so that training does not keep a device copy beside the carry's dataset."""
+    """`init_lanes` jitted with the demonstrations as an argument: `(keys, hp) -> carry`. They
+    stay on the host between calls, so training keeps no device copy beside the carry's."""
 
     jitted: Any
     demos: tuple[np.ndarray, np.ndarray] | None
@@ -224,10 +202,8 @@ class InitProgram:
 def init_program(
     trainer: Any, sources: tuple[int, ...], sharding: NamedSharding | None
 ) -> InitProgram:
-    """`init_lanes` jitted, its output placed by `sharding`, with the demonstrations an
-    argument of the compiled program (replicated on every device) rather than constants in
-    it: a program holding them grows with them (10 million rows, 2 GB: still compiling after
-    240 s), one taking them does not. The same carry as `jit(init_lanes)`, bit for bit."""
+    """`init_lanes` jitted, output placed by `sharding`, the demonstrations an argument
+    (replicated) rather than constants, which XLA compiles slowly; bit for bit the same."""
     replicated = None if sharding is None else NamedSharding(sharding.mesh, P())
     jitted = jax.jit(lambda k, h, d: init_lanes(trainer, k, h, sources, d), out_shardings=sharding)
     return InitProgram(jitted, trainer.expert.demonstrations(), replicated)
@@ -236,11 +212,8 @@ def init_program(
 def balanced_order(
     configs: dict[str, TrainConfig], devices: int | None = None
 ) -> dict[str, TrainConfig]:
-    """`configs` in the order (on the lane axis) that puts the fewest lanes which grow their
-    expert's dataset on any one of `devices` (default: the visible devices), so that the
-    evaluation's expert retraining, which each device runs for as many lanes as the most that
-    grow on one device (`LaneValues.retrain_bound`), is spread over them; the given order
-    where no other is better. Lane results do not depend on their place (to float rounding)."""
+    """`configs` in the lane order that puts the fewest dataset-growing lanes on any one
+    device (each device retrains as many experts as the most on one); else the given order."""
     devices = jax.device_count() if devices is None else devices
     n_lanes = padded_lanes(sum(c.n_seeds for c in configs.values()), devices)
     if devices == 1 or len(configs) > 6:  # 720 orders at most
@@ -257,7 +230,7 @@ def balanced_order(
 
 
 def trainer_inputs(config: TrainConfig, hparams: Hyperparams | None = None):
-    """The trainer of `config`, its per-seed keys (n_seeds, 2) and its traced hyperparameters
-    with a leading seed axis (default: the config's, broadcast over seeds); no padding."""
+    """The trainer of `config`, its keys (n_seeds, 2) and hyperparameters (leading seed axis);
+    no padding."""
     trainer, keys, hp, _ = program_inputs({"": config}, hparams, n_padded=config.n_seeds)
     return trainer, keys, hp

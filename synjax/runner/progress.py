@@ -1,8 +1,4 @@
-"""The progress bar between chunks: env steps per lane, steps/s over all lanes, latest returns.
-
-Each seed of each configuration takes as many env steps, so the bar counts one lane's; the
-throughput shown is over every lane and leaves out the chunk that compiled.
-"""
+"""The progress bar between chunks: env steps per lane, steps/s over all lanes, latest returns."""
 
 from __future__ import annotations
 
@@ -14,7 +10,7 @@ from synjax.runner.lanes import _Lanes
 
 
 def _progress(config: TrainConfig, lanes: _Lanes, total: int, done: int):
-    """A bar over the env steps of one lane (each seed of each configuration takes as many)."""
+    """A bar over one lane's env steps (every lane takes as many)."""
     what = (
         f"{config.method} x{config.n_seeds}"
         if len(lanes.names) == 1

@@ -1,8 +1,5 @@
-"""The few lines a person reads at the end of a run: returns per seed, mean ± standard error,
-what a return is out of, wall time and throughput, where the curves are.
-
-Rounded for reading; `summary.json` keeps full precision. `METHOD_NAMES` and `mean_se` serve
-the experiments' tables too, so that they name and aggregate runs the same way.
+"""The few lines a person reads at the end of a run. `METHOD_NAMES` and `mean_se` serve the
+experiments' tables too, so that they name and aggregate runs the same way.
 """
 
 from __future__ import annotations
@@ -33,12 +30,10 @@ def mean_se(values: Any) -> tuple[float | None, float | None]:
 
 
 def run_report(result: RunResult) -> str:
-    """A few lines for a person at the end of a run: per seed and mean ± standard error over
-    seeds of the final training return and evaluations (rounded; `summary.json` keeps full
-    precision), with what a return is out of, the wall time and throughput, and where the
-    curves are."""
+    """Returns per seed and mean ± standard error (rounded; `summary.json` keeps full precision),
+    what a return is out of, wall time, throughput and where the curves are."""
     c, s = result.config, result.summary
-    scale = env_row(c.env_id).return_scale  # what a return means, beside the figures
+    scale = env_row(c.env_id).return_scale
     demos = ""
     if c.uses_expert:
         path = c.demos_path()

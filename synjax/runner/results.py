@@ -1,7 +1,5 @@
-"""What a run and a sweep return: host numpy metrics, the final carry and the summary.
-
-Kept apart from the loop that fills them so that the end-of-run report (`report`) and callers
-that only read results need nothing of the training machinery.
+"""What a run and a sweep return: host numpy metrics, the final carry and the summary; apart from
+the loop, so that readers of results need nothing of the training machinery.
 """
 
 from __future__ import annotations
@@ -29,8 +27,7 @@ class RunResult:
 
 @dataclass
 class SweepResult:
-    """What a finished sweep returns: one `RunResult` per configuration, and the program's
-    summary (wall and compile time, throughput over all lanes, devices)."""
+    """One `RunResult` per configuration, and the program's summary (times, throughput, devices)."""
 
     run_dir: Path | None
     runs: dict[str, RunResult]

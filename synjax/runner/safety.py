@@ -1,11 +1,5 @@
-"""Run safety: refuse a program that cannot fit in memory, an expert whose fit collapsed, and
-notice a seed gone non-finite.
-
-The memory check runs before compiling, from the carry's shapes alone, so that an oversized
-configuration fails at once with a message saying what to shrink instead of after a long
-compile or in the allocator. The non-finite check reads each chunk's metrics on the host and
-names the first seed, configuration, update and loss that stopped being finite; the loop then
-stops or warns (`TrainConfig.on_nonfinite`).
+"""Run safety: refuse a program that cannot fit in memory or an expert whose fit collapsed, and
+name a seed gone non-finite. The checks: docs/configuration.md (safety), docs/bad_inputs.md.
 """
 
 from __future__ import annotations
@@ -21,8 +15,7 @@ from synjax.runner.lanes import _Lanes
 
 
 def _available_memory() -> int | None:
-    """Bytes the program may use: the devices' memory limits where they report one (GPU,
-    TPU), else the host's physical memory; None when unknown."""
+    """The devices' memory limits in bytes where they report one, else the host's; or None."""
     limits = [(d.memory_stats() or {}).get("bytes_limit") for d in jax.local_devices()]
     if all(limits):
         return int(sum(limits))
@@ -33,9 +26,8 @@ def _available_memory() -> int | None:
 
 
 def _check_memory(config: TrainConfig, lanes: _Lanes, carry_shapes: Any) -> None:
-    """Refuse, before compiling, a program whose training state and one rollout's batch (the
-    lower bound of what an update holds: the observations, actions and the per-step values,
-    kept about three times over while the epochs shuffle it) exceed the memory there is."""
+    """Refuse, before compiling, a program whose training state and one rollout's batch (kept
+    about three times over while the epochs shuffle it) exceed the memory there is."""
     nbytes = lambda tree: sum(x.size * x.dtype.itemsize for x in jax.tree.leaves(tree))  # noqa: E731
     carry = nbytes(carry_shapes)
     obs_bytes = nbytes(carry_shapes.ppo.obs) // max(lanes.n_padded * config.n_envs, 1)
@@ -54,16 +46,15 @@ class NonFiniteRun(ValueError):
     """A seed's parameters stopped being finite (`TrainConfig.on_nonfinite`)."""
 
 
-# The losses looked at, in this order, to say what went non-finite first.
+# In this order, to say what went non-finite first.
 _LOSSES = ("policy_loss", "value_loss", "action_loss", "entropy", "approx_kl")
 
 
 def _newly_nonfinite(
     m: dict[str, np.ndarray], lanes: _Lanes, first_update: int, reported: set[int]
 ) -> list[str]:
-    """One line per lane (not in `reported`, which is updated) whose parameters went
-    non-finite in this chunk's metrics `m` ((lanes, n) arrays): which seed of which config,
-    at which update (1-based, as metrics.csv), and what was non-finite there."""
+    """One line per lane not yet in `reported` (updated) whose parameters went non-finite in
+    this chunk's metrics `m` ((lanes, n) arrays); updates 1-based, as in metrics.csv."""
     flag = m.get("params_finite")
     if flag is None:
         return []
@@ -91,9 +82,8 @@ class WeakExpert(ValueError):
 
 
 def majority_accuracy(act: np.ndarray) -> float:
-    """The strict accuracy on demonstration actions `act` ((T,) or (T, branches)) of always
-    answering one action: the most frequent one, or each branch's most frequent choice (what a
-    collapsed fit answers), whichever matches more rows."""
+    """Accuracy on actions `act` ((T,) or (T, branches)) of always answering the most frequent
+    action or each branch's most frequent choice (what a collapsed fit answers), the better."""
     a = np.asarray(act).reshape(len(act), -1)
     per_branch = np.array([np.bincount(a[:, j]).argmax() for j in range(a.shape[1])])
     _, counts = np.unique(a, axis=0, return_counts=True)
@@ -101,11 +91,10 @@ def majority_accuracy(act: np.ndarray) -> float:
 
 
 def weak_experts(accuracy: np.ndarray, lanes: _Lanes, act: np.ndarray) -> str | None:
-    """A line naming every lane whose initial expert (strict `accuracy` on its demonstrations,
-    NaN for lanes without one) is neither right on every row nor at least one row better than
-    `majority_accuracy(act)`; None when all are."""
+    """A line naming every lane whose expert `accuracy` (NaN: no expert) is neither perfect nor
+    a row better than `majority_accuracy(act)`; None when there are none."""
     base, rows = majority_accuracy(act), len(act)
-    right = np.where(np.isfinite(accuracy), accuracy, 1.0) * rows  # rows each expert gets right
+    right = np.where(np.isfinite(accuracy), accuracy, 1.0) * rows
     not_better = right < base * rows + 0.5  # not one row more than the majority action
     weak = [lane for lane in range(lanes.n_real) if not_better[lane] and right[lane] < rows - 0.5]
     if not weak:
