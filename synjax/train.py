@@ -4,6 +4,7 @@
     python -m synjax.train --preset fast --n-seeds 8      # a preset, with overrides
     python -m synjax.train --method ppo --env-id CartPole-v1
     python -m synjax.train --resume runs/<dir>            # continue a stopped run exactly
+    python -m synjax.train --log tensorboard wandb        # also to TensorBoard and W&B (offline)
 
 The flags are generated from `synjax.agents.config.TrainConfig` (tyro); `--help` lists them.
 Two more flags come first: `--preset {paper,default,fast}` (the defaults the other flags
@@ -39,6 +40,15 @@ def _pre_parse(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     pre.add_argument("--preset", default=None)
     pre.add_argument("--resume", default=None)
     return pre.parse_known_args(argv)
+
+
+def _merge_log_flags(args: list[str]) -> list[str]:
+    """`--log` given several times as one (`--log tensorboard --log wandb` is `--log
+    tensorboard wandb`): tyro would keep the last alone."""
+    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    parser.add_argument("--log", nargs="*", action="append")
+    ns, rest = parser.parse_known_args(args)
+    return args if ns.log is None else [*rest, "--log", *(n for names in ns.log for n in names)]
 
 
 def _given_fields(args: list[str]) -> set[str]:
@@ -99,6 +109,7 @@ def main(argv: list[str] | None = None) -> int:
 
     argv = sys.argv[1:] if argv is None else argv
     ns, rest = _pre_parse(argv)
+    rest = _merge_log_flags(rest)
     if ns.resume is not None and ns.preset is not None:
         print(
             f"error: --preset {ns.preset}: a resumed run keeps its own configuration "

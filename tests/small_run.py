@@ -1,6 +1,7 @@
 """The suite's small PPO+DynamicBC run, in one place: tests/test_runner.py's reference run (in
 the test process) and tests/test_distributed.py's run over two processes are this config, so the
-test session's compilation cache compiles its programs once for both."""
+test session's compilation cache compiles its programs once for both. And its smallest PPO run
+(`TINY`), which tests/test_run_safety.py and tests/test_loggers.py share the same way."""
 
 from __future__ import annotations
 
@@ -27,6 +28,24 @@ SMALL = dict(
     t_reward=-200.0,  # every evaluation trajectory joins the dataset: exercises growth + retrain
     progress=False,
 )
+
+
+# PPO alone (the smallest program: run-directory mechanics do not depend on the method), 4
+# updates of 256 steps, 2 seeds, checkpoints after updates 2 and 4.
+TINY = dict(
+    method="ppo",
+    total_steps=1024,
+    n_seeds=2,
+    n_envs=8,
+    rollout_steps=256,
+    minibatch_size=128,
+    update_epochs=2,
+    eval_interval=0,
+    chunk_updates=2,
+    progress=False,
+    devices=1,
+)
+STEP = 256  # env steps per update
 
 
 def small(**kw) -> TrainConfig:

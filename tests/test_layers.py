@@ -41,6 +41,7 @@ SUB_RANK = {
         "safety": 1,
         "progress": 1,
         "report": 1,
+        "loggers": 1,
         "loop": 2,
         "": 3,  # synjax.runner itself: the facade
     },

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from small_run import STEP, TINY
 
 from synjax.agents.config import TrainConfig
 from synjax.run_lock import (
@@ -29,22 +30,8 @@ from synjax.run_lock import (
 from synjax.runner import run
 from synjax.train import main as train_main
 
-# PPO alone (the smallest program: run-directory mechanics do not depend on the method), 4
-# updates of 256 steps, 2 seeds, checkpoints after updates 2 and 4.
-TINY = dict(
-    method="ppo",
-    total_steps=1024,
-    n_seeds=2,
-    n_envs=8,
-    rollout_steps=256,
-    minibatch_size=128,
-    update_epochs=2,
-    eval_interval=0,
-    chunk_updates=2,
-    progress=False,
-    devices=1,
-)
-STEP = 256  # env steps per update
+# tests/small_run.py's TINY: PPO alone, 4 updates of 256 steps (STEP), 2 seeds, checkpoints
+# after updates 2 and 4.
 CLI_ARGS = [
     "--no-progress",
     "--method",

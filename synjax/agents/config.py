@@ -51,6 +51,8 @@ ACTION_TARGETS: tuple[str, ...] = get_args(ActionTarget)
 W3_SWITCHES: tuple[str, ...] = get_args(W3Switch)
 DATASET_SELECTIONS: tuple[str, ...] = get_args(DatasetSelection)
 ACTION_FILTERS: tuple[str, ...] = get_args(ActionFilter)
+# What `log` may name besides metrics.csv (synjax.runner.loggers writes them).
+LOGGERS: tuple[str, ...] = ("tensorboard", "wandb")
 # What each method runs: PPO updates of the agent, a BC expert (guiding it and evaluated), the
 # expert's dataset grown at evaluations and the expert retrained. The one place this is said.
 METHOD_SWITCHES: dict[str, dict[str, bool]] = {
@@ -263,7 +265,7 @@ class AlgorithmConfig:
     @classmethod
     def from_json(cls, text: str) -> TrainConfig:
         d = json.loads(text)
-        for k in ("hidden", "bc_hidden", "env_kwargs"):
+        for k in ("hidden", "bc_hidden", "env_kwargs", "log"):
             if k in d:
                 d[k] = tuple(d[k])
         return cls(**d)
@@ -286,8 +288,8 @@ class AlgorithmConfig:
 @dataclass(frozen=True)
 class RunConfig:
     """How the runner runs a training (`synjax.runner`): chunks, the run directory and its
-    checkpoints, progress, non-finite values, the CPU device split. None of it changes what is
-    trained (a run in 1 chunk and in 10 is identical)."""
+    checkpoints, progress, non-finite values, the CPU device split, the loggers. None of it
+    changes what is trained (a run in 1 chunk and in 10 is identical)."""
 
     chunk_updates: int = 10
     """PPO updates per jitted call; between calls: progress, metrics.csv, checkpoint."""
@@ -303,6 +305,14 @@ class RunConfig:
     """When a seed's parameters stop being finite (metric params_finite = 0): 'stop' the run at that chunk, naming the seed, the update and the quantity, keeping the last finite checkpoint; 'warn' and go on."""
     devices: int = 0
     """CPU devices to split the seeds over (0: one per core, at most one per seed; only on CPU and when XLA_FLAGS is unset; a seed count they do not divide is padded)."""
+    log: tuple[str, ...] = ()
+    """Also log metrics.csv's scalars, once per chunk: tensorboard (tensorboardX, in RUN_DIR/tensorboard/) and/or wandb (Weights & Biases, offline unless WANDB_MODE says otherwise, in RUN_DIR/wandb/); --log tensorboard wandb or --log tensorboard,wandb. Needs pip install 'synjax[log]'. A resume may add or drop one (--log alone: none)."""
+
+    @property
+    def loggers(self) -> tuple[str, ...]:
+        """The names `log` gives (its comma form split), each once, in order."""
+        names = (n.strip() for item in self.log for n in item.split(","))
+        return tuple(dict.fromkeys(n for n in names if n))
 
 
 @dataclass(frozen=True)
@@ -463,6 +473,11 @@ def validate(config: TrainConfig) -> None:
     for name in ("on_nonfinite", "on_weak_expert"):
         if getattr(config, name) not in ("stop", "warn"):
             bad(name, "'stop' or 'warn'")
+    if not isinstance(config.log, tuple) or not all(isinstance(n, str) for n in config.log):
+        bad("log", f"a tuple of logger names among {LOGGERS}")
+    unknown = [n for n in config.loggers if n not in LOGGERS]
+    if unknown:
+        bad("log", f"logger names among {LOGGERS} ({unknown[0]!r} is none of them)")
     for name in ("lr", "bc_lr"):
         if not getattr(config, name) > 0:
             bad(name, "> 0")
@@ -530,6 +545,7 @@ ADDED_LATER: dict[str, str] = {
     "w3_hysteresis": "unused unless w3_switch 'follow', which came with it",
     "on_nonfinite": "'stop', as before it could be chosen",
     "on_weak_expert": "'stop' (checked only when a run starts, not on resume)",
+    "log": "(), no logger besides metrics.csv",
 }
 
 
@@ -586,6 +602,7 @@ __all__ = [
     "PRESETS",
     "METHODS",
     "METHOD_SWITCHES",
+    "LOGGERS",
     "validate",
     "check_env",
     "config_from_json",

@@ -21,6 +21,7 @@ from synjax.runner.lanes import (
     seed_keys,
     trainer_inputs,
 )
+from synjax.runner.loggers import LOG_PACKAGES, TENSORBOARD_DIR, WANDB_STATE
 from synjax.runner.loop import SWEEP_FIELDS, RunInterrupted, run, run_sweep
 from synjax.runner.report import METHOD_NAMES, mean_se, run_report
 from synjax.runner.results import RunResult, SweepResult
@@ -40,12 +41,15 @@ from synjax.runner.safety import NonFiniteRun
 __all__ = [
     "CONFIG_NAME",
     "CSV_NAME",
+    "LOG_PACKAGES",
     "METHOD_NAMES",
     "RESUME_CHANGEABLE",
     "SUMMARY_NAME",
     "SWEEP_FIELDS",
     "SWEEP_NAME",
+    "TENSORBOARD_DIR",
     "TIMING_NAME",
+    "WANDB_STATE",
     "NonFiniteRun",
     "RunInterrupted",
     "RunResult",

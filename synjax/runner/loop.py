@@ -47,6 +47,7 @@ from synjax.runner.lanes import (
     lane_sharding,
     program_inputs,
 )
+from synjax.runner.loggers import Loggers, check_loggers, open_loggers
 from synjax.runner.progress import _advance, _progress
 from synjax.runner.results import RunResult, SweepResult
 from synjax.runner.run_dir import (
@@ -93,7 +94,7 @@ def run(
         config: the configuration (ignored when resuming: the run's config.json is used).
         resume: a run directory to continue.
         changes: field values to change when resuming (`resumed_config`): `total_steps` to
-            extend a run, `chunk_updates`, `progress`.
+            extend a run, `chunk_updates`, `progress`, `log`.
         write: write the run directory (False: keep everything in memory, no checkpoints).
         hparams: traced hyperparameters with a leading seed axis (a sweep); default: the
             config's, broadcast over seeds.
@@ -157,6 +158,7 @@ def _train(
     process that writes the run directory claims it for the whole run (`synjax.run_lock`),
     once the program is built: a configuration refused on the way leaves no directory."""
     claims = write and jax.process_index() == 0
+    check_loggers(next(iter(configs.values())), write=write, writes_here=claims)
     if claims:
         check_run_dir_path(run_dir)
         check_placement(run_dir, own=tuple(configs) if sweep else ())
@@ -232,6 +234,10 @@ def _train_claimed(
     if base.progress and is_main:
         bar = _progress(base, prog.lanes, base.n_updates, state.done)
     trained = state.done < base.n_updates
+    loggers = Loggers([], [], base.rollout_steps)  # none: this process writes no files
+    if write:
+        history = state.metrics[0] if state.metrics else None  # metrics.csv's rows so far
+        loggers = open_loggers(configs, run_dir, sweep=sweep, history=history, fresh=not resume)
     try:
         compile_s = _run_chunks(
             prog,
@@ -239,6 +245,7 @@ def _train_claimed(
             files=files,
             write=write,
             ckpt=ckpt,
+            loggers=loggers,
             gather_carry=gather_carry,
             spent=spent,
             bar=bar,
@@ -277,6 +284,7 @@ def _run_chunks(
     files: _RunFiles,
     write: bool,
     ckpt: _Checkpointer | None,
+    loggers: Loggers,
     gather_carry: bool,
     spent: Callable[[], float | None],
     bar,
@@ -295,6 +303,7 @@ def _run_chunks(
                 files=files,
                 write=write,
                 ckpt=ckpt,
+                loggers=loggers,
                 gather_carry=gather_carry,
                 spent=spent,
                 bar=bar,
@@ -309,6 +318,7 @@ def _run_chunks(
             bar.close()
         if ckpt is not None:
             ckpt.close()
+        loggers.close()
     return compile_s
 
 
@@ -481,6 +491,7 @@ def _chunk(
     files: _RunFiles,
     write: bool,
     ckpt: _Checkpointer | None,
+    loggers: Loggers,
     gather_carry: bool,
     spent: Callable[[], float | None],
     bar,
@@ -505,6 +516,7 @@ def _chunk(
             files=files,
             write=write,
             ckpt=ckpt,
+            loggers=loggers,
             gather_carry=gather_carry,
             spent=spent,
         )
@@ -521,13 +533,16 @@ def _record_chunk(
     files: _RunFiles,
     write: bool,
     ckpt: _Checkpointer | None,
+    loggers: Loggers,
     gather_carry: bool,
     spent: Callable[[], float | None],
 ) -> None:
-    """A chunk's metrics appended, its non-finite lanes reported, its checkpoint started."""
+    """A chunk's metrics appended (and logged), its non-finite lanes reported, its checkpoint
+    started."""
     base, lanes = prog.base, prog.lanes
     if write:
         files.append_metrics(m, [lanes.part(i) for i in range(len(lanes.names))], state.done)
+    loggers.write(m, state.done)
     gone = _newly_nonfinite(m, lanes, state.done, state.reported)
     if gone and base.on_nonfinite == "stop":
         kept = ckpt.latest() if ckpt is not None else None

@@ -326,10 +326,10 @@ def _program_summary(
 
 # Fields a resumed run may change: the schedule's length (extending a run equals running the
 # longer schedule from the start: nothing in the program depends on the total but the loop's
-# end, unless the learning rate anneals over it) and how the run is shown and chunked (a run in
-# 1 chunk and in 10 is identical). Every other field would make the result something no
-# uninterrupted run gives.
-RESUME_CHANGEABLE = ("total_steps", "chunk_updates", "progress")
+# end, unless the learning rate anneals over it) and how the run is shown, logged and chunked
+# (a run in 1 chunk and in 10 is identical). Every other field would make the result something
+# no uninterrupted run gives.
+RESUME_CHANGEABLE = ("total_steps", "chunk_updates", "progress", "log")
 
 
 def resumed_config(run_dir: Path, changes: Mapping[str, Any] | None = None) -> TrainConfig:
