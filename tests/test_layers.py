@@ -26,6 +26,7 @@ RANK = {
     "agents": 3,
     "runner": 4,
     "train": 5,
+    "evaluate": 5,
     "gymnasium": 5,
     "teleop": 5,
     "experiment": 5,
@@ -41,6 +42,7 @@ SUB_RANK = {
         "safety": 1,
         "progress": 1,
         "report": 1,
+        "policies": 1,
         "loggers": 1,
         "loop": 2,
         "": 3,  # synjax.runner itself: the facade

@@ -378,6 +378,47 @@ def evaluate_pool(
     )
 
 
+def episode_states(
+    key: jax.Array,
+    apply: Callable[[Any, jax.Array], jax.Array],
+    params: Any,
+    env: Any,
+    env_params: Any,
+    *,
+    n_episodes: int,
+    episode: int,
+    max_steps: int,
+    action_spec: ActionSpec,
+    greedy: bool,
+) -> tuple[Any, jax.Array, jax.Array]:
+    """Episode `episode` of `evaluate_pool(key[None], [(apply, params[None])], ...)` played
+    again on its own keys, its env states kept (to render it): `(states, length, return)`,
+    `states` stacked over `max_steps + 1`, the first `length + 1` the episode's (its start,
+    then one after each step; the rest repeat its last)."""
+    start, advance, observe, truncated_at = _slot_env(env, env_params)
+    lazy = hasattr(env, "transition") and hasattr(env, "reset_state")  # as `_slot_env` decides
+    k_reset, k_run = jax.random.split(key)
+    k_start = jax.random.split(k_reset, n_episodes)[episode]
+    k_episode = jax.random.split(k_run, n_episodes)[episode]
+
+    def one_step(carry, t):
+        state, alive, ret = carry
+        k_act, k_env = jax.random.split(jax.random.fold_in(k_episode, t))
+        dist = action_spec.distribution(apply(params, observe(state)[None])[0])
+        action = _choose(dist, greedy, lambda: dist.sample(seed=k_act))
+        state2, reward, terminated = advance(k_env, state, action)
+        ended = terminated | truncated_at(state2) | (t + 1 >= max_steps)
+        state2 = jax.tree.map(lambda new, old: jnp.where(alive, new, old), state2, state)
+        ret = ret + jnp.where(alive, reward, 0.0)
+        return (state2, alive & ~ended, ret), (state2, alive)
+
+    first = start(k_start)
+    init = (first, jnp.bool_(True), jnp.float32(0.0))
+    (_, _, ret), (states, alive) = jax.lax.scan(one_step, init, jnp.arange(max_steps))
+    states = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, states)
+    return (states if lazy else states[0]), alive.sum(dtype=jnp.int32), ret
+
+
 def evaluate_policies(
     key: jax.Array,
     groups: PolicyGroups,

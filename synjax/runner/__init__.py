@@ -23,6 +23,7 @@ from synjax.runner.lanes import (
 )
 from synjax.runner.loggers import LOG_PACKAGES, TENSORBOARD_DIR, WANDB_STATE
 from synjax.runner.loop import SWEEP_FIELDS, RunInterrupted, run, run_sweep
+from synjax.runner.policies import POLICIES, WEIGHTS, SavedPolicy, load_policy, read_policy
 from synjax.runner.report import METHOD_NAMES, mean_se, run_report
 from synjax.runner.results import RunResult, SweepResult
 from synjax.runner.run_dir import (
@@ -43,6 +44,7 @@ __all__ = [
     "CSV_NAME",
     "LOG_PACKAGES",
     "METHOD_NAMES",
+    "POLICIES",
     "RESUME_CHANGEABLE",
     "SUMMARY_NAME",
     "SWEEP_FIELDS",
@@ -50,9 +52,11 @@ __all__ = [
     "TENSORBOARD_DIR",
     "TIMING_NAME",
     "WANDB_STATE",
+    "WEIGHTS",
     "NonFiniteRun",
     "RunInterrupted",
     "RunResult",
+    "SavedPolicy",
     "SweepResult",
     "balanced_order",
     "configure_cpu_devices",
@@ -62,11 +66,13 @@ __all__ = [
     "init_lanes",
     "lane_sharding",
     "load_checkpoint",
+    "load_policy",
     "load_sweep_checkpoint",
     "mean_se",
     "padded_lanes",
     "program_inputs",
     "read_metrics_csv",
+    "read_policy",
     "resumed_config",
     "run",
     "run_report",
