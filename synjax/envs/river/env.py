@@ -71,6 +71,7 @@ Observations (`EnvParams.obs_mode`):
 from __future__ import annotations
 
 import functools
+import math
 from typing import Any
 
 import jax
@@ -109,6 +110,16 @@ FALLBACK_ALT = 2.0
 STATE_DIM = 12
 LOOKAHEAD_M = (5.0, 10.0, 20.0)
 OBS_MODES = ("rgb", "state", "latent")
+# What the scripted follower reads of a river (`follower`: its look-ahead, and the short
+# segments next to the seam that make it careful there).
+FOLLOWER_LOOKAHEAD_M = 5.0
+SEAM_WINDOW = 4  # centreline points either side of the seam
+SHORT_SEGMENT_M = 1.5
+
+MAX_IMG_SIDE = 512  # pixels: a rollout of 16 envs x 1024 steps of 512 x 512 frames is 12 GiB
+RIVER_OPTIONS = (
+    "river, river_path, segment_length, bridges, world_res, world_seed, camera, img_size"
+)
 
 # info["event"] codes: why the step ended (0 = it did not).
 EVENT_NONE, EVENT_BRIDGE, EVENT_IDLE, EVENT_OUT, EVENT_HEADING, EVENT_NO_PROGRESS, EVENT_LAP = (
@@ -153,12 +164,189 @@ class EnvParams(environment.EnvParams):
     img_width: int = struct.field(pytree_node=False, default=64)
 
 
+def river_params(
+    img_size: int | None = None,
+    world_res: Any = 0.5,
+    encoder_path: Any = None,
+    options: str = RIVER_OPTIONS,
+    **overrides: Any,
+) -> EnvParams:
+    """The `EnvParams` of a River id's keyword overrides (`img_size` sets both sides), each
+    checked: one clear error naming the value (`options`: the id's other keywords, for the
+    error on an unknown one). `world_res` and `encoder_path` are checked here too."""
+    known = set(EnvParams.__dataclass_fields__)
+    unknown = set(overrides) - known
+    if unknown:
+        raise ValueError(
+            f"unknown River parameter(s) {sorted(unknown)}; expected some of {sorted(known)} "
+            f"or {options}"
+        )
+    if img_size is not None:
+        overrides.setdefault("img_height", img_size)
+        overrides.setdefault("img_width", img_size)
+    for name in ("img_height", "img_width", "max_steps_in_episode"):
+        value = overrides.get(name)
+        if value is not None and (
+            not isinstance(value, (int, np.integer)) or isinstance(value, bool)
+        ):
+            shown = "img_size" if img_size is not None and name != "max_steps_in_episode" else name
+            raise ValueError(f"{shown} = {value!r}: expected an int")
+    params = EnvParams(**overrides)
+    if params.obs_mode not in OBS_MODES:
+        raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {params.obs_mode!r}")
+    if params.obs_mode == "latent":  # the rgb env through a frozen VAE encoder (synjax.vision)
+        raise ValueError(
+            "obs_mode='latent' wraps the rgb env in synjax.vision.latent: build it "
+            "with synjax.make('River-v0', obs_mode='latent', encoder_path=...)"
+        )
+    if encoder_path is not None:
+        raise ValueError("encoder_path is only used with obs_mode='latent'")
+    if not (8 <= params.img_height <= MAX_IMG_SIDE and 8 <= params.img_width <= MAX_IMG_SIDE):
+        raise ValueError(
+            f"image sides {params.img_height}x{params.img_width}: expected 8 to {MAX_IMG_SIDE} "
+            "pixels (a frame's memory grows with its area, per env and per rollout step)"
+        )
+    if int(params.max_steps_in_episode) < 1:
+        raise ValueError("max_steps_in_episode must be >= 1")
+    try:
+        res_ok = math.isfinite(float(world_res)) and float(world_res) > 0
+    except (TypeError, ValueError):
+        res_ok = False
+    if not res_ok:
+        raise ValueError(f"world_res must be a positive number of metres, got {world_res!r}")
+    return params
+
+
 def wrap_deg(a):
     """Degrees into [-180, 180)."""
     return jnp.mod(a + 180.0, 360.0) - 180.0
 
 
-class RiverEnv(StateObsEnv):
+@struct.dataclass
+class RiverTables:
+    """The per-river arrays and numbers that the rules, the `state` observation and the
+    scripted policies read (NumPy and Python numbers for one river, `river_tables`). A bank of
+    rivers (`synjax.envs.river.bank`) stacks them, padded to its largest river, and a step
+    reads its river's row: padding never changes a result (far-away points, edges that
+    straddle nothing, boxes that touch nothing, segments credited from the start).
+
+    Attributes:
+        n_segments: N. p_xz, t_xz, n_xz (N + 1, 2): centreline points, unit tangents and
+            normals in (x, z); t_yaw (N + 1,) the tangents' headings; widths (N + 1,);
+            bridge_gap (N + 1,): the state observation's distance to the next bridge.
+        y_water: the water level. band_z0, n_bands, bands (n_bands, M, 4): the polygon's
+            edges by horizontal bands (`_edge_bands`). cells (n_cells, 2): the reset's cover.
+        boxes (B, 10): bridge boxes (`geometry.bridge_boxes`, float32), box_rel_y (B,) their
+            centres' heights above the water. lookahead (3,): the state observation's
+            look-ahead in points.
+        follow_step: the follower's look-ahead in points; seg_mean: the mean segment length;
+            needs_care: short segments next to the seam (`follower.needs_care`).
+        state_low, state_high (STATE_DIM,): bounds of the state observation.
+    """
+
+    n_segments: Any
+    p_xz: Any
+    t_xz: Any
+    t_yaw: Any
+    n_xz: Any
+    widths: Any
+    bridge_gap: Any
+    y_water: Any
+    band_z0: Any
+    n_bands: Any
+    bands: Any
+    cells: Any
+    n_cells: Any
+    boxes: Any
+    box_rel_y: Any
+    lookahead: Any
+    follow_step: Any
+    seg_mean: Any
+    needs_care: Any
+    state_low: Any
+    state_high: Any
+
+
+def river_tables(river: River) -> RiverTables:
+    """The `RiverTables` of one river (NumPy float32 arrays, Python numbers)."""
+    n = river.n_segments
+    f32 = np.float32
+    t = river.tangents[:, [0, 2]]
+    band_z0, bands = _edge_bands(river.polygon)
+    cells = _cover_cells(river)
+    state_low, state_high = _state_obs_bounds(river)
+    boxes = geometry.bridge_boxes(river)
+    seg_mean = river.length / n
+    # Downstream arc-length distance from each point to the next bridge.
+    s = river.arclength[:n]
+    if river.bridges:
+        sb = river.arclength[[b.index for b in river.bridges]]
+        gap = np.mod(sb[None, :] - s[:, None], river.length).min(axis=1)
+    else:
+        gap = np.full(n, np.inf)
+    gap = np.concatenate([gap, gap[:1]])
+    seg = np.diff(river.arclength)
+    near_seam = np.concatenate([seg[: SEAM_WINDOW + 1], seg[-SEAM_WINDOW - 1 :]])
+    return RiverTables(
+        n_segments=n,
+        p_xz=river.points[:, [0, 2]].astype(f32),
+        t_xz=(t / np.linalg.norm(t, axis=1, keepdims=True)).astype(f32),
+        t_yaw=np.degrees(np.arctan2(t[:, 0], t[:, 1])).astype(f32),
+        n_xz=river.normals[:, [0, 2]].astype(f32),
+        widths=river.widths.astype(f32),
+        bridge_gap=np.minimum(gap / 100.0, 1.0).astype(f32),
+        y_water=float(river.y_water),
+        band_z0=band_z0,
+        n_bands=len(bands),
+        bands=bands,
+        cells=cells,
+        n_cells=len(cells),
+        boxes=boxes.astype(f32),
+        box_rel_y=(boxes[:, 1] - river.y_water).astype(f32),
+        lookahead=np.array([max(1, round(d / seg_mean)) for d in LOOKAHEAD_M], np.int32),
+        follow_step=max(1, round(FOLLOWER_LOOKAHEAD_M / seg_mean)),
+        seg_mean=seg_mean,
+        needs_care=bool(near_seam.min() < SHORT_SEGMENT_M),
+        state_low=state_low,
+        state_high=state_high,
+    )
+
+
+class RiverSpaces:
+    """The action, observation and state spaces of a River env (one river or a bank): from its
+    `_state_low`, `_state_high` (the state observation's bounds) and `_visited_len`."""
+
+    @property
+    def num_actions(self) -> int:
+        return int(np.prod(NVEC))
+
+    def action_space(self, params: EnvParams | None = None) -> MultiDiscrete:
+        return MultiDiscrete(NVEC)
+
+    def observation_space(self, params: EnvParams) -> spaces.Box:
+        if params.obs_mode == "rgb":
+            return spaces.Box(0, 255, (params.img_height, params.img_width, 3), jnp.uint8)
+        if params.obs_mode == "state":
+            return spaces.Box(self._state_low, self._state_high, (STATE_DIM,), jnp.float32)
+        raise NotImplementedError(f"obs_mode {params.obs_mode!r} is not implemented yet")
+
+    def state_space(self, params: EnvParams) -> spaces.Dict:
+        n = self._visited_len
+        return spaces.Dict(
+            {
+                "pos": spaces.Box(-jnp.inf, jnp.inf, (2,), jnp.float32),
+                "alt": spaces.Box(ALT_MIN, ALT_MAX, (), jnp.float32),
+                "yaw": spaces.Box(0.0, 360.0, (), jnp.float32),
+                "visited": spaces.Box(0, 1, (n,), jnp.bool_),
+                "progressed": spaces.Discrete(2),
+                "last_pair": spaces.Box(0, n, (2,), jnp.int32),
+                "idle": spaces.Discrete(IDLE_LIMIT + 2),
+                "time": spaces.Discrete(params.max_steps_in_episode + 1),
+            }
+        )
+
+
+class RiverEnv(RiverSpaces, StateObsEnv):
     """The River environment for one river (see the module docstring for the rules).
 
     A `StateObsEnv`: `step` is gymnax's, and `step_lazy` renders one image per step.
@@ -182,15 +370,7 @@ class RiverEnv(StateObsEnv):
         self.river = river
         self.world_res = float(world_res)
         self.world_seed = int(world_seed)
-        n = river.n_segments
-        self.n_segments = n
         f32 = np.float32
-        self._p_xz = river.points[:, [0, 2]].astype(f32)  # (N+1, 2)
-        t = river.tangents[:, [0, 2]]
-        self._t_xz = (t / np.linalg.norm(t, axis=1, keepdims=True)).astype(f32)
-        self._t_yaw = np.degrees(np.arctan2(t[:, 0], t[:, 1])).astype(f32)  # tangent heading
-        self._n_xz = river.normals[:, [0, 2]].astype(f32)
-        self._widths = river.widths.astype(f32)
         self._poly = river.polygon.astype(f32)
         self._bbox = np.array(
             [
@@ -201,24 +381,47 @@ class RiverEnv(StateObsEnv):
             ],
             dtype=f32,
         )
-        self.y_water = float(river.y_water)
-        self._band_z0, self._bands = _edge_bands(river.polygon)
-        self._cells = _cover_cells(river)
-        self._state_low, self._state_high = _state_obs_bounds(river)
-        boxes = geometry.bridge_boxes(river)
-        self._boxes = boxes.astype(f32)
-        self._box_rel_y = (boxes[:, 1] - river.y_water).astype(f32)  # centre y above water
-        seg_mean = river.length / n
-        self._lookahead = np.array([max(1, round(d / seg_mean)) for d in LOOKAHEAD_M], np.int32)
-        # Downstream arc-length distance from each point to the next bridge.
-        s = river.arclength[:n]
-        if river.bridges:
-            sb = river.arclength[[b.index for b in river.bridges]]
-            gap = np.mod(sb[None, :] - s[:, None], river.length).min(axis=1)
-        else:
-            gap = np.full(n, np.inf)
-        gap = np.concatenate([gap, gap[:1]])
-        self._bridge_gap = np.minimum(gap / 100.0, 1.0).astype(f32)
+        self._use_tables(river_tables(river))
+
+    def _use_tables(self, tables: RiverTables) -> None:
+        """Read the river from `tables` (NumPy for one river; a bank's row, traced)."""
+        self.tables = tables
+        self.n_segments = tables.n_segments
+        self._visited_len = int(np.shape(tables.p_xz)[0]) - 1  # N, or a bank's largest N
+        self._p_xz, self._t_xz, self._t_yaw = tables.p_xz, tables.t_xz, tables.t_yaw
+        self._n_xz, self._widths, self._bridge_gap = tables.n_xz, tables.widths, tables.bridge_gap
+        self.y_water = tables.y_water
+        self._band_z0, self._n_bands, self._bands = tables.band_z0, tables.n_bands, tables.bands
+        self._cells, self._n_cells = tables.cells, tables.n_cells
+        self._boxes, self._box_rel_y = tables.boxes, tables.box_rel_y
+        self._lookahead = tables.lookahead
+        self._follow_step, self._seg_mean = tables.follow_step, tables.seg_mean
+        self._needs_care = tables.needs_care
+        self._state_low, self._state_high = tables.state_low, tables.state_high
+
+    @classmethod
+    def over_tables(
+        cls, tables: RiverTables, renderer: Any, camera: str, world_res: float, world_seed: int
+    ) -> RiverEnv:
+        """A `RiverEnv` that reads its river from `tables` (a bank's row inside a traced step)
+        and renders with `renderer`: the rules are this class's, unchanged. It has no `River`
+        behind it (`river` is None)."""
+        env = cls.__new__(cls)
+        StateObsEnv.__init__(env)
+        env.camera, env.world_res, env.world_seed, env.river = camera, world_res, world_seed, None
+        env._use_tables(tables)
+        env.__dict__["renderer"] = renderer  # over the cached property
+        return env
+
+    def river_env(self, state: EnvState, params: Any = None) -> RiverEnv:
+        """The `RiverEnv` that `state` lives in: this one (a bank's is its river's)."""
+        return self
+
+    def distinct(self, values: jax.Array) -> jax.Array:
+        """Per-point values (N + 1, or a bank's padded length) with all but the N distinct
+        points (the closing point, padding) set to inf: for an argmin over the distinct points."""
+        k = jnp.arange(values.shape[0])
+        return jnp.where(k < self.n_segments, values, jnp.inf)
 
     # -- gymnax interface ---------------------------------------------------------------------
 
@@ -229,35 +432,6 @@ class RiverEnv(StateObsEnv):
     @property
     def name(self) -> str:
         return f"River[{self.river.name}]"
-
-    @property
-    def num_actions(self) -> int:
-        return int(np.prod(NVEC))
-
-    def action_space(self, params: EnvParams | None = None) -> MultiDiscrete:
-        return MultiDiscrete(NVEC)
-
-    def observation_space(self, params: EnvParams) -> spaces.Box:
-        if params.obs_mode == "rgb":
-            return spaces.Box(0, 255, (params.img_height, params.img_width, 3), jnp.uint8)
-        if params.obs_mode == "state":
-            return spaces.Box(self._state_low, self._state_high, (STATE_DIM,), jnp.float32)
-        raise NotImplementedError(f"obs_mode {params.obs_mode!r} is not implemented yet")
-
-    def state_space(self, params: EnvParams) -> spaces.Dict:
-        n = self.n_segments
-        return spaces.Dict(
-            {
-                "pos": spaces.Box(-jnp.inf, jnp.inf, (2,), jnp.float32),
-                "alt": spaces.Box(ALT_MIN, ALT_MAX, (), jnp.float32),
-                "yaw": spaces.Box(0.0, 360.0, (), jnp.float32),
-                "visited": spaces.Box(0, 1, (n,), jnp.bool_),
-                "progressed": spaces.Discrete(2),
-                "last_pair": spaces.Box(0, n, (2,), jnp.int32),
-                "idle": spaces.Discrete(IDLE_LIMIT + 2),
-                "time": spaces.Discrete(params.max_steps_in_episode + 1),
-            }
-        )
 
     # -- geometry in JAX ----------------------------------------------------------------------
 
@@ -270,7 +444,7 @@ class RiverEnv(StateObsEnv):
         """
         px, pz = xz[..., 0:1], xz[..., 1:2]
         k = jnp.floor((xz[..., 1] - self._band_z0) / BAND_M).astype(jnp.int32)
-        k = jnp.clip(k, 0, self._bands.shape[0] - 1)
+        k = jnp.clip(k, 0, self._n_bands - 1)
         e = jnp.asarray(self._bands)[k]  # (..., M, 4): ax, az, bx, bz
         ax, az, bx, bz = e[..., 0], e[..., 1], e[..., 2], e[..., 3]
         straddle = (az > pz) != (bz > pz)
@@ -329,8 +503,7 @@ class RiverEnv(StateObsEnv):
         self, progressed: jax.Array, last_pair: jax.Array, i1: jax.Array, i2: jax.Array
     ) -> jax.Array:
         """(N,) bool: the segments this recorded progress marks (the bookkeeping rule)."""
-        n = self.n_segments
-        k = jnp.arange(n)
+        k = jnp.arange(self._visited_len)  # a bank's padding: credited from the start
         first = k == jnp.minimum(i1, i2)
         lo = jnp.minimum(jnp.minimum(last_pair[0], last_pair[1]), jnp.minimum(i1, i2))
         hi = jnp.maximum(jnp.maximum(last_pair[0], last_pair[1]), jnp.maximum(i1, i2))
@@ -344,8 +517,9 @@ class RiverEnv(StateObsEnv):
         self, x, z, alt, yaw, visited=None, progressed=False, last_pair=(0, 0), idle=0, time=0
     ) -> EnvState:
         """A hand-made state (alt is the height above water, yaw in degrees)."""
-        n = self.n_segments
-        visited = jnp.zeros((n,), bool) if visited is None else jnp.asarray(visited, bool)
+        if visited is None:  # a bank's padding past N: credited from the start
+            visited = jnp.arange(self._visited_len) >= self.n_segments
+        visited = jnp.asarray(visited, bool)
         return EnvState(
             pos=jnp.asarray([x, z], jnp.float32),
             alt=jnp.asarray(alt, jnp.float32),
@@ -406,7 +580,7 @@ class RiverEnv(StateObsEnv):
         reward = jnp.where(failed, FAIL_REWARD, jnp.where(is_idle, 0.0, progress_reward))
         terminated = event != EVENT_NONE
 
-        moved = EnvState(
+        moved = state.replace(
             pos=xz,
             alt=alt,
             yaw=yaw,
@@ -422,7 +596,7 @@ class RiverEnv(StateObsEnv):
             "discount": 1.0 - terminated.astype(jnp.float32),
             "event": event.astype(jnp.int32),
             "new_segments": jnp.where(is_idle, 0, n_new).astype(jnp.int32),
-            "visited": jnp.sum(new_state.visited).astype(jnp.int32),
+            "visited": (jnp.sum(new_state.visited) - (self._visited_len - n)).astype(jnp.int32),
         }
         return jax.lax.stop_gradient(new_state), reward.astype(jnp.float32), terminated, info
 
@@ -433,7 +607,7 @@ class RiverEnv(StateObsEnv):
         # it), rejected by the polygon test: uniform over the polygon, as the reference's
         # uniform-over-the-bounding-box rejection, with a higher acceptance rate.
         k_cell, k_in = jax.random.split(k_pos)
-        cell = jax.random.randint(k_cell, (RESET_POS_CANDIDATES,), 0, len(self._cells))
+        cell = jax.random.randint(k_cell, (RESET_POS_CANDIDATES,), 0, self._n_cells)
         u = jax.random.uniform(k_in, (RESET_POS_CANDIDATES, 2))
         cand = jnp.asarray(self._cells)[cell] + CELL_M * u
         alts = jax.random.uniform(k_alt, (RESET_POS_CANDIDATES,), minval=ALT_MIN, maxval=ALT_MAX)
@@ -470,7 +644,7 @@ class RiverEnv(StateObsEnv):
     def state_vector(self, state: EnvState) -> jax.Array:
         """The privileged `state` observation (see the module docstring)."""
         d2 = jnp.sum((jnp.asarray(self._p_xz) - state.pos) ** 2, axis=-1)
-        i = jnp.argmin(d2[:-1])  # nearest of the N distinct points
+        i = jnp.argmin(self.distinct(d2))  # nearest of the N distinct points
         n = self.n_segments
         rel = state.pos - jnp.asarray(self._p_xz)[i]
         width = jnp.asarray(self._widths)[i]

@@ -10,42 +10,63 @@ is already above the deck's bottom - 1 m, and stays under it otherwise. The next
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from synjax.envs.river.env import EnvState, RiverEnv, wrap_deg
+from synjax.envs.river.env import FOLLOWER_LOOKAHEAD_M, SEAM_WINDOW, EnvState, RiverEnv, wrap_deg
+from synjax.envs.river.env import SHORT_SEGMENT_M as SHORT_SEGMENT_M
+from synjax.envs.river.geometry import BOX_DECK
 
-LOOKAHEAD_M = 5.0
+LOOKAHEAD_M = FOLLOWER_LOOKAHEAD_M  # the look-ahead and seam facts live in the river's tables
+
 TURN_DEADBAND_DEG = 5.0
 TURN_IN_PLACE_DEG = 40.0
 LATERAL_DEADBAND = 0.15  # of the width
 ALT_DEADBAND = 0.5
 BRIDGE_CLEARANCE_M = 6.0
-SEAM_WINDOW = 4  # centreline points either side of the seam
-SHORT_SEGMENT_M = 1.5
 CAREFUL_OFFSET_DEG = 30.0
 CAREFUL_LATERAL_M = 0.25
 
 
-def needs_care(env: RiverEnv) -> bool:
-    """Whether the river has segments shorter than 1.5 m next to its seam (a static fact)."""
-    seg = np.diff(env.river.arclength)
-    near = np.concatenate([seg[: SEAM_WINDOW + 1], seg[-SEAM_WINDOW - 1 :]])
-    return bool(near.min() < SHORT_SEGMENT_M)
+def needs_care(env: RiverEnv) -> bool | jax.Array:
+    """Whether the river has segments shorter than `SHORT_SEGMENT_M` (1.5 m) within
+    `SEAM_WINDOW` points of its seam (a static fact of one river; traced for a bank's)."""
+    return env._needs_care
+
+
+def decks(env: RiverEnv):
+    """`(box, is_deck)` for the bridge decks the policies steer around: one river's decks
+    (is_deck True), or every box slot of a bank's river with its traced flag."""
+    boxes = env._boxes
+    if isinstance(boxes, np.ndarray):
+        return [(box, True) for box in boxes[boxes[:, 9] == BOX_DECK]]
+    return [(boxes[k], boxes[k, 9] == BOX_DECK) for k in range(boxes.shape[0])]
+
+
+def with_care(care: bool | jax.Array, careful, action: jax.Array) -> jax.Array:
+    """`careful()` where `care` holds: a static flag picks in Python, a bank's traced one by a
+    select."""
+    if care is False:
+        return action
+    return careful() if care is True else jnp.where(care, careful(), action)
 
 
 def follower_action(
-    env: RiverEnv, state: EnvState, target_alt: float | jax.Array = 4.0
+    env: RiverEnv, state: EnvState, target_alt: float | jax.Array = 4.0, params: Any = None
 ) -> jax.Array:
-    """The follower's MultiDiscrete action (int32 (4,)) for one (unbatched) state of `env`."""
+    """The follower's MultiDiscrete action (int32 (4,)) for one (unbatched) state of `env` (a
+    river bank's needs its `params`)."""
+    env = env.river_env(state, params)
     p = jnp.asarray(env._p_xz[:-1])
-    n_pts = p.shape[0]
+    n_pts = env.n_segments
     d2 = jnp.sum((p - state.pos) ** 2, axis=-1)
-    i = jnp.argmin(d2)
+    i = jnp.argmin(env.distinct(d2))
     t_yaw = jnp.asarray(env._t_yaw[:-1])
     downstream = jnp.cos(jnp.radians(state.yaw - t_yaw[i])) >= 0.0
-    step = max(1, round(LOOKAHEAD_M / (env.river.length / env.n_segments)))
+    step = env._follow_step
     j = jnp.where(downstream, i + step, i - step) % n_pts
     to = p[j] - state.pos
     desired = jnp.degrees(jnp.arctan2(to[0], to[1]))
@@ -65,11 +86,11 @@ def follower_action(
     side_a = jnp.where(far & (push > 0.25), 2, jnp.where(far & (push < -0.25), 0, 1))
     target = jnp.asarray(target_alt, jnp.float32)
     # Near a bridge deck: above its bottom, climb over it rather than descend into it.
-    for box in env._boxes[env._boxes[:, 9] == 0]:
-        d = state.pos - box[[0, 2]]
+    for box, is_deck in decks(env):
+        d = state.pos - box[np.array([0, 2])]
         across = jnp.abs(jnp.dot(d, box[6:8]))
-        along = jnp.abs(jnp.dot(d, jnp.asarray([box[7], -box[6]])))
-        near = (along < box[5] + BRIDGE_CLEARANCE_M) & (across < box[3] + 1.0)
+        along = jnp.abs(jnp.dot(d, jnp.stack([box[7], -box[6]])))
+        near = (along < box[5] + BRIDGE_CLEARANCE_M) & (across < box[3] + 1.0) & is_deck
         bottom = box[1] - box[4] - env.y_water
         top = box[1] + box[4] - env.y_water
         target = jnp.where(
@@ -85,8 +106,11 @@ def follower_action(
         state.alt < target - ALT_DEADBAND, 0, jnp.where(state.alt > target + ALT_DEADBAND, 2, 1)
     )
     action = jnp.stack([alt_a, yaw_a, fwd_a, side_a]).astype(jnp.int32)
-    if needs_care(env):
-        action = _careful(env, state, action, i, n_pts, downstream, t_yaw, off, n)
+    action = with_care(
+        needs_care(env),
+        lambda: _careful(env, state, action, i, n_pts, downstream, t_yaw, off, n),
+        action,
+    )
     return _safe(env, state, action)
 
 
@@ -151,7 +175,8 @@ def follower_episodes(
 
         def body(c, k):
             s, done, ret, steps, event = c
-            _, s2, r, term, info = env.step_env(k, s, follower_action(env, s), params)
+            action = follower_action(env, s, params=params)
+            _, s2, r, term, info = env.step_env(k, s, action, params)
             ret = ret + jnp.where(done, 0.0, r)
             event = jnp.where(done, event, info["event"])
             return (s2, done | term, ret, steps + ~done, event), None

@@ -29,8 +29,11 @@ file) it hands the steps near the seam to `follower_action`.
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from synjax.envs.river import follower
@@ -76,18 +79,22 @@ def _one_key(branch: jax.Array, value: jax.Array) -> jax.Array:
     return jnp.full((4,), NOTHING, jnp.int32).at[branch].set(value.astype(jnp.int32))
 
 
-def pilot_intent(env: RiverEnv, state: EnvState, config: PilotConfig) -> dict[str, jax.Array]:
+def pilot_intent(
+    env: RiverEnv, state: EnvState, config: PilotConfig, params: Any = None
+) -> dict[str, jax.Array]:
     """What each branch wants, from the true pose: keys (4,) int32 and urgency (4,) float32.
 
     Urgency 0 means the branch wants nothing; the forward branch always wants "forward" at the
-    lowest positive urgency. Also returns the terms it used (for tests and plots).
+    lowest positive urgency. Also returns the terms it used (for tests and plots). A river
+    bank's `env` needs its `params`.
     """
+    env = env.river_env(state, params)
     p = jnp.asarray(env._p_xz[:-1])
-    n_pts = p.shape[0]
-    i = jnp.argmin(jnp.sum((p - state.pos) ** 2, axis=-1))
+    n_pts = env.n_segments
+    i = jnp.argmin(env.distinct(jnp.sum((p - state.pos) ** 2, axis=-1)))
     t_yaw = jnp.asarray(env._t_yaw[:-1])
     downstream = jnp.cos(jnp.radians(state.yaw - t_yaw[i])) >= 0.0
-    seg_mean = env.river.length / env.n_segments
+    seg_mean = env._seg_mean
     step = jnp.maximum(1, jnp.round(config.lookahead_m / seg_mean)).astype(jnp.int32)
     j = jnp.where(downstream, i + step, i - step) % n_pts
     to = p[j] - state.pos
@@ -107,11 +114,11 @@ def pilot_intent(env: RiverEnv, state: EnvState, config: PilotConfig) -> dict[st
     lo = jnp.asarray(config.alt_low, jnp.float32)
     hi = jnp.asarray(config.alt_high, jnp.float32)
     near_any = jnp.asarray(False)
-    for box in env._boxes[env._boxes[:, 9] == 0]:  # decks (static)
-        d = state.pos - box[[0, 2]]
+    for box, is_deck in follower.decks(env):
+        d = state.pos - box[np.array([0, 2])]
         across = jnp.abs(jnp.dot(d, box[6:8]))
-        along = jnp.abs(jnp.dot(d, jnp.asarray([box[7], -box[6]])))
-        near = (along < box[5] + config.bridge_clearance_m) & (across < box[3] + 1.0)
+        along = jnp.abs(jnp.dot(d, jnp.stack([box[7], -box[6]])))
+        near = (along < box[5] + config.bridge_clearance_m) & (across < box[3] + 1.0) & is_deck
         beneath = (along < box[5] + 0.5) & (across < box[3] + 0.5)
         bottom = box[1] - box[4] - env.y_water
         top = box[1] + box[4] - env.y_water
@@ -172,10 +179,10 @@ def pilot_action(
     """The pilot's MultiDiscrete action (int32 (4,)) for one unbatched river `EnvState`.
 
     Pure and jittable; `vmap` it over states and keys. `env` is the `RiverEnv` whose geometry
-    the state lives in (`params` is accepted for a uniform policy signature and unused: the
-    pilot reads only the true pose).
+    the state lives in, or a river bank with its `params` (the pilot reads only the true pose
+    and its river).
     """
-    del params
+    env = env.river_env(state, params)
     k_two, k_wrong, k_branch, k_val = jax.random.split(key, 4)
     it = pilot_intent(env, state, config)
     keys, urgency = it["keys"], it["urgency"]
@@ -192,12 +199,15 @@ def pilot_action(
     )
     action = jnp.where(two, action.at[second].set(keys[second]), action)
     action = _safe_keys(env, state, action, keys, order)
-    if follower.needs_care(env):  # static: short segments at the seam (the reference file)
+
+    def near_the_seam():  # short segments at the seam (the reference file): the follower's
         n_pts = env.n_segments
         i = it["nearest"]
         seam = (i <= follower.SEAM_WINDOW) | (i >= n_pts - follower.SEAM_WINDOW)
         target = 0.5 * (it["band"][0] + jnp.minimum(it["band"][1], config.alt_low + 2.0))
-        action = jnp.where(seam, follower.follower_action(env, state, target), action)
+        return jnp.where(seam, follower.follower_action(env, state, target), action)
+
+    action = follower.with_care(follower.needs_care(env), near_the_seam, action)
     wrong = _one_key(
         jax.random.randint(k_branch, (), 0, 4), 2 * jax.random.randint(k_val, (), 0, 2)
     )

@@ -37,10 +37,12 @@ from __future__ import annotations
 import dataclasses
 import functools
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import struct
 
 from synjax.batching import flat_batched
 from synjax.envs.river.world import SUN, World
@@ -169,26 +171,131 @@ def _pack_colour(colour: np.ndarray, water: np.ndarray) -> np.ndarray:
     return c[..., 0] | (c[..., 1] << 8) | (c[..., 2] << 16) | (water.astype(np.uint32) << 24)
 
 
+# The columns of `WorldFrame.boxes`: centre, half extents (across, vertical, along), the
+# across axis (ux, uz), and the Lambert terms of the two vertical faces (sun . face axis).
+BOX_COLUMNS = ("cx", "cy", "cz", "half_a", "half_y", "half_b", "ux", "uz", "sun_a", "sun_b")
+
+
+@struct.dataclass
+class WorldFrame:
+    """What the camera reads of one world besides its rasters: where the world's cells start
+    in the flat rasters and how they are laid out, the height code, the water level, the
+    bridge boxes. For one world the fields are Python and NumPy scalars and arrays, constants
+    of the compiled camera; a bank of worlds (`synjax.envs.river.bank`) stacks them, and a
+    batch of frames then carries one row per frame (a leading axis on every field).
+
+    Attributes:
+        base, stride: the world's first cell in the flat rasters, cells per (padded) row.
+        x0, z0: world (x, z) of its corner; gx_max, gz_max: the grid coordinates' clip.
+        h_low, h_step: the 16-bit height code (height = h_low + code * h_step).
+        h_max: just above the highest terrain; y_water: the water plane.
+        boxes: (NB, 10) float32 bridge boxes (`BOX_COLUMNS`), box_rgb (NB, 3) float32 colours
+            in [0, 1], box_valid (NB,) bool (False: padding, never hit).
+    """
+
+    base: Any
+    stride: Any
+    x0: Any
+    z0: Any
+    gx_max: Any
+    gz_max: Any
+    h_low: Any
+    h_step: Any
+    h_max: Any
+    y_water: Any
+    boxes: Any
+    box_rgb: Any
+    box_valid: Any
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class WorldRasters:
+    """A world's rasters as the camera reads them, one flat row-major array each over the
+    world padded by one cell (edge values): `height` float32, `height_pairs` uint32 (each
+    cell's 16-bit height code with its right neighbour's: a bilinear lookup is two gathers),
+    `colour` uint32 (`_pack_colour`), and the `frame` that says how to read them."""
+
+    height: np.ndarray
+    height_pairs: np.ndarray
+    colour: np.ndarray
+    frame: WorldFrame
+
+
+def world_rasters(world: World) -> WorldRasters:
+    """The camera's rasters and frame of `world` (NumPy; `Renderer` holds them as constants)."""
+    nz, nx = world.shape
+    h = np.pad(world.height, 1, mode="edge")
+    c = np.pad(world.colour, ((1, 1), (1, 1), (0, 0)), mode="edge")
+    w = np.pad(world.water, 1, mode="edge")
+    h_low = float(h.min())
+    h_step = max(float(h.max()) - h_low, 1e-3) / 65535
+    q = np.rint((h - h_low) / h_step).astype(np.uint32)
+    q = np.pad(q, ((0, 0), (0, 1)), mode="edge")
+    sun = SUN.astype(np.float32)
+    boxes = world.boxes.astype(np.float32)
+    ux, uz = boxes[:, 6], boxes[:, 7]
+    table = np.concatenate(
+        [boxes[:, :8], (ux * sun[0] + uz * sun[2])[:, None], (uz * sun[0] - ux * sun[2])[:, None]],
+        axis=1,
+    )
+    frame = WorldFrame(
+        base=0,
+        stride=nx + 2,
+        x0=world.x0,
+        z0=world.z0,
+        gx_max=nx + 0.999,  # +1 pad, -0.5 centres
+        gz_max=nz + 0.999,
+        h_low=h_low,
+        h_step=h_step,
+        h_max=float(world.height.max()) + 0.05,
+        y_water=world.y_water,
+        boxes=table,
+        box_rgb=world.box_rgb.astype(np.float32) / 255,
+        box_valid=np.ones(len(boxes), bool),
+    )
+    return WorldRasters(
+        height=h.reshape(-1).astype(np.float32),
+        height_pairs=(q[:, :-1] | (q[:, 1:] << 16)).reshape(-1),
+        colour=_pack_colour(c, w).reshape(-1),
+        frame=frame,
+    )
+
+
+def _per_frame(v, like):
+    """A frame field against an array `like` (B, ...) of per-frame values: a constant as it
+    is, a (B,) row of a batch of frames broadcast along `like`'s other axes."""
+    if np.ndim(v) == 0:
+        return v
+    return jnp.reshape(v, jnp.shape(v) + (1,) * (jnp.ndim(like) - jnp.ndim(v)))
+
+
 class Renderer:
     """Renders camera images of one `World` (constants held as NumPy arrays, jnp in traces).
 
     Args:
-        world: the rasterized world.
+        world: the rasterized world (or, with `rasters`, the world whose frame is read).
         method: "profiles" (default) or "march", how terrain hits are found (module docstring).
         n_march: samples per ray of the "march" method.
         n_bisect: bisection steps refining a hit (default 1 for "profiles", 5 for "march").
         planes_per_column, n_profile: the "profiles" method's planes per image column and
             samples per plane.
+        rasters: the flat rasters to read (default `world_rasters(world)`); a bank's renderer
+            passes its stacked rasters, and a `WorldFrame` per frame to `render_batch`.
+        res: metres a cell (default the world's). axis_groups: for a bank, each box slot's
+            first slot with the same axis wherever both are real (`bank.axis_groups`).
     """
 
     def __init__(
         self,
-        world: World,
+        world: World | None,
         method: str = "profiles",
         n_march: int = N_MARCH,
         n_bisect: int | None = None,
         planes_per_column: int = PLANES_PER_COLUMN,
         n_profile: int = N_PROFILE,
+        rasters: WorldRasters | None = None,
+        res: float | None = None,
+        axis_groups: tuple[int, ...] | None = None,
     ):
         if method not in CAMERA_METHODS:
             raise ValueError(f"method must be one of {CAMERA_METHODS}, got {method!r}")
@@ -209,68 +316,70 @@ class Renderer:
         self.n_bisect = int(n_bisect)
         self.planes_per_column = int(planes_per_column)
         self.n_profile = int(n_profile)
-        nz, nx = world.shape
-        self.nx, self.nz = nx, nz
-        # Pad by one cell (edge values) so bilinear lookups need no bounds checks.
-        h = np.pad(world.height, 1, mode="edge")
-        c = np.pad(world.colour, ((1, 1), (1, 1), (0, 0)), mode="edge")
-        w = np.pad(world.water, 1, mode="edge")
-        self._w = nx + 2
-        self._height = h.reshape(-1).astype(np.float32)
-        # Heights as 16-bit fixed point over the world's range (steps of range / 65535), each
-        # cell's with its right neighbour's in one uint32: a bilinear lookup is two gathers.
-        self._h_low = float(h.min())
-        self._h_step = max(float(h.max()) - self._h_low, 1e-3) / 65535
-        q = np.rint((h - self._h_low) / self._h_step).astype(np.uint32)
-        q = np.pad(q, ((0, 0), (0, 1)), mode="edge")
-        self._height_pairs = (q[:, :-1] | (q[:, 1:] << 16)).reshape(-1)
-        self._colour = _pack_colour(c, w).reshape(-1)
-        self._h_max = float(world.height.max()) + 0.05
-        self._boxes = world.boxes.astype(np.float32)
-        self._box_rgb = world.box_rgb.astype(np.float32) / 255
+        if rasters is None:
+            rasters = world_rasters(world)
+        self.res = float(world.res if res is None else res)
+        self.axis_groups = axis_groups or tuple(range(len(rasters.frame.box_valid)))
+        self.rasters = rasters
+        self.frame = rasters.frame
         self._batched = {}
 
     # -- lookups (x, z world -> padded raster coordinates) -------------------------------------
 
-    def _grid(self, x, z):
-        w = self.world
-        inv = 1 / w.res
-        gx = jnp.clip((x - w.x0) * inv + 0.5, 0.0, self.nx + 0.999)  # +1 pad, -0.5 centres
-        gz = jnp.clip((z - w.z0) * inv + 0.5, 0.0, self.nz + 0.999)
-        return gx, gz
-
-    def height_nearest(self, x, z):
-        gx, gz = self._grid(x, z)
-        idx = jnp.floor(gz + 0.5).astype(jnp.int32) * self._w + jnp.floor(gx + 0.5).astype(
-            jnp.int32
+    def _grid(self, x, z, f):
+        inv = 1 / self.res
+        x0, z0 = _per_frame(f.x0, x), _per_frame(f.z0, z)
+        if inv == 1.0 and not isinstance(f.x0, float):
+            # At 1 m a cell XLA folds one world's constant corner into x + (0.5 - x0) (f32): a
+            # bank's traced corner is read the same way, so its lookups stay those of alone.
+            gx, gz = x + (0.5 - x0), z + (0.5 - z0)
+        else:
+            gx, gz = (x - x0) * inv + 0.5, (z - z0) * inv + 0.5
+        return jnp.clip(gx, 0.0, _per_frame(f.gx_max, x)), jnp.clip(
+            gz, 0.0, _per_frame(f.gz_max, z)
         )
-        return jnp.asarray(self._height)[idx]
 
-    def _cell(self, x, z):
-        """Flat index of the padded cell at or below-left of (x, z) and the fractions (fx, fz)
-        of the way to the next cell centres."""
-        gx, gz = self._grid(x, z)
+    def _index(self, ix, iz, f):
+        """Flat index of padded cell (ix, iz) of the frame's world."""
+        idx = iz * _per_frame(f.stride, iz) + ix
+        return idx if isinstance(f.base, int) and f.base == 0 else idx + _per_frame(f.base, idx)
+
+    def height_nearest(self, x, z, w: WorldRasters | None = None):
+        w = self.rasters if w is None else w
+        gx, gz = self._grid(x, z, w.frame)
+        ix = jnp.floor(gx + 0.5).astype(jnp.int32)
+        idx = self._index(ix, jnp.floor(gz + 0.5).astype(jnp.int32), w.frame)
+        return jnp.asarray(w.height)[idx]
+
+    def _cell(self, x, z, f):
+        """Flat index of the padded cell at or below-left of (x, z), the fractions (fx, fz)
+        of the way to the next cell centres, and the row stride."""
+        gx, gz = self._grid(x, z, f)
         ix, iz = jnp.floor(gx).astype(jnp.int32), jnp.floor(gz).astype(jnp.int32)
-        return iz * self._w + ix, gx - ix, gz - iz
+        return self._index(ix, iz, f), gx - ix, gz - iz, _per_frame(f.stride, x)
 
-    def height_bilinear(self, x, z):
-        i00, fx, fz = self._cell(x, z)
-        t = jnp.asarray(self._height)
-        return _bilinear(t[i00], t[i00 + 1], t[i00 + self._w], t[i00 + self._w + 1], fx, fz)
+    def height_bilinear(self, x, z, w: WorldRasters | None = None):
+        w = self.rasters if w is None else w
+        i00, fx, fz, row = self._cell(x, z, w.frame)
+        t = jnp.asarray(w.height)
+        return _bilinear(t[i00], t[i00 + 1], t[i00 + row], t[i00 + row + 1], fx, fz)
 
-    def height_bilinear_packed(self, x, z):
+    def height_bilinear_packed(self, x, z, w: WorldRasters | None = None):
         """`height_bilinear` from the 16-bit heights (two gathers instead of four)."""
-        i00, fx, fz = self._cell(x, z)
-        t = jnp.asarray(self._height_pairs)
-        near, far = t[i00], t[i00 + self._w]
+        w = self.rasters if w is None else w
+        f = w.frame
+        i00, fx, fz, row = self._cell(x, z, f)
+        t = jnp.asarray(w.height_pairs)
+        near, far = t[i00], t[i00 + row]
         corners = ((v & 0xFFFF).astype(jnp.float32) for v in (near, near >> 16, far, far >> 16))
-        return self._h_low + _bilinear(*corners, fx, fz) * self._h_step
+        return _per_frame(f.h_low, x) + _bilinear(*corners, fx, fz) * _per_frame(f.h_step, x)
 
-    def colour_at(self, x, z):
+    def colour_at(self, x, z, w: WorldRasters | None = None):
         """Bilinear colours (..., 3) in [0, 1] and the nearest cell's water flag (...)."""
-        i00, fx, fz = self._cell(x, z)
-        t = jnp.asarray(self._colour)
-        corners = t[i00], t[i00 + 1], t[i00 + self._w], t[i00 + self._w + 1]
+        w = self.rasters if w is None else w
+        i00, fx, fz, row = self._cell(x, z, w.frame)
+        t = jnp.asarray(w.colour)
+        corners = t[i00], t[i00 + 1], t[i00 + row], t[i00 + row + 1]
         shift = jnp.array([0, 8, 16], jnp.uint32)  # a channel axis by broadcasting
         rgb = _bilinear(
             *(((c[..., None] >> shift) & 0xFF).astype(jnp.float32) for c in corners),
@@ -319,23 +428,26 @@ class Renderer:
         frac = jnp.where(jnp.abs(denom) > 1e-6, f_lo / jnp.where(denom == 0, 1.0, denom), 0.5)
         return t_lo + jnp.clip(frac, 0.0, 1.0) * (t_hi - t_lo)
 
-    def _march(self, o, dx, dy, dz):
+    def _march(self, o, dx, dy, dz, w: WorldRasters | None = None):
         """Terrain hit distance per ray (inf where none) by marching each ray; o (B, 3), the
         ray components (B, P)."""
+        w = self.rasters if w is None else w
+        f = w.frame
         oy = o[:, 1:2]
+        y_water, h_max = _per_frame(f.y_water, oy), _per_frame(f.h_max, oy)
         down = dy < -1e-6
-        t_water = jnp.where(down, (oy - self.world.y_water) / jnp.where(down, -dy, 1.0), T_FAR)
+        t_water = jnp.where(down, (oy - y_water) / jnp.where(down, -dy, 1.0), T_FAR)
         reaches_water = down & (t_water < T_FAR)
         t_end = jnp.minimum(t_water * 1.0001 + 1e-3, T_FAR)  # just past the water plane
-        above_top = oy > self._h_max
-        t_top = jnp.where(down, (oy - self._h_max) / jnp.where(down, -dy, 1.0), T_FAR)
+        above_top = oy > h_max
+        t_top = jnp.where(down, (oy - h_max) / jnp.where(down, -dy, 1.0), T_FAR)
         t_start = jnp.where(above_top, t_top, 0.0)
         possible = ~(above_top & ~down) & (t_start < t_end)
         k = (jnp.arange(1, self.n_march + 1, dtype=jnp.float32) / self.n_march) ** 1.6
         t = t_start[..., None] + (t_end - t_start)[..., None] * k  # (B, P, K)
         y = oy[..., None] + t * dy[..., None]
         h = self.height_nearest(
-            o[:, 0, None, None] + t * dx[..., None], o[:, 2, None, None] + t * dz[..., None]
+            o[:, 0, None, None] + t * dx[..., None], o[:, 2, None, None] + t * dz[..., None], w
         )
         below = (y <= h).at[..., -1].set((y[..., -1] <= h[..., -1]) | reaches_water)
         hit = jnp.any(below, axis=-1) & possible
@@ -344,19 +456,21 @@ class Renderer:
         t_lo = jnp.where(
             first > 0, jnp.take_along_axis(t, (first - 1)[..., None], -1)[..., 0], t_start
         )
-        t_hit = self._refine(o, dx, dy, dz, t_lo, t_hi, self.height_bilinear)
+        t_hit = self._refine(o, dx, dy, dz, t_lo, t_hi, lambda x, z: self.height_bilinear(x, z, w))
         return jnp.where(hit, t_hit, jnp.inf)
 
-    def _profiles(self, o, yaw, dx, dy, dz, tables: CameraTables):
+    def _profiles(self, o, yaw, dx, dy, dz, tables: CameraTables, w: WorldRasters | None = None):
         """Terrain hit distance per ray (inf where none) from terrain profiles along vertical
         planes (module docstring); o (B, 3), yaw (B,) degrees, the ray components (B, P)."""
+        w = self.rasters if w is None else w
+        f = w.frame
         b = o.shape[0]
         n = self.n_profile
         n_planes = len(tables.azimuths)
         r = tables.samples
         azimuth = tables.azimuths[None] + jnp.radians(yaw)[:, None]  # (B, A)
         sx, sz = jnp.sin(azimuth)[..., None], jnp.cos(azimuth)[..., None]
-        h = self.height_nearest(o[:, 0, None, None] + sx * r, o[:, 2, None, None] + sz * r)
+        h = self.height_nearest(o[:, 0, None, None] + sx * r, o[:, 2, None, None] + sz * r, w)
         slope = (h - o[:, 1, None, None]) * (1 / r)  # (B, A, N): seen from the camera
         # A max tree over each plane's slopes, flat: level L holds 2**L nodes a plane, and a
         # node's children are 2i, 2i + 1 one level down (padding: -inf). Built by strided
@@ -384,35 +498,54 @@ class Renderer:
         j = jnp.where(levels[0][row] >= tau, node, n)
         oy = o[:, 1:2]
         down = tau < 0
-        r_water = jnp.where(down, (oy - self.world.y_water) / jnp.where(down, -tau, 1.0), jnp.inf)
+        y_water = _per_frame(f.y_water, oy)
+        r_water = jnp.where(down, (oy - y_water) / jnp.where(down, -tau, 1.0), jnp.inf)
         r_ext = jnp.asarray(np.concatenate([r, [np.inf]]).astype(np.float32))
         r_hi = jnp.minimum(r_ext[j], r_water)
         r_lo = jnp.where(j > 0, r_ext[jnp.maximum(j - 1, 0)], 0.0)
         run = tables.run[None]
         hit = (j < n) & (r_hi <= T_FAR * run)
-        t_hit = self._refine(o, dx, dy, dz, r_lo / run, r_hi / run, self.height_bilinear_packed)
+        t_hit = self._refine(
+            o,
+            dx,
+            dy,
+            dz,
+            r_lo / run,
+            r_hi / run,
+            lambda x, z: self.height_bilinear_packed(x, z, w),
+        )
         return jnp.where(hit, t_hit, jnp.inf)
 
-    def _boxes_hit(self, o, dx, dy, dz):
+    def _boxes_hit(self, o, dx, dy, dz, w: WorldRasters | None = None):
         """Nearest bridge-box hit per ray: distance (inf where none) and the box's Lambert-shaded
         colour (B, P, 3); o (B, 3), the ray components (B, P)."""
+        f = (self.rasters if w is None else w).frame
         sun = SUN.astype(np.float32)
         t_best = jnp.full(dx.shape, jnp.inf)
         lam_best = jnp.zeros(dx.shape)
         which = jnp.zeros(dx.shape, jnp.int32)
+        padded = not isinstance(f.box_valid, np.ndarray)  # a bank's (traced) box slots
 
         def reciprocal(d):
             return 1 / jnp.where(jnp.abs(d) < 1e-9, 1e-9, d)
 
+        def col(box, j):  # one column of a box row, against (B, P)
+            return _per_frame(box[..., j], dx)
+
         inv_y = reciprocal(dy)
         inverse = {}  # 1 / the ray's components along each box's axes, shared by equal axes
-        for k, box in enumerate(self._boxes):
-            ux, uz = float(box[6]), float(box[7])  # axis a (across); axis b = (uz, -ux)
+        n_boxes = np.shape(f.boxes)[-2]
+        for k in range(n_boxes):
+            box = f.boxes[..., k, :]
+            ux, uz = col(box, 6), col(box, 7)  # axis a (across); axis b = (uz, -ux)
             d_loc = (dx * ux + dz * uz, dy, dx * uz - dz * ux)
-            if (ux, uz) not in inverse:
-                inverse[ux, uz] = (reciprocal(d_loc[0]), reciprocal(d_loc[2]))
-            inv = (inverse[ux, uz][0], inv_y, inverse[ux, uz][1])
-            rel = o - box[0:3]  # (B, 3)
+            # Boxes across one axis share the reciprocals: one world's by their axes, a bank's
+            # slots by `axis_groups` (slots whose axes agree on every river where both are real).
+            axes = self.axis_groups[k] if padded else (float(box[6]), float(box[7]))
+            if axes not in inverse:
+                inverse[axes] = (reciprocal(d_loc[0]), reciprocal(d_loc[2]))
+            inv = (inverse[axes][0], inv_y, inverse[axes][1])
+            rel = o - box[..., 0:3]  # (B, 3)
             o_loc = (
                 rel[:, 0:1] * ux + rel[:, 2:3] * uz,
                 rel[:, 1:2],
@@ -420,24 +553,24 @@ class Renderer:
             )
             t_min, t_max = [], []
             for axis in range(3):
-                t1 = (-box[3 + axis] - o_loc[axis]) * inv[axis]
-                t2 = (box[3 + axis] - o_loc[axis]) * inv[axis]
+                half = col(box, 3 + axis)
+                t1 = (-half - o_loc[axis]) * inv[axis]
+                t2 = (half - o_loc[axis]) * inv[axis]
                 t_min.append(jnp.minimum(t1, t2))
                 t_max.append(jnp.maximum(t1, t2))
             t_near = jnp.maximum(jnp.maximum(t_min[0], t_min[1]), t_min[2])
             t_far = jnp.minimum(jnp.minimum(t_max[0], t_max[1]), t_max[2])
-            t_box = jnp.where((t_far >= t_near) & (t_near > 0), t_near, jnp.inf)
+            entered = (t_far >= t_near) & (t_near > 0)
+            if padded:
+                entered = entered & _per_frame(f.box_valid[..., k], dx)
+            t_box = jnp.where(entered, t_near, jnp.inf)
             # The entry face (the first axis whose slab is entered last) and its normal . sun.
             face_a = (t_min[0] >= t_min[1]) & (t_min[0] >= t_min[2])
             face_y = ~face_a & (t_min[1] >= t_min[2])
             sun_dot = jnp.where(
                 face_a,
-                -jnp.sign(d_loc[0]) * (ux * sun[0] + uz * sun[2]),
-                jnp.where(
-                    face_y,
-                    -jnp.sign(dy) * sun[1],
-                    -jnp.sign(d_loc[2]) * (uz * sun[0] - ux * sun[2]),
-                ),
+                -jnp.sign(d_loc[0]) * col(box, 8),
+                jnp.where(face_y, -jnp.sign(dy) * sun[1], -jnp.sign(d_loc[2]) * col(box, 9)),
             )
             lam = 0.45 + 0.65 * jnp.clip(sun_dot, 0.0, 1.0)
             nearer = t_box < t_best  # ties keep the earlier box
@@ -447,7 +580,10 @@ class Renderer:
         # Materialized per pixel before the colour's channel axis, so computed once.
         t_best, lam_best, which = jax.lax.optimization_barrier((t_best, lam_best, which))
         rgb = jnp.zeros((*dx.shape, 3))
-        for k, box_rgb in enumerate(self._box_rgb):
+        for k in range(n_boxes):
+            box_rgb = f.box_rgb[..., k, :]
+            if jnp.ndim(box_rgb) == 2:  # a row per frame: (B, 1, 3) against (B, P, 3)
+                box_rgb = box_rgb[:, None, :]
             rgb = jnp.where((which == k)[..., None], box_rgb, rgb)
         return t_best, lam_best[..., None] * rgb
 
@@ -456,33 +592,60 @@ class Renderer:
 
         Under `jax.vmap` (nested too) the whole batch goes to `render_batch` in one call."""
         fn = self._batched_fn(int(height), int(width))
-        return fn(jnp.asarray(pos, jnp.float32)[None], jnp.asarray(yaw, jnp.float32)[None])[0]
+        one = (jnp.asarray(pos, jnp.float32)[None], jnp.asarray(yaw, jnp.float32)[None])
+        if self._one_world:  # its rasters and frame are constants of the program
+            return fn(*one)[0]
+        r = self.rasters
+        frame = jax.tree.map(lambda v: jnp.asarray(v)[None], r.frame)
+        return fn(*one, frame, (r.height, r.height_pairs, r.colour))[0]
+
+    @property
+    def _one_world(self) -> bool:
+        return isinstance(self.frame.box_valid, np.ndarray)
 
     def _batched_fn(self, height: int, width: int):
-        """`render_batch` at one image size as a `flat_batched` function (cached)."""
+        """`render_batch` at one image size as a `flat_batched` function (cached). A bank's
+        frame is an argument batched with the poses, its rasters one shared by the batch
+        (arguments, not closures: a vmap outside a jit re-runs the batching rule later)."""
         key = (height, width)
         if key not in self._batched:
-            self._batched[key] = flat_batched(
-                lambda pos, yaw: self.render_batch(pos, yaw, height, width)
-            )
+            if self._one_world:
+                fn = flat_batched(lambda pos, yaw: self.render_batch(pos, yaw, height, width))
+            else:
+
+                def frames(pos, yaw, frame, flat):
+                    world = WorldRasters(*flat, frame=frame)
+                    return self.render_batch(pos, yaw, height, width, world)
+
+                fn = flat_batched(frames, shared=1)
+            self._batched[key] = fn
         return self._batched[key]
 
-    def render_batch(self, pos: jax.Array, yaw: jax.Array, height: int = 64, width: int = 64):
-        """uint8 (B, height, width, 3) images from positions `pos` (B, 3) and yaws (B,) deg."""
+    def render_batch(
+        self,
+        pos: jax.Array,
+        yaw: jax.Array,
+        height: int = 64,
+        width: int = 64,
+        world: WorldRasters | None = None,
+    ):
+        """uint8 (B, height, width, 3) images from positions `pos` (B, 3) and yaws (B,) deg
+        (`world`: the rasters and each frame's `WorldFrame` row; default this world's)."""
         o = jnp.asarray(pos, jnp.float32)
         yaw = jnp.asarray(yaw, jnp.float32)
         if o.ndim != 2 or o.shape[-1] != 3 or yaw.shape != o.shape[:1]:
             raise ValueError(
                 f"render_batch needs pos (B, 3) and yaw (B,), got {o.shape} and {yaw.shape}"
             )
+        w = self.rasters if world is None else world
         tables = camera_tables(height, width, self.planes_per_column, self.n_profile)
         dx, dy, dz = self._ray_components(yaw, height, width)
         if self.method == "profiles":
-            t_ter = self._profiles(o, yaw, dx, dy, dz, tables)
+            t_ter = self._profiles(o, yaw, dx, dy, dz, tables, w)
         else:
-            t_ter = self._march(o, dx, dy, dz)
+            t_ter = self._march(o, dx, dy, dz, w)
         t_ter = jax.lax.optimization_barrier(t_ter)  # one terrain for the hit tests below
-        t_box, box_rgb = self._boxes_hit(o, dx, dy, dz)
+        t_box, box_rgb = self._boxes_hit(o, dx, dy, dz, w)
         sun = SUN.astype(np.float32)
         sun_dot = dx * sun[0] + dy * sun[1] + dz * sun[2]
         glow = _sun_glow(sun_dot)
@@ -497,7 +660,7 @@ class Renderer:
         px, pz, tt, hit, box_wins, box_rgb = jax.lax.optimization_barrier(
             (px, pz, tt, hit, t_box < t_ter, box_rgb)
         )
-        land, water = self.colour_at(px, pz)
+        land, water = self.colour_at(px, pz, w)
         ripple = 1 + 0.05 * _sine(px * 1.7 + pz * 0.9) * _sine(pz * 2.3 - px * 0.6)
         fog = 1 - jnp.exp(-tt / FOG_DIST)
         # Per-pixel values once, not once per channel.
