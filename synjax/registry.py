@@ -70,6 +70,10 @@ SYNJAX_ENVS: dict[str, EnvRow] = {
     "River-v0": EnvRow("synjax.envs.river:make_river", **_RIVER),
     "River-heldout-v0": EnvRow("synjax.envs.river:make_river", {"river": "heldout"}, **_RIVER),
     "River-file-v0": EnvRow("synjax.envs.river:make_river_file", **_RIVER),
+    # A bank of generated rivers (docs/environments.md); the teleop's page shows one river.
+    "River-procgen-v0": EnvRow(
+        "synjax.envs.river.bank:make_river_bank", **_RIVER | {"teleop": None}
+    ),
 }
 # gymnax ids synjax has something to say of (any other gymnax id builds, with an empty row).
 GYMNAX_ROWS: dict[str, EnvRow] = {

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from synjax.data.demos import Demonstrations
+from synjax.envs.river.bank import RiverBankEnv
 from synjax.envs.river.env import EVENT_LAP, EVENT_NAMES, RiverEnv
 from synjax.envs.river.pilot import PilotConfig, pilot_action
 
@@ -26,10 +27,11 @@ __all__ = [
 ]
 
 
-def river_of(env: Any) -> RiverEnv:
-    """The `RiverEnv` inside `env` (itself, or a wrapper's `.inner` / `.river_env` / `._env` / `.env`)."""
+def river_of(env: Any) -> RiverEnv | RiverBankEnv:
+    """The `RiverEnv` (or river bank) inside `env` (itself, or a wrapper's `.inner` /
+    `.river_env` / `._env` / `.env`)."""
     seen = 0
-    while not isinstance(env, RiverEnv):
+    while not isinstance(env, RiverEnv | RiverBankEnv):
         for name in ("inner", "river_env", "_env", "env", "base_env"):
             inner = getattr(env, name, None)
             if inner is not None and inner is not env:

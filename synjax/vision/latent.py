@@ -15,6 +15,7 @@ import jax.numpy as jnp
 from flax import struct
 from gymnax.environments import environment, spaces
 
+from synjax.envs.river import make_river
 from synjax.envs.state_obs import StateObsEnv
 from synjax.vision.vae import VAEConfig, load_encoder, make_encoder
 
@@ -135,7 +136,8 @@ def make_latent(
     `LatentObsEnv` with the encoder at `encoder_path` (S its image size; None: the shipped
     `RIVER_V0_ENCODER`, for River-v0's default river only)."""
     if encoder_path is None:
-        if kwargs.get("river", "default") != "default" or kwargs.get("river_path") is not None:
+        other = kwargs.get("river", "default") != "default" or kwargs.get("river_path") is not None
+        if other or make_inner is not make_river:  # a river file, a bank of generated rivers
             raise ValueError(
                 "obs_mode='latent' for a river other than River-v0's default needs "
                 "encoder_path='...' (a directory written by `python -m synjax.vision.train_vae`; "

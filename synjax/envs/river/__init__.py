@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import functools
 import json
-import math
 import os
 from pathlib import Path
 from typing import Any
@@ -30,20 +29,24 @@ import jax
 import numpy as np
 
 from synjax.envs.river import geometry
-from synjax.envs.river.env import OBS_MODES, EnvParams, EnvState, RiverEnv
+from synjax.envs.river.bank import RiverBankEnv, make_river_bank
+from synjax.envs.river.env import MAX_IMG_SIDE, EnvParams, EnvState, RiverEnv, river_params
 from synjax.envs.river.follower import follower_action
 from synjax.envs.river.render import render_topdown, write_episode_media
 from synjax.envs.river.world import check_world_size
 
 __all__ = [
+    "MAX_IMG_SIDE",
     "EnvParams",
     "EnvState",
+    "RiverBankEnv",
     "RiverEnv",
     "follower_action",
     "frame_fn",
     "frame_is_obs",
     "geometry",
     "make_river",
+    "make_river_bank",
     "make_river_file",
     "render_topdown",
     "write_episode_media",
@@ -74,9 +77,6 @@ def _file_stamp(path: str) -> tuple[int, int, int] | None:
     return st.st_mtime_ns, st.st_size, st.st_ino
 
 
-MAX_IMG_SIDE = 512  # pixels: a rollout of 16 envs x 1024 steps of 512 x 512 frames is 12 GiB
-
-
 def make_river(
     river: str = "default",
     river_path: str | Path | None = None,
@@ -90,47 +90,7 @@ def make_river(
     **overrides: Any,
 ) -> tuple[RiverEnv, EnvParams]:
     """Build a River env (cached per river and world settings) and its params."""
-    known = set(EnvParams.__dataclass_fields__)
-    unknown = set(overrides) - known
-    if unknown:
-        raise ValueError(
-            f"unknown River parameter(s) {sorted(unknown)}; expected some of {sorted(known)} "
-            "or river, river_path, segment_length, bridges, world_res, world_seed, camera, "
-            "img_size"
-        )
-    if img_size is not None:
-        overrides.setdefault("img_height", img_size)
-        overrides.setdefault("img_width", img_size)
-    for name in ("img_height", "img_width", "max_steps_in_episode"):
-        value = overrides.get(name)
-        if value is not None and (
-            not isinstance(value, (int, np.integer)) or isinstance(value, bool)
-        ):
-            shown = "img_size" if img_size is not None and name != "max_steps_in_episode" else name
-            raise ValueError(f"{shown} = {value!r}: expected an int")
-    params = EnvParams(**overrides)
-    if params.obs_mode not in OBS_MODES:
-        raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {params.obs_mode!r}")
-    if params.obs_mode == "latent":  # the rgb env through a frozen VAE encoder (synjax.vision)
-        raise ValueError(
-            "obs_mode='latent' wraps the rgb env in synjax.vision.latent: build it "
-            "with synjax.make('River-v0', obs_mode='latent', encoder_path=...)"
-        )
-    if encoder_path is not None:
-        raise ValueError("encoder_path is only used with obs_mode='latent'")
-    if not (8 <= params.img_height <= MAX_IMG_SIDE and 8 <= params.img_width <= MAX_IMG_SIDE):
-        raise ValueError(
-            f"image sides {params.img_height}x{params.img_width}: expected 8 to {MAX_IMG_SIDE} "
-            "pixels (a frame's memory grows with its area, per env and per rollout step)"
-        )
-    if int(params.max_steps_in_episode) < 1:
-        raise ValueError("max_steps_in_episode must be >= 1")
-    try:
-        res_ok = math.isfinite(float(world_res)) and float(world_res) > 0
-    except (TypeError, ValueError):
-        res_ok = False
-    if not res_ok:
-        raise ValueError(f"world_res must be a positive number of metres, got {world_res!r}")
+    params = river_params(img_size, world_res, encoder_path, **overrides)
     source, stamp = river, None
     if river_path is not None or river not in geometry.BUILTIN_RIVERS:
         source = str(geometry.resolve_river_path(river if river_path is None else river_path))
@@ -153,14 +113,14 @@ def make_river_file(river_path: str | Path | None = None, **kwargs: Any):
 
 
 @functools.partial(jax.jit, static_argnames=("env",))
-def _camera(env: RiverEnv, state: EnvState, params: EnvParams) -> jax.Array:
+def _camera(env: RiverEnv | RiverBankEnv, state: EnvState, params: EnvParams) -> jax.Array:
     return env.render(state, params)
 
 
 def frame_fn(env: Any, params: Any):
     """The registry's frame (`synjax.registry.EnvRow`): `state ->` the camera's uint8
     (img_height, img_width, 3) image of one state; None for a wrapped mode (`latent`)."""
-    if not isinstance(env, RiverEnv):
+    if not isinstance(env, RiverEnv | RiverBankEnv):
         return None
     return lambda state: np.asarray(_camera(env, state, params))
 
