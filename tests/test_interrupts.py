@@ -96,8 +96,12 @@ def _interrupt_and_resume(run_dir: Path, sig: int, at_rows: int, whole: Path) ->
 
 
 def test_ctrl_c_stops_at_a_checkpoint_in_one_line(uninterrupted, tmp_path):
-    run_dir = tmp_path / "run"
-    err = _interrupt_and_resume(run_dir, signal.SIGINT, 9, uninterrupted)
+    # On a loaded machine the run may finish before the signal lands: then try again.
+    for attempt in range(3):
+        run_dir = tmp_path / f"run{attempt}"
+        err = _interrupt_and_resume(run_dir, signal.SIGINT, 9, uninterrupted)
+        if err:
+            break
     kept = int(err.split("checkpoint after ")[1].split(" ")[0])
     assert err == (
         f"interrupted: {run_dir} is as at its checkpoint after {kept} of {UPDATES} updates; "

@@ -158,17 +158,7 @@ def test_static_bc_is_read_off_ppo_static_bc(sweep):
 def test_sweep_directory(sweep):
     d = sweep.run_dir
     saved = json.loads((d / "sweep.json").read_text())["configs"]
-    assert {
-        n: TrainConfig(
-            **{
-                **c,
-                "hidden": tuple(c["hidden"]),
-                "bc_hidden": tuple(c["bc_hidden"]),
-                "env_kwargs": tuple(c["env_kwargs"]),
-            }
-        )
-        for n, c in saved.items()
-    } == CONFIGS
+    assert {n: TrainConfig.from_json(json.dumps(c)) for n, c in saved.items()} == CONFIGS
     for name, c in CONFIGS.items():
         assert TrainConfig.from_json((d / name / "config.json").read_text()) == c
         csv = read_metrics_csv(d / name / "metrics.csv")
