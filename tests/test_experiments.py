@@ -85,6 +85,7 @@ def test_experiment_chunk_updates_is_kept_on_resume(tmp_path, capsys):
 
 # Under pytest the backend has often started already (other tests), with one CPU device.
 @pytest.mark.filterwarnings("ignore:.*lanes could use .* CPU devices")
+@pytest.mark.slow  # two experiment pieces end to end (about a minute); the refusals stay fast
 def test_pieces_of_an_experiment_merge_into_one(tmp_path, capsys):
     """Two one-seed pieces (`--seed-offset 0` and `1`) joined with `--merge`: the seeds side by
     side, the best weights those of the piece whose evaluation peaked, the wall times summed;

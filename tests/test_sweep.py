@@ -66,7 +66,8 @@ CONFIGS = {
 ALONE = (
     "ppo",
     "static_bc",
-    "ppo_dynamic_bc_argmax",
+    # the dynamic lanes' sweep-vs-alone twins: the dataset test below checks them in a sweep
+    pytest.param("ppo_dynamic_bc_argmax", marks=pytest.mark.slow),
     pytest.param("ppo_dynamic_bc_next", marks=pytest.mark.slow),
 )
 
