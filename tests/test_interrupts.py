@@ -102,6 +102,7 @@ def test_ctrl_c_stops_at_a_checkpoint_in_one_line(uninterrupted, tmp_path):
         err = _interrupt_and_resume(run_dir, signal.SIGINT, 9, uninterrupted)
         if err:
             break
+    assert "checkpoint after " in err, err
     kept = int(err.split("checkpoint after ")[1].split(" ")[0])
     assert err == (
         f"interrupted: {run_dir} is as at its checkpoint after {kept} of {UPDATES} updates; "

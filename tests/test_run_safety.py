@@ -718,3 +718,26 @@ def test_an_expert_no_better_than_the_majority_action_stops_the_run(tmp_path, cl
     assert out.returncode == 0, out.stderr
     assert out.stderr.startswith("warning: the initial BC expert of seed 1 (")
     assert (tmp_path / "warn" / "metrics.csv").exists()
+
+
+def test_ctrl_c_while_writing_the_results_says_the_training_is_checkpointed(
+    tmp_path, monkeypatch, capsys
+):
+    """An interrupt after the last chunk (the summary and figures being written) is the line of
+    an interrupted run at its last checkpoint, not "before training started"; the resume
+    writes the results."""
+    from synjax.runner import loop
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    d = tmp_path / "run"
+    with monkeypatch.context() as m:
+        m.setattr(loop, "_finish", interrupted)
+        assert train_main([*CLI_ARGS, "--run-dir", str(d)]) == 130
+    assert capsys.readouterr().err == (
+        f"interrupted: {d} is as at its checkpoint after 4 of 4 updates; "
+        f"--resume {d} continues it exactly\n"
+    )
+    assert train_main(["--resume", str(d)]) == 0
+    assert (d / "summary.json").exists() and (d / "curves.png").exists()

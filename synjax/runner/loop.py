@@ -275,6 +275,9 @@ def _train_claimed(
             f"the training is done and checkpointed: fix that, then --resume {files.root} "
             "writes them"
         ) from None
+    except KeyboardInterrupt:  # while writing the results: the training is checkpointed
+        kept = ckpt.confirmed if ckpt is not None else None
+        raise RunInterrupted(files.root if write else None, kept, base.n_updates) from None
 
 
 def _run_chunks(
