@@ -14,6 +14,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+import pytest
 from small_run import cli_args, reference_config
 
 from synjax.runner import load_checkpoint, read_metrics_csv, run
@@ -84,6 +85,9 @@ def _run_all(
     }
 
 
+# Two CLI processes compiling a sharded program (about 70 s of the CI's 10 minutes, the suite's
+# longest test): slow; its refusal below stays in the default run.
+@pytest.mark.slow
 def test_two_processes_equal_one(tmp_path):
     """Seeds 0 and 1 sharded over 2 processes of 2 devices each (two padding lanes): process 0
     alone writes the run directory; its metrics.csv and checkpoint equal those of the same run
