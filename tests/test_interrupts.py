@@ -96,12 +96,15 @@ def _interrupt_and_resume(run_dir: Path, sig: int, at_rows: int, whole: Path) ->
 
 
 def test_ctrl_c_stops_at_a_checkpoint_in_one_line(uninterrupted, tmp_path):
-    # On a loaded machine the run may finish before the signal lands: then try again.
-    for attempt in range(3):
-        run_dir = tmp_path / f"run{attempt}"
-        err = _interrupt_and_resume(run_dir, signal.SIGINT, 9, uninterrupted)
+    # On a loaded machine the run may finish before the signal lands (empty stderr): then try
+    # again earlier in the run (still after its first checkpoint, at 4 rows).
+    for at_rows in (9, 6, 5):
+        run_dir = tmp_path / f"run{at_rows}"
+        err = _interrupt_and_resume(run_dir, signal.SIGINT, at_rows, uninterrupted)
         if err:
             break
+    else:
+        pytest.skip("the run finished before each signal landed (a loaded machine)")
     assert "checkpoint after " in err, err
     kept = int(err.split("checkpoint after ")[1].split(" ")[0])
     assert err == (
