@@ -1,71 +1,8 @@
 """River following as a gymnax 1.0 environment: the reference rules exactly, rendered in JAX.
 
-A drone camera flies along a closed river (see `geometry`) and sees only its camera image.
-
-Rules (those of the reference Unity build; numbers are its defaults):
-
-* Actions `MultiDiscrete([3, 3, 3, 3])`, 1 = "nothing" in every branch, applied in this order:
-  altitude (0 up 1 m, 2 down 1 m), yaw (0 left: yaw - 10 deg, 2 right: yaw + 10 deg), forward
-  (0 forward 1 m, 2 back 1 m, horizontally along the new heading), sideways (0 left 0.5 m,
-  2 right 0.5 m, right = (cos yaw, 0, -sin yaw)).
-* Reset: (x, z) uniform over the polygon's bounding box, rejected until inside the polygon;
-  altitude `y_water + U(1, 15)`; yaw uniform in [0, 360), rejected until it passes the heading
-  test with 45 degrees of extra slack (within +-30 degrees of the river line, either way; a
-  non-adjacent nearest pair passes, as in the heading test). Visits cleared, idle counter 0.
-* Step, in order: (1) bridge hit: -1, end. (2) All four branches "nothing": idle counter + 1;
-  past 50: -1, end; otherwise 0 and no movement. (3) Move. (4) Out of volume
-  (`1 < y - y_water < 15` strictly, and (x, z) inside the polygon by the even-odd rule): -1, end.
-  (5) Heading test on the two centreline points nearest in (x, z) (among all N + 1): not
-  adjacent (`|i1 - i2| != 1` over the indices 0..N, with no wrap-around, as the reference
-  computes it: near the seam the pairs (0, N), (N - 1, 0) and (1, N) are not adjacent) ->
-  passes, no progress; adjacent -> progress is recorded, then the test fails (-1, end) when the heading is within
-  15 degrees of either side of the river normal (the mean of the two tangents turned 90 deg),
-  i.e. more than 75 degrees off the river line. (6) Reward `10 * new / N` for newly visited
-  segments and idle counter 0; no new segment: idle counter + 1, past 50: -1, end.
-  (7) All segments visited: the episode ends (a lap sums to exactly 10).
-* Progress bookkeeping: the first recorded progress marks segment `min(i1, i2)`; later ones mark
-  segments `lo .. hi - 1` with lo, hi the lowest and highest index among the previous recorded
-  pair and the current one; when `hi - lo > SEAM_SPAN` (100, the reference's constant: the
-  seam where the loop closes was crossed) they mark `0 .. lo` and `hi - 1 .. N - 1` instead
-  (both inclusive). The seam's own pairs are never adjacent, so a crossing is credited on the
-  first adjacent pair past it. (On a river of at most 101 segments no span exceeds 100, so
-  there a crossing marks every segment between the two pairs, as the reference's rule does.)
-
-Where this JAX version differs from the reference:
-
-* The bridge is tested right after the move, so a hit ends the episode on the step of the hit
-  (the reference reports it one step late, at the start of the next step); the collision body is
-  the drone's 0.5 m box (turned with its yaw) against each bridge box (separating axes), at the
-  pose after the move (no sweep: decks are 1.5 m thick and 3 m wide, more than a step).
-* The rejection loops of the reset are fixed candidate counts with the first accepted one taken.
-  Positions: `RESET_POS_CANDIDATES = 64`, drawn uniformly over the 1 m cells that cover the
-  polygon (a superset of it, precomputed) rather than over the whole bounding box, then rejected
-  by the polygon test; the accepted position is uniform over the polygon either way (the same
-  distribution as the reference's), but about half the candidates pass instead of a fifth, so
-  all 64 fail with probability below 1e-18 on the shipped rivers and the reference file. Yaws:
-  `RESET_YAW_CANDIDATES = 128` (at least a third pass: all fail below 1e-22). Position candidates that touch a bridge box are also rejected
-  (the reference would end such an episode on its first step). If every position candidate
-  fails, the start is a uniformly drawn centreline point at 2 m; if every yaw fails, the yaw is
-  the river direction there.
-* Altitude is stored as the height above `y_water`, so the integer moves keep the band test
-  exact (a start altitude that would land exactly on 1 m is nudged inside).
-* A time limit: `max_steps_in_episode` (default 1000; the reference has none) truncates through
-  gymnax's auto-reset.
-* Bridges are our design (the reference mesh is unknown): by default the deck's bottom is 6.5 m
-  and its top 8.0 m above `y_water`, 3 m along the river, reaching 4 m past each bank, on two
-  piers beyond the banks; so the drone passes under it at heights below 6.25 m and over it above
-  8.25 m (its box is 0.5 m). Per-bridge heights can be set in the river file.
-
-Observations (`EnvParams.obs_mode`):
-
-* `"rgb"`: the camera image, uint8 (H, W, 3) (default 64 x 64; 128 x 128 is the paper's preset).
-* `"state"`: a privileged float32 vector of `STATE_DIM` = 12: height above water / 15; signed
-  lateral offset from the nearest centreline point along its normal / width (+ = right bank
-  looking downstream); sin, cos of the heading error to the downstream tangent; sin, cos of the
-  downstream tangent 5, 10 and 20 m ahead relative to the heading; the downstream distance to the
-  next bridge / 100 (clipped to 1; 1 without bridges); the local width / 20. Its `Box` has finite
-  bounds that hold for every state a reset or a step reaches (`_state_obs_bounds`).
-* `"latent"`: the frozen VAE encoder's mean of the rgb image, provided by the wrapper `synjax.vision.latent.LatentObsEnv` (`synjax.make("River-v0", obs_mode="latent", encoder_path=...)`); `RiverEnv` itself serves `rgb` and `state`.
+A drone camera flies along a closed river (`geometry`) and sees only its camera image (or a
+privileged state vector). The rules, where they differ from the reference Unity build, and the
+observations: docs/environments.md ("River-v0", "The rules exactly").
 """
 
 from __future__ import annotations
@@ -347,7 +284,7 @@ class RiverSpaces:
 
 
 class RiverEnv(RiverSpaces, StateObsEnv):
-    """The River environment for one river (see the module docstring for the rules).
+    """The River environment for one river (rules: docs/environments.md).
 
     A `StateObsEnv`: `step` is gymnax's, and `step_lazy` renders one image per step.
 
@@ -547,7 +484,7 @@ class RiverEnv(RiverSpaces, StateObsEnv):
     def transition(
         self, key: jax.Array, state: EnvState, action: jax.Array, params: EnvParams
     ) -> tuple[EnvState, jax.Array, jax.Array, dict[str, Any]]:
-        """The step rules (module docstring); the observation comes from `get_obs`."""
+        """The step rules (docs/environments.md); the observation comes from `get_obs`."""
         n = self.n_segments
         action = jnp.asarray(action, jnp.int32)
         is_idle = jnp.all(action == NOTHING)
@@ -642,7 +579,7 @@ class RiverEnv(RiverSpaces, StateObsEnv):
     # -- observations -------------------------------------------------------------------------
 
     def state_vector(self, state: EnvState) -> jax.Array:
-        """The privileged `state` observation (see the module docstring)."""
+        """The privileged `state` observation (docs/environments.md, "Observations")."""
         d2 = jnp.sum((jnp.asarray(self._p_xz) - state.pos) ** 2, axis=-1)
         i = jnp.argmin(self.distinct(d2))  # nearest of the N distinct points
         n = self.n_segments
