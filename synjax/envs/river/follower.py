@@ -1,11 +1,7 @@
 """A scripted centreline follower: a pure-JAX policy from the true state (jit- and vmap-able).
 
-It flies along the river in the direction it already faces (downstream or upstream, whichever is
-within 90 degrees of its heading, so it never has to turn across the river normal), steering at a
-centreline point a few metres ahead, turning on the spot when that point is far off its heading,
-side-stepping back toward the centreline, and holding a target height (4 m by default, under
-the shipped bridges' 6.5 m deck bottoms); within 6 m of a bridge it climbs over the deck when it
-is already above the deck's bottom - 1 m, and stays under it otherwise. The next issue makes an imperfect "river pilot" of it.
+It flies the way it faces, steers at a point ahead on the centreline, and passes bridges under
+or over the deck; its rules: docs/environments.md, River-v0 ("The scripted follower").
 """
 
 from __future__ import annotations

@@ -1,44 +1,9 @@
 """Generated rivers: a pure function of a seed and a `GeneratorConfig` gives a river file.
 
-`generate_river_data(seed, config)` returns the river file dict the loader reads (our JSON
-format: `control_points` [x, y, z, width] rows, `tributaries`, `bridges`), and
-`generate_river(seed, config)` the `River` table built from it by `geometry.river_from_dict`,
-whose validation is the gate every generated river passes. Written to a file, it loads as
-`River-file-v0` with the same table. The same seed and configuration give the same river, bit
-for bit (NumPy's `default_rng` streams from `SeedSequence(seed)`, one each for the loop and
-widths, the tributaries and the bridges); different seeds give different rivers.
-
-The loop: `M` control points at jittered polar angles `theta` around the origin, at radii
-`R (1 + sum_h a_h cos(h theta + phi_h)) + A e(theta) sin(f theta + phi)`: a round loop `R`,
-lobes of total depth `sum a_h` over the harmonics h = 2, 3, 4, and meanders of amplitude `A` and
-`f` waves around the loop whose envelope `e` fades by a random fraction toward one side; turned
-and mirrored at random, so that the seam and the direction vary. The widths follow a smooth
-random profile around the loop (a Fourier series up to `width_waves`, scaled to [0, 1] and
-squared, so the river is mostly narrow with wide pools) spanning `width_m`; the river lies in one
-plane at a height drawn from `height_m`. Control points are rounded to millimetres.
-
-Flyable by construction where a bound is known, by a check and a redraw where not. The drone
-moves 1 m forward and turns 10 degrees a step, so it flies a circle of radius
-`TURN_RADIUS_M` = 1 / (2 sin 5 deg) = 5.74 m; every point of the centreline (the spline
-evaluated analytically, `SPLINE_SAMPLES_PER_SPAN` points a span) must bend with a radius of at
-least `max(min_bend_radius_m, width / 2 + bank_margin_m)` there (so the inner bank never folds).
-The meander amplitude is drawn only from the part of its range that the loop's curvature budget
-allows (the first-order peak curvature of the polar curve, `(1 + sum_h (h^2 - 1) a_h) / R +
-A f^2 / R^2`, kept below the widest river's bound); the spline's own departures from the polar
-curve are then checked, and a draw that fails (or whose reaches come closer than `reach_gap_m`
-bank to bank, or that the loader refuses, or where the tributaries and bridges cannot be
-placed) is drawn again from the same streams, up to `max_draws` times.
-
-Tributaries leave the loop's outer side from a centreline point, as the shipped rivers' do,
-and keep `reach_gap_m` from the main river beyond their mouth and from each other. Bridges
-cross the main river at centreline points at least `SEAM_CLEARANCE_M` of arc from the seam,
-`MOUTH_CLEARANCE_M` from a tributary's mouth and `BRIDGE_SPACING_M` from each other, where the
-river bends no tighter than the deck's half length + 1 m (so the deck's inner end and its pier
-stay outside the bend) and where no other reach comes within `DECK_CLEARANCE_M` of the deck.
-
-Command line: `python -m synjax.envs.river.generate --seed 7 --out r.json --picture r.png`,
-with any configuration field as an option (`--width-m 3 10`, `--bridges 1 1`); `--grid 12
---picture g.png` draws the rivers of 12 seeds from `--seed` on. Errors are one line and exit 2.
+`generate_river_data(seed, config)` returns the file dict (our JSON format), `generate_river`
+its `River` table (validated by `geometry.river_from_dict`); `python -m
+synjax.envs.river.generate` writes files and pictures. The loop, the flyability bounds, the
+tributaries and bridges, the bad inputs: docs/environments.md, "Generated rivers".
 """
 
 from __future__ import annotations

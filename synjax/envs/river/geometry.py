@@ -1,29 +1,9 @@
 """River geometry: a closed Catmull-Rom spline sampled once (NumPy) into the segment table.
 
-Conventions (Unity's, as in the reference build): x east, z north, y up; yaw 0 faces +z and grows
-clockwise seen from above, so the forward vector is `(sin yaw, 0, cos yaw)` and the right vector
-`(cos yaw, 0, -sin yaw)`.
-
-A river is `N + 1` centreline points `p_0 .. p_N` (`p_N` equals `p_0`, closing the loop) with
-unit tangents `t_i`, widths `w_i` and horizontal normals `n_i` (the right of the tangent, which is
-the side of the Unity export's `pointsUp`). Segment `k` joins `p_k` and `p_{k+1}`. Banks are
-`up_i = p_i + (w_i / 2) n_i` and `down_i = p_i - (w_i / 2) n_i`; the river polygon is
-`up_0 .. up_N` followed by `down_N .. down_0` (tested with the even-odd rule); `y_water` is the
-highest `y` over all bank points.
-
-Rivers are data: either our JSON (`rivers/*.json`, control points `(x, y, z, width)`, optional
-tributaries and bridges) or the Unity export format (`points`, `pointsUp`, `pointsDown`,
-`tangents`, `widths`, `spline_origin_world`), whose points are used as they are.
-
-Loading validates the whole file before anything is built (`load_river`, `river_from_dict`):
-every problem is a `RiverFileError` (a `ValueError`) whose message names the file, the field and
-the offending value. A loaded river's name comes from its content (`content_name`), which is
-what the env's name, and so recorded demonstrations, are checked by. Coordinates are re-centred on the river: the horizontal centre of the
-bounding box of the control points (ours) or of the centreline points (a Unity export), rounded to
-whole metres, is subtracted from every x and z (y is kept), so float32 keeps its precision for
-rivers far from the origin; `River.origin` holds what was subtracted (file = local + origin,
-where a Unity export's file coordinates are its world ones, local + `spline_origin_world`).
-Bridges given `at` an (x, z) are in the file's coordinates, and so are the positions in errors.
+Loads our JSON format and the Unity export (`load_river`, `river_from_dict`), validating the
+whole file first: every problem is a `RiverFileError` naming the file, the field and the value.
+Conventions, the polygon and the coordinates: docs/environments.md, "Geometry and the world";
+each bad input and its error: the table in its "River-v0".
 """
 
 from __future__ import annotations
@@ -778,8 +758,8 @@ def river_from_unity_export(
     source: str | None = None,
 ) -> River:
     """The Unity export's own points as they are (world = local + `spline_origin_world`), then
-    re-centred (see the module docstring; `River.origin` is what was subtracted from the world
-    coordinates).
+    re-centred (docs/environments.md, "Geometry and the world"; `River.origin` is what was
+    subtracted from the world coordinates).
 
     Validated first: `points`, `pointsUp`, `pointsDown`, `tangents` (n1, 3) and `widths` (n1,)
     finite, at least `MIN_SEGMENTS + 1` points (the floor of our own sampler: a coarser loop turns
@@ -1082,12 +1062,13 @@ def river_from_dict(
     """A river from our JSON format or the Unity export format (detected by its keys).
 
     Everything is validated before the river is sampled or built (see `load_river`), and the
-    coordinates are re-centred (module docstring). Our format: `control_points` (at least
-    `MIN_CONTROL_POINTS` = 4 rows [x, y, z, width], the fewest a closed uniform Catmull-Rom
-    spline is made of, at most `MAX_CONTROL_POINTS`), optional `segment_length` (m, default 2),
-    `tributaries` (each with `control_points`: at least 2 rows [x, z, width]) and `bridges`
-    (`Bridge` fields; `at` in the file's coordinates), and free-text `name` and `description`.
-    `bridges` given here replace the file's. A key of neither format is an error.
+    coordinates are re-centred (docs/environments.md, "Geometry and the world"). Our format:
+    `control_points` (at least `MIN_CONTROL_POINTS` = 4 rows [x, y, z, width], the fewest a
+    closed uniform Catmull-Rom spline is made of, at most `MAX_CONTROL_POINTS`), optional
+    `segment_length` (m, default 2), `tributaries` (each with `control_points`: at least 2 rows
+    [x, z, width]) and `bridges` (`Bridge` fields; `at` in the file's coordinates), and
+    free-text `name` and `description`. `bridges` given here replace the file's. A key of
+    neither format is an error.
     """
     label = name or (data.get("name") if isinstance(data, dict) else None) or "river"
     source = source or f"river data {str(label)!r}"

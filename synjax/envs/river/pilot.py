@@ -1,30 +1,8 @@
 """A scripted river pilot: a human-like, imperfect stand-in for the person at the keyboard.
 
-It builds on the centreline follower (`synjax.envs.river.follower`): the same direction rule
-(it flies the way it already faces, downstream or upstream, whichever tangent direction its
-heading is within 90 degrees of, decided afresh from the state every step, which is stable
-because the heading test keeps the heading within 75 degrees of the river line), the same
-look-ahead point on the centreline (`follower.LOOKAHEAD_M` ahead), the same lateral offset
-and the same bridge neighbourhood (within `follower.BRIDGE_CLEARANCE_M` of a deck, along the
-river). Where the follower presses several keys at once, the pilot presses ONE key per step,
-the most urgent:
-
-1. altitude, when it is outside its safe band, or near a bridge and outside the band that
-   clears it: under the deck (`[alt_low, deck bottom - under_margin]`) when it is below
-   `deck bottom - 1 m` or already beneath the deck, over it (`[deck top + over_margin,
-   alt_high]`) otherwise (the follower's under-or-over rule);
-2. yaw, when the heading is more than `yaw_tol_deg` off the look-ahead point;
-3. sideways, back toward the centreline, when more than `lateral_frac` of the width off it;
-4. forward otherwise (most steps).
-
-With probability `p_two_keys` it also presses the second most urgent key (forward with a turn,
-say), and a safety look (`_safe_keys`) replaces a planned key whose next pose would leave the
-volume, hit a deck or fail the heading test by the first safe alternative (another single key).
-With probability `p_wrong_key` it presses a random single key instead (not checked: a wrong
-key next to a bank can be fatal), so its demonstrations are good, not perfect.
-
-On rivers with short segments at the seam (`follower.needs_care`, e.g. the Unity reference
-file) it hands the steps near the seam to `follower_action`.
+It builds on the centreline follower (`follower.py`) but presses one key a step, the most
+urgent, now and then a second key or a wrong one (`PilotConfig`). Its priorities, margins and
+safety look: docs/river_demos.md, "The pilot".
 """
 
 from __future__ import annotations

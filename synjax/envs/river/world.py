@@ -1,23 +1,8 @@
 """The rasterized world: a height field and an RGB colour field around a river (NumPy, once).
 
-Over the river's bounding box (polygon and tributaries) plus a margin, at `res` metres per cell:
-
-* water (height `y_water`) inside the river polygon and the tributaries;
-* banks rising from the water: mud and sand up to about 1.6 m over the first 3.5 m, then grass
-  on gently rolling ground, rising into low hills from 15 m away from any water (up to about
-  9 m), so the river runs in a shallow valley;
-* trees (ellipsoid crowns, 3 to 8 m tall) and rocks (grey boulders, mostly near the banks),
-  placed by a seeded generator, never in the water nor under a bridge deck;
-* simple baked shading (a fixed sun, Lambert on the height field's normals) in the colours.
-
-Bridges are not rasterized: they are boxes (`geometry.bridge_boxes`) that the renderer
-intersects analytically; the world carries their colours.
-
-A raster has at most `MAX_WORLD_CELLS` = 2**23 (8.4M) cells: `check_world_size` raises a
-`geometry.RiverFileError` naming the river's file and the resolution before anything is built.
-The build time grows linearly with the cells (docs/environments.md): distances to the river
-are computed only for the few segments near each 3 m tile (`geometry.segment_clearance`), and the
-polygon test only against the edges of each point's 2 m band.
+Water, banks, hills, trees, rocks and baked shading at `res` metres a cell; bridges stay boxes
+that the camera intersects. `check_world_size` refuses a raster over `MAX_WORLD_CELLS` before it
+is built. What each cell holds: docs/environments.md, "Geometry and the world".
 """
 
 from __future__ import annotations
@@ -158,7 +143,8 @@ def _smoothstep(e0, e1, x):
 def build_world(
     river: River, res: float = 0.5, margin: float = WORLD_MARGIN_M, seed: int = 0
 ) -> World:
-    """Rasterize the river's world (see the module docstring). Deterministic in `seed`.
+    """Rasterize the river's world (docs/environments.md, "Geometry and the world").
+    Deterministic in `seed`.
 
     Raises a `RiverFileError` before building anything when the raster would have more than
     `MAX_WORLD_CELLS` cells (`check_world_size`). The time grows linearly with the cells and
