@@ -1,13 +1,8 @@
 """`python -m synjax.evaluate RUN_DIR`: a trained policy's fresh episodes on any env or river.
 
-    python -m synjax.evaluate runs/<dir>                          # best agent, the run's env
-    python -m synjax.evaluate results/river --config ppo_dynamic_bc --policy expert \\
-        --env-id River-heldout-v0 --env-kwargs obs_mode=rgb img_size=64 --json out.json
-    python -m synjax.evaluate runs/<dir> --env-id River-procgen-v0 --env-kwargs n_rivers=16
-
 Prints (and `--json` writes) per env, and per river of a bank with a row over the bank: the
-mean, median and 20th-percentile return, the lap rate and the mean length; `--video` writes
-the first episode as a GIF. The rules: docs/evaluation.md.
+mean, median and 20th-percentile return, the lap rate and the mean length; `--video` writes the
+first episode as a GIF. Examples, flags and the rules: docs/evaluation.md.
 """
 
 from __future__ import annotations

@@ -1,22 +1,9 @@
 """`python -m synjax.train`: train PPO / PPO+BC from the command line.
 
-    python -m synjax.train                                # the default: PPO+DynamicBC on CliffCircular
-    python -m synjax.train --preset fast --n-seeds 8      # a preset, with overrides
-    python -m synjax.train --method ppo --env-id CartPole-v1
-    python -m synjax.train --resume runs/<dir>            # continue a stopped run exactly
-    python -m synjax.train --log tensorboard wandb        # also to TensorBoard and W&B (offline)
-
-The flags are generated from `synjax.agents.config.TrainConfig` (tyro); `--help` lists them.
-Two more flags come first: `--preset {paper,default,fast}` (the defaults the other flags
-override) and `--resume RUN_DIR`.
-
-On CPU, unless XLA_FLAGS sets a device count, the CPU is split into one XLA device per core
-(at most one per seed; a seed count they do not divide is padded with dropped lanes) and the
-seed axis is sharded over them (`--devices N` to choose).
-With `--distributed`, `jax.distributed.initialize` is called first (multi-host): no device
-split then (one CPU device per process unless XLA_FLAGS sets a count), CPU processes exchange
-collectives over gloo, and process 0 alone writes the run directory. `--resume` runs in one
-process (also for a run that was trained with `--distributed`).
+The flags are `synjax.agents.config.TrainConfig`'s (tyro; `--help` lists them), after
+`--preset {paper,default,fast}` and `--resume RUN_DIR`. On CPU the processor is split into one
+device per core; `--distributed` joins a cluster first. Examples: the README's quick start;
+the details: docs/configuration.md.
 """
 
 from __future__ import annotations

@@ -1,26 +1,9 @@
 """The training configuration: frozen dataclasses, the single source of truth.
 
-`TrainConfig` is the flat union of three parts: `AlgorithmConfig` (what the trainer reads:
-env, method, seeds, PPO, evaluation, BC, synergy), `RunConfig` (how the runner runs it) and
-`ClusterConfig` (several processes). `make_train` takes an `AlgorithmConfig`, so a
-`TrainConfig` too.
-
-Fields are of two kinds (rejax-style):
-
-* **static** fields give shapes or program structure (env id, env count, rollout length,
-  network sizes, the method, evaluation sizes). Changing one recompiles.
-* **traced** fields, declared with `traced(default)` at the field (`TRACED_FIELDS` lists
-  them), are plain numbers that enter the compiled program as array inputs (`Hyperparams`,
-  which has one field per traced field), so a grid of them is `vmap`ped like seeds: one
-  compile for a whole sweep (`make_train(...)(keys, hparams)` with a leading axis on both).
-* **lane** fields (`synjax.agents.lanes.LANE_FIELDS`: `method`, `action_target`, `w3_switch`, `dataset_selection`,
-  `action_filter`) choose which parts
-  of the program a run uses. A program built for several values of them (`LaneValues`) takes
-  each lane's choice as traced switches in its `Hyperparams`, so different methods are lanes of
-  one vmapped program too; a program built for one value has it as a constant.
-
-The CLI (`python -m synjax.train`) is generated from this dataclass by tyro; each field's
-docstring below is its `--help` text.
+`TrainConfig` is the flat union of `AlgorithmConfig` (what `make_train` reads), `RunConfig` and
+`ClusterConfig`. Its fields are static, traced (`traced(default)`: `Hyperparams`, vmapped like
+seeds) or lane fields; the CLI is generated from it by tyro, each field's docstring below its
+`--help` text. The kinds of fields, sweeps and presets: docs/configuration.md.
 """
 
 from __future__ import annotations

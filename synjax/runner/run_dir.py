@@ -1,16 +1,8 @@
 """The run directory's files: what is written there, atomically, and read back on resume.
 
-A run directory holds `config.json`, `metrics.csv`, `summary.json`, `checkpoints/`, `curves.png`
-and `timing.json` (the wall time spent on the run when each checkpoint was written, so that a
-resumed run's summary also gives its total over all sittings, `wall_time_total_s`). A sweep's
-directory holds `sweep.json` (every configuration), `checkpoints/`, `timing.json` and
-`summary.json` (the program's wall, compile time and throughput), and one subdirectory per
-configuration with its `config.json`, `metrics.csv`, `summary.json` and `curves.png`.
-
-Every file but `metrics.csv` is replaced whole (tmp file + rename), so a reader, or a run killed
-mid-write, sees the old contents or the new; `metrics.csv` is appended to and fsynced, and
-cut back on resume to the rows its checkpoint covers. Which fields a resumed run may change is
-decided here too (`resumed_config`), since it is read from the run's `config.json`.
+Which files a run and a sweep write, how each is written (replaced whole, or `metrics.csv`
+appended and fsynced) and which fields a resumed run may change (`resumed_config`):
+docs/configuration.md, "The run directory".
 """
 
 from __future__ import annotations
