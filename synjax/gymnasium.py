@@ -150,9 +150,50 @@ def _key_bytes(seed: int | None) -> np.ndarray:
     return np.asarray(jax.random.key_data(jax.random.key(seed))).reshape(-1).view(np.uint8)
 
 
-def _check_options(options: dict[str, Any] | None) -> None:
-    if options:
-        raise ValueError(f"reset options {options!r}: the adapter takes none (None or {{}})")
+def _is_index(value: Any, count: int) -> bool:
+    """Whether `value` is an int (not a bool) in 0..count-1."""
+    return (
+        isinstance(value, int | np.integer)
+        and not isinstance(value, bool | np.bool_)
+        and 0 <= int(value) < count
+    )
+
+
+def _reset_choices(
+    options: dict[str, Any] | None,
+    option: tuple[str, int] | None,
+    num_envs: int | None,
+    env_id: str,
+) -> np.ndarray | None:
+    """The starts that reset `options` choose, int32 (one, or `num_envs`), or None for none;
+    `option` is the env's reset option `(name, count)` (None: it has none). A `ValueError` for
+    any other options."""
+    if not options:
+        return None
+    if option is None:
+        raise ValueError(f"reset options {options!r}: {env_id} takes none (None or {{}})")
+    name, count = option
+    what = f"an int in 0..{count - 1}"
+    if num_envs is not None:
+        what += f", or a sequence of {num_envs} such ints (one per env)"
+    if not isinstance(options, dict) or set(options) != {name}:
+        raise ValueError(
+            f"reset options {options!r} for {env_id}: expected None, {{}} or {{{name!r}: k}}, "
+            f"k {what}"
+        )
+    value = options[name]
+    shape = () if num_envs is None else (num_envs,)
+    if _is_index(value, count):
+        return np.full(shape, int(value), np.int32)
+    if (
+        num_envs is not None
+        and isinstance(value, list | tuple | np.ndarray)
+        and np.ndim(value) == 1
+        and len(value) == num_envs
+        and all(_is_index(v, count) for v in value)
+    ):
+        return np.array([int(v) for v in value], np.int32)
+    raise ValueError(f"reset option {name}={value!r} for {env_id}: expected {what}")
 
 
 def _check_autoreset_mode(mode: Any) -> AutoresetMode:
@@ -389,6 +430,25 @@ def _select(done: jax.Array, on_done: Any, otherwise: Any) -> Any:
     return jax.tree.map(pick, on_done, otherwise)
 
 
+@functools.lru_cache(maxsize=16)
+def _with_start(program: Callable[..., Any], start: Callable[..., Any] | None):
+    """`program` whose resets take the reset option's starts from `start` (one object per
+    pair, so that adapters of one env share its compile)."""
+    return program if start is None else functools.partial(program, start=start)
+
+
+def _lazy_start(env: Any, params: Any, key: jax.Array, choice: jax.Array, start: Any) -> Any:
+    """A lazy env's start state: `reset_state`, or where `choice` >= 0 the reset option's
+    start `choice` (`start`: `synjax.registry.ResetOption.start`)."""
+    if start is None:
+        return env.reset_state(key, params)
+    return jax.lax.cond(
+        choice >= 0,
+        lambda: start(env, key, params, choice),
+        lambda: env.reset_state(key, params),
+    )
+
+
 def _reset_one(env: Any, params: Any, key: jax.Array, state: Any):
     """`reset_env` of one env (`state` unused): (key, state, observation, None)."""
     key, sub = jax.random.split(key)
@@ -397,15 +457,25 @@ def _reset_one(env: Any, params: Any, key: jax.Array, state: Any):
 
 
 def _step_one(
-    env: Any, params: Any, key: jax.Array, state: Any, action: jax.Array, reset: jax.Array
+    env: Any,
+    params: Any,
+    key: jax.Array,
+    state: Any,
+    action: jax.Array,
+    reset: jax.Array,
+    choice: jax.Array,
+    start: Any = None,
 ):
     """`step_env` and the time limit, no auto-reset: (key, state, (obs, reward, terminated,
-    truncated, info), None). For lazy envs (River) `reset` makes it a reset, so the camera
-    compiles once; others reset by `_reset_one` (a `lax.cond` reset slows their steps)."""
+    truncated, info), None). For lazy envs (River) `reset` makes it a reset (on the start
+    `choice` >= 0 picks, `_lazy_start`), so the camera compiles once; others reset by
+    `_reset_one` (a `lax.cond` reset slows their steps)."""
     key, sub = jax.random.split(key)
     if _is_lazy(env):
         st, reward, terminated, info = env.transition(sub, state, action, params)
-        state = jax.lax.cond(reset, lambda: env.reset_state(sub, params), lambda: st)
+        state = jax.lax.cond(
+            reset, lambda: _lazy_start(env, params, sub, choice, start), lambda: st
+        )
         obs = env.get_obs(state, params)
     else:
         obs, state, reward, terminated, info = env.step_env(sub, state, action, params)
@@ -445,26 +515,38 @@ def _batch_transition(env: Any, params: Any, key: jax.Array, states: Any, action
     return key, k_reset, st, obs, reward, terminated, truncated, info
 
 
-def _batch_reset(env: Any, params: Any, keys: jax.Array, lazy: bool) -> tuple[Any, Any]:
-    """(states, observations or None for lazy envs) of a reset of every env."""
+def _batch_reset(
+    env: Any, params: Any, keys: jax.Array, lazy: bool, choices: jax.Array, start: Any
+) -> tuple[Any, Any]:
+    """(states, observations or None for lazy envs) of a reset of every env (lazy ones on the
+    starts `choices` >= 0 pick, `_lazy_start`)."""
     if lazy:
-        return jax.vmap(env.reset_state, in_axes=(0, None))(keys, params), None
+        one = functools.partial(_lazy_start, env, params, start=start)
+        return jax.vmap(one)(keys, choices), None
     obs, states = jax.vmap(env.reset_env, in_axes=(0, None))(keys, params)
     return states, obs
 
 
 def _step_same(
-    env: Any, params: Any, key: jax.Array, states: Any, actions: jax.Array, reset_all: jax.Array
+    env: Any,
+    params: Any,
+    key: jax.Array,
+    states: Any,
+    actions: jax.Array,
+    reset_all: jax.Array,
+    choices: jax.Array,
+    start: Any = None,
 ):
     """One SAME_STEP step of the batch, resetting the envs whose episode ended: (key, states,
-    outputs, final observations). `reset_all` resets every env instead, so that `reset` runs
-    this same program (one compile per env and batch size)."""
+    outputs, final observations). `reset_all` resets every env instead (on the starts
+    `choices` >= 0 pick), so that `reset` runs this same program (one compile per env and
+    batch size)."""
     lazy = _is_lazy(env)
     key, k_reset, st, final_obs, reward, terminated, truncated, info = _batch_transition(
         env, params, key, states, actions
     )
     done = terminated | truncated | reset_all
-    fresh, fresh_obs = _batch_reset(env, params, k_reset, lazy)
+    fresh, fresh_obs = _batch_reset(env, params, k_reset, lazy, choices, start)
     next_states = _select(done, fresh, st)
     if lazy:
         obs, final_obs = _observe_twice(env, params, next_states, st, done.any() & ~reset_all)
@@ -474,15 +556,23 @@ def _step_same(
 
 
 def _step_next(
-    env: Any, params: Any, key: jax.Array, states: Any, actions: jax.Array, resets: jax.Array
+    env: Any,
+    params: Any,
+    key: jax.Array,
+    states: Any,
+    actions: jax.Array,
+    resets: jax.Array,
+    choices: jax.Array,
+    start: Any = None,
 ):
-    """One NEXT_STEP step of the batch: the envs in `resets` (bool (n,)) are reset with reward
-    0, flags False and info zeroed, the others step: (key, states, outputs, None)."""
+    """One NEXT_STEP step of the batch: the envs in `resets` (bool (n,)) are reset (on the
+    starts `choices` >= 0 pick) with reward 0, flags False and info zeroed, the others step:
+    (key, states, outputs, None)."""
     lazy = _is_lazy(env)
     key, k_reset, st, obs, reward, terminated, truncated, info = _batch_transition(
         env, params, key, states, actions
     )
-    fresh, fresh_obs = _batch_reset(env, params, k_reset, lazy)
+    fresh, fresh_obs = _batch_reset(env, params, k_reset, lazy, choices, start)
     next_states = _select(resets, fresh, st)
     if lazy:
         obs = jax.vmap(env.get_obs, in_axes=(0, None))(next_states, params)
@@ -497,7 +587,8 @@ def _step_next(
 
 class _Runner:
     """An env's key and states as host bytes (the carry), stepped and reset by its programs:
-    one env (`num_envs` None) or a batch (`_step_next` or `_step_same` by `mode`)."""
+    one env (`num_envs` None) or a batch (`_step_next` or `_step_same` by `mode`); `start` the
+    reset option's (`synjax.registry.ResetOption.start`) or None."""
 
     def __init__(
         self,
@@ -506,7 +597,13 @@ class _Runner:
         action_space: gym_spaces.Space,
         num_envs: int | None,
         mode: AutoresetMode | None,
+        start: Callable[..., Any] | None = None,
     ):
+        if start is not None and not _is_lazy(env):
+            raise ValueError(
+                f"{env.name}: a reset option (EnvRow.reset_option) needs a StateObsEnv "
+                "(transition, reset_state, get_obs)"
+            )
         self.num_envs = num_envs
         reset, keys = env.reset_env, jax.random.key(0)
         if num_envs is not None:
@@ -526,12 +623,18 @@ class _Runner:
         )
         actions = jax.ShapeDtypeStruct(self.zero_actions.shape, self.zero_actions.dtype)
         flag_shape = (num_envs,) if mode is AutoresetMode.NEXT_STEP else ()  # per env, or one
+        self.no_choices = np.full(batch, -1, np.int32)  # a reset's drawn starts
         program = {
             None: _step_one,
             AutoresetMode.NEXT_STEP: _step_next,
             AutoresetMode.SAME_STEP: _step_same,
         }[mode]
-        inputs = (actions, jax.ShapeDtypeStruct(flag_shape, np.bool_))
+        inputs = (
+            actions,
+            jax.ShapeDtypeStruct(flag_shape, np.bool_),
+            jax.ShapeDtypeStruct(batch, np.int32),
+        )
+        program = _with_start(program, start)
         self.step_program = _Program(program, env, params, self.codec, inputs)
         self.reset_program = (
             _Program(_reset_one, env, params, self.codec, ())
@@ -540,8 +643,9 @@ class _Runner:
         )
         self.reset_flag = np.ones(flag_shape, np.bool_)
 
-    def reset(self, seed: int | None) -> np.ndarray:
-        """Reset (the key restarted from `seed` if given): the observation(s), read-only."""
+    def reset(self, seed: int | None, choices: np.ndarray | None = None) -> np.ndarray:
+        """Reset (the key restarted from `seed` if given; on the reset option's starts
+        `choices`, else drawn): the observation(s), read-only."""
         carry = self.carry
         if seed is not None:
             carry = carry.copy()
@@ -549,7 +653,10 @@ class _Runner:
         if self.reset_program is not None:
             self.carry, obs, _ = self.reset_program(carry)
         else:
-            self.carry, (obs, *_), _ = self.step_program(carry, self.zero_actions, self.reset_flag)
+            choices = self.no_choices if choices is None else choices
+            self.carry, (obs, *_), _ = self.step_program(
+                carry, self.zero_actions, self.reset_flag, choices
+            )
         self.started = True
         return obs
 
@@ -557,7 +664,7 @@ class _Runner:
         """(outputs, side) of one step with checked `actions` and the program's flag(s)."""
         if not self.started:
             raise RuntimeError("step() before reset(): call reset() first")
-        self.carry, out, side = self.step_program(self.carry, actions, flag)
+        self.carry, out, side = self.step_program(self.carry, actions, flag, self.no_choices)
         return out, side
 
     @property
@@ -584,9 +691,13 @@ def _render_modes(env_id: str, frame: Any, render_mode: str | None) -> list[str]
     """The render modes an env offers; a `ValueError` when `render_mode` is not one of them."""
     modes = [] if frame is None else ["rgb_array"]
     if render_mode is not None and render_mode not in modes:
-        raise ValueError(
-            f"render_mode {render_mode!r} for {env_id}: expected None or one of {modes}"
+        why = (
+            f"or one of {modes}"
+            if modes
+            else "(it has no frame to render with these options: its registry row's frame "
+            "gives none, e.g. a bank of rivers in state mode, which builds no world)"
         )
+        raise ValueError(f"render_mode {render_mode!r} for {env_id}: expected None {why}")
     return modes
 
 
@@ -735,7 +846,10 @@ class _Adapter:
         self.spec = _spec(env_id, kwargs, self.max_episode_steps)
         obs_space = to_gymnasium_space(self.env.observation_space(self.env_params))
         action_space = to_gymnasium_space(self.env.action_space(self.env_params))
-        self._runner = _Runner(self.env, self.env_params, action_space, num_envs, mode)
+        option = env_row(env_id).reset_option
+        start = None if option is None else resolve(option.start)
+        self._option = None if option is None else (option.name, resolve(option.count)(self.env))
+        self._runner = _Runner(self.env, self.env_params, action_space, num_envs, mode, start)
         self._obs: np.ndarray | None = None  # the last observation(s) returned, read-only
         return obs_space, action_space
 
@@ -754,10 +868,11 @@ class _Adapter:
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[Any, dict[str, Any]]:
-        """Start new episodes: (observation(s), {}); `seed` restarts the key."""
-        _check_options(options)
+        """Start new episodes: (observation(s), {}); `seed` restarts the key, `options` the
+        env's reset option (`{"river": k}` on a bank of rivers)."""
+        choices = _reset_choices(options, self._option, self._runner.num_envs, self.env_id)
         seed = _check_seed(seed)
-        self._obs = self._runner.reset(seed)
+        self._obs = self._runner.reset(seed, choices)
         super().reset(seed=seed)  # gymnasium's: seeds `np_random`
         return self._obs.copy(), {}
 

@@ -2,10 +2,10 @@
 
 One explicit table (`SYNJAX_ENVS`) maps each synjax id to its row (`EnvRow`): how to build it
 and what the rest of synjax asks of it (scripted and human demonstrations, what a return means,
-a frame to render, the teleop's kind). Rows name modules instead of importing them: env modules
-never import this one, and importing it starts no JAX backend (the CLI chooses the CPU device
-count first). `register` adds a row of your own; [docs/architecture.md](../docs/architecture.md)
-says how to add an env.
+a frame to render, the teleop's kind, a reset option). Rows name modules instead of importing
+them: env modules never import this one, and importing it starts no JAX backend (the CLI
+chooses the CPU device count first). `register` adds a row of your own;
+[docs/architecture.md](../docs/architecture.md) says how to add an env.
 """
 
 from __future__ import annotations
@@ -21,6 +21,16 @@ Ref = str | Callable[..., Any]
 
 
 @dataclass(frozen=True)
+class ResetOption:
+    """A Gymnasium reset option `options={name: k}` (an int, 0 <= k < `count(env)`) that starts
+    the episode on the env's k-th start: `start(env, key, params, k) -> state`, k traced."""
+
+    name: str
+    count: Ref
+    start: Ref
+
+
+@dataclass(frozen=True)
 class EnvRow:
     """What synjax knows of an env id. Functions are given directly or as "module:function".
 
@@ -33,6 +43,8 @@ class EnvRow:
     frame: `frame(env, env_params) -> (state -> RGB uint8 image)`, to render (Gymnasium).
     frame_is_obs: `frame_is_obs(env_params) -> bool`, whether that image is the observation.
     teleop: the teleop's kind of page for it ("river", "cliff"; None: not supported).
+    teleop_instead: with no page, what to run instead (the teleop's refusal says it).
+    reset_option: a Gymnasium reset option (`ResetOption`; None: reset takes no options).
     """
 
     build: Ref
@@ -44,6 +56,8 @@ class EnvRow:
     frame: Ref | None = None
     frame_is_obs: Ref | None = None
     teleop: str | None = None
+    teleop_instead: str | None = None
+    reset_option: ResetOption | None = None
 
 
 _CLIFF = dict(
@@ -72,7 +86,19 @@ SYNJAX_ENVS: dict[str, EnvRow] = {
     "River-file-v0": EnvRow("synjax.envs.river:make_river_file", **_RIVER),
     # A bank of generated rivers (docs/environments.md); the teleop's page shows one river.
     "River-procgen-v0": EnvRow(
-        "synjax.envs.river.bank:make_river_bank", **_RIVER | {"teleop": None}
+        "synjax.envs.river.bank:make_river_bank",
+        **_RIVER
+        | {
+            "teleop": None,
+            "teleop_instead": (
+                "a bank's river i is the generated river of seed river_seed + i: write it with "
+                "`python -m synjax.envs.river.generate --seed S --out r.json` and fly it with "
+                "--env River-file-v0 --river-path r.json"
+            ),
+            "reset_option": ResetOption(
+                "river", "synjax.envs.river:bank_size", "synjax.envs.river:start_on_river"
+            ),
+        },
     ),
 }
 # gymnax ids synjax has something to say of (any other gymnax id builds, with an empty row).

@@ -91,7 +91,10 @@ def toy():
 def test_every_synjax_id_has_one_row_naming_functions_that_exist():
     for env_id, row in SYNJAX_ENVS.items():
         assert isinstance(row, EnvRow) and env_row(env_id) is row
-        for ref in (row.build, row.demonstrator, row.frame, row.frame_is_obs):
+        refs = [row.build, row.demonstrator, row.frame, row.frame_is_obs]
+        if row.reset_option is not None:
+            refs += [row.reset_option.count, row.reset_option.start]
+        for ref in refs:
             if ref is not None:
                 assert callable(resolve(ref)), (env_id, ref)
     with pytest.raises(ValueError, match="already registered"):

@@ -111,12 +111,14 @@ def make_teleop_env(
     `RiverFileError` (a `ValueError`), an id the teleop does not serve a `TeleopError`."""
     import synjax
 
-    kind = env_row(env_id).teleop
+    row = env_row(env_id)
+    kind = row.teleop
     if kind not in TELEOP_KINDS:
         served = [i for i in registered_ids() if env_row(i).teleop in TELEOP_KINDS]
+        instead = f"; {row.teleop_instead}" if row.teleop_instead else ""
         raise TeleopError(
             f"--env {env_id}: the teleop has no page for it; it knows {', '.join(served)} "
-            f"(an env registered with teleop= one of {TELEOP_KINDS})"
+            f"(an env registered with teleop= one of {TELEOP_KINDS}){instead}"
         )
     kwargs: dict[str, Any] = {}
     if kind == "river":

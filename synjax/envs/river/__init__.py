@@ -41,6 +41,7 @@ __all__ = [
     "EnvState",
     "RiverBankEnv",
     "RiverEnv",
+    "bank_size",
     "follower_action",
     "frame_fn",
     "frame_is_obs",
@@ -49,6 +50,7 @@ __all__ = [
     "make_river_bank",
     "make_river_file",
     "render_topdown",
+    "start_on_river",
     "write_episode_media",
 ]
 
@@ -119,12 +121,31 @@ def _camera(env: RiverEnv | RiverBankEnv, state: EnvState, params: EnvParams) ->
 
 def frame_fn(env: Any, params: Any):
     """The registry's frame (`synjax.registry.EnvRow`): `state ->` the camera's uint8
-    (img_height, img_width, 3) image of one state; None for a wrapped mode (`latent`)."""
+    (img_height, img_width, 3) image of one state; None for a wrapped mode (`latent`) and a
+    `state` bank (it builds no world)."""
     if not isinstance(env, RiverEnv | RiverBankEnv):
         return None
+    bank = getattr(params, "bank", None)
+    if bank is not None and bank.frame is None:
+        return None  # a `state` bank: no world was built
     return lambda state: np.asarray(_camera(env, state, params))
 
 
 def frame_is_obs(params: Any) -> bool:
     """Whether the camera's image is the observation (the rgb mode)."""
     return getattr(params, "obs_mode", None) == "rgb"
+
+
+def bank_size(env: Any) -> int:
+    """The registry's count of a bank's reset option (`synjax.registry.ResetOption`): its
+    rivers (a wrapper's, `latent`, are its bank's)."""
+    return int(env.n_rivers)
+
+
+def start_on_river(env: Any, key: jax.Array, params: Any, river: jax.Array) -> Any:
+    """The registry's start of a bank's reset option: `reset_state_to_river` (through a
+    wrapper, `latent`, on its bank with its inner params)."""
+    inner = getattr(env, "inner", None)
+    if inner is not None:
+        return start_on_river(inner, key, params.inner, river)
+    return env.reset_state_to_river(key, params, river)

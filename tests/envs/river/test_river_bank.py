@@ -1,6 +1,7 @@
 """River-procgen-v0, a bank of generated rivers: each river steps exactly as it does alone."""
 
 import functools
+import re
 import warnings
 
 import jax
@@ -322,6 +323,12 @@ def test_history_wrapper_and_gymnasium_on_a_bank(state_bank, cache):
     assert obs.shape == (2, 12)
     obs, rewards, *_ = envs.step(np.zeros((2, 4), np.int64))
     assert obs.shape == (2, 12) and rewards.shape == (2,)
+    envs.reset(seed=0, options={"river": [2, 1]})  # one river per env (or one for all)
+    assert np.asarray(envs.states.river).tolist() == [2, 1]
+    envs.reset(options={"river": 0})
+    assert np.asarray(envs.states.river).tolist() == [0, 0]
+    with pytest.raises(ValueError, match=r"a sequence of 2 such ints \(one per env\)"):
+        envs.reset(options={"river": [0, 1, 2]})
     envs.close()
 
 
@@ -349,3 +356,64 @@ def test_latent_mode_on_a_bank(cache):
     obs2, state2, *_ = step(jax.random.PRNGKey(1), state, jnp.array([1, 1, 0, 1]), params)
     assert obs.shape == obs2.shape == env.observation_space(params).shape
     assert np.isfinite(np.asarray(obs2)).all() and int(state2.river) == int(state.river)
+    gym = pytest.importorskip("synjax.gymnasium")
+    kwargs = dict(n_rivers=2, obs_mode="latent", encoder_path=RIVER_V0_ENCODER, cache_dir=cache)
+    adapter = gym.make("River-procgen-v0", **kwargs)
+    obs, _ = adapter.reset(seed=0, options={"river": 1})
+    assert obs.shape == adapter.observation_space.shape and int(adapter.state.river) == 1
+
+
+def test_gymnasium_reset_picks_the_river_and_refuses_a_bad_one(cache):
+    """`reset(options={"river": i})` starts river i (and stays on it); without options a reset
+    draws as the env does; a bad index or option is one error naming it; a state bank offers
+    no render mode (it builds no world). `make_vec` and rendering: the slow tests below."""
+    gym = pytest.importorskip("synjax.gymnasium")
+    kwargs = dict(n_rivers=N_RIVERS, river_seed=SEED0, obs_mode="state", cache_dir=cache)
+    env = gym.make("River-procgen-v0", **kwargs)
+    for river in (2, 0, 1):
+        obs, _ = env.reset(seed=river, options={"river": river})
+        assert int(env.state.river) == river and obs.shape == (12,)
+        env.step(np.array([1, 1, 2, 1]))
+        assert int(env.state.river) == river
+    drawn = set()
+    for seed in range(8):
+        env.reset(seed=seed)
+        drawn.add(int(env.state.river))
+    assert len(drawn) >= 2, drawn
+    for bad in (3, -1, True, 1.0, [1]):
+        with pytest.raises(ValueError, match=re.escape(f"reset option river={bad!r} for River")):
+            env.reset(options={"river": bad})
+    with pytest.raises(
+        ValueError, match=r"expected None, \{\} or \{'river': k\}, k an int in 0..2"
+    ):
+        env.reset(options={"rivers": 1})
+    with pytest.raises(ValueError, match="expected None .it has no frame to render"):
+        gym.make("River-procgen-v0", render_mode="rgb_array", **kwargs)
+
+
+@pytest.mark.slow
+def test_gymnasium_renders_a_bank_river(rgb_bank, cache):
+    """On an rgb bank `render()` is the camera frame of the chosen river's state."""
+    gym = pytest.importorskip("synjax.gymnasium")
+    env_, params = rgb_bank
+    kwargs = dict(n_rivers=2, river_seed=SEED0 + 1, img_size=IMG, world_res=RES)
+    env = gym.make("River-procgen-v0", render_mode="rgb_array", **kwargs, cache_dir=cache)
+    env.reset(seed=0, options={"river": 1})
+    assert int(env.state.river) == 1
+    frame = env.render()
+    assert frame.shape == (IMG, IMG, 3) and frame.dtype == np.uint8
+    np.testing.assert_array_equal(frame, np.asarray(jax.jit(env_.render)(env.state, params)))
+
+
+def test_the_teleop_refuses_a_bank_and_says_how_to_fly_its_river(state_bank, tmp_path):
+    """The refusal's route (a bank's river i as a file) flies the same river: its name."""
+    from synjax.teleop import TeleopError
+    from synjax.teleop.session import make_teleop_env
+
+    with pytest.raises(TeleopError, match=r"no page for it; it knows .*seed river_seed \+ i"):
+        make_teleop_env("River-procgen-v0")
+    env, _ = state_bank
+    path = tmp_path / "r.json"
+    generate.write_river_file(generate.generate_river_data(env.seeds[1]), path)
+    alone, _ = synjax.make("River-file-v0", river_path=path, obs_mode="state")
+    assert alone.name == f"River[{env.names[1]}]"
