@@ -62,7 +62,7 @@ RASTER_BYTES_PER_CELL = 12  # height float32, height pairs and colour uint32
 SIZE_SAMPLE = 8  # rivers whose sizes estimate a bank's before it is built
 BANK_OPTIONS = (
     "n_rivers, river_seed, split, generator, world_res, world_seed, camera, img_size, "
-    "cache_dir, progress"
+    "cache_dir, progress, randomize"
 )
 CODE_FILES = ("geometry.py", "generate.py", "world.py", "env.py", "render.py", "bank.py")
 

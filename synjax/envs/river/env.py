@@ -19,6 +19,7 @@ from gymnax.environments import environment, spaces
 
 from synjax.envs.river import geometry
 from synjax.envs.river.geometry import River
+from synjax.envs.river.looks import Look, LookRanges, draw_look, look_ranges
 from synjax.envs.river.render import CAMERA_METHODS, Renderer
 from synjax.envs.river.world import MAX_WORLD_CELLS, build_world
 from synjax.envs.spaces import MultiDiscrete
@@ -40,6 +41,7 @@ AGENT_HALF = 0.25  # the drone's 0.5 m box
 LAP_REWARD = 10.0
 FAIL_REWARD = -1.0
 RESET_POS_CANDIDATES = 64
+LOOK_STREAM = 0x100C  # a reset's look: its key folded with this, so the start is unchanged
 RESET_YAW_CANDIDATES = 128
 BAND_M = 2.0  # horizontal bands of the polygon test's edge table
 CELL_M = 1.0  # cells of the reset's proposal
@@ -55,7 +57,7 @@ SHORT_SEGMENT_M = 1.5
 
 MAX_IMG_SIDE = 512  # pixels: a rollout of 16 envs x 1024 steps of 512 x 512 frames is 12 GiB
 RIVER_OPTIONS = (
-    "river, river_path, segment_length, bridges, world_res, world_seed, camera, img_size"
+    "river, river_path, segment_length, bridges, world_res, world_seed, camera, img_size, randomize"
 )
 
 # info["event"] codes: why the step ended (0 = it did not).
@@ -79,6 +81,7 @@ class EnvState(environment.EnvState):
         last_pair: int32 (2,), the nearest pair at the last recorded progress.
         idle: int32, the idle / no-progress counter.
         time: int32, steps taken in this episode.
+        look: the camera's `Look` of this episode (None: the canonical look).
     """
 
     pos: jax.Array
@@ -89,16 +92,20 @@ class EnvState(environment.EnvState):
     last_pair: jax.Array
     idle: jax.Array
     time: int
+    look: Look | None = None
 
 
 @struct.dataclass
 class EnvParams(environment.EnvParams):
-    """Parameters. The observation mode and image size fix shapes, so they are static."""
+    """Parameters. The observation mode and image size fix shapes, so they are static;
+    `looks` (None: the canonical look) are the ranges each reset draws the camera's look from
+    (`synjax.envs.river.looks`)."""
 
     max_steps_in_episode: int = 1000
     obs_mode: str = struct.field(pytree_node=False, default="rgb")
     img_height: int = struct.field(pytree_node=False, default=64)
     img_width: int = struct.field(pytree_node=False, default=64)
+    looks: LookRanges | None = None
 
 
 def river_params(
@@ -106,12 +113,15 @@ def river_params(
     world_res: Any = 0.5,
     encoder_path: Any = None,
     options: str = RIVER_OPTIONS,
+    randomize: Any = False,
     **overrides: Any,
 ) -> EnvParams:
     """The `EnvParams` of a River id's keyword overrides (`img_size` sets both sides), each
     checked: one clear error naming the value (`options`: the id's other keywords, for the
-    error on an unknown one). `world_res` and `encoder_path` are checked here too."""
-    known = set(EnvParams.__dataclass_fields__)
+    error on an unknown one). `world_res` and `encoder_path` are checked here too.
+    `randomize`: False (the canonical look), True (looks drawn from the default ranges) or a
+    dict of ranges ({field: (low, high)}, `looks.look_ranges`)."""
+    known = set(EnvParams.__dataclass_fields__) - {"looks"}
     unknown = set(overrides) - known
     if unknown:
         raise ValueError(
@@ -128,9 +138,19 @@ def river_params(
         ):
             shown = "img_size" if img_size is not None and name != "max_steps_in_episode" else name
             raise ValueError(f"{shown} = {value!r}: expected an int")
+    if isinstance(randomize, dict):
+        overrides["looks"] = look_ranges(randomize)
+    elif randomize is True:
+        overrides["looks"] = look_ranges()
+    elif randomize is not False:
+        raise ValueError(
+            f"randomize = {randomize!r}: expected True, False or a dict of look ranges"
+        )
     params = EnvParams(**overrides)
     if params.obs_mode not in OBS_MODES:
         raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {params.obs_mode!r}")
+    if params.looks is not None and params.obs_mode == "state":
+        raise ValueError("randomize changes the camera's look; obs_mode='state' has no camera")
     if params.obs_mode == "latent":  # the rgb env through a frozen VAE encoder (synjax.vision)
         raise ValueError(
             "obs_mode='latent' wraps the rgb env in synjax.vision.latent: build it "
@@ -538,7 +558,11 @@ class RiverEnv(RiverSpaces, StateObsEnv):
         return jax.lax.stop_gradient(new_state), reward.astype(jnp.float32), terminated, info
 
     def reset_state(self, key: jax.Array, params: EnvParams | None = None) -> EnvState:
-        """A start state by the reset rule (fixed candidate counts, first accepted taken)."""
+        """A start state by the reset rule (fixed candidate counts, first accepted taken), and
+        its look drawn from `params.looks` (from a key of its own: the start is unchanged)."""
+        look = None
+        if params is not None and params.looks is not None:
+            look = draw_look(jax.random.fold_in(key, LOOK_STREAM), params.looks)
         k_pos, k_alt, k_yaw, k_fb = jax.random.split(key, 4)
         # Uniform over the cells that cover the polygon (a uniform proposal over a superset of
         # it), rejected by the polygon test: uniform over the polygon, as the reference's
@@ -573,7 +597,10 @@ class RiverEnv(RiverSpaces, StateObsEnv):
         jy = jnp.argmax(yaw_ok)
         yaw = jnp.where(yaw_ok[jy], yaws[jy], yaw_fb)
         return self.make_state(0.0, 0.0, 0.0, 0.0).replace(
-            pos=xz.astype(jnp.float32), alt=alt.astype(jnp.float32), yaw=yaw.astype(jnp.float32)
+            pos=xz.astype(jnp.float32),
+            alt=alt.astype(jnp.float32),
+            yaw=yaw.astype(jnp.float32),
+            look=look,
         )
 
     # -- observations -------------------------------------------------------------------------
@@ -615,7 +642,7 @@ class RiverEnv(RiverSpaces, StateObsEnv):
     def render(self, state: EnvState, params: EnvParams) -> jax.Array:
         """The camera image of one state, uint8 (H, W, 3)."""
         pos, yaw = self.camera_pose(state)
-        return self.renderer.render(pos, yaw, params.img_height, params.img_width)
+        return self.renderer.render(pos, yaw, params.img_height, params.img_width, state.look)
 
     def get_obs(self, state: EnvState, params: EnvParams | None = None, key=None) -> jax.Array:
         params = params or self.default_params

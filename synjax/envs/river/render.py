@@ -1,35 +1,9 @@
 """A pure-JAX pinhole camera over the rasterized world, plus top-down maps and episode media.
 
-The camera sits at the drone's pose, pitched 20 degrees down, no roll, vertical field of view
-60 degrees. A batch of frames is computed in batched array ops (no Python per pixel or frame);
-`Renderer.render` renders one frame, and under `jax.vmap` (nested too) hands the whole batch to
-`Renderer.render_batch` at once (`jax.custom_batching.custom_vmap`), which keeps every lookup
-into per-frame data a flat gather.
-
-Terrain hits, two ways (`Renderer(method=...)`, the env's `camera=`), the same picture to within silhouettes (docs/vision.md):
-
-* ``"profiles"`` (default). With no roll, every pixel's ray lies in a vertical plane through
-  the camera, and in a vertical plane the first terrain hit is a 1-D question: a ray whose
-  elevation has slope ``tau`` (rise over horizontal run) first meets the terrain at the first
-  horizontal distance ``r`` where the terrain's slope seen from the camera,
-  ``(h(r) - y_camera) / r``, reaches ``tau``. So each frame samples the height field (nearest
-  cell) along a fan of vertical planes, `planes_per_column` per image column, at `n_profile`
-  distances each (denser near the camera, up to `T_FAR`), builds a max tree over each plane's
-  slopes, and every pixel finds the first sample at or above its ray in its nearest plane by
-  descending that tree (log2 of `n_profile` lookups instead of a march). Where the ray reaches
-  the water plane first, the water plane bounds it. The bracket between that sample and the
-  one before it is refined on the pixel's own ray.
-* ``"march"``: every pixel marches its own ray: `n_march` nearest-cell samples between where it
-  can first meet the terrain (the top of the height field) and where it meets the water plane
-  (or the far limit), denser near the camera; the first sample below the surface brackets the
-  hit. The first renderer, kept for comparison (benchmarks, the quality test).
-
-Both refine the bracket by `n_bisect` bisection steps on the bilinear height field and a final
-secant step. Then: bridge boxes are intersected analytically (slabs in each box's frame) and
-the nearer hit wins; colour is the world's baked, shaded colour (bilinear) on land, on water a
-mix of the water's colour and the sky's reflection by a Schlick Fresnel term, Lambert-shaded
-boxes, then exponential distance fog; the sky (a vertical gradient with a sun glow) where
-nothing is hit. The output is uint8 RGB (H, W, 3).
+A batch of frames is one flat batch of array ops (`Renderer.render` under `jax.vmap` hands the
+whole batch to `render_batch`). How terrain hits are found (`"profiles"`, `"march"`) and the
+shading: docs/vision.md ("The camera: terrain profiles"); a look per frame (colours, light,
+fog, grading, noise, camera jitter): docs/environments.md ("Randomized looks").
 """
 
 from __future__ import annotations
@@ -45,7 +19,8 @@ import numpy as np
 from flax import struct
 
 from synjax.batching import flat_batched
-from synjax.envs.river.world import SUN, World
+from synjax.envs.river.looks import Look
+from synjax.envs.river.world import BANK_HEIGHT, SUN, World
 
 VFOV_DEG = 60.0
 PITCH_DEG = 20.0
@@ -58,6 +33,8 @@ N_PROFILE = 128
 PROFILE_POWER = 1.6  # sample k of n at T_FAR (k / n) ** PROFILE_POWER: denser near the camera
 N_BISECT_PROFILES = 1
 CAMERA_METHODS = ("profiles", "march")
+# A look's tint goes from the banks' to the grass's between these heights (m) above the water.
+BANK_TO_GRASS_M = (0.5 * BANK_HEIGHT, 1.25 * BANK_HEIGHT)
 SKY_HORIZON = np.array([0.80, 0.86, 0.92])
 SKY_ZENITH = np.array([0.38, 0.58, 0.86])
 FOG_RGB = np.array([0.76, 0.82, 0.88])
@@ -81,12 +58,15 @@ def camera_rays(height: int, width: int) -> np.ndarray:
     return (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
 
 
-def _sky_base(dy):
-    """The sky's colour without the sun's glow: a vertical gradient, fog under the horizon."""
-    t = np.clip(dy, 0.0, 1.0) ** 0.6
-    base = SKY_HORIZON + (SKY_ZENITH - SKY_HORIZON) * t[..., None]
-    below = np.clip(-dy * 4, 0.0, 1.0)[..., None]  # under the horizon: fog colour
-    return base + (FOG_RGB - base) * below
+def _sky_base(dy, xp=np):
+    """The sky's colour without the sun's glow: a vertical gradient, fog under the horizon
+    (`xp`: NumPy for the canonical camera's tables, jax.numpy for a look's)."""
+    t = xp.clip(dy, 0.0, 1.0) ** 0.6
+    dtype = None if xp is np else xp.float32
+    horizon, zenith, fog = (xp.asarray(c, dtype=dtype) for c in (SKY_HORIZON, SKY_ZENITH, FOG_RGB))
+    base = horizon + (zenith - horizon) * t[..., None]
+    below = xp.clip(-dy * 4, 0.0, 1.0)[..., None]  # under the horizon: fog colour
+    return base + (fog - base) * below
 
 
 def _sine(x):
@@ -156,6 +136,57 @@ def camera_tables(
         azimuths=azimuths.astype(f32),
         samples=samples.astype(f32),
     )
+
+
+def look_tables(look: Look, height: int, width: int, planes_per_column: int, n_profile: int):
+    """The `CameraTables` of a batch of looks' cameras (their pitch and field of view): every
+    per-pixel field (B, P) and `azimuths` (B, A), built as `camera_tables` builds them (in
+    float32); and the camera-frame ray directions at yaw 0, x, y, z each (B, P)."""
+    tan_v = jnp.tan(jnp.radians(look.fov_deg) / 2)[:, None]
+    u = (2 * (np.arange(width) + 0.5) / width - 1).astype(np.float32)
+    v = (1 - 2 * (np.arange(height) + 0.5) / height).astype(np.float32)
+    uu, vv = (g.reshape(-1) for g in np.meshgrid(u, v))
+    x, y = uu[None] * tan_v * (width / height), vv[None] * tan_v
+    p = jnp.radians(PITCH_DEG + look.pitch_deg)[:, None]  # about x: forward tilts down
+    c, s = jnp.cos(p), jnp.sin(p)
+    y, z = c * y - s, s * y + c
+    norm = jnp.sqrt(x * x + y * y + z * z)
+    x, y, z = x / norm, y / norm, z / norm
+    cos_i = jnp.clip(-y, 0.0, 1.0)
+    phi = jnp.arctan2(x, z)
+    run = jnp.hypot(x, z)
+    n_planes = planes_per_column * width + 1
+    phi_lo, phi_hi = phi.min(axis=1, keepdims=True), phi.max(axis=1, keepdims=True)
+    step = jnp.maximum((phi_hi - phi_lo) / (n_planes - 1), 1e-12)
+    tables = CameraTables(
+        sky=_sky_base(y, jnp),
+        reflected_sky=_sky_base(-y, jnp),
+        fresnel=jnp.clip(0.02 + 0.98 * (1 - cos_i) ** 5, 0.0, 0.65),
+        tau=y / run,
+        run=run,
+        plane=jnp.rint((phi - phi_lo) / step).astype(jnp.int32),
+        azimuths=phi_lo + step * jnp.arange(n_planes, dtype=jnp.float32),
+        samples=camera_tables(height, width, planes_per_column, n_profile).samples,
+    )
+    return tables, (x, y, z)
+
+
+def _rows(a):
+    """A per-pixel table against a batch of frames: (P, ...) -> (1, P, ...); a look's (B, P,
+    ...) as it is."""
+    return a if isinstance(a, jax.Array) else a[None]
+
+
+def _noise(look: Look, shape: tuple[int, ...]) -> jax.Array:
+    """Uniform pixel noise (B, P, 3) of standard deviation `look.noise`: an integer hash of the
+    pixel, the channel and `look.noise_seed` (a few integer ops, not a random-number stream)."""
+    idx = jnp.arange(int(np.prod(shape[1:])), dtype=jnp.uint32).reshape(shape[1:])[None]
+    h = idx * jnp.uint32(0x9E3779B1) + look.noise_seed.astype(jnp.uint32).reshape(-1, 1, 1)
+    for mul in (0x7FEB352D, 0x846CA68B):
+        h = (h ^ (h >> 16)) * jnp.uint32(mul)
+    h = h ^ (h >> 16)
+    unit = (h >> 8).astype(jnp.float32) * (1 / 2**24) - 0.5  # uniform, standard dev. 1 / sqrt 12
+    return unit * (np.sqrt(12.0) * look.noise).reshape(-1, 1, 1)
 
 
 def _bilinear(v00, v01, v10, v11, fx, fz):
@@ -274,7 +305,7 @@ class Renderer:
 
     Args:
         world: the rasterized world (or, with `rasters`, the world whose frame is read).
-        method: "profiles" (default) or "march", how terrain hits are found (module docstring).
+        method: "profiles" (default) or "march", how terrain hits are found (docs/vision.md).
         n_march: samples per ray of the "march" method.
         n_bisect: bisection steps refining a hit (default 1 for "profiles", 5 for "march").
         planes_per_column, n_profile: the "profiles" method's planes per image column and
@@ -461,14 +492,14 @@ class Renderer:
 
     def _profiles(self, o, yaw, dx, dy, dz, tables: CameraTables, w: WorldRasters | None = None):
         """Terrain hit distance per ray (inf where none) from terrain profiles along vertical
-        planes (module docstring); o (B, 3), yaw (B,) degrees, the ray components (B, P)."""
+        planes (docs/vision.md); o (B, 3), yaw (B,) degrees, the ray components (B, P)."""
         w = self.rasters if w is None else w
         f = w.frame
         b = o.shape[0]
         n = self.n_profile
-        n_planes = len(tables.azimuths)
+        n_planes = np.shape(tables.azimuths)[-1]
         r = tables.samples
-        azimuth = tables.azimuths[None] + jnp.radians(yaw)[:, None]  # (B, A)
+        azimuth = _rows(tables.azimuths) + jnp.radians(yaw)[:, None]  # (B, A)
         sx, sz = jnp.sin(azimuth)[..., None], jnp.cos(azimuth)[..., None]
         h = self.height_nearest(o[:, 0, None, None] + sx * r, o[:, 2, None, None] + sz * r, w)
         slope = (h - o[:, 1, None, None]) * (1 / r)  # (B, A, N): seen from the camera
@@ -486,8 +517,8 @@ class Renderer:
                 jax.lax.optimization_barrier(jnp.maximum(levels[-1][0::2], levels[-1][1::2]))
             )
         levels = levels[::-1]
-        tau = tables.tau[None]
-        row = jnp.arange(b, dtype=jnp.int32)[:, None] * n_planes + tables.plane[None]  # (B, P)
+        tau = _rows(tables.tau)
+        row = jnp.arange(b, dtype=jnp.int32)[:, None] * n_planes + _rows(tables.plane)  # (B, P)
         node = jnp.zeros(row.shape, jnp.int32)
         for lv in range(1, depth + 1):  # descend to the first sample at or above the ray
             left = levels[lv][row * 2**lv + 2 * node]
@@ -503,7 +534,7 @@ class Renderer:
         r_ext = jnp.asarray(np.concatenate([r, [np.inf]]).astype(np.float32))
         r_hi = jnp.minimum(r_ext[j], r_water)
         r_lo = jnp.where(j > 0, r_ext[jnp.maximum(j - 1, 0)], 0.0)
-        run = tables.run[None]
+        run = _rows(tables.run)
         hit = (j < n) & (r_hi <= T_FAR * run)
         t_hit = self._refine(
             o,
@@ -587,12 +618,22 @@ class Renderer:
             rgb = jnp.where((which == k)[..., None], box_rgb, rgb)
         return t_best, lam_best[..., None] * rgb
 
-    def render(self, pos: jax.Array, yaw: jax.Array, height: int = 64, width: int = 64):
-        """uint8 (height, width, 3) image from world position `pos` (3,) and yaw (degrees).
+    def render(
+        self,
+        pos: jax.Array,
+        yaw: jax.Array,
+        height: int = 64,
+        width: int = 64,
+        look: Look | None = None,
+    ):
+        """uint8 (height, width, 3) image from world position `pos` (3,) and yaw (degrees),
+        in `look` (`synjax.envs.river.looks`; None: the canonical look).
 
         Under `jax.vmap` (nested too) the whole batch goes to `render_batch` in one call."""
-        fn = self._batched_fn(int(height), int(width))
+        fn = self._batched_fn(int(height), int(width), look is not None)
         one = (jnp.asarray(pos, jnp.float32)[None], jnp.asarray(yaw, jnp.float32)[None])
+        if look is not None:
+            one = (*one, jax.tree.map(lambda v: jnp.asarray(v)[None], look))
         if self._one_world:  # its rasters and frame are constants of the program
             return fn(*one)[0]
         r = self.rasters
@@ -603,19 +644,27 @@ class Renderer:
     def _one_world(self) -> bool:
         return isinstance(self.frame.box_valid, np.ndarray)
 
-    def _batched_fn(self, height: int, width: int):
-        """`render_batch` at one image size as a `flat_batched` function (cached). A bank's
-        frame is an argument batched with the poses, its rasters one shared by the batch
-        (arguments, not closures: a vmap outside a jit re-runs the batching rule later)."""
-        key = (height, width)
+    def _batched_fn(self, height: int, width: int, looks: bool = False):
+        """`render_batch` at one image size as a `flat_batched` function (cached): of the
+        poses, then a `Look` per frame if `looks`. A bank's frame is an argument batched with
+        the poses, its rasters one shared by the batch (arguments, not closures: a vmap
+        outside a jit re-runs the batching rule later)."""
+        key = (height, width, looks)
         if key not in self._batched:
             if self._one_world:
-                fn = flat_batched(lambda pos, yaw: self.render_batch(pos, yaw, height, width))
+
+                def one_world(pos, yaw, *look):
+                    return self.render_batch(pos, yaw, height, width, look=(look or [None])[0])
+
+                fn = flat_batched(one_world)
             else:
 
-                def frames(pos, yaw, frame, flat):
+                def frames(pos, yaw, *rest):
+                    *look, frame, flat = rest
                     world = WorldRasters(*flat, frame=frame)
-                    return self.render_batch(pos, yaw, height, width, world)
+                    return self.render_batch(
+                        pos, yaw, height, width, world, look=(look or [None])[0]
+                    )
 
                 fn = flat_batched(frames, shared=1)
             self._batched[key] = fn
@@ -628,9 +677,11 @@ class Renderer:
         height: int = 64,
         width: int = 64,
         world: WorldRasters | None = None,
+        look: Look | None = None,
     ):
         """uint8 (B, height, width, 3) images from positions `pos` (B, 3) and yaws (B,) deg
-        (`world`: the rasters and each frame's `WorldFrame` row; default this world's)."""
+        (`world`: the rasters and each frame's `WorldFrame` row, default this world's; `look`:
+        a `Look` per frame, default the canonical look)."""
         o = jnp.asarray(pos, jnp.float32)
         yaw = jnp.asarray(yaw, jnp.float32)
         if o.ndim != 2 or o.shape[-1] != 3 or yaw.shape != o.shape[:1]:
@@ -638,8 +689,17 @@ class Renderer:
                 f"render_batch needs pos (B, 3) and yaw (B,), got {o.shape} and {yaw.shape}"
             )
         w = self.rasters if world is None else world
-        tables = camera_tables(height, width, self.planes_per_column, self.n_profile)
-        dx, dy, dz = self._ray_components(yaw, height, width)
+        if look is None:
+            tables = camera_tables(height, width, self.planes_per_column, self.n_profile)
+            dx, dy, dz = self._ray_components(yaw, height, width)
+        else:
+            o = o.at[:, 1].add(look.height_m)
+            tables, (cx, cy, cz) = look_tables(
+                look, height, width, self.planes_per_column, self.n_profile
+            )
+            rad = jnp.radians(yaw)[:, None]
+            c, s = jnp.cos(rad), jnp.sin(rad)
+            dx, dy, dz = cx * c + cz * s, cy, -cx * s + cz * c
         if self.method == "profiles":
             t_ter = self._profiles(o, yaw, dx, dy, dz, tables, w)
         else:
@@ -661,21 +721,43 @@ class Renderer:
             (px, pz, tt, hit, t_box < t_ter, box_rgb)
         )
         land, water = self.colour_at(px, pz, w)
+        sky, reflected_sky = _rows(tables.sky), _rows(tables.reflected_sky)
+        fog_dist, fog_rgb = FOG_DIST, FOG_RGB.astype(np.float32)
+        if look is not None:  # tints by what was hit, the scene's light, the sky and fog
+            above = o[:, 1:2] + tt * dy - _per_frame(w.frame.y_water, tt)
+            low, high = BANK_TO_GRASS_M
+            grass = jnp.clip((above - low) / (high - low), 0.0, 1.0)
+            bank_rgb, grass_rgb = look.bank_rgb[:, None, :], look.grass_rgb[:, None, :]
+            land_tint = bank_rgb + (grass_rgb - bank_rgb) * grass[..., None]
+            tint = jnp.where(water[..., None], look.water_rgb[:, None, :], land_tint)
+            light = look.light[:, None, None]
+            land = land * tint * light
+            box_rgb = box_rgb * light
+            sky_rgb = look.sky_rgb[:, None, :]
+            sky, reflected_sky = sky * sky_rgb, reflected_sky * sky_rgb
+            fog_dist, fog_rgb = look.fog_dist[:, None], fog_rgb * look.fog_rgb[:, None, :]
         ripple = 1 + 0.05 * _sine(px * 1.7 + pz * 0.9) * _sine(pz * 2.3 - px * 0.6)
-        fog = 1 - jnp.exp(-tt / FOG_DIST)
+        fog = 1 - jnp.exp(-tt / fog_dist)
         # Per-pixel values once, not once per channel.
         ripple, fog, glow, glow_reflected = jax.lax.optimization_barrier(
             (ripple, fog, glow, glow_reflected)
         )
-        fresnel = tables.fresnel[None, :, None]
-        reflected = tables.reflected_sky[None] + glow_reflected[..., None]
+        fresnel = _rows(tables.fresnel)[..., None]
+        reflected = reflected_sky + glow_reflected[..., None]
         water_rgb = land * ripple[..., None] * (1 - fresnel) + reflected * fresnel
         colour = jnp.where(
             box_wins[..., None], box_rgb, jnp.where(water[..., None], water_rgb, land)
         )
         fog = fog[..., None]
-        colour = colour * (1 - fog) + FOG_RGB.astype(np.float32) * fog
-        colour = jnp.where(hit[..., None], colour, tables.sky[None] + glow[..., None])
+        colour = colour * (1 - fog) + fog_rgb * fog
+        colour = jnp.where(hit[..., None], colour, sky + glow[..., None])
+        if look is not None:  # grading, then the sensor's noise
+            gamma, contrast, brightness = (
+                v[:, None, None] for v in (look.gamma, look.contrast, look.brightness)
+            )
+            colour = jnp.clip(colour, 0.0, 1.0) ** gamma
+            colour = (colour - 0.5) * contrast + 0.5 + brightness
+            colour = colour + _noise(look, colour.shape)
         img = jnp.clip(colour * 255 + 0.5, 0, 255).astype(jnp.uint8)
         return img.reshape(o.shape[0], height, width, 3)
 

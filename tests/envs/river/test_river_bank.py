@@ -14,6 +14,7 @@ from synjax.envs.history import HistoryWrapper
 from synjax.envs.river import bank, generate
 from synjax.envs.river.env import EnvParams, RiverEnv
 from synjax.envs.river.follower import follower_action
+from synjax.envs.river.looks import draw_look, look_ranges
 from synjax.envs.river.pilot import pilot_action
 
 SEED0 = 8  # seeds 8, 9, 10: N = 179, 157 (the shortest), 232 (the longest, no bridges)
@@ -223,6 +224,26 @@ def test_the_shortest_river_renders_as_alone(rgb_bank, alone):
 def test_the_bridgeless_river_renders_as_alone(rgb_bank, alone):
     """The longest river, without bridges: every box slot of its camera frame is padding."""
     _check_render(rgb_bank, alone, 2)
+
+
+@pytest.mark.slow
+def test_a_look_renders_on_the_bank_as_alone(rgb_bank, alone):
+    """A randomized look (`randomize=True`) on the bank's river with bridges, bit for bit the
+    river alone's in the same look."""
+    env, params = rgb_bank
+    single, sp = alone[1], EnvParams(img_height=IMG, img_width=IMG)
+    look = draw_look(jax.random.PRNGKey(1), look_ranges())
+
+    def in_look(make):
+        return lambda *pose: make(*pose).replace(look=look)
+
+    bank_make = in_look(functools.partial(env.make_state, params, 0))
+    got = _frames(lambda s: env.render(s, params), bank_make, single.river)
+    render_alone = functools.partial(single.render, params=sp)
+    ref = _frames(render_alone, in_look(single.make_state), single.river)
+    np.testing.assert_array_equal(got, ref)
+    plain = _frames(render_alone, single.make_state, single.river)
+    assert np.abs(got.astype(int) - plain).mean() > 1  # the look is there
 
 
 @pytest.mark.slow

@@ -1,0 +1,80 @@
+"""What randomized looks cost: River-v0 `step_lazy` rgb in the canonical look and with
+`randomize=True`, side by side in one process (each compiled once, then timed in turns).
+
+    python benchmarks/river_looks.py                       # 16 envs x 200 steps, 5 runs each
+    python benchmarks/river_looks.py --steps 20 --repeats 2   # a smoke run
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import jax
+import numpy as np
+
+import synjax
+
+
+def program(env, n_envs: int, n_steps: int):
+    """A jitted `(params, key) -> checksum` of `n_steps` random-action steps of `n_envs` envs."""
+
+    def go(params, key):
+        keys = jax.random.split(key, n_envs)
+        _, states = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
+
+        def body(states, k):
+            k_act, k_step = jax.random.split(k)
+            actions = jax.random.randint(k_act, (n_envs, 4), 0, 3)
+            step = jax.vmap(env.step_lazy, in_axes=(0, 0, 0, None))
+            obs, states, *_ = step(jax.random.split(k_step, n_envs), states, actions, params)
+            return states, obs[:, 0, 0, 0].astype(np.int32).sum()
+
+        return jax.lax.scan(body, states, jax.random.split(key, n_steps))[1].sum()
+
+    return jax.jit(go)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--envs", type=int, default=16, help="envs stepped together (vmap)")
+    ap.add_argument("--steps", type=int, default=200, help="steps a timed run scans")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--img-size", type=int, default=64)
+    a = ap.parse_args()
+    env, canonical = synjax.make("River-v0", img_size=a.img_size)
+    _, randomized = synjax.make("River-v0", img_size=a.img_size, randomize=True)
+    fn = program(env, a.envs, a.steps)
+    cases = {"canonical": canonical, "randomize=True": randomized}
+    load = os.getloadavg()
+    compile_s = {}
+    for name, params in cases.items():
+        t = time.perf_counter()
+        fn(params, jax.random.PRNGKey(0)).block_until_ready()
+        compile_s[name] = time.perf_counter() - t
+    rates = {name: [] for name in cases}
+    for rep in range(a.repeats):
+        for name, params in cases.items():
+            t = time.perf_counter()
+            fn(params, jax.random.PRNGKey(rep + 1)).block_until_ready()
+            rates[name].append(a.envs * a.steps / (time.perf_counter() - t))
+    print(
+        f"load average before: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; after: "
+        + " ".join(f"{v:.2f}" for v in os.getloadavg())
+    )
+    size = f"{a.img_size} x {a.img_size}"
+    print(f"\nRiver-v0 step_lazy, rgb {size}, {a.envs} envs x {a.steps} steps, {a.repeats} runs:")
+    print("| look | compile (s) | best steps/s | median steps/s |")
+    print("|---|---:|---:|---:|")
+    med = {n: sorted(r)[len(r) // 2] for n, r in rates.items()}
+    for name, r in rates.items():
+        print(f"| {name} | {compile_s[name]:.1f} | {max(r):,.0f} | {med[name]:,.0f} |")
+    best = {n: max(r) for n, r in rates.items()}
+    ratio_best = best["randomize=True"] / best["canonical"]
+    ratio_med = med["randomize=True"] / med["canonical"]
+    print(f"\nrandomized / canonical: best {ratio_best:.2f}x, median {ratio_med:.2f}x")
+
+
+if __name__ == "__main__":
+    main()
