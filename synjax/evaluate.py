@@ -87,6 +87,14 @@ def env_options(items: list[str]) -> dict[str, Any]:
     return TrainConfig(env_kwargs=tuple(items)).env_options()
 
 
+def default_env_kwargs(cfg: TrainConfig, env_id: str) -> list[str]:
+    """The env options an evaluation on `env_id` takes when none are given: the run's own for
+    its own env id, less `randomize` (evaluations see the canonical look); none for another."""
+    if env_id != cfg.env_id:
+        return []
+    return [k for k in cfg.env_kwargs if k.split("=", 1)[0] != "randomize"]
+
+
 def _stats(returns: np.ndarray, lengths: np.ndarray, full_return: float | None) -> dict:
     laps = None if full_return is None else float(np.mean(returns >= full_return - LAP_TOLERANCE))
     return {
@@ -132,14 +140,15 @@ def evaluate_saved(
     max_steps: int | None = None,
 ) -> dict[str, Any]:
     """`saved`'s `n_episodes` fresh episodes on `env_id` with `env_kwargs` (defaults: the
-    run's own env; `env_kwargs` default to the run's only for its own env id), each to its end
+    run's own env; `env_kwargs` default to the run's only for its own env id, without
+    `randomize`: the canonical look unless asked for), each to its end
     or `max_steps` (default: the env's limit). The episodes are `evaluate_pool`'s of key
     `PRNGKey(seed)`; on a bank, river `r`'s are those of `fold_in(PRNGKey(seed), r)`, cut to
     its share (`river_shares`). Returns the report `--json` writes."""
     cfg = saved.config
     env_id = cfg.env_id if env_id is None else env_id
     if env_kwargs is None:
-        env_kwargs = list(cfg.env_kwargs) if env_id == cfg.env_id else []
+        env_kwargs = default_env_kwargs(cfg, env_id)
     raw, env_params = synjax.make(env_id, **env_options(env_kwargs))
     n_rivers = river_count(raw)
     history = dict(obs_k=cfg.obs_history, action_k=cfg.action_history)

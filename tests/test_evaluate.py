@@ -15,10 +15,11 @@ from flax import struct
 from small_run import reference_config
 
 import synjax
+from synjax.agents.config import TrainConfig
 from synjax.agents.evaluation import evaluate_pool
 from synjax.agents.networks import ActionSpec, ActorCritic, PolicyNet
 from synjax.envs.state_obs import StateObsEnv
-from synjax.evaluate import OneRiver, evaluate_saved, main, river_shares
+from synjax.evaluate import OneRiver, default_env_kwargs, evaluate_saved, main, river_shares
 from synjax.runner import run
 from synjax.runner.policies import read_policy
 
@@ -277,3 +278,9 @@ def test_bad_inputs_get_one_line_and_exit_2(trained, tmp_path, capsys):
     assert "keeps no weights" in _error([str(merged)], capsys)
     err = _error([str(d), "--json", str(tmp_path / "no" / "out.json")], capsys)
     assert "no such directory" in err
+
+
+def test_an_evaluation_drops_randomized_looks_unless_asked():
+    cfg = TrainConfig(env_id="River-v0", env_kwargs=("img_size=32", "randomize=true"))
+    assert default_env_kwargs(cfg, "River-v0") == ["img_size=32"]
+    assert default_env_kwargs(cfg, "River-heldout-v0") == []
