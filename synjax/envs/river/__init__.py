@@ -1,20 +1,8 @@
 """The River environment: spline geometry, exact rules, a rasterized world and a pure-JAX camera.
 
-`synjax.make("River-v0")` (the default river), `synjax.make("River-heldout-v0")` (the held-out
-river), and `synjax.make("River-v0", river_path="file.json")` or
-`synjax.make("River-file-v0", river_path=...)` for a river file in our JSON format or the
-Unity export format. Keyword overrides: any `EnvParams` field (`obs_mode`, `img_height`,
-`img_width`, `max_steps_in_episode`), plus `img_size` (sets both image sides),
-`segment_length` (our format only), `world_res`, `world_seed`, `bridges` (a list of dicts),
-`camera` ("profiles", the default, or "march": `synjax.envs.river.render`).
-
-River files are validated before anything is built (`geometry.load_river`): each problem is a
-`geometry.RiverFileError` (a `ValueError`) naming the file, the field and the value. With an
-image observation, the world raster's size (the river's extent plus a 30 m margin, at
-`world_res` m a cell) is checked against `world.MAX_WORLD_CELLS` before it is built. The env's
-name is `River[<name>]` with the river's name from its content (`geometry.content_name`:
-`default` / `heldout` for the shipped rivers' content, else `<its "name" key>-<content
-digest>`), never from the file's name; the caches key a file by its path and modification stamp.
+`synjax.make("River-v0")`, `"River-heldout-v0"` and `"River-file-v0"` (`river_path=`, our JSON
+format or a Unity export) are built here, cached per river file and world settings. The ids,
+their keywords, the rules and each bad input's error: docs/environments.md, "River-v0".
 """
 
 from __future__ import annotations

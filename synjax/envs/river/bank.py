@@ -1,12 +1,8 @@
 """A bank of generated rivers in one env: `synjax.make("River-procgen-v0", n_rivers=N, ...)`.
 
-The rivers of seeds `river_seed .. river_seed + N - 1` (`generate`), built once: their
-`RiverTables` and camera frames stacked (padded to the largest river, padding that never
-changes a result) and their world rasters laid end to end, all in the env params. Every
-reset draws a river uniformly, or `reset_to_river` starts the one given; the state keeps its
-index, and a step reads that river's row and runs the single-river code (`RiverEnv`), so each
-river steps exactly as it does alone. Built banks are cached on disk by their configuration.
-Spec: docs/environments.md ("A bank of generated rivers").
+The rivers' tables and camera frames stacked and padded, their rasters end to end, all in the
+env params; a step runs the single-river code on its river's row, so each river steps exactly
+as it does alone. Spec: docs/environments.md ("A bank of generated rivers").
 """
 
 from __future__ import annotations

@@ -35,6 +35,7 @@ N_BISECT_PROFILES = 1
 CAMERA_METHODS = ("profiles", "march")
 # A look's tint goes from the banks' to the grass's between these heights (m) above the water.
 BANK_TO_GRASS_M = (0.5 * BANK_HEIGHT, 1.25 * BANK_HEIGHT)
+LUMA = (0.2126, 0.7152, 0.0722)  # Rec. 709 luminance weights (a look's gamma)
 SKY_HORIZON = np.array([0.80, 0.86, 0.92])
 SKY_ZENITH = np.array([0.38, 0.58, 0.86])
 FOG_RGB = np.array([0.76, 0.82, 0.88])
@@ -58,10 +59,11 @@ def camera_rays(height: int, width: int) -> np.ndarray:
     return (d / np.linalg.norm(d, axis=1, keepdims=True)).astype(np.float32)
 
 
-def _sky_base(dy, xp=np):
+def _sky_base(dy, xp=np, rise=None):
     """The sky's colour without the sun's glow: a vertical gradient, fog under the horizon
-    (`xp`: NumPy for the canonical camera's tables, jax.numpy for a look's)."""
-    t = xp.clip(dy, 0.0, 1.0) ** 0.6
+    (`xp`: NumPy for the canonical camera's tables, jax.numpy for a look's; `rise`:
+    `clip(dy, 0, 1) ** 0.6` if already known)."""
+    t = xp.clip(dy, 0.0, 1.0) ** 0.6 if rise is None else rise
     dtype = None if xp is np else xp.float32
     horizon, zenith, fog = (xp.asarray(c, dtype=dtype) for c in (SKY_HORIZON, SKY_ZENITH, FOG_RGB))
     base = horizon + (zenith - horizon) * t[..., None]
@@ -150,17 +152,18 @@ def look_tables(look: Look, height: int, width: int, planes_per_column: int, n_p
     p = jnp.radians(PITCH_DEG + look.pitch_deg)[:, None]  # about x: forward tilts down
     c, s = jnp.cos(p), jnp.sin(p)
     y, z = c * y - s, s * y + c
-    norm = jnp.sqrt(x * x + y * y + z * z)
-    x, y, z = x / norm, y / norm, z / norm
+    inv = jax.lax.rsqrt(x * x + y * y + z * z)
+    x, y, z = x * inv, y * inv, z * inv
     cos_i = jnp.clip(-y, 0.0, 1.0)
     phi = jnp.arctan2(x, z)
-    run = jnp.hypot(x, z)
+    run = jnp.sqrt(x * x + z * z)
+    rise = jnp.abs(y) ** 0.6  # the sky's and its reflection's gradient: one power a pixel
     n_planes = planes_per_column * width + 1
     phi_lo, phi_hi = phi.min(axis=1, keepdims=True), phi.max(axis=1, keepdims=True)
     step = jnp.maximum((phi_hi - phi_lo) / (n_planes - 1), 1e-12)
     tables = CameraTables(
-        sky=_sky_base(y, jnp),
-        reflected_sky=_sky_base(-y, jnp),
+        sky=_sky_base(y, jnp, jnp.where(y > 0, rise, 0.0)),
+        reflected_sky=_sky_base(-y, jnp, jnp.where(y < 0, rise, 0.0)),
         fresnel=jnp.clip(0.02 + 0.98 * (1 - cos_i) ** 5, 0.0, 0.65),
         tau=y / run,
         run=run,
@@ -699,7 +702,12 @@ class Renderer:
             )
             rad = jnp.radians(yaw)[:, None]
             c, s = jnp.cos(rad), jnp.sin(rad)
-            dx, dy, dz = cx * c + cz * s, cy, -cx * s + cz * c
+            # Materialized: every lookup below reads the rays, none recomputes them.
+            fields = {k: v for k, v in vars(tables).items() if k != "samples"}
+            dx, dy, dz, fields = jax.lax.optimization_barrier(
+                (cx * c + cz * s, cy, -cx * s + cz * c, fields)
+            )
+            tables = dataclasses.replace(tables, **fields)
         if self.method == "profiles":
             t_ter = self._profiles(o, yaw, dx, dy, dz, tables, w)
         else:
@@ -755,7 +763,10 @@ class Renderer:
             gamma, contrast, brightness = (
                 v[:, None, None] for v in (look.gamma, look.contrast, look.brightness)
             )
-            colour = jnp.clip(colour, 0.0, 1.0) ** gamma
+            colour = jax.lax.optimization_barrier(jnp.clip(colour, 0.0, 1.0))  # once, not per use
+            # Gamma on the luminance (one power a pixel, not three): c * Y ** (gamma - 1).
+            luma = jnp.maximum(colour @ jnp.array(LUMA, jnp.float32), 1e-4)[..., None]
+            colour = colour * luma ** (gamma - 1)
             colour = (colour - 0.5) * contrast + 0.5 + brightness
             colour = colour + _noise(look, colour.shape)
         img = jnp.clip(colour * 255 + 0.5, 0, 255).astype(jnp.uint8)
