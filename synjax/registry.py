@@ -2,16 +2,17 @@
 
 One explicit table (`SYNJAX_ENVS`) maps each synjax id to its row (`EnvRow`): how to build it
 and what the rest of synjax asks of it (scripted and human demonstrations, what a return means,
-a frame to render, the teleop's kind, a reset option). Rows name modules instead of importing
-them: env modules never import this one, and importing it starts no JAX backend (the CLI
-chooses the CPU device count first). `register` adds a row of your own;
+a frame to render, the teleop's kind and river, a reset option). Rows name modules instead of
+importing them: env modules never import this one, and importing it starts no JAX backend (the
+CLI chooses the CPU device count first). `register` adds a row of your own;
 [docs/architecture.md](../docs/architecture.md) says how to add an env.
 """
 
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
+import json
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -31,6 +32,16 @@ class ResetOption:
 
 
 @dataclass(frozen=True)
+class TeleopRiver:
+    """The one river the teleop flies of an env of several (a bank): `--river k`, k an int in
+    0 .. `count(**options) - 1`, and `build(k, **options) -> (env, env_params)` that river
+    alone (a one-river env: the page, its map and the recording are a river file's)."""
+
+    count: Ref
+    build: Ref
+
+
+@dataclass(frozen=True)
 class EnvRow:
     """What synjax knows of an env id. Functions are given directly or as "module:function".
 
@@ -43,7 +54,7 @@ class EnvRow:
     frame: `frame(env, env_params) -> (state -> RGB uint8 image)`, to render (Gymnasium).
     frame_is_obs: `frame_is_obs(env_params) -> bool`, whether that image is the observation.
     teleop: the teleop's kind of page for it ("river", "cliff"; None: not supported).
-    teleop_instead: with no page, what to run instead (the teleop's refusal says it).
+    teleop_river: for an env of several rivers, the one the teleop flies (`TeleopRiver`).
     reset_option: a Gymnasium reset option (`ResetOption`; None: reset takes no options).
     """
 
@@ -56,7 +67,7 @@ class EnvRow:
     frame: Ref | None = None
     frame_is_obs: Ref | None = None
     teleop: str | None = None
-    teleop_instead: str | None = None
+    teleop_river: TeleopRiver | None = None
     reset_option: ResetOption | None = None
 
 
@@ -84,16 +95,13 @@ SYNJAX_ENVS: dict[str, EnvRow] = {
     "River-v0": EnvRow("synjax.envs.river:make_river", **_RIVER),
     "River-heldout-v0": EnvRow("synjax.envs.river:make_river", {"river": "heldout"}, **_RIVER),
     "River-file-v0": EnvRow("synjax.envs.river:make_river_file", **_RIVER),
-    # A bank of generated rivers (docs/environments.md); the teleop's page shows one river.
+    # A bank of generated rivers (docs/environments.md); the teleop flies one river alone.
     "River-procgen-v0": EnvRow(
         "synjax.envs.river.bank:make_river_bank",
         **_RIVER
         | {
-            "teleop": None,
-            "teleop_instead": (
-                "a bank's river i is the generated river of seed river_seed + i: write it with "
-                "`python -m synjax.envs.river.generate --seed S --out r.json` and fly it with "
-                "--env River-file-v0 --river-path r.json"
+            "teleop_river": TeleopRiver(
+                "synjax.envs.river:bank_river_count", "synjax.envs.river:make_bank_river"
             ),
             "reset_option": ResetOption(
                 "river", "synjax.envs.river:bank_size", "synjax.envs.river:start_on_river"
@@ -154,6 +162,22 @@ def known_ids() -> list[str]:
 
 def is_known(env_id: str) -> bool:
     return env_id in known_ids()
+
+
+def parse_env_options(items: Iterable[str], what: str = "env option") -> dict[str, Any]:
+    """`KEY=VALUE` strings (a command line's) as `make` keywords: each VALUE read as JSON
+    where it parses (`3`, `true`, `[1, 2]`), else kept as a string; `what` names an item in
+    the error for one without `=`."""
+    out = {}
+    for item in items:
+        if "=" not in item:
+            raise ValueError(f"{what} {item!r}: expected KEY=VALUE")
+        k, v = item.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out
 
 
 def make(env_id: str, **kwargs: Any) -> tuple[Any, Any]:

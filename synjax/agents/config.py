@@ -21,7 +21,7 @@ import jax.numpy as jnp
 from flax import struct
 
 from synjax.data.demos import human_demonstration_ids, human_demonstrations_path
-from synjax.registry import known_ids, make
+from synjax.registry import known_ids, make, parse_env_options
 
 Method = Literal["ppo", "static_bc", "ppo_static_bc", "ppo_dynamic_bc"]
 ActionTarget = Literal["soft", "argmax", "sample"]
@@ -204,16 +204,7 @@ class AlgorithmConfig:
 
     def env_options(self) -> dict:
         """`env_kwargs` as a dict for `synjax.make(env_id, **options)`."""
-        out = {}
-        for item in self.env_kwargs:
-            if "=" not in item:
-                raise ValueError(f"config.env_kwargs item {item!r}: expected KEY=VALUE")
-            k, v = item.split("=", 1)
-            try:
-                out[k] = json.loads(v)
-            except json.JSONDecodeError:
-                out[k] = v
-        return out
+        return parse_env_options(self.env_kwargs, "config.env_kwargs item")
 
     def make_env(self, env_id: str | None = None):
         """`synjax.make(env_id, **env_options())` -> (env, env_params), with the observation

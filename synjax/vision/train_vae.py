@@ -1,6 +1,8 @@
 """Train the VAE on frames from random resets and save its encoder.
 
     python -m synjax.vision.train_vae --env River-v0 --out synjax/vision/encoders/river-v0-64
+    python -m synjax.vision.train_vae --env River-procgen-v0 --env-kwargs n_rivers=100 \
+        randomize=true --test-env-kwargs split=test --out DIR    # many rivers, many looks
 
 Specification/details: docs/vision.md#vision-the-vae-encoder-and-the-latent-observation-mode
 """
@@ -16,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from synjax.registry import parse_env_options
 from synjax.vision.vae import PRESETS, VAEConfig, reconstruct, save_encoder, train_vae
 
 
@@ -90,6 +93,21 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--epochs", type=int, default=None, help="default: the preset's")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--river-path", default=None, help="for River-file-v0")
+    ap.add_argument(
+        "--env-kwargs",
+        nargs="*",
+        default=[],
+        metavar="K=V",
+        help="the env's keywords (e.g. n_rivers=100 randomize=true for River-procgen-v0)",
+    )
+    ap.add_argument(
+        "--test-env-kwargs",
+        nargs="*",
+        default=None,
+        metavar="K=V",
+        help="also report the reconstruction error on the env with these keywords instead of "
+        "--env-kwargs' (e.g. split=test: rivers never trained on)",
+    )
     args = ap.parse_args(argv)
 
     import synjax
@@ -99,7 +117,9 @@ def main(argv: list[str] | None = None) -> dict:
         config = VAEConfig(**{**config.to_dict(), "epochs": args.epochs})
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    kw = {} if args.river_path is None else {"river_path": args.river_path}
+    kw = parse_env_options(args.env_kwargs, "--env-kwargs item")
+    if args.river_path is not None:
+        kw["river_path"] = args.river_path
     env, env_params = synjax.make(args.env, obs_mode="rgb", img_size=config.image_size, **kw)
     k_frames, k_train, k_show = jax.random.split(jax.random.key(args.seed), 3)
 
@@ -127,6 +147,14 @@ def main(argv: list[str] | None = None) -> dict:
     mse_heldout = float(jnp.mean((recon - show.astype(jnp.float32) / 255.0) ** 2))
     recon_train = rec_eval(frames[:256])
     mse_train = float(jnp.mean((recon_train - frames[:256].astype(jnp.float32) / 255.0) ** 2))
+    mse_test = None
+    if args.test_env_kwargs is not None:
+        test_kw = {**kw, **parse_env_options(args.test_env_kwargs, "--test-env-kwargs item")}
+        test_env, test_params = synjax.make(
+            args.env, obs_mode="rgb", img_size=config.image_size, **test_kw
+        )
+        test = collect_frames(k_show, test_env, test_params, 256, chunk=256)
+        mse_test = float(jnp.mean((rec_eval(test) - test.astype(jnp.float32) / 255.0) ** 2))
     write_reconstructions(
         out / "reconstructions.png", np.asarray(show[:36]), np.asarray(recon[:36])
     )
@@ -143,12 +171,17 @@ def main(argv: list[str] | None = None) -> dict:
         "final_epoch_mse": float(metrics["mse"][-1]) if config.epochs else None,
         "mse_train_frames_mean_latent": mse_train,
         "mse_heldout_frames_mean_latent": mse_heldout,
+        "env_kwargs": kw,
+        "test_env_kwargs": args.test_env_kwargs,
+        "mse_test_env_frames_mean_latent": mse_test,
         "epochs": {k: [float(x) for x in v] for k, v in metrics.items()},
     }
     (out / "metrics.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(
         f"collect {t_collect:.1f} s, train {t_train:.1f} s; reconstruction MSE (latent mean) "
-        f"train {mse_train:.5f}, held-out {mse_heldout:.5f}; wrote {out}/",
+        f"train {mse_train:.5f}, held-out {mse_heldout:.5f}"
+        + ("" if mse_test is None else f", test env {mse_test:.5f}")
+        + f"; wrote {out}/",
         flush=True,
     )
     return summary
