@@ -180,6 +180,13 @@ def parse_env_options(items: Iterable[str], what: str = "env option") -> dict[st
     return out
 
 
+def evaluation_params(env_params: Any) -> Any:
+    """The env params an evaluation uses: the params' own `for_evaluation()` where they have
+    one (River's: the canonical look, when training randomizes it), else the same params."""
+    to_evaluation = getattr(env_params, "for_evaluation", None)
+    return env_params if to_evaluation is None else to_evaluation()
+
+
 def make(env_id: str, **kwargs: Any) -> tuple[Any, Any]:
     """Build an environment and its default parameters.
 

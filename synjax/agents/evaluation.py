@@ -20,6 +20,7 @@ from synjax.agents.config import AlgorithmConfig
 from synjax.agents.lanes import lane_and, lane_select, lane_where
 from synjax.agents.networks import ActionSpec
 from synjax.batching import where_any
+from synjax.registry import evaluation_params
 
 AGENT_EVAL_METRICS = ("eval_return", "eval_length")
 # `(apply, params)` per network kind: `apply(p, obs_batch) -> logits`, params stacked per policy.
@@ -483,7 +484,7 @@ class EvalProtocol:
         """The protocol of `config` (`eval_max_steps` 0: the env's episode limit)."""
         return cls(
             env=env,
-            env_params=env_params,
+            env_params=evaluation_params(env_params),
             n_episodes=config.n_eval_episodes,
             max_steps=config.eval_max_steps or int(env_params.max_steps_in_episode),
             action_spec=action_spec,

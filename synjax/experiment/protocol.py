@@ -19,6 +19,7 @@ import numpy as np
 from synjax.experiment.figures import figures, trajectory_figure, trajectory_paths
 from synjax.experiment.report import markdown, summarise, w3_switched
 from synjax.experiment.spec import N_FINAL_EVAL, Spec
+from synjax.registry import evaluation_params
 from synjax.run_lock import require_free
 from synjax.runner import (
     balanced_order,
@@ -74,9 +75,10 @@ class EvalEnvs:
         env, env_params = config.make_env()
         action_spec = ActionSpec.of(env.action_space(env_params))
         max_steps = config.eval_max_steps or int(env_params.max_steps_in_episode)
-        envs = {"": (env, env_params)}
+        envs = {"": (env, evaluation_params(env_params))}
         if spec.heldout_env_id:
-            envs["heldout_"] = config.make_env(spec.heldout_env_id)
+            heldout, heldout_params = config.make_env(spec.heldout_env_id)
+            envs["heldout_"] = (heldout, evaluation_params(heldout_params))
         return cls(envs=envs, max_steps=max_steps, action_spec=action_spec)
 
 

@@ -17,6 +17,7 @@ from gymnax.environments import environment, spaces
 
 from synjax.envs.river import make_river
 from synjax.envs.state_obs import StateObsEnv
+from synjax.registry import evaluation_params
 from synjax.vision.vae import VAEConfig, load_encoder, make_encoder
 
 RIVER_V0_ENCODER = Path(__file__).resolve().parent / "encoders" / "river-v0-64"
@@ -30,6 +31,10 @@ class LatentEnvParams(environment.EnvParams):
     inner: Any = None
     encoder_params: Any = None
     max_steps_in_episode: int = 1000
+
+    def for_evaluation(self) -> LatentEnvParams:
+        """The params evaluations use: the inner env's (the canonical look)."""
+        return self.replace(inner=evaluation_params(self.inner))
 
 
 class LatentObsEnv(StateObsEnv):

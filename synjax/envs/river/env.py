@@ -107,6 +107,10 @@ class EnvParams(environment.EnvParams):
     img_width: int = struct.field(pytree_node=False, default=64)
     looks: LookRanges | None = None
 
+    def for_evaluation(self) -> EnvParams:
+        """The params evaluations use: the canonical look (training may randomize it)."""
+        return self.replace(looks=None)
+
 
 def river_params(
     img_size: int | None = None,

@@ -10,7 +10,11 @@ import numpy as np
 import pytest
 
 import synjax
+from synjax.agents.config import TrainConfig
+from synjax.agents.evaluation import EvalProtocol
+from synjax.agents.networks import ActionSpec
 from synjax.envs.river import looks
+from synjax.registry import evaluation_params
 
 SIZE = 32
 ENV, PARAMS = synjax.make("River-v0", img_size=SIZE)
@@ -127,3 +131,11 @@ def test_a_fixed_value_and_no_camera_in_state_mode():
     np.testing.assert_array_equal(params.looks.fog_dist, [80.0, 80.0])
     with pytest.raises(ValueError, match="state"):
         synjax.make("River-v0", obs_mode="state", randomize=True)
+
+
+def test_evaluations_see_the_canonical_look():
+    assert evaluation_params(RANDOM).looks is None and evaluation_params(PARAMS) == PARAMS
+    spec = ActionSpec.of(ENV.action_space(RANDOM))
+    assert EvalProtocol.of(TrainConfig(), ENV, RANDOM, spec).env_params.looks is None
+    _, latent = synjax.make("River-v0", obs_mode="latent", randomize=True)
+    assert latent.inner.looks is not None and evaluation_params(latent).inner.looks is None
