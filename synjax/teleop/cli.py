@@ -16,6 +16,8 @@ import sys
 from collections.abc import Iterable
 from pathlib import Path
 
+from synjax.registry import parse_env_options
+
 HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
 RIVER_TRAJ_LEN = 50  # the paper's river demonstrations: 50 trajectories of 50 steps
@@ -32,9 +34,23 @@ def _parser() -> argparse.ArgumentParser:
     ap.add_argument(
         "--env",
         default="River-v0",
-        help="River-v0, River-heldout-v0, River-file-v0 or CliffCircular-v0",
+        help="River-v0, River-heldout-v0, River-file-v0, River-procgen-v0 or CliffCircular-v0",
     )
     ap.add_argument("--river-path", default=None, help="a river file (our JSON or a Unity export)")
+    ap.add_argument(
+        "--river",
+        default=None,
+        metavar="I",
+        help="River-procgen-v0: fly river I of the bank (0 .. n_rivers - 1), alone",
+    )
+    ap.add_argument(
+        "--env-kwargs",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="options for synjax.make (VALUE read as JSON), e.g. River-procgen-v0's "
+        "river_seed=S split=test n_rivers=N",
+    )
     ap.add_argument(
         "--img-size",
         type=int,
@@ -124,9 +140,14 @@ def main(argv: list[str] | None = None) -> int:
     from synjax.teleop.session import TeleopEngine, TeleopSession, make_teleop_env
 
     try:
-        kind, _ = make_teleop_env(
-            a.env, river_path=a.river_path, img_size=a.img_size, max_steps=a.max_steps
+        options = dict(
+            river_path=a.river_path,
+            img_size=a.img_size,
+            max_steps=a.max_steps,
+            env_kwargs=parse_env_options(a.env_kwargs, "--env-kwargs item"),
+            river=a.river,
         )
+        kind, _ = make_teleop_env(a.env, **options)
     except ValueError as e:  # RiverFileError, TeleopError, bad env parameters
         return fail(str(e))
     traj_len = a.traj_len if a.traj_len is not None else (RIVER_TRAJ_LEN if kind == "river" else 0)
@@ -142,9 +163,7 @@ def main(argv: list[str] | None = None) -> int:
     session = None
     try:
         print(f"teleop: preparing {a.env} (the env and its compiled programs) ...", flush=True)
-        engine = TeleopEngine(
-            a.env, river_path=a.river_path, img_size=a.img_size, max_steps=a.max_steps
-        )
+        engine = TeleopEngine(a.env, **options)
         try:
             session = TeleopSession(
                 engine, a.out, traj_len=traj_len or None, keep_failed=a.keep_failed, seed=a.seed
@@ -155,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(signal.SIGTERM, _stop)
         what = f"trajectories of {traj_len} steps" if traj_len else "whole episodes"
         print(
-            f"teleop: {a.env} at {server.url} ({what}, recording to {a.out}, seed "
+            f"teleop: {engine.title} at {server.url} ({what}, recording to {a.out}, seed "
             f"{session.seed}; Ctrl-C to stop)",
             flush=True,
         )

@@ -110,6 +110,7 @@ class TeleopServer(ThreadingHTTPServer):
             e = s.engine
             meta: dict[str, Any] = {
                 "env_id": e.env_id,
+                "title": e.title,
                 "kind": e.kind,
                 "action_dims": list(e.action_dims),
                 "traj_len": s.traj_len,

@@ -22,7 +22,7 @@ from synjax.data.demos import (
     load_demonstrations,
     validate_arrays,
 )
-from synjax.registry import env_row, registered_ids
+from synjax.registry import env_row, registered_ids, resolve
 
 # jax and the envs are imported where they are used: importing synjax.teleop (its --help, a
 # bad flag's error) loads neither.
@@ -105,52 +105,94 @@ def make_teleop_env(
     river_path: str | os.PathLike | None = None,
     img_size: int = 128,
     max_steps: int | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    river: int | str | None = None,
 ) -> tuple[str, tuple]:
     """`(kind, (env, params))` for the teleop: kind "river" (camera frames of `img_size`) or
-    "cliff". Quick, so that a command line calls it first: a broken `river_path` is a
-    `RiverFileError` (a `ValueError`), an id the teleop does not serve a `TeleopError`."""
+    "cliff"; `env_kwargs` the env's other options (`synjax.make`'s); `river` (an int, or the
+    command line's text of one) which river of a bank to fly alone (its row's `TeleopRiver`).
+    Quick, so that a command line calls it first: a broken `river_path` is a `RiverFileError`
+    (a `ValueError`), an id the teleop does not serve or a bad `river` a `TeleopError`."""
     import synjax
 
     row = env_row(env_id)
     kind = row.teleop
     if kind not in TELEOP_KINDS:
         served = [i for i in registered_ids() if env_row(i).teleop in TELEOP_KINDS]
-        instead = f"; {row.teleop_instead}" if row.teleop_instead else ""
         raise TeleopError(
             f"--env {env_id}: the teleop has no page for it; it knows {', '.join(served)} "
-            f"(an env registered with teleop= one of {TELEOP_KINDS}){instead}"
+            f"(an env registered with teleop= one of {TELEOP_KINDS})"
         )
-    kwargs: dict[str, Any] = {}
+    own: dict[str, Any] = {}  # the options the teleop sets itself
     if kind == "river":
-        kwargs.update(obs_mode="rgb", img_size=int(img_size))
+        own.update(obs_mode="rgb", img_size=int(img_size))
         if river_path is not None:
-            kwargs["river_path"] = str(river_path)
+            own["river_path"] = str(river_path)
     elif river_path is not None:
         raise TeleopError(f"--river-path is for River ids, not {env_id}")
     if max_steps is not None:
-        kwargs["max_steps_in_episode"] = int(max_steps)
-    return kind, synjax.make(env_id, **kwargs)
+        own["max_steps_in_episode"] = int(max_steps)
+    env_kwargs = dict(env_kwargs or {})
+    clash = sorted(set(env_kwargs) & set(own))
+    if clash:
+        raise TeleopError(
+            f"--env-kwargs {', '.join(f'{k}={env_kwargs[k]!r}' for k in clash)}: the teleop "
+            "sets it (--img-size, --river-path, --max-steps; obs_mode is rgb, the page's camera)"
+        )
+    kwargs = {**env_kwargs, **own}
+    choice = row.teleop_river
+    if choice is None:
+        if river is not None:
+            banks = [i for i in registered_ids() if env_row(i).teleop_river is not None]
+            raise TeleopError(
+                f"--river {river}: {env_id} has one river; --river picks one of the rivers of "
+                f"{', '.join(banks)}"
+            )
+        return kind, synjax.make(env_id, **kwargs)
+    if "river_path" in own:
+        raise TeleopError(
+            f"--river-path: {env_id} flies one of its own rivers (--river I); a river file "
+            "flies as River-file-v0"
+        )
+    n = resolve(choice.count)(**kwargs)
+    return kind, resolve(choice.build)(_river_index(env_id, river, n), **kwargs)
+
+
+def _river_index(env_id: str, value: int | str | None, n: int) -> int:
+    """`value` (an int, or its text) as the index of one of a bank's `n` rivers; a
+    `TeleopError` naming it and the range when it is missing or not one."""
+    expected = (
+        f"expected an int in 0..{n - 1} (its {n} rivers; n_rivers, river_seed and split in "
+        "--env-kwargs choose the bank)"
+    )
+    if value is None:
+        raise TeleopError(f"--env {env_id} flies one river of its bank: give --river I, {expected}")
+    index = value
+    if isinstance(value, str):
+        try:
+            index = int(value)
+        except ValueError:
+            index = None
+    if isinstance(index, bool) or not isinstance(index, int | np.integer) or not 0 <= index < n:
+        raise TeleopError(f"--river {value} for {env_id}: {expected}")
+    return int(index)
 
 
 class TeleopEngine:
-    """An env for teleoperation (a River id, `river_path` optional, or `CliffCircular-v0`;
-    `img_size` the camera frame's side, `max_steps` the time limit), its compiled reset and step."""
+    """An env for teleoperation, its compiled reset and step: a River id (`river_path`
+    optional; a bank's `river`) or `CliffCircular-v0`, with `make_teleop_env`'s `options`
+    (`img_size` the camera frame's side, `max_steps` the time limit, `env_kwargs`)."""
 
-    def __init__(
-        self,
-        env_id: str,
-        *,
-        river_path: str | os.PathLike | None = None,
-        img_size: int = 128,
-        max_steps: int | None = None,
-    ):
+    def __init__(self, env_id: str, **options: Any):
         import jax
         import jax.numpy as jnp
 
-        self.kind, (self.env, self.params) = make_teleop_env(
-            env_id, river_path=river_path, img_size=img_size, max_steps=max_steps
-        )
+        self.kind, (self.env, self.params) = make_teleop_env(env_id, **options)
         self.env_id = env_id
+        # What the page and the command line call it: a bank's river by its index and name.
+        self.title = env_id
+        if env_row(env_id).teleop_river is not None:
+            self.title = f"{env_id} river {int(options['river'])} ({self.env.name})"
         self.max_steps = int(self.params.max_steps_in_episode)
         if self.kind == "river":
             from synjax.envs.river import env as river

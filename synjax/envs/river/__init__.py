@@ -1,8 +1,9 @@
 """The River environment: spline geometry, exact rules, a rasterized world and a pure-JAX camera.
 
 `synjax.make("River-v0")`, `"River-heldout-v0"` and `"River-file-v0"` (`river_path=`, our JSON
-format or a Unity export) are built here, cached per river file and world settings. The ids,
-their keywords, the rules and each bad input's error: docs/environments.md, "River-v0".
+format or a Unity export) are built here, cached per river file and world settings, and one
+river of a bank alone (`make_bank_river`, the teleop's). The ids, their keywords, the rules and
+each bad input's error: docs/environments.md, "River-v0".
 """
 
 from __future__ import annotations
@@ -16,8 +17,15 @@ from typing import Any
 import jax
 import numpy as np
 
-from synjax.envs.river import geometry
-from synjax.envs.river.bank import RiverBankEnv, make_river_bank
+from synjax.envs.river import generate, geometry
+from synjax.envs.river.bank import (
+    BANK_OPTIONS,
+    DEFAULT_RIVERS,
+    N_TEST_RIVERS,
+    RiverBankEnv,
+    bank_seeds,
+    make_river_bank,
+)
 from synjax.envs.river.env import MAX_IMG_SIDE, EnvParams, EnvState, RiverEnv, river_params
 from synjax.envs.river.follower import follower_action
 from synjax.envs.river.render import render_topdown, write_episode_media
@@ -29,11 +37,13 @@ __all__ = [
     "EnvState",
     "RiverBankEnv",
     "RiverEnv",
+    "bank_river_count",
     "bank_size",
     "follower_action",
     "frame_fn",
     "frame_is_obs",
     "geometry",
+    "make_bank_river",
     "make_river",
     "make_river_bank",
     "make_river_file",
@@ -100,6 +110,75 @@ def make_river_file(river_path: str | Path | None = None, **kwargs: Any):
     if river_path is None:
         raise ValueError("River-file-v0 needs river_path='...json' (our format or a Unity export)")
     return make_river(river_path=river_path, **kwargs)
+
+
+def _bank_range(n_rivers: Any, river_seed: Any, split: Any) -> tuple[int, int]:
+    """`(first seed, count)` of the bank these `make_river_bank` options give."""
+    if n_rivers is None:
+        n_rivers = N_TEST_RIVERS if split == "test" else DEFAULT_RIVERS
+    return bank_seeds(n_rivers, river_seed, split)
+
+
+def bank_river_count(
+    n_rivers: int | None = None, river_seed: int | None = None, split: str = "train", **_: Any
+) -> int:
+    """The registry's count of a bank's rivers (`synjax.registry.TeleopRiver`): how many
+    `make_river_bank(**options)` holds, read from its options (nothing is built)."""
+    return _bank_range(n_rivers, river_seed, split)[1]
+
+
+@functools.lru_cache(maxsize=16)
+def _generated_env(
+    seed: int, config: generate.GeneratorConfig, world_res: float, world_seed: int, camera: str
+) -> RiverEnv:
+    return RiverEnv(
+        generate.generate_river(seed, config),
+        world_res=world_res,
+        world_seed=world_seed,
+        camera=camera,
+    )
+
+
+def make_bank_river(
+    river: int,
+    n_rivers: int | None = None,
+    river_seed: int | None = None,
+    split: str = "train",
+    generator: generate.GeneratorConfig | dict | None = None,
+    world_res: float = 0.5,
+    world_seed: int = 0,
+    camera: str = "profiles",
+    img_size: int | None = None,
+    cache_dir: Any = None,
+    progress: Any = None,
+    encoder_path: str | Path | None = None,
+    **overrides: Any,
+) -> tuple[RiverEnv, EnvParams]:
+    """River `river` of the bank `make_river_bank(n_rivers=..., ...)` holds, alone, without
+    building the bank: the generated river of seed `first seed + river` (the bank's generator)
+    in a `RiverEnv` of the bank's world settings, and the bank's params less the bank; the
+    bank steps that river bit for bit as this env does. `cache_dir` and `progress` (the bank's
+    build's) are not used. A `river` not an int in 0 .. n_rivers - 1 is a ValueError naming
+    it and the range. The registry's build of `TeleopRiver` (the teleop flies it)."""
+    seed0, n = _bank_range(n_rivers, river_seed, split)
+    if isinstance(river, bool) or not isinstance(river, int | np.integer) or not 0 <= river < n:
+        raise ValueError(
+            f"river = {river!r}: expected an int in 0..{n - 1} (the bank's {n} rivers, seeds "
+            f"{seed0} to {seed0 + n - 1})"
+        )
+    params = river_params(img_size, world_res, encoder_path, options=BANK_OPTIONS, **overrides)
+    if isinstance(generator, dict):
+        try:
+            generator = generate.GeneratorConfig(**generator)
+        except TypeError as e:
+            raise ValueError(f"generator = {generator!r}: {e}") from None
+    config = generate.GeneratorConfig() if generator is None else generator
+    if not isinstance(config, generate.GeneratorConfig):
+        raise ValueError(f"generator = {generator!r}: expected a GeneratorConfig or a dict")
+    env = _generated_env(seed0 + int(river), config, float(world_res), int(world_seed), camera)
+    if params.obs_mode == "rgb":  # the raster is built on first render: check its size first
+        check_world_size(env.river, float(world_res))
+    return env, params
 
 
 @functools.partial(jax.jit, static_argnames=("env",))

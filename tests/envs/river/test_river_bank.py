@@ -1,5 +1,6 @@
 """River-procgen-v0, a bank of generated rivers: each river steps exactly as it does alone."""
 
+import dataclasses
 import functools
 import re
 import warnings
@@ -11,7 +12,7 @@ import pytest
 
 import synjax
 from synjax.envs.history import HistoryWrapper
-from synjax.envs.river import bank, generate
+from synjax.envs.river import bank, bank_river_count, generate, make_bank_river
 from synjax.envs.river.env import EnvParams, RiverEnv
 from synjax.envs.river.follower import follower_action
 from synjax.envs.river.looks import draw_look, look_ranges
@@ -49,7 +50,10 @@ def rgb_bank(cache):
 
 @pytest.fixture(scope="module")
 def alone():
-    return {i: RiverEnv(generate.generate_river(SEED0 + i), world_res=RES) for i in range(N_RIVERS)}
+    """Each river of the state bank alone (`make_bank_river`, the teleop's): the tests below
+    check that the bank steps it bit for bit."""
+    kwargs = dict(n_rivers=N_RIVERS, river_seed=SEED0, world_res=RES, obs_mode="state")
+    return {i: make_bank_river(i, **kwargs)[0] for i in range(N_RIVERS)}
 
 
 def _policy(env, params, scripted):
@@ -426,15 +430,30 @@ def test_gymnasium_renders_a_bank_river(rgb_bank, cache):
     np.testing.assert_array_equal(frame, np.asarray(jax.jit(env_.render)(env.state, params)))
 
 
-def test_the_teleop_refuses_a_bank_and_says_how_to_fly_its_river(state_bank, tmp_path):
-    """The refusal's route (a bank's river i as a file) flies the same river: its name."""
-    from synjax.teleop import TeleopError
+def test_a_bank_river_alone_is_the_banks_and_its_file(state_bank, tmp_path):
+    """`make_bank_river(i, **bank options)` (what the teleop flies) is river i of the bank,
+    with the bank's params less the bank, and the river its generated file loads as; a bad
+    index names the range."""
     from synjax.teleop.session import make_teleop_env
 
-    with pytest.raises(TeleopError, match=r"no page for it; it knows .*seed river_seed \+ i"):
-        make_teleop_env("River-procgen-v0")
-    env, _ = state_bank
+    env, params = state_bank
+    options = dict(n_rivers=N_RIVERS, river_seed=SEED0, obs_mode="state", max_steps_in_episode=77)
+    single, sp = make_bank_river(1, **options)
+    assert isinstance(single, RiverEnv) and single.name == f"River[{env.names[1]}]"
+    want = dataclasses.replace(params, max_steps_in_episode=77)
+    for f in dataclasses.fields(EnvParams):
+        assert getattr(sp, f.name) == getattr(want, f.name), f.name
+    assert bank_river_count(**options) == N_RIVERS
+    assert bank_river_count(split="test") == bank.N_TEST_RIVERS
     path = tmp_path / "r.json"
     generate.write_river_file(generate.generate_river_data(env.seeds[1]), path)
-    alone, _ = synjax.make("River-file-v0", river_path=path, obs_mode="state")
-    assert alone.name == f"River[{env.names[1]}]"
+    from_file, _ = synjax.make("River-file-v0", river_path=path, obs_mode="state")
+    assert from_file.name == single.name
+    np.testing.assert_array_equal(from_file.river.points, single.river.points)
+    kind, (teleop_env, _) = make_teleop_env(
+        "River-procgen-v0", river="1", env_kwargs=dict(n_rivers=N_RIVERS, river_seed=SEED0)
+    )
+    assert kind == "river" and teleop_env.name == single.name
+    for bad in (3, -1, True, 1.5):
+        with pytest.raises(ValueError, match=rf"river = {bad!r}: expected an int in 0..2 \(the"):
+            make_bank_river(bad, **options)
