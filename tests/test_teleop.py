@@ -117,6 +117,39 @@ def test_recording_serves_the_rgb_mode(river, tmp_path):
     np.testing.assert_array_equal(rendered.astype(np.uint8), np.stack(frames))
 
 
+BANK = {"n_rivers": 3, "river_seed": 8, "world_res": 1.0}  # river 1: seed 9, two bridges
+
+
+def test_a_bank_river_is_flown_and_recorded_as_its_river_file(tmp_path):
+    """`--env River-procgen-v0 --river 1`: river 1 of the bank alone, its map and bridges on the
+    page; the recording carries that river's name, so a River-file-v0 run of the generated
+    river's file renders it (its state mode gives the stored rows)."""
+    import synjax
+    from synjax.data.demos import render_observations
+    from synjax.envs.river import generate
+
+    engine = TeleopEngine("River-procgen-v0", img_size=16, env_kwargs=BANK, river="1")
+    name = f"River[{generate.generate_river(9).name}]"
+    assert engine.env.name == name and engine.title == f"River-procgen-v0 river 1 ({name})"
+    s = TeleopSession(engine, tmp_path / "d.npz", traj_len=2, seed=0)
+    server = TeleopServer(0)
+    server.session = s
+    meta = server.meta()
+    server.server_close()
+    assert meta["title"] == engine.title and meta["map"].startswith("data:image/png;base64,")
+    assert len(meta["bridges"]) == len(engine.env.world.boxes) >= 2  # decks and piers
+    for a in YAW:
+        s.step(a)
+    s.close()
+    assert s.recorded == 1
+    demos = load_demonstrations(tmp_path / "d.npz", obs_dim=12, action_dims=(3, 3, 3, 3))
+    assert demos.env_name == name
+    path = tmp_path / "r.json"
+    generate.write_river_file(generate.generate_river_data(9), path)
+    env, params = synjax.make("River-file-v0", river_path=path, obs_mode="state")
+    np.testing.assert_allclose(render_observations(demos, env, params), demos.obs, atol=1e-6)
+
+
 def _fall(session: TeleopSession) -> None:
     """Walk up until the episode ends (a cliff: the border is at most 10 rows up)."""
     before = session.episodes
@@ -503,6 +536,30 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
         "--env CartPole-v1: the teleop has no page for it; it knows CliffCircular-v0, River-file-v0"
         in capsys.readouterr().err
     )
+
+
+def test_cli_bank_errors_name_the_river_and_the_range(tmp_path, capsys):
+    """A bank without --river, a bad --river, --river on one river, a bad --env-kwargs: one
+    line each, status 2, nothing written."""
+    out = str(tmp_path / "d.npz")
+    expected = "expected an int in 0..2 (its 3 rivers; n_rivers, river_seed and split in"
+    for river, items, line in (
+        ([], [], f"--env River-procgen-v0 flies one river of its bank: give --river I, {expected}"),
+        (["3"], [], f"--river 3 for River-procgen-v0: {expected}"),
+        (["x"], [], f"--river x for River-procgen-v0: {expected}"),
+        (["1"], ["obs_mode=state"], "--env-kwargs obs_mode='state': the teleop sets it"),
+        (["1"], ["split=val"], "split = 'val': expected one of ('train', 'test')"),
+        (["1"], ["river_seed"], "--env-kwargs item 'river_seed': expected KEY=VALUE"),
+        (["1"], ["randomize=true"], "--env-kwargs randomize=True: the teleop flies and records"),
+    ):
+        argv = ["--env", "River-procgen-v0", "--out", out, "--env-kwargs", "n_rivers=3", *items]
+        assert main(argv + (["--river", *river] if river else [])) == 2, (river, items)
+        err = capsys.readouterr().err
+        assert err.startswith(f"error: {line}") and err.count("\n") == 1, err
+    assert main(["--env", "River-v0", "--river", "1", "--out", out]) == 2
+    err = capsys.readouterr().err
+    assert "--river 1: River-v0 has one river; --river picks one of the rivers of River-pro" in err
+    assert not list(tmp_path.iterdir())
 
 
 def test_cli_refuses_an_unwritable_out_and_a_huge_img_size(tmp_path, capsys):

@@ -490,7 +490,8 @@ def render_observations(
             f"{getattr(env, 'name', type(env).__name__)!r}"
         )
     template = jax.eval_shape(lambda k: env.reset_env(k, env_params)[1], jax.random.PRNGKey(0))
-    fields = [f.name for f in dataclasses.fields(template)]
+    # A field None in the env's states (River's `look`, in the canonical look) is not recorded.
+    fields = [f.name for f in dataclasses.fields(template) if getattr(template, f.name) is not None]
     missing = [f for f in fields if f not in demos.states]
     if missing:
         raise DemoFormatError(

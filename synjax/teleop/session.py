@@ -125,6 +125,11 @@ def make_teleop_env(
         )
     own: dict[str, Any] = {}  # the options the teleop sets itself
     if kind == "river":
+        if (env_kwargs or {}).get("randomize", False) is not False:
+            raise TeleopError(
+                f"--env-kwargs randomize={env_kwargs['randomize']!r}: the teleop flies and "
+                "records the canonical look (a state's drawn look is not recorded)"
+            )
         own.update(obs_mode="rgb", img_size=int(img_size))
         if river_path is not None:
             own["river_path"] = str(river_path)
@@ -353,8 +358,10 @@ class TeleopEngine:
 
 
 def _state_arrays(state) -> dict[str, np.ndarray]:
-    """An env state's fields as host arrays."""
-    return {f.name: np.asarray(getattr(state, f.name)) for f in dataclasses.fields(state)}
+    """An env state's fields as host arrays, less those that are None (River's `look` in the
+    canonical look: nothing to record)."""
+    fields = {f.name: getattr(state, f.name) for f in dataclasses.fields(state)}
+    return {k: np.asarray(v) for k, v in fields.items() if v is not None}
 
 
 class _FileClaim:
