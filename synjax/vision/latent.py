@@ -113,6 +113,13 @@ class LatentObsEnv(StateObsEnv):
     def reset_state(self, key: jax.Array, params: LatentEnvParams | None = None) -> Any:
         return self.inner.reset_state(key, None if params is None else params.inner)
 
+    def reset_state_to_river(
+        self, key: jax.Array, params: LatentEnvParams, river: int | jax.Array
+    ) -> Any:
+        """On a bank of rivers: a start on river `river` (`RiverBankEnv.reset_state_to_river`
+        with the bank's own params; what `synjax.evaluate` plays a bank river by river with)."""
+        return self.inner.reset_state_to_river(key, params.inner, river)
+
     def transition(
         self, key: jax.Array, state: Any, action: jax.Array, params: LatentEnvParams
     ) -> tuple[Any, jax.Array, jax.Array, dict[str, Any]]:

@@ -179,3 +179,39 @@ def test_camera_sizes_beyond_the_bound_are_refused():
     ):
         with pytest.raises(ValueError, match=message):
             synjax.make("River-v0", obs_mode="rgb", img_size=size)
+
+
+def test_a_latent_bank_passes_its_bank_params_to_reset_state_to_river():
+    """The wrapper's `reset_state_to_river` hands the bank its own (inner) params, not the
+    wrapper's (whose forwarding through `__getattr__` gave the bank the wrong ones)."""
+    from synjax.envs.state_obs import StateObsEnv
+
+    class Bank(StateObsEnv):  # records what a start was asked with
+        def reset_state_to_river(self, key, params, river):
+            return ("start", params, river)
+
+    env = LatentObsEnv(Bank(), TINY)
+    params = LatentEnvParams(inner="the bank's params", encoder_params=None)
+    assert env.reset_state_to_river(None, params, 1) == ("start", "the bank's params", 1)
+
+
+@pytest.mark.slow  # builds a 2-river bank's worlds and resets it op by op (about 10 s)
+def test_a_latent_bank_starts_on_the_river_asked_for(encoder_dir, tmp_path):
+    """`reset_state_to_river` (what `synjax.evaluate` plays a bank with, river by river) takes
+    the bank's own params through the wrapper: the start the bank gives alone."""
+    from synjax.evaluate import OneRiver, river_count
+
+    env, params = synjax.make(
+        "River-procgen-v0",
+        n_rivers=2,
+        obs_mode="latent",
+        encoder_path=str(encoder_dir),
+        img_size=16,
+        cache_dir=tmp_path,
+    )
+    key = jax.random.key(3)
+    state = env.reset_state_to_river(key, params, 1)
+    alone = env.inner.reset_state_to_river(key, params.inner, 1)
+    assert river_count(env) == 2 and int(state.river) == 1
+    assert jax.tree.all(jax.tree.map(lambda a, b: bool(jnp.all(a == b)), state, alone))
+    assert int(OneRiver(env, 1).reset_state(key, params).river) == 1
