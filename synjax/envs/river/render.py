@@ -453,11 +453,23 @@ class Renderer:
         # The bracket halves at every step, so its lower end is the only state; the barrier
         # keeps XLA from recomputing earlier steps inside later ones.
         width = t_hi - t_lo
-        for k in range(1, self.n_bisect + 1):
-            mid = t_lo + width * 0.5**k
-            t_lo = jax.lax.optimization_barrier(jnp.where(f(mid) > 0, mid, t_lo))
-        t_hi = t_lo + width * 0.5**self.n_bisect
-        f_lo, f_hi = f(t_lo), f(t_hi)
+        if self.n_bisect == 0:
+            t_hi = t_lo + width
+            f_lo, f_hi = f(t_lo), f(t_hi)
+        else:
+            for k in range(1, self.n_bisect):
+                mid = t_lo + width * 0.5**k
+                t_lo = jax.lax.optimization_barrier(jnp.where(f(mid) > 0, mid, t_lo))
+            # The last midpoint is one end of the final bracket: its value is reused, and only
+            # the other end is looked up (the same values, one lookup fewer).
+            mid = t_lo + width * 0.5**self.n_bisect
+            f_mid = f(mid)
+            up = f_mid > 0
+            t_lo = jnp.where(up, mid, t_lo)
+            t_lo, f_mid, up = jax.lax.optimization_barrier((t_lo, f_mid, up))
+            t_hi = t_lo + width * 0.5**self.n_bisect
+            f_new = f(jnp.where(up, t_hi, t_lo))
+            f_lo, f_hi = jnp.where(up, f_mid, f_new), jnp.where(up, f_new, f_mid)
         denom = f_lo - f_hi
         frac = jnp.where(jnp.abs(denom) > 1e-6, f_lo / jnp.where(denom == 0, 1.0, denom), 0.5)
         return t_lo + jnp.clip(frac, 0.0, 1.0) * (t_hi - t_lo)
