@@ -1,6 +1,6 @@
-"""The paper's experiments: each module (`cliff_circular`, `river`, `next_steps`) holds a
-`Spec` and the `main` its script under `experiments/` runs; docs/architecture.md ("Adding an
-experiment") has the protocol.
+"""The paper's experiments: each module (`cliff_circular`, `river`, `next_steps`,
+`generalization`) holds a `Spec` and the `main` its script under `experiments/` runs;
+docs/architecture.md ("Adding an experiment") has the protocol.
 """
 
 from synjax.experiment.figures import (
@@ -17,6 +17,7 @@ from synjax.experiment.protocol import (
     best_weights_evaluations,
     clear_earlier_sweep,
     merge_pieces,
+    prepare_sweep,
     run_experiment,
     start_backend,
     static_expert_of,
@@ -49,6 +50,7 @@ __all__ = [
     "markdown",
     "merge_pieces",
     "parser",
+    "prepare_sweep",
     "run_experiment",
     "start_backend",
     "static_expert_of",

@@ -118,6 +118,24 @@ def clear_earlier_sweep(out: Path, names: list[str]) -> None:
             path.unlink()
 
 
+def prepare_sweep(out: Path, configs: dict, resume: bool) -> None:
+    """Ready `out` for `train_program(configs, out, resume)`: a resumed sweep must have
+    trained `configs` (ValueError otherwise); a fresh one needs `out` free of another
+    experiment's writer, and clears an earlier sweep there (`clear_earlier_sweep`)."""
+    from synjax.agents.config import TrainConfig
+
+    if resume:
+        saved = json.loads((out / "sweep.json").read_text())["configs"]
+        expected = {
+            n: c for n, c in configs.items() if n != "static_bc" or "ppo_static_bc" not in configs
+        }
+        if {n: TrainConfig.from_json(json.dumps(c)) for n, c in saved.items()} != expected:
+            raise ValueError(f"{out} holds a sweep of other configurations; drop --resume")
+    else:
+        require_free(out)  # not while another experiment is writing there
+        clear_earlier_sweep(out, list(configs))
+
+
 def train_program(configs: dict, run_dir: Path, resume: bool = False, balance: bool = True):
     """Train `configs` (name -> `TrainConfig`) as the lanes of one program in `run_dir`;
     returns the sweep and its runs by name. static_bc is read off ppo_static_bc's lanes, whose
@@ -161,8 +179,6 @@ def _run_experiment(spec: Spec, args: argparse.Namespace) -> int:
     start_backend(args.seeds * len(runs), args)
     import jax
 
-    from synjax.agents.config import TrainConfig
-
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     base = base_config(spec, args, seed_offset=args.seed_offset or 0, checkpoint=True)
@@ -183,15 +199,7 @@ def _run_experiment(spec: Spec, args: argparse.Namespace) -> int:
     where = EvalEnvs.of(spec, base)
     if args.one_program_per_method:
         return _train_one_program_per_method(configs, t_start)
-    if resumable:
-        expected = {
-            n: c for n, c in configs.items() if n != "static_bc" or "ppo_static_bc" not in configs
-        }
-        if {n: TrainConfig.from_json(json.dumps(c)) for n, c in saved.items()} != expected:
-            raise ValueError(f"{out} holds a sweep of other configurations; drop --resume")
-    else:
-        require_free(out)  # not while another experiment is writing there
-        clear_earlier_sweep(out, list(configs))
+    prepare_sweep(out, configs, resumable)
     sweep, results = train_program(configs, out, resume=resumable)
     print(
         f"training: {time.time() - t_start:.1f} s{' (resumed)' if resumable else ''}, "

@@ -1,0 +1,189 @@
+"""The generalization experiment (`synjax.experiment.generalization`): its command line, its
+evaluation envs, its tables and figure from made-up results (fast), and a tiny `state` run
+end to end with a resume (slow)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from synjax.experiment import generalization as gen
+
+
+def test_quick_and_full_fill_the_defaults_left_out():
+    full = gen.parse(["--obs", "state"])
+    assert (full.n_rivers, full.seeds, full.steps, full.episodes) == (
+        (1, 10, 100, 1000),
+        3,
+        140_000,
+        100,
+    )
+    assert full.out == "results/generalization_state" and full.demos == "scripted"
+    quick = gen.parse(["--obs", "state", "--quick", "--n-rivers", "10", "3", "--seeds", "2"])
+    assert (quick.n_rivers, quick.seeds, quick.steps, quick.episodes) == ((3, 10), 2, 10_240, 10)
+    assert quick.out == "results/generalization_state_quick"
+
+
+@pytest.mark.parametrize(
+    "bad, named",
+    [
+        (["--n-rivers", "0", "10"], "--n-rivers 0 10: expected distinct counts"),
+        (["--n-rivers", "10", "10"], "--n-rivers 10 10: expected distinct counts"),
+        (["--n-rivers", "1000001"], "--n-rivers 1000001: expected distinct counts"),
+        (["--episodes", "0"], "--episodes 0: expected at least 1"),
+        (["--seeds", "0"], "--seeds 0: expected at least 1"),
+        (["--steps", "-5"], "--steps -5: expected at least 1"),
+    ],
+)
+def test_a_bad_value_is_one_line_and_writes_nothing(tmp_path, capsys, bad, named):
+    out = tmp_path / "out"
+    assert gen.main(["--obs", "state", *bad, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {named}") and err.count("\n") == 1, err
+    assert not out.exists()
+
+
+def test_latent_observations_need_an_encoder_folder(tmp_path, capsys):
+    missing = tmp_path / "no-encoder"
+    assert gen.main(["--encoder", str(missing), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert (
+        err.startswith(f"error: --encoder {missing}: no such encoder folder")
+        and err.count("\n") == 1
+    )
+
+
+def test_evaluation_envs_spread_a_bank_over_at_most_its_episodes(tmp_path):
+    unity = tmp_path / "unity.json"
+    state = gen.eval_envs(("obs_mode=state",), 1000, 100, str(unity))
+    by_key = {e.key: e for e in state}
+    assert list(by_key) == ["test", "test_randomized", "heldout", "river_v0", "unity", "train"]
+    assert by_key["test"].env_kwargs == ("obs_mode=state", "n_rivers=100", "split=test")
+    assert by_key["train"].env_kwargs == ("obs_mode=state", "n_rivers=100", "split=train")
+    assert "no camera" in by_key["test_randomized"].skipped
+    assert by_key["unity"].skipped == f"{unity} not found"
+    unity.write_text("{}")
+    latent = ("obs_mode=latent", "encoder_path=enc")
+    few = {e.key: e for e in gen.eval_envs(latent, 3, 10, str(unity))}
+    assert all(e.skipped is None for e in few.values())
+    assert few["test_randomized"].env_kwargs == (
+        *latent,
+        "n_rivers=10",
+        "split=test",
+        "randomize=true",
+    )
+    assert few["train"].env_kwargs == (*latent, "n_rivers=3", "split=train")
+    assert few["unity"].env_kwargs == (*latent, f"river_path={unity}")
+
+
+def test_spec_trains_on_the_bank_with_randomized_looks_from_the_camera():
+    latent = gen.spec_for("latent", "enc", 10)
+    assert latent.env_id == "River-procgen-v0"
+    assert latent.env_kwargs[-3:] == ("n_rivers=10", "split=train", "randomize=true")
+    assert "randomize=true" not in gen.spec_for("state", "", 10).env_kwargs
+
+
+def _stats(mean: float, laps: float) -> dict:
+    return {
+        "mean": mean,
+        "median": mean + 1,
+        "p20": mean - 1,
+        "lap_rate": laps,
+        "mean_length": 300.0,
+        "seed": 0,
+        "wall_s": 1.0,
+    }
+
+
+def fake_summary(tmp_path: Path) -> dict:
+    """Results of N in {1, 10}: every policy scores 9 (90% laps) on the training rivers and
+    `7 + N / 10 + lane index` (laps as much in tenths) on the test rivers."""
+    envs = gen.eval_envs(("obs_mode=state",), 1, 10, str(tmp_path / "none.json"))
+    summary = {
+        "obs": "state",
+        "encoder": None,
+        "n_rivers": [1, 10],
+        "seeds": 1,
+        "steps": 10_240,
+        "episodes": 10,
+        "quick": True,
+        "command": "python experiments/generalization.py --quick --obs state",
+        "wall_time_s": 600.0,
+        "envs": {},
+        "programs": {},
+        "evaluations": {},
+    }
+    for n in (1, 10):
+        summary["envs"][str(n)] = [e.__dict__ for e in envs]
+        table = {}
+        for i, lane in enumerate(gen.LANES):
+            test = 7 + n / 10 + i
+            cells = {"train": _stats(9.0, 0.9), "test": _stats(test, test / 10)}
+            cells |= {k: _stats(5.0, 0.5) for k in ("heldout", "river_v0")}
+            table[lane] = {w: dict(cells) for w in gen.WEIGHTS}
+        summary["evaluations"][str(n)] = table
+        summary["programs"][str(n)] = {
+            "folder": f"out/n{n}",
+            "lanes": 4,
+            "train_wall_s": 100.0,
+            "compile_s": 50.0,
+            "steps_per_s": 1000.0,
+            "evaluation_s": 40.0,
+            "evaluation_play_s": 40.0,
+            "training": {lane: {"return_final": (1.5, 0.1)} for lane in gen.LANES},
+        }
+    summary["gap"] = gen.train_test_gap(summary["evaluations"])
+    return summary
+
+
+def test_table_gap_and_figure_from_made_up_results(tmp_path):
+    summary = fake_summary(tmp_path)
+    gap = summary["gap"]["10"]["ppo_static_bc"]["final"]  # 9 - (7 + 1 + 1), 0.9 - 0.9
+    assert gap["mean"] == pytest.approx(0.0) and gap["lap_rate"] == pytest.approx(0.0)
+    assert summary["gap"]["1"]["ppo"]["best"]["mean"] == pytest.approx(1.9)
+    gen.write_results(summary, tmp_path)
+    md = (tmp_path / "results.md").read_text()
+    assert md.startswith(
+        "# Generalization (state observations): 4 methods x N in {1, 10} training rivers x 1 seed x 10,240 env steps (QUICK)"
+    )
+    assert "| PPO | best | 7.10 / 8.10 / 6.10 / 71% | 8.00 / 9.00 / 7.00 / 80% |" in md
+    assert "| PPO+DynamicBC, advantage + returns | final | 10.10 / 11.10 / 9.10 / 101% |" in md
+    assert "| PPO | best | +1.90 (+19) | +1.00 (+10) |" in md  # train - test
+    assert "Not evaluated: state observations have no camera" in md
+    assert "Not evaluated: " + str(tmp_path / "none.json") + " not found." in md
+    assert "training 200 s and evaluations 80 s" in md
+    assert (tmp_path / "lap_rate.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert json.loads((tmp_path / "results.json").read_text()) == json.loads(json.dumps(summary))
+
+
+# Under pytest the backend has often started already (other tests), with one CPU device.
+@pytest.mark.filterwarnings("ignore:.*lanes could use .* CPU devices")
+@pytest.mark.filterwarnings("ignore:Mean of empty slice")  # 5,120 steps: none after 10k
+@pytest.mark.slow  # two programs and 80 evaluations: about 7 minutes on 2 loaded cores
+def test_a_tiny_state_run_end_to_end_and_resumed(tmp_path, capsys):
+    """N in {1, 2}, one seed, 5 updates, 2 episodes per env: every program, evaluation file,
+    table and figure; `--resume` retrains nothing and plays nothing again."""
+    out = tmp_path / "gen"
+    argv = "--obs state --n-rivers 1 2 --seeds 1 --steps 5120 --episodes 2".split()
+    argv += ["--out", str(out), "--compile-cache", str(tmp_path / "xla")]
+    assert gen.main(argv) == 0
+    files = sorted((out / "n2" / "evaluations").iterdir())
+    assert len(files) == len(gen.LANES) * len(gen.WEIGHTS) * 5  # no randomized looks on state
+    first = json.loads((out / "results.json").read_text())
+    report = json.loads((out / "n1" / "evaluations" / "ppo.best.test.json").read_text())
+    assert report["env"]["env_kwargs"] == ["obs_mode=state", "n_rivers=2", "split=test"]
+    assert first["evaluations"]["1"]["ppo"]["best"]["test"]["mean"] == report["rows"][-1]["mean"]
+    md = (out / "results.md").read_text()
+    assert "## Train - test gap" in md and (out / "lap_rate.png").is_file()
+    stamps = {p: p.stat().st_mtime_ns for p in files}
+    assert gen.main([*argv, "--resume"]) == 0
+    assert {p: p.stat().st_mtime_ns for p in files} == stamps
+    again = json.loads((out / "results.json").read_text())
+    assert again["evaluations"] == first["evaluations"]
+    assert again["programs"]["2"]["steps_per_s"] == first["programs"]["2"]["steps_per_s"]
+    other = [a if a != "5120" else "6144" for a in argv]  # another budget: not this sweep
+    capsys.readouterr()
+    assert gen.main([*other, "--resume"]) == 2
+    assert "holds a sweep of other configurations; drop --resume" in capsys.readouterr().err
