@@ -123,15 +123,21 @@ def look_ranges(overrides: dict[str, Any] | None = None) -> LookRanges:
 
 
 def draw_look(key: jax.Array, ranges: LookRanges) -> Look:
-    """A `Look` drawn uniformly within `ranges` (each colour channel on its own)."""
+    """A `Look` drawn uniformly within `ranges` (each colour channel on its own).
+
+    Each field has a key of its own (a split of `key`); the fields are drawn in one batched
+    call, three values a key, a scalar field keeping the first (threefry's values of a key do
+    not depend on how many are drawn, so these are the draws of one call a field)."""
     names = list(FIELDS)
-    keys = dict(zip(names + ["noise_seed"], jax.random.split(key, len(names) + 1), strict=True))
-    values = {}
-    for name in names:
-        lo, hi = jnp.asarray(getattr(ranges, name))[0], jnp.asarray(getattr(ranges, name))[1]
-        shape = (3,) if name in COLOUR_FIELDS else ()
-        values[name] = jax.random.uniform(keys[name], shape, minval=lo, maxval=hi)
-    values["noise_seed"] = jax.random.bits(keys["noise_seed"], (), jnp.uint32)
+    keys = jax.random.split(key, len(names) + 1)
+    bounds = jnp.stack([jnp.asarray(getattr(ranges, name), jnp.float32) for name in names])
+    draws = jax.vmap(lambda k, lo, hi: jax.random.uniform(k, (3,), minval=lo, maxval=hi))(
+        keys[:-1], bounds[:, 0], bounds[:, 1]
+    )
+    values = {
+        name: draws[i] if name in COLOUR_FIELDS else draws[i, 0] for i, name in enumerate(names)
+    }
+    values["noise_seed"] = jax.random.bits(keys[-1], (), jnp.uint32)
     return Look(**values)
 
 

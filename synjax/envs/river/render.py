@@ -83,6 +83,39 @@ def _sine(x):
     return y * (1 + y2 * (-1 / 6 + y2 * (1 / 120 + y2 * (-1 / 5040 + y2 * (1 / 362880)))))
 
 
+# atan(a) = a * P(a * a) on [0, 1] (P of degree 7, fitted to within 1.5e-7 rad in float32).
+_ATAN_POLY = (
+    0.9999993443489075,
+    -0.33329859375953674,
+    0.19946566224098206,
+    -0.1390862911939621,
+    0.0964219719171524,
+    -0.0559123270213604,
+    0.021862957626581192,
+    -0.004054567310959101,
+)
+
+
+def _arctan2(y, x):
+    """atan2(y, x) to about 5e-7 rad: the polynomial on min / max of |x|, |y|, then the
+    octant. XLA's CPU atan2 costs about 40 times more (a look's rays need one a pixel)."""
+    ax, ay = jnp.abs(x), jnp.abs(y)
+    a = jnp.minimum(ax, ay) / jnp.maximum(jnp.maximum(ax, ay), 1e-30)
+    a2 = a * a
+    p = _ATAN_POLY[-1]
+    for c in _ATAN_POLY[-2::-1]:
+        p = p * a2 + c
+    r = a * p
+    r = jnp.where(ay > ax, np.pi / 2 - r, r)
+    r = jnp.where(x < 0, np.pi - r, r)
+    return jnp.where(y < 0, -r, r)
+
+
+def _power(x, p):
+    """x ** p for x >= 0 as exp(p log x): XLA's CPU power costs about 3 times more."""
+    return jnp.exp(p * jnp.log(x))
+
+
 def _sun_glow(sun_dot):
     return 0.25 * jnp.clip(sun_dot, 0.0, 1.0) ** 16
 
@@ -155,21 +188,35 @@ def look_tables(look: Look, height: int, width: int, planes_per_column: int, n_p
     inv = jax.lax.rsqrt(x * x + y * y + z * z)
     x, y, z = x * inv, y * inv, z * inv
     cos_i = jnp.clip(-y, 0.0, 1.0)
-    phi = jnp.arctan2(x, z)
+    phi = _arctan2(x, z)
     run = jnp.sqrt(x * x + z * z)
-    rise = jnp.abs(y) ** 0.6  # the sky's and its reflection's gradient: one power a pixel
+    rise = _power(jnp.abs(y), 0.6)  # the sky's and its reflection's gradient: one a pixel
     n_planes = planes_per_column * width + 1
     phi_lo, phi_hi = phi.min(axis=1, keepdims=True), phi.max(axis=1, keepdims=True)
     step = jnp.maximum((phi_hi - phi_lo) / (n_planes - 1), 1e-12)
+    # Materialized: each is read by several lookups (and the colour's channels); the skies
+    # below are a few operations on them, left to their one consumer.
+    x, y, z, rise, run, fields = jax.lax.optimization_barrier(
+        (
+            x,
+            y,
+            z,
+            rise,
+            run,
+            {
+                "fresnel": jnp.clip(0.02 + 0.98 * (1 - cos_i) ** 5, 0.0, 0.65),
+                "tau": y / run,
+                "plane": jnp.rint((phi - phi_lo) / step).astype(jnp.int32),
+                "azimuths": phi_lo + step * jnp.arange(n_planes, dtype=jnp.float32),
+            },
+        )
+    )
     tables = CameraTables(
         sky=_sky_base(y, jnp, jnp.where(y > 0, rise, 0.0)),
         reflected_sky=_sky_base(-y, jnp, jnp.where(y < 0, rise, 0.0)),
-        fresnel=jnp.clip(0.02 + 0.98 * (1 - cos_i) ** 5, 0.0, 0.65),
-        tau=y / run,
         run=run,
-        plane=jnp.rint((phi - phi_lo) / step).astype(jnp.int32),
-        azimuths=phi_lo + step * jnp.arange(n_planes, dtype=jnp.float32),
         samples=camera_tables(height, width, planes_per_column, n_profile).samples,
+        **fields,
     )
     return tables, (x, y, z)
 
@@ -715,11 +762,8 @@ class Renderer:
             rad = jnp.radians(yaw)[:, None]
             c, s = jnp.cos(rad), jnp.sin(rad)
             # Materialized: every lookup below reads the rays, none recomputes them.
-            fields = {k: v for k, v in vars(tables).items() if k != "samples"}
-            dx, dy, dz, fields = jax.lax.optimization_barrier(
-                (cx * c + cz * s, cy, -cx * s + cz * c, fields)
-            )
-            tables = dataclasses.replace(tables, **fields)
+            dx, dz = jax.lax.optimization_barrier((cx * c + cz * s, -cx * s + cz * c))
+            dy = cy
         if self.method == "profiles":
             t_ter = self._profiles(o, yaw, dx, dy, dz, tables, w)
         else:
@@ -777,8 +821,10 @@ class Renderer:
             )
             colour = jax.lax.optimization_barrier(jnp.clip(colour, 0.0, 1.0))  # once, not per use
             # Gamma on the luminance (one power a pixel, not three): c * Y ** (gamma - 1).
-            luma = jnp.maximum(colour @ jnp.array(LUMA, jnp.float32), 1e-4)[..., None]
-            colour = colour * luma ** (gamma - 1)
+            rgb = [colour[..., i] for i in range(3)]
+            luma = rgb[0] * LUMA[0] + rgb[1] * LUMA[1] + rgb[2] * LUMA[2]
+            luma = jnp.maximum(luma, 1e-4)[..., None]
+            colour = colour * _power(luma, gamma - 1)
             colour = (colour - 0.5) * contrast + 0.5 + brightness
             colour = colour + _noise(look, colour.shape)
         img = jnp.clip(colour * 255 + 0.5, 0, 255).astype(jnp.uint8)

@@ -53,6 +53,19 @@ def test_canonical_by_default_and_random_on_request():
     assert ENV.observation_space(RANDOM).shape == (SIZE, SIZE, 3)
 
 
+def test_each_field_is_drawn_from_a_key_of_its_own():
+    """`draw_look` draws every field in one batched call: the values of one call a field."""
+    key, ranges = jax.random.PRNGKey(7), looks.look_ranges()
+    look = looks.draw_look(key, ranges)
+    keys = jax.random.split(key, len(looks.FIELDS) + 1)
+    for k, name in zip(keys, looks.FIELDS, strict=False):
+        low, high = np.asarray(getattr(ranges, name))
+        shape = (3,) if name in looks.COLOUR_FIELDS else ()
+        alone = jax.random.uniform(k, shape, minval=low, maxval=high)
+        np.testing.assert_array_equal(np.asarray(getattr(look, name)), np.asarray(alone))
+    assert int(look.noise_seed) == int(jax.random.bits(keys[-1], (), jnp.uint32))
+
+
 @functools.cache
 def _variants():
     """Frames of one pose in the identity look, then with each field alone at the end of its
