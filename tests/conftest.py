@@ -61,7 +61,6 @@ def pytest_unconfigure(config):
 # the other worker idles (longest-first keeps the workers' ends close). The measured times are
 # in docs/benchmarks.md ("The test suite").
 LONGEST_FIRST = (
-    "tests/test_distributed.py",
     "tests/test_sweep.py",
     "tests/test_runner.py",
     "tests/agents/test_networks.py",

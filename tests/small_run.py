@@ -46,6 +46,9 @@ TINY = dict(
     devices=1,
 )
 STEP = 256  # env steps per update
+# TINY's longer run: tests/test_interrupts.py's whole run and the run that test_run_safety.py
+# extends a finished TINY run to, the one program (the chunk program holds the update count).
+LONGER_UPDATES = 12
 
 
 def small(**kw) -> TrainConfig:

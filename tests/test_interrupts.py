@@ -16,10 +16,12 @@ import time
 from pathlib import Path
 
 import pytest
+from small_run import LONGER_UPDATES, STEP
 
 from synjax.run_lock import LOCK_NAME, RunDirLock, _process_start, read_owner
 
-UPDATES, STEP = 12, 256
+# tests/small_run.py's TINY run, longer: the program of test_run_safety.py's longer run.
+UPDATES = LONGER_UPDATES
 ARGS = [
     "--no-progress",
     "--method",
@@ -75,8 +77,11 @@ def uninterrupted(tmp_path_factory) -> Path:
 
 
 def _interrupt_and_resume(run_dir: Path, sig: int, at_rows: int, whole: Path) -> str:
-    """Start the run, send `sig` once metrics.csv has `at_rows` rows, resume it at once; the
-    resumed metrics.csv must be the uninterrupted run's. Returns the stopped run's stderr."""
+    """Start the run, send `sig` once metrics.csv has `at_rows` rows, resume it at once (the
+    CLI's `main` in this process, sparing a second interpreter's imports); the resumed
+    metrics.csv must be the uninterrupted run's. Returns the stopped run's stderr."""
+    from synjax.train import main
+
     proc = _cli(*ARGS, "--run-dir", str(run_dir))
     deadline = time.time() + 300
     while _rows(run_dir / "metrics.csv") < at_rows and proc.poll() is None:
@@ -84,9 +89,7 @@ def _interrupt_and_resume(run_dir: Path, sig: int, at_rows: int, whole: Path) ->
         time.sleep(0.002)
     proc.send_signal(sig)
     _, err = proc.communicate(timeout=300)
-    resumed = _cli("--resume", str(run_dir))
-    _, rerr = resumed.communicate(timeout=300)
-    assert resumed.returncode == 0, f"signal {sig} at {at_rows} rows: {err}\n{rerr}"
+    assert main(["--resume", str(run_dir)]) == 0, f"signal {sig} at {at_rows} rows: {err}"
     assert (run_dir / "metrics.csv").read_text() == (whole / "metrics.csv").read_text(), (
         sig,
         at_rows,

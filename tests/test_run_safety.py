@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from small_run import STEP, TINY
+from small_run import LONGER_UPDATES, STEP, TINY
 
 from synjax.agents.config import TrainConfig
 from synjax.run_lock import (
@@ -165,13 +165,14 @@ def test_two_runs_on_one_directory_the_second_stops_at_once(tmp_path, cli):
 # --- resume: what may change -----------------------------------------------------------------
 @pytest.fixture(scope="module")
 def four_updates(tmp_path_factory):
-    """A finished 4-update run and an uninterrupted 8-update one of the same config."""
+    """A finished 4-update run and an uninterrupted longer one of the same config (the
+    program of tests/test_interrupts.py's run: the session compiles it once)."""
     root = tmp_path_factory.mktemp("resume")
     config = TrainConfig(**TINY)
     four = run(config.replace(run_dir=str(root / "four")))
     shutil.copytree(root / "four", root / "pristine")  # never changed: tests copy it
-    eight = run(config.replace(total_steps=8 * STEP, run_dir=str(root / "eight")), write=False)
-    return root, four, eight
+    longer = config.replace(total_steps=LONGER_UPDATES * STEP, run_dir=str(root / "longer"))
+    return root, four, run(longer, write=False)
 
 
 def test_resume_rejects_changed_flags_naming_them(four_updates, tmp_path, cli):
@@ -192,12 +193,15 @@ def test_resume_rejects_changed_flags_naming_them(four_updates, tmp_path, cli):
 
 
 def test_extending_a_finished_run_equals_the_longer_run(four_updates):
-    root, four, eight = four_updates
-    longer = run(resume=root / "four", changes={"total_steps": 8 * STEP})
-    assert json.loads((root / "four" / "config.json").read_text())["total_steps"] == 8 * STEP
-    for k, v in eight.metrics.items():
+    root, four, uninterrupted = four_updates
+    steps = LONGER_UPDATES * STEP
+    longer = run(resume=root / "four", changes={"total_steps": steps})
+    assert json.loads((root / "four" / "config.json").read_text())["total_steps"] == steps
+    for k, v in uninterrupted.metrics.items():
         np.testing.assert_array_equal(longer.metrics[k], v, err_msg=k)
-    np.testing.assert_array_equal(four.metrics["mean_return"], eight.metrics["mean_return"][:, :4])
+    np.testing.assert_array_equal(
+        four.metrics["mean_return"], uninterrupted.metrics["mean_return"][:, :4]
+    )
 
 
 def test_resume_revalidates_a_hand_edited_config(four_updates, tmp_path, cli):
@@ -231,15 +235,16 @@ def _corrupt(step_dir: Path) -> None:
 
 
 def test_resume_falls_back_past_a_corrupt_latest_checkpoint(four_updates, tmp_path, cli):
+    """The finished 4-update run (the fixture's program: nothing new to compile), its latest
+    checkpoint corrupt: the resume trains updates 3 and 4 again from the checkpoint at 2."""
     root, four, _ = four_updates
-    config = TrainConfig(**TINY)
     run_dir = tmp_path / "run"
-    run(config.replace(total_steps=3 * STEP, run_dir=str(run_dir)))  # checkpoints after 2 and 3
-    _corrupt(run_dir / "checkpoints" / "3")
-    out = cli("--resume", str(run_dir), "--total-steps", str(4 * STEP))
+    shutil.copytree(root / "pristine", run_dir)  # checkpoints after 2 and 4
+    _corrupt(run_dir / "checkpoints" / "4")
+    out = cli("--resume", str(run_dir))
     assert out.returncode == 0, out.stderr
     warning = [x for x in out.stderr.splitlines() if "does not restore" in x]
-    assert len(warning) == 1 and "the checkpoint after 3 updates does not restore" in warning[0]
+    assert len(warning) == 1 and "the checkpoint after 4 updates does not restore" in warning[0]
     from synjax.runner import read_metrics_csv
 
     got = read_metrics_csv(run_dir / "metrics.csv")

@@ -191,6 +191,45 @@ def test_load_sweep_checkpoint_is_every_lane_in_order(sweep):
         load_sweep_checkpoint(sweep.run_dir / "ppo")
 
 
+def test_the_static_lanes_keep_their_expert_and_dataset(sweep):
+    """test_synergy.py's checks of the static methods (its slow set), on the sweep's lanes:
+    from the checkpoint after 3 updates to the one after 6, static_bc and ppo_static_bc keep
+    their expert, its optimiser state and their dataset, and static_bc its policy (it never
+    steps the training envs), while the growing lane's expert changes; static_bc's w3 stays at
+    w3_init, and ppo_static_bc's expert gives PPO an action loss."""
+    from synjax.runner import load_sweep_checkpoint
+
+    carries = {u: load_sweep_checkpoint(sweep.run_dir, u)[1] for u in (3, 6)}
+
+    def lanes(name: str, updates: int):
+        start = 0
+        for n, c in CONFIGS.items():
+            if n == name:
+                return jax.tree.map(lambda x, s=start, c=c: x[s : s + c.n_seeds], carries[updates])
+            start += c.n_seeds
+
+    def same(a, b) -> bool:
+        la, lb = jax.tree.leaves(a), jax.tree.leaves(b)
+        return len(la) == len(lb) and all(
+            np.array_equal(x, y, equal_nan=np.issubdtype(x.dtype, np.floating))
+            for x, y in zip(la, lb, strict=True)
+        )
+
+    for name in ("static_bc", "ppo_static_bc"):
+        before, after = lanes(name, 3).synergy, lanes(name, 6).synergy
+        for which in ("expert_params", "expert_opt_state", "dataset"):
+            assert same(getattr(before, which), getattr(after, which)), (name, which)
+        m = sweep.runs[name].metrics
+        assert (np.nan_to_num(m["expert_retrained"]) == 0).all(), name
+    grows = "ppo_dynamic_bc_argmax"
+    assert not same(lanes(grows, 3).synergy.expert_params, lanes(grows, 6).synergy.expert_params)
+    assert same(lanes("static_bc", 3).ppo.params, lanes("static_bc", 6).ppo.params)
+    static = sweep.runs["static_bc"].metrics
+    assert np.isnan(static["mean_return"]).all() and (static["episodes"] == 0).all()
+    assert (static["w3"] == CONFIGS["static_bc"].w3_init).all()
+    assert (sweep.runs["ppo_static_bc"].metrics["action_loss"] > 0).all()
+
+
 def test_sweep_resume_is_exact(sweep, tmp_path):
     import shutil
 

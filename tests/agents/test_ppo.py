@@ -13,7 +13,7 @@ import synjax
 from synjax.agents.config import TrainConfig
 from synjax.agents.losses import Transition, compute_gae, ppo_loss
 from synjax.agents.networks import ActionSpec, ActorCritic
-from synjax.agents.ppo import RECENT_EPISODES, EpisodeStats
+from synjax.agents.ppo import PPO_METRICS, RECENT_EPISODES, EpisodeStats
 from synjax.agents.trainer import make_train
 from synjax.envs.state_obs import StateObsEnv
 
@@ -273,6 +273,14 @@ def test_chunked_run_equals_whole_program():
     # eval_interval=512: evaluations at every second update only.
     ev = np.asarray(m_full["eval_return"])
     assert np.isfinite(ev[1::2]).all() and np.isnan(ev[0::2]).all()
+    # PPO alone (test_synergy.py's PPO checks, in its slow set): no expert, no dataset, w3 0,
+    # finite losses and parameters.
+    assert carry_full.synergy.expert_params is None and carry_full.synergy.dataset is None
+    assert (np.asarray(m_full["w3"]) == 0).all() and (np.asarray(m_full["action_loss"]) == 0).all()
+    assert np.isnan(np.asarray(m_full["expert_eval_return"])).all()
+    assert (np.asarray(m_full["params_finite"]) == 1).all()
+    for k in PPO_METRICS:
+        assert np.isfinite(np.asarray(m_full[k])).all(), k
 
 
 def _learning_run(env_id, total_steps, seed=0):
@@ -301,7 +309,9 @@ def test_ppo_learns_cartpole():
 
 
 def test_ppo_learns_cliff_circular():
-    r = _learning_run("CliffCircular-v0", 60 * 1024)
+    # 30 updates: from about -97 to -15 on this machine, well past the +30 asked (60 updates,
+    # twice the training, reached about 0); the longer run below is the slow set's.
+    r = _learning_run("CliffCircular-v0", 30 * 1024)
     assert np.isfinite(r).all()
     assert r[-1] > r[0] + 30, r
 

@@ -1,7 +1,10 @@
 """The PPO + BC synergy: the w3 switch, dataset growth and retraining, the four methods end to end.
 
-Each method is compiled once (init + one update, jitted) and stepped update by update from
-module-scope fixtures, so the tests can look at every intermediate carry.
+Each method is compiled once (init + one update, jitted) when a test first asks for it, and
+stepped update by update from module-scope fixtures, so the tests can look at every intermediate
+carry. The default run compiles PPO+DynamicBC (every switch on) and PPO+StaticBC's init; the
+other methods' programs run with the slow set (their twins: test_sweep.py's lanes, test_ppo.py's
+chunked run).
 """
 
 from __future__ import annotations
@@ -73,15 +76,44 @@ class Stepper:
         return carries, metrics
 
 
+class OnDemand(dict):
+    """A dict that builds a missing entry with `make(key)`: a test compiles only its methods."""
+
+    def __init__(self, make):
+        super().__init__()
+        self.make = make
+
+    def __missing__(self, key):
+        self[key] = value = self.make(key)
+        return value
+
+
 @pytest.fixture(scope="module")
 def steppers():
-    return {m: Stepper(small_config(m)) for m in METHODS}
+    return OnDemand(lambda m: Stepper(small_config(m)))
 
 
 @pytest.fixture(scope="module")
 def runs(steppers):
-    key = jax.random.PRNGKey(0)
-    return {m: s.roll(key) for m, s in steppers.items()}
+    return OnDemand(lambda m: steppers[m].roll(jax.random.PRNGKey(0)))
+
+
+def first_carry(steppers, method):
+    """The carry a run of `method` starts from (`runs[method][0][0]`), compiling only its init."""
+    st = steppers[method]
+    return st.init(jax.random.PRNGKey(0), st.trainer.config.hyperparams())
+
+
+# PPO+DynamicBC runs every piece (PPO, the expert, the dataset's growth and retraining), so its
+# update compiles in the default run; the other methods' updates (about 25 s of compiling)
+# compile in the slow set. Their default twins: test_sweep.py's lanes (static_bc alone and in a
+# sweep, its w3, its untouched policy and its expert; ppo_static_bc's static expert and action
+# loss) and test_ppo.py's chunked run (PPO alone: no expert, w3 0, determinism, other keys).
+FULL_METHOD = "ppo_dynamic_bc"
+
+
+def methods(*names: str) -> list:
+    return [m if m == FULL_METHOD else pytest.param(m, marks=pytest.mark.slow) for m in names]
 
 
 def leaves_equal(a, b) -> bool:
@@ -98,7 +130,7 @@ EVAL_UPDATES = np.arange(N_UPDATES) % 2 == 1  # eval_interval = 2 updates
 
 
 # ------------------------------------------------------------------------ end to end
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", methods(*METHODS))
 def test_end_to_end_metrics_finite_where_defined(runs, method):
     carries, m = runs[method]
     assert set(m) == set(PPO_METRICS) | set(EVAL_METRICS) | {
@@ -143,7 +175,7 @@ def test_end_to_end_metrics_finite_where_defined(runs, method):
             assert np.isfinite(np.asarray(x)).all()
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", methods(*METHODS))
 def test_deterministic_same_key(steppers, runs, method):
     carries, m = steppers[method].roll(jax.random.PRNGKey(0))
     carries0, m0 = runs[method]
@@ -152,7 +184,7 @@ def test_deterministic_same_key(steppers, runs, method):
     assert leaves_equal(carries[-1], carries0[-1])
 
 
-@pytest.mark.parametrize("method", ["ppo", "ppo_dynamic_bc"])
+@pytest.mark.parametrize("method", methods("ppo", "ppo_dynamic_bc"))
 def test_different_key_differs(steppers, runs, method):
     carries, m = steppers[method].roll(jax.random.PRNGKey(1))
     carries0, m0 = runs[method]
@@ -161,6 +193,7 @@ def test_different_key_differs(steppers, runs, method):
 
 
 # ------------------------------------------------------------------ method invariants
+@pytest.mark.slow
 def test_ppo_has_no_expert(runs):
     carries, m = runs["ppo"]
     assert (m["w3"] == 0).all() and (m["action_loss"] == 0).all()
@@ -168,6 +201,7 @@ def test_ppo_has_no_expert(runs):
     assert (m["rows_added"][EVAL_UPDATES] == 0).all()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["static_bc", "ppo_static_bc"])
 def test_static_methods_never_change_the_expert(runs, method):
     carries, m = runs[method]
@@ -181,9 +215,9 @@ def test_static_methods_never_change_the_expert(runs, method):
     assert len(set(m["dataset_size"][EVAL_UPDATES].tolist())) == 1
 
 
-def test_action_loss_only_with_expert(runs):
-    for method in ("ppo_static_bc", "ppo_dynamic_bc"):
-        assert (runs[method][1]["action_loss"] > 0).all()
+@pytest.mark.parametrize("method", methods("ppo_static_bc", "ppo_dynamic_bc"))
+def test_action_loss_only_with_expert(runs, method):
+    assert (runs[method][1]["action_loss"] > 0).all()
 
 
 def expected_w3(m, hp_init, hp_final):
@@ -191,13 +225,14 @@ def expected_w3(m, hp_init, hp_final):
     return np.where(np.maximum.accumulate(beat), hp_final, hp_init)
 
 
-@pytest.mark.parametrize("method", ["ppo_static_bc", "ppo_dynamic_bc"])
+@pytest.mark.parametrize("method", methods("ppo_static_bc", "ppo_dynamic_bc"))
 def test_w3_switch_sequence_in_training(runs, method):
     _, m = runs[method]
     c = small_config(method)
     np.testing.assert_allclose(m["w3"], expected_w3(m, c.w3_init, c.w3_final))
 
 
+@pytest.mark.slow
 def test_static_bc_w3_never_switches(runs):
     _, m = runs["static_bc"]
     assert (m["w3"] == small_config("static_bc").w3_init).all()
@@ -297,9 +332,9 @@ def scripted_evals(monkeypatch, trainer, carry, agent, expert, hp=None):
         ([5, -90], [0, 0], 0),
     ],
 )
-def test_w3_switch_fires_once_at_first_win(monkeypatch, steppers, runs, agent, expert, switch_at):
+def test_w3_switch_fires_once_at_first_win(monkeypatch, steppers, agent, expert, switch_at):
     trainer = steppers["ppo_static_bc"].trainer
-    carry = runs["ppo_static_bc"][0][0]
+    carry = first_carry(steppers, "ppo_static_bc")
     state = carry.synergy
     c = trainer.config
     carries, ms = scripted_evals(monkeypatch, trainer, carry, agent, expert)
@@ -317,9 +352,9 @@ def test_w3_switch_fires_once_at_first_win(monkeypatch, steppers, runs, agent, e
         assert leaves_equal(ev.best_agent_params, carry.ppo.params)
 
 
-def test_w3_switch_modes(monkeypatch, steppers, runs):
+def test_w3_switch_modes(monkeypatch, steppers):
     base = steppers["ppo_static_bc"].trainer
-    carry = runs["ppo_static_bc"][0][0]
+    carry = first_carry(steppers, "ppo_static_bc")
     hp = base.config.hyperparams().replace(w3_switch_return=jnp.float32(-20.0))
 
     def with_switch(rule):  # the trainer of a program built for that rule alone
@@ -337,9 +372,9 @@ def test_w3_switch_modes(monkeypatch, steppers, runs):
     assert all(float(c.synergy.w3) == base.config.w3_init for c in carries)
 
 
-def test_evaluation_grows_and_retrains_only_above_t_reward(monkeypatch, steppers, runs):
+def test_evaluation_grows_and_retrains_only_above_t_reward(monkeypatch, steppers):
     trainer = steppers["ppo_dynamic_bc"].trainer
-    carry = runs["ppo_dynamic_bc"][0][0]
+    carry = first_carry(steppers, "ppo_dynamic_bc")
     state = carry.synergy
     n = trainer.config.n_eval_episodes  # 4 episodes of lengths 1, 2, 3, 0 (T = 3)
     # Returns: only episodes 1 and 2 (lengths 2 and 3) beat t_reward = -99.
