@@ -57,8 +57,12 @@ if [ "${1:-}" = "--print-python" ]; then
 fi
 extras="${1:-}"
 
-# A new .venv is byte-compiled after the install on every core at once (pip compiles one file
-# at a time); an existing one is updated by pip alone, which compiles what it installs.
+# A new .venv is installed without byte-compiling (pip compiles one file at a time, all 10k of
+# them), then what synjax, its CLIs and its tests import is byte-compiled by importing it once
+# with bytecode writing on: about a third of the files, in a third of the time compileall
+# takes on every core, so that processes that may not write bytecode (PYTHONDONTWRITEBYTECODE)
+# do not compile them again each. An existing .venv is updated by pip alone, which compiles
+# what it installs.
 compile_flag=""
 if [ -x .venv/bin/python ] && runs_new_enough .venv/bin/python; then
   echo "bootstrap: using .venv ($(.venv/bin/python --version))"
@@ -80,7 +84,19 @@ else
   .venv/bin/pip install $compile_flag -e .
 fi
 if [ -n "$compile_flag" ]; then
-  # As pip does, a file that does not compile (a template, a test of another Python) is skipped.
-  .venv/bin/python -m compileall -qq -j 0 "$(.venv/bin/python -c 'import sysconfig; print(sysconfig.get_path("purelib"))')" ||
-    true
+  # Modules of extras that are not installed are skipped.
+  PYTHONDONTWRITEBYTECODE= .venv/bin/python - <<'EOF' || true
+import importlib
+
+for name in (
+    "synjax.train", "synjax.evaluate", "synjax.runner", "synjax.envs", "synjax.gymnasium",
+    "synjax.teleop", "synjax.experiment", "synjax.vision.train_vae", "synjax.vision.latent",
+    "pytest", "xdist", "hypothesis", "selenium.webdriver", "gymnasium", "tensorboardX", "wandb",
+    "matplotlib.pyplot", "PIL.Image", "scipy.stats",
+):
+    try:
+        importlib.import_module(name)
+    except Exception:
+        pass
+EOF
 fi
