@@ -611,12 +611,15 @@ class Renderer:
 
     def _boxes_hit(self, o, dx, dy, dz, w: WorldRasters | None = None):
         """Nearest bridge-box hit per ray: distance (inf where none) and the box's Lambert-shaded
-        colour (B, P, 3); o (B, 3), the ray components (B, P)."""
+        colour (B, P, 3; where no box is hit, any colour); o (B, 3), the ray components (B, P).
+
+        XLA computes each output of the box loop in a pass of its own, every box in each: so
+        there are two, the distance and a small code of which box, which entry face and the
+        sign of the ray along its normal; the shading is read from the code."""
         f = (self.rasters if w is None else w).frame
         sun = SUN.astype(np.float32)
         t_best = jnp.full(dx.shape, jnp.inf)
-        lam_best = jnp.zeros(dx.shape)
-        which = jnp.zeros(dx.shape, jnp.int32)
+        code = jnp.zeros(dx.shape, jnp.int32)
         padded = not isinstance(f.box_valid, np.ndarray)  # a bank's (traced) box slots
 
         def reciprocal(d):
@@ -626,18 +629,20 @@ class Renderer:
             return _per_frame(box[..., j], dx)
 
         inv_y = reciprocal(dy)
-        inverse = {}  # 1 / the ray's components along each box's axes, shared by equal axes
+        # The ray along each box's two horizontal axes and their reciprocals, shared by boxes
+        # across one axis: one world's by their axes, a bank's slots by `axis_groups` (slots
+        # whose axes agree on every river where both are real).
+        along = {}
         n_boxes = np.shape(f.boxes)[-2]
         for k in range(n_boxes):
             box = f.boxes[..., k, :]
             ux, uz = col(box, 6), col(box, 7)  # axis a (across); axis b = (uz, -ux)
-            d_loc = (dx * ux + dz * uz, dy, dx * uz - dz * ux)
-            # Boxes across one axis share the reciprocals: one world's by their axes, a bank's
-            # slots by `axis_groups` (slots whose axes agree on every river where both are real).
             axes = self.axis_groups[k] if padded else (float(box[6]), float(box[7]))
-            if axes not in inverse:
-                inverse[axes] = (reciprocal(d_loc[0]), reciprocal(d_loc[2]))
-            inv = (inverse[axes][0], inv_y, inverse[axes][1])
+            if axes not in along:
+                d_a, d_b = dx * ux + dz * uz, dx * uz - dz * ux
+                along[axes] = (d_a, d_b, reciprocal(d_a), reciprocal(d_b))
+            d_a, d_b, inv_a, inv_b = along[axes]
+            inv = (inv_a, inv_y, inv_b)
             rel = o - box[..., 0:3]  # (B, 3)
             o_loc = (
                 rel[:, 0:1] * ux + rel[:, 2:3] * uz,
@@ -657,28 +662,30 @@ class Renderer:
             if padded:
                 entered = entered & _per_frame(f.box_valid[..., k], dx)
             t_box = jnp.where(entered, t_near, jnp.inf)
-            # The entry face (the first axis whose slab is entered last) and its normal . sun.
+            # The entry face (the first axis whose slab is entered last) and the sign of the
+            # ray along its axis: code = 16 box + 4 face + (sign + 1).
             face_a = (t_min[0] >= t_min[1]) & (t_min[0] >= t_min[2])
             face_y = ~face_a & (t_min[1] >= t_min[2])
-            sun_dot = jnp.where(
-                face_a,
-                -jnp.sign(d_loc[0]) * col(box, 8),
-                jnp.where(face_y, -jnp.sign(dy) * sun[1], -jnp.sign(d_loc[2]) * col(box, 9)),
-            )
-            lam = 0.45 + 0.65 * jnp.clip(sun_dot, 0.0, 1.0)
+            sign = jnp.sign(jnp.where(face_a, d_a, jnp.where(face_y, dy, d_b)))
+            face = jnp.where(face_a, 0, jnp.where(face_y, 1, 2))
             nearer = t_box < t_best  # ties keep the earlier box
             t_best = jnp.where(nearer, t_box, t_best)
-            lam_best = jnp.where(nearer, lam, lam_best)
-            which = jnp.where(nearer, k, which)
-        # Materialized per pixel before the colour's channel axis, so computed once.
-        t_best, lam_best, which = jax.lax.optimization_barrier((t_best, lam_best, which))
-        rgb = jnp.zeros((*dx.shape, 3))
+            code = jnp.where(nearer, (k << 4) | (face << 2) | (sign + 1).astype(jnp.int32), code)
+        t_best, code = jax.lax.optimization_barrier((t_best, code))
+        which, face = code >> 4, (code >> 2) & 3
+        sign = ((code & 3) - 1).astype(jnp.float32)
+        sun_face, rgb = jnp.zeros(dx.shape), jnp.zeros((*dx.shape, 3))
         for k in range(n_boxes):
+            box = f.boxes[..., k, :]
+            box_sun = jnp.where(face == 0, col(box, 8), jnp.where(face == 1, sun[1], col(box, 9)))
+            sun_face = jnp.where(which == k, box_sun, sun_face)
             box_rgb = f.box_rgb[..., k, :]
             if jnp.ndim(box_rgb) == 2:  # a row per frame: (B, 1, 3) against (B, P, 3)
                 box_rgb = box_rgb[:, None, :]
             rgb = jnp.where((which == k)[..., None], box_rgb, rgb)
-        return t_best, lam_best[..., None] * rgb
+        # The face's normal . sun, as -sign(ray along it) times the sun along its axis.
+        lam = 0.45 + 0.65 * jnp.clip(-sign * sun_face, 0.0, 1.0)
+        return t_best, lam[..., None] * rgb
 
     def render(
         self,
