@@ -101,19 +101,49 @@ def _arctan2(y, x):
     octant. XLA's CPU atan2 costs about 40 times more (a look's rays need one a pixel)."""
     ax, ay = jnp.abs(x), jnp.abs(y)
     a = jnp.minimum(ax, ay) / jnp.maximum(jnp.maximum(ax, ay), 1e-30)
-    a2 = a * a
-    p = _ATAN_POLY[-1]
-    for c in _ATAN_POLY[-2::-1]:
-        p = p * a2 + c
-    r = a * p
+    r = a * _horner(_ATAN_POLY, a * a)
     r = jnp.where(ay > ax, np.pi / 2 - r, r)
     r = jnp.where(x < 0, np.pi - r, r)
     return jnp.where(y < 0, -r, r)
 
 
+# log2(m) on [1, 2) as a polynomial in m - 1, 2 ** f on [0, 1) in f (degree 5, fitted).
+_LOG2_POLY = (
+    1.2538034752651583e-05,
+    1.441684603691101,
+    -0.7079926133155823,
+    0.4136298894882202,
+    -0.19219529628753662,
+    0.044873449951410294,
+)
+_EXP2_POLY = (
+    0.9999998807907104,
+    0.6931547522544861,
+    0.24013970792293549,
+    0.05586624518036842,
+    0.008942830376327038,
+    0.001896460889838636,
+)
+
+
+def _horner(coefficients, x):
+    p = coefficients[-1]
+    for c in coefficients[-2::-1]:
+        p = p * x + c
+    return p
+
+
 def _power(x, p):
-    """x ** p for x >= 0 as exp(p log x): XLA's CPU power costs about 3 times more."""
-    return jnp.exp(p * jnp.log(x))
+    """x ** p for x >= 0 to about 6e-6 relative (0 at 0 and below the normal floats), for a
+    look's sky and gamma: 2 ** (p log2 x) from the float's exponent and two polynomials.
+    XLA's CPU power costs about 3 times more, its exp(p log x) about 1.6 times."""
+    bits = jax.lax.bitcast_convert_type(x, jnp.int32)
+    exponent = ((bits >> 23) & 0xFF) - 127
+    mantissa = jax.lax.bitcast_convert_type((bits & 0x7FFFFF) | 0x3F800000, jnp.float32)
+    y = jnp.maximum(p * (exponent.astype(jnp.float32) + _horner(_LOG2_POLY, mantissa - 1)), -126.0)
+    whole = jnp.floor(y)
+    scale = jax.lax.bitcast_convert_type((whole.astype(jnp.int32) + 127) << 23, jnp.float32)
+    return jnp.where(x > 0, _horner(_EXP2_POLY, y - whole) * scale, 0.0)
 
 
 def _sun_glow(sun_dot):
@@ -192,7 +222,10 @@ def look_tables(look: Look, height: int, width: int, planes_per_column: int, n_p
     run = jnp.sqrt(x * x + z * z)
     rise = _power(jnp.abs(y), 0.6)  # the sky's and its reflection's gradient: one a pixel
     n_planes = planes_per_column * width + 1
-    phi_lo, phi_hi = phi.min(axis=1, keepdims=True), phi.max(axis=1, keepdims=True)
+    # The extreme azimuths lie on the top or bottom row (along a column the azimuth moves
+    # monotonically with the row's forward component): a reduction over those two rows.
+    rim = phi.reshape(-1, height, width)[:, :: height - 1].reshape(phi.shape[0], -1)
+    phi_lo, phi_hi = rim.min(axis=1, keepdims=True), rim.max(axis=1, keepdims=True)
     step = jnp.maximum((phi_hi - phi_lo) / (n_planes - 1), 1e-12)
     # Materialized: each is read by several lookups (and the colour's channels); the skies
     # below are a few operations on them, left to their one consumer.
