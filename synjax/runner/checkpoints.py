@@ -9,6 +9,7 @@ import json
 import os
 import shutil
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -27,6 +28,7 @@ from synjax.runner.run_dir import (
 )
 
 # What orbax writes in a step's folder; a folder with anything else is never restored or deleted.
+UNFINISHED_TRIES = 20  # removals of an unfinished folder that a late write may refill
 _ORBAX_STEP_FILES = frozenset(
     {"_CHECKPOINT_METADATA", "commit_success.txt", "default", "metrics", "descriptor", "_sharding"}
 )
@@ -143,9 +145,18 @@ class _Checkpointer:
             pass
 
     def remove_unfinished(self, step: int) -> None:
-        """Remove orbax's temporary folder of the checkpoint `step` it failed to write."""
+        """Remove orbax's temporary folder of the checkpoint `step` it failed to write, once
+        its background writes have stopped (one still writing could refill the folder)."""
+        try:
+            self.manager.wait_until_finished()
+        except Exception:  # noqa: BLE001, S110 (the failed write, reported by the caller)
+            pass
         for tmp in self.directory.glob(f"{step}.orbax-checkpoint-tmp*"):
-            shutil.rmtree(tmp, ignore_errors=True)
+            for _ in range(UNFINISHED_TRIES):
+                shutil.rmtree(tmp, ignore_errors=True)
+                if not tmp.exists():
+                    break
+                time.sleep(0.05)
 
 
 class CheckpointNotWritten(Exception):
