@@ -130,8 +130,8 @@ def test_profiles_and_march_draw_the_same_picture():
 def test_batching_renders_every_frame_alike():
     renderer = ENV.renderer
     keys = jax.random.split(jax.random.key(3), 6)
-    _, states = jax.vmap(ENV.reset)(keys)
-    pos, yaw = jax.vmap(ENV.camera_pose)(states)
+    _, states = jax.jit(jax.vmap(ENV.reset))(keys)  # jitted: op by op costs more
+    pos, yaw = jax.jit(jax.vmap(ENV.camera_pose))(states)
     one = jax.jit(lambda p, y: renderer.render(p, y, 24, 32))
     singles = np.stack([np.asarray(one(pos[k], yaw[k])) for k in range(6)])
     batched = np.asarray(jax.jit(jax.vmap(lambda p, y: renderer.render(p, y, 24, 32)))(pos, yaw))

@@ -116,10 +116,12 @@ def test_river_demonstrations_shape_and_keys():
     assert stats["forward_only"] > 0.5
     assert stats["mean_return"] > 0.5
     # The recorded observation is the env's own, before the action.
-    _, s0 = env.reset_env(
+    # (jitted: the river's reset op by op costs far more than compiling it)
+    _, s0 = jax.jit(env.reset_env)(
         jax.random.split(jax.random.split(jax.random.PRNGKey(4), 50)[0])[0], params
     )
-    np.testing.assert_allclose(demos.obs[0], np.asarray(env.get_obs(s0, params)), atol=1e-6)
+    obs0 = jax.jit(env.get_obs)(s0, params)
+    np.testing.assert_allclose(demos.obs[0], np.asarray(obs0), atol=1e-6)
     # Deterministic per key; another key gives other demonstrations.
     again = generate_river_demonstrations(jax.random.PRNGKey(4), env, params)
     np.testing.assert_array_equal(demos.act, again.act)
