@@ -1,10 +1,13 @@
-"""The expert's dataset D_E: fixed-capacity (observation, action) rows that grow inside the
-jitted training scan (pure jnp, static shapes); demonstration rows are never evicted.
+"""The expert's dataset D_E: fixed-capacity (observation, action) rows, each with the river it
+was flown on, that grow inside the jitted training scan (pure jnp, static shapes);
+demonstration rows are never evicted.
 
 Specification/details: docs/demonstrations.md#the-experts-dataset-synjaxdatabuffer
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -22,6 +25,7 @@ class ExpertDataset:
     valid: jax.Array  # (C,) bool
     order: jax.Array  # (C,) int32 insertion order, -1 for never-filled rows
     is_demo: jax.Array  # (C,) bool
+    river: jax.Array  # (C,) int32 the river of each row (a bank's `BankState.river`), else 0
     next_order: jax.Array  # int32
 
     @property
@@ -45,15 +49,40 @@ def stored_observations(obs: np.ndarray, obs_dtype: np.dtype = np.float32) -> np
     return stored
 
 
+def env_state_river(state: Any) -> jax.Array | None:
+    """The `river` field of an env state (a bank's, `BankState`), looking through wrappers'
+    `inner` states; None for an env state without one."""
+    for _ in range(8):
+        river = getattr(state, "river", None)
+        if river is not None:
+            return jnp.asarray(river, jnp.int32)
+        state = getattr(state, "inner", None)
+        if state is None:
+            return None
+    return None
+
+
+def row_rivers(river: Any, n: int) -> jax.Array:
+    """`river` `(n,)` as int32, or n zeros where it is None (rows of no known river)."""
+    if river is None:
+        return jnp.zeros((n,), jnp.int32)
+    river = jnp.asarray(river).astype(jnp.int32)
+    if river.shape != (n,):
+        raise ValueError(f"rivers of shape {river.shape}: expected one per row, ({n},)")
+    return river
+
+
 def from_demonstrations(
     obs: np.ndarray | jax.Array,
     act: np.ndarray | jax.Array,
     capacity: int,
     obs_dtype: np.dtype = np.float32,
+    river: np.ndarray | jax.Array | None = None,
 ) -> ExpertDataset:
-    """A dataset of `capacity` rows whose first are the demonstrations, in `obs_dtype`. JAX
-    arrays (traced ones too) are taken as they are, so that a program can take the
-    demonstrations as arguments instead of constants; host ones must be exact in `obs_dtype`."""
+    """A dataset of `capacity` rows whose first are the demonstrations, in `obs_dtype`, with
+    their `river` (None: 0). JAX arrays (traced ones too) are taken as they are, so that a
+    program can take the demonstrations as arguments instead of constants; host ones must be
+    exact in `obs_dtype`."""
     n = obs.shape[0]
     if n >= capacity:
         raise ValueError(
@@ -71,6 +100,7 @@ def from_demonstrations(
         valid=row < n,
         order=jnp.where(row < n, row, -1).astype(jnp.int32),
         is_demo=row < n,
+        river=jnp.concatenate([row_rivers(river, n), jnp.zeros((pad,), jnp.int32)]),
         next_order=jnp.int32(n),
     )
 
@@ -127,14 +157,17 @@ def append(
     keep: jax.Array,
     dedup: bool,
     on: bool | jax.Array = True,
+    river: jax.Array | None = None,
 ) -> tuple[ExpertDataset, jax.Array]:
-    """Insert the rows of `obs` (M, *obs_shape) and `act` (M,) or (M, k) where `keep` (M,)
-    (later = newer), first removing duplicates over the whole dataset with `dedup`; returns
-    `(dataset, rows_added)`. Where the traced `on` is False the dataset comes back unchanged,
-    so the caller need not keep the old one beside it to select per lane."""
+    """Insert the rows of `obs` (M, *obs_shape) and `act` (M,) or (M, k), flown on `river`
+    (M,) (None: 0), where `keep` (M,) (later = newer), first removing duplicates of (obs, act)
+    over the whole dataset with `dedup`; returns `(dataset, rows_added)`. Where the traced `on`
+    is False the dataset comes back unchanged, so the caller need not keep the old one beside
+    it to select per lane."""
     c = ds.capacity
     obs = obs.astype(ds.obs.dtype)
     act = act.astype(jnp.int32)
+    river = row_rivers(river, obs.shape[0])
     if on is not True:
         keep = keep & on
     new_order = ds.next_order + jnp.cumsum(keep) - 1
@@ -165,6 +198,7 @@ def append(
         valid=valid.at[target].set(True, mode="drop"),
         order=ds.order.at[target].set(order_new.astype(jnp.int32), mode="drop"),
         is_demo=is_demo.at[target].set(False, mode="drop"),
+        river=ds.river.at[target].set(river, mode="drop"),
         next_order=ds.next_order + added.astype(jnp.int32),
     )
     return out, added
@@ -189,5 +223,6 @@ def rows_of(ds: ExpertDataset, rows: jax.Array, lanes: jax.Array) -> ExpertDatas
         valid=take(ds.valid),
         order=take(ds.order),
         is_demo=take(ds.is_demo),
+        river=take(ds.river),
         next_order=ds.next_order[lanes],
     )

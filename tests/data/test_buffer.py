@@ -303,3 +303,60 @@ def test_image_rows_are_stored_in_the_observation_dtype():
     np.testing.assert_array_equal(np.asarray(ds.obs[3:5]), np.asarray(new))
     with pytest.raises(ValueError, match="not exact in the observation dtype uint8"):
         buffer.from_demonstrations(demo + 0.5, np.zeros(3, np.int32), 8, np.uint8)
+
+
+def test_each_row_keeps_its_river_through_dedup_and_eviction():
+    """A row's river travels with it (demonstrations, appends, evictions); dedup still
+    compares (obs, act) alone, so a repeat flown on another river is dropped and the kept
+    row keeps the river it came with."""
+    river_of = lambda obs: np.asarray(obs)[:, 0].astype(np.int32) // 100  # noqa: E731
+    demo = np.array([[101.0], [202.0], [3.0]], np.float32)  # rivers 1, 2, 0
+    ds = buffer.from_demonstrations(demo, np.zeros(3), 7, river=river_of(demo))
+    assert ds.river.dtype == jnp.int32
+    np.testing.assert_array_equal(np.asarray(ds.river), [1, 2, 0, 0, 0, 0, 0])
+    assert int(buffer.from_demonstrations(demo, np.zeros(3), 7).river.sum()) == 0  # none: 0
+    batches = [[305.0, 406.0, 107.0], [508.0, 209.0, 610.0], [711.0, 812.0, 913.0]]
+    for i, values in enumerate(batches):
+        obs = jnp.asarray(values, jnp.float32)[:, None]
+        keep = jnp.asarray([True, i != 1, True])
+        ds, _ = append_jit(ds, obs, jnp.zeros(3, jnp.int32), keep, True, river=river_of(obs))
+        valid = np.asarray(ds.valid)
+        np.testing.assert_array_equal(np.asarray(ds.river)[valid], river_of(ds.obs)[valid])
+    assert int(ds.valid.sum()) == 7 and set(np.asarray(ds.obs)[:, 0]) >= {101.0, 913.0}
+    # The same (obs, act) again, said to be of river 3: a duplicate, not a row of river 3.
+    again = jnp.asarray([[812.0]], jnp.float32)
+    river = jnp.asarray([3])
+    out, added = append_jit(
+        ds, again, jnp.zeros(1, jnp.int32), jnp.ones(1, bool), True, river=river
+    )
+    assert int(added) == 0
+    np.testing.assert_array_equal(np.asarray(out.river), np.asarray(ds.river))
+    assert int(out.river[np.argmax(np.asarray(out.obs)[:, 0] == 812.0)]) == 8
+    with pytest.raises(ValueError, match=r"rivers of shape \(2,\): expected one per row, \(1,\)"):
+        buffer.append(
+            ds, again, jnp.zeros(1, jnp.int32), jnp.ones(1, bool), True, river=jnp.zeros(2)
+        )
+
+
+def test_env_state_river_looks_through_wrappers():
+    from synjax.envs.history import HistoryState
+    from synjax.envs.river.bank import BankState
+
+    class Plain:
+        pass
+
+    assert buffer.env_state_river(Plain()) is None
+    bank = BankState(
+        time=0,
+        pos=0,
+        alt=0,
+        yaw=0,
+        visited=0,
+        progressed=0,
+        last_pair=0,
+        idle=0,
+        river=jnp.asarray([2, 0]),
+    )
+    np.testing.assert_array_equal(np.asarray(buffer.env_state_river(bank)), [2, 0])
+    wrapped = HistoryState(inner=bank, past_obs=0, current_obs=0, past_actions=0)
+    np.testing.assert_array_equal(np.asarray(buffer.env_state_river(wrapped)), [2, 0])
