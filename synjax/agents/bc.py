@@ -37,11 +37,13 @@ def bc_loss(
     act: jax.Array,
     weight: jax.Array,
     ent_coef: jax.Array,
+    n_rows: jax.Array | None = None,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """Weighted mean of `-log pi(a|s) - ent_coef * H(pi(.|s))` over the rows with weight 1
-    (`act`: `network.action_spec.shape(B)`)."""
+    """`-log pi(a|s) - ent_coef * H(pi(.|s))` summed with `weight` over `n_rows` (None: the
+    weights' sum, so 0/1 weights give the mean over the rows of weight 1; `act`:
+    `network.action_spec.shape(B)`)."""
     dist = network.action_spec.distribution(network.apply(params, obs))
-    n = jnp.maximum(weight.sum(), 1.0)
+    n = jnp.maximum(weight.sum() if n_rows is None else n_rows, 1.0)
     nll = -(dist.log_prob(act) * weight).sum() / n
     ent = (dist.entropy() * weight).sum() / n
     return nll - ent_coef * ent, {"bc_nll": nll, "bc_entropy": ent}
@@ -54,6 +56,22 @@ def accuracy(
     spec = network.action_spec
     hit = spec.matches(spec.distribution(apply_rows(network, params, obs)).mode(), act)
     return (hit * weight).sum() / jnp.maximum(weight.sum(), 1.0)
+
+
+def river_weights(river: jax.Array, valid: jax.Array) -> jax.Array:
+    """`(k,)` float32 weights of the rows `river` `(k,)` int32 where `valid` `(k,)`: each the
+    inverse of its river's number of valid rows, scaled so that the valid rows' mean weight
+    is 1 (every river present weighs the same in all); 0 where not valid."""
+    big = jnp.iinfo(jnp.int32).max  # invalid rows sort last and match no valid river
+    keyed = jnp.where(valid, river, big)
+    ordered = jnp.sort(keyed)
+    count = jnp.searchsorted(ordered, keyed, side="right") - jnp.searchsorted(
+        ordered, keyed, side="left"
+    )
+    inverse = jnp.where(valid, 1.0 / jnp.maximum(count, 1).astype(jnp.float32), 0.0)
+    n_rivers = inverse.sum()  # each river's rows add up to 1
+    n_valid = valid.sum().astype(jnp.float32)
+    return inverse * jnp.where(n_rivers > 0, n_valid / n_rivers, 0.0)
 
 
 def bc_train(
@@ -69,22 +87,33 @@ def bc_train(
     minibatch_size: int,
     lr: jax.Array,
     ent_coef: jax.Array,
+    river_balance: bool | jax.Array = False,
 ) -> tuple[Any, Any, dict[str, jax.Array]]:
     """Train on `dataset[rows]` (where `row_valid`) for `epochs` epochs; a partly filled
-    minibatch averages its valid rows, an empty one changes nothing.
+    minibatch averages its valid rows, an empty one changes nothing. With `river_balance`
+    (a Python bool, or traced) each row weighs `river_weights` of the rows' rivers, so that
+    every river among them counts the same; a minibatch's loss is then its weighted sum over
+    its valid rows.
 
-    Returns `(params, opt_state, metrics)`: the last epoch's loss terms, then the accuracy.
+    Returns `(params, opt_state, metrics)`: the last epoch's loss terms, then the accuracy
+    (unweighted).
     """
     tx = bc_optimizer(lr)
     n_rows = rows.shape[0]
     n_mb = math.ceil(n_rows / minibatch_size)
     pad = n_mb * minibatch_size - n_rows
+    balanced = river_balance is not False
+    if balanced:
+        weights = river_weights(dataset.river[rows], row_valid)
+        if river_balance is not True:
+            weights = jnp.where(river_balance, weights, row_valid.astype(jnp.float32))
 
     def minibatch(state, idx_w):
         params, opt_state = state
-        idx, w = idx_w
+        idx, w, *valid = idx_w  # valid: the balanced loss's row count
+        n = valid[0].astype(jnp.float32).sum() if balanced else None
         grads, m = jax.grad(bc_loss, has_aux=True)(
-            params, network, dataset.obs[idx], dataset.act[idx], w, ent_coef
+            params, network, dataset.obs[idx], dataset.act[idx], w, ent_coef, n
         )
         updates, new_opt = tx.update(grads, opt_state, params)
         new_params = optax.apply_updates(params, updates)
@@ -98,9 +127,14 @@ def bc_train(
         # Valid rows first, in random order; invalid ones sort to the end and weigh 0.
         perm = jnp.argsort(jnp.where(row_valid, jax.random.uniform(k, (n_rows,)), 2.0))
         idx = jnp.concatenate([rows[perm], jnp.zeros((pad,), rows.dtype)])
-        w = jnp.concatenate([row_valid[perm], jnp.zeros((pad,), bool)]).astype(jnp.float32)
+        valid = jnp.concatenate([row_valid[perm], jnp.zeros((pad,), bool)])
         shape = (n_mb, minibatch_size)
-        return jax.lax.scan(minibatch, state, (idx.reshape(shape), w.reshape(shape)))
+        if not balanced:
+            mbs = (idx.reshape(shape), valid.astype(jnp.float32).reshape(shape))
+        else:
+            w = jnp.concatenate([weights[perm], jnp.zeros((pad,), jnp.float32)])
+            mbs = (idx.reshape(shape), w.reshape(shape), valid.reshape(shape))
+        return jax.lax.scan(minibatch, state, mbs)
 
     if epochs > 0:
         (params, opt_state), m = jax.lax.scan(

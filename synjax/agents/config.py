@@ -155,6 +155,8 @@ class AlgorithmConfig:
     """What grows the expert's dataset (ppo_dynamic_bc): returns (the paper: whole evaluation trajectories with return above t_reward); advantage (each training rollout's transitions with the highest GAE advantages: the top adv_top_fraction of them, if above adv_min); or both."""
     action_filter: ActionFilter = "none"
     """Where the action loss applies: none (every rollout state, the paper) or advantage (a Q-filter estimated from the rollout: where the agent's sampled action is the expert's choice and its GAE advantage is positive, or is another action and its advantage is not)."""
+    bc_river_balance: bool = False
+    """Retrain the expert (ppo_dynamic_bc) with each row weighted by the inverse of its river's number of rows among the rows it trains on (normalised to a mean weight of 1), so that every river present counts the same however many rows it has (a bank's rivers, River-procgen-v0; one river elsewhere: no change). A lane field: balanced and unbalanced lanes share one program."""
 
     # --- BC / synergy: traced ------------------------------------------------------------
     w3_init: float = traced(1.0)
@@ -256,6 +258,7 @@ class AlgorithmConfig:
             w3_rule=jnp.int32(W3_SWITCHES.index(self.w3_switch)),
             dataset_selection=jnp.int32(DATASET_SELECTIONS.index(self.dataset_selection)),
             action_filter=jnp.int32(ACTION_FILTERS.index(self.action_filter)),
+            bc_river_balance=jnp.bool_(self.bc_river_balance),
         )
 
 
@@ -353,6 +356,7 @@ class Hyperparams:
     w3_rule: jax.Array  # int32: index into W3_SWITCHES
     dataset_selection: jax.Array  # int32: index into DATASET_SELECTIONS
     action_filter: jax.Array  # int32: index into ACTION_FILTERS
+    bc_river_balance: jax.Array  # bool: the expert's retraining weighs the rivers equally
 
     def broadcast(self, n: int) -> Hyperparams:
         """Every field with a leading (lane) axis of length n; fields that have one stay."""
@@ -444,6 +448,8 @@ def validate(config: TrainConfig) -> None:
         v = getattr(config, name)
         if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
             bad(name, "a finite number")
+    if not isinstance(config.bc_river_balance, bool):
+        bad("bc_river_balance", "True or False")
     for name in ("on_nonfinite", "on_weak_expert"):
         if getattr(config, name) not in ("stop", "warn"):
             bad(name, "'stop' or 'warn'")
@@ -520,6 +526,7 @@ ADDED_LATER: dict[str, str] = {
     "on_nonfinite": "'stop', as before it could be chosen",
     "on_weak_expert": "'stop' (checked only when a run starts, not on resume)",
     "log": "(), no logger besides metrics.csv",
+    "bc_river_balance": "False, the expert retrained on its rows unweighted",
 }
 
 

@@ -30,6 +30,7 @@ LANE_FIELDS: tuple[str, ...] = (
     "w3_switch",
     "dataset_selection",
     "action_filter",
+    "bc_river_balance",
 )
 # The lane switches as Hyperparams carries them
 LANE_SWITCHES: dict[str, str] = {
@@ -40,6 +41,7 @@ LANE_SWITCHES: dict[str, str] = {
     "w3_rule": "int32: index into W3_SWITCHES",
     "dataset_selection": "int32: index into DATASET_SELECTIONS",
     "action_filter": "int32: index into ACTION_FILTERS",
+    "bc_river_balance": "bool: the expert's retraining weighs the rivers equally",
 }
 
 
@@ -81,6 +83,7 @@ class LaneValues:
     w3_switches: frozenset[str]
     dataset_selections: frozenset[str] = frozenset({"returns"})
     action_filters: frozenset[str] = frozenset({"none"})
+    river_balances: frozenset[bool] = frozenset({False})
     grows_by_lane: tuple[bool, ...] = ()
 
     @classmethod
@@ -105,6 +108,7 @@ class LaneValues:
             dataset_selections=frozenset(c.dataset_selection for c in grows)
             or frozenset({"returns"}),
             action_filters=frozenset(c.action_filter for c in guided) or frozenset({"none"}),
+            river_balances=frozenset(c.bc_river_balance for c in grows) or frozenset({False}),
             grows_by_lane=layout,
         )
 
@@ -140,6 +144,13 @@ class LaneValues:
         if len(values) == 1:
             return True
         return index == names.index(value)
+
+    def balances_rivers(self, hp: Hyperparams) -> bool | jax.Array:
+        """Whether a lane's expert retrains with its rivers balanced (`bc_river_balance`): a
+        Python bool when the growing lanes agree, else traced from `hp`."""
+        if len(self.river_balances) == 1:
+            return next(iter(self.river_balances))
+        return hp.bc_river_balance
 
     def _values(self, switch: str) -> set[bool]:
         return {METHOD_SWITCHES[m][switch] for m in self.methods}

@@ -159,6 +159,68 @@ def test_reported_accuracy_counts_valid_rows_only(discrete_setup):
     np.testing.assert_allclose(float(m1["bc_accuracy"]), float(acc), rtol=1e-6)
 
 
+def test_river_weights_count_every_river_the_same():
+    river = jnp.asarray([0, 0, 0, 0, 1, 1, 2, 5, 5, 5, 7, 0])
+    valid = jnp.asarray([1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0], bool)  # river 7: invalid only
+    w = np.asarray(bc.river_weights(river, valid))
+    assert (w[~np.asarray(valid)] == 0).all()
+    per_river = {r: w[np.asarray(valid) & (np.asarray(river) == r)] for r in (0, 1, 2, 5)}
+    for r, ws in per_river.items():
+        np.testing.assert_allclose(ws, ws[0], err_msg=str(r))  # equal within a river
+        np.testing.assert_allclose(ws.sum(), 10 / 4, rtol=1e-6, err_msg=str(r))  # equal totals
+    np.testing.assert_allclose(w[np.asarray(valid)].mean(), 1.0, rtol=1e-6)
+    assert float(bc.river_weights(river, jnp.zeros(12, bool)).sum()) == 0.0
+
+
+def test_the_balanced_loss_is_the_mean_over_rivers_of_their_mean_loss(discrete_setup):
+    net, params, ds = discrete_setup
+    params = jax.tree.map(lambda x: 5 * x, params)  # losses that differ from row to row
+    lp = np.asarray(
+        net.action_spec.distribution(net.apply(params, ds.obs[:N])).log_prob(ds.act[:N])
+    )
+    river = np.zeros(N, np.int32)  # rivers of 70, 20 and 10 rows, from the best fitted up
+    river[np.argsort(-lp)[70:]] = 1
+    river[np.argsort(-lp)[90:]] = 2
+    w = bc.river_weights(jnp.asarray(river), jnp.ones(N, bool))
+    _, m = bc.bc_loss(params, net, ds.obs[:N], ds.act[:N], w, jnp.float32(0.0), jnp.float32(N))
+    per_river = [-lp[river == r].mean() for r in (0, 1, 2)]
+    np.testing.assert_allclose(float(m["bc_nll"]), np.mean(per_river), rtol=1e-5)
+    assert abs(np.mean(per_river) - (-lp.mean())) > 1e-3  # not the plain mean here
+
+
+train_static = jax.jit(
+    bc.bc_train, static_argnames=("network", "epochs", "minibatch_size", "river_balance")
+)
+
+
+def test_river_balance_off_is_the_unbalanced_training(discrete_setup):
+    """Off (a Python bool, the unbalanced program) and traced off (a lane of a program with
+    balanced lanes) train bit for bit alike; on reweights where rivers are uneven, and with
+    one river present it is the unbalanced training to rounding."""
+    net, params, ds = discrete_setup
+    opt = bc.bc_optimizer(jnp.float32(3e-3)).init(params)
+    rows, valid = jnp.arange(N), jnp.arange(N) < 90
+
+    def fit(data, balance):
+        kw = dict(rows=rows, row_valid=valid, key=jax.random.PRNGKey(3), epochs=3)
+        kw.update(minibatch_size=16, lr=jnp.float32(3e-3), ent_coef=jnp.float32(1e-3))
+        if isinstance(balance, bool):
+            return train_static(net, params, opt, data, river_balance=balance, **kw)
+        return train(net, params, opt, data, river_balance=balance, **kw)
+
+    uneven = ds.replace(river=jnp.asarray(np.repeat([0, 3, 0], [70, 30, CAP - N]), jnp.int32))
+    off = jax.tree.leaves(fit(uneven, False))
+    for x, y in zip(off, jax.tree.leaves(fit(uneven, jnp.bool_(False))), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    on = jax.tree.leaves(fit(uneven, True))
+    for x, y in zip(on, jax.tree.leaves(fit(uneven, jnp.bool_(True))), strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-7)
+    assert any(not np.allclose(x, y) for x, y in zip(off, on, strict=True))
+    one_river = jax.tree.leaves(fit(ds.replace(river=jnp.full(CAP, 4, jnp.int32)), True))
+    for x, y in zip(off, one_river, strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-6)
+
+
 PAPER_EXPERT = Path(__file__).resolve().parents[3] / "shared/data/paper_bc_expert_cliff.npz"
 
 

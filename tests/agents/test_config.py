@@ -80,6 +80,7 @@ def test_hyperparams_are_the_traced_fields():
         "w3_rule",
         "dataset_selection",
         "action_filter",
+        "bc_river_balance",
     }
     # Written out as a class: its fields are the traced fields, then the lane switches.
     assert tuple(Hyperparams.__dataclass_fields__) == TRACED_FIELDS + tuple(LANE_SWITCHES)
