@@ -20,6 +20,7 @@ from synjax.agents.config import AlgorithmConfig
 from synjax.agents.lanes import lane_and, lane_select, lane_where
 from synjax.agents.networks import ActionSpec
 from synjax.batching import where_any
+from synjax.data.buffer import env_state_river
 from synjax.registry import evaluation_params
 
 AGENT_EVAL_METRICS = ("eval_return", "eval_length")
@@ -30,7 +31,9 @@ PolicyGroups = Sequence[tuple[Callable[[Any, jax.Array], jax.Array], Any]]
 @struct.dataclass
 class EvalResult:
     """`n` episodes of at most `T` steps: `returns`, `lengths` (n,); `obs` (n, T, ...) and
-    `actions` (n, T[, k]) where recorded; `valid` (n, T) bool; `iterations` int32 loop steps."""
+    `actions` (n, T[, k]) where recorded, and `river` (n,) int32 where the env state has one
+    (a bank's: the river each episode flew); `valid` (n, T) bool; `iterations` int32 loop
+    steps."""
 
     returns: jax.Array
     lengths: jax.Array
@@ -38,6 +41,7 @@ class EvalResult:
     actions: jax.Array | None
     valid: jax.Array
     iterations: jax.Array | None = None
+    river: jax.Array | None = None
 
 
 def evaluate(
@@ -176,10 +180,16 @@ def pool_slots(n_policies: int, n_episodes: int, episodes_per_slot: int) -> int:
     return n_policies * n_episodes // q
 
 
+def _observes_states(env: Any) -> bool:
+    """Whether an env slot holds the env state alone (an env with `transition` and
+    `reset_state`, observed once per step), not `(state, obs)`."""
+    return hasattr(env, "transition") and hasattr(env, "reset_state")
+
+
 def _slot_env(env: Any, env_params: Any):
     """`(start, advance, observe, truncated)` of one env slot; envs with `transition` and
-    `reset_state` observe once per step, others carry `(state, obs)`."""
-    if hasattr(env, "transition") and hasattr(env, "reset_state"):
+    `reset_state` observe once per step, others carry `(state, obs)` (`_observes_states`)."""
+    if _observes_states(env):
 
         def advance(k, s, a):
             s2, reward, terminated, _ = env.transition(k, s, a, env_params)
@@ -222,7 +232,8 @@ def evaluate_pool(
 
     `keys` `(P, 2)`; `groups` laid out group by group (`P = sum P_g`); `greedy` a bool, `(P,)`
     or `(P, n_episodes)`; `play` `(P,)` the policies played (others report 0); the first
-    `record` policies' trajectories are recorded. Returns an `EvalResult` with leading axes
+    `record` policies' trajectories are recorded (with their rivers, where the env state has
+    one: `synjax.data.buffer.env_state_river`). Returns an `EvalResult` with leading axes
     `(P, n_episodes)`. Episode `i` of policy `p` draws only from `split(keys[p])` by `i` and
     its step, so which slot plays it changes nothing.
     """
@@ -259,6 +270,8 @@ def evaluate_pool(
     queued = jnp.concatenate([played[order], jnp.zeros(max(n_slots - n_ep, 0) + 1, bool)])
     n_rec = int(record) * n_episodes
     start1, advance, observe, truncated_at = _slot_env(env, env_params)
+    lazy = _observes_states(env)
+    river_of = lambda s: env_state_river(s if lazy else s[0])  # noqa: E731
     start, advance = jax.vmap(start1), jax.vmap(advance)
     observe, truncated_at = jax.vmap(observe), jax.vmap(truncated_at)
     spec = action_spec
@@ -316,11 +329,12 @@ def evaluate_pool(
         )
         row = jnp.where(active, e, n_ep)  # n_ep: dropped
         if n_rec:
-            o_buf, a_buf = rec
+            o_buf, a_buf, r_buf = rec
             rrow = jnp.where(row < n_rec, row, n_rec)
             rec = (
                 o_buf.at[rrow, length].set(obs, mode="drop"),
                 a_buf.at[rrow, length].set(action.astype(a_buf.dtype), mode="drop"),
+                None if r_buf is None else r_buf.at[rrow].set(river_of(state), mode="drop"),
             )
         state2, reward, terminated = advance(k_env, state, action)
         ret = ret + jnp.where(active, reward, 0.0)
@@ -345,10 +359,12 @@ def evaluate_pool(
 
     state = start(reset_keys[episode_at(slots)])
     obs = observe(state)
+    has_river = river_of(state) is not None
     rec = (
         (
             jnp.zeros((n_rec, max_steps, *obs.shape[1:]), obs.dtype),
             jnp.zeros((n_rec, max_steps, *spec.shape(1)[1:]), jnp.int32),
+            jnp.zeros((n_rec,), jnp.int32) if has_river else None,
         )
         if n_rec
         else None
@@ -366,7 +382,7 @@ def evaluate_pool(
     )
     carry = jax.lax.while_loop(lambda c: jnp.any(queued[jnp.minimum(c[0], n_ep)]), one_step, init)
     ret, length = (carry[5][:n_ep], carry[4][:n_ep]) if fixed else carry[6]
-    o, a = carry[7] if n_rec else (None, None)
+    o, a, r = carry[7] if n_rec else (None, None, None)
     v = jnp.arange(max_steps)[None, :] < length[:, None]
     per_policy = lambda x: None if x is None else x.reshape(-1, n_episodes, *x.shape[1:])  # noqa: E731
     return EvalResult(
@@ -376,6 +392,7 @@ def evaluate_pool(
         actions=per_policy(a),
         valid=per_policy(v),
         iterations=carry[8],
+        river=per_policy(r),
     )
 
 
@@ -397,7 +414,7 @@ def episode_states(
     `states` stacked over `max_steps + 1`, the first `length + 1` the episode's (its start,
     then one after each step; the rest repeat its last)."""
     start, advance, observe, truncated_at = _slot_env(env, env_params)
-    lazy = hasattr(env, "transition") and hasattr(env, "reset_state")  # as `_slot_env` decides
+    lazy = _observes_states(env)
     k_reset, k_run = jax.random.split(key)
     k_start = jax.random.split(k_reset, n_episodes)[episode]
     k_episode = jax.random.split(k_run, n_episodes)[episode]

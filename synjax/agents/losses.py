@@ -27,6 +27,7 @@ class Transition:
     terminated: jax.Array
     truncated: jax.Array
     final_value: jax.Array  # value of the final observation (used on truncation)
+    river: jax.Array | None = None  # int32 the river of each step's episode (a bank's), or None
 
 
 def compute_gae(

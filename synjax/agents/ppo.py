@@ -16,6 +16,7 @@ from flax import struct
 from synjax.agents.config import AlgorithmConfig, Hyperparams
 from synjax.agents.losses import Metrics, Transition, compute_gae, make_optimizer, ppo_loss
 from synjax.agents.networks import ActionSpec, ActorCritic
+from synjax.data.buffer import env_state_river
 
 RECENT_EPISODES = 100  # the paper's curve: mean over the last 100 finished episodes
 PPO_METRICS = ("policy_loss", "value_loss", "entropy", "action_loss", "approx_kl", "clip_frac")
@@ -107,7 +108,7 @@ class PPO:
 
     def rollout(self, state: PPOState, key: jax.Array) -> tuple[PPOState, Transition]:
         """`n_steps` steps of the `n_envs` envs: the state after them and the trajectory,
-        fields `(n_steps, n_envs)`."""
+        fields `(n_steps, n_envs)` (`river` None where the env state has none)."""
         c, env, env_params = self.config, self.env, self.env_params
         lazy = self.lazy_final_obs()
         step_envs = jax.vmap(env.step_lazy if lazy else env.step, in_axes=(0, 0, 0, None))
@@ -139,7 +140,15 @@ class PPO:
             reward = reward.astype(jnp.float32)
             done = jnp.logical_or(terminated, truncated)
             tr = Transition(
-                obs, action, log_prob, value, reward, terminated, truncated, final_value
+                obs,
+                action,
+                log_prob,
+                value,
+                reward,
+                terminated,
+                truncated,
+                final_value,
+                river=env_state_river(env_state),  # the river `obs` was observed on
             )
             return (env_state2, obs2, stats.step(reward, done), final), tr
 

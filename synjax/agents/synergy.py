@@ -25,6 +25,7 @@ from synjax.data import buffer
 from synjax.data.demos import (
     REQUIRED_KEYS,
     DemoFormatError,
+    Demonstrations,
     load_demonstrations,
     render_observations,
     validate_arrays,
@@ -82,7 +83,7 @@ def load_demos_for(config: AlgorithmConfig, env: Any, env_params: Any):
     if path is not None:
         obs_dim = int(np.prod(obs_shape)) if len(obs_shape) == 1 else None
         demos = load_demonstrations(path, action_dims=dims)
-        if demos.states is not None:
+        if demos.records_states():
             obs = np.asarray(
                 render_observations(demos, env, env_params, source=str(path)), np.float32
             )
@@ -103,7 +104,7 @@ def load_demos_for(config: AlgorithmConfig, env: Any, env_params: Any):
                 f"demonstration observations have shape {obs.shape[1:]}, env {config.env_id} "
                 f"observes {obs_shape}"
             ) from e
-    if path is not None and demos.states is None:  # rendered observations are the env's own
+    if path is not None and not demos.records_states():  # rendered ones are the env's own
         check_in_space(obs, space, str(path))
     act = bc.demo_act(demos.act, spec)
     if history is not None:  # each row as the wrapped env shows it (synjax.envs.history)
@@ -117,6 +118,15 @@ def load_demos_for(config: AlgorithmConfig, env: Any, env_params: Any):
             plane_on=history.plane_on,
         )
     return demos, obs, act
+
+
+def demo_rivers(demos: Demonstrations) -> np.ndarray:
+    """`(T,)` int32: each demonstration row's river, from its recorded `states["river"]` (a
+    bank's), else 0."""
+    river = None if demos.states is None else demos.states.get("river")
+    if river is None:
+        return np.zeros(demos.n_steps, np.int32)
+    return np.asarray(river).reshape(demos.n_steps).astype(np.int32)
 
 
 def check_in_space(obs: np.ndarray, space: Any, source: str) -> None:
@@ -153,6 +163,7 @@ class ExpertSetup:
     demo_act: np.ndarray | None
     lanes: LaneValues
     initial_weights: Any = None  # config.expert_init's weights, or None
+    demo_river: Any = None  # (n,) int32 each demonstration row's river (`demo_rivers`)
 
     @classmethod
     def build(
@@ -169,7 +180,7 @@ class ExpertSetup:
         )
         if not lanes.any("has_expert"):
             return cls(network=None, demo_obs=None, demo_act=None, **common)
-        _, obs, act = load_demos_for(config, env, env_params)
+        demos, obs, act = load_demos_for(config, env, env_params)
         if len(obs) >= config.dataset_capacity:
             raise ValueError(
                 f"config.dataset_capacity = {config.dataset_capacity}: expected more than the "
@@ -187,23 +198,43 @@ class ExpertSetup:
             weights = bc.load_expert_weights(
                 config.expert_init, tuple(config.bc_hidden), obs.shape[1], action_spec.n_logits
             )
-        return cls(network=net, demo_obs=obs, demo_act=act, initial_weights=weights, **common)
+        return cls(
+            network=net,
+            demo_obs=obs,
+            demo_act=act,
+            initial_weights=weights,
+            demo_river=demo_rivers(demos),
+            **common,
+        )
 
-    def demonstrations(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """`(obs, act)` that seed D_E, to pass to a program as arguments; None without an
-        expert."""
-        return None if self.demo_obs is None else (self.demo_obs, self.demo_act)
+    def demonstrations(self) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """`(obs, act, river)` that seed D_E, to pass to a program as arguments; None without
+        an expert."""
+        if self.demo_obs is None:
+            return None
+        river = self.demo_river
+        river = np.zeros(len(self.demo_obs), np.int32) if river is None else river
+        return self.demo_obs, self.demo_act, river
 
-    def with_demonstrations(self, obs: jax.Array, act: jax.Array) -> ExpertSetup:
-        """This setup with `obs`, `act` (traced program arguments), so `init` and
-        `initial_expert` do not bake the demonstrations in as constants."""
+    def with_demonstrations(
+        self, obs: jax.Array, act: jax.Array, river: jax.Array | None = None
+    ) -> ExpertSetup:
+        """This setup with `obs`, `act` and `river` (traced program arguments; None: this
+        setup's rivers), so `init` and `initial_expert` do not bake the demonstrations in as
+        constants."""
         want = self.demonstrations()
         if want is None or tuple(obs.shape) != want[0].shape or tuple(act.shape) != want[1].shape:
             raise ValueError(
                 f"demonstrations of shapes {tuple(obs.shape)}, {tuple(act.shape)}: expected "
                 f"those of this setup, {None if want is None else (want[0].shape, want[1].shape)}"
             )
-        return dataclasses.replace(self, demo_obs=obs, demo_act=act)
+        if river is None:
+            river = want[2]
+        elif tuple(river.shape) != want[2].shape:
+            raise ValueError(
+                f"demonstration rivers of shape {tuple(river.shape)}: expected {want[2].shape}"
+            )
+        return dataclasses.replace(self, demo_obs=obs, demo_act=act, demo_river=river)
 
     def init(self, key: jax.Array, hp: Hyperparams, expert: tuple | None = None) -> SynergyState:
         """The state at update 0; `expert` is `initial_expert(key, hp)` if already computed."""
@@ -238,7 +269,7 @@ class ExpertSetup:
     def _initial_dataset(self) -> buffer.ExpertDataset:
         obs_dtype = self.env.observation_space(self.env_params).dtype
         return buffer.from_demonstrations(
-            self.demo_obs, self.demo_act, self.config.dataset_capacity, obs_dtype
+            self.demo_obs, self.demo_act, self.config.dataset_capacity, obs_dtype, self.demo_river
         )
 
     def initial_expert(self, key: jax.Array, hp: Hyperparams) -> tuple[Any, Any, jax.Array]:
@@ -394,15 +425,19 @@ class ExpertSetup:
         act: jax.Array,
         adv: jax.Array,
         hp: Hyperparams,
+        river: jax.Array | None = None,
     ) -> SynergyState:
-        """Append the rollout's top-advantage rows (`obs` `(N, ...)`, `adv` `(N,)`) to D_E in
-        lanes selecting by advantage; the expert retrains at the next evaluation."""
+        """Append the rollout's top-advantage rows (`obs` `(N, ...)`, `adv` `(N,)`, their
+        `river` `(N,)`, None: 0) to D_E in lanes selecting by advantage; the expert retrains
+        at the next evaluation."""
         if not self._selects_by_advantage():
             return state
         keep = top_advantage_mask(adv, hp.adv_top_fraction, hp.adv_min)
         returns_only = self.lanes.chooses("dataset_selection", "returns", hp)
         on = lane_and(lane_not(returns_only), self.lanes.switch("grows_dataset", hp))
-        dataset, added = buffer.append(state.dataset, obs, act, keep, self.config.dedup, on=on)
+        dataset, added = buffer.append(
+            state.dataset, obs, act, keep, self.config.dedup, on=on, river=river
+        )
         grown = state.replace(
             dataset=dataset, rows_pending=state.rows_pending + added.astype(jnp.int32)
         )
@@ -428,8 +463,14 @@ class ExpertSetup:
             advantage_only = self.lanes.chooses("dataset_selection", "advantage", hp)
             keep = lane_and(lane_not(advantage_only), keep)
             flat = lambda x: x.reshape((-1,) + x.shape[2:])
+            # each episode's river (one per episode) on each of its steps
+            river = (
+                None
+                if res.river is None
+                else flat(jnp.broadcast_to(res.river[:, None], res.valid.shape))
+            )
             dataset, added = buffer.append(
-                dataset, flat(res.obs), flat(res.actions), keep, c.dedup, on=grows
+                dataset, flat(res.obs), flat(res.actions), keep, c.dedup, on=grows, river=river
             )
         if state.rows_pending is not None:
             added = added + state.rows_pending
@@ -467,6 +508,7 @@ class ExpertSetup:
             minibatch_size=c.bc_minibatch_size,
             lr=hp.bc_lr,
             ent_coef=hp.bc_ent_coef,
+            river_balance=self.lanes.balances_rivers(hp),
         )
         return state.replace(expert_params=p, expert_opt_state=o, expert_accuracy=bm["bc_accuracy"])
 

@@ -103,8 +103,9 @@ class Trainer:
             batch = self.expert.guide(carry.synergy, batch, k_target, hp)
         ppo, metrics = self.ppo.learn(ppo, batch, hp, carry.synergy.w3, k_epochs)
         metrics = self.expert.mask_metrics(metrics, hp)
+        river = None if traj.river is None else traj.river.reshape(-1)  # as the batch's rows
         syn = self.expert.add_top_advantage(
-            carry.synergy, batch["obs"], batch["action"], batch["advantage"], hp
+            carry.synergy, batch["obs"], batch["action"], batch["advantage"], hp, river=river
         )
         return carry.replace(ppo=ppo, synergy=syn), metrics
 
@@ -165,6 +166,7 @@ class Trainer:
                     valid=rows(res.valid),
                     obs=res.obs if recorded else None,
                     actions=res.actions if recorded else None,
+                    river=res.river if recorded else None,
                     iterations=jnp.full((n_lanes,), res.iterations),
                 )
             )

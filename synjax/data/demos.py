@@ -22,6 +22,8 @@ from synjax.registry import env_row, registered_ids
 REQUIRED_KEYS = ("obs", "act", "rew", "done", "episode")
 STATE_PREFIX = "state_"  # optional keys `state_<field>`: the env state before each action
 ENV_KEY = "env"  # optional: the name of the env the states belong to
+# State fields that only label rows (a bank's river): states of these alone render nothing.
+LABEL_FIELDS = ("river",)
 
 # shipped human demonstrations (source: files/README), named by `EnvRow.human_demonstrations`
 DATA_DIR = Path(__file__).resolve().parent / "files"
@@ -366,6 +368,11 @@ class Demonstrations:
             object.__setattr__(self, "states", states)
         if self.env_name is not None:
             object.__setattr__(self, "env_name", str(self.env_name))
+
+    def records_states(self) -> bool:
+        """Whether `states` holds env state fields to render observations from, not only
+        `LABEL_FIELDS` (the scripted bank demonstrator's `river`)."""
+        return self.states is not None and bool(set(self.states) - set(LABEL_FIELDS))
 
     @property
     def n_steps(self) -> int:

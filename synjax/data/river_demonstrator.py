@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from synjax.data.buffer import env_state_river
 from synjax.data.demos import Demonstrations
 from synjax.envs.river.bank import RiverBankEnv
 from synjax.envs.river.env import EVENT_LAP, EVENT_NAMES, RiverEnv
@@ -50,7 +51,8 @@ def rollout_pilot(
     key: jax.Array, env: Any, env_params: Any, config: PilotConfig, n_traj: int, traj_len: int
 ) -> dict[str, jax.Array]:
     """`n_traj` pilot episodes of up to `traj_len` steps: arrays (n_traj, traj_len, ...) of obs
-    (before each action), act, rew, done, alive (the row is in the episode), event, time."""
+    (before each action), act, rew, done, alive (the row is in the episode), event, time, and
+    river (the episode's, where the env state has one: a bank's)."""
     river = river_of(env)
 
     def episode(k):
@@ -72,6 +74,9 @@ def rollout_pilot(
                 "event": info["event"],
                 "time": state.time,
             }
+            flown = env_state_river(state)
+            if flown is not None:
+                row["river"] = flown
             return (obs2, state2, alive & ~done), row
 
         _, rows = jax.lax.scan(
@@ -92,7 +97,9 @@ def generate_river_demonstrations(
 ) -> Demonstrations:
     """The pilot's `n_traj` trajectories of at most `traj_len` steps in `env_params`' observation
     mode (`env` a River env or a wrapper of one): obs float32 (T, obs_dim), images flattened,
-    act int32 (T, 4), episode the trajectory index, done = 1 on each one's last row."""
+    act int32 (T, 4), episode the trajectory index, done = 1 on each one's last row; on a bank
+    also `states["river"]`, each row's river (its only state field: the rows label, the
+    observations are recorded)."""
     config = PilotConfig() if config is None else config
     r = rollout_pilot(key, env, env_params, config, n_traj=int(n_traj), traj_len=int(traj_len))
     alive = np.asarray(r["alive"])  # (n_traj, traj_len), each row a prefix of True
@@ -101,12 +108,14 @@ def generate_river_demonstrations(
     obs = np.asarray(r["obs"])
     obs = obs.reshape(obs.shape[:2] + (-1,))
     episode = np.broadcast_to(np.arange(n_traj, dtype=np.int32)[:, None], alive.shape)
+    river = r.get("river")
     return Demonstrations(
         obs=obs[alive].astype(np.float32),
         act=np.asarray(r["act"])[alive],
         rew=np.asarray(r["rew"])[alive],
         done=done[alive],
         episode=episode[alive],
+        states=None if river is None else {"river": np.asarray(river, np.int32)[alive]},
     )
 
 

@@ -149,7 +149,7 @@ def init_lanes(
     keys: jax.Array,
     hp: Hyperparams,
     sources: tuple[int, ...],
-    demos: tuple[jax.Array, jax.Array] | None = None,
+    demos: tuple[jax.Array, ...] | None = None,
 ) -> Any:
     """`vmap(trainer.init)(keys, hp)` with each distinct initial expert (`sources`) trained
     once, to float rounding; XLA places that training (pinning it to the lanes changes the
@@ -184,7 +184,7 @@ class InitProgram:
     stay on the host between calls, so training keeps no device copy beside the carry's."""
 
     jitted: Any
-    demos: tuple[np.ndarray, np.ndarray] | None
+    demos: tuple[np.ndarray, ...] | None  # obs, act, river
     replicated: NamedSharding | None
 
     def _demos(self) -> Any:
