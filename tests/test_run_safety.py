@@ -746,3 +746,29 @@ def test_ctrl_c_while_writing_the_results_says_the_training_is_checkpointed(
     )
     assert train_main(["--resume", str(d)]) == 0
     assert (d / "summary.json").exists() and (d / "curves.png").exists()
+
+
+def test_a_checkpoint_of_another_carry_layout_is_refused_in_one_line(tmp_path):
+    """A checkpoint without the dataset's river column (written before it) cannot be continued:
+    one line names the missing leaf; settings added since read as their defaults."""
+    import jax
+
+    from synjax.runner.checkpoints import _Checkpointer, _recorded, check_carry_layout
+
+    ckpt = _Checkpointer(tmp_path / "checkpoints")
+    ckpt.save(2, {"synergy": {"dataset": {"obs": np.zeros((2, 3)), "valid": np.ones(2, bool)}}})
+    ckpt.wait()
+    leaf = lambda shape, dtype: jax.ShapeDtypeStruct(shape, dtype)  # noqa: E731
+    old = {"synergy": {"dataset": {"obs": leaf((2, 3), np.float64), "valid": leaf((2,), bool)}}}
+    check_carry_layout(ckpt, 2, old, tmp_path)  # the same layout: nothing to say
+    new = {"synergy": {"dataset": {**old["synergy"]["dataset"], "river": leaf((2,), np.int32)}}}
+    with pytest.raises(ValueError) as e:
+        check_carry_layout(ckpt, 2, new, tmp_path)
+    assert str(e.value) == (
+        f"{tmp_path}: the checkpoint after 2 updates holds the training carry of another synjax "
+        "version (no synergy.dataset.river), which this one cannot continue: resume it with the "
+        "synjax that wrote it, or start the run again"
+    )
+    ckpt.close()
+    assert _recorded({}, "bc_river_balance") is False and _recorded({}, "lr") is None
+    assert _recorded({"bc_river_balance": True}, "bc_river_balance") is True

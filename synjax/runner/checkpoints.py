@@ -17,7 +17,7 @@ import jax
 import numpy as np
 from jax.sharding import NamedSharding, SingleDeviceSharding
 
-from synjax.agents.config import Hyperparams, TrainConfig, config_from_json
+from synjax.agents.config import ADDED_LATER, Hyperparams, TrainConfig, config_from_json
 from synjax.agents.trainer import TrainCarry
 from synjax.runner.lanes import _Lanes, _put, program_inputs
 from synjax.runner.run_dir import (
@@ -204,7 +204,7 @@ def check_recorded_settings(ckpt: _Checkpointer, configs: dict[str, TrainConfig]
                 )
             now = json.loads(config.to_json())
             for field in sorted(set(now) | set(then)):
-                if field in _UNRECORDED or now.get(field) == then.get(field):
+                if field in _UNRECORDED or now.get(field) == _recorded(then, field):
                     continue
                 label = f"{name}: " if name else ""
                 raise ValueError(
@@ -221,11 +221,56 @@ def check_recorded_settings(ckpt: _Checkpointer, configs: dict[str, TrainConfig]
         )
 
 
+def _recorded(then: dict[str, Any], field: str) -> Any:
+    """A recorded setting; one added to synjax after the record (`ADDED_LATER`) reads as its
+    default, the behaviour the recorded run had."""
+    if field in then or field not in ADDED_LATER:
+        return then.get(field)
+    return json.loads(TrainConfig().to_json())[field]
+
+
+def _leaf_names(tree: Any) -> set[str]:
+    """The dotted key paths of `tree`'s array leaves (an orbax metadata tree's or a carry's)."""
+
+    def name(key: Any) -> str:
+        for attr in ("key", "name", "idx"):
+            if hasattr(key, attr):
+                return str(getattr(key, attr))
+        return str(key)
+
+    leaves = jax.tree_util.tree_flatten_with_path(tree, is_leaf=lambda x: hasattr(x, "shape"))[0]
+    return {".".join(name(k) for k in path) for path, _ in leaves}
+
+
+def check_carry_layout(ckpt, step: int, abstract: Any, run_dir: Path) -> None:
+    """ValueError in one line where checkpoint `step` holds a training carry of another
+    layout than this synjax's (`abstract`'s): written by an older synjax, it cannot be
+    continued. Unreadable metadata is left to the restore to report."""
+    try:
+        stored = _leaf_names(ckpt.manager.item_metadata(step))
+    except Exception:  # noqa: BLE001 (orbax, tensorstore and the OS raise their own)
+        return
+    missing, extra = sorted(_leaf_names(abstract) - stored), sorted(stored - _leaf_names(abstract))
+    if not missing and not extra:
+        return
+    shown = lambda names: ", ".join(names[:3]) + (", ..." if len(names) > 3 else "")  # noqa: E731
+    parts = ([f"no {shown(missing)}"] if missing else []) + (
+        [f"{shown(extra)} this synjax does not have"] if extra else []
+    )
+    raise ValueError(
+        f"{run_dir}: the checkpoint after {step} updates holds the training carry of another "
+        f"synjax version ({'; '.join(parts)}), which this one cannot continue: resume it with "
+        "the synjax that wrote it, or start the run again"
+    )
+
+
 def _restore_newest(ckpt, run_dir: Path, *, init_fn, keys, hp, sharding, lanes: _Lanes):
     """`(updates, carry)` of the newest checkpoint that restores; those that do not are
     reported and deleted."""
     failed: list[tuple[int, str]] = []
+    abstract = jax.eval_shape(init_fn, keys, hp)
     for step in sorted(ckpt.steps(), reverse=True):
+        check_carry_layout(ckpt, step, abstract, run_dir)
         try:
             carry = _restore(
                 ckpt,
