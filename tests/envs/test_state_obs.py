@@ -75,7 +75,7 @@ def test_resets_under_nested_vmaps_and_alone_are_reset_and_select():
         return out[1], out[3] | out[4]
 
     n = 8
-    _, start = jax.vmap(env.reset, in_axes=(0, None))(
+    _, start = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))(
         jax.random.split(jax.random.key(0), n), params
     )
 

@@ -113,11 +113,12 @@ def test_profiles_and_march_draw_the_same_picture():
         )
     )
     batch = jax.tree.map(lambda *x: jnp.stack(x), *states)
-    pos, yaw = jax.vmap(ENV.camera_pose)(batch)
+    pos, yaw = jax.jit(jax.vmap(ENV.camera_pose))(batch)
     images = {}
     for method in ("profiles", "march"):
         renderer = Renderer(ENV.world, method=method)
-        images[method] = np.asarray(renderer.render_batch(pos, yaw, 64, 64)).astype(int)
+        render = jax.jit(lambda p, y, r=renderer: r.render_batch(p, y, 64, 64))
+        images[method] = np.asarray(render(pos, yaw)).astype(int)
     diff = np.abs(images["profiles"] - images["march"])
     per_channel = diff.reshape(-1, 3).mean(0)
     worst_frame = diff.reshape(len(states), -1).mean(1).max()

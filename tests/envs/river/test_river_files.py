@@ -703,7 +703,7 @@ def test_env_name_from_content(tmp_path):
     env, _ = synjax.make("River-file-v0", river_path=str(path), obs_mode="state")
     assert env.n_segments == shipped.n_segments  # the states would fit: only the name tells
     assert env.name == f"River[default-{geometry.content_digest(moved)[:10]}]"
-    state = shipped.reset_state(jax.random.PRNGKey(0), params)
+    state = jax.jit(shipped.reset_state)(jax.random.PRNGKey(0), params)
     states = {k: np.asarray(v)[None] for k, v in vars(state).items() if v is not None}
     demos = Demonstrations(
         obs=np.zeros((1, 12), np.float32),

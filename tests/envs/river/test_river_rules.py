@@ -203,15 +203,14 @@ def test_non_adjacent_pair_passes_without_progress():
     env = river_env.RiverEnv(geometry.river_from_polyline(ring, 6.0, name="rect"))
     params = river_env.EnvParams(obs_mode="state")
     s = env.make_state(38.6, 1.6, 4.0, 0.0)  # yaw 0 faces +z, across the river's line here
-    _, s2, r, term, info = env.step_env(KEY, s, jnp.array(UP), params)
+    step = jax.jit(env.step_env)  # one compile for both steps: op by op costs more
+    _, s2, r, term, info = step(KEY, s, jnp.array(UP), params)
     i1, i2 = env.nearest_pair(s2.pos)
     assert sorted([int(i1), int(i2)]) == [19, 21]
     assert not bool(term) and float(r) == 0.0 and not bool(s2.progressed)
     assert int(s2.idle) == 1
     # Off the corner, the same heading across the line fails the heading test.
-    _, s3, r, term, info = env.step_env(
-        KEY, env.make_state(30.5, 0.5, 4.0, 0.0), jnp.array(UP), params
-    )
+    _, s3, r, term, info = step(KEY, env.make_state(30.5, 0.5, 4.0, 0.0), jnp.array(UP), params)
     assert bool(term) and int(info["event"]) == river_env.EVENT_HEADING
 
 
