@@ -187,7 +187,9 @@ def parse(argv: list[str]) -> argparse.Namespace:
 def train(spec: Spec, args: argparse.Namespace, folder: Path):
     """The program of `spec` in `folder` (resumed where `--resume` finds it): its sweep and
     runs by lane. A fresh program clears the evaluations of an earlier one."""
-    base = base_config(spec, args, checkpoint=True)
+    # A seed's initial expert may fit many rivers' demonstrations no better than their majority
+    # action: one such lane warns (in the runs' output) instead of stopping every method's run.
+    base = base_config(spec, args, checkpoint=True).replace(on_weak_expert="warn")
     configs = {n: base.replace(run_dir=str(folder / n), **c) for n, (_, c) in LANES.items()}
     folder.mkdir(parents=True, exist_ok=True)
     resumed = args.resume and (folder / "sweep.json").exists()
