@@ -8,6 +8,8 @@ Three processes, so that each one's peak memory is its own:
   observations (64 x 64, the default) in `jit(scan(vmap))`, random actions, for River-v0 and
   the bank side by side: each compiled once, then timed `--repeats` times in turns (River-v0,
   bank, River-v0, ...); the params, the bank with them, are arguments of the jitted program.
+  Besides wall-clock steps/s, steps per second of the process's CPU time (both threads): on a
+  shared machine the other jobs move the wall clock more than the CPU time.
 
     python benchmarks/river_bank.py                      # 1,000 rivers, a fresh cache
     python benchmarks/river_bank.py --rivers 40 --steps 20 --repeats 2   # a smoke run
@@ -44,7 +46,7 @@ def build(a) -> dict:
 
 def run(a) -> dict:
     import jax
-    import numpy as np
+    from river_looks import program  # benchmarks/: the script's own folder is on sys.path
 
     import synjax
 
@@ -56,25 +58,9 @@ def run(a) -> dict:
     cells = int(bank_params.bank.height.shape[0])
     river_env, river_params = synjax.make("River-v0")
 
-    def program(env):
-        def go(params, key):
-            keys = jax.random.split(key, a.envs)
-            _, states = jax.vmap(env.reset, in_axes=(0, None))(keys, params)
-
-            def body(states, k):
-                k_act, k_step = jax.random.split(k)
-                actions = jax.random.randint(k_act, (a.envs, 4), 0, 3)
-                step = jax.vmap(env.step_lazy, in_axes=(0, 0, 0, None))
-                obs, states, *_ = step(jax.random.split(k_step, a.envs), states, actions, params)
-                return states, obs[:, 0, 0, 0].astype(np.int32).sum()
-
-            return jax.lax.scan(body, states, jax.random.split(key, a.steps))[1].sum()
-
-        return jax.jit(go)
-
     cases = {
-        "River-v0": (program(river_env), river_params),
-        "bank": (program(bank_env), bank_params),
+        "River-v0": (program(river_env, a.envs, a.steps), river_params),
+        "bank": (program(bank_env, a.envs, a.steps), bank_params),
     }
     compile_s = {}
     for name, (fn, params) in cases.items():
@@ -82,16 +68,19 @@ def run(a) -> dict:
         fn(params, jax.random.PRNGKey(0)).block_until_ready()
         compile_s[name] = time.perf_counter() - t
     rates = {name: [] for name in cases}
+    cpu_rates = {name: [] for name in cases}
     for rep in range(a.repeats):
         for name, (fn, params) in cases.items():
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             fn(params, jax.random.PRNGKey(rep + 1)).block_until_ready()
             rates[name].append(a.envs * a.steps / (time.perf_counter() - t))
+            cpu_rates[name].append(a.envs * a.steps / (time.process_time() - c))
     return {
         "load_s": load_s,
         "cells": cells,
         "compile_s": compile_s,
         "rates": rates,
+        "cpu_rates": cpu_rates,
         "run_peak_gib": _peak_gib(),
     }
 
@@ -101,7 +90,7 @@ def main() -> None:
     ap.add_argument("--rivers", type=int, default=1000)
     ap.add_argument("--envs", type=int, default=16, help="envs stepped together (vmap)")
     ap.add_argument("--steps", type=int, default=200, help="steps a timed run scans")
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=9)
     ap.add_argument("--cache-dir", default=None, help="default: a fresh temporary directory")
     ap.add_argument("--phase", choices=("build", "run"), default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -128,17 +117,21 @@ def main() -> None:
         f"and stepping process peaked at {out['run_peak_gib']:.2f} GiB"
     )
     print(f"\nstep_lazy, rgb 64 x 64, {a.envs} envs x {a.steps} steps, {a.repeats} runs each:")
-    print("| env | compile (s) | best steps/s | median steps/s |")
-    print("|---|---:|---:|---:|")
-    med = {}
+    print("| env | compile (s) | best steps/s | median steps/s | median steps per CPU s |")
+    print("|---|---:|---:|---:|---:|")
+    med, cpu = {}, {}
     for name, rates in out["rates"].items():
         med[name] = sorted(rates)[len(rates) // 2]
+        cpu[name] = sorted(out["cpu_rates"][name])[len(rates) // 2]
         label = name if name == "River-v0" else f"River-procgen-v0, {a.rivers} rivers"
-        print(f"| {label} | {out['compile_s'][name]:.1f} | {max(rates):,.0f} | {med[name]:,.0f} |")
+        print(
+            f"| {label} | {out['compile_s'][name]:.1f} | {max(rates):,.0f} | {med[name]:,.0f} | "
+            f"{cpu[name]:,.0f} |"
+        )
     best = {n: max(r) for n, r in out["rates"].items()}
     print(
         f"\nbank / River-v0: best {best['bank'] / best['River-v0']:.2f}x, median "
-        f"{med['bank'] / med['River-v0']:.2f}x"
+        f"{med['bank'] / med['River-v0']:.2f}x, CPU time {cpu['bank'] / cpu['River-v0']:.2f}x"
     )
     if fresh:
         shutil.rmtree(cache_dir, ignore_errors=True)
