@@ -20,10 +20,9 @@ import numpy as np
 from synjax.envs.river import generate, geometry
 from synjax.envs.river.bank import (
     BANK_OPTIONS,
-    DEFAULT_RIVERS,
-    N_TEST_RIVERS,
     RiverBankEnv,
-    bank_seeds,
+    bank_range,
+    generator_config,
     make_river_bank,
 )
 from synjax.envs.river.env import MAX_IMG_SIDE, EnvParams, EnvState, RiverEnv, river_params
@@ -112,19 +111,12 @@ def make_river_file(river_path: str | Path | None = None, **kwargs: Any):
     return make_river(river_path=river_path, **kwargs)
 
 
-def _bank_range(n_rivers: Any, river_seed: Any, split: Any) -> tuple[int, int]:
-    """`(first seed, count)` of the bank these `make_river_bank` options give."""
-    if n_rivers is None:
-        n_rivers = N_TEST_RIVERS if split == "test" else DEFAULT_RIVERS
-    return bank_seeds(n_rivers, river_seed, split)
-
-
 def bank_river_count(
     n_rivers: int | None = None, river_seed: int | None = None, split: str = "train", **_: Any
 ) -> int:
     """The registry's count of a bank's rivers (`synjax.registry.TeleopRiver`): how many
     `make_river_bank(**options)` holds, read from its options (nothing is built)."""
-    return _bank_range(n_rivers, river_seed, split)[1]
+    return bank_range(n_rivers, river_seed, split)[1]
 
 
 @functools.lru_cache(maxsize=16)
@@ -160,21 +152,14 @@ def make_bank_river(
     bank steps that river bit for bit as this env does. `cache_dir` and `progress` (the bank's
     build's) are not used. A `river` not an int in 0 .. n_rivers - 1 is a ValueError naming
     it and the range. The registry's build of `TeleopRiver` (the teleop flies it)."""
-    seed0, n = _bank_range(n_rivers, river_seed, split)
+    seed0, n = bank_range(n_rivers, river_seed, split)
     if isinstance(river, bool) or not isinstance(river, int | np.integer) or not 0 <= river < n:
         raise ValueError(
             f"river = {river!r}: expected an int in 0..{n - 1} (the bank's {n} rivers, seeds "
             f"{seed0} to {seed0 + n - 1})"
         )
     params = river_params(img_size, world_res, encoder_path, options=BANK_OPTIONS, **overrides)
-    if isinstance(generator, dict):
-        try:
-            generator = generate.GeneratorConfig(**generator)
-        except TypeError as e:
-            raise ValueError(f"generator = {generator!r}: {e}") from None
-    config = generate.GeneratorConfig() if generator is None else generator
-    if not isinstance(config, generate.GeneratorConfig):
-        raise ValueError(f"generator = {generator!r}: expected a GeneratorConfig or a dict")
+    config = generator_config(generator)
     env = _generated_env(seed0 + int(river), config, float(world_res), int(world_seed), camera)
     if params.obs_mode == "rgb":  # the raster is built on first render: check its size first
         check_world_size(env.river, float(world_res))

@@ -647,6 +647,28 @@ def _to_device(arrays: dict[str, np.ndarray]) -> dict[str, jax.Array]:
     return out
 
 
+def bank_range(n_rivers: Any, river_seed: Any, split: Any) -> tuple[int, int]:
+    """`(first seed, count)` of the bank these `make_river_bank` options give (`n_rivers` None:
+    `DEFAULT_RIVERS` training rivers, or the `N_TEST_RIVERS` test rivers)."""
+    if n_rivers is None:
+        n_rivers = N_TEST_RIVERS if split == "test" else DEFAULT_RIVERS
+    return bank_seeds(n_rivers, river_seed, split)
+
+
+def generator_config(generator: GeneratorConfig | dict | None) -> GeneratorConfig:
+    """The `GeneratorConfig` a bank option gives (a dict of its fields; None: the default); a
+    ValueError naming anything else."""
+    if isinstance(generator, dict):
+        try:
+            generator = GeneratorConfig(**generator)
+        except TypeError as e:
+            raise ValueError(f"generator = {generator!r}: {e}") from None
+    config = GeneratorConfig() if generator is None else generator
+    if not isinstance(config, GeneratorConfig):
+        raise ValueError(f"generator = {generator!r}: expected a GeneratorConfig or a dict")
+    return config
+
+
 def make_river_bank(
     n_rivers: int | None = None,
     river_seed: int | None = None,
@@ -676,14 +698,8 @@ def make_river_bank(
     params = river_params(img_size, world_res, encoder_path, options=BANK_OPTIONS, **overrides)
     if camera not in CAMERA_METHODS:
         raise ValueError(f"camera must be one of {CAMERA_METHODS}, got {camera!r}")
-    if isinstance(generator, dict):
-        generator = GeneratorConfig(**generator)
-    config = GeneratorConfig() if generator is None else generator
-    if not isinstance(config, GeneratorConfig):
-        raise ValueError(f"generator = {generator!r}: expected a GeneratorConfig or a dict")
-    if n_rivers is None:
-        n_rivers = N_TEST_RIVERS if split == "test" else DEFAULT_RIVERS
-    seed0, n = bank_seeds(n_rivers, river_seed, split)
+    config = generator_config(generator)
+    seed0, n = bank_range(n_rivers, river_seed, split)
     rasters = params.obs_mode in ("rgb", "latent")
     arrays, meta = load_or_build_bank(
         n,

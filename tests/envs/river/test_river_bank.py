@@ -12,7 +12,7 @@ import pytest
 
 import synjax
 from synjax.envs.history import HistoryWrapper
-from synjax.envs.river import bank, bank_river_count, generate, make_bank_river
+from synjax.envs.river import bank, bank_river_count, generate, make_bank_river, make_river_bank
 from synjax.envs.river.env import EnvParams, RiverEnv
 from synjax.envs.river.follower import follower_action
 from synjax.envs.river.looks import draw_look, look_ranges
@@ -332,6 +332,14 @@ def test_the_split(monkeypatch):
         bank.bank_seeds(1, None, "val")
     with pytest.raises(ValueError, match="unknown River parameter"):
         synjax.make("River-procgen-v0", n_rivers=1, river_seeds=3)
+    assert bank.bank_range(None, None, "test") == (bank.TEST_SEED0, bank.N_TEST_RIVERS)
+    assert bank.bank_range(None, 7, "train") == (7, bank.DEFAULT_RIVERS)
+    # A bad generator is one line naming it, for the bank and for one of its rivers alone.
+    for make in (make_river_bank, functools.partial(make_bank_river, 0)):
+        with pytest.raises(ValueError, match=r"generator = \{'widht': 3\}: .*'widht'"):
+            make(n_rivers=2, generator={"widht": 3}, obs_mode="state", cache_dir=False)
+        with pytest.raises(ValueError, match="generator = 3: expected a GeneratorConfig or a dict"):
+            make(n_rivers=2, generator=3, obs_mode="state", cache_dir=False)
 
 
 @pytest.mark.slow
