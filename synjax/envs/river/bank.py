@@ -13,6 +13,7 @@ import hashlib
 import io
 import json
 import os
+import re
 import sys
 import tempfile
 import warnings
@@ -61,6 +62,9 @@ BANK_OPTIONS = (
     "cache_dir, progress, randomize"
 )
 CODE_FILES = ("geometry.py", "generate.py", "world.py", "env.py", "render.py", "bank.py")
+CACHE_LIMIT_VAR = "SYNJAX_RIVER_CACHE_GB"  # the cache's size bound in GB (0: none)
+CACHE_LIMIT_GB = 10.0
+ENTRY_NAME = re.compile(r"[0-9a-f]{32}\.(rules|worlds)\.npz")  # the files the cache writes
 
 
 @struct.dataclass
@@ -452,6 +456,62 @@ def cache_key(kind: str, **content: Any) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:32]
 
 
+def cache_limit_bytes() -> int | None:
+    """The cache's size bound from `$SYNJAX_RIVER_CACHE_GB` (default `CACHE_LIMIT_GB`; 0: no
+    bound); a ValueError naming a value that is not a number >= 0."""
+    raw = os.environ.get(CACHE_LIMIT_VAR, str(CACHE_LIMIT_GB))
+    try:
+        gb = float(raw)
+    except ValueError:
+        gb = -1.0
+    if not np.isfinite(gb) or gb < 0:
+        raise ValueError(f"{CACHE_LIMIT_VAR}={raw!r}: expected a number of GB >= 0 (0: no bound)")
+    return None if gb == 0 else int(gb * 1e9)
+
+
+def prune_cache(root: Path, keep: tuple[Path, ...], limit: int | None) -> list[Path]:
+    """Remove the least recently used cache files in `root` (by modification time: a load
+    touches its files) until those left total at most `limit` bytes; returns the removed.
+    Only files named as the cache names its own (`ENTRY_NAME`) are counted or removed, and
+    never those in `keep` (the entries just written or loaded)."""
+    if limit is None or not root.is_dir():
+        return []
+    entries = []
+    for path in root.iterdir():
+        if ENTRY_NAME.fullmatch(path.name) and path.is_file():
+            stat = path.stat()
+            entries.append((stat.st_mtime, stat.st_size, path))
+    total = sum(size for _, size, _ in entries)
+    kept = {Path(p).resolve() for p in keep}
+    removed = []
+    for _, size, path in sorted(entries):
+        if total <= limit:
+            break
+        if path.resolve() in kept:
+            continue
+        try:
+            path.unlink()
+        except FileNotFoundError:  # another process pruned it first
+            pass
+        total -= size
+        removed.append(path)
+    if removed:
+        warnings.warn(
+            f"river bank cache {root}: removed the {len(removed)} least recently used file(s) "
+            f"to stay within {limit / 1e9:g} GB (${CACHE_LIMIT_VAR})",
+            stacklevel=3,
+        )
+    return removed
+
+
+def _touch(path: Path) -> None:
+    """Mark a cache file used now (`prune_cache` removes the least recently used first)."""
+    try:
+        os.utime(path)
+    except OSError:  # a read-only cache: it is still read, only never pruned by use
+        pass
+
+
 def _flatten(prefix: str, tree: Any) -> dict[str, np.ndarray]:
     return {
         f"{prefix}/{f.name}": np.asarray(getattr(tree, f.name)) for f in dataclasses.fields(tree)
@@ -494,7 +554,9 @@ def load_entry(path: Path, key: str, names: list[str]) -> dict[str, np.ndarray] 
             missing = sorted(set(names) - set(z.files))
             if missing:
                 raise ValueError(f"it lacks {missing[:3]}")
-            return {name: z[name] for name in names} | {"__meta__": meta}
+            arrays = {name: z[name] for name in names} | {"__meta__": meta}
+        _touch(path)
+        return arrays
     except (
         OSError,
         ValueError,
@@ -598,6 +660,7 @@ def load_or_build_bank(
         "worlds", rules=rules_key, world_res=float(world_res), world_seed=int(world_seed)
     )
     root = None if cache_dir is False else Path(cache_dir) if cache_dir else cache_root()
+    limit = cache_limit_bytes() if root is not None else None  # a bad bound fails first
     rules_names = [f"rules/{f.name}" for f in dataclasses.fields(RiverTables)]
     world_names = [f"frame/{f.name}" for f in dataclasses.fields(WorldFrame)]
     world_names += ["height", "height_pairs", "colour"]
@@ -612,6 +675,7 @@ def load_or_build_bank(
         if worlds is not None:
             meta = {**meta, **worlds.pop("__meta__")}
             arrays.update(worlds)
+        prune_cache(root, (rules_path, worlds_path), limit)
         return arrays, meta
     # Sizes first: a bank too large for this machine is refused before it is built.
     sample = [_river_of(s, config) for s in seeds[:SIZE_SAMPLE]]
@@ -634,6 +698,8 @@ def load_or_build_bank(
             save_entry(worlds_path, world_arrays, world_meta)
         arrays.update(world_arrays)
         meta = {**meta, "cells": int(sum(cells))}
+    if root is not None:
+        prune_cache(root, (rules_path, worlds_path), limit)
     return arrays, meta
 
 

@@ -2,6 +2,7 @@
 
 import dataclasses
 import functools
+import os
 import re
 import warnings
 
@@ -465,3 +466,30 @@ def test_a_bank_river_alone_is_the_banks_and_its_file(state_bank, tmp_path):
     for bad in (3, -1, True, 1.5):
         with pytest.raises(ValueError, match=rf"river = {bad!r}: expected an int in 0..2 \(the"):
             make_bank_river(bad, **options)
+
+
+def test_the_cache_drops_its_least_recently_used_files_and_only_its_own(tmp_path, monkeypatch):
+    """Over its size bound the cache removes its oldest-used files first, never a file it does
+    not name as its own nor the entry just used; a bad bound is one line."""
+    names = [f"{i:032x}.{kind}.npz" for i, kind in enumerate(["rules", "worlds", "rules"])]
+    for age, name in enumerate(names):  # names[0] the least recently used
+        (tmp_path / name).write_bytes(b"x" * 100)
+        os.utime(tmp_path / name, (1_000 + age, 1_000 + age))
+    foreign = tmp_path / "notes.npz"
+    foreign.write_bytes(b"y" * 1_000)
+    with pytest.warns(UserWarning, match=r"removed the 1 least recently used file\(s\)"):
+        removed = bank.prune_cache(tmp_path, (tmp_path / names[2],), limit=250)
+    assert removed == [tmp_path / names[0]]
+    assert foreign.exists() and all((tmp_path / n).exists() for n in names[1:])
+    # The kept entry stays even when it alone is over the bound.
+    with pytest.warns(UserWarning):
+        assert bank.prune_cache(tmp_path, (tmp_path / names[2],), limit=50) == [tmp_path / names[1]]
+    assert bank.prune_cache(tmp_path, (), limit=None) == []
+    monkeypatch.setenv(bank.CACHE_LIMIT_VAR, "0")
+    assert bank.cache_limit_bytes() is None
+    monkeypatch.setenv(bank.CACHE_LIMIT_VAR, "2.5")
+    assert bank.cache_limit_bytes() == 2_500_000_000
+    for bad in ("-1", "lots", "nan"):
+        monkeypatch.setenv(bank.CACHE_LIMIT_VAR, bad)
+        with pytest.raises(ValueError, match=rf"SYNJAX_RIVER_CACHE_GB='{bad}': expected a number"):
+            bank.cache_limit_bytes()
