@@ -772,3 +772,4 @@ def test_a_checkpoint_of_another_carry_layout_is_refused_in_one_line(tmp_path):
     ckpt.close()
     assert _recorded({}, "bc_river_balance") is False and _recorded({}, "lr") is None
     assert _recorded({"bc_river_balance": True}, "bc_river_balance") is True
+    assert _recorded({}, "bc_retrain_advantage_share") == 0.0

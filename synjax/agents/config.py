@@ -177,6 +177,8 @@ class AlgorithmConfig:
     """dataset_selection advantage/both: the fraction of each rollout's transitions selected (those with the highest GAE advantages; traced)."""
     adv_min: float = traced(0.0)
     """dataset_selection advantage/both: a selected transition's GAE advantage must also exceed this (traced)."""
+    bc_retrain_advantage_share: float = traced(0.0)
+    """dataset_selection advantage/both: the share of the expert's retraining window (the latest bc_retrain_latest rows) kept for rows of the advantage selection: the newest round(share * bc_retrain_latest) of them (fewer where fewer exist), the rest the newest other rows (demonstrations, evaluation trajectories; more advantage rows where those run short), so that an evaluation that appends a window's worth of trajectories does not push the advantage rows out; 0: the latest rows whatever their source (traced)."""
 
     # ------------------------------------------------------------------------------------
     @property
@@ -348,6 +350,7 @@ class Hyperparams:
     w3_hysteresis: jax.Array
     adv_top_fraction: jax.Array
     adv_min: jax.Array
+    bc_retrain_advantage_share: jax.Array
     # the lane switches
     ppo_updates: jax.Array  # bool: PPO trains the agent
     has_expert: jax.Array  # bool: a BC expert guides it, and is evaluated
@@ -478,6 +481,13 @@ def validate(config: TrainConfig) -> None:
         bad("eval_episodes_per_slot", f"a divisor of n_eval_episodes={config.n_eval_episodes}")
     if not 0 <= config.adv_top_fraction <= 1:
         bad("adv_top_fraction", "in [0, 1]")
+    if not 0 <= config.bc_retrain_advantage_share <= 1:
+        bad("bc_retrain_advantage_share", "in [0, 1]")
+    if config.bc_retrain_advantage_share > 0 and config.dataset_selection == "returns":
+        bad(
+            "bc_retrain_advantage_share",
+            "0 with dataset_selection 'returns' (no row comes from the advantage selection)",
+        )
     if config.method == "static_bc" and config.eval_interval == 0:
         bad("eval_interval", "> 0 for static_bc (its results are its evaluations)")
     if config.method == "ppo_dynamic_bc" and config.eval_interval == 0:
@@ -527,6 +537,7 @@ ADDED_LATER: dict[str, str] = {
     "on_weak_expert": "'stop' (checked only when a run starts, not on resume)",
     "log": "(), no logger besides metrics.csv",
     "bc_river_balance": "False, the expert retrained on its rows unweighted",
+    "bc_retrain_advantage_share": "0.0, the expert retrained on the latest rows whatever their source",
 }
 
 

@@ -436,7 +436,14 @@ class ExpertSetup:
         returns_only = self.lanes.chooses("dataset_selection", "returns", hp)
         on = lane_and(lane_not(returns_only), self.lanes.switch("grows_dataset", hp))
         dataset, added = buffer.append(
-            state.dataset, obs, act, keep, self.config.dedup, on=on, river=river
+            state.dataset,
+            obs,
+            act,
+            keep,
+            self.config.dedup,
+            on=on,
+            river=river,
+            by_advantage=True,
         )
         grown = state.replace(
             dataset=dataset, rows_pending=state.rows_pending + added.astype(jnp.int32)
@@ -477,13 +484,24 @@ class ExpertSetup:
             state = state.replace(rows_pending=jnp.int32(0))
         state = state.replace(dataset=dataset)
         if retrain:
-            rows, row_valid = buffer.latest_rows(dataset, c.bc_retrain_latest)
+            rows, row_valid = self._retraining_window(dataset, hp)
             retrained = lambda s: self._retrained(s, dataset, rows, row_valid, hp, key)  # noqa: E731
             state = jax.lax.cond(added > 0, retrained, lambda s: s, state)
         return state, {
             "rows_added": added.astype(jnp.float32),
             "expert_retrained": (added > 0).astype(jnp.float32),
         }
+
+    def _retraining_window(
+        self, dataset: buffer.ExpertDataset, hp: Hyperparams
+    ) -> tuple[jax.Array, jax.Array]:
+        """`(rows, valid)` the expert retrains on: the latest `bc_retrain_latest` rows, shared
+        between the sources by `bc_retrain_advantage_share` where some lane selects by
+        advantage (`buffer.latest_rows_mixed`; share 0: the latest rows)."""
+        k = self.config.bc_retrain_latest
+        if not self._selects_by_advantage():
+            return buffer.latest_rows(dataset, k)
+        return buffer.latest_rows_mixed(dataset, k, hp.bc_retrain_advantage_share)
 
     def _retrained(
         self,
@@ -518,8 +536,7 @@ class ExpertSetup:
         """`(expert_params, expert_opt_state, expert_accuracy)` retrained where `due` `(L,)`
         (at most `most` true), training only `most` lanes; inputs and outputs carry the lane
         axis."""
-        latest = jax.vmap(lambda d: buffer.latest_rows(d, self.config.bc_retrain_latest))
-        rows, row_valid = latest(state.dataset)
+        rows, row_valid = jax.vmap(self._retraining_window)(state.dataset, hp)
         picked = jnp.nonzero(due, size=most, fill_value=0)[0]  # (most,) lanes; fill: unused
         take = lambda tree: jax.tree.map(lambda x: x[picked], tree)  # noqa: E731
         subsets = buffer.rows_of(state.dataset, rows, lanes=picked)

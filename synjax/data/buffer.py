@@ -1,6 +1,6 @@
 """The expert's dataset D_E: fixed-capacity (observation, action) rows, each with the river it
-was flown on, that grow inside the jitted training scan (pure jnp, static shapes);
-demonstration rows are never evicted.
+was flown on and whether the advantage selection chose it, that grow inside the jitted training
+scan (pure jnp, static shapes); demonstration rows are never evicted.
 
 Specification/details: docs/demonstrations.md#the-experts-dataset-synjaxdatabuffer
 """
@@ -26,6 +26,7 @@ class ExpertDataset:
     order: jax.Array  # (C,) int32 insertion order, -1 for never-filled rows
     is_demo: jax.Array  # (C,) bool
     river: jax.Array  # (C,) int32 the river of each row (a bank's `BankState.river`), else 0
+    by_advantage: jax.Array  # (C,) bool appended by the advantage selection (not demo/eval rows)
     next_order: jax.Array  # int32
 
     @property
@@ -101,6 +102,7 @@ def from_demonstrations(
         order=jnp.where(row < n, row, -1).astype(jnp.int32),
         is_demo=row < n,
         river=jnp.concatenate([row_rivers(river, n), jnp.zeros((pad,), jnp.int32)]),
+        by_advantage=jnp.zeros((capacity,), bool),
         next_order=jnp.int32(n),
     )
 
@@ -158,12 +160,14 @@ def append(
     dedup: bool,
     on: bool | jax.Array = True,
     river: jax.Array | None = None,
+    by_advantage: bool | jax.Array = False,
 ) -> tuple[ExpertDataset, jax.Array]:
     """Insert the rows of `obs` (M, *obs_shape) and `act` (M,) or (M, k), flown on `river`
     (M,) (None: 0), where `keep` (M,) (later = newer), first removing duplicates of (obs, act)
-    over the whole dataset with `dedup`; returns `(dataset, rows_added)`. Where the traced `on`
-    is False the dataset comes back unchanged, so the caller need not keep the old one beside
-    it to select per lane."""
+    over the whole dataset with `dedup`; returns `(dataset, rows_added)`. The new rows are
+    marked `by_advantage` (the advantage selection's; else evaluation rows). Where the traced
+    `on` is False the dataset comes back unchanged, so the caller need not keep the old one
+    beside it to select per lane."""
     c = ds.capacity
     obs = obs.astype(ds.obs.dtype)
     act = act.astype(jnp.int32)
@@ -199,6 +203,7 @@ def append(
         order=ds.order.at[target].set(order_new.astype(jnp.int32), mode="drop"),
         is_demo=is_demo.at[target].set(False, mode="drop"),
         river=ds.river.at[target].set(river, mode="drop"),
+        by_advantage=ds.by_advantage.at[target].set(jnp.asarray(by_advantage, bool), mode="drop"),
         next_order=ds.next_order + added.astype(jnp.int32),
     )
     return out, added
@@ -210,6 +215,32 @@ def latest_rows(ds: ExpertDataset, k: int) -> tuple[jax.Array, jax.Array]:
     score = jnp.where(ds.valid, ds.order, -1)
     top, idx = jax.lax.top_k(score, k)
     return idx, top >= 0
+
+
+def latest_rows_mixed(
+    ds: ExpertDataset, k: int, advantage_share: float | jax.Array
+) -> tuple[jax.Array, jax.Array]:
+    """`(indices (k,), valid (k,))` like `latest_rows`, but with the window shared between the
+    sources: the newest `round(advantage_share * k)` rows of the advantage selection (all of
+    them where fewer), the rest of the window the newest other rows (demonstrations and
+    evaluation rows), and where those run short, more of the newest advantage rows. A share of
+    0 (traced or not) is `latest_rows` exactly: the newest rows whatever their source."""
+    k = min(k, ds.capacity)
+    plain = latest_rows(ds, k)
+    if isinstance(advantage_share, (int, float)) and advantage_share == 0:
+        return plain
+    top_a, idx_a = jax.lax.top_k(jnp.where(ds.valid & ds.by_advantage, ds.order, -1), k)
+    top_o, idx_o = jax.lax.top_k(jnp.where(ds.valid & ~ds.by_advantage, ds.order, -1), k)
+    count_a, count_o = (top_a >= 0).sum(), (top_o >= 0).sum()
+    share = jnp.asarray(advantage_share, jnp.float32)
+    n_adv = jnp.minimum(jnp.round(share * k).astype(jnp.int32), count_a)
+    n_other = jnp.minimum(k - n_adv, count_o)
+    n_adv = jnp.minimum(count_a, k - n_other)
+    rank = jnp.arange(k)
+    taken = jnp.concatenate([rank < n_adv, rank < n_other])  # each top_k is newest first
+    first = jnp.argsort(~taken, stable=True)[:k]  # the taken rows, advantage ones first
+    mixed = jnp.concatenate([idx_a, idx_o])[first], taken[first]
+    return jax.tree.map(lambda m, p: jnp.where(share > 0, m, p), mixed, plain)
 
 
 def rows_of(ds: ExpertDataset, rows: jax.Array, lanes: jax.Array) -> ExpertDataset:
@@ -224,5 +255,6 @@ def rows_of(ds: ExpertDataset, rows: jax.Array, lanes: jax.Array) -> ExpertDatas
         order=take(ds.order),
         is_demo=take(ds.is_demo),
         river=take(ds.river),
+        by_advantage=take(ds.by_advantage),
         next_order=ds.next_order[lanes],
     )

@@ -37,7 +37,13 @@ LANES: dict[str, tuple[str, dict]] = {
     "ppo_dynamic_bc": ("PPO+DynamicBC", {"method": "ppo_dynamic_bc"}),
     "ppo_dynamic_bc_advantage_returns": (
         "PPO+DynamicBC, advantage + returns",
-        {"method": "ppo_dynamic_bc", **VARIANTS["ppo_dynamic_bc_advantage_returns"][1]},
+        # half the expert's retraining window kept for the advantage rows, so that an
+        # evaluation's trajectories do not push them out (docs/generalization.md)
+        {
+            "method": "ppo_dynamic_bc",
+            **VARIANTS["ppo_dynamic_bc_advantage_returns"][1],
+            "bc_retrain_advantage_share": 0.5,
+        },
     ),
 }
 WEIGHTS = ("best", "final")

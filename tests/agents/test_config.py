@@ -59,6 +59,24 @@ def test_validate_names_the_field(changes, field):
         validate(TrainConfig().replace(**changes))
 
 
+def test_the_advantage_share_of_the_retraining_window_is_checked():
+    """A share outside [0, 1], or one where no row comes from the advantage selection, is one
+    line naming the value; 'both' and 'advantage' take any share in [0, 1]."""
+    for selection in ("both", "advantage"):
+        for share in (0.0, 0.5, 1.0):
+            validate(TrainConfig(dataset_selection=selection, bc_retrain_advantage_share=share))
+    for share, expected in (
+        (1.5, "in [0, 1]"),
+        (-0.1, "in [0, 1]"),
+        (0.5, "0 with dataset_selection 'returns' (no row comes from the advantage selection)"),
+    ):
+        selection = "returns" if share == 0.5 else "both"
+        config = TrainConfig(dataset_selection=selection, bc_retrain_advantage_share=share)
+        with pytest.raises(ValueError) as e:
+            validate(config)
+        assert str(e.value) == f"config.bc_retrain_advantage_share = {share!r}: expected {expected}"
+
+
 def test_static_bc_needs_no_full_update():
     # static_bc runs no PPO updates, so total_steps below one rollout is fine there.
     validate(TrainConfig(method="static_bc", total_steps=512, eval_interval=512))

@@ -5,14 +5,17 @@ from __future__ import annotations
 
 import re
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from synjax.agents.config import TrainConfig, validate
+from synjax.agents.evaluation import EvalResult
 from synjax.agents.lanes import LaneValues
 from synjax.agents.networks import ActionSpec
-from synjax.agents.synergy import ExpertSetup, top_advantage_mask, w3_switched
+from synjax.agents.synergy import ExpertSetup, SynergyState, top_advantage_mask, w3_switched
+from synjax.data import buffer
 
 
 def test_top_advantage_mask_picks_exactly_the_best_rows():
@@ -89,6 +92,69 @@ def _setup(multi: bool, filters=("advantage",)):
         demo_act=None,
         lanes=lanes,
     )
+
+
+def test_the_retraining_window_keeps_advantage_rows_an_evaluation_pushes_out():
+    """A rollout's top-advantage rows (24-27), then an evaluation's 10 rows above T_reward
+    (0-9) into a window of 8: at share 0 the window is the evaluation's newest rows alone (the
+    measured identity of the two DynamicBC lanes); at 0.5 half of it is the advantage rows."""
+    config = TrainConfig(dataset_selection="both", bc_retrain_latest=8, dataset_capacity=64)
+    lanes = LaneValues(
+        methods=frozenset({"ppo_dynamic_bc"}),
+        action_targets=frozenset({"soft"}),
+        w3_switches=frozenset({"beat_expert"}),
+        dataset_selections=frozenset({"both"}),
+    )
+    setup = ExpertSetup(
+        config=config,
+        env=None,
+        env_params=None,
+        action_spec=ActionSpec((5,), False),
+        network=None,
+        demo_obs=None,
+        demo_act=None,
+        lanes=lanes,
+    )
+    demos = np.array([[100.0], [101.0]], np.float32)
+    state = SynergyState(
+        w3=jnp.float32(1.0),
+        switched=jnp.bool_(False),
+        expert_params=None,
+        expert_opt_state=None,
+        dataset=buffer.from_demonstrations(demos, np.zeros(2), config.dataset_capacity),
+        expert_accuracy=jnp.float32(0.0),
+        best_expert_params=None,
+        best_expert_return=jnp.float32(0.0),
+        rows_pending=jnp.int32(0),
+    )
+    hp = config.replace(adv_top_fraction=0.5).hyperparams()
+    evaluation = EvalResult(
+        returns=jnp.full((2,), 20.0),  # above t_reward 18
+        lengths=jnp.full((2,), 5),
+        obs=jnp.arange(10.0).reshape(2, 5, 1),
+        actions=jnp.zeros((2, 5), jnp.int32),
+        valid=jnp.ones((2, 5), bool),
+    )
+
+    @jax.jit
+    def rollout_then_evaluation(state):
+        obs, act = jnp.arange(20.0, 28.0)[:, None], jnp.zeros(8, jnp.int32)
+        state = setup.add_top_advantage(state, obs, act, jnp.arange(8.0), hp)
+        state, m = setup._grow_and_retrain(state, evaluation, hp, None, True, retrain=False)
+        windows = [
+            setup._retraining_window(state.dataset, hp.replace(bc_retrain_advantage_share=s))
+            for s in (jnp.float32(0.0), jnp.float32(0.5))
+        ]
+        return state.dataset, m["rows_added"], windows
+
+    ds, rows_added, windows = rollout_then_evaluation(state)
+    assert float(rows_added) == 14  # 4 by advantage, 10 by returns
+    window = lambda idx, ok: np.asarray(ds.obs)[np.asarray(idx)[np.asarray(ok)], 0].tolist()  # noqa: E731
+    assert window(*windows[0]) == [9.0, 8.0, 7.0, 6.0, 5.0, 4.0, 3.0, 2.0]
+    assert window(*windows[1]) == [27.0, 26.0, 25.0, 24.0, 9.0, 8.0, 7.0, 6.0]
+    valid = np.asarray(ds.valid)
+    chosen = np.asarray(ds.obs)[valid & np.asarray(ds.by_advantage), 0]
+    assert sorted(chosen.tolist()) == [24.0, 25.0, 26.0, 27.0]
 
 
 def test_action_filter_keeps_the_states_where_the_expert_looks_better():

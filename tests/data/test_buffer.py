@@ -360,3 +360,67 @@ def test_env_state_river_looks_through_wrappers():
     np.testing.assert_array_equal(np.asarray(buffer.env_state_river(bank)), [2, 0])
     wrapped = HistoryState(inner=bank, past_obs=0, current_obs=0, past_actions=0)
     np.testing.assert_array_equal(np.asarray(buffer.env_state_river(wrapped)), [2, 0])
+
+
+mixed_jit = jax.jit(buffer.latest_rows_mixed, static_argnums=1)
+
+
+def _window(ds, idx_ok):
+    """The first observation value of each valid row of a window, in window order."""
+    idx, ok = (np.asarray(x) for x in idx_ok)
+    return np.asarray(ds.obs)[idx[ok], 0].tolist()
+
+
+def _sourced_dataset(batches, capacity=20):
+    """Two demonstrations (100, 101), then `batches` of (values, by_advantage) appended in
+    order (each padded to 6 rows not kept, so that one program appends them all): each value's
+    row has that observation."""
+    ds = buffer.from_demonstrations(np.array([[100.0], [101.0]], np.float32), np.zeros(2), capacity)
+    for values, by_advantage in batches:
+        obs = jnp.asarray(np.pad(values, (0, 6 - len(values))), jnp.float32)[:, None]
+        keep = jnp.arange(6) < len(values)
+        act = jnp.zeros(6, jnp.int32)
+        ds, _ = append_jit(ds, obs, act, keep, False, by_advantage=jnp.bool_(by_advantage))
+    return ds
+
+
+def test_rows_record_whether_the_advantage_selection_chose_them():
+    ds = _sourced_dataset([([10.0, 11.0], False), ([20.0, 21.0, 22.0], True), ([30.0], False)])
+    valid = np.asarray(ds.valid)
+    chosen = np.asarray(ds.obs)[valid & np.asarray(ds.by_advantage), 0]
+    assert sorted(chosen.tolist()) == [20.0, 21.0, 22.0] and ds.by_advantage.dtype == jnp.bool_
+    assert not bool(ds.by_advantage[~valid].any())  # demonstrations and free rows: False
+    lanes = jax.tree.map(lambda x: jnp.stack([x, x]), ds)
+    sub = buffer.rows_of(lanes, jnp.asarray([[2, 4], [0, 5]]), jnp.asarray([1]))
+    np.testing.assert_array_equal(
+        np.asarray(sub.by_advantage[0]), np.asarray(ds.by_advantage)[[0, 5]]
+    )
+
+
+def test_the_mixed_window_holds_the_newest_rows_of_each_source():
+    """k = 6 of 2 demos, evaluation rows 10-14, advantage rows 20-25, evaluation rows 30-33:
+    the newest round(share * k) advantage rows, then the newest other rows; fewer advantage
+    rows than the share leaves room for others; share 0 is `latest_rows` exactly."""
+    ds = _sourced_dataset(
+        [
+            ([10.0, 11.0, 12.0, 13.0, 14.0], False),
+            ([20.0, 21.0, 22.0, 23.0, 24.0, 25.0], True),
+            ([30.0, 31.0, 32.0, 33.0], False),
+        ]
+    )
+    assert _window(ds, mixed_jit(ds, 6, 0.5)) == [25.0, 24.0, 23.0, 33.0, 32.0, 31.0]
+    assert _window(ds, mixed_jit(ds, 6, 1 / 3)) == [25.0, 24.0, 33.0, 32.0, 31.0, 30.0]
+    # Only 6 advantage rows for a share of 10: the rest of the window the newest others.
+    got = _window(ds, mixed_jit(ds, 10, 1.0))
+    assert got == [25.0, 24.0, 23.0, 22.0, 21.0, 20.0, 33.0, 32.0, 31.0, 30.0]
+    plain = buffer.latest_rows(ds, 6)
+    assert _window(ds, plain) == [33.0, 32.0, 31.0, 30.0, 25.0, 24.0]
+    for got_zero in (buffer.latest_rows_mixed(ds, 6, 0.0), mixed_jit(ds, 6, 0.0)):
+        for got, want in zip(got_zero, plain, strict=True):
+            np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    # Too few other rows (2 demos) for the rest of the window: more advantage rows fill it.
+    few = _sourced_dataset([([20.0, 21.0, 22.0, 23.0, 24.0, 25.0], True)])
+    assert _window(few, mixed_jit(few, 6, 0.5)) == [25.0, 24.0, 23.0, 22.0, 101.0, 100.0]
+    # A window larger than the rows: every valid row once, the rest masked.
+    idx, ok = mixed_jit(few, 12, 0.5)
+    assert idx.shape == (12,) and int(ok.sum()) == 8
