@@ -19,8 +19,11 @@ import json
 import sys
 from pathlib import Path
 
+import jax
 import numpy as np
 
+from synjax.agents.config import TrainConfig
+from synjax.data.buffer import latest_rows
 from synjax.experiment.generalization import LANES, spec_for
 from synjax.experiment.protocol import start_backend, train_program
 from synjax.experiment.river import OBS_MODES
@@ -31,8 +34,6 @@ BALANCE = {"unbalanced": False, "balanced": True}
 
 def configs(obs: str, encoder: str, n_rivers: int, seeds: int, steps: int, seed: int) -> dict:
     """The generalization experiment's PPO+DynamicBC lane, unbalanced and balanced."""
-    from synjax.agents.config import TrainConfig
-
     spec = spec_for(obs, encoder, n_rivers)
     base = TrainConfig(
         env_id=spec.env_id,
@@ -55,10 +56,8 @@ def lane_report(run, n_rivers: int) -> dict:
     ds = run.carry.synergy.dataset
     rows_per_river = []
     for s in range(c.n_seeds):
-        order = np.where(np.asarray(ds.valid[s]), np.asarray(ds.order[s]), -1)
-        latest = np.argsort(-order)[: c.bc_retrain_latest]
-        latest = latest[order[latest] >= 0]
-        rivers = np.asarray(ds.river[s])[latest]
+        rows, valid = latest_rows(jax.tree.map(lambda x, s=s: x[s], ds), c.bc_retrain_latest)
+        rivers = np.asarray(ds.river[s])[np.asarray(rows)[np.asarray(valid)]]
         rows_per_river.append(np.bincount(rivers, minlength=n_rivers).tolist())
     return {
         "eval_return_final": m["eval_return"][:, evals][:, -1].tolist(),
