@@ -103,15 +103,15 @@ def bc_train(
     n_mb = math.ceil(n_rows / minibatch_size)
     pad = n_mb * minibatch_size - n_rows
     balanced = river_balance is not False
+    weights = row_valid.astype(jnp.float32)
     if balanced:
-        weights = river_weights(dataset.river[rows], row_valid)
-        if river_balance is not True:
-            weights = jnp.where(river_balance, weights, row_valid.astype(jnp.float32))
+        weights = jnp.where(river_balance, river_weights(dataset.river[rows], row_valid), weights)
 
     def minibatch(state, idx_w):
         params, opt_state = state
-        idx, w, *valid = idx_w  # valid: the balanced loss's row count
-        n = valid[0].astype(jnp.float32).sum() if balanced else None
+        idx, w = idx_w
+        # The balanced loss's row count: its valid rows, the rows of positive weight.
+        n = (w > 0).sum().astype(jnp.float32) if balanced else None
         grads, m = jax.grad(bc_loss, has_aux=True)(
             params, network, dataset.obs[idx], dataset.act[idx], w, ent_coef, n
         )
@@ -127,14 +127,9 @@ def bc_train(
         # Valid rows first, in random order; invalid ones sort to the end and weigh 0.
         perm = jnp.argsort(jnp.where(row_valid, jax.random.uniform(k, (n_rows,)), 2.0))
         idx = jnp.concatenate([rows[perm], jnp.zeros((pad,), rows.dtype)])
-        valid = jnp.concatenate([row_valid[perm], jnp.zeros((pad,), bool)])
+        w = jnp.concatenate([weights[perm], jnp.zeros((pad,), jnp.float32)])
         shape = (n_mb, minibatch_size)
-        if not balanced:
-            mbs = (idx.reshape(shape), valid.astype(jnp.float32).reshape(shape))
-        else:
-            w = jnp.concatenate([weights[perm], jnp.zeros((pad,), jnp.float32)])
-            mbs = (idx.reshape(shape), w.reshape(shape), valid.reshape(shape))
-        return jax.lax.scan(minibatch, state, mbs)
+        return jax.lax.scan(minibatch, state, (idx.reshape(shape), w.reshape(shape)))
 
     if epochs > 0:
         (params, opt_state), m = jax.lax.scan(
