@@ -57,12 +57,12 @@ if [ "${1:-}" = "--print-python" ]; then
 fi
 extras="${1:-}"
 
-# A new .venv is installed without byte-compiling (pip compiles one file at a time, all 10k of
-# them), then what synjax, its CLIs and its tests import is byte-compiled by importing it once
-# with bytecode writing on: about a third of the files, in a third of the time compileall
-# takes on every core, so that processes that may not write bytecode (PYTHONDONTWRITEBYTECODE)
-# do not compile them again each. An existing .venv is updated by pip alone, which compiles
-# what it installs.
+# A new .venv is installed without byte-compiling (pip would compile one file at a time, all
+# 10k of them), then what synjax, its CLIs and its tests import is byte-compiled by importing
+# it once with bytecode writing on: about a third of the files, in a third of the time
+# compileall takes on every core, so that processes that may not write bytecode
+# (PYTHONDONTWRITEBYTECODE) do not compile them again each. An existing .venv is updated by pip
+# alone, which compiles what it installs.
 compile_flag=""
 if [ -x .venv/bin/python ] && runs_new_enough .venv/bin/python; then
   echo "bootstrap: using .venv ($(.venv/bin/python --version))"
@@ -78,10 +78,16 @@ else
     exit 1
   fi
 fi
-if [ -n "$extras" ]; then
-  .venv/bin/pip install $compile_flag -e ".[$extras]"
+target="."
+[ -z "$extras" ] || target=".[$extras]"
+# A new .venv gets its packages from uv (pip fetches it into the venv): it resolves and
+# downloads in parallel, about ten times faster than pip here, and like pip it does not
+# byte-compile. Without uv (an offline mirror that lacks it) or when it fails, pip does it.
+if [ -n "$compile_flag" ] && .venv/bin/pip install --quiet uv >/dev/null 2>&1 &&
+   .venv/bin/uv pip install --python .venv/bin/python -e "$target"; then
+  :
 else
-  .venv/bin/pip install $compile_flag -e .
+  .venv/bin/pip install $compile_flag -e "$target"
 fi
 if [ -n "$compile_flag" ]; then
   # Modules of extras that are not installed are skipped.
