@@ -202,9 +202,10 @@ def test_cnn_torso_scales_uint8_and_float_pixels_alike():
     """Env images (uint8) and the expert dataset's float32 copies of them give the same output."""
     net = PolicyNet(ActionSpec((3, 3), True), (4,), torso="cnn")
     img = jax.random.randint(jax.random.PRNGKey(0), (2, 16, 16, 3), 0, 256).astype(jnp.uint8)
-    params = net.init(jax.random.PRNGKey(1), img)
+    params = jax.jit(net.init)(jax.random.PRNGKey(1), img)  # one compile, not one per op
+    apply = jax.jit(net.apply)
     np.testing.assert_allclose(
-        net.apply(params, img), net.apply(params, img.astype(jnp.float32)), rtol=1e-6
+        apply(params, img), apply(params, img.astype(jnp.float32)), rtol=1e-6
     )
 
 
@@ -293,9 +294,9 @@ def test_apply_rows_gives_each_row_what_the_whole_batch_gives(n):
         cases += [(PolicyNet(spec, (16,), "cnn"), obs)]
         cases += [(net(spec, (16,), "mlp"), flat) for net in (PolicyNet, ActorCritic)]
     for net, x in cases:
-        params = jax.vmap(lambda k, net=net, x=x: net.init(k, x[0, :1]))(
+        params = jax.jit(jax.vmap(lambda k, net=net, x=x: net.init(k, x[0, :1])))(
             jax.random.split(jax.random.key(1), 2)
-        )
+        )  # jitted: one compile, not one per op
         whole = jax.jit(jax.vmap(net.apply))(params, x)
         rows = jax.jit(jax.vmap(lambda p, o, net=net: apply_rows(net, p, o)))(params, x)
         for a, b in zip(jax.tree.leaves(rows), jax.tree.leaves(whole), strict=True):
