@@ -22,7 +22,7 @@ def test_quick_and_full_fill_the_defaults_left_out():
     )
     assert full.out == "results/generalization_state" and full.demos == "scripted"
     quick = gen.parse(["--obs", "state", "--quick", "--n-rivers", "10", "3", "--seeds", "2"])
-    assert (quick.n_rivers, quick.seeds, quick.steps, quick.episodes) == ((3, 10), 2, 10_240, 10)
+    assert (quick.n_rivers, quick.seeds, quick.steps, quick.episodes) == ((3, 10), 2, 10_240, 5)
     assert quick.out == "results/generalization_state_quick"
 
 

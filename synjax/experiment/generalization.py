@@ -57,7 +57,7 @@ DEFAULTS = {
     "n_rivers": (N_RIVERS, (1, 10)),
     "seeds": (3, 1),
     "steps": (140_000, 10_240),
-    "episodes": (100, 10),
+    "episodes": (100, 5),
 }
 
 
@@ -149,7 +149,7 @@ def parse(argv: list[str]) -> argparse.Namespace:
         "--episodes",
         type=int,
         default=None,
-        help="episodes per policy and env (default 100, QUICK 10; a bank spreads them over at "
+        help="episodes per policy and env (default 100, QUICK 5; a bank spreads them over at "
         "most as many of its rivers)",
     )
     p.add_argument("--unity-river", default=UNITY_RIVER, help="the Unity export (River-file-v0)")
