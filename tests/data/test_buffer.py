@@ -20,6 +20,9 @@ from hypothesis import strategies as st
 from synjax.data import buffer
 
 append_jit = jax.jit(buffer.append, static_argnames="dedup")
+rows_of_jit = jax.jit(buffer.rows_of)
+# Trees stacked on a new leading (lane) axis: one compile, not one per leaf.
+stack_jit = jax.jit(lambda *trees: jax.tree.map(lambda *x: jnp.stack(x), *trees))
 
 
 class RefDataset:
@@ -157,11 +160,11 @@ def test_append_switched_off_leaves_every_field_as_it_was(dedup):
     ds, _ = demo_dataset([[1.0, 0.0], [0.0, 1.0], [1.0, 0.0]], [1, 1, 1], 8)
     obs = jnp.array([[0.0, 1.0], [1.0, 1.0], [2.0, 1.0]])
     act, keep = jnp.array([1, 0, 2]), jnp.array([True, True, False])
-    lanes = jax.tree.map(lambda x: jnp.stack([x, x]), ds)
-    got, added = jax.vmap(lambda d, on: buffer.append(d, obs, act, keep, dedup, on=on))(
-        lanes, jnp.array([True, False])
-    )
-    plain, plain_added = buffer.append(ds, obs, act, keep, dedup)
+    lanes = stack_jit(ds, ds)
+    # Jitted (one compile, not one per op); the two sides stay different programs.
+    on_off = jax.jit(jax.vmap(lambda d, on: buffer.append(d, obs, act, keep, dedup, on=on)))
+    got, added = jax.device_get(on_off(lanes, jnp.array([True, False])))
+    plain, plain_added = append_jit(ds, obs, act, keep, dedup=dedup)
     for a, b, c in zip(
         jax.tree.leaves(got), jax.tree.leaves(plain), jax.tree.leaves(ds), strict=True
     ):
@@ -213,9 +216,9 @@ def test_rows_of_copies_the_picked_lanes_rows_out():
         buffer.from_demonstrations(np.arange(6.0)[:, None] + 100 * i, np.arange(6) % 3 + i, 8)
         for i in range(3)
     ]
-    stacked = jax.tree.map(lambda *x: jnp.stack(x), *lanes)
+    stacked = stack_jit(*lanes)
     rows = jnp.asarray([[0, 1], [5, 2], [3, 3]])
-    out = buffer.rows_of(stacked, rows, lanes=jnp.asarray([2, 0]))
+    out = jax.device_get(rows_of_jit(stacked, rows, lanes=jnp.asarray([2, 0])))
     np.testing.assert_array_equal(out.obs[..., 0], [[203.0, 203.0], [0.0, 1.0]])
     np.testing.assert_array_equal(out.act, [[2, 2], [0, 1]])
     np.testing.assert_array_equal(out.order, [[3, 3], [0, 1]])
@@ -245,12 +248,13 @@ def test_dedup_is_exact_on_many_binary_rows():
     )
     assert int(added) == 0
     assert int(ds.size()) == len(obs)
-    dup = buffer.duplicate_mask(
-        buffer._flat_rows(
-            jnp.asarray(np.concatenate([obs, obs])), jnp.zeros(2 * len(obs), jnp.int32)
-        ),
-        jnp.ones(2 * len(obs), bool),
-        jnp.arange(2 * len(obs)),
+    mask = jax.jit(lambda o, a, v, i: buffer.duplicate_mask(buffer._flat_rows(o, a), v, i))
+    n = 2 * len(obs)
+    dup = mask(  # one compile, not one per op
+        np.concatenate([obs, obs]),
+        np.zeros(n, np.int32),
+        np.ones(n, bool),
+        np.arange(n, dtype=np.int32),
     )
     np.testing.assert_array_equal(np.asarray(dup), np.arange(2 * len(obs)) >= len(obs))
 
@@ -298,7 +302,7 @@ def test_image_rows_are_stored_in_the_observation_dtype():
     assert ds.obs.dtype == jnp.uint8 and ds.obs.shape == (8, 4, 4, 3)
     np.testing.assert_array_equal(np.asarray(ds.obs[:3]), demo.astype(np.uint8))
     new = jnp.asarray(rng.integers(0, 256, (2, 4, 4, 3)), jnp.uint8)
-    ds, added = buffer.append(ds, new, jnp.ones(2, jnp.int32), jnp.ones(2, bool), dedup=True)
+    ds, added = append_jit(ds, new, jnp.ones(2, jnp.int32), jnp.ones(2, bool), dedup=True)
     assert int(added) == 2 and ds.obs.dtype == jnp.uint8
     np.testing.assert_array_equal(np.asarray(ds.obs[3:5]), np.asarray(new))
     with pytest.raises(ValueError, match="not exact in the observation dtype uint8"):
@@ -389,9 +393,9 @@ def test_rows_record_whether_the_advantage_selection_chose_them():
     valid = np.asarray(ds.valid)
     chosen = np.asarray(ds.obs)[valid & np.asarray(ds.by_advantage), 0]
     assert sorted(chosen.tolist()) == [20.0, 21.0, 22.0] and ds.by_advantage.dtype == jnp.bool_
-    assert not bool(ds.by_advantage[~valid].any())  # demonstrations and free rows: False
-    lanes = jax.tree.map(lambda x: jnp.stack([x, x]), ds)
-    sub = buffer.rows_of(lanes, jnp.asarray([[2, 4], [0, 5]]), jnp.asarray([1]))
+    assert not np.asarray(ds.by_advantage)[~valid].any()  # demonstrations and free rows: False
+    sub = rows_of_jit(stack_jit(ds, ds), jnp.asarray([[2, 4], [0, 5]]), jnp.asarray([1]))
+    sub = jax.device_get(sub)
     np.testing.assert_array_equal(
         np.asarray(sub.by_advantage[0]), np.asarray(ds.by_advantage)[[0, 5]]
     )
