@@ -34,6 +34,10 @@ def synthetic(dims, multi, seed=0):
 
 
 train = jax.jit(bc.bc_train, static_argnames=("network", "epochs", "minibatch_size"))
+# Jitted for speed: one compile, not one per op.
+loss_jit = jax.jit(bc.bc_loss, static_argnums=1)
+accuracy_jit = jax.jit(bc.accuracy, static_argnums=1)
+river_weights_jit = jax.jit(bc.river_weights)
 
 
 def run(net, params, ds, rows, valid, epochs, seed=0):
@@ -57,10 +61,11 @@ def run(net, params, ds, rows, valid, epochs, seed=0):
 def test_bc_loss_and_accuracy_match_numpy(dims, multi):
     obs, act = synthetic(dims, multi)
     net = PolicyNet(ActionSpec(dims, multi), (8,))
-    params = jax.tree.map(lambda x: 5 * x, net.init(jax.random.PRNGKey(0), obs[:1]))
+    init = jax.jit(lambda k, o: jax.tree.map(lambda x: 5 * x, net.init(k, o)))  # one compile
+    params = init(jax.random.PRNGKey(0), obs[:1])
     w = (np.arange(N) % 3 != 0).astype(np.float32)
-    loss, m = bc.bc_loss(params, net, obs, act, jnp.asarray(w), jnp.float32(0.1))
-    logits = np.asarray(net.apply(params, obs), np.float64)
+    loss, m = loss_jit(params, net, obs, act, jnp.asarray(w), jnp.float32(0.1))
+    logits = np.asarray(jax.jit(net.apply)(params, obs), np.float64)
     a2 = act if multi else act[:, None]
     lp, ent, hit = 0.0, 0.0, np.ones(N, bool)
     for i, part in enumerate(np.split(logits, np.cumsum(dims)[:-1], -1)):
@@ -73,12 +78,12 @@ def test_bc_loss_and_accuracy_match_numpy(dims, multi):
     np.testing.assert_allclose(float(m["bc_nll"]), nll, rtol=1e-5)
     np.testing.assert_allclose(float(m["bc_entropy"]), H, rtol=1e-5)
     np.testing.assert_allclose(float(loss), nll - 0.1 * H, rtol=1e-5)
-    acc = bc.accuracy(params, net, obs, act, jnp.asarray(w))
+    acc = accuracy_jit(params, net, obs, act, jnp.asarray(w))
     np.testing.assert_allclose(float(acc), (hit * w).sum() / w.sum(), rtol=1e-6)
     # No valid rows: zero loss, zero accuracy (no NaN from 0 / 0).
     z = jnp.zeros(N)
-    assert float(bc.bc_loss(params, net, obs, act, z, jnp.float32(0.1))[0]) == 0.0
-    assert float(bc.accuracy(params, net, obs, act, z)) == 0.0
+    assert float(loss_jit(params, net, obs, act, z, jnp.float32(0.1))[0]) == 0.0
+    assert float(accuracy_jit(params, net, obs, act, z)) == 0.0
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +92,7 @@ def discrete_setup():
     obs, act = synthetic(dims, False)
     ds = buffer.from_demonstrations(obs, act, CAP)
     net = PolicyNet(ActionSpec(dims, False), (32, 32))
-    params = net.init(jax.random.PRNGKey(1), obs[:1])
+    params = jax.jit(net.init)(jax.random.PRNGKey(1), obs[:1])  # one compile, not one per op
     return net, params, ds
 
 
@@ -97,8 +102,8 @@ def test_bc_train_learns(discrete_setup):
     _, _, m0 = run(net, params, ds, rows, valid, 0)
     p1, _, m1 = run(net, params, ds, rows, valid, 40)
     w = jnp.ones(N)
-    l0 = float(bc.bc_loss(params, net, ds.obs[:N], ds.act[:N], w, jnp.float32(0.0))[0])
-    l1 = float(bc.bc_loss(p1, net, ds.obs[:N], ds.act[:N], w, jnp.float32(0.0))[0])
+    l0 = float(loss_jit(params, net, ds.obs[:N], ds.act[:N], w, jnp.float32(0.0))[0])
+    l1 = float(loss_jit(p1, net, ds.obs[:N], ds.act[:N], w, jnp.float32(0.0))[0])
     assert l1 < 0.5 * l0, (l0, l1)
     assert float(m1["bc_accuracy"]) > float(m0["bc_accuracy"]) + 0.3
     assert float(m1["bc_accuracy"]) > 0.85
@@ -111,7 +116,7 @@ def test_bc_train_multi_discrete_learns():
     obs, act = synthetic(dims, True, seed=3)
     ds = buffer.from_demonstrations(obs, act, CAP)
     net = PolicyNet(ActionSpec(dims, True), (32, 32))
-    params = net.init(jax.random.PRNGKey(2), obs[:1])
+    params = jax.jit(net.init)(jax.random.PRNGKey(2), obs[:1])  # one compile, not one per op
     rows, valid = jnp.arange(N), jnp.ones(N, bool)
     _, _, m = run(net, params, ds, rows, valid, 40)
     assert float(m["bc_accuracy"]) > 0.7
@@ -155,34 +160,33 @@ def test_reported_accuracy_counts_valid_rows_only(discrete_setup):
     net, params, ds = discrete_setup
     valid = jnp.arange(N) < 64
     p1, _, m1 = run(net, params, ds, jnp.arange(N), valid, 2)
-    acc = bc.accuracy(p1, net, ds.obs[:64], ds.act[:64], jnp.ones(64))
+    acc = accuracy_jit(p1, net, ds.obs[:64], ds.act[:64], jnp.ones(64))
     np.testing.assert_allclose(float(m1["bc_accuracy"]), float(acc), rtol=1e-6)
 
 
 def test_river_weights_count_every_river_the_same():
     river = jnp.asarray([0, 0, 0, 0, 1, 1, 2, 5, 5, 5, 7, 0])
     valid = jnp.asarray([1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0], bool)  # river 7: invalid only
-    w = np.asarray(bc.river_weights(river, valid))
+    w = np.asarray(river_weights_jit(river, valid))
     assert (w[~np.asarray(valid)] == 0).all()
     per_river = {r: w[np.asarray(valid) & (np.asarray(river) == r)] for r in (0, 1, 2, 5)}
     for r, ws in per_river.items():
         np.testing.assert_allclose(ws, ws[0], err_msg=str(r))  # equal within a river
         np.testing.assert_allclose(ws.sum(), 10 / 4, rtol=1e-6, err_msg=str(r))  # equal totals
     np.testing.assert_allclose(w[np.asarray(valid)].mean(), 1.0, rtol=1e-6)
-    assert float(bc.river_weights(river, jnp.zeros(12, bool)).sum()) == 0.0
+    assert float(river_weights_jit(river, jnp.zeros(12, bool)).sum()) == 0.0
 
 
 def test_the_balanced_loss_is_the_mean_over_rivers_of_their_mean_loss(discrete_setup):
     net, params, ds = discrete_setup
     params = jax.tree.map(lambda x: 5 * x, params)  # losses that differ from row to row
-    lp = np.asarray(
-        net.action_spec.distribution(net.apply(params, ds.obs[:N])).log_prob(ds.act[:N])
-    )
+    log_prob = jax.jit(lambda p, o, a: net.action_spec.distribution(net.apply(p, o)).log_prob(a))
+    lp = np.asarray(log_prob(params, ds.obs[:N], ds.act[:N]))  # one compile, not one per op
     river = np.zeros(N, np.int32)  # rivers of 70, 20 and 10 rows, from the best fitted up
     river[np.argsort(-lp)[70:]] = 1
     river[np.argsort(-lp)[90:]] = 2
-    w = bc.river_weights(jnp.asarray(river), jnp.ones(N, bool))
-    _, m = bc.bc_loss(params, net, ds.obs[:N], ds.act[:N], w, jnp.float32(0.0), jnp.float32(N))
+    w = river_weights_jit(jnp.asarray(river), jnp.ones(N, bool))
+    _, m = loss_jit(params, net, ds.obs[:N], ds.act[:N], w, jnp.float32(0.0), jnp.float32(N))
     per_river = [-lp[river == r].mean() for r in (0, 1, 2)]
     np.testing.assert_allclose(float(m["bc_nll"]), np.mean(per_river), rtol=1e-5)
     assert abs(np.mean(per_river) - (-lp.mean())) > 1e-3  # not the plain mean here

@@ -11,12 +11,20 @@ from synjax.vision import vae
 from synjax.vision.vae import PRESETS, VAEConfig
 
 TINY = VAEConfig(image_size=16, channels=(4, 8), latent_dim=8, batch_size=16, epochs=2)
+# Jitted for speed (one compile, not one per op of the init or the loss).
+init_jit = jax.jit(vae.init_vae, static_argnums=1)
+loss_jit = jax.jit(vae.vae_loss, static_argnums=3)
 
 
 @pytest.fixture(scope="module")
 def frames():
+    return _frames(jax.random.key(0))
+
+
+@jax.jit  # one compile, not one per op
+def _frames(key):
     # Smooth structured images (a gradient plus a per-image colour), uint8.
-    k1, k2 = jax.random.split(jax.random.key(0))
+    k1, k2 = jax.random.split(key)
     ramp = jnp.linspace(0.0, 1.0, 16)[None, :, None, None] * jnp.ones((1, 16, 16, 3))
     colour = jax.random.uniform(k1, (32, 1, 1, 3))
     noise = 0.05 * jax.random.uniform(k2, (32, 16, 16, 3))
@@ -54,30 +62,35 @@ def test_encode_decode_shapes(name):
     assert m.shape == (5, d)
 
 
-def test_tiny_shapes_and_range(frames):
-    p = vae.init_vae(jax.random.key(1), TINY)
+@jax.jit  # one compile, not one per op
+def _tiny_outputs(p, frames):
     recon = vae.reconstruct(p, frames[:3], TINY)
-    assert recon.shape == (3, 16, 16, 3)
-    assert float(recon.min()) >= 0.0 and float(recon.max()) <= 1.0
     # The sizes are read off the params when no config is given; uint8 == float input.
     a = vae.encode_mean(p, frames[:3])
     b = vae.encode_mean(vae.encoder_params(p), frames[:3].astype(jnp.float32) / 255.0, TINY)
+    return recon, a, b, vae.encode_mean(p, frames[0])
+
+
+def test_tiny_shapes_and_range(frames):
+    p = init_jit(jax.random.key(1), TINY)
+    recon, a, b, single = _tiny_outputs(p, frames)
+    assert recon.shape == (3, 16, 16, 3)
+    assert float(recon.min()) >= 0.0 and float(recon.max()) <= 1.0
     assert a.shape == (3, 8)
     np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
-    single = vae.encode_mean(p, frames[0])
     assert single.shape == (8,)
 
 
 def test_few_steps_reduce_the_loss_on_a_fixed_batch(frames):
     c = dataclasses.replace(TINY, lr=1e-2)
-    p = vae.init_vae(jax.random.key(2), c)
-    o = vae.make_optimizer(c).init(p)
+    p = init_jit(jax.random.key(2), c)
+    o = jax.jit(vae.make_optimizer(c).init)(p)
     step = jax.jit(vae.make_train_step(c))
     key = jax.random.key(3)  # the same noise each evaluation: a fixed objective
-    loss0 = float(vae.vae_loss(p, frames, key, c)[0])
+    loss0 = float(loss_jit(p, frames, key, c)[0])
     for _ in range(20):
         p, o, _ = step(p, o, frames, key)
-    loss1 = float(vae.vae_loss(p, frames, key, c)[0])
+    loss1 = float(loss_jit(p, frames, key, c)[0])
     assert np.isfinite(loss1) and loss1 < 0.6 * loss0, (loss0, loss1)
 
 
@@ -91,7 +104,7 @@ def test_train_vae_metrics(frames):
 
 
 def test_save_load_round_trip_bit_exact(tmp_path, frames):
-    p = vae.init_vae(jax.random.key(5), TINY)
+    p = init_jit(jax.random.key(5), TINY)
     out = vae.save_encoder(tmp_path / "enc", p, TINY)
     assert (out / vae.CONFIG_FILE).is_file()
     loaded, config = vae.load_encoder(tmp_path / "enc")
@@ -101,11 +114,10 @@ def test_save_load_round_trip_bit_exact(tmp_path, frames):
     for a, b in zip(jax.tree.leaves(loaded), jax.tree.leaves(want), strict=True):
         assert a.dtype == b.dtype and a.shape == b.shape
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    np.testing.assert_array_equal(
-        vae.encode_mean(loaded, frames, config), vae.encode_mean(p, frames, TINY)
-    )
+    encode = jax.jit(vae.encode_mean, static_argnums=2)  # one compile, not one per op
+    np.testing.assert_array_equal(encode(loaded, frames, config), encode(p, frames, TINY))
     # Saving again over it replaces it.
-    p2 = vae.init_vae(jax.random.key(6), TINY)
+    p2 = init_jit(jax.random.key(6), TINY)
     vae.save_encoder(tmp_path / "enc", p2, TINY)
     loaded2, _ = vae.load_encoder(tmp_path / "enc")
     np.testing.assert_array_equal(
