@@ -138,14 +138,13 @@ def test_load_policy_gives_the_networks_greedy_actions(trained):
     d, res = trained
     cfg = res.carry
     env, env_params = synjax.make("CliffCircular-v0")
-    obs, _ = jax.vmap(env.reset, in_axes=(0, None))(
-        jax.random.split(jax.random.PRNGKey(0), 6), env_params
-    )
+    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))  # one compile, not one per op
+    obs, _ = reset(jax.random.split(jax.random.PRNGKey(0), 6), env_params)
     act = synjax.load_policy(d, policy="expert", weights="best", seed=1)
     net = PolicyNet(ActionSpec((5,), False), tuple(res.config.bc_hidden), res.config.torso)
-    logits = net.apply(_lane(cfg.synergy.best_expert_params, 1), obs)
-    np.testing.assert_array_equal(act(obs), jnp.argmax(logits, -1))
-    assert int(act(np.asarray(obs[2]))) == int(jnp.argmax(logits[2]))  # one observation
+    logits = np.asarray(jax.jit(net.apply)(_lane(cfg.synergy.best_expert_params, 1), obs))
+    np.testing.assert_array_equal(act(obs), np.argmax(logits, -1))
+    assert int(act(np.asarray(obs)[2])) == int(np.argmax(logits[2]))  # one observation
 
 
 @struct.dataclass

@@ -15,18 +15,24 @@ from synjax.agents.networks import ActionSpec
 def _reference(key, logits_fn, env, params, n, max_steps, spec, greedy):
     """The definition, step by step in Python: every step of `max_steps`, then masked."""
     k_reset, k_run = jax.random.split(key)
-    obs, state = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(k_reset, n), params)
+    reset = jax.jit(jax.vmap(env.reset, in_axes=(0, None)))  # jitted: one compile, not one per op
+    obs, state = reset(jax.random.split(k_reset, n), params)
     step = jax.jit(jax.vmap(env.step, in_axes=(0, 0, 0, None)))
-    alive, ret, length = np.ones(n, bool), np.zeros(n), np.zeros(n, int)
-    obs_rec, act_rec, valid = [], [], []
-    for k in jax.random.split(k_run, max_steps):
+
+    @jax.jit  # one compile, not one per op
+    def act(obs, k):
         k_act, k_env = jax.random.split(k)
         dist = spec.distribution(logits_fn(obs))
         if isinstance(greedy, bool):
-            action = dist.mode() if greedy else dist.sample(seed=k_act)
-        else:  # one flag per episode
-            g = np.reshape(greedy, (n,) + (1,) * (len(dist.mode().shape) - 1))
-            action = jnp.where(g, dist.mode(), dist.sample(seed=k_act))
+            return (dist.mode() if greedy else dist.sample(seed=k_act)), k_env
+        # one flag per episode
+        g = np.reshape(greedy, (n,) + (1,) * (len(dist.mode().shape) - 1))
+        return jnp.where(g, dist.mode(), dist.sample(seed=k_act)), k_env
+
+    alive, ret, length = np.ones(n, bool), np.zeros(n), np.zeros(n, int)
+    obs_rec, act_rec, valid = [], [], []
+    for k in jax.random.split(k_run, max_steps):
+        action, k_env = act(obs, k)
         obs_rec.append(np.asarray(obs)), act_rec.append(np.asarray(action)), valid.append(alive)
         obs, state, r, term, trunc, _ = step(jax.random.split(k_env, n), state, action, params)
         ret += np.where(alive, np.asarray(r), 0.0)

@@ -208,9 +208,8 @@ def _cliff_states(n: int) -> tuple[dict, np.ndarray]:
     import synjax
 
     env, params = synjax.make("CliffCircular-v0")
-    obs, states = jax.vmap(lambda k: env.reset_env(k, params))(
-        jax.random.split(jax.random.key(0), n)
-    )
+    reset = jax.jit(jax.vmap(lambda k: env.reset_env(k, params)))  # one compile, not one per op
+    obs, states = reset(jax.random.split(jax.random.key(0), n))
     fields = {k: np.asarray(getattr(states, k)) for k in ("pos", "extra", "visited", "time")}
     return fields, np.asarray(obs)
 

@@ -294,6 +294,7 @@ def _rollout(state, actions):
 
 rollout = jax.jit(_rollout)
 rollout_batch = jax.jit(jax.vmap(_rollout))
+reset_batch = jax.jit(jax.vmap(lambda k: ENV.reset(k, PARAMS)))  # one compile, not one per op
 
 walkable_cells = st.sampled_from([(int(f) // GRID, int(f) % GRID) for f in WALKABLE_FLAT])
 
@@ -388,9 +389,9 @@ def test_long_safe_walks_match_the_reference(ep, choices):
 def test_vmap_equals_one_by_one(seed):
     n = 8
     keys = jax.random.split(jax.random.key(seed), n + 1)
-    _, states = jax.vmap(lambda k: ENV.reset(k, PARAMS))(keys[:n])
+    _, states = reset_batch(keys[:n])
     actions = jax.random.randint(keys[n], (n, L), 0, 5)
-    batch = rollout_batch(states, actions)
+    batch = jax.device_get(rollout_batch(states, actions))
     for i in range(n):
         single = rollout(jax.tree.map(lambda x, i=i: x[i], states), actions[i])
         for b, s in zip(batch, single, strict=True):

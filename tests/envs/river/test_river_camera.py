@@ -43,14 +43,15 @@ def flat_world(pillar=None, n=200, res=0.5):
 
 
 def terrain_hits(renderer, pos, yaw, size=SIZE):
-    o = jnp.asarray([pos], jnp.float32)
-    y = jnp.asarray([yaw], jnp.float32)
-    dx, dy, dz = renderer._ray_components(y, size, size)
-    if renderer.method == "profiles":
-        tables = camera_tables(size, size, renderer.planes_per_column, renderer.n_profile)
-        t = renderer._profiles(o, y, dx, dy, dz, tables)
-    else:
-        t = renderer._march(o, dx, dy, dz)
+    @jax.jit  # one compile, not one per op
+    def hits(o, y):
+        dx, dy, dz = renderer._ray_components(y, size, size)
+        if renderer.method == "profiles":
+            tables = camera_tables(size, size, renderer.planes_per_column, renderer.n_profile)
+            return renderer._profiles(o, y, dx, dy, dz, tables), dy
+        return renderer._march(o, dx, dy, dz), dy
+
+    t, dy = hits(jnp.asarray([pos], jnp.float32), jnp.asarray([yaw], jnp.float32))
     return np.asarray(t[0]), np.asarray(dy[0])
 
 
