@@ -56,9 +56,9 @@ def pytest_unconfigure(config):
         shutil.rmtree(cache, ignore_errors=True)
 
 
-# The files whose tests take longest, first: `--dist loadfile` hands the files to the two
+# The files whose tests take longest, first: `--dist loadfile` hands the files to the
 # workers in collection order, so a long file collected last would run alone at the end while
-# the other worker idles (longest-first keeps the workers' ends close). The measured times are
+# the others idle (longest-first keeps the workers' ends close). The measured times are
 # in docs/benchmarks.md ("The test suite").
 LONGEST_FIRST = (
     "tests/test_sweep.py",
