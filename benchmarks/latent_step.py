@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 
 import jax
 import jax.numpy as jnp
+from river_looks import timed_in_turns  # benchmarks/: the script's own folder is on sys.path
 
 import synjax
 
@@ -60,19 +60,7 @@ def main() -> None:
         env, params = synjax.make("River-procgen-v0", **bank, **kw)
         programs[name] = (program(env, a.envs, a.steps), params)
     load = os.getloadavg()
-    compile_s = {}
-    for name, (fn, params) in programs.items():
-        t = time.perf_counter()
-        fn(params, jax.random.PRNGKey(0)).block_until_ready()
-        compile_s[name] = time.perf_counter() - t
-    rates = {name: [] for name in programs}
-    cpu_rates = {name: [] for name in programs}
-    for rep in range(a.repeats):
-        for name, (fn, params) in programs.items():
-            t, c = time.perf_counter(), time.process_time()
-            fn(params, jax.random.PRNGKey(rep + 1)).block_until_ready()
-            rates[name].append(a.envs * a.steps / (time.perf_counter() - t))
-            cpu_rates[name].append(a.envs * a.steps / (time.process_time() - c))
+    compile_s, rates, cpu_rates = timed_in_turns(programs, a.envs * a.steps, a.repeats)
     print(
         f"load average before: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; after: "
         + " ".join(f"{v:.2f}" for v in os.getloadavg())

@@ -45,8 +45,8 @@ def build(a) -> dict:
 
 
 def run(a) -> dict:
-    import jax
-    from river_looks import program  # benchmarks/: the script's own folder is on sys.path
+    # benchmarks/: the script's own folder is on sys.path
+    from river_looks import program, timed_in_turns
 
     import synjax
 
@@ -62,19 +62,7 @@ def run(a) -> dict:
         "River-v0": (program(river_env, a.envs, a.steps), river_params),
         "bank": (program(bank_env, a.envs, a.steps), bank_params),
     }
-    compile_s = {}
-    for name, (fn, params) in cases.items():
-        t = time.perf_counter()
-        fn(params, jax.random.PRNGKey(0)).block_until_ready()
-        compile_s[name] = time.perf_counter() - t
-    rates = {name: [] for name in cases}
-    cpu_rates = {name: [] for name in cases}
-    for rep in range(a.repeats):
-        for name, (fn, params) in cases.items():
-            t, c = time.perf_counter(), time.process_time()
-            fn(params, jax.random.PRNGKey(rep + 1)).block_until_ready()
-            rates[name].append(a.envs * a.steps / (time.perf_counter() - t))
-            cpu_rates[name].append(a.envs * a.steps / (time.process_time() - c))
+    compile_s, rates, cpu_rates = timed_in_turns(cases, a.envs * a.steps, a.repeats)
     return {
         "load_s": load_s,
         "cells": cells,

@@ -40,6 +40,26 @@ def program(env, n_envs: int, n_steps: int, with_states: bool = False):
     return jax.jit(go)
 
 
+def timed_in_turns(cases: dict, n_env_steps: int, repeats: int):
+    """`(compile_s, rates, cpu_rates)` of `cases` (`name -> (jitted fn, params)`, each called
+    `fn(params, key)`): each compiled and run once, then `repeats` timed runs in turns; the
+    rates are env steps per second of wall clock and of this process's CPU time."""
+    compile_s = {}
+    for name, (fn, params) in cases.items():
+        t = time.perf_counter()
+        jax.block_until_ready(fn(params, jax.random.PRNGKey(0)))
+        compile_s[name] = time.perf_counter() - t
+    rates = {name: [] for name in cases}
+    cpu_rates = {name: [] for name in cases}
+    for rep in range(repeats):
+        for name, (fn, params) in cases.items():
+            t, c = time.perf_counter(), time.process_time()
+            jax.block_until_ready(fn(params, jax.random.PRNGKey(rep + 1)))
+            rates[name].append(n_env_steps / (time.perf_counter() - t))
+            cpu_rates[name].append(n_env_steps / (time.process_time() - c))
+    return compile_s, rates, cpu_rates
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--envs", type=int, default=16, help="envs stepped together (vmap)")
@@ -50,21 +70,9 @@ def main() -> None:
     env, canonical = synjax.make("River-v0", img_size=a.img_size)
     _, randomized = synjax.make("River-v0", img_size=a.img_size, randomize=True)
     fn = program(env, a.envs, a.steps)
-    cases = {"canonical": canonical, "randomize=True": randomized}
+    cases = {"canonical": (fn, canonical), "randomize=True": (fn, randomized)}
     load = os.getloadavg()
-    compile_s = {}
-    for name, params in cases.items():
-        t = time.perf_counter()
-        fn(params, jax.random.PRNGKey(0)).block_until_ready()
-        compile_s[name] = time.perf_counter() - t
-    rates = {name: [] for name in cases}
-    cpu_rates = {name: [] for name in cases}
-    for rep in range(a.repeats):
-        for name, params in cases.items():
-            t, c = time.perf_counter(), time.process_time()
-            fn(params, jax.random.PRNGKey(rep + 1)).block_until_ready()
-            rates[name].append(a.envs * a.steps / (time.perf_counter() - t))
-            cpu_rates[name].append(a.envs * a.steps / (time.process_time() - c))
+    compile_s, rates, cpu_rates = timed_in_turns(cases, a.envs * a.steps, a.repeats)
     print(
         f"load average before: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; after: "
         + " ".join(f"{v:.2f}" for v in os.getloadavg())
