@@ -157,8 +157,15 @@ def main(argv: list[str] | None = None) -> int:
         if error is not None:
             print(f"error: {error}", file=sys.stderr)
             return 2
-    from synjax.runner import RunInterrupted, configure_cpu_devices, run, run_report
+    from synjax.runner import (
+        RunInterrupted,
+        configure_cpu_devices,
+        hoist_closed_over_constants,
+        run,
+        run_report,
+    )
 
+    hoist_closed_over_constants()
     if not config.distributed:
         configure_cpu_devices(config.n_seeds, config.devices)
     main_thread = threading.current_thread() is threading.main_thread()
