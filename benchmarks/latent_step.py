@@ -13,32 +13,14 @@ from __future__ import annotations
 import argparse
 import os
 
-import jax
-import jax.numpy as jnp
-from river_looks import timed_in_turns  # benchmarks/: the script's own folder is on sys.path
+from river_looks import (  # benchmarks/: the script's own folder is on sys.path
+    program,
+    timed_in_turns,
+)
 
 import synjax
 
 ENCODER = "synjax/vision/encoders/river-procgen-64"
-
-
-def program(env, n_envs: int, n_steps: int):
-    """A jitted `(params, key) -> checksum` of `n_steps` random-action steps of `n_envs` envs."""
-
-    def go(params, key):
-        _, states = jax.vmap(env.reset, in_axes=(0, None))(jax.random.split(key, n_envs), params)
-
-        def body(states, k):
-            k_act, k_step = jax.random.split(k)
-            actions = jax.random.randint(k_act, (n_envs, 4), 0, 3)
-            step = jax.vmap(env.step_lazy, in_axes=(0, 0, 0, None))
-            obs, states, *_ = step(jax.random.split(k_step, n_envs), states, actions, params)
-            return states, obs.reshape(n_envs, -1)[:, 0].astype(jnp.float32).sum()
-
-        states, sums = jax.lax.scan(body, states, jax.random.split(key, n_steps))
-        return sums.sum()
-
-    return jax.jit(go)
 
 
 def main() -> None:

@@ -21,7 +21,7 @@ import synjax
 
 def program(env, n_envs: int, n_steps: int, with_states: bool = False):
     """A jitted `(params, key) -> checksum` of `n_steps` random-action steps of `n_envs` envs
-    (`with_states`: `(checksum, the last states)`)."""
+    (`with_states`: `(checksum, the last states)`); any observation shape."""
 
     def go(params, key):
         keys = jax.random.split(key, n_envs)
@@ -32,7 +32,7 @@ def program(env, n_envs: int, n_steps: int, with_states: bool = False):
             actions = jax.random.randint(k_act, (n_envs, 4), 0, 3)
             step = jax.vmap(env.step_lazy, in_axes=(0, 0, 0, None))
             obs, states, *_ = step(jax.random.split(k_step, n_envs), states, actions, params)
-            return states, obs[:, 0, 0, 0].astype(np.int32).sum()
+            return states, obs.reshape(n_envs, -1)[:, 0].astype(np.int32).sum()
 
         states, sums = jax.lax.scan(body, states, jax.random.split(key, n_steps))
         return (sums.sum(), states) if with_states else sums.sum()

@@ -29,9 +29,8 @@ def use_compilation_cache(path: str | os.PathLike | None) -> None:
 def hoist_closed_over_constants() -> None:
     """Pass the arrays a jitted function closes over (a trainer's env params: a river bank's
     world rasters) to its executable as arguments instead of embedding them in the program
-    (JAX's `jax_use_simplified_jaxpr_constants`): a 100-river camera bank's program lowered
-    and compiled in half the memory and time, with the same results (docs/environments.md). A
-    set `JAX_USE_SIMPLIFIED_JAXPR_CONSTANTS` wins."""
+    (JAX's `jax_use_simplified_jaxpr_constants`; the training chunk program still embeds a
+    bank: docs/configuration.md, devices). A set `JAX_USE_SIMPLIFIED_JAXPR_CONSTANTS` wins."""
     if "JAX_USE_SIMPLIFIED_JAXPR_CONSTANTS" not in os.environ:
         jax.config.update("jax_use_simplified_jaxpr_constants", True)
 
