@@ -25,7 +25,6 @@ from synjax.envs.history import HistoryState, with_history
 from synjax.envs.river.render import write_episode_media  # a GIF of any env's frames
 from synjax.envs.state_obs import StateObsEnv
 from synjax.registry import env_row, resolve
-from synjax.runner.devices import hoist_closed_over_constants
 from synjax.runner.policies import POLICIES, WEIGHTS, SavedPolicy, read_policy
 
 LAP_TOLERANCE = 1e-4  # a lap: a return of at least full_return - this (as experiments count)
@@ -381,7 +380,6 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    hoist_closed_over_constants()
     for flag, out in (("--json", args.json), ("--video", args.video)):
         if out is not None and not Path(out).parent.is_dir():
             print(f"error: {flag} {out}: no such directory {Path(out).parent}", file=sys.stderr)

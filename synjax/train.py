@@ -160,12 +160,10 @@ def main(argv: list[str] | None = None) -> int:
     from synjax.runner import (
         RunInterrupted,
         configure_cpu_devices,
-        hoist_closed_over_constants,
         run,
         run_report,
     )
 
-    hoist_closed_over_constants()
     if not config.distributed:
         configure_cpu_devices(config.n_seeds, config.devices)
     main_thread = threading.current_thread() is threading.main_thread()

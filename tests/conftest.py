@@ -33,9 +33,6 @@ _SESSION_VARS = {
     "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0",
     "JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES": "0",
     "JAX_DISABLE_MOST_OPTIMIZATIONS": "1",
-    # closed-over arrays passed as arguments, as the CLI and the experiments do
-    # (`synjax.runner.hoist_closed_over_constants`)
-    "JAX_USE_SIMPLIFIED_JAXPR_CONSTANTS": "1",
 }
 
 

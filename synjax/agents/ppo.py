@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 import jax
@@ -87,6 +88,14 @@ class PPO:
         self.action_spec = ActionSpec.of(env.action_space(env_params))
         self.network = ActorCritic(self.action_spec, tuple(config.hidden), config.torso)
         self.obs_shape = tuple(env.observation_space(env_params).shape)
+        limit = getattr(env_params, "max_steps_in_episode", None)
+        self.episode_limit = None if limit is None else int(limit)
+
+    def with_env_params(self, env_params: Any) -> PPO:
+        """This PPO on `env_params` of the same shapes (traced, say), its static parts kept."""
+        ppo = copy.copy(self)
+        ppo.env_params = env_params
+        return ppo
 
     def init(self, net_key: jax.Array, env_key: jax.Array, hp: Hyperparams) -> PPOState:
         """The network initialised from `net_key`, the `n_envs` envs reset from `env_key`."""
@@ -103,8 +112,8 @@ class PPO:
         rollout (needs `n_steps` within the time limit: one truncation per env)."""
         if not hasattr(self.env, "step_lazy"):
             return False
-        limit = getattr(self.env_params, "max_steps_in_episode", None)
-        return limit is not None and self.config.n_steps <= int(limit)
+        limit = self.episode_limit
+        return limit is not None and self.config.n_steps <= limit
 
     def rollout(self, state: PPOState, key: jax.Array) -> tuple[PPOState, Transition]:
         """`n_steps` steps of the `n_envs` envs: the state after them and the trajectory,

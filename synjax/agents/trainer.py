@@ -6,6 +6,8 @@ described in [docs/architecture.md](../../docs/architecture.md#one-update).
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 from collections.abc import Callable
 from typing import Any
 
@@ -25,9 +27,11 @@ from synjax.agents.evaluation import (
 from synjax.agents.lanes import LaneValues, lane_select
 from synjax.agents.losses import Metrics
 from synjax.agents.ppo import PPO, PPO_METRICS, PPOState
+from synjax.registry import evaluation_params
 
-# Runs a function of lane-axis arrays on blocks of lanes (e.g. one per device).
-LaneMap = Callable[[Callable[..., Any]], Callable[..., Any]]
+# `lane_map(f, n_whole)`: `f` run on blocks of lanes (e.g. one per device), its arguments after
+# the first `n_whole` (which each block gets whole) with the lane axis.
+LaneMap = Callable[..., Callable[..., Any]]
 # NaN at updates without an evaluation
 EVAL_METRICS = AGENT_EVAL_METRICS + synergy.EXPERT_METRICS
 
@@ -68,6 +72,22 @@ class Trainer:
         self.expert = synergy.ExpertSetup.build(
             config, env, env_params, self.action_spec, self.lanes
         )
+
+    def with_env_params(self, env_params: Any) -> Trainer:
+        """This trainer on `env_params` of the same structure and shapes, typically a program's
+        traced argument, so that a compiled program takes a river bank's arrays as an input
+        instead of embedding them as constants."""
+        want, got = jax.tree.structure(self.env_params), jax.tree.structure(env_params)
+        if want != got:
+            raise ValueError(f"env params of structure {got}: expected this trainer's, {want}")
+        trainer = copy.copy(self)
+        trainer.env_params = env_params
+        trainer.ppo = self.ppo.with_env_params(env_params)
+        trainer.eval_protocol = dataclasses.replace(
+            self.eval_protocol, env_params=evaluation_params(env_params)
+        )
+        trainer.expert = dataclasses.replace(self.expert, env_params=env_params)
+        return trainer
 
     def ppo_metric_names(self) -> tuple[str, ...]:
         """PPO's per-update metric names."""
@@ -205,8 +225,9 @@ class Trainer:
         """Every lane's evaluation: one pool per `lane_map` block; where the program knows
         which lanes grow their dataset, only those retrain (`_retrain_due`)."""
         policies, k_retrain = jax.vmap(self._policies)(carry, hp, keys)
-        block_map = (lambda f: f) if lane_map is None else lane_map
-        results = block_map(self._play)(policies)
+        block_map = (lambda f, n_whole=0: f) if lane_map is None else lane_map
+        play = lambda env_params, p: self.with_env_params(env_params)._play(p)  # noqa: E731
+        results = block_map(play, 1)(self.env_params, policies)
         if not self.lanes.retrains_some_lanes():
             return jax.vmap(self._after_evaluation)(carry, hp, results, k_retrain)
         after = lambda c, h, r, k: self._after_evaluation(c, h, r, k, retrain=False)  # noqa: E731

@@ -517,12 +517,12 @@ def render_observations(
         columns[f] = np.asarray(demos.states[f], getattr(template, f).dtype)
     n = demos.n_steps
     chunk = max(1, min(int(chunk), n))
-    observe = jax.jit(jax.vmap(lambda s: env.get_obs(s, env_params)))
+    observe = jax.jit(jax.vmap(env.get_obs, in_axes=(0, None)))  # the params: no constants
     out = []
     for start in range(0, n, chunk):
         rows = {f: c[start : start + chunk] for f, c in columns.items()}
         k = len(next(iter(rows.values())))
         rows = {f: np.concatenate([c, np.repeat(c[-1:], chunk - k, 0)]) for f, c in rows.items()}
         state = type(template)(**{f: jnp.asarray(c) for f, c in rows.items()})
-        out.append(np.asarray(observe(state), np.float32)[:k])
+        out.append(np.asarray(observe(state, env_params), np.float32)[:k])
     return np.concatenate(out)

@@ -87,16 +87,16 @@ def trajectory_paths(spec, policies, env, env_params, max_steps, key, n_runs=2):
     def flight(fn):
         """One jitted flight (reset, then `max_steps` greedy steps) of the policy `fn`."""
 
-        def body(carry, k):
-            obs, state, alive = carry
-            logits = fn(obs[None])[0]
-            parts = jnp.split(logits, np.cumsum(dims)[:-1])
-            action = jnp.stack([jnp.argmax(p) for p in parts]).astype(jnp.int32)
-            obs2, state2, _, term, trunc, _ = step(k, state, action, env_params)
-            return (obs2, state2, alive & ~(term | trunc)), (state.pos, alive)
+        def fly(k_reset, params):  # the env params an argument: a bank's are no constants
+            def body(carry, k):
+                obs, state, alive = carry
+                logits = fn(obs[None])[0]
+                parts = jnp.split(logits, np.cumsum(dims)[:-1])
+                action = jnp.stack([jnp.argmax(p) for p in parts]).astype(jnp.int32)
+                obs2, state2, _, term, trunc, _ = step(k, state, action, params)
+                return (obs2, state2, alive & ~(term | trunc)), (state.pos, alive)
 
-        def fly(k_reset):
-            obs, state = env.reset(k_reset, env_params)  # the same start pose for every method
+            obs, state = env.reset(k_reset, params)  # the same start pose for every method
             init = (obs, state, jnp.bool_(True))
             return jax.lax.scan(body, init, jax.random.split(k_reset, max_steps))[1]
 
@@ -107,7 +107,7 @@ def trajectory_paths(spec, policies, env, env_params, max_steps, key, n_runs=2):
     for i_run in range(n_runs):
         k_reset = jax.random.fold_in(key, i_run)
         for name in names:
-            pos, alive = flights[name](k_reset)
+            pos, alive = flights[name](k_reset, env_params)
             paths[name].append(np.asarray(pos)[np.asarray(alive)])
     return paths
 

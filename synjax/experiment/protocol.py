@@ -25,7 +25,6 @@ from synjax.runner import (
     balanced_order,
     configure_cpu_devices,
     default_compilation_cache,
-    hoist_closed_over_constants,
     run,
     run_sweep,
     use_compilation_cache,
@@ -33,11 +32,9 @@ from synjax.runner import (
 
 
 def start_backend(n_lanes: int, args: argparse.Namespace) -> None:
-    """Before JAX starts: split the CPU over `n_lanes` lanes, pass closed-over arrays as
-    arguments and keep compiled programs in `args.compile_cache` (default: synjax's cache;
-    none with `args.no_compile_cache`)."""
+    """Before JAX starts: split the CPU over `n_lanes` lanes and keep compiled programs in
+    `args.compile_cache` (default: synjax's cache; none with `args.no_compile_cache`)."""
     configure_cpu_devices(n_lanes)
-    hoist_closed_over_constants()
     if not args.no_compile_cache:
         use_compilation_cache(args.compile_cache or default_compilation_cache())
 

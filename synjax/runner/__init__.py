@@ -9,7 +9,6 @@ from synjax.runner.checkpoints import load_checkpoint, load_sweep_checkpoint
 from synjax.runner.devices import (
     configure_cpu_devices,
     default_compilation_cache,
-    hoist_closed_over_constants,
     use_compilation_cache,
 )
 from synjax.runner.lanes import (
@@ -62,7 +61,6 @@ __all__ = [
     "balanced_order",
     "configure_cpu_devices",
     "default_compilation_cache",
-    "hoist_closed_over_constants",
     "default_run_dir",
     "expert_sources",
     "init_lanes",

@@ -1,5 +1,4 @@
-"""Process setup before anything compiles: the persistent compilation cache, the CPU split and
-constants passed as arguments.
+"""Process setup before anything compiles: the persistent compilation cache and the CPU split.
 
 Settings of the JAX process, not of a run, so importing the runner starts no backend; see
 docs/configuration.md (devices).
@@ -24,15 +23,6 @@ def use_compilation_cache(path: str | os.PathLike | None) -> None:
     Path(path).mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-
-
-def hoist_closed_over_constants() -> None:
-    """Pass the arrays a jitted function closes over (a trainer's env params: a river bank's
-    world rasters) to its executable as arguments instead of embedding them in the program
-    (JAX's `jax_use_simplified_jaxpr_constants`; the training chunk program still embeds a
-    bank: docs/configuration.md, devices). A set `JAX_USE_SIMPLIFIED_JAXPR_CONSTANTS` wins."""
-    if "JAX_USE_SIMPLIFIED_JAXPR_CONSTANTS" not in os.environ:
-        jax.config.update("jax_use_simplified_jaxpr_constants", True)
 
 
 def default_compilation_cache() -> Path:

@@ -50,13 +50,22 @@ def lane_sharding(n_lanes: int) -> NamedSharding | None:
 
 def lane_block_map(sharding: NamedSharding | None):
     """The trainer's `lane_map`: `f` runs on each device's block of lanes (`shard_map`), so work
-    that mixes lanes (the evaluation's pool of env slots) stays on its device; None on one."""
+    that mixes lanes (the evaluation's pool of env slots) stays on its device; its first
+    `n_whole` arguments (the env params) reach every device whole. None on one device."""
     if sharding is None:
         return None
     spec = sharding.spec
-    return lambda f: jax.shard_map(
-        f, mesh=sharding.mesh, in_specs=spec, out_specs=spec, check_vma=False
-    )
+
+    def lane_map(f, n_whole: int = 0):
+        def on_blocks(*args):
+            specs = (P(),) * n_whole + (spec,) * (len(args) - n_whole)
+            return jax.shard_map(
+                f, mesh=sharding.mesh, in_specs=specs, out_specs=spec, check_vma=False
+            )(*args)
+
+        return on_blocks
+
+    return lane_map
 
 
 def padded_lanes(n_lanes: int, devices: int | None = None) -> int:
@@ -150,11 +159,15 @@ def init_lanes(
     hp: Hyperparams,
     sources: tuple[int, ...],
     demos: tuple[jax.Array, ...] | None = None,
+    env_params: Any = None,
 ) -> Any:
     """`vmap(trainer.init)(keys, hp)` with each distinct initial expert (`sources`) trained
     once, to float rounding; XLA places that training (pinning it to the lanes changes the
     rounding). `demos`: the demonstrations as program arguments; None: the trainer's own, as
-    constants, refused above `CONSTANT_DEMO_BYTES`."""
+    constants, refused above `CONSTANT_DEMO_BYTES`. `env_params`: the env's params as program
+    arguments (`Trainer.with_env_params`); None: the trainer's own."""
+    if env_params is not None:
+        trainer = trainer.with_env_params(env_params)
     if demos is not None:
         trainer = copy.copy(trainer)
         trainer.expert = trainer.expert.with_demonstrations(*demos)
@@ -180,10 +193,12 @@ def init_lanes(
 
 @dataclass(frozen=True)
 class InitProgram:
-    """`init_lanes` jitted with the demonstrations as an argument: `(keys, hp) -> carry`. They
-    stay on the host between calls, so training keeps no device copy beside the carry's."""
+    """`init_lanes` jitted with the env params and demonstrations as arguments: `(keys, hp) ->
+    carry`. The demonstrations stay on the host between calls, so training keeps no device copy
+    beside the carry's."""
 
     jitted: Any
+    env_params: Any  # placed as the program's arguments (`program_env_params`)
     demos: tuple[np.ndarray, ...] | None  # obs, act, river
     replicated: NamedSharding | None
 
@@ -193,20 +208,33 @@ class InitProgram:
         return jax.device_put(self.demos, self.replicated)
 
     def __call__(self, keys: jax.Array, hp: Hyperparams) -> Any:
-        return self.jitted(keys, hp, self._demos())
+        return self.jitted(keys, hp, self._demos(), self.env_params)
 
     def lower(self, keys: jax.Array, hp: Hyperparams) -> Any:
-        return self.jitted.lower(keys, hp, self._demos())
+        return self.jitted.lower(keys, hp, self._demos(), self.env_params)
+
+
+def program_env_params(trainer: Any, sharding: NamedSharding | None) -> Any:
+    """The trainer's env params, replicated over the lane sharding's devices, to pass to its
+    programs as arguments: embedded as constants, a river bank's arrays (1.9 GB at 1,000
+    rivers) make XLA's compile slow and its memory many times theirs."""
+    if sharding is None:
+        return trainer.env_params
+    return jax.device_put(trainer.env_params, NamedSharding(sharding.mesh, P()))
 
 
 def init_program(
-    trainer: Any, sources: tuple[int, ...], sharding: NamedSharding | None
+    trainer: Any, sources: tuple[int, ...], sharding: NamedSharding | None, env_params: Any = None
 ) -> InitProgram:
-    """`init_lanes` jitted, output placed by `sharding`, the demonstrations an argument
-    (replicated) rather than constants, which XLA compiles slowly; bit for bit the same."""
+    """`init_lanes` jitted, output placed by `sharding`, the demonstrations and env params
+    (`program_env_params`; None: placed here) arguments rather than constants, which XLA
+    compiles slowly; bit for bit the same."""
     replicated = None if sharding is None else NamedSharding(sharding.mesh, P())
-    jitted = jax.jit(lambda k, h, d: init_lanes(trainer, k, h, sources, d), out_shardings=sharding)
-    return InitProgram(jitted, trainer.expert.demonstrations(), replicated)
+    env_params = program_env_params(trainer, sharding) if env_params is None else env_params
+    jitted = jax.jit(
+        lambda k, h, d, e: init_lanes(trainer, k, h, sources, d, e), out_shardings=sharding
+    )
+    return InitProgram(jitted, env_params, trainer.expert.demonstrations(), replicated)
 
 
 def balanced_order(

@@ -45,6 +45,7 @@ from synjax.runner.lanes import (
     init_program,
     lane_block_map,
     lane_sharding,
+    program_env_params,
     program_inputs,
 )
 from synjax.runner.loggers import Loggers, check_loggers, open_loggers
@@ -176,6 +177,27 @@ def _train(
         return _train_claimed(prog, configs, run_dir, resume, write, sweep)
     finally:
         lock.release()
+
+
+@dataclass(frozen=True)
+class _ChunkProgram:
+    """`Trainer.run` of a chunk of updates jitted with the env params as an argument:
+    `(carry, hp, start) -> (carry, metrics)`, the carry donated."""
+
+    jitted: Any
+    env_params: Any  # placed as the program's arguments (`program_env_params`)
+
+    def __call__(self, carry: Any, hp: Hyperparams, start: jax.Array) -> tuple[Any, Any]:
+        return self.jitted(carry, hp, start, self.env_params)
+
+    def lower(self, carry: Any, hp: Hyperparams, start: Any = 0) -> Any:
+        """The program lowered for carries shaped and placed like `carry` (abstract or not)."""
+        return self.jitted.lower(carry, hp, jnp.int32(start), self.env_params)
+
+    def compile(self, carry: Any, hp: Hyperparams) -> Callable[..., tuple[Any, Any]]:
+        """`lower`, compiled: `(carry, hp, start) -> (carry, metrics)`."""
+        compiled = self.lower(carry, hp).compile()
+        return lambda c, h, start: compiled(c, h, start, self.env_params)
 
 
 @dataclass
@@ -389,15 +411,17 @@ def _program(configs: dict[str, TrainConfig], hparams: Hyperparams | None) -> _P
     # Pin every carry leaf (leading lane axis) and metric (n, lanes) to the lane sharding, so
     # each chunk's output feeds the next call of the same compiled program.
     out_metrics = None if sharding is None else NamedSharding(sharding.mesh, P(None, "seeds"))
-    init_fn = init_program(trainer, sources, sharding)  # the demonstrations as arguments
+    env_params = program_env_params(trainer, sharding)
+    init_fn = init_program(trainer, sources, sharding, env_params)  # demonstrations: arguments
     _check_memory(base, lanes, jax.eval_shape(init_fn, keys, hp))
     # Every chunk is the same program; updates past the end are no-ops, dropped in `_chunk`.
     chunk_len = min(base.chunk_updates, base.n_updates)
-    chunk_fn = jax.jit(
-        lambda c, h, start: trainer.run(c, h, chunk_len, start, lane_map=lane_block_map(sharding)),
-        donate_argnums=0,
-        out_shardings=(sharding, out_metrics),
+    lane_map = lane_block_map(sharding)
+    chunk = lambda c, h, start, e: trainer.with_env_params(e).run(  # noqa: E731
+        c, h, chunk_len, start, lane_map=lane_map
     )
+    jitted = jax.jit(chunk, donate_argnums=0, out_shardings=(sharding, out_metrics))
+    chunk_fn = _ChunkProgram(jitted, env_params)
     demo_act = trainer.expert.demo_act if trainer.expert.network is not None else None
     return _Program(base, lanes, keys, hp, sharding, init_fn, chunk_fn, demo_act)
 
@@ -482,7 +506,7 @@ def _compile(chunk_fn, carry: Any, hp: Hyperparams):
     like = jax.tree.map(
         lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=x.sharding), carry
     )
-    compiled = chunk_fn.lower(like, hp, jnp.int32(0)).compile()
+    compiled = chunk_fn.compile(like, hp)
     return compiled, time.time() - t0
 
 

@@ -28,8 +28,9 @@ def collect_frames(key: jax.Array, env, env_params, n: int = 2000, chunk: int = 
     if getattr(env_params, "obs_mode", "rgb") != "rgb":
         raise ValueError(f"collect_frames needs rgb observations, got {env_params.obs_mode!r}")
     keys = jax.random.split(key, n)
-    reset = jax.jit(jax.vmap(lambda k: env.reset(k, env_params)[0]))
-    parts = [reset(keys[i : i + chunk]) for i in range(0, n, chunk)]
+    # the params as an argument: a bank's arrays are no program constants
+    reset = jax.jit(jax.vmap(lambda k, p: env.reset(k, p)[0], in_axes=(0, None)))
+    parts = [reset(keys[i : i + chunk], env_params) for i in range(0, n, chunk)]
     return jnp.concatenate(parts)
 
 

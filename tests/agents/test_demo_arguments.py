@@ -9,7 +9,6 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
-from jax._src import config as jax_config  # the constants switch as a context
 from small_run import small
 
 from synjax.data import Demonstrations
@@ -48,16 +47,9 @@ def test_the_init_program_does_not_grow_with_the_demonstrations(tmp_path):
         trainer, keys, hp, sources = _program(tmp_path, rows)
         sizes[rows] = len(init_program(trainer, sources, None).lower(keys, hp).as_text())
     assert abs(sizes[40_000] - sizes[1_000]) < 2_000  # the shapes' digits, not 4 MB of rows
-    # As constants, the same program holds every row (and is refused above a bound), unless
-    # JAX passes closed-over arrays as arguments (as the CLI and the experiments have it do:
-    # `synjax.runner.hoist_closed_over_constants`).
-    closed_over = jax.jit(lambda k, h: init_lanes(trainer, k, h, sources))
-    with jax_config.use_simplified_jaxpr_constants(False):
-        held = closed_over.lower(keys, hp).as_text()
+    # As constants, the same program holds every row (and is refused above a bound).
+    held = jax.jit(lambda k, h: init_lanes(trainer, k, h, sources)).lower(keys, hp).as_text()
     assert len(held) > sizes[40_000] + 40_000 * 25 * 4
-    with jax_config.use_simplified_jaxpr_constants(True):
-        hoisted = closed_over.lower(keys, hp).as_text()
-    assert len(hoisted) < sizes[40_000] + 40_000 * 25
 
 
 def test_the_init_program_gives_the_carry_of_the_constants(tmp_path):
