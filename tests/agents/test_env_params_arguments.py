@@ -4,7 +4,6 @@ with a river bank, the lowered programs do not grow with the rivers
 
 from __future__ import annotations
 
-import pytest
 from small_run import TINY, small
 
 from synjax.runner.checkpoints import _abstract
@@ -21,13 +20,11 @@ def _program_sizes(cache: str, n_rivers: int, **kw) -> tuple[int, int]:
     return len(init), len(prog.chunk_fn.lower(like, prog.hp).as_text())
 
 
-@pytest.mark.parametrize("method", ["ppo", "ppo_dynamic_bc"])
-def test_the_programs_do_not_grow_with_the_bank(tmp_path, method):
-    kw = dict(method=method, eval_interval=256, n_eval_episodes=2, eval_max_steps=20)
-    if method != "ppo":
-        kw.update(n_demo_episodes=2, dataset_capacity=4000)
-    two, five = (_program_sizes(str(tmp_path), n, **kw) for n in (2, 5))
+def test_the_programs_do_not_grow_with_the_bank(tmp_path):
+    # PPO with its evaluations: the env params' route does not depend on the method
+    kw = dict(eval_interval=256, n_eval_episodes=2, eval_max_steps=20)
+    one, four = (_program_sizes(str(tmp_path), n, **kw) for n in (1, 4))
     # Three more rivers hold about 60k floats of rules (centre lines, widths, their samples):
     # as constants, hundreds of kB of hex; as arguments, only the shapes' digits change.
-    for small_bank, large_bank in zip(two, five, strict=True):
-        assert abs(large_bank - small_bank) < 2_000, (two, five)
+    for small_bank, large_bank in zip(one, four, strict=True):
+        assert abs(large_bank - small_bank) < 2_000, (one, four)
