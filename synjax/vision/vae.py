@@ -21,6 +21,10 @@ import numpy as np
 import optax
 
 CONFIG_FILE = "vae_config.json"
+# What a pose-fit latent's first dims hold (`VAEConfig.pose_weight`): the River `state`
+# observation's entries 1 and 2 (docs/environments.md, "Observations")
+POSE_LABELS = ("lateral offset (river widths)", "sin(heading error)")
+POSE_STATE_ENTRIES = (1, 2)
 ENCODER_DIR = "encoder"
 
 
@@ -37,6 +41,9 @@ class VAEConfig:
     lr: float = 1e-3
     batch_size: int = 128
     epochs: int = 20
+    # > 0: the latent mean's first len(POSE_LABELS) dims are also fit to the frame's pose
+    # (CM-VAE's constrained dims), with this weight on their mean squared error
+    pose_weight: float = 0.0
 
     def __post_init__(self):
         object.__setattr__(self, "channels", tuple(int(c) for c in self.channels))
@@ -49,6 +56,11 @@ class VAEConfig:
             )
         if self.latent_dim < 1 or self.batch_size < 1 or self.epochs < 0:
             raise ValueError("latent_dim and batch_size must be >= 1 and epochs >= 0")
+        if self.pose_weight < 0 or (self.pose_weight > 0 and self.latent_dim < len(POSE_LABELS)):
+            raise ValueError(
+                f"pose_weight {self.pose_weight} with latent_dim {self.latent_dim}: expected a "
+                f"weight >= 0, and > 0 only with at least {len(POSE_LABELS)} latent dims"
+            )
 
     @property
     def feature_size(self) -> int:
@@ -189,16 +201,31 @@ def reconstruct(vae_params: dict, frames: jax.Array, config: VAEConfig) -> jax.A
     return model.apply(vae_params, mean, method=VAE.decode)
 
 
+def pose_error(mean: jax.Array, poses: jax.Array) -> jax.Array:
+    """Mean squared error of latent means' pose dims `(n, latent_dim)` against `poses`
+    `(n, len(POSE_LABELS))`."""
+    return jnp.mean((mean[..., : len(POSE_LABELS)] - poses) ** 2)
+
+
 def vae_loss(
-    vae_params: dict, frames: jax.Array, key: jax.Array, config: VAEConfig
+    vae_params: dict,
+    frames: jax.Array,
+    key: jax.Array,
+    config: VAEConfig,
+    poses: jax.Array | None = None,
 ) -> tuple[jax.Array, dict[str, jax.Array]]:
-    """`(loss, {"loss", "mse", "kl"})`: MSE (mean over pixels) + beta * KL (sum over dims)."""
+    """`(loss, {"loss", "mse", "kl", "pose_mse"})`: MSE (mean over pixels) + beta * KL (sum
+    over dims) + pose_weight * `pose_error` (NaN without `poses` or a weight)."""
     x = to_float(frames)
     recon, mean, logvar = VAE(config).apply(vae_params, x, key)
     mse = jnp.mean((recon - x) ** 2)
     kl = jnp.mean(-0.5 * jnp.sum(1.0 + logvar - mean**2 - jnp.exp(logvar), axis=-1))
     loss = mse + config.beta * kl
-    return loss, {"loss": loss, "mse": mse, "kl": kl}
+    pose_mse = jnp.float32(jnp.nan)
+    if config.pose_weight > 0 and poses is not None:
+        pose_mse = pose_error(mean, poses)
+        loss = loss + config.pose_weight * pose_mse
+    return loss, {"loss": loss, "mse": mse, "kl": kl, "pose_mse": pose_mse}
 
 
 def make_optimizer(config: VAEConfig) -> optax.GradientTransformation:
@@ -206,11 +233,12 @@ def make_optimizer(config: VAEConfig) -> optax.GradientTransformation:
 
 
 def make_train_step(config: VAEConfig) -> Callable:
-    """`(params, opt_state, batch, key) -> (params, opt_state, metrics)`, one Adam step."""
+    """`(params, opt_state, batch, key, poses=None) -> (params, opt_state, metrics)`, one Adam
+    step (`poses`: the batch's, for a pose-fit latent)."""
     opt = make_optimizer(config)
 
-    def step(params, opt_state, batch, key):
-        grads, metrics = jax.grad(vae_loss, has_aux=True)(params, batch, key, config)
+    def step(params, opt_state, batch, key, poses=None):
+        grads, metrics = jax.grad(vae_loss, has_aux=True)(params, batch, key, config, poses)
         updates, opt_state = opt.update(grads, opt_state, params)
         return optax.apply_updates(params, updates), opt_state, metrics
 
@@ -218,7 +246,8 @@ def make_train_step(config: VAEConfig) -> Callable:
 
 
 def make_epoch(config: VAEConfig, n_frames: int) -> Callable:
-    """An epoch: `(params, opt_state, frames, key) -> (params, opt_state, mean metrics)` over
+    """An epoch: `(params, opt_state, frames, key, poses=None) -> (params, opt_state, mean
+    metrics)` over
     `n_frames // batch_size` shuffled minibatches, a Python loop of jitted steps (on XLA's CPU a
     `lax.scan` body's convolutions run far slower)."""
     bs = min(config.batch_size, n_frames)
@@ -233,11 +262,13 @@ def make_epoch(config: VAEConfig, n_frames: int) -> Callable:
 
     take = jax.jit(lambda frames, i: frames[i])
 
-    def epoch(params, opt_state, frames, key):
+    def epoch(params, opt_state, frames, key, poses=None):
         idx, keys = shuffle(key)
         ms = []
         for b in range(n_batches):
-            params, opt_state, m = step(params, opt_state, take(frames, idx[b]), keys[b])
+            batch_poses = None if poses is None else take(poses, idx[b])
+            batch = take(frames, idx[b])
+            params, opt_state, m = step(params, opt_state, batch, keys[b], batch_poses)
             ms.append(m)
         return params, opt_state, jax.tree.map(lambda *v: jnp.mean(jnp.stack(v)), *ms)
 
@@ -249,24 +280,43 @@ def train_vae(
     frames: jax.Array,
     config: VAEConfig,
     on_epoch: Callable[[int, dict[str, float]], None] | None = None,
+    poses: jax.Array | None = None,
 ) -> tuple[dict, dict[str, np.ndarray]]:
     """Train a VAE on frames `(n, S, S, 3)` (uint8 or float in [0, 1]): `(vae_params, metrics)`,
-    metrics "loss", "mse", "kl" (epoch means) and "seconds" (the first with the compile), each
-    `(config.epochs,)`; `on_epoch(epoch, metrics)` is called after each epoch."""
+    metrics "loss", "mse", "kl", "pose_mse" (epoch means) and "seconds" (the first with the
+    compile), each `(config.epochs,)`; `on_epoch(epoch, metrics)` is called after each epoch.
+    `poses` `(n, len(POSE_LABELS))`: each frame's, which a config with a `pose_weight` needs."""
     frames = jnp.asarray(frames)
     if frames.shape[1:] != (config.image_size, config.image_size, 3):
         raise ValueError(
             f"frames of shape {frames.shape}; expected (n, {config.image_size}, "
             f"{config.image_size}, 3) for this config"
         )
+    if config.pose_weight > 0:
+        want = (frames.shape[0], len(POSE_LABELS))
+        if poses is None or tuple(jnp.shape(poses)) != want:
+            got = None if poses is None else tuple(jnp.shape(poses))
+            raise ValueError(
+                f"poses of shape {got}: expected {want} (one pose a frame) for pose_weight "
+                f"{config.pose_weight}"
+            )
+        poses = jnp.asarray(poses, jnp.float32)
+    else:
+        poses = None
     k_init, k_train = jax.random.split(key)
     params = jax.jit(init_vae, static_argnums=1)(k_init, config)
     opt_state = make_optimizer(config).init(params)
     epoch = make_epoch(config, int(frames.shape[0]))
-    history: dict[str, list[float]] = {"loss": [], "mse": [], "kl": [], "seconds": []}
+    history: dict[str, list[float]] = {
+        "loss": [],
+        "mse": [],
+        "kl": [],
+        "pose_mse": [],
+        "seconds": [],
+    }
     for e, k in enumerate(jax.random.split(k_train, config.epochs)):
         t0 = time.perf_counter()
-        params, opt_state, m = epoch(params, opt_state, frames, k)
+        params, opt_state, m = epoch(params, opt_state, frames, k, poses)
         m = {name: float(v) for name, v in m.items()}
         m["seconds"] = time.perf_counter() - t0
         for name in history:

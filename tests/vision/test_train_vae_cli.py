@@ -1,12 +1,28 @@
 """`python -m synjax.vision.train_vae` on a bank of rivers with randomized looks, and the
-reconstruction error on test rivers beside it."""
+reconstruction error on test rivers beside it; the frames' poses."""
 
 import json
 
+import jax
+import numpy as np
 import pytest
 
+import synjax
 from synjax.registry import parse_env_options
+from synjax.vision.train_vae import collect_frames_and_poses
 from synjax.vision.train_vae import main as train_vae_main
+
+
+def test_each_frame_comes_with_its_reset_states_pose():
+    env, params = synjax.make("River-v0", obs_mode="rgb", img_size=16)
+    key = jax.random.PRNGKey(5)
+    frames, poses = collect_frames_and_poses(key, env, params, 6, chunk=3)
+    assert frames.shape == (6, 16, 16, 3) and poses.shape == (6, 2)
+    # the same resets in the `state` observation: entries 1 and 2 (lateral, sin heading error)
+    state_env, state_params = synjax.make("River-v0", obs_mode="state")
+    obs = jax.jit(jax.vmap(lambda k: state_env.reset(k, state_params)[0]))(jax.random.split(key, 6))
+    np.testing.assert_allclose(np.asarray(poses), np.asarray(obs)[:, 1:3], atol=1e-6)
+    assert np.ptp(np.asarray(poses)[:, 0]) > 0  # the resets' poses differ
 
 
 def test_env_options_are_read_as_json_where_they_parse():
@@ -34,6 +50,8 @@ def test_an_encoder_of_a_randomized_bank_reports_its_test_rivers(tmp_path):
             "64",
             "--epochs",
             "1",
+            "--pose-weight",
+            "1.0",
             "--out",
             str(tmp_path / "enc"),
         ]
@@ -41,4 +59,7 @@ def test_an_encoder_of_a_randomized_bank_reports_its_test_rivers(tmp_path):
     written = json.loads((tmp_path / "enc" / "metrics.json").read_text())
     assert written["env_kwargs"]["randomize"] is True
     assert 0 < summary["mse_test_env_frames_mean_latent"] < 0.5
+    # the latent's first dims fit to the frames' poses, measured on the test rivers too
+    assert written["config"]["pose_weight"] == 1.0 and len(written["pose_labels"]) == 2
+    assert 0 < summary["pose_mse_heldout_frames"] < 10 and 0 < summary["pose_mse_test_env_frames"]
     assert (tmp_path / "enc" / "reconstructions.png").is_file()

@@ -96,11 +96,49 @@ def test_few_steps_reduce_the_loss_on_a_fixed_batch(frames):
 
 def test_train_vae_metrics(frames):
     p, m = vae.train_vae(jax.random.key(4), frames, TINY)
-    assert set(m) == {"loss", "mse", "kl", "seconds"}
+    assert set(m) == {"loss", "mse", "kl", "pose_mse", "seconds"}
+    assert np.all(np.isnan(m["pose_mse"]))  # no pose fit without a weight
     assert all(len(v) == TINY.epochs for v in m.values())
     assert np.all(np.isfinite(m["loss"]))
     with pytest.raises(ValueError, match="expected"):
         vae.train_vae(jax.random.key(4), frames[:, :8], TINY)
+
+
+def _poses(frames):
+    """A pose each frame's pixels determine: its mean red and green, in [-1, 1]."""
+    return 2.0 * frames.astype(jnp.float32).mean(axis=(1, 2))[:, :2] / 255.0 - 1.0
+
+
+def test_a_pose_weight_fits_the_first_latent_dims_to_the_poses(frames):
+    c = dataclasses.replace(TINY, lr=1e-2, pose_weight=1.0)
+    poses = _poses(frames)
+    p = init_jit(jax.random.key(2), c)
+    o = jax.jit(vae.make_optimizer(c).init)(p)
+    step = jax.jit(vae.make_train_step(c))
+    error = jax.jit(lambda p: vae.pose_error(vae.encode_mean(p, frames, c), poses))
+    key = jax.random.key(3)
+    before = float(error(p))
+    for _ in range(30):
+        p, o, m = step(p, o, frames, key, poses)
+    after = float(error(p))
+    assert np.isfinite(float(m["pose_mse"])) and after < 0.2 * before, (before, after)
+    # the loss holds the weighted pose error beside the reconstruction's
+    loss, parts = loss_jit(p, frames, key, c, poses)
+    expected = parts["mse"] + c.beta * parts["kl"] + c.pose_weight * parts["pose_mse"]
+    np.testing.assert_allclose(float(loss), float(expected), rtol=1e-6)
+
+
+def test_a_pose_weight_needs_a_pose_a_frame(frames):
+    c = dataclasses.replace(TINY, pose_weight=1.0)
+    with pytest.raises(ValueError, match=r"poses of shape None: expected \(32, 2\)"):
+        vae.train_vae(jax.random.key(4), frames, c)
+    with pytest.raises(ValueError, match=r"poses of shape \(31, 2\)"):
+        vae.train_vae(jax.random.key(4), frames, c, poses=_poses(frames)[:31])
+    with pytest.raises(ValueError, match="pose_weight -1.0"):
+        VAEConfig(pose_weight=-1.0)
+    with pytest.raises(ValueError, match="at least 2 latent dims"):
+        VAEConfig(latent_dim=1, pose_weight=1.0)
+    assert VAEConfig.from_dict(c.to_dict()) == c
 
 
 def test_save_load_round_trip_bit_exact(tmp_path, frames):

@@ -609,8 +609,9 @@ class RiverEnv(RiverSpaces, StateObsEnv):
 
     # -- observations -------------------------------------------------------------------------
 
-    def state_vector(self, state: EnvState) -> jax.Array:
-        """The privileged `state` observation (docs/environments.md, "Observations")."""
+    def state_vector(self, state: EnvState, params: EnvParams | None = None) -> jax.Array:
+        """The privileged `state` observation (docs/environments.md, "Observations"), whatever
+        the params' `obs_mode` (which it does not read: the bank's signature)."""
         d2 = jnp.sum((jnp.asarray(self._p_xz) - state.pos) ** 2, axis=-1)
         i = jnp.argmin(self.distinct(d2))  # nearest of the N distinct points
         n = self.n_segments
