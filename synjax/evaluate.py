@@ -329,20 +329,28 @@ def parser() -> argparse.ArgumentParser:
         prog="python -m synjax.evaluate", description=__doc__.split("\n\n")[0]
     )
     p.add_argument(
-        "run_dir", metavar="RUN_DIR", help="a run directory, or an experiment's results folder"
+        "run_dir",
+        metavar="RUN_DIR",
+        help="a run directory, an experiment's results folder, or a policy folder (save_policy)",
     )
     p.add_argument(
         "--config", default=None, help="the configuration of a sweep (an experiment's method)"
     )
     p.add_argument(
-        "--weights", choices=WEIGHTS, default="best", help="the best evaluated or the final weights"
+        "--weights",
+        choices=WEIGHTS,
+        default=None,
+        help="the best evaluated (default) or the final weights",
     )
     p.add_argument(
-        "--policy", choices=POLICIES, default="agent", help="the PPO agent or the BC expert"
+        "--policy",
+        choices=POLICIES,
+        default=None,
+        help="the PPO agent (default) or the BC expert",
     )
     p.add_argument(
         "--seed-index",
-        default="best",
+        default=None,
         help="which of the run's seeds: an index, or 'best' (default), the seed whose best "
         "evaluation during training was highest",
     )
@@ -384,7 +392,9 @@ def main(argv: list[str] | None = None) -> int:
         if out is not None and not Path(out).parent.is_dir():
             print(f"error: {flag} {out}: no such directory {Path(out).parent}", file=sys.stderr)
             return 2
-    seed_index = int(args.seed_index) if args.seed_index.lstrip("-").isdigit() else args.seed_index
+    seed_index = args.seed_index
+    if seed_index is not None and seed_index.lstrip("-").isdigit():
+        seed_index = int(seed_index)
     try:
         saved = read_policy(
             args.run_dir,

@@ -21,7 +21,7 @@ from synjax.agents.networks import ActionSpec, ActorCritic, PolicyNet
 from synjax.envs.state_obs import StateObsEnv
 from synjax.evaluate import OneRiver, default_env_kwargs, evaluate_saved, main, river_shares
 from synjax.runner import run
-from synjax.runner.policies import read_policy
+from synjax.runner.policies import read_policy, save_policy
 
 TOY_BANK = "ToyCliffBank-v0"
 
@@ -60,6 +60,33 @@ def test_the_four_saved_policies_are_the_carrys(trained):
     best = read_policy(d)  # seed "best": the seed whose best evaluation was highest
     assert best.seed == int(np.argmax(np.asarray(c.evaluation.best_agent_return)))
     assert best.best_return == pytest.approx(float(np.max(c.evaluation.best_agent_return)))
+
+
+def test_a_policy_folder_holds_one_policy_bit_for_bit(trained, tmp_path, capsys):
+    d, _ = trained
+    saved = read_policy(d, weights="final", policy="expert", seed=1)
+    folder = save_policy(saved, tmp_path / "expert")
+    assert sorted(p.name for p in folder.iterdir()) == ["params.msgpack", "policy.json"]
+    back = read_policy(folder)
+    assert _equal(back.params, saved.params)
+    assert jax.tree.structure(back.params) == jax.tree.structure(saved.params)
+    for field in ("policy", "weights", "seed", "updates", "config", "action_spec", "obs_shape"):
+        assert getattr(back, field) == getattr(saved, field), field
+    assert back.source == folder and back.network == saved.network
+    # what the folder is not is refused by name; what it is, or "best" seed, is accepted
+    with pytest.raises(ValueError, match="weights 'best': .* holds one policy, with weights"):
+        read_policy(folder, weights="best")
+    with pytest.raises(ValueError, match="policy 'agent'"):
+        read_policy(folder, policy="agent")
+    assert read_policy(folder, weights="final", seed=1).seed == 1
+    # the CLI plays it as it plays the run's own
+    argv = ["--episodes", "4", "--seed", "2", "--json"]
+    assert main([str(folder), *argv, str(tmp_path / "a.json")]) == 0
+    run_argv = [str(d), "--weights", "final", "--policy", "expert", "--seed-index", "1"]
+    assert main([*run_argv, *argv, str(tmp_path / "b.json")]) == 0
+    a, b = (json.loads((tmp_path / f"{x}.json").read_text()) for x in "ab")
+    assert a["returns"] == b["returns"] and a["lengths"] == b["lengths"]
+    capsys.readouterr()
 
 
 def _pool(params, network_apply, spec, *, seed, n, greedy):

@@ -177,6 +177,15 @@ def test_a_tiny_state_run_end_to_end_and_resumed(tmp_path, capsys):
     assert first["evaluations"]["1"]["ppo"]["best"]["test"]["mean"] == report["rows"][-1]["mean"]
     md = (out / "results.md").read_text()
     assert "## Train - test gap" in md and (out / "lap_rate.png").is_file()
+    # each evaluated policy alone, which plays its report's episodes again
+    shared = sorted(p.name for p in (out / "n1" / "policies").iterdir())
+    assert shared == sorted(f"{lane}.{w}" for lane in gen.LANES for w in gen.WEIGHTS)
+    from synjax.evaluate import evaluate_saved
+    from synjax.runner.policies import read_policy
+
+    alone = read_policy(out / "n1" / "policies" / "ppo.best")
+    again = evaluate_saved(alone, "River-procgen-v0", report["env"]["env_kwargs"], n_episodes=2)
+    assert again["returns"] == report["returns"]
     stamps = {p: p.stat().st_mtime_ns for p in files}
     assert gen.main([*argv, "--resume"]) == 0
     assert {p: p.stat().st_mtime_ns for p in files} == stamps

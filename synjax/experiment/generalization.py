@@ -229,13 +229,14 @@ def evaluate(folder: Path, envs: list[EvalEnv], args: argparse.Namespace) -> dic
     policy's report kept in `folder/evaluations/` (and reused by `--resume`)."""
     # Imported here: synjax.evaluate starts the JAX backend, which `start_backend` splits.
     from synjax.evaluate import evaluate_saved
-    from synjax.runner.policies import read_policy
+    from synjax.runner.policies import read_policy, save_policy
 
     (folder / "evaluations").mkdir(exist_ok=True)
     table: dict = {}
     for lane in LANES:
         for weights in WEIGHTS:
             saved = read_policy(folder, weights=weights, policy="agent", config=lane)
+            save_policy(saved, folder / "policies" / f"{lane}.{weights}")  # to share
             for env in envs:
                 if env.skipped:
                     continue

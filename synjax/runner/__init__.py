@@ -23,7 +23,14 @@ from synjax.runner.lanes import (
 )
 from synjax.runner.loggers import LOG_PACKAGES, TENSORBOARD_DIR, WANDB_STATE
 from synjax.runner.loop import SWEEP_FIELDS, RunInterrupted, run, run_sweep
-from synjax.runner.policies import POLICIES, WEIGHTS, SavedPolicy, load_policy, read_policy
+from synjax.runner.policies import (
+    POLICIES,
+    WEIGHTS,
+    SavedPolicy,
+    load_policy,
+    read_policy,
+    save_policy,
+)
 from synjax.runner.report import METHOD_NAMES, mean_se, run_report
 from synjax.runner.results import RunResult, SweepResult
 from synjax.runner.run_dir import (
@@ -73,6 +80,7 @@ __all__ = [
     "program_inputs",
     "read_metrics_csv",
     "read_policy",
+    "save_policy",
     "resumed_config",
     "run",
     "run_report",

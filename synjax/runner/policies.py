@@ -1,9 +1,10 @@
 """Trained policies read back from a run directory or an experiment's results folder.
 
 `read_policy` restores one seed's agent or expert, best or final weights, from the newest
-checkpoint (only those weights: the rest of the training carry is left on disk);
-`load_policy` makes it the jitted obs -> action function a Gymnasium user calls. The rules
-(which folder, which seed, which env fits): docs/evaluation.md.
+checkpoint (only those weights: the rest of the training carry is left on disk), or from a
+policy folder `save_policy` wrote (one policy, kilobytes, to share); `load_policy` makes it
+the jitted obs -> action function a Gymnasium user calls. The rules (which folder, which seed,
+which env fits): docs/evaluation.md.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import json
 import logging
 import math
 import os
@@ -22,13 +24,18 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
+from flax import serialization
 
 from synjax.agents.config import TrainConfig, config_from_json
 from synjax.agents.networks import ActionSpec, ActorCritic, PolicyNet
-from synjax.runner.run_dir import CONFIG_NAME, SWEEP_NAME, sweep_configs
+from synjax.runner.run_dir import CONFIG_NAME, SWEEP_NAME, _write_atomic, sweep_configs
 
 WEIGHTS = ("best", "final")
 POLICIES = ("agent", "expert")
+# A policy folder (`save_policy`): what the policy is, and its weights (flax msgpack)
+POLICY_FILE = "policy.json"
+PARAMS_FILE = "params.msgpack"
+POLICY_FORMAT = "synjax-policy-1"
 # Where each policy's weights sit in the checkpointed training carry (`TrainCarry`), and the
 # best evaluation during training its best weights were kept at.
 _PARAMS = {
@@ -215,16 +222,24 @@ def _unread(e: BaseException) -> str:
 def read_policy(
     path: str | os.PathLike,
     *,
-    weights: str = "best",
-    policy: str = "agent",
-    seed: int | str = "best",
+    weights: str | None = None,
+    policy: str | None = None,
+    seed: int | str | None = None,
     config: str | None = None,
     updates: int | None = None,
 ) -> SavedPolicy:
-    """The `policy` ("agent", "expert") of seed `seed` (an index, or "best": the seed whose
-    best evaluation during training was highest, as an experiment reports it; seed 0 where
-    none ran) with its `weights` ("best", "final") at the checkpoint after `updates` updates
-    (default: the newest) of the run in `path` (`locate_run`; `config` as there)."""
+    """The `policy` ("agent", "expert"; default agent) of seed `seed` (an index, or "best",
+    the default: the seed whose best evaluation during training was highest, as an experiment
+    reports it; seed 0 where none ran) with its `weights` ("best", the default, or "final") at
+    the checkpoint after `updates` updates (default: the newest) of the run in `path`
+    (`locate_run`; `config` as there). A policy folder (`save_policy`) holds one policy: any
+    of these given must be its own."""
+    if (Path(path) / POLICY_FILE).is_file():
+        asked = dict(weights=weights, policy=policy, seed=seed, config=config, updates=updates)
+        return _read_policy_folder(Path(path), asked)
+    weights = "best" if weights is None else weights
+    policy = "agent" if policy is None else policy
+    seed = "best" if seed is None else seed
     if weights not in WEIGHTS:
         raise ValueError(f"--weights {weights!r}: expected one of {', '.join(WEIGHTS)}")
     if policy not in POLICIES:
@@ -263,6 +278,21 @@ def read_policy(
             f"after {done} updates, so it has no best weights (use --weights final)"
         )
     params = jax.tree.map(lambda x: np.asarray(x)[start + index], parts[at[0]][at[1]])
+    return _saved_policy(
+        cfg,
+        source=root,
+        name=name,
+        policy=policy,
+        weights=weights,
+        seed=index,
+        updates=done,
+        best_return=float(best[index]) if evaluated[index] else math.nan,
+        params=params,
+    )
+
+
+def _saved_policy(cfg: TrainConfig, *, policy: str, params: Any, **fields: Any) -> SavedPolicy:
+    """The `SavedPolicy` of `params`, its network and spaces those of `cfg`'s env."""
     env, env_params = cfg.make_env()
     space = env.observation_space(env_params)
     spec = ActionSpec.of(env.action_space(env_params))
@@ -271,28 +301,88 @@ def read_policy(
     else:
         network = PolicyNet(spec, tuple(cfg.bc_hidden), cfg.torso)
     return SavedPolicy(
-        source=root,
-        name=name,
         config=cfg,
         policy=policy,
-        weights=weights,
-        seed=index,
-        updates=done,
-        best_return=float(best[index]) if evaluated[index] else math.nan,
         network=network,
         params=params,
         action_spec=spec,
         obs_shape=tuple(space.shape),
         obs_dtype=space.dtype,
+        **fields,
+    )
+
+
+def save_policy(saved: SavedPolicy, path: str | os.PathLike) -> Path:
+    """Write `saved` to the folder `path` (made if absent): its weights (`PARAMS_FILE`) and
+    what it is (`POLICY_FILE`: the run's configuration, seed, weights, updates, where it came
+    from), each written atomically, the description last. `read_policy(path)` reads it back
+    bit for bit; nothing else in the folder is touched."""
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    state = serialization.to_state_dict(jax.tree.map(np.asarray, saved.params))
+    tmp = path / (PARAMS_FILE + ".tmp")
+    try:
+        tmp.write_bytes(serialization.msgpack_serialize(state))
+        os.replace(tmp, path / PARAMS_FILE)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
+    about = {
+        "format": POLICY_FORMAT,
+        "source": str(saved.source),
+        "name": saved.name,
+        "policy": saved.policy,
+        "weights": saved.weights,
+        "seed": saved.seed,
+        "updates": saved.updates,
+        "best_return": None if math.isnan(saved.best_return) else saved.best_return,
+        "config": json.loads(saved.config.to_json()),
+    }
+    _write_atomic(path / POLICY_FILE, json.dumps(about, indent=1) + "\n")
+    return path
+
+
+def _read_policy_folder(path: Path, asked: dict[str, Any]) -> SavedPolicy:
+    """`read_policy` of a `save_policy` folder; `asked`: the arguments given (None: not)."""
+    try:
+        about = json.loads((path / POLICY_FILE).read_text())
+        fmt = about.get("format")
+    except (OSError, ValueError, AttributeError) as e:
+        raise ValueError(f"{path / POLICY_FILE}: not a policy description ({e})") from e
+    if fmt != POLICY_FORMAT:
+        raise ValueError(f"{path / POLICY_FILE}: format {fmt!r}, expected {POLICY_FORMAT!r}")
+    own = {
+        "weights": about["weights"],
+        "policy": about["policy"],
+        "seed": about["seed"],
+        "config": about["name"] or None,
+        "updates": about["updates"],
+    }
+    for key, value in asked.items():
+        if value is not None and value not in (own[key], "best" if key == "seed" else None):
+            raise ValueError(f"{key} {value!r}: {path} holds one policy, with {key} {own[key]!r}")
+    cfg = config_from_json(json.dumps(about["config"]), str(path / POLICY_FILE))
+    params = serialization.msgpack_restore((path / PARAMS_FILE).read_bytes())
+    best = about.get("best_return")
+    return _saved_policy(
+        cfg,
+        source=path,
+        name=about["name"],
+        policy=about["policy"],
+        weights=about["weights"],
+        seed=int(about["seed"]),
+        updates=int(about["updates"]),
+        best_return=math.nan if best is None else float(best),
+        params=params,
     )
 
 
 def load_policy(
     path: str | os.PathLike,
     *,
-    weights: str = "best",
-    policy: str = "agent",
-    seed: int | str = "best",
+    weights: str | None = None,
+    policy: str | None = None,
+    seed: int | str | None = None,
     config: str | None = None,
 ) -> Callable[[Any], jax.Array]:
     """The jitted greedy `obs -> action` of a trained policy (`read_policy`'s arguments):
