@@ -157,12 +157,7 @@ def main(argv: list[str] | None = None) -> int:
         if error is not None:
             print(f"error: {error}", file=sys.stderr)
             return 2
-    from synjax.runner import (
-        RunInterrupted,
-        configure_cpu_devices,
-        run,
-        run_report,
-    )
+    from synjax.runner import RunInterrupted, configure_cpu_devices, run, run_report
 
     if not config.distributed:
         configure_cpu_devices(config.n_seeds, config.devices)

@@ -320,13 +320,7 @@ def save_policy(saved: SavedPolicy, path: str | os.PathLike) -> Path:
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
     state = serialization.to_state_dict(jax.tree.map(np.asarray, saved.params))
-    tmp = path / (PARAMS_FILE + ".tmp")
-    try:
-        tmp.write_bytes(serialization.msgpack_serialize(state))
-        os.replace(tmp, path / PARAMS_FILE)
-    except OSError:
-        tmp.unlink(missing_ok=True)
-        raise
+    _write_atomic(path / PARAMS_FILE, serialization.msgpack_serialize(state))
     about = {
         "format": POLICY_FORMAT,
         "source": str(saved.source),
@@ -359,8 +353,9 @@ def _read_policy_folder(path: Path, asked: dict[str, Any]) -> SavedPolicy:
         "updates": about["updates"],
     }
     for key, value in asked.items():
-        if value is not None and value not in (own[key], "best" if key == "seed" else None):
-            raise ValueError(f"{key} {value!r}: {path} holds one policy, with {key} {own[key]!r}")
+        if value is None or value == own[key] or (key == "seed" and value == "best"):
+            continue
+        raise ValueError(f"{key} {value!r}: {path} holds one policy, with {key} {own[key]!r}")
     cfg = config_from_json(json.dumps(about["config"]), str(path / POLICY_FILE))
     params = serialization.msgpack_restore((path / PARAMS_FILE).read_bytes())
     best = about.get("best_return")

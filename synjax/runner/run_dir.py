@@ -78,12 +78,15 @@ def check_placement(run_dir: Path, own: tuple[str, ...] = ()) -> None:
             )
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    """Write `text` to `path` so that a reader sees the old file or the new one, never a part
-    (tmp file + rename, which is atomic on POSIX within one filesystem)."""
+def _write_atomic(path: Path, text: str | bytes) -> None:
+    """Write `text` (or bytes) to `path` so that a reader sees the old file or the new one,
+    never a part (tmp file + rename, which is atomic on POSIX within one filesystem)."""
     tmp = path.with_suffix(path.suffix + ".tmp")
     try:
-        tmp.write_text(text, newline="")
+        if isinstance(text, bytes):
+            tmp.write_bytes(text)
+        else:
+            tmp.write_text(text, newline="")
         os.replace(tmp, path)
     except OSError:
         tmp.unlink(missing_ok=True)  # a part written before the disk filled

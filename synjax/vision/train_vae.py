@@ -35,14 +35,15 @@ from synjax.vision.vae import (
 def collect_frames(key: jax.Array, env, env_params, n: int = 2000, chunk: int = 500) -> jax.Array:
     """uint8 `(n, H, W, 3)`: the rgb observations of `n` random resets, in jitted, vmapped
     chunks of `chunk` keys (the frames of one call over all n keys, in less memory)."""
-    return collect_frames_and_poses(key, env, env_params, n, chunk)[0]
+    return collect_frames_and_poses(key, env, env_params, n, chunk, with_poses=False)[0]
 
 
 def collect_frames_and_poses(
-    key: jax.Array, env, env_params, n: int = 2000, chunk: int = 500
-) -> tuple[jax.Array, jax.Array]:
+    key: jax.Array, env, env_params, n: int = 2000, chunk: int = 500, with_poses: bool = True
+) -> tuple[jax.Array, jax.Array | None]:
     """`collect_frames` and each frame's pose, float32 `(n, len(POSE_LABELS))`: the entries
-    `POSE_STATE_ENTRIES` of the reset state's `state` observation (a River env's)."""
+    `POSE_STATE_ENTRIES` of the reset state's `state` observation (a River env's; None for an
+    env without one, or without `with_poses`)."""
     if getattr(env_params, "obs_mode", "rgb") != "rgb":
         raise ValueError(f"collect_frames needs rgb observations, got {env_params.obs_mode!r}")
     keys = jax.random.split(key, n)
@@ -50,7 +51,9 @@ def collect_frames_and_poses(
 
     def one(k, p):
         obs, state = env.reset(k, p)
-        pose = env.state_vector(state, p)[entries] if hasattr(env, "state_vector") else None
+        pose = None
+        if with_poses and hasattr(env, "state_vector"):
+            pose = env.state_vector(state, p)[entries]
         return obs, pose
 
     # the params as an argument: a bank's arrays are no program constants
@@ -164,10 +167,10 @@ def main(argv: list[str] | None = None) -> dict:
     k_frames, k_train, k_show = jax.random.split(jax.random.key(args.seed), 3)
 
     t0 = time.perf_counter()
-    frames, poses = jax.block_until_ready(
-        collect_frames_and_poses(k_frames, env, env_params, args.n_frames)
-    )
     fit_poses = config.pose_weight > 0
+    frames, poses = jax.block_until_ready(
+        collect_frames_and_poses(k_frames, env, env_params, args.n_frames, with_poses=fit_poses)
+    )
     if fit_poses and poses is None:
         raise SystemExit(f"error: --pose-weight {config.pose_weight}: {args.env} has no pose")
     t_collect = time.perf_counter() - t0
@@ -189,7 +192,9 @@ def main(argv: list[str] | None = None) -> dict:
 
     save_encoder(out, params, config)
     # Held-out frames (new resets) and a slice of the training frames, for the figures.
-    show, show_poses = collect_frames_and_poses(k_show, env, env_params, 256, chunk=256)
+    show, show_poses = collect_frames_and_poses(
+        k_show, env, env_params, 256, chunk=256, with_poses=fit_poses
+    )
     rec_eval = jax.jit(lambda x: reconstruct(params, x, config))
     mean_of = jax.jit(lambda x: encode_mean(params, x, config))
 
@@ -207,7 +212,9 @@ def main(argv: list[str] | None = None) -> dict:
         test_env, test_params = synjax.make(
             args.env, obs_mode="rgb", img_size=config.image_size, **test_kw
         )
-        test, test_poses = collect_frames_and_poses(k_show, test_env, test_params, 256, chunk=256)
+        test, test_poses = collect_frames_and_poses(
+            k_show, test_env, test_params, 256, chunk=256, with_poses=fit_poses
+        )
         mse_test = float(jnp.mean((rec_eval(test) - test.astype(jnp.float32) / 255.0) ** 2))
         pose_test = pose_mse(test, test_poses)
     write_reconstructions(
