@@ -2,8 +2,9 @@
 
     python benchmarks/update_profile.py RUN_DIR [--updates N] [--repeats 3]
 
-Loads the run's carry (all its seeds, `synjax.runner.load_checkpoint`) and times, each jitted
-and vmapped over the seeds as in training, after one compile-and-run, best of `--repeats`:
+Loads the run's carry (all its seeds, `synjax.runner.load_checkpoint`; a sweep directory's,
+every lane of its program, `load_sweep_checkpoint`) and times, each jitted and vmapped over
+the lanes as in training (on one XLA device), after one compile-and-run, best of `--repeats`:
 
 * the rollout alone (`n_steps` steps of `n_envs` envs: env step, render and encoder in the
   camera modes, the policy's forward pass),
@@ -49,19 +50,34 @@ def main(argv=None) -> int:
 
     import jax
 
-    from synjax.runner import load_checkpoint, trainer_inputs
+    from synjax.runner import load_checkpoint, load_sweep_checkpoint, program_inputs
 
-    config, carry, updates = load_checkpoint(args.run_dir, args.updates)
-    trainer, _, hp = trainer_inputs(config)  # step keys below, not the run's seed keys
-    n = config.n_seeds
+    if (Path(args.run_dir) / "sweep.json").is_file():
+        configs, carry, updates = load_sweep_checkpoint(args.run_dir, args.updates)
+    else:
+        config, carry, updates = load_checkpoint(args.run_dir, args.updates)
+        configs = {config.method: config}
+    # step keys below, not the run's seed keys
+    trainer, _, hp, lanes = program_inputs(configs, n_padded=len(carry.update))
+    config = lanes.configs[0]
+    n = lanes.n_real
     keys = jax.random.split(jax.random.PRNGKey(0), n)
-    rollout = jax.jit(jax.vmap(lambda c, k: trainer.ppo.rollout(c.ppo, k)[1].reward.sum()))
-    update = jax.jit(jax.vmap(lambda c, h, k: trainer._ppo_update(c, h, k)[1]))
-    evaluate = jax.jit(lambda c, h, k: trainer._evaluate(c, h, k, None)[1])  # one pool
-
-    t_roll = best_of(rollout, (carry, keys), args.repeats)[0] if config.uses_ppo else 0.0
-    t_update = best_of(update, (carry, hp, keys), args.repeats)[0] if config.uses_ppo else 0.0
-    t_eval = best_of(evaluate, (carry, hp, keys), args.repeats)[0]
+    # The env params (a bank's rasters) are arguments, as in training, not compiled constants.
+    env_params = trainer.env_params
+    on = trainer.with_env_params
+    rollout = jax.jit(
+        lambda e, c, k: jax.vmap(lambda c, k: on(e).ppo.rollout(c.ppo, k)[1].reward.sum())(c, k)
+    )
+    update = jax.jit(
+        lambda e, c, h, k: jax.vmap(lambda c, h, k: on(e)._ppo_update(c, h, k)[1])(c, h, k)
+    )
+    evaluate = jax.jit(lambda e, c, h, k: on(e)._evaluate(c, h, k, None)[1])  # one pool
+    uses_ppo = trainer.lanes.any("ppo_updates")
+    t_roll = best_of(rollout, (env_params, carry, keys), args.repeats)[0] if uses_ppo else 0.0
+    t_update = (
+        best_of(update, (env_params, carry, hp, keys), args.repeats)[0] if uses_ppo else 0.0
+    )
+    t_eval = best_of(evaluate, (env_params, carry, hp, keys), args.repeats)[0]
     per_interval = config.eval_interval / config.rollout_steps
     interval = per_interval * t_update + t_eval
     env_steps = n * config.rollout_steps
@@ -69,8 +85,8 @@ def main(argv=None) -> int:
         "run_dir": str(Path(args.run_dir)),
         "env_id": config.env_id,
         "env_kwargs": config.env_kwargs,
-        "method": config.method,
-        "n_seeds": n,
+        "methods": [c.method for c in configs.values()],
+        "n_lanes": n,
         "checkpoint_updates": updates,
         "rollout_s": t_roll,
         "epochs_s": t_update - t_roll,
@@ -81,10 +97,10 @@ def main(argv=None) -> int:
         "devices": [str(d) for d in jax.devices()],
     }
     print(
-        f"{config.env_id} {' '.join(config.env_kwargs)} {config.method}, {n} seeds, "
+        f"{config.env_id} {' '.join(config.env_kwargs)} {', '.join(configs)}, {n} lanes, "
         f"checkpoint after {updates} updates, {jax.devices()[0].platform}:"
     )
-    if config.uses_ppo:
+    if uses_ppo:
         print(
             f"  rollout ({env_steps:,} env steps):   {t_roll:7.2f} s  ({env_steps / t_roll:,.0f} env steps/s)"
         )

@@ -12,9 +12,7 @@ import argparse
 import dataclasses
 import logging
 import os
-import signal
 import sys
-import threading
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -85,10 +83,6 @@ def _initialize_distributed(config: TrainConfig) -> str | None:
     return None
 
 
-def _interrupt(signum: int, frame) -> None:
-    raise KeyboardInterrupt
-
-
 def main(argv: list[str] | None = None) -> int:
     import tyro
 
@@ -157,15 +151,19 @@ def main(argv: list[str] | None = None) -> int:
         if error is not None:
             print(f"error: {error}", file=sys.stderr)
             return 2
-    from synjax.runner import RunInterrupted, configure_cpu_devices, run, run_report
+    from synjax.runner import (
+        RunInterrupted,
+        configure_cpu_devices,
+        run,
+        run_report,
+        sigterm_as_interrupt,
+    )
 
     if not config.distributed:
         configure_cpu_devices(config.n_seeds, config.devices)
-    main_thread = threading.current_thread() is threading.main_thread()
-    # SIGTERM as Ctrl-C: the run stops at a checkpoint (the caller's handler is put back after).
-    previous = signal.signal(signal.SIGTERM, _interrupt) if main_thread else None
     try:
-        result = run(config if ns.resume is None else None, resume=ns.resume, changes=changes)
+        with sigterm_as_interrupt():  # as Ctrl-C: the run stops at a checkpoint
+            result = run(config if ns.resume is None else None, resume=ns.resume, changes=changes)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
@@ -175,9 +173,6 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted before training started: nothing was trained", file=sys.stderr)
         return 130
-    finally:
-        if main_thread:
-            signal.signal(signal.SIGTERM, previous)
     if result.run_dir is not None:
         print(f"run directory: {result.run_dir}")
     else:  # not process 0 of a --distributed run

@@ -5,11 +5,15 @@ end to end with a resume (slow)."""
 from __future__ import annotations
 
 import json
+import signal
+import threading
 from pathlib import Path
 
 import pytest
 
 from synjax.experiment import generalization as gen
+from synjax.experiment import protocol
+from synjax.runner import RunInterrupted
 
 
 def test_quick_and_full_fill_the_defaults_left_out():
@@ -53,6 +57,41 @@ def test_latent_observations_need_an_encoder_folder(tmp_path, capsys):
         err.startswith(f"error: --encoder {missing}: no such encoder folder")
         and err.count("\n") == 1
     )
+
+
+@pytest.mark.skipif(
+    threading.current_thread() is not threading.main_thread(),
+    reason="signal handlers are the main thread's",
+)
+@pytest.mark.parametrize("experiment", ["generalization", "protocol"])
+def test_sigterm_stops_an_experiment_in_one_line_that_says_how_to_go_on(
+    tmp_path, capsys, monkeypatch, experiment
+):
+    def stopped_by_sigterm(*args):
+        signal.raise_signal(signal.SIGTERM)  # as `kill` would, while the experiment runs
+        raise AssertionError("SIGTERM did not stop the experiment")
+
+    before = signal.getsignal(signal.SIGTERM)
+    if experiment == "generalization":
+        monkeypatch.setattr(gen, "_main", stopped_by_sigterm)
+        code = gen.main(["--obs", "state", "--quick", "--out", str(tmp_path / "out")])
+    else:
+        monkeypatch.setattr(protocol, "_run_experiment", stopped_by_sigterm)
+        code = protocol.run_experiment(None, None)
+    err = capsys.readouterr().err
+    assert code == 130
+    assert err == "interrupted: the same command with --resume goes on from there\n", err
+    assert signal.getsignal(signal.SIGTERM) is before  # the caller's handler is back
+
+
+def test_an_interrupted_program_names_its_checkpoint():
+    at = RunInterrupted(Path("out/n1"), 40, 137)
+    assert protocol.interrupted_line(at) == (
+        "interrupted: out/n1 is as at its checkpoint after 40 of 137 updates; the same "
+        "command with --resume goes on from there"
+    )
+    none_yet = protocol.interrupted_line(RunInterrupted(Path("out/n1"), None, 137))
+    assert none_yet.startswith("interrupted: out/n1 has no checkpoint yet; the same command")
 
 
 def test_evaluation_envs_spread_a_bank_over_at_most_its_episodes(tmp_path):

@@ -20,6 +20,7 @@ import numpy as np
 from synjax.experiment.next_steps import VARIANTS
 from synjax.experiment.protocol import (
     base_config,
+    interrupted_line,
     prepare_sweep,
     start_backend,
     train_program,
@@ -28,6 +29,7 @@ from synjax.experiment.report import fmt, summarise, w3_switched
 from synjax.experiment.river import OBS_MODES
 from synjax.experiment.river import spec_for as river_spec
 from synjax.experiment.spec import Spec, add_compile_cache_arguments
+from synjax.runner import sigterm_as_interrupt
 from synjax.runner.run_dir import _write_atomic
 
 # lane -> (label, the TrainConfig changes from the river experiment's base)
@@ -281,14 +283,18 @@ def train_test_gap(evaluations: dict) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """The experiment with the command line `argv` (default: `sys.argv[1:]`): 0, or 2 with
-    one line on stderr for a mistake in it."""
+    """The experiment with the command line `argv` (default: `sys.argv[1:]`): 0; 2 with one
+    line on stderr for a mistake in it; 130 with one line when Ctrl-C or SIGTERM stops it."""
     argv = sys.argv[1:] if argv is None else argv
     try:
-        return _main(parse(argv), argv)
+        with sigterm_as_interrupt():
+            return _main(parse(argv), argv)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as e:  # Ctrl-C or SIGTERM: training stops as at a checkpoint
+        print(interrupted_line(e), file=sys.stderr)
+        return 130
 
 
 def _earlier_programs(out: Path) -> dict:

@@ -22,11 +22,13 @@ from synjax.experiment.spec import N_FINAL_EVAL, Spec
 from synjax.registry import evaluation_params
 from synjax.run_lock import require_free
 from synjax.runner import (
+    RunInterrupted,
     balanced_order,
     configure_cpu_devices,
     default_compilation_cache,
     run,
     run_sweep,
+    sigterm_as_interrupt,
     use_compilation_cache,
 )
 
@@ -154,14 +156,32 @@ def train_program(configs: dict, run_dir: Path, resume: bool = False, balance: b
     return sweep, {n: results[n] for n in configs}
 
 
+def interrupted_line(e: KeyboardInterrupt) -> str:
+    """One line for an experiment stopped by Ctrl-C or SIGTERM: where its training stands and
+    how to go on."""
+    where = ""
+    if isinstance(e, RunInterrupted) and e.run_dir is not None:
+        where = (
+            f"{e.run_dir} is as at its checkpoint after {e.kept} of {e.n_updates} updates; "
+            if e.kept is not None
+            else f"{e.run_dir} has no checkpoint yet; "
+        )
+    return f"interrupted: {where}the same command with --resume goes on from there"
+
+
 def run_experiment(spec: Spec, args: argparse.Namespace) -> int:
-    """Run (or `--merge`) the experiment `spec`: 0, or 2 with one line on stderr for a
-    mistake in `args`."""
+    """Run (or `--merge`) the experiment `spec`: 0; 2 with one line on stderr for a mistake in
+    `args`; 130 with one line when Ctrl-C or SIGTERM stops it (training stops as at a
+    checkpoint)."""
     try:
-        return _run_experiment(spec, args)
+        with sigterm_as_interrupt():
+            return _run_experiment(spec, args)
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt as e:
+        print(interrupted_line(e), file=sys.stderr)
+        return 130
 
 
 def _run_experiment(spec: Spec, args: argparse.Namespace) -> int:

@@ -22,7 +22,13 @@ from synjax.runner.lanes import (
     trainer_inputs,
 )
 from synjax.runner.loggers import LOG_PACKAGES, TENSORBOARD_DIR, WANDB_STATE
-from synjax.runner.loop import SWEEP_FIELDS, RunInterrupted, run, run_sweep
+from synjax.runner.loop import (
+    SWEEP_FIELDS,
+    RunInterrupted,
+    run,
+    run_sweep,
+    sigterm_as_interrupt,
+)
 from synjax.runner.policies import (
     POLICIES,
     WEIGHTS,
@@ -81,6 +87,7 @@ __all__ = [
     "read_metrics_csv",
     "read_policy",
     "save_policy",
+    "sigterm_as_interrupt",
     "resumed_config",
     "run",
     "run_report",

@@ -591,6 +591,25 @@ def _record_chunk(
         _record_spent(files.root, state.done, spent(), ckpt.steps())
 
 
+def _raise_interrupt(signum: int, frame) -> None:
+    raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt():
+    """SIGTERM acts as Ctrl-C until the block ends: a run in it stops as at a checkpoint
+    (`RunInterrupted`). Only in the main thread (where signals are handled); the handler
+    before is put back after."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _raise_interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 @contextlib.contextmanager
 def _interrupts_held():
     """Hold Ctrl-C (and SIGTERM where a handler of the caller's takes it, as the CLI's does)
