@@ -11,8 +11,10 @@ from pathlib import Path
 
 import pytest
 
+import synjax
 from synjax.experiment import generalization as gen
 from synjax.experiment import protocol
+from synjax.registry import parse_env_options
 from synjax.runner import RunInterrupted
 
 
@@ -115,6 +117,42 @@ def test_evaluation_envs_spread_a_bank_over_at_most_its_episodes(tmp_path):
     )
     assert few["train"].env_kwargs == (*latent, "n_rivers=3", "split=train")
     assert few["unity"].env_kwargs == (*latent, f"river_path={unity}")
+
+
+def test_a_generator_family_trains_and_adds_its_own_test_rivers(tmp_path):
+    family = gen.generator_option('{"width_m": [4, 9], "min_bend_radius_m": 6}')
+    assert family == '{"min_bend_radius_m":6,"width_m":[4,9]}'
+    spec = gen.spec_for("state", "enc", 10, family)
+    assert f"generator={family}" in spec.env_kwargs and "split=train" in spec.env_kwargs
+    envs = {e.key: e for e in gen.eval_envs(("obs_mode=state",), 10, 100, "x", family)}
+    assert list(envs)[-2:] == ["train", "test_family"]
+    assert envs["train"].env_kwargs[-1] == f"generator={family}"
+    assert envs["test_family"].env_kwargs == (
+        "obs_mode=state",
+        "n_rivers=100",
+        "split=test",
+        f"generator={family}",
+    )
+    assert not any("generator" in k for k in envs["test"].env_kwargs)  # the goals' rivers
+    env, params = synjax.make("River-procgen-v0", **parse_env_options(spec.env_kwargs))
+    assert env.n_rivers == 10
+
+
+@pytest.mark.parametrize(
+    "bad, named",
+    [
+        ("{width_m: 3}", "--generator {width_m: 3}: not JSON"),
+        ("[4, 9]", "--generator [4, 9]: expected a JSON object of GeneratorConfig fields"),
+        ('{"widths": [4, 9]}', "--generator: generator = {'widths': [4, 9]}:"),
+        ('{"width_m": [9, 4]}', "--generator: GeneratorConfig.width_m = 9 4:"),
+    ],
+)
+def test_a_bad_generator_is_one_line_and_writes_nothing(tmp_path, capsys, bad, named):
+    out = tmp_path / "out"
+    assert gen.main(["--obs", "state", "--generator", bad, "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"error: {named}") and err.count("\n") == 1, err
+    assert not out.exists()
 
 
 def test_spec_trains_on_the_bank_with_randomized_looks_from_the_camera():

@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from synjax.envs.river.bank import generator_config
 from synjax.experiment.next_steps import VARIANTS
 from synjax.experiment.protocol import (
     base_config,
@@ -76,14 +77,29 @@ class EvalEnv:
 
 
 def eval_envs(
-    obs_kwargs: tuple[str, ...], n_rivers: int, episodes: int, unity_river: str
+    obs_kwargs: tuple[str, ...],
+    n_rivers: int,
+    episodes: int,
+    unity_river: str,
+    generator: str | None = None,
 ) -> list[EvalEnv]:
     """The evaluation envs of a program on `n_rivers` training rivers, in the table's order.
     A bank's `episodes` are spread over at most `episodes` of its rivers (its first ones):
-    the training rivers' row plays the first `min(n_rivers, episodes)` of them."""
+    the training rivers' row plays the first `min(n_rivers, episodes)` of them. With a
+    `generator` family the training rivers are its own, and its test rivers are one more env
+    (the test rivers of the goals stay the default family's)."""
     camera = not any(k == "obs_mode=state" for k in obs_kwargs)
     test = (*obs_kwargs, f"n_rivers={min(TEST_RIVERS, episodes)}", "split=test")
+    family = () if generator is None else (f"generator={generator}",)
     n_train = min(n_rivers, episodes)
+    own_test = [
+        EvalEnv(
+            "test_family",
+            "test rivers of the training family",
+            "River-procgen-v0",
+            (*test, *family),
+        )
+    ]
     return [
         EvalEnv("test", "test rivers, canonical look", "River-procgen-v0", test),
         EvalEnv(
@@ -106,22 +122,41 @@ def eval_envs(
             "train",
             f"training rivers ({n_train} of {n_rivers})",
             "River-procgen-v0",
-            (*obs_kwargs, f"n_rivers={n_train}", "split=train"),
+            (*obs_kwargs, f"n_rivers={n_train}", "split=train", *family),
         ),
+        *(own_test if generator is not None else []),
     ]
 
 
-def spec_for(obs: str, encoder: str, n_rivers: int) -> Spec:
-    """The river experiment's spec on a bank of the first `n_rivers` training rivers, with
-    randomized looks where the observations come from the camera."""
+def generator_option(text: str) -> str:
+    """`--generator`'s JSON object of `GeneratorConfig` fields, checked and written compactly
+    (the `generator=` env option); ValueError naming a bad value."""
+    try:
+        fields = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"--generator {text}: not JSON ({e.msg})") from None
+    if not isinstance(fields, dict):
+        raise ValueError(f"--generator {text}: expected a JSON object of GeneratorConfig fields")
+    try:
+        generator_config(fields)
+    except ValueError as e:
+        raise ValueError(f"--generator: {e}") from None
+    return json.dumps(fields, sort_keys=True, separators=(",", ":"))
+
+
+def spec_for(obs: str, encoder: str, n_rivers: int, generator: str | None = None) -> Spec:
+    """The river experiment's spec on a bank of the first `n_rivers` training rivers (of the
+    `generator` family, a `generator_option`; None: the default one), with randomized looks
+    where the observations come from the camera."""
     river = river_spec(obs, encoder)
     looks = () if obs == "state" else ("randomize=true",)
+    family = () if generator is None else (f"generator={generator}",)
     return dataclasses.replace(
         river,
         name=f"generalization_{obs}_n{n_rivers}",
         title=f"{n_rivers} training river{'s' if n_rivers > 1 else ''} ({obs})",
         env_id="River-procgen-v0",
-        env_kwargs=(*river.env_kwargs, f"n_rivers={n_rivers}", "split=train", *looks),
+        env_kwargs=(*river.env_kwargs, f"n_rivers={n_rivers}", "split=train", *family, *looks),
         heldout_env_id=None,
         trajectory_methods=(),
     )
@@ -154,6 +189,13 @@ def parse(argv: list[str]) -> argparse.Namespace:
         help="episodes per policy and env (default 100, QUICK 5; a bank spreads them over at "
         "most as many of its rivers)",
     )
+    p.add_argument(
+        "--generator",
+        default=None,
+        metavar="JSON",
+        help="the training rivers' family: a JSON object of GeneratorConfig fields (default: "
+        "the default family); the goals' test rivers stay the default family's",
+    )
     p.add_argument("--unity-river", default=UNITY_RIVER, help="the Unity export (River-file-v0)")
     p.add_argument(
         "--quick", action="store_true", help="N 1 and 10, 1 seed, 10,240 steps (labelled QUICK)"
@@ -180,6 +222,8 @@ def parse(argv: list[str]) -> argparse.Namespace:
     for name in ("seeds", "steps", "episodes"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name} {getattr(args, name)}: expected at least 1")
+    if args.generator is not None:
+        args.generator = generator_option(args.generator)
     if args.obs == "latent" and not Path(args.encoder).is_dir():
         raise ValueError(
             f"--encoder {args.encoder}: no such encoder folder (train one on the training "
@@ -316,6 +360,7 @@ def _main(args: argparse.Namespace, argv: list[str]) -> int:
         "obs": args.obs,
         "encoder": args.encoder if args.obs == "latent" else None,
         "n_rivers": list(args.n_rivers),
+        "generator": None if args.generator is None else json.loads(args.generator),
         "seeds": args.seeds,
         "steps": args.steps,
         "episodes": args.episodes,
@@ -328,13 +373,13 @@ def _main(args: argparse.Namespace, argv: list[str]) -> int:
     }
     for n in args.n_rivers:
         folder = out / f"n{n}"
-        spec = spec_for(args.obs, args.encoder, n)
+        spec = spec_for(args.obs, args.encoder, n, args.generator)
         t = time.time()
         sweep, runs = train(spec, args, folder)
         s = sweep.summary
         print(f"N = {n}: training {time.time() - t:.0f} s", flush=True)
         t_eval = time.time()
-        envs = eval_envs(obs_kwargs, n, args.episodes, args.unity_river)
+        envs = eval_envs(obs_kwargs, n, args.episodes, args.unity_river, args.generator)
         summary["envs"][str(n)] = [dataclasses.asdict(e) for e in envs]
         summary["evaluations"][str(n)] = evaluate(folder, envs, args)
         rows = summarise(spec, runs, {}, w3_switched(runs))["rows"]
@@ -389,6 +434,12 @@ def markdown(summary: dict) -> str:
     ev, programs = summary["evaluations"], summary["programs"]
     quick = " (QUICK)" if summary["quick"] else ""
     encoder = f", encoder {summary['encoder']}" if summary.get("encoder") else ""
+    generator = summary.get("generator")
+    family = (
+        "the default generator"
+        if generator is None
+        else f"the generator `{json.dumps(generator, sort_keys=True)}`"
+    )
     head = ["method", "weights", *(f"N = {n}" for n in ns)]
     lines = [
         f"# Generalization ({summary['obs']} observations{encoder}): {len(LANES)} methods x "
@@ -402,7 +453,8 @@ def markdown(summary: dict) -> str:
         f"(`{summary['command']}`)",
         "",
         "Each program: the methods as lanes of one program on River-procgen-v0 with N training "
-        "rivers (seeds 0 .. N-1; randomized looks where the observations come from the camera), "
+        "rivers (seeds 0 .. N-1; randomized looks where the observations come from the camera; "
+        f"{family}), "
         "the scripted pilot's demonstrations on them. Each method's agent, best and final "
         f"weights of the seed whose evaluation during training peaked, plays {summary['episodes']} "
         "greedy episodes per env with `synjax.evaluate` (canonical look unless randomized). "
