@@ -138,6 +138,8 @@ def test_a_generator_family_trains_and_adds_its_own_test_rivers(tmp_path):
     assert env.n_rivers == 10
 
 
+# Checked once the CPU is split: under pytest the backend has often started already.
+@pytest.mark.filterwarnings("ignore:.*lanes could use .* CPU devices")
 @pytest.mark.parametrize(
     "bad, named",
     [

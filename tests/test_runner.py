@@ -134,10 +134,13 @@ def test_resume_after_kill_equals_uninterrupted(tmp_path, reference, capsys):
 
 
 def test_importing_the_trainer_leaves_the_backend_unstarted():
-    """The CLI picks the CPU device count after parsing its flags, so nothing it imports before
-    that may start the JAX backend (gymnax does, on import: synjax.envs must load lazily)."""
+    """The CLI and the experiments pick the CPU device count after parsing their flags, so
+    nothing they import before that may start the JAX backend (gymnax does, on import:
+    synjax.envs must load lazily)."""
     code = (
         "import synjax, synjax.train, synjax.runner, synjax.agents.ppo, synjax.agents.config\n"
+        "import synjax.experiment.generalization, synjax.experiment.river\n"
+        "import synjax.experiment.cliff_circular, synjax.experiment.next_steps\n"
         "from jax._src import xla_bridge\nprint('STARTED', xla_bridge.backends_are_initialized())\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)

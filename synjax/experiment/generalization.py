@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 
-from synjax.envs.river.bank import generator_config
 from synjax.experiment.next_steps import VARIANTS
 from synjax.experiment.protocol import (
     base_config,
@@ -130,7 +129,11 @@ def eval_envs(
 
 def generator_option(text: str) -> str:
     """`--generator`'s JSON object of `GeneratorConfig` fields, checked and written compactly
-    (the `generator=` env option); ValueError naming a bad value."""
+    (the `generator=` env option); ValueError naming a bad value. Call it after
+    `start_backend`: reading a river configuration imports the envs, and gymnax starts JAX's
+    backend at import."""
+    from synjax.envs.river.bank import generator_config  # after start_backend (above)
+
     try:
         fields = json.loads(text)
     except json.JSONDecodeError as e:
@@ -222,8 +225,6 @@ def parse(argv: list[str]) -> argparse.Namespace:
     for name in ("seeds", "steps", "episodes"):
         if getattr(args, name) < 1:
             raise ValueError(f"--{name} {getattr(args, name)}: expected at least 1")
-    if args.generator is not None:
-        args.generator = generator_option(args.generator)
     if args.obs == "latent" and not Path(args.encoder).is_dir():
         raise ValueError(
             f"--encoder {args.encoder}: no such encoder folder (train one on the training "
@@ -352,6 +353,8 @@ def _earlier_programs(out: Path) -> dict:
 def _main(args: argparse.Namespace, argv: list[str]) -> int:
     t_start = time.time()
     start_backend(args.seeds * len(LANES), args)
+    if args.generator is not None:  # checked once the CPU is split (`generator_option`)
+        args.generator = generator_option(args.generator)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     earlier = _earlier_programs(out) if args.resume else {}
