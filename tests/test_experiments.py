@@ -8,6 +8,7 @@ from __future__ import annotations
 import ast
 import json
 import re
+import runpy
 import shutil
 import subprocess
 import sys
@@ -168,16 +169,17 @@ def test_no_script_imports_a_sibling_and_no_test_touches_sys_path():
     assert touching == [Path(__file__).name], touching  # this test's own words only
 
 
-def test_river_bends_compares_the_families_bends_in_one_table():
+def test_river_bends_compares_the_families_bends_in_one_table(capsys):
+    main = runpy.run_path(str(ROOT / "experiments" / "river_bends.py"))["main"]  # in-process
     family = '{"meander_amplitude_m": [6, 24], "meander_waves": [4, 10], "n_control_points": [40, 52], "min_bend_radius_m": 6, "bank_margin_m": 0}'
-    done = script("river_bends", "--seeds", "3", "--generator", family)
-    assert done.returncode == 0, done.stderr
-    rows = {line.split(" | ")[0].lstrip("| "): line for line in done.stdout.splitlines()}
+    assert main(["--seeds", "3", "--generator", family]) == 0
+    out = capsys.readouterr().out
+    rows = {line.split(" | ")[0].lstrip("| "): line for line in out.splitlines()}
     assert "River-heldout-v0" in rows and "River-v0" in rows
     tightest = lambda name: float(rows[name].split(" | ")[1].split()[0])  # noqa: E731
     default = next(r for r in rows if r.startswith("default family (3 rivers"))
     other = next(r for r in rows if r.startswith("--generator family (3 rivers"))
     assert tightest("River-heldout-v0") == 6.2
     assert tightest(other) < tightest(default)  # the meanders it allows bend tighter
-    bad = script("river_bends", "--generator", '{"width_m": [9, 4]}')
-    assert bad.returncode == 2 and bad.stderr.startswith("error: GeneratorConfig.width_m = 9 4")
+    assert main(["--generator", '{"width_m": [9, 4]}']) == 2
+    assert capsys.readouterr().err.startswith("error: GeneratorConfig.width_m = 9 4")
