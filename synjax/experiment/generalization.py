@@ -91,15 +91,7 @@ def eval_envs(
     test = (*obs_kwargs, f"n_rivers={min(TEST_RIVERS, episodes)}", "split=test")
     family = () if generator is None else (f"generator={generator}",)
     n_train = min(n_rivers, episodes)
-    own_test = [
-        EvalEnv(
-            "test_family",
-            "test rivers of the training family",
-            "River-procgen-v0",
-            (*test, *family),
-        )
-    ]
-    return [
+    envs = [
         EvalEnv("test", "test rivers, canonical look", "River-procgen-v0", test),
         EvalEnv(
             "test_randomized",
@@ -123,8 +115,13 @@ def eval_envs(
             "River-procgen-v0",
             (*obs_kwargs, f"n_rivers={n_train}", "split=train", *family),
         ),
-        *(own_test if generator is not None else []),
     ]
+    if generator is not None:
+        own = (*test, *family)
+        envs.append(
+            EvalEnv("test_family", "test rivers of the training family", envs[0].env_id, own)
+        )
+    return envs
 
 
 def generator_option(text: str) -> str:
