@@ -21,7 +21,6 @@ import numpy as np
 from synjax.registry import parse_env_options
 from synjax.vision.vae import (
     POSE_LABELS,
-    POSE_STATE_ENTRIES,
     PRESETS,
     VAEConfig,
     encode_mean,
@@ -29,6 +28,7 @@ from synjax.vision.vae import (
     reconstruct,
     save_encoder,
     train_vae,
+    view_pose,
 )
 
 
@@ -41,19 +41,18 @@ def collect_frames(key: jax.Array, env, env_params, n: int = 2000, chunk: int = 
 def collect_frames_and_poses(
     key: jax.Array, env, env_params, n: int = 2000, chunk: int = 500, with_poses: bool = True
 ) -> tuple[jax.Array, jax.Array | None]:
-    """`collect_frames` and each frame's pose, float32 `(n, len(POSE_LABELS))`: the entries
-    `POSE_STATE_ENTRIES` of the reset state's `state` observation (a River env's; None for an
-    env without one, or without `with_poses`)."""
+    """`collect_frames` and each frame's pose, float32 `(n, len(POSE_LABELS))`: the
+    `view_pose` of the reset state's `state` observation (a River env's; None for an env
+    without one, or without `with_poses`)."""
     if getattr(env_params, "obs_mode", "rgb") != "rgb":
         raise ValueError(f"collect_frames needs rgb observations, got {env_params.obs_mode!r}")
     keys = jax.random.split(key, n)
-    entries = jnp.asarray(POSE_STATE_ENTRIES)
 
     def one(k, p):
         obs, state = env.reset(k, p)
         pose = None
         if with_poses and hasattr(env, "state_vector"):
-            pose = env.state_vector(state, p)[entries]
+            pose = view_pose(env.state_vector(state, p))
         return obs, pose
 
     # the params as an argument: a bank's arrays are no program constants

@@ -21,10 +21,14 @@ import numpy as np
 import optax
 
 CONFIG_FILE = "vae_config.json"
-# What a pose-fit latent's first dims hold (`VAEConfig.pose_weight`): the River `state`
-# observation's entries 1 and 2 (docs/environments.md, "Observations")
-POSE_LABELS = ("lateral offset (river widths)", "sin(heading error)")
-POSE_STATE_ENTRIES = (1, 2)
+# What a pose-fit latent's first dims hold (`VAEConfig.pose_weight`): the pose a frame shows,
+# relative to the river direction the camera faces (`view_pose`). A frame does not show which
+# way the river's own direction runs, so the `state` observation's river-relative offset and
+# heading (its entries 1 and 2) cannot be read off it.
+POSE_LABELS = (
+    "lateral offset, right of the view (river widths)",
+    "sin(heading error to the river direction faced)",
+)
 ENCODER_DIR = "encoder"
 
 
@@ -199,6 +203,14 @@ def reconstruct(vae_params: dict, frames: jax.Array, config: VAEConfig) -> jax.A
     model = VAE(config)
     mean, _ = model.apply(vae_params, frames, method=VAE.encode)
     return model.apply(vae_params, mean, method=VAE.decode)
+
+
+def view_pose(state_obs: jax.Array) -> jax.Array:
+    """The `POSE_LABELS` of River `state` observations `(..., 12)`: their lateral offset and
+    sin(heading error) (entries 1 and 2), both negated where the camera faces against the
+    river's direction (cos(heading error), entry 3, below 0)."""
+    facing = jnp.where(state_obs[..., 3] < 0, -1.0, 1.0)
+    return state_obs[..., 1:3] * facing[..., None]
 
 
 def pose_error(mean: jax.Array, poses: jax.Array) -> jax.Array:

@@ -16,12 +16,17 @@ from synjax.vision.train_vae import main as train_vae_main
 def test_each_frame_comes_with_its_reset_states_pose():
     env, params = synjax.make("River-v0", obs_mode="rgb", img_size=16)
     key = jax.random.PRNGKey(5)
-    frames, poses = collect_frames_and_poses(key, env, params, 6, chunk=3)
-    assert frames.shape == (6, 16, 16, 3) and poses.shape == (6, 2)
-    # the same resets in the `state` observation: entries 1 and 2 (lateral, sin heading error)
+    frames, poses = collect_frames_and_poses(key, env, params, 12, chunk=6)
+    assert frames.shape == (12, 16, 16, 3) and poses.shape == (12, 2)
+    # the same resets in the `state` observation: entries 1 and 2 (lateral, sin heading
+    # error), turned round where the drone faces against the river (entry 3, the cosine, < 0)
     state_env, state_params = synjax.make("River-v0", obs_mode="state")
-    obs = jax.jit(jax.vmap(lambda k: state_env.reset(k, state_params)[0]))(jax.random.split(key, 6))
-    np.testing.assert_allclose(np.asarray(poses), np.asarray(obs)[:, 1:3], atol=1e-6)
+    keys = jax.random.split(key, 12)
+    obs = np.asarray(jax.jit(jax.vmap(lambda k: state_env.reset(k, state_params)[0]))(keys))
+    backwards = obs[:, 3] < 0
+    assert 0 < backwards.sum() < 12  # resets face both ways along the river
+    expected = np.where(backwards[:, None], -obs[:, 1:3], obs[:, 1:3])
+    np.testing.assert_allclose(np.asarray(poses), expected, atol=1e-6)
     assert np.ptp(np.asarray(poses)[:, 0]) > 0  # the resets' poses differ
 
 
