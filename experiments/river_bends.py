@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import synjax
+import synjax.envs.river as river_package
 from synjax.envs.river.bank import generator_config
 from synjax.envs.river.env import EVENT_NAMES
 from synjax.envs.river.generate import generate_river
@@ -28,11 +29,12 @@ from synjax.envs.river.geometry import River, bend_radii, load_river
 from synjax.evaluate import LAP_TOLERANCE
 from synjax.registry import env_row, parse_env_options
 
-UNITY_RIVER = "../shared/data/river_spline_train.json"
+UNITY_RIVER = "../shared/data/river_spline_train.json"  # from the repository's root
+SHIPPED = Path(river_package.__file__).resolve().parent / "rivers"
 HAND_MADE = {
-    "River-v0": "synjax/envs/river/rivers/default.json",
-    "River-heldout-v0": "synjax/envs/river/rivers/heldout.json",
-    "Unity export": UNITY_RIVER,
+    "River-v0": SHIPPED / "default.json",
+    "River-heldout-v0": SHIPPED / "heldout.json",
+    "Unity export": Path(UNITY_RIVER),
 }
 
 
@@ -54,7 +56,7 @@ def bend_stats(river: River) -> dict[str, float]:
 def family_rows(generators: dict[str, dict | None], n_seeds: int) -> list[tuple[str, dict]]:
     """One row per hand-made river (where its file is there) and per family: the median and
     10th-90th percentile of `bend_stats` over the family's training seeds 0 .. n_seeds - 1."""
-    rows = [(name, bend_stats(load_river(p))) for name, p in HAND_MADE.items() if Path(p).is_file()]
+    rows = [(name, bend_stats(load_river(p))) for name, p in HAND_MADE.items() if p.is_file()]
     for name, fields in generators.items():
         config = generator_config(fields)
         stats = [bend_stats(generate_river(seed, config)) for seed in range(n_seeds)]
