@@ -183,3 +183,17 @@ def test_river_bends_compares_the_families_bends_in_one_table(capsys):
     assert tightest(other) < tightest(default)  # the meanders it allows bend tighter
     assert main(["--generator", '{"width_m": [9, 4]}']) == 2
     assert capsys.readouterr().err.startswith("error: GeneratorConfig.width_m = 9 4")
+
+
+def test_river_bends_places_each_unlapped_episode_in_one_reach(capsys):
+    main = runpy.run_path(str(ROOT / "experiments" / "river_bends.py"))["main"]
+    policy = ROOT / "docs/results/generalization_state/n1/policies/ppo.best"  # a state policy
+    argv = ["--policy", str(policy), "--env-kwargs", "obs_mode=state", "--episodes", "8"]
+    assert main([*argv, "--max-steps", "120", "--reaches", "5"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    unlapped = int(lines[1].split(" of ")[0])
+    rows = [line.split(" | ") for line in lines if line.startswith("| ") and "to" in line[:12]]
+    assert len(rows) == 5 and sum(int(r[1]) for r in rows) == unlapped
+    assert unlapped == 8  # 120 steps are too few for a lap of River-heldout-v0's 383 m
+    whys = " ".join(r[-1] for r in rows)
+    assert "max_steps" in whys and "bridge at 30 m" in " ".join(r[-2] for r in rows)
