@@ -74,9 +74,7 @@ def main(argv=None) -> int:
     evaluate = jax.jit(lambda e, c, h, k: on(e)._evaluate(c, h, k, None)[1])  # one pool
     uses_ppo = trainer.lanes.any("ppo_updates")
     t_roll = best_of(rollout, (env_params, carry, keys), args.repeats)[0] if uses_ppo else 0.0
-    t_update = (
-        best_of(update, (env_params, carry, hp, keys), args.repeats)[0] if uses_ppo else 0.0
-    )
+    t_update = best_of(update, (env_params, carry, hp, keys), args.repeats)[0] if uses_ppo else 0.0
     t_eval = best_of(evaluate, (env_params, carry, hp, keys), args.repeats)[0]
     per_interval = config.eval_interval / config.rollout_steps
     interval = per_interval * t_update + t_eval
