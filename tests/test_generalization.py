@@ -237,6 +237,31 @@ def test_table_gap_and_figure_from_made_up_results(tmp_path):
     assert json.loads((tmp_path / "results.json").read_text()) == json.loads(json.dumps(summary))
 
 
+def test_a_resume_with_some_n_keeps_the_others_of_the_same_settings(tmp_path):
+    """`--resume --n-rivers 10` over results of N in {1, 10} keeps N = 1's programs,
+    evaluations and envs; results of other settings are refused by name."""
+    earlier = fake_summary(tmp_path)
+    keys = ("obs", "encoder", "seeds", "steps", "episodes", "quick")
+    fresh = {k: earlier[k] for k in keys} | {"n_rivers": [10], "seed": 0, "generator": None}
+    fresh |= {"envs": {}, "programs": {}, "evaluations": {}}
+    summary = json.loads(json.dumps(fresh))
+    gen.carry_programs(earlier, summary, tmp_path)
+    assert summary["n_rivers"] == [1, 10]
+    assert summary["evaluations"] == {"1": earlier["evaluations"]["1"]}
+    assert summary["programs"] == {"1": {"command": earlier["command"], **earlier["programs"]["1"]}}
+    assert summary["envs"] == {"1": earlier["envs"]["1"]}
+    every = json.loads(json.dumps(fresh)) | {"n_rivers": [1, 10]}
+    gen.carry_programs(earlier, every, tmp_path)  # runs every N again: nothing carried
+    assert every["evaluations"] == {} and every["n_rivers"] == [1, 10]
+    other = json.loads(json.dumps(fresh)) | {"steps": 20_480}
+    with pytest.raises(ValueError) as e:
+        gen.carry_programs(earlier, other, tmp_path)
+    assert str(e.value) == (
+        f"--resume: {tmp_path / 'results.json'} holds N = 1 with steps 10240, not 20480; "
+        "give another --out"
+    )
+
+
 # Under pytest the backend has often started already (other tests), with one CPU device.
 @pytest.mark.filterwarnings("ignore:.*lanes could use .* CPU devices")
 @pytest.mark.filterwarnings("ignore:Mean of empty slice")  # 5,120 steps: none after 10k
@@ -271,6 +296,12 @@ def test_a_tiny_state_run_end_to_end_and_resumed(tmp_path, capsys):
     again = json.loads((out / "results.json").read_text())
     assert again["evaluations"] == first["evaluations"]
     assert again["programs"]["2"]["steps_per_s"] == first["programs"]["2"]["steps_per_s"]
+    i = argv.index("--n-rivers")
+    one = argv[: i + 2] + argv[i + 3 :]  # N = 1 alone: N = 2 stays in the results
+    assert gen.main([*one, "--resume"]) == 0
+    kept = json.loads((out / "results.json").read_text())
+    assert kept["n_rivers"] == [1, 2] and kept["evaluations"] == first["evaluations"]
+    assert "| N = 1 | N = 2 |" in (out / "results.md").read_text()
     other = [a if a != "5120" else "6144" for a in argv]  # another budget: not this sweep
     capsys.readouterr()
     assert gen.main([*other, "--resume"]) == 2

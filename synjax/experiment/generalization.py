@@ -203,7 +203,8 @@ def parse(argv: list[str]) -> argparse.Namespace:
     p.add_argument(
         "--resume",
         action="store_true",
-        help="continue each program from its latest checkpoint and keep the evaluations done",
+        help="continue each program from its latest checkpoint, keep the evaluations done "
+        "and the results of the N in --out that this command does not run",
     )
     p.add_argument("--out", default=None, help="default results/generalization[_OBS][_quick]")
     add_compile_cache_arguments(p)
@@ -339,12 +340,38 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
-def _earlier_programs(out: Path) -> dict:
-    """The programs of the results.json in `out` (none where it cannot be read)."""
+def _earlier_results(out: Path) -> dict:
+    """The results.json in `out` (empty where it cannot be read)."""
     try:
-        return json.loads((out / "results.json").read_text())["programs"]
-    except (OSError, ValueError, KeyError, TypeError):
+        earlier = json.loads((out / "results.json").read_text())
+    except (OSError, ValueError):
         return {}
+    return earlier if isinstance(earlier, dict) and "programs" in earlier else {}
+
+
+# The settings every program of one results.json shares.
+SHARED_SETTINGS = ("obs", "encoder", "generator", "seeds", "steps", "episodes", "quick", "seed")
+
+
+def carry_programs(earlier: dict, summary: dict, out: Path) -> None:
+    """Copies into `summary` the programs of `earlier` (a results.json) whose N this sitting
+    does not run, so that `--resume` with some N keeps the rest of the table and curve;
+    ValueError naming a setting where `earlier` was run otherwise."""
+    kept = [n for n in earlier.get("programs", {}) if int(n) not in summary["n_rivers"]]
+    if not kept:
+        return
+    for key in SHARED_SETTINGS:
+        if key in earlier and earlier[key] != summary[key]:
+            raise ValueError(
+                f"--resume: {out / 'results.json'} holds N = {', '.join(kept)} with {key} "
+                f"{earlier[key]!r}, not {summary[key]!r}; give another --out"
+            )
+    for n in kept:
+        for part in ("envs", "evaluations"):
+            summary[part][n] = earlier[part][n]
+        # the command that trained it (older results.json name it once, for every program)
+        summary["programs"][n] = {"command": earlier.get("command"), **earlier["programs"][n]}
+    summary["n_rivers"] = sorted({*summary["n_rivers"], *map(int, kept)})
 
 
 def _main(args: argparse.Namespace, argv: list[str]) -> int:
@@ -354,7 +381,7 @@ def _main(args: argparse.Namespace, argv: list[str]) -> int:
         args.generator = generator_option(args.generator)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    earlier = _earlier_programs(out) if args.resume else {}
+    earlier = _earlier_results(out) if args.resume else {}
     obs_kwargs = river_spec(args.obs, args.encoder).env_kwargs
     summary: dict = {
         "obs": args.obs,
@@ -365,12 +392,14 @@ def _main(args: argparse.Namespace, argv: list[str]) -> int:
         "steps": args.steps,
         "episodes": args.episodes,
         "quick": args.quick,
+        "seed": args.seed,
         "lanes": {lane: label for lane, (label, _) in LANES.items()},
         "command": "python experiments/generalization.py " + " ".join(argv),
         "envs": {},
         "programs": {},
         "evaluations": {},
     }
+    carry_programs(earlier, summary, out)
     for n in args.n_rivers:
         folder = out / f"n{n}"
         spec = spec_for(args.obs, args.encoder, n, args.generator)
@@ -385,9 +414,10 @@ def _main(args: argparse.Namespace, argv: list[str]) -> int:
         rows = summarise(spec, runs, {}, w3_switched(runs))["rows"]
         timing = {k: s[k] for k in ("compile_s", "steps_per_s")}
         if timing["steps_per_s"] is None:  # a finished program, only reloaded: as it trained
-            timing = {k: earlier.get(str(n), {}).get(k) for k in timing}
+            timing = {k: earlier.get("programs", {}).get(str(n), {}).get(k) for k in timing}
         summary["programs"][str(n)] = {
             "folder": str(folder),
+            "command": summary["command"],
             "config": json.loads(runs["ppo"].config.replace(run_dir=None).to_json()),
             "lanes": s["lanes"],
             "train_wall_s": s["wall_time_total_s"],
@@ -516,9 +546,11 @@ def markdown(summary: dict) -> str:
             "-" if p[k] is None else f"{p[k]:,.0f}"
             for k in ("train_wall_s", "compile_s", "steps_per_s")
         )
+        command = p.get("command", summary["command"])
         lines.append(
             f"- N = {n} (`{p['folder']}`): {p['lanes']} lanes, training {wall} s (compile "
             f"{compile_s} s, {rate} env steps/s), evaluations {p['evaluation_play_s']:,.0f} s"
+            + ("" if command == summary["command"] else f"; trained by `{command}`")
         )
     return "\n".join(lines) + "\n"
 
