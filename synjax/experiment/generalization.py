@@ -52,7 +52,7 @@ WEIGHTS = ("best", "final")
 N_RIVERS = (1, 10, 100, 1000)
 TEST_RIVERS = 100  # the test split's rivers (docs/environments.md)
 TRAIN_SEEDS = 1_000_000  # the train split's seeds: 0 .. this - 1
-DEFAULT_ENCODER = "synjax/vision/encoders/river-procgen-64"
+DEFAULT_ENCODER = "synjax/vision/encoders/river-procgen-64-pose"
 UNITY_RIVER = "../shared/data/river_spline_train.json"
 # (full, --quick): the settings a flag left out takes
 DEFAULTS = {
