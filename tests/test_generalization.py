@@ -5,6 +5,7 @@ end to end with a resume (slow)."""
 from __future__ import annotations
 
 import json
+import runpy
 import signal
 import threading
 from pathlib import Path
@@ -296,6 +297,12 @@ def test_a_tiny_state_run_end_to_end_and_resumed(tmp_path, capsys):
     again = json.loads((out / "results.json").read_text())
     assert again["evaluations"] == first["evaluations"]
     assert again["programs"]["2"]["steps_per_s"] == first["programs"]["2"]["steps_per_s"]
+    # every seed (here one) from the checkpoints: the peak seed's cell again
+    seeds = runpy.run_path(str(Path(__file__).parents[1] / "experiments/generalization_seeds.py"))
+    assert seeds["main"]([str(out), "--n-rivers", "1", "--envs", "test", "heldout"]) == 0
+    cell = json.loads((out / "seeds.json").read_text())["1"]["ppo"]["final"]["heldout"]
+    assert cell["seeds"][0]["mean"] == first["evaluations"]["1"]["ppo"]["final"]["heldout"]["mean"]
+    assert cell["mean_se"] is None and cell["peak_seed"] == 0
     i = argv.index("--n-rivers")
     one = argv[: i + 2] + argv[i + 3 :]  # N = 1 alone: N = 2 stays in the results
     assert gen.main([*one, "--resume"]) == 0
