@@ -49,25 +49,31 @@ def training_line(output: str) -> dict | None:
     }
 
 
-def timed(args: list[str]) -> tuple[float, dict]:
-    """Wall seconds of `python experiments/cliff_circular.py ARGS` and its training line."""
+def timed(
+    args: list[str], script: str = "cliff_circular.py", tree: Path = ROOT
+) -> tuple[float, dict]:
+    """Wall seconds of `python experiments/SCRIPT ARGS` run from `tree` (its code first on the
+    path, no compilation cache from the environment) and its training line."""
     env = {
-        k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "JAX_COMPILATION_CACHE_DIR")
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("XLA_FLAGS", "JAX_COMPILATION_CACHE_DIR", "PYTHONPATH")
     }
+    env["PYTHONPATH"] = str(tree)
     t0 = time.time()
     out = subprocess.run(
-        [sys.executable, str(ROOT / "experiments" / "cliff_circular.py"), *args],
+        [sys.executable, str(tree / "experiments" / script), *args],
         capture_output=True,
         text=True,
         env=env,
-        cwd=ROOT,
+        cwd=tree,
     )
     wall = time.time() - t0
     if out.returncode != 0:
-        raise RuntimeError(f"cliff_circular.py {' '.join(args)} failed:\n{out.stderr[-3000:]}")
+        raise RuntimeError(f"{tree}: {script} {' '.join(args)} failed:\n{out.stderr[-3000:]}")
     line = training_line(out.stdout)
     if line is None:
-        raise RuntimeError(f"no training line in the output:\n{out.stdout[-2000:]}")
+        raise RuntimeError(f"{tree}: no training line in the output:\n{out.stdout[-2000:]}")
     return wall, line
 
 
