@@ -3,7 +3,7 @@ one run: `experiments/river.py --obs latent --train-only` (every method x `--see
 one program: rollouts with the camera and the VAE encoder, PPO epochs, the in-training
 evaluations) in each tree, in turns, each in a fresh process with no compilation cache.
 
-    python benchmarks/latent_program.py                        # against 0f08aa4, 5 seeds x 20,480
+    python benchmarks/latent_program.py                        # against 0f08aa4, 5 seeds x 10,240
     python benchmarks/latent_program.py --steps 5120 --seeds 1 --repeats 1   # a smoke run
 
 The baseline is exported with `git archive` into a temporary folder (removed afterwards) and run
@@ -26,17 +26,24 @@ from experiment_time import timed  # benchmarks/: the script's own folder is on 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def export(rev: str, into: Path) -> str:
-    """`rev`'s tracked files, extracted under `into`; returns its short hash."""
-    short = subprocess.run(
-        ["git", "rev-parse", "--short", rev], cwd=ROOT, check=True, capture_output=True, text=True
-    ).stdout.strip()
+def short_hash(rev: str) -> str | None:
+    """`rev`'s short commit hash in this repository, None where it names no commit."""
+    proc = subprocess.run(
+        ["git", "rev-parse", "--verify", "--short", f"{rev}^{{commit}}"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+    )
+    return proc.stdout.strip() if proc.returncode == 0 else None
+
+
+def export(rev: str, into: Path) -> None:
+    """`rev`'s tracked files, extracted under `into`."""
     archive = subprocess.run(
         ["git", "archive", "--format=tar", rev], cwd=ROOT, check=True, capture_output=True
     ).stdout
     into.mkdir(parents=True)
     subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
-    return short
 
 
 def run(tree: Path, out: Path, seeds: int, steps: int) -> dict:
@@ -54,7 +61,7 @@ def main() -> None:
     ap.add_argument(
         "--seeds", type=int, default=5, help="seeds per method (5: the paper's 15 lanes)"
     )
-    ap.add_argument("--steps", type=int, default=20_480, help="env steps per lane")
+    ap.add_argument("--steps", type=int, default=10_240, help="env steps per lane")
     ap.add_argument("--repeats", type=int, default=2, help="runs per tree, in turns")
     a = ap.parse_args()
     if a.seeds < 1 or a.steps < 5000 or a.repeats < 1:
@@ -62,18 +69,14 @@ def main() -> None:
             f"--seeds {a.seeds}, --steps {a.steps}, --repeats {a.repeats}: expected at least "
             "1, 5000 (one evaluation interval) and 1"
         )
-    head = subprocess.run(
-        ["git", "rev-parse", "--short", "HEAD"],
-        cwd=ROOT,
-        check=True,
-        capture_output=True,
-        text=True,
-    ).stdout.strip()
+    base, head = short_hash(a.baseline), short_hash("HEAD")
+    if base is None:
+        ap.error(f"--baseline {a.baseline!r}: expected a commit of this repository")
     load0 = os.getloadavg()
     rows: dict[str, list[dict]] = {}
     with tempfile.TemporaryDirectory(prefix="latent_program_") as tmp:
         base_tree = Path(tmp) / "baseline"
-        base = export(a.baseline, base_tree)
+        export(a.baseline, base_tree)
         trees = {f"baseline {base}": base_tree, f"this tree (HEAD {head})": ROOT}
         order = list(trees)
         for i in range(a.repeats):
