@@ -28,7 +28,9 @@ from synjax.runner.run_dir import (
 )
 
 # What orbax writes in a step's folder; a folder with anything else is never restored or deleted.
-UNFINISHED_TRIES = 20  # removals of an unfinished folder that a late write may refill
+# An unfinished folder is removed until it has stayed away this long (s), giving up after
+# the second: a background write that failed late may create it again.
+UNFINISHED_QUIET_S, UNFINISHED_GIVE_UP_S = 0.5, 10.0
 _ORBAX_STEP_FILES = frozenset(
     {"_CHECKPOINT_METADATA", "commit_success.txt", "default", "metrics", "descriptor", "_sharding"}
 )
@@ -146,17 +148,23 @@ class _Checkpointer:
 
     def remove_unfinished(self, step: int) -> None:
         """Remove orbax's temporary folder of the checkpoint `step` it failed to write, once
-        its background writes have stopped (one still writing could refill the folder)."""
+        its background writes have stopped and until it stays away (a write that failed late
+        can create it again after the wait)."""
         try:
             self.manager.wait_until_finished()
         except Exception:  # noqa: BLE001, S110 (the failed write, reported by the caller)
             pass
-        for tmp in self.directory.glob(f"{step}.orbax-checkpoint-tmp*"):
-            for _ in range(UNFINISHED_TRIES):
+        start = quiet = time.monotonic()
+        while time.monotonic() - start < UNFINISHED_GIVE_UP_S:
+            found = list(self.directory.glob(f"{step}.orbax-checkpoint-tmp*"))
+            for tmp in found:
                 shutil.rmtree(tmp, ignore_errors=True)
-                if not tmp.exists():
-                    break
-                time.sleep(0.05)
+            now = time.monotonic()
+            if found:
+                quiet = now
+            elif now - quiet >= UNFINISHED_QUIET_S:
+                return
+            time.sleep(0.05)
 
 
 class CheckpointNotWritten(Exception):
