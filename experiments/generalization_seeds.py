@@ -15,11 +15,10 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from synjax.evaluate import evaluate_saved
 from synjax.experiment.generalization import LANES, WEIGHTS
 from synjax.runner.policies import read_policy
+from synjax.runner.report import mean_se
 from synjax.runner.run_dir import _write_atomic
 
 
@@ -69,14 +68,14 @@ def main(argv: list[str] | None = None) -> int:
                             f"({time.time() - t:.0f} s)",
                             flush=True,
                         )
-                    means = np.array([r["mean"] for r in rows])
-                    laps = np.array([r["lap_rate"] for r in rows])
-                    sem = np.sqrt(len(rows)) if len(rows) > 1 else 1.0
+                    mean, mean_sd = mean_se([r["mean"] for r in rows])
+                    laps, laps_sd = mean_se([r["lap_rate"] for r in rows])
+                    several = len(rows) > 1  # one seed has no standard error: None
                     table.setdefault(n, {}).setdefault(lane, {}).setdefault(weights, {})[key] = {
-                        "mean": float(means.mean()),
-                        "mean_se": float(means.std(ddof=1) / sem) if len(rows) > 1 else None,
-                        "lap_rate": float(laps.mean()),
-                        "lap_rate_se": float(laps.std(ddof=1) / sem) if len(rows) > 1 else None,
+                        "mean": mean,
+                        "mean_se": mean_sd if several else None,
+                        "lap_rate": laps,
+                        "lap_rate_se": laps_sd if several else None,
                         "seeds": rows,
                         "peak_seed": cell["seed"],
                     }

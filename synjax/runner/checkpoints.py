@@ -28,12 +28,13 @@ from synjax.runner.run_dir import (
 )
 
 # What orbax writes in a step's folder; a folder with anything else is never restored or deleted.
-# An unfinished folder is removed until it has stayed away this long (s), giving up after
-# the second: a background write that failed late may create it again.
-UNFINISHED_QUIET_S, UNFINISHED_GIVE_UP_S = 0.5, 10.0
 _ORBAX_STEP_FILES = frozenset(
     {"_CHECKPOINT_METADATA", "commit_success.txt", "default", "metrics", "descriptor", "_sharding"}
 )
+# An unfinished folder is removed until it has stayed away this long (s): a background write
+# that failed late may create it again.
+UNFINISHED_QUIET_S = 0.5
+UNFINISHED_GIVE_UP_S = 10.0  # then the removals stop
 # Fields a resumed run's config.json may change against its checkpoints' record.
 _UNRECORDED = (
     *RESUME_CHANGEABLE,
