@@ -40,7 +40,13 @@ from synjax.envs.river.env import (
     river_tables,
 )
 from synjax.envs.river.generate import GeneratorConfig
-from synjax.envs.river.render import CAMERA_METHODS, Renderer, WorldFrame, WorldRasters
+from synjax.envs.river.render import (
+    CAMERA_METHODS,
+    Renderer,
+    WorldFrame,
+    WorldRasters,
+    raster_cells,
+)
 from synjax.envs.river.render import world_rasters as world_rasters_of
 from synjax.envs.river.world import build_world, check_world_size, world_shape
 from synjax.envs.state_obs import StateObsEnv
@@ -621,7 +627,7 @@ def build_worlds(
     """The stacked camera frames and the flat rasters (end to end) of the rivers' worlds,
     written into arrays allocated once at their final size."""
     shapes = [world_shape(r, world_res) for r in rivers]
-    cells = [(nz + 2) * (nx + 2) for nz, nx in shapes]
+    cells = [raster_cells(nz, nx) for nz, nx in shapes]
     total = int(sum(cells))
     flat = {
         "height": np.empty(total, np.float32),
@@ -679,7 +685,7 @@ def load_or_build_bank(
         return arrays, meta
     # Sizes first: a bank too large for this machine is refused before it is built.
     sample = [_river_of(s, config) for s in seeds[:SIZE_SAMPLE]]
-    sample_cells = [(nz + 2) * (nx + 2) for nz, nx in (world_shape(r, world_res) for r in sample)]
+    sample_cells = [raster_cells(nz, nx) for nz, nx in (world_shape(r, world_res) for r in sample)]
     sample_rules = [_rules_bytes(river_tables(r)) for r in sample]
     check_bank_memory(n_rivers, sample_cells, sample_rules, rasters, estimated=True)
     rules, names, rivers = build_rules(seeds, config, progress, tuple(sample))
@@ -688,7 +694,7 @@ def load_or_build_bank(
     if rules_path is not None:
         save_entry(rules_path, arrays, meta)
     if rasters:
-        cells = [(nz + 2) * (nx + 2) for nz, nx in (world_shape(r, world_res) for r in rivers)]
+        cells = [raster_cells(nz, nx) for nz, nx in (world_shape(r, world_res) for r in rivers)]
         rule_bytes = [sum(a.nbytes for a in arrays.values()) // n_rivers]
         check_bank_memory(n_rivers, cells, rule_bytes, rasters, estimated=False)
         frame, flat = build_worlds(rivers, world_res, world_seed, progress)

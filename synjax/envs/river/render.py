@@ -39,6 +39,10 @@ LUMA = (0.2126, 0.7152, 0.0722)  # Rec. 709 luminance weights (a look's gamma)
 SKY_HORIZON = np.array([0.80, 0.86, 0.92])
 SKY_ZENITH = np.array([0.38, 0.58, 0.86])
 FOG_RGB = np.array([0.76, 0.82, 0.88])
+# The flat rasters are laid out in tiles of TILE x TILE cells, row-major within a tile and tile
+# by tile: a tile of 4-byte cells is one 64-byte cache line, so a bilinear lookup's corners
+# mostly share a line, and nearby rays read fewer lines than along rows.
+TILE = 4
 
 
 @functools.lru_cache(maxsize=8)
@@ -279,6 +283,19 @@ def _bilinear(v00, v01, v10, v11, fx, fz):
     return top + (bot - top) * fz
 
 
+def raster_cells(nz: int, nx: int) -> int:
+    """Cells of the flat rasters of a world of (nz, nx) cells: padded by one, in whole tiles."""
+    return -(-(nz + 2) // TILE) * -(-(nx + 2) // TILE) * TILE * TILE
+
+
+def _tiled(a: np.ndarray) -> np.ndarray:
+    """(rows, cols, ...) -> flat in tiles (`TILE`), the last tiles filled with edge values."""
+    tz, tx = -(-a.shape[0] // TILE), -(-a.shape[1] // TILE)
+    pad = ((0, tz * TILE - a.shape[0]), (0, tx * TILE - a.shape[1])) + ((0, 0),) * (a.ndim - 2)
+    a = np.pad(a, pad, mode="edge").reshape(tz, TILE, tx, TILE, *a.shape[2:])
+    return a.swapaxes(1, 2).reshape(-1, *a.shape[4:])
+
+
 def _pack_colour(colour: np.ndarray, water: np.ndarray) -> np.ndarray:
     """uint32 per cell: red, green, blue in bytes 0-2, the water flag in byte 3."""
     c = colour.astype(np.uint32)
@@ -299,7 +316,7 @@ class WorldFrame:
     batch of frames then carries one row per frame (a leading axis on every field).
 
     Attributes:
-        base, stride: the world's first cell in the flat rasters, cells per (padded) row.
+        base, stride: the world's first cell in the flat rasters, cells per row of tiles.
         x0, z0: world (x, z) of its corner; gx_max, gz_max: the grid coordinates' clip.
         h_low, h_step: the 16-bit height code (height = h_low + code * h_step).
         h_max: just above the highest terrain; y_water: the water plane.
@@ -324,8 +341,8 @@ class WorldFrame:
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class WorldRasters:
-    """A world's rasters as the camera reads them, one flat row-major array each over the
-    world padded by one cell (edge values): `height` float32, `height_pairs` uint32 (each
+    """A world's rasters as the camera reads them, one flat array each over the world padded
+    by one cell (edge values), in tiles (`TILE`): `height` float32, `height_pairs` uint32 (each
     cell's 16-bit height code with its right neighbour's: a bilinear lookup is two gathers),
     `colour` uint32 (`_pack_colour`), and the `frame` that says how to read them."""
 
@@ -354,7 +371,7 @@ def world_rasters(world: World) -> WorldRasters:
     )
     frame = WorldFrame(
         base=0,
-        stride=nx + 2,
+        stride=-(-(nx + 2) // TILE) * TILE * TILE,
         x0=world.x0,
         z0=world.z0,
         gx_max=nx + 0.999,  # +1 pad, -0.5 centres
@@ -368,9 +385,9 @@ def world_rasters(world: World) -> WorldRasters:
         box_valid=np.ones(len(boxes), bool),
     )
     return WorldRasters(
-        height=h.reshape(-1).astype(np.float32),
-        height_pairs=(q[:, :-1] | (q[:, 1:] << 16)).reshape(-1),
-        colour=_pack_colour(c, w).reshape(-1),
+        height=_tiled(h.astype(np.float32)),
+        height_pairs=_tiled(q[:, :-1] | (q[:, 1:] << 16)),
+        colour=_tiled(_pack_colour(c, w)),
         frame=frame,
     )
 
@@ -454,8 +471,14 @@ class Renderer:
         )
 
     def _index(self, ix, iz, f):
-        """Flat index of padded cell (ix, iz) of the frame's world."""
-        idx = iz * _per_frame(f.stride, iz) + ix
+        """Flat index of padded cell (ix, iz) of the frame's world (`TILE`)."""
+        shift, mask = TILE.bit_length() - 1, TILE - 1
+        idx = (
+            (iz >> shift) * _per_frame(f.stride, iz)
+            + ((ix >> shift) << (2 * shift))
+            + ((iz & mask) << shift)
+            + (ix & mask)
+        )
         return idx if isinstance(f.base, int) and f.base == 0 else idx + _per_frame(f.base, idx)
 
     def height_nearest(self, x, z, w: WorldRasters | None = None):
@@ -466,34 +489,38 @@ class Renderer:
         return jnp.asarray(w.height)[idx]
 
     def _cell(self, x, z, f):
-        """Flat index of the padded cell at or below-left of (x, z), the fractions (fx, fz)
-        of the way to the next cell centres, and the row stride."""
+        """Padded cell (ix, iz) at or below-left of (x, z) and the fractions (fx, fz) of the
+        way to the next cell centres."""
         gx, gz = self._grid(x, z, f)
         ix, iz = jnp.floor(gx).astype(jnp.int32), jnp.floor(gz).astype(jnp.int32)
-        return self._index(ix, iz, f), gx - ix, gz - iz, _per_frame(f.stride, x)
+        return ix, iz, gx - ix, gz - iz
+
+    def _corners(self, ix, iz, f):
+        """Flat indices of cells (ix, iz), (ix + 1, iz), (ix, iz + 1), (ix + 1, iz + 1)."""
+        return tuple(self._index(ix + i, iz + j, f) for j in (0, 1) for i in (0, 1))
 
     def height_bilinear(self, x, z, w: WorldRasters | None = None):
         w = self.rasters if w is None else w
-        i00, fx, fz, row = self._cell(x, z, w.frame)
+        ix, iz, fx, fz = self._cell(x, z, w.frame)
         t = jnp.asarray(w.height)
-        return _bilinear(t[i00], t[i00 + 1], t[i00 + row], t[i00 + row + 1], fx, fz)
+        return _bilinear(*(t[i] for i in self._corners(ix, iz, w.frame)), fx, fz)
 
     def height_bilinear_packed(self, x, z, w: WorldRasters | None = None):
         """`height_bilinear` from the 16-bit heights (two gathers instead of four)."""
         w = self.rasters if w is None else w
         f = w.frame
-        i00, fx, fz, row = self._cell(x, z, f)
+        ix, iz, fx, fz = self._cell(x, z, f)
         t = jnp.asarray(w.height_pairs)
-        near, far = t[i00], t[i00 + row]
+        near, far = t[self._index(ix, iz, f)], t[self._index(ix, iz + 1, f)]
         corners = ((v & 0xFFFF).astype(jnp.float32) for v in (near, near >> 16, far, far >> 16))
         return _per_frame(f.h_low, x) + _bilinear(*corners, fx, fz) * _per_frame(f.h_step, x)
 
     def colour_at(self, x, z, w: WorldRasters | None = None):
         """Bilinear colours (..., 3) in [0, 1] and the nearest cell's water flag (...)."""
         w = self.rasters if w is None else w
-        i00, fx, fz, row = self._cell(x, z, w.frame)
+        ix, iz, fx, fz = self._cell(x, z, w.frame)
         t = jnp.asarray(w.colour)
-        corners = t[i00], t[i00 + 1], t[i00 + row], t[i00 + row + 1]
+        corners = tuple(t[i] for i in self._corners(ix, iz, w.frame))
         shift = jnp.array([0, 8, 16], jnp.uint32)  # a channel axis by broadcasting
         rgb = _bilinear(
             *(((c[..., None] >> shift) & 0xFF).astype(jnp.float32) for c in corners),
