@@ -39,9 +39,6 @@ STAGES = {
     "shading and grading": ("render_batch", "_sun_glow", "_sine", "_noise", "_ray_components"),
 }
 
-# Raster lookups' helpers (the flat index of a cell, its corners, a bilinear blend).
-HELPERS = ("_grid", "_index", "_cell", "_corners", "_per_frame", "_bilinear", "<genexpr>")
-
 
 def _frames(hlo: str) -> dict[str, list[tuple[str, str]]]:
     """Each HLO instruction's stack (innermost first) of (file, function) in synjax (every
@@ -89,8 +86,6 @@ def _component(stack: list[tuple[str, str]], camera_stages: bool) -> str:
     if file in ("render.py", "looks.py") and not any(f == "reset_state" for _, f in stack):
         if not camera_stages:
             return "camera"
-        # A lookup's helpers count in the stage that called them.
-        func = next((f for _, f in stack if f not in HELPERS), func)
         for stage, funcs in STAGES.items():
             if func in funcs:
                 return stage

@@ -503,7 +503,8 @@ class Renderer:
         w = self.rasters if w is None else w
         ix, iz, fx, fz = self._cell(x, z, w.frame)
         t = jnp.asarray(w.height)
-        return _bilinear(*(t[i] for i in self._corners(ix, iz, w.frame)), fx, fz)
+        i00, i01, i10, i11 = self._corners(ix, iz, w.frame)
+        return _bilinear(t[i00], t[i01], t[i10], t[i11], fx, fz)
 
     def height_bilinear_packed(self, x, z, w: WorldRasters | None = None):
         """`height_bilinear` from the 16-bit heights (two gathers instead of four)."""
@@ -520,7 +521,8 @@ class Renderer:
         w = self.rasters if w is None else w
         ix, iz, fx, fz = self._cell(x, z, w.frame)
         t = jnp.asarray(w.colour)
-        corners = tuple(t[i] for i in self._corners(ix, iz, w.frame))
+        i00, i01, i10, i11 = self._corners(ix, iz, w.frame)
+        corners = t[i00], t[i01], t[i10], t[i11]
         shift = jnp.array([0, 8, 16], jnp.uint32)  # a channel axis by broadcasting
         rgb = _bilinear(
             *(((c[..., None] >> shift) & 0xFF).astype(jnp.float32) for c in corners),
