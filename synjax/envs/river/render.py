@@ -283,14 +283,19 @@ def _bilinear(v00, v01, v10, v11, fx, fz):
     return top + (bot - top) * fz
 
 
+def _tiles(n: int) -> int:
+    """Tiles (`TILE`) that hold `n` cells along an axis."""
+    return -(-n // TILE)
+
+
 def raster_cells(nz: int, nx: int) -> int:
     """Cells of the flat rasters of a world of (nz, nx) cells: padded by one, in whole tiles."""
-    return -(-(nz + 2) // TILE) * -(-(nx + 2) // TILE) * TILE * TILE
+    return _tiles(nz + 2) * _tiles(nx + 2) * TILE * TILE
 
 
 def _tiled(a: np.ndarray) -> np.ndarray:
     """(rows, cols, ...) -> flat in tiles (`TILE`), the last tiles filled with edge values."""
-    tz, tx = -(-a.shape[0] // TILE), -(-a.shape[1] // TILE)
+    tz, tx = _tiles(a.shape[0]), _tiles(a.shape[1])
     pad = ((0, tz * TILE - a.shape[0]), (0, tx * TILE - a.shape[1])) + ((0, 0),) * (a.ndim - 2)
     a = np.pad(a, pad, mode="edge").reshape(tz, TILE, tx, TILE, *a.shape[2:])
     return a.swapaxes(1, 2).reshape(-1, *a.shape[4:])
@@ -371,7 +376,7 @@ def world_rasters(world: World) -> WorldRasters:
     )
     frame = WorldFrame(
         base=0,
-        stride=-(-(nx + 2) // TILE) * TILE * TILE,
+        stride=_tiles(nx + 2) * TILE * TILE,
         x0=world.x0,
         z0=world.z0,
         gx_max=nx + 0.999,  # +1 pad, -0.5 centres
